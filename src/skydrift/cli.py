@@ -1,0 +1,56 @@
+"""The ``skydrift`` command line: one entry point, one module per subcommand.
+
+Each module in ``skydrift.commands`` exposes ``register(app)``; this file only
+assembles them, so adding a subcommand never touches another one.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+
+import typer
+from rich.console import Console
+
+from . import __version__
+
+COMMAND_MODULES = ("simulate", "demo", "calibrate", "analyze", "monitor", "evaluate")
+
+app = typer.Typer(
+    name="skydrift",
+    help="Early warning of slow degradation attacks on multicopters (stability drift).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console(stderr=True)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"skydrift {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Show the version and exit."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Log details (skipped messages, fits) to stderr."),
+) -> None:
+    """skydrift: stability-drift early warning from standard telemetry (MAVLink, PX4 ULog)."""
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+for _name in COMMAND_MODULES:
+    try:
+        _mod = importlib.import_module(f"skydrift.commands.{_name}")
+    except ModuleNotFoundError as exc:  # a subcommand not built yet must not break the others
+        if exc.name != f"skydrift.commands.{_name}":
+            raise
+        continue
+    _mod.register(app)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()

@@ -1,0 +1,1 @@
+"""Subcommands of the ``skydrift`` CLI, one module each, each with ``register(app)``."""

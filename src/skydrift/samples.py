@@ -1,0 +1,250 @@
+"""Aligned state/control samples: the canonical input of the detector.
+
+One sample is one control cycle as seen in telemetry: the state x_t (position,
+velocity, attitude, body rate) and the control u_t that the autopilot applied in
+that cycle.  Readers (``telemetry/``), the alignment step and the built-in
+simulator all produce these; the model, the detector and calibration consume them.
+
+Units and frames are in the field names (see ``frames.py``):
+
+* ``t_s``             seconds since the source's first message (log or link clock)
+* ``t_boot_s``        vehicle clock (time since boot, s); NaN when the source has none
+* ``dt_s``            interval to the previous sample on the vehicle clock (s); NaN at a segment start
+* ``pos_ned_m``       position, local NED (m)
+* ``vel_ned_m_s``     velocity, local NED (m/s)
+* ``q_nb``            attitude, unit quaternion body(FRD)->NED, w-x-y-z
+* ``omega_frd_rad_s`` body angular rate, FRD (rad/s)
+* ``thrust``          collective thrust, normalized 0..1 as PX4 reports it
+* ``motors``          per-motor outputs normalized 0..1 (PX4 quad-X order); NaN if unknown
+* ``rate_sp_frd_rad_s`` body-rate setpoint, FRD (rad/s); NaN if unknown
+* ``segment``         id of the gap-free stretch a sample belongs to; the divergence
+  is never computed across two segments (a gap restarts the window).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Iterable, Iterator
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import SampleError
+
+N_MOTORS = 4
+
+_VECTOR_FIELDS: dict[str, int] = {
+    "pos_ned_m": 3,
+    "vel_ned_m_s": 3,
+    "q_nb": 4,
+    "omega_frd_rad_s": 3,
+    "motors": N_MOTORS,
+    "rate_sp_frd_rad_s": 3,
+}
+_SCALAR_FIELDS = ("t_s", "t_boot_s", "dt_s", "thrust")
+_STATE_FIELDS = ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s")
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One aligned control cycle (see the module docstring for units and frames)."""
+
+    t_s: float
+    pos_ned_m: NDArray[np.float64]
+    vel_ned_m_s: NDArray[np.float64]
+    q_nb: NDArray[np.float64]
+    omega_frd_rad_s: NDArray[np.float64]
+    thrust: float
+    dt_s: float = float("nan")
+    t_boot_s: float = float("nan")
+    motors: NDArray[np.float64] = field(default_factory=lambda: np.full(N_MOTORS, np.nan))
+    rate_sp_frd_rad_s: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
+    segment: int = 0
+
+    def state_vector(self) -> NDArray[np.float64]:
+        """x_t as one 13-vector: pos(3), vel(3), q_nb(4), omega(3)."""
+        return np.concatenate((self.pos_ned_m, self.vel_ned_m_s, self.q_nb, self.omega_frd_rad_s))
+
+    def validate(self) -> "Sample":
+        """Raise ``SampleError`` on wrong shapes or non-finite state/time; return self."""
+        for name, n in _VECTOR_FIELDS.items():
+            v = np.asarray(getattr(self, name))
+            if v.shape != (n,):
+                raise SampleError(f"Sample.{name} must have shape ({n},), got {v.shape}")
+        if not np.isfinite(self.t_s):
+            raise SampleError(f"Sample.t_s is not finite: {self.t_s!r}")
+        for name in _STATE_FIELDS:
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise SampleError(f"Sample.{name} has non-finite values: {getattr(self, name)!r}")
+        if not np.isfinite(self.thrust):
+            raise SampleError(f"Sample.thrust is not finite: {self.thrust!r}")
+        qn = float(np.linalg.norm(self.q_nb))
+        if abs(qn - 1.0) > 1e-3:
+            raise SampleError(f"Sample.q_nb is not a unit quaternion (norm {qn:.6f})")
+        return self
+
+
+@dataclass(frozen=True)
+class SampleArrays:
+    """A whole flight of aligned samples as numpy arrays (N samples, see module docstring).
+
+    Build with ``SampleArrays.from_samples`` or directly from arrays; call
+    ``validate()`` before trusting data from outside.
+    """
+
+    t_s: NDArray[np.float64]
+    pos_ned_m: NDArray[np.float64]
+    vel_ned_m_s: NDArray[np.float64]
+    q_nb: NDArray[np.float64]
+    omega_frd_rad_s: NDArray[np.float64]
+    thrust: NDArray[np.float64]
+    dt_s: NDArray[np.float64] | None = None
+    t_boot_s: NDArray[np.float64] | None = None
+    motors: NDArray[np.float64] | None = None
+    rate_sp_frd_rad_s: NDArray[np.float64] | None = None
+    segment: NDArray[np.int64] | None = None
+
+    def __post_init__(self) -> None:
+        n = len(np.asarray(self.t_s))
+        fill = {
+            "t_boot_s": np.full(n, np.nan),
+            "motors": np.full((n, N_MOTORS), np.nan),
+            "rate_sp_frd_rad_s": np.full((n, 3), np.nan),
+            "segment": np.zeros(n, dtype=np.int64),
+        }
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None and f.name in fill:
+                v = fill[f.name]
+            if v is None:
+                continue
+            dtype = np.int64 if f.name == "segment" else np.float64
+            object.__setattr__(self, f.name, np.asarray(v, dtype=dtype))
+        if self.dt_s is None:
+            object.__setattr__(self, "dt_s", _intervals(self.t_boot_clock(), self.segment))
+
+    # -- construction ---------------------------------------------------------------
+    @classmethod
+    def from_samples(cls, samples: Iterable[Sample]) -> "SampleArrays":
+        """Stack single samples into arrays."""
+        items = list(samples)
+        kw = {}
+        for f in fields(cls):
+            kw[f.name] = np.array([getattr(s, f.name) for s in items], dtype=np.int64 if f.name == "segment" else float)
+        if not items:
+            for name, n in _VECTOR_FIELDS.items():
+                kw[name] = np.zeros((0, n))
+        return cls(**kw)
+
+    @classmethod
+    def concatenate(cls, parts: Iterable["SampleArrays"]) -> "SampleArrays":
+        """Join flights end to end; each part keeps its own segments (never bridged)."""
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            raise SampleError("nothing to concatenate")
+        kw = {}
+        offset = 0
+        segs = []
+        for p in parts:
+            segs.append(p.segment - p.segment.min() + offset)
+            offset = int(segs[-1].max()) + 1
+        for f in fields(cls):
+            if f.name == "segment":
+                kw[f.name] = np.concatenate(segs)
+            else:
+                kw[f.name] = np.concatenate([getattr(p, f.name) for p in parts])
+        return cls(**kw)
+
+    # -- access -----------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self.t_s.shape[0])
+
+    def __iter__(self) -> Iterator[Sample]:
+        for i in range(len(self)):
+            yield self.sample(i)
+
+    def sample(self, i: int) -> Sample:
+        """The i-th sample as a ``Sample``."""
+        return Sample(**{f.name: (getattr(self, f.name)[i].copy() if f.name in _VECTOR_FIELDS else getattr(self, f.name)[i].item()) for f in fields(self)})
+
+    def slice(self, start: int | None = None, stop: int | None = None) -> "SampleArrays":
+        """Samples ``start:stop`` (a view-like copy)."""
+        sl = slice(start, stop)
+        return replace(self, **{f.name: getattr(self, f.name)[sl] for f in fields(self)})
+
+    def select(self, mask: NDArray[np.bool_]) -> "SampleArrays":
+        """Keep the samples where ``mask`` is true; removed runs split segments (gaps are marked)."""
+        mask = np.asarray(mask, dtype=bool)
+        seg = self.segment.copy()
+        # A dropped run between two kept samples is a gap: give what follows a new segment id.
+        new_seg = np.cumsum(np.concatenate(([0], (~mask[:-1] & mask[1:]).astype(np.int64)))) if len(mask) else seg
+        seg = seg * (len(mask) + 1) + new_seg
+        _, seg = np.unique(seg, return_inverse=True)
+        out = {f.name: getattr(self, f.name)[mask] for f in fields(self)}
+        out["segment"] = seg[mask].astype(np.int64)
+        out["dt_s"] = None
+        return SampleArrays(**out)
+
+    def t_boot_clock(self) -> NDArray[np.float64]:
+        """Vehicle clock where known, else ``t_s``: the clock intervals are measured on."""
+        if self.t_boot_s is None or np.all(np.isnan(self.t_boot_s)):
+            return self.t_s
+        return np.where(np.isnan(self.t_boot_s), self.t_s, self.t_boot_s)
+
+    def state_matrix(self) -> NDArray[np.float64]:
+        """x_t for all samples, (N, 13): pos, vel, q_nb, omega."""
+        return np.concatenate((self.pos_ned_m, self.vel_ned_m_s, self.q_nb, self.omega_frd_rad_s), axis=1)
+
+    def transition_mask(self) -> NDArray[np.bool_]:
+        """Boolean (N,): true at i when (x_i, u_i) -> x_{i+1} is a valid transition (same segment)."""
+        m = np.zeros(len(self), dtype=bool)
+        if len(self) > 1:
+            m[:-1] = (self.segment[1:] == self.segment[:-1]) & np.isfinite(self.dt_s[1:]) & (self.dt_s[1:] > 0)
+        return m
+
+    @property
+    def duration_s(self) -> float:
+        """Time covered by the samples (s)."""
+        return float(self.t_s[-1] - self.t_s[0]) if len(self) else 0.0
+
+    @property
+    def median_dt_s(self) -> float:
+        """Median sample interval (s), NaN with fewer than two samples."""
+        d = self.dt_s[np.isfinite(self.dt_s)]
+        return float(np.median(d)) if d.size else float("nan")
+
+    def validate(self) -> "SampleArrays":
+        """Raise ``SampleError`` on wrong shapes, non-finite state or non-increasing time."""
+        n = len(self)
+        for name in _SCALAR_FIELDS + ("segment",):
+            v = getattr(self, name)
+            if v.shape != (n,):
+                raise SampleError(f"SampleArrays.{name} must have shape ({n},), got {v.shape}")
+        for name, k in _VECTOR_FIELDS.items():
+            v = getattr(self, name)
+            if v.shape != (n, k):
+                raise SampleError(f"SampleArrays.{name} must have shape ({n}, {k}), got {v.shape}")
+        for name in _STATE_FIELDS + ("t_s", "thrust"):
+            bad = ~np.isfinite(getattr(self, name))
+            if bad.any():
+                idx = int(np.argwhere(bad)[0][0])
+                raise SampleError(f"SampleArrays.{name} has non-finite values (first at sample {idx})")
+        qn = np.linalg.norm(self.q_nb, axis=1)
+        if n and np.max(np.abs(qn - 1.0)) > 1e-3:
+            raise SampleError(f"SampleArrays.q_nb is not unit norm (sample {int(np.argmax(np.abs(qn - 1)))})")
+        same = self.segment[1:] == self.segment[:-1]
+        clock = self.t_boot_clock()
+        back = same & (np.diff(clock) <= 0)
+        if back.any():
+            i = int(np.argwhere(back)[0][0]) + 1
+            raise SampleError(f"time does not increase within a segment at sample {i} ({clock[i-1]} -> {clock[i]} s)")
+        return self
+
+
+def _intervals(clock: NDArray[np.float64], segment: NDArray[np.int64]) -> NDArray[np.float64]:
+    """dt to the previous sample of the same segment, NaN at segment starts."""
+    dt = np.full(clock.shape, np.nan)
+    if clock.size > 1:
+        d = np.diff(clock)
+        dt[1:] = np.where(segment[1:] == segment[:-1], d, np.nan)
+    return dt
