@@ -1,0 +1,181 @@
+"""Calibration: learn a ``VehicleProfile`` from nominal flights.
+
+1. the telemetry state rate (median interval) and the gap limit;
+2. the model parameters that cannot be known a priori (``model.fit_model_params``);
+3. the nominal RMS of each of the 12 residuals (the ``"normalized"`` divergence);
+4. the nominal SD distribution over full windows, pooled over all flights: mu_SD,
+   sigma_SD, and so T = mu + alpha sigma (paper eq. 4).
+
+``Calibrator(...).fit(flights)`` sets the learned attributes (ending in ``_``);
+``calibrate(flights, ...)`` is the one-call form returning the profile.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import replace
+from datetime import datetime, timezone
+
+import numpy as np
+
+from . import __version__
+from .drift import N_RESIDUALS, NORMS, Threshold
+from .errors import NotCalibratedError, SampleError
+from .model import ModelParams, fit_model_params
+from .profile import VehicleProfile
+from .samples import SampleArrays
+
+log = logging.getLogger(__name__)
+
+MIN_NOMINAL_S = 60.0
+"""Less nominal flight than this (s) gives a calibration warning: the baseline is thin."""
+MIN_NOMINAL_FLIGHTS = 2
+
+
+class Calibrator:
+    """Fit a vehicle profile to nominal flights (see the module docstring).
+
+    Parameters
+    ----------
+    vehicle : model preset (``"x500"``, ``"generic_quad"``) for the a-priori constants.
+    alpha : sensitivity of T = mu + alpha sigma (paper: 2.5).
+    window_s : SD window length (s); ignored when ``window_samples`` is given.
+    window_samples : SD window length k (samples).
+    norm : ``"normalized"`` (default) or ``"plain"`` divergence.
+    rate_model : ``"auto"``, ``"setpoint"``, ``"motors"`` or ``"hold"`` (see ``model``).
+    min_duration_s, rearm_s : warning persistence and re-arm (s).
+    max_gap_intervals : an interval longer than this many nominal intervals is a gap.
+    fit_drag : fit the linear drag coefficients.
+    frame : airframe type recorded in the profile.
+    """
+
+    def __init__(
+        self,
+        vehicle: str = "x500",
+        alpha: float = 2.5,
+        window_s: float = 2.0,
+        window_samples: int | None = None,
+        norm: str = "normalized",
+        rate_model: str = "auto",
+        min_duration_s: float = 0.5,
+        rearm_s: float = 2.0,
+        max_gap_intervals: float = 5.0,
+        fit_drag: bool = True,
+        frame: str = "quadrotor",
+    ) -> None:
+        if norm not in NORMS:
+            raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
+        if not alpha >= 0:
+            raise ValueError(f"alpha must be >= 0, got {alpha!r}")
+        if window_samples is None and not window_s > 0:
+            raise ValueError(f"window_s must be > 0, got {window_s!r}")
+        self.vehicle = vehicle
+        self.alpha = float(alpha)
+        self.window_s = float(window_s)
+        self.window_samples = window_samples
+        self.norm = norm
+        self.rate_model = rate_model
+        self.min_duration_s = float(min_duration_s)
+        self.rearm_s = float(rearm_s)
+        self.max_gap_intervals = float(max_gap_intervals)
+        self.fit_drag = fit_drag
+        self.frame = frame
+
+    def fit(self, flights: list[SampleArrays] | SampleArrays, sources: list[str] | None = None) -> "Calibrator":
+        """Learn the profile from nominal flights; sets ``profile_`` and the other ``*_``."""
+        from .detector import StabilityDriftDetector  # the detector imports profile; avoid a cycle at import
+
+        if isinstance(flights, SampleArrays):
+            flights = [flights]
+        flights = [f.validate() for f in flights if len(f) > 1]
+        if not flights:
+            raise NotCalibratedError("no nominal samples to calibrate on")
+        notes: list[str] = []
+        dts = np.concatenate([f.dt_s[f.transition_mask().nonzero()[0] + 1] for f in flights])
+        dts = dts[np.isfinite(dts) & (dts > 0)]
+        if dts.size < 10:
+            raise NotCalibratedError(f"only {dts.size} valid transitions in the nominal data; need far more")
+        dt_nominal = float(np.median(dts))
+        rate = 1.0 / dt_nominal
+        max_gap_s = self.max_gap_intervals * dt_nominal
+        k = int(self.window_samples) if self.window_samples is not None else max(1, int(round(self.window_s * rate)))
+
+        base = ModelParams.preset(self.vehicle)
+        fit = fit_model_params(flights, base=base, rate_model=self.rate_model, fit_drag=self.fit_drag)
+        notes += fit.notes
+
+        def profile_with(norm: str, scale, mu: float, sigma: float) -> VehicleProfile:
+            return VehicleProfile(
+                vehicle=self.vehicle, frame=self.frame, model=fit.params, norm=norm, residual_scale=tuple(scale),
+                window_samples=k, window_s=k / rate, sample_rate_hz=rate, max_gap_s=max_gap_s, mu_sd=mu,
+                sigma_sd=sigma, alpha=self.alpha, min_duration_s=self.min_duration_s, rearm_s=self.rearm_s,
+            )
+
+        # residual RMS per component, with the fitted model
+        probe = StabilityDriftDetector(profile_with("plain", np.ones(N_RESIDUALS), 0.0, 0.0), check_rate=False)
+        res = np.concatenate([probe.run(f).residuals for f in flights])
+        res = res[np.isfinite(res).all(axis=1)]
+        rms = np.sqrt(np.mean(res**2, axis=0))
+        # a component that never moves (e.g. a noise-free simulation) would divide by zero
+        scale = np.maximum(rms, 1e-9)
+
+        draft = profile_with(self.norm, scale, 0.0, 0.0)
+        det = StabilityDriftDetector(draft, check_rate=False)
+        sd_all = np.concatenate([det.run(f).sd for f in flights])
+        sd_all = sd_all[np.isfinite(sd_all)]
+        if sd_all.size < 2:
+            raise NotCalibratedError(
+                f"nominal flights too short for the window of {k} samples ({k / rate:.2f} s): no full window"
+            )
+        thr = Threshold(self.alpha).fit(sd_all)
+
+        duration = float(sum(f.duration_s for f in flights))
+        if duration < MIN_NOMINAL_S:
+            notes.append(f"only {duration:.0f} s of nominal flight (< {MIN_NOMINAL_S:.0f} s): the baseline may be too narrow")
+        if len(flights) < MIN_NOMINAL_FLIGHTS:
+            notes.append(f"only {len(flights)} nominal flight(s): calibrate on several to avoid false warnings")
+        for n in notes:
+            log.warning("calibration: %s", n)
+
+        self.sample_rate_hz_ = rate
+        self.model_fit_ = fit
+        self.residual_scale_ = scale
+        self.mu_sd_ = thr.mu_
+        self.sigma_sd_ = thr.sigma_
+        self.n_sd_ = thr.n_
+        self.notes_ = notes
+        self.profile_ = replace(
+            draft,
+            mu_sd=thr.mu_,
+            sigma_sd=thr.sigma_,
+            calibration={
+                "n_flights": len(flights),
+                "n_samples": int(sum(len(f) for f in flights)),
+                "n_transitions": fit.n_transitions,
+                "n_sd_values": thr.n_,
+                "nominal_duration_s": round(duration, 3),
+                "translational_fit_rms_m_s2": fit.translational_rms_m_s2,
+                "rotational_fit_rms_rad_s2": fit.rotational_rms_rad_s2 if math.isfinite(fit.rotational_rms_rad_s2) else None,
+                "sd_max": float(sd_all.max()),
+                "sources": list(sources) if sources else [],
+                "notes": notes,
+                "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "skydrift_version": __version__,
+            },
+        )
+        return self
+
+    @property
+    def profile(self) -> VehicleProfile:
+        """The learned profile (``NotCalibratedError`` before ``fit``)."""
+        if not hasattr(self, "profile_"):
+            raise NotCalibratedError("Calibrator.profile read before fit()")
+        return self.profile_
+
+
+def calibrate(flights: list[SampleArrays] | SampleArrays, sources: list[str] | None = None, **kwargs) -> VehicleProfile:
+    """Fit a profile to nominal flights in one call (keyword arguments as ``Calibrator``)."""
+    if not isinstance(flights, (list, tuple, SampleArrays)):
+        raise SampleError(f"calibrate() needs SampleArrays or a list of them, got {type(flights).__name__}")
+    return Calibrator(**kwargs).fit(list(flights) if not isinstance(flights, SampleArrays) else flights, sources=sources).profile_

@@ -1,0 +1,376 @@
+"""Divergence D_t, stability drift SD_t, threshold T and the warning rule (paper eqs. 2-5).
+
+* Residual (12 components, the measured minus the predicted next state):
+  position (3, m, NED), velocity (3, m/s, NED), attitude (3, rad, rotation vector in
+  the predicted body frame), body rate (3, rad/s, FRD).
+* Divergence D_t (eq. 2), two norms:
+
+  - ``"plain"``: the Euclidean norm of the 12 residuals, as the paper writes it
+    (mixes m, m/s, rad and rad/s; dominated by whatever is largest);
+  - ``"normalized"``: each residual divided by its nominal RMS learned in
+    calibration, ``D = sqrt(mean_i (r_i / s_i)^2)`` (about 1 in nominal flight,
+    every component weighs alike).
+
+* SD_t (eq. 3): mean of the last k divergences of the current gap-free segment;
+  undefined (NaN) until k values are in the window.
+* T = mu_SD + alpha * sigma_SD (eq. 4) from nominal SD values.
+* Warning (eq. 5): SD_t > T, held for ``min_duration_s``; one event per crossing;
+  the rule re-arms after SD stayed at or below T for ``rearm_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import frames
+from .errors import NotCalibratedError
+
+N_RESIDUALS = 12
+GROUPS: dict[str, slice] = {
+    "position": slice(0, 3),
+    "velocity": slice(3, 6),
+    "attitude": slice(6, 9),
+    "rate": slice(9, 12),
+}
+GROUP_NAMES = tuple(GROUPS)
+DOMAIN = {"position": "translational", "velocity": "translational", "attitude": "rotational", "rate": "rotational"}
+RESIDUAL_NAMES = (
+    "pos_n_m", "pos_e_m", "pos_d_m", "vel_n_m_s", "vel_e_m_s", "vel_d_m_s",
+    "att_x_rad", "att_y_rad", "att_z_rad", "rate_x_rad_s", "rate_y_rad_s", "rate_z_rad_s",
+)
+NORMS = ("plain", "normalized")
+
+
+def residuals_batch(measured_pos, measured_vel, measured_q, measured_w, pred) -> NDArray[np.float64]:
+    """(N, 12) residuals x_{t+1} - x̂_{t+1} from arrays of measured next states and a ``Prediction``."""
+    return np.concatenate(
+        (
+            measured_pos - pred.pos_ned_m,
+            measured_vel - pred.vel_ned_m_s,
+            frames.attitude_error_frd(measured_q, pred.q_nb),
+            measured_w - pred.omega_frd_rad_s,
+        ),
+        axis=1,
+    )
+
+
+def residual_one(pos, vel, q, w, pred) -> list[float]:
+    """Scalar twin of ``residuals_batch`` for one transition (lists of floats in, list out)."""
+    p1, v1, q1, w1 = pred
+    # attitude error: rotvec of conj(q_pred) * q_meas
+    aw, ax, ay, az = q1[0], -q1[1], -q1[2], -q1[3]
+    bw, bx, by, bz = q
+    ew = aw * bw - ax * bx - ay * by - az * bz
+    ex = aw * bx + ax * bw + ay * bz - az * by
+    ey = aw * by - ax * bz + ay * bw + az * bx
+    ez = aw * bz + ax * by - ay * bx + az * bw
+    n = math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
+    if ew < 0.0:
+        n = -n
+    ew, ex, ey, ez = ew / n, ex / n, ey / n, ez / n
+    s = math.sqrt(ex * ex + ey * ey + ez * ez)
+    k = 2.0 * math.atan2(s, min(1.0, ew)) / s if s > 1e-12 else 2.0
+    return [
+        pos[0] - p1[0], pos[1] - p1[1], pos[2] - p1[2],
+        vel[0] - v1[0], vel[1] - v1[1], vel[2] - v1[2],
+        ex * k, ey * k, ez * k,
+        w[0] - w1[0], w[1] - w1[1], w[2] - w1[2],
+    ]
+
+
+@dataclass(frozen=True)
+class DivergenceNorm:
+    """How residuals become one divergence value D_t (paper eq. 2).
+
+    Parameters
+    ----------
+    kind : ``"plain"`` or ``"normalized"`` (see the module docstring).
+    scale : per-residual nominal RMS (12,), in the residuals' units; required for
+        ``"normalized"``, ignored for ``"plain"``.
+    """
+
+    kind: str = "normalized"
+    scale: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in NORMS:
+            raise ValueError(f"norm must be one of {NORMS}, got {self.kind!r}")
+        if self.kind == "normalized":
+            if self.scale is None:
+                raise NotCalibratedError("the normalized divergence needs residual scales from calibration")
+            s = np.asarray(self.scale, dtype=float)
+            if s.shape != (N_RESIDUALS,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
+                raise ValueError(f"scale must be {N_RESIDUALS} positive finite values, got {self.scale!r}")
+
+    @property
+    def weights(self) -> NDArray[np.float64]:
+        """Per-residual weights w_i with D^2 = sum_i w_i r_i^2."""
+        if self.kind == "plain":
+            return np.ones(N_RESIDUALS)
+        s = np.asarray(self.scale, dtype=float)
+        return 1.0 / (s * s * N_RESIDUALS)
+
+    def group_squares(self, residuals: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, 4) weighted squared residuals summed per group (position, velocity, attitude, rate)."""
+        sq = residuals * residuals * self.weights
+        return np.stack([sq[:, g].sum(axis=1) for g in GROUPS.values()], axis=1)
+
+
+class RollingMean:
+    """Mean of the last ``k`` values, O(1) per ``update`` (paper eq. 3).
+
+    ``value`` is NaN until ``k`` values arrived since the last ``reset()``.  The running
+    sum is recomputed exactly from the buffer every ``k`` updates so rounding does
+    not accumulate over long flights.
+    """
+
+    def __init__(self, k: int, width: int = 1) -> None:
+        if int(k) < 1:
+            raise ValueError(f"window must hold at least 1 value, got {k}")
+        self.k = int(k)
+        self.width = int(width)
+        self._buf = [[0.0] * self.width for _ in range(self.k)]
+        self.reset()
+
+    def reset(self) -> None:
+        """Empty the window."""
+        self._sum = [0.0] * self.width
+        self._n = 0
+        self._i = 0
+        self._since_exact = 0
+
+    def update(self, values) -> None:
+        """Push one value (a float, or a sequence of ``width`` floats)."""
+        vals = values if self.width > 1 else (values,)
+        slot = self._buf[self._i]
+        s = self._sum
+        if self._n == self.k:
+            for j in range(self.width):
+                s[j] += vals[j] - slot[j]
+        else:
+            for j in range(self.width):
+                s[j] += vals[j]
+            self._n += 1
+        for j in range(self.width):
+            slot[j] = vals[j]
+        self._i = (self._i + 1) % self.k
+        self._since_exact += 1
+        if self._since_exact >= self.k and self._n == self.k:
+            self._sum = [math.fsum(row[j] for row in self._buf) for j in range(self.width)]
+            self._since_exact = 0
+
+    @property
+    def count(self) -> int:
+        """Values currently in the window."""
+        return self._n
+
+    @property
+    def full(self) -> bool:
+        """True once ``k`` values are in the window."""
+        return self._n == self.k
+
+    @property
+    def value(self) -> float:
+        """Mean of the window (first component), NaN until full."""
+        return self._sum[0] / self.k if self._n == self.k else float("nan")
+
+    @property
+    def values(self) -> list[float]:
+        """Mean of each component, NaN until full."""
+        if self._n < self.k:
+            return [float("nan")] * self.width
+        return [v / self.k for v in self._sum]
+
+
+def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_], segment: NDArray[np.int64], k: int) -> NDArray[np.float64]:
+    """Batch twin of ``RollingMean``: mean of the last ``k`` valid values within each segment.
+
+    ``values`` (N,) or (N, m); entries where ``valid`` is false are not pushed (the
+    output there is NaN). A new segment empties the window.
+    """
+    v = np.asarray(values, dtype=float)
+    squeeze = v.ndim == 1
+    if squeeze:
+        v = v[:, None]
+    out = np.full(v.shape, np.nan)
+    idx = np.flatnonzero(valid)
+    if idx.size:
+        seg = segment[idx]
+        vals = v[idx]
+        # position of each valid value within its segment
+        starts = np.r_[0, np.flatnonzero(seg[1:] != seg[:-1]) + 1]
+        pos_in_seg = np.arange(idx.size) - np.repeat(starts, np.diff(np.r_[starts, idx.size]))
+        csum = np.vstack((np.zeros((1, v.shape[1])), np.cumsum(vals, axis=0)))
+        j = np.arange(idx.size)
+        ok = pos_in_seg >= k - 1
+        sums = csum[j[ok] + 1] - csum[j[ok] + 1 - k]
+        res = np.full(vals.shape, np.nan)
+        res[ok] = sums / k
+        out[idx] = res
+    return out[:, 0] if squeeze else out
+
+
+@dataclass
+class Threshold:
+    """T = mu_SD + alpha * sigma_SD learned from nominal SD values (paper eq. 4).
+
+    ``fit(sd)`` sets ``mu_``, ``sigma_``, ``n_``; ``value`` is the threshold.
+    """
+
+    alpha: float = 2.5
+
+    def fit(self, sd_nominal: NDArray[np.float64]) -> "Threshold":
+        """Learn mu and sigma from nominal SD values (NaNs are ignored)."""
+        sd = np.asarray(sd_nominal, dtype=float)
+        sd = sd[np.isfinite(sd)]
+        if sd.size < 2:
+            raise NotCalibratedError("need at least 2 nominal stability-drift values to learn a threshold")
+        self.mu_ = float(sd.mean())
+        self.sigma_ = float(sd.std(ddof=1))
+        self.n_ = int(sd.size)
+        return self
+
+    @property
+    def value(self) -> float:
+        """The threshold T (same unit as SD)."""
+        if not hasattr(self, "mu_"):
+            raise NotCalibratedError("Threshold used before fit()")
+        return threshold_value(self.mu_, self.sigma_, self.alpha)
+
+
+def threshold_value(mu_sd: float, sigma_sd: float, alpha: float) -> float:
+    """T = mu + alpha sigma (eq. 4)."""
+    return float(mu_sd + alpha * sigma_sd)
+
+
+class WarningRule:
+    """Turns the SD_t series into warning events (paper eq. 5 plus persistence and re-arm).
+
+    Parameters
+    ----------
+    threshold : T.
+    min_duration_s : SD must stay above T this long before the event fires (s); 0 =
+        fire on the first sample above T, as the paper writes it.
+    rearm_s : after an event, SD must stay at or below T this long before another
+        event can fire (s), so one crossing gives one event.
+
+    ``update(t_s, sd)`` returns the crossing start time (s) when an event fires now,
+    else None.  NaN SD (window not full) counts as "not above".
+    """
+
+    def __init__(self, threshold: float, min_duration_s: float = 0.5, rearm_s: float = 2.0) -> None:
+        self.threshold = float(threshold)
+        self.min_duration_s = float(min_duration_s)
+        self.rearm_s = float(rearm_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget any ongoing crossing; re-arm."""
+        self.armed = True
+        self.in_warning = False
+        self._above_since: float | None = None
+        self._below_since: float | None = None
+
+    def update(self, t_s: float, sd: float) -> float | None:
+        """Feed one SD value at time ``t_s``; the crossing start when an event fires."""
+        if sd > self.threshold:
+            self._below_since = None
+            if self._above_since is None:
+                self._above_since = t_s
+            if self.armed and t_s - self._above_since >= self.min_duration_s:
+                self.armed = False
+                self.in_warning = True
+                return self._above_since
+            return None
+        self._above_since = None
+        self.in_warning = False
+        if not self.armed:
+            if self._below_since is None:
+                self._below_since = t_s
+            if t_s - self._below_since >= self.rearm_s:
+                self.armed = True
+        return None
+
+
+def warning_events_batch(t_s: NDArray[np.float64], sd: NDArray[np.float64], threshold: float, min_duration_s: float, rearm_s: float) -> list[tuple[int, int]]:
+    """Batch twin of ``WarningRule``: (fire index, crossing start index) of every event.
+
+    Works run by run (stretches above / not above T) rather than sample by sample,
+    so its cost grows with the number of crossings, not the number of samples.
+    """
+    above = np.asarray(sd) > threshold
+    n = above.size
+    if n == 0:
+        return []
+    change = np.flatnonzero(above[1:] != above[:-1]) + 1
+    starts = np.r_[0, change]
+    ends = np.r_[change, n]  # exclusive
+    events: list[tuple[int, int]] = []
+    armed = True
+    for s, e in zip(starts.tolist(), ends.tolist()):
+        if above[s]:
+            if armed:
+                j = s + int(np.searchsorted(t_s[s:e] - t_s[s], min_duration_s, side="left"))
+                if j < e:
+                    events.append((j, s))
+                    armed = False
+        elif not armed:
+            if t_s[e - 1] - t_s[s] >= rearm_s:
+                armed = True
+    return events
+
+
+@dataclass(frozen=True)
+class WarningEvent:
+    """One early warning: SD_t crossed T and stayed above it for the minimum duration.
+
+    Attributes
+    ----------
+    t_s : when the warning was raised (s, the source clock: since the first message).
+    t_boot_s : the same instant on the vehicle clock (s since boot), NaN if unknown.
+    t_cross_s : when SD first went above T in this crossing (s, source clock).
+    sd, threshold : SD_t at the warning and T (divergence units).
+    dominant : the residual group with the largest share of the windowed divergence.
+    domain : ``"translational"`` or ``"rotational"`` (the dominant group's).
+    contributions : share of each group in the windowed squared divergence (sums to 1).
+    segment : the telemetry segment it happened in.
+    """
+
+    t_s: float
+    t_boot_s: float
+    t_cross_s: float
+    sd: float
+    threshold: float
+    dominant: str
+    domain: str
+    contributions: dict[str, float] = field(default_factory=dict)
+    segment: int = 0
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (NaN times become None)."""
+        def clean(x: float):
+            return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+        return {
+            "t_s": clean(self.t_s),
+            "t_boot_s": clean(self.t_boot_s),
+            "t_cross_s": clean(self.t_cross_s),
+            "sd": self.sd,
+            "threshold": self.threshold,
+            "dominant": self.dominant,
+            "domain": self.domain,
+            "contributions": {k: round(v, 6) for k, v in self.contributions.items()},
+            "segment": self.segment,
+        }
+
+
+def contributions_from_group_means(group_means) -> dict[str, float]:
+    """Normalize windowed per-group squares into shares that sum to 1."""
+    total = float(sum(group_means))
+    if not total > 0:
+        return {g: 0.0 for g in GROUP_NAMES}
+    return {g: float(v) / total for g, v in zip(GROUP_NAMES, group_means)}

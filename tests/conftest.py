@@ -1,0 +1,20 @@
+"""Shared fixtures and the location of the team's shared data (optional)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("SKYDRIFT_SHARED", REPO.parent / "shared"))
+SHARED_DATA = SHARED / "data"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """../shared/data, or skip the test when it is absent (fresh clone)."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip("../shared/data is not present (tests that need the team's shared flight logs are skipped)")
+    return SHARED_DATA

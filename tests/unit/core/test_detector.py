@@ -1,0 +1,187 @@
+"""Detector, calibration and profile behaviour on seeded synthetic flights."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from skydrift.calibration import Calibrator, calibrate
+from skydrift.detector import StabilityDriftDetector
+from skydrift.drift import GROUP_NAMES, DivergenceNorm
+from skydrift.errors import NotCalibratedError, ProfileMismatchError, SampleError
+from skydrift.model import ModelParams
+from skydrift.profile import VehicleProfile
+from skydrift.samples import SampleArrays
+from skydrift.synthetic import model_flight
+
+
+@pytest.fixture(scope="module")
+def profile() -> VehicleProfile:
+    return calibrate([model_flight(1500, seed=s, noise_scale=0.002) for s in range(3)])
+
+
+def _with_velocity_bias(f: SampleArrays, start: int, c_m_s: float) -> SampleArrays:
+    """A reported velocity that departs from what thrust and attitude explain, like an
+    accelerometer bias ramp: the unexplained acceleration grows linearly from ``start``."""
+    vel = f.vel_ned_m_s.copy()
+    ramp = c_m_s * np.clip(np.arange(len(f)) - start, 0, None) ** 2
+    vel[:, 0] += ramp
+    return replace(f, vel_ned_m_s=vel, dt_s=None)
+
+
+def test_calibration_learns_model_and_baseline(profile):
+    assert profile.model.rate_model == "setpoint"
+    # the synthetic flights are rolled out with the x500 constants: the fit must recover them
+    assert profile.model.thrust_accel_m_s2 == pytest.approx(ModelParams().thrust_accel_m_s2, rel=0.02)
+    assert profile.model.rate_tau_s[0] == pytest.approx(0.05, rel=0.3)
+    assert profile.sample_rate_hz == pytest.approx(50.0)
+    assert profile.window_samples == 100
+    assert profile.threshold > profile.mu_sd > 0
+    assert profile.calibration["n_flights"] == 3
+
+
+def test_nominal_flight_gives_no_warning_and_a_drift_does(profile):
+    det = StabilityDriftDetector(profile)
+    clean = model_flight(1500, seed=42, noise_scale=0.002)
+    assert det.run(clean).warnings == []
+    attacked = _with_velocity_bias(clean, start=500, c_m_s=6e-6)
+    res = det.run(attacked)
+    assert res.warnings, "a growing velocity inconsistency must raise a warning"
+    ev = res.warnings[0]
+    assert ev.t_s > attacked.t_s[500]
+    assert ev.dominant in ("position", "velocity") and ev.domain == "translational"
+    assert set(ev.contributions) == set(GROUP_NAMES)
+    assert math.isclose(sum(ev.contributions.values()), 1.0)
+    assert ev.sd > ev.threshold == pytest.approx(profile.threshold)
+    assert json.loads(json.dumps(ev.to_dict()))["t_s"] == pytest.approx(ev.t_s)
+
+
+def test_one_event_per_crossing_and_rearm(profile):
+    det = StabilityDriftDetector(replace(profile, min_duration_s=0.0, rearm_s=1.0))
+    t = np.arange(0, 20, 0.02)
+    sd = np.where((t > 5) & (t < 8), 10.0, 0.0) + np.where((t > 8.5) & (t < 9), 10.0, 0.0) + np.where(t > 12, 10.0, 0.0)
+    from skydrift.drift import WarningRule, warning_events_batch
+
+    events = warning_events_batch(t, sd, 1.0, 0.0, 1.0)
+    # 8.0 -> 8.5 is shorter than the re-arm time: the second bump is part of the first warning
+    assert [round(t[s], 2) for _, s in events] == [5.02, 12.02]
+    rule = WarningRule(1.0, 0.0, 1.0)
+    fired = [i for i in range(t.size) if rule.update(t[i], sd[i]) is not None]
+    assert fired == [f for f, _ in events]
+    assert det.threshold == pytest.approx(profile.threshold)
+
+
+def test_min_duration_filters_short_spikes():
+    from skydrift.drift import warning_events_batch
+
+    t = np.arange(0, 10, 0.02)
+    sd = np.where((t > 2) & (t < 2.3), 5.0, 0.0)
+    assert warning_events_batch(t, sd, 1.0, 0.5, 2.0) == []
+    assert len(warning_events_batch(t, sd, 1.0, 0.2, 2.0)) == 1
+
+
+def test_gap_restarts_window(profile):
+    f = model_flight(600, seed=3, noise_scale=0.002)
+    t = f.t_s.copy()
+    t[300:] += 5.0  # a 5 s telemetry gap
+    tb = f.t_boot_s.copy()
+    tb[300:] += 5.0
+    gap = replace(f, t_s=t, t_boot_s=tb, dt_s=None)
+    res = StabilityDriftDetector(profile).run(gap)
+    assert np.isnan(res.divergence[300])
+    k = profile.window_samples
+    assert np.all(np.isnan(res.sd[300 : 300 + k]))
+    assert np.isfinite(res.sd[300 + k])
+    det = StabilityDriftDetector(profile)
+    for s in gap:
+        det.update(s)
+    assert det.n_gaps == 1
+
+
+def test_plain_and_normalized_norms(profile):
+    f = model_flight(400, seed=5, noise_scale=0.002)
+    plain = StabilityDriftDetector(replace(profile, norm="plain")).run(f)
+    norm = StabilityDriftDetector(profile).run(f)
+    ok = np.isfinite(plain.divergence)
+    np.testing.assert_allclose(plain.divergence[ok], np.linalg.norm(plain.residuals[ok], axis=1), rtol=1e-12)
+    scale = np.asarray(profile.residual_scale)
+    expected = np.sqrt(np.mean((norm.residuals[ok] / scale) ** 2, axis=1))
+    np.testing.assert_allclose(norm.divergence[ok], expected, rtol=1e-12)
+    with pytest.raises(NotCalibratedError):
+        DivergenceNorm("normalized", None)
+
+
+def test_profile_mismatch_rate_and_vehicle(profile):
+    fast = model_flight(300, dt_s=0.004, seed=1)
+    with pytest.raises(ProfileMismatchError, match="Hz"):
+        StabilityDriftDetector(profile).run(fast)
+    det = StabilityDriftDetector(profile)
+    with pytest.raises(ProfileMismatchError):
+        for s in fast:
+            det.update(s)
+    with pytest.raises(ProfileMismatchError, match="hexarotor"):
+        StabilityDriftDetector(profile, vehicle_type=13)
+    StabilityDriftDetector(profile, vehicle_type=2)  # MAV_TYPE_QUADROTOR fits
+
+
+def test_bad_input_is_a_clear_error(profile):
+    f = model_flight(200, seed=2)
+    det = StabilityDriftDetector(profile)
+    pos = f.pos_ned_m.copy()
+    pos[50, 1] = np.nan
+    with pytest.raises(SampleError, match="pos_ned_m.*non-finite"):
+        det.run(replace(f, pos_ned_m=pos))
+    s = f.sample(10)
+    with pytest.raises(SampleError, match="non-finite"):
+        det.update(replace(s, thrust=float("nan")))
+    det.reset()
+    det.update(f.sample(10))
+    with pytest.raises(SampleError, match="does not increase"):
+        det.update(f.sample(9))
+    with pytest.raises(SampleError, match="shape"):
+        replace(f, q_nb=f.q_nb[:, :3]).validate()
+    tb = f.t_boot_s.copy()
+    tb[100] = tb[99]
+    with pytest.raises(SampleError, match="does not increase"):
+        det.run(replace(f, t_boot_s=tb, dt_s=None))
+    with pytest.raises(TypeError):
+        StabilityDriftDetector({"mu_sd": 1.0})
+
+
+def test_uncalibrated_use_is_an_error():
+    with pytest.raises(NotCalibratedError):
+        Calibrator().profile
+    with pytest.raises(NotCalibratedError):
+        calibrate([model_flight(5, seed=0)])
+    with pytest.raises(ValueError, match="unknown vehicle preset"):
+        ModelParams.preset("no-such-drone")
+
+
+def test_profile_load_errors(tmp_path, profile):
+    p = profile.save(tmp_path / "p.json")
+    assert VehicleProfile.load(p) == profile
+    d = json.loads(p.read_text())
+    d["format_version"] = 99
+    (tmp_path / "v.json").write_text(json.dumps(d))
+    with pytest.raises(ProfileMismatchError, match="format version"):
+        VehicleProfile.load(tmp_path / "v.json")
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        VehicleProfile.load(tmp_path / "bad.json")
+    with pytest.raises(ValueError, match="cannot read"):
+        VehicleProfile.load(tmp_path / "missing.json")
+    d = json.loads(p.read_text())
+    del d["mu_sd"]
+    (tmp_path / "m.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="missing"):
+        VehicleProfile.load(tmp_path / "m.json")
+
+
+def test_motor_rate_model_is_fitted():
+    flights = [model_flight(1500, seed=s, noise_scale=0.001, rate_model="motors") for s in range(2)]
+    prof = calibrate(flights)
+    assert prof.model.rate_model == "motors"
+    np.testing.assert_allclose(prof.model.torque_gain, 1.0, atol=0.05)
+    assert StabilityDriftDetector(prof).run(model_flight(800, seed=9, noise_scale=0.001, rate_model="motors")).warnings == []
