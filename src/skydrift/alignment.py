@@ -1,0 +1,595 @@
+"""Alignment: raw MAVLink messages -> aligned control cycles (x_t, u_t) on the vehicle clock.
+
+PX4 streams the state and the control as separate messages that arrive a few
+milliseconds apart (ATTITUDE_QUATERNION, then ATTITUDE_TARGET and
+LOCAL_POSITION_NED, then SERVO_OUTPUT_RAW, each ~50 Hz).  ``MavlinkAligner``
+is fed these messages one by one, live or from a replayed .tlog, and emits one
+``Sample`` per state cycle.  The cycle clock is LOCAL_POSITION_NED (the full
+state is only new when position and velocity are new); each sample takes the
+latest attitude (ATTITUDE_QUATERNION, fallback ATTITUDE) and the latest control
+(ATTITUDE_TARGET thrust and body-rate setpoint; motors from
+ACTUATOR_OUTPUT_STATUS or SERVO_OUTPUT_RAW; thrust fallback mean motor output,
+then VFR_HUD throttle for ArduPilot) whose vehicle time stamps lie within a
+few nominal intervals of the position's.  Time stamps are never smoothed:
+``dt_s`` is measured on the vehicle clock (``time_boot_ms``), because jitter is
+an attack signal.
+
+Bad telemetry is dropped and counted in ``AlignmentStats``, never fatal:
+duplicates (same type, same vehicle time), out-of-order messages (vehicle time
+going back a little), non-finite values, data from other systems, CRC
+failures (pymavlink ``BAD_DATA``).  A gap in the state stream (more than
+``gap_factor`` nominal intervals) or a clock reset (vehicle time going back by
+more than ``reset_s``: a reboot) starts a new segment; segments are never
+bridged.  The streaming path does no per-message numpy work, so replaying a log
+costs little more than parsing it.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .samples import Sample
+
+log = logging.getLogger(__name__)
+
+MAV_AUTOPILOT_INVALID = 8
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_LANDED_STATE_IN_AIR = 2
+
+POSITION_TYPES = ("LOCAL_POSITION_NED",)
+ATTITUDE_TYPES = ("ATTITUDE_QUATERNION", "ATTITUDE")
+CONTROL_TYPES = ("ATTITUDE_TARGET", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "VFR_HUD")
+EXTRA_TYPES = ("HEARTBEAT", "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "HIGHRES_IMU", "SCALED_IMU", "BAD_DATA")
+MESSAGE_TYPES = POSITION_TYPES + ATTITUDE_TYPES + CONTROL_TYPES + EXTRA_TYPES
+"""Every MAVLink message the aligner uses (pass to ``recv_match(type=...)``)."""
+
+REQUIRED_STREAMS = {
+    "position": POSITION_TYPES,
+    "attitude": ATTITUDE_TYPES,
+    "control": CONTROL_TYPES,
+}
+
+ESTIMATOR_RATIO_FIELDS = ("vel_ratio", "pos_horiz_ratio", "pos_vert_ratio", "mag_ratio", "hagl_ratio", "tas_ratio")
+"""Columns of the ESTIMATOR_STATUS innovation test ratios (same order for ULog estimator_status)."""
+
+# Row layout produced by the aligner (one tuple per sample), see ``rows_to_arrays``.
+ROW_FIELDS = (
+    "t_s", "t_boot_s", "dt_s",
+    "px", "py", "pz", "vx", "vy", "vz",
+    "qw", "qx", "qy", "qz",
+    "p", "q", "r",
+    "thrust",
+    "m1", "m2", "m3", "m4",
+    "rsp_x", "rsp_y", "rsp_z",
+    "segment", "landed_state", "armed",
+)
+_NAN = float("nan")
+
+
+@dataclass
+class AlignmentStats:
+    """Counters of what the aligner used, dropped and why.
+
+    Attributes
+    ----------
+    messages : int
+        Messages fed (all types).
+    per_type : dict[str, int]
+        Messages fed per MAVLink type.
+    samples : int
+        Aligned samples emitted.
+    segments : int
+        Gap-free segments started.
+    duplicates, out_of_order, non_finite : int
+        Messages dropped: same vehicle time as the previous one of its type,
+        vehicle time going back (less than a reset), NaN/inf in a used field.
+    invalid : int
+        Messages dropped for impossible values (e.g. a zero quaternion).
+    gaps : int
+        State intervals longer than ``gap_factor`` nominal intervals (a new segment each).
+    clock_resets : int
+        Vehicle clock going back by more than ``reset_s`` (reboot; a new segment each).
+    stale_state : int
+        Position messages without an attitude close enough in vehicle time (no sample).
+    stale_control : int
+        Position messages without a recent control input (no sample).
+    other_source : int
+        Messages from another system / component than the locked vehicle.
+    bad_data : int
+        Packets pymavlink could not decode (bad CRC, garbage); it resynchronises on the next packet.
+    """
+
+    messages: int = 0
+    per_type: dict[str, int] = field(default_factory=dict)
+    samples: int = 0
+    segments: int = 0
+    duplicates: int = 0
+    out_of_order: int = 0
+    non_finite: int = 0
+    invalid: int = 0
+    gaps: int = 0
+    clock_resets: int = 0
+    stale_state: int = 0
+    stale_control: int = 0
+    other_source: int = 0
+    bad_data: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """All counters as a plain dict (JSON-ready)."""
+        d = {k: v for k, v in self.__dict__.items() if k != "per_type"}
+        d["per_type"] = dict(sorted(self.per_type.items()))
+        return d
+
+    @property
+    def dropped(self) -> int:
+        """Messages or cycles dropped for any reason."""
+        return (self.duplicates + self.out_of_order + self.non_finite + self.invalid
+                + self.stale_state + self.stale_control + self.bad_data)
+
+
+def _finite(*values: float) -> bool:
+    s = 0.0
+    for v in values:
+        s += v
+    return s - s == 0.0  # NaN or +-inf anywhere makes this NaN
+
+
+def _quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Scalar Z-Y-X Euler -> q_nb (w, x, y, z); same formula as ``frames.quat_from_euler``."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    if w < 0.0:
+        return -w, -x, -y, -z
+    return w, x, y, z
+
+
+def _pwm_to_unit(pwm: float) -> float:
+    """PWM (us, 1000..2000) -> 0..1; 0 or 65535 (output disabled) -> NaN."""
+    if pwm <= 0.0 or pwm >= 65535.0:
+        return _NAN
+    u = (pwm - 1000.0) * 0.001
+    return 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+
+
+class MavlinkAligner:
+    """Streaming aligner of MAVLink telemetry into ``Sample`` cycles.
+
+    Parameters
+    ----------
+    sysid : int or None
+        MAVLink system id of the vehicle.  None: the first autopilot seen
+        (HEARTBEAT with autopilot != MAV_AUTOPILOT_INVALID), or, before any
+        heartbeat, the first system that sends a state message.
+    gap_factor : float
+        A state interval longer than ``gap_factor`` times the nominal interval
+        (running median of the last intervals) starts a new segment.
+    reset_s : float
+        Vehicle time going back by more than this (s) is a clock reset (reboot);
+        less is an out-of-order message, dropped.
+    max_age_intervals : float
+        Attitude and control must be within this many nominal intervals of the
+        position's vehicle time to be paired with it.
+    t0_s : float or None
+        Origin of ``Sample.t_s`` (s, arrival clock).  None: the arrival time of
+        the first message fed.
+    collect_imu : bool
+        Keep HIGHRES_IMU / SCALED_IMU readings in ``imu`` (off for the live monitor).
+    make_samples : bool
+        ``update`` returns ``Sample`` objects (default).  False: rows are only
+        appended to ``rows`` (the log readers' fast path) and ``update`` returns [].
+    """
+
+    def __init__(
+        self,
+        sysid: int | None = None,
+        *,
+        gap_factor: float = 3.0,
+        reset_s: float = 1.0,
+        max_age_intervals: float = 3.0,
+        t0_s: float | None = None,
+        collect_imu: bool = False,
+        make_samples: bool = True,
+    ) -> None:
+        self.sysid = sysid
+        self.gap_factor = float(gap_factor)
+        self.reset_s = float(reset_s)
+        self.max_age_intervals = float(max_age_intervals)
+        self.t0_s = t0_s
+        self.collect_imu = collect_imu
+        self.make_samples = make_samples
+        self._handlers = {
+            "LOCAL_POSITION_NED": self._on_position,
+            "ATTITUDE_QUATERNION": self._on_attitude_quaternion,
+            "ATTITUDE": self._on_attitude,
+            "ATTITUDE_TARGET": self._on_attitude_target,
+            "SERVO_OUTPUT_RAW": self._on_servo,
+            "ACTUATOR_OUTPUT_STATUS": self._on_actuator_status,
+            "VFR_HUD": self._on_vfr_hud,
+            "HEARTBEAT": self._on_heartbeat,
+            "EXTENDED_SYS_STATE": self._on_extended_sys_state,
+            "ESTIMATOR_STATUS": self._on_estimator_status,
+            "HIGHRES_IMU": self._on_highres_imu,
+            "SCALED_IMU": self._on_scaled_imu,
+        }
+        self.reset()
+
+    # -- public API -------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget everything (counters, caches, time origin)."""
+        self.stats = AlignmentStats()
+        self.rows: list[tuple] = []
+        self._t0 = self.t0_s
+        self._locked_sysid = self.sysid
+        self._locked_compid: int | None = None
+        self._seen: set[str] = set()
+        self._est_t: list[float] = []
+        self._est_ratios: list[tuple[float, ...]] = []
+        self.imu: dict[str, list] = {"t_s": [], "t_boot_s": [], "gyro_frd_rad_s": [], "accel_frd_m_s2": [], "source": []}
+        self._landed_state: int | None = None
+        self._armed: bool | None = None
+        self._segment = -1
+        self._dts: deque[float] = deque(maxlen=15)
+        self._nominal_dt = _NAN
+        self._reset_vehicle_clock(count=False)
+
+    def update(self, msg: Any, t_arrival_s: float) -> list[Sample]:
+        """Feed one pymavlink message received at ``t_arrival_s`` (s, any epoch).
+
+        Returns the samples completed by this message (usually 0 or 1).
+        """
+        st = self.stats
+        st.messages += 1
+        mtype = msg.get_type()
+        st.per_type[mtype] = st.per_type.get(mtype, 0) + 1
+        if self._t0 is None:
+            self._t0 = t_arrival_s
+        if mtype == "BAD_DATA":
+            st.bad_data += 1
+            return []
+        handler = self._handlers.get(mtype)
+        if handler is None:
+            return []
+        if not self._accept_source(msg, mtype):
+            st.other_source += 1
+            return []
+        n_before = len(self.rows)
+        handler(msg, t_arrival_s - self._t0)
+        if len(self.rows) == n_before or not self.make_samples:
+            return []
+        return [self._row_to_sample(r) for r in self.rows[n_before:]]
+
+    def flush(self) -> list[Sample]:
+        """Emit what is pending.  Samples are emitted as soon as complete, so nothing is held back."""
+        return []
+
+    def missing_streams(self) -> list[str]:
+        """Required streams not seen yet, e.g. ``["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION|ATTITUDE"]``."""
+        return ["|".join(types) for types in REQUIRED_STREAMS.values() if not any(t in self._seen for t in types)]
+
+    @property
+    def estimator_ratios(self) -> tuple[list[float], list[tuple[float, ...]]]:
+        """ESTIMATOR_STATUS innovation test ratios: (t_s list, ratio tuples in ``ESTIMATOR_RATIO_FIELDS`` order)."""
+        return self._est_t, self._est_ratios
+
+    @property
+    def landed_state(self) -> int | None:
+        """Last EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE), None if never received."""
+        return self._landed_state
+
+    @property
+    def armed(self) -> bool | None:
+        """Armed flag of the last autopilot HEARTBEAT, None if never received."""
+        return self._armed
+
+    @property
+    def nominal_dt_s(self) -> float:
+        """Median of the recent state intervals (s, vehicle clock); NaN until three are known."""
+        return self._nominal_dt
+
+    @property
+    def locked_sysid(self) -> int | None:
+        """The system id being followed (None until one is chosen)."""
+        return self._locked_sysid
+
+    # -- internals ----------------------------------------------------------------------
+    def _accept_source(self, msg: Any, mtype: str) -> bool:
+        sysid = msg.get_srcSystem()
+        if self._locked_sysid is None:
+            if mtype == "HEARTBEAT":
+                if msg.autopilot == MAV_AUTOPILOT_INVALID:
+                    return False
+                self._locked_sysid = sysid
+                self._locked_compid = msg.get_srcComponent()
+                log.info("following system %d component %d", sysid, self._locked_compid)
+                return True
+            if mtype in POSITION_TYPES or mtype in ATTITUDE_TYPES:
+                self._locked_sysid = sysid
+                self._locked_compid = msg.get_srcComponent()
+                return True
+            return False
+        if sysid != self._locked_sysid:
+            return False
+        if self._locked_compid is None:
+            if mtype == "HEARTBEAT" and msg.autopilot == MAV_AUTOPILOT_INVALID:
+                return False
+            self._locked_compid = msg.get_srcComponent()
+        # Other components of the vehicle (camera, gimbal) may send ATTITUDE too.
+        return msg.get_srcComponent() == self._locked_compid
+
+    def _reset_vehicle_clock(self, count: bool = True) -> None:
+        if count:
+            self.stats.clock_resets += 1
+            log.warning("vehicle clock reset (reboot?): starting a new segment")
+        self._last_tb: dict[str, float] = {}
+        self._att: tuple | None = None  # (tb, qw, qx, qy, qz, p, q, r)
+        self._have_quat_tb = -math.inf
+        self._att_target: tuple | None = None  # (tb, thrust, rx, ry, rz)
+        self._servo: tuple | None = None  # (tb, m1..m4)
+        self._aos: tuple | None = None
+        self._vfr: tuple | None = None  # (t_arrival, throttle 0..1)
+        self._last_sample_tb = _NAN
+        self._break = True
+
+    def _check_time(self, mtype: str, tb: float, state: bool = False) -> bool:
+        """Vehicle-time bookkeeping per type; False when the message must be dropped.
+
+        Only the state streams (``state=True``) can declare a clock reset: a
+        control stream going back a lot (e.g. ArduPilot's 32-bit ``time_usec``
+        wrapping) only restarts that stream's own bookkeeping.
+        """
+        last = self._last_tb.get(mtype)
+        if last is not None:
+            if tb == last:
+                self.stats.duplicates += 1
+                return False
+            if tb < last:
+                if last - tb > self.reset_s:
+                    if state:
+                        self._reset_vehicle_clock()
+                else:
+                    self.stats.out_of_order += 1
+                    return False
+        self._last_tb[mtype] = tb
+        return True
+
+    def _max_age(self) -> float:
+        nd = self._nominal_dt
+        return 1.0 if nd != nd else max(self.max_age_intervals * nd, 0.005)
+
+    # -- handlers (t is arrival time since t0, s) ---------------------------------------
+    def _on_position(self, m: Any, t: float) -> None:
+        x, y, z, vx, vy, vz = m.x, m.y, m.z, m.vx, m.vy, m.vz
+        if not _finite(x, y, z, vx, vy, vz):
+            self.stats.non_finite += 1
+            return
+        tb = m.time_boot_ms * 0.001
+        if not self._check_time("LOCAL_POSITION_NED", tb, state=True):
+            return
+        self._seen.add("LOCAL_POSITION_NED")
+        max_age = self._max_age()
+        att = self._att
+        if att is None or abs(tb - att[0]) > max_age:
+            self.stats.stale_state += 1
+            self._break = True
+            return
+        motors = None
+        aos = self._aos
+        if aos is not None and abs(tb - aos[0]) <= max_age:
+            motors = aos
+        else:
+            sv = self._servo
+            if sv is not None and abs(tb - sv[0]) <= max_age:
+                motors = sv
+        m1 = m2 = m3 = m4 = _NAN
+        if motors is not None:
+            _, m1, m2, m3, m4 = motors
+        at = self._att_target
+        rx = ry = rz = _NAN
+        if at is not None and abs(tb - at[0]) <= max_age:
+            thrust, rx, ry, rz = at[1], at[2], at[3], at[4]
+        elif motors is not None and _finite(m1, m2, m3, m4):
+            thrust = 0.25 * (m1 + m2 + m3 + m4)
+        elif self._vfr is not None and t - self._vfr[0] <= max(max_age, 1.0):
+            thrust = self._vfr[1]
+        else:
+            self.stats.stale_control += 1
+            self._break = True
+            return
+        # Segments: a gap or anything that broke the chain starts a new one.
+        dt = tb - self._last_sample_tb
+        if dt == dt:
+            self._dts.append(dt)
+            if len(self._dts) >= 3:
+                s = sorted(self._dts)
+                self._nominal_dt = s[len(s) // 2]
+        if self._break or dt != dt:
+            new_segment = True
+        else:
+            nd = self._nominal_dt
+            limit = 1.0 if nd != nd else self.gap_factor * nd
+            new_segment = dt > limit
+            if new_segment:
+                self.stats.gaps += 1
+        if new_segment:
+            self._segment += 1
+            self.stats.segments += 1
+            dt = _NAN
+            self._break = False
+        self._last_sample_tb = tb
+        self.stats.samples += 1
+        armed = self._armed
+        self.rows.append((
+            t, tb, dt, x, y, z, vx, vy, vz,
+            att[1], att[2], att[3], att[4], att[5], att[6], att[7],
+            thrust, m1, m2, m3, m4, rx, ry, rz,
+            self._segment,
+            -1 if self._landed_state is None else self._landed_state,
+            -1 if armed is None else int(armed),
+        ))
+
+    def _on_attitude_quaternion(self, m: Any, t: float) -> None:
+        qw, qx, qy, qz, p, q, r = m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed
+        if not _finite(qw, qx, qy, qz, p, q, r):
+            self.stats.non_finite += 1
+            return
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if abs(n - 1.0) > 0.1:
+            self.stats.invalid += 1
+            return
+        tb = m.time_boot_ms * 0.001
+        if not self._check_time("ATTITUDE_QUATERNION", tb, state=True):
+            return
+        self._seen.add("ATTITUDE_QUATERNION")
+        if qw < 0.0:
+            n = -n
+        self._att = (tb, qw / n, qx / n, qy / n, qz / n, p, q, r)
+        self._have_quat_tb = tb
+
+    def _on_attitude(self, m: Any, t: float) -> None:
+        roll, pitch, yaw, p, q, r = m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed
+        if not _finite(roll, pitch, yaw, p, q, r):
+            self.stats.non_finite += 1
+            return
+        tb = m.time_boot_ms * 0.001
+        if not self._check_time("ATTITUDE", tb, state=True):
+            return
+        self._seen.add("ATTITUDE")
+        # ATTITUDE_QUATERNION, when streamed, is the primary source (no Euler singularity).
+        if tb - self._have_quat_tb <= 1.0:
+            return
+        self._att = (tb,) + _quat_from_euler(roll, pitch, yaw) + (p, q, r)
+
+    def _on_attitude_target(self, m: Any, t: float) -> None:
+        thrust, rx, ry, rz = m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate
+        if not _finite(thrust):
+            self.stats.non_finite += 1
+            return
+        tb = m.time_boot_ms * 0.001
+        if not self._check_time("ATTITUDE_TARGET", tb):
+            return
+        self._seen.add("ATTITUDE_TARGET")
+        if m.type_mask & 0b111 or not _finite(rx, ry, rz):
+            rx = ry = rz = _NAN  # rate setpoint flagged as ignored
+        self._att_target = (tb, thrust, rx, ry, rz)
+
+    def _on_servo(self, m: Any, t: float) -> None:
+        tb = m.time_usec * 1e-6
+        if m.port != 0:
+            return
+        if not self._check_time("SERVO_OUTPUT_RAW", tb):
+            return
+        self._seen.add("SERVO_OUTPUT_RAW")
+        self._servo = (tb, _pwm_to_unit(m.servo1_raw), _pwm_to_unit(m.servo2_raw),
+                       _pwm_to_unit(m.servo3_raw), _pwm_to_unit(m.servo4_raw))
+
+    def _on_actuator_status(self, m: Any, t: float) -> None:
+        a = m.actuator
+        a0, a1, a2, a3 = a[0], a[1], a[2], a[3]
+        if not _finite(a0, a1, a2, a3):
+            self.stats.non_finite += 1
+            return
+        tb = m.time_usec * 1e-6
+        if not self._check_time("ACTUATOR_OUTPUT_STATUS", tb):
+            return
+        self._seen.add("ACTUATOR_OUTPUT_STATUS")
+        if max(abs(a0), abs(a1), abs(a2), abs(a3)) > 2.0:  # PWM microseconds
+            self._aos = (tb, _pwm_to_unit(a0), _pwm_to_unit(a1), _pwm_to_unit(a2), _pwm_to_unit(a3))
+        else:  # already normalised outputs
+            self._aos = (tb,) + tuple(min(max(v, 0.0), 1.0) for v in (a0, a1, a2, a3))
+
+    def _on_vfr_hud(self, m: Any, t: float) -> None:
+        thr = m.throttle
+        if not _finite(thr):
+            self.stats.non_finite += 1
+            return
+        self._seen.add("VFR_HUD")
+        self._vfr = (t, min(max(thr * 0.01, 0.0), 1.0))
+
+    def _on_heartbeat(self, m: Any, t: float) -> None:
+        if m.autopilot == MAV_AUTOPILOT_INVALID:
+            return
+        self._armed = bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def _on_extended_sys_state(self, m: Any, t: float) -> None:
+        self._landed_state = int(m.landed_state)
+
+    def _on_estimator_status(self, m: Any, t: float) -> None:
+        r = (m.vel_ratio, m.pos_horiz_ratio, m.pos_vert_ratio, m.mag_ratio, m.hagl_ratio, m.tas_ratio)
+        tb = m.time_usec * 1e-6
+        if not self._check_time("ESTIMATOR_STATUS", tb):
+            return
+        self._est_t.append(t)
+        self._est_ratios.append(r)
+
+    def _imu(self, t: float, tb: float, gyro: tuple, acc: tuple, source: str) -> None:
+        imu = self.imu
+        imu["t_s"].append(t)
+        imu["t_boot_s"].append(tb)
+        imu["gyro_frd_rad_s"].append(gyro)
+        imu["accel_frd_m_s2"].append(acc)
+        imu["source"].append(source)
+
+    def _on_highres_imu(self, m: Any, t: float) -> None:
+        if not self.collect_imu:
+            return
+        tb = m.time_usec * 1e-6
+        if not self._check_time("HIGHRES_IMU", tb):
+            return
+        self._imu(t, tb, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), "HIGHRES_IMU")
+
+    def _on_scaled_imu(self, m: Any, t: float) -> None:
+        if not self.collect_imu:
+            return
+        tb = m.time_boot_ms * 0.001
+        if not self._check_time("SCALED_IMU", tb):
+            return
+        g = 9.80665e-3  # mG -> m/s^2
+        self._imu(t, tb, (m.xgyro * 1e-3, m.ygyro * 1e-3, m.zgyro * 1e-3), (m.xacc * g, m.yacc * g, m.zacc * g), "SCALED_IMU")
+
+    # -- conversion ---------------------------------------------------------------------
+    @staticmethod
+    def _row_to_sample(r: tuple) -> Sample:
+        return Sample(
+            t_s=r[0],
+            t_boot_s=r[1],
+            dt_s=r[2],
+            pos_ned_m=np.array(r[3:6]),
+            vel_ned_m_s=np.array(r[6:9]),
+            q_nb=np.array(r[9:13]),
+            omega_frd_rad_s=np.array(r[13:16]),
+            thrust=r[16],
+            motors=np.array(r[17:21]),
+            rate_sp_frd_rad_s=np.array(r[21:24]),
+            segment=r[24],
+        )
+
+
+def rows_to_arrays(rows: list[tuple]) -> dict[str, np.ndarray]:
+    """Aligner rows -> dict of arrays (SampleArrays fields plus ``landed_state``, ``armed``)."""
+    a = np.array(rows, dtype=float).reshape(-1, len(ROW_FIELDS))
+    return {
+        "t_s": a[:, 0],
+        "t_boot_s": a[:, 1],
+        "dt_s": a[:, 2],
+        "pos_ned_m": a[:, 3:6],
+        "vel_ned_m_s": a[:, 6:9],
+        "q_nb": a[:, 9:13],
+        "omega_frd_rad_s": a[:, 13:16],
+        "thrust": a[:, 16],
+        "motors": a[:, 17:21],
+        "rate_sp_frd_rad_s": a[:, 21:24],
+        "segment": a[:, 24].astype(np.int64),
+        "landed_state": a[:, 25].astype(np.int64),
+        "armed": a[:, 26].astype(np.int64),
+    }

@@ -1,0 +1,179 @@
+"""MAVLink .tlog replay: a ground station's telemetry log through the streaming aligner.
+
+A .tlog is a sequence of MAVLink packets, each prefixed by its 8-byte
+big-endian arrival time (µs UNIX).  The packets are parsed by pymavlink (its
+mmap reader, asking only for the message types the aligner uses, so the rest
+is never decoded) and fed to ``MavlinkAligner`` exactly as the live monitor
+does, so a replay and a live run give the same samples.  ``t_s`` counts from
+the first packet's timestamp.
+
+pymavlink resynchronises on damage: an unknown byte where a packet should
+start is skipped, a packet with a bad CRC comes back as ``BAD_DATA`` (counted
+in ``stats["bad_data"]``), and a truncated last packet is ignored (counted in
+``stats["truncated_tail_bytes"]``).
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..alignment import ESTIMATOR_RATIO_FIELDS, MESSAGE_TYPES, MavlinkAligner, rows_to_arrays
+from ..errors import TelemetryError
+from .logs import LogData, ProgressFn, build_logdata, plain_file
+
+log = logging.getLogger(__name__)
+
+MAV_LANDED_STATE_IN_AIR = 2
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+
+
+def _first_timestamp_s(path: Path) -> float:
+    with open(path, "rb") as f:
+        head = f.read(8)
+    if len(head) < 8:
+        raise TelemetryError(f"{path}: too short to be a tlog ({len(head)} bytes)")
+    return struct.unpack(">Q", head)[0] * 1e-6
+
+
+def _types_present(conn: Any, types: tuple[str, ...]) -> list[str]:
+    """Drop fallback streams the file does not need (fewer packets to decode).
+
+    ATTITUDE is only a fallback for ATTITUDE_QUATERNION and VFR_HUD throttle
+    only one for ATTITUDE_TARGET / motor outputs; IMU messages are not used
+    for the samples.  The pymavlink mmap reader has indexed every packet
+    type already, so this is known before decoding anything.
+    """
+    present = set(getattr(conn, "name_to_id", {}))
+    out = [t for t in types if t not in ("HIGHRES_IMU", "SCALED_IMU")]
+    if "ATTITUDE_QUATERNION" in present:
+        out.remove("ATTITUDE")
+    if "ATTITUDE_TARGET" in present and "VFR_HUD" in out:
+        out.remove("VFR_HUD")
+    return out
+
+
+def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES, stats: dict[str, Any] | None = None):
+    """Yield the pymavlink messages of ``types`` (plus BAD_DATA) in file order.
+
+    ``types=None`` yields every message.
+
+    Exceptions pymavlink raises on a damaged packet are counted in
+    ``stats["decode_errors"]`` and reading goes on with the next packet.
+    """
+    from pymavlink import mavutil
+
+    stats = {} if stats is None else stats
+    try:
+        conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    except Exception as exc:  # pymavlink raises bare Exceptions on unreadable files
+        raise TelemetryError(f"{path}: pymavlink cannot open it as a tlog ({exc})") from exc
+    if getattr(conn, "data_map", None) is None:
+        raise TelemetryError(f"{path}: empty tlog")
+    wanted = None if types is None else _types_present(conn, types) + ["BAD_DATA"]
+    errors = 0
+    last_ofs = -1
+    try:
+        while True:
+            try:
+                msg = conn.recv_match(type=wanted)
+            except Exception as exc:  # damaged packet that pymavlink could not even wrap as BAD_DATA
+                errors += 1
+                if errors <= 3:
+                    log.warning("%s: skipping an undecodable packet (%s)", path, exc)
+                # skip_to_type already moved the index past this packet; guard against a loop
+                if conn.offset == last_ofs:
+                    break
+                last_ofs = conn.offset
+                continue
+            if msg is None:
+                break
+            yield msg
+    finally:
+        stats["decode_errors"] = stats.get("decode_errors", 0) + errors
+        stats["packets_indexed"] = int(getattr(conn, "_count", 0))
+        end = _indexed_end(conn)
+        stats["truncated_tail_bytes"] = max(0, int(conn.data_len) - end) if end else 0
+        conn.close()
+
+
+def _indexed_end(conn: Any) -> int:
+    """Byte offset just after the last packet pymavlink indexed."""
+    best = 0
+    for mtype, offs in getattr(conn, "offsets", {}).items():
+        if offs:
+            best = max(best, offs[-1])
+    if not best:
+        return 0
+    # length of the packet at ``best``
+    d = conn.data_map
+    if best + 10 > conn.data_len:
+        return best
+    marker = d[best + 8]
+    plen = d[best + 9]
+    n = 8 + plen + (8 if marker == 0xFE else 12)
+    if marker == 0xFD and d[best + 10] & 0x01:
+        n += 13
+    return min(best + n, conn.data_len)
+
+
+def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressFn | None = None) -> LogData:
+    """Read a MAVLink .tlog (or .tlog.xz) into ``LogData``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The tlog.
+    sysid : int, optional
+        Vehicle system id; default: the first autopilot seen.
+    progress : callable, optional
+        Called with the fraction of messages read (0..1) now and then.
+    """
+    path = Path(path)
+    stats: dict[str, Any] = {}
+    with plain_file(path, stats) as plain:
+        t0 = _first_timestamp_s(plain)
+        al = MavlinkAligner(sysid=sysid, t0_s=t0, collect_imu=False, make_samples=False)
+        n = 0
+        autopilot_ids: set[int] = set()
+        total = max(1, plain.stat().st_size // 60)  # ~60 bytes per packet: a progress estimate
+        update = al.update
+        for msg in iter_tlog_messages(plain, stats=stats):
+            ts = msg._timestamp
+            if ts - t0 > 7 * 86400 or ts < t0 - 86400:
+                # A damaged timestamp prefix: keep the vehicle data, take the previous arrival time.
+                stats["bad_timestamps"] = stats.get("bad_timestamps", 0) + 1
+                ts = t0 + (al.rows[-1][0] if al.rows else 0.0)
+            update(msg, ts)
+            n += 1
+            if msg.get_type() == "HEARTBEAT" and msg.autopilot != 8:
+                autopilot_ids.add(int(msg.autopilot))
+            if progress is not None and n % 5000 == 0:
+                progress(min(1.0, n / total))
+    if progress is not None:
+        progress(1.0)
+    stats.update(al.stats.to_dict())
+    arrays = rows_to_arrays(al.rows)
+    landed = arrays.pop("landed_state")
+    armed = arrays.pop("armed")
+    in_air = np.where(landed >= 0, (landed == MAV_LANDED_STATE_IN_AIR).astype(np.int64), -1)
+    est_t, est_r = al.estimator_ratios
+    notes = []
+    if stats.get("bad_data") or stats.get("decode_errors"):
+        notes.append(f"{stats.get('bad_data', 0)} damaged packets skipped (bad CRC / garbage), reading resynchronised")
+    if stats.get("truncated_tail_bytes"):
+        notes.append(f"truncated tail: last {stats['truncated_tail_bytes']} bytes are not a complete packet")
+    if not np.any(landed >= 0):
+        notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
+    autopilot = "px4" if MAV_AUTOPILOT_PX4 in autopilot_ids else ("ardupilot" if MAV_AUTOPILOT_ARDUPILOTMEGA in autopilot_ids else "unknown")
+    return build_logdata(
+        arrays, in_air=in_air, armed=armed,
+        estimator_t_s=est_t, estimator_test_ratios=np.array(est_r, dtype=float).reshape(-1, len(ESTIMATOR_RATIO_FIELDS)),
+        stats=stats, t0_unix_s=t0, source=path, kind="tlog", autopilot=autopilot, notes=notes,
+        missing=al.missing_streams(),
+    )
