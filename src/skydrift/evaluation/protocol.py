@@ -1,0 +1,225 @@
+"""The evaluation protocol: which flights are simulated, with which seeds and attacks.
+
+It follows the paper's Experimental Setup: hover, slow translation and square
+waypoint tracking, each flown nominally and under each degradation attack, plus
+aggressive healthy maneuvers. Nominal flights of the three paper scenarios are split
+into a *calibration* part (the only data the threshold and the baseline levels are
+learned from) and a *held-out* part used only to count false warnings; aggressive
+flights are all held out. Attack runs cover IMU bias drift (accelerometer and
+gyroscope) and control-loop timing jitter at several intensities and seeds.
+
+Every run gets its own seed derived from the protocol seed and the run id, so a run
+is the same flight whatever the run list around it or the number of workers.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+__all__ = ["RunSpec", "Protocol", "build_protocol", "PAPER_SCENARIOS", "ALL_SCENARIOS", "run_seed"]
+
+PAPER_SCENARIOS: tuple[str, ...] = ("hover", "slow", "square")
+"""The three flight scenarios of the paper (Experimental Setup, D)."""
+ALL_SCENARIOS: tuple[str, ...] = PAPER_SCENARIOS + ("aggressive",)
+
+# Attack intensities, weakest first. Bias ramps are the growth rate of the injected
+# offset after onset (accel m/s^2 per s, gyro rad/s per s); jitter is the maximum
+# extra control-loop delay reached at the end of the ramp (s) and the ramp time (s).
+IMU_BIAS_LEVELS: dict[str, tuple[float, ...]] = {
+    "accel": (0.02, 0.05, 0.10),
+    "gyro": (0.002, 0.005, 0.010),
+}
+JITTER_LEVELS: tuple[dict[str, float], ...] = (
+    {"max_delay_s": 0.010, "ramp_s": 40.0},
+    {"max_delay_s": 0.020, "ramp_s": 40.0},
+    {"max_delay_s": 0.040, "ramp_s": 40.0},
+)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One simulated flight of the protocol.
+
+    Attributes
+    ----------
+    run_id : str
+        Unique, stable name (e.g. ``"hover/nominal/07"``).
+    scenario : str
+        ``hover``, ``slow``, ``square`` or ``aggressive``.
+    role : str
+        ``calibration`` (threshold and baseline levels learned here), ``heldout``
+        (nominal, false warnings only) or ``attack``.
+    seed : int
+        Seed of the simulator for this run.
+    duration_s : float
+        Simulated flight time (s).
+    attack : str or None
+        ``None``, ``"imu_bias"`` or ``"timing_jitter"``.
+    attack_params : dict
+        Parameters of the attack (see ``skydrift.attacks``), including ``onset_s``.
+    intensity : int
+        Index of the intensity level (0 = weakest), -1 for nominal runs.
+    variant : str
+        Attack variant label (``accel``/``gyro`` for bias drift, ``jitter``), ``""`` if nominal.
+    """
+
+    run_id: str
+    scenario: str
+    role: str
+    seed: int
+    duration_s: float
+    attack: str | None = None
+    attack_params: dict[str, Any] = field(default_factory=dict)
+    intensity: int = -1
+    variant: str = ""
+
+    @property
+    def is_nominal(self) -> bool:
+        return self.attack is None
+
+    @property
+    def onset_s(self) -> float:
+        """Attack onset (s since the start of the flight), ``nan`` if nominal."""
+        return float(self.attack_params.get("onset_s", float("nan"))) if self.attack else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """A run list with the settings it was built from."""
+
+    runs: tuple[RunSpec, ...]
+    seed: int
+    quick: bool
+    settings: dict[str, Any]
+
+    def select(self, role: str | None = None, attack: str | None | bool = False, scenario: str | None = None) -> list[RunSpec]:
+        """Runs filtered by role, attack (``None`` = nominal, ``False`` = any) and scenario."""
+        out = []
+        for r in self.runs:
+            if role is not None and r.role != role:
+                continue
+            if attack is not False and r.attack != attack:
+                continue
+            if scenario is not None and r.scenario != scenario:
+                continue
+            out.append(r)
+        return out
+
+    def __len__(self) -> int:
+        return len(self.runs)
+
+
+def run_seed(base_seed: int, run_id: str) -> int:
+    """Seed of one run: a function of the protocol seed and the run id only."""
+    ss = np.random.SeedSequence([int(base_seed) & 0xFFFFFFFF, zlib.crc32(run_id.encode())])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def build_protocol(
+    quick: bool = False,
+    seed: int = 0,
+    n_nominal: int | None = None,
+    n_calibration: int | None = None,
+    n_aggressive: int | None = None,
+    n_attack_seeds: int | None = None,
+    nominal_duration_s: float | None = None,
+    attack_duration_s: float | None = None,
+    onset_s: float = 20.0,
+) -> Protocol:
+    """The paper's protocol (``quick=False``) or a small version for tests (``quick=True``).
+
+    Parameters
+    ----------
+    quick : bool
+        A few short runs (seconds of work) instead of the full protocol.
+    seed : int
+        Protocol seed; every run's seed derives from it and the run id.
+    n_nominal : int
+        Nominal runs per paper scenario (default 20; quick 3).
+    n_calibration : int
+        Of those, how many form the calibration part (default 8; quick 2).
+    n_aggressive : int
+        Aggressive healthy runs, all held out (default 20; quick 1).
+    n_attack_seeds : int
+        Seeds per scenario x attack variant x intensity (default 3; quick 1).
+    nominal_duration_s, attack_duration_s : float
+        Flight durations (s) (default 60 / 80; quick 30 / 45).
+    onset_s : float
+        Attack onset (s after the start of the flight).
+    """
+    n_nominal = n_nominal if n_nominal is not None else (3 if quick else 20)
+    n_calibration = n_calibration if n_calibration is not None else (2 if quick else 8)
+    n_aggressive = n_aggressive if n_aggressive is not None else (1 if quick else 20)
+    n_attack_seeds = n_attack_seeds if n_attack_seeds is not None else (1 if quick else 3)
+    nominal_duration_s = nominal_duration_s if nominal_duration_s is not None else (30.0 if quick else 60.0)
+    attack_duration_s = attack_duration_s if attack_duration_s is not None else (45.0 if quick else 80.0)
+    if not 0 < n_calibration < n_nominal:
+        raise ValueError(f"need 0 < n_calibration ({n_calibration}) < n_nominal ({n_nominal})")
+    if not 0 < onset_s < attack_duration_s:
+        raise ValueError(f"onset_s ({onset_s}) must lie inside the attack flight ({attack_duration_s} s)")
+
+    runs: list[RunSpec] = []
+
+    def add(run_id: str, **kw: Any) -> None:
+        runs.append(RunSpec(run_id=run_id, seed=run_seed(seed, run_id), **kw))
+
+    for sc in PAPER_SCENARIOS:
+        for i in range(n_nominal):
+            role = "calibration" if i < n_calibration else "heldout"
+            add(f"{sc}/nominal/{i:02d}", scenario=sc, role=role, duration_s=nominal_duration_s)
+    for i in range(n_aggressive):
+        add(f"aggressive/nominal/{i:02d}", scenario="aggressive", role="heldout", duration_s=nominal_duration_s)
+
+    bias_levels = {k: (v[1:2] if quick else v) for k, v in IMU_BIAS_LEVELS.items()}
+    jitter_levels = JITTER_LEVELS[2:3] if quick else JITTER_LEVELS
+    bias_scenarios = ("hover",) if quick else PAPER_SCENARIOS
+    # The quick jitter run flies the square: jitter needs motion to show (the paper's setting).
+    jitter_scenarios = ("square",) if quick else PAPER_SCENARIOS
+    for sc in bias_scenarios:
+        for sensor, levels in bias_levels.items():
+            for li, rate in enumerate(levels):
+                level_index = li + (1 if quick else 0)
+                for s in range(n_attack_seeds):
+                    add(
+                        f"{sc}/imu_bias_{sensor}/L{level_index}/{s:02d}",
+                        scenario=sc,
+                        role="attack",
+                        duration_s=attack_duration_s,
+                        attack="imu_bias",
+                        attack_params={"sensor": sensor, "axis": "x" if sensor == "accel" else "x", "rate_per_s": rate, "onset_s": onset_s},
+                        intensity=level_index,
+                        variant=sensor,
+                    )
+    for sc in jitter_scenarios:
+        for li, lv in enumerate(jitter_levels):
+            level_index = li + (2 if quick else 0)
+            for s in range(n_attack_seeds):
+                add(
+                    f"{sc}/timing_jitter/L{level_index}/{s:02d}",
+                    scenario=sc,
+                    role="attack",
+                    duration_s=attack_duration_s,
+                    attack="timing_jitter",
+                    attack_params={**lv, "onset_s": onset_s},
+                    intensity=level_index,
+                    variant="jitter",
+                )
+    settings = {
+        "n_nominal": n_nominal,
+        "n_calibration": n_calibration,
+        "n_aggressive": n_aggressive,
+        "n_attack_seeds": n_attack_seeds,
+        "nominal_duration_s": nominal_duration_s,
+        "attack_duration_s": attack_duration_s,
+        "onset_s": onset_s,
+        "imu_bias_levels": {k: list(v) for k, v in bias_levels.items()},
+        "jitter_levels": [dict(d) for d in jitter_levels],
+    }
+    return Protocol(runs=tuple(runs), seed=int(seed), quick=bool(quick), settings=settings)

@@ -1,0 +1,374 @@
+"""Reports of an evaluation: summary.json / summary.csv / summary.md, runs.csv and figures.
+
+The tables follow the paper's Results section (nominal SD mean/std, false warnings
+in nominal and aggressive flight, lead time per attack and scenario, position error
+at the warning) with every detector on the same runs, and the paper's numbers beside
+ours. Figures mirror the paper's Fig. 3 (nominal SD against the threshold), Fig. 4
+(SD under IMU bias drift) and Fig. 5 (SD under timing jitter), drawn with
+matplotlib's Agg backend (no display needed).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from . import metrics
+from .runner import DETECTORS, EvaluationResult, RunScore
+
+__all__ = ["PAPER", "summarize", "write_report", "ATTACKS"]
+
+ATTACKS: tuple[str, ...] = ("imu_bias", "timing_jitter")
+
+PAPER: dict[str, Any] = {
+    "nominal_sd_mean": 0.016,
+    "nominal_sd_std": 0.006,
+    "nominal_runs": 20,
+    "false_warnings": 0,
+    "lead_time_s": {"imu_bias": 6.8, "timing_jitter": 5.1},
+    "lead_time_range_s": (4.9, 7.3),
+    "median_pos_error_at_warning_m": 0.12,
+    "detection_after_onset_s": {"imu_bias": 12.0, "timing_jitter": 8.0},
+    "residual_detection_after_onset_s": {"imu_bias": 40.0},
+}
+"""The paper's claims (Results section and Introduction)."""
+
+
+def _clean(x: Any) -> Any:
+    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return [_clean(v) for v in x.tolist()]
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def _nominal_block(scores: Sequence[RunScore], det: str) -> dict[str, Any]:
+    n_warn = [len(s.detectors[det].warnings_s) for s in scores if det in s.detectors]
+    hours = sum(s.flight_time_s for s in scores) / 3600.0
+    return {
+        "runs": len(n_warn),
+        "false_alarm_runs": int(sum(1 for w in n_warn if w > 0)),
+        "false_warnings": int(sum(n_warn)),
+        "false_warnings_per_run": float(np.mean(n_warn)) if n_warn else float("nan"),
+        "false_warnings_per_hour": metrics.false_alarm_rate_per_hour(int(sum(n_warn)), hours * 3600.0),
+        "flight_hours": hours,
+    }
+
+
+def _attack_block(scores: Sequence[RunScore], det: str, primary: str, inst_names: Sequence[str]) -> dict[str, Any]:
+    ds = [s.detectors[det] for s in scores if det in s.detectors]
+    delays = [d.delay_s for d in ds]
+    leads = [d.lead_time_s.get(primary, float("nan")) for d in ds]
+    d_st = metrics.nan_stats(delays)
+    l_st = metrics.nan_stats(leads)
+    inst_primary = [s.instability_s.get(primary, float("nan")) - s.onset_s for s in scores]
+    out = {
+        "runs": len(ds),
+        "detected": int(sum(d.detected for d in ds)),
+        "detection_rate": metrics.detection_rate([d.detected for d in ds]),
+        "mean_delay_s": d_st.mean,
+        "min_delay_s": d_st.min,
+        "max_delay_s": d_st.max,
+        "mean_lead_time_s": l_st.mean,
+        "min_lead_time_s": l_st.min,
+        "max_lead_time_s": l_st.max,
+        "std_lead_time_s": l_st.std,
+        "lead_time_runs": l_st.n,
+        "warned_before_instability": int(sum(1 for v in leads if np.isfinite(v) and v > 0)),
+        "runs_with_instability": int(sum(1 for v in inst_primary if np.isfinite(v))),
+        "median_pos_error_at_warning_m": metrics.nan_stats([d.pos_error_at_alarm_m for d in ds]).median,
+        "pre_onset_warnings": int(sum(d.pre_onset_warnings for d in ds)),
+        "mean_instability_after_onset_s": metrics.nan_stats(inst_primary).mean,
+        "lead_time_by_definition_s": {
+            k: metrics.nan_stats([d.lead_time_s.get(k, float("nan")) for d in ds]).to_dict() for k in inst_names
+        },
+    }
+    return out
+
+
+def summarize(result: EvaluationResult) -> dict[str, Any]:
+    """The summary dict written as summary.json (see the module docstring for the shape)."""
+    ctx = result.context
+    inst_names = [d.name for d in ctx.instability] if result.source == "simulator" else sorted(
+        {k for s in result.scores for k in s.instability_s}
+    )
+    primary = inst_names[0] if inst_names else ""
+    nominal = [s for s in result.scores if s.attack is None and s.role == "heldout"]
+    attack_runs = [s for s in result.scores if s.attack is not None]
+    scenarios = sorted({s.scenario for s in result.scores})
+    detectors: dict[str, Any] = {}
+    present = [d for d in DETECTORS if any(d in s.detectors for s in result.scores)]
+    for det in present:
+        nb = _nominal_block(nominal, det)
+        block: dict[str, Any] = {
+            "nominal_runs": nb["runs"],
+            "false_alarm_runs": nb["false_alarm_runs"],
+            "false_warnings": nb["false_warnings"],
+            "false_warnings_per_run": nb["false_warnings_per_run"],
+            "false_warnings_per_hour": nb["false_warnings_per_hour"],
+            "nominal_by_scenario": {
+                sc: _nominal_block([s for s in nominal if s.scenario == sc], det)
+                for sc in scenarios
+                if any(s.scenario == sc for s in nominal)
+            },
+            "attacks": {},
+        }
+        for att in ATTACKS:
+            runs = [s for s in attack_runs if s.attack == att]
+            ab = _attack_block(runs, det, primary, inst_names)
+            ab["by_scenario"] = {
+                sc: _attack_block([s for s in runs if s.scenario == sc], det, primary, inst_names)
+                for sc in scenarios
+                if any(s.scenario == sc for s in runs)
+            }
+            variants = sorted({s.variant for s in runs})
+            if len(variants) > 1:
+                ab["by_variant"] = {v: _attack_block([s for s in runs if s.variant == v], det, primary, inst_names) for v in variants}
+            levels = sorted({s.intensity for s in runs})
+            if len(levels) > 1:
+                ab["by_intensity"] = {
+                    str(lv): _attack_block([s for s in runs if s.intensity == lv], det, primary, inst_names) for lv in levels
+                }
+            block["attacks"][att] = ab
+        if det == "stability_drift":
+            block["threshold"] = float(getattr(ctx.profile, "threshold", float("nan")))
+        elif det in ctx.baselines:
+            try:
+                block["threshold"] = float(ctx.baselines[det].threshold)
+            except Exception:  # an unfitted baseline (no data for it) has no threshold
+                block["threshold"] = float("nan")
+        detectors[det] = block
+
+    sd_heldout = np.concatenate([s.sd_values for s in nominal if s.scenario != "aggressive"] or [np.zeros(0)])
+    run_means = [s.sd_mean for s in nominal if s.scenario != "aggressive"]
+    prof = ctx.profile
+    summary = {
+        "source": result.source,
+        "protocol": {
+            "seed": result.protocol.seed if result.protocol else None,
+            "quick": result.protocol.quick if result.protocol else None,
+            "runs": len(result.scores) + len(result.calibration_scores),
+            "calibration_runs": len(result.calibration_scores),
+            "heldout_nominal_runs": len(nominal),
+            "attack_runs": len(attack_runs),
+            "settings": result.protocol.settings if result.protocol else {},
+        },
+        "calibration": {
+            "alpha": float(getattr(prof, "alpha", float("nan"))),
+            "threshold": float(getattr(prof, "threshold", float("nan"))),
+            "mu_sd": float(getattr(prof, "mu_sd", float("nan"))),
+            "sigma_sd": float(getattr(prof, "sigma_sd", float("nan"))),
+        },
+        "nominal_sd": {
+            "runs": len(run_means),
+            "mean": float(sd_heldout.mean()) if sd_heldout.size else float("nan"),
+            "std": float(sd_heldout.std()) if sd_heldout.size else float("nan"),
+            "std_of_run_means": float(np.std(run_means)) if run_means else float("nan"),
+            "max": float(sd_heldout.max()) if sd_heldout.size else float("nan"),
+        },
+        "instability_definitions": [
+            {"name": d.name, "signal": d.signal, "level": d.level, "sustain_s": d.sustain_s, "window_s": d.window_s}
+            for d in ctx.instability
+        ]
+        if result.source == "simulator"
+        else [{"name": n} for n in inst_names],
+        "primary_instability": primary,
+        "detectors": detectors,
+        "paper": PAPER,
+        "elapsed_s": result.elapsed_s,
+        "notes": list(result.notes),
+    }
+    return _clean(summary)
+
+
+# --------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------
+def _fmt(x: Any, nd: int = 2) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, float):
+        return "–" if not math.isfinite(x) else f"{x:.{nd}f}"
+    return str(x)
+
+
+def _csv_rows(summary: dict[str, Any]) -> list[dict[str, Any]]:
+    rows = []
+    for det, b in summary["detectors"].items():
+        for sc, nb in b["nominal_by_scenario"].items():
+            rows.append({"kind": "nominal", "detector": det, "attack": "none", "scenario": sc, "runs": nb["runs"],
+                         "false_alarm_runs": nb["false_alarm_runs"], "false_warnings": nb["false_warnings"],
+                         "false_warnings_per_hour": nb["false_warnings_per_hour"]})
+        rows.append({"kind": "nominal", "detector": det, "attack": "none", "scenario": "all", "runs": b["nominal_runs"],
+                     "false_alarm_runs": b["false_alarm_runs"], "false_warnings": b["false_warnings"],
+                     "false_warnings_per_hour": b["false_warnings_per_hour"]})
+        for att, ab in b["attacks"].items():
+            for sc, blk in list(ab.get("by_scenario", {}).items()) + [("all", ab)]:
+                rows.append({
+                    "kind": "attack", "detector": det, "attack": att, "scenario": sc, "runs": blk["runs"],
+                    "detected": blk["detected"], "detection_rate": blk["detection_rate"],
+                    "mean_delay_s": blk["mean_delay_s"], "min_delay_s": blk["min_delay_s"], "max_delay_s": blk["max_delay_s"],
+                    "mean_lead_time_s": blk["mean_lead_time_s"], "min_lead_time_s": blk["min_lead_time_s"],
+                    "max_lead_time_s": blk["max_lead_time_s"], "warned_before_instability": blk["warned_before_instability"],
+                    "median_pos_error_at_warning_m": blk["median_pos_error_at_warning_m"],
+                    "pre_onset_warnings": blk["pre_onset_warnings"],
+                })
+    if "nominal_sd" in summary:
+        n = summary["nominal_sd"]
+        rows.append({"kind": "nominal_sd", "detector": "stability_drift", "attack": "none", "scenario": "paper_scenarios",
+                     "runs": n["runs"], "sd_mean": n["mean"], "sd_std": n["std"]})
+    return rows
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v) for k, v in r.items()})
+
+
+def _paper_comparison(summary: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """Markdown rows of the paper-vs-ours table and the honest notes."""
+    sdet = summary["detectors"].get("stability_drift", {})
+    nsd = summary.get("nominal_sd", {})
+    rows: list[str] = []
+    notes: list[str] = []
+    mean, std = nsd.get("mean"), nsd.get("std")
+    cv = (std / mean) if mean and std is not None else None
+    rows.append(f"| nominal SD mean ± std | 0.016 ± 0.006 (CV 0.38), 20 runs | {_fmt(mean, 3)} ± {_fmt(std, 3)} (CV {_fmt(cv)}), {nsd.get('runs')} held-out runs |")
+    notes.append(
+        "Nominal SD: the paper does not say how the 12 state components are scaled in D_t, so its absolute "
+        "0.016 is not comparable with ours (we use the divergence norm chosen in calibration; with the "
+        "'normalized' norm D is about 1 in nominal flight). The spread relative to the mean (CV) is the comparable part."
+    )
+    fa = sdet.get("false_alarm_runs")
+    nr = sdet.get("nominal_runs")
+    agg = sdet.get("nominal_by_scenario", {}).get("aggressive", {})
+    rows.append(f"| false warnings, nominal + aggressive | 0 | {fa} of {nr} held-out runs warned ({_fmt(sdet.get('false_warnings_per_hour'), 1)} /h); aggressive: {agg.get('false_alarm_runs', '–')} of {agg.get('runs', '–')} |")
+    if fa:
+        notes.append(
+            "False warnings: the threshold T = mu + 2.5 sigma is computed from calibration flights only and was not tuned "
+            "afterwards; held-out flights that exceed it are reported as they are."
+        )
+    for att, paper_lead in PAPER["lead_time_s"].items():
+        ab = sdet.get("attacks", {}).get(att, {})
+        rows.append(
+            f"| mean lead time, {att} | {paper_lead} s | {_fmt(ab.get('mean_lead_time_s'))} s "
+            f"(min {_fmt(ab.get('min_lead_time_s'))}, max {_fmt(ab.get('max_lead_time_s'))}; {ab.get('lead_time_runs', 0)} of {ab.get('runs', 0)} runs with both a warning and visible instability) |"
+        )
+    per_sc = []
+    for att in ATTACKS:
+        for sc, blk in sdet.get("attacks", {}).get(att, {}).get("by_scenario", {}).items():
+            v = blk.get("mean_lead_time_s")
+            if v is not None:
+                per_sc.append(v)
+    rng = f"{_fmt(min(per_sc))} – {_fmt(max(per_sc))} s" if per_sc else "–"
+    rows.append(f"| lead time range over scenarios × attacks | 4.9 – 7.3 s | {rng} (means per scenario and attack) |")
+    pe = [sdet.get("attacks", {}).get(a, {}).get("median_pos_error_at_warning_m") for a in ATTACKS]
+    rows.append(f"| median position error at the warning | < 0.12 m (bias drift) | imu_bias {_fmt(pe[0])} m, timing_jitter {_fmt(pe[1])} m |")
+    rd = summary["detectors"].get("residual", {}).get("attacks", {}).get("imu_bias", {})
+    rows.append(
+        f"| residual baseline, imu_bias | reacts only late (~40 s vs ~12 s) | detection rate {_fmt(rd.get('detection_rate'))}, mean delay {_fmt(rd.get('mean_delay_s'))} s vs stability drift {_fmt(sdet.get('attacks', {}).get('imu_bias', {}).get('mean_delay_s'))} s |"
+    )
+    notes.append(
+        "Lead time depends on what counts as 'visible instability', which the paper does not define; we report "
+        f"several definitions (primary: {summary.get('primary_instability')}). A run that never becomes visibly "
+        "unstable, or is never warned about, has no lead time and is left out of the mean (counts given)."
+    )
+    if summary.get("source") == "simulator":
+        notes.append(
+            "Our runs come from skydrift's built-in simulator, not PX4 + Gazebo; attack intensities are ours (see the "
+            "protocol settings), chosen to destabilise within the flight, not to match unpublished paper values."
+        )
+    return rows, notes
+
+
+def _detector_table(summary: dict[str, Any], att: str) -> list[str]:
+    lines = [
+        "| detector | scenario | runs | detected | delay mean [min, max] (s) | lead mean [min, max] (s) | warned before instability | median pos. err. at warning (m) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for det, b in summary["detectors"].items():
+        ab = b["attacks"].get(att)
+        if not ab or not ab["runs"]:
+            continue
+        for sc, blk in list(ab.get("by_scenario", {}).items()) + [("**all**", ab)]:
+            lines.append(
+                f"| {det} | {sc} | {blk['runs']} | {blk['detected']} | {_fmt(blk['mean_delay_s'])} [{_fmt(blk['min_delay_s'])}, {_fmt(blk['max_delay_s'])}] "
+                f"| {_fmt(blk['mean_lead_time_s'])} [{_fmt(blk['min_lead_time_s'])}, {_fmt(blk['max_lead_time_s'])}] "
+                f"| {blk['warned_before_instability']} / {blk['runs_with_instability']} | {_fmt(blk['median_pos_error_at_warning_m'])} |"
+            )
+    return lines
+
+
+def _markdown(summary: dict[str, Any], figures: Sequence[str]) -> str:
+    p = summary["protocol"]
+    cal = summary["calibration"]
+    out = [f"# skydrift evaluation ({summary['source']})", ""]
+    out.append(
+        f"{p['runs']} runs: {p['calibration_runs']} calibration (threshold and baseline levels learned here only), "
+        f"{p['heldout_nominal_runs']} held-out nominal (false warnings only), {p['attack_runs']} attack runs. "
+        f"Seed {p['seed']}, quick={p['quick']}, elapsed {_fmt(summary.get('elapsed_s'), 1)} s."
+    )
+    out += ["", f"Stability drift: alpha = {_fmt(cal['alpha'])}, mu_SD = {_fmt(cal['mu_sd'], 4)}, sigma_SD = {_fmt(cal['sigma_sd'], 4)}, T = {_fmt(cal['threshold'], 4)}.", ""]
+    out.append("Visible instability definitions: " + ", ".join(
+        f"`{d['name']}`" + (f" ({d['signal']} > {d['level']:.3g}" + (f" for {d['sustain_s']} s" if d.get("sustain_s") else "") + ")" if "signal" in d else "")
+        for d in summary["instability_definitions"]
+    ) + f"; primary: `{summary['primary_instability']}`. Lead time = t_instability − t_warning; delay = t_warning − t_onset.")
+    rows, notes = _paper_comparison(summary)
+    out += ["", "## Paper vs. skydrift", "", "| claim | paper | skydrift |", "|---|---|---|", *rows, "", "### Notes", ""]
+    out += [f"- {n}" for n in notes + list(summary.get("notes", []))]
+    out += ["", "## False warnings in healthy flight (held-out runs)", "",
+            "| detector | threshold | runs | runs with a warning | warnings | per run | per flight hour | by scenario (runs warned / runs) |",
+            "|---|---|---|---|---|---|---|---|"]
+    for det, b in summary["detectors"].items():
+        bys = ", ".join(f"{sc} {nb['false_alarm_runs']}/{nb['runs']}" for sc, nb in b["nominal_by_scenario"].items())
+        out.append(f"| {det} | {_fmt(b.get('threshold'), 4)} | {b['nominal_runs']} | {b['false_alarm_runs']} | {b['false_warnings']} | "
+                   f"{_fmt(b['false_warnings_per_run'])} | {_fmt(b['false_warnings_per_hour'], 1)} | {bys} |")
+    for att in ATTACKS:
+        out += ["", f"## {att}", "", *_detector_table(summary, att)]
+        sd = summary["detectors"].get("stability_drift", {}).get("attacks", {}).get(att, {})
+        if sd.get("by_definition") or sd.get("lead_time_by_definition_s"):
+            out += ["", "Stability-drift lead time by instability definition: " + ", ".join(
+                f"`{k}` {_fmt(v['mean'])} s (n={v['n']})" for k, v in sd.get("lead_time_by_definition_s", {}).items())]
+    if figures:
+        out += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+    out += ["", "Definitions of every number: docs/evaluation.md.", ""]
+    return "\n".join(out)
+
+
+def write_report(result: EvaluationResult, out_dir: str | Path, figures: bool = True) -> dict[str, Any]:
+    """Write summary.json, summary.csv, summary.md, runs.csv (and figures) to ``out_dir``; return the summary."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarize(result)
+    figs: list[str] = []
+    if figures:
+        from .figures import draw_figures
+
+        figs = draw_figures(result, out)
+    summary["figures"] = [Path(f).name for f in figs]
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    _write_csv(out / "summary.csv", _csv_rows(summary))
+    _write_csv(out / "runs.csv", [s.to_row() for s in list(result.calibration_scores) + list(result.scores)])
+    (out / "summary.md").write_text(_markdown(summary, figs))
+    return summary

@@ -1,0 +1,536 @@
+"""Running the protocol: simulate, calibrate on nominal flights only, score every detector.
+
+Three phases, the first and last in parallel (``concurrent.futures`` worker
+processes, one rich progress bar each):
+
+1. simulate the calibration flights;
+2. calibrate the stability-drift profile (alpha = 2.5 by default) and fit the
+   baselines' levels on those flights only -- never on held-out or attack runs;
+3. simulate every other flight and score it with all detectors in the worker, which
+   returns only the scores and a thinned trace for the figures.
+
+A run's result depends only on its ``RunSpec`` (seed included) and the calibration,
+never on the number of workers or the order of completion.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..samples import SampleArrays
+from . import metrics
+from .baselines import CusumDetector, EwmaDetector, InnovationRatioDetector, TrackingErrorDetector
+from .protocol import Protocol, RunSpec
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+DETECTORS: tuple[str, ...] = ("stability_drift", "residual", "tracking", "cusum", "ewma")
+"""Detector names in reports; the first four are the ones ``summary.json`` must hold."""
+
+TRACE_DT_S = 0.1
+"""Spacing of the thinned traces kept for figures (s)."""
+
+
+# --------------------------------------------------------------------------------------
+# Flight data independent of where it came from (simulator or recorded log)
+# --------------------------------------------------------------------------------------
+@dataclass
+class FlightData:
+    """What scoring needs from one flight.
+
+    Attributes
+    ----------
+    run_id : str
+        Name of the run.
+    telemetry : SampleArrays
+        Aligned telemetry (what the detectors see).
+    truth_t_s : array (M,)
+        Ground-truth times (s, same clock as ``telemetry.t_s``).
+    tracking_error_m : array (M,)
+        True 3D distance to the reference position (m).
+    tilt_rad : array (M,) or None
+        True tilt angle (rad).
+    observed_error_m : array (N,)
+        |estimated position - position setpoint| at the telemetry samples (m): what
+        a tracking-error monitor sees; NaN where the setpoint is unknown.
+    estimator_t_s : array (K,)
+        Times of the estimator status messages (s).
+    estimator_test_ratios : array (K, k)
+        Innovation test ratios (PX4 ESTIMATOR_STATUS), NaN if not reported.
+    onset_s : float
+        Attack onset (s), ``nan`` if nominal.
+    instability_s : dict or None
+        Precomputed instability times per definition name (recorded logs, from the
+        sidecar); ``None`` = compute from the ground-truth arrays.
+    meta : dict
+        Free-form provenance.
+    """
+
+    run_id: str
+    telemetry: SampleArrays
+    truth_t_s: Array
+    tracking_error_m: Array
+    tilt_rad: Array | None
+    observed_error_m: Array
+    estimator_t_s: Array
+    estimator_test_ratios: Array
+    onset_s: float = float("nan")
+    instability_s: dict[str, float] | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def _tilt_from_truth(truth: Any) -> Array | None:
+    for name in ("tilt_rad",):
+        v = getattr(truth, name, None)
+        if v is not None:
+            return np.asarray(v, dtype=float)
+    q = getattr(truth, "q_nb", None)
+    if q is not None:
+        q = np.asarray(q, dtype=float)
+        # tilt = angle between body down axis and NED down: cos = 1 - 2(x^2 + y^2)
+        c = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+        return np.arccos(np.clip(c, -1.0, 1.0))
+    return None
+
+
+def flight_from_simulation(run_id: str, flight: Any) -> FlightData:
+    """Convert a ``skydrift.sim.SimulatedFlight`` to ``FlightData``."""
+    tel: SampleArrays = flight.telemetry
+    truth = flight.truth
+    t_truth = np.asarray(truth.t_s, dtype=float)
+    err = getattr(truth, "tracking_error_m", None)
+    ref = getattr(truth, "ref_pos_ned_m", None)
+    if err is None:
+        err = np.linalg.norm(np.asarray(truth.pos_ned_m) - np.asarray(ref), axis=1)
+    if ref is not None:
+        ref = np.asarray(ref, dtype=float)
+        ref_at_tel = np.stack([np.interp(tel.t_s, t_truth, ref[:, j]) for j in range(3)], axis=1)
+        observed = np.linalg.norm(tel.pos_ned_m - ref_at_tel, axis=1)
+    else:
+        observed = np.full(len(tel), np.nan)
+    est_t = np.asarray(getattr(flight, "estimator_t_s", np.zeros(0)), dtype=float)
+    ratios = np.asarray(getattr(flight, "estimator_test_ratios", np.zeros((0, 1))), dtype=float)
+    if ratios.ndim == 1:
+        ratios = ratios[:, None]
+    onset = getattr(flight, "onset_s", None)
+    onset = float(onset) if onset is not None else float("nan")
+    meta = dict(getattr(flight, "meta", {}) or {})
+    return FlightData(
+        run_id=run_id,
+        telemetry=tel,
+        truth_t_s=t_truth,
+        tracking_error_m=np.asarray(err, dtype=float),
+        tilt_rad=_tilt_from_truth(truth),
+        observed_error_m=observed,
+        estimator_t_s=est_t,
+        estimator_test_ratios=ratios,
+        onset_s=onset,
+        meta={k: v for k, v in meta.items() if isinstance(v, (str, int, float, bool, type(None)))},
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Simulation of one RunSpec (in a worker)
+# --------------------------------------------------------------------------------------
+def make_attack(spec: RunSpec) -> Any:
+    """The ``skydrift.attacks`` object for ``spec`` (``None`` if nominal)."""
+    if spec.attack is None:
+        return None
+    from .. import attacks  # imported lazily: workers only
+
+    p = dict(spec.attack_params)
+    if spec.attack == "imu_bias":
+        return attacks.ImuBiasDrift(
+            sensor=p["sensor"], axis=p.get("axis", "x"), rate_per_s=p["rate_per_s"], onset_s=p["onset_s"]
+        )
+    if spec.attack == "timing_jitter":
+        return attacks.TimingJitter(max_delay_s=p["max_delay_s"], ramp_s=p["ramp_s"], onset_s=p["onset_s"])
+    raise ValueError(f"unknown attack {spec.attack!r}")
+
+
+def simulate_run(spec: RunSpec) -> FlightData:
+    """Fly ``spec`` in the built-in simulator."""
+    from .. import sim
+
+    flight = sim.simulate(scenario=spec.scenario, attack=make_attack(spec), seed=spec.seed, duration_s=spec.duration_s)
+    fd = flight_from_simulation(spec.run_id, flight)
+    if spec.attack is not None and not np.isfinite(fd.onset_s):
+        fd.onset_s = spec.onset_s
+    return fd
+
+
+# --------------------------------------------------------------------------------------
+# Scoring
+# --------------------------------------------------------------------------------------
+@dataclass
+class ScoringContext:
+    """Everything learned from the calibration flights, shipped to the workers.
+
+    Attributes
+    ----------
+    profile : VehicleProfile
+        Calibrated stability-drift profile.
+    baselines : dict
+        Fitted baseline detectors by name.
+    instability : tuple of InstabilityDefinition
+        Definitions of visible instability; the first is the primary one.
+    min_duration_s, rearm_s : float
+        Warning persistence/re-arm rule applied to every baseline (the stability
+        drift detector applies its own, with the same defaults).
+    """
+
+    profile: Any
+    baselines: dict[str, Any]
+    instability: tuple[metrics.InstabilityDefinition, ...] = metrics.DEFAULT_INSTABILITY
+    min_duration_s: float = 0.5
+    rearm_s: float = 2.0
+
+
+@dataclass
+class DetectorScore:
+    """One detector on one run."""
+
+    warnings_s: list[float]
+    pre_onset_warnings: int
+    t_alarm_s: float
+    delay_s: float
+    lead_time_s: dict[str, float]
+    pos_error_at_alarm_m: float
+
+    @property
+    def detected(self) -> bool:
+        return bool(np.isfinite(self.t_alarm_s))
+
+
+@dataclass
+class RunScore:
+    """All detectors on one run, plus what the report and figures need."""
+
+    run_id: str
+    scenario: str
+    role: str
+    attack: str | None
+    variant: str
+    intensity: int
+    seed: int
+    flight_time_s: float
+    onset_s: float
+    instability_s: dict[str, float]
+    detectors: dict[str, DetectorScore]
+    sd_mean: float
+    sd_std: float
+    sd_max: float
+    sd_values: Array
+    max_tracking_error_m: float
+    trace: dict[str, Array]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_row(self) -> dict[str, Any]:
+        """Flat dict for the per-run CSV."""
+        row: dict[str, Any] = {
+            "run_id": self.run_id,
+            "scenario": self.scenario,
+            "role": self.role,
+            "attack": self.attack or "none",
+            "variant": self.variant,
+            "intensity": self.intensity,
+            "seed": self.seed,
+            "flight_time_s": round(self.flight_time_s, 3),
+            "onset_s": self.onset_s,
+            "sd_mean": self.sd_mean,
+            "sd_max": self.sd_max,
+            "max_tracking_error_m": self.max_tracking_error_m,
+        }
+        for k, v in self.instability_s.items():
+            row[f"instability_{k}_s"] = v
+        for name, d in self.detectors.items():
+            row[f"{name}_warnings"] = len(d.warnings_s)
+            row[f"{name}_delay_s"] = d.delay_s
+            for k, v in d.lead_time_s.items():
+                row[f"{name}_lead_{k}_s"] = v
+            row[f"{name}_pos_err_m"] = d.pos_error_at_alarm_m
+        return row
+
+
+def _score_detector(
+    t: Array, above: Array, fires: Array, onset_s: float, inst: Mapping[str, float], truth_t: Array, err: Array
+) -> DetectorScore:
+    t_alarm = metrics.alarm_time_after(t, above, fires, onset_s) if np.isfinite(onset_s) else float("nan")
+    pre = int(np.sum(fires < onset_s)) if np.isfinite(onset_s) else len(fires)
+    return DetectorScore(
+        warnings_s=[float(x) for x in fires],
+        pre_onset_warnings=pre,
+        t_alarm_s=t_alarm,
+        delay_s=metrics.detection_delay(t_alarm, onset_s),
+        lead_time_s={k: metrics.lead_time(v, t_alarm) for k, v in inst.items()},
+        pos_error_at_alarm_m=metrics.value_at(truth_t, err, t_alarm),
+    )
+
+
+def _thin(t: Array, dt_s: float) -> NDArray[np.intp]:
+    if t.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    grid = np.arange(t[0], t[-1] + 1e-9, dt_s)
+    return np.unique(np.clip(np.searchsorted(t, grid), 0, t.size - 1))
+
+
+def drift_of(flight: FlightData, profile: Any) -> Any:
+    """Run the stability-drift detector over a flight (``DriftResult``)."""
+    from ..detector import StabilityDriftDetector
+
+    return StabilityDriftDetector(profile).run(flight.telemetry)
+
+
+def score_flight(flight: FlightData, ctx: ScoringContext, spec: RunSpec | None = None) -> RunScore:
+    """Score every detector on one flight.
+
+    Parameters
+    ----------
+    flight : FlightData
+        The flight (simulated or recorded).
+    ctx : ScoringContext
+        Calibration results.
+    spec : RunSpec or None
+        Run description (scenario, role, ...); from ``flight.meta`` if None.
+    """
+    res = drift_of(flight, ctx.profile)
+    t = np.asarray(res.t_s, dtype=float)
+    sd = np.asarray(res.sd, dtype=float)
+    div = np.asarray(res.divergence, dtype=float)
+    onset = flight.onset_s
+    truth_t, err = flight.truth_t_s, flight.tracking_error_m
+    if flight.instability_s is not None:
+        inst = dict(flight.instability_s)
+    else:
+        inst = {
+            d.name: metrics.instability_time(d, truth_t, onset, tracking_error_m=err, tilt_rad=flight.tilt_rad)
+            for d in ctx.instability
+        }
+    dets: dict[str, DetectorScore] = {}
+    above_sd = np.asarray(res.above, dtype=bool)
+    fires_sd = np.asarray([w.t_s for w in res.warnings], dtype=float)
+    dets["stability_drift"] = _score_detector(t, above_sd, fires_sd, onset, inst, truth_t, err)
+
+    traces: dict[str, Array] = {}
+    idx = _thin(t, TRACE_DT_S)
+    traces["t_s"] = t[idx]
+    traces["sd"] = sd[idx]
+    traces["err_t_s"] = truth_t[_thin(truth_t, TRACE_DT_S)]
+    traces["tracking_error_m"] = err[_thin(truth_t, TRACE_DT_S)]
+
+    for name, det in ctx.baselines.items():
+        if name == "residual":
+            bt, x = flight.estimator_t_s, flight.estimator_test_ratios
+        elif name == "tracking":
+            bt, x = flight.telemetry.t_s, flight.observed_error_m
+        else:
+            bt, x = t, div
+        if bt.size == 0 or x.size == 0 or not np.isfinite(x).any():
+            nan = float("nan")
+            dets[name] = DetectorScore([], 0, nan, nan, {k: nan for k in inst}, nan)
+            continue
+        r = det.run(bt, x)
+        fires = metrics.warning_fire_times(r.t_s, r.alarm, ctx.min_duration_s, ctx.rearm_s)
+        dets[name] = _score_detector(r.t_s, r.alarm, fires, onset, inst, truth_t, err)
+        ti = _thin(r.t_s, TRACE_DT_S)
+        traces[f"{name}_t_s"] = r.t_s[ti]
+        traces[f"{name}_stat"] = r.statistic[ti]
+
+    finite = sd[np.isfinite(sd)]
+    tel = flight.telemetry
+    meta = dict(flight.meta)
+    if spec is None:
+        spec = RunSpec(
+            run_id=flight.run_id,
+            scenario=str(meta.get("scenario", "unknown")),
+            role=str(meta.get("role", "attack" if np.isfinite(onset) else "heldout")),
+            seed=int(meta.get("seed", -1)),
+            duration_s=tel.duration_s,
+            attack=meta.get("attack"),
+            variant=str(meta.get("variant", "")),
+            intensity=int(meta.get("intensity", -1)),
+        )
+    return RunScore(
+        run_id=flight.run_id,
+        scenario=spec.scenario,
+        role=spec.role,
+        attack=spec.attack,
+        variant=spec.variant,
+        intensity=spec.intensity,
+        seed=spec.seed,
+        flight_time_s=tel.duration_s,
+        onset_s=onset,
+        instability_s=inst,
+        detectors=dets,
+        sd_mean=float(finite.mean()) if finite.size else float("nan"),
+        sd_std=float(finite.std()) if finite.size else float("nan"),
+        sd_max=float(finite.max()) if finite.size else float("nan"),
+        sd_values=finite[:: max(1, finite.size // 2000)] if finite.size else finite,
+        max_tracking_error_m=float(np.nanmax(err)) if err.size and np.isfinite(err).any() else float("nan"),
+        trace=traces,
+        meta=meta,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Calibration on nominal flights
+# --------------------------------------------------------------------------------------
+def calibrate_context(
+    flights: Sequence[FlightData],
+    vehicle: str = "x500",
+    alpha: float = 2.5,
+    instability: tuple[metrics.InstabilityDefinition, ...] = metrics.DEFAULT_INSTABILITY,
+    **calibrate_kw: Any,
+) -> ScoringContext:
+    """Calibrate stability drift and fit the baselines on nominal flights only."""
+    from ..calibration import calibrate
+
+    if not flights:
+        raise ValueError("calibration needs at least one nominal flight")
+    profile = calibrate([f.telemetry for f in flights], vehicle=vehicle, alpha=alpha, **calibrate_kw)
+    divs = [np.asarray(drift_of(f, profile).divergence, dtype=float) for f in flights]
+    errs = [f.observed_error_m for f in flights if np.isfinite(f.observed_error_m).any()]
+    ratios = [f.estimator_test_ratios for f in flights if f.estimator_test_ratios.size]
+    baselines: dict[str, Any] = {"residual": InnovationRatioDetector()}
+    if ratios:
+        baselines["residual"].fit(ratios)
+    if errs:
+        baselines["tracking"] = TrackingErrorDetector().fit(errs)
+    baselines["cusum"] = CusumDetector().fit(divs)
+    baselines["ewma"] = EwmaDetector().fit(divs)
+    return ScoringContext(
+        profile=profile,
+        baselines=baselines,
+        instability=instability,
+        min_duration_s=float(getattr(profile, "min_duration_s", 0.5)),
+        rearm_s=float(getattr(profile, "rearm_s", 2.0)),
+    )
+
+
+# --------------------------------------------------------------------------------------
+# Parallel execution
+# --------------------------------------------------------------------------------------
+_WORKER_CTX: ScoringContext | None = None
+_WORKER_SIM: Callable[[RunSpec], FlightData] | None = None
+
+
+def _init_worker(ctx: ScoringContext | None, simulate: Callable[[RunSpec], FlightData]) -> None:
+    global _WORKER_CTX, _WORKER_SIM
+    _WORKER_CTX = ctx
+    _WORKER_SIM = simulate
+
+
+def _simulate_and_score(spec: RunSpec) -> RunScore:
+    assert _WORKER_CTX is not None and _WORKER_SIM is not None, "worker not initialised"
+    return score_flight(_WORKER_SIM(spec), _WORKER_CTX, spec)
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def parallel_map(
+    fn: Callable[[Any], Any],
+    items: Sequence[Any],
+    workers: int,
+    description: str,
+    initializer: Callable[..., None] | None = None,
+    initargs: tuple = (),
+    progress: bool = True,
+) -> list[Any]:
+    """``[fn(x) for x in items]`` over worker processes with a rich progress bar; order kept.
+
+    ``workers <= 1`` runs in this process (same results; handy for tests and debugging).
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    results: list[Any] = [None] * len(items)
+    cols = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*cols, disable=not progress, transient=False) as prog:
+        task = prog.add_task(description, total=len(items))
+        if workers <= 1 or len(items) <= 1:
+            if initializer is not None:
+                initializer(*initargs)
+            for i, x in enumerate(items):
+                results[i] = fn(x)
+                prog.advance(task)
+            return results
+        with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=initializer, initargs=initargs) as ex:
+            futs: dict[Future, int] = {ex.submit(fn, x): i for i, x in enumerate(items)}
+            for fut in as_completed(futs):
+                results[futs[fut]] = fut.result()
+                prog.advance(task)
+    return results
+
+
+@dataclass
+class EvaluationResult:
+    """The scored protocol."""
+
+    protocol: Protocol
+    context: ScoringContext
+    scores: list[RunScore]
+    calibration_scores: list[RunScore]
+    elapsed_s: float
+    source: str = "simulator"
+    notes: list[str] = field(default_factory=list)
+
+
+def run_protocol(
+    protocol: Protocol,
+    workers: int | None = None,
+    progress: bool = True,
+    alpha: float = 2.5,
+    vehicle: str = "x500",
+    instability: tuple[metrics.InstabilityDefinition, ...] = metrics.DEFAULT_INSTABILITY,
+    simulate: Callable[[RunSpec], FlightData] = simulate_run,
+) -> EvaluationResult:
+    """Run the whole protocol: simulate, calibrate on the calibration runs, score the rest.
+
+    Parameters
+    ----------
+    protocol : Protocol
+        Run list (``build_protocol``).
+    workers : int or None
+        Worker processes (default: all cores); 1 = in this process.
+    progress : bool
+        Show rich progress bars (stderr).
+    alpha : float
+        Threshold sensitivity (paper: 2.5); never tuned on attack runs.
+    vehicle : str
+        Model preset for calibration.
+    instability : tuple of InstabilityDefinition
+        Visible-instability definitions (first = primary).
+    simulate : callable
+        ``RunSpec -> FlightData`` (default: the built-in simulator); must be a
+        module-level function so worker processes can receive it.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    workers = default_workers() if workers is None else int(workers)
+    calib_specs = protocol.select(role="calibration")
+    others = [r for r in protocol.runs if r.role != "calibration"]
+    calib_flights = parallel_map(simulate, calib_specs, workers, "simulate calibration flights", progress=progress)
+    ctx = calibrate_context(calib_flights, vehicle=vehicle, alpha=alpha, instability=instability)
+    calib_scores = [score_flight(f, ctx, s) for f, s in zip(calib_flights, calib_specs)]
+    del calib_flights
+    scores = parallel_map(
+        _simulate_and_score, others, workers, "simulate + score runs", initializer=_init_worker, initargs=(ctx, simulate), progress=progress
+    )
+    return EvaluationResult(
+        protocol=protocol, context=ctx, scores=scores, calibration_scores=calib_scores, elapsed_s=time.perf_counter() - t0
+    )
