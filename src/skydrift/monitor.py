@@ -1,0 +1,542 @@
+"""The live monitor: MAVLink messages in, early warnings out, one pipeline per vehicle.
+
+``Monitor.update(msg, t_arrival_s)`` is fed every message of a link with its
+arrival time.  Messages are routed by MAVLink system id to one
+``MavlinkAligner`` + ``StabilityDriftDetector`` pair per vehicle (paper,
+"Early warning architecture": timestamp on reception, align x_t, u_t, x_t+1,
+predict, divergence, windowed SD, threshold).  Each warning is fanned out to the
+sinks (``skydrift.sinks``).
+
+Clock: a warning's ``t_s`` is seconds since the first message the monitor
+received (from any system), the clock of the recorded tlog, so ``skydrift
+analyze`` on the recording reports the same times.
+
+Robustness: nothing a vehicle sends can stop the monitor.  Errors inside one
+vehicle's pipeline are counted and logged once per kind; link loss (no message
+from a vehicle for ``link_timeout_s``) is reported, and the resumption reports
+the gap (the aligner starts a new segment, so the SD window restarts rather than
+bridging it); a vehicle reboot (its ``time_boot_ms`` clock going back) is
+reported and counted.  The monitor never commands a vehicle.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from array import array
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+
+from .errors import ProfileMismatchError
+from .sinks import Sink
+
+log = logging.getLogger(__name__)
+
+#: A clock going back by more than this on one component means a reboot (ms).
+REBOOT_BACKSTEP_MS = 1000
+_MAX_LATENCIES = 2_000_000
+_MAX_ALIGNER_ROWS = 1000
+
+
+@dataclass(frozen=True)
+class MonitorWarning:
+    """One early warning of one vehicle.
+
+    Attributes
+    ----------
+    sysid : MAVLink system id of the vehicle.
+    event : the detector's ``WarningEvent`` (``t_s`` on the monitor clock: s since the
+        first message received).
+    t_arrival_unix_s : arrival time of the message that completed the warning sample (s, UNIX).
+    latency_s : from that arrival to the warning being raised (s).
+    """
+
+    sysid: int
+    event: Any
+    t_arrival_unix_s: float
+    latency_s: float
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict: ``sysid`` plus the event's fields (``t_s``, ``sd``, ``threshold``, ...)."""
+        d = {"sysid": self.sysid}
+        d.update(self.event.to_dict())
+        d["t_unix_s"] = self.t_arrival_unix_s
+        d["latency_ms"] = round(1e3 * self.latency_s, 3)
+        return d
+
+
+@dataclass
+class VehicleStats:
+    """Counters of one vehicle's pipeline."""
+
+    messages: int = 0
+    samples: int = 0
+    warnings: int = 0
+    errors: int = 0
+    link_losses: int = 0
+    reboots: int = 0
+    gaps_s: list = field(default_factory=list)
+
+
+class _Vehicle:
+    """One vehicle's pipeline and state (internal)."""
+
+    __slots__ = (
+        "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
+        "lost", "boot_ms", "mav_type", "autopilot", "heartbeat_seen", "streams_checked", "missing",
+        "error_kinds", "notes", "disabled",
+    )
+
+    def __init__(self, sysid: int, aligner, detector, t_arrival_s: float) -> None:
+        self.sysid = sysid
+        self.aligner = aligner
+        self.detector = detector
+        self.stats = VehicleStats()
+        self.first_arrival_s = t_arrival_s
+        self.last_arrival_s = t_arrival_s
+        self.lost = False
+        self.boot_ms: dict[int, int] = {}
+        self.mav_type: int | None = None
+        self.autopilot: int | None = None
+        self.heartbeat_seen = False
+        self.streams_checked = False
+        self.missing: list[str] = []
+        self.error_kinds: set[str] = set()
+        self.notes = ""
+        self.disabled = False
+
+
+@dataclass(frozen=True)
+class MonitorStats:
+    """A snapshot of the monitor's counters and latency (see ``Monitor.stats``).
+
+    ``latency_*_ms``: time from a message's arrival to the detector result for the
+    sample it completed (ms), over all samples so far; NaN before the first sample.
+    """
+
+    messages: int
+    samples: int
+    warnings: int
+    errors: int
+    ignored_messages: int
+    vehicles: dict[int, dict]
+    latency_p50_ms: float
+    latency_p99_ms: float
+    latency_max_ms: float
+    duration_s: float
+
+    def to_dict(self) -> dict:
+        """Plain dict (for JSON)."""
+        return {
+            "messages": self.messages,
+            "samples": self.samples,
+            "warnings": self.warnings,
+            "errors": self.errors,
+            "ignored_messages": self.ignored_messages,
+            "vehicles": {str(k): v for k, v in self.vehicles.items()},
+            "latency_p50_ms": self.latency_p50_ms,
+            "latency_p99_ms": self.latency_p99_ms,
+            "latency_max_ms": self.latency_max_ms,
+            "duration_s": self.duration_s,
+        }
+
+
+def _default_aligner_factory(sysid: int, t0_s: float):
+    from .alignment import MavlinkAligner
+
+    return MavlinkAligner(sysid=sysid, t0_s=t0_s)
+
+
+def _default_detector_factory(profile):
+    from .detector import StabilityDriftDetector
+
+    return StabilityDriftDetector(profile)
+
+
+class Monitor:
+    """Route a MAVLink stream to one aligner + detector per vehicle and fan out warnings.
+
+    Parameters
+    ----------
+    profile : VehicleProfile
+        Calibrated profile applied to every monitored vehicle.
+    vehicles : iterable of int, optional
+        System ids to monitor; None monitors every system that is not a ground
+        station (several vehicles on one link, one detector each).
+    sinks : sequence of Sink
+        Where warnings and events go.
+    link_timeout_s : float
+        No message from a vehicle for this long is a link loss (s).
+    startup_grace_s : float
+        After a vehicle's first message, its missing required streams are reported
+        once this much time has passed (s).
+    aligner_factory, detector_factory : callable, optional
+        ``aligner_factory(sysid, t0_s)`` (``t0_s``: arrival time of the monitor's first
+        message, the origin of ``Sample.t_s``) and ``detector_factory(profile)``; default
+        ``MavlinkAligner(sysid=sysid, t0_s=t0_s)`` and ``StabilityDriftDetector(profile)``.
+    clock : callable
+        Wall clock (s, UNIX) used for latency; the arrival times must be on it.
+    """
+
+    def __init__(
+        self,
+        profile,
+        vehicles: Iterable[int] | None = None,
+        sinks: Sequence[Sink] = (),
+        *,
+        link_timeout_s: float = 2.0,
+        startup_grace_s: float = 3.0,
+        aligner_factory: Callable[[int, float], Any] | None = None,
+        detector_factory: Callable[[Any], Any] | None = None,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.profile = profile
+        self.selected: frozenset[int] | None = None if vehicles is None else frozenset(int(v) for v in vehicles)
+        self.sinks = list(sinks)
+        self.link_timeout_s = float(link_timeout_s)
+        self.startup_grace_s = float(startup_grace_s)
+        self._aligner_factory = aligner_factory or _default_aligner_factory
+        self._detector_factory = detector_factory or _default_detector_factory
+        self._clock = clock
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every vehicle, counter and the clock origin."""
+        self._vehicles: dict[int, _Vehicle] = {}
+        self._ignored: set[int] = set()
+        self._t0: float | None = None
+        self._t_last: float | None = None
+        self._messages = 0
+        self._ignored_messages = 0
+        self._errors = 0
+        self._latencies = array("d")
+        self._boot_field: dict[type, str | None] = {}
+
+    # -- properties ---------------------------------------------------------------------------------
+    @property
+    def t0_unix_s(self) -> float | None:
+        """Arrival time of the first message (s, UNIX): the origin of ``t_s``."""
+        return self._t0
+
+    @property
+    def vehicle_ids(self) -> list[int]:
+        """System ids with a pipeline, in order of appearance."""
+        return list(self._vehicles)
+
+    def detector(self, sysid: int):
+        """The detector of one vehicle (KeyError if unknown)."""
+        return self._vehicles[sysid].detector
+
+    def aligner(self, sysid: int):
+        """The aligner of one vehicle (KeyError if unknown)."""
+        return self._vehicles[sysid].aligner
+
+    def latencies_s(self) -> np.ndarray:
+        """Arrival-to-result latency of every sample so far (s)."""
+        return np.frombuffer(self._latencies, dtype=np.float64).copy()
+
+    @property
+    def stats(self) -> MonitorStats:
+        """Counters, per-vehicle counters and the latency percentiles so far."""
+        lat = np.frombuffer(self._latencies, dtype=np.float64)
+        if lat.size:
+            p50, p99 = np.percentile(lat, [50, 99]) * 1e3
+            pmax = float(lat.max()) * 1e3
+        else:
+            p50 = p99 = pmax = float("nan")
+        per = {}
+        for sid, v in self._vehicles.items():
+            d = dict(v.stats.__dict__)
+            d["gaps_s"] = list(v.stats.gaps_s)
+            d["missing_streams"] = list(v.missing)
+            per[sid] = d
+        dur = (self._t_last - self._t0) if self._t0 is not None and self._t_last is not None else 0.0
+        return MonitorStats(
+            messages=self._messages,
+            samples=sum(v.stats.samples for v in self._vehicles.values()),
+            warnings=sum(v.stats.warnings for v in self._vehicles.values()),
+            errors=self._errors,
+            ignored_messages=self._ignored_messages,
+            vehicles=per,
+            latency_p50_ms=float(p50),
+            latency_p99_ms=float(p99),
+            latency_max_ms=float(pmax),
+            duration_s=float(dur),
+        )
+
+    def vehicle_status(self) -> list[dict]:
+        """One row per vehicle for a status display: sysid, state, sd, threshold, counts, link, notes."""
+        rows = []
+        for sid, v in self._vehicles.items():
+            det = v.detector
+            sd = _float_attr(det, "sd")
+            thr = _float_attr(det, "threshold")
+            if v.disabled:
+                state = "disabled"
+            elif bool(getattr(det, "in_warning", False)):
+                state = "WARNING"
+            elif not math.isfinite(sd):
+                state = "warming up"
+            else:
+                state = "ok"
+            notes = v.notes
+            if v.missing:
+                notes = (notes + " " if notes else "") + "missing: " + ",".join(v.missing)
+            rows.append(
+                {
+                    "sysid": sid,
+                    "state": state,
+                    "sd": sd,
+                    "threshold": thr,
+                    "samples": v.stats.samples,
+                    "warnings": v.stats.warnings,
+                    "link": "LOST" if v.lost else "ok",
+                    "notes": notes,
+                }
+            )
+        return rows
+
+    # -- streaming ---------------------------------------------------------------------------------
+    def update(self, msg, t_arrival_s: float) -> list[MonitorWarning]:
+        """Feed one message received at ``t_arrival_s`` (s, UNIX); return the warnings it caused."""
+        if self._t0 is None:
+            self._t0 = t_arrival_s
+        self._t_last = t_arrival_s
+        self._messages += 1
+        sysid = msg.get_srcSystem()
+        v = self._vehicles.get(sysid)
+        if v is None:
+            v = self._new_vehicle(sysid, msg, t_arrival_s)
+            if v is None:
+                self._ignored_messages += 1
+                return []
+        st = v.stats
+        st.messages += 1
+        if v.lost:
+            self._resumed(v, t_arrival_s)
+        v.last_arrival_s = t_arrival_s
+        mtype = msg.get_type()
+        if mtype == "HEARTBEAT":
+            if not self._heartbeat(v, msg):
+                return []
+        else:
+            fld = self._boot_field.get(type(msg), 0)
+            if fld == 0:
+                fld = "time_boot_ms" if "time_boot_ms" in getattr(msg, "fieldnames", ()) else None
+                self._boot_field[type(msg)] = fld
+            if fld is not None:
+                self._check_reboot(v, msg.get_srcComponent(), msg.time_boot_ms, t_arrival_s)
+        if v.disabled:
+            return []
+        try:
+            samples = v.aligner.update(msg, t_arrival_s)
+        except Exception as exc:  # noqa: BLE001 - one bad message must not stop the monitor
+            self._error(v, "aligner", exc)
+            return []
+        if not samples:
+            return []
+        return self._process(v, samples, t_arrival_s)
+
+    def _process(self, v: _Vehicle, samples, t_arrival_s: float) -> list[MonitorWarning]:
+        out: list[MonitorWarning] = []
+        det = v.detector
+        lat = self._latencies
+        clock = self._clock
+        for s in samples:
+            try:
+                ev = det.update(s)
+            except ProfileMismatchError as exc:
+                # e.g. the stream's rate does not fit the profile: SD would be meaningless.
+                v.disabled = True
+                v.notes = "profile mismatch"
+                self._errors += 1
+                self._event("profile_mismatch", v.sysid, f"{exc}; this vehicle is no longer monitored")
+                break
+            except Exception as exc:  # noqa: BLE001
+                self._error(v, "detector", exc)
+                continue
+            v.stats.samples += 1
+            now = clock()
+            if len(lat) < _MAX_LATENCIES:
+                lat.append(now - t_arrival_s)
+            if ev is not None:
+                w = MonitorWarning(v.sysid, ev, t_arrival_s, now - t_arrival_s)
+                v.stats.warnings += 1
+                out.append(w)
+                for sink in self.sinks:
+                    try:
+                        sink.on_warning(w)
+                    except Exception as exc:  # noqa: BLE001 - a failing sink must not stop the others
+                        self._error(v, f"sink {type(sink).__name__}", exc)
+        return out
+
+    def flush(self) -> list[MonitorWarning]:
+        """End of stream: let each aligner emit what it still holds; return the warnings."""
+        out: list[MonitorWarning] = []
+        now = self._clock()
+        for v in self._vehicles.values():
+            if v.disabled or not hasattr(v.aligner, "flush"):
+                continue
+            try:
+                samples = v.aligner.flush() or []
+            except Exception as exc:  # noqa: BLE001
+                self._error(v, "aligner", exc)
+                continue
+            out.extend(self._process(v, samples, now))
+        return out
+
+    def check(self, now_s: float | None = None) -> None:
+        """Periodic housekeeping (call a few times per second): link loss, missing streams, sink refresh.
+
+        Parameters
+        ----------
+        now_s : float, optional
+            Current time on the arrival clock (s, UNIX); default the monitor's clock.
+        """
+        now = self._clock() if now_s is None else float(now_s)
+        for v in self._vehicles.values():
+            rows = getattr(v.aligner, "rows", None)
+            if isinstance(rows, list) and len(rows) > _MAX_ALIGNER_ROWS:
+                # The aligner keeps every row for batch readers; a live monitor only needs the samples
+                # it already received, so bound the memory of a long session.
+                del rows[:]
+            if not v.lost and now - v.last_arrival_s > self.link_timeout_s:
+                v.lost = True
+                v.stats.link_losses += 1
+                self._event("link_lost", v.sysid, f"no message for {now - v.last_arrival_s:.1f} s; waiting")
+            if not v.streams_checked and not v.disabled and now - v.first_arrival_s >= self.startup_grace_s:
+                v.streams_checked = True
+                self._check_streams(v)
+        for sink in self.sinks:
+            try:
+                sink.refresh(self)
+            except Exception as exc:  # noqa: BLE001
+                self._errors += 1
+                log.warning("status sink %s failed: %s", type(sink).__name__, exc)
+
+    def close(self) -> None:
+        """Close every sink."""
+        for sink in self.sinks:
+            try:
+                sink.close()
+            except Exception as exc:  # noqa: BLE001
+                log.warning("closing sink %s failed: %s", type(sink).__name__, exc)
+
+    # -- internals -----------------------------------------------------------------------------
+    def _new_vehicle(self, sysid: int, msg, t_arrival_s: float) -> _Vehicle | None:
+        if sysid in self._ignored:
+            return None
+        if self.selected is not None and sysid not in self.selected:
+            self._ignored.add(sysid)
+            return None
+        if msg.get_type() == "HEARTBEAT" and _is_ground_station(msg):
+            self._ignored.add(sysid)
+            return None
+        assert self._t0 is not None
+        try:
+            aligner = self._aligner_factory(sysid, self._t0)
+            detector = self._detector_factory(self.profile)
+        except Exception as exc:  # noqa: BLE001 - e.g. a profile the detector refuses
+            self._errors += 1
+            self._ignored.add(sysid)
+            self._event("error", sysid, f"cannot start a detector: {exc}")
+            return None
+        v = _Vehicle(sysid, aligner, detector, t_arrival_s)
+        self._vehicles[sysid] = v
+        self._event("vehicle", sysid, "new vehicle on the link")
+        return v
+
+    def _heartbeat(self, v: _Vehicle, msg) -> bool:
+        """Handle a HEARTBEAT; False when the sysid turned out to be a ground station."""
+        if _is_ground_station(msg) and not v.heartbeat_seen:
+            # Not a vehicle after all (a GCS that spoke first with another message).
+            del self._vehicles[v.sysid]
+            self._ignored.add(v.sysid)
+            return False
+        from .telemetry.link import is_vehicle_heartbeat
+
+        if is_vehicle_heartbeat(msg) and not v.heartbeat_seen:
+            v.heartbeat_seen = True
+            v.mav_type = int(msg.type)
+            v.autopilot = int(msg.autopilot)
+            check = getattr(self.profile, "check_stream", None)
+            if check is not None:
+                try:
+                    check(vehicle_type=v.mav_type)
+                except Exception as exc:  # noqa: BLE001 - ProfileMismatchError
+                    v.disabled = True
+                    v.notes = "profile mismatch"
+                    self._errors += 1
+                    self._event("profile_mismatch", v.sysid, str(exc))
+        return True
+
+    def _check_reboot(self, v: _Vehicle, compid: int, boot_ms: int, t_arrival_s: float) -> None:
+        last = v.boot_ms.get(compid)
+        v.boot_ms[compid] = boot_ms if last is None or boot_ms > last or boot_ms < last - REBOOT_BACKSTEP_MS else last
+        if last is not None and boot_ms < last - REBOOT_BACKSTEP_MS:
+            v.stats.reboots += 1
+            v.notes = f"rebooted x{v.stats.reboots}"
+            self._event(
+                "reboot", v.sysid,
+                f"vehicle clock went back from {last / 1e3:.1f} s to {boot_ms / 1e3:.1f} s at t={t_arrival_s - (self._t0 or 0):.1f} s; "
+                "new segment (the drift window restarts)",
+            )
+
+    def _resumed(self, v: _Vehicle, t_arrival_s: float) -> None:
+        gap = t_arrival_s - v.last_arrival_s
+        v.lost = False
+        v.stats.gaps_s.append(gap)
+        self._event("link_resumed", v.sysid, f"after a {gap:.1f} s gap (marked; the drift window restarts)")
+
+    def _check_streams(self, v: _Vehicle) -> None:
+        fn = getattr(v.aligner, "missing_streams", None)
+        if fn is None:
+            return
+        try:
+            missing = list(fn())
+        except Exception as exc:  # noqa: BLE001
+            self._error(v, "aligner", exc)
+            return
+        v.missing = [str(m) for m in missing]
+        if v.missing:
+            found = ""
+            stats = getattr(v.aligner, "stats", None)
+            counts = getattr(stats, "per_type", None)
+            if isinstance(counts, dict) and counts:
+                found = "; found: " + ", ".join(sorted(map(str, counts)))
+            self._event(
+                "missing_streams", v.sysid,
+                f"required streams missing after {self.startup_grace_s:g} s: {', '.join(v.missing)}{found}",
+            )
+
+    def _error(self, v: _Vehicle, where: str, exc: Exception) -> None:
+        self._errors += 1
+        v.stats.errors += 1
+        kind = f"{where}:{type(exc).__name__}"
+        if kind not in v.error_kinds:
+            v.error_kinds.add(kind)
+            log.warning("sysid %d: %s error (%s: %s); skipped and counted from now on", v.sysid, where, type(exc).__name__, exc)
+
+    def _event(self, kind: str, sysid: int | None, text: str) -> None:
+        log.info("%s sysid %s: %s", kind, sysid, text)
+        for sink in self.sinks:
+            try:
+                sink.on_event(kind, sysid, text)
+            except Exception as exc:  # noqa: BLE001
+                log.warning("sink %s failed on event: %s", type(sink).__name__, exc)
+
+
+def _is_ground_station(msg) -> bool:
+    # MAV_TYPE_GCS = 6, MAV_AUTOPILOT_INVALID = 8
+    return int(getattr(msg, "type", -1)) == 6 and int(getattr(msg, "autopilot", -1)) == 8
+
+
+def _float_attr(obj, name: str) -> float:
+    try:
+        x = getattr(obj, name)
+        return float(x) if x is not None else float("nan")
+    except Exception:  # noqa: BLE001 - a property that cannot be read yet
+        return float("nan")

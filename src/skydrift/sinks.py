@@ -1,0 +1,377 @@
+"""Warning sinks: where a live monitor's early warnings go.
+
+The paper's warning "can be consumed by a mission supervisor, a safety module,
+or a ground control station"; a sink is one such consumer.  Every sink has the
+same small interface, called from the monitor loop, and none may block it:
+
+* ``on_warning(warning)`` — one ``MonitorWarning`` (``warning.to_dict()`` has at least
+  ``sysid``, ``t_s`` — seconds since the first message received, the recorded tlog's
+  clock — ``sd`` and ``threshold``);
+* ``on_event(kind, sysid, text)`` — link lost / resumed, reboot, missing streams, ...;
+* ``refresh(monitor)`` — called often; a sink that shows status throttles itself;
+* ``close()``.
+
+Sinks here: ``ConsoleSink`` (a rich Live status table: SD, threshold, state per
+vehicle), ``JsonlSink`` (one JSON object per warning, to a file or stdout),
+``StatustextSink`` (MAVLink STATUSTEXT, severity WARNING, rate-limited, so that
+QGroundControl shows it) and ``CommandSink`` (a shell command run in a worker
+thread with the warning JSON on stdin and in the environment).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import queue
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any, Protocol
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .monitor import Monitor, MonitorWarning
+    from .telemetry.link import MavlinkLink
+
+log = logging.getLogger(__name__)
+
+#: MAV_SEVERITY_WARNING
+SEVERITY_WARNING = 4
+#: MAV_SEVERITY_NOTICE
+SEVERITY_NOTICE = 5
+
+
+class Sink(Protocol):
+    """What the monitor calls on each sink (see the module docstring)."""
+
+    def on_warning(self, warning: "MonitorWarning") -> None: ...
+
+    def on_event(self, kind: str, sysid: int | None, text: str) -> None: ...
+
+    def refresh(self, monitor: "Monitor") -> None: ...
+
+    def close(self) -> None: ...
+
+
+class BaseSink:
+    """A sink that ignores everything; subclasses override what they use."""
+
+    def on_warning(self, warning: "MonitorWarning") -> None:
+        """Handle one warning."""
+
+    def on_event(self, kind: str, sysid: int | None, text: str) -> None:
+        """Handle one link/vehicle event (``kind`` e.g. ``"link_lost"``)."""
+
+    def refresh(self, monitor: "Monitor") -> None:
+        """Update a status display (called often; throttle inside)."""
+
+    def close(self) -> None:
+        """Release resources."""
+
+
+def _json_default(x: Any):
+    if hasattr(x, "item"):  # numpy scalars
+        return x.item()
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    return str(x)
+
+
+def _clean(obj: Any) -> Any:
+    """Replace non-finite floats by None so the output is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def warning_json(warning: "MonitorWarning") -> str:
+    """One warning as a single line of strict JSON."""
+    return json.dumps(_clean(warning.to_dict()), default=_json_default, separators=(",", ":"))
+
+
+class JsonlSink(BaseSink):
+    """JSON lines: one object per warning, flushed at once.
+
+    Parameters
+    ----------
+    target : str, Path or text stream
+        A file path (``"-"`` = stdout) or an open text stream.
+    """
+
+    def __init__(self, target: str | Path | IO[str]) -> None:
+        if isinstance(target, (str, Path)):
+            if str(target) == "-":
+                self._f: IO[str] = sys.stdout
+                self._own = False
+            else:
+                Path(target).parent.mkdir(parents=True, exist_ok=True)
+                self._f = open(target, "w", encoding="utf-8")
+                self._own = True
+        else:
+            self._f = target
+            self._own = False
+        self.n_written = 0
+
+    def on_warning(self, warning: "MonitorWarning") -> None:
+        self._f.write(warning_json(warning) + "\n")
+        self._f.flush()
+        self.n_written += 1
+
+    def close(self) -> None:
+        if self._own and not self._f.closed:
+            self._f.close()
+        else:
+            try:
+                self._f.flush()
+            except ValueError:  # already closed by its owner
+                pass
+
+
+class StatustextSink(BaseSink):
+    """MAVLink STATUSTEXT to the ground station, severity WARNING, rate-limited per vehicle.
+
+    The text is sent as the warned-about vehicle's system id (component
+    MAV_COMP_ID_ONBOARD_COMPUTER), so QGroundControl shows it in that vehicle's
+    messages.  Within ``min_interval_s`` of the last text for a vehicle further
+    warnings are not sent but counted, and the count is added to the next text.
+
+    Parameters
+    ----------
+    link : MavlinkLink
+        Where to send (a read-only link sends nothing).
+    min_interval_s : float
+        Minimum time between two texts for one vehicle (s).
+    clock : callable
+        Time source (s); injectable for tests.
+    """
+
+    def __init__(self, link: "MavlinkLink", min_interval_s: float = 5.0, clock=time.monotonic, component_id: int | None = None) -> None:
+        from .telemetry.link import MONITOR_COMPONENT_ID
+
+        self._link = link
+        self.min_interval_s = float(min_interval_s)
+        self._clock = clock
+        self._compid = MONITOR_COMPONENT_ID if component_id is None else int(component_id)
+        self._last_sent: dict[int, float] = {}
+        self._suppressed: dict[int, int] = {}
+        self.n_sent = 0
+        self.n_suppressed = 0
+
+    @staticmethod
+    def format(warning: "MonitorWarning", suppressed: int = 0) -> str:
+        """The STATUSTEXT text (at most 50 characters)."""
+        ev = warning.event
+        text = f"skydrift: drift SD {ev.sd:.3g}>T {ev.threshold:.3g} {getattr(ev, 'dominant', '')}".rstrip()
+        if suppressed:
+            text += f" +{suppressed}"
+        return text[:50]
+
+    def on_warning(self, warning: "MonitorWarning") -> None:
+        now = self._clock()
+        sysid = warning.sysid
+        last = self._last_sent.get(sysid)
+        if last is not None and now - last < self.min_interval_s:
+            self._suppressed[sysid] = self._suppressed.get(sysid, 0) + 1
+            self.n_suppressed += 1
+            return
+        text = self.format(warning, self._suppressed.pop(sysid, 0))
+        if self._link.send_statustext(text, SEVERITY_WARNING, sysid=sysid, compid=self._compid):
+            self.n_sent += 1
+        self._last_sent[sysid] = now
+
+
+class CommandSink(BaseSink):
+    """Run a shell command for each warning, in a worker thread (never blocks the monitor).
+
+    The command gets the warning JSON on stdin and in ``SKYDRIFT_WARNING_JSON``,
+    plus ``SKYDRIFT_SYSID``, ``SKYDRIFT_T_S``, ``SKYDRIFT_SD`` and ``SKYDRIFT_THRESHOLD``.
+    When ``max_queue`` warnings are already waiting, further ones are dropped and
+    counted (``n_dropped``); a command running longer than ``timeout_s`` is killed.
+
+    Parameters
+    ----------
+    command : str
+        Shell command line.
+    timeout_s : float
+        Longest a command may run (s).
+    max_queue : int
+        Warnings that may wait for the worker.
+    """
+
+    def __init__(self, command: str, timeout_s: float = 30.0, max_queue: int = 100) -> None:
+        self.command = command
+        self.timeout_s = float(timeout_s)
+        self._q: queue.Queue = queue.Queue(maxsize=int(max_queue))
+        self.n_run = 0
+        self.n_failed = 0
+        self.n_dropped = 0
+        self._logged_failure = False
+        self._thread = threading.Thread(target=self._work, name="skydrift-command-sink", daemon=True)
+        self._thread.start()
+
+    def on_warning(self, warning: "MonitorWarning") -> None:
+        payload = warning_json(warning)
+        try:
+            self._q.put_nowait((warning, payload))
+        except queue.Full:
+            self.n_dropped += 1
+            log.warning("command hook is behind; warning at t=%.3f s not passed to it", warning.event.t_s)
+
+    def _work(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                self._q.task_done()
+                return
+            warning, payload = item
+            env = dict(os.environ)
+            env.update(
+                SKYDRIFT_WARNING_JSON=payload,
+                SKYDRIFT_SYSID=str(warning.sysid),
+                SKYDRIFT_T_S=repr(float(warning.event.t_s)),
+                SKYDRIFT_SD=repr(float(warning.event.sd)),
+                SKYDRIFT_THRESHOLD=repr(float(warning.event.threshold)),
+            )
+            try:
+                proc = subprocess.run(
+                    self.command, shell=True, input=payload + "\n", text=True, env=env,
+                    timeout=self.timeout_s, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                )
+                self.n_run += 1
+                if proc.returncode != 0:
+                    self._failed(f"exit status {proc.returncode}: {proc.stderr.strip()[:200]}")
+            except subprocess.TimeoutExpired:
+                self.n_run += 1
+                self._failed(f"killed after {self.timeout_s:g} s")
+            except OSError as exc:
+                self._failed(str(exc))
+            finally:
+                self._q.task_done()
+
+    def _failed(self, why: str) -> None:
+        self.n_failed += 1
+        if not self._logged_failure:
+            log.warning("warning command %r failed (%s); further failures are only counted", self.command, why)
+            self._logged_failure = True
+
+    def close(self, wait_s: float = 10.0) -> None:
+        """Let queued commands finish (up to ``wait_s`` s), then stop the worker."""
+        deadline = time.monotonic() + wait_s
+        while self._q.unfinished_tasks and time.monotonic() < deadline:
+            time.sleep(0.02)
+        try:
+            self._q.put_nowait(None)
+        except queue.Full:
+            pass
+        self._thread.join(timeout=max(0.0, deadline - time.monotonic()) + 0.1)
+
+
+class CallbackSink(BaseSink):
+    """Call ``fn(warning)`` for each warning (in the monitor loop: keep it fast)."""
+
+    def __init__(self, fn) -> None:
+        self._fn = fn
+
+    def on_warning(self, warning: "MonitorWarning") -> None:
+        self._fn(warning)
+
+
+class ConsoleSink(BaseSink):
+    """A live console status with rich: per vehicle SD, threshold, state, counts.
+
+    Warnings and link events are printed above the live table.
+
+    Parameters
+    ----------
+    console : rich.console.Console, optional
+        Where to draw (default: stderr, so stdout stays free for ``--jsonl -``).
+    refresh_hz : float
+        Table redraws per second (Hz).
+    live : bool
+        Draw the live table (False: print warnings and events only).
+    """
+
+    def __init__(self, console=None, refresh_hz: float = 4.0, live: bool = True) -> None:
+        from rich.console import Console
+
+        self.console = console if console is not None else Console(stderr=True)
+        self._period_s = 1.0 / float(refresh_hz)
+        self._last = 0.0
+        self._live = None
+        self._use_live = bool(live)
+
+    def _ensure_live(self) -> None:
+        if self._live is None and self._use_live:
+            from rich.live import Live
+
+            self._live = Live(console=self.console, auto_refresh=False, transient=False)
+            self._live.start()
+
+    def on_warning(self, warning: "MonitorWarning") -> None:
+        ev = warning.event
+        dom = getattr(ev, "dominant", "")
+        self.console.print(
+            f"[bold red]WARNING[/] sysid {warning.sysid}  t={ev.t_s:.2f} s  SD={ev.sd:.4g} > T={ev.threshold:.4g}"
+            + (f"  dominant={dom}" if dom else "")
+        )
+
+    def on_event(self, kind: str, sysid: int | None, text: str) -> None:
+        who = f"sysid {sysid}: " if sysid is not None else ""
+        style = "yellow" if kind in ("link_lost", "missing_streams", "reboot", "profile_mismatch", "error") else "cyan"
+        self.console.print(f"[{style}]{kind}[/] {who}{text}")
+
+    def refresh(self, monitor: "Monitor", force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < self._period_s:
+            return
+        self._last = now
+        if not self._use_live:
+            return
+        self._ensure_live()
+        self._live.update(self.table(monitor), refresh=True)
+
+    @staticmethod
+    def table(monitor: "Monitor", max_rows: int = 40):
+        """The status table (a rich ``Table``)."""
+        from rich.table import Table
+
+        st = monitor.stats
+        title = (
+            f"skydrift monitor  {st.messages} msgs  {st.samples} samples  {st.warnings} warnings"
+            + (f"  p99 {st.latency_p99_ms:.1f} ms" if math.isfinite(st.latency_p99_ms) else "")
+        )
+        t = Table(title=title, expand=False)
+        for col in ("sysid", "state", "SD", "T", "SD/T", "samples", "warnings", "link", "notes"):
+            t.add_column(col, justify="right" if col in ("SD", "T", "SD/T", "samples", "warnings") else "left")
+        rows = monitor.vehicle_status()
+        for r in rows[:max_rows]:
+            sd, thr = r["sd"], r["threshold"]
+            ratio = sd / thr if (math.isfinite(sd) and math.isfinite(thr) and thr > 0) else float("nan")
+            state = r["state"]
+            style = {"WARNING": "bold red", "ok": "green", "warming up": "dim"}.get(state, "yellow")
+            t.add_row(
+                str(r["sysid"]),
+                f"[{style}]{state}[/]",
+                f"{sd:.4g}" if math.isfinite(sd) else "-",
+                f"{thr:.4g}" if math.isfinite(thr) else "-",
+                f"{ratio:.2f}" if math.isfinite(ratio) else "-",
+                str(r["samples"]),
+                str(r["warnings"]),
+                r["link"],
+                r["notes"],
+            )
+        if len(rows) > max_rows:
+            t.add_row("...", f"{len(rows) - max_rows} more", "", "", "", "", "", "", "")
+        return t
+
+    def close(self) -> None:
+        if self._live is not None:
+            self._live.stop()
+            self._live = None
