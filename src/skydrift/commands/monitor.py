@@ -1,0 +1,195 @@
+"""``skydrift monitor ENDPOINT --profile P``: live stability-drift monitoring of a MAVLink link.
+
+Waits for a vehicle HEARTBEAT, optionally requests the telemetry rates the
+detector needs (MAV_CMD_SET_MESSAGE_INTERVAL; ``--read-only`` sends nothing at
+all), then runs one detector per vehicle on the live stream and sends each
+warning to the sinks: the console status, ``--jsonl``, STATUSTEXT to the ground
+station, and an ``--on-warning`` command.  ``--record`` keeps the incoming link
+as a .tlog on the same clock, so ``skydrift analyze`` on it gives the same warnings.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import time
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+
+from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
+
+log = logging.getLogger(__name__)
+
+EXIT_UNUSABLE = 2
+_DEFAULT_RCVBUF = 8 << 20
+
+
+def _fail(console: Console, text: str) -> None:
+    console.print(f"[bold red]error:[/] {text}")
+    raise typer.Exit(EXIT_UNUSABLE)
+
+
+def _streams_to_request() -> list[str]:
+    """The streams the aligner needs (one per required group, plus the motor outputs)."""
+    try:
+        from ..alignment import REQUIRED_STREAMS
+    except ImportError:  # pragma: no cover - alignment is part of the package
+        from ..telemetry.link import DEFAULT_STREAMS
+
+        return list(DEFAULT_STREAMS)
+    names: list[str] = []
+    for group in REQUIRED_STREAMS.values():
+        names.append(group[0])
+    for extra in ("SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS"):
+        if extra not in names:
+            names.append(extra)
+    return names
+
+
+def monitor_command(
+    endpoint: str = typer.Argument(..., help="MAVLink connection: udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0,57600"),
+    profile: Path = typer.Option(..., "--profile", "-p", help="Calibrated vehicle profile (JSON, from `skydrift calibrate`)."),
+    sysid: Optional[list[int]] = typer.Option(None, "--sysid", help="System id(s) of the vehicle(s) to monitor (repeatable). Default: the first autopilot heard."),
+    all_vehicles: bool = typer.Option(False, "--all-vehicles", help="Monitor every vehicle on the link (one detector per system id)."),
+    read_only: bool = typer.Option(False, "--read-only", help="Send nothing at all (no rate requests, no STATUSTEXT)."),
+    request_rates: bool = typer.Option(True, "--request-rates/--no-request-rates", help="Request the needed streams with MAV_CMD_SET_MESSAGE_INTERVAL (never in --read-only)."),
+    rate_hz: Optional[float] = typer.Option(None, "--rate-hz", help="Stream rate to request (Hz). Default: the profile's sample rate."),
+    jsonl: Optional[str] = typer.Option(None, "--jsonl", help="Write one JSON object per warning to this file ('-' = stdout)."),
+    statustext: bool = typer.Option(True, "--statustext/--no-statustext", help="Send each warning as a MAVLink STATUSTEXT (severity WARNING) to the ground station."),
+    statustext_interval_s: float = typer.Option(5.0, "--statustext-interval", help="At most one STATUSTEXT per vehicle this often (s)."),
+    on_warning: Optional[str] = typer.Option(None, "--on-warning", help="Shell command run for each warning (warning JSON on stdin and in $SKYDRIFT_WARNING_JSON)."),
+    record: Optional[Path] = typer.Option(None, "--record", help="Record the incoming link to this .tlog (same clock as the warnings)."),
+    baud: int = typer.Option(57600, "--baud", help="Serial baud rate (bit/s) if ENDPOINT is a device without ',BAUD'."),
+    heartbeat_timeout_s: float = typer.Option(30.0, "--heartbeat-timeout", help="Give up if no vehicle HEARTBEAT within this time (s)."),
+    link_timeout_s: float = typer.Option(2.0, "--link-timeout", help="No message for this long is reported as link loss (s)."),
+    duration_s: float = typer.Option(0.0, "--duration", help="Stop after this long (s); 0 = until Ctrl-C."),
+    exit_on_idle_s: float = typer.Option(0.0, "--exit-on-idle", help="Stop after this long without any message (s); 0 = keep waiting."),
+    live: Optional[bool] = typer.Option(None, "--live/--no-live", help="Live status table (default: when stderr is a terminal)."),
+    rcvbuf: int = typer.Option(_DEFAULT_RCVBUF, "--rcvbuf", help="UDP socket receive buffer to ask for (bytes); capped by net.core.rmem_max."),
+    stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the final monitor and link statistics to this JSON file."),
+) -> None:
+    """Monitor a live MAVLink link and warn of stability drift (IMU bias drift, control-loop timing jitter)."""
+    console = Console(stderr=True)
+    from ..monitor import Monitor
+    from ..profile import VehicleProfile
+    from ..sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
+    from ..telemetry.link import MavlinkLink
+
+    if not profile.is_file():
+        _fail(console, f"profile {profile} does not exist (create one with `skydrift calibrate`)")
+    try:
+        prof = VehicleProfile.load(profile)
+    except (SkydriftError, ValueError, OSError, KeyError, TypeError) as exc:
+        _fail(console, f"cannot use profile {profile}: {exc}")
+    if all_vehicles and sysid:
+        _fail(console, "give either --sysid or --all-vehicles, not both")
+    if rate_hz is not None and not (rate_hz > 0 and math.isfinite(rate_hz)):
+        _fail(console, f"--rate-hz must be a positive number, got {rate_hz}")
+
+    try:
+        link = MavlinkLink(endpoint, baud=baud, read_only=read_only, record=record, rcvbuf_bytes=rcvbuf)
+    except TelemetryError as exc:
+        _fail(console, str(exc))
+    stop = {"flag": False}
+
+    def _on_signal(signum, frame):  # noqa: ARG001
+        stop["flag"] = True
+
+    old_term = signal.signal(signal.SIGTERM, _on_signal)
+    monitor = None
+    try:
+        where = f" (bound to {link.local_address[0]}:{link.local_address[1]})" if link.local_address and endpoint.startswith(("udpin:", "udp:")) else ""
+        console.print(f"skydrift monitor: waiting for a vehicle HEARTBEAT on {endpoint}{where} ...")
+        if read_only:
+            console.print("read-only: nothing will be sent on the link")
+        first_sysid = sysid[0] if sysid else None
+        try:
+            hb = link.wait_heartbeat(heartbeat_timeout_s, sysid=first_sysid)
+        except TelemetryError as exc:
+            _fail(console, str(exc))
+        except KeyboardInterrupt:
+            raise typer.Exit(130)
+        console.print(f"heartbeat from {hb.description}")
+        if not all_vehicles:
+            try:
+                prof.check_stream(vehicle_type=hb.mav_type)
+            except ProfileMismatchError as exc:
+                _fail(console, str(exc))
+        vehicles = None if all_vehicles else (set(sysid) if sysid else {hb.sysid})
+        show_live = console.is_terminal if live is None else live
+        sinks = [ConsoleSink(console, live=show_live)]
+        if jsonl is not None:
+            sinks.append(JsonlSink(jsonl))
+        if statustext and not read_only:
+            sinks.append(StatustextSink(link, min_interval_s=statustext_interval_s))
+        if on_warning:
+            sinks.append(CommandSink(on_warning))
+        monitor = Monitor(prof, vehicles, sinks, link_timeout_s=link_timeout_s)
+        streams = _streams_to_request()
+        rate = float(rate_hz) if rate_hz is not None else float(prof.sample_rate_hz)
+        requested: set[int] = set()
+
+        def _request_new() -> None:
+            if read_only or not request_rates:
+                return
+            for sid in monitor.vehicle_ids:
+                if sid in requested:
+                    continue
+                requested.add(sid)
+                compid = hb.compid if sid == hb.sysid else 1
+                done = link.request_streams(sid, compid, streams, rate)
+                if done:
+                    console.print(f"sysid {sid}: requested {', '.join(done)} at {rate:g} Hz (MAV_CMD_SET_MESSAGE_INTERVAL)")
+
+        t_start = time.monotonic()
+        last_msg = time.monotonic()
+        last_check = 0.0
+        try:
+            while not stop["flag"]:
+                batch = link.recv(timeout_s=0.05)
+                now_m = time.monotonic()
+                if batch:
+                    last_msg = now_m
+                    update = monitor.update
+                    for msg, t in batch:
+                        update(msg, t)
+                if now_m - last_check >= 0.1:
+                    last_check = now_m
+                    _request_new()
+                    monitor.check()
+                if duration_s > 0 and now_m - t_start >= duration_s:
+                    break
+                if exit_on_idle_s > 0 and now_m - last_msg >= exit_on_idle_s:
+                    console.print(f"no message for {exit_on_idle_s:g} s: stopping")
+                    break
+        except KeyboardInterrupt:
+            console.print("interrupted: stopping")
+        monitor.flush()
+        for sink in sinks:
+            if isinstance(sink, ConsoleSink):
+                sink.refresh(monitor, force=True)
+        monitor.close()
+        st = monitor.stats
+        lat = f", arrival-to-result p50 {st.latency_p50_ms:.2f} ms p99 {st.latency_p99_ms:.2f} ms" if st.samples else ""
+        console.print(
+            f"done: {st.messages} messages, {st.samples} samples, {st.warnings} warning(s), "
+            f"{st.errors} error(s) skipped{lat}"
+        )
+        if record is not None:
+            console.print(f"recorded {link.stats.recorded} messages to {record}")
+        if stats_json is not None:
+            stats_json.parent.mkdir(parents=True, exist_ok=True)
+            stats_json.write_text(json.dumps({"monitor": st.to_dict(), "link": link.stats.to_dict()}, indent=2, default=str))
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        link.close()
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``monitor`` to the CLI."""
+    app.command("monitor")(monitor_command)

@@ -1,0 +1,65 @@
+"""Helpers for the live-monitor tests: MAVLink streams encoded from aligned samples."""
+
+from __future__ import annotations
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from skydrift.samples import SampleArrays
+
+T0_UNIX_S = 1_700_000_000.0
+
+
+def encode_flight(
+    flight: SampleArrays,
+    sysid: int = 1,
+    compid: int = 1,
+    t0_unix_s: float = T0_UNIX_S,
+    boot_offset_s: float = 100.0,
+    heartbeat_period_s: float = 1.0,
+) -> list[tuple[float, bytes]]:
+    """PX4-like MAVLink packets for a flight: per cycle ATTITUDE_QUATERNION, ATTITUDE_TARGET,
+    LOCAL_POSITION_NED (the cycle clock), plus an autopilot HEARTBEAT every ``heartbeat_period_s``.
+
+    Returns (arrival time on the UNIX clock in whole µs, packet bytes) in arrival order.
+    """
+    enc = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    out: list[tuple[float, bytes]] = []
+    next_hb = -np.inf
+    for i in range(len(flight)):
+        t = float(flight.t_s[i])
+        t_boot_ms = int(round((t + boot_offset_s) * 1e3))
+        t_arr = round((t0_unix_s + t) * 1e6) * 1e-6
+        if t >= next_hb:
+            hb = mavlink2.MAVLink_heartbeat_message(
+                mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0x80 | 0x01, 0, mavlink2.MAV_STATE_ACTIVE, 3
+            )
+            out.append((t_arr, hb.pack(enc)))
+            next_hb = t + heartbeat_period_s
+        q = flight.q_nb[i]
+        w = flight.omega_frd_rad_s[i]
+        sp = flight.rate_sp_frd_rad_s[i]
+        p = flight.pos_ned_m[i]
+        v = flight.vel_ned_m_s[i]
+        aq = mavlink2.MAVLink_attitude_quaternion_message(t_boot_ms, *map(float, q), *map(float, w))
+        at = mavlink2.MAVLink_attitude_target_message(
+            t_boot_ms, 0b10000000, [float(x) for x in q], *map(float, np.nan_to_num(sp)), float(flight.thrust[i])
+        )
+        lp = mavlink2.MAVLink_local_position_ned_message(t_boot_ms, *map(float, p), *map(float, v))
+        out.append((t_arr, aq.pack(enc)))
+        out.append((t_arr, at.pack(enc)))
+        out.append((t_arr, lp.pack(enc)))
+    return out
+
+
+def decode(packets: list[tuple[float, bytes]]):
+    """(msg, t_arrival_s) pairs from encoded packets (one parser, as a link does)."""
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    out = []
+    for t, b in packets:
+        for m in parser.parse_buffer(b) or []:
+            out.append((m, t))
+    return out
+
+

@@ -1,0 +1,159 @@
+"""MAVLink link: arrival timestamps, tlog recording on the same clock, heartbeat wait, read-only, bad data."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+from monitor_streams import encode_flight
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from skydrift.errors import TelemetryError
+from skydrift.telemetry.link import MavlinkLink, is_vehicle_heartbeat, message_id
+
+
+def _hb(sysid, mav_type=mavlink2.MAV_TYPE_QUADROTOR, autopilot=mavlink2.MAV_AUTOPILOT_PX4, compid=1):
+    enc = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    return mavlink2.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, 4, 3).pack(enc)
+
+
+def _drain(link, want, timeout_s=3.0):
+    got = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < want and time.monotonic() < deadline:
+        got += link.recv(timeout_s=0.05)
+    return got
+
+
+@pytest.fixture
+def sender():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    yield s
+    s.close()
+
+
+def test_record_replays_with_identical_timestamps(tmp_path, nominal_flight, sender):
+    tlog = tmp_path / "rec.tlog"
+    link = MavlinkLink("udpin:127.0.0.1:0", record=tlog, rcvbuf_bytes=1 << 20)
+    addr = link.local_address
+    packets = encode_flight(nominal_flight.slice(0, 40))
+    # PX4 packs several messages in one datagram: send them per cycle
+    for i in range(0, len(packets), 3):
+        sender.sendto(b"".join(p for _, p in packets[i : i + 3]), addr)
+    got = _drain(link, len(packets))
+    link.close()
+    assert len(got) == len(packets)
+    assert [m.get_type() for m, _ in got] == [mavlink2.MAVLink(None).parse_buffer(p)[0].get_type() for _, p in packets]
+    t_now = time.time()
+    assert all(abs(t - t_now) < 10 for _, t in got)  # arrival on the UNIX clock
+    assert all(float(round(t * 1e6)) * 1e-6 == t for _, t in got)  # whole microseconds
+    replay = mavutil.mavlink_connection(str(tlog))
+    back = []
+    while (m := replay.recv_msg()) is not None:
+        back.append((m.get_type(), m.get_msgbuf(), m._timestamp))
+    assert [(m.get_type(), bytes(m.get_msgbuf()), t) for m, t in got] == [(a, bytes(b), t) for a, b, t in back]
+    assert link.stats.recorded == len(packets) and link.stats.messages == len(packets)
+
+
+def test_wait_heartbeat_picks_the_autopilot_and_keeps_what_came_before(sender):
+    link = MavlinkLink("udpin:127.0.0.1:0")
+    addr = link.local_address
+    sender.sendto(_hb(255, mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, compid=190), addr)
+    enc = mavlink2.MAVLink(None, srcSystem=7, srcComponent=1)
+    sender.sendto(mavlink2.MAVLink_attitude_message(10, 0, 0, 0, 0, 0, 0).pack(enc), addr)
+    sender.sendto(_hb(7, compid=1), addr)
+    info = link.wait_heartbeat(timeout_s=3.0)
+    assert (info.sysid, info.compid, info.mav_type) == (7, 1, mavlink2.MAV_TYPE_QUADROTOR)
+    assert "PX4" in info.description and "QUADROTOR" in info.description
+    first = link.recv(timeout_s=0.0)
+    assert [m.get_type() for m, _ in first] == ["HEARTBEAT", "ATTITUDE", "HEARTBEAT"]
+    link.close()
+
+
+def test_wait_heartbeat_timeout_says_what_was_heard(sender):
+    link = MavlinkLink("udpin:127.0.0.1:0")
+    sender.sendto(_hb(255, mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, compid=190), link.local_address)
+    with pytest.raises(TelemetryError, match="no HEARTBEAT from an autopilot.*sysid 255"):
+        link.wait_heartbeat(timeout_s=0.4)
+    with pytest.raises(TelemetryError, match="from sysid 9"):
+        link.wait_heartbeat(timeout_s=0.2, sysid=9)
+    link.close()
+
+
+def _listener():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(0.3)
+    return s
+
+
+def test_rate_requests_and_statustext_are_the_only_things_sent():
+    gcs = _listener()
+    port = gcs.getsockname()[1]
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}")
+    assert link.request_streams(1, 1, ["LOCAL_POSITION_NED", "NOT_A_MESSAGE"], 50.0) == ["LOCAL_POSITION_NED"]
+    assert link.send_statustext("skydrift: drift " + "x" * 80, sysid=3)
+    parser = mavlink2.MAVLink(None)
+    msgs = []
+    for _ in range(2):
+        msgs += parser.parse_buffer(gcs.recv(2048)) or []
+    cmd, text = msgs
+    assert cmd.get_type() == "COMMAND_LONG" and cmd.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert (cmd.target_system, cmd.param1, cmd.param2) == (1, message_id("LOCAL_POSITION_NED"), 20000.0)
+    assert cmd.get_srcSystem() == 255
+    assert text.get_type() == "STATUSTEXT" and text.severity == mavlink2.MAV_SEVERITY_WARNING
+    assert text.get_srcSystem() == 3 and len(text.text) == 50
+    link.close()
+    gcs.close()
+
+
+def test_read_only_sends_nothing_at_all():
+    gcs = _listener()
+    link = MavlinkLink(f"udpout:127.0.0.1:{gcs.getsockname()[1]}", read_only=True)
+    assert link.request_streams(1, 1, ["LOCAL_POSITION_NED"], 50.0) == []
+    assert not link.send_statustext("hello")
+    with pytest.raises(socket.timeout):
+        gcs.recv(2048)
+    assert link.stats.messages_sent == 0
+    link.close()
+    gcs.close()
+
+
+def test_garbage_is_counted_and_the_next_packet_still_decodes(sender):
+    link = MavlinkLink("udpin:127.0.0.1:0")
+    addr = link.local_address
+    good = _hb(1)
+    corrupt = bytearray(good)
+    corrupt[-1] ^= 0xFF  # bad CRC
+    sender.sendto(bytes(corrupt), addr)
+    sender.sendto(b"\x00\x01not mavlink at all\xff" * 3, addr)
+    sender.sendto(good, addr)
+    got = _drain(link, 1)
+    assert [m.get_type() for m, _ in got] == ["HEARTBEAT"]
+    assert link.stats.bad_data >= 1
+    link.close()
+
+
+@pytest.mark.parametrize(
+    "endpoint, match",
+    [
+        ("flight.tlog", "log file"),
+        ("http://example.com:80", "unsupported connection string"),
+        ("/dev/does-not-exist-skydrift,57600", "does not exist|pyserial"),
+        ("/dev/ttyUSB0,fast", "bad baud rate"),
+        ("", "empty"),
+        ("tcp:127.0.0.1:1", "cannot open"),
+    ],
+)
+def test_bad_endpoints_raise_clear_errors(endpoint, match):
+    with pytest.raises(TelemetryError, match=match):
+        MavlinkLink(endpoint)
+
+
+def test_vehicle_heartbeat_classification():
+    parser = mavlink2.MAVLink(None)
+    assert is_vehicle_heartbeat(parser.parse_buffer(_hb(1))[0])
+    assert not is_vehicle_heartbeat(parser.parse_buffer(_hb(255, mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID))[0])
+    assert not is_vehicle_heartbeat(parser.parse_buffer(_hb(1, mavlink2.MAV_TYPE_CAMERA, mavlink2.MAV_AUTOPILOT_INVALID, 100))[0])

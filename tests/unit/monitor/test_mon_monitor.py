@@ -1,0 +1,223 @@
+"""Monitor: streaming warnings equal the batch detector, per-vehicle routing, link loss, reboot, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from monitor_streams import T0_UNIX_S, decode, encode_flight
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from skydrift.alignment import MavlinkAligner, rows_to_arrays
+from skydrift.detector import StabilityDriftDetector
+from skydrift.monitor import Monitor
+from skydrift.samples import SampleArrays
+from skydrift.sinks import BaseSink, CallbackSink
+
+
+class Recorder(BaseSink):
+    def __init__(self):
+        self.warnings, self.events = [], []
+
+    def on_warning(self, w):
+        self.warnings.append(w)
+
+    def on_event(self, kind, sysid, text):
+        self.events.append((kind, sysid, text))
+
+
+def batch_warning_times(msgs, profile, sysid=None):
+    """Reference: align the whole stream, then run the batch detector (what `analyze` does)."""
+    al = MavlinkAligner(sysid=sysid, t0_s=msgs[0][1])
+    for m, t in msgs:
+        al.update(m, t)
+    cols = rows_to_arrays(al.rows)
+    arr = SampleArrays(**{k: v for k, v in cols.items() if k in SampleArrays.__dataclass_fields__})
+    return [w.t_s for w in StabilityDriftDetector(profile).run(arr).warnings]
+
+
+def run(monitor, msgs):
+    out = []
+    for m, t in msgs:
+        out += monitor.update(m, t)
+    return out
+
+
+def test_streaming_warnings_equal_batch_detector(profile, drift_flight):
+    msgs = decode(encode_flight(drift_flight))
+    rec = Recorder()
+    mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S)
+    warnings = run(mon, msgs)
+    ref = batch_warning_times(msgs, profile)
+    assert ref, "the drifting flight must cause a warning in the batch reference"
+    assert [w.event.t_s for w in warnings] == pytest.approx(ref, abs=1e-9)
+    assert [w.event.t_s for w in rec.warnings] == [w.event.t_s for w in warnings]
+    st = mon.stats
+    assert st.samples == len(drift_flight)
+    assert st.vehicles[1]["samples"] == len(drift_flight)
+    d = warnings[0].to_dict()
+    assert d["sysid"] == 1 and {"t_s", "sd", "threshold"} <= set(d)
+    assert d["sd"] > d["threshold"]
+
+
+def interleave(*streams):
+    allp = [p for s in streams for p in s]
+    allp.sort(key=lambda p: p[0])  # stable: within one instant each vehicle keeps its order
+    return allp
+
+
+def test_several_vehicles_one_detector_each(profile, nominal_flight, drift_flight):
+    shift_s = 1.5
+    drift_alone = decode(encode_flight(drift_flight, sysid=2, t0_unix_s=T0_UNIX_S + shift_s))
+    ref = batch_warning_times(drift_alone, profile)
+    assert ref
+    gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    hb_gcs = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(gcs)
+    stream = interleave(
+        [(T0_UNIX_S, hb_gcs)],
+        encode_flight(nominal_flight, sysid=1),
+        encode_flight(drift_flight, sysid=2, t0_unix_s=T0_UNIX_S + shift_s),
+        encode_flight(nominal_flight, sysid=3, t0_unix_s=T0_UNIX_S + 0.01),
+    )
+    msgs = decode(stream)
+    mon = Monitor(profile, clock=lambda: T0_UNIX_S)
+    warnings = run(mon, msgs)
+    assert sorted(mon.vehicle_ids) == [1, 2, 3]  # the GCS got no pipeline
+    st = mon.stats
+    assert st.ignored_messages == 1
+    for sid in (1, 2, 3):
+        assert st.vehicles[sid]["samples"] == len(nominal_flight)
+    # sysid 2 started 1.5 s after the first message: its t_s is on the monitor clock.
+    w2 = [w.event.t_s for w in warnings if w.sysid == 2]
+    assert w2 == pytest.approx([t + shift_s for t in ref], abs=1e-6)
+    # the same nominal flight gives the same result on vehicles 1 and 3 (shifted by 10 ms)
+    w1 = [w.event.t_s for w in warnings if w.sysid == 1]
+    w3 = [w.event.t_s for w in warnings if w.sysid == 3]
+    assert w3 == pytest.approx([t + 0.01 for t in w1], abs=1e-6)
+    assert mon.detector(1) is not mon.detector(2)
+
+
+def test_selected_vehicles_only(profile, nominal_flight, drift_flight):
+    stream = interleave(encode_flight(nominal_flight, sysid=1), encode_flight(drift_flight, sysid=2))
+    mon = Monitor(profile, vehicles=[2], clock=lambda: T0_UNIX_S)
+    run(mon, decode(stream))
+    assert mon.vehicle_ids == [2]
+    assert mon.stats.ignored_messages == len(stream) // 2
+
+
+def test_link_loss_gap_and_resume(profile, nominal_flight):
+    msgs = decode(encode_flight(nominal_flight))
+    # drop 5 s of the stream (a link outage), keep the clock of both sides running
+    t = np.array([t for _, t in msgs])
+    keep = (t < T0_UNIX_S + 10.0) | (t >= T0_UNIX_S + 15.0)
+    kept = [m for m, k in zip(msgs, keep) if k]
+    rec = Recorder()
+    mon = Monitor(profile, sinks=[rec], link_timeout_s=2.0, clock=lambda: T0_UNIX_S)
+    for m, ta in kept:
+        if ta >= T0_UNIX_S + 15.0 and not mon.stats.vehicles[1]["link_losses"]:
+            mon.check(T0_UNIX_S + 12.5)  # the loop's periodic check during the outage
+        mon.update(m, ta)
+    kinds = [k for k, _, _ in rec.events]
+    assert "link_lost" in kinds and "link_resumed" in kinds
+    v = mon.stats.vehicles[1]
+    assert v["link_losses"] == 1
+    assert v["gaps_s"] and v["gaps_s"][0] == pytest.approx(5.0, abs=0.05)
+    assert v["samples"] == sum(1 for m, _ in kept if m.get_type() == "LOCAL_POSITION_NED")
+    assert mon.aligner(1).stats.gaps >= 1  # the aligner started a new segment: the gap is not bridged
+    assert mon.stats.errors == 0
+
+
+def test_reboot_clock_reset(profile, nominal_flight):
+    first = encode_flight(nominal_flight.slice(0, 500), boot_offset_s=100.0)
+    second = encode_flight(nominal_flight.slice(500, 1000), boot_offset_s=-nominal_flight.t_s[500] + 2.0)
+    msgs = decode(first + second)
+    rec = Recorder()
+    mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S)
+    run(mon, msgs)
+    v = mon.stats.vehicles[1]
+    assert v["reboots"] == 1
+    assert any(k == "reboot" for k, _, _ in rec.events)
+    assert mon.aligner(1).stats.clock_resets == 1
+    assert v["samples"] >= 990 and mon.stats.errors == 0
+
+
+def test_bad_input_is_counted_not_fatal(profile, nominal_flight):
+    msgs = decode(encode_flight(nominal_flight.slice(0, 600)))
+    rng = np.random.default_rng(0)
+    mangled = []
+    for i, (m, t) in enumerate(msgs):
+        mangled.append((m, t))
+        if i % 17 == 0:
+            mangled.append((m, t))  # duplicate
+    # a few swapped neighbours (reordering)
+    for i in rng.choice(len(mangled) - 1, 20, replace=False):
+        mangled[i], mangled[i + 1] = mangled[i + 1], mangled[i]
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    nan_pos = decode([(msgs[-1][1], mavlink2.MAVLink_local_position_ned_message(999_000, math.nan, 0, 0, 0, 0, 0).pack(enc))])
+    mangled += nan_pos
+
+    class Broken:
+        def update(self, msg, t):
+            raise RuntimeError("boom")
+
+    mon = Monitor(profile, clock=lambda: T0_UNIX_S)
+    run(mon, mangled)
+    al = mon.aligner(1).stats
+    assert al.duplicates > 0 and al.non_finite == 1
+    assert mon.stats.samples > 500
+    # an aligner that raises on everything: counted, never propagated
+    mon2 = Monitor(profile, aligner_factory=lambda sid, t0: Broken(), clock=lambda: T0_UNIX_S)
+    run(mon2, msgs[:50])
+    assert mon2.stats.errors == 50 and mon2.stats.samples == 0
+
+
+def test_failing_sink_does_not_stop_the_others(profile, drift_flight):
+    msgs = decode(encode_flight(drift_flight))
+    got = []
+
+    def bad(w):
+        raise OSError("disk full")
+
+    mon = Monitor(profile, sinks=[CallbackSink(bad), CallbackSink(got.append)], clock=lambda: T0_UNIX_S)
+    warnings = run(mon, msgs)
+    assert warnings and got == warnings
+    assert mon.stats.errors == len(warnings)
+
+
+def test_missing_streams_reported(profile, nominal_flight):
+    pk = encode_flight(nominal_flight.slice(0, 300))
+    msgs = [(m, t) for m, t in decode(pk) if m.get_type() != "ATTITUDE_TARGET"]
+    rec = Recorder()
+    mon = Monitor(profile, sinks=[rec], startup_grace_s=3.0, clock=lambda: T0_UNIX_S)
+    run(mon, msgs)
+    mon.check(msgs[-1][1])
+    ev = [text for k, _, text in rec.events if k == "missing_streams"]
+    assert len(ev) == 1 and "ATTITUDE_TARGET" in ev[0] and "found:" in ev[0]
+    assert mon.stats.samples == 0
+    assert "ATTITUDE_TARGET" in mon.vehicle_status()[0]["notes"]
+
+
+def test_profile_mismatch_disables_vehicle(profile, nominal_flight):
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4, 3).pack(enc)
+    stream = encode_flight(nominal_flight.slice(0, 200))[1:]  # without its quadrotor HEARTBEAT
+    msgs = decode([(T0_UNIX_S, hb)] + stream)
+    rec = Recorder()
+    mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S)
+    run(mon, msgs)
+    assert any(k == "profile_mismatch" for k, _, _ in rec.events)
+    assert mon.stats.samples == 0
+    assert mon.vehicle_status()[0]["state"] == "disabled"
+
+
+def test_latency_is_measured_from_arrival(profile, nominal_flight):
+    msgs = decode(encode_flight(nominal_flight.slice(0, 200)))
+    ticks = iter(np.arange(len(msgs) * 4) * 0.0)
+    mon = Monitor(profile, clock=lambda: msgs[-1][1] + 0.010 + next(ticks))
+    run(mon, msgs)
+    lat = mon.latencies_s()
+    assert lat.size == mon.stats.samples == 200
+    # every sample completed at its LOCAL_POSITION_NED arrival; the fake clock says "now = last + 10 ms"
+    t_pos = np.array([t for m, t in msgs if m.get_type() == "LOCAL_POSITION_NED"])
+    np.testing.assert_allclose(lat, msgs[-1][1] + 0.010 - t_pos, atol=1e-9)
