@@ -35,6 +35,9 @@ AIRBORNE_THRUST_MIN = 0.1
 """Fallback airborne rule: armed (when known) and collective thrust above this (0..1)."""
 MIN_AIRBORNE_S = 2.0
 """Airborne stretches shorter than this (s) are not scored (hops, land-detector flicker)."""
+SETTLE_S = 3.0
+"""Trimmed from both ends of every airborne stretch (s): lift-off and touch-down transients
+(ground contact) and the latency of a 1 Hz landed-state report are not flight dynamics."""
 
 ProgressFn = Callable[[float], None]
 
@@ -234,6 +237,7 @@ def airborne_mask(
     *,
     min_airborne_s: float = MIN_AIRBORNE_S,
     thrust_min: float = AIRBORNE_THRUST_MIN,
+    settle_s: float = SETTLE_S,
 ) -> tuple[NDArray[np.bool_], str]:
     """Which samples are airborne, and the rule used.
 
@@ -241,7 +245,8 @@ def airborne_mask(
     EXTENDED_SYS_STATE.landed_state == IN_AIR, ULog vehicle_land_detected.landed
     false), that decides.  Otherwise: armed (where known) and collective
     thrust > ``thrust_min``.  Airborne stretches shorter than
-    ``min_airborne_s`` are then dropped.
+    ``min_airborne_s`` are then dropped, and ``settle_s`` is trimmed from both
+    ends of the others (lift-off and touch-down transients, landed-state latency).
 
     Parameters
     ----------
@@ -263,12 +268,16 @@ def airborne_mask(
     else:
         mask = _thrust_rule(thrust, armed, thrust_min)
         rule = f"armed and thrust > {thrust_min:g} (no landed state in the log)"
-    # Drop short stretches.
+    # Drop short stretches, trim the ends of the others.
     if n:
         edges = np.flatnonzero(np.diff(np.concatenate(([0], mask.astype(np.int8), [0]))))
         for a, b in zip(edges[::2], edges[1::2]):
-            if t_s[b - 1] - t_s[a] < min_airborne_s:
+            if t_s[b - 1] - t_s[a] < min_airborne_s + 2 * settle_s:
                 mask[a:b] = False
+            elif settle_s > 0:
+                mask[a:b] &= (t_s[a:b] >= t_s[a] + settle_s) & (t_s[a:b] <= t_s[b - 1] - settle_s)
+        if settle_s > 0:
+            rule += f", minus {settle_s:g} s at each end of every airborne stretch"
     return mask, rule
 
 
@@ -301,7 +310,7 @@ def build_logdata(
     if n < 2:
         what = f"; missing streams: {', '.join(missing)}" if missing else ""
         raise TelemetryError(f"{source}: no usable aligned state/control samples ({n} found){what}")
-    all_s = SampleArrays(**{k: arrays[k] for k in fields_})
+    all_s = SampleArrays(**{k: arrays[k] for k in fields_ + ("att_t_boot_s",) if k in arrays})
     mask, rule = airborne_mask(all_s.t_s, all_s.thrust, in_air, armed)
     air = all_s.select(mask)
     stats = dict(stats)
