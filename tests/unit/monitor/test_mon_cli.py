@@ -1,0 +1,124 @@
+"""`skydrift monitor` end to end on loopback: warnings, recording on the same clock, read-only, exit codes."""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+
+import pytest
+from monitor_streams import encode_flight
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from typer.testing import CliRunner
+
+from skydrift.alignment import MavlinkAligner, rows_to_arrays
+from skydrift.cli import app
+from skydrift.detector import StabilityDriftDetector
+from skydrift.samples import SampleArrays
+
+SPEED = 8.0
+
+
+def _free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Vehicle(threading.Thread):
+    """Streams encoded cycles to the monitor (SPEED x real time) and collects what the monitor sends back."""
+
+    def __init__(self, packets, port, start_delay_s=0.5):
+        super().__init__(daemon=True)
+        self.packets, self.port, self.start_delay_s = packets, port, start_delay_s
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.received = []
+
+    def run(self):
+        time.sleep(self.start_delay_s)
+        parser = mavlink2.MAVLink(None)
+        t0_wall, t0_pk = time.monotonic(), self.packets[0][0]
+        i = 0
+        while i < len(self.packets):
+            t = self.packets[i][0]
+            j = i
+            while j < len(self.packets) and self.packets[j][0] == t:
+                j += 1
+            delay = t0_wall + (t - t0_pk) / SPEED - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            self.sock.sendto(b"".join(p for _, p in self.packets[i:j]), ("127.0.0.1", self.port))
+            i = j
+            try:
+                while True:
+                    self.received += parser.parse_buffer(self.sock.recv(4096)) or []
+            except BlockingIOError:
+                pass
+
+
+def reference_warnings(tlog, profile):
+    """What `skydrift analyze` computes: replay the tlog, align, run the batch detector."""
+    conn = mavutil.mavlink_connection(str(tlog))
+    al = None
+    while (m := conn.recv_msg()) is not None:
+        if al is None:
+            al = MavlinkAligner(t0_s=m._timestamp)
+        al.update(m, m._timestamp)
+    cols = rows_to_arrays(al.rows)
+    arr = SampleArrays(**{k: v for k, v in cols.items() if k in SampleArrays.__dataclass_fields__})
+    return StabilityDriftDetector(profile).run(arr).warnings
+
+
+@pytest.mark.parametrize("read_only", [False, True])
+def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, profile, short_drift_flight, read_only):
+    prof_path = profile.save(tmp_path / "profile.json")
+    port = _free_port()
+    vehicle = Vehicle(encode_flight(short_drift_flight), port)
+    vehicle.start()
+    args = ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--jsonl", str(tmp_path / "w.jsonl"),
+            "--record", str(tmp_path / "rec.tlog"), "--exit-on-idle", "1.0", "--heartbeat-timeout", "10",
+            "--no-live", "--stats-json", str(tmp_path / "stats.json"), "--statustext-interval", "0"]
+    if read_only:
+        args.append("--read-only")
+    result = CliRunner().invoke(app, args)
+    vehicle.join(timeout=10)
+    assert result.exit_code == 0, result.output
+    warnings = [json.loads(line) for line in (tmp_path / "w.jsonl").read_text().splitlines()]
+    assert warnings, result.output
+    ref = reference_warnings(tmp_path / "rec.tlog", profile)
+    assert [w["t_s"] for w in warnings] == pytest.approx([w.t_s for w in ref], abs=1e-9)
+    assert [w["sd"] for w in warnings] == pytest.approx([w.sd for w in ref], rel=1e-9)
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    assert stats["monitor"]["samples"] == len(short_drift_flight) and stats["link"]["recorded"] == stats["link"]["messages"]
+    sent = {m.get_type() for m in vehicle.received}
+    if read_only:
+        assert vehicle.received == []
+    else:
+        assert sent == {"COMMAND_LONG", "STATUSTEXT"}
+        assert all(m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL for m in vehicle.received if m.get_type() == "COMMAND_LONG")
+        assert sum(m.get_type() == "STATUSTEXT" for m in vehicle.received) == len(warnings)
+
+
+def _text(result) -> str:
+    return " ".join(result.output.split())  # rich wraps long lines
+
+
+def test_monitor_cli_unusable_input_exits_2(tmp_path, profile):
+    runner = CliRunner()
+    r = runner.invoke(app, ["monitor", "udpin:127.0.0.1:0", "--profile", str(tmp_path / "none.json")])
+    assert r.exit_code == 2 and "does not exist" in _text(r)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    r = runner.invoke(app, ["monitor", "udpin:127.0.0.1:0", "--profile", str(bad)])
+    assert r.exit_code == 2 and "cannot use profile" in _text(r)
+    prof_path = profile.save(tmp_path / "profile.json")
+    r = runner.invoke(app, ["monitor", "udpin:127.0.0.1:0", "--profile", str(prof_path), "--heartbeat-timeout", "0.3"])
+    assert r.exit_code == 2 and "no HEARTBEAT" in _text(r)
+    r = runner.invoke(app, ["monitor", "nonsense://x", "--profile", str(prof_path)])
+    assert r.exit_code == 2 and "unsupported connection string" in _text(r)
