@@ -74,9 +74,7 @@ def draw_figures(result: EvaluationResult, out_dir: Path) -> list[str]:
     out = Path(out_dir)
     paths: list[str] = []
     thr = float(getattr(result.context.profile, "threshold", float("nan")))
-    primary = result.context.instability[0].name if result.source == "simulator" else (
-        sorted({k for s in result.scores for k in s.instability_s})[:1] or [""]
-    )[0]
+    primary = result.instability[0] if result.instability else ""
 
     # Fig. 3: held-out nominal SD against the threshold, one panel per scenario.
     nominal = [s for s in result.scores if s.attack is None]

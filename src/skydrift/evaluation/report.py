@@ -102,9 +102,7 @@ def _attack_block(scores: Sequence[RunScore], det: str, primary: str, inst_names
 def summarize(result: EvaluationResult) -> dict[str, Any]:
     """The summary dict written as summary.json (see the module docstring for the shape)."""
     ctx = result.context
-    inst_names = [d.name for d in ctx.instability] if result.source == "simulator" else sorted(
-        {k for s in result.scores for k in s.instability_s}
-    )
+    inst_names = list(result.instability)
     primary = inst_names[0] if inst_names else ""
     nominal = [s for s in result.scores if s.attack is None and s.role == "heldout"]
     attack_runs = [s for s in result.scores if s.attack is not None]
@@ -183,7 +181,7 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
             {"name": d.name, "signal": d.signal, "level": d.level, "sustain_s": d.sustain_s, "window_s": d.window_s}
             for d in ctx.instability
         ]
-        if result.source == "simulator"
+        if result.instability_names is None
         else [{"name": n} for n in inst_names],
         "primary_instability": primary,
         "detectors": detectors,

@@ -18,7 +18,8 @@ from __future__ import annotations
 import logging
 import os
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -419,19 +420,9 @@ def calibrate_context(
 # --------------------------------------------------------------------------------------
 # Parallel execution
 # --------------------------------------------------------------------------------------
-_WORKER_CTX: ScoringContext | None = None
-_WORKER_SIM: Callable[[RunSpec], FlightData] | None = None
-
-
-def _init_worker(ctx: ScoringContext | None, simulate: Callable[[RunSpec], FlightData]) -> None:
-    global _WORKER_CTX, _WORKER_SIM
-    _WORKER_CTX = ctx
-    _WORKER_SIM = simulate
-
-
-def _simulate_and_score(spec: RunSpec) -> RunScore:
-    assert _WORKER_CTX is not None and _WORKER_SIM is not None, "worker not initialised"
-    return score_flight(_WORKER_SIM(spec), _WORKER_CTX, spec)
+def simulate_and_score(ctx: ScoringContext, simulate: Callable[[RunSpec], FlightData], spec: RunSpec) -> RunScore:
+    """Simulate one run and score it (what a worker does; returns only scores and traces)."""
+    return score_flight(simulate(spec), ctx, spec)
 
 
 def default_workers() -> int:
@@ -447,13 +438,14 @@ def parallel_map(
     items: Sequence[Any],
     workers: int,
     description: str,
-    initializer: Callable[..., None] | None = None,
-    initargs: tuple = (),
     progress: bool = True,
+    executor: Executor | None = None,
 ) -> list[Any]:
     """``[fn(x) for x in items]`` over worker processes with a rich progress bar; order kept.
 
     ``workers <= 1`` runs in this process (same results; handy for tests and debugging).
+    ``executor``: any ``concurrent.futures.Executor`` to use instead of a local process
+    pool (e.g. ``dask.distributed.Client.get_executor()``).
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -461,14 +453,18 @@ def parallel_map(
     cols = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*cols, disable=not progress, transient=False) as prog:
         task = prog.add_task(description, total=len(items))
+        if executor is not None:
+            futs0: dict[Future, int] = {executor.submit(fn, x): i for i, x in enumerate(items)}
+            for fut in as_completed(futs0):
+                results[futs0[fut]] = fut.result()
+                prog.advance(task)
+            return results
         if workers <= 1 or len(items) <= 1:
-            if initializer is not None:
-                initializer(*initargs)
             for i, x in enumerate(items):
                 results[i] = fn(x)
                 prog.advance(task)
             return results
-        with ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=initializer, initargs=initargs) as ex:
+        with ProcessPoolExecutor(max_workers=min(workers, len(items))) as ex:
             futs: dict[Future, int] = {ex.submit(fn, x): i for i, x in enumerate(items)}
             for fut in as_completed(futs):
                 results[futs[fut]] = fut.result()
@@ -480,13 +476,23 @@ def parallel_map(
 class EvaluationResult:
     """The scored protocol."""
 
-    protocol: Protocol
+    protocol: Protocol | None
     context: ScoringContext
     scores: list[RunScore]
     calibration_scores: list[RunScore]
     elapsed_s: float
     source: str = "simulator"
     notes: list[str] = field(default_factory=list)
+    primary_instability: str | None = None
+    instability_names: tuple[str, ...] | None = None
+    contexts: dict[str, ScoringContext] = field(default_factory=dict)
+
+    @property
+    def instability(self) -> tuple[str, ...]:
+        """Names of the instability definitions used (primary first)."""
+        names = self.instability_names or tuple(d.name for d in self.context.instability)
+        p = self.primary_instability or (names[0] if names else "")
+        return (p,) + tuple(n for n in names if n != p) if p else tuple(names)
 
 
 def run_protocol(
@@ -497,6 +503,7 @@ def run_protocol(
     vehicle: str = "x500",
     instability: tuple[metrics.InstabilityDefinition, ...] = metrics.DEFAULT_INSTABILITY,
     simulate: Callable[[RunSpec], FlightData] = simulate_run,
+    executor: Executor | None = None,
 ) -> EvaluationResult:
     """Run the whole protocol: simulate, calibrate on the calibration runs, score the rest.
 
@@ -517,6 +524,8 @@ def run_protocol(
     simulate : callable
         ``RunSpec -> FlightData`` (default: the built-in simulator); must be a
         module-level function so worker processes can receive it.
+    executor : concurrent.futures.Executor or None
+        Run the simulations there instead of a local process pool (see ``dask_executor``).
     """
     import time
 
@@ -524,13 +533,29 @@ def run_protocol(
     workers = default_workers() if workers is None else int(workers)
     calib_specs = protocol.select(role="calibration")
     others = [r for r in protocol.runs if r.role != "calibration"]
-    calib_flights = parallel_map(simulate, calib_specs, workers, "simulate calibration flights", progress=progress)
+    calib_flights = parallel_map(
+        simulate, calib_specs, workers, "simulate calibration flights", progress=progress, executor=executor
+    )
     ctx = calibrate_context(calib_flights, vehicle=vehicle, alpha=alpha, instability=instability)
     calib_scores = [score_flight(f, ctx, s) for f, s in zip(calib_flights, calib_specs)]
     del calib_flights
     scores = parallel_map(
-        _simulate_and_score, others, workers, "simulate + score runs", initializer=_init_worker, initargs=(ctx, simulate), progress=progress
+        partial(simulate_and_score, ctx, simulate), others, workers, "simulate + score runs", progress=progress, executor=executor
     )
     return EvaluationResult(
         protocol=protocol, context=ctx, scores=scores, calibration_scores=calib_scores, elapsed_s=time.perf_counter() - t0
     )
+
+
+def dask_executor(address: str) -> Executor:
+    """A ``concurrent.futures`` executor on a Dask cluster (optional extra ``skydrift[dask]``).
+
+    The workers need skydrift installed; the same run list and seeds give the same results.
+    """
+    try:
+        from dask.distributed import Client
+    except ImportError as exc:  # optional dependency
+        from ..errors import SkydriftError
+
+        raise SkydriftError("--dask needs the optional extra: pip install 'skydrift[dask]'") from exc
+    return Client(address).get_executor()

@@ -1,0 +1,90 @@
+"""``skydrift evaluate``: reproduce the paper's results and compare with baseline detectors.
+
+Without ``--logs`` it runs the evaluation protocol on the built-in simulator;
+with ``--logs DIR`` it scores recorded flights that carry sidecar JSON metadata (the
+format of the PX4 SITL evaluation set). Either way it writes summary.md/.csv/.json,
+runs.csv and figures to ``--out``. See docs/evaluation.md.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+
+log = logging.getLogger(__name__)
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``evaluate`` subcommand to ``app``."""
+
+    @app.command("evaluate")
+    def evaluate(
+        out: Path = typer.Option(Path("skydrift-out/evaluation"), "--out", "-o", help="Output directory."),
+        quick: bool = typer.Option(False, "--quick", help="A small version (a few short runs) for tests."),
+        logs: Optional[Path] = typer.Option(None, "--logs", help="Score recorded flights with sidecar JSON in this folder instead of simulating."),
+        seed: int = typer.Option(0, "--seed", help="Protocol seed (every run's seed derives from it)."),
+        workers: Optional[int] = typer.Option(None, "--workers", "-j", help="Worker processes (default: all cores)."),
+        alpha: float = typer.Option(2.5, "--alpha", help="Threshold sensitivity T = mu + alpha*sigma (paper: 2.5)."),
+        figures: bool = typer.Option(True, "--figures/--no-figures", help="Draw the PNG figures."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
+        dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
+    ) -> None:
+        """Run the paper's protocol (or score --logs) with stability drift and the baselines."""
+        from ..errors import SkydriftError, TelemetryError
+        from ..evaluation.report import write_report
+
+        console = Console(stderr=True)
+        try:
+            if logs is not None:
+                from ..evaluation.logs import evaluate_logs
+
+                result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers)
+            else:
+                from ..evaluation.protocol import build_protocol
+                from ..evaluation.runner import run_protocol
+
+                protocol = build_protocol(quick=quick, seed=seed)
+                executor = None
+                if dask:
+                    from ..evaluation.runner import dask_executor
+
+                    executor = dask_executor(dask)
+                result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor)
+            summary = write_report(result, out, figures=figures)
+        except (TelemetryError, FileNotFoundError, NotADirectoryError) as exc:
+            console.print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(2)
+        except SkydriftError as exc:
+            console.print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(2)
+        _print_summary(console, summary, out)
+
+    return None
+
+
+def _print_summary(console: Console, summary: dict, out: Path) -> None:
+    from rich.table import Table
+
+    def f(x, nd=2):
+        return "–" if x is None else (f"{x:.{nd}f}" if isinstance(x, float) else str(x))
+
+    table = Table(title=f"skydrift evaluation ({summary.get('source')})")
+    for col in ("detector", "false-alarm runs", "imu_bias det.", "imu_bias lead (s)", "jitter det.", "jitter lead (s)"):
+        table.add_column(col)
+    for det, b in summary["detectors"].items():
+        ib = b["attacks"].get("imu_bias", {})
+        tj = b["attacks"].get("timing_jitter", {})
+        table.add_row(
+            det,
+            f"{b['false_alarm_runs']}/{b['nominal_runs']}",
+            f"{ib.get('detected', 0)}/{ib.get('runs', 0)}",
+            f(ib.get("mean_lead_time_s")),
+            f"{tj.get('detected', 0)}/{tj.get('runs', 0)}",
+            f(tj.get("mean_lead_time_s")),
+        )
+    console.print(table)
+    console.print(f"wrote {out}/summary.md, summary.csv, summary.json, runs.csv and figures")

@@ -1,0 +1,308 @@
+"""Scoring recorded flights: a folder of logs with sidecar JSON (the PX4 SITL evaluation set format).
+
+Each run ``<name>`` is ``<name>.json`` (scenario, attack, event times, ground-truth
+summary, PX4 board) next to a log (``<name>.tlog``, else ``<name>.ulg[.xz]``) and,
+optionally, ``<name>.gt.csv.gz`` (20 Hz ground truth, setpoint and EKF estimate on the
+tlog's clock). The rules, as the data set's README asks:
+
+* flights are grouped by PX4 build (``px4.board``): the no-lockstep build (the jitter
+  runs and their own nominal baselines) has different baseline timing from the
+  lockstep build, so each group is calibrated on its own nominal flights and its
+  attack runs are scored with that calibration;
+* in each group, per scenario, the first half of the non-aggressive nominal flights
+  (by name) calibrates; the rest and every aggressive flight are held out and only
+  count false warnings;
+* visible instability comes from the sidecar's ground-truth error crossings after
+  onset (``gt_2m``, ``gt_3m``, ``gt_2m_sust1s``), mapped from the PX4 clock to the
+  tlog clock through the gt.csv's (ulog_us, unix_s) pairs. Nominal PX4 flights
+  already wander 1.5-2.4 m (square corners reach 2.4 m), so the primary definition
+  ``gt_visible`` is the 3 m crossing for the square and the 2 m crossing otherwise.
+
+A run that cannot be read or scored is skipped with its reason in the notes; the
+others are still scored.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import SkydriftError, TelemetryError
+from ..samples import SampleArrays
+from .protocol import RunSpec
+from .runner import EvaluationResult, FlightData, RunScore, ScoringContext, calibrate_context, parallel_map, score_flight
+
+log = logging.getLogger(__name__)
+
+PRIMARY = "gt_visible"
+INSTABILITY_NAMES = (PRIMARY, "gt_2m", "gt_3m", "gt_2m_sust1s")
+_ATTACKS = {"imu_bias_drift": "imu_bias", "timing_jitter": "timing_jitter", "none": None, None: None}
+
+
+@dataclass
+class LogRun:
+    """One recorded run found in the folder."""
+
+    name: str
+    sidecar: dict[str, Any]
+    log_path: Path
+    gt_path: Path | None
+
+    @property
+    def scenario(self) -> str:
+        return str(self.sidecar.get("scenario", "unknown"))
+
+    @property
+    def attack(self) -> str | None:
+        a = self.sidecar.get("attack")
+        if a not in _ATTACKS:
+            return str(a)
+        return _ATTACKS[a]
+
+    @property
+    def board(self) -> str:
+        px4 = self.sidecar.get("px4") or {}
+        b = str(px4.get("board", "default"))
+        return "nolockstep" if "nolockstep" in b else "default"
+
+    @property
+    def variant(self) -> str:
+        if self.attack == "imu_bias":
+            param = str((self.sidecar.get("attack_params") or {}).get("param", ""))
+            return "gyro" if "GYRO" in param.upper() else "accel"
+        return "jitter" if self.attack == "timing_jitter" else ""
+
+
+def find_runs(folder: str | Path) -> list[LogRun]:
+    """Every ``<name>.json`` sidecar in ``folder`` with a readable log next to it (sorted by name)."""
+    d = Path(folder)
+    if not d.exists():
+        raise FileNotFoundError(f"--logs folder not found: {d}")
+    if not d.is_dir():
+        raise NotADirectoryError(f"--logs is not a folder: {d}")
+    runs = []
+    for js in sorted(d.glob("*.json")):
+        try:
+            meta = json.loads(js.read_text())
+        except (OSError, ValueError) as exc:
+            log.warning("skipping %s: unreadable sidecar (%s)", js.name, exc)
+            continue
+        if not isinstance(meta, dict) or "scenario" not in meta or "attack" not in meta:
+            log.warning("skipping %s: not a run sidecar (no scenario/attack)", js.name)
+            continue
+        name = js.name[: -len(".json")]
+        log_path = None
+        for ext in (".tlog", ".ulg", ".ulg.xz", ".tlog.xz"):
+            p = d / f"{name}{ext}"
+            if p.exists():
+                log_path = p
+                break
+        if log_path is None:
+            log.warning("skipping %s: no log (.tlog / .ulg[.xz]) next to the sidecar", name)
+            continue
+        gt = d / f"{name}.gt.csv.gz"
+        runs.append(LogRun(name=name, sidecar=meta, log_path=log_path, gt_path=gt if gt.exists() else None))
+    if not runs:
+        raise TelemetryError(f"{d}: no run sidecars (<name>.json with scenario/attack) with a log next to them")
+    return runs
+
+
+def _read_gt(path: Path) -> dict[str, np.ndarray]:
+    with gzip.open(path, "rt") as fh:
+        header = fh.readline().strip().split(",")
+        data = np.genfromtxt(fh, delimiter=",", dtype=float)
+    data = np.atleast_2d(data)
+    return {h: data[:, i] for i, h in enumerate(header)}
+
+
+def _event_unix_s(meta: dict[str, Any], key: str) -> float:
+    ev = (meta.get("times") or {}).get(key)
+    if not ev:
+        return float("nan")
+    v = ev.get("unix_s")
+    return float(v) if v is not None else float("nan")
+
+
+def _instability_times(run: LogRun, gt: dict[str, np.ndarray] | None, t0_unix_s: float, onset_s: float) -> dict[str, float]:
+    """Instability times (s, telemetry clock) from the sidecar's ground-truth crossings after onset."""
+    out = {k: float("nan") for k in INSTABILITY_NAMES}
+    if not math.isfinite(onset_s):
+        return out
+    thr = ((run.sidecar.get("ground_truth_summary") or {}).get("thresholds") or {})
+
+    def to_tel(entry: dict[str, Any] | None, which: str) -> float:
+        if not entry:
+            return float("nan")
+        us = entry.get(f"{which}_ulog_us")
+        rel = entry.get(f"{which}_rel_t_on_s")
+        if us is not None and gt is not None and "ulog_us" in gt and "unix_s" in gt and gt["ulog_us"].size > 1:
+            return float(np.interp(float(us), gt["ulog_us"], gt["unix_s"]) - t0_unix_s)
+        if rel is not None:  # PX4-clock seconds after t_on: ~1 % off in lockstep (see README)
+            return float(onset_s + float(rel))
+        return float("nan")
+
+    t2 = to_tel((thr.get("2.0") or {}).get("since_t_on"), "first")
+    t3 = to_tel((thr.get("3.0") or {}).get("since_t_on"), "first")
+    t2s = to_tel((thr.get("2.0") or {}).get("since_t_on"), "sustained1s")
+    out.update({"gt_2m": t2, "gt_3m": t3, "gt_2m_sust1s": t2s})
+    out[PRIMARY] = t3 if run.scenario == "square" else t2
+    return out
+
+
+def read_run(run: LogRun) -> FlightData:
+    """Read one recorded run into ``FlightData`` (telemetry from the log, truth from gt.csv)."""
+    from ..telemetry.logs import read_log
+
+    ld = read_log(run.log_path)
+    tel: SampleArrays = ld.samples
+    if len(tel) < 10:
+        raise TelemetryError(f"{run.name}: only {len(tel)} airborne samples")
+    t0 = float(ld.t0_unix_s)
+    onset = _event_unix_s(run.sidecar, "t_on") - t0 if run.attack is not None else float("nan")
+    if run.attack is not None and not math.isfinite(onset):
+        rel = ((run.sidecar.get("times") or {}).get("t_on") or {}).get("tlog_rel_s")
+        onset = float(rel) if rel is not None else float("nan")
+    gt = _read_gt(run.gt_path) if run.gt_path is not None else None
+    if gt is not None and math.isfinite(t0):
+        tt = gt["unix_s"] - t0
+        err = gt["err3d"]
+        tilt = np.arccos(np.clip(np.cos(gt["gt_roll"]) * np.cos(gt["gt_pitch"]), -1.0, 1.0))
+        est = np.column_stack([gt["est_x"], gt["est_y"], gt["est_z"]])
+        sp = np.column_stack([gt["sp_x"], gt["sp_y"], gt["sp_z"]])
+        obs_gt = np.linalg.norm(est - sp, axis=1)
+        ok = np.isfinite(obs_gt)
+        observed = np.interp(tel.t_s, tt[ok], obs_gt[ok], left=np.nan, right=np.nan) if ok.sum() > 1 else np.full(len(tel), np.nan)
+        # The monitor is armed once the vehicle reached its mission altitude: during the climb the
+        # 10 m setpoint is far from the vehicle by design, and after the scenario it lands.
+        t_armed = _event_unix_s(run.sidecar, "reached_10m") - t0
+        t_end = _event_unix_s(run.sidecar, "scenario_end") - t0
+        if math.isfinite(t_armed):
+            observed[tel.t_s < t_armed] = np.nan
+        if math.isfinite(t_end):
+            observed[tel.t_s > t_end] = np.nan
+    else:
+        tt, err, tilt, observed = np.zeros(0), np.zeros(0), None, np.full(len(tel), np.nan)
+    return FlightData(
+        run_id=run.name,
+        telemetry=tel,
+        truth_t_s=tt,
+        tracking_error_m=err,
+        tilt_rad=tilt,
+        observed_error_m=observed,
+        estimator_t_s=np.asarray(ld.estimator_t_s, dtype=float),
+        estimator_test_ratios=np.asarray(ld.estimator_test_ratios, dtype=float).reshape(len(ld.estimator_t_s), -1),
+        onset_s=onset,
+        instability_s=_instability_times(run, gt, t0, onset),
+        meta={"scenario": run.scenario, "board": run.board, "log": run.log_path.name},
+    )
+
+
+def _read_or_error(run: LogRun) -> FlightData | str:
+    try:
+        return read_run(run)
+    except (SkydriftError, OSError, ValueError, KeyError) as exc:
+        return f"{type(exc).__name__}: {exc}"
+
+
+def split_roles(runs: list[LogRun]) -> dict[str, str]:
+    """Role of every run: ``calibration``, ``heldout`` or ``attack`` (see the module docstring)."""
+    roles: dict[str, str] = {}
+    groups: dict[tuple[str, str], list[LogRun]] = {}
+    for r in runs:
+        if r.attack is not None:
+            roles[r.name] = "attack"
+        elif r.scenario == "aggressive":
+            roles[r.name] = "heldout"
+        else:
+            groups.setdefault((r.board, r.scenario), []).append(r)
+    for members in groups.values():
+        members = sorted(members, key=lambda r: r.name)
+        n_cal = max(1, math.ceil(len(members) / 2)) if len(members) > 1 else 1
+        for i, r in enumerate(members):
+            # A single nominal flight of a scenario calibrates; nothing of it is held out.
+            roles[r.name] = "calibration" if i < n_cal else "heldout"
+    return roles
+
+
+def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True, workers: int | None = None, vehicle: str = "x500") -> EvaluationResult:
+    """Score every detector on a folder of recorded runs (see the module docstring)."""
+    from .runner import default_workers
+
+    t_start = time.perf_counter()
+    runs = find_runs(folder)
+    roles = split_roles(runs)
+    workers = default_workers() if workers is None else int(workers)
+    flights = parallel_map(_read_or_error, runs, workers, "read logs", progress=progress)
+    notes: list[str] = []
+    ok: list[tuple[LogRun, FlightData]] = []
+    for r, f in zip(runs, flights):
+        if isinstance(f, str):
+            notes.append(f"skipped {r.name}: {f}")
+        else:
+            ok.append((r, f))
+    contexts: dict[str, ScoringContext] = {}
+    for board in sorted({r.board for r, _ in ok}):
+        cal = [f for r, f in ok if r.board == board and roles[r.name] == "calibration"]
+        if not cal:
+            notes.append(f"board {board}: no nominal calibration flight; its runs are not scored")
+            continue
+        try:
+            ctx = calibrate_context(cal, vehicle=vehicle, alpha=alpha)
+        except (SkydriftError, ValueError) as exc:
+            notes.append(f"board {board}: calibration failed ({exc}); its runs are not scored")
+            continue
+        contexts[board] = ctx
+        notes.append(
+            f"board {board}: calibrated on {len(cal)} nominal flights "
+            f"({', '.join(r.name for r, _ in ok if r.board == board and roles[r.name] == 'calibration')}); "
+            f"T = {ctx.profile.threshold:.4g} (mu {ctx.profile.mu_sd:.4g}, sigma {ctx.profile.sigma_sd:.4g})"
+        )
+    scores: list[RunScore] = []
+    calib_scores: list[RunScore] = []
+    for r, f in ok:
+        ctx = contexts.get(r.board)
+        if ctx is None:
+            continue
+        spec = RunSpec(
+            run_id=r.name, scenario=r.scenario, role=roles[r.name], seed=-1, duration_s=f.telemetry.duration_s,
+            attack=r.attack, attack_params={"onset_s": f.onset_s}, intensity=0 if r.attack else -1, variant=r.variant,
+        )
+        try:
+            s = score_flight(f, ctx, spec)
+        except (SkydriftError, ValueError) as exc:
+            notes.append(f"skipped {r.name}: scoring failed ({type(exc).__name__}: {exc})")
+            continue
+        s.meta["board"] = r.board
+        (calib_scores if spec.role == "calibration" else scores).append(s)
+    if not contexts:
+        raise TelemetryError(f"{folder}: no group of runs could be calibrated; " + "; ".join(notes))
+    main_board = "default" if "default" in contexts else sorted(contexts)[0]
+    notes.append(
+        "Recorded PX4 SITL (SIH) flights; the paper used PX4 + Gazebo. Calibration sets are small (a few flights per "
+        "build), so the threshold is a rough estimate; counts are tiny and no mean here is statistically strong."
+    )
+    notes.append(
+        "Visible instability: primary `gt_visible` = first ground-truth error above 3 m after onset for the square "
+        "(its nominal corners reach 2.4 m) and above 2 m otherwise; `gt_2m`, `gt_3m`, `gt_2m_sust1s` reported too."
+    )
+    res = EvaluationResult(
+        protocol=None,  # type: ignore[arg-type]
+        context=contexts[main_board],
+        scores=scores,
+        calibration_scores=calib_scores,
+        elapsed_s=time.perf_counter() - t_start,
+        source=f"recorded logs ({Path(folder).name})",
+        notes=notes,
+    )
+    res.primary_instability = PRIMARY
+    res.instability_names = INSTABILITY_NAMES
+    res.contexts = contexts
+    return res

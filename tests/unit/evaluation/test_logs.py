@@ -1,0 +1,65 @@
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from skydrift.cli import app
+from skydrift.errors import TelemetryError
+from skydrift.evaluation.logs import INSTABILITY_NAMES, PRIMARY, find_runs, read_run, split_roles
+
+SHARED = Path(os.environ.get("SKYDRIFT_SHARED", Path(__file__).resolve().parents[3] / ".." / "shared"))
+PX4 = SHARED / "data" / "px4sitl"
+needs_data = pytest.mark.skipif(not (PX4 / "README.md").exists(), reason="shared PX4 SITL data not available")
+
+
+def test_folder_without_runs_is_a_clear_error(tmp_path):
+    (tmp_path / "junk.json").write_text("{not json")
+    (tmp_path / "other.json").write_text(json.dumps({"hello": 1}))
+    (tmp_path / "orphan.json").write_text(json.dumps({"scenario": "hover", "attack": "none"}))  # no log next to it
+    with pytest.raises(TelemetryError):
+        find_runs(tmp_path)
+    with pytest.raises(FileNotFoundError):
+        find_runs(tmp_path / "missing")
+
+
+def test_cli_exit_2_on_unusable_logs_folder(tmp_path):
+    r = CliRunner().invoke(app, ["evaluate", "--logs", str(tmp_path / "missing"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2
+    r = CliRunner().invoke(app, ["evaluate", "--logs", str(tmp_path), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2
+
+
+@needs_data
+def test_roles_split_by_board_and_scenario():
+    runs = find_runs(PX4)
+    roles = split_roles(runs)
+    by = {r.name: r for r in runs}
+    assert all(roles[n] == "attack" for n, r in by.items() if r.attack is not None)
+    assert all(roles[n] == "heldout" for n, r in by.items() if r.scenario == "aggressive")
+    # each build calibrates on its own nominal flights and keeps some held out
+    for board in ("default", "nolockstep"):
+        mine = [n for n, r in by.items() if r.board == board and r.attack is None and r.scenario != "aggressive"]
+        assert any(roles[n] == "calibration" for n in mine) and any(roles[n] == "heldout" for n in mine)
+    assert by["hover_timing_jitter_01"].board == "nolockstep"
+    assert by["hover_timing_jitter_lockstep_01"].board == "default"
+    assert by["hover_imu_bias_gyro_x_01"].variant == "gyro"
+
+
+@needs_data
+def test_read_run_maps_sidecar_times_to_the_tlog_clock():
+    run = {r.name: r for r in find_runs(PX4)}["hover_imu_bias_acc_x_01"]
+    f = read_run(run)
+    side = run.sidecar
+    assert f.onset_s == pytest.approx(side["times"]["t_on"]["tlog_rel_s"], abs=0.01)
+    assert set(f.instability_s) == set(INSTABILITY_NAMES)
+    # 2 m first crossed 29.05 s after t_on on the PX4 clock; PX4 clock is ~1.3 % slower than wall clock here
+    assert f.instability_s["gt_2m"] - f.onset_s == pytest.approx(29.05, rel=0.02)
+    assert f.instability_s[PRIMARY] == f.instability_s["gt_2m"]  # hover: the 2 m crossing
+    assert np.isnan(f.instability_s["gt_3m"])  # never crossed
+    # ground truth around the crossing is indeed about 2 m
+    i = np.searchsorted(f.truth_t_s, f.instability_s["gt_2m"])
+    assert f.tracking_error_m[i] == pytest.approx(2.0, abs=0.15)
+    assert f.estimator_test_ratios.shape[0] == f.estimator_t_s.shape[0] > 0

@@ -1,0 +1,76 @@
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from fakes import fake_simulate  # noqa: E402
+
+from skydrift.evaluation.protocol import build_protocol  # noqa: E402
+from skydrift.evaluation.report import summarize, write_report  # noqa: E402
+from skydrift.evaluation.runner import calibrate_context, run_protocol  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def quick_result():
+    return run_protocol(build_protocol(quick=True, seed=3), workers=1, progress=False, simulate=fake_simulate)
+
+
+def test_threshold_comes_from_calibration_runs_only(quick_result):
+    p = build_protocol(quick=True, seed=3)
+    flights = [fake_simulate(s) for s in p.select(role="calibration")]
+    ctx = calibrate_context(flights)
+    assert ctx.profile.threshold == pytest.approx(quick_result.context.profile.threshold)
+    assert ctx.profile.alpha == 2.5
+    assert ctx.baselines["cusum"].tau_ == pytest.approx(quick_result.context.baselines["cusum"].tau_)
+
+
+def test_parallel_equals_serial(quick_result):
+    par = run_protocol(build_protocol(quick=True, seed=3), workers=2, progress=False, simulate=fake_simulate)
+    assert [s.run_id for s in par.scores] == [s.run_id for s in quick_result.scores]
+    for a, b in zip(par.scores, quick_result.scores):
+        for det in a.detectors:
+            assert a.detectors[det].warnings_s == b.detectors[det].warnings_s
+            np.testing.assert_equal(a.detectors[det].delay_s, b.detectors[det].delay_s)
+
+
+def test_scores_are_consistent(quick_result):
+    for s in quick_result.scores:
+        for name, d in s.detectors.items():
+            if s.attack is None:
+                assert np.isnan(d.delay_s)
+            elif d.detected:
+                assert d.delay_s >= 0 and d.t_alarm_s >= s.onset_s
+                for k, lt in d.lead_time_s.items():
+                    if np.isfinite(s.instability_s[k]):
+                        assert lt == pytest.approx(s.instability_s[k] - d.t_alarm_s)
+
+
+def test_summary_json_shape(quick_result):
+    summary = summarize(quick_result)
+    for name in ("stability_drift", "residual", "tracking", "cusum"):
+        d = summary["detectors"][name]
+        assert isinstance(d["nominal_runs"], int) and isinstance(d["false_alarm_runs"], int)
+        assert d["nominal_runs"] == len([s for s in quick_result.scores if s.attack is None])
+        for att in ("imu_bias", "timing_jitter"):
+            a = d["attacks"][att]
+            for key in ("runs", "detection_rate", "mean_delay_s", "mean_lead_time_s"):
+                assert key in a
+            assert a["runs"] == len([s for s in quick_result.scores if s.attack == att])
+    json.dumps(summary, allow_nan=False)
+
+
+def test_write_report_files(quick_result, tmp_path):
+    write_report(quick_result, tmp_path)
+    for f in ("summary.md", "summary.csv", "summary.json", "runs.csv", "fig3_nominal_sd.png", "fig4_imu_bias_sd.png", "fig5_timing_jitter_sd.png"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    md = (tmp_path / "summary.md").read_text()
+    assert "0.016 ± 0.006" in md and "6.8 s" in md and "5.1 s" in md
+    rows = list(csv.DictReader((tmp_path / "summary.csv").open()))
+    assert {r["detector"] for r in rows} >= {"stability_drift", "residual", "tracking", "cusum"}
+    runs = list(csv.DictReader((tmp_path / "runs.csv").open()))
+    assert len(runs) == len(quick_result.scores) + len(quick_result.calibration_scores)
+    assert (tmp_path / "fig3_nominal_sd.png").read_bytes()[:4] == b"\x89PNG"
