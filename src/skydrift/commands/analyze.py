@@ -1,0 +1,191 @@
+"""``skydrift analyze LOG --profile PROFILE.json --out DIR``: run the detector over a flight log.
+
+Writes ``DIR/warnings.jsonl`` (one JSON object per warning: ``t_s`` since the
+log's first message, ``t_boot_s`` on the vehicle clock, ``sd``, ``threshold``,
+``dominant``, ``contributions``...), ``DIR/drift.csv`` (the SD_t time series),
+``DIR/summary.json``, ``DIR/report.png`` and, with ``--html``, a self-contained
+``DIR/report.html``.  Exit status: 0 it ran; 1 it warned and
+``--fail-on-warning`` was given; 2 the input cannot be used (the message says why).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+log = logging.getLogger(__name__)
+
+EXIT_OK, EXIT_WARNED, EXIT_UNUSABLE = 0, 1, 2
+
+
+def read_with_progress(path: Path, console: Console, show: bool) -> Any:
+    """``read_log`` with a rich progress bar (on stderr) when ``show``."""
+    from ..telemetry.logs import read_log
+
+    if not show:
+        return read_log(path)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("[bold]reading[/bold] {task.description}"), BarColumn(), TimeElapsedColumn(),
+                  console=console, transient=True) as prog:
+        task = prog.add_task(path.name, total=1.0)
+        data = read_log(path, progress=lambda f: prog.update(task, completed=f))
+    return data
+
+
+def _clean(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (np.floating,)):
+        return _clean(float(x))
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
+
+
+def warning_records(data: Any, result: Any) -> list[dict[str, Any]]:
+    """The warnings as JSON-ready dicts (adds the UNIX time for tlogs and the log's name)."""
+    out = []
+    for w in result.warnings:
+        d = w.to_dict()
+        if data.kind == "tlog" and math.isfinite(data.t0_unix_s):
+            d["t_unix_s"] = data.t0_unix_s + w.t_s
+        d["log"] = Path(data.source).name
+        out.append(_clean(d))
+    return out
+
+
+def write_drift_csv(path: Path, data: Any, result: Any) -> Path:
+    """t_s, t_boot_s, segment, divergence, sd, threshold, above, and each group's share of SD_t."""
+    from ..drift import GROUP_NAMES
+    from ..report import group_shares
+
+    shares = group_shares(result.group_sd)
+    seg = result.segment if result.segment is not None else data.samples.segment
+
+    def f(x: float) -> str:
+        return "" if not math.isfinite(x) else f"{x:.6g}"
+
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "t_boot_s", "segment", "divergence", "sd", "threshold", "above"] + [f"contrib_{g}" for g in GROUP_NAMES])
+        thr = f"{result.threshold:.6g}"
+        for i in range(len(result.t_s)):
+            w.writerow([f"{result.t_s[i]:.6f}", f(result.t_boot_s[i]), int(seg[i]), f(result.divergence[i]), f(result.sd[i]),
+                        thr, int(bool(result.above[i]))] + [f(v) for v in shares[i]])
+    return path
+
+
+def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool = True, html: bool = False,
+                console: Console | None = None, progress: bool = False) -> dict[str, Any]:
+    """Read, detect and write the outputs; returns the summary dict.  Raises SkydriftError / ValueError."""
+    from ..detector import StabilityDriftDetector
+    from ..profile import VehicleProfile
+
+    console = console or Console(stderr=True)
+    profile = VehicleProfile.load(profile_path)
+    data = read_with_progress(log_path, console, progress)
+    det = StabilityDriftDetector(profile)
+    result = det.run(data.samples)
+    out.mkdir(parents=True, exist_ok=True)
+    warnings = warning_records(data, result)
+    with (out / "warnings.jsonl").open("w") as fh:
+        for w in warnings:
+            fh.write(json.dumps(w) + "\n")
+    write_drift_csv(out / "drift.csv", data, result)
+    summary = {
+        "log": str(log_path),
+        "profile": str(profile_path),
+        "kind": data.kind,
+        "autopilot": data.autopilot,
+        "t0_unix_s": data.t0_unix_s,
+        "samples_scored": len(data.samples),
+        "airborne_rule": data.airborne_rule,
+        "sample_rate_hz": data.sample_rate_hz,
+        "threshold": result.threshold,
+        "max_sd": float(np.nanmax(result.sd)) if np.isfinite(result.sd).any() else None,
+        "n_warnings": len(warnings),
+        "first_warning_t_s": warnings[0]["t_s"] if warnings else None,
+        "reader_stats": data.stats,
+        "notes": data.notes,
+    }
+    summary = _clean(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    if figure or html:
+        from ..report import plot_report, write_html
+
+        png = plot_report(data, result, out / "report.png")
+        if html:
+            write_html(out / "report.html", png=png, summary={k: v for k, v in summary.items() if k != "reader_stats"} | {"reader_stats": data.stats}, warnings=warnings)
+    summary["_result"] = result
+    summary["_data"] = data
+    return summary
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``analyze`` subcommand to ``app``."""
+
+    @app.command("analyze")
+    def analyze(
+        log_file: Path = typer.Argument(..., metavar="LOG", help="Flight log: .tlog, .ulg, .bin (optionally .xz)."),
+        profile: Path = typer.Option(..., "--profile", "-p", help="Vehicle profile from `skydrift calibrate`."),
+        out: Path = typer.Option(..., "--out", "-o", help="Output directory."),
+        fail_on_warning: bool = typer.Option(False, "--fail-on-warning", help="Exit with status 1 when a warning was raised."),
+        html: bool = typer.Option(False, "--html/--no-html", help="Also write a self-contained report.html."),
+        figure: bool = typer.Option(True, "--figure/--no-figure", help="Draw report.png."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar while reading."),
+    ) -> None:
+        """Run the stability-drift detector over a flight log and write warnings, SD_t and a report."""
+        from ..errors import SkydriftError
+
+        console = Console(stderr=True)
+        try:
+            summary = analyze_log(log_file, profile, out, figure=figure, html=html, console=console, progress=progress)
+        except (SkydriftError, ValueError, OSError) as exc:
+            console.print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(EXIT_UNUSABLE)
+        result = summary.pop("_result")
+        data = summary.pop("_data")
+        _print(console, summary, result, data, out)
+        if fail_on_warning and result.warnings:
+            raise typer.Exit(EXIT_WARNED)
+
+    return None
+
+
+def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, out: Path) -> None:
+    out_console = Console()
+    t = Table(title=f"skydrift analyze: {Path(summary['log']).name}")
+    t.add_column("item")
+    t.add_column("value")
+    s = data.samples
+    t.add_row("log", f"{data.kind} ({data.autopilot}), {len(s)} airborne samples, {s.duration_s:.1f} s, {summary['sample_rate_hz']:.1f} Hz")
+    t.add_row("threshold T", f"{result.threshold:.4g}")
+    t.add_row("max SD", "–" if summary["max_sd"] is None else f"{summary['max_sd']:.4g}")
+    t.add_row("warnings", str(len(result.warnings)))
+    for w in result.warnings[:10]:
+        t.add_row("", f"t = {w.t_s:.2f} s (boot {w.t_boot_s:.2f} s), SD {w.sd:.3g}, dominant {w.dominant}")
+    if len(result.warnings) > 10:
+        t.add_row("", f"... {len(result.warnings) - 10} more in warnings.jsonl")
+    skipped = {k: v for k, v in data.stats.items() if k in ("bad_data", "duplicates", "out_of_order", "non_finite", "gaps",
+                                                              "clock_resets", "stale_control", "stale_state", "decode_errors",
+                                                              "truncated_tail_bytes", "logger_dropouts", "file_corruption") and v}
+    if skipped:
+        t.add_row("skipped", ", ".join(f"{k}={v}" for k, v in skipped.items()))
+    for n in data.notes:
+        t.add_row("note", n)
+    t.add_row("outputs", str(out))
+    out_console.print(t)

@@ -1,0 +1,113 @@
+"""``skydrift calibrate LOG... -o PROFILE.json``: a vehicle profile from nominal flight logs.
+
+Reads every log (airborne samples only), fits the model parameters and the
+nominal stability-drift baseline with ``skydrift.calibration.calibrate`` and
+saves the profile.  Prints a summary table; warns (yellow) when the nominal
+data are too short or too few.  Exit status 2 when a log cannot be used, the
+logs disagree on their state rate, or calibration is impossible.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any, List, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+log = logging.getLogger(__name__)
+
+RATE_TOLERANCE = 0.25
+"""Logs whose state rates differ by more than this (relative) are not calibrated together."""
+
+
+def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alpha: float = 2.5,
+                   window_s: float | None = None, norm: str = "normalized", console: Console | None = None,
+                   progress: bool = False) -> tuple[Any, list[Any]]:
+    """Read ``logs``, calibrate, save to ``output``; returns (profile, LogData list)."""
+    from ..calibration import calibrate
+    from ..errors import TelemetryError
+    from .analyze import read_with_progress
+
+    console = console or Console(stderr=True)
+    datas = []
+    for p in logs:
+        try:
+            datas.append(read_with_progress(p, console, progress))
+        except TelemetryError as exc:
+            raise TelemetryError(f"cannot calibrate on {p}: {exc}") from exc
+    rates = [d.sample_rate_hz for d in datas]
+    ok = [r for r in rates if math.isfinite(r)]
+    if ok and (max(ok) - min(ok)) / min(ok) > RATE_TOLERANCE:
+        listing = ", ".join(f"{Path(d.source).name}: {r:.1f} Hz" for d, r in zip(datas, rates))
+        raise TelemetryError(f"the logs have different state rates ({listing}); calibrate one profile per rate")
+    kwargs: dict[str, Any] = {"vehicle": vehicle, "alpha": alpha, "norm": norm}
+    if window_s is not None:
+        kwargs["window_s"] = window_s
+    profile = calibrate([d.samples for d in datas], sources=[str(p) for p in logs], **kwargs)
+    profile.save(output)
+    return profile, datas
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``calibrate`` subcommand to ``app``."""
+
+    @app.command("calibrate")
+    def calibrate_cmd(
+        logs: List[Path] = typer.Argument(..., metavar="LOG...", help="Nominal flight logs (.tlog, .ulg, .bin, optionally .xz)."),
+        output: Path = typer.Option(..., "--output", "-o", help="Profile JSON to write."),
+        vehicle: str = typer.Option("x500", "--vehicle", help="Model preset for the a-priori constants (x500, generic_quad)."),
+        alpha: float = typer.Option(2.5, "--alpha", help="Threshold sensitivity T = mu + alpha*sigma (paper: 2.5)."),
+        window_s: Optional[float] = typer.Option(None, "--window-s", help="SD window length (s); default: the calibration's."),
+        norm: str = typer.Option("normalized", "--norm", help="Divergence norm: normalized or plain."),
+        progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars while reading."),
+    ) -> None:
+        """Fit a vehicle profile (model parameters, nominal SD baseline, threshold) to nominal flight logs."""
+        from ..errors import SkydriftError
+
+        console = Console(stderr=True)
+        try:
+            profile, datas = calibrate_logs(list(logs), output, vehicle=vehicle, alpha=alpha, window_s=window_s, norm=norm,
+                                            console=console, progress=progress)
+        except (SkydriftError, ValueError, OSError) as exc:
+            console.print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(2)
+        _print(profile, datas, output)
+        for note in profile.calibration.get("notes", []):
+            console.print(f"[yellow]warning:[/yellow] {note}")
+
+    return None
+
+
+def _print(profile: Any, datas: list[Any], output: Path) -> None:
+    out = Console()
+    t = Table(title="nominal flights")
+    for c in ("log", "kind", "airborne s", "samples", "segments", "rate Hz", "skipped"):
+        t.add_column(c)
+    for d in datas:
+        s = d.samples
+        st = d.stats
+        skipped = sum(int(st.get(k, 0) or 0) for k in ("bad_data", "duplicates", "out_of_order", "non_finite", "stale_control",
+                                                     "stale_state", "decode_errors"))
+        t.add_row(Path(d.source).name, d.kind, f"{s.duration_s:.1f}", str(len(s)), str(len(set(s.segment.tolist()))),
+                  f"{d.sample_rate_hz:.1f}", str(skipped))
+    out.print(t)
+    p = Table(title=f"profile → {output}")
+    p.add_column("parameter")
+    p.add_column("value")
+    cal = profile.calibration
+    p.add_row("vehicle / frame", f"{profile.vehicle} / {profile.frame}")
+    p.add_row("state rate", f"{profile.sample_rate_hz:.2f} Hz")
+    p.add_row("window", f"{profile.window_samples} samples ({profile.window_s:.2f} s)")
+    p.add_row("norm", profile.norm)
+    p.add_row("mu_SD, sigma_SD", f"{profile.mu_sd:.4g}, {profile.sigma_sd:.4g}")
+    p.add_row("alpha", f"{profile.alpha:g}")
+    p.add_row("threshold T", f"{profile.threshold:.4g}")
+    if "sd_max" in cal:
+        p.add_row("max nominal SD", f"{cal['sd_max']:.4g}")
+    if "nominal_duration_s" in cal:
+        p.add_row("nominal data", f"{cal.get('n_flights')} flights, {cal['nominal_duration_s']:.0f} s, {cal.get('n_samples')} samples")
+    out.print(p)
