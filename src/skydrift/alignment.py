@@ -68,6 +68,7 @@ ROW_FIELDS = (
     "m1", "m2", "m3", "m4",
     "rsp_x", "rsp_y", "rsp_z",
     "segment", "landed_state", "armed",
+    "att_t_boot_s",
 )
 _NAN = float("nan")
 
@@ -436,6 +437,7 @@ class MavlinkAligner:
             self._segment,
             -1 if self._landed_state is None else self._landed_state,
             -1 if armed is None else int(armed),
+            att[0],
         ))
 
     def _on_attitude_quaternion(self, m: Any, t: float) -> None:
@@ -572,6 +574,7 @@ class MavlinkAligner:
             motors=np.array(r[17:21]),
             rate_sp_frd_rad_s=np.array(r[21:24]),
             segment=r[24],
+            att_t_boot_s=r[27],
         )
 
 
@@ -592,4 +595,5 @@ def rows_to_arrays(rows: list[tuple]) -> dict[str, np.ndarray]:
         "segment": a[:, 24].astype(np.int64),
         "landed_state": a[:, 25].astype(np.int64),
         "armed": a[:, 26].astype(np.int64),
+        "att_t_boot_s": a[:, 27],
     }

@@ -122,6 +122,7 @@ class StabilityDriftDetector:
         self.model = QuadrotorModel(profile.model)
         norm = profile.divergence_norm()
         self._weights = norm.weights.tolist()
+        self._cap = norm.square_cap
         self._norm = norm
         self._max_gap_s = float(profile.max_gap_s)
         self._k = int(profile.window_samples)
@@ -197,10 +198,12 @@ class StabilityDriftDetector:
                 self._check_rate(dt)
                 if self._rate_model is None:
                     self._rate_model = _rate_model_of(prev)
-                pred = self.model.predict_one(prev, dt, self._rate_model)
+                dt_rot = sample.att_t_boot_s - prev.att_t_boot_s
+                pred = self.model.predict_one(prev, dt, self._rate_model, dt_rot if dt_rot >= 0.0 else None)
                 r = residual_one(pos, vel, q, w, pred)
                 wt = self._weights
-                sq = [ri * ri * wi for ri, wi in zip(r, wt)]
+                cap = self._cap
+                sq = [min(ri * ri * wi, cap) for ri, wi in zip(r, wt)]
                 groups = (sq[0] + sq[1] + sq[2], sq[3] + sq[4] + sq[5], sq[6] + sq[7] + sq[8], sq[9] + sq[10] + sq[11])
                 d = math.sqrt(groups[0] + groups[1] + groups[2] + groups[3])
                 self._window.update((d, *groups))
@@ -253,7 +256,7 @@ class StabilityDriftDetector:
             j = np.flatnonzero(valid[c0:c1][1:]) + 1  # transition (j-1) -> j within the chunk
             if not j.size:
                 continue
-            p = model.predict(chunk.slice(0, c1 - c0 - 1), dt_s=chunk.dt_s[1:])
+            p = model.predict(chunk.slice(0, c1 - c0 - 1), dt_s=chunk.dt_s[1:], dt_rot_s=chunk.rotation_dt_s()[1:])
             p = _take_prediction(p, j - 1)
             r = residuals_batch(chunk.pos_ned_m[j], chunk.vel_ned_m_s[j], chunk.q_nb[j], chunk.omega_frd_rad_s[j], p)
             residuals[c0 + j] = r

@@ -210,16 +210,23 @@ class QuadrotorModel:
         return QuadrotorModel(replace(self.params, rate_model=rate_model))
 
     # -- batch ------------------------------------------------------------------------
-    def predict(self, samples: SampleArrays, dt_s: NDArray[np.float64] | None = None) -> Prediction:
+    def predict(self, samples: SampleArrays, dt_s: NDArray[np.float64] | None = None,
+                dt_rot_s: NDArray[np.float64] | None = None) -> Prediction:
         """Predict x̂_{i+1} from sample i over ``dt_s[i]`` (default: the next sample's interval).
 
-        Returns arrays of length N; the last row (no next sample) is predicted with dt = NaN.
+        ``dt_rot_s[i]`` is the interval over which attitude and rate are propagated
+        (default ``dt_s``; see ``SampleArrays.rotation_dt_s``).  Returns arrays of
+        length N; the last row (no next sample) is predicted with dt = NaN.
         """
         n = len(samples)
         if dt_s is None:
             dt_s = np.full(n, np.nan)
             dt_s[:-1] = samples.dt_s[1:]
+            if dt_rot_s is None:
+                dt_rot_s = np.full(n, np.nan)
+                dt_rot_s[:-1] = samples.rotation_dt_s()[1:]
         dt = np.asarray(dt_s, dtype=float)
+        dtr = dt if dt_rot_s is None else np.asarray(dt_rot_s, dtype=float)
         rate_model = resolve_rate_model(self.params, samples)
         q = samples.q_nb
         v = samples.vel_ned_m_s
@@ -230,22 +237,25 @@ class QuadrotorModel:
         vel_next = v + acc * d
         pos_next = samples.pos_ned_m + v * d + 0.5 * acc * d * d
         w = samples.omega_frd_rad_s
+        dr = dtr[:, None]
         if rate_model == "setpoint":
             sp = np.where(np.isfinite(samples.rate_sp_frd_rad_s), samples.rate_sp_frd_rad_s, w)
-            decay = np.exp(-d / np.asarray(self._tau))
+            decay = np.exp(-dr / np.asarray(self._tau))
             w_next = sp + (w - sp) * decay
         elif rate_model == "motors":
             u = np.nan_to_num(samples.motors, nan=0.0)
             alpha = (u * u) @ self._m_alpha.T + self._offset
-            w_next = w + alpha * d
+            w_next = w + alpha * dr
         else:
             w_next = w.copy()
-        q_next = frames.quat_integrate(q, 0.5 * (w + w_next), dt)
+        q_next = frames.quat_integrate(q, 0.5 * (w + w_next), dtr)
         return Prediction(pos_next, vel_next, q_next, w_next)
 
     # -- streaming --------------------------------------------------------------------
-    def predict_one(self, sample: Sample, dt_s: float, rate_model: str) -> tuple[list[float], list[float], list[float], list[float]]:
-        """Scalar twin of ``predict`` for one sample (pos, vel, q_nb, omega as float lists)."""
+    def predict_one(self, sample: Sample, dt_s: float, rate_model: str, dt_rot_s: float | None = None) -> tuple[list[float], list[float], list[float], list[float]]:
+        """Scalar twin of ``predict`` for one sample (pos, vel, q_nb, omega as float lists).
+
+        ``dt_rot_s``: interval for attitude and rate (default ``dt_s``)."""
         px, py, pz = sample.pos_ned_m.tolist()
         vx, vy, vz = sample.vel_ned_m_s.tolist()
         qw, qx, qy, qz = sample.q_nb.tolist()
@@ -262,6 +272,7 @@ class QuadrotorModel:
         hdt2 = 0.5 * dt * dt
         vel = [vx + ax * dt, vy + ay * dt, vz + az * dt]
         pos = [px + vx * dt + ax * hdt2, py + vy * dt + ay * hdt2, pz + vz * dt + az * hdt2]
+        dt = dt_s if dt_rot_s is None else dt_rot_s
         if rate_model == "setpoint":
             sx, sy, sz = sample.rate_sp_frd_rad_s.tolist()
             sx = sx if sx == sx else wx  # NaN setpoint component -> hold

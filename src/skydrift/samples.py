@@ -17,6 +17,10 @@ Units and frames are in the field names (see ``frames.py``):
 * ``thrust``          collective thrust, normalized 0..1 as PX4 reports it
 * ``motors``          per-motor outputs normalized 0..1 (PX4 quad-X order); NaN if unknown
 * ``rate_sp_frd_rad_s`` body-rate setpoint, FRD (rad/s); NaN if unknown
+* ``att_t_boot_s``    vehicle time of the attitude/rate part (s) when it comes from
+  another message than the position (PX4: ATTITUDE_QUATERNION vs LOCAL_POSITION_NED,
+  a few ms apart); the model propagates the rotation over its own interval. NaN =
+  same instant as ``t_boot_s``.
 * ``segment``         id of the gap-free stretch a sample belongs to; the divergence
   is never computed across two segments (a gap restarts the window).
 """
@@ -41,7 +45,7 @@ _VECTOR_FIELDS: dict[str, int] = {
     "motors": N_MOTORS,
     "rate_sp_frd_rad_s": 3,
 }
-_SCALAR_FIELDS = ("t_s", "t_boot_s", "dt_s", "thrust")
+_SCALAR_FIELDS = ("t_s", "t_boot_s", "dt_s", "thrust", "att_t_boot_s")
 _STATE_FIELDS = ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s")
 
 
@@ -60,6 +64,7 @@ class Sample:
     motors: NDArray[np.float64] = field(default_factory=lambda: np.full(N_MOTORS, np.nan))
     rate_sp_frd_rad_s: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
     segment: int = 0
+    att_t_boot_s: float = float("nan")
 
     def state_vector(self) -> NDArray[np.float64]:
         """x_t as one 13-vector: pos(3), vel(3), q_nb(4), omega(3)."""
@@ -103,6 +108,7 @@ class SampleArrays:
     motors: NDArray[np.float64] | None = None
     rate_sp_frd_rad_s: NDArray[np.float64] | None = None
     segment: NDArray[np.int64] | None = None
+    att_t_boot_s: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         n = len(np.asarray(self.t_s))
@@ -111,6 +117,7 @@ class SampleArrays:
             "motors": np.full((n, N_MOTORS), np.nan),
             "rate_sp_frd_rad_s": np.full((n, 3), np.nan),
             "segment": np.zeros(n, dtype=np.int64),
+            "att_t_boot_s": np.full(n, np.nan),
         }
         for f in fields(self):
             v = getattr(self, f.name)
@@ -190,6 +197,14 @@ class SampleArrays:
         if self.t_boot_s is None or np.all(np.isnan(self.t_boot_s)):
             return self.t_s
         return np.where(np.isnan(self.t_boot_s), self.t_s, self.t_boot_s)
+
+    def rotation_dt_s(self) -> NDArray[np.float64]:
+        """Interval of the attitude/rate part to the previous sample (s): from
+        ``att_t_boot_s`` where both ends have it and it does not go back, else ``dt_s``."""
+        dt_att = np.full(len(self), np.nan)
+        if len(self) > 1:
+            dt_att[1:] = np.diff(self.att_t_boot_s)
+        return np.where(np.isfinite(dt_att) & (dt_att >= 0), dt_att, self.dt_s)
 
     def state_matrix(self) -> NDArray[np.float64]:
         """x_t for all samples, (N, 13): pos, vel, q_nb, omega."""

@@ -23,6 +23,7 @@ def model_flight(
     noise_scale: float = 0.0,
     rate_model: str = "setpoint",
     dt_jitter_s: float = 0.0,
+    att_offset_s: float = 0.0,
 ) -> SampleArrays:
     """Roll the model forward from hover with smooth random rate setpoints and thrust.
 
@@ -36,6 +37,8 @@ def model_flight(
         afterwards (m, m/s, rad, rad/s alike); 0 = exact model trajectory.
     rate_model : rotational model used for the rollout (``"setpoint"``, ``"motors"``, ``"hold"``).
     dt_jitter_s : uniform +- jitter of the sample intervals (s), must stay below ``dt_s``.
+    att_offset_s : attitude/rate stamped up to this much (s, uniform) before the position,
+        as when they come from another telemetry message (``att_t_boot_s``).
     """
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     params = params if params is not None else ModelParams.preset("x500")
@@ -44,6 +47,7 @@ def model_flight(
     model = QuadrotorModel(replace(params, rate_model=rate_model))
     dts = dt_s + rng.uniform(-dt_jitter_s, dt_jitter_s, n)
     t = np.concatenate(([0.0], np.cumsum(dts[1:])))
+    t_att = t - rng.uniform(0.0, att_offset_s, n) if att_offset_s > 0 else None
     # smooth controls: low-passed noise
     sp = np.zeros((n, 3))
     th = np.zeros(n)
@@ -71,7 +75,8 @@ def model_flight(
             t_s=t[i : i + 1], pos_ned_m=pos[i : i + 1], vel_ned_m_s=vel[i : i + 1], q_nb=q[i : i + 1],
             omega_frd_rad_s=w[i : i + 1], thrust=th[i : i + 1], motors=motors[i : i + 1], rate_sp_frd_rad_s=sp[i : i + 1],
         )
-        p = model.predict(one, dt_s=np.array([t[i + 1] - t[i]]))
+        dt_rot = None if t_att is None else np.array([t_att[i + 1] - t_att[i]])
+        p = model.predict(one, dt_s=np.array([t[i + 1] - t[i]]), dt_rot_s=dt_rot)
         pos[i + 1], vel[i + 1], q[i + 1], w[i + 1] = p.pos_ned_m[0], p.vel_ned_m_s[0], p.q_nb[0], p.omega_frd_rad_s[0]
     if noise_scale > 0:
         pos = pos + rng.normal(0, noise_scale, pos.shape)
@@ -81,6 +86,6 @@ def model_flight(
 
         q = quat_normalize(quat_multiply(q, quat_from_rotvec(rng.normal(0, noise_scale, (n, 3)))))
     return SampleArrays(
-        t_s=t, t_boot_s=t + 100.0, pos_ned_m=pos, vel_ned_m_s=vel, q_nb=q, omega_frd_rad_s=w, thrust=th,
+        t_s=t, t_boot_s=t + 100.0, att_t_boot_s=None if t_att is None else t_att + 100.0, pos_ned_m=pos, vel_ned_m_s=vel, q_nb=q, omega_frd_rad_s=w, thrust=th,
         motors=motors if rate_model == "motors" else None, rate_sp_frd_rad_s=sp if rate_model == "setpoint" else None,
     )

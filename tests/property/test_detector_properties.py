@@ -57,7 +57,7 @@ def test_batch_window_equals_streaming_window_with_segments(values, k, seed):
 @given(seed=st.integers(0, 10_000), jitter=st.floats(0.0, 0.008), gap_at=st.integers(50, 250))
 @settings(max_examples=20, deadline=None)
 def test_streaming_equals_batch(seed, jitter, gap_at):
-    f = model_flight(300, seed=seed, noise_scale=0.003, dt_jitter_s=jitter)
+    f = model_flight(300, seed=seed, noise_scale=0.003, dt_jitter_s=jitter, att_offset_s=0.006)
     seg = f.segment.copy()
     seg[gap_at:] += 1  # a gap in the middle
     f = replace(f, segment=seg, dt_s=None)
@@ -76,11 +76,12 @@ def test_streaming_equals_batch(seed, jitter, gap_at):
     assert [e.dominant for e in events] == [e.dominant for e in res.warnings]
 
 
-@given(seed=st.integers(0, 10_000), rate_model=st.sampled_from(["setpoint", "motors", "hold"]), jitter=st.floats(0, 0.01))
+@given(seed=st.integers(0, 10_000), rate_model=st.sampled_from(["setpoint", "motors", "hold"]), jitter=st.floats(0, 0.01),
+       att_offset=st.sampled_from([0.0, 0.008]))
 @settings(max_examples=20, deadline=None)
-def test_model_generated_trajectory_has_zero_divergence(seed, rate_model, jitter):
+def test_model_generated_trajectory_has_zero_divergence(seed, rate_model, jitter, att_offset):
     params = replace(ModelParams.preset("x500"), rate_model=rate_model, drag_xy_per_s=0.2, drag_z_per_s=0.4)
-    f = model_flight(200, seed=seed, params=params, rate_model=rate_model, dt_jitter_s=jitter)
+    f = model_flight(200, seed=seed, params=params, rate_model=rate_model, dt_jitter_s=jitter, att_offset_s=att_offset)
     prof = replace(PROFILE, model=params, norm="plain", max_gap_s=1.0)
     res = StabilityDriftDetector(prof, check_rate=False).run(f)
     assert np.nanmax(res.divergence) < 1e-9
