@@ -26,17 +26,18 @@ PAPER_SCENARIOS: tuple[str, ...] = ("hover", "slow", "square")
 """The three flight scenarios of the paper (Experimental Setup, D)."""
 ALL_SCENARIOS: tuple[str, ...] = PAPER_SCENARIOS + ("aggressive",)
 
-# Attack intensities, weakest first. Bias ramps are the growth rate of the injected
-# offset after onset (accel m/s^2 per s, gyro rad/s per s); jitter is the maximum
-# extra control-loop delay reached at the end of the ramp (s) and the ramp time (s).
-IMU_BIAS_LEVELS: dict[str, tuple[float, ...]] = {
-    "accel": (0.02, 0.05, 0.10),
-    "gyro": (0.002, 0.005, 0.010),
+# Attack intensities, weakest first, as ``skydrift.attacks`` constructor arguments (onset
+# added per run). Bias ramps: growth of the injected offset on the body x axis after onset
+# (accelerometer m/s^2 per s, gyroscope rad/s per s). Jitter: probability that a control
+# update is delayed (at onset, growth per s, cap) and the delay range (ms) with its growth.
+IMU_BIAS_LEVELS: dict[str, tuple[dict[str, Any], ...]] = {
+    "accel": tuple({"accel_rate_m_s3": (r, 0.0, 0.0)} for r in (0.03, 0.05, 0.10)),
+    "gyro": tuple({"accel_rate_m_s3": (0.0, 0.0, 0.0), "gyro_rate_rad_s2": (r, 0.0, 0.0)} for r in (0.002, 0.005, 0.010)),
 }
-JITTER_LEVELS: tuple[dict[str, float], ...] = (
-    {"max_delay_s": 0.010, "ramp_s": 40.0},
-    {"max_delay_s": 0.020, "ramp_s": 40.0},
-    {"max_delay_s": 0.040, "ramp_s": 40.0},
+JITTER_LEVELS: tuple[dict[str, Any], ...] = (
+    {"probability": 0.03, "probability_rate_per_s": 0.006, "max_probability": 0.4, "delay_ms": (2.0, 8.0), "delay_growth_per_s": 0.03, "max_delay_ms": 25.0},
+    {"probability": 0.05, "probability_rate_per_s": 0.01, "max_probability": 0.6, "delay_ms": (2.0, 12.0), "delay_growth_per_s": 0.05, "max_delay_ms": 40.0},
+    {"probability": 0.08, "probability_rate_per_s": 0.015, "max_probability": 0.8, "delay_ms": (3.0, 15.0), "delay_growth_per_s": 0.08, "max_delay_ms": 60.0},
 )
 
 
@@ -184,7 +185,7 @@ def build_protocol(
     jitter_scenarios = ("square",) if quick else PAPER_SCENARIOS
     for sc in bias_scenarios:
         for sensor, levels in bias_levels.items():
-            for li, rate in enumerate(levels):
+            for li, params in enumerate(levels):
                 level_index = li + (1 if quick else 0)
                 for s in range(n_attack_seeds):
                     add(
@@ -193,7 +194,7 @@ def build_protocol(
                         role="attack",
                         duration_s=attack_duration_s,
                         attack="imu_bias",
-                        attack_params={"sensor": sensor, "axis": "x" if sensor == "accel" else "x", "rate_per_s": rate, "onset_s": onset_s},
+                        attack_params={**params, "onset_s": onset_s},
                         intensity=level_index,
                         variant=sensor,
                     )
@@ -219,7 +220,7 @@ def build_protocol(
         "nominal_duration_s": nominal_duration_s,
         "attack_duration_s": attack_duration_s,
         "onset_s": onset_s,
-        "imu_bias_levels": {k: list(v) for k, v in bias_levels.items()},
+        "imu_bias_levels": {k: [dict(d) for d in v] for k, v in bias_levels.items()},
         "jitter_levels": [dict(d) for d in jitter_levels],
     }
     return Protocol(runs=tuple(runs), seed=int(seed), quick=bool(quick), settings=settings)

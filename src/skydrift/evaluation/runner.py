@@ -150,11 +150,9 @@ def make_attack(spec: RunSpec) -> Any:
 
     p = dict(spec.attack_params)
     if spec.attack == "imu_bias":
-        return attacks.ImuBiasDrift(
-            sensor=p["sensor"], axis=p.get("axis", "x"), rate_per_s=p["rate_per_s"], onset_s=p["onset_s"]
-        )
+        return attacks.ImuBiasDrift(**p)
     if spec.attack == "timing_jitter":
-        return attacks.TimingJitter(max_delay_s=p["max_delay_s"], ramp_s=p["ramp_s"], onset_s=p["onset_s"])
+        return attacks.TimingJitter(**p)
     raise ValueError(f"unknown attack {spec.attack!r}")
 
 
