@@ -193,6 +193,7 @@ def read_dataflash(path: str | Path, *, progress: ProgressFn | None = None) -> L
         "t_s": (tk - t0) * 1e-6, "t_boot_s": tk * 1e-6, "dt_s": dt,
         "pos_ned_m": pv[ok, :3], "vel_ned_m_s": pv[ok, 3:], "q_nb": q[ok], "omega_frd_rad_s": omega[ok],
         "thrust": thrust[ok], "motors": motors[ok], "rate_sp_frd_rad_s": rsp[ok], "segment": segment.astype(np.int64),
+        "att_t_boot_s": att.t_us[np.clip(np.searchsorted(att.t_us, t_us, side="right") - 1, 0, None)][ok] * 1e-6,
     }
     stats["segments"] = int(segment.max() + 1) if len(segment) else 0
     stats["rate_source"] = rate_src

@@ -305,12 +305,12 @@ def build_logdata(
 ) -> LogData:
     """Assemble ``LogData`` from aligned arrays; raise ``TelemetryError`` when nothing is usable."""
     fields_ = ("t_s", "t_boot_s", "dt_s", "pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "thrust",
-               "motors", "rate_sp_frd_rad_s", "segment")
+               "motors", "rate_sp_frd_rad_s", "segment", "att_t_boot_s")
     n = len(arrays["t_s"])
     if n < 2:
         what = f"; missing streams: {', '.join(missing)}" if missing else ""
         raise TelemetryError(f"{source}: no usable aligned state/control samples ({n} found){what}")
-    all_s = SampleArrays(**{k: arrays[k] for k in fields_ + ("att_t_boot_s",) if k in arrays})
+    all_s = SampleArrays(**{k: arrays[k] for k in fields_ if k in arrays})
     mask, rule = airborne_mask(all_s.t_s, all_s.thrust, in_air, armed)
     air = all_s.select(mask)
     stats = dict(stats)

@@ -258,6 +258,7 @@ def read_ulog(path: str | Path, *, progress: ProgressFn | None = None) -> LogDat
         "motors": motors[keep],
         "rate_sp_frd_rad_s": rsp[keep],
         "segment": segment.astype(np.int64),
+        "att_t_boot_s": att.t_us[ia][keep] * 1e-6,
     }
     stats["segments"] = int(segment.max() + 1) if len(segment) else 0
     if "xy_valid" in pos.data and len(pos.data["xy_valid"]) and not np.any(pos.data["xy_valid"]):
