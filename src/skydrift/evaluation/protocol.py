@@ -31,14 +31,18 @@ ALL_SCENARIOS: tuple[str, ...] = PAPER_SCENARIOS + ("aggressive",)
 # (accelerometer m/s^2 per s, gyroscope rad/s per s). Jitter: probability that a control
 # update is delayed (at onset, growth per s, cap) and the delay range (ms) with its growth.
 IMU_BIAS_LEVELS: dict[str, tuple[dict[str, Any], ...]] = {
-    "accel": tuple({"accel_rate_m_s3": (r, 0.0, 0.0)} for r in (0.03, 0.05, 0.10)),
-    "gyro": tuple({"accel_rate_m_s3": (0.0, 0.0, 0.0), "gyro_rate_rad_s2": (r, 0.0, 0.0)} for r in (0.002, 0.005, 0.010)),
+    "accel": tuple({"accel_rate_m_s3": (r, 0.0, 0.0)} for r in (0.10, 0.15, 0.20)),
+    "gyro": tuple({"accel_rate_m_s3": (0.0, 0.0, 0.0), "gyro_rate_rad_s2": (r, 0.0, 0.0)} for r in (0.003, 0.005, 0.010)),
 }
 JITTER_LEVELS: tuple[dict[str, Any], ...] = (
-    {"probability": 0.03, "probability_rate_per_s": 0.006, "max_probability": 0.4, "delay_ms": (2.0, 8.0), "delay_growth_per_s": 0.03, "max_delay_ms": 25.0},
+    # the simulator's default jitter (TimingJitter())
     {"probability": 0.05, "probability_rate_per_s": 0.01, "max_probability": 0.6, "delay_ms": (2.0, 12.0), "delay_growth_per_s": 0.05, "max_delay_ms": 40.0},
-    {"probability": 0.08, "probability_rate_per_s": 0.015, "max_probability": 0.8, "delay_ms": (3.0, 15.0), "delay_growth_per_s": 0.08, "max_delay_ms": 60.0},
+    {"probability": 0.10, "probability_rate_per_s": 0.02, "max_probability": 0.8, "delay_ms": (4.0, 16.0), "delay_growth_per_s": 0.08, "max_delay_ms": 60.0},
+    {"probability": 0.20, "probability_rate_per_s": 0.03, "max_probability": 0.9, "delay_ms": (5.0, 20.0), "delay_growth_per_s": 0.10, "max_delay_ms": 80.0},
 )
+# In the built-in simulator (seed-dependent), the weakest levels take about 50-60 s after
+# onset to push the true tracking error above 0.5 m and the strongest 5-20 s; stronger
+# ones end in loss of control, so the attack flights last 80 s after onset.
 
 
 @dataclass(frozen=True)
@@ -132,7 +136,7 @@ def build_protocol(
     n_attack_seeds: int | None = None,
     nominal_duration_s: float | None = None,
     attack_duration_s: float | None = None,
-    onset_s: float = 20.0,
+    onset_s: float | None = None,
 ) -> Protocol:
     """The paper's protocol (``quick=False``) or a small version for tests (``quick=True``).
 
@@ -151,16 +155,17 @@ def build_protocol(
     n_attack_seeds : int
         Seeds per scenario x attack variant x intensity (default 3; quick 1).
     nominal_duration_s, attack_duration_s : float
-        Flight durations (s) (default 60 / 80; quick 30 / 45).
+        Flight durations (s) (default 60 / 100; quick 30 / 50).
     onset_s : float
-        Attack onset (s after the start of the flight).
+        Attack onset (s after the start of the flight; default 20, quick 15).
     """
+    onset_s = onset_s if onset_s is not None else (15.0 if quick else 20.0)
     n_nominal = n_nominal if n_nominal is not None else (3 if quick else 20)
     n_calibration = n_calibration if n_calibration is not None else (2 if quick else 8)
     n_aggressive = n_aggressive if n_aggressive is not None else (1 if quick else 20)
     n_attack_seeds = n_attack_seeds if n_attack_seeds is not None else (1 if quick else 3)
     nominal_duration_s = nominal_duration_s if nominal_duration_s is not None else (30.0 if quick else 60.0)
-    attack_duration_s = attack_duration_s if attack_duration_s is not None else (45.0 if quick else 80.0)
+    attack_duration_s = attack_duration_s if attack_duration_s is not None else (50.0 if quick else 100.0)
     if not 0 < n_calibration < n_nominal:
         raise ValueError(f"need 0 < n_calibration ({n_calibration}) < n_nominal ({n_nominal})")
     if not 0 < onset_s < attack_duration_s:
@@ -178,7 +183,8 @@ def build_protocol(
     for i in range(n_aggressive):
         add(f"aggressive/nominal/{i:02d}", scenario="aggressive", role="heldout", duration_s=nominal_duration_s)
 
-    bias_levels = {k: (v[1:2] if quick else v) for k, v in IMU_BIAS_LEVELS.items()}
+    # quick: the strongest level of each, so that something happens in a short flight
+    bias_levels = {k: (v[2:3] if quick else v) for k, v in IMU_BIAS_LEVELS.items()}
     jitter_levels = JITTER_LEVELS[2:3] if quick else JITTER_LEVELS
     bias_scenarios = ("hover",) if quick else PAPER_SCENARIOS
     # The quick jitter run flies the square: jitter needs motion to show (the paper's setting).
@@ -186,7 +192,7 @@ def build_protocol(
     for sc in bias_scenarios:
         for sensor, levels in bias_levels.items():
             for li, params in enumerate(levels):
-                level_index = li + (1 if quick else 0)
+                level_index = li + (2 if quick else 0)
                 for s in range(n_attack_seeds):
                     add(
                         f"{sc}/imu_bias_{sensor}/L{level_index}/{s:02d}",

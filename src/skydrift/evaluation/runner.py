@@ -25,6 +25,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from ..errors import SkydriftError
 from ..samples import SampleArrays
 from . import metrics
 from .baselines import CusumDetector, EwmaDetector, InnovationRatioDetector, TrackingErrorDetector
@@ -418,9 +419,21 @@ def calibrate_context(
 # --------------------------------------------------------------------------------------
 # Parallel execution
 # --------------------------------------------------------------------------------------
-def simulate_and_score(ctx: ScoringContext, simulate: Callable[[RunSpec], FlightData], spec: RunSpec) -> RunScore:
+@dataclass(frozen=True)
+class RunFailure:
+    """A run that could not be simulated or scored (reported, never silently dropped)."""
+
+    run_id: str
+    error: str
+
+
+def simulate_and_score(ctx: ScoringContext, simulate: Callable[[RunSpec], FlightData], spec: RunSpec) -> RunScore | RunFailure:
     """Simulate one run and score it (what a worker does; returns only scores and traces)."""
-    return score_flight(simulate(spec), ctx, spec)
+    try:
+        return score_flight(simulate(spec), ctx, spec)
+    except (SkydriftError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        log.warning("run %s failed: %s", spec.run_id, exc)
+        return RunFailure(spec.run_id, f"{type(exc).__name__}: {exc}")
 
 
 def default_workers() -> int:
@@ -537,11 +550,14 @@ def run_protocol(
     ctx = calibrate_context(calib_flights, vehicle=vehicle, alpha=alpha, instability=instability)
     calib_scores = [score_flight(f, ctx, s) for f, s in zip(calib_flights, calib_specs)]
     del calib_flights
-    scores = parallel_map(
+    results = parallel_map(
         partial(simulate_and_score, ctx, simulate), others, workers, "simulate + score runs", progress=progress, executor=executor
     )
+    scores = [r for r in results if isinstance(r, RunScore)]
+    notes = [f"run {r.run_id} failed and is not scored: {r.error}" for r in results if isinstance(r, RunFailure)]
     return EvaluationResult(
-        protocol=protocol, context=ctx, scores=scores, calibration_scores=calib_scores, elapsed_s=time.perf_counter() - t0
+        protocol=protocol, context=ctx, scores=scores, calibration_scores=calib_scores,
+        elapsed_s=time.perf_counter() - t0, notes=notes,
     )
 
 
