@@ -1,6 +1,6 @@
 """Calibration: learn a ``VehicleProfile`` from nominal flights.
 
-1. the telemetry state rate (median interval) and the gap limit;
+1. the telemetry state rate (``samples.nominal_interval_s``) and the gap limit;
 2. the model parameters that cannot be known a priori (``model.fit_model_params``);
 3. the nominal RMS of each of the 12 residuals (the ``"normalized"`` divergence);
 4. the nominal SD distribution over full windows, pooled over all flights: mu_SD,
@@ -20,17 +20,23 @@ from datetime import datetime, timezone
 import numpy as np
 
 from . import __version__
-from .drift import N_RESIDUALS, NORMS, Threshold
+from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
 from .errors import NotCalibratedError, SampleError
 from .model import ModelParams, fit_model_params
 from .profile import VehicleProfile
-from .samples import SampleArrays
+from .samples import SampleArrays, nominal_interval_s
 
 log = logging.getLogger(__name__)
 
 MIN_NOMINAL_S = 60.0
 """Less nominal flight than this (s) gives a calibration warning: the baseline is thin."""
 MIN_NOMINAL_FLIGHTS = 2
+PERSISTENCE_FACTOR = 1.5
+"""Learned persistence = this times the longest nominal stretch of SD above T."""
+PERSISTENCE_BOUNDS_S = (0.5, 10.0)
+"""Learned persistence is kept within these bounds (s)."""
+SCALE_BY = ("group", "component")
+"""Residual normalization: one nominal RMS per group (position, velocity, attitude, rate) or per component."""
 
 
 class Calibrator:
@@ -44,10 +50,18 @@ class Calibrator:
     window_samples : SD window length k (samples).
     norm : ``"normalized"`` (default) or ``"plain"`` divergence.
     rate_model : ``"auto"``, ``"setpoint"``, ``"motors"`` or ``"hold"`` (see ``model``).
-    min_duration_s, rearm_s : warning persistence and re-arm (s).
+    min_duration_s : warning persistence (s): SD must stay above T this long. ``None``
+        (default) learns it from the nominal flights: ``PERSISTENCE_FACTOR`` times the
+        longest stretch the nominal SD itself spent above T, within
+        ``PERSISTENCE_BOUNDS_S`` (see docs/method.md).
+    rearm_s : re-arm time after a warning (s).
     max_gap_intervals : an interval longer than this many nominal intervals is a gap.
     fit_drag : fit the linear drag coefficients.
     frame : airframe type recorded in the profile.
+    clip_sigma : cap of one normalized residual in nominal RMS (see ``drift.DivergenceNorm``);
+        None = no cap.
+    scale_by : ``"group"`` (default): the normalized divergence divides each residual by
+        its group's nominal RMS; ``"component"``: by its own component's.
     """
 
     def __init__(
@@ -58,14 +72,18 @@ class Calibrator:
         window_samples: int | None = None,
         norm: str = "normalized",
         rate_model: str = "auto",
-        min_duration_s: float = 0.5,
+        min_duration_s: float | None = None,
         rearm_s: float = 2.0,
         max_gap_intervals: float = 5.0,
         fit_drag: bool = True,
         frame: str = "quadrotor",
+        scale_by: str = "group",
+        clip_sigma: float | None = None,
     ) -> None:
         if norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
+        if scale_by not in SCALE_BY:
+            raise ValueError(f"scale_by must be one of {SCALE_BY}, got {scale_by!r}")
         if not alpha >= 0:
             raise ValueError(f"alpha must be >= 0, got {alpha!r}")
         if window_samples is None and not window_s > 0:
@@ -76,11 +94,13 @@ class Calibrator:
         self.window_samples = window_samples
         self.norm = norm
         self.rate_model = rate_model
-        self.min_duration_s = float(min_duration_s)
+        self.min_duration_s = None if min_duration_s is None else float(min_duration_s)
         self.rearm_s = float(rearm_s)
         self.max_gap_intervals = float(max_gap_intervals)
         self.fit_drag = fit_drag
         self.frame = frame
+        self.scale_by = scale_by
+        self.clip_sigma = clip_sigma
 
     def fit(self, flights: list[SampleArrays] | SampleArrays, sources: list[str] | None = None) -> "Calibrator":
         """Learn the profile from nominal flights; sets ``profile_`` and the other ``*_``."""
@@ -96,7 +116,7 @@ class Calibrator:
         dts = dts[np.isfinite(dts) & (dts > 0)]
         if dts.size < 10:
             raise NotCalibratedError(f"only {dts.size} valid transitions in the nominal data; need far more")
-        dt_nominal = float(np.median(dts))
+        dt_nominal = nominal_interval_s(dts)
         rate = 1.0 / dt_nominal
         max_gap_s = self.max_gap_intervals * dt_nominal
         k = int(self.window_samples) if self.window_samples is not None else max(1, int(round(self.window_s * rate)))
@@ -109,7 +129,8 @@ class Calibrator:
             return VehicleProfile(
                 vehicle=self.vehicle, frame=self.frame, model=fit.params, norm=norm, residual_scale=tuple(scale),
                 window_samples=k, window_s=k / rate, sample_rate_hz=rate, max_gap_s=max_gap_s, mu_sd=mu,
-                sigma_sd=sigma, alpha=self.alpha, min_duration_s=self.min_duration_s, rearm_s=self.rearm_s,
+                sigma_sd=sigma, alpha=self.alpha, min_duration_s=PERSISTENCE_BOUNDS_S[0], rearm_s=self.rearm_s,
+                clip_sigma=self.clip_sigma if norm == "normalized" else None,
             )
 
         # residual RMS per component, with the fitted model
@@ -117,18 +138,36 @@ class Calibrator:
         res = np.concatenate([probe.run(f).residuals for f in flights])
         res = res[np.isfinite(res).all(axis=1)]
         rms = np.sqrt(np.mean(res**2, axis=0))
+        if self.scale_by == "group":
+            # one scale per group (its 3 axes pooled): an axis that is nearly silent in
+            # nominal flight (e.g. yaw attitude) must not become hypersensitive
+            for g in GROUPS.values():
+                rms[g] = np.sqrt(np.mean(rms[g] ** 2))
         # a component that never moves (e.g. a noise-free simulation) would divide by zero
         scale = np.maximum(rms, 1e-9)
 
         draft = profile_with(self.norm, scale, 0.0, 0.0)
         det = StabilityDriftDetector(draft, check_rate=False)
-        sd_all = np.concatenate([det.run(f).sd for f in flights])
+        sd_runs = [det.run(f).sd for f in flights]
+        sd_all = np.concatenate(sd_runs)
         sd_all = sd_all[np.isfinite(sd_all)]
         if sd_all.size < 2:
             raise NotCalibratedError(
                 f"nominal flights too short for the window of {k} samples ({k / rate:.2f} s): no full window"
             )
         thr = Threshold(self.alpha).fit(sd_all)
+        threshold = thr.value
+        longest = max((longest_stretch_above(f.t_s, sd, threshold) for f, sd in zip(flights, sd_runs)), default=0.0)
+        if self.min_duration_s is None:
+            lo, hi = PERSISTENCE_BOUNDS_S
+            min_duration = float(np.clip(PERSISTENCE_FACTOR * longest, lo, hi))
+            if PERSISTENCE_FACTOR * longest > hi:
+                notes.append(
+                    f"nominal SD stayed above T for {longest:.1f} s: persistence capped at {hi:.0f} s; "
+                    "the nominal flights may not be nominal, or alpha is too small"
+                )
+        else:
+            min_duration = self.min_duration_s
 
         duration = float(sum(f.duration_s for f in flights))
         if duration < MIN_NOMINAL_S:
@@ -145,11 +184,15 @@ class Calibrator:
         self.sigma_sd_ = thr.sigma_
         self.n_sd_ = thr.n_
         self.notes_ = notes
+        self.min_duration_s_ = min_duration
+        self.longest_nominal_excursion_s_ = longest
         self.profile_ = replace(
             draft,
             mu_sd=thr.mu_,
             sigma_sd=thr.sigma_,
+            min_duration_s=min_duration,
             calibration={
+                "longest_nominal_excursion_s": round(longest, 3),
                 "n_flights": len(flights),
                 "n_samples": int(sum(len(f) for f in flights)),
                 "n_transitions": fit.n_transitions,
@@ -172,6 +215,16 @@ class Calibrator:
         if not hasattr(self, "profile_"):
             raise NotCalibratedError("Calibrator.profile read before fit()")
         return self.profile_
+
+
+def longest_stretch_above(t_s: np.ndarray, sd: np.ndarray, threshold: float) -> float:
+    """Longest time (s) that ``sd`` stayed above ``threshold`` without interruption."""
+    above = np.asarray(sd) > threshold
+    if not above.any():
+        return 0.0
+    edges = np.flatnonzero(np.diff(np.r_[0, above.astype(np.int8), 0]))
+    starts, ends = edges[::2], edges[1::2] - 1
+    return float(np.max(t_s[ends] - t_s[starts]))
 
 
 def calibrate(flights: list[SampleArrays] | SampleArrays, sources: list[str] | None = None, **kwargs) -> VehicleProfile:

@@ -38,7 +38,7 @@ from .drift import (
 from .errors import SampleError
 from .model import QuadrotorModel, resolve_rate_model
 from .profile import VehicleProfile
-from .samples import Sample, SampleArrays
+from .samples import Sample, SampleArrays, nominal_interval_s
 
 BATCH_CHUNK = 16384
 """Samples per chunk of the batch path."""
@@ -225,7 +225,7 @@ class StabilityDriftDetector:
             return
         self._intervals.append(dt)
         if len(self._intervals) >= RATE_CHECK_INTERVALS:
-            self.profile.check_stream(sample_rate_hz=1.0 / float(np.median(self._intervals)))
+            self.profile.check_stream(sample_rate_hz=1.0 / nominal_interval_s(self._intervals))
             self._rate_checked = True
 
     # -- batch ------------------------------------------------------------------------------
@@ -243,7 +243,7 @@ class StabilityDriftDetector:
         if self.check_rate:
             ok_dt = dt[valid]
             if ok_dt.size >= RATE_CHECK_INTERVALS:
-                self.profile.check_stream(sample_rate_hz=1.0 / float(np.median(ok_dt[:RATE_CHECK_INTERVALS])))
+                self.profile.check_stream(sample_rate_hz=1.0 / nominal_interval_s(ok_dt[:RATE_CHECK_INTERVALS]))
         model = self.model
         if self.profile.model.rate_model == "auto":
             model = model.with_rate_model(resolve_rate_model(self.profile.model, samples))

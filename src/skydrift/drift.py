@@ -91,14 +91,21 @@ class DivergenceNorm:
     kind : ``"plain"`` or ``"normalized"`` (see the module docstring).
     scale : per-residual nominal RMS (12,), in the residuals' units; required for
         ``"normalized"``, ignored for ``"plain"``.
+    clip_sigma : normalized norm only: a single residual counts at most this many
+        nominal RMS (a robust, Huber-like cap, so that one isolated estimator reset or
+        GNSS fusion step cannot dominate a window; a slow attack shifts many residuals
+        by moderate amounts and passes through). ``inf`` = no cap.
     """
 
     kind: str = "normalized"
     scale: tuple[float, ...] | None = None
+    clip_sigma: float = math.inf
 
     def __post_init__(self) -> None:
         if self.kind not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {self.kind!r}")
+        if not self.clip_sigma > 0:
+            raise ValueError(f"clip_sigma must be > 0 (inf = no clipping), got {self.clip_sigma!r}")
         if self.kind == "normalized":
             if self.scale is None:
                 raise NotCalibratedError("the normalized divergence needs residual scales from calibration")
@@ -114,9 +121,17 @@ class DivergenceNorm:
         s = np.asarray(self.scale, dtype=float)
         return 1.0 / (s * s * N_RESIDUALS)
 
+    @property
+    def square_cap(self) -> float:
+        """Cap on one residual's weighted square: a residual counts at most ``clip_sigma``
+        nominal RMS (normalized norm only; inf = no cap)."""
+        if self.kind != "normalized" or math.isinf(self.clip_sigma):
+            return math.inf
+        return self.clip_sigma**2 / N_RESIDUALS
+
     def group_squares(self, residuals: NDArray[np.float64]) -> NDArray[np.float64]:
         """(N, 4) weighted squared residuals summed per group (position, velocity, attitude, rate)."""
-        sq = residuals * residuals * self.weights
+        sq = np.minimum(residuals * residuals * self.weights, self.square_cap)
         return np.stack([sq[:, g].sum(axis=1) for g in GROUPS.values()], axis=1)
 
 

@@ -54,6 +54,7 @@ class VehicleProfile:
     alpha : sensitivity of T = mu + alpha sigma.
     min_duration_s, rearm_s : warning persistence and re-arm times (s).
     rate_tolerance : relative sample-rate difference accepted by ``check_stream``.
+    clip_sigma : cap of one normalized residual (nominal RMS units), None = no cap.
     calibration : provenance (flights, samples, durations, sources, notes).
     """
 
@@ -72,6 +73,7 @@ class VehicleProfile:
     rearm_s: float = 2.0
     frame: str = "quadrotor"
     rate_tolerance: float = 0.25
+    clip_sigma: float | None = None
     calibration: dict[str, Any] = field(default_factory=dict)
     format_version: int = FORMAT_VERSION
     skydrift_version: str = __version__
@@ -94,7 +96,7 @@ class VehicleProfile:
 
     def divergence_norm(self) -> DivergenceNorm:
         """The ``DivergenceNorm`` this profile prescribes."""
-        return DivergenceNorm(self.norm, tuple(self.residual_scale))
+        return DivergenceNorm(self.norm, tuple(self.residual_scale), math.inf if self.clip_sigma is None else self.clip_sigma)
 
     def with_alpha(self, alpha: float) -> "VehicleProfile":
         """The same profile with another sensitivity alpha."""

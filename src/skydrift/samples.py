@@ -256,6 +256,20 @@ class SampleArrays:
         return self
 
 
+def nominal_interval_s(intervals_s) -> float:
+    """The stream's nominal sample interval (s): the mean of the intervals, leaving out
+    those above twice the median (gaps, dropped messages).
+
+    Not the median itself: PX4 stamps 50 Hz messages on a 4 ms grid, so single
+    intervals are 16, 20 or 24 ms and the median of a short stretch can be any of them.
+    """
+    d = np.asarray(intervals_s, dtype=float)
+    d = d[np.isfinite(d) & (d > 0)]
+    if not d.size:
+        return float("nan")
+    return float(d[d <= 2.0 * np.median(d)].mean())
+
+
 def _intervals(clock: NDArray[np.float64], segment: NDArray[np.int64]) -> NDArray[np.float64]:
     """dt to the previous sample of the same segment, NaN at segment starts."""
     dt = np.full(clock.shape, np.nan)

@@ -185,3 +185,67 @@ def test_motor_rate_model_is_fitted():
     assert prof.model.rate_model == "motors"
     np.testing.assert_allclose(prof.model.torque_gain, 1.0, atol=0.05)
     assert StabilityDriftDetector(prof).run(model_flight(800, seed=9, noise_scale=0.001, rate_model="motors")).warnings == []
+
+
+def test_persistence_is_learned_from_nominal_excursions():
+    flights = [model_flight(1500, seed=s, noise_scale=0.002) for s in range(3)]
+    cal = Calibrator().fit(flights)
+    from skydrift.calibration import PERSISTENCE_BOUNDS_S, PERSISTENCE_FACTOR, longest_stretch_above
+
+    det = StabilityDriftDetector(replace(cal.profile_, min_duration_s=0.0))
+    longest = max(longest_stretch_above(f.t_s, det.run(f).sd, cal.profile_.threshold) for f in flights)
+    assert cal.longest_nominal_excursion_s_ == pytest.approx(longest)
+    lo, hi = PERSISTENCE_BOUNDS_S
+    assert cal.profile_.min_duration_s == pytest.approx(min(hi, max(lo, PERSISTENCE_FACTOR * longest)))
+    # a calibration flight never warns with the learned persistence
+    for f in flights:
+        assert StabilityDriftDetector(cal.profile_).run(f).warnings == []
+    assert Calibrator(min_duration_s=0.25).fit(flights).profile_.min_duration_s == 0.25
+
+
+def test_longest_stretch_above():
+    from skydrift.calibration import longest_stretch_above
+
+    t = np.arange(10.0)
+    sd = np.array([0, 2, 2, 0, 2, 2, 2, 2, 0, 2.0])
+    assert longest_stretch_above(t, sd, 1.0) == 3.0
+    assert longest_stretch_above(t, np.zeros(10), 1.0) == 0.0
+
+
+def test_group_and_component_scales():
+    flights = [model_flight(800, seed=s, noise_scale=0.002) for s in range(2)]
+    comp = calibrate(flights, scale_by="component")
+    grp = calibrate(flights, scale_by="group")
+    from skydrift.drift import GROUPS
+
+    for g in GROUPS.values():
+        c = np.asarray(comp.residual_scale)[g]
+        np.testing.assert_allclose(np.asarray(grp.residual_scale)[g], np.sqrt(np.mean(c**2)), rtol=1e-12)
+    with pytest.raises(ValueError, match="scale_by"):
+        Calibrator(scale_by="axis")
+
+
+def test_clipped_divergence_caps_single_outliers(profile):
+    f = model_flight(400, seed=8, noise_scale=0.002)
+    pos = f.pos_ned_m.copy()
+    pos[200, 0] += 1.0  # one 1 m estimator jump
+    jumped = replace(f, pos_ned_m=pos)
+    free = StabilityDriftDetector(profile).run(jumped)
+    capped = StabilityDriftDetector(replace(profile, clip_sigma=3.0)).run(jumped)
+    assert free.divergence[200] > 50
+    sq = free.residuals[200] ** 2 / (np.asarray(profile.residual_scale) ** 2 * 12)
+    assert sq[0] > 9.0 / 12  # the jump alone exceeds the cap ...
+    assert capped.divergence[200] ** 2 == pytest.approx(np.minimum(sq, 9.0 / 12).sum())  # ... and is capped
+    assert capped.divergence[200] <= 3.0
+    det = StabilityDriftDetector(replace(profile, clip_sigma=3.0))
+    for s in jumped:
+        det.update(s)
+    assert det.sd == pytest.approx(capped.sd[-1], rel=1e-9)
+
+
+def test_nominal_interval_ignores_grid_and_gaps():
+    from skydrift.samples import nominal_interval_s
+
+    d = np.array([0.016, 0.024, 0.020, 0.016, 0.024, 0.020, 1.5])
+    assert nominal_interval_s(d) == pytest.approx(0.020)
+    assert np.isnan(nominal_interval_s([]))
