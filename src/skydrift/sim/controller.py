@@ -1,0 +1,263 @@
+"""PX4-like multicopter cascade: position P -> velocity PID -> thrust vector -> attitude P -> rate PID -> mixer.
+
+Runs at 250 Hz on the *estimated* state (``ComplementaryEstimator``), with velocity and
+acceleration feed-forward from the mission.  As in PX4:
+
+* position P (``MPC_XY_P``/``MPC_Z_P``) gives a velocity setpoint (+ feed-forward, limited);
+* velocity PID (``MPC_XY_VEL_*``/``MPC_Z_VEL_*``) gives an acceleration setpoint (+ feed-forward);
+  the thrust vector is ``(a_sp - g e_z) * hover_thrust / g`` (normalized), tilt limited to
+  ``tilt_max_rad`` with priority on the vertical axis;
+* body z from the thrust vector and the yaw setpoint give the attitude setpoint
+  (ATTITUDE_TARGET.q and .thrust);
+* attitude P on the quaternion error (``MC_*_P``) gives the body-rate setpoint, limited;
+* rate PID (P, I on the error, D on the measured rate) gives an angular acceleration, times the
+  inertia a torque; the quad-X mixer turns torque + collective thrust into rotor thrusts,
+  desaturating like PX4 without airmode (roll/pitch first, then collective, yaw last), and
+  outputs ``u = sqrt(thrust fraction)`` per motor (the rotor speed fraction, THR_MDL_FAC = 1).
+
+Gains are in physical units (angular acceleration per rate error) rather than PX4's
+normalized torque; the loop shapes are PX4's defaults for the x500.  Integrators and the
+D term assume the nominal period ``dt_s`` (the controller does not measure its own timing),
+which is what makes control-loop timing jitter harmful.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+from ..frames import GRAVITY_M_S2
+from .vehicle import VehicleParams
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Gains and limits of the cascade (PX4 parameter names in brackets).
+
+    Attributes
+    ----------
+    pos_p : tuple of float
+        Position gains N, E, D (1/s) [MPC_XY_P, MPC_Z_P].
+    vel_p, vel_i, vel_d : tuple of float
+        Velocity PID gains (1/s, 1/s^2, -) [MPC_XY_VEL_P/I/D_ACC, MPC_Z_VEL_*_ACC].
+    vel_max_xy_m_s, vel_max_z_m_s : float
+        Velocity setpoint limits (m/s) [MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_*].
+    vel_int_limit_m_s2 : float
+        Limit of each velocity-integrator contribution (m/s^2).
+    tilt_max_rad : float
+        Maximum tilt of the thrust vector (rad) [MPC_TILTMAX_AIR].
+    thrust_min, thrust_max : float
+        Collective thrust limits (normalized) [MPC_THR_MIN/MAX].
+    hover_thrust : float or None
+        Normalized hover thrust [MPC_THR_HOVER]; None = from the vehicle parameters.
+    att_p : tuple of float
+        Attitude gains roll, pitch, yaw (1/s) [MC_ROLL_P, MC_PITCH_P, MC_YAW_P].
+    rate_max_rad_s : tuple of float
+        Body-rate setpoint limits (rad/s) [MC_ROLLRATE_MAX ...].
+    rate_p, rate_i, rate_d : tuple of float
+        Rate PID: angular acceleration per rate error (1/s), per integrated error (1/s^2), per
+        rate derivative (-) [MC_*RATE_P/I/D, in physical units].
+    rate_int_limit_rad_s2 : float
+        Limit of each rate-integrator contribution (rad/s^2).
+    """
+
+    pos_p: tuple[float, float, float] = (0.95, 0.95, 1.0)
+    vel_p: tuple[float, float, float] = (1.8, 1.8, 4.0)
+    vel_i: tuple[float, float, float] = (0.4, 0.4, 2.0)
+    vel_d: tuple[float, float, float] = (0.2, 0.2, 0.0)
+    vel_max_xy_m_s: float = 12.0
+    vel_max_z_m_s: float = 3.0
+    vel_int_limit_m_s2: float = 4.0
+    tilt_max_rad: float = math.radians(45.0)
+    thrust_min: float = 0.12
+    thrust_max: float = 1.0
+    hover_thrust: float | None = None
+    att_p: tuple[float, float, float] = (6.5, 6.5, 2.8)
+    rate_max_rad_s: tuple[float, float, float] = (math.radians(220), math.radians(220), math.radians(200))
+    rate_p: tuple[float, float, float] = (18.0, 18.0, 8.0)
+    rate_i: tuple[float, float, float] = (30.0, 30.0, 8.0)
+    rate_d: tuple[float, float, float] = (0.25, 0.25, 0.0)
+    rate_int_limit_rad_s2: float = 10.0
+
+    def to_dict(self) -> dict:
+        """Plain-JSON parameters."""
+        return asdict(self)
+
+
+class CascadeController:
+    """The cascade, one ``update`` per control cycle.
+
+    After ``update``: ``motors`` (4 outputs 0..1, PX4 order), ``thrust_sp`` (normalized
+    collective), ``rate_sp`` (FRD, rad/s), ``q_sp`` (attitude setpoint, body->NED),
+    ``acc_sp`` (NED, m/s^2).
+
+    Parameters
+    ----------
+    params : ControllerParams
+    vehicle : VehicleParams
+        Geometry, inertia and rotor limits for the mixer.
+    dt_s : float
+        Nominal control period (s) that integrators and derivatives assume.
+    """
+
+    def __init__(self, params: ControllerParams | None = None, vehicle: VehicleParams | None = None, dt_s: float = 0.004) -> None:
+        self.params = params or ControllerParams()
+        self.vehicle = vehicle or VehicleParams()
+        self.dt_s = float(dt_s)
+        v = self.vehicle
+        self._hover = self.params.hover_thrust if self.params.hover_thrust is not None else v.hover_thrust
+        self._t_rotor_max = v.motor_constant_n_s2 * v.rotor_speed_max_rad_s**2
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear integrators and memories; outputs at hover."""
+        self.int_v = [0.0, 0.0, 0.0]
+        self.int_r = [0.0, 0.0, 0.0]
+        self._w_prev = None
+        self._v_prev = None
+        self._vdot = [0.0, 0.0, 0.0]
+        h = self._hover
+        self.thrust_sp = h
+        self.motors = [math.sqrt(h)] * 4
+        self.rate_sp = (0.0, 0.0, 0.0)
+        self.q_sp = (1.0, 0.0, 0.0, 0.0)
+        self.acc_sp = (0.0, 0.0, 0.0)
+
+    def update(self, est, ref_pos, ref_vel, ref_acc, yaw_sp: float) -> None:
+        """One control cycle on the estimate ``est`` (attributes px.., vx.., qw.., wx..)."""
+        p = self.params
+        dt = self.dt_s
+        # -- position P -> velocity setpoint
+        vsx = ref_vel[0] + p.pos_p[0] * (ref_pos[0] - est.px)
+        vsy = ref_vel[1] + p.pos_p[1] * (ref_pos[1] - est.py)
+        vsz = ref_vel[2] + p.pos_p[2] * (ref_pos[2] - est.pz)
+        sxy = math.hypot(vsx, vsy)
+        if sxy > p.vel_max_xy_m_s:
+            vsx *= p.vel_max_xy_m_s / sxy
+            vsy *= p.vel_max_xy_m_s / sxy
+        vsz = max(-p.vel_max_z_m_s, min(p.vel_max_z_m_s, vsz))
+        # -- velocity PID -> acceleration setpoint
+        vx, vy, vz = est.vx, est.vy, est.vz
+        if self._v_prev is None:
+            self._v_prev = (vx, vy, vz)
+        vd = self._vdot
+        # velocity derivative, low-passed (~5 Hz) as PX4's vel_dot
+        a_lp = dt / (dt + 0.032)
+        vd[0] += a_lp * ((vx - self._v_prev[0]) / dt - vd[0])
+        vd[1] += a_lp * ((vy - self._v_prev[1]) / dt - vd[1])
+        vd[2] += a_lp * ((vz - self._v_prev[2]) / dt - vd[2])
+        self._v_prev = (vx, vy, vz)
+        ex, ey, ez = vsx - vx, vsy - vy, vsz - vz
+        iv = self.int_v
+        lim = p.vel_int_limit_m_s2
+        iv[0] = max(-lim, min(lim, iv[0] + p.vel_i[0] * ex * dt))
+        iv[1] = max(-lim, min(lim, iv[1] + p.vel_i[1] * ey * dt))
+        iv[2] = max(-lim, min(lim, iv[2] + p.vel_i[2] * ez * dt))
+        # D on the measured acceleration relative to the feed-forward (damps without fighting it)
+        ax = ref_acc[0] + p.vel_p[0] * ex + iv[0] - p.vel_d[0] * (vd[0] - ref_acc[0])
+        ay = ref_acc[1] + p.vel_p[1] * ey + iv[1] - p.vel_d[1] * (vd[1] - ref_acc[1])
+        az = ref_acc[2] + p.vel_p[2] * ez + iv[2] - p.vel_d[2] * (vd[2] - ref_acc[2])
+        self.acc_sp = (ax, ay, az)
+        # -- thrust vector (force direction, up = -z), tilt limited, vertical first
+        fx, fy, fz = ax, ay, az - GRAVITY_M_S2
+        if fz > -0.1 * GRAVITY_M_S2:
+            fz = -0.1 * GRAVITY_M_S2
+        fh = math.hypot(fx, fy)
+        fh_max = -fz * math.tan(p.tilt_max_rad)
+        if fh > fh_max:
+            fx *= fh_max / fh
+            fy *= fh_max / fh
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        thrust = fn * self._hover / GRAVITY_M_S2
+        thrust = max(p.thrust_min, min(p.thrust_max, thrust))
+        self.thrust_sp = thrust
+        # -- attitude setpoint: body z = -f/|f|, yaw (PX4 bodyzToAttitude)
+        zx, zy, zz = -fx / fn, -fy / fn, -fz / fn
+        cy, sy = math.cos(yaw_sp), math.sin(yaw_sp)
+        # body x = y_c x z_b, y_c = (-sin yaw, cos yaw, 0)
+        bx, by, bz = cy * zz, sy * zz, -sy * zy - cy * zx
+        nb = 1.0 / math.sqrt(bx * bx + by * by + bz * bz)
+        bx, by, bz = bx * nb, by * nb, bz * nb
+        # body y = z_b x x_b
+        yx, yy, yz = zy * bz - zz * by, zz * bx - zx * bz, zx * by - zy * bx
+        qsw, qsx, qsy, qsz = _quat_from_columns(bx, by, bz, yx, yy, yz, zx, zy, zz)
+        self.q_sp = (qsw, qsx, qsy, qsz)
+        # -- attitude P: q_err = q^-1 (x) q_sp
+        qw, qx, qy, qz = est.qw, est.qx, est.qy, est.qz
+        ew = qw * qsw + qx * qsx + qy * qsy + qz * qsz
+        exq = qw * qsx - qx * qsw - qy * qsz + qz * qsy
+        eyq = qw * qsy + qx * qsz - qy * qsw - qz * qsx
+        ezq = qw * qsz - qx * qsy + qy * qsx - qz * qsw
+        sgn = 2.0 if ew >= 0.0 else -2.0
+        rmax = p.rate_max_rad_s
+        rsx = max(-rmax[0], min(rmax[0], p.att_p[0] * sgn * exq))
+        rsy = max(-rmax[1], min(rmax[1], p.att_p[1] * sgn * eyq))
+        rsz = max(-rmax[2], min(rmax[2], p.att_p[2] * sgn * ezq))
+        self.rate_sp = (rsx, rsy, rsz)
+        # -- rate PID -> angular acceleration -> torque
+        wx, wy, wz = est.wx, est.wy, est.wz
+        wp = self._w_prev if self._w_prev is not None else (wx, wy, wz)
+        self._w_prev = (wx, wy, wz)
+        ir = self.int_r
+        lim = p.rate_int_limit_rad_s2
+        erx, ery, erz = rsx - wx, rsy - wy, rsz - wz
+        ir[0] = max(-lim, min(lim, ir[0] + p.rate_i[0] * erx * dt))
+        ir[1] = max(-lim, min(lim, ir[1] + p.rate_i[1] * ery * dt))
+        ir[2] = max(-lim, min(lim, ir[2] + p.rate_i[2] * erz * dt))
+        alx = p.rate_p[0] * erx + ir[0] - p.rate_d[0] * (wx - wp[0]) / dt
+        aly = p.rate_p[1] * ery + ir[1] - p.rate_d[1] * (wy - wp[1]) / dt
+        alz = p.rate_p[2] * erz + ir[2] - p.rate_d[2] * (wz - wp[2]) / dt
+        v = self.vehicle
+        jx, jy, jz = v.inertia_kg_m2
+        self.motors = self._mix(thrust, jx * alx, jy * aly, jz * alz)
+
+    def _mix(self, thrust: float, tx: float, ty: float, tz: float) -> list[float]:
+        """Quad-X allocation with PX4-style desaturation; returns motor outputs 0..1."""
+        v = self.vehicle
+        tr = self._t_rotor_max
+        c = thrust  # normalized collective = fraction of each rotor's maximum thrust
+        kx = 1.0 / (4.0 * v.arm_y_m * tr)
+        ky = 1.0 / (4.0 * v.arm_x_m * tr)
+        kz = 1.0 / (4.0 * v.moment_constant_m * tr)
+        # per-motor fractions: roll/pitch part (PX4 order: FR, RL, FL, RR)
+        r = (-tx * kx + ty * ky, tx * kx - ty * ky, tx * kx + ty * ky, -tx * kx - ty * ky)
+        y = (tz * kz, tz * kz, -tz * kz, -tz * kz)
+        rmax, rmin = max(r), min(r)
+        span = rmax - rmin
+        if span > 1.0:
+            s = 1.0 / span
+            r = tuple(ri * s for ri in r)
+            rmax, rmin = rmax * s, rmin * s
+        c = max(-rmin, min(1.0 - rmax, c))
+        # yaw last: scale it into the remaining margin
+        k = 1.0
+        for ri, yi in zip(r, y):
+            f = c + ri
+            if yi > 0 and f + yi > 1.0:
+                k = min(k, max(0.0, (1.0 - f) / yi))
+            elif yi < 0 and f + yi < 0.0:
+                k = min(k, max(0.0, -f / yi))
+        out = []
+        for ri, yi in zip(r, y):
+            f = c + ri + k * yi
+            out.append(math.sqrt(f) if f > 0.0 else 0.0)
+        return out
+
+
+def _quat_from_columns(x0, x1, x2, y0, y1, y2, z0, z1, z2):
+    """Quaternion (w, x, y, z) of the rotation matrix with columns x, y, z (Shepperd's method)."""
+    # R[i][j] = column j, component i: r01 = y0, r10 = x1, ...
+    tr = x0 + y1 + z2
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, x, y, z = 0.25 * s, (y2 - z1) / s, (z0 - x2) / s, (x1 - y0) / s
+    elif x0 > y1 and x0 > z2:
+        s = 2.0 * math.sqrt(1.0 + x0 - y1 - z2)
+        w, x, y, z = (y2 - z1) / s, 0.25 * s, (y0 + x1) / s, (z0 + x2) / s
+    elif y1 > z2:
+        s = 2.0 * math.sqrt(1.0 + y1 - x0 - z2)
+        w, x, y, z = (z0 - x2) / s, (y0 + x1) / s, 0.25 * s, (z1 + y2) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + z2 - x0 - y1)
+        w, x, y, z = (x1 - y0) / s, (z0 + x2) / s, (z1 + y2) / s, 0.25 * s
+    return (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)

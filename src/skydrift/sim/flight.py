@@ -1,0 +1,510 @@
+"""The closed loop: vehicle + sensors + estimator + controller + mission (+ attacks) -> a flight.
+
+``simulate`` runs, per 250 Hz control cycle: one IMU sample (the mean specific force and
+body rate of the last two 500 Hz physics steps, plus sensor errors and any IMU attack),
+the estimator propagation and its GPS (10 Hz) / baro (50 Hz) / heading (10 Hz) corrections,
+the controller on the estimate (subject to any timing attack), two physics steps.  Every
+fifth cycle (50 Hz) a telemetry frame is recorded: estimated state, setpoints, motor
+outputs, as PX4 streams them over MAVLink, together with the true state.
+
+The flight starts airborne in trimmed hover at the first point of the mission, with the
+estimator aligned (biases known as after a ground alignment), and runs ``warmup_s``
+before the mission and the telemetry start (``t_s = 0``).  Time is counted in integer
+microseconds so that files are identical for identical seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import __version__, frames
+from ..attacks import ImuBiasDrift, TimingJitter, as_attack_list
+from ..frames import GRAVITY_M_S2
+from ..samples import SampleArrays
+from .controller import CascadeController, ControllerParams
+from .estimator import RATIO_NAMES, ComplementaryEstimator, EstimatorParams
+from .missions import Mission
+from .sensors import SensorErrors, SensorParams
+from .vehicle import Quadrotor, VehicleParams
+from .wind import WindModel
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Rates, models and settings of a simulation (all defaults = the documented simulator).
+
+    Attributes
+    ----------
+    physics_rate_hz, control_rate_hz, telemetry_rate_hz, status_rate_hz : int
+        Integration (500), IMU/estimator/controller (250), MAVLink state/control (50) and
+        ESTIMATOR_STATUS (10) rates (Hz); each must divide the one before.
+    gps_rate_hz, baro_rate_hz, heading_rate_hz : int
+        Aiding sensor rates (Hz), dividing ``control_rate_hz``.
+    warmup_s : float
+        Simulated hover before the mission and telemetry start (s).
+    attack_tail_s : float
+        When ``duration_s`` is not given and an attack is, the flight lasts at least
+        ``onset + attack_tail_s`` (s).
+    boot_time_s : float
+        Vehicle clock (time since boot) at the start of the warm-up (s).
+    epoch_unix_s : float
+        UNIX time of boot for seed 0; seed ``n`` boots ``n`` hours later (packet timestamps).
+    vehicle, sensors, estimator, controller, wind :
+        Parameter sets of each part.
+    """
+
+    physics_rate_hz: int = 500
+    control_rate_hz: int = 250
+    telemetry_rate_hz: int = 50
+    status_rate_hz: int = 10
+    gps_rate_hz: int = 10
+    baro_rate_hz: int = 50
+    heading_rate_hz: int = 10
+    warmup_s: float = 2.0
+    attack_tail_s: float = 60.0
+    boot_time_s: float = 10.0
+    epoch_unix_s: float = 1_780_000_000.0
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    sensors: SensorParams = field(default_factory=SensorParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    wind: WindModel = field(default_factory=WindModel)
+
+    def check(self) -> None:
+        """Raise ``ValueError`` if the rates do not divide each other."""
+        pairs = [
+            ("physics_rate_hz", "control_rate_hz"), ("control_rate_hz", "telemetry_rate_hz"),
+            ("telemetry_rate_hz", "status_rate_hz"), ("control_rate_hz", "gps_rate_hz"),
+            ("control_rate_hz", "baro_rate_hz"), ("control_rate_hz", "heading_rate_hz"),
+        ]
+        for a, b in pairs:
+            va, vb = getattr(self, a), getattr(self, b)
+            if vb <= 0 or va % vb:
+                raise ValueError(f"{b}={vb} must be a positive divisor of {a}={va}")
+        if 1_000_000 % self.control_rate_hz:
+            raise ValueError("control_rate_hz must divide 1e6 (integer microsecond ticks)")
+
+    def to_dict(self) -> dict:
+        """Plain-JSON settings."""
+        out = {}
+        for k in self.__dataclass_fields__:
+            v = getattr(self, k)
+            out[k] = v.to_dict() if hasattr(v, "to_dict") else v
+        return out
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth at the telemetry rate (same ``t_s`` as ``SimulatedFlight.telemetry``).
+
+    Attributes
+    ----------
+    t_s : (N,) s since the first telemetry frame
+    pos_ned_m, vel_ned_m_s : (N, 3) true position (m) and velocity (m/s), NED
+    q_nb : (N, 4) true attitude body(FRD)->NED
+    omega_frd_rad_s : (N, 3) true body rate (rad/s)
+    ref_pos_ned_m, ref_vel_ned_m_s : (N, 3) mission reference (m, m/s)
+    tracking_error_m : (N,) |true position - reference| (m)
+    tilt_rad : (N,) angle between body z and NED down (rad)
+    accel_bias_frd_m_s2, gyro_bias_frd_rad_s : (N, 3) true sensor bias *without* the attack
+    attack_accel_frd_m_s2, attack_gyro_frd_rad_s : (N, 3) bias injected by the attack
+    est_accel_bias_frd_m_s2, est_gyro_bias_frd_rad_s : (N, 3) the estimator's bias estimates
+    rotor_speed_rad_s : (N, 4) true rotor speeds
+    """
+
+    t_s: NDArray[np.float64]
+    pos_ned_m: NDArray[np.float64]
+    vel_ned_m_s: NDArray[np.float64]
+    q_nb: NDArray[np.float64]
+    omega_frd_rad_s: NDArray[np.float64]
+    ref_pos_ned_m: NDArray[np.float64]
+    ref_vel_ned_m_s: NDArray[np.float64]
+    tracking_error_m: NDArray[np.float64]
+    tilt_rad: NDArray[np.float64]
+    accel_bias_frd_m_s2: NDArray[np.float64]
+    gyro_bias_frd_rad_s: NDArray[np.float64]
+    attack_accel_frd_m_s2: NDArray[np.float64]
+    attack_gyro_frd_rad_s: NDArray[np.float64]
+    est_accel_bias_frd_m_s2: NDArray[np.float64]
+    est_gyro_bias_frd_rad_s: NDArray[np.float64]
+    rotor_speed_rad_s: NDArray[np.float64]
+
+    CSV_COLUMNS = (
+        ("t_s", 1), ("pos_ned_m", 3), ("vel_ned_m_s", 3), ("q_nb", 4), ("omega_frd_rad_s", 3),
+        ("ref_pos_ned_m", 3), ("ref_vel_ned_m_s", 3), ("tracking_error_m", 1), ("tilt_rad", 1),
+        ("accel_bias_frd_m_s2", 3), ("gyro_bias_frd_rad_s", 3), ("attack_accel_frd_m_s2", 3),
+        ("attack_gyro_frd_rad_s", 3), ("est_accel_bias_frd_m_s2", 3), ("est_gyro_bias_frd_rad_s", 3),
+        ("rotor_speed_rad_s", 4),
+    )
+
+
+@dataclass(frozen=True)
+class SimulatedFlight:
+    """Result of ``simulate``: telemetry as a ground station decodes it, ground truth, metadata.
+
+    Attributes
+    ----------
+    telemetry : SampleArrays
+        50 Hz, exactly the values that decoding ``flight.tlog`` gives (float32 MAVLink fields,
+        ``t_boot_s`` from ``time_boot_ms``, ``t_s`` from the packet timestamps).
+    truth : Truth
+        Ground truth at the same instants.
+    estimator_t_s : (M,) s
+        Times of the ESTIMATOR_STATUS messages (10 Hz, telemetry clock).
+    estimator_test_ratios : (M, 4)
+        Innovation test ratios ``estimator_ratio_names`` (vel, pos_horiz, pos_vert, mag).
+    attack_magnitude : (N,)
+        Attack magnitude at the telemetry instants (0 before onset; units in ``meta``).
+    onset_s : float or None
+        Attack onset (telemetry ``t_s``), None for a nominal flight.
+    meta : dict
+        Seed, scenario and parameters, attacks and parameters, onset, version, counters.
+    """
+
+    telemetry: SampleArrays
+    truth: Truth
+    estimator_t_s: NDArray[np.float64]
+    estimator_test_ratios: NDArray[np.float64]
+    attack_magnitude: NDArray[np.float64]
+    onset_s: float | None
+    meta: dict
+    _mav: dict = field(repr=False, default_factory=dict)
+
+    estimator_ratio_names = RATIO_NAMES
+
+    @property
+    def duration_s(self) -> float:
+        """Telemetry duration (s)."""
+        return self.telemetry.duration_s
+
+    def mavlink_packets(self) -> Iterator[tuple[int, bytes]]:
+        """MAVLink 2 packets (sysid 1, compid 1) in send order as (unix_time_us, bytes)."""
+        from ..telemetry.mavlink_out import iter_packets
+
+        return iter_packets(self)
+
+    def write(self, out_dir: str | Path, compress_truth: bool = True) -> dict[str, Path]:
+        """Write ``flight.tlog``, ``truth.csv.gz`` (or ``.csv``) and ``meta.json`` into ``out_dir``."""
+        from ..telemetry.mavlink_out import write_tlog
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = {"tlog": out / "flight.tlog", "truth": out / ("truth.csv.gz" if compress_truth else "truth.csv"),
+                 "meta": out / "meta.json"}
+        n = write_tlog(paths["tlog"], self.mavlink_packets())
+        write_truth_csv(self, paths["truth"])
+        meta = dict(self.meta)
+        meta["files"] = {k: p.name for k, p in paths.items()}
+        meta["n_packets"] = n
+        paths["meta"].write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+        return paths
+
+
+def write_truth_csv(flight: SimulatedFlight, path: str | Path) -> None:
+    """Ground truth + attack magnitude as CSV (gzip if the name ends in .gz), deterministic bytes."""
+    import gzip
+    import io
+
+    tr = flight.truth
+    names, cols = [], []
+    for name, k in Truth.CSV_COLUMNS:
+        a = np.asarray(getattr(tr, name), dtype=float).reshape(len(tr.t_s), -1)
+        names += [name] if k == 1 else [f"{name}_{i}" for i in range(k)]
+        cols.append(a)
+    names.append("attack_magnitude")
+    cols.append(flight.attack_magnitude[:, None])
+    data = np.concatenate(cols, axis=1)
+    buf = io.StringIO()
+    buf.write(",".join(names) + "\n")
+    np.savetxt(buf, data, delimiter=",", fmt="%.9g")
+    raw = buf.getvalue().encode()
+    path = Path(path)
+    if path.suffix == ".gz":
+        # mtime=0: identical bytes for identical flights
+        with open(path, "wb") as fh, gzip.GzipFile(filename="", mode="wb", fileobj=fh, mtime=0) as gz:
+            gz.write(raw)
+    else:
+        path.write_bytes(raw)
+
+
+def _rng_streams(seed: int | np.random.Generator) -> dict[str, np.random.Generator]:
+    """Independent generators per part, so an attack never changes the sensor noise of a seed."""
+    if isinstance(seed, np.random.Generator):
+        children = seed.spawn(4)
+    else:
+        children = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(4)]
+    return dict(zip(("sensors", "wind", "attack", "spare"), children))
+
+
+def simulate(
+    scenario: str = "square",
+    attack=None,
+    seed: int | np.random.Generator = 0,
+    duration_s: float | None = None,
+    *,
+    config: SimConfig | None = None,
+    progress: Callable[[float], None] | None = None,
+    **mission_params,
+) -> SimulatedFlight:
+    """Fly one mission in closed loop and return telemetry, ground truth and metadata.
+
+    Parameters
+    ----------
+    scenario : {"hover", "slow", "square", "aggressive"}
+        Mission (see ``skydrift.sim.missions``).
+    attack : ImuBiasDrift, TimingJitter, a list of them, or None
+        Degradation attack(s); None = nominal flight.
+    seed : int or numpy.random.Generator
+        All randomness (sensor noise, wind, attack draws) comes from it.
+    duration_s : float, optional
+        Mission/telemetry duration (s); default: the scenario's, extended to
+        ``onset + config.attack_tail_s`` under attack.
+    config : SimConfig, optional
+        Rates and model parameters.
+    progress : callable, optional
+        Called now and then with the fraction done (0..1).
+    **mission_params
+        ``side_m``, ``speed_m_s``, ``altitude_m``, ``accel_m_s2``, ``yaw_rad``.
+
+    Returns
+    -------
+    SimulatedFlight
+    """
+    cfg = config or SimConfig()
+    cfg.check()
+    attacks = as_attack_list(attack)
+    mission = Mission.create(scenario, duration_s=duration_s, **mission_params)
+    if duration_s is None and attacks:
+        onset = min(a.onset_s for a in attacks)
+        mission = replace(mission, duration_s=max(mission.duration_s, onset + cfg.attack_tail_s))
+    rngs = _rng_streams(seed)
+
+    n_sub = cfg.physics_rate_hz // cfg.control_rate_hz
+    tick_us = 1_000_000 // cfg.control_rate_hz
+    dt_c = tick_us * 1e-6
+    dt_p = dt_c / n_sub
+    telem_every = cfg.control_rate_hz // cfg.telemetry_rate_hz
+    status_every = telem_every * (cfg.telemetry_rate_hz // cfg.status_rate_hz)
+    gps_every = cfg.control_rate_hz // cfg.gps_rate_hz
+    baro_every = cfg.control_rate_hz // cfg.baro_rate_hz
+    head_every = cfg.control_rate_hz // cfg.heading_rate_hz
+    n_warm = int(round(cfg.warmup_s / dt_c / telem_every)) * telem_every
+    n_mission = int(round(mission.duration_s / dt_c / telem_every)) * telem_every + 1
+    n_ticks = n_warm + n_mission
+    t_tick = (np.arange(n_ticks) - n_warm) * dt_c  # mission time of each control tick
+
+    ref = mission.reference(t_tick)
+    ref_pos, ref_vel, ref_acc = ref.pos_ned_m.tolist(), ref.vel_ned_m_s.tolist(), ref.acc_ned_m_s2.tolist()
+    ref_yaw = ref.yaw_rad.tolist()
+
+    sp = cfg.sensors
+    errs = SensorErrors.draw(
+        sp, rngs["sensors"], n_ticks, dt_c, n_ticks // gps_every + 1, gps_every * dt_c,
+        n_ticks // baro_every + 1, baro_every * dt_c, n_ticks // head_every + 1,
+    )
+    wind = cfg.wind.sample(n_ticks * n_sub, dt_p, rngs["wind"])
+    wind_l = wind.tolist()
+
+    # attacks: IMU additive ramps and control delays, all drawn before the loop
+    atk_acc = np.zeros((n_ticks, 3))
+    atk_gyr = np.zeros((n_ticks, 3))
+    delays = np.zeros(n_ticks)
+    has_jitter = False
+    for a in attacks:
+        if isinstance(a, ImuBiasDrift):
+            atk_acc += a.accel_bias(t_tick)
+            atk_gyr += a.gyro_bias(t_tick)
+        elif isinstance(a, TimingJitter):
+            delays = np.maximum(delays, a.draw_delays_s(t_tick, rngs["attack"]))
+            has_jitter = True
+    acc_add = (np.asarray(errs.imu_accel_add) + atk_acc).tolist()
+    gyr_add = (np.asarray(errs.imu_gyro_add) + atk_gyr).tolist()
+    delay_steps = np.rint(delays / dt_p).astype(np.int64).tolist()
+
+    # initial state: trimmed hover at the start point, estimator aligned
+    start = mission.start_ned_m
+    veh = Quadrotor.hovering(cfg.vehicle, pos_ned_m=start, yaw_rad=mission.yaw_rad)
+    est = ComplementaryEstimator(cfg.estimator)
+    est.reset(
+        pos_ned_m=start, q_nb=(veh.qw, veh.qx, veh.qy, veh.qz),
+        gyro_bias_frd_rad_s=tuple(errs.gyro_bias_frd_rad_s[0]), accel_bias_frd_m_s2=tuple(errs.accel_bias_frd_m_s2[0]),
+    )
+    ctrl = CascadeController(cfg.controller, cfg.vehicle, dt_s=dt_c)
+    motors = list(ctrl.motors)
+    pending = None
+    apply_at = -1
+    busy_until = -1
+    n_delayed = 0
+    n_skipped = 0
+
+    gps_pos_add, gps_vel_add = errs.gps_pos_add, errs.gps_vel_add
+    baro_add, head_add = errs.baro_add, errs.heading_add
+    frames_rows: list[list[float]] = []
+    status_rows: list[list[float]] = []
+    baro_alt = -start[2]
+    fsx, fsy, fsz = 0.0, 0.0, -GRAVITY_M_S2 * n_sub
+    wsx = wsy = wsz = 0.0
+    k = 0
+    step = veh.step
+    predict = est.predict
+    update = ctrl.update
+    prog_every = max(1, n_ticks // 100)
+    for j in range(n_ticks):
+        # -- IMU sample of the last control interval (mean of the physics steps) + errors/attack
+        aa = acc_add[j]
+        ga = gyr_add[j]
+        predict((wsx / n_sub + ga[0], wsy / n_sub + ga[1], wsz / n_sub + ga[2]),
+                (fsx / n_sub + aa[0], fsy / n_sub + aa[1], fsz / n_sub + aa[2]), dt_c)
+        if j % gps_every == 0:
+            g = j // gps_every
+            pe, ve = gps_pos_add[g], gps_vel_add[g]
+            est.fuse_gps((veh.px + pe[0], veh.py + pe[1], veh.pz + pe[2]),
+                         (veh.vx + ve[0], veh.vy + ve[1], veh.vz + ve[2]), gps_every * dt_c)
+        if j % baro_every == 0:
+            baro_alt = -veh.pz + baro_add[j // baro_every]
+            est.fuse_baro(baro_alt, baro_every * dt_c)
+        if j % head_every == 0:
+            yaw_true = math.atan2(2 * (veh.qw * veh.qz + veh.qx * veh.qy), 1 - 2 * (veh.qy * veh.qy + veh.qz * veh.qz))
+            est.fuse_heading(yaw_true + head_add[j // head_every], head_every * dt_c)
+        # -- control update (possibly delayed by the timing attack)
+        if not has_jitter:
+            update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
+            motors = ctrl.motors
+        elif k < busy_until:
+            n_skipped += 1
+        else:
+            update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
+            d = delay_steps[j]
+            if d > 0:
+                pending = ctrl.motors
+                apply_at = k + d
+                busy_until = k + d
+                n_delayed += 1
+            else:
+                motors = ctrl.motors
+        # -- telemetry frame (50 Hz), after the control update, before the physics step
+        if j >= n_warm and (j - n_warm) % telem_every == 0:
+            frames_rows.append([
+                j, est.px, est.py, est.pz, est.vx, est.vy, est.vz, est.qw, est.qx, est.qy, est.qz,
+                est.wx, est.wy, est.wz, ctrl.thrust_sp, *ctrl.rate_sp, *ctrl.q_sp, *motors,
+                veh.px, veh.py, veh.pz, veh.vx, veh.vy, veh.vz, veh.qw, veh.qx, veh.qy, veh.qz,
+                veh.wx, veh.wy, veh.wz, *veh.rot, est.ax, est.ay, est.az, baro_alt,
+                est.bax, est.bay, est.baz, est.bgx, est.bgy, est.bgz,
+            ])
+            if (j - n_warm) % status_every == 0:
+                r = est.ratios
+                status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"]])
+        # -- physics
+        fsx = fsy = fsz = 0.0
+        wsx = wsy = wsz = 0.0
+        for _ in range(n_sub):
+            if k == apply_at:
+                motors = pending
+                apply_at = -1
+            step(motors, dt_p, wind_l[k])
+            fsx += veh.fx
+            fsy += veh.fy
+            fsz += veh.fz
+            wsx += veh.wx
+            wsy += veh.wy
+            wsz += veh.wz
+            k += 1
+        if progress is not None and j % prog_every == 0:
+            progress(j / n_ticks)
+    if progress is not None:
+        progress(1.0)
+
+    return _assemble(cfg, mission, attacks, seed, np.asarray(frames_rows), np.asarray(status_rows), errs,
+                     atk_acc, atk_gyr, t_tick, tick_us, n_warm,
+                     {"n_delayed_updates": n_delayed, "n_skipped_updates": n_skipped,
+                      "estimator_rejected": dict(est.n_rejected), "estimator_resets": est.n_resets})
+
+
+def _f32(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Round as a MAVLink float field does."""
+    return np.asarray(a, dtype=np.float64).astype(np.float32).astype(np.float64)
+
+
+def pwm_from_output(u: NDArray[np.float64]) -> NDArray[np.float64]:
+    """PX4 actuator output value (PWM-like, 1000..2000 us) of a normalized motor output."""
+    return 1000.0 + 1000.0 * np.clip(u, 0.0, 1.0)
+
+
+def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr, t_tick, tick_us, n_warm, counters):
+    j = rows[:, 0].astype(np.int64)
+    boot_us = int(round(cfg.boot_time_s * 1e6)) + j * tick_us
+    boot_ms = boot_us // 1000
+    t_s = (boot_us - boot_us[0]) / 1e6
+    est_pos, est_vel, est_q, est_w = rows[:, 1:4], rows[:, 4:7], rows[:, 7:11], rows[:, 11:14]
+    thrust, rate_sp, q_sp, motors = rows[:, 14], rows[:, 15:18], rows[:, 18:22], rows[:, 22:26]
+    tr_pos, tr_vel, tr_q, tr_w, rot = rows[:, 26:29], rows[:, 29:32], rows[:, 32:36], rows[:, 36:39], rows[:, 39:43]
+    imu_acc, baro_alt = rows[:, 43:46], rows[:, 46]
+    est_ba, est_bg = rows[:, 47:50], rows[:, 50:53]
+    act = _f32(pwm_from_output(motors))
+    telemetry = SampleArrays(
+        t_s=t_s, t_boot_s=boot_ms / 1e3, pos_ned_m=_f32(est_pos), vel_ned_m_s=_f32(est_vel), q_nb=_f32(est_q),
+        omega_frd_rad_s=_f32(est_w), thrust=_f32(thrust), motors=(act - 1000.0) / 1000.0, rate_sp_frd_rad_s=_f32(rate_sp),
+    )
+    t_mission = t_tick[j]
+    ref = mission.reference(t_mission)
+    err = np.linalg.norm(tr_pos - ref.pos_ned_m, axis=1)
+    bz = frames.body_z_in_ned(tr_q)
+    tilt = np.arccos(np.clip(bz[:, 2], -1.0, 1.0))
+    truth = Truth(
+        t_s=t_s, pos_ned_m=tr_pos, vel_ned_m_s=tr_vel, q_nb=tr_q, omega_frd_rad_s=tr_w,
+        ref_pos_ned_m=ref.pos_ned_m, ref_vel_ned_m_s=ref.vel_ned_m_s, tracking_error_m=err, tilt_rad=tilt,
+        accel_bias_frd_m_s2=errs.accel_bias_frd_m_s2[j], gyro_bias_frd_rad_s=errs.gyro_bias_frd_rad_s[j],
+        attack_accel_frd_m_s2=atk_acc[j], attack_gyro_frd_rad_s=atk_gyr[j],
+        est_accel_bias_frd_m_s2=est_ba, est_gyro_bias_frd_rad_s=est_bg, rotor_speed_rad_s=rot,
+    )
+    # t_s offset between mission time and telemetry time is zero by construction (first frame at mission t=0)
+    mag = np.zeros(len(j))
+    for a in attacks:
+        mag = mag + a.magnitude(t_mission)
+    sj = status[:, 0].astype(np.int64) if len(status) else np.zeros(0, dtype=np.int64)
+    est_t = ((int(round(cfg.boot_time_s * 1e6)) + sj * tick_us) - boot_us[0]) / 1e6
+    ratios = _f32(status[:, 1:5]) if len(status) else np.zeros((0, 4))
+    onset = min(a.onset_s for a in attacks) if attacks else None
+    seed_val = int(seed) if not isinstance(seed, np.random.Generator) else None
+    epoch_unix_s = cfg.epoch_unix_s + 3600.0 * (seed_val or 0)
+    meta = {
+        "format": "skydrift-sim",
+        "format_version": FORMAT_VERSION,
+        "skydrift_version": __version__,
+        "seed": seed_val,
+        "scenario": mission.scenario,
+        "mission": mission.to_dict(),
+        "attack": [a.to_dict() for a in attacks],
+        "attack_kinds": [a.kind for a in attacks],
+        "attack_magnitude_unit": " + ".join(a.magnitude_unit for a in attacks) if attacks else None,
+        "onset_s": onset,
+        "duration_s": float(t_s[-1]),
+        "n_telemetry": int(len(t_s)),
+        "rates_hz": {"physics": cfg.physics_rate_hz, "control": cfg.control_rate_hz, "telemetry": cfg.telemetry_rate_hz,
+                     "estimator_status": cfg.status_rate_hz, "gps": cfg.gps_rate_hz, "baro": cfg.baro_rate_hz},
+        "first_time_boot_ms": int(boot_ms[0]),
+        "epoch_unix_us": int(round(epoch_unix_s * 1e6)),
+        "mavlink": {"system_id": 1, "component_id": 1, "dialect": "common", "version": 2},
+        "motors_source": "ACTUATOR_OUTPUT_STATUS.actuator[0:4], (value - 1000) / 1000",
+        "counters": counters,
+        "config": cfg.to_dict(),
+        "max_tracking_error_m": float(err.max()),
+        "max_tilt_rad": float(tilt.max()),
+    }
+    mav = {
+        "boot_us": boot_us, "boot_ms": boot_ms, "est_pos": est_pos, "est_vel": est_vel, "est_q": est_q,
+        "est_w": est_w, "thrust": thrust, "rate_sp": rate_sp, "q_sp": q_sp, "act": pwm_from_output(motors),
+        "imu_acc": imu_acc, "imu_gyr": est_w, "baro_alt": baro_alt, "true_q": tr_q,
+        "status_idx": np.searchsorted(j, sj), "ratios": status[:, 1:5] if len(status) else np.zeros((0, 4)),
+        "mag_field": np.asarray(cfg.sensors.mag_field_ned_gauss, dtype=float),
+    }
+    return SimulatedFlight(telemetry, truth, est_t, ratios, mag, onset, meta, mav)

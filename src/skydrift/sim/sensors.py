@@ -1,0 +1,147 @@
+"""Sensor models: IMU (250 Hz), GPS position/velocity (10 Hz), barometer (50 Hz), heading (10 Hz).
+
+Each sensor reads the true state and adds its errors.  All random errors of a flight are
+drawn in one block per sensor from the seeded generator (``SensorErrors.draw``) and turned
+into Python lists, so the per-step loop does no numpy calls.
+
+* IMU: white noise per sample (gyro 8.7e-4 rad/s, accelerometer 6.4e-3 m/s^2, the values of
+  PX4's SIH) plus a bias = turn-on bias + random walk, per axis (FRD).
+* GPS: white noise plus a slow Gauss-Markov drift on position (NED, m); white noise on velocity.
+* Barometer: altitude (m, up) with white noise and a slow Gauss-Markov offset.
+* Heading: yaw (rad) with white noise, standing in for a calibrated magnetometer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import lfilter
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Error settings of the simulated sensors (standard deviations unless stated).
+
+    Attributes
+    ----------
+    gyro_noise_rad_s, accel_noise_m_s2 : float
+        White noise per IMU sample (rad/s, m/s^2).
+    gyro_bias_init_rad_s, accel_bias_init_m_s2 : float
+        Turn-on bias per axis (rad/s, m/s^2).
+    gyro_bias_walk_rad_s2, accel_bias_walk_m_s3 : float
+        Bias random-walk density (rad/s per sqrt(s), m/s^2 per sqrt(s)).
+    gps_pos_noise_h_m, gps_pos_noise_v_m : float
+        GPS position white noise, horizontal / vertical (m).
+    gps_pos_drift_m, gps_pos_drift_tau_s : float
+        GPS position Gauss-Markov drift (m) and its correlation time (s).
+    gps_vel_noise_h_m_s, gps_vel_noise_v_m_s : float
+        GPS velocity white noise (m/s).
+    baro_noise_m, baro_drift_m, baro_drift_tau_s : float
+        Barometric altitude noise (m), slow offset (m) and its correlation time (s).
+    heading_noise_rad : float
+        Heading (yaw) measurement noise (rad).
+    mag_field_ned_gauss : tuple of float
+        Earth magnetic field (NED, gauss), only for the HIGHRES_IMU magnetometer fields.
+    """
+
+    gyro_noise_rad_s: float = 8.7e-4
+    accel_noise_m_s2: float = 6.4e-3
+    gyro_bias_init_rad_s: float = 2.0e-3
+    accel_bias_init_m_s2: float = 0.03
+    gyro_bias_walk_rad_s2: float = 2.0e-5
+    accel_bias_walk_m_s3: float = 2.0e-4
+    gps_pos_noise_h_m: float = 0.10
+    gps_pos_noise_v_m: float = 0.20
+    gps_pos_drift_m: float = 0.05
+    gps_pos_drift_tau_s: float = 60.0
+    gps_vel_noise_h_m_s: float = 0.05
+    gps_vel_noise_v_m_s: float = 0.08
+    baro_noise_m: float = 0.08
+    baro_drift_m: float = 0.05
+    baro_drift_tau_s: float = 100.0
+    heading_noise_rad: float = 0.02
+    mag_field_ned_gauss: tuple[float, float, float] = (0.21, 0.01, 0.42)
+
+    @classmethod
+    def noise_free(cls) -> "SensorParams":
+        """Perfect sensors (for tests of the dynamics, estimator and controller)."""
+        return cls(**{k: (0.0 if isinstance(v, float) and not k.endswith("_tau_s") else v) for k, v in asdict(cls()).items()})
+
+    def to_dict(self) -> dict:
+        """Plain-JSON parameters."""
+        return asdict(self)
+
+
+def _gauss_markov(rng: np.random.Generator, n: int, dim: int, sigma: float, dt_s: float, tau_s: float) -> NDArray[np.float64]:
+    """Stationary first-order Gauss-Markov sequence (n, dim) with std ``sigma``."""
+    if sigma <= 0 or n == 0:
+        return np.zeros((n, dim))
+    a = math.exp(-dt_s / tau_s)
+    e = rng.standard_normal((n, dim))
+    x0 = e[0] * sigma
+    drive = e * sigma * math.sqrt(1.0 - a * a)
+    out, _ = lfilter([1.0], [1.0, -a], drive, axis=0, zi=(a * x0)[None, :])
+    return out
+
+
+@dataclass
+class SensorErrors:
+    """All sensor errors of one flight, as Python lists indexed by sample number.
+
+    Attributes
+    ----------
+    accel_bias_frd_m_s2, gyro_bias_frd_rad_s : ndarray (n_imu, 3)
+        True IMU biases over time (for checking the estimator).
+    imu_accel_add, imu_gyro_add : list of [x, y, z]
+        Bias + white noise added to each IMU sample.
+    gps_pos_add, gps_vel_add : list of [n, e, d]
+        Errors of each GPS fix (m, m/s).
+    baro_add : list of float
+        Error of each barometer altitude (m).
+    heading_add : list of float
+        Error of each heading measurement (rad).
+    """
+
+    accel_bias_frd_m_s2: NDArray[np.float64]
+    gyro_bias_frd_rad_s: NDArray[np.float64]
+    imu_accel_add: list
+    imu_gyro_add: list
+    gps_pos_add: list
+    gps_vel_add: list
+    baro_add: list
+    heading_add: list
+
+    @classmethod
+    def draw(
+        cls, p: SensorParams, rng: np.random.Generator, n_imu: int, imu_dt_s: float,
+        n_gps: int, gps_dt_s: float, n_baro: int, baro_dt_s: float, n_heading: int,
+    ) -> "SensorErrors":
+        """Draw every error of a flight (fixed order of draws: reproducible by seed)."""
+        gb0 = rng.standard_normal(3) * p.gyro_bias_init_rad_s
+        ab0 = rng.standard_normal(3) * p.accel_bias_init_m_s2
+        gwalk = np.cumsum(rng.standard_normal((n_imu, 3)), axis=0) * (p.gyro_bias_walk_rad_s2 * math.sqrt(imu_dt_s))
+        awalk = np.cumsum(rng.standard_normal((n_imu, 3)), axis=0) * (p.accel_bias_walk_m_s3 * math.sqrt(imu_dt_s))
+        gyro_bias = gb0 + gwalk
+        accel_bias = ab0 + awalk
+        gyro = gyro_bias + rng.standard_normal((n_imu, 3)) * p.gyro_noise_rad_s
+        accel = accel_bias + rng.standard_normal((n_imu, 3)) * p.accel_noise_m_s2
+        sig_p = np.array([p.gps_pos_noise_h_m, p.gps_pos_noise_h_m, p.gps_pos_noise_v_m])
+        gps_pos = rng.standard_normal((n_gps, 3)) * sig_p
+        gps_pos += _gauss_markov(rng, n_gps, 3, p.gps_pos_drift_m, gps_dt_s, p.gps_pos_drift_tau_s)
+        sig_v = np.array([p.gps_vel_noise_h_m_s, p.gps_vel_noise_h_m_s, p.gps_vel_noise_v_m_s])
+        gps_vel = rng.standard_normal((n_gps, 3)) * sig_v
+        baro = rng.standard_normal(n_baro) * p.baro_noise_m
+        baro += _gauss_markov(rng, n_baro, 1, p.baro_drift_m, baro_dt_s, p.baro_drift_tau_s)[:, 0]
+        heading = rng.standard_normal(n_heading) * p.heading_noise_rad
+        return cls(
+            accel_bias, gyro_bias, accel.tolist(), gyro.tolist(), gps_pos.tolist(), gps_vel.tolist(),
+            baro.tolist(), heading.tolist(),
+        )
+
+
+def pressure_from_altitude_hpa(alt_m: NDArray[np.float64] | float) -> NDArray[np.float64]:
+    """ISA static pressure (hPa) at altitude above mean sea level (m), troposphere."""
+    return 1013.25 * (1.0 - 2.25577e-5 * np.asarray(alt_m, dtype=float)) ** 5.25588

@@ -1,0 +1,252 @@
+"""6-DoF rigid-body quadrotor (x500 parameters): motors, rotor and body drag, wind.
+
+The true vehicle of the simulator.  State: position and velocity (NED, m, m/s),
+attitude ``q_nb`` (w, x, y, z, body FRD -> NED), body rate (FRD, rad/s) and the four
+rotor speeds (rad/s).  Per step (fixed ``dt_s``, 500 Hz by default):
+
+* motors: ``w_cmd = u * w_max`` with first-order lag, time constant ``tau_up`` when
+  speeding up and ``tau_down`` when slowing down, discretized exactly;
+* rotor thrust ``T_i = k_f w_i^2`` along body -z, yaw reaction ``+-k_m T_i`` (PX4 quad-X
+  order: 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW);
+* rotor drag ``-k_rd (sum w_i) v_air,xy`` (body) and quadratic body drag
+  ``-c_b |v_air| v_air`` (body), with ``v_air = v - wind``;
+* translation with constant acceleration over the step (exact for free fall);
+* rotation: Euler's equations ``J dw/dt = tau - w x J w - c_w w`` (explicit), attitude by
+  the exact exponential of the body rate over the step.
+
+Everything is written on Python floats: numpy's per-call overhead on 3-vectors would
+cost more than the whole step.  ``specific_force_frd_m_s2`` (what an ideal
+accelerometer measures) is kept from the last step for the IMU model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from ..frames import GRAVITY_M_S2
+
+# PX4 quad-X order, FRD body: (x forward sign, y right sign, spin: +1 CCW seen from above).
+QUAD_X_LAYOUT = ((1.0, 1.0, 1.0), (-1.0, -1.0, 1.0), (1.0, -1.0, -1.0), (-1.0, 1.0, -1.0))
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical constants of the simulated quadrotor (defaults: PX4 Gazebo x500).
+
+    Attributes
+    ----------
+    mass_kg : float
+        Total mass (kg).
+    inertia_kg_m2 : tuple of float
+        Principal moments of inertia (Jxx, Jyy, Jzz) about FRD axes (kg m^2).
+    arm_x_m, arm_y_m : float
+        Rotor offsets from the centre of mass along body x and y (m); rotors at (+-x, +-y).
+    motor_constant_n_s2 : float
+        Thrust per squared rotor speed, ``T = k_f w^2`` (N / (rad/s)^2).
+    moment_constant_m : float
+        Yaw reaction torque per thrust (N m / N = m).
+    rotor_speed_max_rad_s : float
+        Rotor speed at full output (rad/s); output u in 0..1 commands ``u * max``.
+    motor_tau_up_s, motor_tau_down_s : float
+        Motor time constants when accelerating / decelerating (s).
+    rotor_drag_n_s_m : float
+        Rotor (induced) drag per rotor: force per (rad/s of rotor speed * m/s of in-plane airspeed).
+    body_drag_n_s2_m2 : tuple of float
+        Quadratic body drag coefficients per body axis (N / (m/s)^2) = 0.5 rho Cd A.
+    angular_drag_n_m_s : float
+        Linear aerodynamic damping of the body rate (N m / (rad/s)).
+    """
+
+    mass_kg: float = 2.0
+    inertia_kg_m2: tuple[float, float, float] = (0.02167, 0.02167, 0.04)
+    arm_x_m: float = 0.174
+    arm_y_m: float = 0.174
+    motor_constant_n_s2: float = 8.54858e-6
+    moment_constant_m: float = 0.016
+    rotor_speed_max_rad_s: float = 1000.0
+    motor_tau_up_s: float = 0.0125
+    motor_tau_down_s: float = 0.025
+    rotor_drag_n_s_m: float = 8.06428e-5
+    body_drag_n_s2_m2: tuple[float, float, float] = (0.03, 0.03, 0.06)
+    angular_drag_n_m_s: float = 2.0e-3
+
+    @classmethod
+    def preset(cls, name: str = "x500") -> "VehicleParams":
+        """Named parameter sets: ``"x500"`` (PX4 Gazebo x500) only, for now."""
+        if name != "x500":
+            raise ValueError(f"unknown vehicle preset {name!r} (known: 'x500')")
+        return cls()
+
+    @property
+    def max_thrust_n(self) -> float:
+        """Total thrust at full output (N)."""
+        return 4.0 * self.motor_constant_n_s2 * self.rotor_speed_max_rad_s**2
+
+    @property
+    def hover_thrust(self) -> float:
+        """Normalized collective thrust (0..1 of ``max_thrust_n``) that balances gravity."""
+        return self.mass_kg * GRAVITY_M_S2 / self.max_thrust_n
+
+    def to_dict(self) -> dict:
+        """Plain-JSON parameters."""
+        return asdict(self)
+
+
+@dataclass
+class RigidBodyState:
+    """A snapshot of the true vehicle state (floats/tuples; see module docstring for frames)."""
+
+    pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    q_nb: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    omega_frd_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotor_speed_rad_s: tuple[float, float, float, float] = field(default=(0.0, 0.0, 0.0, 0.0))
+
+
+class Quadrotor:
+    """The true 6-DoF quadrotor, stepped with ``step(motor_outputs, dt_s, wind)``.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        Physical constants.
+    state : RigidBodyState, optional
+        Initial state; default at rest at the origin, level, rotors stopped.
+    """
+
+    __slots__ = (
+        "params", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
+        "rot", "fx", "fy", "fz", "_c", "_lag_cache",
+    )
+
+    def __init__(self, params: VehicleParams | None = None, state: RigidBodyState | None = None) -> None:
+        self.params = params or VehicleParams()
+        p = self.params
+        jx, jy, jz = p.inertia_kg_m2
+        self._c = dict(
+            m=p.mass_kg, jx=jx, jy=jy, jz=jz, kf=p.motor_constant_n_s2, km=p.moment_constant_m,
+            wmax=p.rotor_speed_max_rad_s, tup=p.motor_tau_up_s, tdn=p.motor_tau_down_s,
+            lx=p.arm_x_m, ly=p.arm_y_m, krd=p.rotor_drag_n_s_m, cbx=p.body_drag_n_s2_m2[0],
+            cby=p.body_drag_n_s2_m2[1], cbz=p.body_drag_n_s2_m2[2], cw=p.angular_drag_n_m_s,
+        )
+        self._lag_cache: dict[float, tuple[float, float]] = {}
+        self.reset(state)
+
+    def reset(self, state: RigidBodyState | None = None) -> None:
+        """Set the state (default: at rest at the origin, level, rotors stopped)."""
+        s = state or RigidBodyState()
+        self.px, self.py, self.pz = map(float, s.pos_ned_m)
+        self.vx, self.vy, self.vz = map(float, s.vel_ned_m_s)
+        n = math.sqrt(sum(c * c for c in s.q_nb))
+        self.qw, self.qx, self.qy, self.qz = (float(c) / n for c in s.q_nb)
+        self.wx, self.wy, self.wz = map(float, s.omega_frd_rad_s)
+        self.rot = [float(w) for w in s.rotor_speed_rad_s]
+        self.fx, self.fy, self.fz = 0.0, 0.0, 0.0
+
+    @classmethod
+    def hovering(cls, params: VehicleParams | None = None, pos_ned_m=(0.0, 0.0, -10.0), yaw_rad: float = 0.0) -> "Quadrotor":
+        """A vehicle in trimmed hover at ``pos_ned_m`` (rotors at the hover speed)."""
+        p = params or VehicleParams()
+        w_hover = math.sqrt(p.mass_kg * GRAVITY_M_S2 / (4.0 * p.motor_constant_n_s2))
+        q = (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
+        v = cls(p, RigidBodyState(pos_ned_m=tuple(pos_ned_m), q_nb=q, rotor_speed_rad_s=(w_hover,) * 4))
+        v.fz = -GRAVITY_M_S2
+        return v
+
+    # -- readable state -------------------------------------------------------------
+    @property
+    def state(self) -> RigidBodyState:
+        """The current true state."""
+        return RigidBodyState(
+            (self.px, self.py, self.pz), (self.vx, self.vy, self.vz), (self.qw, self.qx, self.qy, self.qz),
+            (self.wx, self.wy, self.wz), tuple(self.rot),
+        )
+
+    @property
+    def specific_force_frd_m_s2(self) -> tuple[float, float, float]:
+        """Non-gravitational acceleration of the last step in body axes (what an ideal accelerometer reads)."""
+        return (self.fx, self.fy, self.fz)
+
+    def motor_lag_factors(self, dt_s: float) -> tuple[float, float]:
+        """Exact first-order lag blend factors (up, down) for a step of ``dt_s``."""
+        f = self._lag_cache.get(dt_s)
+        if f is None:
+            c = self._c
+            f = (1.0 - math.exp(-dt_s / c["tup"]), 1.0 - math.exp(-dt_s / c["tdn"]))
+            self._lag_cache[dt_s] = f
+        return f
+
+    # -- dynamics ---------------------------------------------------------------------
+    def step(self, motor_outputs, dt_s: float, wind_ned_m_s=(0.0, 0.0, 0.0)) -> None:
+        """Advance by ``dt_s`` with the four motor outputs (0..1, PX4 order) and the wind (NED, m/s)."""
+        c = self._c
+        a_up, a_dn = self.motor_lag_factors(dt_s)
+        wmax = c["wmax"]
+        rot = self.rot
+        # motors (first-order lag, exact) -> thrusts
+        thr = [0.0, 0.0, 0.0, 0.0]
+        wsum = 0.0
+        for i in range(4):
+            u = motor_outputs[i]
+            u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+            wc = u * wmax
+            w = rot[i]
+            w += (wc - w) * (a_up if wc > w else a_dn)
+            rot[i] = w
+            wsum += w
+            thr[i] = c["kf"] * w * w
+        t1, t2, t3, t4 = thr
+        lx, ly, km = c["lx"], c["ly"], c["km"]
+        thrust = t1 + t2 + t3 + t4
+        tau_x = ly * (-t1 + t2 + t3 - t4)
+        tau_y = lx * (t1 - t2 + t3 - t4)
+        tau_z = km * (t1 + t2 - t3 - t4)
+
+        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
+        r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
+        r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
+        r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
+        vx, vy, vz = self.vx, self.vy, self.vz
+        ax_n, ay_n, az_n = vx - wind_ned_m_s[0], vy - wind_ned_m_s[1], vz - wind_ned_m_s[2]
+        # air velocity in body axes (R^T v)
+        ub = r00 * ax_n + r10 * ay_n + r20 * az_n
+        vb = r01 * ax_n + r11 * ay_n + r21 * az_n
+        wb = r02 * ax_n + r12 * ay_n + r22 * az_n
+        speed = math.sqrt(ub * ub + vb * vb + wb * wb)
+        krd = c["krd"] * wsum
+        fbx = -krd * ub - c["cbx"] * speed * ub
+        fby = -krd * vb - c["cby"] * speed * vb
+        fbz = -thrust - c["cbz"] * speed * wb
+        m = c["m"]
+        fx, fy, fz = fbx / m, fby / m, fbz / m
+        self.fx, self.fy, self.fz = fx, fy, fz
+        axn = r00 * fx + r01 * fy + r02 * fz
+        ayn = r10 * fx + r11 * fy + r12 * fz
+        azn = r20 * fx + r21 * fy + r22 * fz + GRAVITY_M_S2
+        h = 0.5 * dt_s * dt_s
+        self.px += vx * dt_s + axn * h
+        self.py += vy * dt_s + ayn * h
+        self.pz += vz * dt_s + azn * h
+        self.vx = vx + axn * dt_s
+        self.vy = vy + ayn * dt_s
+        self.vz = vz + azn * dt_s
+
+        # rotation: Euler's equations, then the exact attitude increment of the mean rate
+        wx, wy, wz = self.wx, self.wy, self.wz
+        jx, jy, jz, cw = c["jx"], c["jy"], c["jz"], c["cw"]
+        nwx = wx + dt_s * (tau_x - (jz - jy) * wy * wz - cw * wx) / jx
+        nwy = wy + dt_s * (tau_y - (jx - jz) * wz * wx - cw * wy) / jy
+        nwz = wz + dt_s * (tau_z - (jy - jx) * wx * wy - cw * wz) / jz
+        ox, oy, oz = 0.5 * (wx + nwx) * dt_s, 0.5 * (wy + nwy) * dt_s, 0.5 * (wz + nwz) * dt_s
+        ang = math.sqrt(ox * ox + oy * oy + oz * oz)
+        if ang > 1e-12:
+            s = math.sin(0.5 * ang) / ang
+            dw, dx, dy, dz = math.cos(0.5 * ang), ox * s, oy * s, oz * s
+            nqw = qw * dw - qx * dx - qy * dy - qz * dz
+            nqx = qw * dx + qx * dw + qy * dz - qz * dy
+            nqy = qw * dy - qx * dz + qy * dw + qz * dx
+            nqz = qw * dz + qx * dy - qy * dx + qz * dw
+            n = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+            self.qw, self.qx, self.qy, self.qz = nqw * n, nqx * n, nqy * n, nqz * n
+        self.wx, self.wy, self.wz = nwx, nwy, nwz
