@@ -25,7 +25,7 @@ import logging
 import math
 import time
 from array import array
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
@@ -35,6 +35,8 @@ from .sinks import Sink
 
 log = logging.getLogger(__name__)
 
+#: MAV_LANDED_STATE_IN_AIR
+_IN_AIR = 2
 #: A clock going back by more than this on one component means a reboot (ms).
 REBOOT_BACKSTEP_MS = 1000
 _MAX_LATENCIES = 2_000_000
@@ -74,6 +76,7 @@ class VehicleStats:
 
     messages: int = 0
     samples: int = 0
+    skipped_ground: int = 0
     warnings: int = 0
     errors: int = 0
     link_losses: int = 0
@@ -87,7 +90,7 @@ class _Vehicle:
     __slots__ = (
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
         "lost", "boot_ms", "mav_type", "autopilot", "heartbeat_seen", "streams_checked", "missing",
-        "error_kinds", "notes", "disabled",
+        "error_kinds", "notes", "disabled", "gate",
     )
 
     def __init__(self, sysid: int, aligner, detector, t_arrival_s: float) -> None:
@@ -107,6 +110,7 @@ class _Vehicle:
         self.error_kinds: set[str] = set()
         self.notes = ""
         self.disabled = False
+        self.gate: AirborneGate | None = None
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,67 @@ class MonitorStats:
         }
 
 
+class AirborneGate:
+    """Causal twin of ``telemetry.logs.airborne_mask``: which live samples are scored.
+
+    A sample is airborne when the autopilot reports IN_AIR (EXTENDED_SYS_STATE
+    landed_state, once known), else when the vehicle is armed (or that is
+    unknown) and collective thrust exceeds ``thrust_min``.  The first
+    ``settle_s`` of every airborne stretch (lift-off transient) are not scored.
+    Every stretch of skipped samples ends the current segment, as
+    ``SampleArrays.select`` does for a log, so the drift window restarts there.
+    What a log reader can do and a live monitor cannot (dropping stretches
+    shorter than a minimum, trimming ``settle_s`` before touch-down) needs the
+    future and is not done.
+
+    Parameters
+    ----------
+    settle_s : float
+        Time skipped after lift-off (s).
+    thrust_min : float
+        Thrust (0..1) above which an armed vehicle without landed-state reports is airborne.
+    """
+
+    def __init__(self, settle_s: float | None = None, thrust_min: float | None = None) -> None:
+        from .telemetry.logs import AIRBORNE_THRUST_MIN, SETTLE_S
+
+        self.settle_s = SETTLE_S if settle_s is None else float(settle_s)
+        self.thrust_min = AIRBORNE_THRUST_MIN if thrust_min is None else float(thrust_min)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to 'on the ground'."""
+        self._air_since: float | None = None
+        self._epoch = 0
+        self._skipping = True
+        self._last_key: tuple[int, int] | None = None
+        self._segment = -1
+        self.n_skipped = 0
+
+    def update(self, t_s: float, thrust: float, segment: int, landed_state: int | None, armed: bool | None) -> int | None:
+        """The segment id to score the sample under, or None to skip it."""
+        if landed_state is not None and landed_state >= 0:
+            air = landed_state == _IN_AIR
+        else:
+            air = thrust > self.thrust_min and armed is not False
+        if air and self._air_since is None:
+            self._air_since = t_s
+        elif not air:
+            self._air_since = None
+        if not air or t_s < self._air_since + self.settle_s:
+            self._skipping = True
+            self.n_skipped += 1
+            return None
+        if self._skipping:
+            self._skipping = False
+            self._epoch += 1
+        key = (segment, self._epoch)
+        if key != self._last_key:
+            self._last_key = key
+            self._segment += 1
+        return self._segment
+
+
 def _default_aligner_factory(sysid: int, t0_s: float):
     from .alignment import MavlinkAligner
 
@@ -177,6 +242,9 @@ class Monitor:
         ``aligner_factory(sysid, t0_s)`` (``t0_s``: arrival time of the monitor's first
         message, the origin of ``Sample.t_s``) and ``detector_factory(profile)``; default
         ``MavlinkAligner(sysid=sysid, t0_s=t0_s)`` and ``StabilityDriftDetector(profile)``.
+    airborne_only : bool
+        Score only airborne samples, with the rule ``skydrift analyze`` applies to
+        logs (see ``AirborneGate``); False scores every aligned sample.
     clock : callable
         Wall clock (s, UNIX) used for latency; the arrival times must be on it.
     """
@@ -191,6 +259,7 @@ class Monitor:
         startup_grace_s: float = 3.0,
         aligner_factory: Callable[[int, float], Any] | None = None,
         detector_factory: Callable[[Any], Any] | None = None,
+        airborne_only: bool = True,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.profile = profile
@@ -201,6 +270,7 @@ class Monitor:
         self._aligner_factory = aligner_factory or _default_aligner_factory
         self._detector_factory = detector_factory or _default_detector_factory
         self._clock = clock
+        self.airborne_only = bool(airborne_only)
         self.reset()
 
     def reset(self) -> None:
@@ -278,6 +348,8 @@ class Monitor:
                 state = "disabled"
             elif bool(getattr(det, "in_warning", False)):
                 state = "WARNING"
+            elif v.gate is not None and v.gate._skipping:
+                state = "on ground"
             elif not math.isfinite(sd):
                 state = "warming up"
             else:
@@ -345,7 +417,18 @@ class Monitor:
         det = v.detector
         lat = self._latencies
         clock = self._clock
+        gate = v.gate
+        if gate is not None:
+            landed = getattr(v.aligner, "landed_state", None)
+            armed = getattr(v.aligner, "armed", None)
         for s in samples:
+            if gate is not None:
+                seg = gate.update(s.t_s, s.thrust, s.segment, landed, armed)
+                if seg is None:
+                    v.stats.skipped_ground += 1
+                    continue
+                if seg != s.segment:
+                    s = replace(s, segment=seg)
             try:
                 ev = det.update(s)
             except ProfileMismatchError as exc:
@@ -445,6 +528,8 @@ class Monitor:
             self._event("error", sysid, f"cannot start a detector: {exc}")
             return None
         v = _Vehicle(sysid, aligner, detector, t_arrival_s)
+        if self.airborne_only:
+            v.gate = AirborneGate()
         self._vehicles[sysid] = v
         self._event("vehicle", sysid, "new vehicle on the link")
         return v

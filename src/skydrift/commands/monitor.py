@@ -69,6 +69,7 @@ def monitor_command(
     link_timeout_s: float = typer.Option(2.0, "--link-timeout", help="No message for this long is reported as link loss (s)."),
     duration_s: float = typer.Option(0.0, "--duration", help="Stop after this long (s); 0 = until Ctrl-C."),
     exit_on_idle_s: float = typer.Option(0.0, "--exit-on-idle", help="Stop after this long without any message (s); 0 = keep waiting."),
+    airborne_only: bool = typer.Option(True, "--airborne-only/--all-samples", help="Score only airborne samples after the lift-off settling time, as `skydrift analyze` does for logs (default), or every aligned sample."),
     live: Optional[bool] = typer.Option(None, "--live/--no-live", help="Live status table (default: when stderr is a terminal)."),
     rcvbuf: int = typer.Option(_DEFAULT_RCVBUF, "--rcvbuf", help="UDP socket receive buffer to ask for (bytes); capped by net.core.rmem_max."),
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the final monitor and link statistics to this JSON file."),
@@ -129,7 +130,7 @@ def monitor_command(
             sinks.append(StatustextSink(link, min_interval_s=statustext_interval_s))
         if on_warning:
             sinks.append(CommandSink(on_warning))
-        monitor = Monitor(prof, vehicles, sinks, link_timeout_s=link_timeout_s)
+        monitor = Monitor(prof, vehicles, sinks, link_timeout_s=link_timeout_s, airborne_only=airborne_only)
         streams = _streams_to_request()
         rate = float(rate_hz) if rate_hz is not None else float(prof.sample_rate_hz)
         requested: set[int] = set()

@@ -63,3 +63,34 @@ def decode(packets: list[tuple[float, bytes]]):
     return out
 
 
+
+
+def batch_reference(msgs, profile, sysid=None):
+    """What ``skydrift analyze`` computes on the same messages: align everything, keep the airborne
+    samples with the log rule (``telemetry.logs.airborne_mask``), run the batch detector.
+
+    Returns (warnings, scored samples).
+    """
+    from skydrift.alignment import MavlinkAligner, rows_to_arrays
+    from skydrift.detector import StabilityDriftDetector
+    from skydrift.telemetry.logs import airborne_mask
+
+    al = MavlinkAligner(sysid=sysid, t0_s=msgs[0][1])
+    for m, t in msgs:
+        al.update(m, t)
+    cols = rows_to_arrays(al.rows)
+    landed, armed = cols.pop("landed_state"), cols.pop("armed")
+    arr = SampleArrays(**cols)
+    in_air = np.where(landed >= 0, (landed == 2).astype(np.int64), -1)
+    mask, _ = airborne_mask(arr.t_s, arr.thrust, in_air, armed)
+    air = arr.select(mask)
+    return StabilityDriftDetector(profile).run(air).warnings, air
+
+
+def split_live_warnings(live_t_s, ref_t_s, end_t_s, settle_s):
+    """Live warning times matched to the batch ones; the rest must lie in the last ``settle_s``
+    before ``end_t_s`` (what a log reader trims and a live monitor cannot know yet)."""
+    ref = list(ref_t_s)
+    matched = [t for t in live_t_s if any(abs(t - r) < 1e-9 for r in ref)]
+    extra = [t for t in live_t_s if not any(abs(t - r) < 1e-9 for r in ref)]
+    return matched, extra

@@ -9,14 +9,14 @@ import time
 
 import pytest
 from monitor_streams import encode_flight
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from typer.testing import CliRunner
 
-from skydrift.alignment import MavlinkAligner, rows_to_arrays
 from skydrift.cli import app
 from skydrift.detector import StabilityDriftDetector
+from skydrift.alignment import MavlinkAligner, rows_to_arrays
 from skydrift.samples import SampleArrays
+from skydrift.telemetry.tlog import iter_tlog_messages
 
 SPEED = 8.0
 
@@ -63,16 +63,22 @@ class Vehicle(threading.Thread):
 
 
 def reference_warnings(tlog, profile):
-    """What `skydrift analyze` computes: replay the tlog, align, run the batch detector."""
-    conn = mavutil.mavlink_connection(str(tlog))
+    """The recorded tlog read back as the log reader does, every aligned sample, batch detector.
+
+    (The stream is sped up, so the airborne rule's 3 s lift-off settling on the arrival clock would
+    cover most of it: this test scores all samples, live and offline alike; the airborne rule is
+    tested in test_mon_monitor.py.)
+    """
+    t0 = None
     al = None
-    while (m := conn.recv_msg()) is not None:
+    for m in iter_tlog_messages(tlog):  # the log reader's own message iteration
         if al is None:
-            al = MavlinkAligner(t0_s=m._timestamp)
+            t0 = m._timestamp
+            al = MavlinkAligner(t0_s=t0)
         al.update(m, m._timestamp)
     cols = rows_to_arrays(al.rows)
-    arr = SampleArrays(**{k: v for k, v in cols.items() if k in SampleArrays.__dataclass_fields__})
-    return StabilityDriftDetector(profile).run(arr).warnings
+    cols.pop("landed_state"), cols.pop("armed")
+    return StabilityDriftDetector(profile).run(SampleArrays(**cols)).warnings
 
 
 @pytest.mark.parametrize("read_only", [False, True])
@@ -83,7 +89,7 @@ def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, profi
     vehicle.start()
     args = ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--jsonl", str(tmp_path / "w.jsonl"),
             "--record", str(tmp_path / "rec.tlog"), "--exit-on-idle", "1.0", "--heartbeat-timeout", "10",
-            "--no-live", "--stats-json", str(tmp_path / "stats.json"), "--statustext-interval", "0"]
+            "--no-live", "--stats-json", str(tmp_path / "stats.json"), "--statustext-interval", "0", "--all-samples"]
     if read_only:
         args.append("--read-only")
     result = CliRunner().invoke(app, args)

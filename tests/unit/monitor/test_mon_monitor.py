@@ -6,13 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from monitor_streams import T0_UNIX_S, decode, encode_flight
+from monitor_streams import T0_UNIX_S, batch_reference, decode, encode_flight
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from skydrift.alignment import MavlinkAligner, rows_to_arrays
-from skydrift.detector import StabilityDriftDetector
 from skydrift.monitor import Monitor
-from skydrift.samples import SampleArrays
+from skydrift.telemetry.logs import SETTLE_S
 from skydrift.sinks import BaseSink, CallbackSink
 
 
@@ -28,13 +26,8 @@ class Recorder(BaseSink):
 
 
 def batch_warning_times(msgs, profile, sysid=None):
-    """Reference: align the whole stream, then run the batch detector (what `analyze` does)."""
-    al = MavlinkAligner(sysid=sysid, t0_s=msgs[0][1])
-    for m, t in msgs:
-        al.update(m, t)
-    cols = rows_to_arrays(al.rows)
-    arr = SampleArrays(**{k: v for k, v in cols.items() if k in SampleArrays.__dataclass_fields__})
-    return [w.t_s for w in StabilityDriftDetector(profile).run(arr).warnings]
+    """Reference warning times: what `analyze` computes on the same messages."""
+    return [w.t_s for w in batch_reference(msgs, profile, sysid)[0]]
 
 
 def run(monitor, msgs):
@@ -49,13 +42,19 @@ def test_streaming_warnings_equal_batch_detector(profile, drift_flight):
     rec = Recorder()
     mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S)
     warnings = run(mon, msgs)
-    ref = batch_warning_times(msgs, profile)
+    ref, scored = batch_reference(msgs, profile)
     assert ref, "the drifting flight must cause a warning in the batch reference"
-    assert [w.event.t_s for w in warnings] == pytest.approx(ref, abs=1e-9)
-    assert [w.event.t_s for w in rec.warnings] == [w.event.t_s for w in warnings]
+    live = [w.event.t_s for w in warnings]
+    # the log reader also trims the last SETTLE_S before the end of the flight: live cannot
+    assert [t for t in live if t <= scored.t_s[-1]] == pytest.approx([w.t_s for w in ref], abs=1e-9)
+    assert all(t > scored.t_s[-1] for t in live[len(ref):])
+    assert [w.event.sd for w in warnings[: len(ref)]] == pytest.approx([w.sd for w in ref], rel=1e-12)
+    assert [w.event.t_s for w in rec.warnings] == live
     st = mon.stats
-    assert st.samples == len(drift_flight)
-    assert st.vehicles[1]["samples"] == len(drift_flight)
+    # scored: everything after the first SETTLE_S of the (airborne) flight
+    n_settle = int(np.sum(drift_flight.t_s < drift_flight.t_s[0] + SETTLE_S))
+    assert st.samples == len(drift_flight) - n_settle
+    assert st.vehicles[1]["skipped_ground"] == n_settle
     d = warnings[0].to_dict()
     assert d["sysid"] == 1 and {"t_s", "sd", "threshold"} <= set(d)
     assert d["sd"] > d["threshold"]
@@ -70,7 +69,8 @@ def interleave(*streams):
 def test_several_vehicles_one_detector_each(profile, nominal_flight, drift_flight):
     shift_s = 1.5
     drift_alone = decode(encode_flight(drift_flight, sysid=2, t0_unix_s=T0_UNIX_S + shift_s))
-    ref = batch_warning_times(drift_alone, profile)
+    ref_w, scored = batch_reference(drift_alone, profile)
+    ref = [w.t_s for w in ref_w]
     assert ref
     gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     hb_gcs = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(gcs)
@@ -87,9 +87,9 @@ def test_several_vehicles_one_detector_each(profile, nominal_flight, drift_fligh
     st = mon.stats
     assert st.ignored_messages == 1
     for sid in (1, 2, 3):
-        assert st.vehicles[sid]["samples"] == len(nominal_flight)
+        assert st.vehicles[sid]["samples"] + st.vehicles[sid]["skipped_ground"] == len(nominal_flight)
     # sysid 2 started 1.5 s after the first message: its t_s is on the monitor clock.
-    w2 = [w.event.t_s for w in warnings if w.sysid == 2]
+    w2 = [w.event.t_s for w in warnings if w.sysid == 2 and w.event.t_s <= scored.t_s[-1] + shift_s]
     assert w2 == pytest.approx([t + shift_s for t in ref], abs=1e-6)
     # the same nominal flight gives the same result on vehicles 1 and 3 (shifted by 10 ms)
     w1 = [w.event.t_s for w in warnings if w.sysid == 1]
@@ -123,7 +123,7 @@ def test_link_loss_gap_and_resume(profile, nominal_flight):
     v = mon.stats.vehicles[1]
     assert v["link_losses"] == 1
     assert v["gaps_s"] and v["gaps_s"][0] == pytest.approx(5.0, abs=0.05)
-    assert v["samples"] == sum(1 for m, _ in kept if m.get_type() == "LOCAL_POSITION_NED")
+    assert v["samples"] + v["skipped_ground"] == sum(1 for m, _ in kept if m.get_type() == "LOCAL_POSITION_NED")
     assert mon.aligner(1).stats.gaps >= 1  # the aligner started a new segment: the gap is not bridged
     assert mon.stats.errors == 0
 
@@ -139,7 +139,7 @@ def test_reboot_clock_reset(profile, nominal_flight):
     assert v["reboots"] == 1
     assert any(k == "reboot" for k, _, _ in rec.events)
     assert mon.aligner(1).stats.clock_resets == 1
-    assert v["samples"] >= 990 and mon.stats.errors == 0
+    assert v["samples"] + v["skipped_ground"] >= 990 and mon.stats.errors == 0
 
 
 def test_bad_input_is_counted_not_fatal(profile, nominal_flight):
@@ -161,7 +161,7 @@ def test_bad_input_is_counted_not_fatal(profile, nominal_flight):
         def update(self, msg, t):
             raise RuntimeError("boom")
 
-    mon = Monitor(profile, clock=lambda: T0_UNIX_S)
+    mon = Monitor(profile, airborne_only=False, clock=lambda: T0_UNIX_S)
     run(mon, mangled)
     al = mon.aligner(1).stats
     assert al.duplicates > 0 and al.non_finite == 1
@@ -214,10 +214,49 @@ def test_profile_mismatch_disables_vehicle(profile, nominal_flight):
 def test_latency_is_measured_from_arrival(profile, nominal_flight):
     msgs = decode(encode_flight(nominal_flight.slice(0, 200)))
     ticks = iter(np.arange(len(msgs) * 4) * 0.0)
-    mon = Monitor(profile, clock=lambda: msgs[-1][1] + 0.010 + next(ticks))
+    mon = Monitor(profile, airborne_only=False, clock=lambda: msgs[-1][1] + 0.010 + next(ticks))
     run(mon, msgs)
     lat = mon.latencies_s()
     assert lat.size == mon.stats.samples == 200
     # every sample completed at its LOCAL_POSITION_NED arrival; the fake clock says "now = last + 10 ms"
     t_pos = np.array([t for m, t in msgs if m.get_type() == "LOCAL_POSITION_NED"])
     np.testing.assert_allclose(lat, msgs[-1][1] + 0.010 - t_pos, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_airborne_gate_is_the_causal_part_of_the_log_rule(seed):
+    from skydrift.monitor import AirborneGate
+    from skydrift.telemetry.logs import airborne_mask
+
+    rng = np.random.default_rng(seed)
+    n = 3000
+    t = np.arange(n) * 0.02
+    # landed state reported from sample 200 on (thrust rule before), with random take-offs / landings
+    in_air = np.repeat(rng.integers(0, 2, n // 150), 150)
+    in_air[:200] = -1
+    thrust = np.where(rng.random(n) < 0.7, 0.5, 0.05)
+    armed = np.ones(n, dtype=np.int64)
+    aligner_seg = np.cumsum(rng.random(n) < 0.002)
+    gate = AirborneGate(settle_s=1.0)
+    seg_live = []
+    for i in range(n):
+        landed = None if in_air[i] < 0 else (2 if in_air[i] == 1 else 1)
+        seg_live.append(gate.update(t[i], thrust[i], int(aligner_seg[i]), landed, True))
+    live = np.array([s is not None for s in seg_live])
+    batch, _ = airborne_mask(t, thrust, in_air, armed, min_airborne_s=0.0, settle_s=1.0)
+    assert not (batch & ~live).any()  # everything the log rule scores, the live gate scores too
+    # what the live gate scores beyond it is the end trim the log rule applies (needs the future)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], live.astype(np.int8), [0]))))
+    for a, b in zip(edges[::2], edges[1::2]):
+        extra = np.flatnonzero(live[a:b] & ~batch[a:b]) + a
+        assert np.all(t[extra] > t[b - 1] - 1.0 - 1e-9)
+    # segments: a new one wherever SampleArrays.select would start one
+    from skydrift.samples import SampleArrays
+
+    arr = SampleArrays(t_s=t, pos_ned_m=np.zeros((n, 3)), vel_ned_m_s=np.zeros((n, 3)),
+                       q_nb=np.tile([1.0, 0, 0, 0], (n, 1)), omega_frd_rad_s=np.zeros((n, 3)), thrust=thrust,
+                       segment=aligner_seg)
+    sel = arr.select(batch)
+    live_seg = np.array([s for s, b in zip(seg_live, batch) if b])
+    np.testing.assert_array_equal(np.diff(sel.segment) != 0, np.diff(live_seg) != 0)
+    assert gate.n_skipped == int((~live).sum())

@@ -112,7 +112,7 @@ def test_command_hook_failures_and_overflow_are_counted():
 def test_console_table_and_lines(profile, drift_flight):
     console = Console(file=io.StringIO(), width=140, force_terminal=False)
     sink = ConsoleSink(console, live=False)
-    mon = Monitor(profile, sinks=[sink], clock=lambda: T0_UNIX_S)
+    mon = Monitor(profile, sinks=[sink], airborne_only=False, clock=lambda: T0_UNIX_S)
     for m, t in decode(encode_flight(drift_flight)):
         mon.update(m, t)
     console.print(ConsoleSink.table(mon))
