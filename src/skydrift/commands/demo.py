@@ -1,0 +1,76 @@
+"""``skydrift demo``: the embedded default — simulate, calibrate, attack, detect.
+
+No drone and no data needed: the built-in simulator flies nominal missions to
+calibrate on, then the same mission under a slow attack; the detector's warning is
+compared with the moment the flight visibly degraded (ground truth).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``demo`` subcommand to ``app``."""
+
+    @app.command("demo")
+    def demo_cmd(
+        out: Path = typer.Option(Path("skydrift-out/demo"), "--out", help="Output folder."),
+        scenario: str = typer.Option("square", "--scenario", help="hover, slow, square or aggressive."),
+        attack: str = typer.Option("imu-bias", "--attack", help="imu-bias (accelerometer ramp), gyro-bias, jitter or none."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the attacked flight."),
+        n_calibration: int = typer.Option(4, "--calibration-flights", min=1, help="Nominal flights to calibrate on."),
+        onset_s: float = typer.Option(20.0, "--onset", help="Attack onset (s after mission start)."),
+        instability_m: float = typer.Option(0.5, "--instability-m", help="Visible instability: true tracking error above this (m)."),
+        plot: bool = typer.Option(True, "--plot/--no-plot", help="Write demo.png."),
+    ) -> None:
+        """Simulate a square mission under IMU bias drift and show when skydrift warned (no drone needed)."""
+        from ..demo import run_demo
+        from ..evaluation.metrics import InstabilityDefinition
+
+        console = Console()
+        err = Console(stderr=True)
+        if scenario not in ("hover", "slow", "square", "aggressive"):
+            err.print(f"[red]unknown scenario {scenario!r}[/]: hover, slow, square or aggressive")
+            raise typer.Exit(2)
+        if attack not in ("imu-bias", "gyro-bias", "jitter", "none"):
+            err.print(f"[red]unknown attack {attack!r}[/]: imu-bias, gyro-bias, jitter or none")
+            raise typer.Exit(2)
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(), console=err, transient=True) as bar:
+            tasks: dict[str, int] = {}
+
+            def progress(stage: str, frac: float) -> None:
+                if stage not in tasks:
+                    tasks[stage] = bar.add_task(stage, total=1.0)
+                bar.update(tasks[stage], completed=min(1.0, frac))
+
+            res = run_demo(out, scenario=scenario, attack=attack, seed=seed, n_calibration=n_calibration, onset_s=onset_s,
+                           instability=InstabilityDefinition(f"track_{instability_m:g}m", "tracking_error_m", instability_m),
+                           plot=plot, progress=progress)
+
+        def fmt(x: float, unit: str = "s") -> str:
+            return f"{x:.2f} {unit}" if math.isfinite(x) else "—"
+
+        p = res.profile
+        t = Table(title=f"skydrift demo — {scenario} mission, {attack} attack, seed {seed}", show_header=False)
+        t.add_row("calibrated on", f"{n_calibration} nominal flights: SD mean {p.mu_sd:.3f}, std {p.sigma_sd:.3f}, T = {p.threshold:.3f} (alpha {p.alpha:g}), persistence {p.min_duration_s:.1f} s")
+        t.add_row("attack onset", fmt(res.onset_s))
+        t.add_row("early warning", fmt(res.warning_t_s) + (f"  (dominant: {res.warning_dominant})" if res.warning_dominant else "  (none)"))
+        t.add_row("visible instability", fmt(res.instability_t_s) + f"  ({res.instability_definition})")
+        t.add_row("detection delay", fmt(res.detection_delay_s))
+        t.add_row("lead time", fmt(res.lead_time_s))
+        t.add_row("tracking error at warning", fmt(res.tracking_error_at_warning_m, "m"))
+        console.print(t)
+        if math.isfinite(res.lead_time_s):
+            verdict = "before" if res.lead_time_s > 0 else "after"
+            console.print(f"The warning came [bold]{abs(res.lead_time_s):.1f} s {verdict}[/] the flight visibly degraded.")
+        elif attack != "none" and not math.isfinite(res.warning_t_s):
+            console.print("[yellow]No warning was raised for this attack.[/]")
+        for name, path in res.files.items():
+            console.print(f"  {name:9s} {path}")

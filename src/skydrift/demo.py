@@ -1,0 +1,179 @@
+"""The embedded demonstration: simulate, calibrate, attack, detect — no drone needed.
+
+``run_demo`` flies a few nominal missions with the built-in simulator, calibrates a
+vehicle profile on them, flies the same mission under a slow attack (IMU bias drift by
+default), feeds the attacked flight's telemetry through the stability-drift detector,
+and reports when the warning fired, when the flight visibly degraded (ground truth) and
+the lead time between them.  ``skydrift demo`` is its command line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .calibration import calibrate
+from .detector import DriftResult, StabilityDriftDetector
+from .evaluation.metrics import InstabilityDefinition, instability_time
+from .profile import VehicleProfile
+
+ProgressFn = Callable[[str, float], None]
+
+
+@dataclass
+class DemoResult:
+    """What the demo measured (times in s since the start of the attacked flight's telemetry)."""
+
+    scenario: str
+    attack: str
+    seed: int
+    onset_s: float
+    warning_t_s: float
+    warning_dominant: str | None
+    instability_t_s: float
+    instability_definition: str
+    lead_time_s: float
+    detection_delay_s: float
+    tracking_error_at_warning_m: float
+    profile: VehicleProfile
+    result: DriftResult
+    files: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (NaN -> None)."""
+        def c(x):
+            return None if isinstance(x, float) and not math.isfinite(x) else x
+
+        return {
+            "scenario": self.scenario, "attack": self.attack, "seed": self.seed, "onset_s": c(self.onset_s),
+            "warning_t_s": c(self.warning_t_s), "warning_dominant": self.warning_dominant,
+            "instability_t_s": c(self.instability_t_s), "instability_definition": self.instability_definition,
+            "lead_time_s": c(self.lead_time_s), "detection_delay_s": c(self.detection_delay_s),
+            "tracking_error_at_warning_m": c(self.tracking_error_at_warning_m),
+            "threshold": self.profile.threshold, "mu_sd": self.profile.mu_sd, "sigma_sd": self.profile.sigma_sd,
+            "files": self.files,
+        }
+
+
+def make_attack(kind: str, onset_s: float):
+    """The attack object of a CLI name (``imu-bias``, ``gyro-bias``, ``jitter``, ``none``) with default intensity."""
+    from .attacks import ImuBiasDrift, TimingJitter
+
+    if kind == "imu-bias":
+        return ImuBiasDrift(onset_s=onset_s)
+    if kind == "gyro-bias":
+        return ImuBiasDrift(onset_s=onset_s, accel_rate_m_s3=(0.0, 0.0, 0.0), gyro_rate_rad_s2=(0.002, 0.0, 0.0))
+    if kind == "jitter":
+        return TimingJitter(onset_s=onset_s)
+    if kind == "none":
+        return None
+    raise ValueError(f"unknown attack {kind!r}: imu-bias, gyro-bias, jitter or none")
+
+
+def run_demo(
+    out_dir: str | Path = "skydrift-out/demo",
+    scenario: str = "square",
+    attack: str = "imu-bias",
+    seed: int = 0,
+    n_calibration: int = 4,
+    onset_s: float = 20.0,
+    instability: InstabilityDefinition | None = None,
+    plot: bool = True,
+    progress: ProgressFn | None = None,
+) -> DemoResult:
+    """Run the demonstration and write its files to ``out_dir`` (see module docstring).
+
+    Parameters
+    ----------
+    out_dir : folder for profile.json, warnings.jsonl, drift.csv, demo.png, summary.json, the flight.
+    scenario : simulator mission (``hover``, ``slow``, ``square``, ``aggressive``).
+    attack : ``imu-bias`` (accelerometer ramp), ``gyro-bias``, ``jitter`` or ``none``.
+    seed : seed of the attacked flight; calibration flights use seeds 1000 + i.
+    n_calibration : nominal flights to calibrate on.
+    onset_s : attack onset (s after the mission start).
+    instability : what counts as visible instability (default: true tracking error above 0.5 m).
+    plot : write demo.png.
+    progress : called with (stage, fraction done).
+    """
+    from .sim import simulate
+
+    instability = instability or InstabilityDefinition("track_0.5m", "tracking_error_m", 0.5)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    step = progress or (lambda stage, frac: None)
+
+    nominal = []
+    for i in range(n_calibration):
+        nominal.append(simulate(scenario, seed=1000 + i, progress=lambda f, i=i: step("calibration flights", (i + f) / n_calibration)).telemetry)
+    profile = calibrate(nominal, sources=[f"sim:{scenario}:seed={1000 + i}" for i in range(n_calibration)])
+    profile.save(out / "profile.json")
+
+    flight = simulate(scenario, attack=make_attack(attack, onset_s), seed=seed, progress=lambda f: step("attacked flight", f))
+    flight.write(out / "flight")
+    step("detection", 0.0)
+    result = StabilityDriftDetector(profile).run(flight.telemetry)
+    step("detection", 1.0)
+    onset = float("nan") if flight.onset_s is None else float(flight.onset_s)
+    truth = flight.truth
+    t_inst = instability_time(instability, truth.t_s, onset if math.isfinite(onset) else -np.inf, tracking_error_m=truth.tracking_error_m, tilt_rad=truth.tilt_rad)
+    after = [w for w in result.warnings if not math.isfinite(onset) or w.t_s >= onset]
+    first = after[0] if after else None
+    t_warn = first.t_s if first else float("nan")
+    err_at = float(np.interp(t_warn, truth.t_s, truth.tracking_error_m)) if first else float("nan")
+
+    with (out / "warnings.jsonl").open("w") as fh:
+        for w in result.warnings:
+            fh.write(json.dumps(w.to_dict()) + "\n")
+    result.to_csv(out / "drift.csv")
+    files = {"profile": str(out / "profile.json"), "warnings": str(out / "warnings.jsonl"), "drift": str(out / "drift.csv"), "flight": str(out / "flight")}
+    demo = DemoResult(
+        scenario=scenario, attack=attack, seed=seed, onset_s=onset, warning_t_s=t_warn,
+        warning_dominant=first.dominant if first else None, instability_t_s=t_inst,
+        instability_definition=f"{instability.signal} > {instability.level:g} after onset",
+        lead_time_s=t_inst - t_warn if first and math.isfinite(t_inst) else float("nan"),
+        detection_delay_s=t_warn - onset if first and math.isfinite(onset) else float("nan"),
+        tracking_error_at_warning_m=err_at, profile=profile, result=result, files=files,
+    )
+    if plot:
+        files["plot"] = str(plot_demo(demo, flight, out / "demo.png"))
+    (out / "summary.json").write_text(json.dumps(demo.to_dict(), indent=2) + "\n")
+    files["summary"] = str(out / "summary.json")
+    return demo
+
+
+def plot_demo(demo: DemoResult, flight, path: Path) -> Path:
+    """Two panels: SD_t against T with onset / warning / instability marks; true tracking error."""
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = demo.result
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
+    ax1.plot(r.t_s, r.sd, color="C0", lw=1.2, label="stability drift SD$_t$")
+    ax1.axhline(r.threshold, color="C3", ls="--", lw=1, label=f"threshold T = {r.threshold:.3f}")
+    ax2.plot(flight.truth.t_s, flight.truth.tracking_error_m, color="C2", lw=1.2, label="true tracking error (m)")
+    for ax in (ax1, ax2):
+        if math.isfinite(demo.onset_s):
+            ax.axvline(demo.onset_s, color="k", ls=":", lw=1, label="attack onset")
+        if math.isfinite(demo.warning_t_s):
+            ax.axvline(demo.warning_t_s, color="C3", lw=1.5, label="early warning")
+        if math.isfinite(demo.instability_t_s):
+            ax.axvline(demo.instability_t_s, color="C1", lw=1.5, label="visible instability")
+    ax1.set_ylabel("SD (normalized divergence)")
+    ax2.set_ylabel("error (m)")
+    ax2.set_xlabel("time since telemetry start (s)")
+    lead = f"lead time {demo.lead_time_s:.1f} s" if math.isfinite(demo.lead_time_s) else "no lead time"
+    ax1.set_title(f"skydrift demo: {demo.scenario} mission, {demo.attack} attack (seed {demo.seed}) — {lead}")
+    ax1.legend(loc="upper left", fontsize=8)
+    ax2.legend(loc="upper left", fontsize=8)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,30 @@
+"""The embedded default job: `skydrift demo` runs end to end on the built-in simulator."""
+
+import json
+import math
+
+from typer.testing import CliRunner
+
+from skydrift.cli import app
+
+
+def test_demo_warns_before_visible_instability(tmp_path):
+    res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--calibration-flights", "2", "--seed", "3"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["attack"] == "imu-bias"
+    # the warning comes after the onset, and before the ground truth shows the degradation
+    assert summary["warning_t_s"] > summary["onset_s"]
+    assert math.isfinite(summary["instability_t_s"])
+    assert summary["lead_time_s"] == summary["instability_t_s"] - summary["warning_t_s"]
+    assert summary["lead_time_s"] > 0
+    assert (tmp_path / "demo.png").stat().st_size > 10_000
+    lines = (tmp_path / "warnings.jsonl").read_text().splitlines()
+    assert any(json.loads(line)["t_s"] == summary["warning_t_s"] for line in lines)
+    assert "lead time" in res.output
+
+
+def test_demo_rejects_unknown_attack(tmp_path):
+    res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--attack", "laser"])
+    assert res.exit_code == 2
+    assert "unknown attack" in res.output
