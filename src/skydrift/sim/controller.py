@@ -107,6 +107,17 @@ class CascadeController:
         v = self.vehicle
         self._hover = self.params.hover_thrust if self.params.hover_thrust is not None else v.hover_thrust
         self._t_rotor_max = v.motor_constant_n_s2 * v.rotor_speed_max_rad_s**2
+        p = self.params
+        # all gains as one tuple (one unpack per cycle is the cheapest access in CPython)
+        self._g = (
+            *p.pos_p, *p.vel_p, *p.vel_i, *p.vel_d, p.vel_max_xy_m_s, p.vel_max_z_m_s, p.vel_int_limit_m_s2,
+            math.tan(p.tilt_max_rad), p.thrust_min, p.thrust_max, *p.att_p, *p.rate_max_rad_s, *p.rate_p,
+            *p.rate_i, *p.rate_d, p.rate_int_limit_rad_s2, *v.inertia_kg_m2,
+        )
+        tr = self._t_rotor_max
+        self._kmix = (1.0 / (4.0 * v.arm_y_m * tr), 1.0 / (4.0 * v.arm_x_m * tr), 1.0 / (4.0 * v.moment_constant_m * tr))
+        self._yaw_cached = None
+        self._cs_yaw = (1.0, 0.0)
         self.reset()
 
     def reset(self) -> None:
@@ -125,55 +136,58 @@ class CascadeController:
 
     def update(self, est, ref_pos, ref_vel, ref_acc, yaw_sp: float) -> None:
         """One control cycle on the estimate ``est`` (attributes px.., vx.., qw.., wx..)."""
-        p = self.params
+        (ppx, ppy, ppz, vpx, vpy, vpz, vix, viy, viz, vdx, vdy, vdz, vmax_xy, vmax_z, vlim, tan_tilt,
+         thr_min, thr_max, apx, apy, apz, rmx, rmy, rmz, rpx, rpy, rpz, rix, riy, riz, rdx, rdy, rdz,
+         rlim, jx, jy, jz) = self._g
         dt = self.dt_s
         # -- position P -> velocity setpoint
-        vsx = ref_vel[0] + p.pos_p[0] * (ref_pos[0] - est.px)
-        vsy = ref_vel[1] + p.pos_p[1] * (ref_pos[1] - est.py)
-        vsz = ref_vel[2] + p.pos_p[2] * (ref_pos[2] - est.pz)
-        sxy = math.hypot(vsx, vsy)
-        if sxy > p.vel_max_xy_m_s:
-            vsx *= p.vel_max_xy_m_s / sxy
-            vsy *= p.vel_max_xy_m_s / sxy
-        vsz = max(-p.vel_max_z_m_s, min(p.vel_max_z_m_s, vsz))
+        vsx = ref_vel[0] + ppx * (ref_pos[0] - est.px)
+        vsy = ref_vel[1] + ppy * (ref_pos[1] - est.py)
+        vsz = ref_vel[2] + ppz * (ref_pos[2] - est.pz)
+        sxy = math.sqrt(vsx * vsx + vsy * vsy)
+        if sxy > vmax_xy:
+            vsx *= vmax_xy / sxy
+            vsy *= vmax_xy / sxy
+        vsz = _clip(vsz, vmax_z)
         # -- velocity PID -> acceleration setpoint
         vx, vy, vz = est.vx, est.vy, est.vz
-        if self._v_prev is None:
-            self._v_prev = (vx, vy, vz)
+        vp = self._v_prev if self._v_prev is not None else (vx, vy, vz)
         vd = self._vdot
         # velocity derivative, low-passed (~5 Hz) as PX4's vel_dot
         a_lp = dt / (dt + 0.032)
-        vd[0] += a_lp * ((vx - self._v_prev[0]) / dt - vd[0])
-        vd[1] += a_lp * ((vy - self._v_prev[1]) / dt - vd[1])
-        vd[2] += a_lp * ((vz - self._v_prev[2]) / dt - vd[2])
+        vd[0] += a_lp * ((vx - vp[0]) / dt - vd[0])
+        vd[1] += a_lp * ((vy - vp[1]) / dt - vd[1])
+        vd[2] += a_lp * ((vz - vp[2]) / dt - vd[2])
         self._v_prev = (vx, vy, vz)
         ex, ey, ez = vsx - vx, vsy - vy, vsz - vz
         iv = self.int_v
-        lim = p.vel_int_limit_m_s2
-        iv[0] = max(-lim, min(lim, iv[0] + p.vel_i[0] * ex * dt))
-        iv[1] = max(-lim, min(lim, iv[1] + p.vel_i[1] * ey * dt))
-        iv[2] = max(-lim, min(lim, iv[2] + p.vel_i[2] * ez * dt))
+        iv[0] = _clip(iv[0] + vix * ex * dt, vlim)
+        iv[1] = _clip(iv[1] + viy * ey * dt, vlim)
+        iv[2] = _clip(iv[2] + viz * ez * dt, vlim)
         # D on the measured acceleration relative to the feed-forward (damps without fighting it)
-        ax = ref_acc[0] + p.vel_p[0] * ex + iv[0] - p.vel_d[0] * (vd[0] - ref_acc[0])
-        ay = ref_acc[1] + p.vel_p[1] * ey + iv[1] - p.vel_d[1] * (vd[1] - ref_acc[1])
-        az = ref_acc[2] + p.vel_p[2] * ez + iv[2] - p.vel_d[2] * (vd[2] - ref_acc[2])
+        ax = ref_acc[0] + vpx * ex + iv[0] - vdx * (vd[0] - ref_acc[0])
+        ay = ref_acc[1] + vpy * ey + iv[1] - vdy * (vd[1] - ref_acc[1])
+        az = ref_acc[2] + vpz * ez + iv[2] - vdz * (vd[2] - ref_acc[2])
         self.acc_sp = (ax, ay, az)
         # -- thrust vector (force direction, up = -z), tilt limited, vertical first
         fx, fy, fz = ax, ay, az - GRAVITY_M_S2
         if fz > -0.1 * GRAVITY_M_S2:
             fz = -0.1 * GRAVITY_M_S2
-        fh = math.hypot(fx, fy)
-        fh_max = -fz * math.tan(p.tilt_max_rad)
+        fh = math.sqrt(fx * fx + fy * fy)
+        fh_max = -fz * tan_tilt
         if fh > fh_max:
             fx *= fh_max / fh
             fy *= fh_max / fh
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
         thrust = fn * self._hover / GRAVITY_M_S2
-        thrust = max(p.thrust_min, min(p.thrust_max, thrust))
+        thrust = thr_min if thrust < thr_min else (thr_max if thrust > thr_max else thrust)
         self.thrust_sp = thrust
         # -- attitude setpoint: body z = -f/|f|, yaw (PX4 bodyzToAttitude)
         zx, zy, zz = -fx / fn, -fy / fn, -fz / fn
-        cy, sy = math.cos(yaw_sp), math.sin(yaw_sp)
+        if yaw_sp != self._yaw_cached:
+            self._yaw_cached = yaw_sp
+            self._cs_yaw = (math.cos(yaw_sp), math.sin(yaw_sp))
+        cy, sy = self._cs_yaw
         # body x = y_c x z_b, y_c = (-sin yaw, cos yaw, 0)
         bx, by, bz = cy * zz, sy * zz, -sy * zy - cy * zx
         nb = 1.0 / math.sqrt(bx * bx + by * by + bz * bz)
@@ -189,36 +203,28 @@ class CascadeController:
         eyq = qw * qsy + qx * qsz - qy * qsw - qz * qsx
         ezq = qw * qsz - qx * qsy + qy * qsx - qz * qsw
         sgn = 2.0 if ew >= 0.0 else -2.0
-        rmax = p.rate_max_rad_s
-        rsx = max(-rmax[0], min(rmax[0], p.att_p[0] * sgn * exq))
-        rsy = max(-rmax[1], min(rmax[1], p.att_p[1] * sgn * eyq))
-        rsz = max(-rmax[2], min(rmax[2], p.att_p[2] * sgn * ezq))
+        rsx = _clip(apx * sgn * exq, rmx)
+        rsy = _clip(apy * sgn * eyq, rmy)
+        rsz = _clip(apz * sgn * ezq, rmz)
         self.rate_sp = (rsx, rsy, rsz)
         # -- rate PID -> angular acceleration -> torque
         wx, wy, wz = est.wx, est.wy, est.wz
         wp = self._w_prev if self._w_prev is not None else (wx, wy, wz)
         self._w_prev = (wx, wy, wz)
         ir = self.int_r
-        lim = p.rate_int_limit_rad_s2
         erx, ery, erz = rsx - wx, rsy - wy, rsz - wz
-        ir[0] = max(-lim, min(lim, ir[0] + p.rate_i[0] * erx * dt))
-        ir[1] = max(-lim, min(lim, ir[1] + p.rate_i[1] * ery * dt))
-        ir[2] = max(-lim, min(lim, ir[2] + p.rate_i[2] * erz * dt))
-        alx = p.rate_p[0] * erx + ir[0] - p.rate_d[0] * (wx - wp[0]) / dt
-        aly = p.rate_p[1] * ery + ir[1] - p.rate_d[1] * (wy - wp[1]) / dt
-        alz = p.rate_p[2] * erz + ir[2] - p.rate_d[2] * (wz - wp[2]) / dt
-        v = self.vehicle
-        jx, jy, jz = v.inertia_kg_m2
+        ir[0] = _clip(ir[0] + rix * erx * dt, rlim)
+        ir[1] = _clip(ir[1] + riy * ery * dt, rlim)
+        ir[2] = _clip(ir[2] + riz * erz * dt, rlim)
+        alx = rpx * erx + ir[0] - rdx * (wx - wp[0]) / dt
+        aly = rpy * ery + ir[1] - rdy * (wy - wp[1]) / dt
+        alz = rpz * erz + ir[2] - rdz * (wz - wp[2]) / dt
         self.motors = self._mix(thrust, jx * alx, jy * aly, jz * alz)
 
     def _mix(self, thrust: float, tx: float, ty: float, tz: float) -> list[float]:
         """Quad-X allocation with PX4-style desaturation; returns motor outputs 0..1."""
-        v = self.vehicle
-        tr = self._t_rotor_max
         c = thrust  # normalized collective = fraction of each rotor's maximum thrust
-        kx = 1.0 / (4.0 * v.arm_y_m * tr)
-        ky = 1.0 / (4.0 * v.arm_x_m * tr)
-        kz = 1.0 / (4.0 * v.moment_constant_m * tr)
+        kx, ky, kz = self._kmix
         # per-motor fractions: roll/pitch part (PX4 order: FR, RL, FL, RR)
         r = (-tx * kx + ty * ky, tx * kx - ty * ky, tx * kx + ty * ky, -tx * kx - ty * ky)
         y = (tz * kz, tz * kz, -tz * kz, -tz * kz)
@@ -242,6 +248,10 @@ class CascadeController:
             f = c + ri + k * yi
             out.append(math.sqrt(f) if f > 0.0 else 0.0)
         return out
+
+
+def _clip(x: float, lim: float) -> float:
+    return lim if x > lim else (-lim if x < -lim else x)
 
 
 def _quat_from_columns(x0, x1, x2, y0, y1, y2, z0, z1, z2):

@@ -22,7 +22,8 @@ is how an IMU bias attack eventually corrupts control.  As EKF2, a measurement w
 innovation test ratio ``y^2 / (gate^2 S)`` exceeds 1 is rejected; when GPS has been rejected
 for ``reset_timeout_s`` the position and velocity are reset to it.  ``S`` is the sum of the
 measurement variance that PX4 assumes (EKF2_GPS_V_NOISE etc.) and a fixed state variance.
-The test ratios are what ESTIMATOR_STATUS reports (vel, pos_horiz, pos_vert, mag).
+The test ratios are what ESTIMATOR_STATUS reports (vel, pos_horiz, pos_vert, mag; hagl and
+tas are 0: no range finder, no airspeed sensor).
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from dataclasses import asdict, dataclass
 
 from ..frames import GRAVITY_M_S2
 
-RATIO_NAMES = ("vel_ratio", "pos_horiz_ratio", "pos_vert_ratio", "mag_ratio")
+RATIO_NAMES = ("vel_ratio", "pos_horiz_ratio", "pos_vert_ratio", "mag_ratio", "hagl_ratio", "tas_ratio")
+"""ESTIMATOR_STATUS test-ratio fields, in order; no range finder or airspeed sensor: the last two stay 0."""
 
 
 @dataclass(frozen=True)

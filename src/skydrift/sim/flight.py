@@ -160,8 +160,9 @@ class SimulatedFlight:
         Ground truth at the same instants.
     estimator_t_s : (M,) s
         Times of the ESTIMATOR_STATUS messages (10 Hz, telemetry clock).
-    estimator_test_ratios : (M, 4)
-        Innovation test ratios ``estimator_ratio_names`` (vel, pos_horiz, pos_vert, mag).
+    estimator_test_ratios : (M, 6)
+        Innovation test ratios ``estimator_ratio_names`` (vel, pos_horiz, pos_vert, mag, hagl, tas),
+        as in ESTIMATOR_STATUS.
     attack_magnitude : (N,)
         Attack magnitude at the telemetry instants (0 before onset; units in ``meta``).
     onset_s : float or None
@@ -202,11 +203,16 @@ class SimulatedFlight:
                  "meta": out / "meta.json"}
         n = write_tlog(paths["tlog"], self.mavlink_packets())
         write_truth_csv(self, paths["truth"])
-        meta = dict(self.meta)
-        meta["files"] = {k: p.name for k, p in paths.items()}
-        meta["n_packets"] = n
-        paths["meta"].write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+        write_meta_json(self, paths["meta"], {k: p.name for k, p in paths.items()}, n)
         return paths
+
+
+def write_meta_json(flight: SimulatedFlight, path: str | Path, files: dict[str, str], n_packets: int) -> None:
+    """``flight.meta`` plus the file names and packet count, as sorted JSON."""
+    meta = dict(flight.meta)
+    meta["files"] = dict(files)
+    meta["n_packets"] = int(n_packets)
+    Path(path).write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
 
 
 def write_truth_csv(flight: SimulatedFlight, path: str | Path) -> None:
@@ -402,7 +408,7 @@ def simulate(
             ])
             if (j - n_warm) % status_every == 0:
                 r = est.ratios
-                status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"]])
+                status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"], r["hagl_ratio"], r["tas_ratio"]])
         # -- physics
         fsx = fsy = fsz = 0.0
         wsx = wsy = wsz = 0.0
@@ -472,7 +478,7 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
         mag = mag + a.magnitude(t_mission)
     sj = status[:, 0].astype(np.int64) if len(status) else np.zeros(0, dtype=np.int64)
     est_t = ((int(round(cfg.boot_time_s * 1e6)) + sj * tick_us) - boot_us[0]) / 1e6
-    ratios = _f32(status[:, 1:5]) if len(status) else np.zeros((0, 4))
+    ratios = _f32(status[:, 1:7]) if len(status) else np.zeros((0, len(RATIO_NAMES)))
     onset = min(a.onset_s for a in attacks) if attacks else None
     seed_val = int(seed) if not isinstance(seed, np.random.Generator) else None
     epoch_unix_s = cfg.epoch_unix_s + 3600.0 * (seed_val or 0)
@@ -504,7 +510,7 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
         "boot_us": boot_us, "boot_ms": boot_ms, "est_pos": est_pos, "est_vel": est_vel, "est_q": est_q,
         "est_w": est_w, "thrust": thrust, "rate_sp": rate_sp, "q_sp": q_sp, "act": pwm_from_output(motors),
         "imu_acc": imu_acc, "imu_gyr": est_w, "baro_alt": baro_alt, "true_q": tr_q,
-        "status_idx": np.searchsorted(j, sj), "ratios": status[:, 1:5] if len(status) else np.zeros((0, 4)),
+        "status_idx": np.searchsorted(j, sj), "ratios": status[:, 1:7] if len(status) else np.zeros((0, len(RATIO_NAMES))),
         "mag_field": np.asarray(cfg.sensors.mag_field_ned_gauss, dtype=float),
     }
     return SimulatedFlight(telemetry, truth, est_t, ratios, mag, onset, meta, mav)

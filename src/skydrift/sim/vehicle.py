@@ -117,20 +117,22 @@ class Quadrotor:
 
     __slots__ = (
         "params", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
-        "rot", "fx", "fy", "fz", "_c", "_lag_cache",
+        "rot", "fx", "fy", "fz", "_k", "_lag_cache", "_lag_dt", "_lag",
     )
 
     def __init__(self, params: VehicleParams | None = None, state: RigidBodyState | None = None) -> None:
         self.params = params or VehicleParams()
         p = self.params
         jx, jy, jz = p.inertia_kg_m2
-        self._c = dict(
-            m=p.mass_kg, jx=jx, jy=jy, jz=jz, kf=p.motor_constant_n_s2, km=p.moment_constant_m,
-            wmax=p.rotor_speed_max_rad_s, tup=p.motor_tau_up_s, tdn=p.motor_tau_down_s,
-            lx=p.arm_x_m, ly=p.arm_y_m, krd=p.rotor_drag_n_s_m, cbx=p.body_drag_n_s2_m2[0],
-            cby=p.body_drag_n_s2_m2[1], cbz=p.body_drag_n_s2_m2[2], cw=p.angular_drag_n_m_s,
+        # constants as one tuple: a single unpack per step is the cheapest access in CPython
+        self._k = (
+            p.mass_kg, jx, jy, jz, p.motor_constant_n_s2, p.moment_constant_m, p.rotor_speed_max_rad_s,
+            p.motor_tau_up_s, p.motor_tau_down_s, p.arm_x_m, p.arm_y_m, p.rotor_drag_n_s_m,
+            p.body_drag_n_s2_m2[0], p.body_drag_n_s2_m2[1], p.body_drag_n_s2_m2[2], p.angular_drag_n_m_s,
         )
         self._lag_cache: dict[float, tuple[float, float]] = {}
+        self._lag_dt = None
+        self._lag = (0.0, 0.0)
         self.reset(state)
 
     def reset(self, state: RigidBodyState | None = None) -> None:
@@ -170,34 +172,36 @@ class Quadrotor:
 
     def motor_lag_factors(self, dt_s: float) -> tuple[float, float]:
         """Exact first-order lag blend factors (up, down) for a step of ``dt_s``."""
+        if dt_s == self._lag_dt:
+            return self._lag
         f = self._lag_cache.get(dt_s)
         if f is None:
-            c = self._c
-            f = (1.0 - math.exp(-dt_s / c["tup"]), 1.0 - math.exp(-dt_s / c["tdn"]))
+            tup, tdn = self._k[7], self._k[8]
+            f = (1.0 - math.exp(-dt_s / tup), 1.0 - math.exp(-dt_s / tdn))
             self._lag_cache[dt_s] = f
+        self._lag_dt, self._lag = dt_s, f
         return f
 
     # -- dynamics ---------------------------------------------------------------------
     def step(self, motor_outputs, dt_s: float, wind_ned_m_s=(0.0, 0.0, 0.0)) -> None:
         """Advance by ``dt_s`` with the four motor outputs (0..1, PX4 order) and the wind (NED, m/s)."""
-        c = self._c
+        m, jx, jy, jz, kf, km, wmax, _, _, lx, ly, krd, cbx, cby, cbz, cw = self._k
         a_up, a_dn = self.motor_lag_factors(dt_s)
-        wmax = c["wmax"]
         rot = self.rot
-        # motors (first-order lag, exact) -> thrusts
-        thr = [0.0, 0.0, 0.0, 0.0]
-        wsum = 0.0
-        for i in range(4):
-            u = motor_outputs[i]
-            u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
-            wc = u * wmax
-            w = rot[i]
-            w += (wc - w) * (a_up if wc > w else a_dn)
-            rot[i] = w
-            wsum += w
-            thr[i] = c["kf"] * w * w
-        t1, t2, t3, t4 = thr
-        lx, ly, km = c["lx"], c["ly"], c["km"]
+        # motors (first-order lag, exact) -> thrusts; unrolled, this is the hottest loop
+        u1, u2, u3, u4 = motor_outputs
+        u1 = 0.0 if u1 < 0.0 else (wmax if u1 > 1.0 else u1 * wmax)
+        u2 = 0.0 if u2 < 0.0 else (wmax if u2 > 1.0 else u2 * wmax)
+        u3 = 0.0 if u3 < 0.0 else (wmax if u3 > 1.0 else u3 * wmax)
+        u4 = 0.0 if u4 < 0.0 else (wmax if u4 > 1.0 else u4 * wmax)
+        w1, w2, w3, w4 = rot
+        w1 += (u1 - w1) * (a_up if u1 > w1 else a_dn)
+        w2 += (u2 - w2) * (a_up if u2 > w2 else a_dn)
+        w3 += (u3 - w3) * (a_up if u3 > w3 else a_dn)
+        w4 += (u4 - w4) * (a_up if u4 > w4 else a_dn)
+        rot[0], rot[1], rot[2], rot[3] = w1, w2, w3, w4
+        wsum = w1 + w2 + w3 + w4
+        t1, t2, t3, t4 = kf * w1 * w1, kf * w2 * w2, kf * w3 * w3, kf * w4 * w4
         thrust = t1 + t2 + t3 + t4
         tau_x = ly * (-t1 + t2 + t3 - t4)
         tau_y = lx * (t1 - t2 + t3 - t4)
@@ -214,12 +218,10 @@ class Quadrotor:
         vb = r01 * ax_n + r11 * ay_n + r21 * az_n
         wb = r02 * ax_n + r12 * ay_n + r22 * az_n
         speed = math.sqrt(ub * ub + vb * vb + wb * wb)
-        krd = c["krd"] * wsum
-        fbx = -krd * ub - c["cbx"] * speed * ub
-        fby = -krd * vb - c["cby"] * speed * vb
-        fbz = -thrust - c["cbz"] * speed * wb
-        m = c["m"]
-        fx, fy, fz = fbx / m, fby / m, fbz / m
+        krd = krd * wsum
+        fx = (-krd * ub - cbx * speed * ub) / m
+        fy = (-krd * vb - cby * speed * vb) / m
+        fz = (-thrust - cbz * speed * wb) / m
         self.fx, self.fy, self.fz = fx, fy, fz
         axn = r00 * fx + r01 * fy + r02 * fz
         ayn = r10 * fx + r11 * fy + r12 * fz
@@ -234,7 +236,6 @@ class Quadrotor:
 
         # rotation: Euler's equations, then the exact attitude increment of the mean rate
         wx, wy, wz = self.wx, self.wy, self.wz
-        jx, jy, jz, cw = c["jx"], c["jy"], c["jz"], c["cw"]
         nwx = wx + dt_s * (tau_x - (jz - jy) * wy * wz - cw * wx) / jx
         nwy = wy + dt_s * (tau_y - (jx - jz) * wz * wx - cw * wy) / jy
         nwz = wz + dt_s * (tau_z - (jy - jx) * wx * wy - cw * wz) / jz

@@ -106,7 +106,7 @@ def iter_packets(flight) -> Iterator[tuple[int, bytes]]:
         st = status_at.get(i)
         if st is not None:
             yield ts, pack(mavlink2.MAVLink_estimator_status_message(
-                tu, _ESTIMATOR_FLAGS, st[0], st[1], st[2], st[3], 0.0, 0.0, 0.3, 0.5))
+                tu, _ESTIMATOR_FLAGS, st[0], st[1], st[2], st[3], st[4], st[5], 0.3, 0.5))
         if i % telem_hz == 0:
             yield ts, pack(mavlink2.MAVLink_extended_sys_state_message(
                 mavlink2.MAV_VTOL_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_IN_AIR))

@@ -1,0 +1,41 @@
+"""Benchmark of the built-in simulator: a 60 s square mission with telemetry output, on one core.
+
+Times ``simulate`` (500 Hz physics, 250 Hz IMU/estimator/controller, 50 Hz telemetry) plus
+the MAVLink 2 encoding of the whole flight into a tlog (in a temporary directory), and
+prints the real-time factor = simulated seconds / wall seconds.  Run: ``python bench/simulator.py``.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from skydrift.sim import simulate
+from skydrift.telemetry.mavlink_out import write_tlog
+
+
+def main(repeats: int = 3) -> None:
+    try:  # one core, as the target says
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    except (AttributeError, OSError):
+        pass
+    best = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(repeats):
+            t0 = time.perf_counter()
+            flight = simulate("square", seed=r, duration_s=60.0)
+            t1 = time.perf_counter()
+            n = write_tlog(Path(tmp) / "flight.tlog", flight.mavlink_packets())
+            t2 = time.perf_counter()
+            sim_s, enc_s = t1 - t0, t2 - t1
+            rtf = flight.duration_s / (sim_s + enc_s)
+            print(f"run {r}: simulate {sim_s:.3f} s, MAVLink encode+write {enc_s:.3f} s ({n} packets), "
+                  f"{len(flight.telemetry)} telemetry samples, realtime factor {rtf:.1f}")
+            best = rtf if best is None else max(best, rtf)
+    print(f"realtime_factor={best:.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,190 @@
+"""``skydrift simulate``: fly a mission in the built-in simulator, optionally under attack.
+
+Writes ``OUT/flight.tlog`` (MAVLink 2 as PX4 streams it), ``OUT/truth.csv.gz`` (ground truth,
+reference, attack magnitude) and ``OUT/meta.json``; with ``--udp udpout:HOST:PORT`` the packets
+are also streamed live at ``--speed`` x real time (0 = as fast as possible).  The flight is
+computed first (it runs ~100x faster than real time), then written / streamed.  Same seed ->
+identical files.  Exit status 2 on unusable options.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+EXIT_UNUSABLE = 2
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def build_attacks(
+    attack: str, onset_s: float, sensor: str, axis: str, accel_rate: float, gyro_rate: float, cap: Optional[float],
+    jitter_probability: float, jitter_probability_rate: float, jitter_max_probability: float,
+    jitter_delay_min_ms: float, jitter_delay_max_ms: float, jitter_growth: float, jitter_max_delay_ms: float,
+) -> list:
+    """The attack objects for the CLI options (``attack``: none, imu-bias, jitter or a comma list)."""
+    from ..attacks import ImuBiasDrift, TimingJitter
+
+    kinds = [k.strip() for k in attack.split(",") if k.strip()]
+    bad = [k for k in kinds if k not in ("none", "imu-bias", "jitter")]
+    if bad:
+        raise ValueError(f"unknown attack {bad[0]!r} (choose none, imu-bias, jitter, or e.g. imu-bias,jitter)")
+    out = []
+    if "imu-bias" in kinds:
+        if axis not in _AXES:
+            raise ValueError(f"--axis must be x, y or z, got {axis!r}")
+        if sensor not in ("accel", "gyro", "both"):
+            raise ValueError(f"--sensor must be accel, gyro or both, got {sensor!r}")
+        acc = [0.0, 0.0, 0.0]
+        gyr = [0.0, 0.0, 0.0]
+        if sensor in ("accel", "both"):
+            acc[_AXES[axis]] = accel_rate
+        if sensor in ("gyro", "both"):
+            gyr[_AXES[axis]] = gyro_rate
+        out.append(ImuBiasDrift(
+            onset_s=onset_s, accel_rate_m_s3=tuple(acc), gyro_rate_rad_s2=tuple(gyr),
+            accel_cap_m_s2=cap if sensor in ("accel", "both") else None,
+            gyro_cap_rad_s=cap if sensor == "gyro" else None,
+        ))
+    if "jitter" in kinds:
+        out.append(TimingJitter(
+            onset_s=onset_s, probability=jitter_probability, probability_rate_per_s=jitter_probability_rate,
+            max_probability=jitter_max_probability, delay_ms=(jitter_delay_min_ms, jitter_delay_max_ms),
+            delay_growth_per_s=jitter_growth, max_delay_ms=jitter_max_delay_ms,
+        ))
+    return out
+
+
+def first_above(t_s: np.ndarray, x: np.ndarray, level: float, after_s: float) -> float | None:
+    """First time >= ``after_s`` at which ``x`` exceeds ``level`` (None if never)."""
+    idx = np.flatnonzero((t_s >= after_s) & (x > level))
+    return float(t_s[idx[0]]) if idx.size else None
+
+
+def summary_table(flight, paths: dict, n_packets: int) -> Table:
+    """A short rich table describing the flight."""
+    meta = flight.meta
+    tr = flight.truth
+    tab = Table(title="skydrift simulate", show_header=False, title_justify="left")
+    tab.add_column("key", style="bold")
+    tab.add_column("value")
+    m = meta["mission"]
+    tab.add_row("scenario", f"{meta['scenario']} (side {m['side_m']:g} m, speed {m['speed_m_s']:g} m/s, "
+                            f"altitude {m['altitude_m']:g} m), seed {meta['seed']}")
+    if meta["attack"]:
+        def show(a: dict) -> str:
+            keep = {k: v for k, v in a.items() if k not in ("kind", "onset_s") and v not in (None, 0.0, (0.0, 0.0, 0.0), [0.0, 0.0, 0.0])}
+            return a["kind"] + " (" + ", ".join(f"{k}={v}" for k, v in keep.items()) + ")"
+
+        desc = "; ".join(show(a) for a in meta["attack"])
+        tab.add_row("attack", desc)
+        tab.add_row("onset", f"{flight.onset_s:.1f} s")
+    else:
+        tab.add_row("attack", "none (nominal)")
+    tab.add_row("telemetry", f"{len(flight.telemetry)} samples, {flight.duration_s:.1f} s at "
+                             f"{meta['rates_hz']['telemetry']} Hz, {n_packets} MAVLink packets")
+    err = tr.tracking_error_m
+    tab.add_row("tracking error", f"mean {err.mean():.2f} m, max {err.max():.2f} m; max tilt {math.degrees(tr.tilt_rad.max()):.1f} deg")
+    if flight.onset_s is not None:
+        for level in (0.5, 1.0, 2.0):
+            t = first_above(tr.t_s, err, level, flight.onset_s)
+            tab.add_row(f"error > {level:g} m", "never" if t is None else f"at {t:.1f} s ({t - flight.onset_s:+.1f} s after onset)")
+    c = meta["counters"]
+    if c["n_delayed_updates"] or c["n_skipped_updates"]:
+        tab.add_row("control updates", f"{c['n_delayed_updates']} delayed, {c['n_skipped_updates']} skipped")
+    if c["estimator_resets"] or any(c["estimator_rejected"].values()):
+        rej = ", ".join(f"{k} {v}" for k, v in c["estimator_rejected"].items() if v)
+        tab.add_row("estimator", f"rejected: {rej or 'none'}; resets: {c['estimator_resets']}")
+    for k, p in paths.items():
+        tab.add_row(k, str(p))
+    return tab
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``simulate`` subcommand to ``app``."""
+
+    @app.command("simulate")
+    def simulate_cmd(
+        scenario: str = typer.Option("square", "--scenario", help="hover, slow, square or aggressive."),
+        attack: str = typer.Option("none", "--attack", help="none, imu-bias, jitter (or imu-bias,jitter)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of all randomness (same seed -> identical files)."),
+        out: Path = typer.Option(Path("skydrift-out/sim"), "--out", help="Output directory."),
+        duration: Optional[float] = typer.Option(None, "--duration", help="Mission duration (s); default per scenario, >= onset + 60 s under attack."),
+        side: Optional[float] = typer.Option(None, "--side", help="Square side / line length (m)."),
+        speed_m_s: Optional[float] = typer.Option(None, "--speed-m-s", help="Cruise speed (m/s)."),
+        altitude: Optional[float] = typer.Option(None, "--altitude", help="Altitude (m above the start)."),
+        onset: float = typer.Option(20.0, "--onset", help="Attack onset (s after the mission start)."),
+        sensor: str = typer.Option("accel", "--sensor", help="imu-bias: accel, gyro or both."),
+        axis: str = typer.Option("x", "--axis", help="imu-bias: body axis x, y or z (FRD)."),
+        accel_rate: float = typer.Option(0.15, "--accel-rate", help="imu-bias: accelerometer ramp (m/s^2 per s)."),
+        gyro_rate: float = typer.Option(0.005, "--gyro-rate", help="imu-bias: gyroscope ramp (rad/s per s)."),
+        cap: Optional[float] = typer.Option(None, "--cap", help="imu-bias: cap of the bias norm (m/s^2 or rad/s)."),
+        jitter_probability: float = typer.Option(0.05, "--jitter-prob", help="jitter: delay probability per control update at onset."),
+        jitter_probability_rate: float = typer.Option(0.015, "--jitter-prob-rate", help="jitter: growth of the probability (1/s)."),
+        jitter_max_probability: float = typer.Option(0.6, "--jitter-max-prob", help="jitter: cap of the probability."),
+        jitter_delay_min_ms: float = typer.Option(2.0, "--jitter-delay-min", help="jitter: minimum delay at onset (ms)."),
+        jitter_delay_max_ms: float = typer.Option(12.0, "--jitter-delay-max", help="jitter: maximum delay at onset (ms)."),
+        jitter_growth: float = typer.Option(0.1, "--jitter-growth", help="jitter: relative growth of the delays (1/s)."),
+        jitter_max_delay_ms: float = typer.Option(40.0, "--jitter-max-delay", help="jitter: cap of one delay (ms)."),
+        udp: Optional[str] = typer.Option(None, "--udp", help="Also stream live to udpout:HOST:PORT."),
+        speed: float = typer.Option(1.0, "--speed", help="Streaming pace: 1 = real time, 0 = as fast as possible."),
+        no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
+    ) -> None:
+        """Simulate a flight (x500, PX4-like estimator and controller) and write tlog + truth + metadata."""
+        from ..sim import simulate
+        from ..sim.flight import write_meta_json, write_truth_csv
+        from ..telemetry.mavlink_out import stream_udp, write_tlog
+
+        console = Console(stderr=True)
+        try:
+            attacks = build_attacks(attack, onset, sensor, axis, accel_rate, gyro_rate, cap, jitter_probability,
+                                    jitter_probability_rate, jitter_max_probability, jitter_delay_min_ms,
+                                    jitter_delay_max_ms, jitter_growth, jitter_max_delay_ms)
+            if udp is not None and not udp.startswith("udpout:"):
+                raise ValueError(f"--udp expects udpout:HOST:PORT, got {udp!r}")
+            if not (math.isfinite(speed) and speed >= 0):
+                raise ValueError(f"--speed must be >= 0, got {speed}")
+            params = {"side_m": side, "speed_m_s": speed_m_s, "altitude_m": altitude}
+            from ..sim.missions import Mission
+
+            Mission.create(scenario, duration_s=duration, **params)  # validate before the work starts
+        except (ValueError, TypeError) as exc:
+            console.print(f"[red]error:[/red] {exc}")
+            raise typer.Exit(EXIT_UNUSABLE)
+
+        cols = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                TimeElapsedColumn(), TimeRemainingColumn())
+        with Progress(*cols, console=console, transient=True, disable=no_progress) as prog:
+            task = prog.add_task("simulating", total=1.0)
+            flight = simulate(scenario, attack=attacks or None, seed=seed, duration_s=duration,
+                              progress=lambda f: prog.update(task, completed=f), **params)
+            out.mkdir(parents=True, exist_ok=True)
+            paths = {"tlog": out / "flight.tlog", "truth": out / "truth.csv.gz", "meta": out / "meta.json"}
+            n_est = int(len(flight.telemetry) * 7.3) + 1
+            wtask = prog.add_task("streaming" if udp else "writing tlog", total=n_est)
+            packets = list(flight.mavlink_packets())
+            prog.update(wtask, total=len(packets))
+            if udp:
+                count = [0]
+
+                def tick(_ts: int, _pkt: bytes) -> None:
+                    count[0] += 1
+                    if count[0] % 200 == 0:
+                        prog.update(wtask, completed=count[0])
+
+                try:
+                    stream_udp(packets, udp, speed=speed, on_packet=tick)
+                except OSError as exc:
+                    console.print(f"[red]error:[/red] cannot stream to {udp}: {exc}")
+                    raise typer.Exit(EXIT_UNUSABLE)
+            n = write_tlog(paths["tlog"], packets)
+            prog.update(wtask, completed=len(packets))
+            write_truth_csv(flight, paths["truth"])
+            write_meta_json(flight, paths["meta"], {k: p.name for k, p in paths.items()}, n)
+        Console().print(summary_table(flight, paths, n))
