@@ -70,6 +70,10 @@ class RunSpec:
         Index of the intensity level (0 = weakest), -1 for nominal runs.
     variant : str
         Attack variant label (``accel``/``gyro`` for bias drift, ``jitter``), ``""`` if nominal.
+    envelope_calibration : bool
+        An aggressive flight that the secondary "envelope" calibration (calibration
+        flights + some aggressive ones) learns from; the primary calibration never
+        sees it, so it stays held out there.
     """
 
     run_id: str
@@ -81,6 +85,7 @@ class RunSpec:
     attack_params: dict[str, Any] = field(default_factory=dict)
     intensity: int = -1
     variant: str = ""
+    envelope_calibration: bool = False
 
     @property
     def is_nominal(self) -> bool:
@@ -133,6 +138,7 @@ def build_protocol(
     n_nominal: int | None = None,
     n_calibration: int | None = None,
     n_aggressive: int | None = None,
+    n_aggressive_calibration: int | None = None,
     n_attack_seeds: int | None = None,
     nominal_duration_s: float | None = None,
     attack_duration_s: float | None = None,
@@ -152,6 +158,8 @@ def build_protocol(
         Of those, how many form the calibration part (default 8; quick 2).
     n_aggressive : int
         Aggressive healthy runs, all held out (default 20; quick 1).
+    n_aggressive_calibration : int
+        Of those, how many the secondary envelope calibration learns from (default 8; quick 0).
     n_attack_seeds : int
         Seeds per scenario x attack variant x intensity (default 3; quick 1).
     nominal_duration_s, attack_duration_s : float
@@ -163,6 +171,9 @@ def build_protocol(
     n_nominal = n_nominal if n_nominal is not None else (3 if quick else 20)
     n_calibration = n_calibration if n_calibration is not None else (2 if quick else 8)
     n_aggressive = n_aggressive if n_aggressive is not None else (1 if quick else 20)
+    n_aggressive_calibration = n_aggressive_calibration if n_aggressive_calibration is not None else (0 if quick else 8)
+    if not 0 <= n_aggressive_calibration < max(n_aggressive, 1):
+        raise ValueError(f"need 0 <= n_aggressive_calibration ({n_aggressive_calibration}) < n_aggressive ({n_aggressive})")
     n_attack_seeds = n_attack_seeds if n_attack_seeds is not None else (1 if quick else 3)
     nominal_duration_s = nominal_duration_s if nominal_duration_s is not None else (30.0 if quick else 60.0)
     attack_duration_s = attack_duration_s if attack_duration_s is not None else (50.0 if quick else 100.0)
@@ -181,7 +192,10 @@ def build_protocol(
             role = "calibration" if i < n_calibration else "heldout"
             add(f"{sc}/nominal/{i:02d}", scenario=sc, role=role, duration_s=nominal_duration_s)
     for i in range(n_aggressive):
-        add(f"aggressive/nominal/{i:02d}", scenario="aggressive", role="heldout", duration_s=nominal_duration_s)
+        add(
+            f"aggressive/nominal/{i:02d}", scenario="aggressive", role="heldout", duration_s=nominal_duration_s,
+            envelope_calibration=i < n_aggressive_calibration,
+        )
 
     # quick: the strongest level of each, so that something happens in a short flight
     bias_levels = {k: (v[2:3] if quick else v) for k, v in IMU_BIAS_LEVELS.items()}
@@ -222,6 +236,7 @@ def build_protocol(
         "n_nominal": n_nominal,
         "n_calibration": n_calibration,
         "n_aggressive": n_aggressive,
+        "n_aggressive_calibration": n_aggressive_calibration,
         "n_attack_seeds": n_attack_seeds,
         "nominal_duration_s": nominal_duration_s,
         "attack_duration_s": attack_duration_s,

@@ -189,6 +189,16 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
         "elapsed_s": result.elapsed_s,
         "notes": list(result.notes),
     }
+    env = getattr(result, "envelope", None)
+    if env is not None:
+        e = summarize(env)
+        summary["envelope_calibration"] = {
+            "what": "calibrated on the calibration flights plus some aggressive healthy flights; "
+            "scored on every other run (those aggressive flights excluded)",
+            "calibration": e["calibration"],
+            "protocol": {k: e["protocol"][k] for k in ("calibration_runs", "heldout_nominal_runs", "attack_runs")},
+            "detectors": e["detectors"],
+        }
     return _clean(summary)
 
 
@@ -266,6 +276,14 @@ def _paper_comparison(summary: dict[str, Any]) -> tuple[list[str], list[str]]:
         notes.append(
             "False warnings: the threshold T = mu + 2.5 sigma is computed from calibration flights only and was not tuned "
             "afterwards; held-out flights that exceed it are reported as they are."
+        )
+    if agg.get("false_alarm_runs"):
+        others = sum(nb["false_alarm_runs"] for sc, nb in sdet.get("nominal_by_scenario", {}).items() if sc != "aggressive")
+        notes.append(
+            f"Aggressive flights: {agg['false_alarm_runs']} of {agg['runs']} warned (other scenarios: {others} runs). "
+            "The paper reports none. Our primary calibration follows the paper's scenarios (hover, slow, square) and never "
+            "sees aggressive dynamics, so the model residuals of hard maneuvers fall outside the learned baseline; "
+            "see the secondary calibration below (when run), which also learns from some aggressive flights."
         )
     for att, paper_lead in PAPER["lead_time_s"].items():
         ab = sdet.get("attacks", {}).get(att, {})
@@ -348,6 +366,23 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str]) -> str:
         if sd.get("by_definition") or sd.get("lead_time_by_definition_s"):
             out += ["", "Stability-drift lead time by instability definition: " + ", ".join(
                 f"`{k}` {_fmt(v['mean'])} s (n={v['n']})" for k, v in sd.get("lead_time_by_definition_s", {}).items())]
+    env = summary.get("envelope_calibration")
+    if env:
+        c = env["calibration"]
+        out += ["", "## Secondary: calibration that includes aggressive flights", "",
+                f"Calibrated on {env['protocol']['calibration_runs']} flights (the calibration flights plus "
+                f"{summary['protocol']['settings'].get('n_aggressive_calibration', '?')} aggressive ones): "
+                f"T = {_fmt(c['threshold'], 4)} (mu {_fmt(c['mu_sd'], 4)}, sigma {_fmt(c['sigma_sd'], 4)}). "
+                f"Scored on the other {env['protocol']['heldout_nominal_runs']} held-out and {env['protocol']['attack_runs']} attack runs. "
+                "This asks whether the aggressive false warnings are a matter of what the nominal baseline covers.", "",
+                "| detector | false-alarm runs (aggressive) | imu_bias detected / lead mean (s) | timing_jitter detected / lead mean (s) |",
+                "|---|---|---|---|"]
+        for det, b in env["detectors"].items():
+            agg = b["nominal_by_scenario"].get("aggressive", {})
+            ib, tj = b["attacks"].get("imu_bias", {}), b["attacks"].get("timing_jitter", {})
+            out.append(f"| {det} | {b['false_alarm_runs']}/{b['nominal_runs']} ({agg.get('false_alarm_runs', '–')}/{agg.get('runs', '–')}) | "
+                       f"{ib.get('detected', 0)}/{ib.get('runs', 0)}, {_fmt(ib.get('mean_lead_time_s'))} | "
+                       f"{tj.get('detected', 0)}/{tj.get('runs', 0)}, {_fmt(tj.get('mean_lead_time_s'))} |")
     if figures:
         out += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
     out += ["", "Definitions of every number: docs/evaluation.md.", ""]

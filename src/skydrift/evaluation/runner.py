@@ -427,10 +427,19 @@ class RunFailure:
     error: str
 
 
-def simulate_and_score(ctx: ScoringContext, simulate: Callable[[RunSpec], FlightData], spec: RunSpec) -> RunScore | RunFailure:
-    """Simulate one run and score it (what a worker does; returns only scores and traces)."""
+def simulate_and_score(
+    ctx: ScoringContext | Sequence[ScoringContext], simulate: Callable[[RunSpec], FlightData], spec: RunSpec
+) -> RunScore | list[RunScore] | RunFailure:
+    """Simulate one run and score it (what a worker does; returns only scores and traces).
+
+    With several contexts (calibration variants) the flight is simulated once and scored
+    with each; a list of scores comes back in the same order.
+    """
     try:
-        return score_flight(simulate(spec), ctx, spec)
+        flight = simulate(spec)
+        if isinstance(ctx, ScoringContext):
+            return score_flight(flight, ctx, spec)
+        return [score_flight(flight, c, spec) for c in ctx]
     except (SkydriftError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
         log.warning("run %s failed: %s", spec.run_id, exc)
         return RunFailure(spec.run_id, f"{type(exc).__name__}: {exc}")
@@ -497,6 +506,9 @@ class EvaluationResult:
     primary_instability: str | None = None
     instability_names: tuple[str, ...] | None = None
     contexts: dict[str, ScoringContext] = field(default_factory=dict)
+    envelope: "EvaluationResult | None" = None
+    """Secondary calibration variant: calibrated on the calibration flights plus some
+    aggressive ones (``RunSpec.envelope_calibration``), scored on the rest."""
 
     @property
     def instability(self) -> tuple[str, ...]:
@@ -543,22 +555,38 @@ def run_protocol(
     t0 = time.perf_counter()
     workers = default_workers() if workers is None else int(workers)
     calib_specs = protocol.select(role="calibration")
-    others = [r for r in protocol.runs if r.role != "calibration"]
-    calib_flights = parallel_map(
-        simulate, calib_specs, workers, "simulate calibration flights", progress=progress, executor=executor
-    )
+    env_specs = [r for r in protocol.runs if r.envelope_calibration]
+    first = calib_specs + env_specs
+    others = [r for r in protocol.runs if r.role != "calibration" and not r.envelope_calibration]
+    flights = parallel_map(simulate, first, workers, "simulate calibration flights", progress=progress, executor=executor)
+    calib_flights, env_flights = flights[: len(calib_specs)], flights[len(calib_specs) :]
     ctx = calibrate_context(calib_flights, vehicle=vehicle, alpha=alpha, instability=instability)
     calib_scores = [score_flight(f, ctx, s) for f, s in zip(calib_flights, calib_specs)]
-    del calib_flights
+    # The envelope flights are held out for the primary calibration.
+    env_scores = [score_flight(f, ctx, s) for f, s in zip(env_flights, env_specs)]
+    ctx_env = None
+    if env_flights:
+        ctx_env = calibrate_context(calib_flights + env_flights, vehicle=vehicle, alpha=alpha, instability=instability)
+        env_calib_scores = [score_flight(f, ctx_env, s) for f, s in zip(calib_flights + env_flights, first)]
+    del flights, calib_flights, env_flights
+    contexts: ScoringContext | list[ScoringContext] = ctx if ctx_env is None else [ctx, ctx_env]
     results = parallel_map(
-        partial(simulate_and_score, ctx, simulate), others, workers, "simulate + score runs", progress=progress, executor=executor
+        partial(simulate_and_score, contexts, simulate), others, workers, "simulate + score runs", progress=progress, executor=executor
     )
-    scores = [r for r in results if isinstance(r, RunScore)]
     notes = [f"run {r.run_id} failed and is not scored: {r.error}" for r in results if isinstance(r, RunFailure)]
-    return EvaluationResult(
-        protocol=protocol, context=ctx, scores=scores, calibration_scores=calib_scores,
-        elapsed_s=time.perf_counter() - t0, notes=notes,
+    ok = [r for r in results if not isinstance(r, RunFailure)]
+    primary = [r if isinstance(r, RunScore) else r[0] for r in ok]
+    elapsed = time.perf_counter() - t0
+    result = EvaluationResult(
+        protocol=protocol, context=ctx, scores=env_scores + primary, calibration_scores=calib_scores,
+        elapsed_s=elapsed, notes=notes,
     )
+    if ctx_env is not None:
+        result.envelope = EvaluationResult(
+            protocol=protocol, context=ctx_env, scores=[r[1] for r in ok], calibration_scores=env_calib_scores,
+            elapsed_s=elapsed, notes=list(notes),
+        )
+    return result
 
 
 def dask_executor(address: str) -> Executor:

@@ -74,3 +74,19 @@ def test_write_report_files(quick_result, tmp_path):
     runs = list(csv.DictReader((tmp_path / "runs.csv").open()))
     assert len(runs) == len(quick_result.scores) + len(quick_result.calibration_scores)
     assert (tmp_path / "fig3_nominal_sd.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_envelope_calibration_variant(tmp_path):
+    p = build_protocol(quick=True, seed=3, n_aggressive=3, n_aggressive_calibration=1)
+    res = run_protocol(p, workers=1, progress=False, simulate=fake_simulate)
+    env = res.envelope
+    assert env is not None
+    env_ids = {r.run_id for r in p.runs if r.envelope_calibration}
+    # primary: the envelope flight is held out; secondary: it calibrates and is not scored
+    assert env_ids <= {s.run_id for s in res.scores}
+    assert not env_ids & {s.run_id for s in env.scores}
+    assert env_ids <= {s.run_id for s in env.calibration_scores}
+    assert env.context.profile.threshold != res.context.profile.threshold
+    summary = write_report(res, tmp_path, figures=False)
+    assert summary["envelope_calibration"]["protocol"]["calibration_runs"] == len(p.select(role="calibration")) + 1
+    assert "Secondary: calibration that includes aggressive flights" in (tmp_path / "summary.md").read_text()
