@@ -11,7 +11,7 @@ rotor speeds (rad/s).  Per step (fixed ``dt_s``, 500 Hz by default):
 * rotor drag ``-k_rd (sum w_i) v_air,xy`` (body) and quadratic body drag
   ``-c_b |v_air| v_air`` (body), with ``v_air = v - wind``;
 * translation with constant acceleration over the step (exact for free fall);
-* rotation: Euler's equations ``J dw/dt = tau - w x J w - c_w w`` (explicit), attitude by
+* rotation: Euler's equations ``J dw/dt = tau - w x J w - c_w w`` (explicit midpoint), attitude by
   the exact exponential of the body rate over the step.
 
 Everything is written on Python floats: numpy's per-call overhead on 3-vectors would
@@ -236,9 +236,14 @@ class Quadrotor:
 
         # rotation: Euler's equations, then the exact attitude increment of the mean rate
         wx, wy, wz = self.wx, self.wy, self.wz
-        nwx = wx + dt_s * (tau_x - (jz - jy) * wy * wz - cw * wx) / jx
-        nwy = wy + dt_s * (tau_y - (jx - jz) * wz * wx - cw * wy) / jy
-        nwz = wz + dt_s * (tau_z - (jy - jx) * wx * wy - cw * wz) / jz
+        # explicit midpoint (RK2): the gyroscopic term is energy-neutral only if not over-shot
+        hd = 0.5 * dt_s
+        mx = wx + hd * (tau_x - (jz - jy) * wy * wz - cw * wx) / jx
+        my = wy + hd * (tau_y - (jx - jz) * wz * wx - cw * wy) / jy
+        mz = wz + hd * (tau_z - (jy - jx) * wx * wy - cw * wz) / jz
+        nwx = wx + dt_s * (tau_x - (jz - jy) * my * mz - cw * mx) / jx
+        nwy = wy + dt_s * (tau_y - (jx - jz) * mz * mx - cw * my) / jy
+        nwz = wz + dt_s * (tau_z - (jy - jx) * mx * my - cw * mz) / jz
         ox, oy, oz = 0.5 * (wx + nwx) * dt_s, 0.5 * (wy + nwy) * dt_s, 0.5 * (wz + nwz) * dt_s
         ang = math.sqrt(ox * ox + oy * oy + oz * oz)
         if ang > 1e-12:

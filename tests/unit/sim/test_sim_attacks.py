@@ -1,0 +1,116 @@
+"""Attacks: schedules, and each changes what it should and nothing else; gradual degradation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from skydrift import frames
+from skydrift.attacks import ImuBiasDrift, TimingJitter, as_attack_list, combine
+from skydrift.sim import simulate
+
+ONSET_S = 8.0  # as in conftest.py (fixtures hover_bias, hover_jitter)
+
+
+def test_imu_bias_ramp_and_cap():
+    a = ImuBiasDrift(onset_s=10.0, accel_rate_m_s3=(0.3, 0.0, -0.4), gyro_rate_rad_s2=(0.0, 0.01, 0.0), accel_cap_m_s2=1.0)
+    t = np.array([0.0, 9.99, 10.0, 11.0, 12.0, 100.0])
+    b = a.accel_bias(t)
+    assert np.all(b[:3] == 0)
+    assert np.allclose(b[3], (0.3, 0.0, -0.4))
+    assert np.linalg.norm(b[-1]) == pytest.approx(1.0)  # capped, direction kept
+    assert np.allclose(b[-1] / np.linalg.norm(b[-1]), (0.6, 0.0, -0.8))
+    assert np.allclose(a.gyro_bias(t)[-1], (0.0, 0.9, 0.0))
+    assert np.allclose(a.magnitude(t), np.linalg.norm(b, axis=1) + np.linalg.norm(a.gyro_bias(t), axis=1))
+
+
+def test_jitter_schedule_and_draws():
+    j = TimingJitter(onset_s=5.0, probability=0.1, probability_rate_per_s=0.02, max_probability=0.5,
+                     delay_ms=(2.0, 10.0), delay_growth_per_s=0.1, max_delay_ms=25.0)
+    assert np.allclose(j.probability_at([0.0, 5.0, 10.0, 100.0]), [0.0, 0.1, 0.2, 0.5])
+    t = np.linspace(0, 60, 20000)
+    d = j.draw_delays_s(t, np.random.default_rng(0))
+    assert np.all(d[t < 5.0] == 0)
+    hit = d > 0
+    assert np.all(d[hit] >= 2e-3 - 1e-12) and d.max() <= 25e-3 + 1e-12
+    late = t > 40
+    assert abs(hit[late].mean() - 0.5) < 0.03
+    assert np.all(j.magnitude(t[t < 5]) == 0) and np.all(np.diff(j.magnitude(t[t >= 5])) >= -1e-15)
+
+
+def test_attacks_compose():
+    a, b = ImuBiasDrift(), TimingJitter()
+    assert combine(a, b) == (a, b) and as_attack_list(None) == () and as_attack_list(a) == (a,)
+    with pytest.raises(TypeError):
+        as_attack_list(["bias"])
+    f = simulate("hover", attack=[ImuBiasDrift(onset_s=1.0), TimingJitter(onset_s=1.0, probability=0.5)], seed=2, duration_s=4.0)
+    assert f.meta["attack_kinds"] == ["imu_bias", "timing_jitter"]
+    assert f.meta["counters"]["n_delayed_updates"] > 0 and np.abs(f.truth.attack_accel_frd_m_s2).max() > 0
+
+
+def _before(f, t=ONSET_S):
+    return f.telemetry.t_s < t
+
+
+@pytest.mark.parametrize("attacked", ["hover_bias", "hover_jitter"])
+def test_nothing_changes_before_onset(hover_nominal, attacked, request):
+    f = request.getfixturevalue(attacked)
+    m = _before(f)
+    for name in ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "thrust", "motors", "rate_sp_frd_rad_s"):
+        assert np.array_equal(getattr(f.telemetry, name)[m], getattr(hover_nominal.telemetry, name)[m]), name
+    assert np.array_equal(f.truth.pos_ned_m[m], hover_nominal.truth.pos_ned_m[m])
+    assert np.all(f.attack_magnitude[m] == 0)
+    assert f.onset_s == ONSET_S
+    # the attack never touches the sensors' own errors or the clocks
+    assert np.array_equal(f.truth.accel_bias_frd_m_s2, hover_nominal.truth.accel_bias_frd_m_s2)
+    assert np.array_equal(f.truth.gyro_bias_frd_rad_s, hover_nominal.truth.gyro_bias_frd_rad_s)
+    assert np.array_equal(f.telemetry.t_s, hover_nominal.telemetry.t_s)
+    assert np.array_equal(f.telemetry.t_boot_s, hover_nominal.telemetry.t_boot_s)
+    assert np.array_equal(f.estimator_t_s, hover_nominal.estimator_t_s)
+    # ... and something does change after onset
+    after = ~m
+    assert not np.array_equal(f.telemetry.q_nb[after], hover_nominal.telemetry.q_nb[after])
+
+
+def test_imu_bias_changes_the_imu_samples_only(hover_bias, hover_nominal):
+    tr = hover_bias.truth
+    t = tr.t_s
+    on = t >= ONSET_S
+    assert np.allclose(tr.attack_accel_frd_m_s2[on], np.outer(t[on] - ONSET_S, (0.2, 0.0, 0.1)))
+    assert np.allclose(tr.attack_gyro_frd_rad_s[on], np.outer(t[on] - ONSET_S, (0.0, 0.004, 0.0)))
+    assert hover_bias.meta["counters"]["n_delayed_updates"] == 0 and hover_bias.meta["counters"]["n_skipped_updates"] == 0
+    assert np.all(hover_bias.attack_magnitude[on][1:] > 0)
+    # the estimate is corrupted (here mostly its attitude), and the control flies on the estimate
+    def att_err_deg(f):
+        return np.degrees(np.linalg.norm(frames.attitude_error_frd(f.telemetry.q_nb, f.truth.q_nb), axis=1))
+    assert att_err_deg(hover_bias)[-1] > 1.0
+    assert att_err_deg(hover_bias)[-1] > 5 * att_err_deg(hover_nominal).max()
+
+
+def test_jitter_changes_control_timing_only(hover_jitter, hover_nominal):
+    c = hover_jitter.meta["counters"]
+    assert c["n_delayed_updates"] > 50 and c["n_skipped_updates"] > 0
+    assert np.all(hover_jitter.truth.attack_accel_frd_m_s2 == 0) and np.all(hover_jitter.truth.attack_gyro_frd_rad_s == 0)
+    # the delayed outputs show up as stale / held motor commands: more identical consecutive outputs
+    def held(f):
+        m = f.telemetry.motors[f.telemetry.t_s > ONSET_S]
+        return np.mean(np.all(np.diff(m, axis=0) == 0, axis=1))
+    assert held(hover_jitter) >= held(hover_nominal)
+    assert np.all(hover_jitter.attack_magnitude[hover_jitter.telemetry.t_s >= ONSET_S] > 0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario, attack", [
+    ("square", ImuBiasDrift()),
+    ("square", ImuBiasDrift(accel_rate_m_s3=(0.0, 0.0, 0.0), gyro_rate_rad_s2=(0.005, 0.0, 0.0))),
+    ("hover", TimingJitter()),
+])
+def test_default_attacks_degrade_gradually(scenario, attack):
+    """The documented behaviour: no visible effect right after onset, true error > 0.5 m later."""
+    f = simulate(scenario, attack=attack, seed=11)
+    t, err = f.truth.t_s, f.truth.tracking_error_m
+    on = f.onset_s
+    early = (t >= on) & (t < on + 10.0)
+    assert err[early].max() < 0.5
+    late = np.flatnonzero((t >= on) & (err > 0.5))
+    assert late.size and 10.0 < t[late[0]] - on < 60.0

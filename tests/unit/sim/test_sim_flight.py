@@ -1,0 +1,103 @@
+"""Closed loop: tracking, airborne start, telemetry contents, reproducibility, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from skydrift.attacks import ImuBiasDrift, TimingJitter
+from skydrift.samples import SampleArrays
+from skydrift.sim import SimConfig, simulate
+from skydrift.sim.controller import CascadeController
+from skydrift.sim.vehicle import VehicleParams
+
+
+def test_square_tracking_error_well_under_0_3_m(square_nominal):
+    err = square_nominal.truth.tracking_error_m
+    assert err.mean() < 0.15
+    assert np.percentile(err, 95) < 0.25
+    assert err.max() < 0.3
+    # it really flew the square: the reference moved ~20 m in 20 s
+    path = np.sum(np.linalg.norm(np.diff(square_nominal.truth.ref_pos_ned_m, axis=0), axis=1))
+    assert path > 15.0
+
+
+def test_flight_is_airborne_from_the_first_sample(square_nominal, hover_nominal):
+    for f in (square_nominal, hover_nominal):
+        alt = -f.truth.pos_ned_m[:, 2]
+        assert alt.min() > 9.5  # default altitude 10 m, from t = 0
+        assert np.all(f.telemetry.thrust > 0.4) and np.all(f.telemetry.thrust < 0.8)
+
+
+def test_telemetry_is_valid_50_hz_sample_arrays(square_nominal):
+    tel = square_nominal.telemetry
+    assert isinstance(tel, SampleArrays)
+    tel.validate()
+    assert len(tel) == 20 * 50 + 1
+    assert tel.t_s[0] == 0.0 and np.allclose(np.diff(tel.t_s), 0.02, atol=1e-12)
+    assert np.allclose(np.diff(tel.t_boot_s), 0.02, atol=1e-9)
+    assert np.all(np.isfinite(tel.motors)) and tel.motors.min() > 0 and tel.motors.max() < 1
+    assert np.all(np.isfinite(tel.rate_sp_frd_rad_s))
+    # MAVLink float fields: values are exactly float32
+    for a in (tel.pos_ned_m, tel.q_nb, tel.thrust):
+        assert np.array_equal(a, a.astype(np.float32).astype(np.float64))
+    tr = square_nominal.truth
+    assert np.array_equal(tr.t_s, tel.t_s)
+    assert square_nominal.onset_s is None and np.all(square_nominal.attack_magnitude == 0)
+
+
+def test_same_seed_same_flight_other_seed_other_flight():
+    a = simulate("hover", seed=3, duration_s=3.0)
+    b = simulate("hover", seed=3, duration_s=3.0)
+    c = simulate("hover", seed=4, duration_s=3.0)
+    assert np.array_equal(a.telemetry.pos_ned_m, b.telemetry.pos_ned_m)
+    assert np.array_equal(a.truth.q_nb, b.truth.q_nb)
+    assert a.meta == b.meta
+    assert not np.array_equal(a.telemetry.pos_ned_m, c.telemetry.pos_ned_m)
+
+
+def test_generator_seed_is_accepted():
+    f = simulate("hover", seed=np.random.default_rng(1), duration_s=1.0)
+    assert f.meta["seed"] is None and len(f.telemetry) == 51
+
+
+def test_attack_extends_default_duration():
+    f = simulate("hover", attack=TimingJitter(onset_s=30.0))
+    assert f.duration_s == pytest.approx(90.0)
+    assert f.onset_s == 30.0
+
+
+def test_mixer_outputs_hover_for_hover_thrust():
+    v = VehicleParams()
+    c = CascadeController(vehicle=v)
+    out = c._mix(v.hover_thrust, 0.0, 0.0, 0.0)
+    assert np.allclose(out, np.sqrt(v.hover_thrust))
+    # a roll-right torque speeds up the left motors (2, 3) and slows the right ones (1, 4)
+    m = c._mix(v.hover_thrust, 0.1, 0.0, 0.0)
+    assert m[1] > out[1] and m[2] > out[2] and m[0] < out[0] and m[3] < out[3]
+    # saturation keeps outputs within 0..1
+    m = c._mix(1.0, 5.0, -5.0, 2.0)
+    assert min(m) >= 0.0 and max(m) <= 1.0
+
+
+@pytest.mark.parametrize("kw, exc", [
+    (dict(scenario="loop"), ValueError),
+    (dict(scenario="square", duration_s=-1.0), ValueError),
+    (dict(scenario="square", side_m=0.0), ValueError),
+    (dict(scenario="square", attack="imu"), TypeError),
+    (dict(scenario="hover", config=SimConfig(control_rate_hz=240)), ValueError),
+])
+def test_bad_input_raises_clear_errors(kw, exc):
+    with pytest.raises(exc):
+        simulate(**kw)
+
+
+def test_bad_attack_parameters_raise():
+    with pytest.raises(ValueError):
+        ImuBiasDrift(accel_rate_m_s3=(1.0, 2.0))
+    with pytest.raises(ValueError):
+        ImuBiasDrift(onset_s=float("nan"))
+    with pytest.raises(ValueError):
+        TimingJitter(delay_ms=(5.0, 1.0))
+    with pytest.raises(ValueError):
+        TimingJitter(probability=1.5)
