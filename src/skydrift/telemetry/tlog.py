@@ -59,14 +59,17 @@ def _types_present(conn: Any, types: tuple[str, ...]) -> list[str]:
 
 
 def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES, stats: dict[str, Any] | None = None):
-    """Yield the pymavlink messages of ``types`` (plus BAD_DATA) in file order.
+    """Yield the pymavlink messages of ``types`` (plus BAD_DATA) in file order, ``_timestamp`` set.
 
-    ``types=None`` yields every message.
-
-    Exceptions pymavlink raises on a damaged packet are counted in
-    ``stats["decode_errors"]`` and reading goes on with the next packet.
+    ``types=None`` yields every message.  pymavlink's mmap reader indexes every
+    packet first (it skips bytes that cannot start a packet, which is how it
+    resynchronises after damage); each wanted packet is then decoded on its own
+    with a CRC check, so a damaged packet can never swallow the ones after it.
+    A packet that fails to decode is yielded as ``BAD_DATA`` (counted by the
+    aligner); a last packet cut short is counted in ``stats["truncated_tail_bytes"]``.
     """
     from pymavlink import mavutil
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
     stats = {} if stats is None else stats
     try:
@@ -75,51 +78,56 @@ def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES
         raise TelemetryError(f"{path}: pymavlink cannot open it as a tlog ({exc})") from exc
     if getattr(conn, "data_map", None) is None:
         raise TelemetryError(f"{path}: empty tlog")
-    wanted = None if types is None else _types_present(conn, types) + ["BAD_DATA"]
-    errors = 0
-    last_ofs = -1
     try:
-        while True:
-            try:
-                msg = conn.recv_match(type=wanted)
-            except Exception as exc:  # damaged packet that pymavlink could not even wrap as BAD_DATA
-                errors += 1
-                if errors <= 3:
-                    log.warning("%s: skipping an undecodable packet (%s)", path, exc)
-                # skip_to_type already moved the index past this packet; guard against a loop
-                if conn.offset == last_ofs:
-                    break
-                last_ofs = conn.offset
-                continue
-            if msg is None:
+        if types is None:
+            ids = list(conn.offsets)
+        else:
+            ids = [conn.name_to_id[t] for t in _types_present(conn, types) if t in conn.name_to_id]
+        parts = [np.asarray(conn.offsets[i], dtype=np.int64) for i in ids if conn.offsets.get(i)]
+        offsets = np.sort(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
+        data = conn.data_map
+        size = int(conn.data_len)
+        decode = conn.mav.decode
+        unpack_ts = struct.Struct(">Q").unpack_from
+        stats["truncated_tail_bytes"] = 0
+        bad = 0
+        for o in offsets.tolist():
+            if o + 11 > size or o + _packet_len(data, o) > size:
+                stats["truncated_tail_bytes"] = size - o  # the last packet is cut short
                 break
+            buf = bytearray(data[o + 8:o + _packet_len(data, o)])
+            try:
+                msg = decode(buf)
+            except Exception as exc:  # bad CRC, unknown id, garbage: one packet lost
+                bad += 1
+                msg = mavlink.MAVLink_bad_data(buf, str(exc))
+            msg._timestamp = unpack_ts(data, o)[0] * 1e-6
             yield msg
+        stats["packets_undecodable"] = bad
+        if not stats["truncated_tail_bytes"]:
+            stats["truncated_tail_bytes"] = _tail_bytes(conn)
     finally:
-        stats["decode_errors"] = stats.get("decode_errors", 0) + errors
         stats["packets_indexed"] = int(getattr(conn, "_count", 0))
-        end = _indexed_end(conn)
-        stats["truncated_tail_bytes"] = max(0, int(conn.data_len) - end) if end else 0
         conn.close()
 
 
-def _indexed_end(conn: Any) -> int:
-    """Byte offset just after the last packet pymavlink indexed."""
-    best = 0
-    for mtype, offs in getattr(conn, "offsets", {}).items():
-        if offs:
-            best = max(best, offs[-1])
-    if not best:
-        return 0
-    # length of the packet at ``best``
-    d = conn.data_map
-    if best + 10 > conn.data_len:
-        return best
-    marker = d[best + 8]
-    plen = d[best + 9]
-    n = 8 + plen + (8 if marker == 0xFE else 12)
-    if marker == 0xFD and d[best + 10] & 0x01:
+def _packet_len(data: Any, o: int) -> int:
+    n = data[o + 9] + (8 if data[o + 8] == 0xFE else 12)
+    if data[o + 8] == 0xFD and data[o + 10] & 0x01:
         n += 13
-    return min(best + n, conn.data_len)
+    return 8 + n
+
+
+def _tail_bytes(conn: Any) -> int:
+    """Bytes after the last complete packet (a log cut while writing)."""
+    last = max((offs[-1] for offs in conn.offsets.values() if offs), default=None)
+    size = int(conn.data_len)
+    if last is None:
+        return size
+    if last + 11 > size:
+        return size - last
+    end = last + _packet_len(conn.data_map, last)
+    return size - last if end > size else size - end
 
 
 def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressFn | None = None) -> LogData:
@@ -164,7 +172,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     in_air = np.where(landed >= 0, (landed == MAV_LANDED_STATE_IN_AIR).astype(np.int64), -1)
     est_t, est_r = al.estimator_ratios
     notes = []
-    if stats.get("bad_data") or stats.get("decode_errors"):
+    if stats.get("bad_data"):
         notes.append(f"{stats.get('bad_data', 0)} damaged packets skipped (bad CRC / garbage), reading resynchronised")
     if stats.get("truncated_tail_bytes"):
         notes.append(f"truncated tail: last {stats['truncated_tail_bytes']} bytes are not a complete packet")

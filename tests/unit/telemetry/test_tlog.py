@@ -1,0 +1,159 @@
+"""tlog reading: synthetic tlogs written in tmp_path, damaged copies, the copied excerpt, shared logs."""
+
+from __future__ import annotations
+
+import lzma
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skydrift.alignment import MavlinkAligner
+from skydrift.errors import TelemetryError
+from skydrift.samples import SampleArrays
+from skydrift.telemetry.logs import SETTLE_S, read_log
+
+from . import mavgen
+
+DATA = Path(__file__).resolve().parents[2] / "data"
+N = 1500  # 30 s
+
+
+@pytest.fixture(scope="module")
+def tlog(tmp_path_factory) -> Path:
+    return mavgen.write_tlog(tmp_path_factory.mktemp("tlog") / "synthetic.tlog", mavgen.px4_stream(N, noise=1.0))
+
+
+def test_synthetic_tlog_reads_airborne_part_only(tlog):
+    d = read_log(tlog)
+    assert d.kind == "tlog" and d.autopilot == "px4"
+    raw = tlog.read_bytes()
+    assert d.t0_unix_s == pytest.approx(struct.unpack(">Q", raw[:8])[0] * 1e-6)
+    a, s = d.all_samples, d.samples
+    assert len(a) == N
+    # landed state (1 Hz) says in the air from 2 s to 29 s of the flight; minus the settle time at both ends
+    flight_t = a.t_boot_s - a.t_boot_s[0]
+    assert s.t_boot_s[0] - a.t_boot_s[0] == pytest.approx(2.0 + SETTLE_S, abs=0.05)
+    assert s.t_boot_s[-1] - a.t_boot_s[0] == pytest.approx(29.0 - SETTLE_S, abs=0.05)
+    assert d.airborne.sum() == len(s)
+    assert len(np.unique(s.segment)) == 1
+    assert flight_t[-1] == pytest.approx(0.02 * (N - 1), abs=1e-6)
+    assert len(d.estimator_t_s) == N // 5 and d.estimator_test_ratios.shape == (N // 5, 6)
+    assert d.stats["bad_data"] == 0 and d.stats["truncated_tail_bytes"] == 0
+
+
+def test_replay_equals_live_alignment(tlog):
+    """read_log gives exactly what the streaming aligner gives on the same messages."""
+    d = read_log(tlog)
+    al = MavlinkAligner(t0_s=d.t0_unix_s)
+    live = []
+    for t, m in mavgen.messages(mavgen.px4_stream(N, noise=1.0)):
+        t = round(t * 1e6) * 1e-6  # the tlog stores µs
+        live += al.update(m, t)
+    live = SampleArrays.from_samples(live)
+    for name in ("t_boot_s", "pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "thrust", "motors", "segment"):
+        np.testing.assert_allclose(getattr(d.all_samples, name), getattr(live, name), atol=1e-9, err_msg=name)
+    np.testing.assert_allclose(d.all_samples.t_s, live.t_s, atol=2e-6)
+
+
+def test_truncated_tlog_keeps_what_came_before(tlog, tmp_path):
+    raw = tlog.read_bytes()
+    cut = tmp_path / "cut.tlog"
+    cut.write_bytes(raw[: int(len(raw) * 0.6) + 5])  # ends inside a packet
+    d = read_log(cut)
+    full = read_log(tlog)
+    assert 0 < d.stats["truncated_tail_bytes"] < 300
+    assert 0.5 * len(full.all_samples) < len(d.all_samples) < 0.65 * len(full.all_samples)
+    n = len(d.all_samples)
+    np.testing.assert_array_equal(d.all_samples.pos_ned_m, full.all_samples.pos_ned_m[:n])
+
+
+def test_byte_flipped_tlog_resynchronises_and_counts(tlog, tmp_path):
+    rng = np.random.default_rng(7)
+    b = bytearray(tlog.read_bytes())
+    for i in rng.integers(100, len(b), 60):
+        b[i] ^= 0xFF
+    bad = tmp_path / "flipped.tlog"
+    bad.write_bytes(bytes(b))
+    d = read_log(bad)
+    full = read_log(tlog)
+    assert d.stats["bad_data"] > 0 and d.stats["bad_data"] == d.stats["packets_undecodable"]
+    assert any("damaged" in n for n in d.notes)
+    assert len(d.all_samples) > 0.9 * len(full.all_samples)
+    d.samples.validate()
+
+
+def test_xz_tlog_and_truncated_xz(tlog, tmp_path):
+    raw = tlog.read_bytes()
+    xz = tmp_path / "synthetic.tlog.xz"
+    xz.write_bytes(lzma.compress(raw))
+    d = read_log(xz)
+    assert len(d.all_samples) == N
+    trunc = tmp_path / "trunc.tlog.xz"
+    trunc.write_bytes(xz.read_bytes()[: len(xz.read_bytes()) * 2 // 3])
+    d2 = read_log(trunc)
+    assert d2.stats.get("xz_truncated") == 1
+    assert 0 < len(d2.all_samples) < N
+
+
+@pytest.mark.parametrize(
+    "content, match",
+    [
+        (b"", "empty"),
+        (b"\x00" * 5, "too short|no usable|empty"),
+        (bytes(range(256)) * 40, "no usable"),
+    ],
+)
+def test_unusable_tlogs_raise_clear_errors(tmp_path, content, match):
+    p = tmp_path / "bad.tlog"
+    p.write_bytes(content)
+    with pytest.raises(TelemetryError, match=match):
+        read_log(p)
+
+
+def test_missing_file_and_directory(tmp_path):
+    with pytest.raises(TelemetryError, match="no such file"):
+        read_log(tmp_path / "nope.tlog")
+    with pytest.raises(TelemetryError, match="directory"):
+        read_log(tmp_path)
+
+
+def test_tlog_without_state_streams_names_them(tmp_path):
+    hb = [x for x in mavgen.px4_stream(200) if x[2] in ("HEARTBEAT", "SERVO_OUTPUT_RAW")]
+    p = mavgen.write_tlog(tmp_path / "hb.tlog", hb)
+    with pytest.raises(TelemetryError, match="LOCAL_POSITION_NED"):
+        read_log(p)
+
+
+def test_never_airborne_is_a_clear_error(tmp_path):
+    ground = mavgen.write_tlog(tmp_path / "ground.tlog", mavgen.px4_stream(400, ground_s=100.0))
+    with pytest.raises(TelemetryError, match="no airborne"):
+        read_log(ground)
+
+
+def test_copied_px4_sitl_excerpt():
+    d = read_log(DATA / "hover_nominal_01_first26s.tlog.xz")
+    assert d.kind == "tlog" and d.autopilot == "px4"
+    assert d.airborne_rule.startswith("landed state")
+    s = d.samples.validate()
+    assert 400 < len(s) < 1300
+    # climbing to / hovering at 10 m
+    assert -11.0 < s.pos_ned_m[:, 2].min() and s.pos_ned_m[:, 2].max() < -1.0
+    assert 40 < d.sample_rate_hz < 70
+    assert d.stats["bad_data"] == 0
+
+
+def test_all_shared_tlogs_parse(shared_data):
+    files = sorted((shared_data / "px4sitl").glob("*.tlog")) + sorted((shared_data / "real").glob("*/*.tlog"))
+    if not files:
+        pytest.skip("no shared tlogs")
+    for f in files:
+        d = read_log(f)
+        assert len(d.samples) > 50, f
+        d.samples.validate()
+        if f.parent.name == "px4sitl":
+            assert d.autopilot == "px4" and d.sample_rate_hz > 35, f
+            assert len(d.estimator_t_s) > 100, f
+        else:
+            assert d.autopilot == "ardupilot", f
