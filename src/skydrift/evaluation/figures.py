@@ -53,11 +53,18 @@ def _attack_figure(plt, runs: Sequence[RunScore], threshold: float, title: str, 
         r = s.detectors.get("residual")
         if r is not None and np.isfinite(r.t_alarm_s):
             ax.axvline(r.t_alarm_s - t0, color="C4", lw=1, ls="-.", label="residual alarm")
+        # Runs that end in loss of control would squash the interesting part: scale the axes
+        # to the pre-instability phase (SD up to 10 s after visible instability, error to 3 m).
+        t_end = ti + 10.0 if np.isfinite(ti) else np.inf
+        pre = s.trace["sd"][(s.trace["t_s"] <= t_end) & np.isfinite(s.trace["sd"])]
+        if pre.size and np.isfinite(threshold):
+            ax.set_ylim(0.0, max(2.0 * threshold, 1.2 * float(pre.max())))
         ax2 = ax.twinx()
         et = s.trace.get("err_t_s")
         if et is not None and et.size:
             ax2.plot(et - t0, s.trace["tracking_error_m"], color="0.6", lw=0.8)
             ax2.set_ylabel("true error (m)", color="0.5")
+            ax2.set_ylim(0.0, 3.0)
         ax.set_title(f"{s.scenario} {s.variant} (level {s.intensity}) — {s.run_id}", fontsize=9)
         ax.set_ylabel("SD")
         ax.set_xlabel("time (s)")

@@ -196,6 +196,7 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
             "what": "calibrated on the calibration flights plus some aggressive healthy flights; "
             "scored on every other run (those aggressive flights excluded)",
             "calibration": e["calibration"],
+            "nominal_sd": e["nominal_sd"],
             "protocol": {k: e["protocol"][k] for k in ("calibration_runs", "heldout_nominal_runs", "attack_runs")},
             "detectors": e["detectors"],
         }
@@ -254,25 +255,70 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
             w.writerow({k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v) for k, v in r.items()})
 
 
-def _paper_comparison(summary: dict[str, Any]) -> tuple[list[str], list[str]]:
-    """Markdown rows of the paper-vs-ours table and the honest notes."""
-    sdet = summary["detectors"].get("stability_drift", {})
-    nsd = summary.get("nominal_sd", {})
-    rows: list[str] = []
-    notes: list[str] = []
+def _claim_cells(detectors: dict[str, Any], nsd: dict[str, Any]) -> list[str]:
+    """Our value for each paper claim (same order as ``_CLAIMS``) from one calibration's detectors."""
+    sdet = detectors.get("stability_drift", {})
+    att = sdet.get("attacks", {})
+    cells: list[str] = []
     mean, std = nsd.get("mean"), nsd.get("std")
     cv = (std / mean) if mean and std is not None else None
-    rows.append(f"| nominal SD mean ± std | 0.016 ± 0.006 (CV 0.38), 20 runs | {_fmt(mean, 3)} ± {_fmt(std, 3)} (CV {_fmt(cv)}), {nsd.get('runs')} held-out runs |")
+    cells.append(f"{_fmt(mean, 3)} ± {_fmt(std, 3)} (CV {_fmt(cv)}), {nsd.get('runs')} held-out runs")
+    agg = sdet.get("nominal_by_scenario", {}).get("aggressive", {})
+    cells.append(
+        f"{sdet.get('false_alarm_runs')} of {sdet.get('nominal_runs')} held-out runs warned "
+        f"({_fmt(sdet.get('false_warnings_per_hour'), 1)} /h); aggressive: {agg.get('false_alarm_runs', '–')} of {agg.get('runs', '–')}"
+    )
+    for a in ATTACKS:
+        ab = att.get(a, {})
+        cells.append(
+            f"{_fmt(ab.get('mean_lead_time_s'))} s (min {_fmt(ab.get('min_lead_time_s'))}, max {_fmt(ab.get('max_lead_time_s'))}; "
+            f"over {ab.get('lead_time_runs', 0)} of {ab.get('runs', 0)} runs; {ab.get('warned_before_instability', 0)} warned first)"
+        )
+    per_sc = [blk.get("mean_lead_time_s") for a in ATTACKS for blk in att.get(a, {}).get("by_scenario", {}).values()]
+    per_sc = [v for v in per_sc if v is not None]
+    cells.append(f"{_fmt(min(per_sc))} – {_fmt(max(per_sc))} s (means per scenario and attack)" if per_sc else "–")
+    pe = [att.get(a, {}).get("median_pos_error_at_warning_m") for a in ATTACKS]
+    cells.append(f"imu_bias {_fmt(pe[0])} m, timing_jitter {_fmt(pe[1])} m")
+    for a in ATTACKS:
+        rd = detectors.get("residual", {}).get("attacks", {}).get(a, {})
+        cells.append(
+            f"residual: {rd.get('detected', 0)}/{rd.get('runs', 0)} detected, mean delay {_fmt(rd.get('mean_delay_s'))} s; "
+            f"stability drift: {att.get(a, {}).get('detected', 0)}/{att.get(a, {}).get('runs', 0)}, {_fmt(att.get(a, {}).get('mean_delay_s'))} s"
+        )
+    return cells
+
+
+_CLAIMS: tuple[tuple[str, str], ...] = (
+    ("nominal SD mean ± std", "0.016 ± 0.006 (CV 0.38), 20 runs"),
+    ("false warnings, nominal + aggressive", "0"),
+    ("mean lead time, imu_bias", "6.8 s"),
+    ("mean lead time, timing_jitter", "5.1 s"),
+    ("lead time range over scenarios × attacks", "4.9 – 7.3 s"),
+    ("median position error at the warning", "< 0.12 m (bias drift)"),
+    ("detection delay, imu_bias: residual vs stability drift", "residual only late (~40 s vs ~12 s)"),
+    ("detection delay, timing_jitter: residual vs stability drift", "residual quiet until late (vs ~8 s)"),
+)
+
+
+def _paper_comparison(summary: dict[str, Any]) -> tuple[list[str], list[str], list[str]]:
+    """Header, rows of the paper-vs-ours table, and the honest notes."""
+    sdet = summary["detectors"].get("stability_drift", {})
+    cols = [_claim_cells(summary["detectors"], summary.get("nominal_sd", {}))]
+    header = ["| claim | paper | skydrift |", "|---|---|---|"]
+    env = summary.get("envelope_calibration")
+    if env:
+        cols.append(_claim_cells(env["detectors"], env.get("nominal_sd", {})))
+        header = ["| claim | paper | skydrift (calibrated on hover/slow/square) | skydrift (calibration also covers aggressive flights) |",
+                  "|---|---|---|---|"]
+    rows = [f"| {c} | {pv} | " + " | ".join(col[i] for col in cols) + " |" for i, (c, pv) in enumerate(_CLAIMS)]
+    notes: list[str] = []
     notes.append(
         "Nominal SD: the paper does not say how the 12 state components are scaled in D_t, so its absolute "
         "0.016 is not comparable with ours (we use the divergence norm chosen in calibration; with the "
         "'normalized' norm D is about 1 in nominal flight). The spread relative to the mean (CV) is the comparable part."
     )
-    fa = sdet.get("false_alarm_runs")
-    nr = sdet.get("nominal_runs")
     agg = sdet.get("nominal_by_scenario", {}).get("aggressive", {})
-    rows.append(f"| false warnings, nominal + aggressive | 0 | {fa} of {nr} held-out runs warned ({_fmt(sdet.get('false_warnings_per_hour'), 1)} /h); aggressive: {agg.get('false_alarm_runs', '–')} of {agg.get('runs', '–')} |")
-    if fa:
+    if sdet.get("false_alarm_runs"):
         notes.append(
             "False warnings: the threshold T = mu + 2.5 sigma is computed from calibration flights only and was not tuned "
             "afterwards; held-out flights that exceed it are reported as they are."
@@ -281,41 +327,23 @@ def _paper_comparison(summary: dict[str, Any]) -> tuple[list[str], list[str]]:
         others = sum(nb["false_alarm_runs"] for sc, nb in sdet.get("nominal_by_scenario", {}).items() if sc != "aggressive")
         notes.append(
             f"Aggressive flights: {agg['false_alarm_runs']} of {agg['runs']} warned (other scenarios: {others} runs). "
-            "The paper reports none. Our primary calibration follows the paper's scenarios (hover, slow, square) and never "
-            "sees aggressive dynamics, so the model residuals of hard maneuvers fall outside the learned baseline; "
-            "see the secondary calibration below (when run), which also learns from some aggressive flights."
+            "The paper reports none. The primary calibration follows the paper's scenarios (hover, slow, square) and never "
+            "sees aggressive dynamics, so the model residuals of hard maneuvers fall outside the learned baseline"
+            + ("; the second column calibrates on some aggressive flights too (same alpha, nothing learned from attacks)." if env else ".")
         )
-    for att, paper_lead in PAPER["lead_time_s"].items():
-        ab = sdet.get("attacks", {}).get(att, {})
-        rows.append(
-            f"| mean lead time, {att} | {paper_lead} s | {_fmt(ab.get('mean_lead_time_s'))} s "
-            f"(min {_fmt(ab.get('min_lead_time_s'))}, max {_fmt(ab.get('max_lead_time_s'))}; {ab.get('lead_time_runs', 0)} of {ab.get('runs', 0)} runs with both a warning and visible instability) |"
-        )
-    per_sc = []
-    for att in ATTACKS:
-        for sc, blk in sdet.get("attacks", {}).get(att, {}).get("by_scenario", {}).items():
-            v = blk.get("mean_lead_time_s")
-            if v is not None:
-                per_sc.append(v)
-    rng = f"{_fmt(min(per_sc))} – {_fmt(max(per_sc))} s" if per_sc else "–"
-    rows.append(f"| lead time range over scenarios × attacks | 4.9 – 7.3 s | {rng} (means per scenario and attack) |")
-    pe = [sdet.get("attacks", {}).get(a, {}).get("median_pos_error_at_warning_m") for a in ATTACKS]
-    rows.append(f"| median position error at the warning | < 0.12 m (bias drift) | imu_bias {_fmt(pe[0])} m, timing_jitter {_fmt(pe[1])} m |")
-    rd = summary["detectors"].get("residual", {}).get("attacks", {}).get("imu_bias", {})
-    rows.append(
-        f"| residual baseline, imu_bias | reacts only late (~40 s vs ~12 s) | detection rate {_fmt(rd.get('detection_rate'))}, mean delay {_fmt(rd.get('mean_delay_s'))} s vs stability drift {_fmt(sdet.get('attacks', {}).get('imu_bias', {}).get('mean_delay_s'))} s |"
-    )
     notes.append(
         "Lead time depends on what counts as 'visible instability', which the paper does not define; we report "
         f"several definitions (primary: {summary.get('primary_instability')}). A run that never becomes visibly "
-        "unstable, or is never warned about, has no lead time and is left out of the mean (counts given)."
+        "unstable, or is never warned about, has no lead time and is left out of the mean (counts given); "
+        "negative lead times (warning after instability) are included."
     )
     if summary.get("source") == "simulator":
         notes.append(
             "Our runs come from skydrift's built-in simulator, not PX4 + Gazebo; attack intensities are ours (see the "
-            "protocol settings), chosen to destabilise within the flight, not to match unpublished paper values."
+            "protocol settings), chosen to destabilise within the flight, not to match unpublished paper values. "
+            "Longer lead times than the paper's mostly reflect slower attacks, not a better detector."
         )
-    return rows, notes
+    return header, rows, notes
 
 
 def _detector_table(summary: dict[str, Any], att: str) -> list[str]:
@@ -350,8 +378,8 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str]) -> str:
         f"`{d['name']}`" + (f" ({d['signal']} > {d['level']:.3g}" + (f" for {d['sustain_s']} s" if d.get("sustain_s") else "") + ")" if "signal" in d else "")
         for d in summary["instability_definitions"]
     ) + f"; primary: `{summary['primary_instability']}`. Lead time = t_instability − t_warning; delay = t_warning − t_onset.")
-    rows, notes = _paper_comparison(summary)
-    out += ["", "## Paper vs. skydrift", "", "| claim | paper | skydrift |", "|---|---|---|", *rows, "", "### Notes", ""]
+    header, rows, notes = _paper_comparison(summary)
+    out += ["", "## Paper vs. skydrift", "", *header, *rows, "", "### Notes", ""]
     out += [f"- {n}" for n in notes + list(summary.get("notes", []))]
     out += ["", "## False warnings in healthy flight (held-out runs)", "",
             "| detector | threshold | runs | runs with a warning | warnings | per run | per flight hour | by scenario (runs warned / runs) |",
