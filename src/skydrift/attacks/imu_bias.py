@@ -5,10 +5,10 @@ an optional cap on its norm.  It is injected into the IMU samples *the estimator
 (as a compromised sensor driver would), so it reaches control only through the estimate.
 Each sample looks normal; what the attack changes is the estimator's view of the motion.
 
-Defaults: accelerometer, body x, 0.15 m/s^2 per s (the rate of the PX4 SITL reference runs), no cap.  With the built-in estimator this
-is absorbed as a slowly growing attitude error: stability drift sees it within seconds,
-while the vehicle still tracks its path; the true tracking error exceeds 0.5 m some tens of
-seconds after onset (see docs/simulator.md for measured times).
+Defaults: accelerometer, body x, 0.12 m/s^2 per s, no cap (the PX4 SITL reference run used
+0.15).  With the built-in estimator this is absorbed as a slowly growing attitude error:
+stability drift sees it early, while the vehicle still tracks its path; the true tracking
+error exceeds 0.5 m about 30-40 s after onset (see docs/simulator.md for measured times).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ class ImuBiasDrift:
     """
 
     onset_s: float = 20.0
-    accel_rate_m_s3: tuple[float, float, float] = (0.15, 0.0, 0.0)
+    accel_rate_m_s3: tuple[float, float, float] = (0.12, 0.0, 0.0)
     gyro_rate_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     accel_cap_m_s2: float | None = None
     gyro_cap_rad_s: float | None = None

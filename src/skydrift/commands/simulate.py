@@ -122,7 +122,7 @@ def register(app: typer.Typer) -> None:
         onset: float = typer.Option(20.0, "--onset", help="Attack onset (s after the mission start)."),
         sensor: str = typer.Option("accel", "--sensor", help="imu-bias: accel, gyro or both."),
         axis: str = typer.Option("x", "--axis", help="imu-bias: body axis x, y or z (FRD)."),
-        accel_rate: float = typer.Option(0.15, "--accel-rate", help="imu-bias: accelerometer ramp (m/s^2 per s)."),
+        accel_rate: float = typer.Option(0.12, "--accel-rate", help="imu-bias: accelerometer ramp (m/s^2 per s)."),
         gyro_rate: float = typer.Option(0.005, "--gyro-rate", help="imu-bias: gyroscope ramp (rad/s per s)."),
         cap: Optional[float] = typer.Option(None, "--cap", help="imu-bias: cap of the bias norm (m/s^2 or rad/s)."),
         jitter_probability: float = typer.Option(0.05, "--jitter-prob", help="jitter: delay probability per control update at onset."),
