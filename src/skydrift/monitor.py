@@ -37,8 +37,6 @@ log = logging.getLogger(__name__)
 
 #: MAV_LANDED_STATE_IN_AIR
 _IN_AIR = 2
-#: A clock going back by more than this on one component means a reboot (ms).
-REBOOT_BACKSTEP_MS = 1000
 _MAX_LATENCIES = 2_000_000
 _MAX_ALIGNER_ROWS = 1000
 
@@ -89,7 +87,7 @@ class _Vehicle:
 
     __slots__ = (
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
-        "lost", "boot_ms", "mav_type", "autopilot", "heartbeat_seen", "streams_checked", "missing",
+        "lost", "mav_type", "autopilot", "heartbeat_seen", "streams_checked", "missing",
         "error_kinds", "notes", "disabled", "gate",
     )
 
@@ -101,7 +99,6 @@ class _Vehicle:
         self.first_arrival_s = t_arrival_s
         self.last_arrival_s = t_arrival_s
         self.lost = False
-        self.boot_ms: dict[int, int] = {}
         self.mav_type: int | None = None
         self.autopilot: int | None = None
         self.heartbeat_seen = False
@@ -283,7 +280,6 @@ class Monitor:
         self._ignored_messages = 0
         self._errors = 0
         self._latencies = array("d")
-        self._boot_field: dict[type, str | None] = {}
 
     # -- properties ---------------------------------------------------------------------------------
     @property
@@ -390,17 +386,8 @@ class Monitor:
         if v.lost:
             self._resumed(v, t_arrival_s)
         v.last_arrival_s = t_arrival_s
-        mtype = msg.get_type()
-        if mtype == "HEARTBEAT":
-            if not self._heartbeat(v, msg):
-                return []
-        else:
-            fld = self._boot_field.get(type(msg), 0)
-            if fld == 0:
-                fld = "time_boot_ms" if "time_boot_ms" in getattr(msg, "fieldnames", ()) else None
-                self._boot_field[type(msg)] = fld
-            if fld is not None:
-                self._check_reboot(v, msg.get_srcComponent(), msg.time_boot_ms, t_arrival_s)
+        if msg.get_type() == "HEARTBEAT" and not self._heartbeat(v, msg):
+            return []
         if v.disabled:
             return []
         try:
@@ -490,6 +477,7 @@ class Monitor:
                 v.lost = True
                 v.stats.link_losses += 1
                 self._event("link_lost", v.sysid, f"no message for {now - v.last_arrival_s:.1f} s; waiting")
+            self._check_reboot(v)
             if not v.streams_checked and not v.disabled and now - v.first_arrival_s >= self.startup_grace_s:
                 v.streams_checked = True
                 self._check_streams(v)
@@ -558,17 +546,15 @@ class Monitor:
                     self._event("profile_mismatch", v.sysid, str(exc))
         return True
 
-    def _check_reboot(self, v: _Vehicle, compid: int, boot_ms: int, t_arrival_s: float) -> None:
-        last = v.boot_ms.get(compid)
-        v.boot_ms[compid] = boot_ms if last is None or boot_ms > last or boot_ms < last - REBOOT_BACKSTEP_MS else last
-        if last is not None and boot_ms < last - REBOOT_BACKSTEP_MS:
-            v.stats.reboots += 1
-            v.notes = f"rebooted x{v.stats.reboots}"
-            self._event(
-                "reboot", v.sysid,
-                f"vehicle clock went back from {last / 1e3:.1f} s to {boot_ms / 1e3:.1f} s at t={t_arrival_s - (self._t0 or 0):.1f} s; "
-                "new segment (the drift window restarts)",
-            )
+    def _check_reboot(self, v: _Vehicle) -> None:
+        # The aligner sees every vehicle-clock reset (time_boot_ms going back by more than its
+        # reset_s): it starts a new segment, so the drift window restarts; report it here.
+        st = getattr(v.aligner, "stats", None)
+        resets = int(getattr(st, "clock_resets", 0) or 0)
+        if resets > v.stats.reboots:
+            v.stats.reboots = resets
+            v.notes = f"rebooted x{resets}"
+            self._event("reboot", v.sysid, "vehicle clock went back (reboot): new segment, the drift window restarts")
 
     def _resumed(self, v: _Vehicle, t_arrival_s: float) -> None:
         gap = t_arrival_s - v.last_arrival_s

@@ -3,9 +3,9 @@
 A link is opened from the connection strings MAVProxy and pymavlink users know
 (``udpin:0.0.0.0:14550``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``/dev/ttyACM0``
 or ``/dev/ttyUSB0,57600`` for a serial device).  pymavlink's connection object
-is used for the raw transport only; decoding is done here by one MAVLink 2 parser
-(which also reads MAVLink 1), so that every message of one read carries the
-same *arrival* timestamp.  For UDP the arrival time is the kernel's receive
+is used for the raw transport only; decoding is done here (``FastParser``: the
+same pymavlink message objects, with the CRC computed in C), so that every
+message of one read carries the same *arrival* timestamp.  For UDP the arrival time is the kernel's receive
 timestamp (``SO_TIMESTAMP``), so time a datagram spends queued in the socket
 buffer while the process is busy is not hidden; other transports use the host
 clock at read time.
@@ -22,6 +22,7 @@ STATUSTEXT messages; with ``read_only=True`` it sends nothing at all.
 
 from __future__ import annotations
 
+import binascii
 import errno
 import logging
 import os
@@ -76,6 +77,207 @@ _UDP_MAX_PACKET_LEN = 65535
 _SO_TIMESTAMP = getattr(socket, "SO_TIMESTAMP", 29)
 _TIMEVAL = struct.Struct("@ll")
 _TLOG_STAMP = struct.Struct(">Q")
+
+
+# -- fast decoding ---------------------------------------------------------------------------------
+# X.25 (CRC-16/MCRF4XX) is the bit-reflected twin of CRC-16/CCITT, which binascii computes in C:
+# reflect every input byte, run crc_hqx, reflect the 16-bit result.
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def _rev16(x: int) -> int:
+    return (_REV8[x & 0xFF] << 8) | _REV8[x >> 8]
+
+
+def x25_crc(data: bytes) -> int:
+    """CRC-16/MCRF4XX of ``data`` (MAVLink's checksum), computed in C via ``binascii.crc_hqx``."""
+    return _rev16(binascii.crc_hqx(data.translate(_REV8), 0xFFFF))
+
+
+class _Layout:
+    """How to turn one message type's wire payload into a pymavlink message (as pymavlink's decode does)."""
+
+    __slots__ = ("cls", "unpack", "size", "crc_extra", "plain", "orders", "slices", "has_bytes", "names", "template", "direct")
+
+    def __init__(self, cls) -> None:
+        self.cls = cls
+        self.unpack = cls.unpacker.unpack
+        self.size = cls.unpacker.size
+        self.crc_extra = bytes([cls.crc_extra]).translate(_REV8)
+        lengths = cls.lengths
+        self.plain = sum(lengths) == len(lengths)
+        self.orders = list(cls.orders)
+        self.slices = [(sum(lengths[:o]), lengths[o]) for o in cls.orders]
+        self.has_bytes = any(f == "char" or f.startswith("char[") for f in cls.fieldtypes)
+        self.names = list(cls.fieldnames)
+        # The attributes pymavlink's constructors set besides the fields.  Filling the instance
+        # dict directly is much faster than the constructor; it is only done for the message
+        # types whose constructor provably does nothing else (checked here on a zero payload;
+        # text fields, for one, get extra processing).
+        self.template = {
+            "_payload": None, "_msgbuf": None, "_crc": None, "_fieldnames": cls.fieldnames, "_type": cls.msgname,
+            "_signed": False, "_link_id": None, "_instances": None, "_instance_field": cls.instance_field,
+            "_instance_offset": cls.instance_offset,
+        }
+        self.direct = False
+        if not self.has_bytes:
+            try:
+                probe = cls(*self.args(self.unpack(bytes(self.size))))
+                d = probe.__dict__
+                self.direct = set(d) == set(self.template) | set(self.names) | {"_header"} and all(
+                    d[k] == v for k, v in self.template.items() if k not in ("_payload", "_msgbuf", "_crc")
+                )
+            except Exception:  # noqa: BLE001 - unusual type: use the constructor
+                self.direct = False
+
+    def args(self, t: tuple) -> list:
+        """Constructor arguments from the unpacked wire tuple (wire order -> declaration order, arrays)."""
+        if self.plain:
+            args = [t[o] for o in self.orders]
+        else:
+            args = [t[tip] if (k == 1 or isinstance(t[tip], bytes)) else list(t[tip : tip + k]) for tip, k in self.slices]
+        if self.has_bytes:
+            args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
+        return args
+
+
+class FastParser:
+    """A MAVLink 1/2 frame parser that decodes what pymavlink decodes, several times faster.
+
+    It splits frames, checks the CRC (with the message's CRC extra) in C, and
+    builds the same pymavlink message objects (same fields, header, raw
+    ``get_msgbuf()``) as ``MAVLink.parse_buffer`` with robust parsing.  Frames it
+    does not handle itself (signed frames, unknown message ids) go to pymavlink's
+    own decoder (an unknown id is only taken when another frame or the end of the
+    data follows it: it has no CRC extra to check).  Bytes that are not a valid
+    frame are skipped one by one until the next start marker, and each such
+    stretch is counted in ``bad_data``.
+    """
+
+    def __init__(self) -> None:
+        self._buf = b""
+        self._layouts: dict[int, _Layout | None] = {}
+        self._fallback = mavlink2.MAVLink(None)
+        self._fallback.robust_parsing = True
+        self.bad_data = 0
+
+    def _layout(self, msgid: int) -> _Layout | None:
+        cls = mavlink2.mavlink_map.get(msgid)
+        lay = _Layout(cls) if cls is not None else None
+        self._layouts[msgid] = lay
+        return lay
+
+    def _slow(self, frame: bytes):
+        try:
+            return self._fallback.decode(bytearray(frame))
+        except Exception:  # noqa: BLE001 - a damaged frame: resynchronise
+            return None
+
+    def parse(self, data: bytes) -> list:
+        """Feed bytes; return the complete messages they finish (a partial frame is kept)."""
+        buf = self._buf + data if self._buf else data
+        out = []
+        i = 0
+        n = len(buf)
+        bad = False
+        layouts = self._layouts
+        crc_hqx = binascii.crc_hqx
+        rev8 = _REV8
+        new_header = mavlink2.MAVLink_header.__new__
+        header_cls = mavlink2.MAVLink_header
+        while i < n:
+            stx = buf[i]
+            if stx == 0xFD:
+                if n - i < 10:
+                    break
+                ln = buf[i + 1]
+                incompat = buf[i + 2]
+                end = i + 12 + ln + (13 if incompat & 0x01 else 0)
+                if end > n:
+                    break
+                msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                hdr = 10
+            elif stx == 0xFE:
+                if n - i < 6:
+                    break
+                ln = buf[i + 1]
+                incompat = 0
+                end = i + 8 + ln
+                if end > n:
+                    break
+                msgid = buf[i + 5]
+                hdr = 6
+            else:
+                if not bad:
+                    self.bad_data += 1
+                    bad = True
+                i += 1
+                continue
+            lay = layouts.get(msgid, 0)
+            if lay == 0:
+                lay = self._layout(msgid)
+            if lay is None or incompat & 0x01:
+                # An unknown message id cannot be CRC-checked (no CRC extra), so a start marker
+                # inside garbage would swallow real packets: accept it only when another frame
+                # (or the end of the data) follows.
+                plausible = end == n or buf[end] in (0xFD, 0xFE)
+                m = self._slow(buf[i:end]) if plausible else None
+                if m is None or m.get_type() == "BAD_DATA":
+                    if not bad:
+                        self.bad_data += 1
+                        bad = True
+                    i += 1
+                    continue
+                out.append(m)
+                bad = False
+                i = end
+                continue
+            crc_at = i + hdr + ln
+            calc = crc_hqx(lay.crc_extra, crc_hqx(buf[i + 1 : crc_at].translate(rev8), 0xFFFF))
+            crc = buf[crc_at] | (buf[crc_at + 1] << 8)
+            if ((rev8[calc & 0xFF] << 8) | rev8[calc >> 8]) != crc:
+                if not bad:
+                    self.bad_data += 1
+                    bad = True
+                i += 1
+                continue
+            bad = False
+            payload = buf[i + hdr : crc_at]
+            size = lay.size
+            if ln < size:
+                payload = payload + bytes(size - ln)
+            elif ln > size:
+                payload = payload[:size]
+            t = lay.unpack(payload)
+            if lay.direct and lay.plain:
+                orders = lay.orders
+                args = [t[o] for o in orders]
+            else:
+                args = lay.args(t)
+            msgbuf = bytearray(buf[i:end])
+            if lay.direct:
+                m = lay.cls.__new__(lay.cls)
+                d = lay.template.copy()
+                d.update(zip(lay.names, args))
+                m.__dict__ = d
+            else:
+                m = lay.cls(*args)
+                d = m.__dict__
+            d["_msgbuf"] = msgbuf
+            d["_payload"] = msgbuf[6:-2]
+            d["_crc"] = crc
+            h = new_header(header_cls)
+            if hdr == 10:
+                h.__dict__ = {"mlen": ln, "seq": buf[i + 4], "srcSystem": buf[i + 5], "srcComponent": buf[i + 6],
+                              "msgId": msgid, "incompat_flags": incompat, "compat_flags": buf[i + 3]}
+            else:
+                h.__dict__ = {"mlen": ln, "seq": buf[i + 2], "srcSystem": buf[i + 3], "srcComponent": buf[i + 4],
+                              "msgId": msgid, "incompat_flags": 0, "compat_flags": 0}
+            d["_header"] = h
+            out.append(m)
+            i = end
+        self._buf = buf[i:] if i < n else b""
+        return out
 
 
 def is_vehicle_heartbeat(msg) -> bool:
@@ -222,8 +424,7 @@ class MavlinkLink:
             self._sock = self._conn.port
             self._udp_server = bool(self._conn.udp_server)
             self._setup_udp_socket(rcvbuf_bytes)
-        self._parser = mavlink2.MAVLink(None)
-        self._parser.robust_parsing = True
+        self._parser = FastParser()
         self._gcs_system_id = int(gcs_system_id)
         self._encoders: dict[tuple[int, int], mavlink2.MAVLink] = {}
         self._recorder = TlogRecorder(record) if record is not None else None
@@ -315,8 +516,9 @@ class MavlinkLink:
             return []
         self.stats.reads += 1
         self.stats.bytes_received += len(data)
+        bad_before = self._parser.bad_data
         try:
-            msgs = self._parser.parse_buffer(data) or []
+            msgs = self._parser.parse(data)
         except Exception as exc:  # noqa: BLE001 - a bad packet never kills the monitor
             self.stats.parse_errors += 1
             if not self._logged_parse_error:
@@ -326,10 +528,8 @@ class MavlinkLink:
         t_s = t_us * 1.0e-6  # exactly what mavutil computes when it reads the tlog back
         out = []
         rec = self._recorder
+        self.stats.bad_data += self._parser.bad_data - bad_before
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.stats.bad_data += 1
-                continue
             if rec is not None:
                 rec.write(t_us, m.get_msgbuf())
             out.append((m, t_s))

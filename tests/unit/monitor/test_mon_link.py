@@ -157,3 +157,96 @@ def test_vehicle_heartbeat_classification():
     assert is_vehicle_heartbeat(parser.parse_buffer(_hb(1))[0])
     assert not is_vehicle_heartbeat(parser.parse_buffer(_hb(255, mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID))[0])
     assert not is_vehicle_heartbeat(parser.parse_buffer(_hb(1, mavlink2.MAV_TYPE_CAMERA, mavlink2.MAV_AUTOPILOT_INVALID, 100))[0])
+
+
+def _same(a, b) -> bool:
+    import math
+
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    if isinstance(a, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if hasattr(a, "__dict__") and not isinstance(a, type):
+        return type(a) is type(b) and _same(a.__dict__, b.__dict__)
+    return a == b
+
+
+def _varied_packets(seed: int) -> list[bytes]:
+    """Many message types (text, arrays, v1 and v2, zero-truncated payloads), random values."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    enc = mavlink2.MAVLink(None, srcSystem=3, srcComponent=1)
+    out = []
+    for i in range(300):
+        f = [float(x) for x in rng.normal(0, 10, 8)]
+        k = i % 7
+        if k == 0:
+            m = mavlink2.MAVLink_statustext_message(4, b"drift " + bytes(str(i), "ascii"), i, 0)
+        elif k == 1:
+            m = mavlink2.MAVLink_actuator_output_status_message(i, 4, [float(x) for x in rng.random(32)])
+        elif k == 2:
+            m = mavlink2.MAVLink_attitude_target_message(i, 7, f[:4], f[4], f[5], f[6], 0.5)
+        elif k == 3:
+            m = mavlink2.MAVLink_local_position_ned_message(i, 0.0, 0.0, f[2], 0.0, 0.0, 0.0)  # zeros: truncated payload
+        elif k == 4:
+            m = mavlink2.MAVLink_servo_output_raw_message(i, 0, 1500, 1500, 1600, 1400, 0, 0, 0, 0)
+        elif k == 5:
+            m = mavlink2.MAVLink_param_value_message(b"CAL_GYRO0_XOFF", f[0], 9, 100, i)
+        else:
+            m = mavlink2.MAVLink_heartbeat_message(2, 12, 0x81, 0, 4, 3)
+        out.append(m.pack(enc, force_mavlink1=(i % 5 == 0 and k in (3, 6))))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_fast_parser_decodes_exactly_like_pymavlink(seed):
+    from skydrift.telemetry.link import FastParser
+
+    pk = _varied_packets(seed)
+    corrupt = bytearray(pk[100])
+    corrupt[-1] ^= 0xFF  # bad CRC
+    # garbage (with a false start marker) and a corrupted packet in between, a frame split over two reads
+    stream = b"".join(pk[:100]) + b"\x01\x02junk\xfd\x03" + bytes(corrupt) + b"".join(pk[101:])
+    cut = len(stream) // 2 + 3
+    fast = FastParser()
+    got = fast.parse(stream[:cut]) + fast.parse(stream[cut:])
+    # ground truth: every intact packet, decoded on its own by pymavlink
+    truth = []
+    for i, p in enumerate(pk):
+        if i != 100:
+            truth.append(mavlink2.MAVLink(None).parse_buffer(p)[0])
+    assert len(got) == len(truth)
+    for a, b in zip(got, truth):
+        assert _same(a, b), (a, b)
+        assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+    assert fast.bad_data >= 1
+    # pymavlink's own stream parser recovers no more than that
+    ref_parser = mavlink2.MAVLink(None)
+    ref_parser.robust_parsing = True
+    ref = [m for m in (ref_parser.parse_buffer(stream[:cut]) or []) + (ref_parser.parse_buffer(stream[cut:]) or []) if m.get_type() != "BAD_DATA"]
+    assert len(ref) <= len(got)
+
+
+def test_fast_parser_on_shared_tlogs(shared_data):
+    from skydrift.telemetry.link import FastParser
+
+    paths = sorted((shared_data / "px4sitl").glob("hover_nominal_0*.tlog"))[:1] + sorted((shared_data / "real").glob("*/*.tlog"))[:1]
+    if not paths:
+        pytest.skip("no tlogs in the shared data")
+    for path in paths:
+        conn = mavutil.mavlink_connection(str(path))
+        pk = []
+        while (m := conn.recv_msg()) is not None and len(pk) < 20000:
+            if m.get_type() != "BAD_DATA":
+                pk.append(m)
+        fast = FastParser()
+        got = []
+        for i in range(0, len(pk), 7):
+            got += fast.parse(b"".join(bytes(m.get_msgbuf()) for m in pk[i : i + 7]))
+        assert len(got) == len(pk)
+        for a, b in zip(got, pk):
+            assert a.get_type() == b.get_type() and _same(a.to_dict(), b.to_dict())
+            assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (b.get_srcSystem(), b.get_srcComponent(), b.get_seq())

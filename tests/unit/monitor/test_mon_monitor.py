@@ -135,6 +135,7 @@ def test_reboot_clock_reset(profile, nominal_flight):
     rec = Recorder()
     mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S)
     run(mon, msgs)
+    mon.check(msgs[-1][1])  # the loop's periodic housekeeping reports it
     v = mon.stats.vehicles[1]
     assert v["reboots"] == 1
     assert any(k == "reboot" for k, _, _ in rec.events)
