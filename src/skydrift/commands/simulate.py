@@ -164,7 +164,11 @@ def register(app: typer.Typer) -> None:
             task = prog.add_task("simulating", total=1.0)
             flight = simulate(scenario, attack=attacks or None, seed=seed, duration_s=duration,
                               progress=lambda f: prog.update(task, completed=f), **params)
-            out.mkdir(parents=True, exist_ok=True)
+            try:
+                out.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                console.print(f"[red]error:[/red] cannot create the output directory {out}: {exc}")
+                raise typer.Exit(EXIT_UNUSABLE)
             paths = {"tlog": out / "flight.tlog", "truth": out / "truth.csv.gz", "meta": out / "meta.json"}
             n_est = int(len(flight.telemetry) * 7.3) + 1
             wtask = prog.add_task("streaming" if udp else "writing tlog", total=n_est)

@@ -50,3 +50,10 @@ def test_build_attacks_combines():
     assert atk[0].accel_rate_m_s3 == (0.0, 0.0, 0.1) and atk[0].gyro_rate_rad_s2 == (0.0, 0.0, 0.002)
     assert atk[1].delay_ms == (1.0, 5.0) and atk[1].onset_s == 5.0
     assert build_attacks("none", 5.0, "accel", "x", 0.1, 0.0, None, 0.1, 0.0, 0.5, 1.0, 2.0, 0.0, 3.0) == []
+
+
+def test_unwritable_output_directory_exits_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    r = _run("--scenario", "hover", "--duration", "1", "--out", str(blocker / "sub"))
+    assert r.exit_code == 2 and "cannot create" in r.output
