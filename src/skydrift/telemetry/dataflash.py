@@ -20,6 +20,8 @@ stream:
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 from pathlib import Path
 from typing import Any
@@ -28,7 +30,7 @@ import numpy as np
 
 from ..alignment import _quat_from_euler
 from ..errors import TelemetryError
-from .logs import LogData, ProgressFn, build_logdata, plain_file
+from .logs import LogData, ProgressFn, build_logdata, monotonic_keep, plain_file
 
 log = logging.getLogger(__name__)
 
@@ -43,9 +45,7 @@ class _Stream:
     def __init__(self, t_us: list[int], rows: list[tuple], name: str, stats: dict[str, Any]) -> None:
         t = np.asarray(t_us, dtype=np.int64)
         v = np.asarray(rows, dtype=float).reshape(len(t), -1)
-        keep = np.ones(len(t), dtype=bool)
-        if len(t) > 1:
-            keep[1:] = t[1:] > np.maximum.accumulate(t)[:-1]
+        keep = monotonic_keep(t)  # drop damaged, duplicated and out-of-order stamps
         if (~keep).any():
             stats[f"{name}_dropped_non_increasing"] = int((~keep).sum())
         self.t_us, self.v = t[keep], v[keep]
@@ -72,8 +72,10 @@ def read_dataflash(path: str | Path, *, progress: ProgressFn | None = None) -> L
         name = str(plain)
         if not name.lower().endswith(".bin"):
             raise TelemetryError(f"{path}: DataFlash logs must be named .bin")
+        junk = io.StringIO()  # DFReader prints every skipped byte ("bad header"); count them instead
         try:
-            conn = mavutil.mavlink_connection(name)
+            with contextlib.redirect_stderr(junk):
+                conn = mavutil.mavlink_connection(name)
         except Exception as exc:
             raise TelemetryError(f"{path}: pymavlink cannot read it as DataFlash ({type(exc).__name__}: {exc})") from exc
         cols: dict[str, tuple[list[int], list[tuple]]] = {k: ([], []) for k in ("ATT", "RATE", "KF1", "CTUN", "RCOU", "IMU")}
@@ -83,7 +85,8 @@ def read_dataflash(path: str | Path, *, progress: ProgressFn | None = None) -> L
         n = errors = 0
         while True:
             try:
-                m = conn.recv_match(type=list(TYPES))
+                with contextlib.redirect_stderr(junk):
+                    m = conn.recv_match(type=list(TYPES))
             except Exception as exc:  # a damaged record pymavlink could not skip by itself
                 errors += 1
                 if errors <= 3:
@@ -118,6 +121,7 @@ def read_dataflash(path: str | Path, *, progress: ProgressFn | None = None) -> L
             except (AttributeError, TypeError, ValueError):
                 stats["malformed_records"] = stats.get("malformed_records", 0) + 1
         stats["records_read"] = n
+        stats["bad_header_bytes_skipped"] = junk.getvalue().count("bad header")
         stats["decode_errors"] = errors
     if progress is not None:
         progress(0.9)
@@ -200,6 +204,8 @@ def read_dataflash(path: str | Path, *, progress: ProgressFn | None = None) -> L
     notes = []
     if errors:
         notes.append(f"{errors} damaged records skipped")
+    if stats["bad_header_bytes_skipped"]:
+        notes.append(f"{stats['bad_header_bytes_skipped']} bytes of damaged records skipped (DFReader resynchronised)")
     if progress is not None:
         progress(1.0)
     return build_logdata(

@@ -281,6 +281,49 @@ def airborne_mask(
     return mask, rule
 
 
+MAX_ABS_POS_M = 1e5
+MAX_ABS_VEL_M_S = 300.0
+MAX_ABS_RATE_RAD_S = 100.0
+
+
+def plausible_mask(s: SampleArrays) -> NDArray[np.bool_]:
+    """Samples whose values a multicopter can have (|pos| < 100 km, |vel| < 300 m/s,
+    |rate| < 100 rad/s, thrust in [-0.5, 1.5], unit quaternion); false for damaged data."""
+    with np.errstate(invalid="ignore"):
+        ok = np.all(np.abs(s.pos_ned_m) < MAX_ABS_POS_M, axis=1)
+        ok &= np.all(np.abs(s.vel_ned_m_s) < MAX_ABS_VEL_M_S, axis=1)
+        ok &= np.all(np.abs(s.omega_frd_rad_s) < MAX_ABS_RATE_RAD_S, axis=1)
+        ok &= (s.thrust > -0.5) & (s.thrust < 1.5)
+        ok &= np.abs(np.linalg.norm(s.q_nb, axis=1) - 1.0) < 1e-3
+    return ok
+
+
+def monotonic_keep(t: NDArray) -> NDArray[np.bool_]:
+    """Which time stamps to keep so that time strictly increases.
+
+    An isolated damaged stamp (one far ahead or behind both neighbours, which
+    agree with each other) is dropped on its own, so it cannot hide the rest
+    of the log; then duplicates and out-of-order stamps are dropped.
+    """
+    t = np.asarray(t)
+    n = len(t)
+    keep = np.ones(n, dtype=bool)
+    if n > 2:
+        prev, cur, nxt = t[:-2], t[1:-1], t[2:]
+        spike = (cur > nxt) & (prev < nxt)
+        dip = (cur < prev) & (nxt > prev)
+        keep[1:-1] &= ~(spike | dip)
+        if t[0] > t[1] and t[1] < t[2]:
+            keep[0] = False
+    idx = np.flatnonzero(keep)
+    tk = t[idx]
+    ok = np.ones(len(tk), dtype=bool)
+    if len(tk) > 1:
+        ok[1:] = tk[1:] > np.maximum.accumulate(tk)[:-1]
+    keep[idx[~ok]] = False
+    return keep
+
+
 def _thrust_rule(thrust: NDArray[np.float64], armed: NDArray[np.int64] | None, thrust_min: float) -> NDArray[np.bool_]:
     m = np.asarray(thrust) > thrust_min
     if armed is not None:
@@ -311,9 +354,18 @@ def build_logdata(
         what = f"; missing streams: {', '.join(missing)}" if missing else ""
         raise TelemetryError(f"{source}: no usable aligned state/control samples ({n} found){what}")
     all_s = SampleArrays(**{k: arrays[k] for k in fields_ if k in arrays})
+    stats = dict(stats)
+    plausible = plausible_mask(all_s)
+    if not plausible.all():
+        # Logs without checksums (ULog, DataFlash) can carry damaged values: drop, count, split segments.
+        stats["implausible_samples"] = int((~plausible).sum())
+        notes = notes + [f"{stats['implausible_samples']} samples with physically impossible values dropped"]
+        keep = plausible
+        all_s = all_s.select(keep)
+        in_air = None if in_air is None else np.asarray(in_air)[keep]
+        armed = None if armed is None else np.asarray(armed)[keep]
     mask, rule = airborne_mask(all_s.t_s, all_s.thrust, in_air, armed)
     air = all_s.select(mask)
-    stats = dict(stats)
     stats["samples_aligned"] = n
     stats["samples_airborne"] = len(air)
     if len(air) < 2:

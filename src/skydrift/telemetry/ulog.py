@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import TelemetryError
-from .logs import LogData, ProgressFn, build_logdata, decompress_xz
+from .logs import LogData, ProgressFn, build_logdata, decompress_xz, monotonic_keep
 
 log = logging.getLogger(__name__)
 
@@ -55,11 +55,7 @@ class _Topic:
 
     def __init__(self, data: dict[str, NDArray], name: str, stats: dict[str, Any]) -> None:
         t = np.asarray(data["timestamp"], dtype=np.int64)
-        keep = np.ones(len(t), dtype=bool)
-        if len(t) > 1:
-            # Drop duplicates and out-of-order messages: keep a strictly increasing clock.
-            running = np.maximum.accumulate(t)
-            keep[1:] = t[1:] > running[:-1]
+        keep = monotonic_keep(t)  # drop damaged, duplicated and out-of-order stamps
         dropped = int((~keep).sum())
         if dropped:
             stats[f"{name}_dropped_non_increasing"] = dropped

@@ -1,0 +1,152 @@
+"""ULog and DataFlash readers: copied licensed logs, damaged copies, the shared logs when present."""
+
+from __future__ import annotations
+
+import lzma
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skydrift.errors import TelemetryError
+from skydrift.telemetry.logs import SETTLE_S, detect_kind, read_log
+
+DATA = Path(__file__).resolve().parents[2] / "data"
+SAMPLE = DATA / "sample_px4_events.ulg.xz"  # PX4 v1.15 SITL, modern topics
+OLD = DATA / "esc_status_log.ulg.xz"  # real Pixhawk 1, PX4 v1.9, old topics
+
+
+@pytest.fixture(scope="module")
+def sample_raw() -> bytes:
+    return lzma.decompress(SAMPLE.read_bytes())
+
+
+def test_modern_schema_fields_and_fallbacks():
+    d = read_log(SAMPLE)
+    assert d.kind == "ulog" and d.autopilot == "px4"
+    s = d.samples.validate()
+    assert d.stats["thrust_source"].startswith("vehicle_thrust_setpoint")
+    assert d.stats["rate_source"] == "vehicle_angular_velocity"
+    assert np.isfinite(s.motors).all() and np.isfinite(s.rate_sp_frd_rad_s).all()
+    # auto take-off to 2.5 m: the scored part is above ground, hovering-ish thrust
+    assert s.pos_ned_m[:, 2].max() < -0.3
+    assert 0.2 < np.median(s.thrust) < 0.8
+    assert d.airborne_rule.startswith("landed state")
+    assert len(d.estimator_t_s) > 50 and d.estimator_test_ratios.shape[1] == 6
+    np.testing.assert_allclose(s.t_s[1:] - s.t_s[:-1], s.t_boot_s[1:] - s.t_boot_s[:-1], atol=1e-6)
+    assert s.att_t_boot_s.shape == s.t_boot_s.shape and np.all(s.att_t_boot_s <= s.t_boot_s + 1e-9)
+
+
+def test_old_schema_uses_older_topics():
+    d = read_log(OLD)
+    s = d.samples.validate()
+    assert d.stats["rate_source"] == "vehicle_attitude"  # rollspeed etc. (no vehicle_angular_velocity in v1.9)
+    assert len(s) > 100
+    assert np.isfinite(s.motors).all()  # actuator_outputs PWM -> 0..1
+    assert 0.0 <= s.motors.min() and s.motors.max() <= 1.0
+
+
+def test_truncated_ulog_keeps_what_came_before(sample_raw, tmp_path):
+    full = read_log(SAMPLE)
+    p = tmp_path / "cut.ulg"
+    p.write_bytes(sample_raw[: int(len(sample_raw) * 0.93)])
+    d = read_log(p)
+    assert 0 < len(d.all_samples) < len(full.all_samples)
+    n = len(d.all_samples)
+    np.testing.assert_array_equal(d.all_samples.pos_ned_m[: n - 1], full.all_samples.pos_ned_m[: n - 1])
+
+
+def test_byte_flipped_ulog_is_read_or_refused_clearly(sample_raw, tmp_path):
+    full = read_log(SAMPLE)
+    rng = np.random.default_rng(3)
+    b = bytearray(sample_raw)
+    start = len(b) // 3  # the data section (definitions are at the start)
+    for i in rng.integers(start, len(b), 40):
+        b[i] ^= 0xFF
+    p = tmp_path / "flipped.ulg"
+    p.write_bytes(bytes(b))
+    d = read_log(p)
+    assert len(d.all_samples) > 0.5 * len(full.all_samples)
+    d.samples.validate()
+    assert "file_corruption" in d.stats
+
+
+def test_damaged_ulog_header_is_a_clear_error(sample_raw, tmp_path):
+    p = tmp_path / "header.ulg"
+    p.write_bytes(b"NotAULog" + sample_raw[8:])
+    with pytest.raises(TelemetryError):
+        read_log(p)
+
+
+def test_ulog_without_required_topics(tmp_path, sample_raw):
+    p = tmp_path / "tiny.ulg"
+    p.write_bytes(sample_raw[:3000])  # header and part of the definitions only
+    with pytest.raises(TelemetryError):
+        read_log(p)
+
+
+def test_kind_detection_by_content(tmp_path, sample_raw):
+    p = tmp_path / "noext"
+    p.write_bytes(sample_raw[:64])
+    assert detect_kind(p) == "ulog"
+    q = tmp_path / "other.dat"
+    q.write_bytes(b"hello world, not a log at all")
+    with pytest.raises(TelemetryError, match="unknown log type"):
+        detect_kind(q)
+
+
+def test_all_shared_ulogs_parse(shared_data):
+    files = sorted((shared_data / "real").glob("*/*.ulg")) + sorted((shared_data / "px4sitl").glob("*.ulg.xz"))
+    if not files:
+        pytest.skip("no shared ULogs")
+    for f in files:
+        d = read_log(f)
+        assert len(d.samples) > 30, f
+        d.samples.validate()
+
+
+# -- DataFlash (no licensed DataFlash log can be copied here: shared data only) ---------------
+def _bins(shared_data: Path) -> list[Path]:
+    files = sorted((shared_data / "real").glob("*/*.BIN")) + sorted((shared_data / "real").glob("*/*.bin"))
+    if not files:
+        pytest.skip("no shared DataFlash logs")
+    return files
+
+
+def test_all_shared_dataflash_logs_parse_with_airborne_windows(shared_data):
+    for f in _bins(shared_data):
+        d = read_log(f)
+        s = d.samples.validate()
+        assert d.kind == "dataflash" and d.autopilot == "ardupilot"
+        assert 8.0 < d.sample_rate_hz < 12.0, f  # ~10 Hz logging of XKF1 core 0
+        assert np.isfinite(s.motors).all() and np.isfinite(s.rate_sp_frd_rad_s).all()
+        assert s.duration_s > 15, f
+
+
+def test_dataflash_airborne_matches_the_documented_window(shared_data):
+    p = shared_data / "real" / "ardupilot_cuav_quad_prop_damage" / "good_prop_hover_1.BIN"
+    if not p.exists():
+        pytest.skip("good_prop_hover_1.BIN not present")
+    s = read_log(p).samples
+    # SOURCES.md: airborne (ThO > 0.05) 75.6-143.5 s boot time; NOT_LANDED / LAND_COMPLETE events bracket it
+    assert s.t_boot_s[0] == pytest.approx(75.2 + SETTLE_S, abs=0.5)
+    assert s.t_boot_s[-1] == pytest.approx(144.7 - SETTLE_S, abs=0.5)
+
+
+def test_damaged_dataflash_copies(shared_data, tmp_path):
+    p = _bins(shared_data)[0]
+    raw = p.read_bytes()
+    full = read_log(p)
+    cut = tmp_path / "cut.bin"
+    cut.write_bytes(raw[: int(len(raw) * 0.7) + 3])
+    d = read_log(cut)
+    assert 0 < len(d.all_samples) < len(full.all_samples)
+    rng = np.random.default_rng(5)
+    b = bytearray(raw)
+    for i in rng.integers(len(b) // 10, len(b), 60):
+        b[i] ^= 0xFF
+    flipped = tmp_path / "flipped.bin"
+    flipped.write_bytes(bytes(b))
+    d2 = read_log(flipped)
+    d2.samples.validate()
+    assert len(d2.all_samples) > 0.5 * len(full.all_samples)
