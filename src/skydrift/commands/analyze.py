@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 log = logging.getLogger(__name__)
@@ -155,7 +156,7 @@ def register(app: typer.Typer) -> None:
         try:
             summary = analyze_log(log_file, profile, out, figure=figure, html=html, console=console, progress=progress)
         except (SkydriftError, ValueError, OSError) as exc:
-            console.print(f"[red]error:[/red] {exc}")
+            console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(EXIT_UNUSABLE)
         result = summary.pop("_result")
         data = summary.pop("_data")

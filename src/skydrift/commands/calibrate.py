@@ -16,6 +16,7 @@ from typing import Any, List, Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 log = logging.getLogger(__name__)
@@ -73,11 +74,11 @@ def register(app: typer.Typer) -> None:
             profile, datas = calibrate_logs(list(logs), output, vehicle=vehicle, alpha=alpha, window_s=window_s, norm=norm,
                                             console=console, progress=progress)
         except (SkydriftError, ValueError, OSError) as exc:
-            console.print(f"[red]error:[/red] {exc}")
+            console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(2)
         _print(profile, datas, output)
         for note in profile.calibration.get("notes", []):
-            console.print(f"[yellow]warning:[/yellow] {note}")
+            console.print("[yellow]warning:[/yellow]", escape(str(note)), soft_wrap=True)
 
     return None
 

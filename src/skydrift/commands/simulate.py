@@ -27,6 +27,7 @@ def build_attacks(
     attack: str, onset_s: float, sensor: str, axis: str, accel_rate: float, gyro_rate: float, cap: Optional[float],
     jitter_probability: float, jitter_probability_rate: float, jitter_max_probability: float,
     jitter_delay_min_ms: float, jitter_delay_max_ms: float, jitter_growth: float, jitter_max_delay_ms: float,
+    jitter_distribution: str = "uniform",
 ) -> list:
     """The attack objects for the CLI options (``attack``: none, imu-bias, jitter or a comma list)."""
     from ..attacks import ImuBiasDrift, TimingJitter
@@ -56,7 +57,7 @@ def build_attacks(
         out.append(TimingJitter(
             onset_s=onset_s, probability=jitter_probability, probability_rate_per_s=jitter_probability_rate,
             max_probability=jitter_max_probability, delay_ms=(jitter_delay_min_ms, jitter_delay_max_ms),
-            delay_growth_per_s=jitter_growth, max_delay_ms=jitter_max_delay_ms,
+            delay_growth_per_s=jitter_growth, max_delay_ms=jitter_max_delay_ms, distribution=jitter_distribution,
         ))
     return out
 
@@ -132,12 +133,17 @@ def register(app: typer.Typer) -> None:
         jitter_delay_max_ms: float = typer.Option(12.0, "--jitter-delay-max", help="jitter: maximum delay at onset (ms)."),
         jitter_growth: float = typer.Option(0.1, "--jitter-growth", help="jitter: relative growth of the delays (1/s)."),
         jitter_max_delay_ms: float = typer.Option(40.0, "--jitter-max-delay", help="jitter: cap of one delay (ms)."),
+        jitter_distribution: str = typer.Option("uniform", "--jitter-dist", help="jitter: delay distribution, uniform or exponential."),
+        wind_n: float = typer.Option(0.0, "--wind-n", help="Mean wind towards north (m/s)."),
+        wind_e: float = typer.Option(0.0, "--wind-e", help="Mean wind towards east (m/s)."),
+        turbulence: float = typer.Option(0.3, "--turbulence", help="Turbulence standard deviation (m/s); 0 = none."),
+        gust: float = typer.Option(0.0, "--gust", help="Peak of random 1 - cos gusts (m/s); 0 = none."),
         udp: Optional[str] = typer.Option(None, "--udp", help="Also stream live to udpout:HOST:PORT."),
         speed: float = typer.Option(1.0, "--speed", help="Streaming pace: 1 = real time, 0 = as fast as possible."),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
     ) -> None:
         """Simulate a flight (x500, PX4-like estimator and controller) and write tlog + truth + metadata."""
-        from ..sim import simulate
+        from ..sim import SimConfig, WindModel, simulate
         from ..sim.flight import write_meta_json, write_truth_csv
         from ..telemetry.mavlink_out import stream_udp, write_tlog
 
@@ -145,7 +151,11 @@ def register(app: typer.Typer) -> None:
         try:
             attacks = build_attacks(attack, onset, sensor, axis, accel_rate, gyro_rate, cap, jitter_probability,
                                     jitter_probability_rate, jitter_max_probability, jitter_delay_min_ms,
-                                    jitter_delay_max_ms, jitter_growth, jitter_max_delay_ms)
+                                    jitter_delay_max_ms, jitter_growth, jitter_max_delay_ms, jitter_distribution)
+            for name, v in (("--wind-n", wind_n), ("--wind-e", wind_e), ("--turbulence", turbulence), ("--gust", gust)):
+                if not math.isfinite(v) or (name in ("--turbulence", "--gust") and v < 0):
+                    raise ValueError(f"{name} must be a finite number{' >= 0' if name in ('--turbulence', '--gust') else ''}, got {v}")
+            config = SimConfig(wind=WindModel(mean_ned_m_s=(wind_n, wind_e, 0.0), turbulence_m_s=turbulence, gust_m_s=gust))
             if udp is not None and not udp.startswith("udpout:"):
                 raise ValueError(f"--udp expects udpout:HOST:PORT, got {udp!r}")
             if not (math.isfinite(speed) and speed >= 0):
@@ -162,7 +172,7 @@ def register(app: typer.Typer) -> None:
                 TimeElapsedColumn(), TimeRemainingColumn())
         with Progress(*cols, console=console, transient=True, disable=no_progress) as prog:
             task = prog.add_task("simulating", total=1.0)
-            flight = simulate(scenario, attack=attacks or None, seed=seed, duration_s=duration,
+            flight = simulate(scenario, attack=attacks or None, seed=seed, duration_s=duration, config=config,
                               progress=lambda f: prog.update(task, completed=f), **params)
             try:
                 out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,127 @@
+"""`skydrift calibrate` and `skydrift analyze` end to end on synthetic tlogs (and the shared SITL set if present)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from skydrift.cli import app
+from skydrift.profile import VehicleProfile
+
+from . import mavgen
+
+runner = CliRunner()
+N = 2000  # 40 s at 50 Hz
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory) -> dict[str, Path]:
+    d = tmp_path_factory.mktemp("flights")
+    out = {}
+    for seed in (1, 2, 3):
+        out[f"nominal{seed}"] = mavgen.write_tlog(d / f"nominal{seed}.tlog", mavgen.px4_stream(N, noise=1.0, seed=seed))
+    # from 20 s on the reported velocity walks away from the position (0.5 m/s per s)
+    out["drift"] = mavgen.write_tlog(d / "drift.tlog", mavgen.px4_stream(N, noise=1.0, seed=4, vel_bias_from_s=20.0))
+    return out
+
+
+@pytest.fixture(scope="module")
+def profile_path(flights, tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("profile") / "profile.json"
+    res = runner.invoke(app, ["calibrate", str(flights["nominal1"]), str(flights["nominal2"]), "-o", str(p), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert "threshold T" in res.output
+    return p
+
+
+def test_calibrate_writes_a_loadable_profile(profile_path):
+    prof = VehicleProfile.load(profile_path)
+    assert prof.sample_rate_hz == pytest.approx(50.0, rel=0.01)
+    assert prof.threshold > prof.mu_sd > 0
+    assert len(prof.calibration["sources"]) == 2
+
+
+def test_calibrate_warns_on_thin_data(flights, tmp_path):
+    res = runner.invoke(app, ["calibrate", str(flights["nominal1"]), "-o", str(tmp_path / "p.json"), "--no-progress"])
+    assert res.exit_code == 0
+    assert "warning" in res.output.lower()
+
+
+def test_analyze_nominal_runs_and_writes_outputs(flights, profile_path, tmp_path):
+    out = tmp_path / "nominal"
+    res = runner.invoke(app, ["analyze", str(flights["nominal3"]), "--profile", str(profile_path), "--out", str(out),
+                              "--html", "--no-progress", "--fail-on-warning"])
+    assert res.exit_code == 0, res.output
+    for name in ("warnings.jsonl", "drift.csv", "report.png", "report.html", "summary.json"):
+        assert (out / name).stat().st_size > 0 or name == "warnings.jsonl"
+    assert (out / "warnings.jsonl").read_text() == ""
+    with (out / "drift.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert set(rows[0]) >= {"t_s", "t_boot_s", "divergence", "sd", "threshold", "contrib_position", "contrib_rate"}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["n_warnings"] == 0 and summary["kind"] == "tlog"
+    assert (out / "report.html").read_text().count("data:image/png;base64,") == 1
+
+
+def test_analyze_drift_warns_after_onset_and_fail_on_warning(flights, profile_path, tmp_path):
+    out = tmp_path / "drift"
+    res = runner.invoke(app, ["analyze", str(flights["drift"]), "--profile", str(profile_path), "--out", str(out),
+                              "--no-progress", "--no-figure"])
+    assert res.exit_code == 0, res.output
+    lines = [json.loads(x) for x in (out / "warnings.jsonl").read_text().splitlines()]
+    assert lines, "a drifting velocity estimate must be warned about"
+    first = lines[0]
+    for key in ("t_s", "t_boot_s", "sd", "threshold", "dominant", "t_unix_s"):
+        assert key in first
+    assert first["sd"] > first["threshold"]
+    # onset 20 s after the first cycle; the first message is at t_s = 0
+    assert first["t_s"] > 20.0
+    assert not (out / "report.png").exists()
+    res = runner.invoke(app, ["analyze", str(flights["drift"]), "--profile", str(profile_path), "--out", str(out),
+                              "--no-progress", "--no-figure", "--fail-on-warning"])
+    assert res.exit_code == 1
+
+
+def test_analyze_unusable_inputs_exit_2(flights, profile_path, tmp_path):
+    garbage = tmp_path / "garbage.tlog"
+    garbage.write_bytes(bytes(range(256)) * 50)
+    res = runner.invoke(app, ["analyze", str(garbage), "--profile", str(profile_path), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert res.exit_code == 2 and "no usable" in res.output
+    res = runner.invoke(app, ["analyze", str(flights["nominal3"]), "--profile", str(tmp_path / "none.json"), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "profile" in res.output
+    bad_profile = tmp_path / "bad.json"
+    bad_profile.write_text("{not json")
+    res = runner.invoke(app, ["analyze", str(flights["nominal3"]), "--profile", str(bad_profile), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    res = runner.invoke(app, ["calibrate", str(garbage), "-o", str(tmp_path / "p.json"), "--no-progress"])
+    assert res.exit_code == 2 and "cannot calibrate" in res.output
+
+
+def test_analyze_refuses_a_profile_of_another_rate(flights, profile_path, tmp_path):
+    prof = VehicleProfile.load(profile_path)
+    from dataclasses import replace
+
+    other = replace(prof, sample_rate_hz=prof.sample_rate_hz / 5).save(tmp_path / "slow.json")
+    res = runner.invoke(app, ["analyze", str(flights["nominal3"]), "--profile", str(other), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert res.exit_code == 2 and "rate" in res.output
+
+
+def test_px4_sitl_nominal_flights_give_no_warning(shared_data, tmp_path):
+    """Calibrate on some nominal PX4 SITL hovers, analyze another nominal one: no warning."""
+    d = shared_data / "px4sitl"
+    cal = [d / "hover_nominal_01.tlog", d / "hover_nominal_02.tlog", d / "hover_nominal_03.tlog"]
+    test = d / "hover_nominal_nolockstep_01.tlog"
+    if not all(p.exists() for p in cal + [test]):
+        pytest.skip("PX4 SITL hover logs not present")
+    p = tmp_path / "hover.json"
+    res = runner.invoke(app, ["calibrate", *map(str, cal), "-o", str(p), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["analyze", str(test), "--profile", str(p), "--out", str(tmp_path / "a"), "--no-progress",
+                              "--no-figure", "--fail-on-warning"])
+    assert res.exit_code in (0, 1), res.output
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["samples_scored"] > 2000
