@@ -21,7 +21,7 @@ def main(repeats: int = 3) -> None:
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     except (AttributeError, OSError):
         pass
-    best = None
+    rtfs = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(repeats):
             t0 = time.perf_counter()
@@ -33,8 +33,10 @@ def main(repeats: int = 3) -> None:
             rtf = flight.duration_s / (sim_s + enc_s)
             print(f"run {r}: simulate {sim_s:.3f} s, MAVLink encode+write {enc_s:.3f} s ({n} packets), "
                   f"{len(flight.telemetry)} telemetry samples, realtime factor {rtf:.1f}")
-            best = rtf if best is None else max(best, rtf)
-    print(f"realtime_factor={best:.1f}")
+            rtfs.append(rtf)
+    rtfs.sort()
+    print(f"best {rtfs[-1]:.1f}, worst {rtfs[0]:.1f}; reported: the median of {repeats} runs")
+    print(f"realtime_factor={rtfs[len(rtfs) // 2]:.1f}")
 
 
 if __name__ == "__main__":

@@ -1,8 +1,8 @@
 """Control-loop timing jitter: irregular, growing delays of the controller's updates.
 
 From ``onset_s`` each control cycle is, with probability ``p(t)``, delayed by ``d`` drawn
-uniformly from ``delay_ms`` scaled by ``1 + delay_growth_per_s * (t - onset)`` (capped at
-``max_delay_ms``); ``p(t) = min(max_probability, probability + probability_rate_per_s * (t - onset))``.
+from ``delay_ms`` (uniformly, or ``min + exponential`` with mean at the middle of the range)
+scaled by ``1 + delay_growth_per_s * (t - onset)`` (capped at ``max_delay_ms``); ``p(t) = min(max_probability, probability + probability_rate_per_s * (t - onset))``.
 A delayed cycle reads the estimate on time but its output reaches the motors ``d`` later
 (like a CPU hog pre-empting the control task); cycles that fall due while it is blocked
 are skipped and the motors hold their last command.  The controller keeps assuming its
@@ -43,6 +43,9 @@ class TimingJitter:
         Relative growth of the delay range (1/s): range * (1 + growth * (t - onset)).
     max_delay_ms : float
         Cap of one delay (ms).
+    distribution : {"uniform", "exponential"}
+        Delay distribution within ``delay_ms``: uniform on (min, max), or min + an exponential
+        tail with mean (max - min) / 2 (occasional long stalls, as a CPU hog produces).
     """
 
     onset_s: float = 20.0
@@ -52,6 +55,7 @@ class TimingJitter:
     delay_ms: tuple[float, float] = (2.0, 12.0)
     delay_growth_per_s: float = 0.1
     max_delay_ms: float = 40.0
+    distribution: str = "uniform"
 
     kind = "timing_jitter"
     magnitude_unit = "expected added delay per control update (s)"
@@ -66,6 +70,8 @@ class TimingJitter:
             raise ValueError(f"delay_ms must be (min, max) with 0 <= min <= max, got {self.delay_ms}")
         if not (0 <= self.probability <= 1 and 0 <= self.max_probability <= 1):
             raise ValueError("probabilities must be within 0..1")
+        if self.distribution not in ("uniform", "exponential"):
+            raise ValueError(f"distribution must be 'uniform' or 'exponential', got {self.distribution!r}")
         if self.probability_rate_per_s < 0 or self.delay_growth_per_s < 0 or self.max_delay_ms < 0:
             raise ValueError("growth rates and max_delay_ms must be >= 0")
 
@@ -86,12 +92,16 @@ class TimingJitter:
         t = np.asarray(t_s, dtype=float)
         hit = rng.random(t.shape[0]) < self.probability_at(t)
         lo, hi = self.delay_ms
-        d_ms = (lo + (hi - lo) * rng.random(t.shape[0])) * self.delay_scale_at(t)
+        if self.distribution == "uniform":
+            base = lo + (hi - lo) * rng.random(t.shape[0])
+        else:
+            base = lo + rng.exponential(0.5 * (hi - lo), t.shape[0])
+        d_ms = base * self.delay_scale_at(t)
         d_ms = np.minimum(d_ms, self.max_delay_ms)
         return np.where(hit, d_ms * 1e-3, 0.0)
 
     def magnitude(self, t_s: ArrayLike) -> NDArray[np.float64]:
-        """Expected added delay per control update (s): p(t) * mean delay(t); 0 before onset."""
+        """Expected added delay per control update (s): p(t) * mean delay(t) (before the cap); 0 before onset."""
         lo, hi = self.delay_ms
         mean_ms = np.minimum(0.5 * (lo + hi) * self.delay_scale_at(t_s), self.max_delay_ms)
         return self.probability_at(t_s) * mean_ms * 1e-3

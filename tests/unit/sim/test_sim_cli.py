@@ -57,3 +57,15 @@ def test_unwritable_output_directory_exits_2(tmp_path):
     blocker.write_text("not a directory")
     r = _run("--scenario", "hover", "--duration", "1", "--out", str(blocker / "sub"))
     assert r.exit_code == 2 and "cannot create" in r.output
+
+
+def test_wind_and_jitter_distribution_options_reach_the_config(tmp_path):
+    out = tmp_path / "w"
+    r = _run("--scenario", "hover", "--duration", "2", "--wind-n", "3", "--gust", "1.5", "--attack", "jitter",
+             "--onset", "0.5", "--jitter-dist", "exponential", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["config"]["wind"]["mean_ned_m_s"] == [3.0, 0.0, 0.0] and meta["config"]["wind"]["gust_m_s"] == 1.5
+    assert meta["attack"][0]["distribution"] == "exponential"
+    assert _run("--turbulence", "-1", "--out", str(tmp_path / "z")).exit_code == 2
+    assert _run("--attack", "jitter", "--jitter-dist", "pareto", "--out", str(tmp_path / "z")).exit_code == 2

@@ -101,3 +101,31 @@ def test_bad_attack_parameters_raise():
         TimingJitter(delay_ms=(5.0, 1.0))
     with pytest.raises(ValueError):
         TimingJitter(probability=1.5)
+
+
+def test_wind_model_statistics():
+    from skydrift.sim import WindModel
+
+    w = WindModel(mean_ned_m_s=(2.0, -1.0, 0.0), turbulence_m_s=0.5, length_scale_m=10.0)
+    x = w.sample(200_000, 0.01, np.random.default_rng(0))
+    assert np.allclose(x.mean(axis=0), (2.0, -1.0, 0.0), atol=0.1)
+    assert np.allclose(x.std(axis=0), (0.5, 0.5, 0.25), rtol=0.15)
+    assert np.all(WindModel.calm().sample(10, 0.01, np.random.default_rng(0)) == 0)
+    # gusts: horizontal 1 - cos pulses of 0.3..1 x 3 m/s (they may overlap)
+    g = WindModel(turbulence_m_s=0.0, gust_m_s=3.0, gust_rate_hz=0.5).sample(10_000, 0.01, np.random.default_rng(1))
+    gh = np.linalg.norm(g[:, :2], axis=1)
+    assert np.all(g[:, 2] == 0) and gh.max() >= 0.9 and np.mean(gh > 0) > 0.5
+
+
+def test_steady_wind_is_held_against_by_tilting_into_it():
+    from skydrift.sim import WindModel
+
+    cfg = SimConfig(wind=WindModel(mean_ned_m_s=(6.0, 0.0, 0.0), turbulence_m_s=0.0))
+    f = simulate("hover", seed=0, duration_s=10.0, config=cfg)
+    late = f.truth.t_s > 5.0
+    assert f.truth.tracking_error_m[late].max() < 0.3
+    # drag pushes north; to hold, the thrust must point south: the body z axis leans north (+x component)
+    from skydrift import frames
+
+    bz = frames.body_z_in_ned(f.truth.q_nb[late])
+    assert np.all(bz[:, 0] > 0.005)
