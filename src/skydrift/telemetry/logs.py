@@ -90,9 +90,15 @@ class LogData:
 
     @property
     def sample_rate_hz(self) -> float:
-        """1 / median state interval of the airborne samples (Hz), NaN if unknown."""
-        dt = self.samples.median_dt_s
-        return 1.0 / dt if dt == dt and dt > 0 else float("nan")
+        """State rate of the airborne samples (Hz): 1 / mean interval within segments, NaN if unknown.
+
+        The mean, not the median: PX4 SITL stamps LOCAL_POSITION_NED on a 4 ms
+        grid, so a 50 Hz stream has intervals alternating 16 / 24 ms and its
+        median is either.
+        """
+        dt = self.samples.dt_s
+        dt = dt[np.isfinite(dt) & (dt > 0)]
+        return float(len(dt) / dt.sum()) if dt.size else float("nan")
 
     def summary(self) -> dict[str, Any]:
         """Small JSON-ready description (counts, durations, rule, stats)."""

@@ -111,17 +111,20 @@ def test_analyze_refuses_a_profile_of_another_rate(flights, profile_path, tmp_pa
 
 
 def test_px4_sitl_nominal_flights_give_no_warning(shared_data, tmp_path):
-    """Calibrate on some nominal PX4 SITL hovers, analyze another nominal one: no warning."""
+    """Calibrate on some nominal PX4 SITL flights (lockstep build), analyze the others: no warning."""
     d = shared_data / "px4sitl"
-    cal = [d / "hover_nominal_01.tlog", d / "hover_nominal_02.tlog", d / "hover_nominal_03.tlog"]
-    test = d / "hover_nominal_nolockstep_01.tlog"
-    if not all(p.exists() for p in cal + [test]):
-        pytest.skip("PX4 SITL hover logs not present")
-    p = tmp_path / "hover.json"
+    cal = [d / f"{n}.tlog" for n in ("hover_nominal_01", "hover_nominal_02", "square_nominal_01", "square_nominal_02",
+                                     "slow_line_nominal_01")]
+    held_out = [d / f"{n}.tlog" for n in ("hover_nominal_03", "square_nominal_03", "slow_line_nominal_02")]
+    if not all(p.exists() for p in cal + held_out):
+        pytest.skip("PX4 SITL nominal logs not present")
+    p = tmp_path / "sitl.json"
     res = runner.invoke(app, ["calibrate", *map(str, cal), "-o", str(p), "--no-progress"])
     assert res.exit_code == 0, res.output
-    res = runner.invoke(app, ["analyze", str(test), "--profile", str(p), "--out", str(tmp_path / "a"), "--no-progress",
-                              "--no-figure", "--fail-on-warning"])
-    assert res.exit_code in (0, 1), res.output
-    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
-    assert summary["samples_scored"] > 2000
+    for log in held_out:
+        out = tmp_path / log.stem
+        res = runner.invoke(app, ["analyze", str(log), "--profile", str(p), "--out", str(out), "--no-progress",
+                                  "--no-figure", "--fail-on-warning"])
+        assert res.exit_code == 0, (log.name, res.output)
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["n_warnings"] == 0 and summary["samples_scored"] > 2000
