@@ -53,12 +53,13 @@ def _attack_figure(plt, runs: Sequence[RunScore], threshold: float, title: str, 
         r = s.detectors.get("residual")
         if r is not None and np.isfinite(r.t_alarm_s):
             ax.axvline(r.t_alarm_s - t0, color="C4", lw=1, ls="-.", label="residual alarm")
-        # Runs that end in loss of control would squash the interesting part: scale the axes
-        # to the pre-instability phase (SD up to 10 s after visible instability, error to 3 m).
-        t_end = ti + 10.0 if np.isfinite(ti) else np.inf
-        pre = s.trace["sd"][(s.trace["t_s"] <= t_end) & np.isfinite(s.trace["sd"])]
-        if pre.size and np.isfinite(threshold):
-            ax.set_ylim(0.0, max(2.0 * threshold, 1.2 * float(pre.max())))
+        # Runs that end in loss of control would squash the interesting part: show the flight up
+        # to 10 s after visible instability, SD scaled to its pre-instability range, error to 3 m.
+        if np.isfinite(ti):
+            ax.set_xlim(-2.0, ti - t0 + 10.0)
+            pre = s.trace["sd"][(s.trace["t_s"] <= ti) & np.isfinite(s.trace["sd"])]
+            if pre.size and np.isfinite(threshold):
+                ax.set_ylim(0.0, max(3.0 * threshold, 1.3 * float(pre.max())))
         ax2 = ax.twinx()
         et = s.trace.get("err_t_s")
         if et is not None and et.size:

@@ -290,6 +290,11 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
         "build), so the threshold is a rough estimate; counts are tiny and no mean here is statistically strong."
     )
     notes.append(
+        "Position error at the warning is the true distance to the setpoint, which in these PX4 SIH flights is already "
+        "0.8-1.4 m in nominal hover (GPS noise) and up to 2.4 m at square corners, so the paper's < 0.12 m cannot be "
+        "expected here."
+    )
+    notes.append(
         "Visible instability: primary `gt_visible` = first ground-truth error above 3 m after onset for the square "
         "(its nominal corners reach 2.4 m) and above 2 m otherwise; `gt_2m`, `gt_3m`, `gt_2m_sust1s` reported too."
     )

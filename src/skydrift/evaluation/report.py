@@ -315,7 +315,7 @@ def _paper_comparison(summary: dict[str, Any]) -> tuple[list[str], list[str], li
     notes.append(
         "Nominal SD: the paper does not say how the 12 state components are scaled in D_t, so its absolute "
         "0.016 is not comparable with ours (we use the divergence norm chosen in calibration; with the "
-        "'normalized' norm D is about 1 in nominal flight). The spread relative to the mean (CV) is the comparable part."
+        "'normalized' norm D is of order 1 in nominal flight). The spread relative to the mean (CV) is the comparable part."
     )
     agg = sdet.get("nominal_by_scenario", {}).get("aggressive", {})
     if sdet.get("false_alarm_runs"):
@@ -371,7 +371,8 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str]) -> str:
     out.append(
         f"{p['runs']} runs: {p['calibration_runs']} calibration (threshold and baseline levels learned here only), "
         f"{p['heldout_nominal_runs']} held-out nominal (false warnings only), {p['attack_runs']} attack runs. "
-        f"Seed {p['seed']}, quick={p['quick']}, elapsed {_fmt(summary.get('elapsed_s'), 1)} s."
+        + (f"Seed {p['seed']}, quick={p['quick']}, " if p.get("seed") is not None else "")
+        + f"elapsed {_fmt(summary.get('elapsed_s'), 1)} s."
     )
     out += ["", f"Stability drift: alpha = {_fmt(cal['alpha'])}, mu_SD = {_fmt(cal['mu_sd'], 4)}, sigma_SD = {_fmt(cal['sigma_sd'], 4)}, T = {_fmt(cal['threshold'], 4)}.", ""]
     out.append("Visible instability definitions: " + ", ".join(
