@@ -364,7 +364,28 @@ def _detector_table(summary: dict[str, Any], att: str) -> list[str]:
     return lines
 
 
-def _markdown(summary: dict[str, Any], figures: Sequence[str]) -> str:
+def _per_run_table(result: EvaluationResult) -> list[str]:
+    """Delay / lead time of every detector on every attack run (for small sets such as recorded logs)."""
+    runs = [s for s in result.scores if s.attack is not None]
+    primary = result.instability[0] if result.instability else ""
+    dets = [d for d in DETECTORS if any(d in s.detectors for s in runs)]
+    lines = [
+        f"Per detector: delay after onset / lead time to `{primary}` (s); – = no warning after onset (or no instability).",
+        "",
+        "| run | attack | instability after onset (s) | " + " | ".join(dets) + " |",
+        "|---|---|---|" + "---|" * len(dets),
+    ]
+    for s in runs:
+        ti = s.instability_s.get(primary, float("nan")) - s.onset_s
+        cells = []
+        for d in dets:
+            sc = s.detectors.get(d)
+            cells.append("–" if sc is None else f"{_fmt(sc.delay_s, 1)} / {_fmt(sc.lead_time_s.get(primary, float('nan')), 1)}")
+        lines.append(f"| {s.run_id} | {s.attack} {s.variant} | {_fmt(ti, 1)} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence[str] = ()) -> str:
     p = summary["protocol"]
     cal = summary["calibration"]
     out = [f"# skydrift evaluation ({summary['source']})", ""]
@@ -395,6 +416,8 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str]) -> str:
         if sd.get("by_definition") or sd.get("lead_time_by_definition_s"):
             out += ["", "Stability-drift lead time by instability definition: " + ", ".join(
                 f"`{k}` {_fmt(v['mean'])} s (n={v['n']})" for k, v in sd.get("lead_time_by_definition_s", {}).items())]
+    if per_run:
+        out += ["", "## Every attack run", "", *per_run]
     env = summary.get("envelope_calibration")
     if env:
         c = env["calibration"]
@@ -432,5 +455,7 @@ def write_report(result: EvaluationResult, out_dir: str | Path, figures: bool = 
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     _write_csv(out / "summary.csv", _csv_rows(summary))
     _write_csv(out / "runs.csv", [s.to_row() for s in list(result.calibration_scores) + list(result.scores)])
-    (out / "summary.md").write_text(_markdown(summary, figs))
+    n_attack = sum(1 for s in result.scores if s.attack is not None)
+    per_run = _per_run_table(result) if (result.protocol is None or n_attack <= 30) else []
+    (out / "summary.md").write_text(_markdown(summary, figs, per_run))
     return summary

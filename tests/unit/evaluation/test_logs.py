@@ -63,3 +63,26 @@ def test_read_run_maps_sidecar_times_to_the_tlog_clock():
     i = np.searchsorted(f.truth_t_s, f.instability_s["gt_2m"])
     assert f.tracking_error_m[i] == pytest.approx(2.0, abs=0.15)
     assert f.estimator_test_ratios.shape[0] == f.estimator_t_s.shape[0] > 0
+
+
+@needs_data
+def test_evaluate_a_small_log_folder(tmp_path):
+    from skydrift.evaluation.logs import evaluate_logs
+    from skydrift.evaluation.report import write_report
+
+    names = ["hover_nominal_01", "hover_nominal_02", "hover_nominal_03", "hover_imu_bias_acc_x_01"]
+    for n in names:
+        for f in PX4.glob(f"{n}.*"):
+            if not f.name.endswith(".ulg.xz"):
+                (tmp_path / f.name).symlink_to(f)
+    (tmp_path / "broken.json").write_text("{")  # skipped with a warning, the rest is still scored
+    res = evaluate_logs(tmp_path, progress=False, workers=1)
+    assert [s.run_id for s in res.calibration_scores] == ["hover_nominal_01", "hover_nominal_02"]
+    assert {s.run_id for s in res.scores} == {"hover_nominal_03", "hover_imu_bias_acc_x_01"}
+    out = tmp_path / "out"
+    summary = write_report(res, out, figures=False)
+    for name in ("stability_drift", "residual", "tracking", "cusum"):
+        d = summary["detectors"][name]
+        assert d["nominal_runs"] == 1 and d["attacks"]["imu_bias"]["runs"] == 1
+    md = (out / "summary.md").read_text()
+    assert "## Every attack run" in md and "hover_imu_bias_acc_x_01" in md
