@@ -38,6 +38,13 @@ log = logging.getLogger(__name__)
 #: MAV_LANDED_STATE_IN_AIR
 _IN_AIR = 2
 _MAX_LATENCIES = 2_000_000
+_EPOCH_STRIDE = 1 << 32
+# What the log reader (telemetry.tlog) never feeds the aligner, and the fallback streams it
+# leaves out when their primary stream is present; the monitor does the same, so that a live
+# run and `analyze` on its recording see the same messages.
+_SKIP_TYPES = frozenset({"HIGHRES_IMU", "SCALED_IMU"})
+_FALLBACK_TYPES = {"ATTITUDE": "ATTITUDE_QUATERNION", "VFR_HUD": "ATTITUDE_TARGET"}
+_PRIMARY_TYPES = frozenset(_FALLBACK_TYPES.values())
 _MAX_ALIGNER_ROWS = 1000
 
 
@@ -88,7 +95,7 @@ class _Vehicle:
     __slots__ = (
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
         "lost", "mav_type", "autopilot", "heartbeat_seen", "streams_checked", "missing",
-        "error_kinds", "notes", "disabled", "gate",
+        "error_kinds", "notes", "disabled", "gate", "seen_primary",
     )
 
     def __init__(self, sysid: int, aligner, detector, t_arrival_s: float) -> None:
@@ -108,6 +115,7 @@ class _Vehicle:
         self.notes = ""
         self.disabled = False
         self.gate: AirborneGate | None = None
+        self.seen_primary: set[str] = set()
 
 
 @dataclass(frozen=True)
@@ -178,8 +186,6 @@ class AirborneGate:
         self._air_since: float | None = None
         self._epoch = 0
         self._skipping = True
-        self._last_key: tuple[int, int] | None = None
-        self._segment = -1
         self.n_skipped = 0
 
     def update(self, t_s: float, thrust: float, segment: int, landed_state: int | None, armed: bool | None) -> int | None:
@@ -199,11 +205,10 @@ class AirborneGate:
         if self._skipping:
             self._skipping = False
             self._epoch += 1
-        key = (segment, self._epoch)
-        if key != self._last_key:
-            self._last_key = key
-            self._segment += 1
-        return self._segment
+        # Changes whenever the aligner's segment or the airborne stretch changes (all the
+        # detector looks at); equal to the aligner's id in the first stretch, so that the
+        # common case needs no new Sample.
+        return segment + _EPOCH_STRIDE * (self._epoch - 1)
 
 
 def _default_aligner_factory(sysid: int, t0_s: float):
@@ -390,6 +395,15 @@ class Monitor:
             return []
         if v.disabled:
             return []
+        mtype = msg.get_type()
+        if mtype in _SKIP_TYPES:
+            return []
+        if mtype in _FALLBACK_TYPES:
+            # As the log reader does: a fallback stream is not used once its primary is there.
+            if _FALLBACK_TYPES[mtype] in v.seen_primary:
+                return []
+        elif mtype in _PRIMARY_TYPES:
+            v.seen_primary.add(mtype)
         try:
             samples = v.aligner.update(msg, t_arrival_s)
         except Exception as exc:  # noqa: BLE001 - one bad message must not stop the monitor

@@ -51,6 +51,13 @@ def _streams_to_request() -> list[str]:
     return names
 
 
+def _decoded_types() -> list[str]:
+    """Message types the monitor decodes (the aligner's); the rest is only recorded."""
+    from ..alignment import MESSAGE_TYPES
+
+    return [t for t in MESSAGE_TYPES if t != "BAD_DATA"]
+
+
 def monitor_command(
     endpoint: str = typer.Argument(..., help="MAVLink connection: udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0,57600"),
     profile: Path = typer.Option(..., "--profile", "-p", help="Calibrated vehicle profile (JSON, from `skydrift calibrate`)."),
@@ -93,7 +100,8 @@ def monitor_command(
         _fail(console, f"--rate-hz must be a positive number, got {rate_hz}")
 
     try:
-        link = MavlinkLink(endpoint, baud=baud, read_only=read_only, record=record, rcvbuf_bytes=rcvbuf)
+        link = MavlinkLink(endpoint, baud=baud, read_only=read_only, record=record, rcvbuf_bytes=rcvbuf,
+                           decode_only=_decoded_types())
     except TelemetryError as exc:
         _fail(console, str(exc))
     stop = {"flag": False}

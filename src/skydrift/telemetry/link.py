@@ -141,6 +141,15 @@ class _Layout:
         return args
 
 
+class RawFrame:
+    """A valid MAVLink frame that was not decoded (its raw bytes, for recording)."""
+
+    __slots__ = ("msgbuf",)
+
+    def __init__(self, msgbuf: bytes) -> None:
+        self.msgbuf = msgbuf
+
+
 class FastParser:
     """A MAVLink 1/2 frame parser that decodes what pymavlink decodes, several times faster.
 
@@ -154,9 +163,10 @@ class FastParser:
     stretch is counted in ``bad_data``.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, decode_ids: set[int] | None = None) -> None:
         self._buf = b""
         self._layouts: dict[int, _Layout | None] = {}
+        self._decode_ids = None if decode_ids is None else frozenset(decode_ids)
         self._fallback = mavlink2.MAVLink(None)
         self._fallback.robust_parsing = True
         self.bad_data = 0
@@ -174,8 +184,13 @@ class FastParser:
             return None
 
     def parse(self, data: bytes) -> list:
-        """Feed bytes; return the complete messages they finish (a partial frame is kept)."""
+        """Feed bytes; return the complete messages they finish (a partial frame is kept).
+
+        With ``decode_ids``, frames of other message ids are CRC-checked and returned as
+        ``RawFrame`` (raw bytes only, for recording) instead of being decoded.
+        """
         buf = self._buf + data if self._buf else data
+        decode_ids = self._decode_ids
         out = []
         i = 0
         n = len(buf)
@@ -242,6 +257,10 @@ class FastParser:
                 i += 1
                 continue
             bad = False
+            if decode_ids is not None and msgid not in decode_ids:
+                out.append(RawFrame(buf[i:end]))
+                i = end
+                continue
             payload = buf[i + hdr : crc_at]
             size = lay.size
             if ln < size:
@@ -324,6 +343,7 @@ class LinkStats:
     reads: int = 0
     bytes_received: int = 0
     messages: int = 0
+    not_decoded: int = 0
     bad_data: int = 0
     parse_errors: int = 0
     messages_sent: int = 0
@@ -397,6 +417,9 @@ class MavlinkLink:
         the size obtained is in ``stats.rcvbuf_bytes``.
     gcs_system_id : int
         System id of the requests this link sends (255 = a ground station).
+    decode_only : iterable of str, optional
+        Decode only these message types (HEARTBEAT always); the others are still
+        CRC-checked and recorded but not returned by ``recv`` (saves CPU on a busy link).
 
     Notes
     -----
@@ -413,6 +436,7 @@ class MavlinkLink:
         record: str | Path | None = None,
         rcvbuf_bytes: int | None = None,
         gcs_system_id: int = 255,
+        decode_only: Iterable[str] | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.read_only = bool(read_only)
@@ -424,7 +448,11 @@ class MavlinkLink:
             self._sock = self._conn.port
             self._udp_server = bool(self._conn.udp_server)
             self._setup_udp_socket(rcvbuf_bytes)
-        self._parser = FastParser()
+        ids = None
+        if decode_only is not None:
+            ids = {message_id(n) for n in decode_only if getattr(mavlink2, f"MAVLINK_MSG_ID_{n.upper()}", None) is not None}
+            ids.add(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
+        self._parser = FastParser(ids)
         self._gcs_system_id = int(gcs_system_id)
         self._encoders: dict[tuple[int, int], mavlink2.MAVLink] = {}
         self._recorder = TlogRecorder(record) if record is not None else None
@@ -530,6 +558,11 @@ class MavlinkLink:
         rec = self._recorder
         self.stats.bad_data += self._parser.bad_data - bad_before
         for m in msgs:
+            if type(m) is RawFrame:
+                self.stats.not_decoded += 1
+                if rec is not None:
+                    rec.write(t_us, m.msgbuf)
+                continue
             if rec is not None:
                 rec.write(t_us, m.get_msgbuf())
             out.append((m, t_s))

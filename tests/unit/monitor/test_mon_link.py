@@ -243,10 +243,35 @@ def test_fast_parser_on_shared_tlogs(shared_data):
             if m.get_type() != "BAD_DATA":
                 pk.append(m)
         fast = FastParser()
-        got = []
+        ref_parser = mavlink2.MAVLink(None)  # the same dialect (ardupilotmega) as the log reader
+        ref_parser.robust_parsing = True
+        got, ref = [], []
         for i in range(0, len(pk), 7):
-            got += fast.parse(b"".join(bytes(m.get_msgbuf()) for m in pk[i : i + 7]))
-        assert len(got) == len(pk)
+            chunk = b"".join(bytes(m.get_msgbuf()) for m in pk[i : i + 7])
+            got += fast.parse(chunk)
+            ref += ref_parser.parse_buffer(chunk) or []
+        assert len(got) == len(ref) == len(pk)
+        for a, b in zip(got, ref):
+            assert _same(a, b)
+            assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
         for a, b in zip(got, pk):
-            assert a.get_type() == b.get_type() and _same(a.to_dict(), b.to_dict())
+            assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
             assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (b.get_srcSystem(), b.get_srcComponent(), b.get_seq())
+
+
+def test_decode_only_still_records_everything(tmp_path, sender):
+    tlog = tmp_path / "rec.tlog"
+    link = MavlinkLink("udpin:127.0.0.1:0", record=tlog, decode_only=["ATTITUDE"])
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    att = mavlink2.MAVLink_attitude_message(10, 0.1, 0, 0, 0, 0, 0).pack(enc)
+    imu = mavlink2.MAVLink_highres_imu_message(10, *([0.5] * 13), 0).pack(enc)
+    sender.sendto(att + imu + _hb(1), link.local_address)
+    got = _drain(link, 2)
+    link.close()
+    assert [m.get_type() for m, _ in got] == ["ATTITUDE", "HEARTBEAT"]  # HEARTBEAT is always decoded
+    assert link.stats.not_decoded == 1
+    replay = mavutil.mavlink_connection(str(tlog))
+    types = []
+    while (m := replay.recv_msg()) is not None:
+        types.append(m.get_type())
+    assert types == ["ATTITUDE", "HIGHRES_IMU", "HEARTBEAT"]
