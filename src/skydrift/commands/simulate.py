@@ -120,6 +120,7 @@ def register(app: typer.Typer) -> None:
         side: Optional[float] = typer.Option(None, "--side", help="Square side / line length (m)."),
         speed_m_s: Optional[float] = typer.Option(None, "--speed-m-s", help="Cruise speed (m/s)."),
         altitude: Optional[float] = typer.Option(None, "--altitude", help="Altitude (m above the start)."),
+        yaw_deg: Optional[float] = typer.Option(None, "--yaw-deg", help="Constant heading (deg, 0 = north)."),
         onset: float = typer.Option(20.0, "--onset", help="Attack onset (s after the mission start)."),
         sensor: str = typer.Option("accel", "--sensor", help="imu-bias: accel, gyro or both."),
         axis: str = typer.Option("x", "--axis", help="imu-bias: body axis x, y or z (FRD)."),
@@ -160,7 +161,8 @@ def register(app: typer.Typer) -> None:
                 raise ValueError(f"--udp expects udpout:HOST:PORT, got {udp!r}")
             if not (math.isfinite(speed) and speed >= 0):
                 raise ValueError(f"--speed must be >= 0, got {speed}")
-            params = {"side_m": side, "speed_m_s": speed_m_s, "altitude_m": altitude}
+            params = {"side_m": side, "speed_m_s": speed_m_s, "altitude_m": altitude,
+                      "yaw_rad": None if yaw_deg is None else math.radians(yaw_deg)}
             from ..sim.missions import Mission
 
             Mission.create(scenario, duration_s=duration, **params)  # validate before the work starts

@@ -18,11 +18,12 @@ def _run(*args):
 def test_simulate_writes_tlog_truth_and_meta(tmp_path):
     out = tmp_path / "run"
     r = _run("--scenario", "hover", "--attack", "imu-bias", "--sensor", "gyro", "--axis", "y", "--gyro-rate", "0.01",
-             "--onset", "1", "--duration", "3", "--altitude", "5", "--seed", "4", "--out", str(out))
+             "--onset", "1", "--duration", "3", "--altitude", "5", "--yaw-deg", "90", "--seed", "4", "--out", str(out))
     assert r.exit_code == 0, r.output
     assert (out / "flight.tlog").stat().st_size > 0 and (out / "truth.csv.gz").exists()
     meta = json.loads((out / "meta.json").read_text())
     assert meta["seed"] == 4 and meta["onset_s"] == 1.0 and meta["mission"]["altitude_m"] == 5.0
+    assert meta["mission"]["yaw_rad"] == pytest.approx(1.5707963, rel=1e-6)
     a = meta["attack"][0]
     assert a["kind"] == "imu_bias" and a["gyro_rate_rad_s2"] == [0.0, 0.01, 0.0] and a["accel_rate_m_s3"] == [0.0, 0.0, 0.0]
     assert "error > 0.5 m" in r.output

@@ -129,3 +129,12 @@ def test_steady_wind_is_held_against_by_tilting_into_it():
 
     bz = frames.body_z_in_ned(f.truth.q_nb[late])
     assert np.all(bz[:, 0] > 0.005)
+
+
+def test_heading_is_held_and_a_yawed_square_is_tracked():
+    from skydrift import frames
+
+    f = simulate("square", seed=2, duration_s=12.0, yaw_rad=np.radians(60.0))
+    yaw = frames.euler_from_quat(f.truth.q_nb)[:, 2]
+    assert np.degrees(np.abs(yaw - np.radians(60.0))).max() < 1.0
+    assert f.truth.tracking_error_m.max() < 0.3
