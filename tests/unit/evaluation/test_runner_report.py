@@ -1,17 +1,13 @@
 import csv
 import json
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from fakes import fake_simulate  # noqa: E402
+from skydrift.evaluation.protocol import build_protocol
+from skydrift.evaluation.report import summarize, write_report
+from skydrift.evaluation.runner import calibrate_context, run_protocol
 
-from skydrift.evaluation.protocol import build_protocol  # noqa: E402
-from skydrift.evaluation.report import summarize, write_report  # noqa: E402
-from skydrift.evaluation.runner import calibrate_context, run_protocol  # noqa: E402
+from .fakes import fake_simulate
 
 
 @pytest.fixture(scope="module")
