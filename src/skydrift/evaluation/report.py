@@ -413,7 +413,12 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence
     for att in ATTACKS:
         out += ["", f"## {att}", "", *_detector_table(summary, att)]
         sd = summary["detectors"].get("stability_drift", {}).get("attacks", {}).get(att, {})
-        if sd.get("by_definition") or sd.get("lead_time_by_definition_s"):
+        for key, label in (("by_variant", "variant"), ("by_intensity", "intensity level")):
+            if sd.get(key):
+                out += ["", f"Stability drift by {label}: " + "; ".join(
+                    f"{k}: {v['detected']}/{v['runs']} detected, delay {_fmt(v['mean_delay_s'])} s, lead {_fmt(v['mean_lead_time_s'])} s"
+                    for k, v in sd[key].items())]
+        if sd.get("lead_time_by_definition_s"):
             out += ["", "Stability-drift lead time by instability definition: " + ", ".join(
                 f"`{k}` {_fmt(v['mean'])} s (n={v['n']})" for k, v in sd.get("lead_time_by_definition_s", {}).items())]
     if per_run:

@@ -86,3 +86,15 @@ def test_envelope_calibration_variant(tmp_path):
     summary = write_report(res, tmp_path, figures=False)
     assert summary["envelope_calibration"]["protocol"]["calibration_runs"] == len(p.select(role="calibration")) + 1
     assert "Secondary: calibration that includes aggressive flights" in (tmp_path / "summary.md").read_text()
+
+
+def test_external_executor_gives_the_same_results(quick_result):
+    # the path used for a Dask cluster (Client.get_executor()): any concurrent.futures executor
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(2) as ex:
+        res = run_protocol(build_protocol(quick=True, seed=3), progress=False, simulate=fake_simulate, executor=ex)
+    assert [s.run_id for s in res.scores] == [s.run_id for s in quick_result.scores]
+    assert [s.detectors["stability_drift"].warnings_s for s in res.scores] == [
+        s.detectors["stability_drift"].warnings_s for s in quick_result.scores
+    ]
