@@ -155,7 +155,9 @@ class SimulatedFlight:
     ----------
     telemetry : SampleArrays
         50 Hz, exactly the values that decoding ``flight.tlog`` gives (float32 MAVLink fields,
-        ``t_boot_s`` from ``time_boot_ms``, ``t_s`` from the packet timestamps).
+        ``t_boot_s = time_boot_ms * 0.001``, ``t_s`` from the packet timestamps, the quaternion
+        normalized, motors ``(actuator - 1000) * 0.001``), bit for bit what
+        ``skydrift.telemetry.tlog.read_tlog`` returns for the same cycles.
     truth : Truth
         Ground truth at the same instants.
     estimator_t_s : (M,) s
@@ -440,6 +442,19 @@ def _f32(a: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(a, dtype=np.float64).astype(np.float32).astype(np.float64)
 
 
+def _t_since_first_packet(unix_us: NDArray[np.int64], first_unix_us: int) -> NDArray[np.float64]:
+    """Seconds since the first packet, with a ground station's float arithmetic (``us * 1e-6`` each)."""
+    return np.asarray(unix_us, dtype=np.int64) * 1e-6 - int(first_unix_us) * 1e-6
+
+
+def _decoded_quaternion(q32: NDArray[np.float64]) -> NDArray[np.float64]:
+    """ATTITUDE_QUATERNION as the reader turns it into ``q_nb``: normalized, scalar part >= 0."""
+    w, x, y, z = q32[:, 0], q32[:, 1], q32[:, 2], q32[:, 3]
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    n = np.where(w < 0.0, -n, n)
+    return q32 / n[:, None]
+
+
 def pwm_from_output(u: NDArray[np.float64]) -> NDArray[np.float64]:
     """PX4 actuator output value (PWM-like, 1000..2000 us) of a normalized motor output."""
     return 1000.0 + 1000.0 * np.clip(u, 0.0, 1.0)
@@ -449,7 +464,9 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
     j = rows[:, 0].astype(np.int64)
     boot_us = int(round(cfg.boot_time_s * 1e6)) + j * tick_us
     boot_ms = boot_us // 1000
-    t_s = (boot_us - boot_us[0]) / 1e6
+    seed_val = int(seed) if not isinstance(seed, np.random.Generator) else None
+    epoch_us = int(round((cfg.epoch_unix_s + 3600.0 * (seed_val or 0)) * 1e6))
+    t_s = _t_since_first_packet(epoch_us + boot_us, epoch_us + boot_us[0])
     est_pos, est_vel, est_q, est_w = rows[:, 1:4], rows[:, 4:7], rows[:, 7:11], rows[:, 11:14]
     thrust, rate_sp, q_sp, motors = rows[:, 14], rows[:, 15:18], rows[:, 18:22], rows[:, 22:26]
     tr_pos, tr_vel, tr_q, tr_w, rot = rows[:, 26:29], rows[:, 29:32], rows[:, 32:36], rows[:, 36:39], rows[:, 39:43]
@@ -457,8 +474,9 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
     est_ba, est_bg = rows[:, 47:50], rows[:, 50:53]
     act = _f32(pwm_from_output(motors))
     telemetry = SampleArrays(
-        t_s=t_s, t_boot_s=boot_ms / 1e3, pos_ned_m=_f32(est_pos), vel_ned_m_s=_f32(est_vel), q_nb=_f32(est_q),
-        omega_frd_rad_s=_f32(est_w), thrust=_f32(thrust), motors=(act - 1000.0) / 1000.0, rate_sp_frd_rad_s=_f32(rate_sp),
+        t_s=t_s, t_boot_s=boot_ms * 0.001, pos_ned_m=_f32(est_pos), vel_ned_m_s=_f32(est_vel),
+        q_nb=_decoded_quaternion(_f32(est_q)), omega_frd_rad_s=_f32(est_w), thrust=_f32(thrust),
+        motors=np.clip((act - 1000.0) * 0.001, 0.0, 1.0), rate_sp_frd_rad_s=_f32(rate_sp),
     )
     t_mission = t_tick[j]
     ref = mission.reference(t_mission)
@@ -477,11 +495,9 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
     for a in attacks:
         mag = mag + a.magnitude(t_mission)
     sj = status[:, 0].astype(np.int64) if len(status) else np.zeros(0, dtype=np.int64)
-    est_t = ((int(round(cfg.boot_time_s * 1e6)) + sj * tick_us) - boot_us[0]) / 1e6
+    est_t = _t_since_first_packet(epoch_us + int(round(cfg.boot_time_s * 1e6)) + sj * tick_us, epoch_us + boot_us[0])
     ratios = _f32(status[:, 1:7]) if len(status) else np.zeros((0, len(RATIO_NAMES)))
     onset = min(a.onset_s for a in attacks) if attacks else None
-    seed_val = int(seed) if not isinstance(seed, np.random.Generator) else None
-    epoch_unix_s = cfg.epoch_unix_s + 3600.0 * (seed_val or 0)
     meta = {
         "format": "skydrift-sim",
         "format_version": FORMAT_VERSION,
@@ -499,7 +515,7 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
         "rates_hz": {"physics": cfg.physics_rate_hz, "control": cfg.control_rate_hz, "telemetry": cfg.telemetry_rate_hz,
                      "estimator_status": cfg.status_rate_hz, "gps": cfg.gps_rate_hz, "baro": cfg.baro_rate_hz},
         "first_time_boot_ms": int(boot_ms[0]),
-        "epoch_unix_us": int(round(epoch_unix_s * 1e6)),
+        "epoch_unix_us": epoch_us,
         "mavlink": {"system_id": 1, "component_id": 1, "dialect": "common", "version": 2},
         "motors_source": "ACTUATOR_OUTPUT_STATUS.actuator[0:4], (value - 1000) / 1000",
         "counters": counters,

@@ -34,13 +34,15 @@ def test_telemetry_is_valid_50_hz_sample_arrays(square_nominal):
     assert isinstance(tel, SampleArrays)
     tel.validate()
     assert len(tel) == 20 * 50 + 1
-    assert tel.t_s[0] == 0.0 and np.allclose(np.diff(tel.t_s), 0.02, atol=1e-12)
+    # t_s from µs UNIX packet stamps (float seconds: ~0.2 µs resolution at today's epoch)
+    assert tel.t_s[0] == 0.0 and np.allclose(np.diff(tel.t_s), 0.02, atol=1e-6)
     assert np.allclose(np.diff(tel.t_boot_s), 0.02, atol=1e-9)
     assert np.all(np.isfinite(tel.motors)) and tel.motors.min() > 0 and tel.motors.max() < 1
     assert np.all(np.isfinite(tel.rate_sp_frd_rad_s))
     # MAVLink float fields: values are exactly float32
-    for a in (tel.pos_ned_m, tel.q_nb, tel.thrust):
+    for a in (tel.pos_ned_m, tel.vel_ned_m_s, tel.omega_frd_rad_s, tel.thrust):
         assert np.array_equal(a, a.astype(np.float32).astype(np.float64))
+    assert np.allclose(np.linalg.norm(tel.q_nb, axis=1), 1.0, atol=1e-15) and np.all(tel.q_nb[:, 0] >= 0)
     tr = square_nominal.truth
     assert np.array_equal(tr.t_s, tel.t_s)
     assert square_nominal.onset_s is None and np.all(square_nominal.attack_magnitude == 0)

@@ -75,26 +75,46 @@ def test_tlog_records_have_8_byte_big_endian_unix_us(written):
 
 
 def test_decoding_the_tlog_gives_exactly_the_telemetry(written):
+    """Decode by hand with a ground station's arithmetic: every value equals ``flight.telemetry``."""
     flight, paths = written
     msgs = _read(paths["tlog"])
     tel = flight.telemetry
     lp, aq, at, ao = (msgs[k] for k in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "ACTUATOR_OUTPUT_STATUS"))
-    t0 = lp[0]._timestamp
+    raw = paths["tlog"].read_bytes()
+    t0 = struct.unpack(">Q", raw[:8])[0] * 1e-6
     assert np.array_equal(np.array([[m.x, m.y, m.z] for m in lp]), tel.pos_ned_m)
     assert np.array_equal(np.array([[m.vx, m.vy, m.vz] for m in lp]), tel.vel_ned_m_s)
-    assert np.array_equal(np.array([[m.q1, m.q2, m.q3, m.q4] for m in aq]), tel.q_nb)
+    q = np.array([[m.q1, m.q2, m.q3, m.q4] for m in aq])
+    assert np.abs(q - tel.q_nb).max() < 1e-7  # the field values; telemetry holds them normalized:
+    n = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2] + q[:, 3] * q[:, 3])
+    assert np.array_equal(q / np.where(q[:, 0] < 0, -n, n)[:, None], tel.q_nb)
     assert np.array_equal(np.array([[m.rollspeed, m.pitchspeed, m.yawspeed] for m in aq]), tel.omega_frd_rad_s)
     assert np.array_equal(np.array([m.thrust for m in at]), tel.thrust)
     assert np.array_equal(np.array([[m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate] for m in at]), tel.rate_sp_frd_rad_s)
-    assert np.array_equal((np.array([m.actuator[:4] for m in ao]) - 1000.0) / 1000.0, tel.motors)
-    assert np.array_equal(np.array([m.time_boot_ms for m in lp]) / 1e3, tel.t_boot_s)
-    assert np.allclose(np.array([m._timestamp for m in lp]) - t0, tel.t_s, atol=1e-6)
+    assert np.array_equal((np.array([m.actuator[:4] for m in ao]) - 1000.0) * 0.001, tel.motors)
+    assert np.array_equal(np.array([m.time_boot_ms for m in lp]) * 0.001, tel.t_boot_s)
+    assert np.array_equal(np.array([m._timestamp for m in lp]) - t0, tel.t_s)
     servo = np.array([[m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw] for m in msgs["SERVO_OUTPUT_RAW"]])
     assert np.abs((servo - 1000) / 1000 - tel.motors).max() <= 0.0005 + 1e-9
     es = msgs["ESTIMATOR_STATUS"]
     names = flight.estimator_ratio_names
     assert np.array_equal(np.array([[getattr(m, n) for n in names] for m in es]), flight.estimator_test_ratios)
-    assert np.allclose(np.array([m._timestamp for m in es]) - t0, flight.estimator_t_s, atol=1e-6)
+    assert np.array_equal(np.array([m._timestamp for m in es]) - t0, flight.estimator_t_s)
+
+
+def test_the_team_tlog_reader_decodes_the_same_samples(written):
+    """``skydrift.telemetry.tlog.read_tlog`` (the ground-station path) gives the same numbers."""
+    tlog = pytest.importorskip("skydrift.telemetry.tlog")
+    flight, paths = written
+    data = tlog.read_tlog(paths["tlog"])
+    s, tel = data.samples, flight.telemetry
+    assert len(s) > 0.5 * len(tel)  # the reader trims the ends of an airborne stretch, nothing else
+    idx = np.searchsorted(tel.t_boot_s, s.t_boot_s)
+    assert np.array_equal(tel.t_boot_s[idx], s.t_boot_s)
+    for name in ("t_s", "pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "thrust", "motors", "rate_sp_frd_rad_s"):
+        assert np.array_equal(getattr(s, name), getattr(tel, name)[idx]), name
+    assert np.array_equal(np.asarray(data.estimator_test_ratios), flight.estimator_test_ratios)
+    assert np.array_equal(np.asarray(data.estimator_t_s), flight.estimator_t_s)
 
 
 def test_same_seed_gives_identical_files(tmp_path):
