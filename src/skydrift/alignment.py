@@ -6,11 +6,15 @@ LOCAL_POSITION_NED, then SERVO_OUTPUT_RAW, each ~50 Hz).  ``MavlinkAligner``
 is fed these messages one by one, live or from a replayed .tlog, and emits one
 ``Sample`` per state cycle.  The cycle clock is LOCAL_POSITION_NED (the full
 state is only new when position and velocity are new); each sample takes the
-latest attitude (ATTITUDE_QUATERNION, fallback ATTITUDE) and the latest control
-(ATTITUDE_TARGET thrust and body-rate setpoint; motors from
-ACTUATOR_OUTPUT_STATUS or SERVO_OUTPUT_RAW; thrust fallback mean motor output,
-then VFR_HUD throttle for ArduPilot) whose vehicle time stamps lie within a
-few nominal intervals of the position's.  Time stamps are never smoothed:
+latest attitude (ATTITUDE_QUATERNION, fallback ATTITUDE; its own stamp is kept
+in ``att_t_boot_s``) and, from each control stream (ATTITUDE_TARGET thrust and
+body-rate setpoint; motors from ACTUATOR_OUTPUT_STATUS or SERVO_OUTPUT_RAW),
+the message nearest in vehicle time to the position: a cycle waits for the
+first control message stamped at or after the position (PX4 sends
+ATTITUDE_TARGET just before LOCAL_POSITION_NED with the same stamp and the
+motor outputs 8 ms later), at most until the next position arrives.  Thrust
+falls back to the mean motor output, then to VFR_HUD throttle (ArduPilot).
+Everything paired must lie within a few nominal intervals of the position.  Time stamps are never smoothed:
 ``dt_s`` is measured on the vehicle clock (``time_boot_ms``), because jitter is
 an attack signal.
 
@@ -271,8 +275,14 @@ class MavlinkAligner:
         return [self._row_to_sample(r) for r in self.rows[n_before:]]
 
     def flush(self) -> list[Sample]:
-        """Emit what is pending.  Samples are emitted as soon as complete, so nothing is held back."""
-        return []
+        """Emit the cycle still waiting for its control messages (end of a log or stream)."""
+        if self._pending is None:
+            return []
+        n_before = len(self.rows)
+        self._finalize()
+        if not self.make_samples:
+            return []
+        return [self._row_to_sample(r) for r in self.rows[n_before:]]
 
     def missing_streams(self) -> list[str]:
         """Required streams not seen yet, e.g. ``["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION|ATTITUDE"]``."""
@@ -335,9 +345,9 @@ class MavlinkAligner:
         self._last_tb: dict[str, float] = {}
         self._att: tuple | None = None  # (tb, qw, qx, qy, qz, p, q, r)
         self._have_quat_tb = -math.inf
-        self._att_target: tuple | None = None  # (tb, thrust, rx, ry, rz)
-        self._servo: tuple | None = None  # (tb, m1..m4)
-        self._aos: tuple | None = None
+        # latest message of each control stream: (tb, thrust, rx, ry, rz) / (tb, m1..m4)
+        self._ctrl: dict[str, tuple | None] = {"ATTITUDE_TARGET": None, "ACTUATOR_OUTPUT_STATUS": None, "SERVO_OUTPUT_RAW": None}
+        self._pending: tuple | None = None  # a position cycle waiting for its control messages
         self._vfr: tuple | None = None  # (t_arrival, throttle 0..1)
         self._last_sample_tb = _NAN
         self._break = True
@@ -378,26 +388,70 @@ class MavlinkAligner:
         if not self._check_time("LOCAL_POSITION_NED", tb, state=True):
             return
         self._seen.add("LOCAL_POSITION_NED")
-        max_age = self._max_age()
+        if self._pending is not None:
+            self._finalize()  # the next cycle started: use the control we have
         att = self._att
-        if att is None or abs(tb - att[0]) > max_age:
+        if att is None or abs(tb - att[0]) > self._max_age():
             self.stats.stale_state += 1
             self._break = True
             return
-        motors = None
-        aos = self._aos
-        if aos is not None and abs(tb - aos[0]) <= max_age:
-            motors = aos
+        # Each control stream contributes the message nearest in vehicle time to the
+        # position: PX4 sends ATTITUDE_TARGET just before LOCAL_POSITION_NED with the same
+        # stamp, other senders just after; the motor outputs of the cycle follow it.
+        picks = {}
+        # Before any control message was seen, wait for one (the first cycle of a sender
+        # that puts the control after the position); afterwards unseen streams are absent.
+        waiting = all(v is None for v in self._ctrl.values()) and "VFR_HUD" not in self._seen
+        for name, last in self._ctrl.items():
+            if last is None and waiting:
+                picks[name] = [None, False]
+            elif last is None or last[0] < tb - 1.0:
+                picks[name] = [None, True]  # stream absent or stopped
+            elif last[0] >= tb:
+                picks[name] = [last, True]
+            else:
+                picks[name] = [last, False]
+                waiting = True
+        self._pending = (t, tb, x, y, z, vx, vy, vz, att, picks)
+        if not waiting:
+            self._finalize()
+
+    def _on_control(self, name: str, msg: tuple) -> None:
+        """A control message (vehicle time first): cache it, resolve the pending cycle."""
+        self._ctrl[name] = msg
+        p = self._pending
+        if p is None:
+            return
+        pick = p[9][name]
+        if pick[1]:
+            return
+        tb_pos = p[1]
+        if msg[0] >= tb_pos:
+            before = pick[0]
+            pick[0] = msg if (before is None or msg[0] - tb_pos <= tb_pos - before[0]) else before
+            pick[1] = True
+            if all(v[1] for v in p[9].values()):
+                self._finalize()
         else:
-            sv = self._servo
-            if sv is not None and abs(tb - sv[0]) <= max_age:
-                motors = sv
+            pick[0] = msg
+
+    def _finalize(self) -> None:
+        """Turn the pending position cycle into a row (or a counted drop)."""
+        t, tb, x, y, z, vx, vy, vz, att, picks = self._pending
+        self._pending = None
+        max_age = self._max_age()
+
+        def fresh(name: str):
+            v = picks[name][0]
+            return v if v is not None and abs(tb - v[0]) <= max_age else None
+
+        motors = fresh("ACTUATOR_OUTPUT_STATUS") or fresh("SERVO_OUTPUT_RAW")
         m1 = m2 = m3 = m4 = _NAN
         if motors is not None:
             _, m1, m2, m3, m4 = motors
-        at = self._att_target
+        at = fresh("ATTITUDE_TARGET")
         rx = ry = rz = _NAN
-        if at is not None and abs(tb - at[0]) <= max_age:
+        if at is not None:
             thrust, rx, ry, rz = at[1], at[2], at[3], at[4]
         elif motors is not None and _finite(m1, m2, m3, m4):
             thrust = 0.25 * (m1 + m2 + m3 + m4)
@@ -412,8 +466,8 @@ class MavlinkAligner:
         if dt == dt:
             self._dts.append(dt)
             if len(self._dts) >= 3:
-                s = sorted(self._dts)
-                self._nominal_dt = s[len(s) // 2]
+                srt = sorted(self._dts)
+                self._nominal_dt = srt[len(srt) // 2]
         if self._break or dt != dt:
             new_segment = True
         else:
@@ -483,7 +537,7 @@ class MavlinkAligner:
         self._seen.add("ATTITUDE_TARGET")
         if m.type_mask & 0b111 or not _finite(rx, ry, rz):
             rx = ry = rz = _NAN  # rate setpoint flagged as ignored
-        self._att_target = (tb, thrust, rx, ry, rz)
+        self._on_control("ATTITUDE_TARGET", (tb, thrust, rx, ry, rz))
 
     def _on_servo(self, m: Any, t: float) -> None:
         tb = m.time_usec * 1e-6
@@ -492,8 +546,8 @@ class MavlinkAligner:
         if not self._check_time("SERVO_OUTPUT_RAW", tb):
             return
         self._seen.add("SERVO_OUTPUT_RAW")
-        self._servo = (tb, _pwm_to_unit(m.servo1_raw), _pwm_to_unit(m.servo2_raw),
-                       _pwm_to_unit(m.servo3_raw), _pwm_to_unit(m.servo4_raw))
+        self._on_control("SERVO_OUTPUT_RAW", (tb, _pwm_to_unit(m.servo1_raw), _pwm_to_unit(m.servo2_raw),
+                                              _pwm_to_unit(m.servo3_raw), _pwm_to_unit(m.servo4_raw)))
 
     def _on_actuator_status(self, m: Any, t: float) -> None:
         a = m.actuator
@@ -506,9 +560,9 @@ class MavlinkAligner:
             return
         self._seen.add("ACTUATOR_OUTPUT_STATUS")
         if max(abs(a0), abs(a1), abs(a2), abs(a3)) > 2.0:  # PWM microseconds
-            self._aos = (tb, _pwm_to_unit(a0), _pwm_to_unit(a1), _pwm_to_unit(a2), _pwm_to_unit(a3))
+            self._on_control("ACTUATOR_OUTPUT_STATUS", (tb, _pwm_to_unit(a0), _pwm_to_unit(a1), _pwm_to_unit(a2), _pwm_to_unit(a3)))
         else:  # already normalised outputs
-            self._aos = (tb,) + tuple(min(max(v, 0.0), 1.0) for v in (a0, a1, a2, a3))
+            self._on_control("ACTUATOR_OUTPUT_STATUS", (tb,) + tuple(min(max(v, 0.0), 1.0) for v in (a0, a1, a2, a3)))
 
     def _on_vfr_hud(self, m: Any, t: float) -> None:
         thr = m.throttle

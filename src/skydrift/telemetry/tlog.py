@@ -163,6 +163,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
                 autopilot_ids.add(int(msg.autopilot))
             if progress is not None and n % 5000 == 0:
                 progress(min(1.0, n / total))
+        al.flush()
     if progress is not None:
         progress(1.0)
     stats.update(al.stats.to_dict())

@@ -151,6 +151,7 @@ def test_missing_streams_and_stale_control():
             for m in mavgen.parse(buf):
                 assert al.update(m, 0.02 * k) == []
     assert al.missing_streams() == ["ATTITUDE_TARGET|SERVO_OUTPUT_RAW|ACTUATOR_OUTPUT_STATUS|VFR_HUD"]
+    assert al.flush() == []  # the last cycle was still waiting for a control message
     assert al.stats.stale_control == 20
 
 

@@ -157,3 +157,19 @@ def test_all_shared_tlogs_parse(shared_data):
             assert len(d.estimator_t_s) > 100, f
         else:
             assert d.autopilot == "ardupilot", f
+
+
+def test_simulator_tlog_reads_back_as_its_direct_telemetry(tmp_path):
+    """The built-in simulator sends PX4's messages; its tlog must give exactly its own telemetry."""
+    sim = pytest.importorskip("skydrift.sim")
+    flight = sim.simulate("square", seed=3, duration_s=15.0)
+    paths = flight.write(tmp_path)
+    d = read_log(paths["tlog"])
+    tel, got = flight.telemetry, d.all_samples
+    assert len(got) == len(tel)
+    for name in ("t_s", "t_boot_s", "dt_s", "pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "thrust", "motors",
+                 "rate_sp_frd_rad_s", "segment"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(tel, name), err_msg=name)
+    np.testing.assert_array_equal(got.rotation_dt_s()[1:], tel.rotation_dt_s()[1:])
+    np.testing.assert_allclose(d.estimator_test_ratios, flight.estimator_test_ratios, atol=1e-6)
+    assert d.stats["stale_control"] == 0 and d.stats["stale_state"] == 0
