@@ -126,10 +126,15 @@ class Protocol:
         return len(self.runs)
 
 
+SEED_RANGE = 2**21
+"""Run seeds lie in [0, SEED_RANGE): the simulator derives its telemetry epoch from the
+seed (one hour per unit), which must stay within int64 microseconds."""
+
+
 def run_seed(base_seed: int, run_id: str) -> int:
     """Seed of one run: a function of the protocol seed and the run id only."""
     ss = np.random.SeedSequence([int(base_seed) & 0xFFFFFFFF, zlib.crc32(run_id.encode())])
-    return int(ss.generate_state(1, dtype=np.uint32)[0])
+    return int(ss.generate_state(1, dtype=np.uint32)[0]) % SEED_RANGE
 
 
 def build_protocol(
@@ -184,8 +189,17 @@ def build_protocol(
 
     runs: list[RunSpec] = []
 
+    used: set[int] = set()
+
     def add(run_id: str, **kw: Any) -> None:
-        runs.append(RunSpec(run_id=run_id, seed=run_seed(seed, run_id), **kw))
+        # Distinct seeds for distinct runs; on a (rare) collision the seed is re-derived
+        # from a suffixed id, deterministically.
+        s, k = run_seed(seed, run_id), 0
+        while s in used:
+            k += 1
+            s = run_seed(seed, f"{run_id}#{k}")
+        used.add(s)
+        runs.append(RunSpec(run_id=run_id, seed=s, **kw))
 
     for sc in PAPER_SCENARIOS:
         for i in range(n_nominal):

@@ -48,3 +48,13 @@ def test_bad_settings_rejected():
         build_protocol(n_nominal=3, n_calibration=3)
     with pytest.raises(ValueError):
         build_protocol(onset_s=100.0, attack_duration_s=80.0)
+
+
+def test_seeds_fit_the_simulator_range():
+    from skydrift.evaluation.protocol import SEED_RANGE
+
+    for s in (0, 1, 12345):
+        p = build_protocol(seed=s)
+        seeds = [r.seed for r in p.runs]
+        assert all(0 <= x < SEED_RANGE for x in seeds)
+        assert len(set(seeds)) == len(seeds)
