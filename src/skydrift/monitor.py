@@ -45,6 +45,7 @@ _EPOCH_STRIDE = 1 << 32
 _SKIP_TYPES = frozenset({"HIGHRES_IMU", "SCALED_IMU"})
 _FALLBACK_TYPES = {"ATTITUDE": "ATTITUDE_QUATERNION", "VFR_HUD": "ATTITUDE_TARGET"}
 _PRIMARY_TYPES = frozenset(_FALLBACK_TYPES.values())
+_SPECIAL_TYPES = {**{t: 1 for t in _SKIP_TYPES}, **{t: 2 for t in _FALLBACK_TYPES}, **{t: 3 for t in _PRIMARY_TYPES}, "HEARTBEAT": 4}
 _MAX_ALIGNER_ROWS = 1000
 
 
@@ -386,24 +387,27 @@ class Monitor:
             if v is None:
                 self._ignored_messages += 1
                 return []
-        st = v.stats
-        st.messages += 1
+        v.stats.messages += 1
         if v.lost:
             self._resumed(v, t_arrival_s)
         v.last_arrival_s = t_arrival_s
-        if msg.get_type() == "HEARTBEAT" and not self._heartbeat(v, msg):
-            return []
         if v.disabled:
             return []
-        mtype = msg.get_type()
-        if mtype in _SKIP_TYPES:
-            return []
-        if mtype in _FALLBACK_TYPES:
-            # As the log reader does: a fallback stream is not used once its primary is there.
-            if _FALLBACK_TYPES[mtype] in v.seen_primary:
+        try:
+            mtype = msg._type  # what pymavlink's get_type() returns, without the call
+        except AttributeError:
+            mtype = msg.get_type()
+        special = _SPECIAL_TYPES.get(mtype)
+        if special is not None:
+            if special == 1:  # never fed to the aligner
                 return []
-        elif mtype in _PRIMARY_TYPES:
-            v.seen_primary.add(mtype)
+            if special == 2:  # a fallback stream: not used once its primary is there, as the log reader does
+                if _FALLBACK_TYPES[mtype] in v.seen_primary:
+                    return []
+            elif special == 3:
+                v.seen_primary.add(mtype)
+            elif not self._heartbeat(v, msg) or v.disabled:
+                return []
         try:
             samples = v.aligner.update(msg, t_arrival_s)
         except Exception as exc:  # noqa: BLE001 - one bad message must not stop the monitor
