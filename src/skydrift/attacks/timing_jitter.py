@@ -9,7 +9,7 @@ are skipped and the motors hold their last command.  The controller keeps assumi
 nominal period.  Only the control update path is touched: sensors, estimator and the
 telemetry clock run on time.
 
-Defaults: onset 20 s, p from 0.05 growing 0.015/s to 0.6, delays 2-12 ms growing 10 %/s up to
+Defaults: onset 20 s, p from 0.05 growing 0.025/s to 0.8, delays 2-12 ms growing 10 %/s up to
 40 ms.  The vehicle keeps flying at first; tilt and tracking error grow as the delays
 accumulate (see docs/simulator.md for measured times).
 """
@@ -50,8 +50,8 @@ class TimingJitter:
 
     onset_s: float = 20.0
     probability: float = 0.05
-    probability_rate_per_s: float = 0.015
-    max_probability: float = 0.6
+    probability_rate_per_s: float = 0.025
+    max_probability: float = 0.8
     delay_ms: tuple[float, float] = (2.0, 12.0)
     delay_growth_per_s: float = 0.1
     max_delay_ms: float = 40.0

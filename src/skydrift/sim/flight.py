@@ -384,6 +384,9 @@ def simulate(
             yaw_true = math.atan2(2 * (veh.qw * veh.qz + veh.qx * veh.qy), 1 - 2 * (veh.qy * veh.qy + veh.qz * veh.qz))
             est.fuse_heading(yaw_true + head_add[j // head_every], head_every * dt_c)
         # -- control update (possibly delayed by the timing attack)
+        if apply_at >= 0 and k >= apply_at:  # a delayed output due now reaches the motors first
+            motors = pending
+            apply_at = -1
         if not has_jitter:
             update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
             motors = ctrl.motors

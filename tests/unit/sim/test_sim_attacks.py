@@ -114,3 +114,15 @@ def test_default_attacks_degrade_gradually(scenario, attack):
     assert err[early].max() < 0.5
     late = np.flatnonzero((t >= on) & (err > 0.5))
     assert late.size and 10.0 < t[late[0]] - on < 60.0
+
+
+def test_a_delayed_output_never_overrides_a_newer_one():
+    """Every update delayed by exactly one control period: each output reaches the motors when the
+    next update runs, and is applied before that update's own (delayed) output, so nothing is
+    skipped and the loop only sees a constant 4 ms extra delay, which it tolerates."""
+    f = simulate("hover", attack=TimingJitter(onset_s=0.0, probability=1.0, max_probability=1.0, delay_ms=(4.0, 4.0),
+                                              delay_growth_per_s=0.0, probability_rate_per_s=0.0), seed=1, duration_s=3.0)
+    c = f.meta["counters"]
+    # a 4 ms delay blocks exactly until the next tick: no update is skipped, all are delayed
+    assert c["n_skipped_updates"] == 0 and c["n_delayed_updates"] == 3 * 250 + 1  # every mission tick
+    assert f.truth.tracking_error_m.max() < 0.5
