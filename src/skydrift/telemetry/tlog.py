@@ -58,7 +58,8 @@ def _types_present(conn: Any, types: tuple[str, ...]) -> list[str]:
     return out
 
 
-def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES, stats: dict[str, Any] | None = None):
+def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES, stats: dict[str, Any] | None = None,
+                       progress: ProgressFn | None = None):
     """Yield the pymavlink messages of ``types`` (plus BAD_DATA) in file order, ``_timestamp`` set.
 
     ``types=None`` yields every message.  pymavlink's mmap reader indexes every
@@ -67,6 +68,7 @@ def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES
     with a CRC check, so a damaged packet can never swallow the ones after it.
     A packet that fails to decode is yielded as ``BAD_DATA`` (counted by the
     aligner); a last packet cut short is counted in ``stats["truncated_tail_bytes"]``.
+    ``progress`` is called with the fraction of the file read now and then.
     """
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -91,7 +93,9 @@ def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES
         unpack_ts = struct.Struct(">Q").unpack_from
         stats["truncated_tail_bytes"] = 0
         bad = 0
-        for o in offsets.tolist():
+        for k, o in enumerate(offsets.tolist()):
+            if progress is not None and k % 4096 == 0:
+                progress(o / size)
             if o + 11 > size or o + _packet_len(data, o) > size:
                 stats["truncated_tail_bytes"] = size - o  # the last packet is cut short
                 break
@@ -140,29 +144,24 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     sysid : int, optional
         Vehicle system id; default: the first autopilot seen.
     progress : callable, optional
-        Called with the fraction of messages read (0..1) now and then.
+        Called with the fraction of the file read (0..1) now and then.
     """
     path = Path(path)
     stats: dict[str, Any] = {}
     with plain_file(path, stats) as plain:
         t0 = _first_timestamp_s(plain)
         al = MavlinkAligner(sysid=sysid, t0_s=t0, collect_imu=False, make_samples=False)
-        n = 0
         autopilot_ids: set[int] = set()
-        total = max(1, plain.stat().st_size // 60)  # ~60 bytes per packet: a progress estimate
         update = al.update
-        for msg in iter_tlog_messages(plain, stats=stats):
+        for msg in iter_tlog_messages(plain, stats=stats, progress=progress):
             ts = msg._timestamp
             if ts - t0 > 7 * 86400 or ts < t0 - 86400:
                 # A damaged timestamp prefix: keep the vehicle data, take the previous arrival time.
                 stats["bad_timestamps"] = stats.get("bad_timestamps", 0) + 1
                 ts = t0 + (al.rows[-1][0] if al.rows else 0.0)
             update(msg, ts)
-            n += 1
             if msg.get_type() == "HEARTBEAT" and msg.autopilot != 8:
                 autopilot_ids.add(int(msg.autopilot))
-            if progress is not None and n % 5000 == 0:
-                progress(min(1.0, n / total))
         al.flush()
     if progress is not None:
         progress(1.0)
