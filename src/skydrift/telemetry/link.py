@@ -97,11 +97,13 @@ def x25_crc(data: bytes) -> int:
 class _Layout:
     """How to turn one message type's wire payload into a pymavlink message (as pymavlink's decode does)."""
 
-    __slots__ = ("cls", "unpack", "size", "crc_extra", "plain", "orders", "slices", "has_bytes", "names", "template", "direct")
+    __slots__ = ("cls", "unpack", "unpack_from", "size", "crc_extra", "plain", "orders", "slices", "has_bytes", "names",
+                 "template", "direct", "build")
 
     def __init__(self, cls) -> None:
         self.cls = cls
         self.unpack = cls.unpacker.unpack
+        self.unpack_from = cls.unpacker.unpack_from
         self.size = cls.unpacker.size
         self.crc_extra = bytes([cls.crc_extra]).translate(_REV8)
         lengths = cls.lengths
@@ -129,6 +131,22 @@ class _Layout:
                 )
             except Exception:  # noqa: BLE001 - unusual type: use the constructor
                 self.direct = False
+        self.build = self._compile() if self.direct else None
+
+    def _compile(self):
+        """A function: unpacked wire tuple -> the message's instance dict, as one dict display.
+
+        Generated from pymavlink's own field tables (names, wire order, array lengths); this
+        is what makes decoding cheap.
+        """
+        ns = {f"_v{k}": v for k, v in enumerate(self.template.values())}
+        items = [f"{k!r}: _v{j}" for j, k in enumerate(self.template)]
+        for name, (tip, k) in zip(self.names, self.slices):
+            if not name.isidentifier():
+                return None
+            items.append(f"{name!r}: t[{tip}]" if k == 1 else f"{name!r}: list(t[{tip}:{tip + k}])")
+        args = ", ".join(f"_v{k}=_v{k}" for k in range(len(ns)))
+        return eval(f"lambda t, {args}: {{{', '.join(items)}}}", ns)  # noqa: S307 - code built from pymavlink's tables
 
     def args(self, t: tuple) -> list:
         """Constructor arguments from the unpacked wire tuple (wire order -> declaration order, arrays)."""
@@ -243,6 +261,11 @@ class FastParser:
                         bad = True
                     i += 1
                     continue
+                if lay is None:  # pymavlink leaves an unknown message's header empty: fill it in
+                    if hdr == 10:
+                        m._header = header_cls(msgid, incompat, buf[i + 3], ln, buf[i + 4], buf[i + 5], buf[i + 6])
+                    else:
+                        m._header = header_cls(msgid, 0, 0, ln, buf[i + 2], buf[i + 3], buf[i + 4])
                 out.append(m)
                 bad = False
                 i = end
@@ -261,26 +284,20 @@ class FastParser:
                 out.append(RawFrame(buf[i:end]))
                 i = end
                 continue
-            payload = buf[i + hdr : crc_at]
             size = lay.size
-            if ln < size:
-                payload = payload + bytes(size - ln)
-            elif ln > size:
-                payload = payload[:size]
-            t = lay.unpack(payload)
-            if lay.direct and lay.plain:
-                orders = lay.orders
-                args = [t[o] for o in orders]
+            if ln == size:
+                t = lay.unpack_from(buf, i + hdr)
             else:
-                args = lay.args(t)
+                payload = buf[i + hdr : crc_at]
+                t = lay.unpack(payload + bytes(size - ln) if ln < size else payload[:size])
             msgbuf = bytearray(buf[i:end])
-            if lay.direct:
+            build = lay.build
+            if build is not None:
                 m = lay.cls.__new__(lay.cls)
-                d = lay.template.copy()
-                d.update(zip(lay.names, args))
+                d = build(t)
                 m.__dict__ = d
             else:
-                m = lay.cls(*args)
+                m = lay.cls(*lay.args(t))
                 d = m.__dict__
             d["_msgbuf"] = msgbuf
             d["_payload"] = msgbuf[6:-2]

@@ -252,11 +252,14 @@ def test_fast_parser_on_shared_tlogs(shared_data):
             ref += ref_parser.parse_buffer(chunk) or []
         assert len(got) == len(ref) == len(pk)
         for a, b in zip(got, ref):
-            assert _same(a, b)
+            assert a.get_type() == b.get_type() and _same(a.to_dict(), b.to_dict())
             assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
-        for a, b in zip(got, pk):
+            if not a.get_type().startswith("UNKNOWN"):
+                assert _same(a, b)
+        for a, b in zip(got, pk):  # headers, also of messages unknown to our dialect (not to pymavlink's)
             assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
-            assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (b.get_srcSystem(), b.get_srcComponent(), b.get_seq())
+            if not b.get_type().startswith("UNKNOWN"):  # pymavlink leaves those headers empty
+                assert (a.get_srcSystem(), a.get_srcComponent(), a.get_seq()) == (b.get_srcSystem(), b.get_srcComponent(), b.get_seq())
 
 
 def test_decode_only_still_records_everything(tmp_path, sender):
