@@ -3,7 +3,7 @@
 Writes ``OUT/flight.tlog`` (MAVLink 2 as PX4 streams it), ``OUT/truth.csv.gz`` (ground truth,
 reference, attack magnitude) and ``OUT/meta.json``; with ``--udp udpout:HOST:PORT`` the packets
 are also streamed live at ``--speed`` x real time (0 = as fast as possible).  The flight is
-computed first (it runs ~100x faster than real time), then written / streamed.  Same seed ->
+computed first (it runs ~100x faster than real time) and written, then streamed.  Same seed ->
 identical files.  Exit status 2 on unusable options.
 """
 
@@ -140,7 +140,7 @@ def register(app: typer.Typer) -> None:
         turbulence: float = typer.Option(0.3, "--turbulence", help="Turbulence standard deviation (m/s); 0 = none."),
         gust: float = typer.Option(0.0, "--gust", help="Peak of random 1 - cos gusts (m/s); 0 = none."),
         udp: Optional[str] = typer.Option(None, "--udp", help="Also stream live to udpout:HOST:PORT."),
-        speed: float = typer.Option(1.0, "--speed", help="Streaming pace: 1 = real time, 0 = as fast as possible."),
+        speed: float = typer.Option(1.0, "--speed", help="Streaming pace: 1 = real time, 0 = as fast as possible (UDP: a slow receiver may then drop packets)."),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
     ) -> None:
         """Simulate a flight (x500, PX4-like estimator and controller) and write tlog + truth + metadata."""
@@ -182,11 +182,13 @@ def register(app: typer.Typer) -> None:
                 console.print(f"[red]error:[/red] cannot create the output directory {out}: {exc}")
                 raise typer.Exit(EXIT_UNUSABLE)
             paths = {"tlog": out / "flight.tlog", "truth": out / "truth.csv.gz", "meta": out / "meta.json"}
-            n_est = int(len(flight.telemetry) * 7.3) + 1
-            wtask = prog.add_task("streaming" if udp else "writing tlog", total=n_est)
             packets = list(flight.mavlink_packets())
-            prog.update(wtask, total=len(packets))
+            # the files first: they exist even if a live stream is interrupted
+            n = write_tlog(paths["tlog"], packets)
+            write_truth_csv(flight, paths["truth"])
+            write_meta_json(flight, paths["meta"], {k: p.name for k, p in paths.items()}, n)
             if udp:
+                wtask = prog.add_task(f"streaming to {udp} at {speed:g}x" if speed else f"streaming to {udp}", total=n)
                 count = [0]
 
                 def tick(_ts: int, _pkt: bytes) -> None:
@@ -199,8 +201,5 @@ def register(app: typer.Typer) -> None:
                 except OSError as exc:
                     console.print(f"[red]error:[/red] cannot stream to {udp}: {exc}")
                     raise typer.Exit(EXIT_UNUSABLE)
-            n = write_tlog(paths["tlog"], packets)
-            prog.update(wtask, completed=len(packets))
-            write_truth_csv(flight, paths["truth"])
-            write_meta_json(flight, paths["meta"], {k: p.name for k, p in paths.items()}, n)
+                prog.update(wtask, completed=n)
         Console().print(summary_table(flight, paths, n))
