@@ -96,7 +96,7 @@ def warning_fire_times(
     for s, e in zip(starts.tolist(), ends.tolist()):
         if a[s]:
             if armed:
-                j = s + int(np.searchsorted(t[s:e] - t[s], min_duration_s - 1e-9, side="left"))
+                j = s + int(np.searchsorted(t[s:e] - t[s], min_duration_s, side="left"))
                 if j < e:
                     fires.append(float(t[j]))
                     armed = False

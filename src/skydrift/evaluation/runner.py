@@ -427,6 +427,14 @@ class RunFailure:
     error: str
 
 
+def _try_simulate(simulate: Callable[[RunSpec], FlightData], spec: RunSpec) -> FlightData | RunFailure:
+    try:
+        return simulate(spec)
+    except (SkydriftError, ValueError, FloatingPointError, OverflowError, np.linalg.LinAlgError) as exc:
+        log.warning("run %s failed: %s", spec.run_id, exc)
+        return RunFailure(spec.run_id, f"{type(exc).__name__}: {exc}")
+
+
 def simulate_and_score(
     ctx: ScoringContext | Sequence[ScoringContext], simulate: Callable[[RunSpec], FlightData], spec: RunSpec
 ) -> RunScore | list[RunScore] | RunFailure:
@@ -440,7 +448,7 @@ def simulate_and_score(
         if isinstance(ctx, ScoringContext):
             return score_flight(flight, ctx, spec)
         return [score_flight(flight, c, spec) for c in ctx]
-    except (SkydriftError, ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+    except (SkydriftError, ValueError, FloatingPointError, OverflowError, np.linalg.LinAlgError) as exc:
         log.warning("run %s failed: %s", spec.run_id, exc)
         return RunFailure(spec.run_id, f"{type(exc).__name__}: {exc}")
 
@@ -558,8 +566,18 @@ def run_protocol(
     env_specs = [r for r in protocol.runs if r.envelope_calibration]
     first = calib_specs + env_specs
     others = [r for r in protocol.runs if r.role != "calibration" and not r.envelope_calibration]
-    flights = parallel_map(simulate, first, workers, "simulate calibration flights", progress=progress, executor=executor)
-    calib_flights, env_flights = flights[: len(calib_specs)], flights[len(calib_specs) :]
+    flights = parallel_map(
+        partial(_try_simulate, simulate), first, workers, "simulate calibration flights", progress=progress, executor=executor
+    )
+    notes = [f"calibration run {f.run_id} failed and is not used: {f.error}" for f in flights if isinstance(f, RunFailure)]
+    pairs = [(f, sp) for f, sp in zip(flights, first) if not isinstance(f, RunFailure)]
+    calib_flights = [f for f, sp in pairs if not sp.envelope_calibration]
+    calib_specs = [sp for f, sp in pairs if not sp.envelope_calibration]
+    env_flights = [f for f, sp in pairs if sp.envelope_calibration]
+    env_specs = [sp for f, sp in pairs if sp.envelope_calibration]
+    first = calib_specs + env_specs
+    if not calib_flights:
+        raise SkydriftError("every calibration flight failed: " + "; ".join(notes))
     ctx = calibrate_context(calib_flights, vehicle=vehicle, alpha=alpha, instability=instability)
     calib_scores = [score_flight(f, ctx, s) for f, s in zip(calib_flights, calib_specs)]
     # The envelope flights are held out for the primary calibration.
@@ -573,7 +591,7 @@ def run_protocol(
     results = parallel_map(
         partial(simulate_and_score, contexts, simulate), others, workers, "simulate + score runs", progress=progress, executor=executor
     )
-    notes = [f"run {r.run_id} failed and is not scored: {r.error}" for r in results if isinstance(r, RunFailure)]
+    notes += [f"run {r.run_id} failed and is not scored: {r.error}" for r in results if isinstance(r, RunFailure)]
     ok = [r for r in results if not isinstance(r, RunFailure)]
     primary = [r if isinstance(r, RunScore) else r[0] for r in ok]
     elapsed = time.perf_counter() - t0

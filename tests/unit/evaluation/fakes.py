@@ -48,3 +48,10 @@ def fake_simulate(spec: RunSpec) -> FlightData:
         onset_s=onset,
         meta={"scenario": spec.scenario},
     )
+
+
+def flaky_simulate(spec: RunSpec) -> FlightData:
+    """``fake_simulate`` that fails for one calibration run and one attack run."""
+    if spec.run_id in ("hover/nominal/00", "hover/imu_bias_accel/L2/00"):
+        raise ValueError(f"simulated failure of {spec.run_id}")
+    return fake_simulate(spec)

@@ -98,3 +98,13 @@ def test_external_executor_gives_the_same_results(quick_result):
     assert [s.detectors["stability_drift"].warnings_s for s in res.scores] == [
         s.detectors["stability_drift"].warnings_s for s in quick_result.scores
     ]
+
+
+def test_failed_runs_are_reported_not_fatal():
+    from .fakes import flaky_simulate
+
+    res = run_protocol(build_protocol(quick=True, seed=3), workers=1, progress=False, simulate=flaky_simulate)
+    ids = {s.run_id for s in res.scores} | {s.run_id for s in res.calibration_scores}
+    assert "hover/nominal/00" not in ids and "hover/imu_bias_accel/L2/00" not in ids
+    assert len(ids) == len(build_protocol(quick=True)) - 2
+    assert sum("failed" in n for n in res.notes) == 2
