@@ -34,7 +34,9 @@ def register(app: typer.Typer) -> None:
         dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
     ) -> None:
         """Run the paper's protocol (or score --logs) with stability drift and the baselines."""
-        from ..errors import SkydriftError, TelemetryError
+        from rich.markup import escape
+
+        from ..errors import SkydriftError
         from ..evaluation.report import write_report
 
         console = Console(stderr=True)
@@ -55,11 +57,8 @@ def register(app: typer.Typer) -> None:
                     executor = dask_executor(dask)
                 result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor)
             summary = write_report(result, out, figures=figures)
-        except (TelemetryError, FileNotFoundError, NotADirectoryError) as exc:
-            console.print(f"[red]error:[/red] {exc}")
-            raise typer.Exit(2)
-        except SkydriftError as exc:
-            console.print(f"[red]error:[/red] {exc}")
+        except (SkydriftError, FileNotFoundError, NotADirectoryError) as exc:
+            console.print(f"[red]error:[/red] {escape(str(exc))}")
             raise typer.Exit(2)
         _print_summary(console, summary, out)
 

@@ -86,3 +86,15 @@ def test_evaluate_a_small_log_folder(tmp_path):
         assert d["nominal_runs"] == 1 and d["attacks"]["imu_bias"]["runs"] == 1
     md = (out / "summary.md").read_text()
     assert "## Every attack run" in md and "hover_imu_bias_acc_x_01" in md
+
+
+def test_cli_dask_without_the_extra_is_a_clear_error(tmp_path):
+    pytest.importorskip("skydrift.sim")
+    try:
+        import dask.distributed  # noqa: F401
+        pytest.skip("dask installed: this checks the message without it")
+    except ImportError:
+        pass
+    r = CliRunner().invoke(app, ["evaluate", "--quick", "--dask", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2
+    assert "skydrift[dask]" in r.output
