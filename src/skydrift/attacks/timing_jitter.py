@@ -90,12 +90,14 @@ class TimingJitter:
     def draw_delays_s(self, t_s: ArrayLike, rng: np.random.Generator) -> NDArray[np.float64]:
         """Delay (s) of each control update scheduled at ``t_s`` (0 = on time)."""
         t = np.asarray(t_s, dtype=float)
-        hit = rng.random(t.shape[0]) < self.probability_at(t)
+        # one (hit, size) pair per update, drawn in order: the first draws do not depend on len(t_s)
+        u = rng.random((t.shape[0], 2))
+        hit = u[:, 0] < self.probability_at(t)
         lo, hi = self.delay_ms
         if self.distribution == "uniform":
-            base = lo + (hi - lo) * rng.random(t.shape[0])
+            base = lo + (hi - lo) * u[:, 1]
         else:
-            base = lo + rng.exponential(0.5 * (hi - lo), t.shape[0])
+            base = lo - 0.5 * (hi - lo) * np.log1p(-u[:, 1])
         d_ms = base * self.delay_scale_at(t)
         d_ms = np.minimum(d_ms, self.max_delay_ms)
         return np.where(hit, d_ms * 1e-3, 0.0)

@@ -55,12 +55,12 @@ class SensorParams:
     accel_bias_walk_m_s3: float = 2.0e-4
     gps_pos_noise_h_m: float = 0.10
     gps_pos_noise_v_m: float = 0.20
-    gps_pos_drift_m: float = 0.05
+    gps_pos_drift_m: float = 0.03
     gps_pos_drift_tau_s: float = 60.0
     gps_vel_noise_h_m_s: float = 0.05
     gps_vel_noise_v_m_s: float = 0.08
     baro_noise_m: float = 0.08
-    baro_drift_m: float = 0.05
+    baro_drift_m: float = 0.03
     baro_drift_tau_s: float = 100.0
     heading_noise_rad: float = 0.02
     mag_field_ned_gauss: tuple[float, float, float] = (0.21, 0.01, 0.42)
@@ -77,10 +77,15 @@ class SensorParams:
 
 def _gauss_markov(rng: np.random.Generator, n: int, dim: int, sigma: float, dt_s: float, tau_s: float) -> NDArray[np.float64]:
     """Stationary first-order Gauss-Markov sequence (n, dim) with std ``sigma``."""
+    return _gauss_markov_from(rng.standard_normal((n, dim)), sigma, dt_s, tau_s)
+
+
+def _gauss_markov_from(e: NDArray[np.float64], sigma: float, dt_s: float, tau_s: float) -> NDArray[np.float64]:
+    """Gauss-Markov sequence driven by the unit white noise ``e`` (n, dim); causal, so prefix-stable."""
+    n, dim = e.shape
     if sigma <= 0 or n == 0:
         return np.zeros((n, dim))
     a = math.exp(-dt_s / tau_s)
-    e = rng.standard_normal((n, dim))
     x0 = e[0] * sigma
     drive = e * sigma * math.sqrt(1.0 - a * a)
     out, _ = lfilter([1.0], [1.0, -a], drive, axis=0, zi=(a * x0)[None, :])
@@ -119,23 +124,29 @@ class SensorErrors:
         cls, p: SensorParams, rng: np.random.Generator, n_imu: int, imu_dt_s: float,
         n_gps: int, gps_dt_s: float, n_baro: int, baro_dt_s: float, n_heading: int,
     ) -> "SensorErrors":
-        """Draw every error of a flight (fixed order of draws: reproducible by seed)."""
-        gb0 = rng.standard_normal(3) * p.gyro_bias_init_rad_s
-        ab0 = rng.standard_normal(3) * p.accel_bias_init_m_s2
-        gwalk = np.cumsum(rng.standard_normal((n_imu, 3)), axis=0) * (p.gyro_bias_walk_rad_s2 * math.sqrt(imu_dt_s))
-        awalk = np.cumsum(rng.standard_normal((n_imu, 3)), axis=0) * (p.accel_bias_walk_m_s3 * math.sqrt(imu_dt_s))
+        """Draw every error of a flight.
+
+        Each error stream has its own child generator, so a stream's first samples do not depend
+        on how long the flight is: a shorter flight sees the beginning of a longer one's errors.
+        """
+        g = rng.spawn(8)
+        gb0 = g[0].standard_normal(3) * p.gyro_bias_init_rad_s
+        ab0 = g[1].standard_normal(3) * p.accel_bias_init_m_s2
+        gw, aw = g[2].standard_normal((n_imu, 6)), g[3].standard_normal((n_imu, 6))
+        gwalk = np.cumsum(gw[:, :3], axis=0) * (p.gyro_bias_walk_rad_s2 * math.sqrt(imu_dt_s))
+        awalk = np.cumsum(aw[:, :3], axis=0) * (p.accel_bias_walk_m_s3 * math.sqrt(imu_dt_s))
         gyro_bias = gb0 + gwalk
         accel_bias = ab0 + awalk
-        gyro = gyro_bias + rng.standard_normal((n_imu, 3)) * p.gyro_noise_rad_s
-        accel = accel_bias + rng.standard_normal((n_imu, 3)) * p.accel_noise_m_s2
+        gyro = gyro_bias + gw[:, 3:] * p.gyro_noise_rad_s
+        accel = accel_bias + aw[:, 3:] * p.accel_noise_m_s2
         sig_p = np.array([p.gps_pos_noise_h_m, p.gps_pos_noise_h_m, p.gps_pos_noise_v_m])
-        gps_pos = rng.standard_normal((n_gps, 3)) * sig_p
-        gps_pos += _gauss_markov(rng, n_gps, 3, p.gps_pos_drift_m, gps_dt_s, p.gps_pos_drift_tau_s)
         sig_v = np.array([p.gps_vel_noise_h_m_s, p.gps_vel_noise_h_m_s, p.gps_vel_noise_v_m_s])
-        gps_vel = rng.standard_normal((n_gps, 3)) * sig_v
-        baro = rng.standard_normal(n_baro) * p.baro_noise_m
-        baro += _gauss_markov(rng, n_baro, 1, p.baro_drift_m, baro_dt_s, p.baro_drift_tau_s)[:, 0]
-        heading = rng.standard_normal(n_heading) * p.heading_noise_rad
+        ge = g[4].standard_normal((n_gps, 6))
+        gps_pos = ge[:, :3] * sig_p + _gauss_markov(g[5], n_gps, 3, p.gps_pos_drift_m, gps_dt_s, p.gps_pos_drift_tau_s)
+        gps_vel = ge[:, 3:] * sig_v
+        be = g[6].standard_normal((n_baro, 2))
+        baro = be[:, 0] * p.baro_noise_m + _gauss_markov_from(be[:, 1:], p.baro_drift_m, baro_dt_s, p.baro_drift_tau_s)[:, 0]
+        heading = g[7].standard_normal(n_heading) * p.heading_noise_rad
         return cls(
             accel_bias, gyro_bias, accel.tolist(), gyro.tolist(), gps_pos.tolist(), gps_vel.tolist(),
             baro.tolist(), heading.tolist(),

@@ -62,9 +62,10 @@ class WindModel:
 
     def sample(self, n: int, dt_s: float, rng: np.random.Generator) -> NDArray[np.float64]:
         """Wind (n, 3) NED (m/s) at ``n`` steps of ``dt_s``."""
+        g_turb, g_gust = rng.spawn(2)  # independent streams: each is prefix-stable in n
         w = np.tile(np.asarray(self.mean_ned_m_s, dtype=float), (n, 1))
-        noise = rng.standard_normal((n, 3))
         if self.turbulence_m_s > 0:
+            noise = g_turb.standard_normal((n, 3))
             speed = max(1.0, float(np.linalg.norm(self.mean_ned_m_s)) + self.typical_airspeed_m_s)
             tau = self.length_scale_m / speed
             a = math.exp(-dt_s / tau)
@@ -75,14 +76,18 @@ class WindModel:
             w += turb
         if self.gust_m_s > 0 and self.gust_rate_hz > 0:
             t_total = n * dt_s
-            k = rng.poisson(self.gust_rate_hz * t_total)
-            starts = rng.uniform(0.0, t_total, k)
-            amps = rng.uniform(0.3, 1.0, k) * self.gust_m_s
-            heads = rng.uniform(0.0, 2 * math.pi, k)
             t = np.arange(n) * dt_s
-            for t0, amp, h in zip(starts, amps, heads):
-                m = (t >= t0) & (t < t0 + self.gust_duration_s)
-                g = 0.5 * amp * (1.0 - np.cos(2 * math.pi * (t[m] - t0) / self.gust_duration_s))
-                w[m, 0] += g * math.cos(h)
-                w[m, 1] += g * math.sin(h)
+            t0 = 0.0
+            while True:
+                # one gust at a time (waiting time, amplitude, heading): the sequence does not depend on n
+                u_wait, u_amp, u_head = g_gust.random(3)
+                t0 += -math.log(1.0 - u_wait) / self.gust_rate_hz
+                if t0 >= t_total:
+                    break
+                amp = (0.3 + 0.7 * u_amp) * self.gust_m_s
+                h = 2 * math.pi * u_head
+                i0, i1 = np.searchsorted(t, [t0, t0 + self.gust_duration_s])
+                g = 0.5 * amp * (1.0 - np.cos(2 * math.pi * (t[i0:i1] - t0) / self.gust_duration_s))
+                w[i0:i1, 0] += g * math.cos(h)
+                w[i0:i1, 1] += g * math.sin(h)
         return w

@@ -28,7 +28,9 @@ def test_estimator_accuracy_on_nominal_flights(name, request):
     assert np.degrees(att.max()) < 1.5
     assert rate.max() < 0.02
     tr = flight.truth
-    assert np.abs(tr.est_gyro_bias_frd_rad_s - tr.gyro_bias_frd_rad_s).max() < 0.006
+    gb_err = np.abs(tr.est_gyro_bias_frd_rad_s - tr.gyro_bias_frd_rad_s).max(axis=0)
+    assert np.all(gb_err[:2] < 0.003)  # roll/pitch: observed through the velocity innovations
+    assert gb_err[2] < 0.01  # yaw: only through the 0.02 rad heading at 10 Hz, so coarser
     assert np.abs(tr.est_accel_bias_frd_m_s2 - tr.accel_bias_frd_m_s2).max() < 0.05
     r = flight.estimator_test_ratios
     assert r.shape == (len(flight.estimator_t_s), len(flight.estimator_ratio_names))

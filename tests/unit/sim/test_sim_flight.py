@@ -140,3 +140,18 @@ def test_heading_is_held_and_a_yawed_square_is_tracked():
     yaw = frames.euler_from_quat(f.truth.q_nb)[:, 2]
     assert np.degrees(np.abs(yaw - np.radians(60.0))).max() < 1.0
     assert f.truth.tracking_error_m.max() < 0.3
+
+
+def test_a_shorter_flight_is_the_beginning_of_a_longer_one():
+    """Every random stream is drawn in order, independent of the flight's length."""
+    from skydrift.sim import WindModel
+
+    cfg = SimConfig(wind=WindModel(turbulence_m_s=0.5, gust_m_s=2.0, gust_rate_hz=0.3))
+    atk = TimingJitter(onset_s=1.0, probability=0.3)
+    short = simulate("square", attack=atk, seed=9, duration_s=6.0, config=cfg)
+    long = simulate("square", attack=atk, seed=9, duration_s=10.0, config=cfg)
+    n = len(short.telemetry)
+    for name in ("pos_ned_m", "q_nb", "motors", "thrust", "t_s"):
+        assert np.array_equal(getattr(short.telemetry, name), getattr(long.telemetry, name)[:n]), name
+    assert np.array_equal(short.truth.pos_ned_m, long.truth.pos_ned_m[:n])
+    assert np.array_equal(short.estimator_test_ratios, long.estimator_test_ratios[: len(short.estimator_t_s)])
