@@ -27,6 +27,8 @@ from typing import Callable, Iterable, Iterator
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from ..sim.sensors import pressure_from_altitude_hpa
+
 log = logging.getLogger(__name__)
 
 SYSTEM_ID = 1
@@ -36,6 +38,7 @@ _BASE_MODE = 157
 _CUSTOM_MODE = 6 << 16
 _ESTIMATOR_FLAGS = 1 | 2 | 4 | 8 | 16 | 32 | 256  # attitude, vel h/v, pos h rel/abs, pos v abs, pred pos h abs
 _TLOG_STAMP = struct.Struct(">Q")
+_HOME_ALT_AMSL_M = 488.0  # altitude of the take-off point above mean sea level (PX4 SITL's default home)
 
 
 class _Sink:
@@ -65,7 +68,8 @@ def iter_packets(flight) -> Iterator[tuple[int, bytes]]:
     imu_acc, imu_gyr = m["imu_acc"].tolist(), m["imu_gyr"].tolist()
     mag = _mag_body(m["true_q"], m["mag_field"]).tolist()
     alt = m["baro_alt"].tolist()
-    pressure = (1013.25 * (1.0 - 2.25577e-5 * (m["baro_alt"] + 488.0)) ** 5.25588).tolist()
+    alt_amsl = m["baro_alt"] + _HOME_ALT_AMSL_M
+    pressure = pressure_from_altitude_hpa(alt_amsl).tolist()
     status_at = dict(zip(m["status_idx"].tolist(), m["ratios"].tolist()))
     telem_hz = flight.meta["rates_hz"]["telemetry"]
     seq = 0
@@ -101,7 +105,7 @@ def iter_packets(flight) -> Iterator[tuple[int, bytes]]:
         yield ts, pack(mavlink2.MAVLink_actuator_output_status_message(tu, 16, a + [900.0] * 12 + [0.0] * 16))
         ac, gy, mg = imu_acc[i], imu_gyr[i], mag[i]
         yield ts, pack(mavlink2.MAVLink_highres_imu_message(
-            tu, ac[0], ac[1], ac[2], gy[0], gy[1], gy[2], mg[0], mg[1], mg[2], pressure[i], 0.0, alt[i] + 488.0,
+            tu, ac[0], ac[1], ac[2], gy[0], gy[1], gy[2], mg[0], mg[1], mg[2], pressure[i], 0.0, alt[i] + _HOME_ALT_AMSL_M,
             25.0, 0x1FFF, 0))
         st = status_at.get(i)
         if st is not None:
