@@ -225,29 +225,38 @@ class CascadeController:
         """Quad-X allocation with PX4-style desaturation; returns motor outputs 0..1."""
         c = thrust  # normalized collective = fraction of each rotor's maximum thrust
         kx, ky, kz = self._kmix
-        # per-motor fractions: roll/pitch part (PX4 order: FR, RL, FL, RR)
-        r = (-tx * kx + ty * ky, tx * kx - ty * ky, tx * kx + ty * ky, -tx * kx - ty * ky)
-        y = (tz * kz, tz * kz, -tz * kz, -tz * kz)
-        rmax, rmin = max(r), min(r)
-        span = rmax - rmin
-        if span > 1.0:
-            s = 1.0 / span
-            r = tuple(ri * s for ri in r)
-            rmax, rmin = rmax * s, rmin * s
-        c = max(-rmin, min(1.0 - rmax, c))
-        # yaw last: scale it into the remaining margin
-        k = 1.0
-        for ri, yi in zip(r, y):
-            f = c + ri
-            if yi > 0 and f + yi > 1.0:
-                k = min(k, max(0.0, (1.0 - f) / yi))
-            elif yi < 0 and f + yi < 0.0:
-                k = min(k, max(0.0, -f / yi))
-        out = []
-        for ri, yi in zip(r, y):
-            f = c + ri + k * yi
-            out.append(math.sqrt(f) if f > 0.0 else 0.0)
-        return out
+        # roll/pitch part per motor (PX4 order: FR, RL, FL, RR); FR = -RL, FL = -RR
+        r1 = -tx * kx + ty * ky
+        r3 = tx * kx + ty * ky
+        rmax = r1 if r1 > r3 else r3
+        if -r1 > rmax:
+            rmax = -r1
+        if -r3 > rmax:
+            rmax = -r3
+        if 2.0 * rmax > 1.0:  # span max - min = 2 rmax: scale roll/pitch into the output range
+            s = 0.5 / rmax
+            r1 *= s
+            r3 *= s
+            rmax = 0.5
+        # collective shifted into [rmax, 1 - rmax] (priority to roll/pitch)
+        c = rmax if c < rmax else (1.0 - rmax if c > 1.0 - rmax else c)
+        f1, f2, f3, f4 = c + r1, c - r1, c + r3, c - r3
+        # yaw last: scale it into the remaining margin (motors 1, 2 get +y, motors 3, 4 get -y)
+        y = tz * kz
+        if y != 0.0:
+            ay = abs(y)
+            room = min(1.0 - f1, 1.0 - f2, f3, f4) if y > 0 else min(f1, f2, 1.0 - f3, 1.0 - f4)
+            if ay > room:
+                y = room if y > 0 else -room
+                if room < 0.0:
+                    y = 0.0
+            f1 += y
+            f2 += y
+            f3 -= y
+            f4 -= y
+        sq = math.sqrt
+        return [sq(f1) if f1 > 0.0 else 0.0, sq(f2) if f2 > 0.0 else 0.0, sq(f3) if f3 > 0.0 else 0.0,
+                sq(f4) if f4 > 0.0 else 0.0]
 
 
 def _clip(x: float, lim: float) -> float:

@@ -334,8 +334,8 @@ def simulate(
         elif isinstance(a, TimingJitter):
             delays = np.maximum(delays, a.draw_delays_s(t_tick, rngs["attack"]))
             has_jitter = True
-    acc_add = (np.asarray(errs.imu_accel_add) + atk_acc).tolist()
-    gyr_add = (np.asarray(errs.imu_gyro_add) + atk_gyr).tolist()
+    acc_add = (errs.imu_accel_add + atk_acc).tolist()
+    gyr_add = (errs.imu_gyro_add + atk_gyr).tolist()
     delay_steps = np.rint(delays / dt_p).astype(np.int64).tolist()
 
     # initial state: trimmed hover at the start point, estimator aligned
@@ -354,8 +354,8 @@ def simulate(
     n_delayed = 0
     n_skipped = 0
 
-    gps_pos_add, gps_vel_add = errs.gps_pos_add, errs.gps_vel_add
-    baro_add, head_add = errs.baro_add, errs.heading_add
+    gps_pos_add, gps_vel_add = errs.gps_pos_add.tolist(), errs.gps_vel_add.tolist()
+    baro_add, head_add = errs.baro_add.tolist(), errs.heading_add.tolist()
     frames_rows: list[list[float]] = []
     status_rows: list[list[float]] = []
     baro_alt = -start[2]

@@ -1,8 +1,8 @@
 """Sensor models: IMU (250 Hz), GPS position/velocity (10 Hz), barometer (50 Hz), heading (10 Hz).
 
 Each sensor reads the true state and adds its errors.  All random errors of a flight are
-drawn in one block per sensor from the seeded generator (``SensorErrors.draw``) and turned
-into Python lists, so the per-step loop does no numpy calls.
+drawn in one block per sensor from the seeded generator (``SensorErrors.draw``); the
+simulation loop reads them as Python lists, so it does no numpy calls per step.
 
 * IMU: white noise per sample (gyro 8.7e-4 rad/s, accelerometer 6.4e-3 m/s^2, the values of
   PX4's SIH) plus a bias = turn-on bias + random walk, per axis (FRD).
@@ -94,30 +94,30 @@ def _gauss_markov_from(e: NDArray[np.float64], sigma: float, dt_s: float, tau_s:
 
 @dataclass
 class SensorErrors:
-    """All sensor errors of one flight, as Python lists indexed by sample number.
+    """All sensor errors of one flight, indexed by sample number.
 
     Attributes
     ----------
     accel_bias_frd_m_s2, gyro_bias_frd_rad_s : ndarray (n_imu, 3)
         True IMU biases over time (for checking the estimator).
-    imu_accel_add, imu_gyro_add : list of [x, y, z]
-        Bias + white noise added to each IMU sample.
-    gps_pos_add, gps_vel_add : list of [n, e, d]
-        Errors of each GPS fix (m, m/s).
-    baro_add : list of float
+    imu_accel_add, imu_gyro_add : ndarray (n_imu, 3)
+        Bias + white noise added to each IMU sample (m/s^2, rad/s; FRD).
+    gps_pos_add, gps_vel_add : ndarray (n_gps, 3)
+        Errors of each GPS fix (m, m/s; NED).
+    baro_add : ndarray (n_baro,)
         Error of each barometer altitude (m).
-    heading_add : list of float
+    heading_add : ndarray (n_heading,)
         Error of each heading measurement (rad).
     """
 
     accel_bias_frd_m_s2: NDArray[np.float64]
     gyro_bias_frd_rad_s: NDArray[np.float64]
-    imu_accel_add: list
-    imu_gyro_add: list
-    gps_pos_add: list
-    gps_vel_add: list
-    baro_add: list
-    heading_add: list
+    imu_accel_add: NDArray[np.float64]
+    imu_gyro_add: NDArray[np.float64]
+    gps_pos_add: NDArray[np.float64]
+    gps_vel_add: NDArray[np.float64]
+    baro_add: NDArray[np.float64]
+    heading_add: NDArray[np.float64]
 
     @classmethod
     def draw(
@@ -147,10 +147,7 @@ class SensorErrors:
         be = g[6].standard_normal((n_baro, 2))
         baro = be[:, 0] * p.baro_noise_m + _gauss_markov_from(be[:, 1:], p.baro_drift_m, baro_dt_s, p.baro_drift_tau_s)[:, 0]
         heading = g[7].standard_normal(n_heading) * p.heading_noise_rad
-        return cls(
-            accel_bias, gyro_bias, accel.tolist(), gyro.tolist(), gps_pos.tolist(), gps_vel.tolist(),
-            baro.tolist(), heading.tolist(),
-        )
+        return cls(accel_bias, gyro_bias, accel, gyro, gps_pos, gps_vel, baro, heading)
 
 
 def pressure_from_altitude_hpa(alt_m: NDArray[np.float64] | float) -> NDArray[np.float64]:

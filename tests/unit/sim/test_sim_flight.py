@@ -155,3 +155,21 @@ def test_a_shorter_flight_is_the_beginning_of_a_longer_one():
         assert np.array_equal(getattr(short.telemetry, name), getattr(long.telemetry, name)[:n]), name
     assert np.array_equal(short.truth.pos_ned_m, long.truth.pos_ned_m[:n])
     assert np.array_equal(short.estimator_test_ratios, long.estimator_test_ratios[: len(short.estimator_t_s)])
+
+
+def test_mixer_reproduces_torque_and_thrust_when_not_saturated():
+    v = VehicleParams()
+    c = CascadeController(vehicle=v)
+    tr = v.motor_constant_n_s2 * v.rotor_speed_max_rad_s**2
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        thrust = rng.uniform(0.4, 0.6)
+        tx, ty, tz = rng.normal(0, 0.2), rng.normal(0, 0.2), rng.normal(0, 0.02)
+        f = np.square(c._mix(thrust, tx, ty, tz)) * tr  # rotor thrusts (N)
+        assert np.sum(f) == pytest.approx(4 * thrust * tr, rel=1e-9)
+        assert v.arm_y_m * (-f[0] + f[1] + f[2] - f[3]) == pytest.approx(tx, abs=1e-9)
+        assert v.arm_x_m * (f[0] - f[1] + f[2] - f[3]) == pytest.approx(ty, abs=1e-9)
+        assert v.moment_constant_m * (f[0] + f[1] - f[2] - f[3]) == pytest.approx(tz, abs=1e-9)
+    for _ in range(200):  # saturated: still valid outputs
+        m = c._mix(rng.uniform(0, 1.2), *rng.normal(0, 3, 2), rng.normal(0, 1))
+        assert min(m) >= 0.0 and max(m) <= 1.0
