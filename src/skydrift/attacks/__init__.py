@@ -8,13 +8,13 @@ from __future__ import annotations
 
 from typing import Iterable, Union
 
-from .imu_bias import ImuBiasDrift
+from .imu_bias import GYRO_RATE_RAD_S2, ImuBiasDrift
 from .timing_jitter import TimingJitter
 
 Attack = Union[ImuBiasDrift, TimingJitter]
 ATTACK_TYPES = (ImuBiasDrift, TimingJitter)
 
-__all__ = ["Attack", "ATTACK_TYPES", "ImuBiasDrift", "TimingJitter", "as_attack_list", "combine"]
+__all__ = ["Attack", "ATTACK_TYPES", "GYRO_RATE_RAD_S2", "ImuBiasDrift", "TimingJitter", "as_attack_list", "combine"]
 
 
 def combine(*attacks: Attack) -> tuple[Attack, ...]:

@@ -20,6 +20,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 
+GYRO_RATE_RAD_S2 = 0.005
+"""A gyroscope ramp (rad/s per s) comparable to the default accelerometer one: the estimator's
+0.15 rad/s bias limit is reached 30 s after onset, the error exceeds 0.5 m ~35-40 s after."""
+
+
 @dataclass(frozen=True)
 class ImuBiasDrift:
     """Linear IMU bias ramp from ``onset_s`` (telemetry/mission time, s).

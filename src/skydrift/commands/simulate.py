@@ -19,8 +19,11 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
+from ..attacks import GYRO_RATE_RAD_S2, ImuBiasDrift, TimingJitter
+
 EXIT_UNUSABLE = 2
 _AXES = {"x": 0, "y": 1, "z": 2}
+_BIAS, _JIT = ImuBiasDrift(), TimingJitter()  # the CLI's defaults are the library's
 
 
 def build_attacks(
@@ -30,8 +33,6 @@ def build_attacks(
     jitter_distribution: str = "uniform",
 ) -> list:
     """The attack objects for the CLI options (``attack``: none, imu-bias, jitter or a comma list)."""
-    from ..attacks import ImuBiasDrift, TimingJitter
-
     kinds = [k.strip() for k in attack.split(",") if k.strip()]
     bad = [k for k in kinds if k not in ("none", "imu-bias", "jitter")]
     if bad:
@@ -121,20 +122,20 @@ def register(app: typer.Typer) -> None:
         speed_m_s: Optional[float] = typer.Option(None, "--speed-m-s", help="Cruise speed (m/s)."),
         altitude: Optional[float] = typer.Option(None, "--altitude", help="Altitude (m above the start)."),
         yaw_deg: Optional[float] = typer.Option(None, "--yaw-deg", help="Constant heading (deg, 0 = north)."),
-        onset: float = typer.Option(20.0, "--onset", help="Attack onset (s after the mission start)."),
+        onset: float = typer.Option(_BIAS.onset_s, "--onset", help="Attack onset (s after the mission start)."),
         sensor: str = typer.Option("accel", "--sensor", help="imu-bias: accel, gyro or both."),
         axis: str = typer.Option("x", "--axis", help="imu-bias: body axis x, y or z (FRD)."),
-        accel_rate: float = typer.Option(0.12, "--accel-rate", help="imu-bias: accelerometer ramp (m/s^2 per s)."),
-        gyro_rate: float = typer.Option(0.005, "--gyro-rate", help="imu-bias: gyroscope ramp (rad/s per s)."),
+        accel_rate: float = typer.Option(_BIAS.accel_rate_m_s3[0], "--accel-rate", help="imu-bias: accelerometer ramp (m/s^2 per s)."),
+        gyro_rate: float = typer.Option(GYRO_RATE_RAD_S2, "--gyro-rate", help="imu-bias: gyroscope ramp (rad/s per s)."),
         cap: Optional[float] = typer.Option(None, "--cap", help="imu-bias: cap of the bias norm (m/s^2 or rad/s)."),
-        jitter_probability: float = typer.Option(0.05, "--jitter-prob", help="jitter: delay probability per control update at onset."),
-        jitter_probability_rate: float = typer.Option(0.025, "--jitter-prob-rate", help="jitter: growth of the probability (1/s)."),
-        jitter_max_probability: float = typer.Option(0.8, "--jitter-max-prob", help="jitter: cap of the probability."),
-        jitter_delay_min_ms: float = typer.Option(2.0, "--jitter-delay-min", help="jitter: minimum delay at onset (ms)."),
-        jitter_delay_max_ms: float = typer.Option(12.0, "--jitter-delay-max", help="jitter: maximum delay at onset (ms)."),
-        jitter_growth: float = typer.Option(0.1, "--jitter-growth", help="jitter: relative growth of the delays (1/s)."),
-        jitter_max_delay_ms: float = typer.Option(40.0, "--jitter-max-delay", help="jitter: cap of one delay (ms)."),
-        jitter_distribution: str = typer.Option("uniform", "--jitter-dist", help="jitter: delay distribution, uniform or exponential."),
+        jitter_probability: float = typer.Option(_JIT.probability, "--jitter-prob", help="jitter: delay probability per control update at onset."),
+        jitter_probability_rate: float = typer.Option(_JIT.probability_rate_per_s, "--jitter-prob-rate", help="jitter: growth of the probability (1/s)."),
+        jitter_max_probability: float = typer.Option(_JIT.max_probability, "--jitter-max-prob", help="jitter: cap of the probability."),
+        jitter_delay_min_ms: float = typer.Option(_JIT.delay_ms[0], "--jitter-delay-min", help="jitter: minimum delay at onset (ms)."),
+        jitter_delay_max_ms: float = typer.Option(_JIT.delay_ms[1], "--jitter-delay-max", help="jitter: maximum delay at onset (ms)."),
+        jitter_growth: float = typer.Option(_JIT.delay_growth_per_s, "--jitter-growth", help="jitter: relative growth of the delays (1/s)."),
+        jitter_max_delay_ms: float = typer.Option(_JIT.max_delay_ms, "--jitter-max-delay", help="jitter: cap of one delay (ms)."),
+        jitter_distribution: str = typer.Option(_JIT.distribution, "--jitter-dist", help="jitter: delay distribution, uniform or exponential."),
         wind_n: float = typer.Option(0.0, "--wind-n", help="Mean wind towards north (m/s)."),
         wind_e: float = typer.Option(0.0, "--wind-e", help="Mean wind towards east (m/s)."),
         turbulence: float = typer.Option(0.3, "--turbulence", help="Turbulence standard deviation (m/s); 0 = none."),

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from skydrift import frames
-from skydrift.attacks import ImuBiasDrift, TimingJitter, as_attack_list, combine
+from skydrift.attacks import GYRO_RATE_RAD_S2, ImuBiasDrift, TimingJitter, as_attack_list, combine
 from skydrift.sim import simulate
 
 ONSET_S = 8.0  # as in conftest.py (fixtures hover_bias, hover_jitter)
@@ -102,7 +102,7 @@ def test_jitter_changes_control_timing_only(hover_jitter, hover_nominal):
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario, attack", [
     ("square", ImuBiasDrift()),
-    ("square", ImuBiasDrift(accel_rate_m_s3=(0.0, 0.0, 0.0), gyro_rate_rad_s2=(0.005, 0.0, 0.0))),
+    ("square", ImuBiasDrift(accel_rate_m_s3=(0.0, 0.0, 0.0), gyro_rate_rad_s2=(GYRO_RATE_RAD_S2, 0.0, 0.0))),
     ("hover", TimingJitter()),
 ])
 def test_default_attacks_degrade_gradually(scenario, attack):
