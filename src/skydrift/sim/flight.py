@@ -362,7 +362,7 @@ def simulate(
     fsx, fsy, fsz = 0.0, 0.0, -GRAVITY_M_S2 * n_sub
     wsx = wsy = wsz = 0.0
     k = 0
-    step = veh.step
+    advance = veh.advance
     predict = est.predict
     update = ctrl.update
     prog_every = max(1, n_ticks // 100)
@@ -414,21 +414,18 @@ def simulate(
             if (j - n_warm) % status_every == 0:
                 r = est.ratios
                 status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"], r["hagl_ratio"], r["tas_ratio"]])
-        # -- physics
-        fsx = fsy = fsz = 0.0
-        wsx = wsy = wsz = 0.0
-        for _ in range(n_sub):
-            if k == apply_at:
-                motors = pending
-                apply_at = -1
-            step(motors, dt_p, wind_l[k])
-            fsx += veh.fx
-            fsy += veh.fy
-            fsz += veh.fz
-            wsx += veh.wx
-            wsy += veh.wy
-            wsz += veh.wz
-            k += 1
+        # -- physics (a delayed output may reach the motors between two physics steps)
+        if apply_at < 0 or apply_at >= k + n_sub:
+            fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, n_sub)
+        else:
+            m1 = apply_at - k
+            fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, m1)
+            motors = pending
+            apply_at = -1
+            f2 = advance(motors, dt_p, wind_l, k + m1, n_sub - m1)
+            fsx, fsy, fsz = fsx + f2[0], fsy + f2[1], fsz + f2[2]
+            wsx, wsy, wsz = wsx + f2[3], wsy + f2[4], wsz + f2[5]
+        k += n_sub
         if progress is not None and j % prog_every == 0:
             progress(j / n_ticks)
     if progress is not None:

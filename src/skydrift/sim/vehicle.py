@@ -185,74 +185,96 @@ class Quadrotor:
     # -- dynamics ---------------------------------------------------------------------
     def step(self, motor_outputs, dt_s: float, wind_ned_m_s=(0.0, 0.0, 0.0)) -> None:
         """Advance by ``dt_s`` with the four motor outputs (0..1, PX4 order) and the wind (NED, m/s)."""
-        m, jx, jy, jz, kf, km, wmax, _, _, lx, ly, krd, cbx, cby, cbz, cw = self._k
+        self.advance(motor_outputs, dt_s, (wind_ned_m_s,), 0, 1)
+
+    def advance(self, motor_outputs, dt_s: float, winds, k0: int, n: int) -> tuple[float, float, float, float, float, float]:
+        """``n`` steps of ``dt_s`` with constant motor outputs and the winds ``winds[k0:k0+n]`` (NED, m/s).
+
+        Returns the sums over the steps of the specific force (FRD, m/s^2) and of the body rate
+        after each step (FRD, rad/s), which is what an IMU integrates.  The state stays in local
+        variables across the steps (the cheapest form in CPython).
+        """
+        m, jx, jy, jz, kf, km, wmax, _, _, lx, ly, krd0, cbx, cby, cbz, cw = self._k
         a_up, a_dn = self.motor_lag_factors(dt_s)
-        rot = self.rot
-        # motors (first-order lag, exact) -> thrusts; unrolled, this is the hottest loop
+        h = 0.5 * dt_s * dt_s
+        hd = 0.5 * dt_s
         u1, u2, u3, u4 = motor_outputs
         u1 = 0.0 if u1 < 0.0 else (wmax if u1 > 1.0 else u1 * wmax)
         u2 = 0.0 if u2 < 0.0 else (wmax if u2 > 1.0 else u2 * wmax)
         u3 = 0.0 if u3 < 0.0 else (wmax if u3 > 1.0 else u3 * wmax)
         u4 = 0.0 if u4 < 0.0 else (wmax if u4 > 1.0 else u4 * wmax)
-        w1, w2, w3, w4 = rot
-        w1 += (u1 - w1) * (a_up if u1 > w1 else a_dn)
-        w2 += (u2 - w2) * (a_up if u2 > w2 else a_dn)
-        w3 += (u3 - w3) * (a_up if u3 > w3 else a_dn)
-        w4 += (u4 - w4) * (a_up if u4 > w4 else a_dn)
-        rot[0], rot[1], rot[2], rot[3] = w1, w2, w3, w4
-        wsum = w1 + w2 + w3 + w4
-        t1, t2, t3, t4 = kf * w1 * w1, kf * w2 * w2, kf * w3 * w3, kf * w4 * w4
-        thrust = t1 + t2 + t3 + t4
-        tau_x = ly * (-t1 + t2 + t3 - t4)
-        tau_y = lx * (t1 - t2 + t3 - t4)
-        tau_z = km * (t1 + t2 - t3 - t4)
-
+        w1, w2, w3, w4 = self.rot
+        px, py, pz, vx, vy, vz = self.px, self.py, self.pz, self.vx, self.vy, self.vz
         qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
-        r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
-        r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
-        vx, vy, vz = self.vx, self.vy, self.vz
-        ax_n, ay_n, az_n = vx - wind_ned_m_s[0], vy - wind_ned_m_s[1], vz - wind_ned_m_s[2]
-        # air velocity in body axes (R^T v)
-        ub = r00 * ax_n + r10 * ay_n + r20 * az_n
-        vb = r01 * ax_n + r11 * ay_n + r21 * az_n
-        wb = r02 * ax_n + r12 * ay_n + r22 * az_n
-        speed = math.sqrt(ub * ub + vb * vb + wb * wb)
-        krd = krd * wsum
-        fx = (-krd * ub - cbx * speed * ub) / m
-        fy = (-krd * vb - cby * speed * vb) / m
-        fz = (-thrust - cbz * speed * wb) / m
-        self.fx, self.fy, self.fz = fx, fy, fz
-        axn = r00 * fx + r01 * fy + r02 * fz
-        ayn = r10 * fx + r11 * fy + r12 * fz
-        azn = r20 * fx + r21 * fy + r22 * fz + GRAVITY_M_S2
-        h = 0.5 * dt_s * dt_s
-        self.px += vx * dt_s + axn * h
-        self.py += vy * dt_s + ayn * h
-        self.pz += vz * dt_s + azn * h
-        self.vx = vx + axn * dt_s
-        self.vy = vy + ayn * dt_s
-        self.vz = vz + azn * dt_s
-
-        # rotation: Euler's equations, then the exact attitude increment of the mean rate
         wx, wy, wz = self.wx, self.wy, self.wz
-        # explicit midpoint (RK2): the gyroscopic term is energy-neutral only if not over-shot
-        hd = 0.5 * dt_s
-        mx = wx + hd * (tau_x - (jz - jy) * wy * wz - cw * wx) / jx
-        my = wy + hd * (tau_y - (jx - jz) * wz * wx - cw * wy) / jy
-        mz = wz + hd * (tau_z - (jy - jx) * wx * wy - cw * wz) / jz
-        nwx = wx + dt_s * (tau_x - (jz - jy) * my * mz - cw * mx) / jx
-        nwy = wy + dt_s * (tau_y - (jx - jz) * mz * mx - cw * my) / jy
-        nwz = wz + dt_s * (tau_z - (jy - jx) * mx * my - cw * mz) / jz
-        ox, oy, oz = 0.5 * (wx + nwx) * dt_s, 0.5 * (wy + nwy) * dt_s, 0.5 * (wz + nwz) * dt_s
-        ang = math.sqrt(ox * ox + oy * oy + oz * oz)
-        if ang > 1e-12:
-            s = math.sin(0.5 * ang) / ang
-            dw, dx, dy, dz = math.cos(0.5 * ang), ox * s, oy * s, oz * s
-            nqw = qw * dw - qx * dx - qy * dy - qz * dz
-            nqx = qw * dx + qx * dw + qy * dz - qz * dy
-            nqy = qw * dy - qx * dz + qy * dw + qz * dx
-            nqz = qw * dz + qx * dy - qy * dx + qz * dw
-            n = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
-            self.qw, self.qx, self.qy, self.qz = nqw * n, nqx * n, nqy * n, nqz * n
-        self.wx, self.wy, self.wz = nwx, nwy, nwz
+        fx = fy = fz = 0.0
+        sfx = sfy = sfz = swx = swy = swz = 0.0
+        for k in range(k0, k0 + n):
+            # motors (first-order lag, exact) -> thrusts and torques
+            w1 += (u1 - w1) * (a_up if u1 > w1 else a_dn)
+            w2 += (u2 - w2) * (a_up if u2 > w2 else a_dn)
+            w3 += (u3 - w3) * (a_up if u3 > w3 else a_dn)
+            w4 += (u4 - w4) * (a_up if u4 > w4 else a_dn)
+            t1, t2, t3, t4 = kf * w1 * w1, kf * w2 * w2, kf * w3 * w3, kf * w4 * w4
+            thrust = t1 + t2 + t3 + t4
+            tau_x = ly * (-t1 + t2 + t3 - t4)
+            tau_y = lx * (t1 - t2 + t3 - t4)
+            tau_z = km * (t1 + t2 - t3 - t4)
+
+            r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
+            r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
+            r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
+            wn = winds[k]
+            ax_n, ay_n, az_n = vx - wn[0], vy - wn[1], vz - wn[2]
+            # air velocity in body axes (R^T v)
+            ub = r00 * ax_n + r10 * ay_n + r20 * az_n
+            vb = r01 * ax_n + r11 * ay_n + r21 * az_n
+            wb = r02 * ax_n + r12 * ay_n + r22 * az_n
+            speed = math.sqrt(ub * ub + vb * vb + wb * wb)
+            krd = krd0 * (w1 + w2 + w3 + w4)
+            fx = (-krd * ub - cbx * speed * ub) / m
+            fy = (-krd * vb - cby * speed * vb) / m
+            fz = (-thrust - cbz * speed * wb) / m
+            axn = r00 * fx + r01 * fy + r02 * fz
+            ayn = r10 * fx + r11 * fy + r12 * fz
+            azn = r20 * fx + r21 * fy + r22 * fz + GRAVITY_M_S2
+            px += vx * dt_s + axn * h
+            py += vy * dt_s + ayn * h
+            pz += vz * dt_s + azn * h
+            vx += axn * dt_s
+            vy += ayn * dt_s
+            vz += azn * dt_s
+
+            # rotation: Euler's equations by the explicit midpoint rule (the gyroscopic term is
+            # energy-neutral only if not over-shot), then the exact attitude increment of the mean rate
+            mx = wx + hd * (tau_x - (jz - jy) * wy * wz - cw * wx) / jx
+            my = wy + hd * (tau_y - (jx - jz) * wz * wx - cw * wy) / jy
+            mz = wz + hd * (tau_z - (jy - jx) * wx * wy - cw * wz) / jz
+            nwx = wx + dt_s * (tau_x - (jz - jy) * my * mz - cw * mx) / jx
+            nwy = wy + dt_s * (tau_y - (jx - jz) * mz * mx - cw * my) / jy
+            nwz = wz + dt_s * (tau_z - (jy - jx) * mx * my - cw * mz) / jz
+            ox, oy, oz = 0.5 * (wx + nwx) * dt_s, 0.5 * (wy + nwy) * dt_s, 0.5 * (wz + nwz) * dt_s
+            ang = math.sqrt(ox * ox + oy * oy + oz * oz)
+            if ang > 1e-12:
+                sa = math.sin(0.5 * ang) / ang
+                dw, dx, dy, dz = math.cos(0.5 * ang), ox * sa, oy * sa, oz * sa
+                nqw = qw * dw - qx * dx - qy * dy - qz * dz
+                nqx = qw * dx + qx * dw + qy * dz - qz * dy
+                nqy = qw * dy - qx * dz + qy * dw + qz * dx
+                nqz = qw * dz + qx * dy - qy * dx + qz * dw
+                nn = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+                qw, qx, qy, qz = nqw * nn, nqx * nn, nqy * nn, nqz * nn
+            wx, wy, wz = nwx, nwy, nwz
+            sfx += fx
+            sfy += fy
+            sfz += fz
+            swx += wx
+            swy += wy
+            swz += wz
+        rot = self.rot
+        rot[0], rot[1], rot[2], rot[3] = w1, w2, w3, w4
+        self.px, self.py, self.pz, self.vx, self.vy, self.vz = px, py, pz, vx, vy, vz
+        self.qw, self.qx, self.qy, self.qz = qw, qx, qy, qz
+        self.wx, self.wy, self.wz = wx, wy, wz
+        self.fx, self.fy, self.fz = fx, fy, fz
+        return sfx, sfy, sfz, swx, swy, swz
