@@ -110,3 +110,17 @@ def test_motor_lag_time_constants():
     for _ in range(n_dn):
         v.step([0.0] * 4, DT)
     assert v.rot[0] == pytest.approx(w_top * math.exp(-n_dn * DT / p.motor_tau_down_s), rel=1e-9)
+
+
+def test_advance_equals_repeated_steps_and_sums_the_imu_quantities():
+    winds = [(0.5 * i, -0.2, 0.1) for i in range(6)]
+    a = Quadrotor.hovering()
+    b = Quadrotor.hovering()
+    u = [0.8, 0.7, 0.75, 0.78]
+    sums = a.advance(u, DT, winds, 1, 4)
+    acc = np.zeros(6)
+    for k in range(1, 5):
+        b.step(u, DT, winds[k])
+        acc += (b.fx, b.fy, b.fz, b.wx, b.wy, b.wz)
+    assert a.state == b.state
+    assert np.allclose(sums, acc, rtol=0, atol=1e-12)
