@@ -8,7 +8,7 @@ N is ramped up; for each N the bench counts
 
 * dropped samples: aligned samples the monitor produced (scored + skipped as
   on-ground) versus what the same packets give offline, per vehicle, plus the
-  kernel's UDP receive-buffer overflows (/proc/net/snmp ``RcvbufErrors``);
+  datagrams the kernel dropped on the monitor's socket (/proc/net/udp ``drops``);
 * latency: for every sample, the time from the arrival of the message that
   completed it (kernel receive timestamp, SO_TIMESTAMP, so time spent queued in
   the socket buffer counts) to the detector's result for it; p50 / p99 / max.
@@ -22,12 +22,24 @@ plus HEARTBEAT and EXTENDED_SYS_STATE) or everything the vehicle sent
 rewriting the sysid byte and patching the CRC (X.25 is affine, so the CRC
 change only depends on the packet length and the byte change).
 
+Priority: the sender and the monitor run at nice -10 when allowed (``--nice``),
+because the bench measures the monitor, not the other jobs of a shared machine
+(the load average is printed; a monitor starved of CPU falls behind whatever
+its own cost).  The monitor's CPU use per second of stream is printed too.
+
 Socket buffer: the monitor asks for an 8 MiB UDP receive buffer (``--rcvbuf``);
 Linux caps it at ``net.core.rmem_max`` (``sysctl -w net.core.rmem_max=8388608``
 to raise the cap; the size obtained is printed).
 
-Last line: ``max_vehicles=<int> p99_latency_ms=<float>``: the largest N with no
-dropped sample, and the p99 latency at that N.
+A run *keeps up* when no sample was dropped and the p99 latency stays under
+``--latency-limit-ms`` (50 ms): with an 8 MiB buffer a monitor that falls
+behind absorbs a run of a few seconds without losing a datagram, the backlog
+only shows as latency, and it would lose samples in a longer run.  After the
+ramp, N is refined by bisection between the last N that kept up and the first
+that did not (time permitting).
+
+Last line: ``max_vehicles=<int> p99_latency_ms=<float>``: the largest N that
+kept up (no dropped sample, not falling behind), and the p99 latency at that N.
 """
 
 from __future__ import annotations
@@ -48,13 +60,14 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("SKYDRIFT_SHARED", REPO.parent / "shared"))
 CYCLE_S = 0.02
+MAX_SYSID = 254  # MAVLink system ids are 1..255, 255 being the ground station by convention
 
 
 # -- source flight -------------------------------------------------------------------------------
 def _required_types() -> set[str]:
     from skydrift.commands.monitor import _streams_to_request
 
-    return set(_streams_to_request()) | {"HEARTBEAT", "EXTENDED_SYS_STATE"}
+    return set(_streams_to_request(autopilot=12)) | {"HEARTBEAT", "EXTENDED_SYS_STATE"}  # PX4
 
 
 def load_tlog_packets(path: Path, start_s: float, duration_s: float, streams: str) -> list[tuple[float, bytes]]:
@@ -240,6 +253,28 @@ def udp_rcvbuf_errors() -> int:
     return int(vals[head.index("RcvbufErrors")]) if "RcvbufErrors" in head else -1
 
 
+def socket_drops(port: int) -> int | None:
+    """Datagrams the kernel dropped on the UDP socket bound to ``port`` (/proc/net/udp), None if unknown."""
+    try:
+        lines = Path("/proc/net/udp").read_text().splitlines()[1:]
+    except OSError:
+        return None
+    for line in lines:
+        f = line.split()
+        if len(f) >= 13 and int(f[1].split(":")[1], 16) == port:
+            return int(f[-1])
+    return None
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (s), NaN if unknown."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
 def _free_port() -> int:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.bind(("127.0.0.1", 0))
@@ -277,6 +312,7 @@ def run_once(n: int, cycles, profile: Path, expected: int, workdir: Path, groups
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
     dest = ("127.0.0.1", port)
     err0 = udp_rcvbuf_errors()
+    cpu0 = cpu_seconds(proc.pid)
     t_start = time.monotonic() + 0.1
     late = []
     for t_rel, cyc in cycles:
@@ -291,7 +327,10 @@ def run_once(n: int, cycles, profile: Path, expected: int, workdir: Path, groups
             for r in rows:
                 sock.sendto(dgrams[r].tobytes(), dest)
     send_s = time.monotonic() - t_start
+    cpu = (cpu_seconds(proc.pid) - cpu0) / send_s
     sock.close()
+    time.sleep(0.5)  # let the monitor drain its socket, then read its drop counter while it is open
+    drops = socket_drops(port)
     try:
         proc.wait(timeout=120)
     except subprocess.TimeoutExpired:
@@ -306,13 +345,15 @@ def run_once(n: int, cycles, profile: Path, expected: int, workdir: Path, groups
     return {
         "n": n,
         "dropped": dropped,
-        "kernel_drops": (err1 - err0) if err0 >= 0 and err1 >= 0 else None,
+        "kernel_drops": drops,
+        "host_rcvbuf_errors": (err1 - err0) if err0 >= 0 and err1 >= 0 else None,
         "samples": sum(got.values()),
         "expected": expected * n,
         "p50_ms": lat_ms[0],
         "p99_ms": lat_ms[1],
         "max_ms": lat_ms[2],
         "send_s": send_s,
+        "monitor_cpu": cpu,
         "sender_late_p99_ms": float(np.percentile(late, 99) * 1e3) if late else 0.0,
         "rcvbuf": st["link"].get("rcvbuf_bytes"),
         "kernel_timestamps": st["link"].get("kernel_timestamps"),
@@ -331,7 +372,15 @@ def main() -> None:
     ap.add_argument("--ramp", default="25,50,100,150,200,250", help="values of N to try, increasing")
     ap.add_argument("--max-time", type=float, default=240.0, help="stop ramping after this long (s)")
     ap.add_argument("--latency-limit-ms", type=float, default=50.0)
+    ap.add_argument("--nice", type=int, default=-10,
+                    help="scheduling niceness of the sender and the monitor (negative needs root; 0 = leave it)")
     args = ap.parse_args()
+    if args.nice:
+        try:
+            os.nice(args.nice)
+            print(f"sender and monitor run at nice {os.nice(0)} (so that other jobs on the machine do not starve them; --nice 0 to not)")
+        except OSError as exc:
+            print(f"could not change the niceness ({exc}); running at nice {os.nice(0)}")
 
     t_bench = time.monotonic()
     tlog = args.tlog
@@ -361,22 +410,40 @@ def main() -> None:
     expected = expected_samples(packets)
     msg_rate = len(packets) / args.duration
     print(f"per vehicle: {expected} aligned samples, {msg_rate:.0f} messages/s in {len(cycles)} datagrams of one 20 ms cycle each")
-    print(f"{'N':>5} {'dropped':>8} {'kernel':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'sender late p99':>16} {'warnings':>8}")
+    print(f"load average at start: {os.getloadavg()[0]:.2f} (other processes on this {os.cpu_count()}-CPU machine compete with the monitor)")
+    print(f"{'N':>5} {'dropped':>8} {'kernel':>7} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'sender late p99':>16} {'warnings':>8} {'monitor CPU':>11}")
     results = []
-    for n in [int(x) for x in args.ramp.split(",")]:
-        if time.monotonic() - t_bench > args.max_time:
-            print(f"time budget of {args.max_time:g} s used: stopping the ramp")
-            break
+
+    def keeps_up(r: dict) -> bool:
+        return r["dropped"] == 0 and not (r["kernel_drops"] or 0) and r["p99_ms"] < args.latency_limit_ms
+
+    def try_n(n: int) -> dict:
         r = run_once(n, cycles, profile, expected, work)
         results.append(r)
         print(f"{n:>5} {r['dropped']:>8} {str(r['kernel_drops']):>7} {r['p50_ms']:>8.2f} {r['p99_ms']:>8.2f} {r['max_ms']:>8.1f} "
-              f"{r['sender_late_p99_ms']:>13.2f} ms {r['warnings']:>8}")
-        if r["dropped"] > 0 or (r["kernel_drops"] or 0) > 0 or not (r["p99_ms"] < args.latency_limit_ms):
+              f"{r['sender_late_p99_ms']:>13.2f} ms {r['warnings']:>8} {r['monitor_cpu']:>10.0%}  {'keeps up' if keeps_up(r) else 'FALLS BEHIND'}")
+        return r
+
+    good, bad = 0, None
+    for n in [min(int(x), MAX_SYSID) for x in args.ramp.split(",")]:
+        if time.monotonic() - t_bench > args.max_time:
+            print(f"time budget of {args.max_time:g} s used: stopping the ramp")
             break
+        if keeps_up(try_n(n)):
+            good = n
+        else:
+            bad = n
+            break
+    # refine between the last N that kept up and the first that did not
+    while bad is not None and bad - good > max(10, good // 8) and time.monotonic() - t_bench < args.max_time:
+        mid = (good + bad) // 2
+        if keeps_up(try_n(mid)):
+            good = mid
+        else:
+            bad = mid
     if results:
         print(f"UDP receive buffer obtained by the monitor: {results[0]['rcvbuf']} bytes; kernel receive timestamps: {results[0]['kernel_timestamps']}")
-    good = [r for r in results if r["dropped"] == 0 and not (r["kernel_drops"] or 0)]
-    best = max(good, key=lambda r: r["n"]) if good else None
+    best = max((r for r in results if keeps_up(r)), key=lambda r: r["n"], default=None)
     print(f"bench time {time.monotonic() - t_bench:.0f} s; work files in {work}")
     if best is None:
         print("max_vehicles=0 p99_latency_ms=nan")

@@ -306,6 +306,11 @@ class Monitor:
         """The aligner of one vehicle (KeyError if unknown)."""
         return self._vehicles[sysid].aligner
 
+    def autopilot_of(self, sysid: int) -> int | None:
+        """MAV_AUTOPILOT of a vehicle from its HEARTBEAT (None if not heard yet)."""
+        v = self._vehicles.get(sysid)
+        return None if v is None else v.autopilot
+
     def latencies_s(self) -> np.ndarray:
         """Arrival-to-result latency of every sample so far (s)."""
         return np.frombuffer(self._latencies, dtype=np.float64).copy()

@@ -34,21 +34,22 @@ def _fail(console: Console, text: str) -> None:
     raise typer.Exit(EXIT_UNUSABLE)
 
 
-def _streams_to_request() -> list[str]:
-    """The streams the aligner needs (one per required group, plus the motor outputs)."""
-    try:
-        from ..alignment import REQUIRED_STREAMS
-    except ImportError:  # pragma: no cover - alignment is part of the package
-        from ..telemetry.link import DEFAULT_STREAMS
+MAV_AUTOPILOT_PX4 = 12
 
-        return list(DEFAULT_STREAMS)
-    names: list[str] = []
-    for group in REQUIRED_STREAMS.values():
-        names.append(group[0])
-    for extra in ("SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS"):
-        if extra not in names:
-            names.append(extra)
-    return names
+
+def _streams_to_request(autopilot: int | None = None) -> list[str]:
+    """The streams the aligner needs: position, attitude, control, and one motor-output stream
+    (ACTUATOR_OUTPUT_STATUS on PX4, SERVO_OUTPUT_RAW elsewhere, both when the autopilot is unknown)."""
+    from ..alignment import REQUIRED_STREAMS
+
+    names = [group[0] for group in REQUIRED_STREAMS.values()]
+    if autopilot == MAV_AUTOPILOT_PX4:
+        motors = ["ACTUATOR_OUTPUT_STATUS"]
+    elif autopilot is None:
+        motors = ["ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW"]
+    else:
+        motors = ["SERVO_OUTPUT_RAW"]
+    return names + [m for m in motors if m not in names]
 
 
 def _decoded_types() -> list[str]:
@@ -139,7 +140,6 @@ def monitor_command(
         if on_warning:
             sinks.append(CommandSink(on_warning))
         monitor = Monitor(prof, vehicles, sinks, link_timeout_s=link_timeout_s, airborne_only=airborne_only)
-        streams = _streams_to_request()
         rate = float(rate_hz) if rate_hz is not None else float(prof.sample_rate_hz)
         requested: set[int] = set()
 
@@ -151,7 +151,8 @@ def monitor_command(
                     continue
                 requested.add(sid)
                 compid = hb.compid if sid == hb.sysid else 1
-                done = link.request_streams(sid, compid, streams, rate)
+                autopilot = hb.autopilot if sid == hb.sysid else monitor.autopilot_of(sid)
+                done = link.request_streams(sid, compid, _streams_to_request(autopilot), rate)
                 if done:
                     console.print(f"sysid {sid}: requested {', '.join(done)} at {rate:g} Hz (MAV_CMD_SET_MESSAGE_INTERVAL)")
 
