@@ -286,6 +286,7 @@ class Monitor:
         self._ignored_messages = 0
         self._errors = 0
         self._latencies = array("d")
+        self._lat_next = 0  # ring position once the latency record is full
 
     # -- properties ---------------------------------------------------------------------------------
     @property
@@ -311,8 +312,20 @@ class Monitor:
         v = self._vehicles.get(sysid)
         return None if v is None else v.autopilot
 
+    def recent_latency_p99_ms(self, n: int = 5000) -> float:
+        """p99 arrival-to-result latency of the last ``n`` samples (ms), NaN before any (cheap: for status displays)."""
+        lat = np.frombuffer(self._latencies, dtype=np.float64)
+        if not lat.size:
+            return float("nan")
+        if lat.size < _MAX_LATENCIES:
+            recent = lat[-n:]
+        else:
+            j = self._lat_next
+            recent = np.concatenate((lat[max(0, j - n) : j], lat[lat.size - max(0, n - j) :])) if j < n else lat[j - n : j]
+        return float(np.percentile(recent, 99) * 1e3)
+
     def latencies_s(self) -> np.ndarray:
-        """Arrival-to-result latency of every sample so far (s)."""
+        """Arrival-to-result latency of each sample so far, the most recent 2 million at most (s)."""
         return np.frombuffer(self._latencies, dtype=np.float64).copy()
 
     @property
@@ -455,6 +468,9 @@ class Monitor:
             now = clock()
             if len(lat) < _MAX_LATENCIES:
                 lat.append(now - t_arrival_s)
+            else:  # keep the most recent ones
+                lat[self._lat_next] = now - t_arrival_s
+                self._lat_next = (self._lat_next + 1) % _MAX_LATENCIES
             if ev is not None:
                 w = MonitorWarning(v.sysid, ev, t_arrival_s, now - t_arrival_s)
                 v.stats.warnings += 1

@@ -342,15 +342,16 @@ class ConsoleSink(BaseSink):
         """The status table (a rich ``Table``)."""
         from rich.table import Table
 
-        st = monitor.stats
+        rows = monitor.vehicle_status()
+        p99 = monitor.recent_latency_p99_ms()
         title = (
-            f"skydrift monitor  {st.messages} msgs  {st.samples} samples  {st.warnings} warnings"
-            + (f"  p99 {st.latency_p99_ms:.1f} ms" if math.isfinite(st.latency_p99_ms) else "")
+            f"skydrift monitor  {len(rows)} vehicle(s)  {sum(r['samples'] for r in rows)} samples  "
+            f"{sum(r['warnings'] for r in rows)} warnings"
+            + (f"  latency p99 {p99:.1f} ms" if math.isfinite(p99) else "")
         )
         t = Table(title=title, expand=False)
         for col in ("sysid", "state", "SD", "T", "SD/T", "samples", "warnings", "link", "notes"):
             t.add_column(col, justify="right" if col in ("SD", "T", "SD/T", "samples", "warnings") else "left")
-        rows = monitor.vehicle_status()
         for r in rows[:max_rows]:
             sd, thr = r["sd"], r["threshold"]
             ratio = sd / thr if (math.isfinite(sd) and math.isfinite(thr) and thr > 0) else float("nan")

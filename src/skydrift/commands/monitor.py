@@ -26,6 +26,7 @@ from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
 log = logging.getLogger(__name__)
 
 EXIT_UNUSABLE = 2
+SEVERITY_NOTICE = 5
 _DEFAULT_RCVBUF = 8 << 20
 
 
@@ -117,6 +118,9 @@ def monitor_command(
         console.print(f"skydrift monitor: waiting for a vehicle HEARTBEAT on {endpoint}{where} ...")
         if read_only:
             console.print("read-only: nothing will be sent on the link")
+        if endpoint.startswith("udpout:") and not read_only:
+            # A udpout peer (e.g. PX4's GCS port) only learns where to send once it hears from us.
+            link.send_statustext("skydrift monitor listening", severity=SEVERITY_NOTICE, sysid=255)
         first_sysid = sysid[0] if sysid else None
         try:
             hb = link.wait_heartbeat(heartbeat_timeout_s, sysid=first_sysid)

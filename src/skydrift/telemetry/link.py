@@ -23,6 +23,7 @@ STATUSTEXT messages; with ``read_only=True`` it sends nothing at all.
 from __future__ import annotations
 
 import binascii
+import contextlib
 import errno
 import logging
 import os
@@ -545,7 +546,9 @@ class MavlinkLink:
 
     def _read_stream(self) -> tuple[bytes, int]:
         try:
-            data = self._conn.recv(4096)
+            # pymavlink prints reconnect notices; keep stdout for the JSON lines of --jsonl -
+            with contextlib.redirect_stdout(sys.stderr):
+                data = self._conn.recv(4096)
         except OSError as exc:
             if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
                 return b"", 0

@@ -261,3 +261,20 @@ def test_airborne_gate_is_the_causal_part_of_the_log_rule(seed):
     live_seg = np.array([s for s, b in zip(seg_live, batch) if b])
     np.testing.assert_array_equal(np.diff(sel.segment) != 0, np.diff(live_seg) != 0)
     assert gate.n_skipped == int((~live).sum())
+
+
+def test_latency_record_keeps_the_most_recent(profile, nominal_flight, monkeypatch):
+    import skydrift.monitor as monitor_mod
+
+    monkeypatch.setattr(monitor_mod, "_MAX_LATENCIES", 50)
+    msgs = decode(encode_flight(nominal_flight.slice(0, 120)))
+    now = [0.0]
+    mon = Monitor(profile, airborne_only=False, clock=lambda: now[0])
+    for m, t in msgs:
+        now[0] = t + (0.5 if m.get_type() == "LOCAL_POSITION_NED" and len(mon.latencies_s()) >= 50 else 0.001)
+        mon.update(m, t)
+    lat = mon.latencies_s()
+    assert lat.size == 50 and mon.stats.samples == 120
+    # the last 70 samples (0.5 s each) overwrote the first ones
+    assert np.all(lat == pytest.approx(0.5))
+    assert mon.recent_latency_p99_ms(10) == pytest.approx(500.0)
