@@ -7,9 +7,14 @@ arrival time.  Messages are routed by MAVLink system id to one
 predict, divergence, windowed SD, threshold).  Each warning is fanned out to the
 sinks (``skydrift.sinks``).
 
-Clock: a warning's ``t_s`` is seconds since the first message the monitor
-received (from any system), the clock of the recorded tlog, so ``skydrift
-analyze`` on the recording reports the same times.
+Same numbers as ``skydrift analyze`` on the recording: a warning's ``t_s`` is
+seconds since the first message the monitor received (from any system), the
+clock of the recorded tlog; the aligner is fed the messages the log reader
+feeds it; and only airborne samples are scored, with the causal part of the log
+reader's airborne rule (``AirborneGate``).  What the log rule does with
+hindsight a live monitor cannot: a warning raised within the last few seconds
+before a touch-down (or before the recording ends) is reported live but trimmed
+by ``analyze``.
 
 Robustness: nothing a vehicle sends can stop the monitor.  Errors inside one
 vehicle's pipeline are counted and logged once per kind; link loss (no message
@@ -274,6 +279,8 @@ class Monitor:
         self._detector_factory = detector_factory or _default_detector_factory
         self._clock = clock
         self.airborne_only = bool(airborne_only)
+        #: appended to the missing-streams report (e.g. what was requested)
+        self.missing_hint = ""
         self.reset()
 
     def reset(self) -> None:
@@ -617,9 +624,10 @@ class Monitor:
             counts = getattr(stats, "per_type", None)
             if isinstance(counts, dict) and counts:
                 found = "; found: " + ", ".join(sorted(map(str, counts)))
+            hint = f" {self.missing_hint}" if self.missing_hint else ""
             self._event(
                 "missing_streams", v.sysid,
-                f"required streams missing after {self.startup_grace_s:g} s: {', '.join(v.missing)}{found}",
+                f"required streams missing after {self.startup_grace_s:g} s: {', '.join(v.missing)}{found}{hint}",
             )
 
     def _error(self, v: _Vehicle, where: str, exc: Exception) -> None:

@@ -144,6 +144,12 @@ def monitor_command(
         if on_warning:
             sinks.append(CommandSink(on_warning))
         monitor = Monitor(prof, vehicles, sinks, link_timeout_s=link_timeout_s, airborne_only=airborne_only)
+        if read_only:
+            monitor.missing_hint = "(--read-only: no rates were requested; configure the streams on the autopilot)"
+        elif not request_rates:
+            monitor.missing_hint = "(--no-request-rates: no rates were requested)"
+        else:
+            monitor.missing_hint = "(requested with MAV_CMD_SET_MESSAGE_INTERVAL, not sent by the autopilot)"
         rate = float(rate_hz) if rate_hz is not None else float(prof.sample_rate_hz)
         requested: set[int] = set()
 
@@ -189,6 +195,20 @@ def monitor_command(
                 sink.refresh(monitor, force=True)
         monitor.close()
         st = monitor.stats
+        if st.vehicles:
+            from rich.table import Table
+
+            tab = Table(title="per vehicle")
+            for col in ("sysid", "messages", "scored", "on ground", "warnings", "link losses", "gaps (s)", "reboots", "errors", "missing"):
+                tab.add_column(col)
+            for k, (sid, v) in enumerate(st.vehicles.items()):
+                if k == 20:
+                    tab.add_row("...", f"{len(st.vehicles) - 20} more", *[""] * 8)
+                    break
+                tab.add_row(str(sid), str(v["messages"]), str(v["samples"]), str(v["skipped_ground"]), str(v["warnings"]),
+                            str(v["link_losses"]), ", ".join(f"{g:.1f}" for g in v["gaps_s"][:5]) or "-", str(v["reboots"]),
+                            str(v["errors"]), ", ".join(v["missing_streams"]) or "-")
+            console.print(tab)
         lat = f", arrival-to-result p50 {st.latency_p50_ms:.2f} ms p99 {st.latency_p99_ms:.2f} ms" if st.samples else ""
         console.print(
             f"done: {st.messages} messages, {st.samples} samples, {st.warnings} warning(s), "
