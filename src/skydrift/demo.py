@@ -63,12 +63,12 @@ class DemoResult:
 
 def make_attack(kind: str, onset_s: float):
     """The attack object of a CLI name (``imu-bias``, ``gyro-bias``, ``jitter``, ``none``) with default intensity."""
-    from .attacks import ImuBiasDrift, TimingJitter
+    from .attacks import GYRO_RATE_RAD_S2, ImuBiasDrift, TimingJitter
 
     if kind == "imu-bias":
         return ImuBiasDrift(onset_s=onset_s)
     if kind == "gyro-bias":
-        return ImuBiasDrift(onset_s=onset_s, accel_rate_m_s3=(0.0, 0.0, 0.0), gyro_rate_rad_s2=(0.002, 0.0, 0.0))
+        return ImuBiasDrift(onset_s=onset_s, accel_rate_m_s3=(0.0, 0.0, 0.0), gyro_rate_rad_s2=(GYRO_RATE_RAD_S2, 0.0, 0.0))
     if kind == "jitter":
         return TimingJitter(onset_s=onset_s)
     if kind == "none":

@@ -455,6 +455,10 @@ def _decoded_quaternion(q32: NDArray[np.float64]) -> NDArray[np.float64]:
     return q32 / n[:, None]
 
 
+EPOCH_SEED_PERIOD = 50_000
+"""Seeds share telemetry epochs modulo this (about 5.7 years of hours)."""
+
+
 def pwm_from_output(u: NDArray[np.float64]) -> NDArray[np.float64]:
     """PX4 actuator output value (PWM-like, 1000..2000 us) of a normalized motor output."""
     return 1000.0 + 1000.0 * np.clip(u, 0.0, 1.0)
@@ -465,7 +469,9 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
     boot_us = int(round(cfg.boot_time_s * 1e6)) + j * tick_us
     boot_ms = boot_us // 1000
     seed_val = int(seed) if not isinstance(seed, np.random.Generator) else None
-    epoch_us = int(round((cfg.epoch_unix_s + 3600.0 * (seed_val or 0)) * 1e6))
+    # one wall-clock hour per seed keeps recordings of different seeds apart in time; the
+    # modulo keeps the epoch a plausible date (and the timestamps in range) for any seed
+    epoch_us = int(round((cfg.epoch_unix_s + 3600.0 * ((seed_val or 0) % EPOCH_SEED_PERIOD)) * 1e6))
     t_s = _t_since_first_packet(epoch_us + boot_us, epoch_us + boot_us[0])
     est_pos, est_vel, est_q, est_w = rows[:, 1:4], rows[:, 4:7], rows[:, 7:11], rows[:, 11:14]
     thrust, rate_sp, q_sp, motors = rows[:, 14], rows[:, 15:18], rows[:, 18:22], rows[:, 22:26]
