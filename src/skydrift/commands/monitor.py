@@ -170,8 +170,18 @@ def monitor_command(
         last_msg = time.monotonic()
         last_check = 0.0
         try:
+            link_errors = 0
             while not stop["flag"]:
-                batch = link.recv(timeout_s=0.05)
+                try:
+                    batch = link.recv(timeout_s=0.05)
+                except (TelemetryError, OSError) as exc:
+                    # the transport failed (e.g. a TCP peer went away): report, wait, retry;
+                    # the monitor reports the link loss and the gap when data comes back
+                    link_errors += 1
+                    if link_errors == 1:
+                        console.print(f"[yellow]link error[/] {exc}; retrying")
+                    time.sleep(0.5)
+                    batch = []
                 now_m = time.monotonic()
                 if batch:
                     last_msg = now_m
