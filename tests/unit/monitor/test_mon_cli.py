@@ -30,11 +30,14 @@ def _free_port() -> int:
 
 
 class Vehicle(threading.Thread):
-    """Streams encoded cycles to the monitor (SPEED x real time) and collects what the monitor sends back."""
+    """Streams encoded cycles to the monitor (SPEED x real time) and collects what the monitor sends back.
 
-    def __init__(self, packets, port, start_delay_s=0.5):
+    ``pause=(t0, t1)``: nothing is sent for packets stamped in [t0, t1) s of the flight (a link outage).
+    """
+
+    def __init__(self, packets, port, start_delay_s=0.5, pause=None):
         super().__init__(daemon=True)
-        self.packets, self.port, self.start_delay_s = packets, port, start_delay_s
+        self.packets, self.port, self.start_delay_s, self.pause = packets, port, start_delay_s, pause
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setblocking(False)
@@ -53,7 +56,8 @@ class Vehicle(threading.Thread):
             delay = t0_wall + (t - t0_pk) / SPEED - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            self.sock.sendto(b"".join(p for _, p in self.packets[i:j]), ("127.0.0.1", self.port))
+            if self.pause is None or not (self.pause[0] <= t - t0_pk < self.pause[1]):
+                self.sock.sendto(b"".join(p for _, p in self.packets[i:j]), ("127.0.0.1", self.port))
             i = j
             try:
                 while True:
@@ -90,8 +94,11 @@ def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, profi
     args = ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--jsonl", str(tmp_path / "w.jsonl"),
             "--record", str(tmp_path / "rec.tlog"), "--exit-on-idle", "1.0", "--heartbeat-timeout", "10",
             "--no-live", "--stats-json", str(tmp_path / "stats.json"), "--statustext-interval", "0", "--all-samples"]
+    hook_out = tmp_path / "hook.jsonl"
     if read_only:
         args.append("--read-only")
+    else:
+        args += ["--on-warning", f"cat >> {hook_out}"]
     result = CliRunner().invoke(app, args)
     vehicle.join(timeout=10)
     assert result.exit_code == 0, result.output
@@ -109,6 +116,8 @@ def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, profi
         assert sent == {"COMMAND_LONG", "STATUSTEXT"}
         assert all(m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL for m in vehicle.received if m.get_type() == "COMMAND_LONG")
         assert sum(m.get_type() == "STATUSTEXT" for m in vehicle.received) == len(warnings)
+        hooked = [json.loads(line) for line in hook_out.read_text().splitlines()]
+        assert [h["t_s"] for h in hooked] == [w["t_s"] for w in warnings]
 
 
 def _text(result) -> str:
@@ -128,3 +137,34 @@ def test_monitor_cli_unusable_input_exits_2(tmp_path, profile):
     assert r.exit_code == 2 and "no HEARTBEAT" in _text(r)
     r = runner.invoke(app, ["monitor", "nonsense://x", "--profile", str(prof_path)])
     assert r.exit_code == 2 and "unsupported connection string" in _text(r)
+
+
+def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, profile, short_drift_flight, nominal_flight):
+    from monitor_streams import T0_UNIX_S
+
+    prof_path = profile.save(tmp_path / "profile.json")
+    port = _free_port()
+    # two vehicles interleaved in one stream; 3 s of flight (0.375 s at 8x) missing: a link outage
+    a = encode_flight(short_drift_flight, sysid=4)
+    b = encode_flight(nominal_flight.slice(0, len(short_drift_flight)), sysid=9, t0_unix_s=T0_UNIX_S + 0.004)
+    stream = sorted(a + b, key=lambda p: p[0])
+    vehicle = Vehicle(stream, port, pause=(1.0, 4.0))
+    vehicle.start()
+    args = ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--all-vehicles", "--read-only",
+            "--exit-on-idle", "1.0", "--heartbeat-timeout", "10", "--no-live", "--all-samples", "--link-timeout", "0.25",
+            "--stats-json", str(tmp_path / "stats.json"), "--jsonl", str(tmp_path / "w.jsonl")]
+    result = CliRunner().invoke(app, args)
+    vehicle.join(timeout=10)
+    assert result.exit_code == 0, result.output
+    out = _text(result)
+    assert "link_lost sysid 4" in out and "link_resumed sysid 4" in out and "link_lost sysid 9" in out
+    st = json.loads((tmp_path / "stats.json").read_text())["monitor"]
+    assert sorted(st["vehicles"]) == ["4", "9"]
+    for sid in ("4", "9"):
+        v = st["vehicles"][sid]
+        # the outage, and the end of the stream before the monitor stops (not resumed)
+        assert v["link_losses"] == 2 and len(v["gaps_s"]) == 1
+        assert v["gaps_s"][0] == pytest.approx(3.0 / SPEED, abs=0.15)
+        assert v["samples"] == len(short_drift_flight) - int(3.0 / 0.02)
+    warned = {json.loads(line)["sysid"] for line in (tmp_path / "w.jsonl").read_text().splitlines()}
+    assert 4 in warned
