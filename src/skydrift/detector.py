@@ -177,9 +177,9 @@ class StabilityDriftDetector:
         w = sample.omega_frd_rad_s.tolist()
         if len(pos) != 3 or len(vel) != 3 or len(q) != 4 or len(w) != 3:
             raise SampleError("sample state vectors must have 3, 3, 4 and 3 components")
-        for v in (*pos, *vel, *q, *w, sample.thrust, sample.t_s):
-            if not math.isfinite(v):
-                raise SampleError(f"sample at t_s={sample.t_s!r} has non-finite state, thrust or time")
+        # one sum instead of 16 checks: NaN and inf propagate through it
+        if not math.isfinite(sum((*pos, *vel, *q, *w, sample.thrust, sample.t_s))):
+            raise SampleError(f"sample at t_s={sample.t_s!r} has non-finite state, thrust or time")
         clock = sample.t_boot_s if math.isfinite(sample.t_boot_s) else sample.t_s
         prev = self._prev
         self.n_samples += 1
@@ -202,8 +202,11 @@ class StabilityDriftDetector:
                 pred = self.model.predict_one(prev, dt, self._rate_model, dt_rot if dt_rot >= 0.0 else None)
                 r = residual_one(pos, vel, q, w, pred)
                 wt = self._weights
-                cap = self._cap
-                sq = [min(ri * ri * wi, cap) for ri, wi in zip(r, wt)]
+                if self._cap == math.inf:
+                    sq = [ri * ri * wi for ri, wi in zip(r, wt)]
+                else:
+                    cap = self._cap
+                    sq = [min(ri * ri * wi, cap) for ri, wi in zip(r, wt)]
                 groups = (sq[0] + sq[1] + sq[2], sq[3] + sq[4] + sq[5], sq[6] + sq[7] + sq[8], sq[9] + sq[10] + sq[11])
                 d = math.sqrt(groups[0] + groups[1] + groups[2] + groups[3])
                 self._window.update((d, *groups))
