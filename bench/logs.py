@@ -3,7 +3,7 @@
 For every real log in ../shared/data (missing ones are skipped): the time of
 ``read_log`` + ``StabilityDriftDetector.run`` against the time pymavlink (tlog,
 DataFlash) or pyulog (ULog) needs just to parse the file, iterating over all of
-its messages.  Best of ``--repeat`` runs each.  The profile used for detection is
+its messages.  Best of ``--repeat`` runs each (at least 7 for files under 1.5 MB).  The profile used for detection is
 calibrated beforehand (not timed).  Ends with ``worst_ratio_vs_parse=<float>``.
 
     python bench/logs.py [--repeat 2] [--limit N]
@@ -55,13 +55,15 @@ def analyze_only(path: Path, profile) -> int:
     return len(result.sd)
 
 
-def best(fn, repeat: int) -> float:
-    t = []
+def best_pair(fa, fb, repeat: int) -> tuple[float, float]:
+    """Best times of ``fa`` and ``fb``, run alternately so that load on the machine hits both alike."""
+    ta, tb = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        t.append(time.perf_counter() - t0)
-    return min(t)
+        for fn, acc in ((fa, ta), (fb, tb)):
+            t0 = time.perf_counter()
+            fn()
+            acc.append(time.perf_counter() - t0)
+    return min(ta), min(tb)
 
 
 def main() -> None:
@@ -103,8 +105,9 @@ def main() -> None:
         if prof is None:
             print(f"{p.name:44s} no profile could be calibrated; skipped")
             continue
-        tp = best(lambda: parse_only(p), args.repeat)
-        ta = best(lambda: analyze_only(p, prof), args.repeat)
+        # small files take tens of ms: more repeats so that the machine's noise does not decide the ratio
+        rep = args.repeat if p.stat().st_size > 1_500_000 else max(args.repeat, 7)
+        tp, ta = best_pair(lambda: parse_only(p), lambda: analyze_only(p, prof), rep)
         ratio = ta / tp
         worst = max(worst, ratio)
         total_p += tp
