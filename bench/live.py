@@ -99,6 +99,29 @@ def load_tlog_packets(path: Path, start_s: float, duration_s: float, streams: st
     return out
 
 
+def sim_packets(start_s: float, duration_s: float, streams: str, seed: int) -> list[tuple[float, bytes]]:
+    """A hover flown by the built-in simulator, as the packets it streams, between start_s and start_s + duration_s."""
+    from skydrift.sim import simulate
+    from skydrift.telemetry.link import FastParser
+
+    flight = simulate("hover", seed=seed, duration_s=start_s + duration_s + 5.0)
+    wanted = _required_types() if streams == "required" else None
+    parser = FastParser()
+    out = []
+    t0 = None
+    for t_us, pkt in flight.mavlink_packets():
+        t0 = t_us if t0 is None else t0
+        t = (t_us - t0) * 1e-6 - start_s
+        if t < 0:
+            continue
+        if t >= duration_s:
+            break
+        msgs = parser.parse(pkt)
+        if wanted is None or (msgs and msgs[0].get_type() in wanted):
+            out.append((t, pkt))
+    return out
+
+
 def synthetic_packets(duration_s: float, seed: int) -> list[tuple[float, bytes]]:
     """A seeded model flight as PX4-like MAVLink (ATTITUDE_QUATERNION, ATTITUDE_TARGET, LOCAL_POSITION_NED, 1 Hz HEARTBEAT)."""
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -127,6 +150,16 @@ def make_profile(source: str, path: Path | None, out: Path) -> Path:
         from skydrift.telemetry.tlog import read_tlog
 
         flights = [read_tlog(p).samples for p in sorted(path.parent.glob("hover_nominal_0[23].tlog"))] or [read_tlog(path).samples]
+    elif source == "sim":
+        from skydrift.sim import simulate
+        from skydrift.telemetry.mavlink_out import write_tlog
+        from skydrift.telemetry.tlog import read_tlog
+
+        flights = []
+        for seed in (101, 102):
+            p = out.parent / f"nominal_{seed}.tlog"
+            write_tlog(p, simulate("hover", seed=seed).mavlink_packets())
+            flights.append(read_tlog(p).samples)
     else:
         from skydrift.synthetic import model_flight
 
@@ -208,7 +241,7 @@ class Cycle:
 def make_cycles(packets: list[tuple[float, bytes]]) -> list[tuple[float, Cycle]]:
     bins: dict[int, list[bytes]] = {}
     for t, p in packets:
-        bins.setdefault(int(t / CYCLE_S), []).append(p)
+        bins.setdefault(int(t / CYCLE_S + 1e-6), []).append(p)  # 1e-6: a stamp on a cycle boundary stays in its cycle
     return [(k * CYCLE_S, Cycle(v)) for k, v in sorted(bins.items())]
 
 
@@ -365,7 +398,8 @@ def run_once(n: int, cycles, profile: Path, expected: int, workdir: Path, groups
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--tlog", type=Path, default=None, help="flight to replay (default: shared hover_imu_bias_gyro_x_01.tlog if present)")
-    ap.add_argument("--synthetic", action="store_true", help="replay a seeded synthetic flight instead of a tlog")
+    ap.add_argument("--source", choices=("auto", "tlog", "sim", "synthetic"), default="auto",
+                    help="auto: the shared PX4 SITL tlog when present, else the built-in simulator")
     ap.add_argument("--streams", choices=("required", "all"), default="required")
     ap.add_argument("--duration", type=float, default=12.0, help="flight seconds replayed per N (s)")
     ap.add_argument("--start", type=float, default=None, help="start of the replayed slice in the tlog (s since its first packet)")
@@ -384,11 +418,21 @@ def main() -> None:
 
     t_bench = time.monotonic()
     tlog = args.tlog
-    if tlog is None and not args.synthetic:
+    source = args.source
+    if tlog is None and source in ("auto", "tlog"):
         cand = SHARED / "data" / "px4sitl" / "hover_imu_bias_gyro_x_01.tlog"
         tlog = cand if cand.is_file() else None
+        if tlog is None and source == "tlog":
+            sys.exit(f"no tlog: {cand} is absent; give --tlog PATH")
+    if source == "auto":
+        source = "tlog" if tlog is not None else "sim"
     work = Path(tempfile.mkdtemp(prefix="skydrift_bench_live_"))
-    if tlog is not None:
+    if source == "sim":
+        start = 20.0 if args.start is None else args.start
+        packets = sim_packets(start, args.duration, args.streams, seed=21)
+        profile = make_profile("sim", None, work / "profile.json")
+        print(f"source: built-in simulator, hover from {start:.1f} s, {args.duration:g} s, streams={args.streams}: {len(packets)} packets")
+    elif source == "tlog":
         start = args.start
         if start is None:
             side = tlog.with_suffix(".json")

@@ -51,7 +51,7 @@ _SKIP_TYPES = frozenset({"HIGHRES_IMU", "SCALED_IMU"})
 _FALLBACK_TYPES = {"ATTITUDE": "ATTITUDE_QUATERNION", "VFR_HUD": "ATTITUDE_TARGET"}
 _PRIMARY_TYPES = frozenset(_FALLBACK_TYPES.values())
 _SPECIAL_TYPES = {**{t: 1 for t in _SKIP_TYPES}, **{t: 2 for t in _FALLBACK_TYPES}, **{t: 3 for t in _PRIMARY_TYPES}, "HEARTBEAT": 4}
-_MAX_ALIGNER_ROWS = 1000
+_MAX_ALIGNER_ROWS = 0
 
 
 @dataclass(frozen=True)
@@ -516,8 +516,9 @@ class Monitor:
         for v in self._vehicles.values():
             rows = getattr(v.aligner, "rows", None)
             if isinstance(rows, list) and len(rows) > _MAX_ALIGNER_ROWS:
-                # The aligner keeps every row for batch readers; a live monitor only needs the samples
-                # it already received, so bound the memory of a long session.
+                # The aligner keeps every row for batch readers; a live monitor only needs the
+                # samples it already received.  Dropping them keeps the memory of a long session
+                # bounded and, above all, keeps the garbage collector's passes short (latency).
                 del rows[:]
             if not v.lost and now - v.last_arrival_s > self.link_timeout_s:
                 v.lost = True

@@ -10,6 +10,7 @@ as a .tlog on the same clock, so ``skydrift analyze`` on it gives the same warni
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -166,6 +167,12 @@ def monitor_command(
                 if done:
                     console.print(f"sysid {sid}: requested {', '.join(done)} at {rate:g} Hz (MAV_CMD_SET_MESSAGE_INTERVAL)")
 
+        # Latency: passes of the cyclic garbage collector over many live objects stall the loop
+        # for tens of ms.  The monitor's own objects form no cycles and are freed by reference
+        # counting, so: never walk the start-up objects again, and collect less often.
+        gc.collect()
+        gc.freeze()
+        gc.set_threshold(10_000, 20, 100)
         t_start = time.monotonic()
         last_msg = time.monotonic()
         last_check = 0.0
