@@ -312,12 +312,20 @@ class WarningRule:
 
 
 def warning_events_batch(t_s: NDArray[np.float64], sd: NDArray[np.float64], threshold: float, min_duration_s: float, rearm_s: float) -> list[tuple[int, int]]:
-    """Batch twin of ``WarningRule``: (fire index, crossing start index) of every event.
+    """Batch twin of ``WarningRule``: (fire index, crossing start index) of every event."""
+    return condition_events(t_s, np.asarray(sd) > threshold, min_duration_s, rearm_s)
 
-    Works run by run (stretches above / not above T) rather than sample by sample,
-    so its cost grows with the number of crossings, not the number of samples.
+
+def condition_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], min_duration_s: float, rearm_s: float) -> list[tuple[int, int]]:
+    """(fire index, start index) of the events of the warning rule on any alarm condition.
+
+    Works run by run (stretches above / not above) rather than sample by sample, so
+    its cost grows with the number of crossings, not the number of samples.  Shared by
+    the detector and the baseline detectors of the evaluation, so that all use the
+    same persistence and re-arm rule.
     """
-    above = np.asarray(sd) > threshold
+    above = np.asarray(above, dtype=bool)
+    t_s = np.asarray(t_s, dtype=float)
     n = above.size
     if n == 0:
         return []

@@ -23,6 +23,8 @@ A NaN input (a gap, a missing message) leaves the state unchanged, as filterpy's
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
@@ -75,7 +77,7 @@ class BaselineResult:
         return float(self.t_s[idx[0]]) if idx.size else float("nan")
 
 
-class _Streaming:
+class _Streaming(ABC):
     """Shared plumbing: alarm bookkeeping and a batch ``run`` over ``update``."""
 
     name = "baseline"
@@ -85,16 +87,19 @@ class _Streaming:
         self._alarm = False
         self._alarm_t_s = float("nan")
 
-    # -- to implement ------------------------------------------------------------------
-    def _step(self, x: ArrayLike) -> float | None:  # returns the new statistic, None = skip
-        raise NotImplementedError
+    # -- what each detector defines ----------------------------------------------------------
+    @abstractmethod
+    def _step(self, x: ArrayLike) -> float | None:
+        """Advance the statistic with one input; return it, or None to skip the input."""
 
+    @abstractmethod
     def _reset_state(self) -> None:
-        raise NotImplementedError
+        """Forget the statistic's state."""
 
     @property
+    @abstractmethod
     def threshold(self) -> float:
-        raise NotImplementedError
+        """Alarm level of the statistic."""
 
     # -- streaming API -----------------------------------------------------------------
     def update(self, x: ArrayLike, t_s: float = float("nan")) -> None:

@@ -25,6 +25,8 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..drift import condition_events
+
 Array = NDArray[np.float64]
 
 __all__ = [
@@ -85,23 +87,7 @@ def warning_fire_times(
         Time below before re-arming (s).
     """
     t = np.asarray(t_s, dtype=float)
-    a = np.asarray(above, dtype=bool)
-    fires: list[float] = []
-    if a.size == 0:
-        return np.zeros(0)
-    change = np.flatnonzero(a[1:] != a[:-1]) + 1
-    starts = np.concatenate(([0], change))
-    ends = np.concatenate((change, [a.size]))  # exclusive
-    armed = True
-    for s, e in zip(starts.tolist(), ends.tolist()):
-        if a[s]:
-            if armed:
-                j = s + int(np.searchsorted(t[s:e] - t[s], min_duration_s, side="left"))
-                if j < e:
-                    fires.append(float(t[j]))
-                    armed = False
-        elif not armed and t[e - 1] - t[s] >= rearm_s:
-            armed = True
+    fires = [t[j] for j, _ in condition_events(t, np.asarray(above, dtype=bool), min_duration_s, rearm_s)]
     return np.asarray(fires, dtype=float)
 
 
