@@ -5,10 +5,16 @@ A link is opened from the connection strings MAVProxy and pymavlink users know
 or ``/dev/ttyUSB0,57600`` for a serial device).  pymavlink's connection object
 is used for the raw transport only; decoding is done here (``FastParser``: the
 same pymavlink message objects, with the CRC computed in C), so that every
-message of one read carries the same *arrival* timestamp.  For UDP the arrival time is the kernel's receive
-timestamp (``SO_TIMESTAMP``), so time a datagram spends queued in the socket
-buffer while the process is busy is not hidden; other transports use the host
-clock at read time.
+message of one read carries the same *arrival* timestamp.  For UDP the arrival
+time is the kernel's receive timestamp (``SO_TIMESTAMP``), so time a datagram
+spends queued in the socket buffer while the process is busy is not hidden;
+other transports use the host clock at read time.
+
+UDP receive buffer: a monitor of many vehicles should ask for a large one
+(``rcvbuf_bytes``, ``skydrift monitor --rcvbuf``, default 8 MiB) so that a burst
+or a short stall does not overflow it.  Linux caps the request at
+``net.core.rmem_max`` (``sysctl -w net.core.rmem_max=8388608`` raises the cap);
+the size obtained is in ``LinkStats.rcvbuf_bytes`` and a smaller one is logged.
 
 Recording (``--record FILE.tlog``) writes each received message exactly as it
 came, prefixed by the same 8-byte big-endian microsecond UNIX timestamp that the
@@ -61,17 +67,6 @@ _NON_VEHICLE_TYPES = frozenset(
         mavlink2.MAV_TYPE_ODID,
         mavlink2.MAV_TYPE_ANTENNA_TRACKER,
     }
-)
-#: Streams the stability-drift state/control reconstruction uses (requested at start-up when
-#: the aligner does not publish its own list).
-DEFAULT_STREAMS = (
-    "ATTITUDE",
-    "ATTITUDE_QUATERNION",
-    "LOCAL_POSITION_NED",
-    "ATTITUDE_TARGET",
-    "SERVO_OUTPUT_RAW",
-    "ACTUATOR_OUTPUT_STATUS",
-    "HIGHRES_IMU",
 )
 _UDP_MAX_PACKET_LEN = 65535
 # Linux: SO_TIMESTAMP (= SCM_TIMESTAMP) is 29 on the common architectures; Python has no constant.
