@@ -191,6 +191,33 @@ class FastParser:
         self._layouts[msgid] = lay
         return lay
 
+    def _known_frame_inside(self, buf: bytes, start: int, end: int) -> bool:
+        """True when a CRC-valid frame of a known message starts in buf[start:end] (then a frame of
+        unknown id spanning it is garbage that happens to begin with a start marker)."""
+        n = len(buf)
+        j = start
+        while j < end:
+            a, b = buf.find(b"\xfd", j, end), buf.find(b"\xfe", j, end)
+            j = min(x for x in (a, b, end) if x >= 0)
+            if j >= end:
+                return False
+            if buf[j] == 0xFD and j + 10 <= n:
+                ln, hdr, msgid = buf[j + 1], 10, buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
+            elif buf[j] == 0xFE and j + 6 <= n:
+                ln, hdr, msgid = buf[j + 1], 6, buf[j + 5]
+            else:
+                return False
+            lay = self._layouts.get(msgid, 0)
+            if lay == 0:
+                lay = self._layout(msgid)
+            crc_at = j + hdr + ln
+            if lay is not None and crc_at + 2 <= n:
+                calc = binascii.crc_hqx(lay.crc_extra, binascii.crc_hqx(buf[j + 1 : crc_at].translate(_REV8), 0xFFFF))
+                if ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) == (buf[crc_at] | (buf[crc_at + 1] << 8)):
+                    return True
+            j += 1
+        return False
+
     def _slow(self, frame: bytes):
         try:
             return self._fallback.decode(bytearray(frame))
@@ -249,7 +276,7 @@ class FastParser:
                 # An unknown message id cannot be CRC-checked (no CRC extra), so a start marker
                 # inside garbage would swallow real packets: accept it only when another frame
                 # (or the end of the data) follows.
-                plausible = end == n or buf[end] in (0xFD, 0xFE)
+                plausible = (end == n or buf[end] in (0xFD, 0xFE)) and not self._known_frame_inside(buf, i + 1, end)
                 m = self._slow(buf[i:end]) if plausible else None
                 if m is None or m.get_type() == "BAD_DATA":
                     if not bad:
