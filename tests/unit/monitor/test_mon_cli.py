@@ -168,3 +168,15 @@ def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, profile, short
         assert v["samples"] == len(short_drift_flight) - int(3.0 / 0.02)
     warned = {json.loads(line)["sysid"] for line in (tmp_path / "w.jsonl").read_text().splitlines()}
     assert 4 in warned
+
+
+def test_monitor_cli_refuses_a_vehicle_the_profile_is_not_for(tmp_path, profile):
+    prof_path = profile.save(tmp_path / "profile.json")
+    port = _free_port()
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4, 3).pack(enc)
+    vehicle = Vehicle([(float(i), hb) for i in range(3)], port, start_delay_s=0.3)
+    vehicle.start()
+    r = CliRunner().invoke(app, ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--heartbeat-timeout", "10", "--no-live"])
+    vehicle.join(timeout=10)
+    assert r.exit_code == 2 and "fixed_wing" in _text(r)
