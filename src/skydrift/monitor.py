@@ -520,6 +520,10 @@ class Monitor:
                 # samples it already received.  Dropping them keeps the memory of a long session
                 # bounded and, above all, keeps the garbage collector's passes short (latency).
                 del rows[:]
+            est = getattr(v.aligner, "estimator_ratios", None)
+            if isinstance(est, tuple) and len(est) == 2 and all(isinstance(x, list) for x in est) and est[0]:
+                # likewise the estimator test ratios the aligner collects for log reports
+                del est[0][:], est[1][:]
             if not v.lost and now - v.last_arrival_s > self.link_timeout_s:
                 v.lost = True
                 v.stats.link_losses += 1

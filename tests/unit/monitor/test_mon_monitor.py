@@ -278,3 +278,23 @@ def test_latency_record_keeps_the_most_recent(profile, nominal_flight, monkeypat
     # the last 70 samples (0.5 s each) overwrote the first ones
     assert np.all(lat == pytest.approx(0.5))
     assert mon.recent_latency_p99_ms(10) == pytest.approx(500.0)
+
+
+def test_long_sessions_do_not_accumulate_aligner_history(profile, nominal_flight):
+    msgs = decode(encode_flight(nominal_flight.slice(0, 400)))
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    est = [decode([(t, mavlink2.MAVLink_estimator_status_message(int(1e6 * (t - T0_UNIX_S)) + 100_000_000, 0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1).pack(enc))])[0]
+           for t in sorted({t for _, t in msgs})[::5]]
+    stream = sorted(msgs + est, key=lambda x: x[1])
+    mon = Monitor(profile, airborne_only=False, clock=lambda: T0_UNIX_S)
+    collected = 0
+    for i, (m, t) in enumerate(stream):
+        mon.update(m, t)
+        if i % 100 == 0:
+            collected += len(mon.aligner(1).estimator_ratios[0])
+            mon.check(t)
+    assert collected > 0  # the aligner did collect them between two checks
+    mon.check(stream[-1][1])
+    al = mon.aligner(1)
+    assert al.rows == [] and al.estimator_ratios[0] == [] and al.estimator_ratios[1] == []
+    assert mon.stats.samples == 400
