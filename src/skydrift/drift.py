@@ -62,16 +62,7 @@ def residual_one(pos, vel, q, w, pred) -> list[float]:
     """Scalar twin of ``residuals_batch`` for one transition (lists of floats in, list out)."""
     p1, v1, q1, w1 = pred
     # attitude error: rotvec of conj(q_pred) * q_meas
-    aw, ax, ay, az = q1[0], -q1[1], -q1[2], -q1[3]
-    bw, bx, by, bz = q
-    ew = aw * bw - ax * bx - ay * by - az * bz
-    ex = aw * bx + ax * bw + ay * bz - az * by
-    ey = aw * by - ax * bz + ay * bw + az * bx
-    ez = aw * bz + ax * by - ay * bx + az * bw
-    n = math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
-    if ew < 0.0:
-        n = -n
-    ew, ex, ey, ez = ew / n, ex / n, ey / n, ez / n
+    ew, ex, ey, ez = frames.quat_multiply_unit(q1[0], -q1[1], -q1[2], -q1[3], q[0], q[1], q[2], q[3])
     s = math.sqrt(ex * ex + ey * ey + ez * ez)
     k = 2.0 * math.atan2(s, min(1.0, ew)) / s if s > 1e-12 else 2.0
     return [

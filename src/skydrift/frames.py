@@ -18,6 +18,8 @@ callers that want scipy's richer API.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -151,6 +153,23 @@ def quat_integrate(q_nb: ArrayLike, omega_frd_rad_s: ArrayLike, dt_s: ArrayLike)
     dt = np.asarray(dt_s, dtype=float)[..., None]
     dq = quat_from_rotvec(np.asarray(omega_frd_rad_s, dtype=float) * dt)
     return quat_normalize(quat_multiply(q_nb, dq))
+
+
+def quat_multiply_unit(aw: float, ax: float, ay: float, az: float,
+                       bw: float, bx: float, by: float, bz: float) -> tuple[float, float, float, float]:
+    """Scalar ``normalize(a * b)`` with a non-negative scalar part, on Python floats.
+
+    The streaming detector's twin of ``quat_normalize(quat_multiply(a, b))``: numpy's
+    per-call overhead on one quaternion costs more than the arithmetic.
+    """
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    return w / n, x / n, y / n, z / n
 
 
 def as_scipy_rotation(q_nb: ArrayLike):

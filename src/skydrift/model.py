@@ -252,7 +252,7 @@ class QuadrotorModel:
         return Prediction(pos_next, vel_next, q_next, w_next)
 
     # -- streaming --------------------------------------------------------------------
-    def predict_one(self, sample: Sample, dt_s: float, rate_model: str, dt_rot_s: float | None = None) -> tuple[list[float], list[float], list[float], list[float]]:
+    def predict_one(self, sample: Sample, dt_s: float, rate_model: str, dt_rot_s: float | None = None) -> tuple[list[float], list[float], tuple[float, float, float, float], list[float]]:
         """Scalar twin of ``predict`` for one sample (pos, vel, q_nb, omega as float lists).
 
         ``dt_rot_s``: interval for attitude and rate (default ``dt_s``)."""
@@ -292,15 +292,7 @@ class QuadrotorModel:
         ang = math.sqrt(rx * rx + ry * ry + rz * rz)
         half = 0.5 * ang
         s = math.sin(half) / ang if ang > 1e-8 else 0.5 - ang * ang / 48.0
-        dw, dx, dy, dz = math.cos(half), rx * s, ry * s, rz * s
-        nw = qw * dw - qx * dx - qy * dy - qz * dz
-        nx = qw * dx + qx * dw + qy * dz - qz * dy
-        ny = qw * dy - qx * dz + qy * dw + qz * dx
-        nz = qw * dz + qx * dy - qy * dx + qz * dw
-        norm = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        if nw < 0.0:
-            norm = -norm
-        q1 = [nw / norm, nx / norm, ny / norm, nz / norm]
+        q1 = frames.quat_multiply_unit(qw, qx, qy, qz, math.cos(half), rx * s, ry * s, rz * s)
         return pos, vel, q1, w1
 
 
