@@ -35,7 +35,7 @@ IMU_BIAS_LEVELS: dict[str, tuple[dict[str, Any], ...]] = {
     "gyro": tuple({"accel_rate_m_s3": (0.0, 0.0, 0.0), "gyro_rate_rad_s2": (r, 0.0, 0.0)} for r in (0.003, 0.005, 0.010)),
 }
 JITTER_LEVELS: tuple[dict[str, Any], ...] = (
-    # the simulator's default jitter (TimingJitter())
+    # mild, medium, strong; the simulator's default TimingJitter() lies between the first two
     {"probability": 0.05, "probability_rate_per_s": 0.01, "max_probability": 0.6, "delay_ms": (2.0, 12.0), "delay_growth_per_s": 0.05, "max_delay_ms": 40.0},
     {"probability": 0.10, "probability_rate_per_s": 0.02, "max_probability": 0.8, "delay_ms": (4.0, 16.0), "delay_growth_per_s": 0.08, "max_delay_ms": 60.0},
     {"probability": 0.20, "probability_rate_per_s": 0.03, "max_probability": 0.9, "delay_ms": (5.0, 20.0), "delay_growth_per_s": 0.10, "max_delay_ms": 80.0},
