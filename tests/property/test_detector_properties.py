@@ -106,3 +106,22 @@ def test_profile_roundtrips_through_json(tmp_path_factory, alpha, k, mu, rate, n
     path = tmp_path_factory.mktemp("prof") / "p.json"
     p.save(path)
     assert VehicleProfile.load(path) == p
+
+
+@given(chunk=st.integers(2, 120), seed=st.integers(0, 1000))
+@settings(max_examples=15, deadline=None)
+def test_batch_chunking_does_not_change_the_numbers(chunk, seed):
+    import skydrift.detector as detector_module
+
+    f = model_flight(400, seed=seed, noise_scale=0.003, att_offset_s=0.004)
+    det = StabilityDriftDetector(PROFILE)
+    ref = det.run(f)
+    old = detector_module.BATCH_CHUNK
+    try:
+        detector_module.BATCH_CHUNK = chunk
+        res = det.run(f)
+    finally:
+        detector_module.BATCH_CHUNK = old
+    np.testing.assert_array_equal(res.divergence, ref.divergence)
+    np.testing.assert_array_equal(res.residuals, ref.residuals)
+    np.testing.assert_allclose(res.sd, ref.sd, rtol=1e-12, atol=0)
