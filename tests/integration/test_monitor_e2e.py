@@ -10,7 +10,6 @@ to score; 6x keeps the whole test near 20 s.
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -26,14 +25,6 @@ SPEED = 6.0
 SETTLE_S = 3.0  # telemetry.logs.SETTLE_S: trimmed before the end of a stretch by the log reader only
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 def _cli(*args: str) -> None:
     r = CliRunner().invoke(app, list(args))
     assert r.exit_code == 0, r.output
@@ -47,13 +38,13 @@ def _jsonl(path):
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def test_simulated_attack_streamed_live_warns_like_analyze_on_the_recording(tmp_path):
+def test_simulated_attack_streamed_live_warns_like_analyze_on_the_recording(tmp_path, free_udp_port):
     for seed in (1, 2):
         _cli("simulate", "--scenario", "hover", "--seed", str(seed), "--out", str(tmp_path / f"nom{seed}"), "--no-progress")
     profile = tmp_path / "profile.json"
     _cli("calibrate", str(tmp_path / "nom1" / "flight.tlog"), str(tmp_path / "nom2" / "flight.tlog"), "-o", str(profile), "--no-progress")
 
-    port = _free_port()
+    port = free_udp_port()
     rec, live = tmp_path / "rec.tlog", tmp_path / "live.jsonl"
     monitor = subprocess.Popen(
         _skydrift("monitor", f"udpin:127.0.0.1:{port}", "--profile", str(profile), "--record", str(rec),

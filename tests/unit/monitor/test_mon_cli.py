@@ -21,14 +21,6 @@ from skydrift.telemetry.tlog import iter_tlog_messages
 SPEED = 8.0
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
 class Vehicle(threading.Thread):
     """Streams encoded cycles to the monitor (SPEED x real time) and collects what the monitor sends back.
 
@@ -86,9 +78,9 @@ def reference_warnings(tlog, profile):
 
 
 @pytest.mark.parametrize("read_only", [False, True])
-def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, profile, short_drift_flight, read_only):
+def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, free_udp_port, profile, short_drift_flight, read_only):
     prof_path = profile.save(tmp_path / "profile.json")
-    port = _free_port()
+    port = free_udp_port()
     vehicle = Vehicle(encode_flight(short_drift_flight), port)
     vehicle.start()
     args = ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--jsonl", str(tmp_path / "w.jsonl"),
@@ -139,11 +131,11 @@ def test_monitor_cli_unusable_input_exits_2(tmp_path, profile):
     assert r.exit_code == 2 and "unsupported connection string" in _text(r)
 
 
-def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, profile, short_drift_flight, nominal_flight):
+def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, free_udp_port, profile, short_drift_flight, nominal_flight):
     from monitor_streams import T0_UNIX_S
 
     prof_path = profile.save(tmp_path / "profile.json")
-    port = _free_port()
+    port = free_udp_port()
     # two vehicles interleaved in one stream; 3 s of flight (0.375 s at 8x) missing: a link outage
     a = encode_flight(short_drift_flight, sysid=4)
     b = encode_flight(nominal_flight.slice(0, len(short_drift_flight)), sysid=9, t0_unix_s=T0_UNIX_S + 0.004)
@@ -170,9 +162,9 @@ def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, profile, short
     assert 4 in warned
 
 
-def test_monitor_cli_refuses_a_vehicle_the_profile_is_not_for(tmp_path, profile):
+def test_monitor_cli_refuses_a_vehicle_the_profile_is_not_for(tmp_path, free_udp_port, profile):
     prof_path = profile.save(tmp_path / "profile.json")
-    port = _free_port()
+    port = free_udp_port()
     enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4, 3).pack(enc)
     vehicle = Vehicle([(float(i), hb) for i in range(3)], port, start_delay_s=0.3)
