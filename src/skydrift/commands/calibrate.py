@@ -107,6 +107,7 @@ def _print(profile: Any, datas: list[Any], output: Path) -> None:
     p.add_row("mu_SD, sigma_SD", f"{profile.mu_sd:.4g}, {profile.sigma_sd:.4g}")
     p.add_row("alpha", f"{profile.alpha:g}")
     p.add_row("threshold T", f"{profile.threshold:.4g}")
+    p.add_row("warning persistence", f"{profile.min_duration_s:.2f} s (re-arm {profile.rearm_s:.1f} s)")
     if "sd_max" in cal:
         p.add_row("max nominal SD", f"{cal['sd_max']:.4g}")
     if "nominal_duration_s" in cal:
