@@ -2,14 +2,9 @@
 
 import json
 
-import pytest
 from typer.testing import CliRunner
 
 from skydrift.cli import app
-
-sim = pytest.importorskip("skydrift.sim")
-if not hasattr(sim, "simulate"):
-    pytest.skip("built-in simulator not available", allow_module_level=True)
 
 
 def test_quick_evaluation_writes_the_report(tmp_path):
