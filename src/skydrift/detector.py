@@ -9,6 +9,11 @@ processes a whole flight at once (``run``), with the same numbers.  Per cycle:
 3. SD_t = mean of the last k divergences of the gap-free segment (eq. 3),
 4. warn when SD_t > T = mu + alpha sigma (eqs. 4-5) for ``min_duration_s``.
 
+Every duration that decides a warning (persistence, re-arm, gaps) is measured on the
+vehicle clock (``t_boot_s``; ``t_s`` only where the source has no vehicle clock), so a
+replay at any speed and a live run give the same events; event times are reported
+on both clocks.
+
 A new telemetry segment, or an interval longer than ``profile.max_gap_s``, restarts
 the window: a gap is never bridged.
 """
@@ -216,7 +221,7 @@ class StabilityDriftDetector:
         self._prev = sample
         self._prev_clock = clock
         values = self._window.values
-        start = self._rule.update(sample.t_s, values[0])
+        start = self._rule.update(clock, values[0], sample.t_s)
         if start is None:
             return None
         event = _make_event(sample.t_s, sample.t_boot_s, start, values[0], self.threshold, values[1:], sample.segment)
@@ -271,7 +276,7 @@ class StabilityDriftDetector:
         group_sd = stacked[:, 1:]
         threshold = self.profile.threshold
         events = []
-        for fire, start in warning_events_batch(samples.t_s, sd, threshold, self.profile.min_duration_s, self.profile.rearm_s):
+        for fire, start in warning_events_batch(samples.t_boot_clock(), sd, threshold, self.profile.min_duration_s, self.profile.rearm_s):
             events.append(_make_event(samples.t_s[fire], samples.t_boot_s[fire], samples.t_s[start], sd[fire], threshold, group_sd[fire], int(seg[fire])))
         return DriftResult(
             t_s=samples.t_s, t_boot_s=samples.t_boot_s, divergence=divergence, sd=sd, residuals=residuals,

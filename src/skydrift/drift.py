@@ -265,7 +265,10 @@ class WarningRule:
         event can fire (s), so one crossing gives one event.
 
     ``update(t_s, sd)`` returns the crossing start time (s) when an event fires now,
-    else None.  NaN SD (window not full) counts as "not above".
+    else None.  NaN SD (window not full) counts as "not above".  ``t_s`` is the clock
+    the durations are measured on (the vehicle clock in the detector, so that a replay
+    at any speed decides alike); ``t_tag`` is what is returned as the crossing start
+    (default ``t_s``; the detector passes the source-clock time of the sample).
     """
 
     def __init__(self, threshold: float, min_duration_s: float = 0.5, rearm_s: float = 2.0) -> None:
@@ -279,18 +282,20 @@ class WarningRule:
         self.armed = True
         self.in_warning = False
         self._above_since: float | None = None
+        self._above_since_tag: float | None = None
         self._below_since: float | None = None
 
-    def update(self, t_s: float, sd: float) -> float | None:
-        """Feed one SD value at time ``t_s``; the crossing start when an event fires."""
+    def update(self, t_s: float, sd: float, t_tag: float | None = None) -> float | None:
+        """Feed one SD value at time ``t_s``; the crossing start (its ``t_tag``) when an event fires."""
         if sd > self.threshold:
             self._below_since = None
             if self._above_since is None:
                 self._above_since = t_s
+                self._above_since_tag = t_s if t_tag is None else t_tag
             if self.armed and t_s - self._above_since >= self.min_duration_s:
                 self.armed = False
                 self.in_warning = True
-                return self._above_since
+                return self._above_since_tag
             return None
         self._above_since = None
         self.in_warning = False
