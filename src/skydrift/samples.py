@@ -23,6 +23,15 @@ Units and frames are in the field names (see ``frames.py``):
   same instant as ``t_boot_s``.
 * ``segment``         id of the gap-free stretch a sample belongs to; the divergence
   is never computed across two segments (a gap restarts the window).
+* ``accel_frd_m_s2``  accelerometer specific force, body FRD (m/s^2), as calibrated by
+  the autopilot but without the estimator's bias correction where the stream allows
+  it (MAVLink SCALED_IMU before HIGHRES_IMU; ULog sensor_combined; DataFlash IMU[0]);
+  NaN if unknown
+* ``gyro_frd_rad_s``  gyroscope, body FRD (rad/s), same sources; NaN if unknown
+* ``imu_t_boot_s``    vehicle time of that IMU reading (s); NaN if unknown
+* ``est_reset_count`` cumulative count of estimator state resets where the log has it
+  (ULog vehicle_local_position reset counters); NaN if unknown
+* ``est_flags``       last estimator status flags (MAVLink ESTIMATOR_STATUS.flags); -1 if unknown
 """
 
 from __future__ import annotations
@@ -44,8 +53,11 @@ _VECTOR_FIELDS: dict[str, int] = {
     "omega_frd_rad_s": 3,
     "motors": N_MOTORS,
     "rate_sp_frd_rad_s": 3,
+    "accel_frd_m_s2": 3,
+    "gyro_frd_rad_s": 3,
 }
-_SCALAR_FIELDS = ("t_s", "t_boot_s", "dt_s", "thrust", "att_t_boot_s")
+_SCALAR_FIELDS = ("t_s", "t_boot_s", "dt_s", "thrust", "att_t_boot_s", "imu_t_boot_s", "est_reset_count")
+_INT_FIELDS = ("segment", "est_flags")
 _STATE_FIELDS = ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s")
 
 
@@ -65,6 +77,11 @@ class Sample:
     rate_sp_frd_rad_s: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
     segment: int = 0
     att_t_boot_s: float = float("nan")
+    accel_frd_m_s2: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
+    gyro_frd_rad_s: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
+    imu_t_boot_s: float = float("nan")
+    est_reset_count: float = float("nan")
+    est_flags: int = -1
 
     def state_vector(self) -> NDArray[np.float64]:
         """x_t as one 13-vector: pos(3), vel(3), q_nb(4), omega(3)."""
@@ -109,6 +126,11 @@ class SampleArrays:
     rate_sp_frd_rad_s: NDArray[np.float64] | None = None
     segment: NDArray[np.int64] | None = None
     att_t_boot_s: NDArray[np.float64] | None = None
+    accel_frd_m_s2: NDArray[np.float64] | None = None
+    gyro_frd_rad_s: NDArray[np.float64] | None = None
+    imu_t_boot_s: NDArray[np.float64] | None = None
+    est_reset_count: NDArray[np.float64] | None = None
+    est_flags: NDArray[np.int64] | None = None
 
     def __post_init__(self) -> None:
         n = len(np.asarray(self.t_s))
@@ -118,6 +140,11 @@ class SampleArrays:
             "rate_sp_frd_rad_s": np.full((n, 3), np.nan),
             "segment": np.zeros(n, dtype=np.int64),
             "att_t_boot_s": np.full(n, np.nan),
+            "accel_frd_m_s2": np.full((n, 3), np.nan),
+            "gyro_frd_rad_s": np.full((n, 3), np.nan),
+            "imu_t_boot_s": np.full(n, np.nan),
+            "est_reset_count": np.full(n, np.nan),
+            "est_flags": np.full(n, -1, dtype=np.int64),
         }
         for f in fields(self):
             v = getattr(self, f.name)
@@ -125,7 +152,7 @@ class SampleArrays:
                 v = fill[f.name]
             if v is None:
                 continue
-            dtype = np.int64 if f.name == "segment" else np.float64
+            dtype = np.int64 if f.name in _INT_FIELDS else np.float64
             object.__setattr__(self, f.name, np.asarray(v, dtype=dtype))
         if self.dt_s is None:
             object.__setattr__(self, "dt_s", _intervals(self.t_boot_clock(), self.segment))
@@ -137,7 +164,7 @@ class SampleArrays:
         items = list(samples)
         kw = {}
         for f in fields(cls):
-            kw[f.name] = np.array([getattr(s, f.name) for s in items], dtype=np.int64 if f.name == "segment" else float)
+            kw[f.name] = np.array([getattr(s, f.name) for s in items], dtype=np.int64 if f.name in _INT_FIELDS else float)
         if not items:
             for name, n in _VECTOR_FIELDS.items():
                 kw[name] = np.zeros((0, n))
@@ -231,7 +258,7 @@ class SampleArrays:
     def validate(self) -> "SampleArrays":
         """Raise ``SampleError`` on wrong shapes, non-finite state or non-increasing time."""
         n = len(self)
-        for name in _SCALAR_FIELDS + ("segment",):
+        for name in _SCALAR_FIELDS + _INT_FIELDS:
             v = getattr(self, name)
             if v.shape != (n,):
                 raise SampleError(f"SampleArrays.{name} must have shape ({n},), got {v.shape}")
