@@ -4,7 +4,13 @@
 2. the model parameters that cannot be known a priori (``model.fit_model_params``);
 3. the nominal RMS of each of the 12 residuals (the ``"normalized"`` divergence);
 4. the nominal SD distribution over full windows, pooled over all flights: mu_SD,
-   sigma_SD, and so T = mu + alpha sigma (paper eq. 4).
+   sigma_SD, and so T = mu + alpha sigma (paper eq. 4) — the paper rule;
+5. the default rule's evidence (``evidence``): per group the regime-conditioned
+   residual scales and the robust reference of its windowed statistics, then the
+   CUSUM alarm level h for the asked false-alarm rate.  h is fitted on
+   *cross-validated* CUSUM paths: each calibration flight is scored with statistics
+   learned on the other flights, so h reflects how a flight the calibration has not
+   seen behaves, not how well the calibration fits its own flights.
 
 ``Calibrator(...).fit(flights)`` sets the learned attributes (ending in ``_``);
 ``calibrate(flights, ...)`` is the one-call form returning the profile.
@@ -19,11 +25,14 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from . import __version__
+from . import __version__, regime, sequential
+from .consistency import DEFAULT_GROUPS, GroupResiduals, group_residuals
+from .detector import StabilityDriftDetector
 from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
 from .errors import NotCalibratedError, SampleError
+from .evidence import Z_CAP, EvidenceModel, evidence_batch, fit_group_statistics
 from .model import ModelParams, fit_model_params
-from .profile import VehicleProfile
+from .profile import RULES, VehicleProfile
 from .samples import SampleArrays, nominal_interval_s
 
 log = logging.getLogger(__name__)
@@ -31,10 +40,14 @@ log = logging.getLogger(__name__)
 MIN_NOMINAL_S = 60.0
 """Less nominal flight than this (s) gives a calibration warning: the baseline is thin."""
 MIN_NOMINAL_FLIGHTS = 2
+FALSE_ALARMS_PER_HOUR = 0.01
+"""Default false-alarm rate the CUSUM's alarm level is set for: one per 100 flight hours."""
 PERSISTENCE_FACTOR = 1.5
-"""Learned persistence = this times the longest nominal stretch of SD above T."""
+"""``min_duration_s=None``: learned persistence = this times the longest nominal stretch of SD above T."""
 PERSISTENCE_BOUNDS_S = (0.5, 10.0)
-"""Learned persistence is kept within these bounds (s)."""
+"""``min_duration_s=None``: the learned persistence is kept within these bounds (s)."""
+MIN_ALARM_EXCESS_S = 1.0
+"""h is at least this many seconds of the largest excess (z_cap - kappa): no warning on less."""
 SCALE_BY = ("group", "component")
 """Residual normalization: one nominal RMS per group (position, velocity, attitude, rate) or per component."""
 
@@ -50,10 +63,9 @@ class Calibrator:
     window_samples : SD window length k (samples).
     norm : ``"normalized"`` (default) or ``"plain"`` divergence.
     rate_model : ``"auto"``, ``"setpoint"``, ``"motors"`` or ``"hold"`` (see ``model``).
-    min_duration_s : warning persistence (s): SD must stay above T this long. ``None``
-        (default) learns it from the nominal flights: ``PERSISTENCE_FACTOR`` times the
-        longest stretch the nominal SD itself spent above T, within
-        ``PERSISTENCE_BOUNDS_S`` (see docs/method.md).
+    min_duration_s : paper rule's warning persistence (s); 0 (default) = the paper's
+        ``SD_t > T`` as written.  ``None`` learns it as 1.5 times the longest stretch
+        the nominal SD spent above T (the 0.1 behaviour).
     rearm_s : re-arm time after a warning (s).
     max_gap_intervals : an interval longer than this many nominal intervals is a gap.
     fit_drag : fit the linear drag coefficients.
@@ -62,6 +74,11 @@ class Calibrator:
         None = no cap.
     scale_by : ``"group"`` (default): the normalized divergence divides each residual by
         its group's nominal RMS; ``"component"``: by its own component's.
+    rule : the profile's default rule, ``"default"`` (also fits the evidence) or ``"paper"``.
+    false_alarms_per_hour : the default rule's false-alarm rate (warnings per nominal
+        flight hour) its CUSUM alarm level is set for.
+    regime_conditioned : condition the default rule's residual scales on the flight regime.
+    groups : groups the default rule scores (``consistency.DEFAULT_GROUPS``).
     """
 
     def __init__(
@@ -72,14 +89,22 @@ class Calibrator:
         window_samples: int | None = None,
         norm: str = "normalized",
         rate_model: str = "auto",
-        min_duration_s: float | None = None,
+        min_duration_s: float | None = 0.0,
         rearm_s: float = 2.0,
         max_gap_intervals: float = 5.0,
         fit_drag: bool = True,
         frame: str = "quadrotor",
         scale_by: str = "group",
         clip_sigma: float | None = None,
+        rule: str = "default",
+        false_alarms_per_hour: float = FALSE_ALARMS_PER_HOUR,
+        regime_conditioned: bool = True,
+        groups: tuple[str, ...] = DEFAULT_GROUPS,
     ) -> None:
+        if rule not in RULES:
+            raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+        if not false_alarms_per_hour > 0:
+            raise ValueError(f"false_alarms_per_hour must be > 0, got {false_alarms_per_hour!r}")
         if norm not in NORMS:
             raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
         if scale_by not in SCALE_BY:
@@ -101,11 +126,13 @@ class Calibrator:
         self.frame = frame
         self.scale_by = scale_by
         self.clip_sigma = clip_sigma
+        self.rule = rule
+        self.false_alarms_per_hour = float(false_alarms_per_hour)
+        self.regime_conditioned = bool(regime_conditioned)
+        self.groups = tuple(groups)
 
     def fit(self, flights: list[SampleArrays] | SampleArrays, sources: list[str] | None = None) -> "Calibrator":
         """Learn the profile from nominal flights; sets ``profile_`` and the other ``*_``."""
-        from .detector import StabilityDriftDetector  # the detector imports profile; avoid a cycle at import
-
         if isinstance(flights, SampleArrays):
             flights = [flights]
         flights = [f.validate() for f in flights if len(f) > 1]
@@ -177,6 +204,10 @@ class Calibrator:
         for n in notes:
             log.warning("calibration: %s", n)
 
+        evidence = None
+        if self.rule == "default":
+            evidence = self._fit_evidence(flights, replace(draft, mu_sd=thr.mu_, sigma_sd=thr.sigma_), k, notes)
+        self.evidence_ = evidence
         self.sample_rate_hz_ = rate
         self.model_fit_ = fit
         self.residual_scale_ = scale
@@ -191,6 +222,8 @@ class Calibrator:
             mu_sd=thr.mu_,
             sigma_sd=thr.sigma_,
             min_duration_s=min_duration,
+            rule=self.rule,
+            evidence=evidence,
             calibration={
                 "longest_nominal_excursion_s": round(longest, 3),
                 "n_flights": len(flights),
@@ -208,6 +241,68 @@ class Calibrator:
             },
         )
         return self
+
+    # -- the default rule -------------------------------------------------------------
+    def _prepare(self, profile: VehicleProfile, flights: list[SampleArrays], kin_scale: float | None):
+        """Per flight: (group residuals, regime features, effective segments)."""
+        det = StabilityDriftDetector(profile, check_rate=False, rule="paper")
+        out = []
+        for f in flights:
+            r = det.run(f)
+            valid = np.isfinite(r.divergence)
+            gr = group_residuals(f, profile.model, r.residuals, valid, 1.0 / profile.sample_rate_hz, kin_scale)
+            out.append((gr, regime.features_batch(f, profile.model.hover_thrust), r.segment))
+        return out
+
+    def _group_stats(self, preps, k: int, notes: list[str] | None = None):
+        stats, absent = [], []
+        for g in self.groups:
+            use = [(gr, phi, sg) for gr, phi, sg in preps if gr.present.get(g, False)]
+            if not use:
+                absent.append(g)
+                continue
+            if notes is not None and len(use) < len(preps):
+                notes.append(f"group {g}: streams present in {len(use)} of {len(preps)} calibration flights")
+            stats.append(fit_group_statistics(g, [gr.residuals[g] for gr, _, _ in use], [phi for _, phi, _ in use],
+                                              [gr.valid for gr, _, _ in use], [sg for _, _, sg in use], k, self.alpha,
+                                              conditioned=self.regime_conditioned))
+        return tuple(stats), tuple(absent)
+
+    def _fit_evidence(self, flights: list[SampleArrays], profile: VehicleProfile, k: int, notes: list[str]) -> EvidenceModel:
+        """Evidence calibration (module docstring, step 5)."""
+        first = self._prepare(profile, flights, None)
+        kin = np.concatenate([gr.residuals["kinematics"][gr.valid] for gr, _, _ in first])
+        kin_scale = float(np.sqrt(np.mean(kin ** 2))) if kin.size else 0.0
+        if not kin_scale > 0:
+            kin_scale = 1e-6
+        preps = self._prepare(profile, flights, kin_scale)
+        stats, absent = self._group_stats(preps, k, notes)
+        if not stats:
+            raise NotCalibratedError("no residual group has data in the nominal flights: the default rule cannot be calibrated")
+        if absent:
+            notes.append(f"no streams for group(s) {', '.join(absent)} in the nominal flights: not scored by the default rule")
+        phi_all = np.concatenate([phi[gr.valid] for gr, phi, _ in preps])
+        phi_max = tuple(float(x) for x in np.nanmax(phi_all, axis=0)) if phi_all.size else (0.0,) * len(regime.FEATURES)
+        kappa = self.alpha
+        placeholder = sequential.AlarmLevel(1.0, self.false_alarms_per_hour, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0)
+        dt_nom = 1.0 / profile.sample_rate_hz
+        cap = sequential.DT_CAP_INTERVALS * dt_nom
+        peaks, hours = [], 0.0
+        for i, (f, (gr, phi, sg)) in enumerate(zip(flights, preps)):
+            others = [p for j, p in enumerate(preps) if j != i]
+            sub = self._group_stats(others, k)[0] if len(preps) > 1 else stats
+            if not sub:
+                sub = stats
+            model = EvidenceModel(sub, kin_scale, kappa, Z_CAP, placeholder, phi_max)
+            tr = evidence_batch(model, gr, phi, sg, k)
+            dt_c = np.minimum(np.where(gr.valid, f.dt_s, np.nan), cap)
+            peaks.append(sequential.excursion_peaks(sequential.cusum_batch(tr.excess, dt_c, kappa, sg)))
+            hours += f.duration_s / 3600.0
+        if len(preps) < 2:
+            notes.append("one calibration flight: the alarm level could not be cross-validated and may be too low")
+        alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, self.false_alarms_per_hour,
+                                           MIN_ALARM_EXCESS_S * (Z_CAP - kappa))
+        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent)
 
     @property
     def profile(self) -> VehicleProfile:

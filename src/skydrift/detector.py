@@ -1,13 +1,29 @@
-"""The stability-drift detector: model + divergence + window + threshold + warning rule.
+"""The stability-drift detector: model + divergence + window + threshold + decision.
 
-``StabilityDriftDetector(profile)`` is fed one aligned ``Sample`` per control cycle
-(``update``) and reads out ``divergence``, ``sd``, ``threshold``, ``in_warning``; or it
-processes a whole flight at once (``run``), with the same numbers.  Per cycle:
+``StabilityDriftDetector(profile, rule=...)`` is fed one aligned ``Sample`` per control
+cycle (``update``) and reads out ``divergence``, ``sd``, ``threshold``, ``statistic``,
+``alarm_ratio``, ``in_warning``; or it processes a whole flight at once (``run``), with
+the same numbers.  Two rules:
+
+``"paper"`` — the paper's method as written, per cycle:
 
 1. predict x̂_t from (x_{t-1}, u_{t-1}) over the measured interval (eq. 1),
 2. D_t = ||x_t - x̂_t|| in the profile's norm (eq. 2),
 3. SD_t = mean of the last k divergences of the gap-free segment (eq. 3),
-4. warn when SD_t > T = mu + alpha sigma (eqs. 4-5) for ``min_duration_s``.
+4. warn when SD_t > T = mu + alpha sigma (eqs. 4-5) (``min_duration_s``, default 0).
+
+``"default"`` — specific evidence, combined without dilution, decided sequentially:
+
+1. the state residual of step 2 plus the one-step consistency groups of
+   ``consistency`` (specific force, angular rate, kinematics), each normalized by its
+   regime-conditioned nominal scale (``regime``);
+2. per group the windowed energy and shift statistics as z-scores (``evidence``);
+   the drift excess Z_t is the largest of them (one group diverging is enough);
+3. a CUSUM of Z_t beyond the allowance alpha on the vehicle clock, warning when it
+   exceeds the alarm level h set for a stated false-alarm rate (``sequential``).
+
+The paper rule's SD and T are computed in both modes and always reported beside the
+default (``DriftResult.sd``, ``paper_warnings``).
 
 Every duration that decides a warning (persistence, re-arm, gaps) is measured on the
 vehicle clock (``t_boot_s``; ``t_s`` only where the source has no vehicle clock), so a
@@ -28,21 +44,25 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from . import consistency, regime, sequential
+from .consistency import CORRECTION_SIGMA, GROUP_DIMS, group_residuals, transition_residuals
 from .drift import (
     DOMAIN,
     GROUP_NAMES,
     RollingMean,
     WarningEvent,
     WarningRule,
+    condition_events,
     contributions_from_group_means,
     residual_one,
     residuals_batch,
     rolling_mean_segments,
     warning_events_batch,
 )
-from .errors import SampleError
-from .model import QuadrotorModel, resolve_rate_model
-from .profile import VehicleProfile
+from .errors import NotCalibratedError, SampleError
+from .evidence import REPORT_ONLY_GROUPS, SHIFT_GROUPS, EvidenceModel, evidence_batch
+from .model import Prediction, QuadrotorModel, resolve_rate_model
+from .profile import RULES, VehicleProfile
 from .samples import Sample, SampleArrays, nominal_interval_s
 
 BATCH_CHUNK = 16384
@@ -65,8 +85,19 @@ class DriftResult:
         attitude, rate); they sum to SD^2-like contributions and say what diverged.
     above : SD_t > T.
     threshold : T.
-    warnings : the warning events.
+    warnings : the warning events of ``rule``.
     segment : effective segment ids (gaps longer than the profile's limit split them).
+    rule : ``"default"`` or ``"paper"``.
+    paper_warnings : the paper rule's events (equal to ``warnings`` in paper mode).
+    groups : default rule: the scored groups; paper rule: the four state groups.
+    group_excess : default rule: (N, G) per-group z-score (sigma-equivalents; above
+        ``kappa`` is beyond the group's nominal mu + alpha sigma); paper rule: None.
+    group_threshold : (G,) the per-group level (kappa) of ``group_excess``.
+    excess : default rule: (N,) drift excess Z_t; None in paper mode.
+    statistic : (N,) the decision statistic (CUSUM S_t; paper mode: SD_t).
+    statistic_limit : its alarm level (h; paper mode: T).
+    corrections : (N,) bool, estimator corrections recognised (default rule).
+    absent_groups : calibrated groups whose streams this flight lacks.
     """
 
     t_s: NDArray[np.float64]
@@ -79,6 +110,16 @@ class DriftResult:
     threshold: float
     warnings: list[WarningEvent] = field(default_factory=list)
     segment: NDArray[np.int64] | None = None
+    rule: str = "paper"
+    paper_warnings: list[WarningEvent] = field(default_factory=list)
+    groups: tuple[str, ...] = GROUP_NAMES
+    group_excess: NDArray[np.float64] | None = None
+    group_threshold: NDArray[np.float64] | None = None
+    excess: NDArray[np.float64] | None = None
+    statistic: NDArray[np.float64] | None = None
+    statistic_limit: float = float("nan")
+    corrections: NDArray[np.bool_] | None = None
+    absent_groups: tuple[str, ...] = ()
 
     @property
     def first_warning_t_s(self) -> float:
@@ -116,13 +157,23 @@ class StabilityDriftDetector:
     vehicle_type : MAV_TYPE or frame name of the stream, checked against the profile.
     check_rate : raise ``ProfileMismatchError`` when the stream's state rate does not fit
         the profile (checked after ``RATE_CHECK_INTERVALS`` intervals when streaming).
+    rule : ``"default"`` or ``"paper"``; None = the profile's ``rule``.  The default rule
+        needs a profile calibrated with it (``profile.evidence``).
     """
 
-    def __init__(self, profile: VehicleProfile, vehicle_type: int | str | None = None, check_rate: bool = True) -> None:
+    def __init__(self, profile: VehicleProfile, vehicle_type: int | str | None = None, check_rate: bool = True,
+                 rule: str | None = None) -> None:
         if not isinstance(profile, VehicleProfile):
             raise TypeError(f"StabilityDriftDetector needs a VehicleProfile, got {type(profile).__name__}")
+        rule = profile.rule if rule is None else rule
+        if rule not in RULES:
+            raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+        if rule == "default" and profile.evidence is None:
+            raise NotCalibratedError("the default rule needs a profile calibrated with it (recalibrate with `skydrift calibrate`), "
+                                     "or use --rule paper")
         profile.check_stream(vehicle_type=vehicle_type)
         self.profile = profile
+        self.rule = rule
         self.check_rate = check_rate
         self.model = QuadrotorModel(profile.model)
         norm = profile.divergence_norm()
@@ -131,13 +182,30 @@ class StabilityDriftDetector:
         self._norm = norm
         self._max_gap_s = float(profile.max_gap_s)
         self._k = int(profile.window_samples)
+        self._nominal_dt = 1.0 / float(profile.sample_rate_hz)
+        self._ev: EvidenceModel | None = profile.evidence if rule == "default" else None
+        if self._ev is not None:
+            ev = self._ev
+            self._ev_names = ev.group_names
+            self._ev_slices = []
+            j = 0
+            for g in ev.groups:
+                self._ev_slices.append((j, g.dim))
+                j += 1 + g.dim
+            self._ev_width = j
+            self._ev_betas = [[sc.beta for sc in g.scales] for g in ev.groups]
+            self._ev_ref = [(g.mu[0], g.sigma[0], g.mu[1], g.sigma[1], g.name in SHIFT_GROUPS) for g in ev.groups]
+            self._ev_decide = [j for j, g in enumerate(ev.group_names) if g not in REPORT_ONLY_GROUPS]
+            self._hover = float(profile.model.hover_thrust)
+            self._drag = (float(profile.model.drag_xy_per_s), float(profile.model.drag_xy_per_s), float(profile.model.drag_z_per_s))
+            self._kt = float(profile.model.thrust_accel_m_s2)
         self.reset()
 
     # -- streaming ------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget all history (window, warning state, counters)."""
+        """Forget all history (windows, decision state, counters)."""
         self._window = RollingMean(self._k, width=1 + len(GROUP_NAMES))
-        self._rule = WarningRule(self.profile.threshold, self.profile.min_duration_s, self.profile.rearm_s)
+        self._paper_rule = WarningRule(self.profile.threshold, self.profile.min_duration_s, self.profile.rearm_s)
         self._prev: Sample | None = None
         self._prev_clock = float("nan")
         self._rate_model = None if self.profile.model.rate_model == "auto" else self.profile.model.rate_model
@@ -146,23 +214,49 @@ class StabilityDriftDetector:
         self.divergence = float("nan")
         self.residual: list[float] | None = None
         self.warnings: list[WarningEvent] = []
+        self.paper_warnings: list[WarningEvent] = []
         self.n_samples = 0
         self.n_transitions = 0
         self.n_gaps = 0
+        self.n_corrections = 0
+        self.excess = float("nan")
+        self.group_excess: list[float] = []
+        if self._ev is not None:
+            self._ev_window = RollingMean(self._k, width=self._ev_width)
+            self._cusum = sequential.Cusum(self._ev.kappa)
+            self._rule = WarningRule(self._ev.alarm.h, 0.0, self.profile.rearm_s)
+        else:
+            self._rule = self._paper_rule
 
     @property
     def threshold(self) -> float:
-        """T (divergence units)."""
-        return self._rule.threshold
+        """T of the paper rule (divergence units)."""
+        return self._paper_rule.threshold
 
     @property
     def sd(self) -> float:
-        """Current SD_t (NaN until the window is full)."""
+        """Current SD_t of the paper rule (NaN until the window is full)."""
         return self._window.value
 
     @property
+    def statistic(self) -> float:
+        """The decision statistic: CUSUM S_t (default rule) or SD_t (paper rule)."""
+        return self._cusum.value if self._ev is not None else self._window.value
+
+    @property
+    def limit(self) -> float:
+        """The alarm level of ``statistic``: h (default rule) or T (paper rule)."""
+        return self._rule.threshold
+
+    @property
+    def alarm_ratio(self) -> float:
+        """``statistic / limit``: >= 1 means the warning condition holds (NaN while filling)."""
+        lim = self._rule.threshold
+        return self.statistic / lim if lim > 0 else float("nan")
+
+    @property
     def in_warning(self) -> bool:
-        """True from a warning until SD falls back to or below T."""
+        """True from a warning until the statistic falls back to or below its limit."""
         return self._rule.in_warning
 
     @property
@@ -171,11 +265,11 @@ class StabilityDriftDetector:
         return self._window.count / self._k
 
     def contributions(self) -> dict[str, float]:
-        """Share of each residual group in the current window."""
+        """Share of each state-residual group in the paper rule's current window."""
         return contributions_from_group_means(self._window.values[1:])
 
     def update(self, sample: Sample) -> WarningEvent | None:
-        """Feed the next aligned sample; returns a ``WarningEvent`` when a warning fires now."""
+        """Feed the next aligned sample; returns a ``WarningEvent`` of the detector's rule when one fires now."""
         pos = sample.pos_ned_m.tolist()
         vel = sample.vel_ned_m_s.tolist()
         q = sample.q_nb.tolist()
@@ -187,46 +281,140 @@ class StabilityDriftDetector:
             raise SampleError(f"sample at t_s={sample.t_s!r} has non-finite state, thrust or time")
         clock = sample.t_boot_s if math.isfinite(sample.t_boot_s) else sample.t_s
         prev = self._prev
+        ev = self._ev
         self.n_samples += 1
         self.divergence = float("nan")
         self.residual = None
-        if prev is None or sample.segment != prev.segment:
-            self._window.reset()
-        else:
+        dt = float("nan")
+        restart = prev is None or sample.segment != prev.segment
+        if not restart:
             dt = clock - self._prev_clock
             if not dt > 0:
                 raise SampleError(f"time does not increase: {self._prev_clock!r} -> {clock!r} s within segment {sample.segment}")
             if dt > self._max_gap_s:
                 self.n_gaps += 1
-                self._window.reset()
+                restart = True
+        if restart:
+            self._window.reset()
+            if ev is not None:
+                self._ev_window.reset()
+                self._cusum.reset()
+                self.excess = float("nan")
+                self.group_excess = [float("nan")] * len(self._ev_names)
+        else:
+            self._check_rate(dt)
+            if self._rate_model is None:
+                self._rate_model = _rate_model_of(prev)
+            dt_rot = sample.att_t_boot_s - prev.att_t_boot_s
+            pred = self.model.predict_one(prev, dt, self._rate_model, dt_rot if dt_rot >= 0.0 else None)
+            r = residual_one(pos, vel, q, w, pred)
+            wt = self._weights
+            if self._cap == math.inf:
+                sq = [ri * ri * wi for ri, wi in zip(r, wt)]
             else:
-                self._check_rate(dt)
-                if self._rate_model is None:
-                    self._rate_model = _rate_model_of(prev)
-                dt_rot = sample.att_t_boot_s - prev.att_t_boot_s
-                pred = self.model.predict_one(prev, dt, self._rate_model, dt_rot if dt_rot >= 0.0 else None)
-                r = residual_one(pos, vel, q, w, pred)
-                wt = self._weights
-                if self._cap == math.inf:
-                    sq = [ri * ri * wi for ri, wi in zip(r, wt)]
-                else:
-                    cap = self._cap
-                    sq = [min(ri * ri * wi, cap) for ri, wi in zip(r, wt)]
-                groups = (sq[0] + sq[1] + sq[2], sq[3] + sq[4] + sq[5], sq[6] + sq[7] + sq[8], sq[9] + sq[10] + sq[11])
-                d = math.sqrt(groups[0] + groups[1] + groups[2] + groups[3])
-                self._window.update((d, *groups))
-                self.divergence = d
-                self.residual = r
-                self.n_transitions += 1
+                cap = self._cap
+                sq = [min(ri * ri * wi, cap) for ri, wi in zip(r, wt)]
+            groups = (sq[0] + sq[1] + sq[2], sq[3] + sq[4] + sq[5], sq[6] + sq[7] + sq[8], sq[9] + sq[10] + sq[11])
+            d = math.sqrt(groups[0] + groups[1] + groups[2] + groups[3])
+            self._window.update((d, *groups))
+            self.divergence = d
+            self.residual = r
+            self.n_transitions += 1
+            if ev is not None:
+                self._update_evidence(prev, sample, dt, r)
         self._prev = sample
         self._prev_clock = clock
         values = self._window.values
-        start = self._rule.update(clock, values[0], sample.t_s)
-        if start is None:
-            return None
-        event = _make_event(sample.t_s, sample.t_boot_s, start, values[0], self.threshold, values[1:], sample.segment)
-        self.warnings.append(event)
-        return event
+        fired = None
+        start = self._paper_rule.update(clock, values[0], sample.t_s)
+        if start is not None:
+            pe = _make_event(sample.t_s, sample.t_boot_s, start, values[0], self.threshold, values[1:], sample.segment)
+            self.paper_warnings.append(pe)
+            if ev is None:
+                fired = pe
+        if ev is not None:
+            s_t = self._cusum.value
+            start = self._rule.update(clock, s_t, sample.t_s)
+            if start is not None:
+                fired = self._default_event(sample, start, values)
+        if fired is not None:
+            self.warnings.append(fired)
+        return fired
+
+    def _update_evidence(self, prev: Sample, cur: Sample, dt: float, r: list[float]) -> None:
+        """Default rule, one transition: group residuals -> window -> excess -> CUSUM."""
+        ev = self._ev
+        kin, sf, ar, _timing = transition_residuals(prev, cur, dt, self._kt, self._drag, self._nominal_dt)
+        ks = ev.kinematic_scale_m
+        corr = False
+        if kin[0] == kin[0] and kin[1] == kin[1] and kin[2] == kin[2]:
+            kn = math.sqrt((kin[0] * kin[0] + kin[1] * kin[1] + kin[2] * kin[2]) / 3.0) / ks if ks > 0 else 0.0
+            corr = kn > CORRECTION_SIGMA
+        rc0, rc1 = prev.est_reset_count, cur.est_reset_count
+        if rc0 == rc0 and rc1 == rc1 and rc1 != rc0:
+            corr = True
+        if corr:
+            self.n_corrections += 1
+        by_name = {
+            "position": r[0:3], "velocity": [0.0, 0.0, 0.0] if corr else r[3:6], "attitude": r[6:9], "rate": r[9:12],
+            "kinematics": [0.0, 0.0, 0.0] if corr else kin, "specific_force": sf, "angular_rate": ar,
+        }
+        phi = regime.features_one(cur, self._hover)
+        row: list[float] = []
+        for name, betas in zip(self._ev_names, self._ev_betas):
+            res = by_name[name]
+            if not (res[0] == res[0] and res[1] == res[1] and res[2] == res[2]):
+                res = [0.0, 0.0, 0.0]  # a missing input is neutral (counted in batch reports)
+            e = 0.0
+            us = []
+            for ri, b in zip(res, betas):
+                ms = b[0] + b[1] * phi[0] + b[2] * phi[1] + b[3] * phi[2] + b[4] * phi[3]
+                lo = regime.SCALE_FLOOR * b[0]
+                u = ri / math.sqrt(ms if ms > lo else lo)
+                us.append(u)
+                e += u * u
+            row.append(e)
+            row.extend(us)
+        win = self._ev_window
+        win.update(row)
+        vals = win.values
+        if not win.full:
+            self.excess = float("nan")
+            self.group_excess = [float("nan")] * len(self._ev_names)
+            return
+        k = self._k
+        gz = []
+        for (j, dim), (mu_e, sg_e, mu_b, sg_b, shift) in zip(self._ev_slices, self._ev_ref):
+            z = (vals[j] / dim - mu_e) / sg_e
+            if shift:
+                m2 = 0.0
+                for v in vals[j + 1:j + 1 + dim]:
+                    m2 += v * v
+                zb = (k * m2 / dim - mu_b) / sg_b
+                if zb > z:
+                    z = zb
+            gz.append(z)
+        x = max(gz[j] for j in self._ev_decide) if self._ev_decide else float("nan")
+        if x > ev.z_cap:
+            x = ev.z_cap
+        self.group_excess = gz
+        self.excess = x
+        cap = sequential.DT_CAP_INTERVALS * self._nominal_dt
+        self._cusum.update(x, dt if dt < cap else cap)
+
+    def _default_event(self, sample: Sample, start: float, paper_values: list[float]) -> WarningEvent:
+        ev = self._ev
+        gz = self.group_excess
+        i = max(self._ev_decide, key=lambda j: gz[j]) if gz and self._ev_decide else 0
+        group = self._ev_names[i] if gz else "unknown"
+        phi = regime.features_one(sample, self._hover)
+        return WarningEvent(
+            t_s=float(sample.t_s), t_boot_s=float(sample.t_boot_s), t_cross_s=float(start), sd=float(paper_values[0]),
+            threshold=float(self.threshold), dominant=group, domain=GROUP_DOMAIN.get(group, "other"),
+            contributions={g: float(z) for g, z in zip(self._ev_names, gz)}, segment=int(sample.segment),
+            group=group, rule="default", statistic=float(self._cusum.value), limit=float(ev.alarm.h),
+            regime_unseen=tuple(regime.unseen_features(phi, ev.phi_max)),
+        )
 
     def _check_rate(self, dt: float) -> None:
         if self._rate_checked:
@@ -275,13 +463,58 @@ class StabilityDriftDetector:
         sd = stacked[:, 0]
         group_sd = stacked[:, 1:]
         threshold = self.profile.threshold
-        events = []
-        for fire, start in warning_events_batch(samples.t_boot_clock(), sd, threshold, self.profile.min_duration_s, self.profile.rearm_s):
-            events.append(_make_event(samples.t_s[fire], samples.t_boot_s[fire], samples.t_s[start], sd[fire], threshold, group_sd[fire], int(seg[fire])))
-        return DriftResult(
+        clock = samples.t_boot_clock()
+        paper_events = []
+        for fire, start in warning_events_batch(clock, sd, threshold, self.profile.min_duration_s, self.profile.rearm_s):
+            paper_events.append(_make_event(samples.t_s[fire], samples.t_boot_s[fire], samples.t_s[start], sd[fire], threshold, group_sd[fire], int(seg[fire])))
+        result = DriftResult(
             t_s=samples.t_s, t_boot_s=samples.t_boot_s, divergence=divergence, sd=sd, residuals=residuals,
-            group_sd=group_sd, above=sd > threshold, threshold=threshold, warnings=events, segment=eff_seg,
+            group_sd=group_sd, above=sd > threshold, threshold=threshold, warnings=paper_events, segment=eff_seg,
+            rule="paper", paper_warnings=paper_events, statistic=sd, statistic_limit=threshold,
         )
+        if self._ev is not None:
+            self._run_evidence(samples, result, valid, eff_seg)
+        return result
+
+    def _run_evidence(self, samples: SampleArrays, result: DriftResult, valid: NDArray[np.bool_], eff_seg: NDArray[np.int64]) -> None:
+        """Default rule over a flight (batch twin of ``_update_evidence``), filled into ``result``."""
+        ev = self._ev
+        gr = group_residuals(samples, self.profile.model, result.residuals, valid, self._nominal_dt, ev.kinematic_scale_m)
+        phi = regime.features_batch(samples, self._hover)
+        trace = evidence_batch(ev, gr, phi, eff_seg, self._k)
+        cap = sequential.DT_CAP_INTERVALS * self._nominal_dt
+        dt_c = np.minimum(np.where(valid, samples.dt_s, np.nan), cap)
+        s = sequential.cusum_batch(trace.excess, dt_c, ev.kappa, eff_seg)
+        clock = samples.t_boot_clock()
+        events = []
+        decide = np.array([g not in REPORT_ONLY_GROUPS for g in trace.groups], dtype=bool)
+        for fire, start in condition_events(clock, s > ev.alarm.h, 0.0, self.profile.rearm_s):
+            gz = trace.group_z[fire]
+            i = int(np.nanargmax(np.where(decide, gz, -np.inf))) if np.isfinite(gz[decide]).any() else 0
+            group = trace.groups[i] if trace.groups else "unknown"
+            events.append(WarningEvent(
+                t_s=float(samples.t_s[fire]), t_boot_s=float(samples.t_boot_s[fire]), t_cross_s=float(samples.t_s[start]),
+                sd=float(result.sd[fire]), threshold=float(result.threshold), dominant=group,
+                domain=GROUP_DOMAIN.get(group, "other"),
+                contributions={g: float(z) for g, z in zip(trace.groups, gz)}, segment=int(samples.segment[fire]),
+                group=group, rule="default", statistic=float(s[fire]), limit=float(ev.alarm.h),
+                regime_unseen=tuple(regime.unseen_features(tuple(phi[fire].tolist()), ev.phi_max)),
+            ))
+        result.rule = "default"
+        result.warnings = events
+        result.groups = trace.groups
+        result.group_excess = trace.group_z
+        result.group_threshold = np.full(len(trace.groups), ev.kappa)
+        result.excess = trace.excess
+        result.statistic = s
+        result.statistic_limit = float(ev.alarm.h)
+        result.corrections = gr.corrections
+        result.absent_groups = tuple(sorted(set(trace.absent) | {g for g in trace.groups if not gr.present.get(g, False)}))
+
+
+GROUP_DOMAIN = {**DOMAIN, "kinematics": "translational", "specific_force": "translational", "angular_rate": "rotational",
+                "timing": "timing"}
+"""Domain of every group (translational / rotational / timing)."""
 
 
 def _rate_model_of(sample: Sample) -> str:
@@ -292,9 +525,7 @@ def _rate_model_of(sample: Sample) -> str:
     return "hold"
 
 
-def _take_prediction(pred, idx):
-    from .model import Prediction
-
+def _take_prediction(pred: Prediction, idx) -> Prediction:
     return Prediction(pred.pos_ned_m[idx], pred.vel_ned_m_s[idx], pred.q_nb[idx], pred.omega_frd_rad_s[idx])
 
 
@@ -304,4 +535,5 @@ def _make_event(t_s, t_boot_s, t_cross_s, sd, threshold, group_means, segment) -
     return WarningEvent(
         t_s=float(t_s), t_boot_s=float(t_boot_s), t_cross_s=float(t_cross_s), sd=float(sd), threshold=float(threshold),
         dominant=dominant, domain=DOMAIN[dominant], contributions=contrib, segment=int(segment),
+        group=dominant, rule="paper", statistic=float(sd), limit=float(threshold),
     )

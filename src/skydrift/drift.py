@@ -355,8 +355,15 @@ class WarningEvent:
     sd, threshold : SD_t at the warning and T (divergence units).
     dominant : the residual group with the largest share of the windowed divergence.
     domain : ``"translational"`` or ``"rotational"`` (the dominant group's).
-    contributions : share of each group in the windowed squared divergence (sums to 1).
+    contributions : paper rule: share of each group in the windowed squared divergence
+        (sums to 1); default rule: each group's z-score at the warning.
     segment : the telemetry segment it happened in.
+    group : the group that carried the evidence (same as ``dominant``).
+    rule : ``"default"`` or ``"paper"``.
+    statistic, limit : the decision statistic at the warning and its alarm level
+        (CUSUM S and h, or SD and T).
+    regime_unseen : regime features beyond what calibration saw (``regime.FEATURES``);
+        empty when the flight regime was covered by the calibration flights.
     """
 
     t_s: float
@@ -368,6 +375,11 @@ class WarningEvent:
     domain: str
     contributions: dict[str, float] = field(default_factory=dict)
     segment: int = 0
+    group: str = ""
+    rule: str = "paper"
+    statistic: float = float("nan")
+    limit: float = float("nan")
+    regime_unseen: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN times become None)."""
@@ -384,6 +396,11 @@ class WarningEvent:
             "domain": self.domain,
             "contributions": {k: round(v, 6) for k, v in self.contributions.items()},
             "segment": self.segment,
+            "group": self.group or self.dominant,
+            "rule": self.rule,
+            "statistic": clean(self.statistic),
+            "limit": clean(self.limit),
+            "regime_unseen": list(self.regime_unseen),
         }
 
 

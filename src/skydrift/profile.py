@@ -1,10 +1,17 @@
 """A calibrated vehicle profile: everything calibration learned, saved as JSON.
 
 A profile records the model parameters, the divergence normalization, the window,
-the nominal baseline (mu_SD, sigma_SD), alpha, the warning rule, and the setup it
-was learned on (sample rate, vehicle, frame type, format version), so it is never
-applied to another setup by mistake: ``check_stream`` raises
-``ProfileMismatchError`` for a stream of another rate or vehicle type.
+the nominal baseline (mu_SD, sigma_SD), alpha, the warning rule, the default rule's
+evidence calibration (``evidence.EvidenceModel``), and the setup it was learned on
+(sample rate, vehicle, frame type, format version), so it is never applied to another
+setup by mistake: ``check_stream`` raises ``ProfileMismatchError`` for a stream of
+another rate or vehicle type.
+
+A profile read from disk is validated field by field before use (``ProfileSchema``,
+pydantic): types, finiteness, ranges and sizes.  A hostile or damaged profile (a
+threshold of 1e308, a NaN persistence, a window of ten million samples, a rate of
+0 Hz that would make the monitor request interval -1 and switch the vehicle's streams
+off) is refused with a ``ValueError`` naming the field, never applied.
 """
 
 from __future__ import annotations
@@ -13,14 +20,23 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from . import __version__
+from .consistency import GROUP_DIMS
 from .drift import N_RESIDUALS, NORMS, DivergenceNorm, threshold_value
 from .errors import ProfileMismatchError
-from .model import ModelParams
+from .evidence import EvidenceModel
+from .model import RATE_MODELS, ModelParams
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version 2 adds the default rule (``rule``, ``evidence``); version 1 profiles (0.1) load as paper-rule profiles."""
+READABLE_VERSIONS = (1, 2)
+RULES = ("default", "paper")
+MAX_PROFILE_BYTES = 4 << 20
+"""A profile file larger than this is refused unread."""
 
 # MAVLink MAV_TYPE -> frame name (the multirotor and common types; others map to "other").
 MAV_TYPE_FRAMES = {
@@ -56,6 +72,8 @@ class VehicleProfile:
     rate_tolerance : relative sample-rate difference accepted by ``check_stream``.
     clip_sigma : cap of one normalized residual (nominal RMS units), None = no cap.
     calibration : provenance (flights, samples, durations, sources, notes).
+    rule : the rule applied when none is asked for: ``"default"`` (needs ``evidence``) or ``"paper"``.
+    evidence : the default rule's calibration; None for a paper-only profile.
     """
 
     vehicle: str
@@ -77,8 +95,14 @@ class VehicleProfile:
     calibration: dict[str, Any] = field(default_factory=dict)
     format_version: int = FORMAT_VERSION
     skydrift_version: str = __version__
+    rule: str = "paper"
+    evidence: EvidenceModel | None = None
 
     def __post_init__(self) -> None:
+        if self.rule not in RULES:
+            raise ValueError(f"profile rule must be one of {RULES}, got {self.rule!r}")
+        if self.rule == "default" and self.evidence is None:
+            raise ValueError("profile rule 'default' needs the evidence calibration")
         if self.norm not in NORMS:
             raise ValueError(f"profile norm must be one of {NORMS}, got {self.norm!r}")
         if len(self.residual_scale) != N_RESIDUALS:
@@ -124,6 +148,7 @@ class VehicleProfile:
         d = asdict(self)
         d["model"] = self.model.to_dict()
         d["residual_scale"] = list(self.residual_scale)
+        d["evidence"] = None if self.evidence is None else self.evidence.to_dict()
         d["threshold"] = self.threshold  # informative; recomputed on load
         return d
 
@@ -133,22 +158,31 @@ class VehicleProfile:
         if not isinstance(d, dict):
             raise ValueError("a profile must be a JSON object")
         version = d.get("format_version")
-        if version != FORMAT_VERSION:
-            raise ProfileMismatchError(f"profile format version {version!r} is not supported (this skydrift reads {FORMAT_VERSION})")
+        if version not in READABLE_VERSIONS:
+            raise ProfileMismatchError(f"profile format version {version!r} is not supported (this skydrift reads {READABLE_VERSIONS})")
         d = dict(d)
         d.pop("threshold", None)
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"unknown profile field(s): {unknown}")
-        required = ("vehicle", "model", "norm", "residual_scale", "window_samples", "window_s", "sample_rate_hz", "max_gap_s", "mu_sd", "sigma_sd")
-        missing = [k for k in required if k not in d]
-        if missing:
-            raise ValueError(f"profile is missing field(s): {missing}")
-        d["model"] = ModelParams.from_dict(d["model"])
-        d["residual_scale"] = tuple(float(x) for x in d["residual_scale"])
-        d["window_samples"] = int(d["window_samples"])
-        return cls(**d)
+        try:
+            # Validated as JSON (JSON types, strict: no "1.5" strings taken for numbers).
+            v = ProfileSchema.model_validate_json(json.dumps(d, default=str))
+        except (TypeError, ValueError, RecursionError) as exc:
+            if isinstance(exc, ValidationError):
+                raise ValueError(_describe(exc)) from None
+            raise ValueError(f"profile cannot be read as JSON data: {exc}") from None
+        kw = v.model_dump()
+        kw["model"] = ModelParams.from_dict(kw["model"])
+        kw["residual_scale"] = tuple(kw["residual_scale"])
+        kw["evidence"] = None if v.evidence is None else EvidenceModel.from_dict(kw["evidence"])
+        kw["format_version"] = FORMAT_VERSION
+        if kw["evidence"] is not None:
+            for g in kw["evidence"].groups:
+                if len(g.scales) != GROUP_DIMS[g.name]:
+                    raise ValueError(f"field 'evidence.groups.{g.name}.scales': needs {GROUP_DIMS[g.name]} components, got {len(g.scales)}")
+        return cls(**kw)
 
     def save(self, path: str | Path) -> Path:
         """Write the profile as indented JSON; returns the path."""
@@ -162,16 +196,125 @@ class VehicleProfile:
         """Read a profile; clear ``ValueError`` / ``ProfileMismatchError`` for bad files."""
         p = Path(path)
         try:
+            if p.stat().st_size > MAX_PROFILE_BYTES:
+                raise ValueError(f"profile {p} is larger than {MAX_PROFILE_BYTES} bytes: not a profile")
             text = p.read_text()
         except OSError as exc:
             raise ValueError(f"cannot read profile {p}: {exc.strerror or exc}") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"profile {p} is not UTF-8 text: {exc}") from None
         try:
             d = json.loads(text)
         except json.JSONDecodeError as exc:
             raise ValueError(f"profile {p} is not valid JSON: {exc}") from None
+        except RecursionError:
+            raise ValueError(f"profile {p} is nested too deeply to be a profile") from None
         try:
             return cls.from_dict(d)
         except (TypeError, ValueError) as exc:
             if isinstance(exc, ProfileMismatchError):
                 raise ProfileMismatchError(f"{p}: {exc}") from None
             raise ValueError(f"profile {p} is invalid: {exc}") from None
+
+
+# -- validation of profiles read from disk ------------------------------------------------
+def _finite(lo: float | None = None, hi: float | None = None, *, gt: float | None = None):
+    return Annotated[float, Field(ge=lo, le=hi, gt=gt, allow_inf_nan=False)]
+
+
+_Pos = _finite(hi=1e12, gt=0.0)
+_Any = _finite(-1e12, 1e12)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class ModelSchema(_Strict):
+    """Ranges of the model parameters (SI units, see ``model.ModelParams``)."""
+
+    vehicle: Annotated[str, Field(min_length=1, max_length=64)]
+    mass_kg: _finite(hi=1000.0, gt=0.0)
+    inertia_kg_m2: tuple[_finite(hi=1e3, gt=0.0), _finite(hi=1e3, gt=0.0), _finite(hi=1e3, gt=0.0)]
+    rotor_xy_m: Annotated[list[tuple[_finite(-20.0, 20.0), _finite(-20.0, 20.0)]], Field(min_length=3, max_length=16)]
+    rotor_spin: Annotated[list[_finite(-1.0, 1.0)], Field(min_length=3, max_length=16)]
+    motor_constant_n_per_rad2_s2: _finite(hi=1.0, gt=0.0)
+    moment_constant_m: _finite(0.0, 10.0)
+    max_rotor_speed_rad_s: _finite(hi=1e5, gt=0.0)
+    thrust_accel_m_s2: _finite(hi=500.0, gt=0.0)
+    drag_xy_per_s: _finite(-10.0, 100.0)
+    drag_z_per_s: _finite(-10.0, 100.0)
+    rate_tau_s: tuple[_finite(hi=10.0, gt=0.0), _finite(hi=10.0, gt=0.0), _finite(hi=10.0, gt=0.0)]
+    torque_gain: tuple[_finite(-1e4, 1e4), _finite(-1e4, 1e4), _finite(-1e4, 1e4)]
+    torque_offset_rad_s2: tuple[_finite(-1e5, 1e5), _finite(-1e5, 1e5), _finite(-1e5, 1e5)]
+    rate_model: Literal[RATE_MODELS]  # type: ignore[valid-type]
+
+
+class GroupSchema(_Strict):
+    name: Literal[tuple(GROUP_DIMS)]  # type: ignore[valid-type]
+    scales: Annotated[list[Annotated[list[_finite(0.0, 1e12)], Field(min_length=5, max_length=5)]], Field(min_length=1, max_length=3)]
+    mu: tuple[_Any, _Any]
+    sigma: tuple[_Pos, _Pos]
+
+
+class AlarmSchema(_Strict):
+    h: _finite(hi=1e9, gt=0.0)
+    target_per_hour: _finite(hi=1e6, gt=0.0)
+    expected_per_hour: _finite(0.0, 1e9)
+    max_nominal_peak: _finite(0.0, 1e9)
+    tail_threshold: _finite(0.0, 1e9)
+    tail_scale: _finite(hi=1e9, gt=0.0)
+    rate_above_threshold_per_hour: _finite(0.0, 1e12)
+    nominal_hours: _finite(hi=1e6, gt=0.0)
+
+
+class EvidenceSchema(_Strict):
+    groups: Annotated[list[GroupSchema], Field(min_length=1, max_length=16)]
+    kinematic_scale_m: _finite(hi=1e3, gt=0.0)
+    kappa: _finite(hi=100.0, gt=0.0)
+    z_cap: _finite(hi=1e4, gt=0.0)
+    alarm: AlarmSchema
+    phi_max: tuple[_finite(0.0, 1e12), _finite(0.0, 1e12), _finite(0.0, 1e12), _finite(0.0, 1e12)]
+    absent: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=16)] = []
+
+
+class ProfileSchema(BaseModel):
+    """Types, ranges and sizes of a profile file (see the module docstring).
+
+    Bounds are physical plausibility, not tuning: a window is at most ``10000`` samples
+    (200 s at 50 Hz), a state rate between 0.2 and 2000 Hz, every statistic finite.
+    """
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    vehicle: Annotated[str, Field(min_length=1, max_length=64)]
+    model: ModelSchema
+    norm: Literal[NORMS]  # type: ignore[valid-type]
+    residual_scale: Annotated[list[_finite(hi=1e6, gt=0.0)], Field(min_length=N_RESIDUALS, max_length=N_RESIDUALS)]
+    window_samples: Annotated[int, Field(ge=1, le=10000)]
+    window_s: _finite(hi=600.0, gt=0.0)
+    sample_rate_hz: _finite(0.2, 2000.0)
+    max_gap_s: _finite(hi=600.0, gt=0.0)
+    mu_sd: _finite(0.0, 1e6)
+    sigma_sd: _finite(0.0, 1e6)
+    alpha: _finite(hi=100.0, gt=0.0)
+    min_duration_s: _finite(0.0, 600.0) = 0.0
+    rearm_s: _finite(0.0, 3600.0) = 2.0
+    frame: Annotated[str, Field(min_length=1, max_length=64)] = "quadrotor"
+    rate_tolerance: _finite(hi=1.0, gt=0.0) = 0.25
+    clip_sigma: Optional[_finite(hi=1e6, gt=0.0)] = None
+    calibration: dict[str, Any] = {}
+    format_version: Literal[READABLE_VERSIONS]  # type: ignore[valid-type]
+    skydrift_version: Annotated[str, Field(max_length=64)] = __version__
+    rule: Literal[RULES] = "paper"  # type: ignore[valid-type]
+    evidence: Optional[EvidenceSchema] = None
+
+
+def _describe(exc: ValidationError) -> str:
+    """One line per bad field: ``field 'model.mass_kg': Input should be greater than 0``."""
+    parts = []
+    for err in exc.errors()[:5]:
+        loc = ".".join(str(x) for x in err.get("loc", ()))
+        parts.append(f"field '{loc}': {err.get('msg', 'invalid')}")
+    more = len(exc.errors()) - 5
+    return "; ".join(parts) + (f" (+{more} more)" if more > 0 else "")

@@ -98,7 +98,7 @@ def test_threshold_grows_with_alpha(mu, sigma, a1, a2):
     assert PROFILE.with_alpha(lo).threshold <= PROFILE.with_alpha(hi).threshold
 
 
-@given(alpha=st.floats(0, 10), k=st.integers(1, 500), mu=st.floats(1e-6, 1e3), rate=st.floats(1, 1000),
+@given(alpha=st.floats(1e-3, 10), k=st.integers(1, 500), mu=st.floats(1e-6, 1e3), rate=st.floats(1, 1000),
        norm=st.sampled_from(["plain", "normalized"]))
 @settings(max_examples=50)
 def test_profile_roundtrips_through_json(tmp_path_factory, alpha, k, mu, rate, norm):

@@ -51,11 +51,21 @@ def test_nominal_flight_gives_no_warning_and_a_drift_does(profile):
     assert res.warnings, "a growing velocity inconsistency must raise a warning"
     ev = res.warnings[0]
     assert ev.t_s > attacked.t_s[500]
-    assert ev.dominant in ("position", "velocity") and ev.domain == "translational"
-    assert set(ev.contributions) == set(GROUP_NAMES)
-    assert math.isclose(sum(ev.contributions.values()), 1.0)
-    assert ev.sd > ev.threshold == pytest.approx(profile.threshold)
+    # default rule: the inconsistency is the estimator's position steps against its own velocity
+    assert ev.rule == "default" and ev.group == "kinematics" and ev.domain == "translational"
+    assert set(ev.contributions) == set(res.groups)
+    assert ev.contributions["kinematics"] == max(ev.contributions.values())
+    assert ev.statistic > ev.limit == pytest.approx(profile.evidence.alarm.h)
     assert json.loads(json.dumps(ev.to_dict()))["t_s"] == pytest.approx(ev.t_s)
+    # the paper rule, as written (SD > T), on the same flight
+    paper = StabilityDriftDetector(profile, rule="paper").run(attacked)
+    assert paper.warnings == paper.paper_warnings == res.paper_warnings
+    assert paper.warnings, "the paper rule also warns on this drift"
+    pv = paper.warnings[0]
+    assert pv.dominant in ("position", "velocity") and pv.domain == "translational"
+    assert set(pv.contributions) == set(GROUP_NAMES)
+    assert math.isclose(sum(pv.contributions.values()), 1.0)
+    assert pv.sd > pv.threshold == pytest.approx(profile.threshold)
 
 
 def test_one_event_per_crossing_and_rearm(profile):
@@ -175,7 +185,7 @@ def test_profile_load_errors(tmp_path, profile):
     d = json.loads(p.read_text())
     del d["mu_sd"]
     (tmp_path / "m.json").write_text(json.dumps(d))
-    with pytest.raises(ValueError, match="missing"):
+    with pytest.raises(ValueError, match="mu_sd"):
         VehicleProfile.load(tmp_path / "m.json")
 
 
@@ -189,7 +199,8 @@ def test_motor_rate_model_is_fitted():
 
 def test_persistence_is_learned_from_nominal_excursions():
     flights = [model_flight(1500, seed=s, noise_scale=0.002) for s in range(3)]
-    cal = Calibrator().fit(flights)
+    assert Calibrator().min_duration_s == 0.0  # the paper rule as written: no persistence
+    cal = Calibrator(min_duration_s=None, rule="paper").fit(flights)  # the 0.1 learned persistence, on request
     from skydrift.calibration import PERSISTENCE_BOUNDS_S, PERSISTENCE_FACTOR, longest_stretch_above
 
     det = StabilityDriftDetector(replace(cal.profile_, min_duration_s=0.0))
@@ -200,7 +211,7 @@ def test_persistence_is_learned_from_nominal_excursions():
     # a calibration flight never warns with the learned persistence
     for f in flights:
         assert StabilityDriftDetector(cal.profile_).run(f).warnings == []
-    assert Calibrator(min_duration_s=0.25).fit(flights).profile_.min_duration_s == 0.25
+    assert Calibrator(min_duration_s=0.25, rule="paper").fit(flights).profile_.min_duration_s == 0.25
 
 
 def test_longest_stretch_above():

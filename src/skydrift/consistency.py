@@ -1,0 +1,173 @@
+"""One-step consistency residuals beyond the state prediction: the default rule's evidence.
+
+The paper's divergence compares the arriving state with the model's prediction
+(``drift.residuals_batch``: position, velocity, attitude, rate).  Standard telemetry
+allows more one-step checks, each a *group* of residuals with its own nominal scale:
+
+* ``specific_force`` (m/s^2, body FRD): the accelerometer against the model's
+  thrust + drag specific force ``f_b = -k_T thrust e_z - R_nb^T (c ⊙ v)`` at the
+  arriving sample.  An accelerometer bias appears here in full and at once, while
+  the estimator absorbs it as an attitude error and the state residuals only see it
+  slowly (PX4 SITL: the bias is invisible in the velocity residual for 10-20 s).
+* ``angular_rate`` (rad/s, body FRD): the gyroscope (without the estimator's bias
+  correction, MAVLink SCALED_IMU) against the estimator's body rate: their
+  difference is the estimator's gyro-bias estimate, which follows a gyro bias ramp.
+* ``kinematics`` (m, NED): the estimator's position increment against its own mean
+  velocity, ``p_{t+1} - p_t - (v_t + v_{t+1}) dt / 2``.  Flight dynamics cannot
+  break this identity; estimator corrections (GNSS fusion steps, resets) do.  A
+  transition whose kinematic residual exceeds ``CORRECTION_SIGMA`` nominal RMS, or
+  whose estimator reset counter changed, is recognised as an *estimator correction*:
+  counted, reported, and neutralised (residual 0) in the kinematics and velocity
+  groups instead of counting as attack evidence.
+* ``timing`` (s): the vehicle-clock interval against the nominal interval; control-
+  loop jitter shows in when the autopilot publishes its state.
+
+A group whose streams are absent from a flight (no IMU messages, no vehicle clock) is
+*absent*: reported as such, never scored as zero.  Single missing values inside a
+present group are neutral (residual 0) and counted.
+
+``group_residuals`` is the batch form (whole flights, numpy) and
+``transition_residuals`` the scalar twin for the streaming detector; tests assert
+they agree.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import frames
+from .model import ModelParams
+from .samples import Sample, SampleArrays
+
+Array = NDArray[np.float64]
+
+STATE_GROUPS = ("position", "velocity", "attitude", "rate")
+"""The paper's state-residual groups (``drift.GROUPS``), in residual order."""
+EXTRA_GROUPS = ("kinematics", "specific_force", "angular_rate", "timing")
+"""Consistency groups of this module."""
+DEFAULT_GROUPS = ("velocity", "attitude", "rate", "kinematics", "specific_force", "angular_rate")
+"""Groups the default rule scores.  ``position`` is left to the paper rule: its residual
+is the kinematic residual plus the model's acceleration term, and its nominal
+outliers are the estimator's corrections, which ``kinematics`` recognises."""
+GROUP_DIMS = {"position": 3, "velocity": 3, "attitude": 3, "rate": 3, "kinematics": 3,
+              "specific_force": 3, "angular_rate": 3, "timing": 1}
+GROUP_UNITS = {"position": "m", "velocity": "m/s", "attitude": "rad", "rate": "rad/s", "kinematics": "m",
+               "specific_force": "m/s^2", "angular_rate": "rad/s", "timing": "s"}
+CORRECTION_SIGMA = 8.0
+"""A kinematic residual above this many nominal RMS is an estimator correction."""
+PRESENT_FRACTION = 0.5
+"""A group is present in a flight when its streams cover at least this fraction of transitions."""
+
+
+@dataclass
+class GroupResiduals:
+    """Residuals of every group over a flight (batch), one row per sample.
+
+    Attributes
+    ----------
+    residuals : dict group -> (N, d) array; row i is the transition (i-1) -> i, NaN
+        where no valid transition ends at i.
+    valid : (N,) bool, a valid transition ends at i.
+    present : dict group -> bool (the group's streams exist in this flight).
+    missing : dict group -> (N,) bool, the group's input was missing at a valid transition
+        (residual set to 0, neutral).
+    corrections : (N,) bool, estimator corrections recognised (see the module docstring).
+    """
+
+    residuals: dict[str, Array]
+    valid: NDArray[np.bool_]
+    present: dict[str, bool]
+    missing: dict[str, NDArray[np.bool_]]
+    corrections: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+
+def specific_force_model(params: ModelParams, q_nb: Array, vel_ned_m_s: Array, thrust: Array) -> Array:
+    """Model specific force in the body frame (m/s^2, FRD): ``-k_T thrust e_z - R^T (c ⊙ v)``."""
+    drag = np.array([params.drag_xy_per_s, params.drag_xy_per_s, params.drag_z_per_s])
+    f = -frames.rotate_ned_to_frd(q_nb, drag * np.asarray(vel_ned_m_s, dtype=float))
+    f[..., 2] -= params.thrust_accel_m_s2 * np.asarray(thrust, dtype=float)
+    return f
+
+
+def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals: Array, valid: NDArray[np.bool_],
+                    nominal_dt_s: float, kinematic_scale_m: float | None = None) -> GroupResiduals:
+    """Residuals of every group (state groups from ``state_residuals``, (N, 12)).
+
+    Parameters
+    ----------
+    samples : the flight.
+    params : fitted model parameters (k_T, drag).
+    state_residuals : (N, 12) x_t - x̂_t from the detector (NaN where invalid).
+    valid : (N,) a valid transition ends at sample i.
+    nominal_dt_s : the profile's nominal interval (s), reference of ``timing``.
+    kinematic_scale_m : nominal RMS of the kinematic residual (m); with it, estimator
+        corrections are recognised (``CORRECTION_SIGMA``); None (calibration's first
+        pass) recognises only reset-counter changes.
+    """
+    n = len(samples)
+    res: dict[str, Array] = {}
+    for k, g in enumerate(STATE_GROUPS):
+        res[g] = state_residuals[:, 3 * k:3 * k + 3]
+    prev = np.zeros(n, dtype=np.intp)
+    prev[1:] = np.arange(n - 1)
+    dt = samples.dt_s
+    kin = np.full((n, 3), np.nan)
+    p, v = samples.pos_ned_m, samples.vel_ned_m_s
+    kin[1:] = p[1:] - p[:-1] - 0.5 * (v[1:] + v[:-1]) * dt[1:, None]
+    res["kinematics"] = kin
+    res["specific_force"] = samples.accel_frd_m_s2 - specific_force_model(params, samples.q_nb, v, samples.thrust)
+    res["angular_rate"] = samples.gyro_frd_rad_s - samples.omega_frd_rad_s
+    has_clock = bool(np.isfinite(samples.t_boot_s).any())
+    res["timing"] = (dt - nominal_dt_s)[:, None] if has_clock else np.full((n, 1), np.nan)
+    present: dict[str, bool] = {}
+    missing: dict[str, NDArray[np.bool_]] = {}
+    nv = max(int(valid.sum()), 1)
+    for g, r in res.items():
+        fin = np.isfinite(r).all(axis=1)
+        present[g] = bool((fin & valid).sum() >= PRESENT_FRACTION * nv) if g in EXTRA_GROUPS else True
+        miss = valid & ~fin
+        missing[g] = miss if present[g] else np.zeros(n, dtype=bool)
+        r = np.where(valid[:, None] & fin[:, None], r, np.where(valid[:, None], 0.0, np.nan))
+        res[g] = r
+    corr = np.zeros(n, dtype=bool)
+    rc = samples.est_reset_count
+    if np.isfinite(rc).any():
+        d_rc = np.zeros(n)
+        d_rc[1:] = np.diff(rc)
+        corr |= valid & np.isfinite(d_rc) & (d_rc != 0)
+    if kinematic_scale_m is not None and kinematic_scale_m > 0:
+        kn = np.sqrt(np.sum(res["kinematics"] ** 2, axis=1) / 3.0) / kinematic_scale_m
+        corr |= valid & (kn > CORRECTION_SIGMA)
+    for g in ("kinematics", "velocity"):
+        res[g] = np.where(corr[:, None], 0.0, res[g])
+    return GroupResiduals(residuals=res, valid=valid, present=present, missing=missing, corrections=corr)
+
+
+def transition_residuals(prev: Sample, cur: Sample, dt_s: float, params_kt: float, drag: tuple[float, float, float],
+                         nominal_dt_s: float) -> tuple[list[float], list[float], list[float], float]:
+    """Scalar twin of ``group_residuals`` for one transition: kinematics, specific force,
+    angular rate (3 floats each, NaN when the input is missing) and timing.
+
+    ``params_kt`` is k_T (m/s^2), ``drag`` the NED drag coefficients (1/s).
+    """
+    p0, p1 = prev.pos_ned_m.tolist(), cur.pos_ned_m.tolist()
+    v0, v1 = prev.vel_ned_m_s.tolist(), cur.vel_ned_m_s.tolist()
+    h = 0.5 * dt_s
+    kin = [p1[0] - p0[0] - (v0[0] + v1[0]) * h, p1[1] - p0[1] - (v0[1] + v1[1]) * h, p1[2] - p0[2] - (v0[2] + v1[2]) * h]
+    qw, qx, qy, qz = cur.q_nb.tolist()
+    dx, dy, dz = drag[0] * v1[0], drag[1] * v1[1], drag[2] * v1[2]
+    # R_nb^T (c ⊙ v): rows of R_nb^T are the columns of R_nb (frames.quat_to_rotmat)
+    bx = (1 - 2 * (qy * qy + qz * qz)) * dx + 2 * (qx * qy + qw * qz) * dy + 2 * (qx * qz - qw * qy) * dz
+    by = 2 * (qx * qy - qw * qz) * dx + (1 - 2 * (qx * qx + qz * qz)) * dy + 2 * (qy * qz + qw * qx) * dz
+    bz = 2 * (qx * qz + qw * qy) * dx + 2 * (qy * qz - qw * qx) * dy + (1 - 2 * (qx * qx + qy * qy)) * dz
+    ax, ay, az = cur.accel_frd_m_s2.tolist()
+    sf = [ax + bx, ay + by, az + bz + params_kt * cur.thrust]
+    gx, gy, gz = cur.gyro_frd_rad_s.tolist()
+    wx, wy, wz = cur.omega_frd_rad_s.tolist()
+    ar = [gx - wx, gy - wy, gz - wz]
+    timing = dt_s - nominal_dt_s if math.isfinite(cur.t_boot_s) else float("nan")
+    return kin, sf, ar, timing

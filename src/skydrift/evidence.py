@@ -1,0 +1,232 @@
+"""Per-group stability drift and its combination without dilution (the default rule).
+
+For every scored group g (``consistency.DEFAULT_GROUPS``), its residual r_g (d_g
+components) is divided by its regime-conditioned nominal RMS (``regime``), u_g, and
+two windowed statistics are kept over the last k transitions of the segment:
+
+* energy  ``E_g = mean_k(|u_g|^2) / d_g``  — the paper's windowed divergence, per group
+  (about 1 in nominal flight): noise, vibration, timing irregularity;
+* shift   ``B_g = k |mean_k(u_g)|^2 / d_g`` — a persistent offset (a sensor bias) that
+  averages out of nothing: it grows with k times the squared offset.  Scored only in
+  the sensor groups (``SHIFT_GROUPS``), where an offset is the physical signature of
+  a bias; in the state-residual groups persistent offsets are the estimator's own
+  corrections (heading alignment in turns, GNSS fusion), so those are judged by
+  their energy, as the paper judges its divergence.
+
+Each statistic becomes a z-score against its nominal mean and standard deviation
+(``z = (x - mu) / sigma``, so z > alpha is the paper's SD > mu + alpha sigma), and the
+drift excess is the largest z over the deciding groups and both statistics (the
+``REPORT_ONLY_GROUPS`` are shown, not decided on): one group diverging is enough; quiet groups cannot dilute it (as they do in a norm over all
+residuals).  ``GroupStatistics`` is the fitted description; ``evidence_batch`` the
+batch computation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .consistency import GROUP_DIMS, GroupResiduals
+from .drift import rolling_mean_segments
+from .regime import RegimeScale, fit_regime_scale
+from .sequential import AlarmLevel
+
+Array = NDArray[np.float64]
+
+STATS = ("energy", "shift")
+SHIFT_GROUPS = ("specific_force", "angular_rate")
+"""Groups whose shift statistic is scored (see the module docstring)."""
+REPORT_ONLY_GROUPS = ("kinematics",)
+"""Groups computed and reported but not part of the decision: the estimator's position
+against its own velocity breaks only through the estimator's corrections (GNSS fusion,
+resets), which are not flight dynamics and not attack evidence (PX4 SITL: nominal
+hovers show 5 s stretches of GNSS correction with kinematic energy 3-8 sigma)."""
+Z_CAP = 10.0
+"""The drift excess counts at most this much (sigma-equivalents) per second in the CUSUM:
+a single short burst (one GNSS step, one odd window) cannot reach the alarm level on
+its own; a slow attack keeps the excess up and does."""
+
+
+@dataclass(frozen=True)
+class GroupStatistics:
+    """What calibration learned about one group.
+
+    Attributes
+    ----------
+    name : group name.
+    scales : regime-conditioned nominal mean square, one per component (a bias shows
+        along one axis; a pooled scale would let the noisiest axis hide it).
+    mu, sigma : nominal mean and standard deviation of (energy, shift).
+    """
+
+    name: str
+    scales: tuple[RegimeScale, ...]
+    mu: tuple[float, float]
+    sigma: tuple[float, float]
+
+    @property
+    def dim(self) -> int:
+        """Residual components of the group."""
+        return GROUP_DIMS[self.name]
+
+
+def normalized(residual: Array, scales: tuple[RegimeScale, ...], phi: Array) -> Array:
+    """u = r / sqrt(nominal mean square at the regime), per component (N, d)."""
+    ms = np.column_stack([sc.mean_square(phi) for sc in scales])
+    return residual / np.sqrt(ms)
+
+
+def window_statistics(u: Array, valid: NDArray[np.bool_], segment: NDArray[np.int64], k: int) -> tuple[Array, Array]:
+    """Energy and shift (N,) of normalized residuals ``u`` (N, d) over windows of ``k``."""
+    d = u.shape[1]
+    stacked = rolling_mean_segments(np.column_stack((np.sum(u * u, axis=1), u)), valid, segment, k)
+    energy = stacked[:, 0] / d
+    shift = k * np.sum(stacked[:, 1:] ** 2, axis=1) / d
+    return energy, shift
+
+
+def zscores(energy: Array, shift: Array, stats: GroupStatistics) -> Array:
+    """(N, 2) z-scores of (energy, shift); the shift's is -inf outside ``SHIFT_GROUPS``."""
+    zs = (shift - stats.mu[1]) / stats.sigma[1] if stats.name in SHIFT_GROUPS else np.full(len(shift), -np.inf)
+    return np.column_stack(((energy - stats.mu[0]) / stats.sigma[0], np.where(np.isnan(shift), np.nan, zs)))
+
+
+@dataclass(frozen=True)
+class EvidenceModel:
+    """Everything the default rule learned in calibration (saved in the profile).
+
+    Attributes
+    ----------
+    groups : the scored groups' statistics, in order.
+    kinematic_scale_m : nominal RMS of the kinematic residual (m), for recognising
+        estimator corrections.
+    kappa : CUSUM allowance (sigma-equivalents; the paper's alpha).
+    z_cap : largest excess one sample contributes (``Z_CAP``).
+    alarm : the CUSUM alarm level and its false-alarm rate.
+    phi_max : largest regime feature values calibration saw (``regime.FEATURES``).
+    absent : groups the calibration flights had no streams for.
+    """
+
+    groups: tuple[GroupStatistics, ...]
+    kinematic_scale_m: float
+    kappa: float
+    z_cap: float
+    alarm: AlarmLevel
+    phi_max: tuple[float, ...]
+    absent: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def group_names(self) -> tuple[str, ...]:
+        """Names of the scored groups."""
+        return tuple(g.name for g in self.groups)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return {
+            "groups": [{"name": g.name, "scales": [list(sc.beta) for sc in g.scales], "mu": list(g.mu), "sigma": list(g.sigma)}
+                       for g in self.groups],
+            "kinematic_scale_m": self.kinematic_scale_m,
+            "kappa": self.kappa,
+            "z_cap": self.z_cap,
+            "alarm": dict(self.alarm.__dict__),
+            "phi_max": list(self.phi_max),
+            "absent": list(self.absent),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "EvidenceModel":
+        """Inverse of ``to_dict`` (the profile validates the values first)."""
+        groups = tuple(
+            GroupStatistics(name=str(g["name"]), scales=tuple(RegimeScale(tuple(float(b) for b in sc)) for sc in g["scales"]),
+                            mu=(float(g["mu"][0]), float(g["mu"][1])), sigma=(float(g["sigma"][0]), float(g["sigma"][1])))
+            for g in d["groups"]
+        )
+        return cls(groups=groups, kinematic_scale_m=float(d["kinematic_scale_m"]), kappa=float(d["kappa"]),
+                   z_cap=float(d["z_cap"]), alarm=AlarmLevel(**{k: float(v) for k, v in d["alarm"].items()}),
+                   phi_max=tuple(float(x) for x in d["phi_max"]), absent=tuple(str(x) for x in d.get("absent", ())))
+
+
+@dataclass
+class EvidenceTrace:
+    """The default rule's quantities over a flight (batch), one row per sample.
+
+    Attributes
+    ----------
+    groups : scored group names (present in the flight and calibrated).
+    z : (N, G, 2) z-scores of (energy, shift) per group.
+    group_z : (N, G) the larger of the two per group.
+    excess : (N,) drift excess Z_t = max over groups, capped at ``z_cap`` (NaN while windows fill).
+    absent : calibrated groups whose streams this flight lacks.
+    """
+
+    groups: tuple[str, ...]
+    z: Array
+    group_z: Array
+    excess: Array
+    absent: tuple[str, ...]
+
+
+def evidence_batch(model: EvidenceModel, gr: GroupResiduals, phi: Array, segment: NDArray[np.int64], k: int) -> EvidenceTrace:
+    """z-scores and drift excess of every calibrated group present in the flight."""
+    names, zs, absent = [], [], []
+    for st in model.groups:
+        if not gr.present.get(st.name, False):
+            absent.append(st.name)
+            continue
+        u = normalized(gr.residuals[st.name], st.scales, phi)
+        e, b = window_statistics(u, gr.valid, segment, k)
+        names.append(st.name)
+        zs.append(zscores(e, b, st))
+    n = len(gr.valid)
+    decide = [j for j, g in enumerate(names) if g not in REPORT_ONLY_GROUPS]
+    if zs and decide:
+        z = np.stack(zs, axis=1)
+        with np.errstate(invalid="ignore"):
+            group_z = np.max(z, axis=2)
+            excess = np.minimum(np.max(group_z[:, decide], axis=1), model.z_cap)
+    else:
+        z, group_z, excess = np.zeros((n, 0, 2)), np.zeros((n, 0)), np.full(n, np.nan)
+    return EvidenceTrace(groups=tuple(names), z=z, group_z=group_z, excess=excess, absent=tuple(absent))
+
+
+def fit_group_statistics(name: str, residual_sets: list[Array], phi_sets: list[Array], valid_sets: list[NDArray[np.bool_]],
+                         segment_sets: list[NDArray[np.int64]], k: int, alpha: float, conditioned: bool = True) -> GroupStatistics:
+    """Learn one group's scales and (energy, shift) reference from nominal flights.
+
+    The reference of each statistic is robust: ``mu`` is its nominal median and
+    ``sigma`` is chosen so that ``mu + alpha sigma`` is its nominal quantile at
+    ``Phi(alpha)`` (the probability a Gaussian puts below mu + alpha sigma: 99.38 %
+    for alpha = 2.5).  The windowed statistics are skewed and heavy-tailed, so a
+    mean and standard deviation would misplace the paper's threshold.
+    """
+    d = GROUP_DIMS[name]
+    ph = np.concatenate([p[v] for p, v in zip(phi_sets, valid_sets)])
+    scales = []
+    for c in range(d):
+        sq = np.concatenate([r[v, c] ** 2 for r, v in zip(residual_sets, valid_sets)])
+        scales.append(fit_regime_scale(sq, ph, conditioned))
+    scales_t = tuple(scales)
+    es, bs = [], []
+    for r, p, v, sg in zip(residual_sets, phi_sets, valid_sets, segment_sets):
+        e, b = window_statistics(normalized(r, scales_t, p), v, sg, k)
+        es.append(e)
+        bs.append(b)
+    e = np.concatenate(es)
+    b = np.concatenate(bs)
+    e, b = e[np.isfinite(e)], b[np.isfinite(b)]
+    if e.size < 2:
+        raise ValueError(f"group {name}: no full window in the nominal flights")
+    q = 0.5 * (1.0 + math.erf(alpha / math.sqrt(2.0)))  # Phi(alpha)
+    mu, sigma = [], []
+    for x in (e, b):
+        m = float(np.median(x))
+        spread = (float(np.quantile(x, q)) - m) / alpha
+        mu.append(m)
+        sigma.append(max(spread, 1e-9 * max(abs(m), 1.0)))
+    return GroupStatistics(name=name, scales=scales_t, mu=(mu[0], mu[1]), sigma=(sigma[0], sigma[1]))
+
+

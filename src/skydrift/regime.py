@@ -1,0 +1,116 @@
+"""Flight regime: nominal residual scales that follow the manoeuvre instead of a pooled constant.
+
+An aggressive manoeuvre makes every model residual larger (unmodelled motor lag,
+rotor drag, estimator lag grow with rate and speed).  A single pooled nominal RMS
+then either hides attacks in calm flight or flags the manoeuvre.  So the nominal
+mean square of each group's residual is modelled as a non-negative linear function
+of regime features learned in calibration,
+
+    E[|r_g|^2 / d_g | regime] = beta_0 + sum_j beta_j phi_j,   beta >= 0,
+
+fitted by non-negative least squares (``scipy.optimize.nnls``) on nominal flights,
+and each residual is divided by ``sqrt`` of that prediction.  Features (``FEATURES``),
+all at the arriving sample: squared body rate |w|^2 (rad^2/s^2), squared speed
+|v|^2 (m^2/s^2), squared rate setpoint |w_sp|^2 (0 where unknown) and squared
+collective-thrust deviation from hover (thrust - hover)^2.
+
+A feature beyond ``UNSEEN_MARGIN`` times the largest value calibration saw means the
+vehicle flies a regime calibration never saw: the warning says so (``regime_unseen``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import nnls
+
+from .samples import Sample, SampleArrays
+
+Array = NDArray[np.float64]
+
+FEATURES = ("rate_sq", "speed_sq", "rate_sp_sq", "thrust_dev_sq")
+"""Regime features (see the module docstring)."""
+UNSEEN_MARGIN = 1.5
+"""A feature above this factor times its calibration maximum is an unseen regime."""
+SCALE_FLOOR = 0.25
+"""The conditioned mean square never falls below this fraction of the calm-flight value beta_0."""
+
+
+def features_batch(samples: SampleArrays, hover_thrust: float) -> Array:
+    """(N, 4) regime features of every sample."""
+    w = samples.omega_frd_rad_s
+    sp = np.nan_to_num(samples.rate_sp_frd_rad_s, nan=0.0)
+    return np.column_stack((
+        np.sum(w * w, axis=1),
+        np.sum(samples.vel_ned_m_s ** 2, axis=1),
+        np.sum(sp * sp, axis=1),
+        (samples.thrust - hover_thrust) ** 2,
+    ))
+
+
+def features_one(sample: Sample, hover_thrust: float) -> tuple[float, float, float, float]:
+    """Scalar twin of ``features_batch`` for one sample."""
+    wx, wy, wz = sample.omega_frd_rad_s.tolist()
+    vx, vy, vz = sample.vel_ned_m_s.tolist()
+    sx, sy, sz = sample.rate_sp_frd_rad_s.tolist()
+    sp = (sx * sx if sx == sx else 0.0) + (sy * sy if sy == sy else 0.0) + (sz * sz if sz == sz else 0.0)
+    dth = sample.thrust - hover_thrust
+    return wx * wx + wy * wy + wz * wz, vx * vx + vy * vy + vz * vz, sp, dth * dth
+
+
+@dataclass(frozen=True)
+class RegimeScale:
+    """Regime-conditioned nominal mean square of one group's residual (per component).
+
+    Attributes
+    ----------
+    beta : (1 + len(FEATURES)) non-negative coefficients: calm-flight mean square, then
+        one per feature (residual unit^2 per feature unit).
+    """
+
+    beta: tuple[float, ...]
+
+    def mean_square(self, phi: Array) -> Array:
+        """Nominal mean square per component at regime features ``phi`` (N, 4)."""
+        b = np.asarray(self.beta, dtype=float)
+        ms = b[0] + np.asarray(phi, dtype=float) @ b[1:]
+        return np.maximum(ms, SCALE_FLOOR * b[0])
+
+    def mean_square_one(self, phi: tuple[float, float, float, float]) -> float:
+        """Scalar twin of ``mean_square``."""
+        b = self.beta
+        ms = b[0] + b[1] * phi[0] + b[2] * phi[1] + b[3] * phi[2] + b[4] * phi[3]
+        lo = SCALE_FLOOR * b[0]
+        return ms if ms > lo else lo
+
+
+def fit_regime_scale(sq_per_component: Array, phi: Array, conditioned: bool = True) -> RegimeScale:
+    """Fit ``RegimeScale`` to nominal squared residuals (per component, (M,)) and features (M, 4).
+
+    ``conditioned=False`` keeps a constant scale (the pooled mean square).
+    """
+    y = np.asarray(sq_per_component, dtype=float)
+    x = np.asarray(phi, dtype=float)
+    ok = np.isfinite(y) & np.isfinite(x).all(axis=1)
+    y, x = y[ok], x[ok]
+    if y.size == 0:
+        raise ValueError("no nominal residuals to fit a scale to")
+    pooled = float(np.mean(y))
+    floor = max(pooled * 1e-6, 1e-18)
+    if not conditioned or y.size < 50:
+        return RegimeScale((max(pooled, floor),) + (0.0,) * len(FEATURES))
+    # Columns scaled to unit mean so nnls is well conditioned; coefficients mapped back.
+    colscale = np.maximum(np.mean(np.abs(x), axis=0), 1e-12)
+    a = np.column_stack((np.ones(y.size), x / colscale))
+    beta, _ = nnls(a, y)
+    beta = np.r_[beta[0], beta[1:] / colscale]
+    beta[0] = max(beta[0], floor)
+    return RegimeScale(tuple(float(b) for b in beta))
+
+
+def unseen_features(phi_one: tuple[float, ...], phi_max: tuple[float, ...]) -> list[str]:
+    """Names of the features beyond ``UNSEEN_MARGIN`` times what calibration saw."""
+    return [name for name, v, m in zip(FEATURES, phi_one, phi_max) if math.isfinite(m) and v > UNSEEN_MARGIN * m and v > 1e-9]

@@ -1,0 +1,157 @@
+"""Sequential decision on the drift excess: a CUSUM whose alarm level is set by a false-alarm rate.
+
+The default rule does not wait out a learned persistence.  The combined drift excess
+``Z_t`` (the largest group z-score, see ``detector``) is accumulated by a one-sided
+CUSUM on the vehicle clock (Page 1954):
+
+    S_t = max(0, S_{t-1} + (Z_t - kappa) * dt_t)          [sigma * s]
+
+with ``kappa`` the allowance (the paper's alpha: only drift beyond mu + alpha sigma
+accumulates) and ``dt_t`` the sample interval (capped at ``DT_CAP_INTERVALS`` nominal
+intervals, so a gap adds nothing).  A warning fires when ``S_t`` exceeds ``h``.
+
+``h`` is set from the nominal flights for a stated false-alarm rate (warnings per
+flight hour, the reciprocal of the average run length): the peaks of the CUSUM's
+excursions above zero on nominal data are counted per hour, their upper tail is
+modelled as exponential (peaks over a threshold, the standard extreme-value model
+for the maxima of such excursions), and ``h`` solves rate(h) = target.  It is never
+below ``MIN_MARGIN`` times the largest nominal peak, so the calibration flights
+themselves never warn.  The fitted tail gives the expected false-alarm rate at
+``h``, reported in the profile.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+DT_CAP_INTERVALS = 2.0
+"""An interval counts at most this many nominal intervals in the CUSUM."""
+TAIL_QUANTILE = 0.8
+"""Excursion peaks above this quantile form the fitted tail."""
+MIN_MARGIN = 1.2
+"""h is at least this factor times the largest nominal excursion peak."""
+MIN_TAIL_PEAKS = 5
+
+
+def cusum_batch(z: Array, dt_s: Array, kappa: float, segment: NDArray[np.int64]) -> Array:
+    """CUSUM path over a flight; NaN excess adds nothing; a new segment restarts at 0.
+
+    Written as a loop on purpose: the recursion has no closed vectorised form, and this
+    keeps it the exact twin of ``Cusum.update``.
+    """
+    out = np.zeros(len(z))
+    s = 0.0
+    last_seg = None
+    inc = (np.asarray(z, dtype=float) - kappa) * np.asarray(dt_s, dtype=float)
+    segl = np.asarray(segment).tolist()
+    for i, (x, sg) in enumerate(zip(inc.tolist(), segl)):
+        if sg != last_seg:
+            s = 0.0
+            last_seg = sg
+        if x == x:
+            s = s + x
+            if s < 0.0:
+                s = 0.0
+        out[i] = s
+    return out
+
+
+class Cusum:
+    """Streaming one-sided CUSUM (see the module docstring); ``value`` is S_t."""
+
+    def __init__(self, kappa: float) -> None:
+        self.kappa = float(kappa)
+        self.reset()
+
+    def reset(self) -> None:
+        """S = 0."""
+        self.value = 0.0
+
+    def update(self, z: float, dt_s: float) -> float:
+        """Add one excess ``z`` over ``dt_s`` (s); NaN adds nothing; returns S_t."""
+        x = (z - self.kappa) * dt_s
+        if x == x:
+            s = self.value + x
+            self.value = s if s > 0.0 else 0.0
+        return self.value
+
+
+def excursion_peaks(s: Array) -> Array:
+    """Peak height of every excursion of a CUSUM path above zero."""
+    s = np.asarray(s, dtype=float)
+    pos = s > 0
+    if not pos.any():
+        return np.zeros(0)
+    edges = np.flatnonzero(np.diff(np.r_[0, pos.astype(np.int8), 0]))
+    return np.array([s[a:b].max() for a, b in zip(edges[::2], edges[1::2])])
+
+
+@dataclass(frozen=True)
+class AlarmLevel:
+    """The CUSUM alarm level and what it means on nominal data.
+
+    Attributes
+    ----------
+    h : alarm level (sigma * s).
+    target_per_hour : the false-alarm rate asked for (warnings per flight hour).
+    expected_per_hour : the fitted tail's false-alarm rate at ``h``.
+    max_nominal_peak : largest excursion peak seen in calibration.
+    tail_threshold, tail_scale : the exponential tail's threshold u and mean excess beta.
+    rate_above_threshold_per_hour : excursions above u per nominal hour.
+    nominal_hours : hours of nominal flight behind the fit.
+    """
+
+    h: float
+    target_per_hour: float
+    expected_per_hour: float
+    max_nominal_peak: float
+    tail_threshold: float
+    tail_scale: float
+    rate_above_threshold_per_hour: float
+    nominal_hours: float
+
+    @property
+    def average_run_length_h(self) -> float:
+        """Expected nominal flight time between false warnings (hours)."""
+        return 1.0 / self.expected_per_hour if self.expected_per_hour > 0 else math.inf
+
+
+def fit_alarm_level(peaks: Array, nominal_hours: float, target_per_hour: float, min_h: float) -> AlarmLevel:
+    """Alarm level for ``target_per_hour`` false warnings from nominal excursion peaks.
+
+    Parameters
+    ----------
+    peaks : excursion peaks of the nominal CUSUM paths (sigma * s).
+    nominal_hours : flight time they come from (h).
+    target_per_hour : false warnings per flight hour to allow (> 0).
+    min_h : lower bound for h (sigma * s).
+    """
+    if not target_per_hour > 0:
+        raise ValueError(f"target false-alarm rate must be > 0 per hour, got {target_per_hour!r}")
+    p = np.sort(np.asarray(peaks, dtype=float))
+    hours = max(float(nominal_hours), 1e-9)
+    peak_max = float(p[-1]) if p.size else 0.0
+    if p.size >= MIN_TAIL_PEAKS:
+        u = float(np.quantile(p, TAIL_QUANTILE))
+        tail = p[p > u]
+        if tail.size < 2:
+            tail = p[-2:]
+            u = float(p[-3]) if p.size >= 3 else 0.0
+        beta = max(float(np.mean(tail - u)), 1e-9)
+        lam_u = tail.size / hours
+    else:  # too few excursions for a tail: exponential through what there is
+        u = 0.0
+        beta = max(peak_max, min_h, 1e-9)
+        lam_u = max(p.size, 1) / hours
+    h_tail = u + beta * math.log(lam_u / target_per_hour) if lam_u > target_per_hour else u
+    h = max(h_tail, MIN_MARGIN * peak_max, float(min_h))
+    expected = lam_u * math.exp(-(h - u) / beta)
+    return AlarmLevel(h=float(h), target_per_hour=float(target_per_hour), expected_per_hour=float(expected),
+                      max_nominal_peak=peak_max, tail_threshold=u, tail_scale=beta,
+                      rate_above_threshold_per_hour=lam_u, nominal_hours=hours)
