@@ -1,0 +1,265 @@
+"""Alert policy: how loud a ground-station alert is and what it tells the pilot.
+
+Pure decisions, no I/O: the sinks that send STATUSTEXT or print call these.  The
+severity escalates with the evidence, on the MAVLink ``MAV_SEVERITY`` scale
+(0 EMERGENCY ... 7 DEBUG, smaller is louder):
+
+* ``NOTICE`` (5) when the stability drift rises towards its limit
+  (SD / T >= ``notice_ratio``, before the detector has decided anything),
+* ``WARNING`` (4) when the detector raises a warning (SD > T for its persistence),
+* ``CRITICAL`` (2) when, after the warning, the drift keeps growing
+  (SD / T >= ``critical_ratio``).
+
+What a ground station does with each level matters for the choice: QGroundControl
+shows every STATUSTEXT in its message list and toolbar indicator, but pops up a
+message only for ERROR (3) or worse and speaks it aloud only for CRITICAL (2) or
+worse; MAVProxy prints every level on its console.  So with the defaults the pilot
+is *told* only when the drift keeps growing; configure ``warning=Severity.ERROR``
+(or ``CRITICAL``) for a pop-up at the first warning.
+
+The pilot text fits STATUSTEXT's 50 characters (ASCII, so 50 bytes) and says what is
+inconsistent and what to do, e.g. ``skydrift: IMU/attitude inconsistency - land soon``;
+the numbers go into the JSON event (``AlertEvent.to_dict``), never into the text.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+STATUSTEXT_MAX_CHARS = 50
+"""Length of MAVLink STATUSTEXT.text (char[50]; no terminator needed when full)."""
+
+
+class Severity(IntEnum):
+    """MAVLink ``MAV_SEVERITY`` (smaller is more severe)."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+def parse_severity(value: str | int | Severity) -> Severity:
+    """A ``Severity`` from its name (any case, ``MAV_SEVERITY_`` prefix allowed) or number.
+
+    Raises
+    ------
+    ValueError
+        Unknown name or a number outside 0..7 (the message lists the valid names).
+    """
+    if isinstance(value, Severity):
+        return value
+    if isinstance(value, int) or (isinstance(value, str) and value.strip().isdigit()):
+        n = int(value)
+        if 0 <= n <= 7:
+            return Severity(n)
+    elif isinstance(value, str):
+        name = value.strip().upper().removeprefix("MAV_SEVERITY_")
+        if name in Severity.__members__:
+            return Severity[name]
+    valid = ", ".join(f"{s.name.lower()} ({s.value})" for s in Severity)
+    raise ValueError(f"unknown MAVLink severity {value!r}; use one of: {valid}")
+
+
+# What each divergence group compares, in a pilot's words (short: the text has 50 characters).
+GROUP_LABELS: dict[str, str] = {
+    "position": "position/GPS",
+    "velocity": "velocity/accel",
+    "attitude": "IMU/attitude",
+    "rate": "gyro/rate",
+    "specific_force": "accelerometer",
+    "angular_rate": "gyro",
+    "kinematics": "pos/velocity",
+    "timing": "control timing",
+}
+GENERIC_LABEL = "flight state"
+"""Label for a group this table does not know (a newer detector's group)."""
+
+
+@dataclass(frozen=True)
+class SeverityPolicy:
+    """Which severity each stage of the evidence gets, and where the stages begin.
+
+    Attributes
+    ----------
+    notice_ratio : SD / T from which a rising drift is announced (NOTICE); > 1 or NaN
+        disables the early notice.
+    critical_ratio : SD / T, after a warning, from which the alert becomes CRITICAL.
+    rearm_ratio : SD / T under which an episode is over and the next rise is announced
+        again (hysteresis against flapping around ``notice_ratio``).
+    notice, warning, critical : the severities sent at each stage.
+    """
+
+    notice_ratio: float = 0.8
+    critical_ratio: float = 2.0
+    rearm_ratio: float = 0.6
+    notice: Severity = Severity.NOTICE
+    warning: Severity = Severity.WARNING
+    critical: Severity = Severity.CRITICAL
+
+    def __post_init__(self) -> None:
+        for name in ("notice", "warning", "critical"):
+            object.__setattr__(self, name, parse_severity(getattr(self, name)))
+        if not (math.isfinite(self.critical_ratio) and self.critical_ratio > 1.0):
+            raise ValueError(f"critical_ratio must be a finite SD/T above 1, got {self.critical_ratio!r}")
+        if not (math.isfinite(self.rearm_ratio) and 0.0 <= self.rearm_ratio):
+            raise ValueError(f"rearm_ratio must be a finite SD/T >= 0, got {self.rearm_ratio!r}")
+        if math.isfinite(self.notice_ratio) and not (self.rearm_ratio <= self.notice_ratio):
+            raise ValueError(f"rearm_ratio {self.rearm_ratio} must not exceed notice_ratio {self.notice_ratio}")
+        if not (self.critical <= self.warning <= self.notice):
+            raise ValueError(f"severities must escalate: critical {self.critical.name} <= warning {self.warning.name}"
+                             f" <= notice {self.notice.name} (smaller is louder)")
+
+
+class Stage(IntEnum):
+    """How far the evidence has gone in the current episode."""
+
+    QUIET = 0
+    RISING = 1
+    WARNING = 2
+    GROWING = 3
+
+
+def stage_for(ratio: float, in_warning: bool, policy: SeverityPolicy) -> Stage:
+    """The evidence stage from SD / T and the detector's warning state (pure).
+
+    Parameters
+    ----------
+    ratio : SD_t / T (NaN while the window fills: QUIET unless in warning).
+    in_warning : the detector has raised a warning and SD has not fallen back under T.
+    policy : the stages' limits.
+    """
+    if in_warning:
+        return Stage.GROWING if ratio >= policy.critical_ratio else Stage.WARNING
+    if math.isfinite(policy.notice_ratio) and policy.notice_ratio <= 1.0 and ratio >= policy.notice_ratio:
+        return Stage.RISING
+    return Stage.QUIET
+
+
+def severity_for(stage: Stage, policy: SeverityPolicy) -> Severity | None:
+    """The severity of an alert at ``stage`` (None: nothing to send)."""
+    return {Stage.RISING: policy.notice, Stage.WARNING: policy.warning, Stage.GROWING: policy.critical}.get(stage)
+
+
+_ACTIONS = {Stage.RISING: "monitor", Stage.WARNING: "land soon", Stage.GROWING: "land now"}
+_NOUNS = {Stage.RISING: "drift rising", Stage.WARNING: "inconsistency", Stage.GROWING: "inconsistency"}
+
+
+def group_label(group: str | None) -> str:
+    """A pilot's name for a divergence group (``GENERIC_LABEL`` when unknown or empty)."""
+    return GROUP_LABELS.get(str(group or "").strip().lower(), GENERIC_LABEL)
+
+
+def pilot_text(group: str | None, stage: Stage = Stage.WARNING) -> str:
+    """STATUSTEXT text for a pilot: what is inconsistent and what to do, <= 50 ASCII characters.
+
+    >>> pilot_text("attitude")
+    'skydrift: IMU/attitude inconsistency - land soon'
+    """
+    stage = Stage(stage)
+    if stage == Stage.QUIET:
+        return "skydrift: consistency back to normal"
+    text = f"skydrift: {group_label(group)} {_NOUNS[stage]} - {_ACTIONS[stage]}"
+    if len(text) > STATUSTEXT_MAX_CHARS:  # only a label added later could be this long
+        text = f"skydrift: {_NOUNS[stage]} - {_ACTIONS[stage]}"
+    return text
+
+
+@dataclass(frozen=True)
+class AlertEvent:
+    """One alert to send: severity, pilot text and the numbers behind it.
+
+    Attributes
+    ----------
+    t_s : when (s, the source clock of the samples).
+    stage : the evidence stage that triggered it.
+    severity : MAV_SEVERITY to send it with.
+    text : the STATUSTEXT text (<= 50 characters).
+    group : the divergence group that dominated ("" if unknown).
+    sd, threshold : SD_t and T (divergence units); ratio = SD_t / T.
+    sysid : the vehicle it is about (None if not known here).
+    """
+
+    t_s: float
+    stage: Stage
+    severity: Severity
+    text: str
+    group: str
+    sd: float
+    threshold: float
+    sysid: int | None = None
+
+    @property
+    def ratio(self) -> float:
+        """SD_t / T (NaN when T is not positive)."""
+        return self.sd / self.threshold if self.threshold > 0 else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (NaN becomes None) for the event stream."""
+        def clean(x: float) -> float | None:
+            return x if math.isfinite(x) else None
+
+        return {
+            "t_s": clean(self.t_s), "sysid": self.sysid, "stage": self.stage.name.lower(),
+            "severity": int(self.severity), "severity_name": self.severity.name, "text": self.text,
+            "group": self.group, "sd": clean(self.sd), "threshold": clean(self.threshold), "ratio": clean(self.ratio),
+        }
+
+
+class AlertEscalator:
+    """Streaming alert policy for one vehicle: one alert each time the evidence escalates.
+
+    Feed every SD value (``update``); an ``AlertEvent`` comes back when the stage rises
+    within an episode (QUIET -> RISING -> WARNING -> GROWING, stages may be skipped),
+    never twice for the same stage.  The episode ends when the detector's warning is
+    over and SD / T falls under ``rearm_ratio`` (or the window restarts, SD NaN); the
+    next rise is announced again.
+
+    Parameters
+    ----------
+    policy : the severities and limits.
+    sysid : vehicle id copied into the events.
+    """
+
+    def __init__(self, policy: SeverityPolicy | None = None, sysid: int | None = None) -> None:
+        self.policy = policy or SeverityPolicy()
+        self.sysid = sysid
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new episode (nothing announced yet)."""
+        self.stage = Stage.QUIET
+        self.group = ""
+
+    def update(self, t_s: float, sd: float, threshold: float, in_warning: bool, group: str | None = None) -> AlertEvent | None:
+        """Next SD value; returns the alert to send now, or None.
+
+        Parameters
+        ----------
+        t_s : time of the value (s).
+        sd, threshold : SD_t and T (divergence units, T > 0).
+        in_warning : the detector's warning state now (``detector.in_warning``).
+        group : the dominating group now (the warning's ``group``/``dominant``); kept
+            from the warning for the later, louder alerts of the same episode.
+        """
+        ratio = sd / threshold if threshold > 0 and math.isfinite(sd) else float("nan")
+        if not in_warning and not ratio >= self.policy.rearm_ratio:
+            self.reset()
+            return None
+        stage = stage_for(ratio, in_warning, self.policy)
+        if stage <= self.stage:
+            return None
+        if group and (not self.group or (stage >= Stage.WARNING > self.stage)):
+            self.group = str(group)
+        self.stage = stage
+        sev = severity_for(stage, self.policy)
+        assert sev is not None  # stage > QUIET here
+        return AlertEvent(t_s=float(t_s), stage=stage, severity=sev, text=pilot_text(self.group, stage), group=self.group,
+                          sd=float(sd), threshold=float(threshold), sysid=self.sysid)
