@@ -1,0 +1,228 @@
+"""The report figure (PNG) of one analysed flight log, every time panel on one shared axis.
+
+Top to bottom, all on the log's time (s since its first message): SD_t against T (or,
+for a grouped result, each group's SD_g / T_g), each group's share of the windowed
+divergence (0.1 result), the decision state (time above T against the persistence,
+or the decision statistic against its limit), position, attitude and, when the log
+has them, the flight modes.  Warnings are red vertical lines on every panel; the
+stretches that were not scored are shaded, their reason written in the top panel.
+On the right: the horizontal track seen from above.  A log that was never scored says
+so in the top panel instead of leaving it empty.
+"""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)  # a report is drawn to a file, never to a window
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
+import numpy as np  # noqa: E402
+
+from .timeline import Timeline, build_timeline, headline, nan_breaks  # noqa: E402
+
+GROUP_COLORS = {"position": "tab:blue", "velocity": "tab:orange", "attitude": "tab:green", "rate": "tab:red",
+                "specific_force": "tab:purple", "angular_rate": "tab:brown", "kinematics": "tab:cyan", "timing": "tab:olive"}
+TIME_LABEL = "time since the log's first message (s)"
+
+
+def group_color(name: str, k: int) -> str:
+    """A stable colour per group name (matplotlib's cycle for unknown names)."""
+    return GROUP_COLORS.get(name, f"C{k % 10}")
+
+
+def group_shares(group_sd: np.ndarray) -> np.ndarray:
+    """Per-sample share of each residual group in the windowed divergence (rows sum to 1; NaN where undefined)."""
+    g = np.asarray(group_sd, dtype=float)
+    total = g.sum(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, g / total, np.nan)
+
+
+def _segment(data: Any, result: Any) -> np.ndarray:
+    seg = getattr(result, "segment", None)
+    return data.samples.segment if seg is None else seg
+
+
+def plot_report(data: Any, result: Any, path: str | Path, *, title: str | None = None,
+                persistence_s: float | None = None) -> Path:
+    """Draw the report figure to ``path`` (PNG).
+
+    Parameters
+    ----------
+    data : LogData
+        The log (``all_samples`` for the tracks, ``samples`` scored).
+    result : DriftResult
+        The detector's output on ``data.samples`` (0.1 or grouped, see ``timeline``).
+    path : path
+        Output PNG.
+    title : str, optional
+        Figure title (default: the log's file name).
+    persistence_s : float, optional
+        The profile's ``min_duration_s`` (s), drawn as the limit of the time above T.
+    """
+    tl = build_timeline(data, result, title=title, persistence_s=persistence_s)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    seg = _segment(data, result)
+    rows = ["sd", "groups", "decision", "position", "attitude"] + (["modes"] if tl.modes else [])
+    heights = {"sd": 3.0, "groups": 2.0, "decision": 1.6, "position": 2.2, "attitude": 2.2, "modes": 0.7}
+    fig = plt.figure(figsize=(14, 2.2 * len(rows) + 1.0))
+    # fixed margins, not constrained_layout: it costs more than the drawing itself on a long log
+    gs = fig.add_gridspec(len(rows), 3, height_ratios=[heights[r] for r in rows], left=0.06, right=0.985,
+                          top=0.955, bottom=0.045, hspace=0.5, wspace=0.3)
+    axes: dict[str, Any] = {}
+    first = None
+    for i, r in enumerate(rows):
+        axes[r] = fig.add_subplot(gs[i, :2], sharex=first)
+        first = first or axes[r]
+    split = max(1, len(rows) - 2)
+    ax_txt = fig.add_subplot(gs[:split, 2])
+    ax_xy = fig.add_subplot(gs[split:, 2])
+
+    _draw_sd(axes["sd"], tl, seg)
+    _draw_groups(axes["groups"], tl, seg)
+    _draw_decision(axes["decision"], tl, seg)
+    _draw_tracks(axes["position"], axes["attitude"], tl, data)
+    if "modes" in axes:
+        _draw_modes(axes["modes"], tl)
+    for r, ax in axes.items():
+        for span in tl.not_scored:
+            ax.axvspan(span.t_start_s, span.t_end_s, color="0.88", zorder=0, lw=0)
+        for k, w in enumerate(tl.warnings):
+            ax.axvline(w["t_s"], color="tab:red", alpha=0.7, lw=1.2, label="warning" if (k == 0 and r == "sd") else None)
+        ax.set_xlabel(TIME_LABEL, fontsize=8)
+        ax.tick_params(labelbottom=True, labelsize=8)
+        ax.grid(alpha=0.3)
+    axes["sd"].set_xlim(*tl.t_range_s)
+    axes["sd"].legend(loc="upper left", fontsize=8, ncol=5)
+    _label_not_scored(axes["sd"], tl)
+    fig.suptitle(f"skydrift analysis: {tl.title}", fontsize=12)
+    _draw_summary(ax_txt, tl)
+    _draw_xy(ax_xy, data, tl)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _draw_summary(ax: Any, tl: Timeline) -> None:
+    """The page's words: what happened, the warnings in a pilot's terms, what was not scored."""
+    ax.axis("off")
+    lines = [headline(tl), "", tl.start_text]
+    for w in tl.warnings[:6]:
+        lines += ["", f"warning at t = {w['t_s']:.1f} s: SD {w['sd']:.3g} > T {w['threshold']:.3g}, group {w['group']}",
+                  f"  alert: {w['text']}"]
+    reasons = sorted({s.label for s in tl.not_scored})
+    if reasons:
+        lines += ["", "grey = not scored: " + "; ".join(reasons)]
+    text = "\n".join(textwrap.fill(x, 62, subsequent_indent="  ") if x else "" for x in lines)
+    ax.text(0.0, 1.0, text, transform=ax.transAxes, va="top", ha="left", fontsize=9, family="monospace")
+
+
+def _draw_sd(ax: Any, tl: Timeline, seg: np.ndarray) -> None:
+    t, sd, div = nan_breaks(tl.t_s, seg, tl.sd, tl.divergence)
+    if len(t):
+        ax.plot(t, div, color="0.7", lw=0.5, label="divergence $D_t$")
+        ax.plot(t, sd, color="k", lw=1.2, label="stability drift $SD_t$")
+    ax.axhline(tl.threshold, color="tab:red", ls="--", lw=1.0, label=f"threshold T = {tl.threshold:.3g}")
+    finite = np.isfinite(tl.sd)
+    top = max(tl.threshold * 2.0, float(np.nanpercentile(tl.sd, 99.5)) * 1.2 if finite.any() else 1.0)
+    ax.set_ylim(0, top if np.isfinite(top) and top > 0 else 1.0)
+    ax.set_ylabel("SD (divergence units)")
+    if not tl.scored:
+        ax.text(0.5, 0.5, tl.not_scored_message, transform=ax.transAxes, ha="center", va="center", fontsize=11,
+                wrap=True, color="tab:red", bbox={"facecolor": "white", "edgecolor": "tab:red"})
+
+
+def _label_not_scored(ax: Any, tl: Timeline) -> None:
+    """Write each not-scored reason once, at the top of its first (widest) stretch."""
+    seen: dict[str, Any] = {}
+    for span in tl.not_scored:
+        if span.label not in seen or (span.t_end_s - span.t_start_s) > (seen[span.label].t_end_s - seen[span.label].t_start_s):
+            seen[span.label] = span
+    width = tl.t_range_s[1] - tl.t_range_s[0]
+    for k, span in enumerate(seen.values()):
+        if span.t_end_s - span.t_start_s >= 0.02 * width:
+            label = span.label if len(span.label) <= 40 else span.label[:39] + "…"
+            ax.text(span.t_start_s, 0.02 + 0.07 * k, " not scored: " + label, transform=ax.get_xaxis_transform(),
+                    fontsize=7, va="bottom", color="0.35", clip_on=True)
+
+
+def _draw_groups(ax: Any, tl: Timeline, seg: np.ndarray) -> None:
+    if not tl.groups or tl.group_sd.ndim != 2 or not tl.group_sd.shape[1]:
+        ax.text(0.5, 0.5, "no per-group drift in this result", transform=ax.transAxes, ha="center", va="center")
+        return
+    if tl.group_threshold is not None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = tl.group_sd / np.where(tl.group_threshold > 0, tl.group_threshold, np.nan)
+        t, *cols = nan_breaks(tl.t_s, seg, *[ratio[:, k] for k in range(ratio.shape[1])])
+        for k, (g, y) in enumerate(zip(tl.groups, cols)):
+            ax.plot(t, y, color=group_color(g, k), lw=1.0, label=f"{g} (T_g = {tl.group_threshold[k]:.3g})")
+        ax.axhline(1.0, color="tab:red", ls="--", lw=1.0, label="each group's threshold")
+        ax.set_ylabel("$SD_g / T_g$")
+        if np.nanmax(ratio, initial=0.0) > 30 * max(np.nanmin(ratio[ratio > 0], initial=1.0), 1e-9):
+            ax.set_yscale("log")
+    else:
+        shares = group_shares(tl.group_sd)
+        t, *sh = nan_breaks(tl.t_s, seg, *[shares[:, k] for k in range(shares.shape[1])])
+        ax.stackplot(t, np.nan_to_num(np.vstack(sh)) if len(t) else np.zeros((len(sh), 0)), labels=list(tl.groups),
+                     colors=[group_color(g, k) for k, g in enumerate(tl.groups)], alpha=0.8)
+        ax.set_ylim(0, 1)
+        ax.set_ylabel("share of $SD_t$")
+    ax.legend(loc="upper left", fontsize=7, ncol=4)
+
+
+def _draw_decision(ax: Any, tl: Timeline, seg: np.ndarray) -> None:
+    t, y = nan_breaks(tl.t_s, seg, tl.decision)
+    ax.plot(t, y, color="tab:purple", lw=1.0, label=tl.decision_label)
+    if np.isfinite(tl.decision_limit):
+        name = "persistence needed" if tl.decision_kind == "time_above" else "decision limit"
+        ax.axhline(tl.decision_limit, color="tab:red", ls="--", lw=1.0, label=f"{name} = {tl.decision_limit:.3g}")
+    ax.set_ylabel("s above T" if tl.decision_kind == "time_above" else "statistic")
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
+
+
+def _draw_tracks(ax_p: Any, ax_a: Any, tl: Timeline, data: Any) -> None:
+    seg = data.all_samples.segment
+    ta, pn, pe, pd = nan_breaks(tl.track_t_s, seg, tl.pos_ned_m[:, 0], tl.pos_ned_m[:, 1], tl.pos_ned_m[:, 2])
+    ax_p.plot(ta, pn, label="north")
+    ax_p.plot(ta, pe, label="east")
+    ax_p.plot(ta, -pd, label="up (-down)")
+    ax_p.set_ylabel("position (m)")
+    ax_p.legend(loc="upper left", fontsize=7, ncol=3)
+    ta, r, p, y = nan_breaks(tl.track_t_s, seg, tl.euler_deg[:, 0], tl.euler_deg[:, 1], tl.euler_deg[:, 2])
+    ax_a.plot(ta, r, label="roll")
+    ax_a.plot(ta, p, label="pitch")
+    ax_a2 = ax_a.twinx()
+    ax_a2.plot(ta, y, color="0.5", lw=0.8)
+    ax_a2.set_ylabel("yaw (deg, grey)", fontsize=8)
+    ax_a.set_ylabel("roll, pitch (deg)")
+    ax_a.legend(loc="upper left", fontsize=7, ncol=2)
+
+
+def _draw_modes(ax: Any, tl: Timeline) -> None:
+    names = sorted({m.label for m in tl.modes})
+    for m in tl.modes:
+        k = names.index(m.label)
+        ax.axvspan(m.t_start_s, m.t_end_s, color=f"C{k % 10}", alpha=0.35, lw=0)
+        ax.text((m.t_start_s + m.t_end_s) / 2, 0.5, m.label, ha="center", va="center", fontsize=7, clip_on=True)
+    ax.set_yticks([])
+    ax.set_ylabel("mode")
+
+
+def _draw_xy(ax: Any, data: Any, tl: Timeline) -> None:
+    a, s = data.all_samples, data.samples
+    ax.plot(a.pos_ned_m[:, 1], a.pos_ned_m[:, 0], color="0.7", lw=0.6, label="all")
+    ax.plot(s.pos_ned_m[:, 1], s.pos_ned_m[:, 0], color="tab:blue", lw=0.8, label="scored")
+    for k, w in enumerate(tl.warnings):
+        i = int(np.searchsorted(s.t_s, w["t_s"]))
+        if i < len(s):
+            ax.plot(s.pos_ned_m[i, 1], s.pos_ned_m[i, 0], "v", color="tab:red", ms=9, label="warning" if k == 0 else None)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8)
+    ax.set_title("track from above", fontsize=9)

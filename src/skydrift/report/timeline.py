@@ -1,0 +1,268 @@
+"""What the report shows, on one time axis: the pure extraction shared by the PNG and the HTML page.
+
+``build_timeline(data, result)`` turns a ``LogData`` (``skydrift.telemetry.logs``) and a
+detector's ``DriftResult`` into a ``Timeline``: every series on the log's time (s since
+its first message), the stretches that were not scored and why, the decision state,
+the warnings in a pilot's words, the flight modes when the log has them, and the log's
+start as a date only when it is a wall-clock time.  Both results are understood: the
+0.1 one (one SD against one T, group shares) and the grouped one (``groups``,
+``group_sd`` per group against ``group_threshold``, a decision ``statistic`` against
+``statistic_limit``, ``not_scored``); attributes are read with ``getattr`` so either
+draws what it has.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..alerts import Stage, pilot_text
+from ..frames import euler_from_quat
+
+WALL_CLOCK_MIN_S = 1.0e9
+"""A start time below this (2001-09-09 as UNIX s) is a boot clock, never shown as a date."""
+GAP_FACTOR = 5.0
+"""An interval longer than this many median intervals between scored samples is a gap."""
+OLD_GROUPS = ("position", "velocity", "attitude", "rate")
+"""Group order of the 0.1 result's ``group_sd`` (shares, not per-group thresholds)."""
+
+
+@dataclass(frozen=True)
+class Span:
+    """A time stretch (s, log time) with a label: a not-scored reason or a flight mode."""
+
+    t_start_s: float
+    t_end_s: float
+    label: str
+
+
+@dataclass
+class Timeline:
+    """Everything the report draws (see module docstring); arrays are on ``t_s`` unless named."""
+
+    title: str
+    t_range_s: tuple[float, float]
+    t_s: NDArray[np.float64]
+    sd: NDArray[np.float64]
+    divergence: NDArray[np.float64]
+    threshold: float
+    scored: bool
+    not_scored_message: str
+    groups: tuple[str, ...]
+    group_sd: NDArray[np.float64]
+    group_threshold: NDArray[np.float64] | None
+    decision_kind: str
+    decision: NDArray[np.float64]
+    decision_limit: float
+    decision_label: str
+    track_t_s: NDArray[np.float64]
+    pos_ned_m: NDArray[np.float64]
+    euler_deg: NDArray[np.float64]
+    warnings: list[dict[str, Any]] = field(default_factory=list)
+    not_scored: list[Span] = field(default_factory=list)
+    modes: list[Span] = field(default_factory=list)
+    start_text: str = ""
+    rule: str = ""
+
+
+def start_text(data: Any) -> str:
+    """The log's start for a reader: a UTC date for a wall-clock start, else what the clock is."""
+    t0 = float(getattr(data, "t0_unix_s", float("nan")))
+    if math.isfinite(t0) and t0 >= WALL_CLOCK_MIN_S:
+        return "log start " + datetime.fromtimestamp(t0, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    if math.isfinite(t0):
+        return f"log start at {t0:.1f} s on the vehicle's boot clock (no wall-clock time in the log)"
+    return "log start: no wall-clock time in the log"
+
+
+def nan_breaks(t: NDArray, segment: NDArray | None, *ys: NDArray) -> tuple[NDArray, ...]:
+    """Insert NaN rows at segment changes so plotted lines never bridge a gap."""
+    t = np.asarray(t, dtype=float)
+    if len(t) < 2 or segment is None:
+        return (t, *(np.asarray(y, dtype=float) for y in ys))
+    seg = np.asarray(segment)
+    cut = np.flatnonzero(seg[1:] != seg[:-1]) + 1
+    out = [np.insert(t, cut, np.nan)]
+    for y in ys:
+        out.append(np.insert(np.asarray(y, dtype=float), cut, np.nan, axis=0))
+    return tuple(out)
+
+
+def runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """(first, last) index of each run of True in ``mask``."""
+    m = np.asarray(mask, dtype=np.int8)
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], m, [0]))))
+    return [(int(a), int(b) - 1) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def time_above(clock_s: NDArray, above: NDArray[np.bool_], segment: NDArray | None) -> NDArray[np.float64]:
+    """How long SD has been above T without a break (s on ``clock_s``; 0 below T).
+
+    The 0.1 warning rule fires when this reaches the profile's persistence
+    (``min_duration_s``), so drawing it explains SD above T without a warning.
+    """
+    clock = np.asarray(clock_s, dtype=float)
+    above = np.asarray(above, dtype=bool)
+    seg = np.zeros(len(clock), dtype=np.int64) if segment is None else np.asarray(segment)
+    out = np.zeros(len(clock))
+    start = float("nan")
+    for i in range(len(clock)):
+        if above[i] and (i == 0 or not above[i - 1] or seg[i] != seg[i - 1]):
+            start = clock[i]
+        out[i] = clock[i] - start if above[i] else 0.0
+    return out
+
+
+def _modes(data: Any, t_end_s: float) -> list[Span]:
+    """Flight-mode stretches from ``data.flight_modes`` (sequence of (t_s, name) or dicts), if the log has them."""
+    raw = getattr(data, "flight_modes", None)
+    if raw is None:
+        raw = getattr(data, "modes", None)
+    if not raw:
+        return []
+    pts: list[tuple[float, str]] = []
+    for m in raw:
+        if isinstance(m, dict):
+            t, name = m.get("t_s"), m.get("mode", m.get("name"))
+        elif isinstance(m, (tuple, list)) and len(m) >= 2:
+            t, name = m[0], m[1]
+        else:
+            t, name = getattr(m, "t_s", None), getattr(m, "mode", getattr(m, "name", None))
+        if t is not None and name is not None and math.isfinite(float(t)):
+            pts.append((float(t), str(name)))
+    pts.sort()
+    return [Span(t, pts[i + 1][0] if i + 1 < len(pts) else t_end_s, name) for i, (t, name) in enumerate(pts)]
+
+
+def _not_scored(data: Any, result: Any, t_s: NDArray, sd: NDArray, segment: NDArray | None) -> list[Span]:
+    """The not-scored stretches: the result's own list when it has one, else derived from the log."""
+    own = getattr(result, "not_scored", None)
+    if own is not None:
+        spans = []
+        for d in own:
+            get = d.get if isinstance(d, dict) else (lambda k, _d=d: getattr(_d, k, None))
+            a, b = get("t_start_s"), get("t_end_s")
+            if a is not None and b is not None:
+                spans.append(Span(float(a), float(b), str(get("reason") or "not scored")))
+        return spans
+    spans: list[Span] = []
+    a = data.all_samples
+    airborne = np.asarray(getattr(data, "airborne", np.ones(len(a), bool)), dtype=bool)
+    rule = getattr(data, "airborne_rule", "")
+    reason = "on the ground / not airborne" + (f" ({rule})" if rule else "")
+    ta = np.asarray(a.t_s, dtype=float)
+    for i, j in runs(~airborne):
+        spans.append(Span(float(ta[i]), float(ta[min(j + 1, len(ta) - 1)]), reason))
+    if len(t_s):
+        for i, j in runs(~np.isfinite(sd)):
+            spans.append(Span(float(t_s[i]), float(t_s[min(j + 1, len(t_s) - 1)]), "SD window filling"))
+        dt = np.diff(t_s)
+        if dt.size:
+            med = float(np.median(dt[dt > 0])) if (dt > 0).any() else 0.0
+            for k in np.flatnonzero(dt > GAP_FACTOR * med if med > 0 else np.zeros_like(dt, bool)):
+                spans.append(Span(float(t_s[k]), float(t_s[k + 1]), "telemetry gap"))
+    return sorted(spans, key=lambda s: s.t_start_s)
+
+
+def never_scored_reason(data: Any, result: Any) -> str:
+    """Why a log has no SD at all ('' when it was scored)."""
+    n = len(data.samples)
+    sd = np.asarray(getattr(result, "sd", np.zeros(0)), dtype=float)
+    if n and np.isfinite(sd).any():
+        return ""
+    notes = [str(x) for x in (getattr(data, "notes", None) or [])]
+    if not n:
+        why = "no airborne sample" if len(data.all_samples) else "no aligned sample in the log"
+    else:
+        why = f"only {n} airborne samples: the SD window never filled"
+    return "This log was never scored: " + why + (". " + "; ".join(notes) if notes else ".")
+
+
+def _warning_records(result: Any, decision_kind: str) -> list[dict[str, Any]]:
+    out = []
+    for w in getattr(result, "warnings", []) or []:
+        group = getattr(w, "group", None) or getattr(w, "dominant", "") or ""
+        sd, thr = float(getattr(w, "sd", float("nan"))), float(getattr(w, "threshold", float("nan")))
+        out.append({
+            "t_s": float(w.t_s), "t_boot_s": float(getattr(w, "t_boot_s", float("nan"))),
+            "t_cross_s": float(getattr(w, "t_cross_s", float("nan"))), "sd": sd, "threshold": thr, "group": str(group),
+            "contributions": dict(getattr(w, "contributions", {}) or {}), "text": pilot_text(group, Stage.WARNING),
+        })
+    return out
+
+
+def build_timeline(data: Any, result: Any, *, title: str | None = None, persistence_s: float | None = None) -> Timeline:
+    """The report's content for ``data`` scored into ``result`` (see module docstring).
+
+    Parameters
+    ----------
+    data : LogData
+    result : DriftResult (0.1 or grouped)
+    title : heading (default: the log's file name).
+    persistence_s : the profile's ``min_duration_s`` (s), drawn as the limit of the time
+        above T for a 0.1 result; None when not known.
+    """
+    s, a = data.samples, data.all_samples
+    t_s = np.asarray(s.t_s, dtype=float)
+    segment = getattr(result, "segment", None)
+    if segment is None:
+        segment = s.segment
+    sd = np.asarray(result.sd, dtype=float)
+    thr = float(result.threshold)
+    ta = np.asarray(a.t_s, dtype=float)
+    ends = [x for x in (ta[:1], ta[-1:], t_s[:1], t_s[-1:]) if x.size]
+    t_range = (float(min(e[0] for e in ends)), float(max(e[0] for e in ends))) if ends else (0.0, 1.0)
+    if t_range[1] <= t_range[0]:
+        t_range = (t_range[0], t_range[0] + 1.0)
+    groups = tuple(getattr(result, "groups", ()) or ())
+    gsd = np.asarray(getattr(result, "group_sd", np.zeros((len(t_s), 0))), dtype=float)
+    gthr = getattr(result, "group_threshold", None)
+    if groups and gthr is not None:
+        group_threshold = np.asarray(gthr, dtype=float)
+    else:
+        groups = OLD_GROUPS[: gsd.shape[1]] if gsd.ndim == 2 else ()
+        group_threshold = None
+    stat = getattr(result, "statistic", None)
+    if stat is not None and getattr(result, "statistic_limit", None) is not None:
+        decision_kind = "statistic"
+        decision = np.asarray(stat, dtype=float)
+        limit = float(result.statistic_limit)
+        label = "decision statistic"
+    else:
+        decision_kind = "time_above"
+        tb = np.asarray(getattr(result, "t_boot_s", np.full(len(t_s), np.nan)), dtype=float)
+        clock = np.where(np.isfinite(tb), tb, t_s) if np.isfinite(tb).all() else t_s
+        decision = time_above(clock, np.asarray(result.above, dtype=bool), segment)
+        limit = float(persistence_s) if persistence_s is not None else float("nan")
+        label = "time SD has been above T (s)"
+    eul = np.degrees(euler_from_quat(a.q_nb)) if len(a) else np.zeros((0, 3))
+    reason = never_scored_reason(data, result)
+    return Timeline(
+        title=title or Path(str(getattr(data, "source", "log"))).name,
+        t_range_s=t_range, t_s=t_s, sd=sd, divergence=np.asarray(result.divergence, dtype=float), threshold=thr,
+        scored=not reason, not_scored_message=reason, groups=groups, group_sd=gsd, group_threshold=group_threshold,
+        decision_kind=decision_kind, decision=decision, decision_limit=limit, decision_label=label,
+        track_t_s=ta, pos_ned_m=np.asarray(a.pos_ned_m, dtype=float), euler_deg=eul,
+        warnings=_warning_records(result, decision_kind), not_scored=_not_scored(data, result, t_s, sd, segment),
+        modes=_modes(data, t_range[1]), start_text=start_text(data), rule=str(getattr(result, "rule", "") or ""),
+    )
+
+
+def headline(tl: Timeline) -> str:
+    """One sentence: did it warn, when and why (plain text)."""
+    if not tl.scored:
+        return tl.not_scored_message
+    if not tl.warnings:
+        peak = float(np.nanmax(tl.sd)) if np.isfinite(tl.sd).any() else float("nan")
+        return f"No warning: the stability drift peaked at {peak:.3g}, threshold T = {tl.threshold:.3g}."
+    w = tl.warnings[0]
+    more = f" ({len(tl.warnings) - 1} more later)" if len(tl.warnings) > 1 else ""
+    boot = f" (vehicle clock {w['t_boot_s']:.1f} s)" if math.isfinite(w["t_boot_s"]) else ""
+    return (f"Warned at t = {w['t_s']:.1f} s{boot}{more}: stability drift {w['sd']:.3g} above its threshold "
+            f"{w['threshold']:.3g}, mostly from the {w['group'] or 'unknown'} group - pilot alert \"{w['text']}\".")

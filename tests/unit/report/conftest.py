@@ -1,0 +1,40 @@
+"""Fixtures: the synthetic analysed flight (``browser.flights``), with the 0.1 result and a grouped one."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from browser.flights import make_log, synthetic_profile  # tests/ is on sys.path (tests/conftest.py): one flight for unit and browser tests
+from skydrift.detector import StabilityDriftDetector
+
+
+@pytest.fixture(scope="session")
+def profile():
+    return synthetic_profile()
+
+
+@pytest.fixture(scope="session")
+def analysed(profile):
+    data = make_log()
+    return data, StabilityDriftDetector(profile).run(data.samples)
+
+
+@pytest.fixture(scope="session")
+def grouped(analysed):
+    """The grouped result of the new detector, faked from the 0.1 one (fields as its interface names them)."""
+    data, r = analysed
+    g = np.sqrt(np.clip(r.group_sd, 0, None))
+    thr = np.nanpercentile(g[: len(g) // 3], 95, axis=0)
+    with np.errstate(invalid="ignore"):
+        ratio = g / thr
+    stat = np.where(np.isfinite(ratio).any(axis=1), np.nanmax(np.where(np.isfinite(ratio), ratio, -np.inf), axis=1), 0.0)
+    warnings = [SimpleNamespace(**vars(w), group="velocity") for w in r.warnings]
+    return data, SimpleNamespace(t_s=r.t_s, t_boot_s=r.t_boot_s, divergence=r.divergence, sd=r.sd, residuals=r.residuals,
+                                 above=r.above, threshold=r.threshold, segment=r.segment, warnings=warnings,
+                                 groups=("position", "velocity", "attitude", "rate"), group_sd=g, group_threshold=thr,
+                                 statistic=stat, statistic_limit=1.0, rule="default",
+                                 not_scored=[{"t_start_s": 0.0, "t_end_s": 4.0, "reason": "on the ground"},
+                                             {"t_start_s": 30.0, "t_end_s": 31.0, "reason": "estimator reset"}])

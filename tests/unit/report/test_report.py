@@ -1,0 +1,122 @@
+import re
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from skydrift.report import build_timeline, plot_report, write_html
+from skydrift.report.timeline import headline, runs, start_text, time_above
+
+from browser.flights import make_log
+
+
+def test_time_above_counts_the_persistence_on_the_given_clock():
+    clock = np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    above = np.array([0, 1, 1, 1, 0, 1, 1], bool)
+    seg = np.array([0, 0, 0, 0, 0, 0, 1])
+    np.testing.assert_allclose(time_above(clock, above, seg), [0, 0, 1, 2, 0, 0, 0])
+
+
+def test_runs():
+    assert runs(np.array([1, 1, 0, 1, 0, 0, 1], bool)) == [(0, 1), (3, 3), (6, 6)]
+    assert runs(np.zeros(3, bool)) == []
+
+
+def test_start_text_never_shows_a_boot_time_as_a_date():
+    from types import SimpleNamespace as NS
+
+    assert start_text(NS(t0_unix_s=1_765_000_000.0)).startswith("log start 2025-12-06")
+    boot = start_text(NS(t0_unix_s=123.4, kind="ulog"))
+    assert "boot clock" in boot and "19" not in boot.split("at")[0]
+    assert "no wall-clock" in start_text(NS(t0_unix_s=float("nan")))
+
+
+def test_timeline_of_an_old_result(analysed, profile):
+    data, result = analysed
+    tl = build_timeline(data, result, persistence_s=profile.min_duration_s)
+    assert tl.scored and tl.warnings
+    # one time axis spanning the whole log (ground included), not just the scored samples
+    assert tl.t_range_s == (pytest.approx(data.all_samples.t_s[0]), pytest.approx(data.all_samples.t_s[-1]))
+    w = tl.warnings[0]
+    assert w["group"] == result.warnings[0].dominant and w["text"].startswith("skydrift: ")
+    # the decision state explains the warning: it fires when the time above T reaches the persistence
+    i = int(np.searchsorted(tl.t_s, w["t_s"]))
+    assert tl.decision[i] == pytest.approx(profile.min_duration_s, abs=0.05)
+    assert (tl.decision[:i] < profile.min_duration_s).all()
+    reasons = {s.label for s in tl.not_scored}
+    assert "on the ground / not airborne (test rule)" in reasons and "SD window filling" in reasons
+    ground = [s for s in tl.not_scored if s.label.startswith("on the ground")]
+    assert ground[0].t_start_s == pytest.approx(data.all_samples.t_s[0])
+    assert ground[-1].t_end_s == pytest.approx(data.all_samples.t_s[-1])
+    assert "Warned at t = " in headline(tl)
+
+
+def test_timeline_of_a_grouped_result(grouped):
+    data, result = grouped
+    tl = build_timeline(data, result)
+    assert tl.groups == result.groups and tl.group_threshold is not None
+    assert tl.decision_kind == "statistic" and tl.decision_limit == 1.0
+    assert [s.label for s in tl.not_scored] == ["on the ground", "estimator reset"]
+    assert tl.warnings[0]["group"] == "velocity"
+    assert tl.warnings[0]["text"] == "skydrift: velocity/accel inconsistency - land soon"
+
+
+def test_never_scored_log_says_so(profile, tmp_path):
+    from skydrift.detector import StabilityDriftDetector
+
+    data = make_log(airborne_from=0, airborne_to=0)
+    result = StabilityDriftDetector(profile).run(data.samples)
+    tl = build_timeline(data, result)
+    assert not tl.scored and "never scored" in tl.not_scored_message and "no airborne sample" in tl.not_scored_message
+    assert "a test note" in tl.not_scored_message
+    png = plot_report(data, result, tmp_path / "r.png")
+    assert imread(png).shape[0] > 500
+    page = write_html(tmp_path / "r.html", data=data, result=result).read_text()
+    assert "This log was never scored" in page
+
+
+@pytest.mark.parametrize("which", ["analysed", "grouped"])
+def test_png_has_one_shared_time_axis(which, request, tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    data, result = request.getfixturevalue(which)
+    saved = {}
+    orig = matplotlib.figure.Figure.savefig
+
+    def spy(self, *a, **k):
+        saved["fig"] = self
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    p = plot_report(data, result, tmp_path / "report.png", persistence_s=6.0)
+    assert p.stat().st_size > 10_000
+    axes = [ax for ax in saved["fig"].axes if ax.get_xlabel().startswith("time since")]
+    assert len(axes) >= 5
+    lims = {tuple(np.round(ax.get_xlim(), 6)) for ax in axes}
+    assert len(lims) == 1, f"time panels disagree on the x range: {lims}"
+    assert lims.pop() == pytest.approx((data.all_samples.t_s[0], data.all_samples.t_s[-1]))
+    # every time panel carries the warning line
+    for ax in axes:
+        xs = [ln.get_xdata()[0] for ln in ax.get_lines() if ln.get_color() == "tab:red" and len(ln.get_xdata()) == 2
+              and ln.get_xdata()[0] == ln.get_xdata()[1]]
+        assert pytest.approx(result.warnings[0].t_s) in xs
+
+
+@pytest.mark.parametrize("which", ["analysed", "grouped"])
+def test_html_is_self_contained_and_carries_the_story(which, request, tmp_path):
+    data, result = request.getfixturevalue(which)
+    page = write_html(tmp_path / "report.html", data=data, result=result, summary={"log": "x.tlog", "_result": object()}).read_text()
+    # no network: no script, stylesheet or image fetched from elsewhere
+    assert not re.search(r"""<(script|link|img)[^>]+(src|href)=["']?(https?:)?//""", page, re.I)
+    assert "Bokeh" in page and "Warned at t = " in page
+    assert "skydrift: velocity/accel inconsistency - land soon" in page or result.warnings[0].dominant != "velocity"
+    assert "Not scored" in page and "<td>_result" not in page
+
+
+def test_static_page_without_data_still_works(tmp_path):
+    png = tmp_path / "r.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n fake")
+    page = write_html(tmp_path / "r.html", png=png, summary={"log": "a"}, warnings=[{"t_s": 1.0, "dominant": "rate"}]).read_text()
+    assert "data:image/png;base64," in page and "rate" in page
+    with pytest.raises(ValueError, match="needs data and result"):
+        write_html(tmp_path / "x.html")
