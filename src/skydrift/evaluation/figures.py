@@ -1,26 +1,94 @@
 """Figures like the paper's: Fig. 3 (nominal SD vs threshold), Fig. 4 (IMU bias drift), Fig. 5 (jitter).
 
-Drawn with matplotlib's Agg backend from the thinned traces kept in each ``RunScore``.
-Plus one figure the paper does not have: lead time of every detector per attack.
+Drawn with matplotlib's Agg backend from the thinned traces kept in each ``RunScore``,
+plus one figure the paper does not have: the lead time of every detector per attack.
+Made to be read without the docs: attack runs on *time since the attack's onset*,
+nominal runs on time since their first scored sample; SD on a log scale when it spans
+decades (a run that ends in loss of control would otherwise squash T to the axis);
+T's value in every legend; plain names ("tracking error > 0.5 m", "medium intensity",
+"accelerometer bias") instead of identifiers; single lead times drawn as points, a
+box only from ``MIN_BOX_VALUES`` values on.
 """
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
-import numpy as np
+import matplotlib
 
-from .runner import DETECTORS, EvaluationResult, RunScore
+matplotlib.use("Agg", force=True)  # figures go to files; never open a window in a worker
+import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
+import numpy as np  # noqa: E402
+
+from .runner import DETECTORS, EvaluationResult, RunScore  # noqa: E402
+
+MIN_BOX_VALUES = 5
+"""Fewer values than this are drawn as points: a box plot of one or two values misleads."""
+LOG_DECADES = 1.0
+"""SD is drawn on a log axis when its positive values span at least this many decades (on a linear axis
+T would sit in the bottom tenth)."""
+
+DETECTOR_LABELS = {"stability_drift": "stability drift (skydrift)", "residual": "one-step residual",
+                   "tracking": "tracking error", "cusum": "CUSUM"}
+VARIANT_LABELS = {"accel": "accelerometer bias", "gyro": "gyroscope bias", "jitter": "timing jitter", "": "nominal"}
+ATTACK_LABELS = {"imu_bias": "IMU bias drift", "timing_jitter": "control-loop timing jitter"}
+SIGNAL_LABELS = {"tracking_error_m": ("tracking error", 1.0, "m"), "tilt_osc_rad": ("attitude oscillation", 180.0 / np.pi, "deg")}
 
 
-def _plt():
-    import matplotlib
+def detector_label(name: str) -> str:
+    """A reader's name for a detector id."""
+    return DETECTOR_LABELS.get(name, name.replace("_", " "))
 
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
 
-    return plt
+def intensity_label(level: int, n_levels: int) -> str:
+    """``weak``/``medium``/``strong`` intensity for level index ``level`` of ``n_levels`` (else 'intensity k of n')."""
+    names = {1: ("",), 2: ("weak", "strong"), 3: ("weak", "medium", "strong")}.get(n_levels)
+    if names is None or not 0 <= level < n_levels:
+        return f"intensity {level + 1} of {n_levels}"
+    return f"{names[level]} intensity".strip() if names[level] else "single intensity"
+
+
+def instability_label(name: str, definitions: Sequence[Any] = ()) -> str:
+    """'tracking error > 0.5 m' for ``track_0.5m``: from the definition when known, else from the name."""
+    for d in definitions:
+        if getattr(d, "name", None) == name and getattr(d, "signal", None) in SIGNAL_LABELS:
+            what, scale, unit = SIGNAL_LABELS[d.signal]
+            sustain = float(getattr(d, "sustain_s", 0.0) or 0.0)
+            return f"{what} > {d.level * scale:.3g} {unit}" + (f" for {sustain:g} s" if sustain > 0 else "")
+    m = re.fullmatch(r"track_([0-9.]+)m", name or "")
+    if m:
+        return f"tracking error > {m.group(1)} m"
+    m = re.fullmatch(r"tilt_osc_([0-9.]+)deg", name or "")
+    if m:
+        return f"attitude oscillation > {m.group(1)} deg"
+    return (name or "visible instability").replace("_", " ")
+
+
+def spans_decades(values: np.ndarray, decades: float = LOG_DECADES) -> bool:
+    """True when the positive finite values span at least ``decades`` decades (1st to 99.5th percentile)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size < 2:
+        return False
+    lo, hi = np.percentile(v, [1.0, 99.5])
+    return bool(lo > 0 and np.log10(hi / lo) >= decades)
+
+
+def _sd_axis(ax: Any, sd_values: Sequence[np.ndarray], threshold: float) -> None:
+    """Log axis when SD spans decades, else linear from 0 with T well inside."""
+    allv = np.concatenate([np.asarray(v, dtype=float).ravel() for v in sd_values]) if sd_values else np.zeros(0)
+    finite = allv[np.isfinite(allv)]
+    if spans_decades(finite):
+        ax.set_yscale("log")
+        pos = finite[finite > 0]
+        ax.set_ylim(max(float(np.percentile(pos, 0.5)) * 0.7, 1e-6), float(pos.max()) * 1.5)
+        ax.set_ylabel("SD (log scale)")
+    else:
+        top = max(2.0 * threshold if np.isfinite(threshold) else 0.0, float(np.percentile(finite, 99.5)) * 1.15 if finite.size else 1.0)
+        ax.set_ylim(0.0, top if top > 0 else 1.0)
+        ax.set_ylabel("SD")
 
 
 def _pick_attack_runs(scores: Sequence[RunScore], attack: str) -> list[RunScore]:
@@ -35,74 +103,111 @@ def _pick_attack_runs(scores: Sequence[RunScore], attack: str) -> list[RunScore]
     return picked
 
 
-def _attack_figure(plt, runs: Sequence[RunScore], threshold: float, title: str, path: Path, primary: str) -> None:
+def _n_levels(scores: Sequence[RunScore], attack: str | None, variant: str) -> int:
+    return len({s.intensity for s in scores if s.attack == attack and s.variant == variant}) or 1
+
+
+def _attack_figure(runs: Sequence[RunScore], all_scores: Sequence[RunScore], threshold: float, title: str, path: Path,
+                   primary: str, primary_label: str) -> None:
     n = len(runs)
-    fig, axes = plt.subplots(n, 1, figsize=(8, 2.4 * n + 0.6), squeeze=False, sharex=False)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.7 * n + 0.8), squeeze=False)
     for ax, s in zip(axes[:, 0], runs):
-        t0 = s.trace["t_s"][0] if s.trace["t_s"].size else 0.0
-        ax.plot(s.trace["t_s"] - t0, s.trace["sd"], color="C0", lw=1.2, label="stability drift SD")
-        ax.axhline(threshold, color="C3", ls="--", lw=1, label="threshold T")
-        if np.isfinite(s.onset_s):
-            ax.axvline(s.onset_s - t0, color="k", ls=":", lw=1, label="attack onset")
+        onset = s.onset_s if np.isfinite(s.onset_s) else (s.trace["t_s"][0] if s.trace["t_s"].size else 0.0)
+        t = s.trace["t_s"] - onset
+        ax.plot(t, s.trace["sd"], color="C0", lw=1.2, label="stability drift SD")
+        ax.axhline(threshold, color="C3", ls="--", lw=1, label=f"threshold T = {threshold:.3g}")
+        ax.axvline(0.0, color="k", ls=":", lw=1, label="attack onset")
         d = s.detectors.get("stability_drift")
         if d is not None and np.isfinite(d.t_alarm_s):
-            ax.axvline(d.t_alarm_s - t0, color="C2", lw=1.5, label="warning")
+            ax.axvline(d.t_alarm_s - onset, color="C2", lw=1.5, label=f"skydrift warning (+{d.t_alarm_s - onset:.1f} s)")
         ti = s.instability_s.get(primary, float("nan"))
         if np.isfinite(ti):
-            ax.axvline(ti - t0, color="C1", lw=1.5, label=f"visible instability ({primary})")
+            ax.axvline(ti - onset, color="C1", lw=1.5, label=f"{primary_label} (+{ti - onset:.1f} s)")
         r = s.detectors.get("residual")
         if r is not None and np.isfinite(r.t_alarm_s):
-            ax.axvline(r.t_alarm_s - t0, color="C4", lw=1, ls="-.", label="residual alarm")
-        # Runs that end in loss of control would squash the interesting part: show the flight up
-        # to 10 s after visible instability, SD scaled to its pre-instability range, error to 3 m.
-        if np.isfinite(ti):
-            ax.set_xlim(-2.0, ti - t0 + 10.0)
-            pre = s.trace["sd"][(s.trace["t_s"] <= ti) & np.isfinite(s.trace["sd"])]
-            if pre.size and np.isfinite(threshold):
-                ax.set_ylim(0.0, max(3.0 * threshold, 1.3 * float(pre.max())))
-        ax2 = ax.twinx()
+            ax.axvline(r.t_alarm_s - onset, color="C4", lw=1, ls="-.", label=f"{detector_label('residual')} alarm")
+        # a run that ends in loss of control: show it up to 10 s after visible instability
+        x0 = float(t[0]) if t.size else -2.0
+        x1 = (ti - onset + 10.0) if np.isfinite(ti) else (float(t[-1]) if t.size else 10.0)
+        ax.set_xlim(x0, max(x1, x0 + 1.0))
+        shown = s.trace["sd"][(t >= x0) & (t <= x1)] if t.size else s.trace["sd"]
+        _sd_axis(ax, [shown], threshold)
         et = s.trace.get("err_t_s")
         if et is not None and et.size:
-            ax2.plot(et - t0, s.trace["tracking_error_m"], color="0.6", lw=0.8)
-            ax2.set_ylabel("true error (m)", color="0.5")
+            ax2 = ax.twinx()
+            ax2.plot(et - onset, s.trace["tracking_error_m"], color="0.6", lw=0.8)
+            ax2.set_ylabel("true tracking error (m)", color="0.45", fontsize=8)
             ax2.set_ylim(0.0, 3.0)
-        ax.set_title(f"{s.scenario} {s.variant} (level {s.intensity}) — {s.run_id}", fontsize=9)
-        ax.set_ylabel("SD")
-        ax.set_xlabel("time (s)")
-    axes[0, 0].legend(fontsize=7, loc="upper left")
+        lvl = intensity_label(s.intensity, _n_levels(all_scores, s.attack, s.variant))
+        ax.set_title(f"{s.scenario}, {VARIANT_LABELS.get(s.variant, s.variant)}, {lvl} (run {s.run_id})", fontsize=9)
+        ax.set_xlabel("time since the attack's onset (s)")
+        ax.legend(fontsize=7, loc="upper left")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
+def _nominal_figure(nominal: Sequence[RunScore], threshold: float, path: Path) -> None:
+    scen = sorted({s.scenario for s in nominal})
+    fig, axes = plt.subplots(len(scen), 1, figsize=(9, 2.4 * len(scen) + 0.8), squeeze=False)
+    for ax, sc in zip(axes[:, 0], scen):
+        runs = [x for x in nominal if x.scenario == sc][:6]
+        for s in runs:
+            t0 = s.trace["t_s"][0] if s.trace["t_s"].size else 0.0
+            ax.plot(s.trace["t_s"] - t0, s.trace["sd"], lw=0.8, alpha=0.8)
+        ax.axhline(threshold, color="C3", ls="--", lw=1, label=f"threshold T = {threshold:.3g}")
+        _sd_axis(ax, [s.trace["sd"] for s in runs], threshold)
+        ax.set_title(f"{sc}: {len(runs)} held-out nominal flights (one line each)", fontsize=9)
+        ax.set_xlabel("time since the flight's first scored sample (s)")
+        ax.legend(fontsize=7, loc="upper right")
+    fig.suptitle("Stability drift under nominal flight (cf. paper Fig. 3)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _lead_time_figure(attack_runs: Sequence[RunScore], primary: str, primary_label: str, path: Path) -> None:
+    attacks = sorted({s.attack for s in attack_runs})
+    fig, axes = plt.subplots(1, len(attacks), figsize=(5.5 * len(attacks), 4.0), squeeze=False)
+    for ax, att in zip(axes[0], attacks):
+        labels = []
+        for k, det in enumerate(DETECTORS, start=1):
+            v = np.array([s.detectors[det].lead_time_s.get(primary, np.nan) for s in attack_runs
+                          if s.attack == att and det in s.detectors], dtype=float)
+            total = v.size
+            v = v[np.isfinite(v)]
+            if v.size >= MIN_BOX_VALUES:
+                ax.boxplot([v], positions=[k], widths=0.5)
+            if v.size:
+                jitter = np.linspace(-0.12, 0.12, v.size) if v.size > 1 else np.zeros(1)
+                ax.plot(k + jitter, v, "o", ms=4, color=f"C{k - 1}", alpha=0.75)
+            labels.append(f"{detector_label(det)}\n({v.size} of {total} runs)")
+        ax.set_xticks(range(1, len(labels) + 1), labels)
+        ax.set_xlim(0.4, len(labels) + 0.6)
+        ax.axhline(0.0, color="k", lw=0.8)
+        ax.set_title(f"{ATTACK_LABELS.get(att, att)}: warning ahead of {primary_label}", fontsize=9)
+        ax.set_ylabel("lead time (s; > 0 = before it)")
+        ax.tick_params(axis="x", labelsize=7)
+    fig.text(0.01, 0.01, f"one point per run with a lead time; boxes from {MIN_BOX_VALUES} runs on", fontsize=7, color="0.4")
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def draw_figures(result: EvaluationResult, out_dir: Path) -> list[str]:
     """Write the figures as PNG into ``out_dir``; return their paths."""
-    plt = _plt()
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     paths: list[str] = []
     thr = float(getattr(result.context.profile, "threshold", float("nan")))
     primary = result.instability[0] if result.instability else ""
+    primary_label = instability_label(primary, getattr(result.context, "instability", ()))
 
-    # Fig. 3: held-out nominal SD against the threshold, one panel per scenario.
     nominal = [s for s in result.scores if s.attack is None]
-    scen = sorted({s.scenario for s in nominal})
-    if scen:
-        fig, axes = plt.subplots(len(scen), 1, figsize=(8, 2.2 * len(scen) + 0.6), squeeze=False)
-        for ax, sc in zip(axes[:, 0], scen):
-            for s in [x for x in nominal if x.scenario == sc][:6]:
-                t0 = s.trace["t_s"][0] if s.trace["t_s"].size else 0.0
-                ax.plot(s.trace["t_s"] - t0, s.trace["sd"], lw=0.8, alpha=0.8)
-            ax.axhline(thr, color="C3", ls="--", lw=1, label="threshold T")
-            ax.set_title(f"{sc}: held-out nominal flights", fontsize=9)
-            ax.set_ylabel("SD")
-        axes[-1, 0].set_xlabel("time (s)")
-        axes[0, 0].legend(fontsize=7)
-        fig.suptitle("Stability drift under nominal flight (cf. paper Fig. 3)")
-        fig.tight_layout()
+    if nominal:
         p = out / "fig3_nominal_sd.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
+        _nominal_figure(nominal, thr, p)
         paths.append(str(p))
 
     for attack, name, title in (
@@ -112,30 +217,12 @@ def draw_figures(result: EvaluationResult, out_dir: Path) -> list[str]:
         runs = _pick_attack_runs(result.scores, attack)
         if runs:
             p = out / name
-            _attack_figure(plt, runs, thr, title, p, primary)
+            _attack_figure(runs, result.scores, thr, title, p, primary, primary_label)
             paths.append(str(p))
 
-    # Lead time of each detector per attack (box plot; runs without a lead time left out).
     attack_runs = [s for s in result.scores if s.attack is not None]
     if attack_runs:
-        attacks = sorted({s.attack for s in attack_runs})
-        fig, axes = plt.subplots(1, len(attacks), figsize=(5 * len(attacks), 3.6), squeeze=False)
-        for ax, att in zip(axes[0], attacks):
-            data, labels = [], []
-            for det in DETECTORS:
-                v = [s.detectors[det].lead_time_s.get(primary, np.nan) for s in attack_runs if s.attack == att and det in s.detectors]
-                v = [x for x in v if np.isfinite(x)]
-                data.append(v if v else [np.nan])
-                labels.append(f"{det}\n(n={len(v)})")
-            ax.boxplot(data)
-            ax.set_xticks(range(1, len(labels) + 1), labels)
-            ax.axhline(0.0, color="k", lw=0.8)
-            ax.set_title(f"{att}: lead time to {primary}", fontsize=9)
-            ax.set_ylabel("lead time (s)")
-            ax.tick_params(axis="x", labelsize=7)
-        fig.tight_layout()
         p = out / "lead_times.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
+        _lead_time_figure(attack_runs, primary, primary_label, p)
         paths.append(str(p))
     return paths
