@@ -22,6 +22,7 @@ matplotlib.use("Agg", force=True)  # figures go to files; never open a window in
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
 
+from .protocol import IMU_BIAS_LEVELS, JITTER_LEVELS  # noqa: E402
 from .runner import DETECTORS, EvaluationResult, RunScore  # noqa: E402
 
 MIN_BOX_VALUES = 5
@@ -30,15 +31,15 @@ LOG_DECADES = 1.0
 """SD is drawn on a log axis when its positive values span at least this many decades (on a linear axis
 T would sit in the bottom tenth)."""
 
-DETECTOR_LABELS = {"stability_drift": "stability drift (skydrift)", "residual": "one-step residual",
-                   "tracking": "tracking error", "cusum": "CUSUM"}
+DETECTOR_LABELS = {"stability_drift": "stability drift\n(skydrift)", "residual": "one-step\nresidual",
+                   "tracking": "tracking\nerror", "cusum": "CUSUM", "ewma": "EWMA"}
 VARIANT_LABELS = {"accel": "accelerometer bias", "gyro": "gyroscope bias", "jitter": "timing jitter", "": "nominal"}
 ATTACK_LABELS = {"imu_bias": "IMU bias drift", "timing_jitter": "control-loop timing jitter"}
 SIGNAL_LABELS = {"tracking_error_m": ("tracking error", 1.0, "m"), "tilt_osc_rad": ("attitude oscillation", 180.0 / np.pi, "deg")}
 
 
 def detector_label(name: str) -> str:
-    """A reader's name for a detector id."""
+    """A reader's name for a detector id (may hold a line break, for tick labels)."""
     return DETECTOR_LABELS.get(name, name.replace("_", " "))
 
 
@@ -104,7 +105,10 @@ def _pick_attack_runs(scores: Sequence[RunScore], attack: str) -> list[RunScore]
 
 
 def _n_levels(scores: Sequence[RunScore], attack: str | None, variant: str) -> int:
-    return len({s.intensity for s in scores if s.attack == attack and s.variant == variant}) or 1
+    """How many intensity levels the protocol defines for this attack (a quick run scores only some)."""
+    defined = {"imu_bias": len(IMU_BIAS_LEVELS.get(variant, ())), "timing_jitter": len(JITTER_LEVELS)}.get(attack or "", 0)
+    seen = {s.intensity for s in scores if s.attack == attack and s.variant == variant}
+    return max(defined, max(seen, default=-1) + 1, 1)
 
 
 def _attack_figure(runs: Sequence[RunScore], all_scores: Sequence[RunScore], threshold: float, title: str, path: Path,
@@ -125,7 +129,7 @@ def _attack_figure(runs: Sequence[RunScore], all_scores: Sequence[RunScore], thr
             ax.axvline(ti - onset, color="C1", lw=1.5, label=f"{primary_label} (+{ti - onset:.1f} s)")
         r = s.detectors.get("residual")
         if r is not None and np.isfinite(r.t_alarm_s):
-            ax.axvline(r.t_alarm_s - onset, color="C4", lw=1, ls="-.", label=f"{detector_label('residual')} alarm")
+            ax.axvline(r.t_alarm_s - onset, color="C4", lw=1, ls="-.", label=f"{detector_label('residual')} alarm".replace("\n", " "))
         # a run that ends in loss of control: show it up to 10 s after visible instability
         x0 = float(t[0]) if t.size else -2.0
         x1 = (ti - onset + 10.0) if np.isfinite(ti) else (float(t[-1]) if t.size else 10.0)
@@ -182,12 +186,12 @@ def _lead_time_figure(attack_runs: Sequence[RunScore], primary: str, primary_lab
             if v.size:
                 jitter = np.linspace(-0.12, 0.12, v.size) if v.size > 1 else np.zeros(1)
                 ax.plot(k + jitter, v, "o", ms=4, color=f"C{k - 1}", alpha=0.75)
-            labels.append(f"{detector_label(det)}\n({v.size} of {total} runs)")
+            labels.append(f"{detector_label(det)}\n{v.size} of {total} runs")
         ax.set_xticks(range(1, len(labels) + 1), labels)
         ax.set_xlim(0.4, len(labels) + 0.6)
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_title(f"{ATTACK_LABELS.get(att, att)}: warning ahead of {primary_label}", fontsize=9)
-        ax.set_ylabel("lead time (s; > 0 = before it)")
+        ax.set_ylabel("lead time (s), > 0: warned before")
         ax.tick_params(axis="x", labelsize=7)
     fig.text(0.01, 0.01, f"one point per run with a lead time; boxes from {MIN_BOX_VALUES} runs on", fontsize=7, color="0.4")
     fig.tight_layout(rect=(0, 0.03, 1, 1))

@@ -118,8 +118,8 @@ def _draw_summary(ax: Any, tl: Timeline) -> None:
     reasons = sorted({s.label for s in tl.not_scored})
     if reasons:
         lines += ["", "grey = not scored: " + "; ".join(reasons)]
-    text = "\n".join(textwrap.fill(x, 62, subsequent_indent="  ") if x else "" for x in lines)
-    ax.text(0.0, 1.0, text, transform=ax.transAxes, va="top", ha="left", fontsize=9, family="monospace")
+    text = "\n".join(textwrap.fill(x, 50, subsequent_indent="  ") if x else "" for x in lines)
+    ax.text(0.0, 1.0, text, transform=ax.transAxes, va="top", ha="left", fontsize=8.5, family="monospace")
 
 
 def _draw_sd(ax: Any, tl: Timeline, seg: np.ndarray) -> None:

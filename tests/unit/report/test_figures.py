@@ -114,5 +114,5 @@ def test_no_box_plot_under_five_values(drawn):
     assert boxes and all(n == [6] for n in boxes)
     ax = figs["lead_times.png"].axes[0]
     ticks = [t.get_text() for t in ax.get_xticklabels()]
-    assert "stability drift (skydrift)\n(6 of 6 runs)" in ticks
+    assert "stability drift\n(skydrift)\n6 of 6 runs" in ticks
     assert "tracking error > 0.5 m" in ax.get_title()
