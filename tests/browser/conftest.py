@@ -43,3 +43,10 @@ def browser(tmp_path_factory):
 def severe_console(driver) -> list[str]:
     """Console errors and uncaught exceptions since the last call."""
     return [e["message"] for e in driver.get_log("browser") if e.get("level") == "SEVERE"]
+
+
+def open_page(driver, url: str) -> None:
+    """Load ``url`` in a clean state: leave the previous page (its reconnect attempts) and drop its console log."""
+    driver.get("about:blank")
+    driver.get_log("browser")
+    driver.get(url)

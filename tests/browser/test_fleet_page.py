@@ -8,7 +8,7 @@ import pytest
 
 from skydrift.live.web import FleetWebSink
 
-from .conftest import severe_console
+from .conftest import open_page, severe_console
 from .fleet_producer import FakeFleet
 
 
@@ -37,7 +37,7 @@ def _samples(driver, sysid):
 
 def test_fleet_page_updates_live(browser, fleet):
     sink, producer = fleet
-    browser.get(sink.url)
+    open_page(browser, sink.url)
     _wait_for(browser, "return document.querySelectorAll('#vehicles tr[data-sysid]').length === 3")
     assert browser.execute_script("return document.getElementById('conn').textContent") == "live"
     first = _samples(browser, 1)
@@ -62,7 +62,7 @@ def test_fleet_page_updates_live(browser, fleet):
 
 def test_fleet_page_says_when_the_monitor_is_gone(browser, fleet):
     sink, producer = fleet
-    browser.get(sink.url)
+    open_page(browser, sink.url)
     _wait_for(browser, "return document.querySelectorAll('#vehicles tr[data-sysid]').length === 3")
     producer.stop()
     sink.close()

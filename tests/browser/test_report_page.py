@@ -9,7 +9,7 @@ import pytest
 from skydrift.detector import StabilityDriftDetector
 from skydrift.report import write_html
 
-from .conftest import severe_console
+from .conftest import open_page, severe_console
 from .flights import make_log, synthetic_profile
 
 
@@ -34,7 +34,7 @@ def _wait(driver, script, timeout_s=30.0):
 
 
 def test_report_renders_without_errors_and_axes_are_linked(browser, report_page):
-    browser.get(report_page.as_uri())
+    open_page(browser, report_page.as_uri())
     n = _wait(browser, "return window.Bokeh && Bokeh.documents.length && Bokeh.documents[0].roots().length"
                        " && Object.keys(Bokeh.index).length")
     assert n >= 1
