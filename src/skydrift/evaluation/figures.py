@@ -162,7 +162,7 @@ def _nominal_figure(nominal: Sequence[RunScore], threshold: float, path: Path) -
             ax.plot(s.trace["t_s"] - t0, s.trace["sd"], lw=0.8, alpha=0.8)
         ax.axhline(threshold, color="C3", ls="--", lw=1, label=f"threshold T = {threshold:.3g}")
         _sd_axis(ax, [s.trace["sd"] for s in runs], threshold)
-        ax.set_title(f"{sc}: {len(runs)} held-out nominal flights (one line each)", fontsize=9)
+        ax.set_title(f"{sc}: {len(runs)} held-out nominal flight{'s' if len(runs) != 1 else ''} (one line each)", fontsize=9)
         ax.set_xlabel("time since the flight's first scored sample (s)")
         ax.legend(fontsize=7, loc="upper right")
     fig.suptitle("Stability drift under nominal flight (cf. paper Fig. 3)")
