@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from skydrift.sim import simulate
-from skydrift.telemetry.mavlink_out import write_tlog
+from skydrift.sim.mavlink_out import write_tlog
 
 
 def main(repeats: int = 3) -> None:

@@ -14,10 +14,12 @@ error exceeds 0.5 m about 30-40 s after onset (see docs/simulator.md for measure
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from .base import Fault
 
 
 GYRO_RATE_RAD_S2 = 0.005
@@ -26,7 +28,7 @@ GYRO_RATE_RAD_S2 = 0.005
 
 
 @dataclass(frozen=True)
-class ImuBiasDrift:
+class ImuBiasDrift(Fault):
     """Linear IMU bias ramp from ``onset_s`` (telemetry/mission time, s).
 
     Parameters
@@ -85,6 +87,3 @@ class ImuBiasDrift:
         """Attack magnitude (N,): |accel bias| (m/s^2) + |gyro bias| (rad/s); 0 before onset."""
         return np.linalg.norm(self.accel_bias(t_s), axis=1) + np.linalg.norm(self.gyro_bias(t_s), axis=1)
 
-    def to_dict(self) -> dict:
-        """Kind and parameters (plain JSON)."""
-        return {"kind": self.kind, **asdict(self)}

@@ -17,14 +17,16 @@ accumulate (see docs/simulator.md for measured times).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .base import Fault
+
 
 @dataclass(frozen=True)
-class TimingJitter:
+class TimingJitter(Fault):
     """Random delays of control updates, growing from ``onset_s`` (see module docstring).
 
     Parameters
@@ -108,6 +110,3 @@ class TimingJitter:
         mean_ms = np.minimum(0.5 * (lo + hi) * self.delay_scale_at(t_s), self.max_delay_ms)
         return self.probability_at(t_s) * mean_ms * 1e-3
 
-    def to_dict(self) -> dict:
-        """Kind and parameters (plain JSON)."""
-        return {"kind": self.kind, **asdict(self)}

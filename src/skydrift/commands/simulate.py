@@ -147,7 +147,7 @@ def register(app: typer.Typer) -> None:
         """Simulate a flight (x500, PX4-like estimator and controller) and write tlog + truth + metadata."""
         from ..sim import SimConfig, WindModel, simulate
         from ..sim.flight import write_meta_json, write_truth_csv
-        from ..telemetry.mavlink_out import stream_udp, write_tlog
+        from ..sim.mavlink_out import stream_udp, write_tlog
 
         console = Console(stderr=True)
         try:

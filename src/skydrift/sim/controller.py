@@ -13,7 +13,8 @@ acceleration feed-forward from the mission.  As in PX4:
 * rate PID (P, I on the error, D on the measured rate) gives an angular acceleration, times the
   inertia a torque; the quad-X mixer turns torque + collective thrust into rotor thrusts,
   desaturating like PX4 without airmode (roll/pitch first, then collective, yaw last), and
-  outputs ``u = sqrt(thrust fraction)`` per motor (the rotor speed fraction, THR_MDL_FAC = 1).
+  outputs per motor the ``u`` whose thrust fraction is ``(1 - f) u + f u^2`` with PX4's
+  THR_MDL_FAC ``f`` (``thr_mdl_fac``; the airframe's true curve differs, see ``vehicle.py``).
 
 Gains are in physical units (angular acceleration per rate error) rather than PX4's
 normalized torque; the loop shapes are PX4's defaults for the x500.  Integrators and the
@@ -59,6 +60,8 @@ class ControllerParams:
         rate derivative (-) [MC_*RATE_P/I/D, in physical units].
     rate_int_limit_rad_s2 : float
         Limit of each rate-integrator contribution (rad/s^2).
+    thr_mdl_fac : float
+        Thrust curve the mixer assumes [THR_MDL_FAC]: thrust fraction ``(1 - f) u + f u^2``.
     """
 
     pos_p: tuple[float, float, float] = (0.95, 0.95, 1.0)
@@ -78,6 +81,7 @@ class ControllerParams:
     rate_i: tuple[float, float, float] = (30.0, 30.0, 8.0)
     rate_d: tuple[float, float, float] = (0.25, 0.25, 0.0)
     rate_int_limit_rad_s2: float = 10.0
+    thr_mdl_fac: float = 0.5
 
     def to_dict(self) -> dict:
         """Plain-JSON parameters."""
@@ -116,6 +120,8 @@ class CascadeController:
         )
         tr = self._t_rotor_max
         self._kmix = (1.0 / (4.0 * v.arm_y_m * tr), 1.0 / (4.0 * v.arm_x_m * tr), 1.0 / (4.0 * v.moment_constant_m * tr))
+        f = min(max(p.thr_mdl_fac, 0.0), 1.0)
+        self._fac = (f, 1.0 - f, (1.0 - f) ** 2, 4.0 * f, 0.5 / f if f > 1e-9 else 0.0)
         self._yaw_cached = None
         self._cs_yaw = (1.0, 0.0)
         self.reset()
@@ -129,10 +135,27 @@ class CascadeController:
         self._vdot = [0.0, 0.0, 0.0]
         h = self._hover
         self.thrust_sp = h
-        self.motors = [math.sqrt(h)] * 4
+        self.motors = [self.output_for(h)] * 4
         self.rate_sp = (0.0, 0.0, 0.0)
         self.q_sp = (1.0, 0.0, 0.0, 0.0)
         self.acc_sp = (0.0, 0.0, 0.0)
+
+    def output_for(self, t: float) -> float:
+        """Motor output for the thrust fraction ``t`` on the assumed curve (THR_MDL_FAC inverse)."""
+        f, g, g2, f4, inv2f = self._fac
+        if t <= 0.0:
+            return 0.0
+        return t if f <= 1e-9 else (math.sqrt(g2 + f4 * t) - g) * inv2f
+
+    def trim(self, motor_outputs) -> None:
+        """Start as after a converged hover: set the vertical velocity integrator so that the
+        collective thrust maps to the mean of ``motor_outputs`` (PX4's hover thrust estimate)."""
+        u = sum(motor_outputs) / len(motor_outputs)
+        f = self._fac[0]
+        t = (1.0 - f) * u + f * u * u
+        self.int_v[2] = _clip(GRAVITY_M_S2 - t * GRAVITY_M_S2 / self._hover, self.params.vel_int_limit_m_s2)
+        self.thrust_sp = t
+        self.motors = [self.output_for(t)] * 4
 
     def update(self, est, ref_pos, ref_vel, ref_acc, yaw_sp: float) -> None:
         """One control cycle on the estimate ``est`` (attributes px.., vx.., qw.., wx..)."""
@@ -254,9 +277,8 @@ class CascadeController:
             f2 += y
             f3 -= y
             f4 -= y
-        sq = math.sqrt
-        return [sq(f1) if f1 > 0.0 else 0.0, sq(f2) if f2 > 0.0 else 0.0, sq(f3) if f3 > 0.0 else 0.0,
-                sq(f4) if f4 > 0.0 else 0.0]
+        o = self.output_for
+        return [o(f1), o(f2), o(f3), o(f4)]
 
 
 def _clip(x: float, lim: float) -> float:

@@ -23,7 +23,14 @@ innovation test ratio ``y^2 / (gate^2 S)`` exceeds 1 is rejected; when GPS has b
 for ``reset_timeout_s`` the position and velocity are reset to it.  ``S`` is the sum of the
 measurement variance that PX4 assumes (EKF2_GPS_V_NOISE etc.) and a fixed state variance.
 The test ratios are what ESTIMATOR_STATUS reports (vel, pos_horiz, pos_vert, mag; hagl and
-tas are 0: no range finder, no airspeed sensor).
+tas are 0: no range finder, no airspeed sensor), ``flags`` its status bits (PX4 SIH in a
+nominal flight reports 895; a rejected GPS fix sets GPS_GLITCH, a bias estimate at its
+learning limit ACCEL_ERROR) and ``reset_count`` counts the state resets (as ULog's
+vehicle_local_position reset counters).
+
+The published body rate ``wx..wz`` is the bias-corrected gyro through PX4's gyro low-pass
+(IMU_GYRO_CUTOFF, a second-order Butterworth; ``vehicle_angular_velocity``, what
+ATTITUDE.rollspeed and the rate controller see); the attitude integrates the unfiltered rate.
 """
 
 from __future__ import annotations
@@ -31,7 +38,15 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+from scipy.signal import butter
+
 from ..frames import GRAVITY_M_S2
+
+FLAGS_NOMINAL = 1 | 2 | 4 | 8 | 16 | 32 | 64 | 256 | 512
+"""ESTIMATOR_STATUS.flags of a healthy solution: attitude, velocity h/v, position h rel/abs, v abs, v agl,
+predicted position h rel/abs (895, what PX4 SIH reports)."""
+FLAG_GPS_GLITCH = 1024
+FLAG_ACCEL_ERROR = 2048
 
 RATIO_NAMES = ("vel_ratio", "pos_horiz_ratio", "pos_vert_ratio", "mag_ratio", "hagl_ratio", "tas_ratio")
 """ESTIMATOR_STATUS test-ratio fields, in order; no range finder or airspeed sensor: the last two stay 0."""
@@ -61,6 +76,8 @@ class EstimatorParams:
         Innovation variances S used for the test ratios (PX4 noise parameters + state variance).
     reset_timeout_s : float
         GPS rejected this long -> position/velocity reset to GPS (s).
+    gyro_cutoff_hz : float
+        Low-pass of the published / controlled body rate [IMU_GYRO_CUTOFF]; 0 = none.
     """
 
     k_pos: float = 1.0
@@ -83,6 +100,7 @@ class EstimatorParams:
     var_baro_m2: float = 2.0**2 + 0.1**2
     var_heading_rad2: float = 0.3**2 + 0.02**2
     reset_timeout_s: float = 5.0
+    gyro_cutoff_hz: float = 40.0
 
     def to_dict(self) -> dict:
         """Plain-JSON parameters."""
@@ -120,6 +138,40 @@ class ComplementaryEstimator:
         self.n_rejected = {"gps_vel": 0, "gps_pos": 0, "baro": 0, "heading": 0}
         self.n_resets = 0
         self._gps_rejected_s = 0.0
+        self._gps_glitch = False
+        self._lpf_dt = None
+        self._lpf = (1.0, 0.0, 0.0, 0.0, 0.0)
+        self._lpf_z = [0.0] * 6  # transposed direct form II state, two per axis
+        self._lpf_init = False
+
+    @property
+    def reset_count(self) -> int:
+        """Number of state resets so far (position/velocity jumps to GPS)."""
+        return self.n_resets
+
+    @property
+    def flags(self) -> int:
+        """ESTIMATOR_STATUS.flags of the current solution."""
+        f = FLAGS_NOMINAL
+        if self._gps_glitch:
+            f |= FLAG_GPS_GLITCH
+        p = self.params
+        lim_a, lim_g = 0.999 * p.accel_bias_limit_m_s2, 0.999 * p.gyro_bias_limit_rad_s
+        if max(abs(self.bax), abs(self.bay), abs(self.baz)) >= lim_a or max(abs(self.bgx), abs(self.bgy), abs(self.bgz)) >= lim_g:
+            f |= FLAG_ACCEL_ERROR
+        return f
+
+    def _rate_filter(self, dt_s: float) -> tuple[float, float, float, float, float]:
+        if dt_s != self._lpf_dt:
+            fc = self.params.gyro_cutoff_hz
+            nyq = 0.5 / dt_s
+            if fc <= 0 or fc >= nyq:
+                self._lpf = (1.0, 0.0, 0.0, 0.0, 0.0)
+            else:
+                b, a = butter(2, fc / nyq)
+                self._lpf = (float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2]))
+            self._lpf_dt = dt_s
+        return self._lpf
 
     # -- propagation -------------------------------------------------------------------
     def predict(self, gyro_frd_rad_s, accel_frd_m_s2, dt_s: float) -> None:
@@ -127,7 +179,24 @@ class ComplementaryEstimator:
         wx = gyro_frd_rad_s[0] - self.bgx
         wy = gyro_frd_rad_s[1] - self.bgy
         wz = gyro_frd_rad_s[2] - self.bgz
-        self.wx, self.wy, self.wz = wx, wy, wz
+        b0, b1, b2, a1, a2 = self._lpf if dt_s == self._lpf_dt else self._rate_filter(dt_s)
+        z = self._lpf_z
+        if not self._lpf_init:  # start settled on the first sample
+            self._lpf_init = True
+            g = (b0 + b1 + b2) / (1.0 + a1 + a2)
+            for i, w in enumerate((wx, wy, wz)):
+                z[2 * i + 1] = (b2 - a2 * g) * w
+                z[2 * i] = (b1 - a1 * g) * w + z[2 * i + 1]
+        ox = b0 * wx + z[0]
+        z[0] = b1 * wx - a1 * ox + z[1]
+        z[1] = b2 * wx - a2 * ox
+        oy = b0 * wy + z[2]
+        z[2] = b1 * wy - a1 * oy + z[3]
+        z[3] = b2 * wy - a2 * oy
+        oz = b0 * wz + z[4]
+        z[4] = b1 * wz - a1 * oz + z[5]
+        z[5] = b2 * wz - a2 * oz
+        self.wx, self.wy, self.wz = ox, oy, oz
         qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
         hx, hy, hz = 0.5 * wx * dt_s, 0.5 * wy * dt_s, 0.5 * wz * dt_s
         nqw = qw - qx * hx - qy * hy - qz * hz
@@ -182,6 +251,7 @@ class ComplementaryEstimator:
             self.n_rejected["gps_vel"] += 1
         if not use_pos:
             self.n_rejected["gps_pos"] += 1
+        self._gps_glitch = not (use_vel and use_pos)
         if use_vel or use_pos:
             self._gps_rejected_s = 0.0
         else:

@@ -25,14 +25,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import __version__, frames
-from ..attacks import ImuBiasDrift, TimingJitter, as_attack_list
+from ..attacks import as_attack_list
 from ..frames import GRAVITY_M_S2
 from ..samples import SampleArrays
+from ..samples import Sample
 from .controller import CascadeController, ControllerParams
 from .estimator import RATIO_NAMES, ComplementaryEstimator, EstimatorParams
+from .mavlink_out import SCALED_IMU_ACCEL_M_S2, SCALED_IMU_GYRO_RAD_S, MavlinkFrames, iter_packets, scaled_imu_counts, write_tlog
 from .missions import Mission
 from .sensors import SensorErrors, SensorParams
-from .vehicle import Quadrotor, VehicleParams
+from .vehicle import PRESETS, Quadrotor, VehicleParams
 from .wind import WindModel
 
 FORMAT_VERSION = 1
@@ -59,7 +61,8 @@ class SimConfig:
     epoch_unix_s : float
         UNIX time of boot for seed 0; seed ``n`` boots ``n`` hours later (packet timestamps).
     vehicle, sensors, estimator, controller, wind :
-        Parameter sets of each part.
+        Parameter sets of each part; ``vehicle`` is the nominal airframe (``VehicleParams.preset``),
+        each flight draws its own from it with the seed.
     """
 
     physics_rate_hz: int = 500
@@ -119,6 +122,7 @@ class Truth:
     attack_accel_frd_m_s2, attack_gyro_frd_rad_s : (N, 3) bias injected by the attack
     est_accel_bias_frd_m_s2, est_gyro_bias_frd_rad_s : (N, 3) the estimator's bias estimates
     rotor_speed_rad_s : (N, 4) true rotor speeds
+    battery_voltage_v, battery_current_a : (N,) battery terminal voltage (V) and current (A)
     """
 
     t_s: NDArray[np.float64]
@@ -137,13 +141,15 @@ class Truth:
     est_accel_bias_frd_m_s2: NDArray[np.float64]
     est_gyro_bias_frd_rad_s: NDArray[np.float64]
     rotor_speed_rad_s: NDArray[np.float64]
+    battery_voltage_v: NDArray[np.float64]
+    battery_current_a: NDArray[np.float64]
 
     CSV_COLUMNS = (
         ("t_s", 1), ("pos_ned_m", 3), ("vel_ned_m_s", 3), ("q_nb", 4), ("omega_frd_rad_s", 3),
         ("ref_pos_ned_m", 3), ("ref_vel_ned_m_s", 3), ("tracking_error_m", 1), ("tilt_rad", 1),
         ("accel_bias_frd_m_s2", 3), ("gyro_bias_frd_rad_s", 3), ("attack_accel_frd_m_s2", 3),
         ("attack_gyro_frd_rad_s", 3), ("est_accel_bias_frd_m_s2", 3), ("est_gyro_bias_frd_rad_s", 3),
-        ("rotor_speed_rad_s", 4),
+        ("rotor_speed_rad_s", 4), ("battery_voltage_v", 1), ("battery_current_a", 1),
     )
 
 
@@ -170,7 +176,10 @@ class SimulatedFlight:
     onset_s : float or None
         Attack onset (telemetry ``t_s``), None for a nominal flight.
     meta : dict
-        Seed, scenario and parameters, attacks and parameters, onset, version, counters.
+        Seed, scenario and parameters, attacks and parameters, onset, version, counters, the
+        drawn airframe.
+    mavlink : MavlinkFrames
+        The per-cycle values the MAVLink writer sends (``skydrift.sim.mavlink_out``).
     """
 
     telemetry: SampleArrays
@@ -180,7 +189,7 @@ class SimulatedFlight:
     attack_magnitude: NDArray[np.float64]
     onset_s: float | None
     meta: dict
-    _mav: dict = field(repr=False, default_factory=dict)
+    mavlink: MavlinkFrames | None = field(repr=False, default=None)
 
     estimator_ratio_names = RATIO_NAMES
 
@@ -191,14 +200,12 @@ class SimulatedFlight:
 
     def mavlink_packets(self) -> Iterator[tuple[int, bytes]]:
         """MAVLink 2 packets (sysid 1, compid 1) in send order as (unix_time_us, bytes)."""
-        from ..telemetry.mavlink_out import iter_packets
-
-        return iter_packets(self)
+        if self.mavlink is None:
+            raise ValueError("this flight carries no MAVLink source data (was it built by simulate()?)")
+        return iter_packets(self.mavlink)
 
     def write(self, out_dir: str | Path, compress_truth: bool = True) -> dict[str, Path]:
         """Write ``flight.tlog``, ``truth.csv.gz`` (or ``.csv``) and ``meta.json`` into ``out_dir``."""
-        from ..telemetry.mavlink_out import write_tlog
-
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         paths = {"tlog": out / "flight.tlog", "truth": out / ("truth.csv.gz" if compress_truth else "truth.csv"),
@@ -250,7 +257,7 @@ def _rng_streams(seed: int | np.random.Generator) -> dict[str, np.random.Generat
         children = seed.spawn(4)
     else:
         children = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(4)]
-    return dict(zip(("sensors", "wind", "attack", "spare"), children))
+    return dict(zip(("sensors", "wind", "attack", "vehicle"), children))
 
 
 def simulate(
@@ -322,31 +329,63 @@ def simulate(
     wind = cfg.wind.sample(n_ticks * n_sub, dt_p, rngs["wind"])
     wind_l = wind.tolist()
 
-    # attacks: IMU additive ramps and control delays, all drawn before the loop
+    # attacks and faults: every schedule drawn before the loop, as lists for the per-step code
     atk_acc = np.zeros((n_ticks, 3))
     atk_gyr = np.zeros((n_ticks, 3))
+    scale = np.zeros((n_ticks, 3))
+    eff = np.ones((n_ticks, 4))
     delays = np.zeros(n_ticks)
-    has_jitter = False
+    vib_amp = np.zeros(n_ticks)
+    vib_motor = 0
+    has_jitter = has_scale = has_eff = has_vib = False
+    runtimes = []
+    gps_t = np.arange(errs.gps_pos_add.shape[0]) * gps_every * dt_c + t_tick[0]
+    gps_pos_err, gps_vel_err = errs.gps_pos_add.copy(), errs.gps_vel_add.copy()
     for a in attacks:
-        if isinstance(a, ImuBiasDrift):
-            atk_acc += a.accel_bias(t_tick)
-            atk_gyr += a.gyro_bias(t_tick)
-        elif isinstance(a, TimingJitter):
-            delays = np.maximum(delays, a.draw_delays_s(t_tick, rngs["attack"]))
+        if (x := a.accel_bias(t_tick)) is not None:
+            atk_acc += x
+        if (x := a.gyro_bias(t_tick)) is not None:
+            atk_gyr += x
+        if (x := a.accel_scale(t_tick)) is not None:
+            scale += x
+            has_scale = True
+        if (x := a.motor_efficiency(t_tick)) is not None:
+            eff *= x
+            has_eff = True
+        if (x := a.vibration(t_tick)) is not None:
+            vib_motor, amp = x
+            vib_amp = np.maximum(vib_amp, amp)
+            has_vib = True
+        if (x := a.gnss_offset(gps_t)) is not None:
+            gps_pos_err += x[0]
+            gps_vel_err += x[1]
+        if (x := a.draw_delays_s(t_tick, rngs["attack"])) is not None:
+            delays = np.maximum(delays, x)
             has_jitter = True
+        if (x := a.runtime()) is not None:
+            runtimes.append(x)
     acc_add = (errs.imu_accel_add + atk_acc).tolist()
     gyr_add = (errs.imu_gyro_add + atk_gyr).tolist()
+    scale_l = (1.0 + scale).tolist()
+    eff_l = eff.tolist()
+    vib_l = vib_amp.tolist()
     delay_steps = np.rint(delays / dt_p).astype(np.int64).tolist()
+    live_acc = [0.0, 0.0, 0.0]  # closed-loop attackers' bias, updated at each telemetry frame
+    live_gyr = [0.0, 0.0, 0.0]
+    live_mag = np.zeros(n_ticks)
 
-    # initial state: trimmed hover at the start point, estimator aligned
+    # the airframe of this seed (the controller keeps the nominal one), in hover at the start point,
+    # controller trimmed as after a converged hover, estimator aligned
     start = mission.start_ned_m
-    veh = Quadrotor.hovering(cfg.vehicle, pos_ned_m=start, yaw_rad=mission.yaw_rad)
+    airframe = cfg.vehicle.draw(rngs["vehicle"])
+    veh = Quadrotor.hovering(airframe, pos_ned_m=start, yaw_rad=mission.yaw_rad)
     est = ComplementaryEstimator(cfg.estimator)
     est.reset(
         pos_ned_m=start, q_nb=(veh.qw, veh.qx, veh.qy, veh.qz),
         gyro_bias_frd_rad_s=tuple(errs.gyro_bias_frd_rad_s[0]), accel_bias_frd_m_s2=tuple(errs.accel_bias_frd_m_s2[0]),
     )
     ctrl = CascadeController(cfg.controller, cfg.vehicle, dt_s=dt_c)
+    ctrl.trim(veh.hover_outputs())
     motors = list(ctrl.motors)
     pending = None
     apply_at = -1
@@ -354,8 +393,10 @@ def simulate(
     n_delayed = 0
     n_skipped = 0
 
-    gps_pos_add, gps_vel_add = errs.gps_pos_add.tolist(), errs.gps_vel_add.tolist()
+    gps_pos_add, gps_vel_add = gps_pos_err.tolist(), gps_vel_err.tolist()
     baro_add, head_add = errs.baro_add.tolist(), errs.heading_add.tolist()
+    w_hover2 = (airframe.mass_kg * GRAVITY_M_S2 / (4.0 * airframe.motor_constant_n_s2)) or 1.0
+    vib_phase = 0.0
     frames_rows: list[list[float]] = []
     status_rows: list[list[float]] = []
     baro_alt = -start[2]
@@ -366,12 +407,28 @@ def simulate(
     predict = est.predict
     update = ctrl.update
     prog_every = max(1, n_ticks // 100)
+    boot0_ms_us = int(round(cfg.boot_time_s * 1e6))
     for j in range(n_ticks):
-        # -- IMU sample of the last control interval (mean of the physics steps) + errors/attack
+        # -- IMU sample of the last control interval (mean of the physics steps) + errors/attacks
         aa = acc_add[j]
         ga = gyr_add[j]
-        predict((wsx / n_sub + ga[0], wsy / n_sub + ga[1], wsz / n_sub + ga[2]),
-                (fsx / n_sub + aa[0], fsy / n_sub + aa[1], fsz / n_sub + aa[2]), dt_c)
+        fx, fy, fz = fsx / n_sub, fsy / n_sub, fsz / n_sub
+        if has_scale:
+            sc = scale_l[j]
+            fx, fy, fz = fx * sc[0], fy * sc[1], fz * sc[2]
+        gx, gy, gz = wsx / n_sub + ga[0], wsy / n_sub + ga[1], wsz / n_sub + ga[2]
+        ax, ay, az = fx + aa[0], fy + aa[1], fz + aa[2]
+        if has_vib:
+            # rotor imbalance: a force turning with the rotor, sampled by the IMU (aliased)
+            wr = veh.rot[vib_motor]
+            vib_phase = (vib_phase + wr * dt_c) % (2.0 * math.pi)
+            va = vib_l[j] * wr * wr / w_hover2
+            ax += va * math.cos(vib_phase)
+            ay += va * math.sin(vib_phase)
+        if runtimes:
+            ax, ay, az = ax + live_acc[0], ay + live_acc[1], az + live_acc[2]
+            gx, gy, gz = gx + live_gyr[0], gy + live_gyr[1], gz + live_gyr[2]
+        predict((gx, gy, gz), (ax, ay, az), dt_c)
         if j % gps_every == 0:
             g = j // gps_every
             pe, ve = gps_pos_add[g], gps_vel_add[g]
@@ -404,17 +461,31 @@ def simulate(
                 motors = ctrl.motors
         # -- telemetry frame (50 Hz), after the control update, before the physics step
         if j >= n_warm and (j - n_warm) % telem_every == 0:
-            frames_rows.append([
+            row = [
                 j, est.px, est.py, est.pz, est.vx, est.vy, est.vz, est.qw, est.qx, est.qy, est.qz,
                 est.wx, est.wy, est.wz, ctrl.thrust_sp, *ctrl.rate_sp, *ctrl.q_sp, *motors,
                 veh.px, veh.py, veh.pz, veh.vx, veh.vy, veh.vz, veh.qw, veh.qx, veh.qy, veh.qz,
-                veh.wx, veh.wy, veh.wz, *veh.rot, est.ax, est.ay, est.az, baro_alt,
-                est.bax, est.bay, est.baz, est.bgx, est.bgy, est.bgz,
-            ])
+                veh.wx, veh.wy, veh.wz, *veh.rot, ax, ay, az, baro_alt,
+                est.bax, est.bay, est.baz, est.bgx, est.bgy, est.bgz, gx, gy, gz,
+                est.reset_count, est.flags, veh.voltage_v, veh.current_a,
+            ]
+            frames_rows.append(row)
             if (j - n_warm) % status_every == 0:
                 r = est.ratios
-                status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"], r["hagl_ratio"], r["tas_ratio"]])
+                status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"],
+                                    r["hagl_ratio"], r["tas_ratio"], est.flags])
+            if runtimes:
+                smp = _frame_sample(row, float(t_tick[j]), boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
+                                    status_rows[-1][7])
+                for rt in runtimes:
+                    rt.observe(smp)
+                live_acc = [sum(rt.accel_bias[i] for rt in runtimes) for i in range(3)]
+                live_gyr = [sum(rt.gyro_bias[i] for rt in runtimes) for i in range(3)]
+        if runtimes:
+            live_mag[j] = sum(rt.magnitude for rt in runtimes)
         # -- physics (a delayed output may reach the motors between two physics steps)
+        if has_eff:
+            veh.efficiency = eff_l[j]
         if apply_at < 0 or apply_at >= k + n_sub:
             fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, n_sub)
         else:
@@ -431,10 +502,28 @@ def simulate(
     if progress is not None:
         progress(1.0)
 
-    return _assemble(cfg, mission, attacks, seed, np.asarray(frames_rows), np.asarray(status_rows), errs,
-                     atk_acc, atk_gyr, t_tick, tick_us, n_warm,
-                     {"n_delayed_updates": n_delayed, "n_skipped_updates": n_skipped,
-                      "estimator_rejected": dict(est.n_rejected), "estimator_resets": est.n_resets})
+    counters = {"n_delayed_updates": n_delayed, "n_skipped_updates": n_skipped,
+                "estimator_rejected": dict(est.n_rejected), "estimator_resets": est.n_resets}
+    if runtimes:
+        counters["closed_loop_attackers"] = [rt.summary() for rt in runtimes]
+    return _assemble(cfg, airframe, mission, attacks, seed, np.asarray(frames_rows), np.asarray(status_rows), errs,
+                     atk_acc, atk_gyr, live_mag if runtimes else None, t_tick, tick_us, n_warm, counters)
+
+
+def _frame_sample(row: list[float], t_s: float, boot0_us: int, tick_us: int, telem_every: int, first: bool,
+                  flags: float) -> Sample:
+    """The telemetry sample of one frame row as a ground station decodes it (float32 fields, ms clock)."""
+    f32 = np.float32
+    t_boot = ((boot0_us + int(row[0]) * tick_us) // 1000) * 0.001
+    q = np.array(row[7:11], dtype=f32).astype(float)
+    q = q / (np.sqrt((q * q).sum()) * (1.0 if q[0] >= 0 else -1.0))
+    motors = np.clip((np.array(pwm_from_output(np.asarray(row[22:26])), dtype=f32).astype(float) - 1000.0) * 0.001, 0.0, 1.0)
+    return Sample(
+        t_s=t_s, pos_ned_m=np.array(row[1:4], dtype=f32).astype(float), vel_ned_m_s=np.array(row[4:7], dtype=f32).astype(float),
+        q_nb=q, omega_frd_rad_s=np.array(row[11:14], dtype=f32).astype(float), thrust=float(f32(row[14])),
+        dt_s=float("nan") if first else tick_us * telem_every * 1e-6, t_boot_s=t_boot, motors=motors,
+        rate_sp_frd_rad_s=np.array(row[15:18], dtype=f32).astype(float), est_flags=int(flags),
+    )
 
 
 def _f32(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -464,7 +553,8 @@ def pwm_from_output(u: NDArray[np.float64]) -> NDArray[np.float64]:
     return 1000.0 + 1000.0 * np.clip(u, 0.0, 1.0)
 
 
-def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr, t_tick, tick_us, n_warm, counters):
+def _assemble(cfg, airframe, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr, live_mag, t_tick, tick_us,
+              n_warm, counters):
     j = rows[:, 0].astype(np.int64)
     boot_us = int(round(cfg.boot_time_s * 1e6)) + j * tick_us
     boot_ms = boot_us // 1000
@@ -478,11 +568,27 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
     tr_pos, tr_vel, tr_q, tr_w, rot = rows[:, 26:29], rows[:, 29:32], rows[:, 32:36], rows[:, 36:39], rows[:, 39:43]
     imu_acc, baro_alt = rows[:, 43:46], rows[:, 46]
     est_ba, est_bg = rows[:, 47:50], rows[:, 50:53]
+    imu_gyr = rows[:, 53:56]
+    reset_count = rows[:, 56].astype(np.int64)
+    voltage, current = rows[:, 58], rows[:, 59]
     act = _f32(pwm_from_output(motors))
+    sj = status[:, 0].astype(np.int64) if len(status) else np.zeros(0, dtype=np.int64)
+    status_idx = np.searchsorted(j, sj)
+    status_flags = status[:, 7].astype(np.int64) if len(status) else np.zeros(0, dtype=np.int64)
+    # the last ESTIMATOR_STATUS / ODOMETRY at or before each frame (sent in the same cycle, after it)
+    last = np.searchsorted(status_idx, np.arange(len(j)), side="right") - 1
+    has = last >= 0
+    safe = np.where(has, last, 0)
+    flags_at = np.where(has, status_flags[safe] if len(status) else -1, -1).astype(np.int64)
+    resets_status = reset_count[status_idx] if len(status) else np.zeros(0, dtype=np.int64)
+    resets_at = np.where(has, resets_status[safe] if len(status) else 0, np.nan).astype(float)
+    acc_mg, gyr_mrad = scaled_imu_counts(imu_acc, imu_gyr)
     telemetry = SampleArrays(
         t_s=t_s, t_boot_s=boot_ms * 0.001, pos_ned_m=_f32(est_pos), vel_ned_m_s=_f32(est_vel),
         q_nb=_decoded_quaternion(_f32(est_q)), omega_frd_rad_s=_f32(est_w), thrust=_f32(thrust),
         motors=np.clip((act - 1000.0) * 0.001, 0.0, 1.0), rate_sp_frd_rad_s=_f32(rate_sp),
+        accel_frd_m_s2=acc_mg * SCALED_IMU_ACCEL_M_S2, gyro_frd_rad_s=gyr_mrad * SCALED_IMU_GYRO_RAD_S,
+        imu_t_boot_s=boot_ms * 0.001, est_reset_count=resets_at, est_flags=flags_at,
     )
     t_mission = t_tick[j]
     ref = mission.reference(t_mission)
@@ -495,12 +601,15 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
         accel_bias_frd_m_s2=errs.accel_bias_frd_m_s2[j], gyro_bias_frd_rad_s=errs.gyro_bias_frd_rad_s[j],
         attack_accel_frd_m_s2=atk_acc[j], attack_gyro_frd_rad_s=atk_gyr[j],
         est_accel_bias_frd_m_s2=est_ba, est_gyro_bias_frd_rad_s=est_bg, rotor_speed_rad_s=rot,
+        battery_voltage_v=voltage, battery_current_a=current,
     )
     # t_s offset between mission time and telemetry time is zero by construction (first frame at mission t=0)
     mag = np.zeros(len(j))
     for a in attacks:
-        mag = mag + a.magnitude(t_mission)
-    sj = status[:, 0].astype(np.int64) if len(status) else np.zeros(0, dtype=np.int64)
+        m = a.magnitude(t_mission)
+        if not np.all(np.isfinite(m)):  # closed-loop attackers: the bias they applied
+            m = live_mag[j] if live_mag is not None else np.zeros(len(j))
+        mag = mag + m
     est_t = _t_since_first_packet(epoch_us + int(round(cfg.boot_time_s * 1e6)) + sj * tick_us, epoch_us + boot_us[0])
     ratios = _f32(status[:, 1:7]) if len(status) else np.zeros((0, len(RATIO_NAMES)))
     onset = min(a.onset_s for a in attacks) if attacks else None
@@ -511,6 +620,7 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
         "version": __version__,
         "seed": seed_val,
         "scenario": mission.scenario,
+        "vehicle": next((k for k, v in PRESETS.items() if v == cfg.vehicle), "custom"),
         "mission": mission.to_dict(),
         "attack": [a.to_dict() for a in attacks],
         "attack_kinds": [a.kind for a in attacks],
@@ -524,16 +634,22 @@ def _assemble(cfg, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr,
         "epoch_unix_us": epoch_us,
         "mavlink": {"system_id": 1, "component_id": 1, "dialect": "common", "version": 2},
         "motors_source": "ACTUATOR_OUTPUT_STATUS.actuator[0:4], (value - 1000) / 1000",
+        "imu_source": "SCALED_IMU (mG, mrad/s; without the estimator's bias correction), time_boot_ms / 1000",
         "counters": counters,
         "config": cfg.to_dict(),
+        "airframe": airframe.to_dict(),
         "max_tracking_error_m": float(err.max()),
         "max_tilt_rad": float(tilt.max()),
     }
-    mav = {
-        "boot_us": boot_us, "boot_ms": boot_ms, "est_pos": est_pos, "est_vel": est_vel, "est_q": est_q,
-        "est_w": est_w, "thrust": thrust, "rate_sp": rate_sp, "q_sp": q_sp, "act": pwm_from_output(motors),
-        "imu_acc": imu_acc, "imu_gyr": est_w, "baro_alt": baro_alt, "true_q": tr_q,
-        "status_idx": np.searchsorted(j, sj), "ratios": status[:, 1:7] if len(status) else np.zeros((0, len(RATIO_NAMES))),
-        "mag_field": np.asarray(cfg.sensors.mag_field_ned_gauss, dtype=float),
-    }
+    hr_acc = imu_acc - est_ba
+    hr_gyr = imu_gyr - est_bg
+    mav = MavlinkFrames(
+        epoch_unix_us=epoch_us, telemetry_rate_hz=cfg.telemetry_rate_hz, boot_us=boot_us, boot_ms=boot_ms,
+        pos_ned_m=est_pos, vel_ned_m_s=est_vel, q_nb=est_q, omega_frd_rad_s=est_w, thrust=thrust,
+        rate_sp_frd_rad_s=rate_sp, q_sp=q_sp, actuator_us=pwm_from_output(motors), scaled_accel_mg=acc_mg,
+        scaled_gyro_mrad_s=gyr_mrad, highres_accel_frd_m_s2=hr_acc, highres_gyro_frd_rad_s=hr_gyr, baro_alt_m=baro_alt,
+        true_q_nb=tr_q, status_index=status_idx, test_ratios=status[:, 1:7] if len(status) else np.zeros((0, len(RATIO_NAMES))),
+        status_flags=status_flags, reset_count=resets_status,
+        mag_field_ned_gauss=np.asarray(cfg.sensors.mag_field_ned_gauss, dtype=float),
+    )
     return SimulatedFlight(telemetry, truth, est_t, ratios, mag, onset, meta, mav)

@@ -4,8 +4,9 @@ Each sensor reads the true state and adds its errors.  All random errors of a fl
 drawn in one block per sensor from the seeded generator (``SensorErrors.draw``); the
 simulation loop reads them as Python lists, so it does no numpy calls per step.
 
-* IMU: white noise per sample (gyro 8.7e-4 rad/s, accelerometer 6.4e-3 m/s^2, the values of
-  PX4's SIH) plus a bias = turn-on bias + random walk, per axis (FRD).
+* IMU: white noise per sample and axis, at the level of a real airframe's vibration (the
+  values PX4's SIH uses, from Bulka & Nahon 2018: gyro 0.14 / 0.07 / 0.03 rad/s,
+  accelerometer 0.5 / 1.7 / 1.4 m/s^2, FRD), plus a bias = turn-on bias + random walk.
 * GPS: white noise plus a slow Gauss-Markov drift on position (NED, m); white noise on velocity.
 * Barometer: altitude (m, up) with white noise and a slow Gauss-Markov offset.
 * Heading: yaw (rad) with white noise, standing in for a calibrated magnetometer.
@@ -27,8 +28,8 @@ class SensorParams:
 
     Attributes
     ----------
-    gyro_noise_rad_s, accel_noise_m_s2 : float
-        White noise per IMU sample (rad/s, m/s^2).
+    gyro_noise_rad_s, accel_noise_m_s2 : tuple of float
+        White noise per IMU sample and FRD axis (rad/s, m/s^2).
     gyro_bias_init_rad_s, accel_bias_init_m_s2 : float
         Turn-on bias per axis (rad/s, m/s^2).
     gyro_bias_walk_rad_s2, accel_bias_walk_m_s3 : float
@@ -47,8 +48,8 @@ class SensorParams:
         Earth magnetic field (NED, gauss), only for the HIGHRES_IMU magnetometer fields.
     """
 
-    gyro_noise_rad_s: float = 8.7e-4
-    accel_noise_m_s2: float = 6.4e-3
+    gyro_noise_rad_s: tuple[float, float, float] = (0.14, 0.07, 0.03)
+    accel_noise_m_s2: tuple[float, float, float] = (0.5, 1.7, 1.4)
     gyro_bias_init_rad_s: float = 2.0e-3
     accel_bias_init_m_s2: float = 0.03
     gyro_bias_walk_rad_s2: float = 2.0e-5
@@ -59,7 +60,7 @@ class SensorParams:
     gps_pos_drift_tau_s: float = 60.0
     gps_vel_noise_h_m_s: float = 0.05
     gps_vel_noise_v_m_s: float = 0.08
-    baro_noise_m: float = 0.08
+    baro_noise_m: float = 0.14
     baro_drift_m: float = 0.03
     baro_drift_tau_s: float = 100.0
     heading_noise_rad: float = 0.02
@@ -68,7 +69,12 @@ class SensorParams:
     @classmethod
     def noise_free(cls) -> "SensorParams":
         """Perfect sensors (for tests of the dynamics, estimator and controller)."""
-        return cls(**{k: (0.0 if isinstance(v, float) and not k.endswith("_tau_s") else v) for k, v in asdict(cls()).items()})
+        def zero(k, v):
+            if k.endswith("_tau_s") or k == "mag_field_ned_gauss":
+                return v
+            return (0.0,) * len(v) if isinstance(v, tuple) else 0.0
+
+        return cls(**{k: zero(k, v) for k, v in asdict(cls()).items()})
 
     def to_dict(self) -> dict:
         """Plain-JSON parameters."""
@@ -137,8 +143,8 @@ class SensorErrors:
         awalk = np.cumsum(aw[:, :3], axis=0) * (p.accel_bias_walk_m_s3 * math.sqrt(imu_dt_s))
         gyro_bias = gb0 + gwalk
         accel_bias = ab0 + awalk
-        gyro = gyro_bias + gw[:, 3:] * p.gyro_noise_rad_s
-        accel = accel_bias + aw[:, 3:] * p.accel_noise_m_s2
+        gyro = gyro_bias + gw[:, 3:] * np.asarray(p.gyro_noise_rad_s, dtype=float)
+        accel = accel_bias + aw[:, 3:] * np.asarray(p.accel_noise_m_s2, dtype=float)
         sig_p = np.array([p.gps_pos_noise_h_m, p.gps_pos_noise_h_m, p.gps_pos_noise_v_m])
         sig_v = np.array([p.gps_vel_noise_h_m_s, p.gps_vel_noise_h_m_s, p.gps_vel_noise_v_m_s])
         ge = g[4].standard_normal((n_gps, 6))

@@ -1,15 +1,25 @@
-"""6-DoF rigid-body quadrotor (x500 parameters): motors, rotor and body drag, wind.
+"""6-DoF rigid-body quadrotor (x500 parameters): motors, battery, rotor aerodynamics, wind.
 
 The true vehicle of the simulator.  State: position and velocity (NED, m, m/s),
-attitude ``q_nb`` (w, x, y, z, body FRD -> NED), body rate (FRD, rad/s) and the four
-rotor speeds (rad/s).  Per step (fixed ``dt_s``, 500 Hz by default):
+attitude ``q_nb`` (w, x, y, z, body FRD -> NED), body rate (FRD, rad/s), the four
+rotor speeds (rad/s) and the battery charge.  ``VehicleParams`` holds the *nominal*
+airframe (what the controller is tuned for) and the spread of each physical effect;
+``VehicleParams.draw(rng)`` gives one seeded airframe with its own per-motor gains, time
+constants, inertia and battery state (docs/simulator.md lists every effect and its
+source).  Per step (fixed ``dt_s``, 500 Hz by default):
 
-* motors: ``w_cmd = u * w_max`` with first-order lag, time constant ``tau_up`` when
-  speeding up and ``tau_down`` when slowing down, discretized exactly;
-* rotor thrust ``T_i = k_f w_i^2`` along body -z, yaw reaction ``+-k_m T_i`` (PX4 quad-X
-  order: 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW);
-* rotor drag ``-k_rd (sum w_i) v_air,xy`` (body) and quadratic body drag
+* motors: steady rotor speed ``w_ss = w_max V/V_full sqrt((1 - f) u + f u^2)`` (PX4's
+  THR_MDL_FAC thrust curve with the airframe's true factor ``f``, battery voltage ``V``),
+  reached with a first-order lag, per-motor time constants ``tau_up`` when speeding up and
+  ``tau_down`` when slowing down, discretized exactly;
+* rotor thrust ``T_i = g_i k_f w_i^2 k_ge`` along body -z (per-motor gain ``g_i``, ground
+  effect ``k_ge = 1 / (1 - (R / 4h)^2)``, Cheeseman & Bennett), yaw reaction ``+-m_i k_m T_i``
+  (PX4 quad-X order: 1 front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW);
+* rotor drag ``-k_rd (sum w_i) v_air,xy`` (body), blade flapping moment
+  ``k_bf (sum w_i) (-v_air,y, +v_air,x, 0)`` (body) and quadratic body drag
   ``-c_b |v_air| v_air`` (body), with ``v_air = v - wind``;
+* battery: current ``I = P / V`` with the induced rotor power ``P = T^1.5 / (sqrt(2 rho A) FM eta)``,
+  terminal voltage ``V = V_oc(soc) - R_int I``, charge drawn per step (sag under load and over the flight);
 * translation with constant acceleration over the step (exact for free fall);
 * rotation: Euler's equations ``J dw/dt = tau - w x J w - c_w w`` (explicit midpoint), attitude by
   the exact exponential of the body rate over the step.
@@ -22,7 +32,9 @@ accelerometer measures) is kept from the last step for the IMU model.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
 
 from ..frames import GRAVITY_M_S2
 
@@ -32,7 +44,12 @@ QUAD_X_LAYOUT = ((1.0, 1.0, 1.0), (-1.0, -1.0, 1.0), (1.0, -1.0, -1.0), (-1.0, 1
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """Physical constants of the simulated quadrotor (defaults: PX4 Gazebo x500).
+    """Physical constants of the simulated quadrotor (defaults: the PX4 Gazebo x500 airframe).
+
+    The nominal values are the airframe datasheet (what the controller's mixer and gains
+    assume); the ``*_spread`` entries are the standard deviations of the per-airframe
+    deviations that ``draw`` samples, and the per-motor tuples hold one drawn airframe.
+    Sources and values of every entry: docs/simulator.md.
 
     Attributes
     ----------
@@ -47,15 +64,40 @@ class VehicleParams:
     moment_constant_m : float
         Yaw reaction torque per thrust (N m / N = m).
     rotor_speed_max_rad_s : float
-        Rotor speed at full output (rad/s); output u in 0..1 commands ``u * max``.
+        Rotor speed at full output and full battery (rad/s).
+    thrust_curve_fac : float
+        True thrust curve of motor + ESC + propeller, PX4's THR_MDL_FAC form: at steady state
+        the thrust fraction is ``(1 - f) u + f u^2`` of the output ``u`` (1 = rotor speed
+        proportional to the output).
     motor_tau_up_s, motor_tau_down_s : float
         Motor time constants when accelerating / decelerating (s).
     rotor_drag_n_s_m : float
         Rotor (induced) drag per rotor: force per (rad/s of rotor speed * m/s of in-plane airspeed).
+    blade_flapping_n_m_s : float
+        Blade flapping moment per (rad/s of rotor speed summed over the rotors * m/s of in-plane airspeed).
     body_drag_n_s2_m2 : tuple of float
         Quadratic body drag coefficients per body axis (N / (m/s)^2) = 0.5 rho Cd A.
     angular_drag_n_m_s : float
         Linear aerodynamic damping of the body rate (N m / (rad/s)).
+    rotor_radius_m : float
+        Propeller radius (m), for the ground effect and the induced power.
+    battery_cells, battery_capacity_ah, battery_r_internal_ohm : int, float, float
+        Li-ion/LiPo pack: cells in series, capacity (A h), internal resistance (ohm).
+    battery_soc : float
+        State of charge at the start of the simulation (0..1).
+    battery_v_full_v : float
+        Open-circuit pack voltage at full charge (V), the voltage ``rotor_speed_max_rad_s`` refers to.
+    power_efficiency : float
+        Figure of merit times motor/ESC efficiency: induced power / electrical power.
+    motor_thrust_gain, motor_torque_gain, motor_tau_scale : tuple of float
+        Per-motor factors of the drawn airframe on ``motor_constant_n_s2``,
+        ``moment_constant_m`` and the motor time constants (1 = nominal).
+    mass_spread, inertia_spread, motor_thrust_spread, motor_torque_spread, motor_tau_spread : float
+        Relative standard deviations used by ``draw``.
+    thrust_curve_fac_spread : float
+        Standard deviation of ``thrust_curve_fac`` used by ``draw``.
+    battery_soc_range : tuple of float
+        ``draw`` takes the start charge uniformly in this range.
     """
 
     mass_kg: float = 2.0
@@ -65,22 +107,72 @@ class VehicleParams:
     motor_constant_n_s2: float = 8.54858e-6
     moment_constant_m: float = 0.016
     rotor_speed_max_rad_s: float = 1000.0
+    thrust_curve_fac: float = 0.7
     motor_tau_up_s: float = 0.0125
     motor_tau_down_s: float = 0.025
     rotor_drag_n_s_m: float = 8.06428e-5
+    blade_flapping_n_m_s: float = 3.0e-6
     body_drag_n_s2_m2: tuple[float, float, float] = (0.03, 0.03, 0.06)
     angular_drag_n_m_s: float = 2.0e-3
+    rotor_radius_m: float = 0.127
+    battery_cells: int = 4
+    battery_capacity_ah: float = 5.0
+    battery_r_internal_ohm: float = 0.03
+    battery_soc: float = 0.95
+    battery_v_full_v: float = 16.8
+    power_efficiency: float = 0.5
+    motor_thrust_gain: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    motor_torque_gain: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    motor_tau_scale: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    mass_spread: float = 0.02
+    inertia_spread: float = 0.10
+    motor_thrust_spread: float = 0.03
+    motor_torque_spread: float = 0.05
+    motor_tau_spread: float = 0.10
+    thrust_curve_fac_spread: float = 0.05
+    battery_soc_range: tuple[float, float] = (0.6, 1.0)
 
     @classmethod
     def preset(cls, name: str = "x500") -> "VehicleParams":
-        """Named parameter sets: ``"x500"`` (PX4 Gazebo x500) only, for now."""
-        if name != "x500":
-            raise ValueError(f"unknown vehicle preset {name!r} (known: 'x500')")
-        return cls()
+        """Named nominal airframes: ``"x500"`` (PX4 Gazebo x500) and ``"x500-ideal"`` (no mismatch effects)."""
+        if name not in PRESETS:
+            raise ValueError(f"unknown vehicle preset {name!r} (known: {', '.join(repr(k) for k in PRESETS)})")
+        return PRESETS[name]
+
+    @classmethod
+    def ideal(cls) -> "VehicleParams":
+        """The x500 without the mismatch effects: rotor speed proportional to the output, no battery sag,
+        flapping or spreads (for tests of the dynamics, and as the old easy bench)."""
+        return cls(thrust_curve_fac=1.0, blade_flapping_n_m_s=0.0, battery_r_internal_ohm=0.0, battery_capacity_ah=math.inf,
+                   battery_soc=1.0, mass_spread=0.0, inertia_spread=0.0, motor_thrust_spread=0.0, motor_torque_spread=0.0,
+                   motor_tau_spread=0.0, thrust_curve_fac_spread=0.0, battery_soc_range=(1.0, 1.0), rotor_radius_m=0.0)
+
+    def draw(self, rng: np.random.Generator) -> "VehicleParams":
+        """One airframe of this type: per-motor gains, time constants, mass, inertia, curve, battery.
+
+        Draws in a fixed order from ``rng`` (same generator state -> same airframe).  The
+        result has its spreads set to zero (drawing it again changes nothing).
+        """
+        e = rng.standard_normal(17).tolist()  # Python floats: numpy scalars would slow every step
+        u = float(rng.random())
+        lo, hi = self.battery_soc_range
+        pos = lambda x: max(x, 0.05)  # noqa: E731 - a physical factor never flips sign
+        return replace(
+            self,
+            mass_kg=self.mass_kg * pos(1.0 + self.mass_spread * e[0]),
+            inertia_kg_m2=tuple(j * pos(1.0 + self.inertia_spread * e[1 + i]) for i, j in enumerate(self.inertia_kg_m2)),
+            thrust_curve_fac=min(max(self.thrust_curve_fac + self.thrust_curve_fac_spread * e[4], 0.0), 1.0),
+            motor_thrust_gain=tuple(g * pos(1.0 + self.motor_thrust_spread * e[5 + i]) for i, g in enumerate(self.motor_thrust_gain)),
+            motor_torque_gain=tuple(g * pos(1.0 + self.motor_torque_spread * e[9 + i]) for i, g in enumerate(self.motor_torque_gain)),
+            motor_tau_scale=tuple(g * pos(1.0 + self.motor_tau_spread * e[13 + i]) for i, g in enumerate(self.motor_tau_scale)),
+            battery_soc=lo + (hi - lo) * u,
+            mass_spread=0.0, inertia_spread=0.0, motor_thrust_spread=0.0, motor_torque_spread=0.0, motor_tau_spread=0.0,
+            thrust_curve_fac_spread=0.0, battery_soc_range=(lo + (hi - lo) * u,) * 2,
+        )
 
     @property
     def max_thrust_n(self) -> float:
-        """Total thrust at full output (N)."""
+        """Total nominal thrust at full output and full battery (N)."""
         return 4.0 * self.motor_constant_n_s2 * self.rotor_speed_max_rad_s**2
 
     @property
@@ -88,9 +180,30 @@ class VehicleParams:
         """Normalized collective thrust (0..1 of ``max_thrust_n``) that balances gravity."""
         return self.mass_kg * GRAVITY_M_S2 / self.max_thrust_n
 
+    def output_for_thrust_fraction(self, t: float) -> float:
+        """Motor output ``u`` whose steady thrust fraction is ``t`` on this airframe's curve."""
+        f = self.thrust_curve_fac
+        if f <= 1e-9:
+            return t
+        return (-(1.0 - f) + math.sqrt((1.0 - f) ** 2 + 4.0 * f * t)) / (2.0 * f)
+
+    def battery_open_circuit_v(self, soc: float) -> float:
+        """Open-circuit pack voltage (V) at charge ``soc``: linear 3.5..4.2 V per cell (a LiPo's plateau)."""
+        s = min(max(soc, 0.0), 1.0)
+        return self.battery_v_full_v * (3.5 + 0.7 * s) / 4.2
+
     def to_dict(self) -> dict:
         """Plain-JSON parameters."""
-        return asdict(self)
+        d = asdict(self)
+        if not math.isfinite(d["battery_capacity_ah"]):
+            d["battery_capacity_ah"] = None
+        return d
+
+
+PRESETS: dict[str, VehicleParams] = {"x500": VehicleParams(), "x500-ideal": VehicleParams.ideal()}
+"""The simulator's airframes: the one source of its physical constants."""
+
+AIR_DENSITY_KG_M3 = 1.225
 
 
 @dataclass
@@ -117,22 +230,32 @@ class Quadrotor:
 
     __slots__ = (
         "params", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
-        "rot", "fx", "fy", "fz", "_k", "_lag_cache", "_lag_dt", "_lag",
+        "rot", "fx", "fy", "fz", "_k", "_lag_cache", "_lag_dt", "_lag", "soc", "voltage_v", "current_a",
+        "efficiency", "_bat",
     )
 
     def __init__(self, params: VehicleParams | None = None, state: RigidBodyState | None = None) -> None:
         self.params = params or VehicleParams()
         p = self.params
         jx, jy, jz = p.inertia_kg_m2
+        g, m = p.motor_thrust_gain, p.motor_torque_gain
+        km = p.moment_constant_m * p.motor_constant_n_s2  # yaw torque per squared rotor speed
         # constants as one tuple: a single unpack per step is the cheapest access in CPython
         self._k = (
-            p.mass_kg, jx, jy, jz, p.motor_constant_n_s2, p.moment_constant_m, p.rotor_speed_max_rad_s,
-            p.motor_tau_up_s, p.motor_tau_down_s, p.arm_x_m, p.arm_y_m, p.rotor_drag_n_s_m,
+            p.mass_kg, jx, jy, jz, p.motor_constant_n_s2 * g[0], p.motor_constant_n_s2 * g[1],
+            p.motor_constant_n_s2 * g[2], p.motor_constant_n_s2 * g[3], km * g[0] * m[0], km * g[1] * m[1], km * g[2] * m[2], km * g[3] * m[3],
+            p.rotor_speed_max_rad_s, p.arm_x_m, p.arm_y_m, p.rotor_drag_n_s_m,
             p.body_drag_n_s2_m2[0], p.body_drag_n_s2_m2[1], p.body_drag_n_s2_m2[2], p.angular_drag_n_m_s,
+            p.blade_flapping_n_m_s, p.thrust_curve_fac,
         )
-        self._lag_cache: dict[float, tuple[float, float]] = {}
+        area = 4.0 * math.pi * p.rotor_radius_m**2
+        # induced power factor P = T^1.5 * k_p (momentum theory over the four discs)
+        k_p = 1.0 / (math.sqrt(2.0 * AIR_DENSITY_KG_M3 * area) * p.power_efficiency) if area > 0 else 0.0
+        self._bat = (k_p, p.battery_r_internal_ohm, p.battery_capacity_ah * 3600.0, p.battery_v_full_v, p.rotor_radius_m)
+        self._lag_cache: dict[float, tuple[float, ...]] = {}
         self._lag_dt = None
-        self._lag = (0.0, 0.0)
+        self._lag = (0.0,) * 8
+        self.efficiency = [1.0, 1.0, 1.0, 1.0]  # per-motor thrust efficiency (1 = healthy), set by faults
         self.reset(state)
 
     def reset(self, state: RigidBodyState | None = None) -> None:
@@ -145,16 +268,29 @@ class Quadrotor:
         self.wx, self.wy, self.wz = map(float, s.omega_frd_rad_s)
         self.rot = [float(w) for w in s.rotor_speed_rad_s]
         self.fx, self.fy, self.fz = 0.0, 0.0, 0.0
+        self.soc = float(self.params.battery_soc)
+        self.current_a = 0.0
+        self.voltage_v = self.params.battery_open_circuit_v(self.soc)
 
     @classmethod
     def hovering(cls, params: VehicleParams | None = None, pos_ned_m=(0.0, 0.0, -10.0), yaw_rad: float = 0.0) -> "Quadrotor":
-        """A vehicle in trimmed hover at ``pos_ned_m`` (rotors at the hover speed)."""
+        """A vehicle in hover at ``pos_ned_m``: each rotor at the speed that carries a quarter of the weight."""
         p = params or VehicleParams()
-        w_hover = math.sqrt(p.mass_kg * GRAVITY_M_S2 / (4.0 * p.motor_constant_n_s2))
+        w_hover = tuple(math.sqrt(p.mass_kg * GRAVITY_M_S2 / (4.0 * p.motor_constant_n_s2 * g)) for g in p.motor_thrust_gain)
         q = (math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2))
-        v = cls(p, RigidBodyState(pos_ned_m=tuple(pos_ned_m), q_nb=q, rotor_speed_rad_s=(w_hover,) * 4))
+        v = cls(p, RigidBodyState(pos_ned_m=tuple(pos_ned_m), q_nb=q, rotor_speed_rad_s=w_hover))
         v.fz = -GRAVITY_M_S2
         return v
+
+    def hover_outputs(self) -> list[float]:
+        """Per-motor outputs that hold the current rotor speeds at the current battery voltage."""
+        wmax = self.params.rotor_speed_max_rad_s * self.voltage_v / self._bat[3]
+        f = self.params.thrust_curve_fac
+        out = []
+        for w in self.rot:
+            t = (w / wmax) ** 2
+            out.append(t if f <= 1e-9 else (-(1.0 - f) + math.sqrt((1.0 - f) ** 2 + 4.0 * f * t)) / (2.0 * f))
+        return out
 
     # -- readable state -------------------------------------------------------------
     @property
@@ -170,14 +306,16 @@ class Quadrotor:
         """Non-gravitational acceleration of the last step in body axes (what an ideal accelerometer reads)."""
         return (self.fx, self.fy, self.fz)
 
-    def motor_lag_factors(self, dt_s: float) -> tuple[float, float]:
-        """Exact first-order lag blend factors (up, down) for a step of ``dt_s``."""
+    def motor_lag_factors(self, dt_s: float) -> tuple[float, ...]:
+        """Exact first-order lag blend factors (up 1..4, down 1..4) for a step of ``dt_s``."""
         if dt_s == self._lag_dt:
             return self._lag
         f = self._lag_cache.get(dt_s)
         if f is None:
-            tup, tdn = self._k[7], self._k[8]
-            f = (1.0 - math.exp(-dt_s / tup), 1.0 - math.exp(-dt_s / tdn))
+            p = self.params
+            tup = [p.motor_tau_up_s * c for c in p.motor_tau_scale]
+            tdn = [p.motor_tau_down_s * c for c in p.motor_tau_scale]
+            f = tuple(1.0 - math.exp(-dt_s / t) for t in tup + tdn)
             self._lag_cache[dt_s] = f
         self._lag_dt, self._lag = dt_s, f
         return f
@@ -194,32 +332,47 @@ class Quadrotor:
         after each step (FRD, rad/s), which is what an IMU integrates.  The state stays in local
         variables across the steps (the cheapest form in CPython).
         """
-        m, jx, jy, jz, kf, km, wmax, _, _, lx, ly, krd0, cbx, cby, cbz, cw = self._k
-        a_up, a_dn = self.motor_lag_factors(dt_s)
+        (m, jx, jy, jz, kf1, kf2, kf3, kf4, km1, km2, km3, km4, wmax, lx, ly, krd0, cbx, cby, cbz, cw,
+         kbf, fac) = self._k
+        up1, up2, up3, up4, dn1, dn2, dn3, dn4 = self.motor_lag_factors(dt_s)
         h = 0.5 * dt_s * dt_s
         hd = 0.5 * dt_s
-        u1, u2, u3, u4 = motor_outputs
-        u1 = 0.0 if u1 < 0.0 else (wmax if u1 > 1.0 else u1 * wmax)
-        u2 = 0.0 if u2 < 0.0 else (wmax if u2 > 1.0 else u2 * wmax)
-        u3 = 0.0 if u3 < 0.0 else (wmax if u3 > 1.0 else u3 * wmax)
-        u4 = 0.0 if u4 < 0.0 else (wmax if u4 > 1.0 else u4 * wmax)
+        # battery and ground effect change slowly: evaluated once per call (one control period)
+        k_p, r_int, cap_as, v_full, radius = self._bat
+        wmax = wmax * self.voltage_v / v_full
+        hagl = -self.pz
+        if radius > 0.0:
+            r4 = radius / (4.0 * (hagl if hagl > radius else radius))
+            ge = 1.0 / (1.0 - r4 * r4)
+        else:
+            ge = 1.0
+        e1, e2, e3, e4 = self.efficiency
+        kf1, kf2, kf3, kf4 = kf1 * ge * e1, kf2 * ge * e2, kf3 * ge * e3, kf4 * ge * e4
+        km1, km2, km3, km4 = km1 * ge * e1, km2 * ge * e2, km3 * ge * e3, km4 * ge * e4
+        cmd = []
+        for u in motor_outputs:
+            u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+            cmd.append(wmax * math.sqrt((1.0 - fac) * u + fac * u * u))
+        u1, u2, u3, u4 = cmd
         w1, w2, w3, w4 = self.rot
         px, py, pz, vx, vy, vz = self.px, self.py, self.pz, self.vx, self.vy, self.vz
         qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
         wx, wy, wz = self.wx, self.wy, self.wz
         fx = fy = fz = 0.0
         sfx = sfy = sfz = swx = swy = swz = 0.0
+        thrust = 0.0
         for k in range(k0, k0 + n):
             # motors (first-order lag, exact) -> thrusts and torques
-            w1 += (u1 - w1) * (a_up if u1 > w1 else a_dn)
-            w2 += (u2 - w2) * (a_up if u2 > w2 else a_dn)
-            w3 += (u3 - w3) * (a_up if u3 > w3 else a_dn)
-            w4 += (u4 - w4) * (a_up if u4 > w4 else a_dn)
-            t1, t2, t3, t4 = kf * w1 * w1, kf * w2 * w2, kf * w3 * w3, kf * w4 * w4
+            w1 += (u1 - w1) * (up1 if u1 > w1 else dn1)
+            w2 += (u2 - w2) * (up2 if u2 > w2 else dn2)
+            w3 += (u3 - w3) * (up3 if u3 > w3 else dn3)
+            w4 += (u4 - w4) * (up4 if u4 > w4 else dn4)
+            w12, w22, w32, w42 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+            t1, t2, t3, t4 = kf1 * w12, kf2 * w22, kf3 * w32, kf4 * w42
             thrust = t1 + t2 + t3 + t4
             tau_x = ly * (-t1 + t2 + t3 - t4)
             tau_y = lx * (t1 - t2 + t3 - t4)
-            tau_z = km * (t1 + t2 - t3 - t4)
+            tau_z = km1 * w12 + km2 * w22 - km3 * w32 - km4 * w42
 
             r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
             r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
@@ -231,7 +384,11 @@ class Quadrotor:
             vb = r01 * ax_n + r11 * ay_n + r21 * az_n
             wb = r02 * ax_n + r12 * ay_n + r22 * az_n
             speed = math.sqrt(ub * ub + vb * vb + wb * wb)
-            krd = krd0 * (w1 + w2 + w3 + w4)
+            wsum = w1 + w2 + w3 + w4
+            krd = krd0 * wsum
+            # blade flapping tilts the discs away from the in-plane wind: nose-up in forward flight
+            tau_x -= kbf * wsum * vb
+            tau_y += kbf * wsum * ub
             fx = (-krd * ub - cbx * speed * ub) / m
             fy = (-krd * vb - cby * speed * vb) / m
             fz = (-thrust - cbz * speed * wb) / m
@@ -277,4 +434,14 @@ class Quadrotor:
         self.qw, self.qx, self.qy, self.qz = qw, qx, qy, qz
         self.wx, self.wy, self.wz = wx, wy, wz
         self.fx, self.fy, self.fz = fx, fy, fz
+        if k_p > 0.0 and n > 0:
+            # battery: current of the (last) thrust, voltage sag, charge drawn over the call
+            power = thrust**1.5 * k_p
+            v_oc = self.params.battery_open_circuit_v(self.soc)
+            v = v_oc
+            for _ in range(3):  # I = P / V with V = V_oc - R I: a few fixed-point steps converge
+                v = v_oc - r_int * power / v
+            self.current_a = power / v
+            self.voltage_v = v
+            self.soc -= self.current_a * n * dt_s / cap_as
         return sfx, sfy, sfz, swx, swy, swz

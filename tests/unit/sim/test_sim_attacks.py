@@ -106,13 +106,16 @@ def test_jitter_changes_control_timing_only(hover_jitter, hover_nominal):
     ("hover", TimingJitter()),
 ])
 def test_default_attacks_degrade_gradually(scenario, attack):
-    """The documented behaviour: no visible effect right after onset, true error > 0.5 m later."""
+    """The documented behaviour: no visible effect right after onset (the attacked vehicle stays
+    within 0.5 m of where the same seed flies without attack), 0.5 m more error later."""
     f = simulate(scenario, attack=attack, seed=11)
-    t, err = f.truth.t_s, f.truth.tracking_error_m
+    g = simulate(scenario, seed=11, duration_s=f.meta["mission"]["duration_s"])
+    t = f.truth.t_s
+    dev = np.linalg.norm(f.truth.pos_ned_m - g.truth.pos_ned_m, axis=1)
     on = f.onset_s
     early = (t >= on) & (t < on + 10.0)
-    assert err[early].max() < 0.5
-    late = np.flatnonzero((t >= on) & (err > 0.5))
+    assert dev[early].max() < 0.5
+    late = np.flatnonzero((t >= on) & (f.truth.tracking_error_m > g.truth.tracking_error_m.max() + 0.5))
     assert late.size and 10.0 < t[late[0]] - on < 60.0
 
 

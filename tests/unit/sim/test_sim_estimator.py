@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from skydrift import frames
-from skydrift.sim import ComplementaryEstimator, EstimatorParams, SimConfig, SensorParams, WindModel, simulate
+from skydrift.sim import ComplementaryEstimator, EstimatorParams, SimConfig, SensorParams, VehicleParams, WindModel, simulate
 
 
 def _errors(flight):
@@ -22,15 +22,22 @@ def _errors(flight):
 def test_estimator_accuracy_on_nominal_flights(name, request):
     flight = request.getfixturevalue(name)
     pos, vel, att, rate = _errors(flight)
-    # GPS noise 0.1 m (+0.05 m drift), baro 0.08 m: the fused estimate must do at least as well
+    # GPS noise 0.1 m (+0.05 m drift), baro 0.14 m: the fused estimate must do at least as well
     assert np.sqrt(np.mean(pos**2)) < 0.15 and pos.max() < 0.3
-    assert np.sqrt(np.mean(vel**2)) < 0.05
-    assert np.degrees(att.max()) < 1.5
-    assert rate.max() < 0.02
+    # below the GPS velocity noise (0.05, 0.05, 0.08 m/s: norm 0.11), although the vibration-level
+    # accelerometer noise integrates to ~0.035 m/s per axis between two 10 Hz fixes
+    assert np.sqrt(np.mean(vel**2)) < 0.11
+    # gyro noise 0.14 rad/s per 4 ms sample: ~0.5 deg of random walk per second between corrections
+    assert np.degrees(att.max()) < 3.0
+    # the published rate is the gyro through the 40 Hz low-pass: less noisy than one raw sample
+    # (norm of the per-axis noise 0.159 rad/s), but not noise-free
+    rate_rms = np.sqrt(np.mean(rate**2))
+    assert 0.03 < rate_rms < np.linalg.norm(SensorParams().gyro_noise_rad_s)
     tr = flight.truth
     gb_err = np.abs(tr.est_gyro_bias_frd_rad_s - tr.gyro_bias_frd_rad_s).max(axis=0)
-    assert np.all(gb_err[:2] < 0.003)  # roll/pitch: observed through the velocity innovations
-    assert gb_err[2] < 0.01  # yaw: only through the 0.02 rad heading at 10 Hz, so coarser
+    # under vibration-level noise the bias estimates wander around the truth, by well under the
+    # 0.15 rad/s learning limit
+    assert np.all(gb_err < 0.03)
     assert np.abs(tr.est_accel_bias_frd_m_s2 - tr.accel_bias_frd_m_s2).max() < 0.05
     r = flight.estimator_test_ratios
     assert r.shape == (len(flight.estimator_t_s), len(flight.estimator_ratio_names))
@@ -40,7 +47,7 @@ def test_estimator_accuracy_on_nominal_flights(name, request):
 
 
 def test_noise_free_hover_estimate_matches_truth():
-    cfg = SimConfig(sensors=SensorParams.noise_free(), wind=WindModel.calm())
+    cfg = SimConfig(vehicle=VehicleParams.ideal(), sensors=SensorParams.noise_free(), wind=WindModel.calm())
     f = simulate("hover", seed=0, duration_s=5.0, config=cfg)
     pos, vel, att, rate = _errors(f)
     assert pos.max() < 1e-3 and vel.max() < 1e-3 and att.max() < 1e-4 and rate.max() < 1e-4

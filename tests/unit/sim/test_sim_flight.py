@@ -12,11 +12,13 @@ from skydrift.sim.controller import CascadeController
 from skydrift.sim.vehicle import VehicleParams
 
 
-def test_square_tracking_error_well_under_0_3_m(square_nominal):
+def test_square_tracking_error_under_half_a_metre(square_nominal):
+    # model mismatch and vibration-level IMU noise cost tracking accuracy, yet the cascade keeps the
+    # vehicle on the path (PX4 SITL's square, with its larger GPS wander: mean 1.4 m, max 2.4 m)
     err = square_nominal.truth.tracking_error_m
-    assert err.mean() < 0.15
-    assert np.percentile(err, 95) < 0.25
-    assert err.max() < 0.3
+    assert err.mean() < 0.3
+    assert np.percentile(err, 95) < 0.45
+    assert err.max() < 0.5
     # it really flew the square: the reference moved ~20 m in 20 s
     path = np.sum(np.linalg.norm(np.diff(square_nominal.truth.ref_pos_ned_m, axis=0), axis=1))
     assert path > 15.0
@@ -73,7 +75,8 @@ def test_mixer_outputs_hover_for_hover_thrust():
     v = VehicleParams()
     c = CascadeController(vehicle=v)
     out = c._mix(v.hover_thrust, 0.0, 0.0, 0.0)
-    assert np.allclose(out, np.sqrt(v.hover_thrust))
+    f = c.params.thr_mdl_fac  # the mixer inverts PX4's THR_MDL_FAC curve
+    assert np.allclose((1 - f) * np.asarray(out) + f * np.square(out), v.hover_thrust, rtol=0, atol=1e-12)
     # a roll-right torque speeds up the left motors (2, 3) and slows the right ones (1, 4)
     m = c._mix(v.hover_thrust, 0.1, 0.0, 0.0)
     assert m[1] > out[1] and m[2] > out[2] and m[0] < out[0] and m[3] < out[3]
@@ -139,7 +142,7 @@ def test_heading_is_held_and_a_yawed_square_is_tracked():
     f = simulate("square", seed=2, duration_s=12.0, yaw_rad=np.radians(60.0))
     yaw = frames.euler_from_quat(f.truth.q_nb)[:, 2]
     assert np.degrees(np.abs(yaw - np.radians(60.0))).max() < 1.0
-    assert f.truth.tracking_error_m.max() < 0.3
+    assert f.truth.tracking_error_m.max() < 0.5
 
 
 def test_a_shorter_flight_is_the_beginning_of_a_longer_one():
@@ -165,7 +168,9 @@ def test_mixer_reproduces_torque_and_thrust_when_not_saturated():
     for _ in range(200):
         thrust = rng.uniform(0.4, 0.6)
         tx, ty, tz = rng.normal(0, 0.2), rng.normal(0, 0.2), rng.normal(0, 0.02)
-        f = np.square(c._mix(thrust, tx, ty, tz)) * tr  # rotor thrusts (N)
+        u = np.asarray(c._mix(thrust, tx, ty, tz))
+        fac = c.params.thr_mdl_fac
+        f = ((1 - fac) * u + fac * u * u) * tr  # rotor thrusts (N) on the curve the mixer assumes
         assert np.sum(f) == pytest.approx(4 * thrust * tr, rel=1e-9)
         assert v.arm_y_m * (-f[0] + f[1] + f[2] - f[3]) == pytest.approx(tx, abs=1e-9)
         assert v.arm_x_m * (f[0] - f[1] + f[2] - f[3]) == pytest.approx(ty, abs=1e-9)

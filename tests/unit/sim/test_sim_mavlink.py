@@ -15,7 +15,7 @@ import pytest
 from pymavlink import mavutil
 
 from skydrift.sim import simulate
-from skydrift.telemetry.mavlink_out import stream_udp, write_tlog
+from skydrift.sim.mavlink_out import stream_udp, write_tlog
 
 FIFTY_HZ = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "HIGHRES_IMU", "ATTITUDE_TARGET",
             "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS")

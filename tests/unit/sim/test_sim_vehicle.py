@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,11 +13,12 @@ from skydrift.frames import GRAVITY_M_S2
 from skydrift.sim.vehicle import Quadrotor, RigidBodyState, VehicleParams
 
 DT = 0.002
-NO_DRAG = VehicleParams(rotor_drag_n_s_m=0.0, body_drag_n_s2_m2=(0.0, 0.0, 0.0), angular_drag_n_m_s=0.0)
+IDEAL = VehicleParams.ideal()
+NO_DRAG = replace(IDEAL, rotor_drag_n_s_m=0.0, body_drag_n_s2_m2=(0.0, 0.0, 0.0), angular_drag_n_m_s=0.0)
 
 
 def test_hover_thrust_equals_weight():
-    p = VehicleParams()
+    p = IDEAL
     v = Quadrotor.hovering(p, pos_ned_m=(1.0, 2.0, -10.0))
     u = v.rot[0] / p.rotor_speed_max_rad_s
     thrust = sum(p.motor_constant_n_s2 * w * w for w in v.rot)
@@ -99,7 +101,7 @@ def test_torque_signs_follow_px4_quad_x():
 
 
 def test_motor_lag_time_constants():
-    p = VehicleParams()
+    p = IDEAL
     v = Quadrotor(NO_DRAG, RigidBodyState(pos_ned_m=(0.0, 0.0, -100.0)))
     n_up = round(p.motor_tau_up_s / DT)
     for _ in range(n_up):
@@ -114,8 +116,8 @@ def test_motor_lag_time_constants():
 
 def test_advance_equals_repeated_steps_and_sums_the_imu_quantities():
     winds = [(0.5 * i, -0.2, 0.1) for i in range(6)]
-    a = Quadrotor.hovering()
-    b = Quadrotor.hovering()
+    a = Quadrotor.hovering(IDEAL)  # (the battery is updated once per call: without sag, n steps = n calls)
+    b = Quadrotor.hovering(IDEAL)
     u = [0.8, 0.7, 0.75, 0.78]
     sums = a.advance(u, DT, winds, 1, 4)
     acc = np.zeros(6)

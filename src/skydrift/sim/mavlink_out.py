@@ -1,9 +1,13 @@
 """MAVLink 2 output of the simulator, as PX4 streams it to a ground station.
 
-Encodes a ``SimulatedFlight`` with pymavlink's common dialect (system 1, component 1):
-per 50 Hz cycle ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ATTITUDE_TARGET,
-SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS, HIGHRES_IMU; ESTIMATOR_STATUS at 10 Hz; HEARTBEAT
-and EXTENDED_SYS_STATE at 1 Hz.  All packets of a cycle carry the same timestamp,
+Encodes the per-cycle values of a simulated flight (``MavlinkFrames``, built by
+``skydrift.sim.flight``; this module knows nothing of the flight itself) with pymavlink's
+common dialect (system 1, component 1): per 50 Hz cycle ATTITUDE, ATTITUDE_QUATERNION,
+LOCAL_POSITION_NED, ATTITUDE_TARGET, SERVO_OUTPUT_RAW, ACTUATOR_OUTPUT_STATUS, SCALED_IMU
+(calibrated IMU without the estimator's bias correction, mG and mrad/s: an IMU attack shows
+in full), HIGHRES_IMU (the same minus the estimator's bias estimate, SI units);
+ESTIMATOR_STATUS (flags, innovation test ratios) and ODOMETRY (its ``reset_counter``) at
+10 Hz; HEARTBEAT and EXTENDED_SYS_STATE at 1 Hz.  All packets of a cycle carry the same timestamp,
 ``epoch + time since boot`` (µs), so the tlog clock and ``time_boot_ms`` agree exactly and
 the same seed gives the same bytes.
 
@@ -24,10 +28,13 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
+from dataclasses import dataclass
+
 import numpy as np
+from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
-from ..sim.sensors import pressure_from_altitude_hpa
+from .sensors import pressure_from_altitude_hpa
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +43,10 @@ COMPONENT_ID = 1
 # PX4 offboard, armed: base mode custom|stabilize|guided|auto|armed; PX4 main mode 6 = OFFBOARD
 _BASE_MODE = 157
 _CUSTOM_MODE = 6 << 16
-_ESTIMATOR_FLAGS = 1 | 2 | 4 | 8 | 16 | 32 | 256  # attitude, vel h/v, pos h rel/abs, pos v abs, pred pos h abs
+SCALED_IMU_ACCEL_M_S2 = 9.80665e-3
+"""One SCALED_IMU accelerometer count (mG) in m/s^2."""
+SCALED_IMU_GYRO_RAD_S = 1e-3
+"""One SCALED_IMU gyroscope count (mrad/s) in rad/s."""
 _TLOG_STAMP = struct.Struct(">Q")
 _HOME_ALT_AMSL_M = 488.0  # altitude of the take-off point above mean sea level (PX4 SITL's default home)
 
@@ -53,26 +63,96 @@ def _encoder() -> mavlink2.MAVLink:
     return mav
 
 
-def iter_packets(flight) -> Iterator[tuple[int, bytes]]:
-    """MAVLink 2 packets of ``flight`` in send order as (unix_time_us, bytes)."""
-    m = flight._mav
-    if not m:
-        raise ValueError("this flight carries no MAVLink source data (was it built by simulate()?)")
+def scaled_imu_counts(accel_frd_m_s2: NDArray[np.float64], gyro_frd_rad_s: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """SCALED_IMU integer fields (mG, mrad/s; rounded, saturated to int16) of IMU readings (N, 3)."""
+    acc = np.clip(np.rint(np.asarray(accel_frd_m_s2, dtype=float) / SCALED_IMU_ACCEL_M_S2), -32768, 32767)
+    gyr = np.clip(np.rint(np.asarray(gyro_frd_rad_s, dtype=float) / SCALED_IMU_GYRO_RAD_S), -32768, 32767)
+    return acc.astype(np.int64), gyr.astype(np.int64)
+
+
+@dataclass(frozen=True)
+class MavlinkFrames:
+    """The values of each 50 Hz cycle that the writer sends, as the autopilot holds them.
+
+    Attributes
+    ----------
+    epoch_unix_us : int
+        UNIX time of boot (µs); packet timestamps are ``epoch + boot_us``.
+    telemetry_rate_hz : int
+        Cycle rate (HEARTBEAT / EXTENDED_SYS_STATE go out every ``telemetry_rate_hz`` cycles).
+    boot_us, boot_ms : (N,) int
+        Vehicle clock of each cycle (µs, ms).
+    pos_ned_m, vel_ned_m_s, q_nb, omega_frd_rad_s : (N, 3|4)
+        Estimated state (omega: the filtered, bias-corrected rate).
+    thrust, rate_sp_frd_rad_s, q_sp : (N,), (N, 3), (N, 4)
+        Collective thrust, rate and attitude setpoints.
+    actuator_us : (N, 4)
+        Motor outputs, PWM-like (µs).
+    scaled_accel_mg, scaled_gyro_mrad_s : (N, 3) int
+        SCALED_IMU fields (raw calibrated IMU, attack included).
+    highres_accel_frd_m_s2, highres_gyro_frd_rad_s : (N, 3)
+        HIGHRES_IMU: IMU minus the estimator's bias estimate.
+    baro_alt_m : (N,)
+        Barometric altitude above the start (m).
+    true_q_nb : (N, 4)
+        True attitude (for the magnetometer fields).
+    status_index : (M,) int
+        Cycle index of each ESTIMATOR_STATUS / ODOMETRY.
+    test_ratios : (M, 6)
+        Innovation test ratios (vel, pos_horiz, pos_vert, mag, hagl, tas).
+    status_flags, reset_count : (M,) int
+        ESTIMATOR_STATUS.flags and the estimator's reset count (ODOMETRY.reset_counter).
+    mag_field_ned_gauss : (3,)
+        Earth magnetic field (gauss, NED).
+    """
+
+    epoch_unix_us: int
+    telemetry_rate_hz: int
+    boot_us: NDArray[np.int64]
+    boot_ms: NDArray[np.int64]
+    pos_ned_m: NDArray[np.float64]
+    vel_ned_m_s: NDArray[np.float64]
+    q_nb: NDArray[np.float64]
+    omega_frd_rad_s: NDArray[np.float64]
+    thrust: NDArray[np.float64]
+    rate_sp_frd_rad_s: NDArray[np.float64]
+    q_sp: NDArray[np.float64]
+    actuator_us: NDArray[np.float64]
+    scaled_accel_mg: NDArray[np.int64]
+    scaled_gyro_mrad_s: NDArray[np.int64]
+    highres_accel_frd_m_s2: NDArray[np.float64]
+    highres_gyro_frd_rad_s: NDArray[np.float64]
+    baro_alt_m: NDArray[np.float64]
+    true_q_nb: NDArray[np.float64]
+    status_index: NDArray[np.int64]
+    test_ratios: NDArray[np.float64]
+    status_flags: NDArray[np.int64]
+    reset_count: NDArray[np.int64]
+    mag_field_ned_gauss: NDArray[np.float64]
+
+
+def iter_packets(frames: MavlinkFrames) -> Iterator[tuple[int, bytes]]:
+    """MAVLink 2 packets of the cycles ``frames`` in send order as (unix_time_us, bytes)."""
+    m = frames
     mav = _encoder()
-    epoch_us = int(flight.meta["epoch_unix_us"])
-    boot_us = m["boot_us"].tolist()
-    boot_ms = m["boot_ms"].tolist()
-    pos, vel, q, w = m["est_pos"].tolist(), m["est_vel"].tolist(), m["est_q"].tolist(), m["est_w"].tolist()
-    eul = _euler(m["est_q"]).tolist()
-    thrust, rate_sp, q_sp, act = m["thrust"].tolist(), m["rate_sp"].tolist(), m["q_sp"].tolist(), m["act"].tolist()
-    imu_acc, imu_gyr = m["imu_acc"].tolist(), m["imu_gyr"].tolist()
-    mag = _mag_body(m["true_q"], m["mag_field"]).tolist()
-    alt = m["baro_alt"].tolist()
-    alt_amsl = m["baro_alt"] + _HOME_ALT_AMSL_M
+    epoch_us = int(m.epoch_unix_us)
+    boot_us = m.boot_us.tolist()
+    boot_ms = m.boot_ms.tolist()
+    pos, vel, q, w = m.pos_ned_m.tolist(), m.vel_ned_m_s.tolist(), m.q_nb.tolist(), m.omega_frd_rad_s.tolist()
+    eul = _euler(m.q_nb).tolist()
+    thrust, rate_sp, q_sp, act = m.thrust.tolist(), m.rate_sp_frd_rad_s.tolist(), m.q_sp.tolist(), m.actuator_us.tolist()
+    imu_acc, imu_gyr = m.highres_accel_frd_m_s2.tolist(), m.highres_gyro_frd_rad_s.tolist()
+    s_acc, s_gyr = m.scaled_accel_mg.tolist(), m.scaled_gyro_mrad_s.tolist()
+    mag = _mag_body(m.true_q_nb, m.mag_field_ned_gauss).tolist()
+    mag_mg = np.rint(_mag_body(m.true_q_nb, m.mag_field_ned_gauss) * 1000.0).astype(np.int64).tolist()
+    alt = m.baro_alt_m.tolist()
+    alt_amsl = m.baro_alt_m + _HOME_ALT_AMSL_M
     pressure = pressure_from_altitude_hpa(alt_amsl).tolist()
-    status_at = dict(zip(m["status_idx"].tolist(), m["ratios"].tolist()))
-    telem_hz = flight.meta["rates_hz"]["telemetry"]
+    status_at = {int(i): (r, int(f), int(c)) for i, r, f, c in zip(
+        m.status_index.tolist(), m.test_ratios.tolist(), m.status_flags.tolist(), m.reset_count.tolist())}
+    telem_hz = int(m.telemetry_rate_hz)
     seq = 0
+    nan_cov = [float("nan")] * 21
 
     def pack(msg) -> bytes:
         nonlocal seq
@@ -103,14 +183,20 @@ def iter_packets(flight) -> Iterator[tuple[int, bytes]]:
         yield ts, pack(mavlink2.MAVLink_servo_output_raw_message(
             tu & 0xFFFFFFFF, 0, pwm[0], pwm[1], pwm[2], pwm[3], *unused[:4], *unused))
         yield ts, pack(mavlink2.MAVLink_actuator_output_status_message(tu, 16, a + [900.0] * 12 + [0.0] * 16))
+        sa, sg, mm = s_acc[i], s_gyr[i], mag_mg[i]
+        yield ts, pack(mavlink2.MAVLink_scaled_imu_message(tb, sa[0], sa[1], sa[2], sg[0], sg[1], sg[2], mm[0], mm[1], mm[2], 2500))
         ac, gy, mg = imu_acc[i], imu_gyr[i], mag[i]
         yield ts, pack(mavlink2.MAVLink_highres_imu_message(
             tu, ac[0], ac[1], ac[2], gy[0], gy[1], gy[2], mg[0], mg[1], mg[2], pressure[i], 0.0, alt[i] + _HOME_ALT_AMSL_M,
             25.0, 0x1FFF, 0))
         st = status_at.get(i)
         if st is not None:
+            rt, flags, resets = st
             yield ts, pack(mavlink2.MAVLink_estimator_status_message(
-                tu, _ESTIMATOR_FLAGS, st[0], st[1], st[2], st[3], st[4], st[5], 0.3, 0.5))
+                tu, flags, rt[0], rt[1], rt[2], rt[3], rt[4], rt[5], 0.3, 0.5))
+            yield ts, pack(mavlink2.MAVLink_odometry_message(
+                tu, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, pi[0], pi[1], pi[2], qi, vi[0], vi[1], vi[2],
+                wx, wy, wz, nan_cov, nan_cov, resets & 0xFF, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100))
         if i % telem_hz == 0:
             yield ts, pack(mavlink2.MAVLink_extended_sys_state_message(
                 mavlink2.MAV_VTOL_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_IN_AIR))
