@@ -61,19 +61,20 @@ class DemoResult:
         }
 
 
-def make_attack(kind: str, onset_s: float):
-    """The attack object of a CLI name (``imu-bias``, ``gyro-bias``, ``jitter``, ``none``) with default intensity."""
-    from .attacks import GYRO_RATE_RAD_S2, ImuBiasDrift, TimingJitter
+def make_attack(kind: str, onset_s: float, profile_path: str | Path | None = None):
+    """The attack object of a CLI name (``none`` or one of ``skydrift.attacks.NAMES``) with default intensity.
 
-    if kind == "imu-bias":
-        return ImuBiasDrift(onset_s=onset_s)
-    if kind == "gyro-bias":
-        return ImuBiasDrift(onset_s=onset_s, accel_rate_m_s3=(0.0, 0.0, 0.0), gyro_rate_rad_s2=(GYRO_RATE_RAD_S2, 0.0, 0.0))
-    if kind == "jitter":
-        return TimingJitter(onset_s=onset_s)
+    ``stealthy`` attacks with ``profile_path`` (the demo's freshly calibrated profile).
+    """
+    from . import attacks
+
     if kind == "none":
         return None
-    raise ValueError(f"unknown attack {kind!r}: imu-bias, gyro-bias, jitter or none")
+    if kind not in attacks.NAMES:
+        raise ValueError(f"unknown attack {kind!r}: none or {', '.join(attacks.NAMES)}")
+    if kind == "stealthy":
+        return attacks.build(kind, onset_s=onset_s, profile=str(profile_path))
+    return attacks.build(kind, onset_s=onset_s)
 
 
 def run_demo(
@@ -93,7 +94,8 @@ def run_demo(
     ----------
     out_dir : folder for profile.json, warnings.jsonl, drift.csv, demo.png, summary.json, the flight.
     scenario : simulator mission (``hover``, ``slow``, ``square``, ``aggressive``).
-    attack : ``imu-bias`` (accelerometer ramp), ``gyro-bias``, ``jitter`` or ``none``.
+    attack : ``none`` or a name of ``skydrift.attacks.NAMES`` (default ``imu-bias``, the accelerometer ramp;
+        ``stealthy`` attacks the profile just calibrated).
     seed : seed of the attacked flight; calibration flights use seeds 1000 + i.
     n_calibration : nominal flights to calibrate on.
     onset_s : attack onset (s after the mission start).
@@ -114,7 +116,7 @@ def run_demo(
     profile = calibrate(nominal, sources=[f"sim:{scenario}:seed={1000 + i}" for i in range(n_calibration)])
     profile.save(out / "profile.json")
 
-    flight = simulate(scenario, attack=make_attack(attack, onset_s), seed=seed, progress=lambda f: step("attacked flight", f))
+    flight = simulate(scenario, attack=make_attack(attack, onset_s, out / "profile.json"), seed=seed, progress=lambda f: step("attacked flight", f))
     flight.write(out / "flight")
     step("detection", 0.0)
     result = StabilityDriftDetector(profile).run(flight.telemetry)

@@ -71,6 +71,7 @@ class StealthyBias(Fault):
             raise ValueError(f"sensor must be 'accel' or 'gyro', got {self.sensor!r}")
         if not self.profile:
             raise ValueError("the stealthy attacker needs a vehicle profile (profile=PATH, e.g. from skydrift calibrate)")
+        VehicleProfile.load(self.profile)  # a missing or broken profile fails here, before any flight
 
     def runtime(self) -> "StealthyRuntime":
         return StealthyRuntime(self, VehicleProfile.load(self.profile))

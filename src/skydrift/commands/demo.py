@@ -15,6 +15,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from ..attacks import NAMES
+
 
 def register(app: typer.Typer) -> None:
     """Add the ``demo`` subcommand to ``app``."""
@@ -23,7 +25,7 @@ def register(app: typer.Typer) -> None:
     def demo_cmd(
         out: Path = typer.Option(Path("skydrift-out/demo"), "--out", help="Output folder."),
         scenario: str = typer.Option("square", "--scenario", help="hover, slow, square or aggressive."),
-        attack: str = typer.Option("imu-bias", "--attack", help="imu-bias (accelerometer ramp), gyro-bias, jitter or none."),
+        attack: str = typer.Option("imu-bias", "--attack", help="imu-bias (accelerometer ramp), none, or any of " + ", ".join(NAMES) + "."),
         seed: int = typer.Option(0, "--seed", help="Seed of the attacked flight."),
         n_calibration: int = typer.Option(4, "--calibration-flights", min=1, help="Nominal flights to calibrate on."),
         onset_s: float = typer.Option(20.0, "--onset", help="Attack onset (s after mission start)."),
@@ -39,8 +41,8 @@ def register(app: typer.Typer) -> None:
         if scenario not in ("hover", "slow", "square", "aggressive"):
             err.print(f"[red]unknown scenario {scenario!r}[/]: hover, slow, square or aggressive")
             raise typer.Exit(2)
-        if attack not in ("imu-bias", "gyro-bias", "jitter", "none"):
-            err.print(f"[red]unknown attack {attack!r}[/]: imu-bias, gyro-bias, jitter or none")
+        if attack != "none" and attack not in NAMES:
+            err.print(f"[red]unknown attack {attack!r}[/]: none, {', '.join(NAMES)}")
             raise typer.Exit(2)
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(), console=err, transient=True) as bar:
             tasks: dict[str, int] = {}

@@ -1,7 +1,9 @@
 """``skydrift simulate``: fly a mission in the built-in simulator, optionally under attack.
 
 Writes ``OUT/flight.tlog`` (MAVLink 2 as PX4 streams it), ``OUT/truth.csv.gz`` (ground truth,
-reference, attack magnitude) and ``OUT/meta.json``; with ``--udp udpout:HOST:PORT`` the packets
+reference, attack magnitude) and ``OUT/meta.json`` (with the attack's parameters and the drawn
+airframe);  ``--attack`` takes any of ``skydrift.attacks.NAMES`` (comma-separated to combine),
+``--param KEY=VALUE`` sets any parameter of it, ``--vehicle`` picks the airframe preset; with ``--udp udpout:HOST:PORT`` the packets
 are also streamed live at ``--speed`` x real time (0 = as fast as possible).  The flight is
 computed first (it runs ~100x faster than real time) and written, then streamed.  Same seed ->
 identical files.  Exit status 2 on unusable options.
@@ -9,7 +11,9 @@ identical files.  Exit status 2 on unusable options.
 
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -19,7 +23,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from ..attacks import GYRO_RATE_RAD_S2, ImuBiasDrift, TimingJitter
+from ..attacks import GYRO_RATE_RAD_S2, NAMES, ImuBiasDrift, TimingJitter, attack_class, build
 
 EXIT_UNUSABLE = 2
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -30,13 +34,23 @@ def build_attacks(
     attack: str, onset_s: float, sensor: str, axis: str, accel_rate: float, gyro_rate: float, cap: Optional[float],
     jitter_probability: float, jitter_probability_rate: float, jitter_max_probability: float,
     jitter_delay_min_ms: float, jitter_delay_max_ms: float, jitter_growth: float, jitter_max_delay_ms: float,
-    jitter_distribution: str = "uniform",
+    jitter_distribution: str = "uniform", params: dict | None = None, profile: Optional[str] = None,
 ) -> list:
-    """The attack objects for the CLI options (``attack``: none, imu-bias, jitter or a comma list)."""
+    """The attack objects for the CLI options (``attack``: none, a name of ``NAMES`` or a comma list).
+
+    ``imu-bias`` and ``jitter`` take their dedicated options; every attack takes ``params``
+    (``--param KEY=VALUE``: applied to each listed attack that has the parameter) and the onset;
+    ``stealthy`` takes ``profile``.
+    """
     kinds = [k.strip() for k in attack.split(",") if k.strip()]
-    bad = [k for k in kinds if k not in ("none", "imu-bias", "jitter")]
+    bad = [k for k in kinds if k != "none" and k not in NAMES]
     if bad:
-        raise ValueError(f"unknown attack {bad[0]!r} (choose none, imu-bias, jitter, or e.g. imu-bias,jitter)")
+        raise ValueError(f"unknown attack {bad[0]!r} (choose none, {', '.join(NAMES)}, or e.g. imu-bias,jitter)")
+    params = dict(params or {})
+    owners = {k: [n for n in kinds if n != "none" and k in attack_class(n).__dataclass_fields__] for k in params}
+    for k, who in owners.items():
+        if not who:
+            raise ValueError(f"--param {k}: none of the attacks {', '.join(kinds)} has this parameter")
     out = []
     if "imu-bias" in kinds:
         if axis not in _AXES:
@@ -60,6 +74,34 @@ def build_attacks(
             max_probability=jitter_max_probability, delay_ms=(jitter_delay_min_ms, jitter_delay_max_ms),
             delay_growth_per_s=jitter_growth, max_delay_ms=jitter_max_delay_ms, distribution=jitter_distribution,
         ))
+    for i, name in enumerate([k for k in kinds if k in ("imu-bias", "jitter")]):
+        own = {k: v for k, v in params.items() if name in owners[k]}
+        if own:
+            out[i] = replace(out[i], **own)
+    for name in kinds:
+        if name in ("none", "imu-bias", "jitter"):
+            continue
+        own = {k: v for k, v in params.items() if name in owners[k]}
+        if name == "gyro-bias":
+            own.setdefault("gyro_rate_rad_s2", tuple(gyro_rate if i == _AXES.get(axis, -1) else 0.0 for i in range(3)))
+        if name == "stealthy" and profile is not None:
+            own.setdefault("profile", str(profile))
+        out.append(build(name, onset_s=onset_s, **own))
+    return out
+
+
+def parse_params(items: list[str]) -> dict:
+    """``KEY=VALUE`` strings -> dict; values are JSON (numbers, lists, null) or else plain strings."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--param expects KEY=VALUE, got {item!r}")
+        try:
+            v = json.loads(value)
+        except json.JSONDecodeError:
+            v = value
+        out[key.strip()] = tuple(v) if isinstance(v, list) else v
     return out
 
 
@@ -114,7 +156,10 @@ def register(app: typer.Typer) -> None:
     @app.command("simulate")
     def simulate_cmd(
         scenario: str = typer.Option("square", "--scenario", help="hover, slow, square or aggressive."),
-        attack: str = typer.Option("none", "--attack", help="none, imu-bias, jitter (or imu-bias,jitter)."),
+        attack: str = typer.Option("none", "--attack", help="none or " + ", ".join(NAMES) + " (comma-separated to combine)."),
+        vehicle: str = typer.Option("x500", "--vehicle", help="Airframe preset: x500 (with model mismatch) or x500-ideal."),
+        param: list[str] = typer.Option([], "--param", help="Attack parameter KEY=VALUE (repeatable), e.g. motor=2, final_efficiency=0.5, rate_m_s=[0.2,0,0]."),
+        profile: Optional[Path] = typer.Option(None, "--profile", help="stealthy: the vehicle profile the attacker's detector uses."),
         seed: int = typer.Option(0, "--seed", help="Seed of all randomness (same seed -> identical files)."),
         out: Path = typer.Option(Path("skydrift-out/sim"), "--out", help="Output directory."),
         duration: Optional[float] = typer.Option(None, "--duration", help="Mission duration (s); default per scenario, >= onset + 60 s under attack."),
@@ -145,7 +190,7 @@ def register(app: typer.Typer) -> None:
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
     ) -> None:
         """Simulate a flight (x500, PX4-like estimator and controller) and write tlog + truth + metadata."""
-        from ..sim import SimConfig, WindModel, simulate
+        from ..sim import SimConfig, VehicleParams, WindModel, simulate
         from ..sim.flight import write_meta_json, write_truth_csv
         from ..sim.mavlink_out import stream_udp, write_tlog
 
@@ -153,11 +198,12 @@ def register(app: typer.Typer) -> None:
         try:
             attacks = build_attacks(attack, onset, sensor, axis, accel_rate, gyro_rate, cap, jitter_probability,
                                     jitter_probability_rate, jitter_max_probability, jitter_delay_min_ms,
-                                    jitter_delay_max_ms, jitter_growth, jitter_max_delay_ms, jitter_distribution)
+                                    jitter_delay_max_ms, jitter_growth, jitter_max_delay_ms, jitter_distribution,
+                                    params=parse_params(param), profile=None if profile is None else str(profile))
             for name, v in (("--wind-n", wind_n), ("--wind-e", wind_e), ("--turbulence", turbulence), ("--gust", gust)):
                 if not math.isfinite(v) or (name in ("--turbulence", "--gust") and v < 0):
                     raise ValueError(f"{name} must be a finite number{' >= 0' if name in ('--turbulence', '--gust') else ''}, got {v}")
-            config = SimConfig(wind=WindModel(mean_ned_m_s=(wind_n, wind_e, 0.0), turbulence_m_s=turbulence, gust_m_s=gust))
+            config = SimConfig(vehicle=VehicleParams.preset(vehicle), wind=WindModel(mean_ned_m_s=(wind_n, wind_e, 0.0), turbulence_m_s=turbulence, gust_m_s=gust))
             if udp is not None and not udp.startswith("udpout:"):
                 raise ValueError(f"--udp expects udpout:HOST:PORT, got {udp!r}")
             if not (math.isfinite(speed) and speed >= 0):
@@ -167,7 +213,7 @@ def register(app: typer.Typer) -> None:
             from ..sim.missions import Mission
 
             Mission.create(scenario, duration_s=duration, **params)  # validate before the work starts
-        except (ValueError, TypeError) as exc:
+        except (ValueError, TypeError, OSError) as exc:
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(EXIT_UNUSABLE)
 
