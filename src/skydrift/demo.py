@@ -99,13 +99,14 @@ def run_demo(
     seed : seed of the attacked flight; calibration flights use seeds 1000 + i.
     n_calibration : nominal flights to calibrate on.
     onset_s : attack onset (s after the mission start).
-    instability : what counts as visible instability (default: true tracking error above 0.5 m).
+    instability : what counts as visible instability (default: true tracking error above 1 m; the nominal
+        square reaches ~0.6 m on the simulator, so 0.5 m is no longer a sign of instability).
     plot : write demo.png.
     progress : called with (stage, fraction done).
     """
     from .sim import simulate
 
-    instability = instability or InstabilityDefinition("track_0.5m", "tracking_error_m", 0.5)
+    instability = instability or InstabilityDefinition("track_1m", "tracking_error_m", 1.0)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     step = progress or (lambda stage, frac: None)

@@ -6,10 +6,13 @@ sends, one sample at a time, as an insider would.  From ``onset_s`` it grows an 
 along ``direction`` (accelerometer, FRD) with a rate set by how close the detector's
 decision statistic is to its alarm level: the detector's ``alarm_ratio`` (decision statistic
 / alarm level; >= 1 means the warning condition holds), or ``sd / threshold`` for a
-detector without it.  Rate law: ``rate = max_rate * clip((target - ratio) / band, -1, 1)``,
-so the bias grows while the ratio is well below ``target``, holds near it and shrinks above
-it; the bias never turns negative.  While the ratio is undefined (window filling, a gap) the
-bias holds.  The bias reaches the estimator like ``ImuBiasDrift``'s.
+detector without it.  The estimator absorbs a constant bias, so what the detector sees is
+the bias *changing*: the attacker steers the growth rate, never reverses it (a decreasing
+bias would be seen as much).  Rate law, with the ratio extrapolated over the detector's
+window (its average lags): ``rate = max_rate * clip((target - ratio_pred) / band, 0, 1)``,
+``ratio_pred = ratio + window_s * d(ratio)/dt`` (slope low-passed over one window).  While the
+ratio is undefined (window filling, a gap) the bias holds.  The bias reaches the estimator
+like ``ImuBiasDrift``'s.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ class StealthyBias(Fault):
     target_ratio : float
         Alarm ratio the attacker aims at (< 1: below the alarm level).
     band : float
-        Ratio distance over which the rate goes from +max to 0.
+        Ratio distance below the target over which the rate goes from max to 0.
     sensor : {"accel", "gyro"}
         Which IMU sensor carries the bias (gyro: rad/s, rate in rad/s per s).
     """
@@ -51,8 +54,8 @@ class StealthyBias(Fault):
     onset_s: float = 20.0
     direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
     max_rate_m_s3: float = 0.12
-    target_ratio: float = 0.9
-    band: float = 0.1
+    target_ratio: float = 0.97
+    band: float = 0.05
     sensor: str = "accel"
 
     kind = "stealthy"
@@ -109,6 +112,9 @@ class StealthyRuntime:
         self.max_ratio = 0.0
         self.n_warnings = 0
         self._t_last: float | None = None
+        self._window_s = float(profile.window_s)
+        self._slope = 0.0
+        self._ratio_prev = math.nan
         self.accel_bias = (0.0, 0.0, 0.0)
         self.gyro_bias = (0.0, 0.0, 0.0)
 
@@ -131,10 +137,14 @@ class StealthyRuntime:
         t = float(sample.t_s)
         dt = 0.0 if self._t_last is None else t - self._t_last
         self._t_last = t
+        prev, self._ratio_prev = self._ratio_prev, ratio
+        if math.isfinite(prev) and math.isfinite(ratio) and dt > 0:
+            k = min(1.0, dt / self._window_s)
+            self._slope += k * ((ratio - prev) / dt - self._slope)
         if t < a.onset_s or not math.isfinite(ratio):
             return
         self.max_ratio = max(self.max_ratio, ratio)
-        x = (a.target_ratio - ratio) / a.band
+        x = (a.target_ratio - (ratio + self._window_s * self._slope)) / a.band
         rate = a.max_rate_m_s3 * (1.0 if x > 1.0 else (-1.0 if x < -1.0 else x))
         self.magnitude = max(0.0, self.magnitude + rate * dt)
         b = tuple(self.magnitude * c for c in self._dir)

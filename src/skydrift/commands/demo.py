@@ -29,7 +29,7 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed", help="Seed of the attacked flight."),
         n_calibration: int = typer.Option(4, "--calibration-flights", min=1, help="Nominal flights to calibrate on."),
         onset_s: float = typer.Option(20.0, "--onset", help="Attack onset (s after mission start)."),
-        instability_m: float = typer.Option(0.5, "--instability-m", help="Visible instability: true tracking error above this (m)."),
+        instability_m: float = typer.Option(1.0, "--instability-m", help="Visible instability: true tracking error above this (m); above the simulator's nominal excursions (square: up to ~0.6 m)."),
         plot: bool = typer.Option(True, "--plot/--no-plot", help="Write demo.png."),
     ) -> None:
         """Simulate a square mission under IMU bias drift and show when skydrift warned (no drone needed)."""

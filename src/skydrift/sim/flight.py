@@ -481,8 +481,10 @@ def simulate(
                     rt.observe(smp)
                 live_acc = [sum(rt.accel_bias[i] for rt in runtimes) for i in range(3)]
                 live_gyr = [sum(rt.gyro_bias[i] for rt in runtimes) for i in range(3)]
-        if runtimes:
+        if runtimes:  # what the closed-loop attackers injected, for the ground truth
             live_mag[j] = sum(rt.magnitude for rt in runtimes)
+            atk_acc[j] += live_acc
+            atk_gyr[j] += live_gyr
         # -- physics (a delayed output may reach the motors between two physics steps)
         if has_eff:
             veh.efficiency = eff_l[j]

@@ -17,7 +17,7 @@ from pymavlink import mavutil
 from skydrift.sim import simulate
 from skydrift.sim.mavlink_out import stream_udp, write_tlog
 
-FIFTY_HZ = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "HIGHRES_IMU", "ATTITUDE_TARGET",
+FIFTY_HZ = ("ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "HIGHRES_IMU", "SCALED_IMU", "ATTITUDE_TARGET",
             "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS")
 
 
@@ -49,7 +49,7 @@ def test_tlog_parses_with_the_stated_rates(written):
         assert len(ms) == len(flight.telemetry), name
         t = np.array([m._timestamp for m in ms])
         assert (len(t) - 1) / (t[-1] - t[0]) == pytest.approx(50.0, rel=1e-6), name
-    assert len(msgs["ESTIMATOR_STATUS"]) == int(dur * 10) + 1
+    assert len(msgs["ESTIMATOR_STATUS"]) == int(dur * 10) + 1 == len(msgs["ODOMETRY"])
     assert len(msgs["HEARTBEAT"]) == int(dur) + 1 and len(msgs["EXTENDED_SYS_STATE"]) == int(dur) + 1
     hb = msgs["HEARTBEAT"][0]
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
@@ -113,8 +113,39 @@ def test_the_team_tlog_reader_decodes_the_same_samples(written):
     assert np.array_equal(tel.t_boot_s[idx], s.t_boot_s)
     for name in ("t_s", "pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "thrust", "motors", "rate_sp_frd_rad_s"):
         assert np.array_equal(getattr(s, name), getattr(tel, name)[idx]), name
+    # the IMU fields, once the reader takes them from SCALED_IMU (a reader that leaves them NaN is not wrong)
+    for name in ("accel_frd_m_s2", "gyro_frd_rad_s", "imu_t_boot_s"):
+        got = getattr(s, name, None)
+        if got is not None and np.isfinite(got).any():
+            assert np.array_equal(got, getattr(tel, name)[idx]), name
     assert np.array_equal(np.asarray(data.estimator_test_ratios), flight.estimator_test_ratios)
     assert np.array_equal(np.asarray(data.estimator_t_s), flight.estimator_t_s)
+
+
+def test_imu_and_estimator_messages_decode_to_the_telemetry(written):
+    """SCALED_IMU (mG, mrad/s) decodes to ``accel_frd_m_s2``/``gyro_frd_rad_s`` exactly; HIGHRES_IMU is the
+    same reading minus the estimator's bias estimate; ESTIMATOR_STATUS.flags and ODOMETRY.reset_counter
+    are the last ``est_flags``/``est_reset_count`` sent at or before each sample."""
+    flight, paths = written
+    msgs = _read(paths["tlog"])
+    tel, tr = flight.telemetry, flight.truth
+    si, hr = msgs["SCALED_IMU"], msgs["HIGHRES_IMU"]
+    assert np.array_equal(np.array([[m.xacc, m.yacc, m.zacc] for m in si]) * 9.80665e-3, tel.accel_frd_m_s2)
+    assert np.array_equal(np.array([[m.xgyro, m.ygyro, m.zgyro] for m in si]) * 1e-3, tel.gyro_frd_rad_s)
+    assert np.array_equal(np.array([m.time_boot_ms for m in si]) * 0.001, tel.imu_t_boot_s)
+    acc_hr = np.array([[m.xacc, m.yacc, m.zacc] for m in hr])
+    gyr_hr = np.array([[m.xgyro, m.ygyro, m.zgyro] for m in hr])
+    # raw - bias estimate, up to the 1 mG / 1 mrad/s quantization of SCALED_IMU and float32
+    assert np.abs(tel.accel_frd_m_s2 - acc_hr - tr.est_accel_bias_frd_m_s2).max() <= 0.5 * 9.80665e-3 + 1e-5
+    assert np.abs(tel.gyro_frd_rad_s - gyr_hr - tr.est_gyro_bias_frd_rad_s).max() <= 0.5e-3 + 1e-6
+    # in hover the accelerometer reads about -g along body z
+    assert np.mean(tel.accel_frd_m_s2[:, 2]) == pytest.approx(-9.80665, abs=0.3)
+    es, od = msgs["ESTIMATOR_STATUS"], msgs["ODOMETRY"]
+    boot_ms = np.array([m.time_usec // 1000 for m in es])
+    idx = np.searchsorted(np.round(tel.t_boot_s * 1000).astype(np.int64), boot_ms)
+    assert np.array_equal(tel.est_flags[idx], [m.flags for m in es])
+    assert np.all(tel.est_flags[idx] == 895)  # a healthy PX4 solution, as SIH reports it
+    assert np.array_equal(tel.est_reset_count[idx], [m.reset_counter for m in od])
 
 
 def test_same_seed_gives_identical_files(tmp_path):
