@@ -126,3 +126,58 @@ def test_advance_equals_repeated_steps_and_sums_the_imu_quantities():
         acc += (b.fx, b.fy, b.fz, b.wx, b.wy, b.wz)
     assert a.state == b.state
     assert np.allclose(sums, acc, rtol=0, atol=1e-12)
+
+
+def test_thrust_curve_sets_the_steady_rotor_speed():
+    p = replace(IDEAL, thrust_curve_fac=0.7)
+    v = Quadrotor(p, RigidBodyState(pos_ned_m=(0.0, 0.0, -100.0)))
+    for _ in range(2000):  # 4 s: the lag has settled
+        v.step([0.6] * 4, DT)
+    frac = (v.rot[0] / p.rotor_speed_max_rad_s) ** 2
+    assert frac == pytest.approx(0.3 * 0.6 + 0.7 * 0.36, rel=1e-9)
+    assert p.output_for_thrust_fraction(frac) == pytest.approx(0.6, rel=1e-12)
+
+
+def test_battery_sags_under_load_and_drains():
+    p = replace(IDEAL, battery_r_internal_ohm=0.03, battery_capacity_ah=5.0, battery_soc=0.8, rotor_radius_m=0.127)
+    v = Quadrotor.hovering(p, pos_ned_m=(0.0, 0.0, -50.0))
+    u = v.hover_outputs()
+    v.advance(u, DT, [(0.0, 0.0, 0.0)] * 2, 0, 2)
+    v_oc = p.battery_open_circuit_v(0.8)
+    thrust = p.mass_kg * GRAVITY_M_S2
+    power = thrust**1.5 / (math.sqrt(2 * 1.225 * 4 * math.pi * 0.127**2) * p.power_efficiency)
+    assert v.current_a * v.voltage_v == pytest.approx(power, rel=1e-3)
+    assert v.voltage_v == pytest.approx(v_oc - 0.03 * v.current_a, rel=1e-3)
+    assert 10.0 < v.current_a < 25.0  # an x500 hovers on 15-20 A
+    soc0 = v.soc
+    for _ in range(250):  # 1 s
+        v.advance(v.hover_outputs(), DT, [(0.0, 0.0, 0.0)] * 2, 0, 2)
+    assert soc0 - v.soc == pytest.approx(v.current_a * 1.0 / (5.0 * 3600.0), rel=0.05)
+
+
+def test_ground_effect_adds_thrust_near_the_ground():
+    p = replace(IDEAL, rotor_radius_m=0.127)
+    hi, lo = Quadrotor.hovering(p, pos_ned_m=(0.0, 0.0, -20.0)), Quadrotor.hovering(p, pos_ned_m=(0.0, 0.0, -0.254))
+    u = hi.hover_outputs()
+    hi.advance(u, DT, [(0.0, 0.0, 0.0)], 0, 1)
+    lo.advance(u, DT, [(0.0, 0.0, 0.0)], 0, 1)
+    ratio = lo.specific_force_frd_m_s2[2] / hi.specific_force_frd_m_s2[2]
+    assert ratio == pytest.approx((1 - (0.127 / (4 * 20.0)) ** 2) / (1 - (1 / 8) ** 2), rel=1e-6)
+
+
+def test_blade_flapping_pitches_the_nose_up_in_forward_flight():
+    p = replace(NO_DRAG, blade_flapping_n_m_s=3e-6)
+    v = Quadrotor.hovering(p)
+    v.vx = 5.0  # flying north (body x) at 5 m/s, level
+    v.step(v.hover_outputs(), DT)
+    assert v.wy > 0 and abs(v.wx) < 1e-12
+
+
+def test_each_seed_draws_its_own_airframe_reproducibly():
+    p = VehicleParams.preset("x500")
+    a, b = p.draw(np.random.default_rng(1)), p.draw(np.random.default_rng(1))
+    c = p.draw(np.random.default_rng(2))
+    assert a == b and a != c
+    assert a.motor_thrust_gain != (1.0,) * 4 and a.inertia_kg_m2 != p.inertia_kg_m2
+    assert a.draw(np.random.default_rng(3)) == a  # the draw has no spread left
+    assert VehicleParams.ideal().draw(np.random.default_rng(0)) == VehicleParams.ideal()
