@@ -277,8 +277,12 @@ class CascadeController:
             f2 += y
             f3 -= y
             f4 -= y
-        o = self.output_for
-        return [o(f1), o(f2), o(f3), o(f4)]
+        f, g, g2, k4, inv2f = self._fac
+        if f <= 1e-9:
+            return [f1 if f1 > 0.0 else 0.0, f2 if f2 > 0.0 else 0.0, f3 if f3 > 0.0 else 0.0, f4 if f4 > 0.0 else 0.0]
+        sq = math.sqrt  # the inverse of the THR_MDL_FAC curve, inlined (four calls per cycle cost more)
+        return [(sq(g2 + k4 * f1) - g) * inv2f if f1 > 0.0 else 0.0, (sq(g2 + k4 * f2) - g) * inv2f if f2 > 0.0 else 0.0,
+                (sq(g2 + k4 * f3) - g) * inv2f if f3 > 0.0 else 0.0, (sq(g2 + k4 * f4) - g) * inv2f if f4 > 0.0 else 0.0]
 
 
 def _clip(x: float, lim: float) -> float:

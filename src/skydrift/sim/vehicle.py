@@ -349,11 +349,15 @@ class Quadrotor:
         e1, e2, e3, e4 = self.efficiency
         kf1, kf2, kf3, kf4 = kf1 * ge * e1, kf2 * ge * e2, kf3 * ge * e3, kf4 * ge * e4
         km1, km2, km3, km4 = km1 * ge * e1, km2 * ge * e2, km3 * ge * e3, km4 * ge * e4
-        cmd = []
-        for u in motor_outputs:
-            u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
-            cmd.append(wmax * math.sqrt((1.0 - fac) * u + fac * u * u))
-        u1, u2, u3, u4 = cmd
+        u1, u2, u3, u4 = motor_outputs
+        u1 = 0.0 if u1 < 0.0 else (1.0 if u1 > 1.0 else u1)
+        u2 = 0.0 if u2 < 0.0 else (1.0 if u2 > 1.0 else u2)
+        u3 = 0.0 if u3 < 0.0 else (1.0 if u3 > 1.0 else u3)
+        u4 = 0.0 if u4 < 0.0 else (1.0 if u4 > 1.0 else u4)
+        lin = 1.0 - fac
+        sq = math.sqrt
+        u1, u2, u3, u4 = (wmax * sq(u1 * (lin + fac * u1)), wmax * sq(u2 * (lin + fac * u2)),
+                          wmax * sq(u3 * (lin + fac * u3)), wmax * sq(u4 * (lin + fac * u4)))
         w1, w2, w3, w4 = self.rot
         px, py, pz, vx, vy, vz = self.px, self.py, self.pz, self.vx, self.vy, self.vz
         qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
