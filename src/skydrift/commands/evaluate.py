@@ -32,6 +32,8 @@ def register(app: typer.Typer) -> None:
         figures: bool = typer.Option(True, "--figures/--no-figures", help="Draw the PNG figures."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
         dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
+        calibrate_from: Optional[Path] = typer.Option(None, "--calibrate-from", help="With --logs: calibrate on the nominal flights of this folder (default: leave-one-flight-out within --logs)."),
+        rule: str = typer.Option("default", "--rule", help="Decision rule: default (specific evidence + CUSUM; the paper rule is scored beside it) or paper (eqs. 2-5 only)."),
     ) -> None:
         """Run the paper's protocol (or score --logs) with stability drift and the baselines."""
         from rich.markup import escape
@@ -40,11 +42,18 @@ def register(app: typer.Typer) -> None:
         from ..evaluation.report import write_report
 
         console = Console(stderr=True)
+        if rule not in ("default", "paper"):
+            console.print(f"[red]error:[/red] --rule must be default or paper, got {escape(rule)}")
+            raise typer.Exit(2)
+        if calibrate_from is not None and logs is None:
+            console.print("[red]error:[/red] --calibrate-from needs --logs")
+            raise typer.Exit(2)
         try:
             if logs is not None:
                 from ..evaluation.logs import evaluate_logs
 
-                result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers)
+                result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers,
+                                       calibrate_from=calibrate_from, rule=rule)
             else:
                 from ..evaluation.protocol import build_protocol
                 from ..evaluation.runner import run_protocol
@@ -55,7 +64,7 @@ def register(app: typer.Typer) -> None:
                     from ..evaluation.runner import dask_executor
 
                     executor = dask_executor(dask)
-                result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor)
+                result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor, rule=rule)
             summary = write_report(result, out, figures=figures)
         except (SkydriftError, FileNotFoundError, NotADirectoryError) as exc:
             console.print(f"[red]error:[/red] {escape(str(exc))}")

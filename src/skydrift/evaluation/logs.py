@@ -201,8 +201,20 @@ def read_run(run: LogRun) -> FlightData:
         estimator_test_ratios=np.asarray(ld.estimator_test_ratios, dtype=float).reshape(len(ld.estimator_t_s), -1),
         onset_s=onset,
         instability_s=_instability_times(run, gt, t0, onset),
-        meta={"scenario": run.scenario, "board": run.board, "log": run.log_path.name},
+        meta={"scenario": run.scenario, "board": run.board, "log": run.log_path.name, **_magnitude_meta(run)},
     )
+
+
+def _magnitude_meta(run: LogRun) -> dict[str, Any]:
+    """The attack's ramp from the sidecar, for ``magnitude_at_warning`` (see ``runner.attack_magnitude``)."""
+    p = run.sidecar.get("attack_params") or {}
+    if run.attack == "imu_bias" and p.get("rate_per_s") is not None:
+        return {"attack_rate_per_s": float(p["rate_per_s"]),
+                "magnitude_unit": "rad/s" if "GYRO" in str(p.get("param", "")).upper() else "m/s^2"}
+    if run.attack == "timing_jitter" and p.get("duty_start") is not None:
+        return {"duty_start": float(p["duty_start"]), "duty_end": float(p.get("duty_end", p["duty_start"])),
+                "ramp_s": float(p.get("ramp_s", 60.0)), "magnitude_unit": "CPU duty cycle"}
+    return {}
 
 
 def _read_or_error(run: LogRun) -> FlightData | str:
@@ -213,62 +225,91 @@ def _read_or_error(run: LogRun) -> FlightData | str:
 
 
 def split_roles(runs: list[LogRun]) -> dict[str, str]:
-    """Role of every run: ``calibration``, ``heldout`` or ``attack`` (see the module docstring)."""
-    roles: dict[str, str] = {}
-    groups: dict[tuple[str, str], list[LogRun]] = {}
-    for r in runs:
-        if r.attack is not None:
-            roles[r.name] = "attack"
-        elif r.scenario == "aggressive":
-            roles[r.name] = "heldout"
-        else:
-            groups.setdefault((r.board, r.scenario), []).append(r)
-    for members in groups.values():
-        members = sorted(members, key=lambda r: r.name)
-        n_cal = max(1, math.ceil(len(members) / 2)) if len(members) > 1 else 1
-        for i, r in enumerate(members):
-            # A single nominal flight of a scenario calibrates; nothing of it is held out.
-            roles[r.name] = "calibration" if i < n_cal else "heldout"
-    return roles
+    """Role of every run under leave-one-flight-out: ``attack`` or ``heldout`` (every nominal flight is
+    scored held out, calibrated on the other nominal flights of its build)."""
+    return {r.name: ("attack" if r.attack is not None else "heldout") for r in runs}
 
 
-def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True, workers: int | None = None, vehicle: str = "x500") -> EvaluationResult:
-    """Score every detector on a folder of recorded runs (see the module docstring)."""
-    from .runner import default_workers
+def _calibrate_task(task: tuple[str, str | None, list[FlightData], float, str, str]) -> ScoringContext | str:
+    board, excluded, flights, alpha, vehicle, rule = task
+    try:
+        return calibrate_context(flights, vehicle=vehicle, alpha=alpha, rule=rule)
+    except (SkydriftError, ValueError) as exc:
+        return f"{type(exc).__name__}: {exc}"
 
-    t_start = time.perf_counter()
-    runs = find_runs(folder)
-    roles = split_roles(runs)
-    workers = default_workers() if workers is None else int(workers)
-    flights = parallel_map(_read_or_error, runs, workers, "read logs", progress=progress)
-    notes: list[str] = []
-    ok: list[tuple[LogRun, FlightData]] = []
+
+def _read_all(runs: list[LogRun], workers: int, progress: bool, what: str, notes: list[str]) -> list[tuple[LogRun, FlightData]]:
+    flights = parallel_map(_read_or_error, runs, workers, what, progress=progress)
+    ok = []
     for r, f in zip(runs, flights):
         if isinstance(f, str):
             notes.append(f"skipped {r.name}: {f}")
         else:
             ok.append((r, f))
-    contexts: dict[str, ScoringContext] = {}
-    for board in sorted({r.board for r, _ in ok}):
-        cal = [f for r, f in ok if r.board == board and roles[r.name] == "calibration"]
-        if not cal:
-            notes.append(f"board {board}: no nominal calibration flight; its runs are not scored")
-            continue
-        try:
-            ctx = calibrate_context(cal, vehicle=vehicle, alpha=alpha)
-        except (SkydriftError, ValueError) as exc:
-            notes.append(f"board {board}: calibration failed ({exc}); its runs are not scored")
-            continue
-        contexts[board] = ctx
-        notes.append(
-            f"board {board}: calibrated on {len(cal)} nominal flights "
-            f"({', '.join(r.name for r, _ in ok if r.board == board and roles[r.name] == 'calibration')}); "
-            f"T = {ctx.profile.threshold:.4g} (mu {ctx.profile.mu_sd:.4g}, sigma {ctx.profile.sigma_sd:.4g})"
-        )
+    return ok
+
+
+def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True, workers: int | None = None,
+                  vehicle: str = "x500", calibrate_from: str | Path | None = None, rule: str = "default") -> EvaluationResult:
+    """Score every detector on a folder of recorded runs, calibration kept apart from what is scored.
+
+    Flights are grouped by PX4 build (``px4.board``; the no-lockstep build has other timing).
+    Without ``calibrate_from``: leave-one-flight-out — every nominal flight is scored with a
+    calibration on the *other* nominal flights of its build (aggressive ones included), and
+    every attack run with a calibration on all of them.  With ``calibrate_from``: the nominal
+    flights of that folder calibrate (a flight of the same name is left out) and every run of
+    ``folder`` is scored.  A run with an attack or fault label never calibrates.
+
+    Parameters
+    ----------
+    folder : the runs to score (``<name>.json`` sidecars next to the logs).
+    alpha : the paper's sensitivity (threshold and CUSUM allowance).
+    calibrate_from : a folder of nominal flights to calibrate on instead.
+    rule : ``"default"`` (both rules scored) or ``"paper"`` (the paper rule only).
+    """
+    from .runner import default_workers
+
+    t_start = time.perf_counter()
+    runs = find_runs(folder)
+    workers = default_workers() if workers is None else int(workers)
+    notes: list[str] = []
+    ok = _read_all(runs, workers, progress, "read logs", notes)
+    if calibrate_from is not None:
+        cal_runs = [r for r in find_runs(calibrate_from) if r.attack is None]
+        if not cal_runs:
+            raise TelemetryError(f"{calibrate_from}: no nominal run (attack none) to calibrate on")
+        pool_pairs = _read_all(cal_runs, workers, progress, "read calibration logs", notes)
+        protocol = f"calibrated on the nominal flights of {Path(calibrate_from).name}"
+    else:
+        pool_pairs = [(r, f) for r, f in ok if r.attack is None]
+        protocol = "leave-one-flight-out calibration within each PX4 build"
+    pools: dict[str, list[tuple[LogRun, FlightData]]] = {}
+    for r, f in pool_pairs:
+        pools.setdefault(r.board, []).append((r, f))
+    # one calibration per (build, flight left out); None = nothing left out
+    wanted: dict[tuple[str, str | None], None] = {}
+    for r, _ in ok:
+        excl = r.name if any(c.name == r.name for c, _ in pools.get(r.board, [])) else None
+        wanted[(r.board, excl)] = None
+    tasks = []
+    for board, excl in wanted:
+        cal = [f for c, f in pools.get(board, []) if c.name != excl]
+        if cal:
+            tasks.append((board, excl, cal, alpha, vehicle, rule))
+        else:
+            notes.append(f"board {board}: no nominal calibration flight{' besides ' + excl if excl else ''}; not scored")
+    done = parallel_map(_calibrate_task, tasks, workers, "calibrate", progress=progress)
+    contexts: dict[tuple[str, str | None], ScoringContext] = {}
+    for (board, excl, cal, *_), ctx in zip(tasks, done):
+        if isinstance(ctx, str):
+            notes.append(f"board {board}{' without ' + excl if excl else ''}: calibration failed ({ctx})")
+        else:
+            contexts[(board, excl)] = ctx
+    roles = split_roles([r for r, _ in ok])
     scores: list[RunScore] = []
-    calib_scores: list[RunScore] = []
     for r, f in ok:
-        ctx = contexts.get(r.board)
+        excl = r.name if any(c.name == r.name for c, _ in pools.get(r.board, [])) else None
+        ctx = contexts.get((r.board, excl))
         if ctx is None:
             continue
         spec = RunSpec(
@@ -276,18 +317,26 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
             attack=r.attack, attack_params={"onset_s": f.onset_s}, intensity=0 if r.attack else -1, variant=r.variant,
         )
         try:
-            s = score_flight(f, ctx, spec)
+            sc = score_flight(f, ctx, spec)
         except (SkydriftError, ValueError) as exc:
             notes.append(f"skipped {r.name}: scoring failed ({type(exc).__name__}: {exc})")
             continue
-        s.meta["board"] = r.board
-        (calib_scores if spec.role == "calibration" else scores).append(s)
+        sc.meta["board"] = r.board
+        sc.meta["calibrated_on"] = [c.name for c, _ in pools.get(r.board, []) if c.name != excl]
+        scores.append(sc)
+    full = {b: c for (b, e), c in contexts.items() if e is None}
     if not contexts:
         raise TelemetryError(f"{folder}: no group of runs could be calibrated; " + "; ".join(notes))
-    main_board = "default" if "default" in contexts else sorted(contexts)[0]
+    for b, ctx in sorted(full.items()):
+        ev = getattr(ctx.profile, "evidence", None)
+        extra = (f"; default rule h = {ev.alarm.h:.4g} sigma*s for {ev.alarm.target_per_hour:g} false warnings/h "
+                 f"(expected {ev.alarm.expected_per_hour:.2g}/h)") if ev is not None else ""
+        notes.append(f"board {b}: full calibration on {len(pools[b])} nominal flights; paper T = {ctx.profile.threshold:.4g}{extra}")
+    main_ctx = full.get("default") or next(iter(full.values()), None) or next(iter(contexts.values()))
+    notes.append(f"Protocol: {protocol}; a run with an attack label never calibrates.")
     notes.append(
         "Recorded PX4 SITL (SIH) flights; the paper used PX4 + Gazebo. Calibration sets are small (a few flights per "
-        "build), so the threshold is a rough estimate; counts are tiny and no mean here is statistically strong."
+        "build), so the alarm levels are rough estimates; counts are tiny and no mean here is statistically strong."
     )
     notes.append(
         "Position error at the warning is the true distance to the setpoint, which in these PX4 SIH flights is already "
@@ -296,11 +345,14 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
     )
     notes.append(
         "Visible instability: primary `gt_visible` = first ground-truth error above 3 m after onset for the square "
-        "(its nominal corners reach 2.4 m) and above 2 m otherwise; `gt_2m`, `gt_3m`, `gt_2m_sust1s` reported too."
+        "(its nominal corners reach 2.4 m) and above 2 m otherwise; `gt_2m` (= lead_time_first_2m_s), `gt_3m`, "
+        "`gt_2m_sust1s` reported too."
     )
+    contexts_by_board = dict(full)
+    calib_scores: list[RunScore] = []
     res = EvaluationResult(
         protocol=None,  # type: ignore[arg-type]
-        context=contexts[main_board],
+        context=main_ctx,
         scores=scores,
         calibration_scores=calib_scores,
         elapsed_s=time.perf_counter() - t_start,
@@ -309,5 +361,5 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
     )
     res.primary_instability = PRIMARY
     res.instability_names = INSTABILITY_NAMES
-    res.contexts = contexts
+    res.contexts = contexts_by_board
     return res

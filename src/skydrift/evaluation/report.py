@@ -457,6 +457,7 @@ def write_report(result: EvaluationResult, out_dir: str | Path, figures: bool = 
 
         figs = draw_figures(result, out)
     summary["figures"] = [Path(f).name for f in figs]
+    summary["runs"] = _clean([s.to_summary() for s in result.scores])
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     _write_csv(out / "summary.csv", _csv_rows(summary))
     _write_csv(out / "runs.csv", [s.to_row() for s in list(result.calibration_scores) + list(result.scores)])

@@ -25,6 +25,8 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from ..calibration import calibrate
+from ..detector import StabilityDriftDetector
 from ..errors import SkydriftError
 from ..samples import SampleArrays
 from . import metrics
@@ -35,8 +37,11 @@ log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
 
-DETECTORS: tuple[str, ...] = ("stability_drift", "residual", "tracking", "cusum", "ewma")
-"""Detector names in reports; the first four are the ones ``summary.json`` must hold."""
+DETECTORS: tuple[str, ...] = ("stability_drift", "stability_drift_paper", "residual", "tracking", "cusum", "ewma")
+"""Detector names in reports: ``stability_drift`` is the default rule, ``stability_drift_paper``
+the paper's eqs. 2-5 as written, always beside it; then the baselines."""
+FIRST_EXCURSION_M = 2.0
+"""``lead_time_first_2m_s``: lead time to the first true tracking error above this (m) after onset."""
 
 TRACE_DT_S = 0.1
 """Spacing of the thinned traces kept for figures (s)."""
@@ -165,6 +170,10 @@ def simulate_run(spec: RunSpec) -> FlightData:
     fd = flight_from_simulation(spec.run_id, flight)
     if spec.attack is not None and not np.isfinite(fd.onset_s):
         fd.onset_s = spec.onset_s
+    p = spec.attack_params
+    if spec.attack == "imu_bias":
+        acc, gyr = (float(np.linalg.norm(p.get(k, (0.0,)))) for k in ("accel_rate_m_s3", "gyro_rate_rad_s2"))
+        fd.meta.update(attack_rate_per_s=acc if acc > 0 else gyr, magnitude_unit="m/s^2" if acc > 0 else "rad/s")
     return fd
 
 
@@ -205,6 +214,9 @@ class DetectorScore:
     delay_s: float
     lead_time_s: dict[str, float]
     pos_error_at_alarm_m: float
+    lead_time_first_2m_s: float = float("nan")
+    magnitude_at_warning: float = float("nan")
+    group: str | None = None
 
     @property
     def detected(self) -> bool:
@@ -258,14 +270,39 @@ class RunScore:
             for k, v in d.lead_time_s.items():
                 row[f"{name}_lead_{k}_s"] = v
             row[f"{name}_pos_err_m"] = d.pos_error_at_alarm_m
+            row[f"{name}_lead_first_2m_s"] = d.lead_time_first_2m_s
+            row[f"{name}_magnitude_at_warning"] = d.magnitude_at_warning
+            row[f"{name}_group"] = d.group or ""
+            row[f"{name}_pre_onset_warnings"] = d.pre_onset_warnings
         return row
+
+    def to_summary(self) -> dict[str, Any]:
+        """Per-run entry of summary.json: when each detector warned, how early, how big the attack was then."""
+        return {
+            "run_id": self.run_id, "scenario": self.scenario, "role": self.role, "attack": self.attack or "none",
+            "variant": self.variant, "onset_s": self.onset_s, "flight_time_s": self.flight_time_s,
+            "magnitude_unit": self.meta.get("magnitude_unit"),
+            "detectors": {
+                name: {
+                    "warnings": len(d.warnings_s), "pre_onset_warnings": d.pre_onset_warnings, "t_alarm_s": d.t_alarm_s,
+                    "delay_s": d.delay_s, "lead_time_s": dict(d.lead_time_s), "lead_time_first_2m_s": d.lead_time_first_2m_s,
+                    "magnitude_at_warning": d.magnitude_at_warning, "group": d.group,
+                }
+                for name, d in self.detectors.items()
+            },
+        }
 
 
 def _score_detector(
-    t: Array, above: Array, fires: Array, onset_s: float, inst: Mapping[str, float], truth_t: Array, err: Array
+    t: Array, above: Array, fires: Array, onset_s: float, inst: Mapping[str, float], truth_t: Array, err: Array,
+    first_2m_s: float = float("nan"), magnitude: Callable[[float], float] | None = None, groups: Sequence[str] = (),
 ) -> DetectorScore:
     t_alarm = metrics.alarm_time_after(t, above, fires, onset_s) if np.isfinite(onset_s) else float("nan")
     pre = int(np.sum(fires < onset_s)) if np.isfinite(onset_s) else len(fires)
+    group = None
+    if groups and np.isfinite(t_alarm):
+        j = int(np.searchsorted(fires, t_alarm - 1e-9))
+        group = groups[j] if j < len(groups) else groups[-1]
     return DetectorScore(
         warnings_s=[float(x) for x in fires],
         pre_onset_warnings=pre,
@@ -273,7 +310,22 @@ def _score_detector(
         delay_s=metrics.detection_delay(t_alarm, onset_s),
         lead_time_s={k: metrics.lead_time(v, t_alarm) for k, v in inst.items()},
         pos_error_at_alarm_m=metrics.value_at(truth_t, err, t_alarm),
+        lead_time_first_2m_s=metrics.lead_time(first_2m_s, t_alarm),
+        magnitude_at_warning=magnitude(t_alarm) if magnitude is not None and np.isfinite(t_alarm) else float("nan"),
+        group=group,
     )
+
+
+def attack_magnitude(meta: Mapping[str, Any], onset_s: float) -> Callable[[float], float] | None:
+    """The attack's magnitude at time t (s) from its ramp: bias (m/s^2 or rad/s) = rate * (t - onset);
+    jitter duty cycle = duty_start + (duty_end - duty_start) * min(1, (t - onset) / ramp_s).  None if unknown."""
+    rate = meta.get("attack_rate_per_s")
+    if rate is not None and np.isfinite(onset_s):
+        return lambda t: float(rate) * max(0.0, t - onset_s)
+    d0, d1, ramp = meta.get("duty_start"), meta.get("duty_end"), meta.get("ramp_s")
+    if d0 is not None and d1 is not None and ramp and np.isfinite(onset_s):
+        return lambda t: float(d0) + (float(d1) - float(d0)) * min(1.0, max(0.0, t - onset_s) / float(ramp))
+    return None
 
 
 def _thin(t: Array, dt_s: float) -> NDArray[np.intp]:
@@ -284,9 +336,7 @@ def _thin(t: Array, dt_s: float) -> NDArray[np.intp]:
 
 
 def drift_of(flight: FlightData, profile: Any) -> Any:
-    """Run the stability-drift detector over a flight (``DriftResult``)."""
-    from ..detector import StabilityDriftDetector
-
+    """Run the stability-drift detector over a flight (``DriftResult``; the paper rule's SD beside the default)."""
     return StabilityDriftDetector(profile).run(flight.telemetry)
 
 
@@ -304,6 +354,7 @@ def score_flight(flight: FlightData, ctx: ScoringContext, spec: RunSpec | None =
     """
     res = drift_of(flight, ctx.profile)
     t = np.asarray(res.t_s, dtype=float)
+    first_2m = float("nan")
     sd = np.asarray(res.sd, dtype=float)
     div = np.asarray(res.divergence, dtype=float)
     onset = flight.onset_s
@@ -315,10 +366,24 @@ def score_flight(flight: FlightData, ctx: ScoringContext, spec: RunSpec | None =
             d.name: metrics.instability_time(d, truth_t, onset, tracking_error_m=err, tilt_rad=flight.tilt_rad)
             for d in ctx.instability
         }
+    if "gt_2m" in inst:
+        first_2m = float(inst["gt_2m"])
+    elif err.size and np.isfinite(onset):
+        first_2m = metrics.first_crossing_time(truth_t, err, FIRST_EXCURSION_M, after_s=onset, sustain_s=0.0)
+    mag = attack_magnitude(flight.meta, onset)
     dets: dict[str, DetectorScore] = {}
-    above_sd = np.asarray(res.above, dtype=bool)
-    fires_sd = np.asarray([w.t_s for w in res.warnings], dtype=float)
-    dets["stability_drift"] = _score_detector(t, above_sd, fires_sd, onset, inst, truth_t, err)
+    above_paper = np.asarray(res.above, dtype=bool)
+    fires_paper = np.asarray([w.t_s for w in res.paper_warnings], dtype=float)
+    paper = _score_detector(t, above_paper, fires_paper, onset, inst, truth_t, err, first_2m, mag,
+                            [w.group for w in res.paper_warnings])
+    if res.rule == "default":
+        above_sd = np.asarray(res.statistic > res.statistic_limit, dtype=bool)
+        fires_sd = np.asarray([w.t_s for w in res.warnings], dtype=float)
+        dets["stability_drift"] = _score_detector(t, above_sd, fires_sd, onset, inst, truth_t, err, first_2m, mag,
+                                                  [w.group for w in res.warnings])
+    else:
+        dets["stability_drift"] = paper
+    dets["stability_drift_paper"] = paper
 
     traces: dict[str, Array] = {}
     idx = _thin(t, TRACE_DT_S)
@@ -392,8 +457,6 @@ def calibrate_context(
     **calibrate_kw: Any,
 ) -> ScoringContext:
     """Calibrate stability drift and fit the baselines on nominal flights only."""
-    from ..calibration import calibrate
-
     if not flights:
         raise ValueError("calibration needs at least one nominal flight")
     profile = calibrate([f.telemetry for f in flights], vehicle=vehicle, alpha=alpha, **calibrate_kw)
@@ -411,7 +474,8 @@ def calibrate_context(
         profile=profile,
         baselines=baselines,
         instability=instability,
-        min_duration_s=float(getattr(profile, "min_duration_s", 0.5)),
+        # the baselines keep the 0.1 persistence of 0.5 s (the default rule has its CUSUM, the paper rule none)
+        min_duration_s=max(float(getattr(profile, "min_duration_s", 0.5)), 0.5),
         rearm_s=float(getattr(profile, "rearm_s", 2.0)),
     )
 
@@ -535,6 +599,7 @@ def run_protocol(
     instability: tuple[metrics.InstabilityDefinition, ...] = metrics.DEFAULT_INSTABILITY,
     simulate: Callable[[RunSpec], FlightData] = simulate_run,
     executor: Executor | None = None,
+    rule: str = "default",
 ) -> EvaluationResult:
     """Run the whole protocol: simulate, calibrate on the calibration runs, score the rest.
 
@@ -557,6 +622,7 @@ def run_protocol(
         module-level function so worker processes can receive it.
     executor : concurrent.futures.Executor or None
         Run the simulations there instead of a local process pool (see ``dask_executor``).
+    rule : ``"default"`` (the paper rule scored beside it) or ``"paper"``.
     """
     import time
 
@@ -578,13 +644,13 @@ def run_protocol(
     first = calib_specs + env_specs
     if not calib_flights:
         raise SkydriftError("every calibration flight failed: " + "; ".join(notes))
-    ctx = calibrate_context(calib_flights, vehicle=vehicle, alpha=alpha, instability=instability)
+    ctx = calibrate_context(calib_flights, vehicle=vehicle, alpha=alpha, instability=instability, rule=rule)
     calib_scores = [score_flight(f, ctx, s) for f, s in zip(calib_flights, calib_specs)]
     # The envelope flights are held out for the primary calibration.
     env_scores = [score_flight(f, ctx, s) for f, s in zip(env_flights, env_specs)]
     ctx_env = None
     if env_flights:
-        ctx_env = calibrate_context(calib_flights + env_flights, vehicle=vehicle, alpha=alpha, instability=instability)
+        ctx_env = calibrate_context(calib_flights + env_flights, vehicle=vehicle, alpha=alpha, instability=instability, rule=rule)
         env_calib_scores = [score_flight(f, ctx_env, s) for f, s in zip(calib_flights + env_flights, first)]
     del flights, calib_flights, env_flights
     contexts: ScoringContext | list[ScoringContext] = ctx if ctx_env is None else [ctx, ctx_env]

@@ -38,11 +38,8 @@ def test_roles_split_by_board_and_scenario():
     roles = split_roles(runs)
     by = {r.name: r for r in runs}
     assert all(roles[n] == "attack" for n, r in by.items() if r.attack is not None)
-    assert all(roles[n] == "heldout" for n, r in by.items() if r.scenario == "aggressive")
-    # each build calibrates on its own nominal flights and keeps some held out
-    for board in ("default", "nolockstep"):
-        mine = [n for n, r in by.items() if r.board == board and r.attack is None and r.scenario != "aggressive"]
-        assert any(roles[n] == "calibration" for n in mine) and any(roles[n] == "heldout" for n in mine)
+    # leave-one-flight-out: every nominal flight is scored held out (calibrated on the others)
+    assert all(roles[n] == "heldout" for n, r in by.items() if r.attack is None)
     assert by["hover_timing_jitter_01"].board == "nolockstep"
     assert by["hover_timing_jitter_lockstep_01"].board == "default"
     assert by["hover_imu_bias_gyro_x_01"].variant == "gyro"
@@ -77,15 +74,46 @@ def test_evaluate_a_small_log_folder(tmp_path):
                 (tmp_path / f.name).symlink_to(f)
     (tmp_path / "broken.json").write_text("{")  # skipped with a warning, the rest is still scored
     res = evaluate_logs(tmp_path, progress=False, workers=1)
-    assert [s.run_id for s in res.calibration_scores] == ["hover_nominal_01", "hover_nominal_02"]
-    assert {s.run_id for s in res.scores} == {"hover_nominal_03", "hover_imu_bias_acc_x_01"}
+    assert res.calibration_scores == []
+    by = {s.run_id: s for s in res.scores}
+    assert set(by) == set(names)
+    # leave-one-flight-out: a nominal flight never calibrates its own score; the attack run never calibrates
+    nominal = names[:3]
+    for n in nominal:
+        assert sorted(by[n].meta["calibrated_on"]) == sorted(set(nominal) - {n})
+    assert sorted(by["hover_imu_bias_acc_x_01"].meta["calibrated_on"]) == sorted(nominal)
     out = tmp_path / "out"
     summary = write_report(res, out, figures=False)
-    for name in ("stability_drift", "residual", "tracking", "cusum"):
+    for name in ("stability_drift", "stability_drift_paper", "residual", "tracking", "cusum"):
         d = summary["detectors"][name]
-        assert d["nominal_runs"] == 1 and d["attacks"]["imu_bias"]["runs"] == 1
+        assert d["nominal_runs"] == 3 and d["attacks"]["imu_bias"]["runs"] == 1
+    run = next(r for r in summary["runs"] if r["run_id"] == "hover_imu_bias_acc_x_01")
+    sd = run["detectors"]["stability_drift"]
+    assert run["magnitude_unit"] == "m/s^2"
+    if sd["delay_s"] is not None:  # the bias at the warning is the ramp's: 0.15 m/s^2 per s since onset
+        assert sd["magnitude_at_warning"] == pytest.approx(0.15 * sd["delay_s"], rel=1e-6)
+        assert sd["lead_time_first_2m_s"] == pytest.approx(by["hover_imu_bias_acc_x_01"].instability_s["gt_2m"] - sd["t_alarm_s"])
     md = (out / "summary.md").read_text()
     assert "## Every attack run" in md and "hover_imu_bias_acc_x_01" in md
+
+
+@needs_data
+def test_calibrate_from_another_folder_never_uses_a_scored_flight(tmp_path):
+    from skydrift.evaluation.logs import evaluate_logs
+
+    cal, score = tmp_path / "cal", tmp_path / "score"
+    cal.mkdir()
+    score.mkdir()
+    for folder, names in ((cal, ["hover_nominal_01", "hover_nominal_02", "hover_imu_bias_gyro_x_01"]),
+                          (score, ["hover_nominal_03", "hover_imu_bias_acc_x_01"])):
+        for n in names:
+            for f in PX4.glob(f"{n}.*"):
+                if not f.name.endswith(".ulg.xz"):
+                    (folder / f.name).symlink_to(f)
+    res = evaluate_logs(score, progress=False, workers=1, calibrate_from=cal)
+    for s in res.scores:  # the attack run in the calibration folder is never a calibration flight
+        assert sorted(s.meta["calibrated_on"]) == ["hover_nominal_01", "hover_nominal_02"]
+    assert {s.run_id for s in res.scores} == {"hover_nominal_03", "hover_imu_bias_acc_x_01"}
 
 
 def test_cli_dask_without_the_extra_is_a_clear_error(tmp_path):
