@@ -26,7 +26,7 @@ from datetime import datetime, timezone
 import numpy as np
 
 from . import __version__, regime, sequential
-from .consistency import DEFAULT_GROUPS, GroupResiduals, group_residuals
+from .consistency import DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals
 from .detector import StabilityDriftDetector
 from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
 from .errors import NotCalibratedError, SampleError
@@ -243,14 +243,15 @@ class Calibrator:
         return self
 
     # -- the default rule -------------------------------------------------------------
-    def _prepare(self, profile: VehicleProfile, flights: list[SampleArrays], kin_scale: float | None):
+    def _prepare(self, profile: VehicleProfile, flights: list[SampleArrays], kin_scale: float | None,
+                 sf_fit: SpecificForceFit | None = None):
         """Per flight: (group residuals, regime features, effective segments)."""
         det = StabilityDriftDetector(profile, check_rate=False, rule="paper")
         out = []
         for f in flights:
             r = det.run(f)
             valid = np.isfinite(r.divergence)
-            gr = group_residuals(f, profile.model, r.residuals, valid, 1.0 / profile.sample_rate_hz, kin_scale)
+            gr = group_residuals(f, profile.model, r.residuals, valid, 1.0 / profile.sample_rate_hz, kin_scale, sf_fit)
             out.append((gr, regime.features_batch(f, profile.model.hover_thrust), r.segment))
         return out
 
@@ -275,7 +276,16 @@ class Calibrator:
         kin_scale = float(np.sqrt(np.mean(kin ** 2))) if kin.size else 0.0
         if not kin_scale > 0:
             kin_scale = 1e-6
-        preps = self._prepare(profile, flights, kin_scale)
+        sf_fit = None
+        if any(np.isfinite(f.accel_frd_m_s2).all(axis=1).any() for f in flights):
+            try:
+                sf_fit = fit_specific_force(np.concatenate([f.accel_frd_m_s2 for f in flights]),
+                                            np.concatenate([f.q_nb for f in flights]),
+                                            np.concatenate([f.vel_ned_m_s for f in flights]),
+                                            np.concatenate([f.thrust for f in flights]))
+            except ValueError as exc:
+                notes.append(f"specific force: {exc}; the state model's thrust and drag are used")
+        preps = self._prepare(profile, flights, kin_scale, sf_fit)
         stats, absent = self._group_stats(preps, k, notes)
         if not stats:
             raise NotCalibratedError("no residual group has data in the nominal flights: the default rule cannot be calibrated")
@@ -302,7 +312,7 @@ class Calibrator:
             notes.append("one calibration flight: the alarm level could not be cross-validated and may be too low")
         alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, self.false_alarms_per_hour,
                                            MIN_ALARM_EXCESS_S * (Z_CAP - kappa))
-        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent)
+        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent, sf_fit)
 
     @property
     def profile(self) -> VehicleProfile:

@@ -5,8 +5,11 @@ The paper's divergence compares the arriving state with the model's prediction
 allows more one-step checks, each a *group* of residuals with its own nominal scale:
 
 * ``specific_force`` (m/s^2, body FRD): the accelerometer against the model's
-  thrust + drag specific force ``f_b = -k_T thrust e_z - R_nb^T (c ⊙ v)`` at the
-  arriving sample.  An accelerometer bias appears here in full and at once, while
+  thrust + drag specific force at the arriving sample.  With a calibration fit
+  (``SpecificForceFit``: per body axis a linear rotor drag in body-frame velocity, the
+  thrust gain as the accelerometer sees it, and the sensor's constant offset, by least
+  squares on nominal flights) ``f_b = (-d_x v_bx + b_x, -d_y v_by + b_y, -k_z thrust -
+  d_z v_bz + b_z)``; without one, the state model's ``-k_T thrust e_z - R_nb^T (c ⊙ v)``.  An accelerometer bias appears here in full and at once, while
   the estimator absorbs it as an attitude error and the state residuals only see it
   slowly (PX4 SITL: the bias is invisible in the velocity residual for 10-20 s).
 * ``angular_rate`` (rad/s, body FRD): the gyroscope (without the estimator's bias
@@ -85,6 +88,36 @@ class GroupResiduals:
     corrections: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
+@dataclass(frozen=True)
+class SpecificForceFit:
+    """Accelerometer model fitted on nominal flights (see the module docstring); SI units.
+
+    ``coef = (d_x, b_x, d_y, b_y, k_z, d_z, b_z)``: drag (1/s), offsets (m/s^2), thrust gain (m/s^2).
+    """
+
+    coef: tuple[float, float, float, float, float, float, float]
+
+    def predict(self, q_nb: Array, vel_ned_m_s: Array, thrust: Array) -> Array:
+        """Model specific force (N, 3), body FRD (m/s^2)."""
+        dx, bx, dy, by, kz, dz, bz = self.coef
+        vb = frames.rotate_ned_to_frd(q_nb, vel_ned_m_s)
+        return np.column_stack((-dx * vb[:, 0] + bx, -dy * vb[:, 1] + by, -kz * np.asarray(thrust) - dz * vb[:, 2] + bz))
+
+
+def fit_specific_force(accel: Array, q_nb: Array, vel_ned_m_s: Array, thrust: Array) -> SpecificForceFit:
+    """Least-squares ``SpecificForceFit`` from nominal accelerometer readings (rows with NaN are left out)."""
+    ok = np.isfinite(accel).all(axis=1) & np.isfinite(thrust) & np.isfinite(vel_ned_m_s).all(axis=1)
+    if ok.sum() < 20:
+        raise ValueError("too few accelerometer readings to fit the specific-force model")
+    vb = frames.rotate_ned_to_frd(q_nb[ok], vel_ned_m_s[ok])
+    a = accel[ok]
+    one = np.ones(len(a))
+    cx = np.linalg.lstsq(np.column_stack((-vb[:, 0], one)), a[:, 0], rcond=None)[0]
+    cy = np.linalg.lstsq(np.column_stack((-vb[:, 1], one)), a[:, 1], rcond=None)[0]
+    cz = np.linalg.lstsq(np.column_stack((-np.asarray(thrust)[ok], -vb[:, 2], one)), a[:, 2], rcond=None)[0]
+    return SpecificForceFit(tuple(float(c) for c in (*cx, *cy, *cz)))  # type: ignore[arg-type]
+
+
 def specific_force_model(params: ModelParams, q_nb: Array, vel_ned_m_s: Array, thrust: Array) -> Array:
     """Model specific force in the body frame (m/s^2, FRD): ``-k_T thrust e_z - R^T (c ⊙ v)``."""
     drag = np.array([params.drag_xy_per_s, params.drag_xy_per_s, params.drag_z_per_s])
@@ -94,7 +127,8 @@ def specific_force_model(params: ModelParams, q_nb: Array, vel_ned_m_s: Array, t
 
 
 def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals: Array, valid: NDArray[np.bool_],
-                    nominal_dt_s: float, kinematic_scale_m: float | None = None) -> GroupResiduals:
+                    nominal_dt_s: float, kinematic_scale_m: float | None = None,
+                    sf_fit: SpecificForceFit | None = None) -> GroupResiduals:
     """Residuals of every group (state groups from ``state_residuals``, (N, 12)).
 
     Parameters
@@ -107,19 +141,20 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     kinematic_scale_m : nominal RMS of the kinematic residual (m); with it, estimator
         corrections are recognised (``CORRECTION_SIGMA``); None (calibration's first
         pass) recognises only reset-counter changes.
+    sf_fit : the calibrated accelerometer model; None = the state model's thrust + drag.
     """
     n = len(samples)
     res: dict[str, Array] = {}
     for k, g in enumerate(STATE_GROUPS):
         res[g] = state_residuals[:, 3 * k:3 * k + 3]
-    prev = np.zeros(n, dtype=np.intp)
-    prev[1:] = np.arange(n - 1)
     dt = samples.dt_s
     kin = np.full((n, 3), np.nan)
     p, v = samples.pos_ned_m, samples.vel_ned_m_s
     kin[1:] = p[1:] - p[:-1] - 0.5 * (v[1:] + v[:-1]) * dt[1:, None]
     res["kinematics"] = kin
-    res["specific_force"] = samples.accel_frd_m_s2 - specific_force_model(params, samples.q_nb, v, samples.thrust)
+    f_model = (sf_fit.predict(samples.q_nb, v, samples.thrust) if sf_fit is not None
+               else specific_force_model(params, samples.q_nb, v, samples.thrust))
+    res["specific_force"] = samples.accel_frd_m_s2 - f_model
     res["angular_rate"] = samples.gyro_frd_rad_s - samples.omega_frd_rad_s
     has_clock = bool(np.isfinite(samples.t_boot_s).any())
     res["timing"] = (dt - nominal_dt_s)[:, None] if has_clock else np.full((n, 1), np.nan)
@@ -148,24 +183,34 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
 
 
 def transition_residuals(prev: Sample, cur: Sample, dt_s: float, params_kt: float, drag: tuple[float, float, float],
-                         nominal_dt_s: float) -> tuple[list[float], list[float], list[float], float]:
+                         nominal_dt_s: float, sf_coef: tuple[float, ...] | None = None
+                         ) -> tuple[list[float], list[float], list[float], float]:
     """Scalar twin of ``group_residuals`` for one transition: kinematics, specific force,
     angular rate (3 floats each, NaN when the input is missing) and timing.
 
-    ``params_kt`` is k_T (m/s^2), ``drag`` the NED drag coefficients (1/s).
+    ``params_kt`` is k_T (m/s^2), ``drag`` the NED drag coefficients (1/s), ``sf_coef``
+    the ``SpecificForceFit`` coefficients (None: the state model's).
     """
     p0, p1 = prev.pos_ned_m.tolist(), cur.pos_ned_m.tolist()
     v0, v1 = prev.vel_ned_m_s.tolist(), cur.vel_ned_m_s.tolist()
     h = 0.5 * dt_s
     kin = [p1[0] - p0[0] - (v0[0] + v1[0]) * h, p1[1] - p0[1] - (v0[1] + v1[1]) * h, p1[2] - p0[2] - (v0[2] + v1[2]) * h]
     qw, qx, qy, qz = cur.q_nb.tolist()
-    dx, dy, dz = drag[0] * v1[0], drag[1] * v1[1], drag[2] * v1[2]
-    # R_nb^T (c ⊙ v): rows of R_nb^T are the columns of R_nb (frames.quat_to_rotmat)
-    bx = (1 - 2 * (qy * qy + qz * qz)) * dx + 2 * (qx * qy + qw * qz) * dy + 2 * (qx * qz - qw * qy) * dz
-    by = 2 * (qx * qy - qw * qz) * dx + (1 - 2 * (qx * qx + qz * qz)) * dy + 2 * (qy * qz + qw * qx) * dz
-    bz = 2 * (qx * qz + qw * qy) * dx + 2 * (qy * qz - qw * qx) * dy + (1 - 2 * (qx * qx + qy * qy)) * dz
     ax, ay, az = cur.accel_frd_m_s2.tolist()
-    sf = [ax + bx, ay + by, az + bz + params_kt * cur.thrust]
+    if sf_coef is not None:
+        # body-frame velocity R_nb^T v: rows of R_nb^T are the columns of R_nb (frames.quat_to_rotmat)
+        ux, uy, uz = v1
+        vbx = (1 - 2 * (qy * qy + qz * qz)) * ux + 2 * (qx * qy + qw * qz) * uy + 2 * (qx * qz - qw * qy) * uz
+        vby = 2 * (qx * qy - qw * qz) * ux + (1 - 2 * (qx * qx + qz * qz)) * uy + 2 * (qy * qz + qw * qx) * uz
+        vbz = 2 * (qx * qz + qw * qy) * ux + 2 * (qy * qz - qw * qx) * uy + (1 - 2 * (qx * qx + qy * qy)) * uz
+        cdx, cbx, cdy, cby, ckz, cdz, cbz = sf_coef
+        sf = [ax - (-cdx * vbx + cbx), ay - (-cdy * vby + cby), az - (-ckz * cur.thrust - cdz * vbz + cbz)]
+    else:
+        dx, dy, dz = drag[0] * v1[0], drag[1] * v1[1], drag[2] * v1[2]
+        bx = (1 - 2 * (qy * qy + qz * qz)) * dx + 2 * (qx * qy + qw * qz) * dy + 2 * (qx * qz - qw * qy) * dz
+        by = 2 * (qx * qy - qw * qz) * dx + (1 - 2 * (qx * qx + qz * qz)) * dy + 2 * (qy * qz + qw * qx) * dz
+        bz = 2 * (qx * qz + qw * qy) * dx + 2 * (qy * qz - qw * qx) * dy + (1 - 2 * (qx * qx + qy * qy)) * dz
+        sf = [ax + bx, ay + by, az + bz + params_kt * cur.thrust]
     gx, gy, gz = cur.gyro_frd_rad_s.tolist()
     wx, wy, wz = cur.omega_frd_rad_s.tolist()
     ar = [gx - wx, gy - wy, gz - wz]

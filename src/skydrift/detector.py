@@ -199,6 +199,7 @@ class StabilityDriftDetector:
             self._hover = float(profile.model.hover_thrust)
             self._drag = (float(profile.model.drag_xy_per_s), float(profile.model.drag_xy_per_s), float(profile.model.drag_z_per_s))
             self._kt = float(profile.model.thrust_accel_m_s2)
+            self._sf_coef = None if ev.specific_force_fit is None else tuple(ev.specific_force_fit.coef)
         self.reset()
 
     # -- streaming ------------------------------------------------------------------------
@@ -344,7 +345,7 @@ class StabilityDriftDetector:
     def _update_evidence(self, prev: Sample, cur: Sample, dt: float, r: list[float]) -> None:
         """Default rule, one transition: group residuals -> window -> excess -> CUSUM."""
         ev = self._ev
-        kin, sf, ar, _timing = transition_residuals(prev, cur, dt, self._kt, self._drag, self._nominal_dt)
+        kin, sf, ar, _timing = transition_residuals(prev, cur, dt, self._kt, self._drag, self._nominal_dt, self._sf_coef)
         ks = ev.kinematic_scale_m
         corr = False
         if kin[0] == kin[0] and kin[1] == kin[1] and kin[2] == kin[2]:
@@ -479,7 +480,8 @@ class StabilityDriftDetector:
     def _run_evidence(self, samples: SampleArrays, result: DriftResult, valid: NDArray[np.bool_], eff_seg: NDArray[np.int64]) -> None:
         """Default rule over a flight (batch twin of ``_update_evidence``), filled into ``result``."""
         ev = self._ev
-        gr = group_residuals(samples, self.profile.model, result.residuals, valid, self._nominal_dt, ev.kinematic_scale_m)
+        gr = group_residuals(samples, self.profile.model, result.residuals, valid, self._nominal_dt, ev.kinematic_scale_m,
+                             ev.specific_force_fit)
         phi = regime.features_batch(samples, self._hover)
         trace = evidence_batch(ev, gr, phi, eff_seg, self._k)
         cap = sequential.DT_CAP_INTERVALS * self._nominal_dt

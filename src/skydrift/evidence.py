@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .consistency import GROUP_DIMS, GroupResiduals
+from .consistency import GROUP_DIMS, GroupResiduals, SpecificForceFit
 from .drift import rolling_mean_segments
 from .regime import RegimeScale, fit_regime_scale
 from .sequential import AlarmLevel
@@ -109,6 +109,8 @@ class EvidenceModel:
     alarm : the CUSUM alarm level and its false-alarm rate.
     phi_max : largest regime feature values calibration saw (``regime.FEATURES``).
     absent : groups the calibration flights had no streams for.
+    specific_force_fit : the accelerometer model (``consistency.SpecificForceFit``), None
+        when the calibration flights had no accelerometer.
     """
 
     groups: tuple[GroupStatistics, ...]
@@ -118,6 +120,7 @@ class EvidenceModel:
     alarm: AlarmLevel
     phi_max: tuple[float, ...]
     absent: tuple[str, ...] = field(default_factory=tuple)
+    specific_force_fit: SpecificForceFit | None = None
 
     @property
     def group_names(self) -> tuple[str, ...]:
@@ -135,6 +138,7 @@ class EvidenceModel:
             "alarm": dict(self.alarm.__dict__),
             "phi_max": list(self.phi_max),
             "absent": list(self.absent),
+            "specific_force_fit": None if self.specific_force_fit is None else list(self.specific_force_fit.coef),
         }
 
     @classmethod
@@ -147,7 +151,9 @@ class EvidenceModel:
         )
         return cls(groups=groups, kinematic_scale_m=float(d["kinematic_scale_m"]), kappa=float(d["kappa"]),
                    z_cap=float(d["z_cap"]), alarm=AlarmLevel(**{k: float(v) for k, v in d["alarm"].items()}),
-                   phi_max=tuple(float(x) for x in d["phi_max"]), absent=tuple(str(x) for x in d.get("absent", ())))
+                   phi_max=tuple(float(x) for x in d["phi_max"]), absent=tuple(str(x) for x in d.get("absent", ())),
+                   specific_force_fit=None if d.get("specific_force_fit") is None
+                   else SpecificForceFit(tuple(float(c) for c in d["specific_force_fit"])))
 
 
 @dataclass

@@ -89,3 +89,25 @@ def model_flight(
         t_s=t, t_boot_s=t + 100.0, att_t_boot_s=None if t_att is None else t_att + 100.0, pos_ned_m=pos, vel_ned_m_s=vel, q_nb=q, omega_frd_rad_s=w, thrust=th,
         motors=motors if rate_model == "motors" else None, rate_sp_frd_rad_s=sp if rate_model == "setpoint" else None,
     )
+
+
+def with_imu(flight: SampleArrays, seed: int | np.random.Generator = 0, accel_noise: float = 0.05, gyro_noise: float = 0.005,
+             accel_bias=None, params: ModelParams | None = None) -> SampleArrays:
+    """The flight with an accelerometer and a gyroscope consistent with the model, plus white noise.
+
+    The accelerometer reads the model's specific force (``consistency.specific_force_model``),
+    the gyroscope the body rate; ``accel_bias`` (N, 3) or (3,) m/s^2 is added to the
+    accelerometer (a bias attack).  Noise in m/s^2 and rad/s.
+    """
+    from dataclasses import replace
+
+    from .consistency import specific_force_model
+
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    params = params if params is not None else ModelParams.preset("x500")
+    n = len(flight)
+    acc = specific_force_model(params, flight.q_nb, flight.vel_ned_m_s, flight.thrust) + rng.normal(0.0, accel_noise, (n, 3))
+    if accel_bias is not None:
+        acc = acc + np.asarray(accel_bias, dtype=float)
+    gyr = flight.omega_frd_rad_s + rng.normal(0.0, gyro_noise, (n, 3))
+    return replace(flight, accel_frd_m_s2=acc, gyro_frd_rad_s=gyr, imu_t_boot_s=flight.t_boot_s)

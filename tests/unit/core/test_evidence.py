@@ -14,18 +14,7 @@ from skydrift.detector import StabilityDriftDetector
 from skydrift.evidence import SHIFT_GROUPS, window_statistics
 from skydrift.frames import GRAVITY_M_S2
 from skydrift.model import ModelParams
-from skydrift.synthetic import model_flight
-
-
-def with_imu(f, seed=0, accel_noise=0.05, gyro_noise=0.005, accel_bias=None, params=None):
-    """A model flight with an accelerometer and gyro consistent with the model (plus noise/bias)."""
-    rng = np.random.default_rng(seed)
-    params = params or ModelParams.preset("x500")
-    acc = specific_force_model(params, f.q_nb, f.vel_ned_m_s, f.thrust) + rng.normal(0, accel_noise, (len(f), 3))
-    if accel_bias is not None:
-        acc = acc + accel_bias
-    gyr = f.omega_frd_rad_s + rng.normal(0, gyro_noise, (len(f), 3))
-    return replace(f, accel_frd_m_s2=acc, gyro_frd_rad_s=gyr, imu_t_boot_s=f.t_boot_s)
+from skydrift.synthetic import model_flight, with_imu
 
 
 def test_specific_force_of_a_hover_is_minus_gravity_along_body_z():

@@ -1,0 +1,91 @@
+"""Every hostile or damaged profile is refused with the field named (issue: profiles are not validated)."""
+
+import json
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from skydrift.profile import VehicleProfile
+from skydrift.calibration import calibrate
+from skydrift.synthetic import model_flight, with_imu
+
+PROFILE = calibrate([with_imu(model_flight(600, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=25)
+
+
+def _set(d, path, value):
+    keys = path.split(".")
+    for k in keys[:-1]:
+        d = d[int(k)] if isinstance(d, list) else d[k]
+    last = keys[-1]
+    if isinstance(d, list):
+        d[int(last)] = value
+    else:
+        d[last] = value
+
+
+BAD = [
+    ("mu_sd", 1e308, "mu_sd"),
+    ("sigma_sd", 1e308, "sigma_sd"),
+    ("min_duration_s", float("nan"), "min_duration_s"),
+    ("min_duration_s", float("inf"), "min_duration_s"),
+    ("max_gap_s", 0.0, "max_gap_s"),
+    ("max_gap_s", -1.0, "max_gap_s"),
+    ("model.thrust_accel_m_s2", 1e308, "thrust_accel_m_s2"),
+    ("residual_scale", "0.1", "residual_scale"),
+    ("alpha", -2.5, "alpha"),
+    ("sigma_sd", -1.0, "sigma_sd"),
+    ("window_samples", 10_000_000, "window_samples"),
+    ("sample_rate_hz", 0.0, "sample_rate_hz"),
+    ("model", [1, 2, 3], "model"),
+    ("model.rotor_xy_m", [], "rotor_xy_m"),
+    ("evidence.alarm.h", float("nan"), "evidence.alarm.h"),
+    ("evidence.kappa", -1.0, "evidence.kappa"),
+    ("evidence.groups.0.sigma", [0.0, 1.0], "evidence.groups.0.sigma"),
+    ("window_samples", 2.5, "window_samples"),
+]
+
+
+@pytest.mark.parametrize("path,value,field", BAD, ids=[f"{p}={v!r}" for p, v, _ in BAD])
+def test_bad_field_is_refused_and_named(tmp_path, path, value, field):
+    d = json.loads(json.dumps(PROFILE.to_dict()))
+    _set(d, path, value)
+    p = tmp_path / "p.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        VehicleProfile.load(p)
+
+
+def test_deeply_nested_and_huge_files_are_refused(tmp_path):
+    p = tmp_path / "deep.json"
+    p.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ValueError):
+        VehicleProfile.load(p)
+    big = tmp_path / "big.json"
+    big.write_text(" " * (5 << 20))
+    with pytest.raises(ValueError, match="larger"):
+        VehicleProfile.load(big)
+
+
+def test_valid_profile_roundtrips_with_the_evidence(tmp_path):
+    p = PROFILE.save(tmp_path / "ok.json")
+    back = VehicleProfile.load(p)
+    assert back == PROFILE and back.evidence is not None and back.rule == "default"
+
+
+@given(path=st.sampled_from(["mu_sd", "alpha", "window_samples", "sample_rate_hz", "model.mass_kg", "evidence.z_cap",
+                             "residual_scale", "rearm_s", "evidence.alarm.h"]),
+       value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5), st.none(),
+                       st.lists(st.integers(), max_size=3), st.integers(-10**12, 10**12)))
+@settings(max_examples=150, deadline=None)
+def test_profile_loader_never_crashes(tmp_path_factory, path, value):
+    d = json.loads(json.dumps(PROFILE.to_dict()))
+    _set(d, path, value)
+    p = tmp_path_factory.mktemp("fz") / "p.json"
+    p.write_text(json.dumps(d))
+    try:
+        prof = VehicleProfile.load(p)
+    except ValueError:
+        return
+    # accepted: then every number it carries is finite and in range
+    assert prof.sample_rate_hz > 0 and prof.window_samples <= 10_000 and prof.alpha > 0
