@@ -147,13 +147,13 @@ def make_profile(source: str, path: Path | None, out: Path) -> Path:
     from skydrift.calibration import calibrate
 
     if source == "tlog":
-        from skydrift.telemetry.tlog import read_tlog
+        from skydrift.alignment.logs import read_tlog
 
         flights = [read_tlog(p).samples for p in sorted(path.parent.glob("hover_nominal_0[23].tlog"))] or [read_tlog(path).samples]
     elif source == "sim":
         from skydrift.sim import simulate
         from skydrift.telemetry.mavlink_out import write_tlog
-        from skydrift.telemetry.tlog import read_tlog
+        from skydrift.alignment.logs import read_tlog
 
         flights = []
         for seed in (101, 102):

@@ -48,7 +48,7 @@ def parse_only(path: Path) -> int:
 
 def analyze_only(path: Path, profile) -> int:
     from skydrift.detector import StabilityDriftDetector
-    from skydrift.telemetry.logs import read_log
+    from skydrift.alignment.logs import read_log
 
     data = read_log(path)
     result = StabilityDriftDetector(profile, check_rate=False).run(data.samples)
@@ -74,7 +74,7 @@ def main() -> None:
     logging.disable(logging.WARNING)
 
     from skydrift.calibration import calibrate
-    from skydrift.telemetry.logs import read_log
+    from skydrift.alignment.logs import read_log
 
     logs = sorted(SHARED.glob("px4sitl/*.tlog")) + sorted(SHARED.glob("px4sitl/*.ulg.xz"))
     for pat in ("real/*/*.tlog", "real/*/*.ulg", "real/*/*.BIN", "real/*/*.bin"):

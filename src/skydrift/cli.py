@@ -9,14 +9,38 @@ from __future__ import annotations
 import importlib
 import logging
 
+import click
 import typer
 from rich.console import Console
+from typer.core import TyperGroup
 
 from . import __version__
+from .commands import EXIT_INTERNAL
 
-COMMAND_MODULES = ("simulate", "demo", "calibrate", "analyze", "monitor", "evaluate")
+COMMAND_MODULES = ("simulate", "demo", "calibrate", "analyze", "monitor", "evaluate", "info")
+log = logging.getLogger(__name__)
+
+
+class _Group(TyperGroup):
+    """Exit status 3 for an internal error (a crash), never 1 ("warned" for ``--fail-on-warning``)."""
+
+    def invoke(self, ctx: click.Context):
+        try:
+            return super().invoke(ctx)
+        except (typer.Exit, typer.Abort, click.exceptions.Exit, click.exceptions.Abort, click.ClickException,
+                SystemExit, KeyboardInterrupt):
+            raise
+        except Exception as exc:  # noqa: BLE001 - the one place that turns a crash into its exit status
+            log.debug("internal error", exc_info=True)
+            Console(stderr=True).print(f"[bold red]internal error[/] {type(exc).__name__}: {exc} "
+                                       "(a bug in skydrift; run with --verbose for the traceback)")
+            if logging.getLogger().isEnabledFor(logging.INFO):
+                Console(stderr=True).print_exception()
+            raise typer.Exit(EXIT_INTERNAL) from exc
+
 
 app = typer.Typer(
+    cls=_Group,
     name="skydrift",
     help="Early warning of slow degradation attacks on multicopters (stability drift).",
     no_args_is_help=True,

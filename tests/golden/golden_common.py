@@ -13,7 +13,7 @@ LOGS = ("sample_px4_events.ulg.xz", "esc_status_log.ulg.xz", "hover_nominal_01_f
 
 def summarize(name: str) -> dict:
     """Reader output of one log reduced to numbers a regression would change."""
-    from skydrift.telemetry.logs import read_log
+    from skydrift.alignment.logs import read_log
 
     d = read_log(DATA / name)
     s = d.samples

@@ -1,1 +1,10 @@
-"""Subcommands of the ``skydrift`` CLI, one module each, each with ``register(app)``."""
+"""One module per ``skydrift`` subcommand (each exposes ``register(app)``) and the exit statuses they share."""
+
+EXIT_OK = 0
+"""Ran, nothing to report."""
+EXIT_WARNED = 1
+"""Ran and warned, with ``--fail-on-warning``."""
+EXIT_UNUSABLE = 2
+"""The input cannot be used (unreadable log, bad profile, a log the profile cannot score)."""
+EXIT_INTERNAL = 3
+"""Internal error (a crash): never 1, which scripts read as "warned"."""

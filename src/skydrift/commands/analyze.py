@@ -4,8 +4,11 @@ Writes ``DIR/warnings.jsonl`` (one JSON object per warning: ``t_s`` since the
 log's first message, ``t_boot_s`` on the vehicle clock, ``sd``, ``threshold``,
 ``dominant``, ``contributions``...), ``DIR/drift.csv`` (the SD_t time series),
 ``DIR/summary.json``, ``DIR/report.png`` and, with ``--html``, a self-contained
-``DIR/report.html``.  Exit status: 0 it ran; 1 it warned and
-``--fail-on-warning`` was given; 2 the input cannot be used (the message says why).
+``DIR/report.html``.  A log the profile cannot score (state rate too low or
+too high, another vehicle type: ``alignment.rate``) is unusable input: the
+summary says why (``not_scored``) and the exit status is 2, never a quiet 0.
+Exit status: 0 it ran; 1 it warned and ``--fail-on-warning`` was given; 2 the
+input cannot be used (the message says why); 3 internal error.
 """
 
 from __future__ import annotations
@@ -21,21 +24,25 @@ import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+
+from ..alignment.logs import read_log
+from ..alignment.rate import not_scored_reason
+from ..detector import StabilityDriftDetector
+from ..drift import GROUP_NAMES
+from ..errors import ProfileMismatchError, SkydriftError
+from ..profile import VehicleProfile
 
 log = logging.getLogger(__name__)
 
-EXIT_OK, EXIT_WARNED, EXIT_UNUSABLE = 0, 1, 2
+from . import EXIT_OK, EXIT_UNUSABLE, EXIT_WARNED  # noqa: F401 - re-exported
 
 
 def read_with_progress(path: Path, console: Console, show: bool) -> Any:
     """``read_log`` with a rich progress bar (on stderr) when ``show``."""
-    from ..telemetry.logs import read_log
-
     if not show:
         return read_log(path)
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
     with Progress(TextColumn("[bold]reading[/bold] {task.description}"), BarColumn(), TimeElapsedColumn(),
                   console=console, transient=True) as prog:
         task = prog.add_task(path.name, total=1.0)
@@ -71,8 +78,7 @@ def warning_records(data: Any, result: Any) -> list[dict[str, Any]]:
 
 def write_drift_csv(path: Path, data: Any, result: Any) -> Path:
     """t_s, t_boot_s, segment, divergence, sd, threshold, above, and each group's share of SD_t."""
-    from ..drift import GROUP_NAMES
-    from ..report import group_shares
+    from ..report import group_shares  # report imports matplotlib: a heavy import, only when writing outputs
 
     shares = group_shares(result.group_sd)
     seg = result.segment if result.segment is not None else data.samples.segment
@@ -92,41 +98,47 @@ def write_drift_csv(path: Path, data: Any, result: Any) -> Path:
 
 def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool = True, html: bool = False,
                 console: Console | None = None, progress: bool = False) -> dict[str, Any]:
-    """Read, detect and write the outputs; returns the summary dict.  Raises SkydriftError / ValueError."""
-    from ..detector import StabilityDriftDetector
-    from ..profile import VehicleProfile
+    """Read, detect and write the outputs; returns the summary dict.
 
+    Raises ``SkydriftError`` / ``ValueError``; ``NotScoredError`` (after writing
+    ``summary.json`` with the reason) when the profile cannot score the log.
+    """
     console = console or Console(stderr=True)
     profile = VehicleProfile.load(profile_path)
     data = read_with_progress(log_path, console, progress)
-    det = StabilityDriftDetector(profile)
-    result = det.run(data.samples)
+    reason = scorable_reason(profile, data)
+    if reason is None:
+        try:
+            result = StabilityDriftDetector(profile).run(data.samples)
+        except ProfileMismatchError as exc:
+            reason = f"not scored: {exc}"
     out.mkdir(parents=True, exist_ok=True)
+    if reason is not None:
+        summary = _base_summary(log_path, profile_path, data)
+        summary.update(n_warnings=0, scored=False, not_scored_reason=reason,
+                       not_scored=[{"from": float(data.all_samples.t_s[0]), "to": float(data.all_samples.t_s[-1]), "reason": reason}])
+        (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2, default=str) + "\n")
+        raise NotScoredError(reason)
     warnings = warning_records(data, result)
     with (out / "warnings.jsonl").open("w") as fh:
         for w in warnings:
             fh.write(json.dumps(w) + "\n")
     write_drift_csv(out / "drift.csv", data, result)
-    summary = {
-        "log": str(log_path),
-        "profile": str(profile_path),
-        "kind": data.kind,
-        "autopilot": data.autopilot,
-        "t0_unix_s": data.t0_unix_s,
-        "samples_scored": len(data.samples),
-        "airborne_rule": data.airborne_rule,
-        "sample_rate_hz": data.sample_rate_hz,
+    summary = _base_summary(log_path, profile_path, data)
+    summary.update({
+        "scored": True,
         "threshold": result.threshold,
         "max_sd": float(np.nanmax(result.sd)) if np.isfinite(result.sd).any() else None,
         "n_warnings": len(warnings),
         "first_warning_t_s": warnings[0]["t_s"] if warnings else None,
         "reader_stats": data.stats,
         "notes": data.notes,
-    }
+        "not_scored": data.not_scored,
+    })
     summary = _clean(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     if figure or html:
-        from ..report import plot_report, write_html
+        from ..report import plot_report, write_html  # matplotlib: heavy, only with a figure
 
         png = plot_report(data, result, out / "report.png")
         if html:
@@ -134,6 +146,32 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     summary["_result"] = result
     summary["_data"] = data
     return summary
+
+
+class NotScoredError(SkydriftError, ValueError):
+    """The profile cannot score this log (rate, vehicle type); the message says why."""
+
+
+def scorable_reason(profile: Any, data: Any) -> str | None:
+    """Why ``profile`` cannot score ``data`` (``LogData``), None when it can (``alignment.rate``)."""
+    return not_scored_reason(profile, stream=data.state_stream, rate_hz=data.state_rate_hz,
+                             vehicle_type=data.vehicle_type)
+
+
+def _base_summary(log_path: Path, profile_path: Path, data: Any) -> dict[str, Any]:
+    return {
+        "log": str(log_path),
+        "profile": str(profile_path),
+        "kind": data.kind,
+        "autopilot": data.autopilot,
+        "vehicle_type": data.vehicle_type,
+        "t0_unix_s": data.t0_unix_s,
+        "samples_scored": len(data.samples),
+        "airborne_rule": data.airborne_rule,
+        "sample_rate_hz": data.sample_rate_hz,
+        "state_stream": data.state_stream,
+        "state_rate_hz": data.state_rate_hz,
+    }
 
 
 def register(app: typer.Typer) -> None:
@@ -150,11 +188,12 @@ def register(app: typer.Typer) -> None:
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar while reading."),
     ) -> None:
         """Run the stability-drift detector over a flight log and write warnings, SD_t and a report."""
-        from ..errors import SkydriftError
-
         console = Console(stderr=True)
         try:
             summary = analyze_log(log_file, profile, out, figure=figure, html=html, console=console, progress=progress)
+        except NotScoredError as exc:
+            console.print("[bold red]error:[/bold red]", escape(f"{log_file.name}: {exc}"), soft_wrap=True)
+            raise typer.Exit(EXIT_UNUSABLE)
         except (SkydriftError, ValueError, OSError) as exc:
             console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(EXIT_UNUSABLE)

@@ -10,23 +10,27 @@ as a .tlog on the same clock, so ``skydrift analyze`` on it gives the same warni
 
 from __future__ import annotations
 
-import gc
 import json
 import logging
 import math
-import signal
-import time
 from pathlib import Path
 from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.table import Table
 
+from ..alignment.streams import MESSAGE_TYPES, REQUIRED_STREAMS
 from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
+from ..live.monitor import Monitor
+from ..live.run import run
+from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
+from ..profile import VehicleProfile
+from ..telemetry.link import MavlinkLink
 
 log = logging.getLogger(__name__)
 
-EXIT_UNUSABLE = 2
+from . import EXIT_UNUSABLE  # noqa: E402
 SEVERITY_NOTICE = 5
 _DEFAULT_RCVBUF = 8 << 20
 
@@ -42,8 +46,6 @@ MAV_AUTOPILOT_PX4 = 12
 def _streams_to_request(autopilot: int | None = None) -> list[str]:
     """The streams the aligner needs: position, attitude, control, and one motor-output stream
     (ACTUATOR_OUTPUT_STATUS on PX4, SERVO_OUTPUT_RAW elsewhere, both when the autopilot is unknown)."""
-    from ..alignment import REQUIRED_STREAMS
-
     names = [group[0] for group in REQUIRED_STREAMS.values()]
     if autopilot == MAV_AUTOPILOT_PX4:
         motors = ["ACTUATOR_OUTPUT_STATUS"]
@@ -56,8 +58,6 @@ def _streams_to_request(autopilot: int | None = None) -> list[str]:
 
 def _decoded_types() -> list[str]:
     """Message types the monitor decodes (the aligner's); the rest is only recorded."""
-    from ..alignment import MESSAGE_TYPES
-
     return [t for t in MESSAGE_TYPES if t != "BAD_DATA"]
 
 
@@ -86,11 +86,6 @@ def monitor_command(
 ) -> None:
     """Monitor a live MAVLink link and warn of stability drift (IMU bias drift, control-loop timing jitter)."""
     console = Console(stderr=True)
-    from ..monitor import Monitor
-    from ..profile import VehicleProfile
-    from ..sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
-    from ..telemetry.link import MavlinkLink
-
     if not profile.is_file():
         _fail(console, f"profile {profile} does not exist (create one with `skydrift calibrate`)")
     try:
@@ -107,12 +102,6 @@ def monitor_command(
                            decode_only=_decoded_types())
     except TelemetryError as exc:
         _fail(console, str(exc))
-    stop = {"flag": False}
-
-    def _on_signal(signum, frame):  # noqa: ARG001
-        stop["flag"] = True
-
-    old_term = signal.signal(signal.SIGTERM, _on_signal)
     monitor = None
     try:
         where = f" (bound to {link.local_address[0]}:{link.local_address[1]})" if link.local_address and endpoint.startswith(("udpin:", "udp:")) else ""
@@ -130,12 +119,13 @@ def monitor_command(
         except KeyboardInterrupt:
             raise typer.Exit(130)
         console.print(f"heartbeat from {hb.description}")
-        if not all_vehicles:
+        if sysid:
+            # the chosen vehicle is known: a profile for another vehicle type is unusable input
             try:
                 prof.check_stream(vehicle_type=hb.mav_type)
             except ProfileMismatchError as exc:
                 _fail(console, str(exc))
-        vehicles = None if all_vehicles else (set(sysid) if sysid else {hb.sysid})
+        vehicles = None if (all_vehicles or not sysid) else set(sysid)
         show_live = console.is_terminal if live is None else live
         sinks = [ConsoleSink(console, live=show_live)]
         if jsonl is not None:
@@ -144,7 +134,10 @@ def monitor_command(
             sinks.append(StatustextSink(link, min_interval_s=statustext_interval_s))
         if on_warning:
             sinks.append(CommandSink(on_warning))
-        monitor = Monitor(prof, vehicles, sinks, link_timeout_s=link_timeout_s, airborne_only=airborne_only)
+        # Without --sysid: follow the autopilot that sends the state stream (a rogue heartbeat
+        # sent first must not capture the monitor); every autopilot with --all-vehicles.
+        monitor = Monitor(prof, vehicles, sinks, follow_one=not all_vehicles and not sysid,
+                          link_timeout_s=link_timeout_s, airborne_only=airborne_only)
         if read_only:
             monitor.missing_hint = "(--read-only: no rates were requested; configure the streams on the autopilot)"
         elif not request_rates:
@@ -155,66 +148,36 @@ def monitor_command(
         requested: set[int] = set()
 
         def _request_new() -> None:
+            # Only systems with a pipeline: each sent a valid autopilot heartbeat and is followed.
             if read_only or not request_rates:
                 return
             for sid in monitor.vehicle_ids:
                 if sid in requested:
                     continue
                 requested.add(sid)
-                compid = hb.compid if sid == hb.sysid else 1
-                autopilot = hb.autopilot if sid == hb.sysid else monitor.autopilot_of(sid)
-                done = link.request_streams(sid, compid, _streams_to_request(autopilot), rate)
+                compid = monitor.compid_of(sid) or 1
+                done = link.request_streams(sid, compid, _streams_to_request(monitor.autopilot_of(sid)), rate)
                 if done:
                     console.print(f"sysid {sid}: requested {', '.join(done)} at {rate:g} Hz (MAV_CMD_SET_MESSAGE_INTERVAL)")
 
-        # Latency: passes of the cyclic garbage collector over many live objects stall the loop
-        # for tens of ms.  The monitor's own objects form no cycles and are freed by reference
-        # counting, so: never walk the start-up objects again, and collect less often.
-        gc.collect()
-        gc.freeze()
-        gc.set_threshold(10_000, 20, 100)
-        t_start = time.monotonic()
-        last_msg = time.monotonic()
-        last_check = 0.0
-        try:
-            link_errors = 0
-            while not stop["flag"]:
-                try:
-                    batch = link.recv(timeout_s=0.05)
-                except (TelemetryError, OSError) as exc:
-                    # the transport failed (e.g. a TCP peer went away): report, wait, retry;
-                    # the monitor reports the link loss and the gap when data comes back
-                    link_errors += 1
-                    if link_errors == 1:
-                        console.print(f"[yellow]link error[/] {exc}; retrying")
-                    time.sleep(0.5)
-                    batch = []
-                now_m = time.monotonic()
-                if batch:
-                    last_msg = now_m
-                    update = monitor.update
-                    for msg, t in batch:
-                        update(msg, t)
-                if now_m - last_check >= 0.1:
-                    last_check = now_m
-                    _request_new()
-                    monitor.check()
-                if duration_s > 0 and now_m - t_start >= duration_s:
-                    break
-                if exit_on_idle_s > 0 and now_m - last_msg >= exit_on_idle_s:
-                    console.print(f"no message for {exit_on_idle_s:g} s: stopping")
-                    break
-        except KeyboardInterrupt:
+        def _link_error(exc: Exception) -> None:
+            console.print(f"[yellow]link error[/] {exc}; retrying")
+
+        result = run(link, monitor, duration_s=duration_s, exit_on_idle_s=exit_on_idle_s, on_tick=_request_new,
+                     on_link_error=_link_error)
+        if result.reason == "interrupted":
             console.print("interrupted: stopping")
-        monitor.flush()
+        elif result.reason == "signal":
+            console.print(f"{result.signal_name}: stopping")
+        elif result.reason == "idle":
+            console.print(f"no message for {exit_on_idle_s:g} s: stopping")
+        snap = monitor.snapshot()
         for sink in sinks:
             if isinstance(sink, ConsoleSink):
-                sink.refresh(monitor, force=True)
+                sink.on_status(snap, force=True)
         monitor.close()
         st = monitor.stats
         if st.vehicles:
-            from rich.table import Table
-
             tab = Table(title="per vehicle")
             for col in ("sysid", "messages", "scored", "on ground", "warnings", "link losses", "gaps (s)", "reboots", "errors", "missing"):
                 tab.add_column(col)
@@ -226,6 +189,11 @@ def monitor_command(
                             str(v["link_losses"]), ", ".join(f"{g:.1f}" for g in v["gaps_s"][:5]) or "-", str(v["reboots"]),
                             str(v["errors"]), ", ".join(v["missing_streams"]) or "-")
             console.print(tab)
+            for sid, v in st.vehicles.items():
+                if v.get("not_scored_reason"):
+                    console.print(f"[bold red]sysid {sid} {v['not_scored_reason']}[/]")
+        if monitor.also_heard:
+            console.print("also heard (not followed): " + ", ".join(f"sysid {s}" for s in monitor.also_heard))
         lat = f", arrival-to-result p50 {st.latency_p50_ms:.2f} ms p99 {st.latency_p99_ms:.2f} ms" if st.samples else ""
         console.print(
             f"done: {st.messages} messages, {st.samples} samples, {st.warnings} warning(s), "
@@ -237,7 +205,6 @@ def monitor_command(
             stats_json.parent.mkdir(parents=True, exist_ok=True)
             stats_json.write_text(json.dumps({"monitor": st.to_dict(), "link": link.stats.to_dict()}, indent=2, default=str))
     finally:
-        signal.signal(signal.SIGTERM, old_term)
         link.close()
 
 

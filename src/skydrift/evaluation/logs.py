@@ -159,7 +159,7 @@ def _instability_times(run: LogRun, gt: dict[str, np.ndarray] | None, t0_unix_s:
 
 def read_run(run: LogRun) -> FlightData:
     """Read one recorded run into ``FlightData`` (telemetry from the log, truth from gt.csv)."""
-    from ..telemetry.logs import read_log
+    from ..alignment.logs import read_log
 
     ld = read_log(run.log_path)
     tel: SampleArrays = ld.samples

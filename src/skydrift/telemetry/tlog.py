@@ -1,15 +1,15 @@
-"""MAVLink .tlog replay: a ground station's telemetry log through the streaming aligner.
+"""MAVLink .tlog in: the recorded packets as records (pymavlink message + arrival time).
 
 A .tlog is a sequence of MAVLink packets, each prefixed by its 8-byte
 big-endian arrival time (µs UNIX).  The packets are parsed by pymavlink (its
-mmap reader, asking only for the message types the aligner uses, so the rest
-is never decoded) and fed to ``MavlinkAligner`` exactly as the live monitor
-does, so a replay and a live run give the same samples.  ``t_s`` counts from
-the first packet's timestamp.
+mmap reader, decoding only the message types asked for, so the rest is never
+decoded); each record is the message with ``_timestamp`` set to its arrival
+time (s, UNIX).  Aligning them into samples is alignment's job, with the same
+aligner as a live link (``skydrift.alignment.mavlink``).
 
 pymavlink resynchronises on damage: an unknown byte where a packet should
 start is skipped, a packet with a bad CRC comes back as ``BAD_DATA`` (counted
-in ``stats["bad_data"]``), and a truncated last packet is ignored (counted in
+in ``stats["packets_undecodable"]``), and a truncated last packet is ignored (counted in
 ``stats["truncated_tail_bytes"]``).
 """
 
@@ -17,23 +17,25 @@ from __future__ import annotations
 
 import logging
 import struct
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from ..alignment import ESTIMATOR_RATIO_FIELDS, MESSAGE_TYPES, MavlinkAligner, rows_to_arrays
 from ..errors import TelemetryError
-from .logs import LogData, ProgressFn, build_logdata, plain_file
+from .files import ProgressFn, plain_file
 
 log = logging.getLogger(__name__)
 
-MAV_LANDED_STATE_IN_AIR = 2
-MAV_AUTOPILOT_PX4 = 12
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+TypeSelector = Callable[[Iterable[str]], Iterable[str]]
+"""Given the message types present in a file, the ones to decode."""
 
 
-def _first_timestamp_s(path: Path) -> float:
+def first_timestamp_s(path: Path) -> float:
+    """Arrival time of the first packet (s, UNIX)."""
     with open(path, "rb") as f:
         head = f.read(8)
     if len(head) < 8:
@@ -41,38 +43,28 @@ def _first_timestamp_s(path: Path) -> float:
     return struct.unpack(">Q", head)[0] * 1e-6
 
 
-def _types_present(conn: Any, types: tuple[str, ...]) -> list[str]:
-    """Drop fallback streams the file does not need (fewer packets to decode).
-
-    ATTITUDE is only a fallback for ATTITUDE_QUATERNION and VFR_HUD throttle
-    only one for ATTITUDE_TARGET / motor outputs; IMU messages are not used
-    for the samples.  The pymavlink mmap reader has indexed every packet
-    type already, so this is known before decoding anything.
-    """
-    present = set(getattr(conn, "name_to_id", {}))
-    out = [t for t in types if t not in ("HIGHRES_IMU", "SCALED_IMU")]
-    if "ATTITUDE_QUATERNION" in present:
-        out.remove("ATTITUDE")
-    if "ATTITUDE_TARGET" in present and "VFR_HUD" in out:
-        out.remove("VFR_HUD")
-    return out
+@contextmanager
+def open_tlog(path: str | Path, stats: dict[str, Any] | None = None) -> Iterator[tuple[Path, float]]:
+    """The tlog as a plain file (decompressed for .xz) and its first packet's time (s, UNIX)."""
+    stats = {} if stats is None else stats
+    with plain_file(Path(path), stats) as plain:
+        yield plain, first_timestamp_s(plain)
 
 
-def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES, stats: dict[str, Any] | None = None,
+def iter_tlog_messages(path: Path, types: Iterable[str] | TypeSelector | None = None, stats: dict[str, Any] | None = None,
                        progress: ProgressFn | None = None):
     """Yield the pymavlink messages of ``types`` (plus BAD_DATA) in file order, ``_timestamp`` set.
 
-    ``types=None`` yields every message.  pymavlink's mmap reader indexes every
-    packet first (it skips bytes that cannot start a packet, which is how it
-    resynchronises after damage); each wanted packet is then decoded on its own
-    with a CRC check, so a damaged packet can never swallow the ones after it.
-    A packet that fails to decode is yielded as ``BAD_DATA`` (counted by the
-    aligner); a last packet cut short is counted in ``stats["truncated_tail_bytes"]``.
-    ``progress`` is called with the fraction of the file read now and then.
+    ``types``: the type names, or a function of the types present in the file
+    returning those to decode; None yields every message.  pymavlink's mmap
+    reader indexes every packet first (it skips bytes that cannot start a
+    packet, which is how it resynchronises after damage); each wanted packet is
+    then decoded on its own with a CRC check, so a damaged packet can never
+    swallow the ones after it.  A packet that fails to decode is yielded as
+    ``BAD_DATA``; a last packet cut short is counted in
+    ``stats["truncated_tail_bytes"]``.  ``progress`` is called with the fraction
+    of the file read now and then.
     """
-    from pymavlink import mavutil
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
     stats = {} if stats is None else stats
     try:
         conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
@@ -81,10 +73,12 @@ def iter_tlog_messages(path: Path, types: tuple[str, ...] | None = MESSAGE_TYPES
     if getattr(conn, "data_map", None) is None:
         raise TelemetryError(f"{path}: empty tlog")
     try:
+        present = list(getattr(conn, "name_to_id", {}))
         if types is None:
             ids = list(conn.offsets)
         else:
-            ids = [conn.name_to_id[t] for t in _types_present(conn, types) if t in conn.name_to_id]
+            wanted = types(present) if callable(types) else types
+            ids = [conn.name_to_id[t] for t in wanted if t in conn.name_to_id]
         parts = [np.asarray(conn.offsets[i], dtype=np.int64) for i in ids if conn.offsets.get(i)]
         offsets = np.sort(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
         data = conn.data_map
@@ -132,56 +126,3 @@ def _tail_bytes(conn: Any) -> int:
         return size - last
     end = last + _packet_len(conn.data_map, last)
     return size - last if end > size else size - end
-
-
-def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressFn | None = None) -> LogData:
-    """Read a MAVLink .tlog (or .tlog.xz) into ``LogData``.
-
-    Parameters
-    ----------
-    path : str or Path
-        The tlog.
-    sysid : int, optional
-        Vehicle system id; default: the first autopilot seen.
-    progress : callable, optional
-        Called with the fraction of the file read (0..1) now and then.
-    """
-    path = Path(path)
-    stats: dict[str, Any] = {}
-    with plain_file(path, stats) as plain:
-        t0 = _first_timestamp_s(plain)
-        al = MavlinkAligner(sysid=sysid, t0_s=t0, collect_imu=False, make_samples=False)
-        autopilot_ids: set[int] = set()
-        update = al.update
-        for msg in iter_tlog_messages(plain, stats=stats, progress=progress):
-            ts = msg._timestamp
-            if ts - t0 > 7 * 86400 or ts < t0 - 86400:
-                # A damaged timestamp prefix: keep the vehicle data, take the previous arrival time.
-                stats["bad_timestamps"] = stats.get("bad_timestamps", 0) + 1
-                ts = t0 + (al.rows[-1][0] if al.rows else 0.0)
-            update(msg, ts)
-            if msg.get_type() == "HEARTBEAT" and msg.autopilot != 8:
-                autopilot_ids.add(int(msg.autopilot))
-        al.flush()
-    if progress is not None:
-        progress(1.0)
-    stats.update(al.stats.to_dict())
-    arrays = rows_to_arrays(al.rows)
-    landed = arrays.pop("landed_state")
-    armed = arrays.pop("armed")
-    in_air = np.where(landed >= 0, (landed == MAV_LANDED_STATE_IN_AIR).astype(np.int64), -1)
-    est_t, est_r = al.estimator_ratios
-    notes = []
-    if stats.get("bad_data"):
-        notes.append(f"{stats.get('bad_data', 0)} damaged packets skipped (bad CRC / garbage), reading resynchronised")
-    if stats.get("truncated_tail_bytes"):
-        notes.append(f"truncated tail: last {stats['truncated_tail_bytes']} bytes are not a complete packet")
-    if not np.any(landed >= 0):
-        notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
-    autopilot = "px4" if MAV_AUTOPILOT_PX4 in autopilot_ids else ("ardupilot" if MAV_AUTOPILOT_ARDUPILOTMEGA in autopilot_ids else "unknown")
-    return build_logdata(
-        arrays, in_air=in_air, armed=armed,
-        estimator_t_s=est_t, estimator_test_ratios=np.array(est_r, dtype=float).reshape(-1, len(ESTIMATOR_RATIO_FIELDS)),
-        stats=stats, t0_unix_s=t0, source=path, kind="tlog", autopilot=autopilot, notes=notes,
-        missing=al.missing_streams(),
-    )

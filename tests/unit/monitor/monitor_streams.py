@@ -73,7 +73,7 @@ def batch_reference(msgs, profile, sysid=None):
     """
     from skydrift.alignment import MavlinkAligner, rows_to_arrays
     from skydrift.detector import StabilityDriftDetector
-    from skydrift.telemetry.logs import airborne_mask
+    from skydrift.alignment.airborne import airborne_mask
 
     al = MavlinkAligner(sysid=sysid, t0_s=msgs[0][1])
     for m, t in msgs:

@@ -100,7 +100,8 @@ def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, free_
     assert [w["t_s"] for w in warnings] == pytest.approx([w.t_s for w in ref], abs=1e-9)
     assert [w["sd"] for w in warnings] == pytest.approx([w.sd for w in ref], rel=1e-9)
     stats = json.loads((tmp_path / "stats.json").read_text())
-    assert stats["monitor"]["samples"] == len(short_drift_flight) and stats["link"]["recorded"] == stats["link"]["messages"]
+    assert stats["monitor"]["samples"] == len(short_drift_flight)
+    assert stats["link"]["recorded"] == stats["link"]["messages"]
     sent = {m.get_type() for m in vehicle.received}
     if read_only:
         assert vehicle.received == []
@@ -169,6 +170,8 @@ def test_monitor_cli_refuses_a_vehicle_the_profile_is_not_for(tmp_path, free_udp
     hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4, 3).pack(enc)
     vehicle = Vehicle([(float(i), hb) for i in range(3)], port, start_delay_s=0.3)
     vehicle.start()
-    r = CliRunner().invoke(app, ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--heartbeat-timeout", "10", "--no-live"])
+    # the vehicle is named (--sysid): a profile for another vehicle type is unusable input, exit 2
+    r = CliRunner().invoke(app, ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--sysid", "1",
+                                 "--heartbeat-timeout", "10", "--no-live", "--duration", "20"])
     vehicle.join(timeout=10)
     assert r.exit_code == 2 and "fixed_wing" in _text(r)

@@ -9,9 +9,9 @@ import pytest
 from monitor_streams import T0_UNIX_S, batch_reference, decode, encode_flight
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from skydrift.monitor import Monitor
-from skydrift.telemetry.logs import SETTLE_S
-from skydrift.sinks import BaseSink, CallbackSink
+from skydrift.live.monitor import Monitor
+from skydrift.alignment.airborne import SETTLE_S
+from skydrift.live.sinks import BaseSink, CallbackSink
 
 
 class Recorder(BaseSink):
@@ -45,10 +45,10 @@ def test_streaming_warnings_equal_batch_detector(profile, drift_flight):
     ref, scored = batch_reference(msgs, profile)
     assert ref, "the drifting flight must cause a warning in the batch reference"
     live = [w.event.t_s for w in warnings]
-    # the log reader also trims the last SETTLE_S before the end of the flight: live cannot
-    assert [t for t in live if t <= scored.t_s[-1]] == pytest.approx([w.t_s for w in ref], abs=1e-9)
-    assert all(t > scored.t_s[-1] for t in live[len(ref):])
-    assert [w.event.sd for w in warnings[: len(ref)]] == pytest.approx([w.sd for w in ref], rel=1e-12)
+    # replay scores up to the end of the data, as live does: the same warnings, nothing extra
+    assert live == pytest.approx([w.t_s for w in ref], abs=1e-9)
+    assert [w.event.t_boot_s for w in warnings] == pytest.approx([w.t_boot_s for w in ref], abs=1e-9)
+    assert [w.event.sd for w in warnings] == pytest.approx([w.sd for w in ref], rel=1e-12)
     assert [w.event.t_s for w in rec.warnings] == live
     st = mon.stats
     # scored: everything after the first SETTLE_S of the (airborne) flight
@@ -199,7 +199,7 @@ def test_missing_streams_reported(profile, nominal_flight):
     assert "ATTITUDE_TARGET" in mon.vehicle_status()[0]["notes"]
 
 
-def test_profile_mismatch_disables_vehicle(profile, nominal_flight):
+def test_profile_mismatch_is_a_loud_not_scored_status(profile, nominal_flight):
     enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 4, 3).pack(enc)
     stream = encode_flight(nominal_flight.slice(0, 200))[1:]  # without its quadrotor HEARTBEAT
@@ -207,9 +207,11 @@ def test_profile_mismatch_disables_vehicle(profile, nominal_flight):
     rec = Recorder()
     mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S)
     run(mon, msgs)
-    assert any(k == "profile_mismatch" for k, _, _ in rec.events)
+    ev = [text for k, _, text in rec.events if k == "not_scored"]
+    assert ev and "fixed_wing" in ev[0]
     assert mon.stats.samples == 0
-    assert mon.vehicle_status()[0]["state"] == "disabled"
+    row = mon.vehicle_status()[0]
+    assert row["state"] == "NOT SCORED" and "fixed_wing" in row["not_scored_reason"]
 
 
 def test_latency_is_measured_from_arrival(profile, nominal_flight):
@@ -225,46 +227,51 @@ def test_latency_is_measured_from_arrival(profile, nominal_flight):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_airborne_gate_is_the_causal_part_of_the_log_rule(seed):
-    from skydrift.monitor import AirborneGate
-    from skydrift.telemetry.logs import airborne_mask
+def test_airborne_gate_equals_the_log_rule_sample_by_sample(seed):
+    """One rule, two faces: the streaming gate scores exactly what the batch mask scores, and
+    starts a new stretch exactly where ``SampleArrays.select`` starts a new segment."""
+    from skydrift.alignment.airborne import AirborneGate, airborne_mask
+    from skydrift.samples import SampleArrays
 
     rng = np.random.default_rng(seed)
     n = 3000
-    t = np.arange(n) * 0.02
+    t = 100.0 + np.arange(n) * 0.02
+    t[2000:] -= 50.0  # a reboot: the vehicle clock goes back mid-flight
     # landed state reported from sample 200 on (thrust rule before), with random take-offs / landings
     in_air = np.repeat(rng.integers(0, 2, n // 150), 150)
     in_air[:200] = -1
     thrust = np.where(rng.random(n) < 0.7, 0.5, 0.05)
-    armed = np.ones(n, dtype=np.int64)
-    aligner_seg = np.cumsum(rng.random(n) < 0.002)
+    armed = np.where(rng.random(n) < 0.05, 0, 1).astype(np.int64)
     gate = AirborneGate(settle_s=1.0)
-    seg_live = []
-    for i in range(n):
-        landed = None if in_air[i] < 0 else (2 if in_air[i] == 1 else 1)
-        seg_live.append(gate.update(t[i], thrust[i], int(aligner_seg[i]), landed, True))
-    live = np.array([s is not None for s in seg_live])
-    batch, _ = airborne_mask(t, thrust, in_air, armed, min_airborne_s=0.0, settle_s=1.0)
-    assert not (batch & ~live).any()  # everything the log rule scores, the live gate scores too
-    # what the live gate scores beyond it is the end trim the log rule applies (needs the future)
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], live.astype(np.int8), [0]))))
-    for a, b in zip(edges[::2], edges[1::2]):
-        extra = np.flatnonzero(live[a:b] & ~batch[a:b]) + a
-        assert np.all(t[extra] > t[b - 1] - 1.0 - 1e-9)
-    # segments: a new one wherever SampleArrays.select would start one
-    from skydrift.samples import SampleArrays
-
-    arr = SampleArrays(t_s=t, pos_ned_m=np.zeros((n, 3)), vel_ned_m_s=np.zeros((n, 3)),
-                       q_nb=np.tile([1.0, 0, 0, 0], (n, 1)), omega_frd_rad_s=np.zeros((n, 3)), thrust=thrust,
-                       segment=aligner_seg)
+    stretch = [gate.update(t[i], thrust[i], int(in_air[i]), int(armed[i])) for i in range(n)]
+    live = np.array([s is not None for s in stretch])
+    batch, _ = airborne_mask(t, thrust, in_air, armed, settle_s=1.0)
+    assert batch.any() and (~batch).any()
+    np.testing.assert_array_equal(live, batch)
+    arr = SampleArrays(t_s=np.arange(n) * 0.02, pos_ned_m=np.zeros((n, 3)), vel_ned_m_s=np.zeros((n, 3)),
+                       q_nb=np.tile([1.0, 0, 0, 0], (n, 1)), omega_frd_rad_s=np.zeros((n, 3)), thrust=thrust)
     sel = arr.select(batch)
-    live_seg = np.array([s for s, b in zip(seg_live, batch) if b])
-    np.testing.assert_array_equal(np.diff(sel.segment) != 0, np.diff(live_seg) != 0)
+    live_stretch = np.array([s for s in stretch if s is not None])
+    np.testing.assert_array_equal(np.diff(sel.segment) != 0, np.diff(live_stretch) != 0)
     assert gate.n_skipped == int((~live).sum())
 
 
+def test_airborne_settling_is_on_the_vehicle_clock_not_the_arrival_clock(profile, nominal_flight):
+    """The same flight replayed 20x faster skips exactly the same samples (the settling is 3 s of
+    vehicle time, not of arrival time)."""
+    msgs = decode(encode_flight(nominal_flight.slice(0, 800)))
+    skipped = []
+    for speed in (1.0, 20.0):
+        mon = Monitor(profile, clock=lambda: T0_UNIX_S)
+        for m, t in msgs:
+            mon.update(m, T0_UNIX_S + (t - T0_UNIX_S) / speed)
+        skipped.append(mon.stats.vehicles[1]["skipped_ground"])
+    n_settle = int(np.sum(nominal_flight.t_s[:800] < nominal_flight.t_s[0] + SETTLE_S))
+    assert skipped == [n_settle, n_settle]
+
+
 def test_latency_record_keeps_the_most_recent(profile, nominal_flight, monkeypatch):
-    import skydrift.monitor as monitor_mod
+    import skydrift.live.monitor as monitor_mod
 
     monkeypatch.setattr(monitor_mod, "_MAX_LATENCIES", 50)
     msgs = decode(encode_flight(nominal_flight.slice(0, 120)))

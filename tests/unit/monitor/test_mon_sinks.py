@@ -12,8 +12,8 @@ from monitor_streams import T0_UNIX_S, decode, encode_flight
 from rich.console import Console
 
 from skydrift.drift import WarningEvent
-from skydrift.monitor import Monitor, MonitorWarning
-from skydrift.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
+from skydrift.live.monitor import Monitor, MonitorWarning
+from skydrift.live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 
 
 def make_warning(t_s=12.5, sysid=1, sd=0.8, threshold=0.5):
@@ -115,7 +115,7 @@ def test_console_table_and_lines(profile, drift_flight):
     mon = Monitor(profile, sinks=[sink], airborne_only=False, clock=lambda: T0_UNIX_S)
     for m, t in decode(encode_flight(drift_flight)):
         mon.update(m, t)
-    console.print(ConsoleSink.table(mon))
+    console.print(ConsoleSink.table(mon.snapshot()))
     text = console.file.getvalue()
     assert "WARNING" in text and "sysid 1" in text
     rows = mon.vehicle_status()

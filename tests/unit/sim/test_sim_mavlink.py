@@ -103,8 +103,8 @@ def test_decoding_the_tlog_gives_exactly_the_telemetry(written):
 
 
 def test_the_team_tlog_reader_decodes_the_same_samples(written):
-    """``skydrift.telemetry.tlog.read_tlog`` (the ground-station path) gives the same numbers."""
-    tlog = pytest.importorskip("skydrift.telemetry.tlog")
+    """``skydrift.alignment.logs.read_tlog`` (the ground-station path) gives the same numbers."""
+    tlog = pytest.importorskip("skydrift.alignment.logs")
     flight, paths = written
     data = tlog.read_tlog(paths["tlog"])
     s, tel = data.samples, flight.telemetry

@@ -12,7 +12,8 @@ import pytest
 from skydrift.alignment import MavlinkAligner
 from skydrift.errors import TelemetryError
 from skydrift.samples import SampleArrays
-from skydrift.telemetry.logs import SETTLE_S, read_log
+from skydrift.alignment.airborne import SETTLE_S
+from skydrift.alignment.logs import read_log
 
 from . import mavgen
 
@@ -32,10 +33,11 @@ def test_synthetic_tlog_reads_airborne_part_only(tlog):
     assert d.t0_unix_s == pytest.approx(struct.unpack(">Q", raw[:8])[0] * 1e-6)
     a, s = d.all_samples, d.samples
     assert len(a) == N
-    # landed state (1 Hz) says in the air from 2 s to 29 s of the flight; minus the settle time at both ends
+    # landed state (1 Hz) says in the air from 2 s to 29 s of the flight; minus the lift-off settling,
+    # nothing trimmed before the touch-down (a fault that ends a flight is scored)
     flight_t = a.t_boot_s - a.t_boot_s[0]
     assert s.t_boot_s[0] - a.t_boot_s[0] == pytest.approx(2.0 + SETTLE_S, abs=0.05)
-    assert s.t_boot_s[-1] - a.t_boot_s[0] == pytest.approx(29.0 - SETTLE_S, abs=0.05)
+    assert s.t_boot_s[-1] - a.t_boot_s[0] == pytest.approx(29.0, abs=0.05)
     assert d.airborne.sum() == len(s)
     assert len(np.unique(s.segment)) == 1
     assert flight_t[-1] == pytest.approx(0.02 * (N - 1), abs=1e-6)

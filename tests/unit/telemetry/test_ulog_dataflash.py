@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 from skydrift.errors import TelemetryError
-from skydrift.telemetry.logs import SETTLE_S, detect_kind, read_log
+from skydrift.alignment.airborne import SETTLE_S
+from skydrift.alignment.logs import read_log
+from skydrift.telemetry.files import detect_kind
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 SAMPLE = DATA / "sample_px4_events.ulg.xz"  # PX4 v1.15 SITL, modern topics
@@ -28,8 +30,8 @@ def test_modern_schema_fields_and_fallbacks():
     assert d.stats["thrust_source"].startswith("vehicle_thrust_setpoint")
     assert d.stats["rate_source"] == "vehicle_angular_velocity"
     assert np.isfinite(s.motors).all() and np.isfinite(s.rate_sp_frd_rad_s).all()
-    # auto take-off to 2.5 m: the scored part is above ground, hovering-ish thrust
-    assert s.pos_ned_m[:, 2].max() < -0.3
+    # auto take-off to 2.5 m: the scored part (lift-off settling to touch-down) is mostly above ground
+    assert np.median(s.pos_ned_m[:, 2]) < -0.3 and s.pos_ned_m[0, 2] < -0.3
     assert 0.2 < np.median(s.thrust) < 0.8
     assert d.airborne_rule.startswith("landed state")
     assert len(d.estimator_t_s) > 50 and d.estimator_test_ratios.shape[1] == 6
@@ -130,7 +132,7 @@ def test_dataflash_airborne_matches_the_documented_window(shared_data):
     s = read_log(p).samples
     # SOURCES.md: airborne (ThO > 0.05) 75.6-143.5 s boot time; NOT_LANDED / LAND_COMPLETE events bracket it
     assert s.t_boot_s[0] == pytest.approx(75.2 + SETTLE_S, abs=0.5)
-    assert s.t_boot_s[-1] == pytest.approx(144.7 - SETTLE_S, abs=0.5)
+    assert s.t_boot_s[-1] == pytest.approx(144.7, abs=0.5)  # scored up to the touch-down: nothing trimmed
 
 
 def test_damaged_dataflash_copies(shared_data, tmp_path):

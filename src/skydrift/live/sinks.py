@@ -8,8 +8,11 @@ same small interface, called from the monitor loop, and none may block it:
   ``sysid``, ``t_s`` — seconds since the first message received, the recorded tlog's
   clock — ``sd`` and ``threshold``);
 * ``on_event(kind, sysid, text)`` — link lost / resumed, reboot, missing streams, ...;
-* ``refresh(monitor)`` — called often; a sink that shows status throttles itself;
+* ``on_status(snapshot)`` — an immutable ``StatusSnapshot``, a few times per second;
+  a sink that shows status throttles itself;
 * ``close()``.
+
+Sinks never receive the ``Monitor`` itself and never call back into it.
 
 Sinks here: ``ConsoleSink`` (a rich Live status table: SD, threshold, state per
 vehicle), ``JsonlSink`` (one JSON object per warning, to a file or stdout),
@@ -32,9 +35,15 @@ import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any, Protocol
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .monitor import Monitor, MonitorWarning
-    from .telemetry.link import MavlinkLink
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from ..telemetry.link import MONITOR_COMPONENT_ID
+from .snapshot import MonitorWarning, StatusSnapshot
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from ..telemetry.link import MavlinkLink
 
 log = logging.getLogger(__name__)
 
@@ -47,11 +56,11 @@ SEVERITY_NOTICE = 5
 class Sink(Protocol):
     """What the monitor calls on each sink (see the module docstring)."""
 
-    def on_warning(self, warning: "MonitorWarning") -> None: ...
+    def on_warning(self, warning: MonitorWarning) -> None: ...
 
     def on_event(self, kind: str, sysid: int | None, text: str) -> None: ...
 
-    def refresh(self, monitor: "Monitor") -> None: ...
+    def on_status(self, snapshot: StatusSnapshot) -> None: ...
 
     def close(self) -> None: ...
 
@@ -59,14 +68,14 @@ class Sink(Protocol):
 class BaseSink:
     """A sink that ignores everything; subclasses override what they use."""
 
-    def on_warning(self, warning: "MonitorWarning") -> None:
+    def on_warning(self, warning: MonitorWarning) -> None:
         """Handle one warning."""
 
     def on_event(self, kind: str, sysid: int | None, text: str) -> None:
         """Handle one link/vehicle event (``kind`` e.g. ``"link_lost"``)."""
 
-    def refresh(self, monitor: "Monitor") -> None:
-        """Update a status display (called often; throttle inside)."""
+    def on_status(self, snapshot: StatusSnapshot) -> None:
+        """Update a status display (called a few times per second; throttle inside)."""
 
     def close(self) -> None:
         """Release resources."""
@@ -91,7 +100,7 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
-def warning_json(warning: "MonitorWarning") -> str:
+def warning_json(warning: MonitorWarning) -> str:
     """One warning as a single line of strict JSON."""
     return json.dumps(_clean(warning.to_dict()), default=_json_default, separators=(",", ":"))
 
@@ -119,7 +128,7 @@ class JsonlSink(BaseSink):
             self._own = False
         self.n_written = 0
 
-    def on_warning(self, warning: "MonitorWarning") -> None:
+    def on_warning(self, warning: MonitorWarning) -> None:
         self._f.write(warning_json(warning) + "\n")
         self._f.flush()
         self.n_written += 1
@@ -153,8 +162,6 @@ class StatustextSink(BaseSink):
     """
 
     def __init__(self, link: "MavlinkLink", min_interval_s: float = 5.0, clock=time.monotonic, component_id: int | None = None) -> None:
-        from .telemetry.link import MONITOR_COMPONENT_ID
-
         self._link = link
         self.min_interval_s = float(min_interval_s)
         self._clock = clock
@@ -165,7 +172,7 @@ class StatustextSink(BaseSink):
         self.n_suppressed = 0
 
     @staticmethod
-    def format(warning: "MonitorWarning", suppressed: int = 0) -> str:
+    def format(warning: MonitorWarning, suppressed: int = 0) -> str:
         """The STATUSTEXT text (at most 50 characters)."""
         ev = warning.event
         text = f"skydrift: drift SD {ev.sd:.3g}>T {ev.threshold:.3g} {getattr(ev, 'dominant', '')}".rstrip()
@@ -173,7 +180,7 @@ class StatustextSink(BaseSink):
             text += f" +{suppressed}"
         return text[:50]
 
-    def on_warning(self, warning: "MonitorWarning") -> None:
+    def on_warning(self, warning: MonitorWarning) -> None:
         now = self._clock()
         sysid = warning.sysid
         last = self._last_sent.get(sysid)
@@ -216,7 +223,7 @@ class CommandSink(BaseSink):
         self._thread = threading.Thread(target=self._work, name="skydrift-command-sink", daemon=True)
         self._thread.start()
 
-    def on_warning(self, warning: "MonitorWarning") -> None:
+    def on_warning(self, warning: MonitorWarning) -> None:
         payload = warning_json(warning)
         try:
             self._q.put_nowait((warning, payload))
@@ -279,7 +286,7 @@ class CallbackSink(BaseSink):
     def __init__(self, fn) -> None:
         self._fn = fn
 
-    def on_warning(self, warning: "MonitorWarning") -> None:
+    def on_warning(self, warning: MonitorWarning) -> None:
         self._fn(warning)
 
 
@@ -299,8 +306,6 @@ class ConsoleSink(BaseSink):
     """
 
     def __init__(self, console=None, refresh_hz: float = 4.0, live: bool = True) -> None:
-        from rich.console import Console
-
         self.console = console if console is not None else Console(stderr=True)
         self._period_s = 1.0 / float(refresh_hz)
         self._last = 0.0
@@ -309,12 +314,10 @@ class ConsoleSink(BaseSink):
 
     def _ensure_live(self) -> None:
         if self._live is None and self._use_live:
-            from rich.live import Live
-
             self._live = Live(console=self.console, auto_refresh=False, transient=False)
             self._live.start()
 
-    def on_warning(self, warning: "MonitorWarning") -> None:
+    def on_warning(self, warning: MonitorWarning) -> None:
         ev = warning.event
         dom = getattr(ev, "dominant", "")
         self.console.print(
@@ -324,10 +327,11 @@ class ConsoleSink(BaseSink):
 
     def on_event(self, kind: str, sysid: int | None, text: str) -> None:
         who = f"sysid {sysid}: " if sysid is not None else ""
-        style = "yellow" if kind in ("link_lost", "missing_streams", "reboot", "profile_mismatch", "error") else "cyan"
+        loud = ("link_lost", "missing_streams", "reboot", "profile_mismatch", "not_scored", "conflict", "error")
+        style = "bold red" if kind == "not_scored" else ("yellow" if kind in loud else "cyan")
         self.console.print(f"[{style}]{kind}[/] {who}{text}")
 
-    def refresh(self, monitor: "Monitor", force: bool = False) -> None:
+    def on_status(self, snapshot: StatusSnapshot, force: bool = False) -> None:
         now = time.monotonic()
         if not force and now - self._last < self._period_s:
             return
@@ -335,15 +339,13 @@ class ConsoleSink(BaseSink):
         if not self._use_live:
             return
         self._ensure_live()
-        self._live.update(self.table(monitor), refresh=True)
+        self._live.update(self.table(snapshot), refresh=True)
 
     @staticmethod
-    def table(monitor: "Monitor", max_rows: int = 40):
+    def table(snapshot: StatusSnapshot, max_rows: int = 40):
         """The status table (a rich ``Table``)."""
-        from rich.table import Table
-
-        rows = monitor.vehicle_status()
-        p99 = monitor.recent_latency_p99_ms()
+        rows = list(snapshot.vehicles)
+        p99 = snapshot.latency_p99_ms
         title = (
             f"skydrift monitor  {len(rows)} vehicle(s)  {sum(r['samples'] for r in rows)} samples  "
             f"{sum(r['warnings'] for r in rows)} warnings"
@@ -356,7 +358,7 @@ class ConsoleSink(BaseSink):
             sd, thr = r["sd"], r["threshold"]
             ratio = sd / thr if (math.isfinite(sd) and math.isfinite(thr) and thr > 0) else float("nan")
             state = r["state"]
-            style = {"WARNING": "bold red", "ok": "green", "warming up": "dim"}.get(state, "yellow")
+            style = {"WARNING": "bold red", "NOT SCORED": "bold red", "ok": "green", "warming up": "dim"}.get(state, "yellow")
             t.add_row(
                 str(r["sysid"]),
                 f"[{style}]{state}[/]",
@@ -366,7 +368,7 @@ class ConsoleSink(BaseSink):
                 str(r["samples"]),
                 str(r["warnings"]),
                 r["link"],
-                r["notes"],
+                r["notes"] if not r.get("not_scored_reason") else f"{r['not_scored_reason']}; {r['notes']}".rstrip("; "),
             )
         if len(rows) > max_rows:
             t.add_row("...", f"{len(rows) - max_rows} more", "", "", "", "", "", "", "")

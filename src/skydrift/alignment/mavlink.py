@@ -38,7 +38,9 @@ from typing import Any
 
 import numpy as np
 
-from .samples import Sample
+from ..samples import Sample
+from .streams import (ATTITUDE_TYPES, CONTROL_TYPES, EXTRA_TYPES, IMU_TYPES, MESSAGE_TYPES, POSITION_TYPES,
+                      REQUIRED_STREAMS)
 
 log = logging.getLogger(__name__)
 
@@ -46,18 +48,8 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_LANDED_STATE_IN_AIR = 2
 
-POSITION_TYPES = ("LOCAL_POSITION_NED",)
-ATTITUDE_TYPES = ("ATTITUDE_QUATERNION", "ATTITUDE")
-CONTROL_TYPES = ("ATTITUDE_TARGET", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "VFR_HUD")
-EXTRA_TYPES = ("HEARTBEAT", "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "HIGHRES_IMU", "SCALED_IMU", "BAD_DATA")
-MESSAGE_TYPES = POSITION_TYPES + ATTITUDE_TYPES + CONTROL_TYPES + EXTRA_TYPES
-"""Every MAVLink message the aligner uses (pass to ``recv_match(type=...)``)."""
-
-REQUIRED_STREAMS = {
-    "position": POSITION_TYPES,
-    "attitude": ATTITUDE_TYPES,
-    "control": CONTROL_TYPES,
-}
+__all__ = ["MavlinkAligner", "AlignmentStats", "rows_to_arrays", "ROW_FIELDS", "MESSAGE_TYPES", "REQUIRED_STREAMS",
+           "POSITION_TYPES", "ATTITUDE_TYPES", "CONTROL_TYPES", "IMU_TYPES", "EXTRA_TYPES", "ESTIMATOR_RATIO_FIELDS"]
 
 ESTIMATOR_RATIO_FIELDS = ("vel_ratio", "pos_horiz_ratio", "pos_vert_ratio", "mag_ratio", "hagl_ratio", "tas_ratio")
 """Columns of the ESTIMATOR_STATUS innovation test ratios (same order for ULog estimator_status)."""
@@ -73,8 +65,10 @@ ROW_FIELDS = (
     "rsp_x", "rsp_y", "rsp_z",
     "segment", "landed_state", "armed",
     "att_t_boot_s",
+    "ax", "ay", "az", "gx", "gy", "gz", "imu_t_boot_s", "est_flags",
 )
 _NAN = float("nan")
+_NO_IMU = (_NAN,) * 7
 
 
 @dataclass
@@ -189,7 +183,8 @@ class MavlinkAligner:
         Origin of ``Sample.t_s`` (s, arrival clock).  None: the arrival time of
         the first message fed.
     collect_imu : bool
-        Keep HIGHRES_IMU / SCALED_IMU readings in ``imu`` (off for the live monitor).
+        Also keep every HIGHRES_IMU / SCALED_IMU reading in ``imu`` (off by default; the
+        samples carry the IMU reading paired with their cycle either way).
     make_samples : bool
         ``update`` returns ``Sample`` objects (default).  False: rows are only
         appended to ``rows`` (the log readers' fast path) and ``update`` returns [].
@@ -243,6 +238,10 @@ class MavlinkAligner:
         self.imu: dict[str, list] = {"t_s": [], "t_boot_s": [], "gyro_frd_rad_s": [], "accel_frd_m_s2": [], "source": []}
         self._landed_state: int | None = None
         self._armed: bool | None = None
+        self._mav_type: int | None = None
+        self._autopilot: int | None = None
+        self._est_flags = -1
+        self._scaled_imu_tb = -math.inf
         self._segment = -1
         self._dts: deque[float] = deque(maxlen=15)
         self._nominal_dt = _NAN
@@ -304,6 +303,16 @@ class MavlinkAligner:
         return self._armed
 
     @property
+    def mav_type(self) -> int | None:
+        """MAV_TYPE of the followed vehicle's HEARTBEAT, None if never received."""
+        return self._mav_type
+
+    @property
+    def autopilot(self) -> int | None:
+        """MAV_AUTOPILOT of the followed vehicle's HEARTBEAT, None if never received."""
+        return self._autopilot
+
+    @property
     def nominal_dt_s(self) -> float:
         """Median of the recent state intervals (s, vehicle clock); NaN until three are known."""
         return self._nominal_dt
@@ -349,6 +358,7 @@ class MavlinkAligner:
         self._ctrl: dict[str, tuple | None] = {"ATTITUDE_TARGET": None, "ACTUATOR_OUTPUT_STATUS": None, "SERVO_OUTPUT_RAW": None}
         self._pending: tuple | None = None  # a position cycle waiting for its control messages
         self._vfr: tuple | None = None  # (t_arrival, throttle 0..1)
+        self._imu_last: tuple | None = None  # (tb, ax, ay, az, gx, gy, gz)
         self._last_sample_tb = _NAN
         self._break = True
 
@@ -412,7 +422,10 @@ class MavlinkAligner:
             else:
                 picks[name] = [last, False]
                 waiting = True
-        self._pending = (t, tb, x, y, z, vx, vy, vz, att, picks)
+        imu = self._imu_last  # latest at or before the position, checked for freshness in _finalize
+        if imu is not None and imu[0] > tb:
+            imu = None
+        self._pending = (t, tb, x, y, z, vx, vy, vz, att, picks, imu)
         if not waiting:
             self._finalize()
 
@@ -437,7 +450,7 @@ class MavlinkAligner:
 
     def _finalize(self) -> None:
         """Turn the pending position cycle into a row (or a counted drop)."""
-        t, tb, x, y, z, vx, vy, vz, att, picks = self._pending
+        t, tb, x, y, z, vx, vy, vz, att, picks, imu = self._pending
         self._pending = None
         max_age = self._max_age()
 
@@ -492,7 +505,7 @@ class MavlinkAligner:
             -1 if self._landed_state is None else self._landed_state,
             -1 if armed is None else int(armed),
             att[0],
-        ))
+        ) + (imu[1:] + (imu[0],) if imu is not None and tb - imu[0] <= max_age else _NO_IMU) + (self._est_flags,))
 
     def _on_attitude_quaternion(self, m: Any, t: float) -> None:
         qw, qx, qy, qz, p, q, r = m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed
@@ -576,6 +589,8 @@ class MavlinkAligner:
         if m.autopilot == MAV_AUTOPILOT_INVALID:
             return
         self._armed = bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        self._mav_type = int(m.type)
+        self._autopilot = int(m.autopilot)
 
     def _on_extended_sys_state(self, m: Any, t: float) -> None:
         self._landed_state = int(m.landed_state)
@@ -587,29 +602,34 @@ class MavlinkAligner:
             return
         self._est_t.append(t)
         self._est_ratios.append(r)
+        self._est_flags = int(m.flags)
 
     def _imu(self, t: float, tb: float, gyro: tuple, acc: tuple, source: str) -> None:
-        imu = self.imu
-        imu["t_s"].append(t)
-        imu["t_boot_s"].append(tb)
-        imu["gyro_frd_rad_s"].append(gyro)
-        imu["accel_frd_m_s2"].append(acc)
-        imu["source"].append(source)
+        if not _finite(*gyro, *acc):
+            self.stats.non_finite += 1
+            return
+        self._imu_last = (tb,) + acc + gyro
+        if self.collect_imu:
+            imu = self.imu
+            imu["t_s"].append(t)
+            imu["t_boot_s"].append(tb)
+            imu["gyro_frd_rad_s"].append(gyro)
+            imu["accel_frd_m_s2"].append(acc)
+            imu["source"].append(source)
 
     def _on_highres_imu(self, m: Any, t: float) -> None:
-        if not self.collect_imu:
-            return
         tb = m.time_usec * 1e-6
         if not self._check_time("HIGHRES_IMU", tb):
             return
+        if tb - self._scaled_imu_tb <= 1.0:
+            return  # SCALED_IMU (no estimator bias correction) is the primary IMU stream
         self._imu(t, tb, (m.xgyro, m.ygyro, m.zgyro), (m.xacc, m.yacc, m.zacc), "HIGHRES_IMU")
 
     def _on_scaled_imu(self, m: Any, t: float) -> None:
-        if not self.collect_imu:
-            return
         tb = m.time_boot_ms * 0.001
         if not self._check_time("SCALED_IMU", tb):
             return
+        self._scaled_imu_tb = tb
         g = 9.80665e-3  # mG -> m/s^2
         self._imu(t, tb, (m.xgyro * 1e-3, m.ygyro * 1e-3, m.zgyro * 1e-3), (m.xacc * g, m.yacc * g, m.zacc * g), "SCALED_IMU")
 
@@ -629,6 +649,10 @@ class MavlinkAligner:
             rate_sp_frd_rad_s=np.array(r[21:24]),
             segment=r[24],
             att_t_boot_s=r[27],
+            accel_frd_m_s2=np.array(r[28:31]),
+            gyro_frd_rad_s=np.array(r[31:34]),
+            imu_t_boot_s=r[34],
+            est_flags=r[35],
         )
 
 
@@ -650,4 +674,8 @@ def rows_to_arrays(rows: list[tuple]) -> dict[str, np.ndarray]:
         "landed_state": a[:, 25].astype(np.int64),
         "armed": a[:, 26].astype(np.int64),
         "att_t_boot_s": a[:, 27],
+        "accel_frd_m_s2": a[:, 28:31],
+        "gyro_frd_rad_s": a[:, 31:34],
+        "imu_t_boot_s": a[:, 34],
+        "est_flags": a[:, 35].astype(np.int64),
     }

@@ -1,27 +1,31 @@
 """The live monitor: MAVLink messages in, early warnings out, one pipeline per vehicle.
 
-``Monitor.update(msg, t_arrival_s)`` is fed every message of a link with its
-arrival time.  Messages are routed by MAVLink system id to one
-``MavlinkAligner`` + ``StabilityDriftDetector`` pair per vehicle (paper,
-"Early warning architecture": timestamp on reception, align x_t, u_t, x_t+1,
-predict, divergence, windowed SD, threshold).  Each warning is fanned out to the
-sinks (``skydrift.sinks``).
+``Monitor.update(msg, t_arrival_s, source)`` is fed every message of a link
+with its arrival time and its sender (``source``: the link address).  A
+vehicle pipeline — ``MavlinkAligner`` + airborne gate + rate check +
+``StabilityDriftDetector`` (paper, "Early warning architecture") — is created
+only for a system that sent a valid autopilot HEARTBEAT.  With
+``follow_one`` (the CLI's default without ``--sysid``) only the autopilot that
+actually sends the state stream is followed; other autopilots are reported as
+"also heard" and never scored or commanded.  A second sender using a followed
+vehicle's system id from another address is reported once as a conflict, its
+messages counted and dropped; scoring of the real vehicle goes on.
 
-Same numbers as ``skydrift analyze`` on the recording: a warning's ``t_s`` is
-seconds since the first message the monitor received (from any system), the
-clock of the recorded tlog; the aligner is fed the messages the log reader
-feeds it; and only airborne samples are scored, with the causal part of the log
-reader's airborne rule (``AirborneGate``).  What the log rule does with
-hindsight a live monitor cannot: a warning raised within the last few seconds
-before a touch-down (or before the recording ends) is reported live but trimmed
-by ``analyze``.
+Same semantics as ``skydrift analyze`` on the recording: the aligner is fed
+the messages the log reader feeds it (``alignment.streams``), the airborne
+rule is the same (``alignment.airborne``, vehicle clock), the detector's
+window and persistence run on the vehicle clock, and a stream the profile
+cannot score (rate, vehicle type: ``alignment.rate``) is reported loudly and
+repeatedly instead of scoring nothing quietly.  Arrival time is used only for
+latency and link loss; a warning's ``t_s`` is seconds since the first message
+the monitor received (the recorded tlog's clock).
 
 Robustness: nothing a vehicle sends can stop the monitor.  Errors inside one
 vehicle's pipeline are counted and logged once per kind; link loss (no message
 from a vehicle for ``link_timeout_s``) is reported, and the resumption reports
-the gap (the aligner starts a new segment, so the SD window restarts rather than
-bridging it); a vehicle reboot (its ``time_boot_ms`` clock going back) is
-reported and counted.  The monitor never commands a vehicle.
+the gap (the aligner starts a new segment, so the SD window restarts rather
+than bridging it); a vehicle reboot (its ``time_boot_ms`` clock going back) is
+reported and counted.  Sinks get warnings, events and ``StatusSnapshot``s.
 """
 
 from __future__ import annotations
@@ -30,13 +34,23 @@ import logging
 import math
 import time
 from array import array
+from collections import deque
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Hashable, Iterable, Sequence
 
 import numpy as np
 
-from .errors import ProfileMismatchError
+from ..alignment.airborne import AirborneGate
+from ..alignment.mavlink import MavlinkAligner
+from ..alignment.rate import RateMeter, not_scored_reason
+from ..alignment.streams import POSITION_TYPES, STATE_STREAM, FeedFilter
+from ..detector import StabilityDriftDetector
+from ..errors import ProfileMismatchError
+from ..telemetry.link import is_vehicle_heartbeat
 from .sinks import Sink
+from .snapshot import MonitorWarning, StatusSnapshot
+
+__all__ = ["Monitor", "MonitorWarning", "MonitorStats", "VehicleStats", "StatusSnapshot", "AirborneGate"]
 
 log = logging.getLogger(__name__)
 
@@ -44,41 +58,11 @@ log = logging.getLogger(__name__)
 _IN_AIR = 2
 _MAX_LATENCIES = 2_000_000
 _EPOCH_STRIDE = 1 << 32
-# What the log reader (telemetry.tlog) never feeds the aligner, and the fallback streams it
-# leaves out when their primary stream is present; the monitor does the same, so that a live
-# run and `analyze` on its recording see the same messages.
-_SKIP_TYPES = frozenset({"HIGHRES_IMU", "SCALED_IMU"})
-_FALLBACK_TYPES = {"ATTITUDE": "ATTITUDE_QUATERNION", "VFR_HUD": "ATTITUDE_TARGET"}
-_PRIMARY_TYPES = frozenset(_FALLBACK_TYPES.values())
-_SPECIAL_TYPES = {**{t: 1 for t in _SKIP_TYPES}, **{t: 2 for t in _FALLBACK_TYPES}, **{t: 3 for t in _PRIMARY_TYPES}, "HEARTBEAT": 4}
 _MAX_ALIGNER_ROWS = 0
-
-
-@dataclass(frozen=True)
-class MonitorWarning:
-    """One early warning of one vehicle.
-
-    Attributes
-    ----------
-    sysid : MAVLink system id of the vehicle.
-    event : the detector's ``WarningEvent`` (``t_s`` on the monitor clock: s since the
-        first message received).
-    t_arrival_unix_s : arrival time of the message that completed the warning sample (s, UNIX).
-    latency_s : from that arrival to the warning being raised (s).
-    """
-
-    sysid: int
-    event: Any
-    t_arrival_unix_s: float
-    latency_s: float
-
-    def to_dict(self) -> dict:
-        """JSON-ready dict: ``sysid`` plus the event's fields (``t_s``, ``sd``, ``threshold``, ...)."""
-        d = {"sysid": self.sysid}
-        d.update(self.event.to_dict())
-        d["t_unix_s"] = self.t_arrival_unix_s
-        d["latency_ms"] = round(1e3 * self.latency_s, 3)
-        return d
+_MAX_PENDING_SYSTEMS = 16
+_MAX_PENDING_MESSAGES = 256
+NOT_SCORED_REPEAT_S = 5.0
+"""A vehicle that cannot be scored is reported again this often (s)."""
 
 
 @dataclass
@@ -92,6 +76,7 @@ class VehicleStats:
     errors: int = 0
     link_losses: int = 0
     reboots: int = 0
+    conflicts: int = 0
     gaps_s: list = field(default_factory=list)
 
 
@@ -100,8 +85,9 @@ class _Vehicle:
 
     __slots__ = (
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
-        "lost", "mav_type", "autopilot", "heartbeat_seen", "streams_checked", "missing",
-        "error_kinds", "notes", "disabled", "gate", "seen_primary",
+        "lost", "mav_type", "autopilot", "compid", "source", "streams_checked", "missing",
+        "error_kinds", "notes", "not_scored", "not_scored_reported_s", "gate", "feed", "rate", "last_warning",
+        "followed", "rate_judged",
     )
 
     def __init__(self, sysid: int, aligner, detector, t_arrival_s: float) -> None:
@@ -114,14 +100,20 @@ class _Vehicle:
         self.lost = False
         self.mav_type: int | None = None
         self.autopilot: int | None = None
-        self.heartbeat_seen = False
+        self.compid: int | None = None
+        self.source: Hashable | None = None
         self.streams_checked = False
         self.missing: list[str] = []
         self.error_kinds: set[str] = set()
         self.notes = ""
-        self.disabled = False
+        self.not_scored: str | None = None
+        self.not_scored_reported_s = -math.inf
         self.gate: AirborneGate | None = None
-        self.seen_primary: set[str] = set()
+        self.feed = FeedFilter()
+        self.rate = RateMeter()
+        self.last_warning: dict | None = None
+        self.followed = True
+        self.rate_judged = False
 
 
 @dataclass(frozen=True)
@@ -159,73 +151,11 @@ class MonitorStats:
         }
 
 
-class AirborneGate:
-    """Causal twin of ``telemetry.logs.airborne_mask``: which live samples are scored.
-
-    A sample is airborne when the autopilot reports IN_AIR (EXTENDED_SYS_STATE
-    landed_state, once known), else when the vehicle is armed (or that is
-    unknown) and collective thrust exceeds ``thrust_min``.  The first
-    ``settle_s`` of every airborne stretch (lift-off transient) are not scored.
-    Every stretch of skipped samples ends the current segment, as
-    ``SampleArrays.select`` does for a log, so the drift window restarts there.
-    What a log reader can do and a live monitor cannot (dropping stretches
-    shorter than a minimum, trimming ``settle_s`` before touch-down) needs the
-    future and is not done.
-
-    Parameters
-    ----------
-    settle_s : float
-        Time skipped after lift-off (s).
-    thrust_min : float
-        Thrust (0..1) above which an armed vehicle without landed-state reports is airborne.
-    """
-
-    def __init__(self, settle_s: float | None = None, thrust_min: float | None = None) -> None:
-        from .telemetry.logs import AIRBORNE_THRUST_MIN, SETTLE_S
-
-        self.settle_s = SETTLE_S if settle_s is None else float(settle_s)
-        self.thrust_min = AIRBORNE_THRUST_MIN if thrust_min is None else float(thrust_min)
-        self.reset()
-
-    def reset(self) -> None:
-        """Back to 'on the ground'."""
-        self._air_since: float | None = None
-        self._epoch = 0
-        self._skipping = True
-        self.n_skipped = 0
-
-    def update(self, t_s: float, thrust: float, segment: int, landed_state: int | None, armed: bool | None) -> int | None:
-        """The segment id to score the sample under, or None to skip it."""
-        if landed_state is not None and landed_state >= 0:
-            air = landed_state == _IN_AIR
-        else:
-            air = thrust > self.thrust_min and armed is not False
-        if air and self._air_since is None:
-            self._air_since = t_s
-        elif not air:
-            self._air_since = None
-        if not air or t_s < self._air_since + self.settle_s:
-            self._skipping = True
-            self.n_skipped += 1
-            return None
-        if self._skipping:
-            self._skipping = False
-            self._epoch += 1
-        # Changes whenever the aligner's segment or the airborne stretch changes (all the
-        # detector looks at); equal to the aligner's id in the first stretch, so that the
-        # common case needs no new Sample.
-        return segment + _EPOCH_STRIDE * (self._epoch - 1)
-
-
 def _default_aligner_factory(sysid: int, t0_s: float):
-    from .alignment import MavlinkAligner
-
     return MavlinkAligner(sysid=sysid, t0_s=t0_s)
 
 
 def _default_detector_factory(profile):
-    from .detector import StabilityDriftDetector
-
     return StabilityDriftDetector(profile)
 
 
@@ -237,10 +167,13 @@ class Monitor:
     profile : VehicleProfile
         Calibrated profile applied to every monitored vehicle.
     vehicles : iterable of int, optional
-        System ids to monitor; None monitors every system that is not a ground
-        station (several vehicles on one link, one detector each).
+        System ids to monitor; None monitors every system that sends a valid
+        autopilot HEARTBEAT (several vehicles on one link, one detector each).
     sinks : sequence of Sink
-        Where warnings and events go.
+        Where warnings, events and status snapshots go.
+    follow_one : bool
+        With ``vehicles=None``: follow only the first autopilot that sends the state
+        stream (``LOCAL_POSITION_NED``); other autopilots are reported as also heard.
     link_timeout_s : float
         No message from a vehicle for this long is a link loss (s).
     startup_grace_s : float
@@ -252,7 +185,7 @@ class Monitor:
         ``MavlinkAligner(sysid=sysid, t0_s=t0_s)`` and ``StabilityDriftDetector(profile)``.
     airborne_only : bool
         Score only airborne samples, with the rule ``skydrift analyze`` applies to
-        logs (see ``AirborneGate``); False scores every aligned sample.
+        logs (``alignment.airborne``); False scores every aligned sample.
     clock : callable
         Wall clock (s, UNIX) used for latency; the arrival times must be on it.
     """
@@ -263,6 +196,7 @@ class Monitor:
         vehicles: Iterable[int] | None = None,
         sinks: Sequence[Sink] = (),
         *,
+        follow_one: bool = False,
         link_timeout_s: float = 2.0,
         startup_grace_s: float = 3.0,
         aligner_factory: Callable[[int, float], Any] | None = None,
@@ -272,6 +206,7 @@ class Monitor:
     ) -> None:
         self.profile = profile
         self.selected: frozenset[int] | None = None if vehicles is None else frozenset(int(v) for v in vehicles)
+        self.follow_one = bool(follow_one) and self.selected is None
         self.sinks = list(sinks)
         self.link_timeout_s = float(link_timeout_s)
         self.startup_grace_s = float(startup_grace_s)
@@ -287,10 +222,14 @@ class Monitor:
         """Forget every vehicle, counter and the clock origin."""
         self._vehicles: dict[int, _Vehicle] = {}
         self._ignored: set[int] = set()
+        self._pending: dict[int, deque] = {}  # sysid -> messages received before its heartbeat
+        self._also_heard: dict[int, int] = {}  # sysid -> MAV_TYPE of autopilots not followed
+        self._followed: int | None = None
         self._t0: float | None = None
         self._t_last: float | None = None
         self._messages = 0
         self._ignored_messages = 0
+        self._conflict_messages = 0
         self._errors = 0
         self._latencies = array("d")
         self._lat_next = 0  # ring position once the latency record is full
@@ -303,8 +242,13 @@ class Monitor:
 
     @property
     def vehicle_ids(self) -> list[int]:
-        """System ids with a pipeline, in order of appearance."""
-        return list(self._vehicles)
+        """System ids being scored (valid autopilot heartbeat; followed), in order of appearance."""
+        return [sid for sid, v in self._vehicles.items() if v.followed]
+
+    @property
+    def also_heard(self) -> dict[int, int]:
+        """Autopilots heard but not followed: sysid -> MAV_TYPE."""
+        return dict(self._also_heard)
 
     def detector(self, sysid: int):
         """The detector of one vehicle (KeyError if unknown)."""
@@ -318,6 +262,15 @@ class Monitor:
         """MAV_AUTOPILOT of a vehicle from its HEARTBEAT (None if not heard yet)."""
         v = self._vehicles.get(sysid)
         return None if v is None else v.autopilot
+
+    def compid_of(self, sysid: int) -> int | None:
+        """Component id of a vehicle's autopilot (from its HEARTBEAT; None if not heard yet)."""
+        v = self._vehicles.get(sysid)
+        return None if v is None else v.compid
+
+    def not_scored_reason(self, sysid: int) -> str | None:
+        """Why a vehicle is not scored (None when it is)."""
+        return self._vehicles[sysid].not_scored
 
     def recent_latency_p99_ms(self, n: int = 5000) -> float:
         """p99 arrival-to-result latency of the last ``n`` samples (ms), NaN before any (cheap: for status displays)."""
@@ -349,6 +302,7 @@ class Monitor:
             d = dict(v.stats.__dict__)
             d["gaps_s"] = list(v.stats.gaps_s)
             d["missing_streams"] = list(v.missing)
+            d["not_scored_reason"] = v.not_scored
             per[sid] = d
         dur = (self._t_last - self._t0) if self._t0 is not None and self._t_last is not None else 0.0
         return MonitorStats(
@@ -365,17 +319,20 @@ class Monitor:
         )
 
     def vehicle_status(self) -> list[dict]:
-        """One row per vehicle for a status display: sysid, state, sd, threshold, counts, link, notes."""
+        """One row per followed vehicle: sysid, state, sd, threshold, samples, warnings, link, notes,
+        last_warning, not_scored_reason."""
         rows = []
         for sid, v in self._vehicles.items():
+            if not v.followed:
+                continue
             det = v.detector
             sd = _float_attr(det, "sd")
             thr = _float_attr(det, "threshold")
-            if v.disabled:
-                state = "disabled"
+            if v.not_scored:
+                state = "NOT SCORED"
             elif bool(getattr(det, "in_warning", False)):
                 state = "WARNING"
-            elif v.gate is not None and v.gate._skipping:
+            elif v.gate is not None and v.gate.skipping:
                 state = "on ground"
             elif not math.isfinite(sd):
                 state = "warming up"
@@ -394,45 +351,101 @@ class Monitor:
                     "warnings": v.stats.warnings,
                     "link": "LOST" if v.lost else "ok",
                     "notes": notes,
+                    "last_warning": None if v.last_warning is None else dict(v.last_warning),
+                    "not_scored_reason": v.not_scored,
                 }
             )
         return rows
 
+    def snapshot(self, now_s: float | None = None) -> StatusSnapshot:
+        """An immutable status snapshot for the sinks (see ``StatusSnapshot``)."""
+        return StatusSnapshot(
+            t_unix_s=self._clock() if now_s is None else float(now_s),
+            latency_p99_ms=self.recent_latency_p99_ms(),
+            vehicles=tuple(self.vehicle_status()),
+            also_heard=tuple(self._also_heard),
+        )
+
+    def publish_status(self, now_s: float | None = None) -> StatusSnapshot:
+        """Take a snapshot and hand it to every sink's ``on_status``; returns it."""
+        snap = self.snapshot(now_s)
+        for sink in self.sinks:
+            try:
+                sink.on_status(snap)
+            except Exception as exc:  # noqa: BLE001 - a failing sink must not stop the monitor
+                self._errors += 1
+                log.warning("status sink %s failed: %s", type(sink).__name__, exc)
+        return snap
+
     # -- streaming ---------------------------------------------------------------------------------
-    def update(self, msg, t_arrival_s: float) -> list[MonitorWarning]:
-        """Feed one message received at ``t_arrival_s`` (s, UNIX); return the warnings it caused."""
+    def update(self, msg, t_arrival_s: float, source: Hashable | None = None) -> list[MonitorWarning]:
+        """Feed one message received at ``t_arrival_s`` (s, UNIX) from ``source`` (the sender's
+        link address, None if unknown); return the warnings it caused."""
         if self._t0 is None:
             self._t0 = t_arrival_s
         self._t_last = t_arrival_s
         self._messages += 1
         sysid = msg.get_srcSystem()
+        try:
+            mtype = msg._type  # what pymavlink's get_type() returns, without the call
+        except AttributeError:
+            mtype = msg.get_type()
         v = self._vehicles.get(sysid)
         if v is None:
-            v = self._new_vehicle(sysid, msg, t_arrival_s)
+            v = self._new_vehicle(sysid, msg, mtype, t_arrival_s, source)
             if v is None:
+                if mtype != "HEARTBEAT" and sysid not in self._ignored:
+                    self._hold(sysid, msg, mtype, t_arrival_s, source)
+                else:
+                    self._ignored_messages += 1
+                return []
+            held = self._pending.pop(sysid, None)
+            if held:
+                # what this system sent just before its heartbeat, so that no cycle is lost
+                out: list[MonitorWarning] = []
+                for hm, ht, hs, htype in held:
+                    out += self._route(v, hm, htype, ht, hs)
+                return out + self._route(v, msg, mtype, t_arrival_s, source)
+        return self._route(v, msg, mtype, t_arrival_s, source)
+
+    def _hold(self, sysid: int, msg, mtype: str, t_arrival_s: float, source: Hashable | None) -> None:
+        """Keep a few messages of a system not known yet (bounded: bytes alone never grow memory)."""
+        q = self._pending.get(sysid)
+        if q is None:
+            if len(self._pending) >= _MAX_PENDING_SYSTEMS:
+                self._ignored_messages += len(self._pending.pop(next(iter(self._pending))))
+            q = self._pending[sysid] = deque(maxlen=_MAX_PENDING_MESSAGES)
+        if len(q) == q.maxlen:
+            self._ignored_messages += 1
+        q.append((msg, t_arrival_s, source, mtype))
+
+    def _route(self, v: _Vehicle, msg, mtype: str, t_arrival_s: float, source: Hashable | None) -> list[MonitorWarning]:
+        if source is not None and v.source is not None and source != v.source:
+            self._conflict(v, source, mtype)
+            return []
+        if not v.followed:
+            if not (self.follow_one and self._followed is None):
                 self._ignored_messages += 1
+                return []
+            if mtype in POSITION_TYPES:
+                self._follow(v)  # the first autopilot that sends the state stream
+            else:
+                # A candidate: its aligner keeps the attitude / control that precede its first
+                # state message (no sample can come out of them), so that nothing is lost.
+                if mtype == "HEARTBEAT" or v.feed.accept(mtype):
+                    try:
+                        v.aligner.update(msg, t_arrival_s)
+                    except Exception as exc:  # noqa: BLE001
+                        self._error(v, "aligner", exc)
                 return []
         v.stats.messages += 1
         if v.lost:
             self._resumed(v, t_arrival_s)
         v.last_arrival_s = t_arrival_s
-        if v.disabled:
+        if mtype == "HEARTBEAT":
+            self._heartbeat(v, msg)
+        if not v.feed.accept(mtype):
             return []
-        try:
-            mtype = msg._type  # what pymavlink's get_type() returns, without the call
-        except AttributeError:
-            mtype = msg.get_type()
-        special = _SPECIAL_TYPES.get(mtype)
-        if special is not None:
-            if special == 1:  # never fed to the aligner
-                return []
-            if special == 2:  # a fallback stream: not used once its primary is there, as the log reader does
-                if _FALLBACK_TYPES[mtype] in v.seen_primary:
-                    return []
-            elif special == 3:
-                v.seen_primary.add(mtype)
-            elif not self._heartbeat(v, msg) or v.disabled:
-                return []
         try:
             samples = v.aligner.update(msg, t_arrival_s)
         except Exception as exc:  # noqa: BLE001 - one bad message must not stop the monitor
@@ -448,25 +461,39 @@ class Monitor:
         lat = self._latencies
         clock = self._clock
         gate = v.gate
-        if gate is not None:
-            landed = getattr(v.aligner, "landed_state", None)
-            armed = getattr(v.aligner, "armed", None)
-        for s in samples:
+        rows = getattr(v.aligner, "rows", None)
+        rows = rows[len(rows) - len(samples):] if isinstance(rows, list) and len(rows) >= len(samples) else None
+        for k, s in enumerate(samples):
+            tb = s.t_boot_s if s.t_boot_s == s.t_boot_s else s.t_s
+            v.rate.update(tb)
+            if not v.rate_judged and v.rate.rate_hz == v.rate.rate_hz:
+                v.rate_judged = True
+                self._judge_rate(v)
+            if v.not_scored is not None:
+                continue
             if gate is not None:
-                seg = gate.update(s.t_s, s.thrust, s.segment, landed, armed)
-                if seg is None:
+                if rows is not None:  # the landed / armed state the sample was aligned with, as a log replay
+                    landed, armed = rows[k][25], rows[k][26]
+                else:
+                    landed = getattr(v.aligner, "landed_state", None)
+                    armed = getattr(v.aligner, "armed", None)
+                    landed = -1 if landed is None else landed
+                    armed = -1 if armed is None else int(armed)
+                in_air = -1 if landed < 0 else int(landed == _IN_AIR)
+                stretch = gate.update(tb, s.thrust, in_air, armed)
+                if stretch is None:
                     v.stats.skipped_ground += 1
                     continue
+                # Changes whenever the aligner's segment or the airborne stretch changes (all the
+                # detector looks at); the aligner's own id in the first stretch (no new Sample).
+                seg = s.segment + _EPOCH_STRIDE * stretch
                 if seg != s.segment:
                     s = replace(s, segment=seg)
             try:
                 ev = det.update(s)
             except ProfileMismatchError as exc:
-                # e.g. the stream's rate does not fit the profile: SD would be meaningless.
-                v.disabled = True
-                v.notes = "profile mismatch"
-                self._errors += 1
-                self._event("profile_mismatch", v.sysid, f"{exc}; this vehicle is no longer monitored")
+                # the detector's own check of the stream (e.g. rate within gap-free stretches)
+                self._set_not_scored(v, f"not scored: {exc}")
                 break
             except Exception as exc:  # noqa: BLE001
                 self._error(v, "detector", exc)
@@ -481,6 +508,7 @@ class Monitor:
             if ev is not None:
                 w = MonitorWarning(v.sysid, ev, t_arrival_s, now - t_arrival_s)
                 v.stats.warnings += 1
+                v.last_warning = w.to_dict()
                 out.append(w)
                 for sink in self.sinks:
                     try:
@@ -489,12 +517,26 @@ class Monitor:
                         self._error(v, f"sink {type(sink).__name__}", exc)
         return out
 
+    def _judge_rate(self, v: _Vehicle) -> None:
+        reason = not_scored_reason(self.profile, stream=STATE_STREAM, rate_hz=v.rate.rate_hz)
+        if reason is not None:
+            self._set_not_scored(v, reason)
+
+    def _set_not_scored(self, v: _Vehicle, reason: str) -> None:
+        if v.not_scored is not None:
+            return
+        v.not_scored = reason
+        v.notes = "not scored"
+        self._errors += 1
+        v.not_scored_reported_s = self._t_last if self._t_last is not None else self._clock()
+        self._event("not_scored", v.sysid, reason)
+
     def flush(self) -> list[MonitorWarning]:
         """End of stream: let each aligner emit what it still holds; return the warnings."""
         out: list[MonitorWarning] = []
         now = self._clock()
         for v in self._vehicles.values():
-            if v.disabled or not hasattr(v.aligner, "flush"):
+            if v.not_scored or not v.followed or not hasattr(v.aligner, "flush"):
                 continue
             try:
                 samples = v.aligner.flush() or []
@@ -505,7 +547,8 @@ class Monitor:
         return out
 
     def check(self, now_s: float | None = None) -> None:
-        """Periodic housekeeping (call a few times per second): link loss, missing streams, sink refresh.
+        """Periodic housekeeping (call a few times per second): link loss, missing streams, and the
+        repeated report of a vehicle that is not scored.  (Status goes to the sinks with ``publish_status``.)
 
         Parameters
         ----------
@@ -514,6 +557,8 @@ class Monitor:
         """
         now = self._clock() if now_s is None else float(now_s)
         for v in self._vehicles.values():
+            if not v.followed:
+                continue
             rows = getattr(v.aligner, "rows", None)
             if isinstance(rows, list) and len(rows) > _MAX_ALIGNER_ROWS:
                 # The aligner keeps every row for batch readers; a live monitor only needs the
@@ -529,15 +574,12 @@ class Monitor:
                 v.stats.link_losses += 1
                 self._event("link_lost", v.sysid, f"no message for {now - v.last_arrival_s:.1f} s; waiting")
             self._check_reboot(v)
-            if not v.streams_checked and not v.disabled and now - v.first_arrival_s >= self.startup_grace_s:
+            if v.not_scored and now - v.not_scored_reported_s >= NOT_SCORED_REPEAT_S:
+                v.not_scored_reported_s = now
+                self._event("not_scored", v.sysid, v.not_scored)
+            if not v.streams_checked and not v.not_scored and now - v.first_arrival_s >= self.startup_grace_s:
                 v.streams_checked = True
                 self._check_streams(v)
-        for sink in self.sinks:
-            try:
-                sink.refresh(self)
-            except Exception as exc:  # noqa: BLE001
-                self._errors += 1
-                log.warning("status sink %s failed: %s", type(sink).__name__, exc)
 
     def close(self) -> None:
         """Close every sink."""
@@ -548,14 +590,19 @@ class Monitor:
                 log.warning("closing sink %s failed: %s", type(sink).__name__, exc)
 
     # -- internals -----------------------------------------------------------------------------
-    def _new_vehicle(self, sysid: int, msg, t_arrival_s: float) -> _Vehicle | None:
+    # -- internals -----------------------------------------------------------------------------
+    def _new_vehicle(self, sysid: int, msg, mtype: str, t_arrival_s: float, source: Hashable | None) -> _Vehicle | None:
+        """A pipeline for a system that sent a valid autopilot HEARTBEAT (None otherwise)."""
         if sysid in self._ignored:
             return None
         if self.selected is not None and sysid not in self.selected:
             self._ignored.add(sysid)
             return None
-        if msg.get_type() == "HEARTBEAT" and _is_ground_station(msg):
-            self._ignored.add(sysid)
+        if mtype != "HEARTBEAT":
+            return None  # nothing before a heartbeat: bytes alone never make a vehicle
+        if not is_vehicle_heartbeat(msg):
+            if _is_ground_station(msg):
+                self._ignored.add(sysid)
             return None
         assert self._t0 is not None
         try:
@@ -567,35 +614,50 @@ class Monitor:
             self._event("error", sysid, f"cannot start a detector: {exc}")
             return None
         v = _Vehicle(sysid, aligner, detector, t_arrival_s)
+        v.source = source
+        v.compid = msg.get_srcComponent()
+        v.mav_type = int(msg.type)
+        v.autopilot = int(msg.autopilot)
         if self.airborne_only:
             v.gate = AirborneGate()
         self._vehicles[sysid] = v
-        self._event("vehicle", sysid, "new vehicle on the link")
+        if self.follow_one and self._followed != sysid:
+            v.followed = False
+            self._also_heard[sysid] = v.mav_type
+            self._event("also_heard", sysid, f"autopilot heartbeat (MAV_TYPE {v.mav_type}); followed only once it sends "
+                        f"{STATE_STREAM}" if self._followed is None else
+                        f"another autopilot on the link (MAV_TYPE {v.mav_type}); not followed (sysid {self._followed} is)")
+        else:
+            self._started(v)
         return v
 
-    def _heartbeat(self, v: _Vehicle, msg) -> bool:
-        """Handle a HEARTBEAT; False when the sysid turned out to be a ground station."""
-        if _is_ground_station(msg) and not v.heartbeat_seen:
-            # Not a vehicle after all (a GCS that spoke first with another message).
-            del self._vehicles[v.sysid]
-            self._ignored.add(v.sysid)
-            return False
-        from .telemetry.link import is_vehicle_heartbeat
+    def _follow(self, v: _Vehicle) -> None:
+        v.followed = True
+        self._followed = v.sysid
+        self._also_heard.pop(v.sysid, None)
+        self._started(v)
+        for sid in self._also_heard:
+            self._event("also_heard", sid, f"another autopilot on the link; not followed (sysid {v.sysid} sends the state stream)")
 
-        if is_vehicle_heartbeat(msg) and not v.heartbeat_seen:
-            v.heartbeat_seen = True
+    def _started(self, v: _Vehicle) -> None:
+        self._event("vehicle", v.sysid, "new vehicle on the link")
+        reason = not_scored_reason(self.profile, stream=STATE_STREAM, vehicle_type=v.mav_type)
+        if reason is not None:
+            self._set_not_scored(v, reason)
+
+    def _heartbeat(self, v: _Vehicle, msg) -> None:
+        if is_vehicle_heartbeat(msg) and msg.get_srcComponent() == v.compid and int(msg.type) != v.mav_type:
             v.mav_type = int(msg.type)
-            v.autopilot = int(msg.autopilot)
-            check = getattr(self.profile, "check_stream", None)
-            if check is not None:
-                try:
-                    check(vehicle_type=v.mav_type)
-                except Exception as exc:  # noqa: BLE001 - ProfileMismatchError
-                    v.disabled = True
-                    v.notes = "profile mismatch"
-                    self._errors += 1
-                    self._event("profile_mismatch", v.sysid, str(exc))
-        return True
+            reason = not_scored_reason(self.profile, stream=STATE_STREAM, vehicle_type=v.mav_type)
+            if reason is not None:
+                self._set_not_scored(v, reason)
+
+    def _conflict(self, v: _Vehicle, source: Hashable, mtype: str) -> None:
+        v.stats.conflicts += 1
+        self._conflict_messages += 1
+        if v.stats.conflicts == 1:
+            self._event("conflict", v.sysid, f"a second source {source!r} uses this system id ({mtype}); "
+                        f"its messages are counted and dropped, scoring follows {v.source!r}")
 
     def _check_reboot(self, v: _Vehicle) -> None:
         # The aligner sees every vehicle-clock reset (time_boot_ms going back by more than its

@@ -1,0 +1,130 @@
+"""Flight logs to aligned samples: ``read_log(path) -> LogData``, whatever the file type.
+
+The file type is chosen by name (``.tlog``, ``.ulg``, ``.bin``, each optionally
+``.xz``-compressed) or, for other names, by the first bytes.  The telemetry
+readers yield records; this module aligns them (``mavlink`` for tlogs, the
+zero-order hold of ``zoh`` for ULog and DataFlash), drops physically impossible
+samples, applies the airborne rule (``airborne``) and measures the state rate
+over every state interval (``rate``).  Every kind returns the same ``LogData``.
+A file that cannot be used raises ``TelemetryError`` with the reason — the
+only error ``read_log`` raises.  See docs/telemetry.md for the exact messages /
+topics behind each field.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import TelemetryError
+from ..telemetry.files import ProgressFn, check_file, detect_kind
+from ..telemetry.tlog import iter_tlog_messages, open_tlog
+from .ardupilot import read_dataflash
+from .logdata import LogData, build_logdata
+from .mavlink import ESTIMATOR_RATIO_FIELDS, MavlinkAligner, rows_to_arrays
+from .px4 import read_ulog
+from .streams import STATE_STREAM, feed_types
+
+__all__ = ["LogData", "read_log", "read_tlog", "read_ulog", "read_dataflash"]
+
+log = logging.getLogger(__name__)
+
+MAV_LANDED_STATE_IN_AIR = 2
+MAV_AUTOPILOT_PX4 = 12
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+
+
+def read_log(path: str | os.PathLike, *, progress: ProgressFn | None = None, **kwargs: Any) -> LogData:
+    """Read a flight log (.tlog, .ulg, .bin; optionally .xz) into aligned airborne samples.
+
+    Parameters
+    ----------
+    path : str or path-like
+        The log file.
+    progress : callable, optional
+        Called with the fraction read (0..1) now and then.
+    **kwargs
+        Passed to the aligner of the kind (e.g. ``sysid`` for tlogs).
+
+    Raises
+    ------
+    TelemetryError
+        Missing or unreadable file, unknown type, damaged beyond use, no usable
+        state/control data, no airborne samples.  Nothing else.
+    """
+    p = Path(path)
+    check_file(p)
+    kind = detect_kind(p)
+    align = {"tlog": read_tlog, "ulog": read_ulog, "dataflash": read_dataflash}[kind]
+    try:
+        return align(p, progress=progress, **kwargs)
+    except TelemetryError:
+        raise
+    except (MemoryError, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # damaged input reaching a library (pymavlink, pyulog, numpy): the documented error
+        log.debug("reading %s failed", p, exc_info=True)
+        raise TelemetryError(f"{p}: damaged {kind} log ({type(exc).__name__}: {exc})") from exc
+
+
+def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressFn | None = None) -> LogData:
+    """A MAVLink .tlog (or .tlog.xz) through the live monitor's aligner into ``LogData``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The tlog.
+    sysid : int, optional
+        Vehicle system id; default: the first autopilot seen.
+    progress : callable, optional
+        Called with the fraction of the file read (0..1) now and then.
+    """
+    path = Path(path)
+    stats: dict[str, Any] = {}
+    with open_tlog(path, stats) as (plain, t0):
+        al = MavlinkAligner(sysid=sysid, t0_s=t0, make_samples=False)
+        autopilot_ids: set[int] = set()
+        update = al.update
+        for msg in iter_tlog_messages(plain, types=feed_types, stats=stats, progress=progress):
+            ts = msg._timestamp
+            if ts - t0 > 7 * 86400 or ts < t0 - 86400:
+                # A damaged timestamp prefix: keep the vehicle data, take the previous arrival time.
+                stats["bad_timestamps"] = stats.get("bad_timestamps", 0) + 1
+                ts = t0 + (al.rows[-1][0] if al.rows else 0.0)
+            update(msg, ts)
+            if msg.get_type() == "HEARTBEAT" and msg.autopilot != MAV_AUTOPILOT_INVALID:
+                autopilot_ids.add(int(msg.autopilot))
+        al.flush()
+    if progress is not None:
+        progress(1.0)
+    stats.update(al.stats.to_dict())
+    arrays = rows_to_arrays(al.rows)
+    landed = arrays.pop("landed_state")
+    armed = arrays.pop("armed")
+    in_air = np.where(landed >= 0, (landed == MAV_LANDED_STATE_IN_AIR).astype(np.int64), -1)
+    est_t, est_r = al.estimator_ratios
+    notes = []
+    if stats.get("bad_data"):
+        notes.append(f"{stats.get('bad_data', 0)} damaged packets skipped (bad CRC / garbage), reading resynchronised")
+    if stats.get("bad_timestamps"):
+        notes.append(f"{stats['bad_timestamps']} damaged arrival time stamps replaced by the previous one")
+    if stats.get("truncated_tail_bytes"):
+        notes.append(f"truncated tail: last {stats['truncated_tail_bytes']} bytes are not a complete packet")
+    if not np.any(landed >= 0):
+        notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
+    if len(arrays["t_s"]) and not np.isfinite(arrays["imu_t_boot_s"]).any():
+        notes.append("no SCALED_IMU / HIGHRES_IMU: IMU fields unknown")
+    autopilot = "px4" if MAV_AUTOPILOT_PX4 in autopilot_ids else ("ardupilot" if MAV_AUTOPILOT_ARDUPILOTMEGA in autopilot_ids else "unknown")
+    return build_logdata(
+        arrays, in_air=in_air, armed=armed,
+        estimator_t_s=est_t, estimator_test_ratios=np.array(est_r, dtype=float).reshape(-1, len(ESTIMATOR_RATIO_FIELDS)),
+        stats=stats, t0_unix_s=t0, source=path, kind="tlog", autopilot=autopilot, notes=notes,
+        missing=al.missing_streams(), vehicle_type=al.mav_type, state_stream=STATE_STREAM,
+    )
+
+

@@ -1,0 +1,114 @@
+"""Log files in: type detection and transparent .xz decompression (shared by the readers)."""
+
+from __future__ import annotations
+
+import logging
+import lzma
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from ..errors import TelemetryError
+
+log = logging.getLogger(__name__)
+
+ULOG_MAGIC = b"ULog\x01\x12\x35"
+DATAFLASH_MAGIC = b"\xa3\x95"
+
+ProgressFn = Callable[[float], None]
+
+
+def check_file(path: Path) -> None:
+    """Raise ``TelemetryError`` for a missing, empty or directory path."""
+    if not path.exists():
+        raise TelemetryError(f"{path}: no such file")
+    if path.is_dir():
+        raise TelemetryError(f"{path}: is a directory, not a log file")
+    if path.stat().st_size == 0:
+        raise TelemetryError(f"{path}: empty file")
+
+
+def detect_kind(path: Path) -> str:
+    """"tlog", "ulog" or "dataflash" from the file name, else from the first bytes."""
+    name = path.name.lower()
+    if name.endswith(".xz"):
+        name = name[:-3]
+    if name.endswith(".tlog"):
+        return "tlog"
+    if name.endswith(".ulg"):
+        return "ulog"
+    if name.endswith(".bin"):
+        return "dataflash"
+    try:
+        with opened(path) as f:
+            head = f.read(16)
+    except (OSError, lzma.LZMAError) as exc:
+        raise TelemetryError(f"{path}: cannot read it ({exc})") from exc
+    if head.startswith(ULOG_MAGIC):
+        return "ulog"
+    if head.startswith(DATAFLASH_MAGIC):
+        return "dataflash"
+    if len(head) >= 10 and head[8] in (0xFD, 0xFE):
+        return "tlog"
+    raise TelemetryError(f"{path}: unknown log type (expected .tlog, .ulg, .bin or .xz of one of them)")
+
+
+@contextmanager
+def opened(path: Path) -> Iterator[Any]:
+    """The file opened for binary reading, decompressed on the fly for .xz."""
+    if path.name.lower().endswith(".xz"):
+        with lzma.open(path, "rb") as f:
+            yield f
+    else:
+        with open(path, "rb") as f:
+            yield f
+
+
+def decompress_xz(path: Path, stats: dict[str, Any]) -> bytes:
+    """Decompress an .xz file; a damaged or truncated stream keeps what came before (counted)."""
+    dec = lzma.LZMADecompressor()
+    out = []
+    raw = path.read_bytes()
+    try:
+        out.append(dec.decompress(raw))
+        if not dec.eof:
+            stats["xz_truncated"] = 1
+            log.warning("%s: compressed stream is truncated; using the %d bytes recovered", path, sum(map(len, out)))
+    except lzma.LZMAError as exc:
+        # Decompress in small pieces to recover everything before the damage.
+        dec = lzma.LZMADecompressor()
+        out = []
+        step = 1 << 16
+        try:
+            for i in range(0, len(raw), step):
+                out.append(dec.decompress(raw[i:i + step]))
+        except lzma.LZMAError:
+            pass
+        n = sum(map(len, out))
+        if n == 0:
+            raise TelemetryError(f"{path}: not a readable .xz file ({exc})") from exc
+        stats["xz_corrupt"] = 1
+        log.warning("%s: compressed stream is damaged (%s); using the %d bytes before the damage", path, exc, n)
+    return b"".join(out)
+
+
+@contextmanager
+def plain_file(path: Path, stats: dict[str, Any]) -> Iterator[Path]:
+    """The log as an uncompressed file on disk (a temporary copy for .xz)."""
+    if not path.name.lower().endswith(".xz"):
+        yield path
+        return
+    data = decompress_xz(path, stats)
+    suffix = Path(path.name[:-3]).suffix
+    fd, tmp = tempfile.mkstemp(suffix=suffix, prefix="skydrift-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        yield Path(tmp)
+    finally:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
