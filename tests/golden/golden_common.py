@@ -29,8 +29,14 @@ def summarize(name: str) -> dict:
         "t_boot_s_first_last": [float(s.t_boot_s[0]), float(s.t_boot_s[-1])],
         "sample_rate_hz": d.sample_rate_hz,
         "n_estimator_ratios": int(len(d.estimator_t_s)),
+        "vehicle_type": d.vehicle_type,
+        "state_rate_hz": d.state_rate_hz,
+        "not_scored": d.not_scored,
+        "est_flags_last": int(s.est_flags[-1]),
+        "est_reset_count_last": None if not np.isfinite(s.est_reset_count[-1]) else float(s.est_reset_count[-1]),
     }
-    for f in ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "motors", "rate_sp_frd_rad_s"):
+    for f in ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "motors", "rate_sp_frd_rad_s", "accel_frd_m_s2",
+              "gyro_frd_rad_s"):
         v = getattr(s, f)
         out[f + "_mean"] = [float(x) for x in np.nanmean(v, axis=0)]
         out[f + "_first"] = [float(x) for x in v[0]]

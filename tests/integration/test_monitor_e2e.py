@@ -2,9 +2,9 @@
 monitor warns, and `skydrift analyze` on the monitor's recording gives the same warnings (same
 t_s clock: seconds since the first message received).
 
-The stream is sped up 6x.  The airborne rule of the log reader measures its lift-off settling
-and minimum stretch on the arrival clock, so a much faster stream leaves it no airborne flight
-to score; 6x keeps the whole test near 20 s.
+The stream is sped up 6x (every time that decides a warning is on the vehicle clock, so the
+speed changes nothing; tests/unit/monitor/test_mon_pipeline.py checks 1x..50x without UDP); 6x
+keeps the whole test near 20 s.
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ from skydrift.cli import app
 pytestmark = pytest.mark.slow
 
 SPEED = 6.0
-SETTLE_S = 3.0  # telemetry.logs.SETTLE_S: trimmed before the end of a stretch by the log reader only
 
 
 def _cli(*args: str) -> None:
@@ -77,18 +76,12 @@ def test_simulated_attack_streamed_live_warns_like_analyze_on_the_recording(tmp_
     _cli("analyze", str(rec), "--profile", str(profile), "--out", str(tmp_path / "an"), "--no-progress", "--no-figure")
     ref = _jsonl(tmp_path / "an" / "warnings.jsonl")
     assert ref, "analyze on the recording found no warning"
-    live_t = [w["t_s"] for w in live_w]
-    for r in ref:  # every warning of the log analysis, at the same time and SD, live
-        match = [w for w in live_w if abs(w["t_s"] - r["t_s"]) < 1e-9]
-        assert match, (r, live_t)
-        assert match[0]["sd"] == pytest.approx(r["sd"], rel=1e-9)
-        assert match[0]["threshold"] == pytest.approx(r["threshold"], rel=1e-12)
-    # anything else the monitor said lies where the log reader trims (the end of the flight,
-    # which a live monitor cannot know is coming)
+    # the same warnings, nothing more, nothing less: replay scores up to the end of the data as live does
+    assert [w["t_s"] for w in live_w] == pytest.approx([r["t_s"] for r in ref], abs=1e-9)
+    assert [w["t_boot_s"] for w in live_w] == pytest.approx([r["t_boot_s"] for r in ref], abs=1e-9)
+    for w, r in zip(live_w, ref):
+        assert w["sd"] == pytest.approx(r["sd"], rel=1e-9)
+        assert w["threshold"] == pytest.approx(r["threshold"], rel=1e-12)
     stats = json.loads((tmp_path / "stats.json").read_text())
-    t_end = stats["monitor"]["duration_s"]
-    ref_t = [r["t_s"] for r in ref]
-    extra = [t for t in live_t if all(abs(t - r) >= 1e-9 for r in ref_t)]
-    assert all(t >= t_end - SETTLE_S - 0.1 for t in extra), (extra, t_end)
     # the recording is the whole incoming link
     assert stats["link"]["recorded"] == stats["link"]["messages"] + stats["link"]["not_decoded"]
