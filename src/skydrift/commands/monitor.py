@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 import logging
 import math
+import signal
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -23,7 +25,7 @@ from rich.table import Table
 from ..alignment.streams import MESSAGE_TYPES, REQUIRED_STREAMS
 from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
 from ..live.monitor import Monitor
-from ..live.run import run
+from ..live.run import STOP_SIGNALS, run
 from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 from ..profile import VehicleProfile
 from ..telemetry.link import MavlinkLink
@@ -33,6 +35,28 @@ log = logging.getLogger(__name__)
 from . import EXIT_UNUSABLE  # noqa: E402
 SEVERITY_NOTICE = 5
 _DEFAULT_RCVBUF = 8 << 20
+
+
+class _Stopped(Exception):
+    """A stop signal arrived before the run loop took over signal handling."""
+
+
+@contextmanager
+def _stop_signals_interrupt():
+    def _raise(signum, frame):  # noqa: ARG001
+        raise _Stopped(signal.Signals(signum).name)
+
+    old = {}
+    for sig in STOP_SIGNALS:
+        try:
+            old[sig] = signal.signal(sig, _raise)
+        except ValueError:  # not the main thread
+            break
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def _fail(console: Console, text: str) -> None:
@@ -113,9 +137,13 @@ def monitor_command(
             link.send_statustext("skydrift monitor listening", severity=SEVERITY_NOTICE, sysid=255)
         first_sysid = sysid[0] if sysid else None
         try:
-            hb = link.wait_heartbeat(heartbeat_timeout_s, sysid=first_sysid)
+            with _stop_signals_interrupt():
+                hb = link.wait_heartbeat(heartbeat_timeout_s, sysid=first_sysid)
         except TelemetryError as exc:
             _fail(console, str(exc))
+        except _Stopped as exc:  # SIGTERM / SIGHUP while waiting: a clean stop (the recording is flushed)
+            console.print(f"{exc}: stopping")
+            raise typer.Exit(0)
         except KeyboardInterrupt:
             raise typer.Exit(130)
         console.print(f"heartbeat from {hb.description}")
