@@ -9,8 +9,11 @@ for calibration tests.  (For realistic flights use the closed-loop simulator in
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
+from .frames import quat_from_rotvec, quat_multiply, quat_normalize
 from .model import ModelParams, QuadrotorModel
 from .samples import SampleArrays
 
@@ -42,8 +45,6 @@ def model_flight(
     """
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     params = params if params is not None else ModelParams.preset("x500")
-    from dataclasses import replace
-
     model = QuadrotorModel(replace(params, rate_model=rate_model))
     dts = dt_s + rng.uniform(-dt_jitter_s, dt_jitter_s, n)
     t = np.concatenate(([0.0], np.cumsum(dts[1:])))
@@ -82,8 +83,6 @@ def model_flight(
         pos = pos + rng.normal(0, noise_scale, pos.shape)
         vel = vel + rng.normal(0, noise_scale, vel.shape)
         w = w + rng.normal(0, noise_scale, w.shape)
-        from .frames import quat_from_rotvec, quat_multiply, quat_normalize
-
         q = quat_normalize(quat_multiply(q, quat_from_rotvec(rng.normal(0, noise_scale, (n, 3)))))
     return SampleArrays(
         t_s=t, t_boot_s=t + 100.0, att_t_boot_s=None if t_att is None else t_att + 100.0, pos_ned_m=pos, vel_ned_m_s=vel, q_nb=q, omega_frd_rad_s=w, thrust=th,

@@ -33,6 +33,7 @@ from ..detector import StabilityDriftDetector
 from ..drift import GROUP_NAMES
 from ..errors import ProfileMismatchError, SkydriftError
 from ..profile import VehicleProfile
+from ..report import group_shares, plot_report, write_html
 
 log = logging.getLogger(__name__)
 
@@ -78,8 +79,6 @@ def warning_records(data: Any, result: Any) -> list[dict[str, Any]]:
 
 def write_drift_csv(path: Path, data: Any, result: Any) -> Path:
     """t_s, t_boot_s, segment, divergence, sd, threshold, above, and each group's share of SD_t."""
-    from ..report import group_shares  # report imports matplotlib: a heavy import, only when writing outputs
-
     shares = group_shares(result.group_sd)
     seg = result.segment if result.segment is not None else data.samples.segment
 
@@ -138,8 +137,6 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     summary = _clean(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     if figure or html:
-        from ..report import plot_report, write_html  # matplotlib: heavy, only with a figure
-
         png = plot_report(data, result, out / "report.png")
         if html:
             write_html(out / "report.html", png=png, summary={k: v for k, v in summary.items() if k != "reader_stats"} | {"reader_stats": data.stats}, warnings=warnings)

@@ -19,6 +19,10 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from ..calibration import calibrate
+from ..errors import SkydriftError, TelemetryError
+from .analyze import read_with_progress
+
 log = logging.getLogger(__name__)
 
 RATE_TOLERANCE = 0.25
@@ -29,10 +33,6 @@ def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alp
                    window_s: float | None = None, norm: str = "normalized", console: Console | None = None,
                    progress: bool = False) -> tuple[Any, list[Any]]:
     """Read ``logs``, calibrate, save to ``output``; returns (profile, LogData list)."""
-    from ..calibration import calibrate
-    from ..errors import TelemetryError
-    from .analyze import read_with_progress
-
     console = console or Console(stderr=True)
     datas = []
     for p in logs:
@@ -67,8 +67,6 @@ def register(app: typer.Typer) -> None:
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars while reading."),
     ) -> None:
         """Fit a vehicle profile (model parameters, nominal SD baseline, threshold) to nominal flight logs."""
-        from ..errors import SkydriftError
-
         console = Console(stderr=True)
         try:
             profile, datas = calibrate_logs(list(logs), output, vehicle=vehicle, alpha=alpha, window_s=window_s, norm=norm,

@@ -14,6 +14,14 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from ..errors import SkydriftError
+from ..evaluation.logs import evaluate_logs
+from ..evaluation.protocol import build_protocol
+from ..evaluation.report import write_report
+from ..evaluation.runner import dask_executor, run_protocol
 
 log = logging.getLogger(__name__)
 
@@ -34,26 +42,14 @@ def register(app: typer.Typer) -> None:
         dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
     ) -> None:
         """Run the paper's protocol (or score --logs) with stability drift and the baselines."""
-        from rich.markup import escape
-
-        from ..errors import SkydriftError
-        from ..evaluation.report import write_report
-
         console = Console(stderr=True)
         try:
             if logs is not None:
-                from ..evaluation.logs import evaluate_logs
-
                 result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers)
             else:
-                from ..evaluation.protocol import build_protocol
-                from ..evaluation.runner import run_protocol
-
                 protocol = build_protocol(quick=quick, seed=seed)
                 executor = None
                 if dask:
-                    from ..evaluation.runner import dask_executor
-
                     executor = dask_executor(dask)
                 result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor)
             summary = write_report(result, out, figures=figures)
@@ -66,8 +62,6 @@ def register(app: typer.Typer) -> None:
 
 
 def _print_summary(console: Console, summary: dict, out: Path) -> None:
-    from rich.table import Table
-
     def f(x, nd=2):
         return "–" if x is None else (f"{x:.{nd}f}" if isinstance(x, float) else str(x))
 

@@ -33,17 +33,14 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, Protocol
+from typing import IO, Any, Protocol
 
 from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
-from ..telemetry.link import MONITOR_COMPONENT_ID
+from ..telemetry.link import MONITOR_COMPONENT_ID, MavlinkLink
 from .snapshot import MonitorWarning, StatusSnapshot
-
-if TYPE_CHECKING:  # pragma: no cover - typing only
-    from ..telemetry.link import MavlinkLink
 
 log = logging.getLogger(__name__)
 
