@@ -59,8 +59,8 @@ _IN_AIR = 2
 _MAX_LATENCIES = 2_000_000
 _EPOCH_STRIDE = 1 << 32
 _MAX_ALIGNER_ROWS = 0
-_MAX_PENDING_SYSTEMS = 16
-_MAX_PENDING_MESSAGES = 256
+_MAX_PENDING_SYSTEMS = 255  # every MAVLink system id: memory is bounded by the id space
+_MAX_PENDING_MESSAGES = 256  # > 1 s of a 50 Hz vehicle before its 1 Hz heartbeat
 NOT_SCORED_REPEAT_S = 5.0
 """A vehicle that cannot be scored is reported again this often (s)."""
 
