@@ -14,6 +14,14 @@ from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from ..errors import SkydriftError
+from ..evaluation.logs import evaluate_logs
+from ..evaluation.protocol import build_protocol
+from ..evaluation.report import write_report
+from ..evaluation.runner import dask_executor, run_protocol
 
 log = logging.getLogger(__name__)
 
@@ -36,11 +44,6 @@ def register(app: typer.Typer) -> None:
         rule: str = typer.Option("default", "--rule", help="Decision rule: default (specific evidence + CUSUM; the paper rule is scored beside it) or paper (eqs. 2-5 only)."),
     ) -> None:
         """Run the paper's protocol (or score --logs) with stability drift and the baselines."""
-        from rich.markup import escape
-
-        from ..errors import SkydriftError
-        from ..evaluation.report import write_report
-
         console = Console(stderr=True)
         if rule not in ("default", "paper"):
             console.print(f"[red]error:[/red] --rule must be default or paper, got {escape(rule)}")
@@ -50,19 +53,12 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         try:
             if logs is not None:
-                from ..evaluation.logs import evaluate_logs
-
                 result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers,
                                        calibrate_from=calibrate_from, rule=rule)
             else:
-                from ..evaluation.protocol import build_protocol
-                from ..evaluation.runner import run_protocol
-
                 protocol = build_protocol(quick=quick, seed=seed)
                 executor = None
                 if dask:
-                    from ..evaluation.runner import dask_executor
-
                     executor = dask_executor(dask)
                 result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor, rule=rule)
             summary = write_report(result, out, figures=figures)
@@ -75,8 +71,6 @@ def register(app: typer.Typer) -> None:
 
 
 def _print_summary(console: Console, summary: dict, out: Path) -> None:
-    from rich.table import Table
-
     def f(x, nd=2):
         return "–" if x is None else (f"{x:.{nd}f}" if isinstance(x, float) else str(x))
 
