@@ -152,7 +152,7 @@ def make_profile(source: str, path: Path | None, out: Path) -> Path:
         flights = [read_tlog(p).samples for p in sorted(path.parent.glob("hover_nominal_0[23].tlog"))] or [read_tlog(path).samples]
     elif source == "sim":
         from skydrift.sim import simulate
-        from skydrift.telemetry.mavlink_out import write_tlog
+        from skydrift.sim.mavlink_out import write_tlog
         from skydrift.alignment.logs import read_tlog
 
         flights = []
