@@ -29,7 +29,7 @@ from skydrift.attacks import ImuBiasDrift
 from skydrift.calibration import calibrate
 from skydrift.detector import StabilityDriftDetector
 from skydrift.sim import simulate
-from skydrift.telemetry.logs import read_log
+from skydrift.alignment.logs import read_log
 
 GROUPS = ("pos", "vel", "att", "rate")
 SIM_SCENARIO = {"hover": "hover", "slow_line": "slow", "square": "square"}

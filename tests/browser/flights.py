@@ -13,7 +13,7 @@ from skydrift.calibration import calibrate
 from skydrift.profile import VehicleProfile
 from skydrift.samples import SampleArrays
 from skydrift.synthetic import model_flight
-from skydrift.telemetry.logs import LogData
+from skydrift.alignment.logdata import LogData
 
 
 def _subset(f: SampleArrays, keep: np.ndarray) -> SampleArrays:

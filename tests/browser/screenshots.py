@@ -22,7 +22,7 @@ from skydrift.detector import StabilityDriftDetector
 from skydrift.live.web import FleetWebSink
 from skydrift.profile import VehicleProfile
 from skydrift.report import plot_report, write_html
-from skydrift.telemetry.logs import read_log
+from skydrift.alignment.logs import read_log
 
 from .fleet_producer import FakeFleet
 

@@ -1,6 +1,6 @@
 """What the report shows, on one time axis: the pure extraction shared by the PNG and the HTML page.
 
-``build_timeline(data, result)`` turns a ``LogData`` (``skydrift.telemetry.logs``) and a
+``build_timeline(data, result)`` turns a ``LogData`` (``skydrift.alignment.logdata``) and a
 detector's ``DriftResult`` into a ``Timeline``: every series on the log's time (s since
 its first message), the stretches that were not scored and why, the decision state,
 the warnings in a pilot's words, the flight modes when the log has them, and the log's
