@@ -1,34 +1,57 @@
-"""Live MAVLink links: open, wait for a vehicle, timestamp at arrival, record.
+"""Live MAVLink links: open, wait for a vehicle, timestamp at arrival, count loss, record, reply.
 
 A link is opened from the connection strings MAVProxy and pymavlink users know
 (``udpin:0.0.0.0:14550``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``/dev/ttyACM0``
-or ``/dev/ttyUSB0,57600`` for a serial device).  pymavlink's connection object
-is used for the raw transport only; decoding is done here (``FastParser``: the
-same pymavlink message objects, with the CRC computed in C), so that every
-message of one read carries the same *arrival* timestamp.  For UDP the arrival
-time is the kernel's receive timestamp (``SO_TIMESTAMP``), so time a datagram
-spends queued in the socket buffer while the process is busy is not hidden;
-other transports use the host clock at read time.
+or ``/dev/ttyUSB0,57600`` for a serial device).  UDP sockets are made here (see
+*Binding*); TCP and serial use pymavlink's transport.  Decoding is done by
+``mavlink_frames.FastParser`` (pymavlink's message objects, CRC in C, linear time on
+any input).
 
-UDP receive buffer: a monitor of many vehicles should ask for a large one
-(``rcvbuf_bytes``, ``skydrift monitor --rcvbuf``, default 8 MiB) so that a burst
-or a short stall does not overflow it.  Linux caps the request at
-``net.core.rmem_max`` (``sysctl -w net.core.rmem_max=8388608`` raises the cap);
-the size obtained is in ``LinkStats.rcvbuf_bytes`` and a smaller one is logged.
+Arrival and source.  ``recv()`` returns ``Received(msg, t_arrival_s, source)``
+triples.  ``source`` identifies the sender: the ``(host, port)`` of the UDP datagram,
+the endpoint string for TCP and serial.  Each UDP datagram is decoded on its own (a
+frame never continues into the next datagram, which may come from another sender),
+and all its messages carry the datagram's kernel receive time (``SO_TIMESTAMP``), so
+time spent queued in the socket buffer while the process is busy is not hidden.
+Streams keep one decode buffer per connection (no frame lost at read boundaries) and
+use the host clock at read time.
 
-Recording (``--record FILE.tlog``) writes each received message exactly as it
-came, prefixed by the same 8-byte big-endian microsecond UNIX timestamp that the
-monitor used as its arrival time: replaying the tlog with
-``mavutil.mavlink_connection(path)`` gives messages whose ``_timestamp`` equals
-the live ``t_arrival_s`` bit for bit (both are ``t_us * 1.0e-6``).
+Loss.  ``LinkStats`` counts the kernel's UDP drops for a full receive buffer
+(``SO_RXQ_OVFL``, Linux), MAVLink sequence gaps, duplicates and reorders per
+(source, sysid, compid), and the frames dropped by reason (bad CRC, unknown
+incompatibility flags, unsigned, bad signature, truncated).  A monitor of many
+vehicles should ask for a large receive buffer (``rcvbuf_bytes``, default 8 MiB
+from the CLI); Linux caps it at ``net.core.rmem_max`` and the size obtained is in
+``LinkStats.rcvbuf_bytes``.
 
-The only things a link ever sends are MAV_CMD_SET_MESSAGE_INTERVAL requests and
-STATUSTEXT messages; with ``read_only=True`` it sends nothing at all.
+Binding.  ``udpin`` binds exclusively: a port another socket holds gives a
+``TelemetryError`` instead of silently sharing it (with ``SO_REUSEADDR`` Linux
+delivers a unicast stream to one of the sockets only, so sharing steals the stream
+from a ground station, or from us).  ``reuse_port=True`` asks for sharing explicitly.
+Port 0 with ``udpin`` picks a free port (``local_address`` tells which).
+
+Sending.  The only things a link ever sends are MAV_CMD_SET_MESSAGE_INTERVAL
+requests and STATUSTEXT messages, both under the monitor's own identity
+(``system_id``/``component_id``, default 255/191: MAV_COMP_ID_ONBOARD_COMPUTER on
+the ground-station system id, never the vehicle's) with a running sequence number.
+A request goes only to a system that has sent an autopilot HEARTBEAT on this link,
+and with ``udpin`` only to the address that heartbeat came from; STATUSTEXT goes to
+the *peer*: with ``udpin`` the address of the vehicle found by ``wait_heartbeat``
+(or set by ``set_peer``), never to every address that sent a byte.  With
+``read_only=True`` nothing at all is sent.
+
+Signing.  With ``signing_key`` (32 bytes; ``signing.load_signing_key`` reads a key
+file) only frames with a valid MAVLink 2 signature are accepted, and everything
+sent is signed (link id ``signing_link_id``).
+
+Recording (``record=FILE.tlog``) writes each accepted message exactly as it came,
+prefixed by the same 8-byte big-endian microsecond UNIX timestamp that the monitor
+used as its arrival time: replaying the tlog with ``mavutil.mavlink_connection(path)``
+gives messages whose ``_timestamp`` equals the live ``t_arrival_s`` bit for bit.
 """
 
 from __future__ import annotations
 
-import binascii
 import contextlib
 import errno
 import logging
@@ -40,19 +63,28 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable
+from typing import Hashable, Iterable, NamedTuple
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from ..errors import TelemetryError
+from .mavlink_frames import DROP_REASONS, FastParser, RawFrame, x25_crc
+from .signing import SignatureVerifier, check_key, enable_outgoing_signing
+
+__all__ = [
+    "FastParser", "RawFrame", "x25_crc", "MavlinkLink", "LinkStats", "Received", "HeartbeatInfo", "TlogRecorder",
+    "is_vehicle_heartbeat", "message_id", "parse_endpoint", "MONITOR_SYSTEM_ID", "MONITOR_COMPONENT_ID",
+]
 
 log = logging.getLogger(__name__)
 
-#: MAV_COMP_ID_MISSIONPLANNER: the component id a ground-station tool uses for its requests.
-GCS_COMPONENT_ID = 190
-#: MAV_COMP_ID_ONBOARD_COMPUTER: the component id STATUSTEXT warnings are sent from.
+#: System id the monitor sends under (255: the ground-station convention; never a vehicle's).
+MONITOR_SYSTEM_ID = 255
+#: MAV_COMP_ID_ONBOARD_COMPUTER: the component id of everything the monitor sends.
 MONITOR_COMPONENT_ID = 191
+#: MAV_COMP_ID_MISSIONPLANNER (kept for callers that name it).
+GCS_COMPONENT_ID = 190
 #: HEARTBEAT types that are not vehicles (GCS, onboard controller, gimbal, ADSB, camera, ...).
 _NON_VEHICLE_TYPES = frozenset(
     {
@@ -68,275 +100,27 @@ _NON_VEHICLE_TYPES = frozenset(
         mavlink2.MAV_TYPE_ANTENNA_TRACKER,
     }
 )
+_HEARTBEAT = mavlink2.MAVLink_heartbeat_message
 _UDP_MAX_PACKET_LEN = 65535
-# Linux: SO_TIMESTAMP (= SCM_TIMESTAMP) is 29 on the common architectures; Python has no constant.
+# Linux socket options Python has no constants for (asm-generic/socket.h; the same on x86 and arm).
 _SO_TIMESTAMP = getattr(socket, "SO_TIMESTAMP", 29)
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
 _TIMEVAL = struct.Struct("@ll")
+_U32 = struct.Struct("@I")
 _TLOG_STAMP = struct.Struct(">Q")
+_ANC_BUFSIZE = socket.CMSG_SPACE(_TIMEVAL.size) + socket.CMSG_SPACE(_U32.size)
+#: At most this many sources and (sysid, compid) per source get their own counters (spoofed
+#: UDP senders are free to invent addresses); the rest are summed under ``"other"``.
+MAX_TRACKED_SOURCES = 256
+MAX_TRACKED_SYSTEMS = 32
 
 
-# -- fast decoding ---------------------------------------------------------------------------------
-# X.25 (CRC-16/MCRF4XX) is the bit-reflected twin of CRC-16/CCITT, which binascii computes in C:
-# reflect every input byte, run crc_hqx, reflect the 16-bit result.
-_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+class Received(NamedTuple):
+    """One message as it arrived: the pymavlink message, its arrival time (s, UNIX), its sender."""
 
-
-def _rev16(x: int) -> int:
-    return (_REV8[x & 0xFF] << 8) | _REV8[x >> 8]
-
-
-def x25_crc(data: bytes) -> int:
-    """CRC-16/MCRF4XX of ``data`` (MAVLink's checksum), computed in C via ``binascii.crc_hqx``."""
-    return _rev16(binascii.crc_hqx(data.translate(_REV8), 0xFFFF))
-
-
-class _Layout:
-    """How to turn one message type's wire payload into a pymavlink message (as pymavlink's decode does)."""
-
-    __slots__ = ("cls", "unpack", "unpack_from", "size", "crc_extra", "plain", "orders", "slices", "has_bytes", "names",
-                 "template", "direct", "build")
-
-    def __init__(self, cls) -> None:
-        self.cls = cls
-        self.unpack = cls.unpacker.unpack
-        self.unpack_from = cls.unpacker.unpack_from
-        self.size = cls.unpacker.size
-        self.crc_extra = bytes([cls.crc_extra]).translate(_REV8)
-        lengths = cls.lengths
-        self.plain = sum(lengths) == len(lengths)
-        self.orders = list(cls.orders)
-        self.slices = [(sum(lengths[:o]), lengths[o]) for o in cls.orders]
-        self.has_bytes = any(f == "char" or f.startswith("char[") for f in cls.fieldtypes)
-        self.names = list(cls.fieldnames)
-        # The attributes pymavlink's constructors set besides the fields.  Filling the instance
-        # dict directly is much faster than the constructor; it is only done for the message
-        # types whose constructor provably does nothing else (checked here on a zero payload;
-        # text fields, for one, get extra processing).
-        self.template = {
-            "_payload": None, "_msgbuf": None, "_crc": None, "_fieldnames": cls.fieldnames, "_type": cls.msgname,
-            "_signed": False, "_link_id": None, "_instances": None, "_instance_field": cls.instance_field,
-            "_instance_offset": cls.instance_offset,
-        }
-        self.direct = False
-        if not self.has_bytes:
-            try:
-                probe = cls(*self.args(self.unpack(bytes(self.size))))
-                d = probe.__dict__
-                self.direct = set(d) == set(self.template) | set(self.names) | {"_header"} and all(
-                    d[k] == v for k, v in self.template.items() if k not in ("_payload", "_msgbuf", "_crc")
-                )
-            except Exception:  # noqa: BLE001 - unusual type: use the constructor
-                self.direct = False
-        self.build = self._compile() if self.direct else None
-
-    def _compile(self):
-        """A function: unpacked wire tuple -> the message's instance dict, as one dict display.
-
-        Generated from pymavlink's own field tables (names, wire order, array lengths); this
-        is what makes decoding cheap.
-        """
-        ns = {f"_v{k}": v for k, v in enumerate(self.template.values())}
-        items = [f"{k!r}: _v{j}" for j, k in enumerate(self.template)]
-        for name, (tip, k) in zip(self.names, self.slices):
-            if not name.isidentifier():
-                return None
-            items.append(f"{name!r}: t[{tip}]" if k == 1 else f"{name!r}: list(t[{tip}:{tip + k}])")
-        args = ", ".join(f"_v{k}=_v{k}" for k in range(len(ns)))
-        return eval(f"lambda t, {args}: {{{', '.join(items)}}}", ns)  # noqa: S307 - code built from pymavlink's tables
-
-    def args(self, t: tuple) -> list:
-        """Constructor arguments from the unpacked wire tuple (wire order -> declaration order, arrays)."""
-        if self.plain:
-            args = [t[o] for o in self.orders]
-        else:
-            args = [t[tip] if (k == 1 or isinstance(t[tip], bytes)) else list(t[tip : tip + k]) for tip, k in self.slices]
-        if self.has_bytes:
-            args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
-        return args
-
-
-class RawFrame:
-    """A valid MAVLink frame that was not decoded (its raw bytes, for recording)."""
-
-    __slots__ = ("msgbuf",)
-
-    def __init__(self, msgbuf: bytes) -> None:
-        self.msgbuf = msgbuf
-
-
-class FastParser:
-    """A MAVLink 1/2 frame parser that decodes what pymavlink decodes, several times faster.
-
-    It splits frames, checks the CRC (with the message's CRC extra) in C, and
-    builds the same pymavlink message objects (same fields, header, raw
-    ``get_msgbuf()``) as ``MAVLink.parse_buffer`` with robust parsing.  Frames it
-    does not handle itself (signed frames, unknown message ids) go to pymavlink's
-    own decoder (an unknown id is only taken when another frame or the end of the
-    data follows it: it has no CRC extra to check).  Bytes that are not a valid
-    frame are skipped one by one until the next start marker, and each such
-    stretch is counted in ``bad_data``.
-    """
-
-    def __init__(self, decode_ids: set[int] | None = None) -> None:
-        self._buf = b""
-        self._layouts: dict[int, _Layout | None] = {}
-        self._decode_ids = None if decode_ids is None else frozenset(decode_ids)
-        self._fallback = mavlink2.MAVLink(None)
-        self._fallback.robust_parsing = True
-        self.bad_data = 0
-
-    def _layout(self, msgid: int) -> _Layout | None:
-        cls = mavlink2.mavlink_map.get(msgid)
-        lay = _Layout(cls) if cls is not None else None
-        self._layouts[msgid] = lay
-        return lay
-
-    def _known_frame_inside(self, buf: bytes, start: int, end: int) -> bool:
-        """True when a CRC-valid frame of a known message starts in buf[start:end] (then a frame of
-        unknown id spanning it is garbage that happens to begin with a start marker)."""
-        n = len(buf)
-        j = start
-        while j < end:
-            a, b = buf.find(b"\xfd", j, end), buf.find(b"\xfe", j, end)
-            j = min(x for x in (a, b, end) if x >= 0)
-            if j >= end:
-                return False
-            if buf[j] == 0xFD and j + 10 <= n:
-                ln, hdr, msgid = buf[j + 1], 10, buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
-            elif buf[j] == 0xFE and j + 6 <= n:
-                ln, hdr, msgid = buf[j + 1], 6, buf[j + 5]
-            else:
-                return False
-            lay = self._layouts.get(msgid, 0)
-            if lay == 0:
-                lay = self._layout(msgid)
-            crc_at = j + hdr + ln
-            if lay is not None and crc_at + 2 <= n:
-                calc = binascii.crc_hqx(lay.crc_extra, binascii.crc_hqx(buf[j + 1 : crc_at].translate(_REV8), 0xFFFF))
-                if ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) == (buf[crc_at] | (buf[crc_at + 1] << 8)):
-                    return True
-            j += 1
-        return False
-
-    def _slow(self, frame: bytes):
-        try:
-            return self._fallback.decode(bytearray(frame))
-        except Exception:  # noqa: BLE001 - a damaged frame: resynchronise
-            return None
-
-    def parse(self, data: bytes) -> list:
-        """Feed bytes; return the complete messages they finish (a partial frame is kept).
-
-        With ``decode_ids``, frames of other message ids are CRC-checked and returned as
-        ``RawFrame`` (raw bytes only, for recording) instead of being decoded.
-        """
-        buf = self._buf + data if self._buf else data
-        decode_ids = self._decode_ids
-        out = []
-        i = 0
-        n = len(buf)
-        bad = False
-        layouts = self._layouts
-        crc_hqx = binascii.crc_hqx
-        rev8 = _REV8
-        new_header = mavlink2.MAVLink_header.__new__
-        header_cls = mavlink2.MAVLink_header
-        while i < n:
-            stx = buf[i]
-            if stx == 0xFD:
-                if n - i < 10:
-                    break
-                ln = buf[i + 1]
-                incompat = buf[i + 2]
-                end = i + 12 + ln + (13 if incompat & 0x01 else 0)
-                if end > n:
-                    break
-                msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-                hdr = 10
-            elif stx == 0xFE:
-                if n - i < 6:
-                    break
-                ln = buf[i + 1]
-                incompat = 0
-                end = i + 8 + ln
-                if end > n:
-                    break
-                msgid = buf[i + 5]
-                hdr = 6
-            else:
-                if not bad:
-                    self.bad_data += 1
-                    bad = True
-                i += 1
-                continue
-            lay = layouts.get(msgid, 0)
-            if lay == 0:
-                lay = self._layout(msgid)
-            if lay is None or incompat & 0x01:
-                # An unknown message id cannot be CRC-checked (no CRC extra), so a start marker
-                # inside garbage would swallow real packets: accept it only when another frame
-                # (or the end of the data) follows.
-                plausible = (end == n or buf[end] in (0xFD, 0xFE)) and not self._known_frame_inside(buf, i + 1, end)
-                m = self._slow(buf[i:end]) if plausible else None
-                if m is None or m.get_type() == "BAD_DATA":
-                    if not bad:
-                        self.bad_data += 1
-                        bad = True
-                    i += 1
-                    continue
-                if lay is None:  # pymavlink leaves an unknown message's header empty: fill it in
-                    if hdr == 10:
-                        m._header = header_cls(msgid, incompat, buf[i + 3], ln, buf[i + 4], buf[i + 5], buf[i + 6])
-                    else:
-                        m._header = header_cls(msgid, 0, 0, ln, buf[i + 2], buf[i + 3], buf[i + 4])
-                out.append(m)
-                bad = False
-                i = end
-                continue
-            crc_at = i + hdr + ln
-            calc = crc_hqx(lay.crc_extra, crc_hqx(buf[i + 1 : crc_at].translate(rev8), 0xFFFF))
-            crc = buf[crc_at] | (buf[crc_at + 1] << 8)
-            if ((rev8[calc & 0xFF] << 8) | rev8[calc >> 8]) != crc:
-                if not bad:
-                    self.bad_data += 1
-                    bad = True
-                i += 1
-                continue
-            bad = False
-            if decode_ids is not None and msgid not in decode_ids:
-                out.append(RawFrame(buf[i:end]))
-                i = end
-                continue
-            size = lay.size
-            if ln == size:
-                t = lay.unpack_from(buf, i + hdr)
-            else:
-                payload = buf[i + hdr : crc_at]
-                t = lay.unpack(payload + bytes(size - ln) if ln < size else payload[:size])
-            msgbuf = bytearray(buf[i:end])
-            build = lay.build
-            if build is not None:
-                m = lay.cls.__new__(lay.cls)
-                d = build(t)
-                m.__dict__ = d
-            else:
-                m = lay.cls(*lay.args(t))
-                d = m.__dict__
-            d["_msgbuf"] = msgbuf
-            d["_payload"] = msgbuf[6:-2]
-            d["_crc"] = crc
-            h = new_header(header_cls)
-            if hdr == 10:
-                h.__dict__ = {"mlen": ln, "seq": buf[i + 4], "srcSystem": buf[i + 5], "srcComponent": buf[i + 6],
-                              "msgId": msgid, "incompat_flags": incompat, "compat_flags": buf[i + 3]}
-            else:
-                h.__dict__ = {"mlen": ln, "seq": buf[i + 2], "srcSystem": buf[i + 3], "srcComponent": buf[i + 4],
-                              "msgId": msgid, "incompat_flags": 0, "compat_flags": 0}
-            d["_header"] = h
-            out.append(m)
-            i = end
-        self._buf = buf[i:] if i < n else b""
-        return out
+    msg: object
+    t_arrival_s: float
+    source: Hashable
 
 
 def is_vehicle_heartbeat(msg) -> bool:
@@ -356,6 +140,13 @@ def message_id(name: str) -> int:
     return int(mid)
 
 
+def source_label(source: Hashable) -> str:
+    """A source as text (``'127.0.0.1:14550'``; a stream's endpoint string as it is)."""
+    if isinstance(source, tuple) and len(source) == 2:
+        return f"{source[0]}:{source[1]}"
+    return str(source)
+
+
 @dataclass(frozen=True)
 class HeartbeatInfo:
     """The vehicle a link locked onto (from its first autopilot HEARTBEAT)."""
@@ -365,6 +156,7 @@ class HeartbeatInfo:
     mav_type: int
     autopilot: int
     t_arrival_s: float
+    source: Hashable = None
 
     @property
     def description(self) -> str:
@@ -377,23 +169,120 @@ class HeartbeatInfo:
 
 
 @dataclass
+class SequenceCounts:
+    """MAVLink sequence accounting of one (source, sysid, compid) stream."""
+
+    frames: int = 0
+    lost: int = 0
+    duplicates: int = 0
+    reordered: int = 0
+    last_seq: int = -1
+
+    def update(self, seq: int) -> None:
+        """Count one frame of sequence number ``seq`` (0..255).
+
+        A jump of 2..128 counts the frames skipped as lost; the same number again is a
+        duplicate; a step back (jump > 128) is a frame arriving late (reordered), which
+        does not move the expected sequence.
+        """
+        self.frames += 1
+        last = self.last_seq
+        if last < 0:
+            self.last_seq = seq
+            return
+        d = (seq - last) & 0xFF
+        if d == 1:
+            self.last_seq = seq
+        elif d == 0:
+            self.duplicates += 1
+        elif d <= 128:
+            self.lost += d - 1
+            self.last_seq = seq
+        else:
+            self.reordered += 1
+
+
+@dataclass
+class SourceStats:
+    """Counters of one sender (UDP address, or the stream)."""
+
+    reads: int = 0
+    bytes: int = 0
+    frames: int = 0
+    bad_data: int = 0
+    systems: dict = field(default_factory=dict)  # (sysid, compid) -> SequenceCounts
+
+    def to_dict(self) -> dict:
+        """Plain dict (for JSON output)."""
+        tot = SequenceCounts()
+        for c in self.systems.values():
+            tot.lost += c.lost
+            tot.duplicates += c.duplicates
+            tot.reordered += c.reordered
+        return {
+            "reads": self.reads, "bytes": self.bytes, "frames": self.frames, "bad_data": self.bad_data,
+            "seq_lost": tot.lost, "seq_duplicates": tot.duplicates, "seq_reordered": tot.reordered,
+            "systems": {
+                (f"{k[0]}/{k[1]}" if isinstance(k, tuple) else str(k)): {
+                    "frames": c.frames, "lost": c.lost, "duplicates": c.duplicates, "reordered": c.reordered}
+                for k, c in self.systems.items()
+            },
+        }
+
+
+@dataclass
 class LinkStats:
-    """Counters of one link (all since it was opened)."""
+    """Counters of one link (all since it was opened).
+
+    ``drops`` counts frames refused by reason (``mavlink_frames.DROP_REASONS``),
+    ``bad_data`` stretches of bytes that were not frames (``bytes_skipped`` bytes),
+    ``kernel_drops`` datagrams the kernel dropped for a full receive buffer
+    (``SO_RXQ_OVFL``; None where unsupported), ``seq_lost``/``seq_duplicates``/
+    ``seq_reordered`` the MAVLink sequence accounting summed over ``sources``.
+    ``sends_refused`` counts messages not sent because their target had not sent an
+    autopilot heartbeat (or no peer was known).
+    """
 
     reads: int = 0
     bytes_received: int = 0
     messages: int = 0
     not_decoded: int = 0
     bad_data: int = 0
+    bytes_skipped: int = 0
     parse_errors: int = 0
+    drops: dict = field(default_factory=lambda: dict.fromkeys(DROP_REASONS, 0))
+    kernel_drops: int | None = None
     messages_sent: int = 0
+    sends_refused: int = 0
+    heartbeat_conflicts: int = 0
     recorded: int = 0
     rcvbuf_bytes: int | None = None
     kernel_timestamps: bool = False
+    signing: bool = False
+    sources: dict = field(default_factory=dict)  # source -> SourceStats
+
+    def source(self, source: Hashable) -> SourceStats:
+        """The counters of ``source`` (created on first use; beyond MAX_TRACKED_SOURCES: ``"other"``)."""
+        st = self.sources.get(source)
+        if st is None:
+            if len(self.sources) >= MAX_TRACKED_SOURCES:
+                source = "other"
+                st = self.sources.get(source)
+            if st is None:
+                st = self.sources[source] = SourceStats()
+        return st
 
     def to_dict(self) -> dict:
-        """Plain dict (for JSON output)."""
-        return dict(self.__dict__)
+        """Plain dict (for JSON output); sources keyed by ``'host:port'`` text."""
+        d = {k: v for k, v in self.__dict__.items() if k != "sources"}
+        d["drops"] = dict(self.drops)
+        srcs = {source_label(k): v.to_dict() for k, v in self.sources.items()}
+        d["seq_lost"] = sum(s["seq_lost"] for s in srcs.values())
+        d["seq_duplicates"] = sum(s["seq_duplicates"] for s in srcs.values())
+        d["seq_reordered"] = sum(s["seq_reordered"] for s in srcs.values())
+        d["frames_dropped"] = sum(self.drops.values())
+        d["sources"] = srcs
+        return d
 
 
 class TlogRecorder:
@@ -436,35 +325,162 @@ class TlogRecorder:
             self._f.close()
 
 
+# -- endpoints -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed connection string: ``kind`` is udpin, udpout, udpbcast, tcp, tcpin or serial."""
+
+    kind: str
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+
+
+_NET_KINDS = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "udpbcast": "udpbcast", "tcp": "tcp", "tcpin": "tcpin"}
+
+
+def parse_endpoint(endpoint: str, baud: int = 57600) -> Endpoint:
+    """Parse a MAVProxy-style connection string; ``TelemetryError`` with a clear message if malformed.
+
+    Ports are 1..65535; ``udpin`` also takes 0 (any free port).
+    """
+    ep = str(endpoint).strip()
+    if not ep:
+        raise TelemetryError("empty connection string")
+    kind, sep, rest = ep.partition(":")
+    if sep and kind in _NET_KINDS:
+        kind = _NET_KINDS[kind]
+        host, sep2, port_s = rest.rpartition(":")
+        if not sep2:
+            raise TelemetryError(f"connection string {endpoint!r} needs a port: {kind}:HOST:PORT")
+        try:
+            port = int(port_s)
+        except ValueError as exc:
+            raise TelemetryError(f"bad port {port_s!r} in {endpoint!r}: expected a number 1..65535") from exc
+        lo = 0 if kind == "udpin" else 1
+        if not lo <= port <= 65535:
+            raise TelemetryError(f"port {port} in {endpoint!r} is out of range {lo}..65535")
+        if kind != "udpin" and not host:
+            raise TelemetryError(f"connection string {endpoint!r} needs a host: {kind}:HOST:PORT")
+        if any(c.isspace() for c in host) or ":" in host:
+            raise TelemetryError(f"bad host {host!r} in {endpoint!r}")
+        return Endpoint(kind, host or "0.0.0.0", port)
+    if ":" in ep.split(",")[0] and not ep.upper().startswith("COM") and not ep.startswith("/"):
+        raise TelemetryError(
+            f"unsupported connection string {endpoint!r}; use udpin:HOST:PORT, udpout:HOST:PORT, "
+            "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device like /dev/ttyUSB0,57600"
+        )
+    if ep.lower().endswith((".tlog", ".bin", ".log", ".ulg")):
+        raise TelemetryError(f"{endpoint!r} is a log file; use `skydrift analyze` for logs")
+    dev, _, b = ep.partition(",")
+    if b:
+        try:
+            baud = int(b)
+        except ValueError as exc:
+            raise TelemetryError(f"bad baud rate in {endpoint!r}") from exc
+    if baud <= 0:
+        raise TelemetryError(f"bad baud rate {baud} in {endpoint!r}")
+    return Endpoint("serial", device=dev, baud=int(baud))
+
+
+def _resolve(host: str, port: int, endpoint: str) -> tuple[str, int]:
+    try:
+        return socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4][:2]
+    except (OSError, UnicodeError) as exc:
+        raise TelemetryError(f"cannot resolve host {host!r} of {endpoint!r}: {exc}") from exc
+
+
+def _open_udp(ep: Endpoint, endpoint: str, reuse_port: bool) -> tuple[socket.socket, tuple[str, int] | None]:
+    """A non-blocking UDP socket: bound (udpin) or with a destination (udpout)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        if ep.kind == "udpin":
+            if reuse_port:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                if hasattr(socket, "SO_REUSEPORT"):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            addr = _resolve(ep.host, ep.port, endpoint)
+            try:
+                sock.bind(addr)
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    raise TelemetryError(
+                        f"cannot listen on {endpoint!r}: UDP port {ep.port} is already in use by another socket "
+                        "(a ground station, a router or another monitor). Listen on another port and have the "
+                        "router forward to it, or ask explicitly to share it (reuse_port / --reuse-port): the "
+                        "kernel then delivers the stream to one of the sockets only."
+                    ) from exc
+                raise TelemetryError(f"cannot listen on {endpoint!r}: {exc}") from exc
+            dest = None
+        else:
+            dest = _resolve(ep.host, ep.port, endpoint)
+            if ep.kind == "udpbcast":
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        sock.setblocking(False)
+    except BaseException:
+        sock.close()
+        raise
+    return sock, dest
+
+
+def _open_stream(ep: Endpoint, endpoint: str):
+    """pymavlink transport for tcp, tcpin and serial."""
+    if ep.kind == "serial":
+        try:
+            import serial  # noqa: F401  (pymavlink needs pyserial for serial ports)
+        except ImportError as exc:
+            raise TelemetryError(f"serial link {ep.device!r} needs pyserial: pip install pyserial") from exc
+        if not os.path.exists(ep.device) and not ep.device.upper().startswith("COM"):
+            raise TelemetryError(f"serial device {ep.device!r} does not exist")
+        target = ep.device
+    else:
+        target = f"{ep.kind}:{ep.host}:{ep.port}"
+    try:
+        return mavutil.mavlink_connection(
+            target, baud=ep.baud or 57600, autoreconnect=True, source_system=MONITOR_SYSTEM_ID,
+            source_component=MONITOR_COMPONENT_ID,
+        )
+    except (OSError, ValueError, OverflowError) as exc:
+        raise TelemetryError(f"cannot open {endpoint!r}: {exc}") from exc
+
+
 class MavlinkLink:
-    """A live MAVLink connection that timestamps messages at arrival.
+    """A live MAVLink connection that timestamps messages at arrival and knows who sent them.
 
     Parameters
     ----------
     endpoint : str
         pymavlink/MAVProxy connection string: ``udpin:0.0.0.0:14550``, ``udpout:HOST:PORT``,
-        ``udp:`` (= udpin), ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, or a serial device
-        ``/dev/ttyUSB0`` / ``/dev/ttyUSB0,57600`` / ``COM3``.
+        ``udp:`` (= udpin), ``udpbcast:``, ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, or a serial
+        device ``/dev/ttyUSB0`` / ``/dev/ttyUSB0,57600`` / ``COM3``.
     baud : int
         Serial baud rate (bit/s) when ``endpoint`` is a device without ``,BAUD``.
     read_only : bool
         Send nothing at all (no rate requests, no STATUSTEXT).
     record : str or Path, optional
-        Record every received message to this .tlog (see module docstring).
+        Record every accepted message to this .tlog (see module docstring).
     rcvbuf_bytes : int, optional
-        Ask for this UDP socket receive buffer (bytes).  Linux caps it at
-        ``net.core.rmem_max`` (raise it with ``sysctl -w net.core.rmem_max=N``);
-        the size obtained is in ``stats.rcvbuf_bytes``.
-    gcs_system_id : int
-        System id of the requests this link sends (255 = a ground station).
+        Ask for this UDP socket receive buffer (bytes); the size obtained is in
+        ``stats.rcvbuf_bytes``.
+    system_id, component_id : int
+        The identity of everything this link sends (default 255 / 191
+        MAV_COMP_ID_ONBOARD_COMPUTER).  ``gcs_system_id`` is the old name of ``system_id``.
     decode_only : iterable of str, optional
         Decode only these message types (HEARTBEAT always); the others are still
-        CRC-checked and recorded but not returned by ``recv`` (saves CPU on a busy link).
+        CRC-checked, counted and recorded but not returned by ``recv`` (saves CPU).
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key: accept only validly signed frames, sign what is sent.
+    signing_link_id : int
+        Link id (0..255) in the signatures of what is sent.
+    reuse_port : bool
+        ``udpin`` only: share the port with other sockets (SO_REUSEADDR/SO_REUSEPORT)
+        instead of failing when it is taken.
 
     Notes
     -----
-    ``recv`` returns each message with its arrival time ``t_arrival_s`` (s since the
-    UNIX epoch, a whole number of microseconds, the value written to the tlog).
+    ``recv`` returns ``Received(msg, t_arrival_s, source)``: ``t_arrival_s`` is s since the
+    UNIX epoch, a whole number of microseconds (the value written to the tlog).
     """
 
     def __init__(
@@ -475,30 +491,54 @@ class MavlinkLink:
         read_only: bool = False,
         record: str | Path | None = None,
         rcvbuf_bytes: int | None = None,
-        gcs_system_id: int = 255,
+        system_id: int | None = None,
+        component_id: int = MONITOR_COMPONENT_ID,
+        gcs_system_id: int | None = None,
         decode_only: Iterable[str] | None = None,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
+        reuse_port: bool = False,
     ) -> None:
         self.endpoint = endpoint
         self.read_only = bool(read_only)
         self.stats = LinkStats()
-        self._conn = _open_connection(endpoint, baud)
+        sid = system_id if system_id is not None else (gcs_system_id if gcs_system_id is not None else MONITOR_SYSTEM_ID)
+        for name, v in (("system_id", sid), ("component_id", component_id)):
+            if not 1 <= int(v) <= 255:
+                raise TelemetryError(f"{name} must be 1..255, got {v}")
+        self.system_id = int(sid)
+        self.component_id = int(component_id)
+        self._signing_key = check_key(signing_key) if signing_key is not None else None
+        self._signing_link_id = int(signing_link_id)
+        if not 0 <= self._signing_link_id <= 255:
+            raise TelemetryError(f"signing_link_id must be 0..255, got {signing_link_id}")
+        self._verifier = SignatureVerifier(self._signing_key) if self._signing_key is not None else None
+        self.stats.signing = self._verifier is not None
+        ep = parse_endpoint(endpoint, baud)
+        self._ep = ep
         self._sock: socket.socket | None = None
-        self._udp_server = False
-        if isinstance(self._conn, mavutil.mavudp):
-            self._sock = self._conn.port
-            self._udp_server = bool(self._conn.udp_server)
+        self._conn = None
+        self._dest: tuple[str, int] | None = None
+        if ep.kind.startswith("udp"):
+            self._sock, self._dest = _open_udp(ep, endpoint, reuse_port)
             self._setup_udp_socket(rcvbuf_bytes)
+        else:
+            self._conn = _open_stream(ep, endpoint)
         ids = None
         if decode_only is not None:
             ids = {message_id(n) for n in decode_only if getattr(mavlink2, f"MAVLINK_MSG_ID_{n.upper()}", None) is not None}
             ids.add(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
-        self._parser = FastParser(ids)
-        self._gcs_system_id = int(gcs_system_id)
+        self._parser = FastParser(ids, verifier=self._verifier)
         self._encoders: dict[tuple[int, int], mavlink2.MAVLink] = {}
         self._recorder = TlogRecorder(record) if record is not None else None
-        self._backlog: list[tuple[object, float]] = []
+        self._backlog: list[Received] = []
         self._logged_parse_error = False
-        if self.read_only and endpoint.startswith("udpout:"):
+        self._logged_refusals: set = set()
+        # sysid -> where its first autopilot heartbeat came from (where requests to it go)
+        self._vehicle_sources: dict[int, Hashable] = {}
+        # where STATUSTEXT goes: udpin learns it from the vehicle's heartbeat (or set_peer)
+        self._peer: Hashable = None if ep.kind == "udpin" else (self._dest if self._sock is not None else endpoint)
+        if self.read_only and ep.kind == "udpout":
             log.warning("read-only udpout link: the remote end may not send anything until it hears from us")
 
     # -- transport -------------------------------------------------------------------------
@@ -508,7 +548,7 @@ class MavlinkLink:
         if rcvbuf_bytes:
             try:
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, int(rcvbuf_bytes))
-            except OSError as exc:  # pragma: no cover - platform dependent
+            except (OSError, OverflowError) as exc:  # pragma: no cover - platform dependent
                 log.warning("could not set SO_RCVBUF=%d: %s", rcvbuf_bytes, exc)
         self.stats.rcvbuf_bytes = int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
         if rcvbuf_bytes and self.stats.rcvbuf_bytes < int(rcvbuf_bytes):
@@ -523,10 +563,15 @@ class MavlinkLink:
                 self.stats.kernel_timestamps = True
             except OSError:  # pragma: no cover - platform dependent
                 self.stats.kernel_timestamps = False
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+                self.stats.kernel_drops = 0
+            except OSError:  # pragma: no cover - platform dependent
+                self.stats.kernel_drops = None
 
     @property
     def connection(self):
-        """The underlying pymavlink connection (transport only)."""
+        """The pymavlink connection of a TCP/serial link (None for UDP: the socket is ours)."""
         return self._conn
 
     @property
@@ -536,87 +581,148 @@ class MavlinkLink:
             return None
         return self._sock.getsockname()
 
-    def _read_udp(self) -> tuple[bytes, int]:
-        """One datagram and its kernel arrival time (µs); (b'', 0) when none is waiting."""
+    @property
+    def peer(self) -> Hashable:
+        """Where STATUSTEXT goes: the vehicle's address (udpin), the destination (udpout), the stream."""
+        return self._peer
+
+    def set_peer(self, source: Hashable) -> None:
+        """Send STATUSTEXT (and requests to systems heard from ``source``) to ``source`` only.
+
+        ``source`` is a ``Received.source``: a UDP ``(host, port)`` (udpin).  On other links
+        the peer is fixed (the udpout destination, the stream) and this is a no-op.
+        """
+        if self._ep.kind == "udpin":
+            self._peer = tuple(source) if isinstance(source, (tuple, list)) else source
+
+    def vehicle_source(self, sysid: int) -> Hashable:
+        """Where the first autopilot HEARTBEAT of ``sysid`` came from (None if none yet)."""
+        return self._vehicle_sources.get(int(sysid))
+
+    def _read_udp(self) -> tuple[bytes, int, Hashable]:
+        """One datagram, its kernel arrival time (µs) and sender; (b'', 0, None) when none is waiting."""
         sock = self._sock
         assert sock is not None
         try:
-            if self.stats.kernel_timestamps:
-                data, anc, _flags, addr = sock.recvmsg(_UDP_MAX_PACKET_LEN, 64)
-            else:
-                data, addr = sock.recvfrom(_UDP_MAX_PACKET_LEN)
-                anc = ()
+            data, anc, _flags, addr = sock.recvmsg(_UDP_MAX_PACKET_LEN, _ANC_BUFSIZE)
         except OSError as exc:
             if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
-                return b"", 0
-            raise
+                return b"", 0, None
+            raise TelemetryError(f"link {self.endpoint}: {exc}") from exc
         t_us = 0
         for level, kind, payload in anc:
-            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMP and len(payload) >= _TIMEVAL.size:
+            if level != socket.SOL_SOCKET:
+                continue
+            if kind == _SO_TIMESTAMP and len(payload) >= _TIMEVAL.size:
                 sec, usec = _TIMEVAL.unpack_from(payload)
                 t_us = sec * 1_000_000 + usec
+            elif kind == _SO_RXQ_OVFL and len(payload) >= _U32.size:
+                # the kernel's running count of datagrams dropped for a full buffer on this socket
+                self.stats.kernel_drops = _U32.unpack_from(payload)[0]
         if t_us == 0:
             t_us = time.time_ns() // 1000
-        conn = self._conn
-        # Mirror pymavlink's address learning so that what we send reaches the sender.
-        if self._udp_server:
-            conn.clients.add(addr)
-            conn.clients_last_alive[addr] = time.time()
-        elif conn.broadcast:
-            conn.last_address = addr
-        return data, t_us
+        return data, t_us, (addr[0], addr[1])
 
-    def _read_stream(self) -> tuple[bytes, int]:
+    def _read_stream(self) -> tuple[bytes, int, Hashable]:
         try:
             # pymavlink prints reconnect notices; keep stdout for the JSON lines of --jsonl -
             with contextlib.redirect_stdout(sys.stderr):
                 data = self._conn.recv(4096)
         except OSError as exc:
             if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
-                return b"", 0
+                return b"", 0, None
             raise TelemetryError(f"link {self.endpoint}: {exc}") from exc
         if not data:
-            return b"", 0
-        return bytes(data), time.time_ns() // 1000
+            return b"", 0, None
+        return bytes(data), time.time_ns() // 1000, self.endpoint
 
-    def read_chunk(self) -> list[tuple[object, float]]:
-        """Read what one non-blocking read returns; decode; record; return (msg, t_arrival_s) pairs."""
-        data, t_us = self._read_udp() if self._sock is not None else self._read_stream()
+    def read_chunk(self) -> list[Received]:
+        """Read what one non-blocking read returns; decode; count; record; return ``Received`` triples."""
+        if self._sock is not None:
+            data, t_us, source = self._read_udp()
+            final = True
+        else:
+            data, t_us, source = self._read_stream()
+            final = False
         if not data:
             return []
-        self.stats.reads += 1
-        self.stats.bytes_received += len(data)
-        bad_before = self._parser.bad_data
+        stats = self.stats
+        stats.reads += 1
+        stats.bytes_received += len(data)
+        src = stats.source(source)
+        src.reads += 1
+        src.bytes += len(data)
+        parser = self._parser
+        bad_before = parser.bad_data
+        skipped_before = parser.bytes_skipped
         try:
-            msgs = self._parser.parse(data)
+            msgs = parser.parse(data, final=final)
         except Exception as exc:  # noqa: BLE001 - a bad packet never kills the monitor
-            self.stats.parse_errors += 1
+            stats.parse_errors += 1
+            parser.reset()
             if not self._logged_parse_error:
                 log.warning("undecodable data on %s (%s); such data is skipped and counted", self.endpoint, exc)
                 self._logged_parse_error = True
             return []
+        nbad = parser.bad_data - bad_before
+        stats.bad_data += nbad
+        src.bad_data += nbad
+        stats.bytes_skipped += parser.bytes_skipped - skipped_before
+        for k, v in parser.drops.items():
+            stats.drops[k] = v
         t_s = t_us * 1.0e-6  # exactly what mavutil computes when it reads the tlog back
         out = []
         rec = self._recorder
-        self.stats.bad_data += self._parser.bad_data - bad_before
+        systems = src.systems
+        src.frames += len(msgs)
         for m in msgs:
             if type(m) is RawFrame:
-                self.stats.not_decoded += 1
+                key = (m.sysid, m.compid)
+                seq = m.seq
+            else:
+                h = m._header
+                key = (h.srcSystem, h.srcComponent)
+                seq = h.seq
+            counts = systems.get(key)
+            if counts is None:
+                if len(systems) >= MAX_TRACKED_SYSTEMS:
+                    key = "other"
+                    counts = systems.get(key)
+                if counts is None:
+                    counts = systems[key] = SequenceCounts()
+            counts.update(seq)
+            if type(m) is RawFrame:
+                stats.not_decoded += 1
                 if rec is not None:
                     rec.write(t_us, m.msgbuf)
                 continue
             if rec is not None:
                 rec.write(t_us, m.get_msgbuf())
-            out.append((m, t_s))
-        self.stats.messages += len(out)
+            if type(m) is _HEARTBEAT and is_vehicle_heartbeat(m):
+                self._note_vehicle(m.get_srcSystem(), source)
+            out.append(Received(m, t_s, source))
+        stats.messages += len(out)
         return out
 
-    def recv(self, timeout_s: float = 0.1, max_reads: int = 256) -> list[tuple[object, float]]:
+    def _note_vehicle(self, sysid: int, source: Hashable) -> None:
+        known = self._vehicle_sources.get(sysid)
+        if known is None:
+            self._vehicle_sources[sysid] = source
+        elif known != source:
+            self.stats.heartbeat_conflicts += 1
+            if self.stats.heartbeat_conflicts == 1:
+                log.warning(
+                    "a second source %s sends autopilot heartbeats as sysid %d (first heard from %s); "
+                    "replies keep going to %s only",
+                    source_label(source), sysid, source_label(known), source_label(known),
+                )
+
+    def recv(self, timeout_s: float = 0.1, max_reads: int = 256) -> list[Received]:
         """Messages received within ``timeout_s`` (s): waits for the first read, then drains.
 
-        Returns a list of ``(msg, t_arrival_s)``; messages kept back while waiting for a
-        heartbeat come first.  At most ``max_reads`` reads are made per call so that a
-        flooded link still returns control to the caller.
+        Returns a list of ``Received(msg, t_arrival_s, source)``; messages kept back while
+        waiting for a heartbeat come first.  At most ``max_reads`` reads are made per call
+        so that a flooded link still returns control to the caller.
         """
         if self._backlog:
             out, self._backlog = self._backlog, []
@@ -630,14 +736,32 @@ class MavlinkLink:
         for _ in range(max_reads - 1):
             more = self.read_chunk()
             if not more:
-                break
+                # a read that gave no message (junk, or nothing waiting): stop if nothing waits
+                if not self._readable_now():
+                    break
+                continue
             out.extend(more)
         self._maybe_flush()
         return out
 
+    def _fileno(self) -> int | None:
+        if self._sock is not None:
+            return self._sock.fileno()
+        return getattr(self._conn, "fd", None)
+
+    def _readable_now(self) -> bool:
+        fd = self._fileno()
+        if fd is None:
+            return False
+        try:
+            r, _, _ = select.select([fd], [], [], 0)
+        except (OSError, ValueError):
+            return False
+        return bool(r)
+
     def wait_readable(self, timeout_s: float) -> bool:
         """Block until data may be read or ``timeout_s`` (s) passed."""
-        fd = self._sock.fileno() if self._sock is not None else getattr(self._conn, "fd", None)
+        fd = self._fileno()
         if fd is None:
             time.sleep(min(timeout_s, 0.05))
             return True
@@ -652,12 +776,19 @@ class MavlinkLink:
             self._recorder.maybe_flush()
             self.stats.recorded = self._recorder.n_messages
 
+    def flush(self) -> None:
+        """Write the recording to disk now (e.g. on a signal)."""
+        if self._recorder is not None and not self._recorder._f.closed:
+            self._recorder._f.flush()
+            self.stats.recorded = self._recorder.n_messages
+
     # -- start-up ------------------------------------------------------------------------------
     def wait_heartbeat(self, timeout_s: float = 10.0, sysid: int | None = None) -> HeartbeatInfo:
         """Wait for an autopilot HEARTBEAT (of ``sysid`` if given) and return who sent it.
 
         Everything received meanwhile is kept and returned first by ``recv`` (so the
-        monitor sees the link from its first message, as the recording does).
+        monitor sees the link from its first message, as the recording does).  With
+        ``udpin`` the heartbeat's sender becomes the peer (``set_peer``) unless one was set.
 
         Raises
         ------
@@ -666,7 +797,7 @@ class MavlinkLink:
         """
         deadline = time.monotonic() + float(timeout_s)
         seen: dict[int, str] = {}
-        kept: list[tuple[object, float]] = []
+        kept: list[Received] = []
         found: HeartbeatInfo | None = None
         while found is None:
             left = deadline - time.monotonic()
@@ -677,24 +808,32 @@ class MavlinkLink:
             for _ in range(256):
                 chunk = self.read_chunk()
                 if not chunk:
-                    break
+                    if not self._readable_now():
+                        break
+                    continue
                 kept.extend(chunk)
-                for m, t in chunk:
+                for m, t, source in chunk:
                     if m.get_type() != "HEARTBEAT":
                         continue
                     src = m.get_srcSystem()
-                    seen.setdefault(src, f"sysid {src} type {m.type} autopilot {m.autopilot}")
+                    seen.setdefault(src, f"sysid {src} type {m.type} autopilot {m.autopilot} from {source_label(source)}")
                     if found is None and is_vehicle_heartbeat(m) and (sysid is None or src == sysid):
-                        found = HeartbeatInfo(src, m.get_srcComponent(), int(m.type), int(m.autopilot), t)
+                        found = HeartbeatInfo(src, m.get_srcComponent(), int(m.type), int(m.autopilot), t, source)
         self._backlog = kept + self._backlog
         self._maybe_flush()
         if found is None:
             heard = ", ".join(seen.values()) or "no HEARTBEAT at all"
             who = f"from sysid {sysid}" if sysid is not None else "from an autopilot"
+            refused = ""
+            if self._verifier is not None:
+                refused = (f"; signing: {self.stats.drops['unsigned']} unsigned and "
+                           f"{self.stats.drops['bad_signature']} badly signed frames refused")
             raise TelemetryError(
                 f"no HEARTBEAT {who} on {self.endpoint} within {timeout_s:g} s "
-                f"({self.stats.messages} messages received; heard: {heard})"
+                f"({self.stats.messages} messages received; heard: {heard}{refused})"
             )
+        if self._ep.kind == "udpin" and self._peer is None:
+            self._peer = found.source
         return found
 
     # -- sending (the only two things we ever send) ----------------------------------------
@@ -703,15 +842,32 @@ class MavlinkLink:
         enc = self._encoders.get(key)
         if enc is None:
             enc = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+            if self._signing_key is not None:
+                enc_ts = self._verifier.timestamp if self._verifier is not None else None
+                enable_outgoing_signing(enc, self._signing_key, self._signing_link_id, enc_ts)
             self._encoders[key] = enc
         return enc
 
-    def _send(self, msg, sysid: int, compid: int) -> bool:
+    def _refuse(self, why: str) -> bool:
+        self.stats.sends_refused += 1
+        if why not in self._logged_refusals:
+            self._logged_refusals.add(why)
+            log.warning("not sending: %s", why)
+        return False
+
+    def _send(self, msg, dest: Hashable) -> bool:
         if self.read_only:
             return False
-        buf = msg.pack(self._encoder(sysid, compid))
+        enc = self._encoder(self.system_id, self.component_id)
+        if self._verifier is not None:  # a signing timestamp above everything we heard
+            enc.signing.timestamp = max(enc.signing.timestamp, self._verifier.timestamp + 1)
+        buf = msg.pack(enc)
+        enc.seq = (enc.seq + 1) % 256  # pack() does not advance it (MAVLink.send would)
         try:
-            self._conn.write(buf)
+            if self._sock is not None:
+                self._sock.sendto(buf, dest)
+            else:
+                self._conn.write(buf)
         except OSError as exc:
             log.warning("could not send %s on %s: %s", msg.get_type(), self.endpoint, exc)
             return False
@@ -719,8 +875,20 @@ class MavlinkLink:
         return True
 
     def request_message_interval(self, target_sysid: int, target_compid: int, msg_id: int, rate_hz: float) -> bool:
-        """Send MAV_CMD_SET_MESSAGE_INTERVAL for one message at ``rate_hz`` (Hz); False if read-only."""
-        interval_us = float(round(1e6 / rate_hz)) if rate_hz > 0 else -1.0
+        """Send MAV_CMD_SET_MESSAGE_INTERVAL for one message at ``rate_hz`` (Hz, > 0, finite).
+
+        Sent only to a system that has sent an autopilot HEARTBEAT on this link, and with
+        ``udpin`` only to the address it came from.  False if not sent (read-only, refused).
+        """
+        if self.read_only:
+            return False
+        if not (isinstance(rate_hz, (int, float)) and 0 < rate_hz < float("inf")):
+            return self._refuse(f"message interval for a rate of {rate_hz!r} Hz (must be a finite number > 0)")
+        source = self._vehicle_sources.get(int(target_sysid))
+        if source is None:
+            return self._refuse(f"requests to sysid {target_sysid}: no autopilot HEARTBEAT from it on this link")
+        dest = source if self._ep.kind == "udpin" else self._peer
+        interval_us = float(round(1e6 / rate_hz))
         msg = mavlink2.MAVLink_command_long_message(
             target_sysid,
             target_compid,
@@ -734,7 +902,7 @@ class MavlinkLink:
             0,
             0,
         )
-        return self._send(msg, self._gcs_system_id, GCS_COMPONENT_ID)
+        return self._send(msg, dest)
 
     def request_streams(self, target_sysid: int, target_compid: int, names: Iterable[str], rate_hz: float) -> list[str]:
         """Request each named stream at ``rate_hz`` (Hz); return the names requested (none if read-only)."""
@@ -749,11 +917,21 @@ class MavlinkLink:
                 done.append(name)
         return done
 
-    def send_statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_WARNING, sysid: int = 1, compid: int = MONITOR_COMPONENT_ID) -> bool:
-        """Send one STATUSTEXT (text cut to 50 characters) as ``sysid``/``compid``; False if read-only."""
+    def send_statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_WARNING, sysid: int | None = None,
+                        compid: int | None = None) -> bool:
+        """Send one STATUSTEXT (text cut to 50 characters) to the peer; False if read-only or no peer.
+
+        It always goes out under the link's own ``system_id``/``component_id``: ``sysid``
+        and ``compid`` are accepted for old callers and ignored (a warning under the
+        vehicle's own sysid would impersonate the vehicle).
+        """
+        if self.read_only:
+            return False
+        if self._peer is None:
+            return self._refuse("STATUSTEXT: no peer yet (no vehicle heartbeat on this udpin link)")
         raw = text.encode("ascii", "replace")[:50]
         msg = mavlink2.MAVLink_statustext_message(severity, raw)
-        return self._send(msg, sysid, compid)
+        return self._send(msg, self._peer)
 
     def close(self) -> None:
         """Close the recording and the connection."""
@@ -761,7 +939,10 @@ class MavlinkLink:
             self._recorder.close()
             self.stats.recorded = self._recorder.n_messages
         try:
-            self._conn.close()
+            if self._sock is not None:
+                self._sock.close()
+            else:
+                self._conn.close()
         except Exception:  # noqa: BLE001 - closing a dead link is not an error
             pass
 
@@ -770,37 +951,3 @@ class MavlinkLink:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _open_connection(endpoint: str, baud: int):
-    """Open the pymavlink transport for a connection string; TelemetryError with a clear message."""
-    ep = endpoint.strip()
-    if not ep:
-        raise TelemetryError("empty connection string")
-    known = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:")
-    is_net = ep.startswith(known)
-    if not is_net:
-        if ":" in ep.split(",")[0] and not ep.upper().startswith("COM") and not ep.startswith("/"):
-            raise TelemetryError(
-                f"unsupported connection string {endpoint!r}; use udpin:HOST:PORT, udpout:HOST:PORT, "
-                "tcp:HOST:PORT, tcpin:HOST:PORT or a serial device like /dev/ttyUSB0,57600"
-            )
-        if ep.lower().endswith((".tlog", ".bin", ".log", ".ulg")):
-            raise TelemetryError(f"{endpoint!r} is a log file; use `skydrift analyze` for logs")
-        dev, _, b = ep.partition(",")
-        if b:
-            try:
-                baud = int(b)
-            except ValueError as exc:
-                raise TelemetryError(f"bad baud rate in {endpoint!r}") from exc
-        try:
-            import serial  # noqa: F401  (pymavlink needs pyserial for serial ports)
-        except ImportError as exc:
-            raise TelemetryError(f"serial link {dev!r} needs pyserial: pip install pyserial") from exc
-        if not os.path.exists(dev) and not dev.upper().startswith("COM"):
-            raise TelemetryError(f"serial device {dev!r} does not exist")
-        ep = dev
-    try:
-        return mavutil.mavlink_connection(ep, baud=baud, autoreconnect=True, source_system=255, source_component=GCS_COMPONENT_ID)
-    except (OSError, ValueError) as exc:
-        raise TelemetryError(f"cannot open {endpoint!r}: {exc}") from exc

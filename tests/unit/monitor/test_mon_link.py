@@ -45,15 +45,15 @@ def test_record_replays_with_identical_timestamps(tmp_path, nominal_flight, send
     got = _drain(link, len(packets))
     link.close()
     assert len(got) == len(packets)
-    assert [m.get_type() for m, _ in got] == [mavlink2.MAVLink(None).parse_buffer(p)[0].get_type() for _, p in packets]
+    assert [m.get_type() for m, _, _ in got] == [mavlink2.MAVLink(None).parse_buffer(p)[0].get_type() for _, p in packets]
     t_now = time.time()
-    assert all(abs(t - t_now) < 10 for _, t in got)  # arrival on the UNIX clock
-    assert all(float(round(t * 1e6)) * 1e-6 == t for _, t in got)  # whole microseconds
+    assert all(abs(t - t_now) < 10 for _, t, _ in got)  # arrival on the UNIX clock
+    assert all(float(round(t * 1e6)) * 1e-6 == t for _, t, _ in got)  # whole microseconds
     replay = mavutil.mavlink_connection(str(tlog))
     back = []
     while (m := replay.recv_msg()) is not None:
         back.append((m.get_type(), m.get_msgbuf(), m._timestamp))
-    assert [(m.get_type(), bytes(m.get_msgbuf()), t) for m, t in got] == [(a, bytes(b), t) for a, b, t in back]
+    assert [(m.get_type(), bytes(m.get_msgbuf()), t) for m, t, _ in got] == [(a, bytes(b), t) for a, b, t in back]
     assert link.stats.recorded == len(packets) and link.stats.messages == len(packets)
 
 
@@ -68,7 +68,7 @@ def test_wait_heartbeat_picks_the_autopilot_and_keeps_what_came_before(sender):
     assert (info.sysid, info.compid, info.mav_type) == (7, 1, mavlink2.MAV_TYPE_QUADROTOR)
     assert "PX4" in info.description and "QUADROTOR" in info.description
     first = link.recv(timeout_s=0.0)
-    assert [m.get_type() for m, _ in first] == ["HEARTBEAT", "ATTITUDE", "HEARTBEAT"]
+    assert [m.get_type() for m, _, _ in first] == ["HEARTBEAT", "ATTITUDE", "HEARTBEAT"]
     link.close()
 
 
@@ -93,18 +93,23 @@ def test_rate_requests_and_statustext_are_the_only_things_sent():
     gcs = _listener()
     port = gcs.getsockname()[1]
     link = MavlinkLink(f"udpout:127.0.0.1:{port}")
-    assert link.request_streams(1, 1, ["LOCAL_POSITION_NED", "NOT_A_MESSAGE"], 50.0) == ["LOCAL_POSITION_NED"]
     assert link.send_statustext("skydrift: drift " + "x" * 80, sysid=3)
     parser = mavlink2.MAVLink(None)
-    msgs = []
-    for _ in range(2):
-        msgs += parser.parse_buffer(gcs.recv(2048)) or []
-    cmd, text = msgs
+    data, link_addr = gcs.recvfrom(2048)
+    (text,) = parser.parse_buffer(data)
+    assert text.get_type() == "STATUSTEXT" and text.severity == mavlink2.MAV_SEVERITY_WARNING
+    # the monitor's own identity, never the sysid asked for (that would impersonate a vehicle)
+    assert (text.get_srcSystem(), text.get_srcComponent()) == (255, 191) and len(text.text) == 50
+    # requests only go to a system that sent an autopilot heartbeat on the link
+    assert link.request_streams(1, 1, ["LOCAL_POSITION_NED"], 50.0) == []
+    gcs.sendto(_hb(1), link_addr)
+    assert [m.get_type() for m, _, _ in _drain(link, 1)] == ["HEARTBEAT"]
+    assert link.request_streams(1, 1, ["LOCAL_POSITION_NED", "NOT_A_MESSAGE"], 50.0) == ["LOCAL_POSITION_NED"]
+    (cmd,) = parser.parse_buffer(gcs.recv(2048))
     assert cmd.get_type() == "COMMAND_LONG" and cmd.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL
     assert (cmd.target_system, cmd.param1, cmd.param2) == (1, message_id("LOCAL_POSITION_NED"), 20000.0)
     assert cmd.get_srcSystem() == 255
-    assert text.get_type() == "STATUSTEXT" and text.severity == mavlink2.MAV_SEVERITY_WARNING
-    assert text.get_srcSystem() == 3 and len(text.text) == 50
+    assert (text.get_seq(), cmd.get_seq()) == (0, 1)  # a running sequence number
     link.close()
     gcs.close()
 
@@ -131,7 +136,7 @@ def test_garbage_is_counted_and_the_next_packet_still_decodes(sender):
     sender.sendto(b"\x00\x01not mavlink at all\xff" * 3, addr)
     sender.sendto(good, addr)
     got = _drain(link, 1)
-    assert [m.get_type() for m, _ in got] == ["HEARTBEAT"]
+    assert [m.get_type() for m, _, _ in got] == ["HEARTBEAT"]
     assert link.stats.bad_data >= 1
     link.close()
 
@@ -271,7 +276,7 @@ def test_decode_only_still_records_everything(tmp_path, sender):
     sender.sendto(att + imu + _hb(1), link.local_address)
     got = _drain(link, 2)
     link.close()
-    assert [m.get_type() for m, _ in got] == ["ATTITUDE", "HEARTBEAT"]  # HEARTBEAT is always decoded
+    assert [m.get_type() for m, _, _ in got] == ["ATTITUDE", "HEARTBEAT"]  # HEARTBEAT is always decoded
     assert link.stats.not_decoded == 1
     replay = mavutil.mavlink_connection(str(tlog))
     types = []

@@ -1,0 +1,540 @@
+"""MAVLink 1/2 frame decoding: bytes in, pymavlink message objects out, in time linear in the input.
+
+``FastParser`` splits frames, checks each CRC (with the message's CRC extra) in C and
+builds the same message objects (same fields, header, raw ``get_msgbuf()``) as
+pymavlink's ``MAVLink.parse_buffer``.  It exists because pymavlink's parser is about
+2-3x slower per frame (``bench/fuzz.py`` prints both) and, on a stream with garbage,
+recovers fewer frames.
+
+Resynchronisation is where a frame parser gets slow or wrong: after a start marker
+(0xFD, 0xFE) that does not begin a valid frame, the parser moves one byte on.  Every
+check at a position costs at most one frame length (<= 280 bytes, CRC in C), and a
+frame of a message id unknown to the dialect (no CRC extra, so not checkable) is only
+taken when no CRC-valid known frame starts inside it; that look-ahead scans each
+position at most once per call (a monotone pointer), so the cost stays linear in the
+input on every input, crafted or not.
+
+Per the MAVLink 2 spec, a frame with an incompatibility flag other than 0x01 (SIGNED)
+is dropped.  When a signature verifier is given (``signing.SignatureVerifier``),
+unsigned and badly signed frames are dropped.  Every drop is counted by reason in
+``FastParser.drops``.
+
+Two ways to feed it: ``parse(data)`` for a stream (TCP, serial: a frame cut by a read
+boundary is completed by the next read) and ``parse(data, final=True)`` for a UDP
+datagram (complete on its own: a frame running past its end is truncated, and nothing
+is carried over into the next datagram, which may come from another sender).
+"""
+
+from __future__ import annotations
+
+import binascii
+import re
+from bisect import bisect_left
+
+import numpy as np
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+#: Incompatibility flags this decoder understands (MAVLINK_IFLAG_SIGNED); any other bit -> drop.
+KNOWN_INCOMPAT_FLAGS = 0x01
+SIGNATURE_LEN = 13
+#: Reasons a frame (or stretch of bytes) is dropped: keys of ``FastParser.drops``.
+DROP_REASONS = ("bad_crc", "incompat_flags", "unsigned", "bad_signature", "truncated")
+
+_STX = re.compile(b"[\xfd\xfe]")
+
+# X.25 (CRC-16/MCRF4XX) is the bit-reflected twin of CRC-16/CCITT, which binascii computes in C:
+# reflect every input byte, run crc_hqx, reflect the 16-bit result.
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def x25_crc(data: bytes) -> int:
+    """CRC-16/MCRF4XX of ``data`` (MAVLink's checksum), computed in C via ``binascii.crc_hqx``."""
+    x = binascii.crc_hqx(data.translate(_REV8), 0xFFFF)
+    return (_REV8[x & 0xFF] << 8) | _REV8[x >> 8]
+
+
+# -- hostile data: every candidate at once ----------------------------------------------------------
+# On valid traffic every frame's CRC is computed once, in C, and the loop below visits each
+# frame once.  Crafted data can instead put a plausible header (start marker, known id, length
+# 255) at every byte, and a byte-by-byte resync then costs a CRC over up to 264 bytes plus a
+# pass of the Python loop per byte.  So once a buffer shows a bad frame, the rest of it is
+# checked with numpy, all candidate positions at once: CRCs are linear, and with P[j] the CRC
+# state after the first j (bit-reflected) bytes from state 0, the CRC of bytes [a, b) from
+# state s is Z_(b-a)(s ^ P[a]) ^ P[b], where Z_k advances a state over k zero bytes (a linear
+# map, kept as two 256-entry tables per k).  The Python loop then only visits the frames taken.
+_MAX_CRC_LEN = 10 - 1 + 255  # header after the marker + payload
+#: Below this many bytes left, the byte-by-byte path is cheaper than setting up the vector scan.
+_VECTOR_MIN_BYTES = 128
+_PREFIX_BLOCK = 64
+#: On a stream, a frame of unknown id is decided once this many bytes from its start are in.
+_UNKNOWN_LOOKAHEAD = 2 * (_MAX_CRC_LEN + 3 + SIGNATURE_LEN)
+_CRC_TAB = [binascii.crc_hqx(bytes([x]), 0) for x in range(256)]
+_VEC: dict[str, np.ndarray] = {}
+
+
+def _vector_tables() -> dict[str, np.ndarray]:
+    """Zero-advance tables (k = 0..264), the CRC table, and the known ids with their CRC extras."""
+    if not _VEC:
+        zt = np.zeros((_MAX_CRC_LEN + 1, 512), dtype=np.int32)
+        for k in range(_MAX_CRC_LEN + 1):
+            zeros = bytes(k)
+            basis = [binascii.crc_hqx(zeros, 1 << bit) for bit in range(16)]
+            for half in (0, 8):
+                tab = [0] * 256
+                for x in range(1, 256):
+                    low = x & -x
+                    tab[x] = tab[x ^ low] ^ basis[half + low.bit_length() - 1]
+                off = 256 if half else 0
+                zt[k, off : off + 256] = tab
+        ids = np.array(sorted(mavlink2.mavlink_map), dtype=np.int32)
+        extra = np.array([_REV8[mavlink2.mavlink_map[int(m)].crc_extra] for m in ids], dtype=np.int32)
+        _VEC.update(zt=zt, tab=np.array(_CRC_TAB, dtype=np.int32), rev8=np.frombuffer(_REV8, np.uint8).astype(np.int32),
+                    ids=ids, extra=extra)
+    return _VEC
+
+
+def _prefix_states(t: np.ndarray, vec: dict) -> np.ndarray:
+    """P[j] (j = 0..len(t), padded to a whole block): crc_hqx state after t[:j] from state 0.
+
+    Computed block-wise: the states inside every block from 0 (one vector step per byte
+    offset), then the blocks chained (one step per block), then combined with Z_r.
+    """
+    zt, tab, bsz = vec["zt"], vec["tab"], _PREFIX_BLOCK
+    n = len(t)
+    nb = max(1, -(-n // bsz))
+    t2 = np.zeros(nb * bsz, dtype=np.int32)
+    t2[:n] = t
+    t2 = t2.reshape(nb, bsz)
+    g_in = np.zeros((nb, bsz + 1), dtype=np.int32)
+    g = np.zeros(nb, dtype=np.int32)
+    for r in range(bsz):
+        g = ((g << 8) & 0xFFFF) ^ tab[(g >> 8) ^ t2[:, r]]
+        g_in[:, r + 1] = g
+    zb = zt[bsz].tolist()
+    starts = [0] * (nb + 1)
+    st = 0
+    for q, gq in enumerate(g_in[:, bsz].tolist()):
+        starts[q] = st
+        st = zb[st & 0xFF] ^ zb[256 + (st >> 8)] ^ gq
+    starts[nb] = st
+    sv = np.array(starts[:nb], dtype=np.int32)[:, None]
+    r = np.arange(bsz)[None, :]
+    p = zt[r, sv & 0xFF] ^ zt[r, 256 + (sv >> 8)] ^ g_in[:, :bsz]
+    return np.concatenate((p.reshape(-1), [st]))
+
+
+class _Layout:
+    """How to turn one message type's wire payload into a pymavlink message (as pymavlink's decode does)."""
+
+    __slots__ = ("cls", "unpack", "unpack_from", "size", "crc_extra", "plain", "orders", "slices", "has_bytes", "names",
+                 "template", "direct", "build")
+
+    def __init__(self, cls) -> None:
+        self.cls = cls
+        self.unpack = cls.unpacker.unpack
+        self.unpack_from = cls.unpacker.unpack_from
+        self.size = cls.unpacker.size
+        self.crc_extra = bytes([cls.crc_extra]).translate(_REV8)
+        lengths = cls.lengths
+        self.plain = sum(lengths) == len(lengths)
+        self.orders = list(cls.orders)
+        self.slices = [(sum(lengths[:o]), lengths[o]) for o in cls.orders]
+        self.has_bytes = any(f == "char" or f.startswith("char[") for f in cls.fieldtypes)
+        self.names = list(cls.fieldnames)
+        # The attributes pymavlink's constructors set besides the fields.  Filling the instance
+        # dict directly is much faster than the constructor; it is only done for the message
+        # types whose constructor provably does nothing else (checked here on a zero payload;
+        # text fields, for one, get extra processing).
+        self.template = {
+            "_payload": None, "_msgbuf": None, "_crc": None, "_fieldnames": cls.fieldnames, "_type": cls.msgname,
+            "_signed": False, "_link_id": None, "_instances": None, "_instance_field": cls.instance_field,
+            "_instance_offset": cls.instance_offset,
+        }
+        self.direct = False
+        if not self.has_bytes:
+            try:
+                probe = cls(*self.args(self.unpack(bytes(self.size))))
+                d = probe.__dict__
+                self.direct = set(d) == set(self.template) | set(self.names) | {"_header"} and all(
+                    d[k] == v for k, v in self.template.items() if k not in ("_payload", "_msgbuf", "_crc")
+                )
+            except Exception:  # noqa: BLE001 - unusual type: use the constructor
+                self.direct = False
+        self.build = self._compile() if self.direct else None
+
+    def _compile(self):
+        """A function: unpacked wire tuple -> the message's instance dict, as one dict display.
+
+        Generated from pymavlink's own field tables (names, wire order, array lengths); this
+        is what makes decoding cheap.
+        """
+        ns = {f"_v{k}": v for k, v in enumerate(self.template.values())}
+        items = [f"{k!r}: _v{j}" for j, k in enumerate(self.template)]
+        for name, (tip, k) in zip(self.names, self.slices):
+            if not name.isidentifier():
+                return None
+            items.append(f"{name!r}: t[{tip}]" if k == 1 else f"{name!r}: list(t[{tip}:{tip + k}])")
+        args = ", ".join(f"_v{k}=_v{k}" for k in range(len(ns)))
+        return eval(f"lambda t, {args}: {{{', '.join(items)}}}", ns)  # noqa: S307 - code built from pymavlink's tables
+
+    def args(self, t: tuple) -> list:
+        """Constructor arguments from the unpacked wire tuple (wire order -> declaration order, arrays)."""
+        if self.plain:
+            args = [t[o] for o in self.orders]
+        else:
+            args = [t[tip] if (k == 1 or isinstance(t[tip], bytes)) else list(t[tip : tip + k]) for tip, k in self.slices]
+        if self.has_bytes:
+            args = [a.rstrip(b"\x00") if isinstance(a, bytes) else a for a in args]
+        return args
+
+
+class RawFrame:
+    """A valid MAVLink frame that was not decoded (its raw bytes, for recording; its header fields)."""
+
+    __slots__ = ("msgbuf", "msgid", "seq", "sysid", "compid")
+
+    def __init__(self, msgbuf: bytes, msgid: int, seq: int, sysid: int, compid: int) -> None:
+        self.msgbuf = msgbuf
+        self.msgid = msgid
+        self.seq = seq
+        self.sysid = sysid
+        self.compid = compid
+
+
+_LAYOUTS: dict[int, _Layout | None] = {}
+_HEADER = mavlink2.MAVLink_header
+_new_header = _HEADER.__new__
+
+
+def _layout(msgid: int) -> _Layout | None:
+    lay = _LAYOUTS.get(msgid, 0)
+    if lay == 0:
+        cls = mavlink2.mavlink_map.get(msgid)
+        lay = _Layout(cls) if cls is not None else None
+        _LAYOUTS[msgid] = lay
+    return lay
+
+
+class FastParser:
+    """A MAVLink 1/2 frame parser that decodes what pymavlink decodes, faster and in linear time.
+
+    Parameters
+    ----------
+    decode_ids : set of int, optional
+        Decode only these message ids; the other valid frames come out as ``RawFrame``
+        (raw bytes and header only, for recording and sequence counting), and so do
+        frames of ids unknown to the dialect.  Without it every frame is decoded
+        (unknown ids as pymavlink's ``MAVLink_unknown``).
+    verifier : signing.SignatureVerifier, optional
+        When given, only frames with a valid MAVLink 2 signature are returned; the
+        others are dropped and counted (``drops["unsigned"]``, ``drops["bad_signature"]``).
+
+    Attributes
+    ----------
+    bad_data : int
+        Stretches of bytes that were not a valid frame (each stretch counted once).
+    bytes_skipped : int
+        Bytes in those stretches.
+    drops : dict
+        Frames dropped, by reason (``DROP_REASONS``).
+    """
+
+    def __init__(self, decode_ids: set[int] | None = None, *, verifier=None) -> None:
+        self._buf = b""
+        self._decode_ids = None if decode_ids is None else frozenset(decode_ids)
+        self._verifier = verifier
+        self.bad_data = 0
+        self.bytes_skipped = 0
+        self.drops = dict.fromkeys(DROP_REASONS, 0)
+
+    def reset(self) -> None:
+        """Forget a partial frame (e.g. after a stream reconnected)."""
+        self._buf = b""
+
+    @staticmethod
+    def _valid_known_at(buf: bytes, j: int, n: int) -> bool:
+        """True when a complete, CRC-valid frame of a message id known to the dialect starts at j."""
+        stx = buf[j]
+        if stx == 0xFD:
+            if j + 10 > n:
+                return False
+            ln, hdr, msgid = buf[j + 1], 10, buf[j + 7] | (buf[j + 8] << 8) | (buf[j + 9] << 16)
+        else:
+            if j + 6 > n:
+                return False
+            ln, hdr, msgid = buf[j + 1], 6, buf[j + 5]
+        lay = _layout(msgid)
+        crc_at = j + hdr + ln
+        if lay is None or crc_at + 2 > n:
+            return False
+        calc = binascii.crc_hqx(lay.crc_extra, binascii.crc_hqx(buf[j + 1 : crc_at].translate(_REV8), 0xFFFF))
+        return ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) == (buf[crc_at] | (buf[crc_at + 1] << 8))
+
+    def parse(self, data: bytes, final: bool = False) -> list:
+        """Feed bytes; return the complete frames they finish, decoded (or as ``RawFrame``).
+
+        Parameters
+        ----------
+        data : bytes
+            The bytes of one read.
+        final : bool
+            The data is complete on its own (a UDP datagram): a frame running past its end is
+            dropped as truncated and nothing is kept for the next call.  Otherwise (a stream)
+            a partial frame at the end is kept and completed by the next call.
+        """
+        buf = self._buf + data if self._buf else bytes(data)
+        drops = self.drops
+        out = []
+        i = 0
+        n = len(buf)
+        bad = False
+        truncated_seen = False
+        layouts = _LAYOUTS
+        crc_hqx = binascii.crc_hqx
+        rev8 = _REV8
+        search = _STX.search
+        emit = self._emit
+        # look-ahead for frames of unknown ids: no valid known frame starts in [nv_lo, nv)
+        nv_lo = nv = -1
+        keep = n
+        while i < n:
+            stx = buf[i]
+            if stx == 0xFD:
+                if n - i < 10:
+                    if not final:
+                        keep = i
+                        break
+                    hdr = 0
+                else:
+                    ln = buf[i + 1]
+                    incompat = buf[i + 2]
+                    end = i + 12 + ln + (SIGNATURE_LEN if incompat & 0x01 else 0)
+                    msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                    hdr = 10
+            elif stx == 0xFE:
+                if n - i < 6:
+                    if not final:
+                        keep = i
+                        break
+                    hdr = 0
+                else:
+                    ln = buf[i + 1]
+                    incompat = 0
+                    end = i + 8 + ln
+                    msgid = buf[i + 5]
+                    hdr = 6
+            else:
+                m = search(buf, i)
+                j = m.start() if m is not None else n
+                if not bad:
+                    self.bad_data += 1
+                    bad = True
+                self.bytes_skipped += j - i
+                i = j
+                continue
+            if hdr == 0 or end > n:
+                if not final:
+                    keep = i
+                    break
+                if not truncated_seen:  # one truncated frame per datagram at most: the rest is its tail
+                    drops["truncated"] += 1
+                    truncated_seen = True
+                if not bad:
+                    self.bad_data += 1
+                    bad = True
+                self.bytes_skipped += 1
+                i += 1
+                continue
+            lay = layouts.get(msgid, 0)
+            if lay == 0:
+                lay = _layout(msgid)
+            crc_at = i + hdr + ln
+            if lay is None:
+                if not final and n - i < _UNKNOWN_LOOKAHEAD:
+                    # a frame starting inside it may still be incomplete: decide with more data
+                    keep = i
+                    break
+                if n - i >= _VECTOR_MIN_BYTES:
+                    keep = self._parse_vector(buf, i, n, final, out, bad, truncated_seen)
+                    break
+                # An unknown message id cannot be CRC-checked (no CRC extra), so a start marker
+                # inside garbage would swallow real frames: take it only when another frame (or the
+                # end of the data) follows and no valid frame of a known id starts inside it.
+                ok = end == n or buf[end] == 0xFD or buf[end] == 0xFE
+                if ok:
+                    if not (nv_lo <= i + 1 <= nv):
+                        # i only grows, so each rescan starts past the previous one: linear in total
+                        nv_lo = j = i + 1
+                        while True:
+                            m = search(buf, j)
+                            if m is None:
+                                nv = n
+                                break
+                            j = m.start()
+                            if self._valid_known_at(buf, j, n):
+                                nv = j
+                                break
+                            j += 1
+                    ok = nv >= end
+                if not ok:
+                    if not bad:
+                        self.bad_data += 1
+                        bad = True
+                    self.bytes_skipped += 1
+                    i += 1
+                    continue
+            else:
+                calc = crc_hqx(lay.crc_extra, crc_hqx(buf[i + 1 : crc_at].translate(rev8), 0xFFFF))
+                if ((rev8[calc & 0xFF] << 8) | rev8[calc >> 8]) != buf[crc_at] | (buf[crc_at + 1] << 8):
+                    if n - i >= _VECTOR_MIN_BYTES:
+                        keep = self._parse_vector(buf, i, n, final, out, bad, truncated_seen)
+                        break
+                    drops["bad_crc"] += 1
+                    if not bad:
+                        self.bad_data += 1
+                        bad = True
+                    self.bytes_skipped += 1
+                    i += 1
+                    continue
+            bad = False
+            emit(buf, i, end, hdr, ln, msgid, incompat, lay, out)
+            i = end
+        self._buf = b"" if final or keep >= n else buf[keep:]
+        return out
+
+    def _parse_vector(self, buf: bytes, i: int, n: int, final: bool, out: list, bad: bool, truncated_seen: bool) -> int:
+        """Parse buf[i:] checking every candidate position at once (see the note above); return ``keep``."""
+        vec = _vector_tables()
+        arr = np.frombuffer(buf, dtype=np.uint8)
+        a = np.zeros(n + _MAX_CRC_LEN + 16, dtype=np.int32)
+        a[:n] = arr
+        tail = arr[i:]
+        c = i + np.flatnonzero((tail == 0xFD) | (tail == 0xFE))
+        v2 = a[c] == 0xFD
+        hdr = np.where(v2, 10, 6)
+        ln = a[c + 1]
+        incompat = np.where(v2, a[c + 2], 0)
+        msgid = np.where(v2, a[c + 7] | (a[c + 8] << 8) | (a[c + 9] << 16), a[c + 5])
+        end = c + hdr + 2 + ln + SIGNATURE_LEN * (incompat & 1)
+        complete = (c + hdr <= n) & (end <= n)
+        crc_at = np.minimum(c + hdr + ln, n)
+        ids = vec["ids"]
+        k = np.minimum(np.searchsorted(ids, msgid), len(ids) - 1)
+        known = ids[k] == msgid
+        prefix = _prefix_states(vec["rev8"][a[:n]], vec)
+        x = 0xFFFF ^ prefix[c + 1]
+        zt = vec["zt"]
+        span = np.clip(crc_at - c - 1, 0, _MAX_CRC_LEN)
+        st = zt[span, x & 0xFF] ^ zt[span, 256 + (x >> 8)] ^ prefix[crc_at]
+        st = ((st << 8) & 0xFFFF) ^ vec["tab"][(st >> 8) ^ vec["extra"][k]]
+        rev8 = vec["rev8"]
+        calc = (rev8[st & 0xFF] << 8) | rev8[st >> 8]
+        valid_known = known & complete & (calc == (a[crc_at] | (a[crc_at + 1] << 8)))
+        vk = c[valid_known]
+        next_vk = np.append(vk, n)[np.searchsorted(vk, c + 1)]
+        end_c = np.minimum(end, n)
+        followed = (a[end_c] == 0xFD) | (a[end_c] == 0xFE)
+        if final:
+            followed |= end == n
+        else:  # an unknown id is decided only once every frame that may start inside it is complete
+            complete &= known | (c + _UNKNOWN_LOOKAHEAD <= n)
+        good = valid_known | (~known & complete & followed & (next_vk >= end))
+        goods = c[good].tolist()
+        g_end, g_hdr, g_ln, g_id, g_inc = end[good], hdr[good], ln[good], msgid[good], incompat[good]
+        cut = c[~complete].tolist()  # frames running past the end: only in the last 280 bytes
+        drops = self.drops
+        emit = self._emit
+        keep = n
+        k = 0
+        taken_from, taken_to = [], []
+        while True:
+            k = bisect_left(goods, i, k)
+            g = goods[k] if k < len(goods) else n
+            first_cut = bisect_left(cut, i)
+            if first_cut < len(cut) and cut[first_cut] < g:
+                if not final:  # a frame that may finish with the next read: stop here
+                    keep = g = cut[first_cut]
+                elif not truncated_seen:
+                    drops["truncated"] += 1
+                    truncated_seen = True
+            if g > i:
+                if not bad:
+                    self.bad_data += 1
+                self.bytes_skipped += g - i
+            if g >= n or g == keep:
+                break
+            bad = False
+            e = int(g_end[k])
+            mid = int(g_id[k])
+            emit(buf, g, e, int(g_hdr[k]), int(g_ln[k]), mid, int(g_inc[k]), _layout(mid), out)
+            taken_from.append(g)
+            taken_to.append(e)
+            i = e
+        # bad CRCs: the failed candidates that were not inside a frame taken
+        failed = c[known & complete & ~valid_known]
+        if len(failed):
+            stop = keep if keep < n else n
+            inside = 0
+            if taken_from:
+                inside = int(np.sum(np.searchsorted(failed, taken_to) - np.searchsorted(failed, taken_from)))
+            drops["bad_crc"] += int(np.searchsorted(failed, stop)) - inside
+        return keep
+
+    def _emit(self, buf: bytes, i: int, end: int, hdr: int, ln: int, msgid: int, incompat: int, lay, out: list) -> None:
+        """Take the whole frame buf[i:end] (CRC-valid if its id is known): check flags and signature, decode."""
+        drops = self.drops
+        if incompat & ~KNOWN_INCOMPAT_FLAGS:
+            drops["incompat_flags"] += 1
+            return
+        if hdr == 10:
+            seq, sysid, compid = buf[i + 4], buf[i + 5], buf[i + 6]
+        else:
+            seq, sysid, compid = buf[i + 2], buf[i + 3], buf[i + 4]
+        link_id = None
+        verifier = self._verifier
+        if verifier is not None:
+            if not incompat & 0x01:
+                drops["unsigned"] += 1
+                return
+            if not verifier.check(buf[i:end], sysid, compid):
+                drops["bad_signature"] += 1
+                return
+            link_id = buf[end - SIGNATURE_LEN]
+        decode_ids = self._decode_ids
+        if lay is None or (decode_ids is not None and msgid not in decode_ids):
+            if lay is None and decode_ids is None:
+                mu = mavlink2.MAVLink_unknown(msgid, bytearray(buf[i:end]))
+                # pymavlink leaves an unknown message's header empty: fill it in
+                mu._header = mavlink2.MAVLink_header(msgid, incompat, buf[i + 3] if hdr == 10 else 0, ln, seq, sysid, compid)
+                out.append(mu)
+            else:
+                out.append(RawFrame(buf[i:end], msgid, seq, sysid, compid))
+            return
+        crc_at = i + hdr + ln
+        size = lay.size
+        if ln == size:
+            t = lay.unpack_from(buf, i + hdr)
+        else:
+            payload = buf[i + hdr : crc_at]
+            t = lay.unpack(payload + bytes(size - ln) if ln < size else payload[:size])
+        msgbuf = bytearray(buf[i:end])
+        build = lay.build
+        if build is not None:
+            m = lay.cls.__new__(lay.cls)
+            d = build(t)
+            m.__dict__ = d
+        else:
+            m = lay.cls(*lay.args(t))
+            d = m.__dict__
+        d["_msgbuf"] = msgbuf
+        d["_payload"] = msgbuf[6 : crc_at - i]
+        d["_crc"] = buf[crc_at] | (buf[crc_at + 1] << 8)
+        if link_id is not None:  # as pymavlink: _signed is True only for a verified signature
+            d["_signed"] = True
+            d["_link_id"] = link_id
+        h = _new_header(_HEADER)
+        h.__dict__ = {"mlen": ln, "seq": seq, "srcSystem": sysid, "srcComponent": compid, "msgId": msgid,
+                      "incompat_flags": incompat, "compat_flags": buf[i + 3] if hdr == 10 else 0}
+        d["_header"] = h
+        out.append(m)
