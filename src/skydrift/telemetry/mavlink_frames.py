@@ -28,6 +28,7 @@ is carried over into the next datagram, which may come from another sender).
 from __future__ import annotations
 
 import binascii
+import math
 import re
 from bisect import bisect_left
 
@@ -66,7 +67,6 @@ def x25_crc(data: bytes) -> int:
 _MAX_CRC_LEN = 10 - 1 + 255  # header after the marker + payload
 #: Below this many bytes left, the byte-by-byte path is cheaper than setting up the vector scan.
 _VECTOR_MIN_BYTES = 128
-_PREFIX_BLOCK = 64
 #: On a stream, a frame of unknown id is decided once this many bytes from its start are in.
 _UNKNOWN_LOOKAHEAD = 2 * (_MAX_CRC_LEN + 3 + SIGNATURE_LEN)
 _CRC_TAB = [binascii.crc_hqx(bytes([x]), 0) for x in range(256)]
@@ -94,20 +94,22 @@ def _vector_tables() -> dict[str, np.ndarray]:
     return _VEC
 
 
-def _prefix_states(t: np.ndarray, vec: dict) -> np.ndarray:
-    """P[j] (j = 0..len(t), padded to a whole block): crc_hqx state after t[:j] from state 0.
+def _prefix_states(reflected: bytes, vec: dict) -> np.ndarray:
+    """P[j] (j = 0..n, padded to whole blocks): crc_hqx state after reflected[:j] from state 0.
 
-    Computed block-wise: the states inside every block from 0 (one vector step per byte
-    offset), then the blocks chained (one step per block), then combined with Z_r.
+    Block-wise: the states inside every block from 0 (one vector step per byte offset, all
+    blocks at once), the blocks chained (one step per block), then combined with Z_r.  The
+    block size grows with n so that both loops stay short.
     """
-    zt, tab, bsz = vec["zt"], vec["tab"], _PREFIX_BLOCK
-    n = len(t)
+    zt, tab = vec["zt"], vec["tab"]
+    n = len(reflected)
+    bsz = int(min(64, max(8, math.isqrt(n) // 2)))
     nb = max(1, -(-n // bsz))
     t2 = np.zeros(nb * bsz, dtype=np.int32)
-    t2[:n] = t
+    t2[:n] = np.frombuffer(reflected, dtype=np.uint8)
     t2 = t2.reshape(nb, bsz)
     g_in = np.zeros((nb, bsz + 1), dtype=np.int32)
-    g = np.zeros(nb, dtype=np.int32)
+    g = g_in[:, 0]
     for r in range(bsz):
         g = ((g << 8) & 0xFFFF) ^ tab[(g >> 8) ^ t2[:, r]]
         g_in[:, r + 1] = g
@@ -121,7 +123,7 @@ def _prefix_states(t: np.ndarray, vec: dict) -> np.ndarray:
     sv = np.array(starts[:nb], dtype=np.int32)[:, None]
     r = np.arange(bsz)[None, :]
     p = zt[r, sv & 0xFF] ^ zt[r, 256 + (sv >> 8)] ^ g_in[:, :bsz]
-    return np.concatenate((p.reshape(-1), [st]))
+    return np.concatenate((p.reshape(-1), np.array([st], dtype=np.int32)))
 
 
 class _Layout:
@@ -422,7 +424,7 @@ class FastParser:
         ids = vec["ids"]
         k = np.minimum(np.searchsorted(ids, msgid), len(ids) - 1)
         known = ids[k] == msgid
-        prefix = _prefix_states(vec["rev8"][a[:n]], vec)
+        prefix = _prefix_states(buf.translate(_REV8), vec)
         x = 0xFFFF ^ prefix[c + 1]
         zt = vec["zt"]
         span = np.clip(crc_at - c - 1, 0, _MAX_CRC_LEN)
