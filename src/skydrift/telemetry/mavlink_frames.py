@@ -363,7 +363,8 @@ class FastParser:
                 # An unknown message id cannot be CRC-checked (no CRC extra), so a start marker
                 # inside garbage would swallow real frames: take it only when another frame (or the
                 # end of the data) follows and no valid frame of a known id starts inside it.
-                ok = end == n or buf[end] == 0xFD or buf[end] == 0xFE
+                # (with flags we do not know either, nothing about it can be checked: junk)
+                ok = not incompat & ~KNOWN_INCOMPAT_FLAGS and (end == n or buf[end] == 0xFD or buf[end] == 0xFE)
                 if ok:
                     if not (nv_lo <= i + 1 <= nv):
                         # i only grows, so each rescan starts past the previous one: linear in total
@@ -399,9 +400,15 @@ class FastParser:
                     self.bytes_skipped += 1
                     i += 1
                     continue
-            bad = False
-            emit(buf, i, end, hdr, ln, msgid, incompat, lay, out)
-            i = end
+            if emit(buf, i, end, hdr, ln, msgid, incompat, lay, out):
+                bad = False
+                i = end
+            else:
+                if not bad:
+                    self.bad_data += 1
+                    bad = True
+                self.bytes_skipped += 1
+                i += 1
         self._buf = b"" if final or keep >= n else buf[keep:]
         return out
 
@@ -441,7 +448,8 @@ class FastParser:
             followed |= end == n
         else:  # an unknown id is decided only once every frame that may start inside it is complete
             complete &= known | (c + _UNKNOWN_LOOKAHEAD <= n)
-        good = valid_known | (~known & complete & followed & (next_vk >= end))
+        plain = (incompat & ~KNOWN_INCOMPAT_FLAGS) == 0
+        good = valid_known | (~known & plain & complete & followed & (next_vk >= end))
         goods = c[good].tolist()
         g_end, g_hdr, g_ln, g_id, g_inc = end[good], hdr[good], ln[good], msgid[good], incompat[good]
         cut = c[~complete].tolist()  # frames running past the end: only in the last 280 bytes
@@ -463,16 +471,24 @@ class FastParser:
             if g > i:
                 if not bad:
                     self.bad_data += 1
+                    bad = True
                 self.bytes_skipped += g - i
             if g >= n or g == keep:
                 break
-            bad = False
             e = int(g_end[k])
             mid = int(g_id[k])
-            emit(buf, g, e, int(g_hdr[k]), int(g_ln[k]), mid, int(g_inc[k]), _layout(mid), out)
-            taken_from.append(g)
-            taken_to.append(e)
-            i = e
+            if emit(buf, g, e, int(g_hdr[k]), int(g_ln[k]), mid, int(g_inc[k]), _layout(mid), out):
+                bad = False
+                taken_from.append(g)
+                taken_to.append(e)
+                i = e
+            else:
+                if not bad:
+                    self.bad_data += 1
+                    bad = True
+                self.bytes_skipped += 1
+                i = g + 1
+                k += 1
         # bad CRCs: the failed candidates that were not inside a frame taken
         failed = c[known & complete & ~valid_known]
         if len(failed):
@@ -483,12 +499,17 @@ class FastParser:
             drops["bad_crc"] += int(np.searchsorted(failed, stop)) - inside
         return keep
 
-    def _emit(self, buf: bytes, i: int, end: int, hdr: int, ln: int, msgid: int, incompat: int, lay, out: list) -> None:
-        """Take the whole frame buf[i:end] (CRC-valid if its id is known): check flags and signature, decode."""
+    def _emit(self, buf: bytes, i: int, end: int, hdr: int, ln: int, msgid: int, incompat: int, lay, out: list) -> bool:
+        """Take the frame buf[i:end] (CRC-valid if its id is known): check flags and signature, decode.
+
+        Returns False when the frame is dropped (counted by reason): the caller then moves on by
+        one byte, not by the frame, so that a dropped frame (maybe a chance CRC match in junk)
+        never hides a real frame that starts inside it.
+        """
         drops = self.drops
         if incompat & ~KNOWN_INCOMPAT_FLAGS:
             drops["incompat_flags"] += 1
-            return
+            return False
         if hdr == 10:
             seq, sysid, compid = buf[i + 4], buf[i + 5], buf[i + 6]
         else:
@@ -498,10 +519,10 @@ class FastParser:
         if verifier is not None:
             if not incompat & 0x01:
                 drops["unsigned"] += 1
-                return
+                return False
             if not verifier.check(buf[i:end], sysid, compid):
                 drops["bad_signature"] += 1
-                return
+                return False
             link_id = buf[end - SIGNATURE_LEN]
         decode_ids = self._decode_ids
         if lay is None or (decode_ids is not None and msgid not in decode_ids):
@@ -512,7 +533,7 @@ class FastParser:
                 out.append(mu)
             else:
                 out.append(RawFrame(buf[i:end], msgid, seq, sysid, compid))
-            return
+            return True
         crc_at = i + hdr + ln
         size = lay.size
         if ln == size:
@@ -540,3 +561,4 @@ class FastParser:
                       "incompat_flags": incompat, "compat_flags": buf[i + 3] if hdr == 10 else 0}
         d["_header"] = h
         out.append(m)
+        return True
