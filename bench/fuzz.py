@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import json
 import logging
 import lzma
@@ -47,7 +48,7 @@ SHARED = Path(os.environ.get("SKYDRIFT_SHARED", REPO.parent / "shared")) / "data
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
 from skydrift.errors import TelemetryError  # noqa: E402
-from skydrift.telemetry.mavlink_frames import FastParser  # noqa: E402
+from skydrift.telemetry.mavlink_frames import FastParser, _vector_tables  # noqa: E402
 
 HOSTILE = bytes([0xFD, 0xFE, 0x00, 0x01, 0x1E, 0xFF, 0x09, 0x21, 0xFD, 0xFE])
 INTERESTING = [0x00, 0xFF, 0x7F, 0x80, 0xFD, 0xFE, 0x01]
@@ -148,7 +149,19 @@ class Tally:
         self.examples.setdefault(k, str(exc)[:160])
 
 
+def _time_parse(data: bytes, final: bool, chunks) -> float:
+    p = FastParser()
+    t = time.perf_counter()
+    if chunks is None:
+        p.parse(data, final=final)
+    else:
+        for c in chunks:
+            p.parse(c)
+    return time.perf_counter() - t
+
+
 def fuzz_decoder(n_cases: int, seed: int, hang_s: float, tally: Tally) -> None:
+    _vector_tables()  # built once per process (~0.2 s): not a per-input cost
     rng = random.Random(seed)
     pool = _frame_pool(seed)
     t0 = time.monotonic()
@@ -196,7 +209,9 @@ def fuzz_decoder(n_cases: int, seed: int, hang_s: float, tally: Tally) -> None:
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0)
             tally.cases += 1
-        if len(data) >= 1024:
+        if len(data) >= 1024 and dt * 1e6 / len(data) > tally.worst_us_per_byte:
+            # a new worst: time it again (best of 3) so that a scheduler pause is not taken for cost
+            dt = min([dt] + [_time_parse(data, final, chunks) for _ in range(2)])
             tally.worst_us_per_byte = max(tally.worst_us_per_byte, dt * 1e6 / len(data))
         if want:
             got = {bytes(m.get_msgbuf()) for m in out}
@@ -258,7 +273,7 @@ def run_atheris(runs: int, hang_s: float, tally: Tally) -> str:
     if "ERROR: libFuzzer: timeout" in proc.stderr:
         tally.hangs += 1
     tally.cases += st["cases"]
-    tally.worst_us_per_byte = max(tally.worst_us_per_byte, st["worst_us_per_byte"])
+    # (its timings are of coverage-instrumented code: not used for worst_us_per_byte)
     for k, v in st["crashes"].items():
         tally.crashes[("decoder/atheris", k)] += v
     return f"atheris: {st['cases']} coverage-guided cases, {sum(st['crashes'].values())} crashes"
@@ -292,7 +307,7 @@ def fuzz_logs(n_cases: int, seed: int, max_bytes: int, hang_s: float, tally: Tal
     rng = random.Random(seed + 1)
     notes = []
     suffix = {"tlog": ".tlog", "ulog": ".ulg", "dataflash": ".bin"}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, open(os.devnull, "w") as devnull:
         for kind, bases in _log_bases(max_bytes).items():
             if not bases:
                 notes.append(f"{kind}: no base log found (tests/data, ../shared/data/real): skipped")
@@ -305,7 +320,8 @@ def fuzz_logs(n_cases: int, seed: int, max_bytes: int, hang_s: float, tally: Tal
                 path.write_bytes(_mutate(base, rng) if case else base)
                 signal.setitimer(signal.ITIMER_REAL, hang_s)
                 try:
-                    read_log(path)
+                    with contextlib.redirect_stdout(devnull):  # pymavlink prints each bad DataFlash header
+                        read_log(path)
                 except Hang:
                     tally.hangs += 1
                 except TelemetryError:

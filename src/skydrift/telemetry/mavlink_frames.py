@@ -67,6 +67,7 @@ def x25_crc(data: bytes) -> int:
 _MAX_CRC_LEN = 10 - 1 + 255  # header after the marker + payload
 #: Below this many bytes left, the byte-by-byte path is cheaper than setting up the vector scan.
 _VECTOR_MIN_BYTES = 128
+_PREFIX_NUMPY_MIN_BYTES = 4096
 #: On a stream, a frame of unknown id is decided once this many bytes from its start are in.
 _UNKNOWN_LOOKAHEAD = 2 * (_MAX_CRC_LEN + 3 + SIGNATURE_LEN)
 _CRC_TAB = [binascii.crc_hqx(bytes([x]), 0) for x in range(256)]
@@ -103,6 +104,15 @@ def _prefix_states(reflected: bytes, vec: dict) -> np.ndarray:
     """
     zt, tab = vec["zt"], vec["tab"]
     n = len(reflected)
+    if n < _PREFIX_NUMPY_MIN_BYTES:  # a plain loop (~0.2 µs per byte) beats ~100 small numpy calls
+        ptab = _CRC_TAB
+        st = 0
+        out = [0]
+        append = out.append
+        for b in reflected:
+            st = ((st << 8) & 0xFFFF) ^ ptab[(st >> 8) ^ b]
+            append(st)
+        return np.array(out, dtype=np.int32)
     bsz = int(min(64, max(8, math.isqrt(n) // 2)))
     nb = max(1, -(-n // bsz))
     t2 = np.zeros(nb * bsz, dtype=np.int32)
