@@ -6,14 +6,15 @@ forwards every datagram to ``skydrift monitor udpin:127.0.0.1:PORT`` from one so
 vehicle's address as the monitor sees it).  In the attacked runs other sockets (strangers)
 send at the same time:
 
-* crafted datagrams: a HEARTBEAT behind 265 x 0xFD, repeated, 10 KB/s;
+* crafted datagrams: a (ground station's) HEARTBEAT behind 265 x 0xFD, repeated, 10 KB/s;
 * a garbage flood of start markers and plausible headers (~100 KB/s);
 * a rogue autopilot HEARTBEAT of sysid 77, sent first (before the vehicle) and then at 1 Hz;
-* a second source using the vehicle's sysid 1 (its heartbeat and replays of its datagrams);
+* a second source using the vehicle's sysid 1, from its first datagram on (its heartbeat and
+  replays of its datagrams 2 s late);
 * phantom-vehicle junk: CRC-valid frames from random sysids that never send a heartbeat.
 
-Each mode (default, ``--all-vehicles``) runs once clean and once attacked, with ``--jsonl`` and
-``--stats-json``.  Measured:
+Each mode (default with ``--sysid 1``: the operator names the vehicle; ``--all-vehicles``) runs
+once clean and once attacked, with ``--jsonl`` and ``--stats-json``.  Measured:
 
 * ``vehicle_samples_lost_pct``: samples of the vehicle (sysid 1) scored in the attacked run
   fewer than in the clean one, in % of the clean run (worst mode);
@@ -21,8 +22,9 @@ Each mode (default, ``--all-vehicles``) runs once clean and once attacked, with 
   seconds: on the vehicle clock (``t_boot_s``), plus the extra wall-clock lag between a
   sample's arrival and the warning line appearing, times the stream speed (worst mode;
   ``inf`` when the attacked run does not warn while the clean one does);
-* ``commands_to_strangers``: frames the monitor sent to any stranger's address, plus
-  commands sent to the vehicle's address but targeted at another sysid.
+* ``commands_to_strangers``: frames the monitor sent to any stranger's address (with
+  ``--all-vehicles`` the rogue, a vehicle by its heartbeats, is not counted), plus commands
+  sent to the vehicle's address but targeted at another sysid.
 
 The monitor is the CLI of the source tree used (``--src``, default this checkout's src/).
 
@@ -102,7 +104,9 @@ class Attackers:
         twin = mavlink2.MAVLink(None, srcSystem=VEHICLE_SYSID, srcComponent=1)
         self.twin_hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
                                                           157, 6 << 16, 4, 3).pack(twin)
-        unit = b"\xfd" * 265 + self.rogue_hb
+        gcs = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        gcs_hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3)
+        unit = b"\xfd" * 265 + gcs_hb.pack(gcs)
         self.crafted = (unit * (10_000 // len(unit) + 1))[:10_000]
         self.history: list[tuple[float, bytes]] = []  # the vehicle's datagrams, for the twin's replays
         self._next = dict.fromkeys(self.socks, 0.0)
@@ -133,7 +137,7 @@ class Attackers:
         if now >= nx["rogue"]:
             self.send("rogue", self.rogue_hb)
             nx["rogue"] = now + 1.0
-        if now >= nx["twin"]:
+        if now >= nx["twin"] and self.history:  # a second source: it appears after the vehicle
             self.send("twin", self.twin_hb)
             old = [d for t, d in self.history if t < now - 2.0][-5:]
             for d in old:
@@ -172,8 +176,7 @@ def run_once(src: Path, profile: Path, work: Path, tag: str, speed: float, all_v
         p.unlink(missing_ok=True)
     cmd = ["monitor", f"udpin:127.0.0.1:{mport}", "--profile", str(profile), "--jsonl", str(jsonl),
            "--stats-json", str(stats), "--exit-on-idle", "3", "--no-live", "--heartbeat-timeout", "60"]
-    if all_vehicles:
-        cmd.append("--all-vehicles")
+    cmd += ["--all-vehicles"] if all_vehicles else ["--sysid", str(VEHICLE_SYSID)]
     mon = subprocess.Popen(_cli(src, *cmd), env=_env(src), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     err_lines: list[str] = []
     ready = threading.Event()
@@ -287,7 +290,7 @@ def _t_boot(w: dict | None) -> float:
 def _lag(w: dict | None, seen_wall: float | None) -> float:
     if not w or seen_wall is None:
         return math.nan
-    t = w.get("t_arrival_s")
+    t = w.get("t_unix_s", w.get("t_arrival_s"))  # the triggering sample's arrival (UNIX s)
     return seen_wall - float(t) if isinstance(t, (int, float)) else math.nan
 
 
@@ -318,7 +321,9 @@ def main() -> None:
                 if not (math.isnan(att["first_warning_lag_s"]) or math.isnan(base["first_warning_lag_s"])):
                     d += max(0.0, att["first_warning_lag_s"] - base["first_warning_lag_s"]) * args.speed
                 delay = max(delay, d)
-        strangers += sum(att["to_strangers"].values()) + att["to_vehicle_other_sysid"]
+        # with --all-vehicles the rogue is a vehicle by its heartbeats: monitoring it is what was asked
+        strangers += sum(v for k, v in att["to_strangers"].items() if not (all_v and k == "rogue"))
+        strangers += att["to_vehicle_other_sysid"]
         print(f"{mode}: samples clean {base['samples']} attacked {att['samples']}, first warning t_boot "
               f"{base['first_warning_t_boot_s']:.2f} / {att['first_warning_t_boot_s']:.2f} s, "
               f"sent to strangers {att['to_strangers']} + {att['to_vehicle_other_sysid']} commands for other sysids",

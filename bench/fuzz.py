@@ -9,7 +9,8 @@ headers: the worst case of resynchronisation).  When atheris is installed, a cov
 run of ``--atheris-runs`` inputs is added (in a child process: libFuzzer exits the process
 when done).  Any exception is a crash; a case over ``--hang-s`` is a hang.
 ``worst_us_per_byte`` is the worst decode time per byte over the cases of at least 1 KiB
-(below that the fixed cost of a call dominates).  Reference numbers on valid traffic:
+(below that the fixed cost of a call dominates), in CPU time of the process (other load on
+the machine does not count), a new worst re-timed as the best of 3.  Reference numbers on valid traffic:
 µs/frame of FastParser and of pymavlink's ``parse_buffer`` on the same stream.
 
 Logs (``skydrift.telemetry.logs.read_log``): ``--log-cases`` mutated files (default 10,000)
@@ -151,13 +152,13 @@ class Tally:
 
 def _time_parse(data: bytes, final: bool, chunks) -> float:
     p = FastParser()
-    t = time.perf_counter()
+    t = time.process_time()
     if chunks is None:
         p.parse(data, final=final)
     else:
         for c in chunks:
             p.parse(c)
-    return time.perf_counter() - t
+    return time.process_time() - t
 
 
 def fuzz_decoder(n_cases: int, seed: int, hang_s: float, tally: Tally) -> None:
@@ -192,14 +193,14 @@ def fuzz_decoder(n_cases: int, seed: int, hang_s: float, tally: Tally) -> None:
         signal.setitimer(signal.ITIMER_REAL, hang_s)
         try:
             p = FastParser()
-            t = time.perf_counter()
+            t = time.process_time()  # CPU time: the machine's other load does not count as cost
             if chunks is None:
                 out = p.parse(data, final=final)
             else:
                 out = []
                 for c in chunks:
                     out += p.parse(c)
-            dt = time.perf_counter() - t
+            dt = time.process_time() - t
         except Hang:
             tally.hangs += 1
             continue
@@ -346,7 +347,7 @@ def valid_traffic_reference(seed: int) -> str:
     for name in ("fast", "pymavlink"):
         times = []
         for _ in range(5):
-            t = time.perf_counter()
+            t = time.process_time()
             if name == "fast":
                 p = FastParser()
                 for d in dgrams:
@@ -356,7 +357,7 @@ def valid_traffic_reference(seed: int) -> str:
                 m.robust_parsing = True
                 for d in dgrams:
                     m.parse_buffer(d)
-            times.append(time.perf_counter() - t)
+            times.append(time.process_time() - t)
         best[name] = min(times) * 1e6 / n_frames
     return f"valid traffic: FastParser {best['fast']:.2f} µs/frame, pymavlink parse_buffer {best['pymavlink']:.2f} µs/frame"
 
