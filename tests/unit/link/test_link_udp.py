@@ -221,3 +221,26 @@ def test_signing_key_files(tmp_path):
         load_signing_key(tmp_path / "missing.key")
     with pytest.raises(TelemetryError, match="32 bytes"):
         MavlinkLink("udpin:127.0.0.1:0", signing_key=b"short")
+
+
+def test_tcp_stream_keeps_frames_cut_by_reads_and_names_the_endpoint_as_source():
+    server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    server.bind(("127.0.0.1", 0))
+    server.listen(1)
+    endpoint = f"tcp:127.0.0.1:{server.getsockname()[1]}"
+    link = MavlinkLink(endpoint)
+    conn, _ = server.accept()
+    frames = [heartbeat(seq=0)] + [attitude(k, seq=k + 1) for k in range(30)]
+    stream = b"".join(frames)
+    try:
+        for k in range(0, len(stream), 5):  # 5-byte writes: almost every frame is cut by a read boundary
+            conn.sendall(stream[k : k + 5])
+            time.sleep(0.0005)
+        got = _drain(link, len(frames))
+    finally:
+        link.close()
+        conn.close()
+        server.close()
+    assert [bytes(m.get_msgbuf()) for m, _, _ in got] == frames
+    assert {src for _, _, src in got} == {endpoint}
+    assert link.stats.to_dict()["sources"][endpoint]["seq_lost"] == 0
