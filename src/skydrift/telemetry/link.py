@@ -123,12 +123,28 @@ class Received(NamedTuple):
     source: Hashable
 
 
+_MAV_TYPES = frozenset(mavlink2.enums["MAV_TYPE"]) - {max(mavlink2.enums["MAV_TYPE"])}  # minus the _ENUM_END entry
+_MAV_AUTOPILOTS = frozenset(mavlink2.enums["MAV_AUTOPILOT"]) - {max(mavlink2.enums["MAV_AUTOPILOT"])}
+_MAV_STATES = frozenset(mavlink2.enums["MAV_STATE"]) - {max(mavlink2.enums["MAV_STATE"])}
+
+
 def is_vehicle_heartbeat(msg) -> bool:
-    """True for a HEARTBEAT sent by an autopilot (not a GCS, camera, gimbal, ...)."""
+    """True for a HEARTBEAT sent by an autopilot (not a GCS, camera, gimbal, ...).
+
+    Its fields must also be plausible: ``mavlink_version`` 3 (set by every MAVLink
+    library), ``type``, ``autopilot`` and ``system_status`` values the protocol defines.
+    A 16-bit CRC lets about one in 65,536 junk start markers pass as a frame; a flood of
+    junk thus yields HEARTBEATs from random sysids, and these checks keep them from
+    passing as vehicles (nothing is ever sent to a system on such a heartbeat).
+    """
     return (
         msg.get_type() == "HEARTBEAT"
+        and msg.mavlink_version == 3
         and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
+        and msg.autopilot in _MAV_AUTOPILOTS
+        and msg.type in _MAV_TYPES
         and msg.type not in _NON_VEHICLE_TYPES
+        and msg.system_status in _MAV_STATES
     )
 
 

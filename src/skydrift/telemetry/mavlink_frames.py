@@ -68,6 +68,8 @@ _MAX_CRC_LEN = 10 - 1 + 255  # header after the marker + payload
 #: Below this many bytes left, the byte-by-byte path is cheaper than setting up the vector scan.
 _VECTOR_MIN_BYTES = 128
 _PREFIX_NUMPY_MIN_BYTES = 4096
+# rough costs (µs, measured here) that choose between one CRC per candidate and the prefix states
+_CRC_CALL_US, _CRC_BYTE_US, _PREFIX_BYTE_US = 0.4, 0.006, 0.3
 #: On a stream, a frame of unknown id is decided once this many bytes from its start are in.
 _UNKNOWN_LOOKAHEAD = 2 * (_MAX_CRC_LEN + 3 + SIGNATURE_LEN)
 _CRC_TAB = [binascii.crc_hqx(bytes([x]), 0) for x in range(256)]
@@ -441,15 +443,25 @@ class FastParser:
         ids = vec["ids"]
         k = np.minimum(np.searchsorted(ids, msgid), len(ids) - 1)
         known = ids[k] == msgid
-        prefix = _prefix_states(buf.translate(_REV8), vec)
-        x = 0xFFFF ^ prefix[c + 1]
-        zt = vec["zt"]
-        span = np.clip(crc_at - c - 1, 0, _MAX_CRC_LEN)
-        st = zt[span, x & 0xFF] ^ zt[span, 256 + (x >> 8)] ^ prefix[crc_at]
-        st = ((st << 8) & 0xFFFF) ^ vec["tab"][(st >> 8) ^ vec["extra"][k]]
+        # the CRC state over [c + 1, crc_at) of every complete candidate of a known id
+        sel = np.flatnonzero(known & complete)
+        lo, hi = c[sel] + 1, crc_at[sel]
+        reflected = buf.translate(_REV8)
+        if len(sel) * _CRC_CALL_US + int(np.sum(hi - lo)) * _CRC_BYTE_US < _PREFIX_BYTE_US * n:
+            # few or short candidates: one C CRC each is cheaper than the prefix states
+            crc_hqx = binascii.crc_hqx
+            st = np.array([crc_hqx(reflected[x:y], 0xFFFF) for x, y in zip(lo.tolist(), hi.tolist())], dtype=np.int32)
+        else:
+            prefix = _prefix_states(reflected, vec)
+            x = 0xFFFF ^ prefix[lo]
+            zt = vec["zt"]
+            span = hi - lo
+            st = zt[span, x & 0xFF] ^ zt[span, 256 + (x >> 8)] ^ prefix[hi]
+        st = ((st << 8) & 0xFFFF) ^ vec["tab"][(st >> 8) ^ vec["extra"][k[sel]]]
         rev8 = vec["rev8"]
         calc = (rev8[st & 0xFF] << 8) | rev8[st >> 8]
-        valid_known = known & complete & (calc == (a[crc_at] | (a[crc_at + 1] << 8)))
+        valid_known = np.zeros(len(c), dtype=bool)
+        valid_known[sel] = calc == (a[hi] | (a[hi + 1] << 8))
         vk = c[valid_known]
         next_vk = np.append(vk, n)[np.searchsorted(vk, c + 1)]
         end_c = np.minimum(end, n)

@@ -244,3 +244,28 @@ def test_tcp_stream_keeps_frames_cut_by_reads_and_names_the_endpoint_as_source()
     assert [bytes(m.get_msgbuf()) for m, _, _ in got] == frames
     assert {src for _, _, src in got} == {endpoint}
     assert link.stats.to_dict()["sources"][endpoint]["seq_lost"] == 0
+
+
+def test_an_implausible_heartbeat_does_not_make_a_vehicle(udp_socket):
+    from linkframes import pack
+
+    from skydrift.telemetry.link import is_vehicle_heartbeat
+
+    junk_like = [  # CRC-valid HEARTBEATs with fields no autopilot sends (what junk floods produce)
+        mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 0xFD),  # mavlink_version is always 3
+        mavlink2.MAVLink_heartbeat_message(200, 12, 0, 0, 4, 3),  # no such MAV_TYPE
+        mavlink2.MAVLink_heartbeat_message(2, 99, 0, 0, 4, 3),  # no such MAV_AUTOPILOT
+        mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 77, 3),  # no such MAV_STATE
+    ]
+    parser = mavlink2.MAVLink(None)
+    assert is_vehicle_heartbeat(parser.parse_buffer(heartbeat(sysid=5))[0])
+    link = MavlinkLink("udpin:127.0.0.1:0")
+    flood = udp_socket()
+    for k, m in enumerate(junk_like):
+        frame = pack(m, sysid=100 + k)
+        assert not is_vehicle_heartbeat(parser.parse_buffer(frame)[0])
+        flood.sendto(frame, link.local_address)
+    assert len(_drain(link, len(junk_like))) == len(junk_like)
+    assert all(link.request_streams(100 + k, 1, ["ATTITUDE"], 10.0) == [] for k in range(len(junk_like)))
+    link.close()
+    assert _recv_all(flood) == []
