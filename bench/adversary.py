@@ -175,7 +175,7 @@ def run_once(src: Path, profile: Path, work: Path, tag: str, speed: float, all_v
     for p in (jsonl, stats):
         p.unlink(missing_ok=True)
     cmd = ["monitor", f"udpin:127.0.0.1:{mport}", "--profile", str(profile), "--jsonl", str(jsonl),
-           "--stats-json", str(stats), "--exit-on-idle", "3", "--no-live", "--heartbeat-timeout", "60"]
+           "--stats-json", str(stats), "--exit-on-idle", "3", "--no-live", "--heartbeat-timeout", "600"]
     cmd += ["--all-vehicles"] if all_vehicles else ["--sysid", str(VEHICLE_SYSID)]
     mon = subprocess.Popen(_cli(src, *cmd), env=_env(src), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     err_lines: list[str] = []
