@@ -18,7 +18,7 @@ import json
 import logging
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 import typer
@@ -32,7 +32,7 @@ from ..alignment.rate import not_scored_reason
 from ..detector import StabilityDriftDetector
 from ..drift import GROUP_NAMES
 from ..errors import ProfileMismatchError, SkydriftError
-from ..profile import VehicleProfile
+from ..profile import RULES, VehicleProfile
 from ..report import group_shares, plot_report, write_html
 
 log = logging.getLogger(__name__)
@@ -96,7 +96,7 @@ def write_drift_csv(path: Path, data: Any, result: Any) -> Path:
 
 
 def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool = True, html: bool = False,
-                console: Console | None = None, progress: bool = False) -> dict[str, Any]:
+                console: Console | None = None, progress: bool = False, rule: str | None = None) -> dict[str, Any]:
     """Read, detect and write the outputs; returns the summary dict.
 
     Raises ``SkydriftError`` / ``ValueError``; ``NotScoredError`` (after writing
@@ -108,7 +108,7 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     reason = scorable_reason(profile, data)
     if reason is None:
         try:
-            result = StabilityDriftDetector(profile).run(data.samples)
+            result = StabilityDriftDetector(profile, rule=rule).run(data.samples)
         except ProfileMismatchError as exc:
             reason = f"not scored: {exc}"
     out.mkdir(parents=True, exist_ok=True)
@@ -126,6 +126,13 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     summary = _base_summary(log_path, profile_path, data)
     summary.update({
         "scored": True,
+        "rule": result.rule,
+        "statistic_limit": result.statistic_limit,
+        "groups": list(result.groups),
+        "absent_groups": list(result.absent_groups),
+        "estimator_corrections": int(result.corrections.sum()) if result.corrections is not None else None,
+        "paper_rule": {"threshold": result.threshold, "n_warnings": len(result.paper_warnings),
+                       "first_warning_t_s": result.paper_warnings[0].t_s if result.paper_warnings else None},
         "threshold": result.threshold,
         "max_sd": float(np.nanmax(result.sd)) if np.isfinite(result.sd).any() else None,
         "n_warnings": len(warnings),
@@ -137,9 +144,12 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     summary = _clean(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     if figure or html:
-        png = plot_report(data, result, out / "report.png")
+        persistence = float(profile.min_duration_s)
+        plot_report(data, result, out / "report.png", persistence_s=persistence)
         if html:
-            write_html(out / "report.html", png=png, summary={k: v for k, v in summary.items() if k != "reader_stats"} | {"reader_stats": data.stats}, warnings=warnings)
+            write_html(out / "report.html", data=data, result=result, persistence_s=persistence,
+                       summary={k: v for k, v in summary.items() if k != "reader_stats"} | {"reader_stats": data.stats},
+                       warnings=warnings)
     summary["_result"] = result
     summary["_data"] = data
     return summary
@@ -183,11 +193,16 @@ def register(app: typer.Typer) -> None:
         html: bool = typer.Option(False, "--html/--no-html", help="Also write a self-contained report.html."),
         figure: bool = typer.Option(True, "--figure/--no-figure", help="Draw report.png."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar while reading."),
+        rule: Optional[str] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's. The paper rule's SD and warnings are reported in both."),
     ) -> None:
         """Run the stability-drift detector over a flight log and write warnings, SD_t and a report."""
         console = Console(stderr=True)
+        if rule is not None and rule not in RULES:
+            console.print(f"[red]error:[/red] --rule must be one of {', '.join(RULES)}, got {escape(rule)}")
+            raise typer.Exit(EXIT_UNUSABLE)
         try:
-            summary = analyze_log(log_file, profile, out, figure=figure, html=html, console=console, progress=progress)
+            summary = analyze_log(log_file, profile, out, figure=figure, html=html, console=console, progress=progress,
+                                  rule=rule)
         except NotScoredError as exc:
             console.print("[bold red]error:[/bold red]", escape(f"{log_file.name}: {exc}"), soft_wrap=True)
             raise typer.Exit(EXIT_UNUSABLE)
@@ -210,11 +225,15 @@ def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, ou
     t.add_column("value")
     s = data.samples
     t.add_row("log", f"{data.kind} ({data.autopilot}), {len(s)} airborne samples, {s.duration_s:.1f} s, {summary['sample_rate_hz']:.1f} Hz")
-    t.add_row("threshold T", f"{result.threshold:.4g}")
-    t.add_row("max SD", "–" if summary["max_sd"] is None else f"{summary['max_sd']:.4g}")
+    t.add_row("rule", result.rule + (f" (CUSUM limit h = {result.statistic_limit:.3g})" if result.rule == "default" else ""))
+    if result.absent_groups:
+        t.add_row("absent groups", ", ".join(result.absent_groups) + " (no streams in this log)")
+    t.add_row("paper rule", f"T {result.threshold:.4g}, max SD " + ("–" if summary["max_sd"] is None else f"{summary['max_sd']:.4g}")
+              + f", {len(result.paper_warnings)} warning(s)")
     t.add_row("warnings", str(len(result.warnings)))
     for w in result.warnings[:10]:
-        t.add_row("", f"t = {w.t_s:.2f} s (boot {w.t_boot_s:.2f} s), SD {w.sd:.3g}, dominant {w.dominant}")
+        extra = f", regime unseen: {', '.join(w.regime_unseen)}" if w.regime_unseen else ""
+        t.add_row("", f"t = {w.t_s:.2f} s (boot {w.t_boot_s:.2f} s), group {w.group}{extra}")
     if len(result.warnings) > 10:
         t.add_row("", f"... {len(result.warnings) - 10} more in warnings.jsonl")
     skipped = {k: v for k, v in data.stats.items() if k in ("bad_data", "duplicates", "out_of_order", "non_finite", "gaps",

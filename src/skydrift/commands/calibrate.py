@@ -21,6 +21,7 @@ from rich.table import Table
 
 from ..calibration import calibrate
 from ..errors import SkydriftError, TelemetryError
+from ..profile import RULES
 from .analyze import read_with_progress
 
 log = logging.getLogger(__name__)
@@ -31,7 +32,8 @@ RATE_TOLERANCE = 0.25
 
 def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alpha: float = 2.5,
                    window_s: float | None = None, norm: str = "normalized", console: Console | None = None,
-                   progress: bool = False) -> tuple[Any, list[Any]]:
+                   progress: bool = False, rule: str = "default", false_alarms_per_hour: float | None = None,
+                   ) -> tuple[Any, list[Any]]:
     """Read ``logs``, calibrate, save to ``output``; returns (profile, LogData list)."""
     console = console or Console(stderr=True)
     datas = []
@@ -45,7 +47,9 @@ def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alp
     if ok and (max(ok) - min(ok)) / min(ok) > RATE_TOLERANCE:
         listing = ", ".join(f"{Path(d.source).name}: {r:.1f} Hz" for d, r in zip(datas, rates))
         raise TelemetryError(f"the logs have different state rates ({listing}); calibrate one profile per rate")
-    kwargs: dict[str, Any] = {"vehicle": vehicle, "alpha": alpha, "norm": norm}
+    kwargs: dict[str, Any] = {"vehicle": vehicle, "alpha": alpha, "norm": norm, "rule": rule}
+    if false_alarms_per_hour is not None:
+        kwargs["false_alarms_per_hour"] = false_alarms_per_hour
     if window_s is not None:
         kwargs["window_s"] = window_s
     profile = calibrate([d.samples for d in datas], sources=[str(p) for p in logs], **kwargs)
@@ -65,12 +69,18 @@ def register(app: typer.Typer) -> None:
         window_s: Optional[float] = typer.Option(None, "--window-s", help="SD window length (s); default: the calibration's."),
         norm: str = typer.Option("normalized", "--norm", help="Divergence norm: normalized or plain."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars while reading."),
+        rule: str = typer.Option("default", "--rule", help="Profile's rule: default (also calibrates the evidence groups and the CUSUM) or paper (eqs. 2-5 only)."),
+        false_alarms_per_hour: Optional[float] = typer.Option(None, "--false-alarms-per-hour", help="Default rule: false-alarm rate the CUSUM alarm level is set for (default 0.01 per flight hour)."),
     ) -> None:
         """Fit a vehicle profile (model parameters, nominal SD baseline, threshold) to nominal flight logs."""
         console = Console(stderr=True)
+        if rule not in RULES:
+            console.print(f"[red]error:[/red] --rule must be one of {', '.join(RULES)}, got {escape(rule)}")
+            raise typer.Exit(2)
         try:
             profile, datas = calibrate_logs(list(logs), output, vehicle=vehicle, alpha=alpha, window_s=window_s, norm=norm,
-                                            console=console, progress=progress)
+                                            console=console, progress=progress, rule=rule,
+                                            false_alarms_per_hour=false_alarms_per_hour)
         except (SkydriftError, ValueError, OSError) as exc:
             console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(2)
@@ -105,7 +115,13 @@ def _print(profile: Any, datas: list[Any], output: Path) -> None:
     p.add_row("mu_SD, sigma_SD", f"{profile.mu_sd:.4g}, {profile.sigma_sd:.4g}")
     p.add_row("alpha", f"{profile.alpha:g}")
     p.add_row("threshold T", f"{profile.threshold:.4g}")
-    p.add_row("warning persistence", f"{profile.min_duration_s:.2f} s (re-arm {profile.rearm_s:.1f} s)")
+    p.add_row("rule", profile.rule)
+    ev = profile.evidence
+    if ev is not None:
+        p.add_row("default rule groups", ", ".join(ev.group_names) + (f" (absent: {', '.join(ev.absent)})" if ev.absent else ""))
+        p.add_row("CUSUM alarm level h", f"{ev.alarm.h:.3g} sigma*s, {ev.alarm.expected_per_hour:.2g} false warnings/h expected "
+                  f"(asked {ev.alarm.target_per_hour:g}/h, {ev.alarm.nominal_hours * 60:.1f} nominal min)")
+    p.add_row("paper rule persistence", f"{profile.min_duration_s:.2f} s (re-arm {profile.rearm_s:.1f} s)")
     if "sd_max" in cal:
         p.add_row("max nominal SD", f"{cal['sd_max']:.4g}")
     if "nominal_duration_s" in cal:

@@ -15,6 +15,7 @@ import logging
 import math
 import signal
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
 from typing import Optional
 
@@ -27,8 +28,10 @@ from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
 from ..live.monitor import Monitor
 from ..live.run import STOP_SIGNALS, run
 from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
-from ..profile import VehicleProfile
+from ..live.web import FleetWebSink, parse_web_address
+from ..profile import RULES, VehicleProfile
 from ..telemetry.link import MavlinkLink
+from ..telemetry.signing import load_signing_key
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +110,11 @@ def monitor_command(
     live: Optional[bool] = typer.Option(None, "--live/--no-live", help="Live status table (default: when stderr is a terminal)."),
     rcvbuf: int = typer.Option(_DEFAULT_RCVBUF, "--rcvbuf", help="UDP socket receive buffer to ask for (bytes); capped by net.core.rmem_max."),
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the final monitor and link statistics to this JSON file."),
+    rule: Optional[str] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's."),
+    signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file (32 raw bytes, 64 hex characters, or a passphrase): incoming frames must be signed with it, what the monitor sends is signed."),
+    signing_link_id: int = typer.Option(0, "--signing-link-id", help="Link id used when signing what the monitor sends."),
+    reuse_port: bool = typer.Option(False, "--reuse-port", help="Share a udpin port another socket holds (SO_REUSEPORT); by default binding a taken port is an error."),
+    web: Optional[str] = typer.Option(None, "--web", help="Serve a live fleet page on HOST:PORT (e.g. 127.0.0.1:8080)."),
 ) -> None:
     """Monitor a live MAVLink link and warn of stability drift (IMU bias drift, control-loop timing jitter)."""
     console = Console(stderr=True)
@@ -116,6 +124,24 @@ def monitor_command(
         prof = VehicleProfile.load(profile)
     except (SkydriftError, ValueError, OSError, KeyError, TypeError) as exc:
         _fail(console, f"cannot use profile {profile}: {exc}")
+    if rule is not None:
+        if rule not in RULES:
+            _fail(console, f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
+        if rule == "default" and prof.evidence is None:
+            _fail(console, f"profile {profile} has no default-rule calibration; recalibrate with `skydrift calibrate` or use --rule paper")
+        prof = replace(prof, rule=rule)
+    key = None
+    if signing_key is not None:
+        try:
+            key = load_signing_key(signing_key)
+        except TelemetryError as exc:
+            _fail(console, str(exc))
+    web_addr = None
+    if web is not None:
+        try:
+            web_addr = parse_web_address(web)
+        except ValueError as exc:
+            _fail(console, f"--web: {exc}")
     if all_vehicles and sysid:
         _fail(console, "give either --sysid or --all-vehicles, not both")
     if rate_hz is not None and not (rate_hz > 0 and math.isfinite(rate_hz)):
@@ -123,7 +149,8 @@ def monitor_command(
 
     try:
         link = MavlinkLink(endpoint, baud=baud, read_only=read_only, record=record, rcvbuf_bytes=rcvbuf,
-                           decode_only=_decoded_types())
+                           decode_only=_decoded_types(), signing_key=key, signing_link_id=signing_link_id,
+                           reuse_port=reuse_port)
     except TelemetryError as exc:
         _fail(console, str(exc))
     monitor = None
@@ -162,6 +189,13 @@ def monitor_command(
             sinks.append(StatustextSink(link, min_interval_s=statustext_interval_s))
         if on_warning:
             sinks.append(CommandSink(on_warning))
+        if web_addr is not None:
+            try:
+                web_sink = FleetWebSink(*web_addr)
+            except OSError as exc:
+                _fail(console, f"--web {web}: {exc}")
+            sinks.append(web_sink)
+            console.print(f"fleet page on http://{web_addr[0]}:{web_sink.port}/")
         # Without --sysid: follow the autopilot that sends the state stream (a rogue heartbeat
         # sent first must not capture the monitor); every autopilot with --all-vehicles.
         monitor = Monitor(prof, vehicles, sinks, follow_one=not all_vehicles and not sysid,
