@@ -51,10 +51,12 @@ def test_nominal_flight_gives_no_warning_and_a_drift_does(profile):
     assert res.warnings, "a growing velocity inconsistency must raise a warning"
     ev = res.warnings[0]
     assert ev.t_s > attacked.t_s[500]
-    # default rule: the inconsistency is the estimator's position steps against its own velocity
-    assert ev.rule == "default" and ev.group == "kinematics" and ev.domain == "translational"
-    assert set(ev.contributions) == set(res.groups)
-    assert ev.contributions["kinematics"] == max(ev.contributions.values())
+    # default rule: the velocity no longer follows the model; the kinematic inconsistency it also
+    # causes is reported (kinematics is shown, not decided on: on real logs it is the estimator's GNSS corrections)
+    assert ev.rule == "default" and ev.group == "velocity" and ev.domain == "translational"
+    assert set(ev.contributions) == set(res.groups) and "kinematics" in ev.contributions
+    decided = {g: z for g, z in ev.contributions.items() if g != "kinematics"}
+    assert ev.contributions["velocity"] == max(decided.values())
     assert ev.statistic > ev.limit == pytest.approx(profile.evidence.alarm.h)
     assert json.loads(json.dumps(ev.to_dict()))["t_s"] == pytest.approx(ev.t_s)
     # the paper rule, as written (SD > T), on the same flight
