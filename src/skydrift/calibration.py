@@ -30,7 +30,7 @@ from .consistency import DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, g
 from .detector import StabilityDriftDetector
 from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
 from .errors import NotCalibratedError, SampleError
-from .evidence import Z_CAP, EvidenceModel, evidence_batch, fit_group_statistics
+from .evidence import ABRUPT_MARGIN, Z_CAP, EvidenceModel, evidence_batch, fit_group_statistics
 from .model import ModelParams, fit_model_params
 from .profile import RULES, VehicleProfile
 from .samples import SampleArrays, nominal_interval_s
@@ -297,7 +297,7 @@ class Calibrator:
         placeholder = sequential.AlarmLevel(1.0, self.false_alarms_per_hour, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0)
         dt_nom = 1.0 / profile.sample_rate_hz
         cap = sequential.DT_CAP_INTERVALS * dt_nom
-        peaks, hours = [], 0.0
+        peaks, hours, raw_max = [], 0.0, 0.0
         for i, (f, (gr, phi, sg)) in enumerate(zip(flights, preps)):
             others = [p for j, p in enumerate(preps) if j != i]
             sub = self._group_stats(others, k)[0] if len(preps) > 1 else stats
@@ -305,6 +305,8 @@ class Calibrator:
                 sub = stats
             model = EvidenceModel(sub, kin_scale, kappa, Z_CAP, placeholder, phi_max)
             tr = evidence_batch(model, gr, phi, sg, k)
+            if tr.raw_excess is not None and np.isfinite(tr.raw_excess).any():
+                raw_max = max(raw_max, float(np.nanmax(tr.raw_excess)))
             dt_c = np.minimum(np.where(gr.valid, f.dt_s, np.nan), cap)
             peaks.append(sequential.excursion_peaks(sequential.cusum_batch(tr.excess, dt_c, kappa, sg)))
             hours += f.duration_s / 3600.0
@@ -312,7 +314,8 @@ class Calibrator:
             notes.append("one calibration flight: the alarm level could not be cross-validated and may be too low")
         alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, self.false_alarms_per_hour,
                                            MIN_ALARM_EXCESS_S * (Z_CAP - kappa))
-        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent, sf_fit)
+        z_abrupt = max(ABRUPT_MARGIN * raw_max, 2.0 * Z_CAP)
+        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent, sf_fit, z_abrupt)
 
     @property
     def profile(self) -> VehicleProfile:

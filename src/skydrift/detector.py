@@ -396,7 +396,7 @@ class StabilityDriftDetector:
                     z = zb
             gz.append(z)
         x = max(gz[j] for j in self._ev_decide) if self._ev_decide else float("nan")
-        if x > ev.z_cap:
+        if ev.z_cap < x <= ev.z_abrupt:
             x = ev.z_cap
         self.group_excess = gz
         self.excess = x

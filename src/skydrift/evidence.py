@@ -49,6 +49,10 @@ Z_CAP = 10.0
 """The drift excess counts at most this much (sigma-equivalents) per second in the CUSUM:
 a single short burst (one GNSS step, one odd window) cannot reach the alarm level on
 its own; a slow attack keeps the excess up and does."""
+ABRUPT_MARGIN = 2.0
+"""An excess above this factor times the largest one seen in the (cross-validated) nominal
+flights — never below twice ``Z_CAP`` — is unprecedented: it counts in full, uncapped, so
+an abrupt fault (a motor failing) warns within a fraction of a second."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,7 @@ class EvidenceModel:
     absent : groups the calibration flights had no streams for.
     specific_force_fit : the accelerometer model (``consistency.SpecificForceFit``), None
         when the calibration flights had no accelerometer.
+    z_abrupt : above this excess the cap is lifted (``ABRUPT_MARGIN``); inf = never.
     """
 
     groups: tuple[GroupStatistics, ...]
@@ -121,6 +126,7 @@ class EvidenceModel:
     phi_max: tuple[float, ...]
     absent: tuple[str, ...] = field(default_factory=tuple)
     specific_force_fit: SpecificForceFit | None = None
+    z_abrupt: float = math.inf
 
     @property
     def group_names(self) -> tuple[str, ...]:
@@ -139,6 +145,7 @@ class EvidenceModel:
             "phi_max": list(self.phi_max),
             "absent": list(self.absent),
             "specific_force_fit": None if self.specific_force_fit is None else list(self.specific_force_fit.coef),
+            "z_abrupt": self.z_abrupt if math.isfinite(self.z_abrupt) else None,
         }
 
     @classmethod
@@ -153,7 +160,8 @@ class EvidenceModel:
                    z_cap=float(d["z_cap"]), alarm=AlarmLevel(**{k: float(v) for k, v in d["alarm"].items()}),
                    phi_max=tuple(float(x) for x in d["phi_max"]), absent=tuple(str(x) for x in d.get("absent", ())),
                    specific_force_fit=None if d.get("specific_force_fit") is None
-                   else SpecificForceFit(tuple(float(c) for c in d["specific_force_fit"])))
+                   else SpecificForceFit(tuple(float(c) for c in d["specific_force_fit"])),
+                   z_abrupt=math.inf if d.get("z_abrupt") is None else float(d["z_abrupt"]))
 
 
 @dataclass
@@ -165,7 +173,9 @@ class EvidenceTrace:
     groups : scored group names (present in the flight and calibrated).
     z : (N, G, 2) z-scores of (energy, shift) per group.
     group_z : (N, G) the larger of the two per group.
-    excess : (N,) drift excess Z_t = max over groups, capped at ``z_cap`` (NaN while windows fill).
+    excess : (N,) drift excess Z_t = max over the deciding groups, capped at ``z_cap`` unless it
+        exceeds ``z_abrupt`` (NaN while windows fill).
+    raw_excess : (N,) the same, never capped.
     absent : calibrated groups whose streams this flight lacks.
     """
 
@@ -174,6 +184,7 @@ class EvidenceTrace:
     group_z: Array
     excess: Array
     absent: tuple[str, ...]
+    raw_excess: Array | None = None
 
 
 def evidence_batch(model: EvidenceModel, gr: GroupResiduals, phi: Array, segment: NDArray[np.int64], k: int) -> EvidenceTrace:
@@ -193,10 +204,12 @@ def evidence_batch(model: EvidenceModel, gr: GroupResiduals, phi: Array, segment
         z = np.stack(zs, axis=1)
         with np.errstate(invalid="ignore"):
             group_z = np.max(z, axis=2)
-            excess = np.minimum(np.max(group_z[:, decide], axis=1), model.z_cap)
+            raw = np.max(group_z[:, decide], axis=1)
+            excess = np.where(raw > model.z_abrupt, raw, np.minimum(raw, model.z_cap))
     else:
         z, group_z, excess = np.zeros((n, 0, 2)), np.zeros((n, 0)), np.full(n, np.nan)
-    return EvidenceTrace(groups=tuple(names), z=z, group_z=group_z, excess=excess, absent=tuple(absent))
+        raw = excess
+    return EvidenceTrace(groups=tuple(names), z=z, group_z=group_z, excess=excess, absent=tuple(absent), raw_excess=raw)
 
 
 def fit_group_statistics(name: str, residual_sets: list[Array], phi_sets: list[Array], valid_sets: list[NDArray[np.bool_]],

@@ -277,6 +277,7 @@ class EvidenceSchema(_Strict):
     phi_max: tuple[_finite(0.0, 1e12), _finite(0.0, 1e12), _finite(0.0, 1e12), _finite(0.0, 1e12)]
     absent: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=16)] = []
     specific_force_fit: Optional[Annotated[list[_finite(-1e4, 1e4)], Field(min_length=7, max_length=7)]] = None
+    z_abrupt: Optional[_finite(hi=1e12, gt=0.0)] = None
 
 
 class ProfileSchema(BaseModel):

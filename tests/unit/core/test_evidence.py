@@ -136,3 +136,17 @@ def test_default_rule_streaming_equals_batch(seed, gap_at, bias):
     np.testing.assert_allclose(stat, res.statistic, rtol=1e-7, atol=1e-9)
     np.testing.assert_allclose(exc, res.excess, rtol=1e-7, atol=1e-9, equal_nan=True)
     assert [(e.t_s, e.group) for e in events] == [(e.t_s, e.group) for e in res.warnings]
+
+
+def test_an_abrupt_fault_warns_within_half_a_second():
+    # A motor failing: the body rate runs away from what the model predicts (the vehicle rolls).
+    f = model_flight(1500, seed=21, noise_scale=0.003, dt_jitter_s=0.002)
+    t = f.t_s - f.t_s[0]
+    w = f.omega_frd_rad_s.copy()
+    w[:, 0] += np.where(t > 20.0, 8.0 * (t - 20.0), 0.0)   # 8 rad/s^2 of unexplained roll acceleration
+    f = with_imu(replace(f, omega_frd_rad_s=w), seed=21)
+    ev = PROFILE.evidence
+    assert ev.z_abrupt >= 2 * ev.z_cap
+    r = StabilityDriftDetector(PROFILE).run(f)
+    assert r.warnings and r.warnings[0].t_s - f.t_s[0] >= 20.0
+    assert r.warnings[0].t_s - f.t_s[0] - 20.0 < 0.5
