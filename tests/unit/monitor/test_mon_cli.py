@@ -150,7 +150,7 @@ def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, free_udp_port,
     vehicle.join(timeout=10)
     assert result.exit_code == 0, result.output
     out = _text(result)
-    assert "link_lost sysid 4" in out and "link_resumed sysid 4" in out and "link_lost sysid 9" in out
+    assert "link_lost sysid 4" in out and "link_resumed sysid 4" in out and "link_lost sysid 9" in out, out
     st = json.loads((tmp_path / "stats.json").read_text())["monitor"]
     assert sorted(st["vehicles"]) == ["4", "9"]
     for sid in ("4", "9"):
