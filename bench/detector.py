@@ -17,7 +17,7 @@ import numpy as np
 from skydrift.calibration import calibrate
 from skydrift.detector import StabilityDriftDetector
 from skydrift.samples import SampleArrays
-from skydrift.synthetic import model_flight
+from skydrift.synthetic import model_flight, with_imu
 
 
 def best_of(fn, repeats: int) -> float:
@@ -30,9 +30,10 @@ def best_of(fn, repeats: int) -> float:
 
 
 def main() -> None:
-    nominal = [model_flight(3000, seed=s, noise_scale=0.003) for s in range(2)]
+    # with an accelerometer and gyro, so the default rule scores every group it has
+    nominal = [with_imu(model_flight(3000, seed=s, noise_scale=0.003), seed=s) for s in range(2)]
     profile = calibrate(nominal)
-    flight = model_flight(20_000, seed=7, noise_scale=0.003)
+    flight = with_imu(model_flight(20_000, seed=7, noise_scale=0.003), seed=7)
     samples = list(flight)
     det = StabilityDriftDetector(profile)
 

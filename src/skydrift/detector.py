@@ -187,13 +187,20 @@ class StabilityDriftDetector:
         if self._ev is not None:
             ev = self._ev
             self._ev_names = ev.group_names
-            self._ev_slices = []
-            j = 0
+            # flat streaming layout: residual source index and scale coefficients per component
+            src_at = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9, "kinematics": 12, "specific_force": 15,
+                      "angular_rate": 18}
+            self._ev_comp = []
+            self._ev_group_start = []
             for g in ev.groups:
-                self._ev_slices.append((j, g.dim))
-                j += 1 + g.dim
-            self._ev_width = j
-            self._ev_betas = [[sc.beta for sc in g.scales] for g in ev.groups]
+                if g.dim != 3 or g.name not in src_at:
+                    raise NotCalibratedError(f"the streaming detector has no residual source for group {g.name!r}")
+                self._ev_group_start.append(len(self._ev_comp))
+                for c, sc in enumerate(g.scales):
+                    b = tuple(float(x) for x in sc.beta)
+                    self._ev_comp.append((src_at[g.name] + c, *b, regime.SCALE_FLOOR * b[0]))
+            self._ev_width = len(self._ev_comp) + len(ev.groups)
+            self._dt_cap = sequential.DT_CAP_INTERVALS * self._nominal_dt
             self._ev_ref = [(g.mu[0], g.sigma[0], g.mu[1], g.sigma[1], g.name in SHIFT_GROUPS) for g in ev.groups]
             self._ev_decide = [j for j, g in enumerate(ev.group_names) if g not in REPORT_ONLY_GROUPS]
             self._hover = float(profile.model.hover_thrust)
@@ -343,64 +350,58 @@ class StabilityDriftDetector:
         return fired
 
     def _update_evidence(self, prev: Sample, cur: Sample, dt: float, r: list[float]) -> None:
-        """Default rule, one transition: group residuals -> window -> excess -> CUSUM."""
+        """Default rule, one transition: group residuals -> window -> excess -> CUSUM.
+
+        Written on flat Python lists (see ``_prepare_stream``): numpy's per-call cost on a
+        few 3-vectors would exceed the whole per-sample budget.
+        """
         ev = self._ev
         kin, sf, ar, _timing = transition_residuals(prev, cur, dt, self._kt, self._drag, self._nominal_dt, self._sf_coef)
         ks = ev.kinematic_scale_m
-        corr = False
-        if kin[0] == kin[0] and kin[1] == kin[1] and kin[2] == kin[2]:
-            kn = math.sqrt((kin[0] * kin[0] + kin[1] * kin[1] + kin[2] * kin[2]) / 3.0) / ks if ks > 0 else 0.0
-            corr = kn > CORRECTION_SIGMA
+        kn2 = kin[0] * kin[0] + kin[1] * kin[1] + kin[2] * kin[2]
+        corr = ks > 0 and kn2 / 3.0 > (CORRECTION_SIGMA * ks) ** 2
         rc0, rc1 = prev.est_reset_count, cur.est_reset_count
         if rc0 == rc0 and rc1 == rc1 and rc1 != rc0:
             corr = True
         if corr:
             self.n_corrections += 1
-        by_name = {
-            "position": r[0:3], "velocity": [0.0, 0.0, 0.0] if corr else r[3:6], "attitude": r[6:9], "rate": r[9:12],
-            "kinematics": [0.0, 0.0, 0.0] if corr else kin, "specific_force": sf, "angular_rate": ar,
-        }
-        phi = regime.features_one(cur, self._hover)
-        row: list[float] = []
-        for name, betas in zip(self._ev_names, self._ev_betas):
-            res = by_name[name]
-            if not (res[0] == res[0] and res[1] == res[1] and res[2] == res[2]):
-                res = [0.0, 0.0, 0.0]  # a missing input is neutral (counted in batch reports)
-            e = 0.0
-            us = []
-            for ri, b in zip(res, betas):
-                ms = b[0] + b[1] * phi[0] + b[2] * phi[1] + b[3] * phi[2] + b[4] * phi[3]
-                lo = regime.SCALE_FLOOR * b[0]
-                u = ri / math.sqrt(ms if ms > lo else lo)
-                us.append(u)
-                e += u * u
-            row.append(e)
-            row.extend(us)
+            r = r[:3] + [0.0, 0.0, 0.0] + r[6:]
+            kin = [0.0, 0.0, 0.0]
+        if not (sf[0] == sf[0] and sf[1] == sf[1] and sf[2] == sf[2]):
+            sf = [0.0, 0.0, 0.0]  # a missing input is neutral (the batch reports count it)
+        if not (ar[0] == ar[0] and ar[1] == ar[1] and ar[2] == ar[2]):
+            ar = [0.0, 0.0, 0.0]
+        src = r + kin + sf + ar
+        p0, p1, p2, p3 = regime.features_one(cur, self._hover)
+        sqrt = math.sqrt
+        us = [src[i] / sqrt(ms if ms > lo else lo)
+              for i, b0, b1, b2, b3, b4, lo in self._ev_comp
+              for ms in (b0 + b1 * p0 + b2 * p1 + b3 * p2 + b4 * p3,)]
+        row = us + [us[j] * us[j] + us[j + 1] * us[j + 1] + us[j + 2] * us[j + 2] for j in self._ev_group_start]
         win = self._ev_window
         win.update(row)
-        vals = win.values
         if not win.full:
             self.excess = float("nan")
             self.group_excess = [float("nan")] * len(self._ev_names)
             return
+        vals = win.values
         k = self._k
+        n_u = len(us)
         gz = []
-        for (j, dim), (mu_e, sg_e, mu_b, sg_b, shift) in zip(self._ev_slices, self._ev_ref):
-            z = (vals[j] / dim - mu_e) / sg_e
+        for g, (j, (mu_e, sg_e, mu_b, sg_b, shift)) in enumerate(zip(self._ev_group_start, self._ev_ref)):
+            z = (vals[n_u + g] / 3.0 - mu_e) / sg_e
             if shift:
-                m2 = 0.0
-                for v in vals[j + 1:j + 1 + dim]:
-                    m2 += v * v
-                zb = (k * m2 / dim - mu_b) / sg_b
+                a, b, c = vals[j], vals[j + 1], vals[j + 2]
+                zb = (k * (a * a + b * b + c * c) / 3.0 - mu_b) / sg_b
                 if zb > z:
                     z = zb
             gz.append(z)
-        x = max(gz[j] for j in self._ev_decide) if self._ev_decide else float("nan")
+        x = max([gz[j] for j in self._ev_decide]) if self._ev_decide else float("nan")
         if ev.z_cap < x <= ev.z_abrupt:
             x = ev.z_cap
         self.group_excess = gz
         self.excess = x
-        cap = sequential.DT_CAP_INTERVALS * self._nominal_dt
+        cap = self._dt_cap
         self._cusum.update(x, dt if dt < cap else cap)
 
     def _default_event(self, sample: Sample, start: float, paper_values: list[float]) -> WarningEvent:

@@ -152,21 +152,17 @@ class RollingMean:
     def update(self, values) -> None:
         """Push one value (a float, or a sequence of ``width`` floats)."""
         vals = values if self.width > 1 else (values,)
-        slot = self._buf[self._i]
-        s = self._sum
+        i = self._i
         if self._n == self.k:
-            for j in range(self.width):
-                s[j] += vals[j] - slot[j]
+            self._sum = [s + v - o for s, v, o in zip(self._sum, vals, self._buf[i])]
         else:
-            for j in range(self.width):
-                s[j] += vals[j]
+            self._sum = [s + v for s, v in zip(self._sum, vals)]
             self._n += 1
-        for j in range(self.width):
-            slot[j] = vals[j]
-        self._i = (self._i + 1) % self.k
+        self._buf[i] = vals
+        self._i = i + 1 if i + 1 < self.k else 0
         self._since_exact += 1
         if self._since_exact >= self.k and self._n == self.k:
-            self._sum = [math.fsum(row[j] for row in self._buf) for j in range(self.width)]
+            self._sum = [math.fsum(col) for col in zip(*self._buf)]
             self._since_exact = 0
 
     @property
