@@ -40,11 +40,16 @@ Array = NDArray[np.float64]
 STATS = ("energy", "shift")
 SHIFT_GROUPS = ("specific_force", "angular_rate")
 """Groups whose shift statistic is scored (see the module docstring)."""
-REPORT_ONLY_GROUPS = ("kinematics",)
-"""Groups computed and reported but not part of the decision: the estimator's position
+REPORT_ONLY_GROUPS = ("kinematics", "velocity")
+"""Groups computed and reported but not part of the decision.  The estimator's position
 against its own velocity breaks only through the estimator's corrections (GNSS fusion,
 resets), which are not flight dynamics and not attack evidence (PX4 SITL: nominal
-hovers show 5 s stretches of GNSS correction with kinematic energy 3-8 sigma)."""
+hovers show 5 s stretches of GNSS correction with kinematic energy 3-8 sigma); the
+velocity residual carries the same corrections (the estimator's velocity is pulled
+by each GNSS fusion: on PX4 SITL nominal hovers its energy reached 10 sigma against a
+calibration without aggressive flights).  Both are shown in every report; the attacks
+are decided by the groups whose streams they corrupt (specific force, angular rate)
+and by the rotational dynamics (attitude, rate)."""
 Z_CAP = 10.0
 """The drift excess counts at most this much (sigma-equivalents) per second in the CUSUM:
 a single short burst (one GNSS step, one odd window) cannot reach the alarm level on
