@@ -221,19 +221,22 @@ def build_timeline(data: Any, result: Any, *, title: str | None = None, persiste
     if t_range[1] <= t_range[0]:
         t_range = (t_range[0], t_range[0] + 1.0)
     groups = tuple(getattr(result, "groups", ()) or ())
-    gsd = np.asarray(getattr(result, "group_sd", np.zeros((len(t_s), 0))), dtype=float)
+    excess = getattr(result, "group_excess", None)  # the detector's default rule: per-group z (sigma-equivalents)
+    gsd = np.asarray(excess if excess is not None else getattr(result, "group_sd", np.zeros((len(t_s), 0))), dtype=float)
     gthr = getattr(result, "group_threshold", None)
-    if groups and gthr is not None:
+    if gsd.ndim == 2 and gthr is not None and gsd.shape[1] != len(np.atleast_1d(gthr)):
+        gthr = None
+    if groups and gthr is not None and gsd.ndim == 2 and gsd.shape[1] == len(groups):
         group_threshold = np.asarray(gthr, dtype=float)
     else:
         groups = OLD_GROUPS[: gsd.shape[1]] if gsd.ndim == 2 else ()
         group_threshold = None
     stat = getattr(result, "statistic", None)
-    if stat is not None and getattr(result, "statistic_limit", None) is not None:
+    if stat is not None and getattr(result, "statistic_limit", None) is not None and getattr(result, "rule", "default") != "paper":
         decision_kind = "statistic"
         decision = np.asarray(stat, dtype=float)
         limit = float(result.statistic_limit)
-        label = "decision statistic"
+        label = "CUSUM of the drift excess (sigma*s)"
     else:
         decision_kind = "time_above"
         tb = np.asarray(getattr(result, "t_boot_s", np.full(len(t_s), np.nan)), dtype=float)

@@ -19,7 +19,7 @@ def profile():
 @pytest.fixture(scope="session")
 def analysed(profile):
     data = make_log()
-    return data, StabilityDriftDetector(profile).run(data.samples)
+    return data, StabilityDriftDetector(profile, rule="paper").run(data.samples)  # the 0.1-shaped (paper rule) result
 
 
 @pytest.fixture(scope="session")
@@ -31,7 +31,7 @@ def grouped(analysed):
     with np.errstate(invalid="ignore"):
         ratio = g / thr
     stat = np.where(np.isfinite(ratio).any(axis=1), np.nanmax(np.where(np.isfinite(ratio), ratio, -np.inf), axis=1), 0.0)
-    warnings = [SimpleNamespace(**vars(w), group="velocity") for w in r.warnings]
+    warnings = [SimpleNamespace(**{**vars(w), "group": "velocity"}) for w in r.warnings]
     return data, SimpleNamespace(t_s=r.t_s, t_boot_s=r.t_boot_s, divergence=r.divergence, sd=r.sd, residuals=r.residuals,
                                  above=r.above, threshold=r.threshold, segment=r.segment, warnings=warnings,
                                  groups=("position", "velocity", "attitude", "rate"), group_sd=g, group_threshold=thr,
