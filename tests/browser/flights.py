@@ -24,6 +24,10 @@ def _subset(f: SampleArrays, keep: np.ndarray) -> SampleArrays:
     return SampleArrays(**kw)
 
 
+PERSISTENCE_S = 0.5
+"""Paper-rule persistence of the report fixtures (s), so the decision panel has a duration to show."""
+
+
 def make_log(attack: bool = True, t0_unix_s: float = 1.7e9, kind: str = "tlog", airborne_from: int = 200,
              airborne_to: int = 1800) -> LogData:
     f = model_flight(2000, seed=42, noise_scale=0.002)

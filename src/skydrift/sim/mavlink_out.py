@@ -174,6 +174,14 @@ def iter_packets(frames: MavlinkFrames) -> Iterator[tuple[int, bytes]]:
         yield ts, pack(mavlink2.MAVLink_attitude_message(tb, r, p_, y, wx, wy, wz))
         qi = q[i]
         yield ts, pack(mavlink2.MAVLink_attitude_quaternion_message(tb, qi[0], qi[1], qi[2], qi[3], wx, wy, wz, [0.0] * 4))
+        # The cycle's IMU readings go out before its position, so that a receiver pairing each
+        # state with the latest IMU reading at or before it pairs those of the same cycle.
+        sa, sg, mm = s_acc[i], s_gyr[i], mag_mg[i]
+        yield ts, pack(mavlink2.MAVLink_scaled_imu_message(tb, sa[0], sa[1], sa[2], sg[0], sg[1], sg[2], mm[0], mm[1], mm[2], 2500))
+        ac, gy, mg = imu_acc[i], imu_gyr[i], mag[i]
+        yield ts, pack(mavlink2.MAVLink_highres_imu_message(
+            tu, ac[0], ac[1], ac[2], gy[0], gy[1], gy[2], mg[0], mg[1], mg[2], pressure[i], 0.0, alt[i] + _HOME_ALT_AMSL_M,
+            25.0, 0x1FFF, 0))
         pi, vi = pos[i], vel[i]
         yield ts, pack(mavlink2.MAVLink_local_position_ned_message(tb, pi[0], pi[1], pi[2], vi[0], vi[1], vi[2]))
         rs = rate_sp[i]
@@ -183,12 +191,6 @@ def iter_packets(frames: MavlinkFrames) -> Iterator[tuple[int, bytes]]:
         yield ts, pack(mavlink2.MAVLink_servo_output_raw_message(
             tu & 0xFFFFFFFF, 0, pwm[0], pwm[1], pwm[2], pwm[3], *unused[:4], *unused))
         yield ts, pack(mavlink2.MAVLink_actuator_output_status_message(tu, 16, a + [900.0] * 12 + [0.0] * 16))
-        sa, sg, mm = s_acc[i], s_gyr[i], mag_mg[i]
-        yield ts, pack(mavlink2.MAVLink_scaled_imu_message(tb, sa[0], sa[1], sa[2], sg[0], sg[1], sg[2], mm[0], mm[1], mm[2], 2500))
-        ac, gy, mg = imu_acc[i], imu_gyr[i], mag[i]
-        yield ts, pack(mavlink2.MAVLink_highres_imu_message(
-            tu, ac[0], ac[1], ac[2], gy[0], gy[1], gy[2], mg[0], mg[1], mg[2], pressure[i], 0.0, alt[i] + _HOME_ALT_AMSL_M,
-            25.0, 0x1FFF, 0))
         st = status_at.get(i)
         if st is not None:
             rt, flags, resets = st

@@ -48,18 +48,12 @@ def test_nominal_flight_gives_no_warning_and_a_drift_does(profile):
     assert det.run(clean).warnings == []
     attacked = _with_velocity_bias(clean, start=500, c_m_s=6e-6)
     res = det.run(attacked)
-    assert res.warnings, "a growing velocity inconsistency must raise a warning"
-    ev = res.warnings[0]
-    assert ev.t_s > attacked.t_s[500]
-    # default rule: the velocity no longer follows the model; the kinematic inconsistency it also
-    # causes is reported (kinematics is shown, not decided on: on real logs it is the estimator's GNSS corrections)
-    assert ev.rule == "default" and ev.group == "velocity" and ev.domain == "translational"
-    assert set(ev.contributions) == set(res.groups) and "kinematics" in ev.contributions
-    decided = {g: z for g, z in ev.contributions.items() if g != "kinematics"}
-    assert ev.contributions["velocity"] == max(decided.values())
-    assert ev.statistic > ev.limit == pytest.approx(profile.evidence.alarm.h)
-    assert json.loads(json.dumps(ev.to_dict()))["t_s"] == pytest.approx(ev.t_s)
-    # the paper rule, as written (SD > T), on the same flight
+    # default rule: a drifting velocity *estimate* is an estimator inconsistency; the velocity and
+    # kinematics groups show it (report-only: on real logs they carry the estimator's GNSS corrections)
+    i = int(np.nanargmax(res.group_excess[:, res.groups.index("kinematics")]))
+    assert res.t_s[i] > attacked.t_s[500]
+    assert res.group_excess[i, res.groups.index("kinematics")] > profile.evidence.kappa
+    # the paper rule, as written (SD > T), warns on the same flight
     paper = StabilityDriftDetector(profile, rule="paper").run(attacked)
     assert paper.warnings == paper.paper_warnings == res.paper_warnings
     assert paper.warnings, "the paper rule also warns on this drift"

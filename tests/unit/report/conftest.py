@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from browser.flights import make_log, synthetic_profile  # tests/ is on sys.path (tests/conftest.py): one flight for unit and browser tests
+from browser.flights import PERSISTENCE_S, make_log, synthetic_profile  # tests/ is on sys.path (tests/conftest.py): one flight for unit and browser tests
 from skydrift.detector import StabilityDriftDetector
 
 
@@ -19,7 +20,8 @@ def profile():
 @pytest.fixture(scope="session")
 def analysed(profile):
     data = make_log()
-    return data, StabilityDriftDetector(profile, rule="paper").run(data.samples)  # the 0.1-shaped (paper rule) result
+    # the 0.1-shaped result: the paper rule, with a persistence so the decision panel has something to show
+    return data, StabilityDriftDetector(replace(profile, min_duration_s=PERSISTENCE_S), rule="paper").run(data.samples)
 
 
 @pytest.fixture(scope="session")

@@ -7,7 +7,8 @@ from matplotlib.image import imread
 from skydrift.report import build_timeline, plot_report, write_html
 from skydrift.report.timeline import headline, runs, start_text, time_above
 
-from browser.flights import make_log
+from browser.flights import PERSISTENCE_S, make_log
+
 
 
 def test_time_above_counts_the_persistence_on_the_given_clock():
@@ -33,7 +34,7 @@ def test_start_text_never_shows_a_boot_time_as_a_date():
 
 def test_timeline_of_an_old_result(analysed, profile):
     data, result = analysed
-    tl = build_timeline(data, result, persistence_s=profile.min_duration_s)
+    tl = build_timeline(data, result, persistence_s=PERSISTENCE_S)
     assert tl.scored and tl.warnings
     # one time axis spanning the whole log (ground included), not just the scored samples
     assert tl.t_range_s == (pytest.approx(data.all_samples.t_s[0]), pytest.approx(data.all_samples.t_s[-1]))
@@ -41,8 +42,8 @@ def test_timeline_of_an_old_result(analysed, profile):
     assert w["group"] == result.warnings[0].dominant and w["text"].startswith("skydrift: ")
     # the decision state explains the warning: it fires when the time above T reaches the persistence
     i = int(np.searchsorted(tl.t_s, w["t_s"]))
-    assert tl.decision[i] == pytest.approx(profile.min_duration_s, abs=0.05)
-    assert (tl.decision[:i] < profile.min_duration_s).all()
+    assert tl.decision[i] == pytest.approx(PERSISTENCE_S, abs=0.05)
+    assert (tl.decision[:i] < PERSISTENCE_S).all()
     reasons = {s.label for s in tl.not_scored}
     assert "on the ground / not airborne (test rule)" in reasons and "SD window filling" in reasons
     ground = [s for s in tl.not_scored if s.label.startswith("on the ground")]

@@ -69,11 +69,15 @@ def test_analyze_nominal_runs_and_writes_outputs(flights, profile_path, tmp_path
 
 def test_analyze_drift_warns_after_onset_and_fail_on_warning(flights, profile_path, tmp_path):
     out = tmp_path / "drift"
+    # A drifting velocity *estimate* (position and model unaffected) is an estimator inconsistency: the paper
+    # rule's state residual sees it; the default rule reports the velocity group but decides on sensor and
+    # rotational evidence (docs/method.md), so this check runs the paper rule.
     res = runner.invoke(app, ["analyze", str(flights["drift"]), "--profile", str(profile_path), "--out", str(out),
-                              "--no-progress", "--no-figure"])
+                              "--no-progress", "--no-figure", "--rule", "paper"])
     assert res.exit_code == 0, res.output
     lines = [json.loads(x) for x in (out / "warnings.jsonl").read_text().splitlines()]
     assert lines, "a drifting velocity estimate must be warned about"
+    assert json.loads((out / "summary.json").read_text())["rule"] == "paper"
     first = lines[0]
     for key in ("t_s", "t_boot_s", "sd", "threshold", "dominant", "t_unix_s"):
         assert key in first
@@ -82,7 +86,7 @@ def test_analyze_drift_warns_after_onset_and_fail_on_warning(flights, profile_pa
     assert first["t_s"] > 20.0
     assert not (out / "report.png").exists()
     res = runner.invoke(app, ["analyze", str(flights["drift"]), "--profile", str(profile_path), "--out", str(out),
-                              "--no-progress", "--no-figure", "--fail-on-warning"])
+                              "--no-progress", "--no-figure", "--fail-on-warning", "--rule", "paper"])
     assert res.exit_code == 1
 
 
