@@ -17,7 +17,8 @@ from .flights import make_log, synthetic_profile
 def report_page(tmp_path_factory):
     profile = synthetic_profile()
     data = make_log()
-    result = StabilityDriftDetector(profile).run(data.samples)
+    # the synthetic attack drifts the velocity estimate: the paper rule warns on it (the default rule reports it)
+    result = StabilityDriftDetector(profile, rule="paper").run(data.samples)
     assert result.warnings
     return write_html(tmp_path_factory.mktemp("report") / "report.html", data=data, result=result,
                       persistence_s=profile.min_duration_s, summary={"log": "synthetic"})
