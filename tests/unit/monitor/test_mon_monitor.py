@@ -57,7 +57,7 @@ def test_streaming_warnings_equal_batch_detector(profile, drift_flight):
     assert st.vehicles[1]["skipped_ground"] == n_settle
     d = warnings[0].to_dict()
     assert d["sysid"] == 1 and {"t_s", "sd", "threshold"} <= set(d)
-    assert d["sd"] > d["threshold"]
+    assert d["statistic"] > d["limit"]  # the rule's decision statistic beyond its alarm level
 
 
 def interleave(*streams):
