@@ -9,7 +9,6 @@ from __future__ import annotations
 import importlib
 import logging
 
-import click
 import typer
 from rich.console import Console
 from typer.core import TyperGroup
@@ -21,14 +20,18 @@ COMMAND_MODULES = ("simulate", "demo", "calibrate", "analyze", "monitor", "evalu
 log = logging.getLogger(__name__)
 
 
+# The click exception base behind typer's usage errors, found without importing click: recent typer
+# releases carry their own copy of click (and do not install the click package).
+_CLICK_EXCEPTION = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+
+
 class _Group(TyperGroup):
     """Exit status 3 for an internal error (a crash), never 1 ("warned" for ``--fail-on-warning``)."""
 
-    def invoke(self, ctx: click.Context):
+    def invoke(self, ctx):
         try:
             return super().invoke(ctx)
-        except (typer.Exit, typer.Abort, click.exceptions.Exit, click.exceptions.Abort, click.ClickException,
-                SystemExit, KeyboardInterrupt):
+        except (typer.Exit, typer.Abort, _CLICK_EXCEPTION, SystemExit, KeyboardInterrupt):
             raise
         except Exception as exc:  # noqa: BLE001 - the one place that turns a crash into its exit status
             log.debug("internal error", exc_info=True)
