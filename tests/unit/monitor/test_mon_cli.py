@@ -137,14 +137,17 @@ def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, free_udp_port,
 
     prof_path = profile.save(tmp_path / "profile.json")
     port = free_udp_port()
-    # two vehicles interleaved in one stream; 3 s of flight (0.375 s at 8x) missing: a link outage
+    # two vehicles interleaved in one stream; 5 s of flight (0.625 s at 8x) missing: a link outage
+    # well beyond the 0.25 s link timeout, so a loaded machine's scheduling cannot hide it
     a = encode_flight(short_drift_flight, sysid=4)
     b = encode_flight(nominal_flight.slice(0, len(short_drift_flight)), sysid=9, t0_unix_s=T0_UNIX_S + 0.004)
     stream = sorted(a + b, key=lambda p: p[0])
-    vehicle = Vehicle(stream, port, pause=(1.0, 4.0))
+    outage_s = 5.0
+    vehicle = Vehicle(stream, port, pause=(1.0, 1.0 + outage_s))
     vehicle.start()
     args = ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--all-vehicles", "--read-only",
-            "--exit-on-idle", "1.0", "--heartbeat-timeout", "10", "--no-live", "--all-samples", "--link-timeout", "0.25",
+            # the idle exit is far longer than the outage: a sender stalled by a loaded machine is not the end
+            "--exit-on-idle", "3.0", "--heartbeat-timeout", "10", "--no-live", "--all-samples", "--link-timeout", "0.25",
             "--stats-json", str(tmp_path / "stats.json"), "--jsonl", str(tmp_path / "w.jsonl")]
     result = CliRunner().invoke(app, args)
     vehicle.join(timeout=10)
@@ -155,10 +158,11 @@ def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, free_udp_port,
     assert sorted(st["vehicles"]) == ["4", "9"]
     for sid in ("4", "9"):
         v = st["vehicles"][sid]
-        # the outage, and the end of the stream before the monitor stops (not resumed)
-        assert v["link_losses"] == 2 and len(v["gaps_s"]) == 1
-        assert v["gaps_s"][0] == pytest.approx(3.0 / SPEED, abs=0.15)
-        assert v["samples"] == len(short_drift_flight) - int(3.0 / 0.02)
+        # the outage, and the end of the stream before the monitor stops (not resumed); a sender
+        # stalled by a loaded machine for more than the link timeout is a real (reported) loss too
+        assert v["link_losses"] == len(v["gaps_s"]) + 1 >= 2
+        assert [g for g in v["gaps_s"] if g == pytest.approx(outage_s / SPEED, abs=0.15)], v["gaps_s"]
+        assert v["samples"] == len(short_drift_flight) - int(outage_s / 0.02)
     warned = {json.loads(line)["sysid"] for line in (tmp_path / "w.jsonl").read_text().splitlines()}
     assert 4 in warned
 
