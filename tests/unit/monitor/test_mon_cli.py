@@ -161,7 +161,9 @@ def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, free_udp_port,
         # the outage, and the end of the stream before the monitor stops (not resumed); a sender
         # stalled by a loaded machine for more than the link timeout is a real (reported) loss too
         assert v["link_losses"] == len(v["gaps_s"]) + 1 >= 2
-        assert [g for g in v["gaps_s"] if g == pytest.approx(outage_s / SPEED, abs=0.15)], v["gaps_s"]
+        # the outage's gap on the arrival clock: beyond the link timeout, at most the outage (a sender thread
+        # that fell behind before it catches up after it, so the wall-clock gap can be shorter)
+        assert [g for g in v["gaps_s"] if 0.25 < g <= outage_s / SPEED + 0.15], v["gaps_s"]
         assert v["samples"] == len(short_drift_flight) - int(outage_s / 0.02)
     warned = {json.loads(line)["sysid"] for line in (tmp_path / "w.jsonl").read_text().splitlines()}
     assert 4 in warned
