@@ -20,9 +20,11 @@ class FakeLink:
     def __init__(self, msgs, with_source: bool):
         self.batches = [msgs[i:i + 50] for i in range(0, len(msgs), 50)]
         self.with_source = with_source
+        self.drained = threading.Event()  # set once the loop asked for more after the last batch
 
     def recv(self, timeout_s: float = 0.1):
         if not self.batches:
+            self.drained.set()
             threading.Event().wait(timeout_s)
             return []
         b = self.batches.pop(0)
@@ -55,12 +57,16 @@ def test_sighup_and_sigterm_stop_the_loop_cleanly(profile, nominal_flight, sig):
     msgs = decode(encode_flight(nominal_flight.slice(0, 100)))
     mon = Monitor(profile, airborne_only=False, clock=lambda: T0_UNIX_S)
     before = signal.getsignal(sig)
-    timer = threading.Timer(0.4, os.kill, (os.getpid(), sig))
-    timer.start()
-    try:
-        res = run(FakeLink(msgs, True), mon)  # no duration, no idle limit: only the signal ends it
-    finally:
-        timer.cancel()
+    link = FakeLink(msgs, True)
+
+    def send_when_drained():  # every message handled, then the signal (no race with a loaded machine)
+        if link.drained.wait(60.0):
+            os.kill(os.getpid(), sig)
+
+    sender = threading.Thread(target=send_when_drained, daemon=True)
+    sender.start()
+    res = run(link, mon)  # no duration, no idle limit: only the signal ends it
+    sender.join(timeout=5.0)
     assert res.reason == "signal" and res.signal_name == signal.Signals(sig).name
     assert mon.stats.samples == 100
     assert signal.getsignal(sig) == before  # the previous handler is back
