@@ -26,7 +26,8 @@ from datetime import datetime, timezone
 import numpy as np
 
 from . import __version__, regime, sequential
-from .consistency import DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals
+from .consistency import DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals, timing_residuals
+from .timing import IntervalModel, fit_interval_model
 from .detector import StabilityDriftDetector
 from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
 from .errors import NotCalibratedError, SampleError
@@ -244,18 +245,18 @@ class Calibrator:
 
     # -- the default rule -------------------------------------------------------------
     def _prepare(self, profile: VehicleProfile, flights: list[SampleArrays], kin_scale: float | None,
-                 sf_fit: SpecificForceFit | None = None):
+                 sf_fit: SpecificForceFit | None = None, interval_model: IntervalModel | None = None):
         """Per flight: (group residuals, regime features, effective segments)."""
         det = StabilityDriftDetector(profile, check_rate=False, rule="paper")
         out = []
         for f in flights:
             r = det.run(f)
             valid = np.isfinite(r.divergence)
-            gr = group_residuals(f, profile.model, r.residuals, valid, 1.0 / profile.sample_rate_hz, kin_scale, sf_fit)
+            gr = group_residuals(f, profile.model, r.residuals, valid, kin_scale, sf_fit, interval_model)
             out.append((gr, regime.features_batch(f, profile.model.hover_thrust), r.segment))
         return out
 
-    def _group_stats(self, preps, k: int, notes: list[str] | None = None):
+    def _group_stats(self, preps, k: int, notes: list[str] | None = None, interval_model: IntervalModel | None = None):
         stats, absent = [], []
         for g in self.groups:
             use = [(gr, phi, sg) for gr, phi, sg in preps if gr.present.get(g, False)]
@@ -264,9 +265,12 @@ class Calibrator:
                 continue
             if notes is not None and len(use) < len(preps):
                 notes.append(f"group {g}: streams present in {len(use)} of {len(preps)} calibration flights")
+            timing = g == "timing"
+            # the interval distribution is the build's scheduler, not the flight regime: one scale
             stats.append(fit_group_statistics(g, [gr.residuals[g] for gr, _, _ in use], [phi for _, phi, _ in use],
                                               [gr.valid for gr, _, _ in use], [sg for _, _, sg in use], k, self.alpha,
-                                              conditioned=self.regime_conditioned))
+                                              conditioned=self.regime_conditioned and not timing,
+                                              single_sample_max=interval_model.max_surprise if timing and interval_model else None))
         return tuple(stats), tuple(absent)
 
     def _fit_evidence(self, flights: list[SampleArrays], profile: VehicleProfile, k: int, notes: list[str]) -> EvidenceModel:
@@ -285,8 +289,17 @@ class Calibrator:
                                             np.concatenate([f.thrust for f in flights]))
             except ValueError as exc:
                 notes.append(f"specific force: {exc}; the state model's thrust and drag are used")
-        preps = self._prepare(profile, flights, kin_scale, sf_fit)
-        stats, absent = self._group_stats(preps, k, notes)
+        dt_nom = 1.0 / profile.sample_rate_hz
+        # each flight's vehicle-clock transition intervals (None without a vehicle clock)
+        intervals = [f.dt_s[f.transition_mask().nonzero()[0] + 1] if np.isfinite(f.t_boot_s).any() else None for f in flights]
+        interval_model = None
+        if "timing" in self.groups and any(iv is not None for iv in intervals):
+            try:
+                interval_model = fit_interval_model(np.concatenate([iv for iv in intervals if iv is not None]), dt_nom)
+            except ValueError as exc:
+                notes.append(f"timing: {exc}; not scored")
+        preps = self._prepare(profile, flights, kin_scale, sf_fit, interval_model)
+        stats, absent = self._group_stats(preps, k, notes, interval_model)
         if not stats:
             raise NotCalibratedError("no residual group has data in the nominal flights: the default rule cannot be calibrated")
         if absent:
@@ -295,15 +308,24 @@ class Calibrator:
         phi_max = tuple(float(x) for x in np.nanmax(phi_all, axis=0)) if phi_all.size else (0.0,) * len(regime.FEATURES)
         kappa = self.alpha
         placeholder = sequential.AlarmLevel(1.0, self.false_alarms_per_hour, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0)
-        dt_nom = 1.0 / profile.sample_rate_hz
         cap = sequential.DT_CAP_INTERVALS * dt_nom
         peaks, hours, raw_max = [], 0.0, 0.0
-        for i, (f, (gr, phi, sg)) in enumerate(zip(flights, preps)):
-            others = [p for j, p in enumerate(preps) if j != i]
-            sub = self._group_stats(others, k)[0] if len(preps) > 1 else stats
+        for i, f in enumerate(flights):
+            fold_im, fold = interval_model, preps
+            if interval_model is not None and len(preps) > 1:
+                # the held-out flight's intervals must not be in the distribution it is scored against
+                rest = [iv for j, iv in enumerate(intervals) if j != i and iv is not None]
+                try:
+                    fold_im = fit_interval_model(np.concatenate(rest), dt_nom) if rest else interval_model
+                except ValueError:
+                    fold_im = interval_model
+                fold = [_retimed(p, ff, fold_im) for p, ff in zip(preps, flights)]
+            gr, phi, sg = fold[i]
+            others = [p for j, p in enumerate(fold) if j != i]
+            sub = self._group_stats(others, k, interval_model=fold_im)[0] if len(preps) > 1 else stats
             if not sub:
                 sub = stats
-            model = EvidenceModel(sub, kin_scale, kappa, Z_CAP, placeholder, phi_max)
+            model = EvidenceModel(sub, kin_scale, kappa, Z_CAP, placeholder, phi_max, interval_model=fold_im)
             tr = evidence_batch(model, gr, phi, sg, k)
             if tr.raw_excess is not None and np.isfinite(tr.raw_excess).any():
                 raw_max = max(raw_max, float(np.nanmax(tr.raw_excess)))
@@ -315,7 +337,7 @@ class Calibrator:
         alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, self.false_alarms_per_hour,
                                            MIN_ALARM_EXCESS_S * (Z_CAP - kappa))
         z_abrupt = max(ABRUPT_MARGIN * raw_max, 2.0 * Z_CAP)
-        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent, sf_fit, z_abrupt)
+        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent, sf_fit, z_abrupt, interval_model)
 
     @property
     def profile(self) -> VehicleProfile:
@@ -323,6 +345,15 @@ class Calibrator:
         if not hasattr(self, "profile_"):
             raise NotCalibratedError("Calibrator.profile read before fit()")
         return self.profile_
+
+
+def _retimed(prep, flight: SampleArrays, interval_model: IntervalModel):
+    """``prep`` (group residuals, features, segments) with its timing residual under ``interval_model``."""
+    gr, phi, sg = prep
+    if not gr.present.get("timing", False):
+        return prep
+    timing = np.where(gr.valid[:, None], timing_residuals(flight, interval_model), np.nan)
+    return replace(gr, residuals={**gr.residuals, "timing": timing}), phi, sg
 
 
 def longest_stretch_above(t_s: np.ndarray, sd: np.ndarray, threshold: float) -> float:

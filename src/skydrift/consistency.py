@@ -22,8 +22,10 @@ allows more one-step checks, each a *group* of residuals with its own nominal sc
   whose estimator reset counter changed, is recognised as an *estimator correction*:
   counted, reported, and neutralised (residual 0) in the kinematics and velocity
   groups instead of counting as attack evidence.
-* ``timing`` (s): the vehicle-clock interval against the nominal interval; control-
-  loop jitter shows in when the autopilot publishes its state.
+* ``timing`` (sqrt(nat)): the surprise of the vehicle-clock interval between two
+  samples under the interval distribution of the nominal flights (``timing``):
+  control-loop jitter shows in when the autopilot publishes its state, before it
+  moves the vehicle.
 
 A group whose streams are absent from a flight (no IMU messages, no vehicle clock) is
 *absent*: reported as such, never scored as zero.  Single missing values inside a
@@ -45,6 +47,7 @@ from numpy.typing import NDArray
 from . import frames
 from .model import ModelParams
 from .samples import Sample, SampleArrays
+from .timing import IntervalModel
 
 Array = NDArray[np.float64]
 
@@ -52,14 +55,14 @@ STATE_GROUPS = ("position", "velocity", "attitude", "rate")
 """The paper's state-residual groups (``drift.GROUPS``), in residual order."""
 EXTRA_GROUPS = ("kinematics", "specific_force", "angular_rate", "timing")
 """Consistency groups of this module."""
-DEFAULT_GROUPS = ("velocity", "attitude", "rate", "kinematics", "specific_force", "angular_rate")
+DEFAULT_GROUPS = ("velocity", "attitude", "rate", "kinematics", "specific_force", "angular_rate", "timing")
 """Groups the default rule scores.  ``position`` is left to the paper rule: its residual
 is the kinematic residual plus the model's acceleration term, and its nominal
 outliers are the estimator's corrections, which ``kinematics`` recognises."""
 GROUP_DIMS = {"position": 3, "velocity": 3, "attitude": 3, "rate": 3, "kinematics": 3,
               "specific_force": 3, "angular_rate": 3, "timing": 1}
 GROUP_UNITS = {"position": "m", "velocity": "m/s", "attitude": "rad", "rate": "rad/s", "kinematics": "m",
-               "specific_force": "m/s^2", "angular_rate": "rad/s", "timing": "s"}
+               "specific_force": "m/s^2", "angular_rate": "rad/s", "timing": "sqrt(nat)"}
 CORRECTION_SIGMA = 8.0
 """A kinematic residual above this many nominal RMS is an estimator correction."""
 PRESENT_FRACTION = 0.5
@@ -127,8 +130,9 @@ def specific_force_model(params: ModelParams, q_nb: Array, vel_ned_m_s: Array, t
 
 
 def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals: Array, valid: NDArray[np.bool_],
-                    nominal_dt_s: float, kinematic_scale_m: float | None = None,
-                    sf_fit: SpecificForceFit | None = None) -> GroupResiduals:
+                    kinematic_scale_m: float | None = None,
+                    sf_fit: SpecificForceFit | None = None, interval_model: IntervalModel | None = None
+                    ) -> GroupResiduals:
     """Residuals of every group (state groups from ``state_residuals``, (N, 12)).
 
     Parameters
@@ -137,11 +141,11 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     params : fitted model parameters (k_T, drag).
     state_residuals : (N, 12) x_t - x̂_t from the detector (NaN where invalid).
     valid : (N,) a valid transition ends at sample i.
-    nominal_dt_s : the profile's nominal interval (s), reference of ``timing``.
     kinematic_scale_m : nominal RMS of the kinematic residual (m); with it, estimator
         corrections are recognised (``CORRECTION_SIGMA``); None (calibration's first
         pass) recognises only reset-counter changes.
     sf_fit : the calibrated accelerometer model; None = the state model's thrust + drag.
+    interval_model : the nominal interval distribution (``timing``); None = timing absent.
     """
     n = len(samples)
     res: dict[str, Array] = {}
@@ -156,8 +160,7 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
                else specific_force_model(params, samples.q_nb, v, samples.thrust))
     res["specific_force"] = samples.accel_frd_m_s2 - f_model
     res["angular_rate"] = samples.gyro_frd_rad_s - samples.omega_frd_rad_s
-    has_clock = bool(np.isfinite(samples.t_boot_s).any())
-    res["timing"] = (dt - nominal_dt_s)[:, None] if has_clock else np.full((n, 1), np.nan)
+    res["timing"] = timing_residuals(samples, interval_model)
     present: dict[str, bool] = {}
     missing: dict[str, NDArray[np.bool_]] = {}
     nv = max(int(valid.sum()), 1)
@@ -182,14 +185,24 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     return GroupResiduals(residuals=res, valid=valid, present=present, missing=missing, corrections=corr)
 
 
+def timing_residuals(samples: SampleArrays, interval_model: IntervalModel | None) -> Array:
+    """(N, 1) ``timing`` residual sqrt(-ln p(dt)) (sqrt(nat)); NaN without a vehicle clock or a model."""
+    n = len(samples)
+    if interval_model is None or not np.isfinite(samples.t_boot_s).any():
+        return np.full((n, 1), np.nan)
+    r = np.sqrt(interval_model.surprise_batch(samples.dt_s))
+    return np.where(np.isfinite(samples.t_boot_s), r, np.nan)[:, None]
+
+
 def transition_residuals(prev: Sample, cur: Sample, dt_s: float, params_kt: float, drag: tuple[float, float, float],
-                         nominal_dt_s: float, sf_coef: tuple[float, ...] | None = None
+                         sf_coef: tuple[float, ...] | None = None, interval_model: IntervalModel | None = None
                          ) -> tuple[list[float], list[float], list[float], float]:
     """Scalar twin of ``group_residuals`` for one transition: kinematics, specific force,
     angular rate (3 floats each, NaN when the input is missing) and timing.
 
     ``params_kt`` is k_T (m/s^2), ``drag`` the NED drag coefficients (1/s), ``sf_coef``
-    the ``SpecificForceFit`` coefficients (None: the state model's).
+    the ``SpecificForceFit`` coefficients (None: the state model's), ``interval_model`` the
+    nominal interval distribution (None: timing NaN).
     """
     p0, p1 = prev.pos_ned_m.tolist(), cur.pos_ned_m.tolist()
     v0, v1 = prev.vel_ned_m_s.tolist(), cur.vel_ned_m_s.tolist()
@@ -214,5 +227,6 @@ def transition_residuals(prev: Sample, cur: Sample, dt_s: float, params_kt: floa
     gx, gy, gz = cur.gyro_frd_rad_s.tolist()
     wx, wy, wz = cur.omega_frd_rad_s.tolist()
     ar = [gx - wx, gy - wy, gz - wz]
-    timing = dt_s - nominal_dt_s if math.isfinite(cur.t_boot_s) else float("nan")
+    timing = (math.sqrt(interval_model.surprise(dt_s)) if interval_model is not None and math.isfinite(cur.t_boot_s)
+              else float("nan"))
     return kin, sf, ar, timing

@@ -189,13 +189,15 @@ class StabilityDriftDetector:
             self._ev_names = ev.group_names
             # flat streaming layout: residual source index and scale coefficients per component
             src_at = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9, "kinematics": 12, "specific_force": 15,
-                      "angular_rate": 18}
+                      "angular_rate": 18, "timing": 21}
             self._ev_comp = []
             self._ev_group_start = []
+            self._ev_group_dim = []
             for g in ev.groups:
-                if g.dim != 3 or g.name not in src_at:
+                if g.name not in src_at or len(g.scales) != g.dim or (g.name == "timing" and ev.interval_model is None):
                     raise NotCalibratedError(f"the streaming detector has no residual source for group {g.name!r}")
                 self._ev_group_start.append(len(self._ev_comp))
+                self._ev_group_dim.append(g.dim)
                 for c, sc in enumerate(g.scales):
                     b = tuple(float(x) for x in sc.beta)
                     self._ev_comp.append((src_at[g.name] + c, *b, regime.SCALE_FLOOR * b[0]))
@@ -356,7 +358,7 @@ class StabilityDriftDetector:
         few 3-vectors would exceed the whole per-sample budget.
         """
         ev = self._ev
-        kin, sf, ar, _timing = transition_residuals(prev, cur, dt, self._kt, self._drag, self._nominal_dt, self._sf_coef)
+        kin, sf, ar, timing = transition_residuals(prev, cur, dt, self._kt, self._drag, self._sf_coef, ev.interval_model)
         ks = ev.kinematic_scale_m
         kn2 = kin[0] * kin[0] + kin[1] * kin[1] + kin[2] * kin[2]
         corr = ks > 0 and kn2 / 3.0 > (CORRECTION_SIGMA * ks) ** 2
@@ -371,13 +373,16 @@ class StabilityDriftDetector:
             sf = [0.0, 0.0, 0.0]  # a missing input is neutral (the batch reports count it)
         if not (ar[0] == ar[0] and ar[1] == ar[1] and ar[2] == ar[2]):
             ar = [0.0, 0.0, 0.0]
-        src = r + kin + sf + ar
+        if timing != timing:
+            timing = 0.0
+        src = r + kin + sf + ar + [timing]
         p0, p1, p2, p3 = regime.features_one(cur, self._hover)
         sqrt = math.sqrt
         us = [src[i] / sqrt(ms if ms > lo else lo)
               for i, b0, b1, b2, b3, b4, lo in self._ev_comp
               for ms in (b0 + b1 * p0 + b2 * p1 + b3 * p2 + b4 * p3,)]
-        row = us + [us[j] * us[j] + us[j + 1] * us[j + 1] + us[j + 2] * us[j + 2] for j in self._ev_group_start]
+        row = us + [us[j] * us[j] + us[j + 1] * us[j + 1] + us[j + 2] * us[j + 2] if d == 3 else us[j] * us[j]
+                    for j, d in zip(self._ev_group_start, self._ev_group_dim)]
         win = self._ev_window
         win.update(row)
         if not win.full:
@@ -388,8 +393,8 @@ class StabilityDriftDetector:
         k = self._k
         n_u = len(us)
         gz = []
-        for g, (j, (mu_e, sg_e, mu_b, sg_b, shift)) in enumerate(zip(self._ev_group_start, self._ev_ref)):
-            z = (vals[n_u + g] / 3.0 - mu_e) / sg_e
+        for g, (j, d, (mu_e, sg_e, mu_b, sg_b, shift)) in enumerate(zip(self._ev_group_start, self._ev_group_dim, self._ev_ref)):
+            z = (vals[n_u + g] / d - mu_e) / sg_e
             if shift:
                 a, b, c = vals[j], vals[j + 1], vals[j + 2]
                 zb = (k * (a * a + b * b + c * c) / 3.0 - mu_b) / sg_b
@@ -481,8 +486,8 @@ class StabilityDriftDetector:
     def _run_evidence(self, samples: SampleArrays, result: DriftResult, valid: NDArray[np.bool_], eff_seg: NDArray[np.int64]) -> None:
         """Default rule over a flight (batch twin of ``_update_evidence``), filled into ``result``."""
         ev = self._ev
-        gr = group_residuals(samples, self.profile.model, result.residuals, valid, self._nominal_dt, ev.kinematic_scale_m,
-                             ev.specific_force_fit)
+        gr = group_residuals(samples, self.profile.model, result.residuals, valid, ev.kinematic_scale_m,
+                             ev.specific_force_fit, ev.interval_model)
         phi = regime.features_batch(samples, self._hover)
         trace = evidence_batch(ev, gr, phi, eff_seg, self._k)
         cap = sequential.DT_CAP_INTERVALS * self._nominal_dt

@@ -34,6 +34,7 @@ from .consistency import GROUP_DIMS, GroupResiduals, SpecificForceFit
 from .drift import rolling_mean_segments
 from .regime import RegimeScale, fit_regime_scale
 from .sequential import AlarmLevel
+from .timing import IntervalModel
 
 Array = NDArray[np.float64]
 
@@ -121,6 +122,8 @@ class EvidenceModel:
     specific_force_fit : the accelerometer model (``consistency.SpecificForceFit``), None
         when the calibration flights had no accelerometer.
     z_abrupt : above this excess the cap is lifted (``ABRUPT_MARGIN``); inf = never.
+    interval_model : the nominal interval distribution of the ``timing`` group; None when
+        it was not calibrated (profiles before it, flights without a vehicle clock).
     """
 
     groups: tuple[GroupStatistics, ...]
@@ -132,6 +135,7 @@ class EvidenceModel:
     absent: tuple[str, ...] = field(default_factory=tuple)
     specific_force_fit: SpecificForceFit | None = None
     z_abrupt: float = math.inf
+    interval_model: IntervalModel | None = None
 
     @property
     def group_names(self) -> tuple[str, ...]:
@@ -151,6 +155,7 @@ class EvidenceModel:
             "absent": list(self.absent),
             "specific_force_fit": None if self.specific_force_fit is None else list(self.specific_force_fit.coef),
             "z_abrupt": self.z_abrupt if math.isfinite(self.z_abrupt) else None,
+            "interval_model": None if self.interval_model is None else self.interval_model.to_dict(),
         }
 
     @classmethod
@@ -166,7 +171,8 @@ class EvidenceModel:
                    phi_max=tuple(float(x) for x in d["phi_max"]), absent=tuple(str(x) for x in d.get("absent", ())),
                    specific_force_fit=None if d.get("specific_force_fit") is None
                    else SpecificForceFit(tuple(float(c) for c in d["specific_force_fit"])),
-                   z_abrupt=math.inf if d.get("z_abrupt") is None else float(d["z_abrupt"]))
+                   z_abrupt=math.inf if d.get("z_abrupt") is None else float(d["z_abrupt"]),
+                   interval_model=None if d.get("interval_model") is None else IntervalModel.from_dict(d["interval_model"]))
 
 
 @dataclass
@@ -218,7 +224,8 @@ def evidence_batch(model: EvidenceModel, gr: GroupResiduals, phi: Array, segment
 
 
 def fit_group_statistics(name: str, residual_sets: list[Array], phi_sets: list[Array], valid_sets: list[NDArray[np.bool_]],
-                         segment_sets: list[NDArray[np.int64]], k: int, alpha: float, conditioned: bool = True) -> GroupStatistics:
+                         segment_sets: list[NDArray[np.int64]], k: int, alpha: float, conditioned: bool = True,
+                         single_sample_max: float | None = None) -> GroupStatistics:
     """Learn one group's scales and (energy, shift) reference from nominal flights.
 
     The reference of each statistic is robust: ``mu`` is its nominal median and
@@ -226,6 +233,13 @@ def fit_group_statistics(name: str, residual_sets: list[Array], phi_sets: list[A
     ``Phi(alpha)`` (the probability a Gaussian puts below mu + alpha sigma: 99.38 %
     for alpha = 2.5).  The windowed statistics are skewed and heavy-tailed, so a
     mean and standard deviation would misplace the paper's threshold.
+
+    ``single_sample_max`` is the largest squared residual one transition can have (the
+    ``timing`` group's ``IntervalModel.max_surprise``): the energy's sigma is then at least
+    what one such transition adds to the window, so that one odd sample moves the z-score
+    by at most one.  Without it a stream that is nearly deterministic in nominal flight
+    (PX4 lockstep SITL stamps only 16 and 24 ms intervals) would turn a single odd
+    interval into a many-sigma excess.
     """
     d = GROUP_DIMS[name]
     ph = np.concatenate([p[v] for p, v in zip(phi_sets, valid_sets)])
@@ -246,11 +260,14 @@ def fit_group_statistics(name: str, residual_sets: list[Array], phi_sets: list[A
         raise ValueError(f"group {name}: no full window in the nominal flights")
     q = 0.5 * (1.0 + math.erf(alpha / math.sqrt(2.0)))  # Phi(alpha)
     mu, sigma = [], []
-    for x in (e, b):
+    floors = [0.0, 0.0]
+    if single_sample_max is not None:
+        floors[0] = float(single_sample_max) / (k * d * min(sc.beta[0] for sc in scales_t))
+    for x, floor in zip((e, b), floors):
         m = float(np.median(x))
         spread = (float(np.quantile(x, q)) - m) / alpha
         mu.append(m)
-        sigma.append(max(spread, 1e-9 * max(abs(m), 1.0)))
+        sigma.append(max(spread, floor, 1e-9 * max(abs(m), 1.0)))
     return GroupStatistics(name=name, scales=scales_t, mu=(mu[0], mu[1]), sigma=(sigma[0], sigma[1]))
 
 

@@ -182,6 +182,8 @@ class VehicleProfile:
             for g in kw["evidence"].groups:
                 if len(g.scales) != GROUP_DIMS[g.name]:
                     raise ValueError(f"field 'evidence.groups.{g.name}.scales': needs {GROUP_DIMS[g.name]} components, got {len(g.scales)}")
+                if g.name == "timing" and kw["evidence"].interval_model is None:
+                    raise ValueError("field 'evidence.interval_model': the timing group needs it")
         return cls(**kw)
 
     def save(self, path: str | Path) -> Path:
@@ -268,6 +270,12 @@ class AlarmSchema(_Strict):
     nominal_hours: _finite(hi=1e6, gt=0.0)
 
 
+class IntervalSchema(_Strict):
+    bin_s: _finite(hi=1.0, gt=0.0)
+    max_interval_s: _finite(hi=60.0, gt=0.0)
+    log_prob: Annotated[list[_finite(-1e3, 0.0)], Field(min_length=1, max_length=100_000)]
+
+
 class EvidenceSchema(_Strict):
     groups: Annotated[list[GroupSchema], Field(min_length=1, max_length=16)]
     kinematic_scale_m: _finite(hi=1e3, gt=0.0)
@@ -278,6 +286,7 @@ class EvidenceSchema(_Strict):
     absent: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=16)] = []
     specific_force_fit: Optional[Annotated[list[_finite(-1e4, 1e4)], Field(min_length=7, max_length=7)]] = None
     z_abrupt: Optional[_finite(hi=1e12, gt=0.0)] = None
+    interval_model: Optional[IntervalSchema] = None
 
 
 class ProfileSchema(BaseModel):

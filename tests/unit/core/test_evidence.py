@@ -15,6 +15,7 @@ from skydrift.evidence import SHIFT_GROUPS, window_statistics
 from skydrift.frames import GRAVITY_M_S2
 from skydrift.model import ModelParams
 from skydrift.synthetic import model_flight, with_imu
+from skydrift.timing import fit_interval_model
 
 
 def test_specific_force_of_a_hover_is_minus_gravity_along_body_z():
@@ -39,10 +40,13 @@ def test_scalar_transition_residuals_equal_the_batch_groups():
     f = with_imu(model_flight(60, seed=2, noise_scale=0.01), seed=2, params=p)
     valid = f.transition_mask()
     valid = np.r_[False, valid[:-1]]
-    gr = group_residuals(f, p, np.zeros((len(f), 12)), valid, 0.02)
+    im = fit_interval_model(np.round(np.random.default_rng(3).normal(0.02, 0.002, 500), 3), 0.02)
+    gr = group_residuals(f, p, np.zeros((len(f), 12)), valid, interval_model=im)
+    assert gr.present["timing"]
     drag = (p.drag_xy_per_s, p.drag_xy_per_s, p.drag_z_per_s)
     for i in (1, 20, 59):
-        kin, sf, ar, tm = transition_residuals(f.sample(i - 1), f.sample(i), float(f.dt_s[i]), p.thrust_accel_m_s2, drag, 0.02)
+        kin, sf, ar, tm = transition_residuals(f.sample(i - 1), f.sample(i), float(f.dt_s[i]), p.thrust_accel_m_s2, drag,
+                                               interval_model=im)
         np.testing.assert_allclose(kin, gr.residuals["kinematics"][i], atol=1e-12)
         np.testing.assert_allclose(sf, gr.residuals["specific_force"][i], atol=1e-12)
         np.testing.assert_allclose(ar, gr.residuals["angular_rate"][i], atol=1e-12)
@@ -52,7 +56,7 @@ def test_scalar_transition_residuals_equal_the_batch_groups():
 def test_absent_imu_is_reported_absent_not_zero():
     f = model_flight(100, seed=1, noise_scale=0.01)  # no IMU fields
     valid = np.r_[False, np.ones(99, dtype=bool)]
-    gr = group_residuals(f, ModelParams.preset("x500"), np.zeros((100, 12)), valid, 0.02)
+    gr = group_residuals(f, ModelParams.preset("x500"), np.zeros((100, 12)), valid)
     assert gr.present["specific_force"] is False and gr.present["angular_rate"] is False
     assert gr.present["kinematics"] is True
 
@@ -63,7 +67,7 @@ def test_a_position_step_is_an_estimator_correction():
     pos[60:] += np.array([0.8, 0.0, 0.0])  # a GNSS correction step
     f = replace(f, pos_ned_m=pos)
     valid = np.r_[False, np.ones(99, dtype=bool)]
-    gr = group_residuals(f, ModelParams.preset("x500"), np.zeros((100, 12)), valid, 0.02, kinematic_scale_m=0.01)
+    gr = group_residuals(f, ModelParams.preset("x500"), np.zeros((100, 12)), valid, kinematic_scale_m=0.01)
     assert 0.8 / np.sqrt(3) / 0.01 > CORRECTION_SIGMA
     assert np.flatnonzero(gr.corrections).tolist() == [60]
     assert np.all(gr.residuals["kinematics"][60] == 0.0)
