@@ -263,3 +263,44 @@ class AlertEscalator:
         assert sev is not None  # stage > QUIET here
         return AlertEvent(t_s=float(t_s), stage=stage, severity=sev, text=pilot_text(self.group, stage), group=self.group,
                           sd=float(sd), threshold=float(threshold), sysid=self.sysid)
+
+
+POLICY_STAGES = ("notice", "warning", "critical")
+"""Stage names that ``parse_policy`` accepts on the left of ``STAGE=LEVEL``."""
+
+
+def parse_policy(pairs: list[str] | tuple[str, ...] = (), *, notice_ratio: float | None = None,
+                 critical_ratio: float | None = None, base: SeverityPolicy | None = None) -> SeverityPolicy:
+    """A ``SeverityPolicy`` from ``STAGE=LEVEL`` texts (``"warning=error"``, comma lists allowed).
+
+    Parameters
+    ----------
+    pairs : e.g. ``["warning=error", "critical=emergency"]`` or ``["warning=error,notice=info"]``;
+        STAGE is one of ``POLICY_STAGES``, LEVEL a MAVLink severity name or number.
+    notice_ratio, critical_ratio : SD / T limits of the stages (None: keep ``base``'s).
+    base : the policy to start from (default ``SeverityPolicy()``).
+
+    Raises
+    ------
+    ValueError
+        A malformed pair, an unknown stage or severity, or severities that do not escalate.
+    """
+    fields: dict[str, Any] = {}
+    for text in pairs:
+        for item in str(text).split(","):
+            if not item.strip():
+                continue
+            stage, sep, level = item.partition("=")
+            stage = stage.strip().lower()
+            if not sep or stage not in POLICY_STAGES:
+                raise ValueError(f"alert severity {item.strip()!r}: expected STAGE=LEVEL with STAGE one of "
+                                 f"{', '.join(POLICY_STAGES)} (e.g. warning=error)")
+            fields[stage] = parse_severity(level)
+    if notice_ratio is not None:
+        fields["notice_ratio"] = float(notice_ratio)
+    if critical_ratio is not None:
+        fields["critical_ratio"] = float(critical_ratio)
+    b = base or SeverityPolicy()
+    if "notice_ratio" in fields and math.isfinite(fields["notice_ratio"]) and fields["notice_ratio"] < b.rearm_ratio:
+        fields["rearm_ratio"] = 0.75 * fields["notice_ratio"]  # keep the hysteresis under the early notice
+    return SeverityPolicy(**{**b.__dict__, **fields})

@@ -122,6 +122,12 @@ class VehicleProfile:
         """The ``DivergenceNorm`` this profile prescribes."""
         return DivergenceNorm(self.norm, tuple(self.residual_scale), math.inf if self.clip_sigma is None else self.clip_sigma)
 
+    @property
+    def scorable_rates_hz(self) -> tuple[float, float]:
+        """(low, high) state rates (Hz) this profile scores: ``sample_rate_hz`` within ``rate_tolerance``
+        (the range ``check_stream`` accepts)."""
+        return (self.sample_rate_hz * (1.0 - self.rate_tolerance), self.sample_rate_hz * (1.0 + self.rate_tolerance))
+
     def with_alpha(self, alpha: float) -> "VehicleProfile":
         """The same profile with another sensitivity alpha."""
         return replace(self, alpha=float(alpha))

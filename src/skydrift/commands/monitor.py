@@ -16,6 +16,7 @@ import math
 import signal
 from contextlib import contextmanager
 from dataclasses import replace
+from enum import Enum
 from pathlib import Path
 from typing import Optional
 
@@ -27,10 +28,12 @@ from ..alignment.streams import MESSAGE_TYPES, REQUIRED_STREAMS
 from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
 from ..live.monitor import Monitor
 from ..live.run import STOP_SIGNALS, run
+from ..alerts import parse_policy
 from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 from ..live.web import FleetWebSink, parse_web_address
 from ..profile import RULES, VehicleProfile
-from ..telemetry.link import MavlinkLink
+from ..telemetry.budget import plan_rate, serial_budget_bytes_s
+from ..telemetry.link import MavlinkLink, parse_endpoint
 from ..telemetry.signing import load_signing_key
 
 log = logging.getLogger(__name__)
@@ -38,6 +41,13 @@ log = logging.getLogger(__name__)
 from . import EXIT_UNUSABLE  # noqa: E402
 SEVERITY_NOTICE = 5
 _DEFAULT_RCVBUF = 8 << 20
+
+
+class AlertIdentity(str, Enum):
+    """Whose system id the alert STATUSTEXTs carry (``--alert-sysid``)."""
+
+    monitor = "monitor"
+    vehicle = "vehicle"
 
 
 class _Stopped(Exception):
@@ -115,6 +125,14 @@ def monitor_command(
     signing_link_id: int = typer.Option(0, "--signing-link-id", help="Link id used when signing what the monitor sends."),
     reuse_port: bool = typer.Option(False, "--reuse-port", help="Share a udpin port another socket holds (SO_REUSEPORT); by default binding a taken port is an error."),
     web: Optional[str] = typer.Option(None, "--web", help="Serve a live fleet page on HOST:PORT (e.g. 127.0.0.1:8080)."),
+    alert_to: Optional[list[str]] = typer.Option(None, "--alert-to", help="Also send each alert STATUSTEXT to this MAVLink endpoint (repeatable), e.g. udpout:127.0.0.1:14550, the ground station's own port: behind MAVProxy this is the way a warning reaches the operator. Sent even with --read-only (that concerns the vehicle link)."),
+    alert_severity: Optional[list[str]] = typer.Option(None, "--alert-severity", metavar="STAGE=LEVEL", help="Severity of an alert stage (repeatable; stages notice, warning, critical; levels emergency..debug or 0..7), e.g. warning=error for a QGroundControl pop-up at the first warning. Default notice=notice,warning=warning,critical=critical."),
+    alert_notice_ratio: Optional[float] = typer.Option(None, "--alert-notice-ratio", help="SD/T from which a rising drift is announced (NOTICE); above 1 disables it. Default 0.8."),
+    alert_critical_ratio: Optional[float] = typer.Option(None, "--alert-critical-ratio", help="SD/T, after a warning, from which the alert becomes CRITICAL. Default 2."),
+    alert_sysid: AlertIdentity = typer.Option(AlertIdentity.monitor, "--alert-sysid", help="System id of the alert STATUSTEXTs: the monitor's own (255, component 191), or the vehicle's with component 191 (QGroundControl lists texts only under a vehicle's id)."),
+    alert_jsonl: Optional[str] = typer.Option(None, "--alert-jsonl", help="Write one JSON object per alert (stage, severity, text, SD, T, SD/T, where it was sent) to this file ('-' = stdout)."),
+    link_budget: Optional[float] = typer.Option(None, "--link-budget", metavar="BYTES_PER_S", help="Bytes per second the requested streams may use; the rate is lowered to fit (default for a serial ENDPOINT: 80% of its baud rate / 10)."),
+    force: bool = typer.Option(False, "--force", help="Let --record and --alert-jsonl overwrite an existing file."),
 ) -> None:
     """Monitor a live MAVLink link and warn of stability drift (IMU bias drift, control-loop timing jitter)."""
     console = Console(stderr=True)
@@ -146,6 +164,22 @@ def monitor_command(
         _fail(console, "give either --sysid or --all-vehicles, not both")
     if rate_hz is not None and not (rate_hz > 0 and math.isfinite(rate_hz)):
         _fail(console, f"--rate-hz must be a positive number, got {rate_hz}")
+    try:
+        policy = parse_policy(alert_severity or (), notice_ratio=alert_notice_ratio, critical_ratio=alert_critical_ratio)
+    except ValueError as exc:
+        _fail(console, f"--alert-severity: {exc}")
+    if link_budget is not None and not (link_budget > 0 and math.isfinite(link_budget)):
+        _fail(console, f"--link-budget must be a positive number of bytes per second, got {link_budget}")
+    if not force:
+        for opt, path in (("--record", record), ("--alert-jsonl", alert_jsonl)):
+            if path is not None and str(path) != "-" and Path(path).exists():
+                _fail(console, f"{opt} {path} already exists; give --force to overwrite it")
+    alert_links = []
+    for ep in alert_to or ():
+        try:
+            alert_links.append((ep, MavlinkLink(ep, signing_key=key, signing_link_id=signing_link_id)))
+        except TelemetryError as exc:
+            _fail(console, f"--alert-to {ep}: {exc}")
 
     try:
         link = MavlinkLink(endpoint, baud=baud, read_only=read_only, record=record, rcvbuf_bytes=rcvbuf,
@@ -154,6 +188,7 @@ def monitor_command(
     except TelemetryError as exc:
         _fail(console, str(exc))
     monitor = None
+    alert_out = None
     try:
         where = f" (bound to {link.local_address[0]}:{link.local_address[1]})" if link.local_address and endpoint.startswith(("udpin:", "udp:")) else ""
         console.print(f"skydrift monitor: waiting for a vehicle HEARTBEAT on {endpoint}{where} ...")
@@ -185,8 +220,13 @@ def monitor_command(
         sinks = [ConsoleSink(console, live=show_live)]
         if jsonl is not None:
             sinks.append(JsonlSink(jsonl))
-        if statustext and not read_only:
-            sinks.append(StatustextSink(link, min_interval_s=statustext_interval_s))
+        alert_out = JsonlSink(alert_jsonl) if alert_jsonl is not None else None  # alerts only, not a sink
+        if (statustext and not read_only) or alert_links:
+            sinks.append(StatustextSink(link if statustext and not read_only else None, min_interval_s=statustext_interval_s,
+                                        policy=policy, outputs=alert_links, as_vehicle=alert_sysid is AlertIdentity.vehicle,
+                                        on_alert=[alert_out.write_dict] if alert_out is not None else None))
+        elif alert_out is not None:
+            console.print("[yellow]--alert-jsonl: no alert output (--read-only or --no-statustext, and no --alert-to)[/]")
         if on_warning:
             sinks.append(CommandSink(on_warning))
         if web_addr is not None:
@@ -207,6 +247,16 @@ def monitor_command(
         else:
             monitor.missing_hint = "(requested with MAV_CMD_SET_MESSAGE_INTERVAL, not sent by the autopilot)"
         rate = float(rate_hz) if rate_hz is not None else float(prof.sample_rate_hz)
+        budget = link_budget
+        ep_kind = parse_endpoint(endpoint, baud)
+        if budget is None and ep_kind.kind == "serial":
+            budget = serial_budget_bytes_s(ep_kind.baud)
+        if budget is not None and not read_only and request_rates:
+            plan = plan_rate(_streams_to_request(hb.autopilot), rate, budget, prof.scorable_rates_hz, signed=key is not None)
+            rate = plan.rate_hz
+            console.print(f"link budget: {plan.describe()}; the profile scores {plan.scorable_hz[0]:.3g}..{plan.scorable_hz[1]:.3g} Hz")
+            if plan.problem():
+                console.print(f"[bold red]link budget: {plan.problem()}[/]")
         requested: set[int] = set()
 
         def _request_new() -> None:
@@ -268,6 +318,10 @@ def monitor_command(
             stats_json.write_text(json.dumps({"monitor": st.to_dict(), "link": link.stats.to_dict()}, indent=2, default=str))
     finally:
         link.close()
+        for _ep, alink in alert_links:
+            alink.close()
+        if alert_out is not None:
+            alert_out.close()
 
 
 def register(app: typer.Typer) -> None:

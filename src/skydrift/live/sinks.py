@@ -16,8 +16,8 @@ Sinks never receive the ``Monitor`` itself and never call back into it.
 
 Sinks here: ``ConsoleSink`` (a rich Live status table: SD, threshold, state per
 vehicle), ``JsonlSink`` (one JSON object per warning, to a file or stdout),
-``StatustextSink`` (MAVLink STATUSTEXT, severity WARNING, rate-limited, so that
-QGroundControl shows it) and ``CommandSink`` (a shell command run in a worker
+``StatustextSink`` (MAVLink STATUSTEXT alerts to the vehicle link and any
+``--alert-to`` output, severity escalating with the evidence, pilot text) and ``CommandSink`` (a shell command run in a worker
 thread with the warning JSON on stdin and in the environment).
 """
 
@@ -39,6 +39,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from ..alerts import AlertEscalator, AlertEvent, Severity, SeverityPolicy
 from ..telemetry.link import MONITOR_COMPONENT_ID, MavlinkLink
 from .snapshot import MonitorWarning, StatusSnapshot
 
@@ -125,6 +126,12 @@ class JsonlSink(BaseSink):
             self._own = False
         self.n_written = 0
 
+    def write_dict(self, d: dict) -> None:
+        """Write one JSON-ready dict as a line of strict JSON (e.g. an alert)."""
+        self._f.write(json.dumps(_clean(d), default=_json_default, separators=(",", ":")) + "\n")
+        self._f.flush()
+        self.n_written += 1
+
     def on_warning(self, warning: MonitorWarning) -> None:
         self._f.write(warning_json(warning) + "\n")
         self._f.flush()
@@ -141,54 +148,117 @@ class JsonlSink(BaseSink):
 
 
 class StatustextSink(BaseSink):
-    """MAVLink STATUSTEXT to the ground station, severity WARNING, rate-limited per vehicle.
+    """MAVLink STATUSTEXT alerts whose severity escalates with the evidence (``alerts.py``).
 
-    The text is sent as the warned-about vehicle's system id (component
-    MAV_COMP_ID_ONBOARD_COMPUTER), so QGroundControl shows it in that vehicle's
-    messages.  Within ``min_interval_s`` of the last text for a vehicle further
-    warnings are not sent but counted, and the count is added to the next text.
+    One ``AlertEscalator`` per vehicle is fed from every status snapshot (SD, T, the
+    detector's warning state) and every warning; each time the evidence escalates
+    (drift rising -> warning -> drift still growing) one STATUSTEXT with a pilot's text
+    (``alerts.pilot_text``, <= 50 ASCII characters) goes to every output: the vehicle
+    link and any explicit alert outputs (``--alert-to``, e.g. the ground station's own
+    UDP port).  The numbers behind each alert (SD, T, SD/T, severity, group) go to
+    ``on_alert`` callbacks as a JSON-ready dict, never into the text.
+
+    Everything is sent under each link's own system/component id (255/191 by default)
+    unless ``as_vehicle`` is set: then the vehicle's system id is used, with the link's
+    component id 191 (MAV_COMP_ID_ONBOARD_COMPUTER), because QGroundControl lists a
+    STATUSTEXT only under the id of a vehicle it knows.
+
+    Within ``min_interval_s`` of the last text sent for a vehicle, an alert that is not
+    louder than that text is held back and counted (``n_suppressed``; the count is in the
+    next alert's JSON); a louder one always goes out at once.
 
     Parameters
     ----------
-    link : MavlinkLink
-        Where to send (a read-only link sends nothing).
+    link : MavlinkLink or None
+        The vehicle link (a read-only link sends nothing); None: alert outputs only.
     min_interval_s : float
-        Minimum time between two texts for one vehicle (s).
+        Minimum time between two texts of the same or lower severity for one vehicle (s).
     clock : callable
         Time source (s); injectable for tests.
+    policy : alerts.SeverityPolicy, optional
+        Severities and SD/T limits of the stages (default ``SeverityPolicy()``).
+    outputs : list of (label, link), optional
+        Extra alert outputs (``send_statustext`` like ``MavlinkLink``).
+    as_vehicle : bool
+        Send under the vehicle's system id (see above).
+    on_alert : list of callables, optional
+        Each gets the alert's dict (``AlertEvent.to_dict`` + ``t_unix_s``, ``sent_to``,
+        ``suppressed_before``).
     """
 
-    def __init__(self, link: "MavlinkLink", min_interval_s: float = 5.0, clock=time.monotonic, component_id: int | None = None) -> None:
-        self._link = link
+    def __init__(self, link: "MavlinkLink | None", min_interval_s: float = 5.0, clock=time.monotonic,
+                 component_id: int | None = None, *, policy: SeverityPolicy | None = None,
+                 outputs: list[tuple[str, Any]] | None = None, as_vehicle: bool = False,
+                 on_alert: list | None = None) -> None:
+        self._outputs: list[tuple[str, Any]] = []
+        if link is not None:
+            self._outputs.append(("vehicle link", link))
+        self._outputs.extend(outputs or [])
         self.min_interval_s = float(min_interval_s)
         self._clock = clock
+        # kept for old callers: the component id is the link's own (MavlinkLink.component_id)
         self._compid = MONITOR_COMPONENT_ID if component_id is None else int(component_id)
-        self._last_sent: dict[int, float] = {}
+        self.policy = policy or SeverityPolicy()
+        self.as_vehicle = bool(as_vehicle)
+        self._on_alert = list(on_alert or [])
+        self._escalators: dict[int, AlertEscalator] = {}
+        self._last_sent: dict[int, tuple[float, Severity]] = {}
         self._suppressed: dict[int, int] = {}
+        self.alerts: list[dict] = []
         self.n_sent = 0
         self.n_suppressed = 0
 
-    @staticmethod
-    def format(warning: MonitorWarning, suppressed: int = 0) -> str:
-        """The STATUSTEXT text (at most 50 characters)."""
-        ev = warning.event
-        text = f"skydrift: drift SD {ev.sd:.3g}>T {ev.threshold:.3g} {getattr(ev, 'dominant', '')}".rstrip()
-        if suppressed:
-            text += f" +{suppressed}"
-        return text[:50]
+    def _escalator(self, sysid: int) -> AlertEscalator:
+        esc = self._escalators.get(sysid)
+        if esc is None:
+            esc = self._escalators[sysid] = AlertEscalator(self.policy, sysid=sysid)
+        return esc
 
     def on_warning(self, warning: MonitorWarning) -> None:
+        ev = warning.event
+        group = getattr(ev, "group", "") or getattr(ev, "dominant", "")
+        alert = self._escalator(warning.sysid).update(warning.t_arrival_unix_s, float(ev.sd), float(ev.threshold), True, group)
+        if alert is not None:
+            self._deliver(alert)
+
+    def on_status(self, snapshot: StatusSnapshot) -> None:
+        for row in snapshot.vehicles:
+            if row.get("not_scored_reason"):
+                continue
+            last = row.get("last_warning") or {}
+            group = last.get("group") or last.get("dominant") or ""
+            in_warning = row.get("state") == "WARNING"
+            alert = self._escalator(int(row["sysid"])).update(snapshot.t_unix_s, float(row["sd"]), float(row["threshold"]),
+                                                              in_warning, group)
+            if alert is not None:
+                self._deliver(alert)
+
+    def _deliver(self, alert: AlertEvent) -> None:
         now = self._clock()
-        sysid = warning.sysid
+        sysid = int(alert.sysid) if alert.sysid is not None else 0
         last = self._last_sent.get(sysid)
-        if last is not None and now - last < self.min_interval_s:
+        if last is not None and now - last[0] < self.min_interval_s and not alert.severity < last[1]:
             self._suppressed[sysid] = self._suppressed.get(sysid, 0) + 1
             self.n_suppressed += 1
             return
-        text = self.format(warning, self._suppressed.pop(sysid, 0))
-        if self._link.send_statustext(text, SEVERITY_WARNING, sysid=sysid, compid=self._compid):
+        sent_to = []
+        for label, out in self._outputs:
+            if out.send_statustext(alert.text, int(alert.severity), as_system=sysid if self.as_vehicle else None):
+                sent_to.append(label)
+        if sent_to:
             self.n_sent += 1
-        self._last_sent[sysid] = now
+        self._last_sent[sysid] = (now, alert.severity)
+        d = alert.to_dict()
+        d["t_unix_s"] = d.pop("t_s")
+        d["kind"] = "alert"
+        d["sent_to"] = sent_to
+        d["suppressed_before"] = self._suppressed.pop(sysid, 0)
+        self.alerts.append(d)
+        for fn in self._on_alert:
+            try:
+                fn(d)
+            except Exception as exc:  # noqa: BLE001 - a failing consumer must not stop the alerts
+                log.warning("alert consumer failed: %s", exc)
 
 
 class CommandSink(BaseSink):

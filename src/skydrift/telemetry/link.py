@@ -871,10 +871,10 @@ class MavlinkLink:
             log.warning("not sending: %s", why)
         return False
 
-    def _send(self, msg, dest: Hashable) -> bool:
+    def _send(self, msg, dest: Hashable, system_id: int | None = None) -> bool:
         if self.read_only:
             return False
-        enc = self._encoder(self.system_id, self.component_id)
+        enc = self._encoder(self.system_id if system_id is None else system_id, self.component_id)
         if self._verifier is not None:  # a signing timestamp above everything we heard
             enc.signing.timestamp = max(enc.signing.timestamp, self._verifier.timestamp + 1)
         buf = msg.pack(enc)
@@ -934,20 +934,26 @@ class MavlinkLink:
         return done
 
     def send_statustext(self, text: str, severity: int = mavlink2.MAV_SEVERITY_WARNING, sysid: int | None = None,
-                        compid: int | None = None) -> bool:
+                        compid: int | None = None, *, as_system: int | None = None) -> bool:
         """Send one STATUSTEXT (text cut to 50 characters) to the peer; False if read-only or no peer.
 
-        It always goes out under the link's own ``system_id``/``component_id``: ``sysid``
-        and ``compid`` are accepted for old callers and ignored (a warning under the
-        vehicle's own sysid would impersonate the vehicle).
+        It goes out under the link's own ``system_id``/``component_id`` with the link's
+        running sequence: ``sysid`` and ``compid`` are accepted for old callers and ignored
+        (a warning under the vehicle's own sysid would impersonate the vehicle).
+        ``as_system`` (1..255) is the one explicit exception: the system id to send this
+        text under, still with the link's ``component_id`` (QGroundControl lists a
+        STATUSTEXT only under the system id of a vehicle it knows; component 191 keeps it
+        apart from the autopilot's own texts).
         """
         if self.read_only:
             return False
         if self._peer is None:
             return self._refuse("STATUSTEXT: no peer yet (no vehicle heartbeat on this udpin link)")
+        if as_system is not None and not 1 <= int(as_system) <= 255:
+            return self._refuse(f"STATUSTEXT as system {as_system!r} (must be 1..255)")
         raw = text.encode("ascii", "replace")[:50]
         msg = mavlink2.MAVLink_statustext_message(severity, raw)
-        return self._send(msg, self._peer)
+        return self._send(msg, self._peer, None if as_system is None else int(as_system))
 
     def close(self) -> None:
         """Close the recording and the connection."""

@@ -90,7 +90,7 @@ def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, free_
     if read_only:
         args.append("--read-only")
     else:
-        args += ["--on-warning", f"cat >> {hook_out}"]
+        args += ["--on-warning", f"cat >> {hook_out}", "--alert-jsonl", str(tmp_path / "alerts.jsonl")]
     result = CliRunner().invoke(app, args)
     vehicle.join(timeout=10)
     assert result.exit_code == 0, result.output
@@ -108,7 +108,11 @@ def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, free_
     else:
         assert sent == {"COMMAND_LONG", "STATUSTEXT"}
         assert all(m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL for m in vehicle.received if m.get_type() == "COMMAND_LONG")
-        assert sum(m.get_type() == "STATUSTEXT" for m in vehicle.received) == len(warnings)
+        texts = [m for m in vehicle.received if m.get_type() == "STATUSTEXT"]
+        alerts = [json.loads(line) for line in (tmp_path / "alerts.jsonl").read_text().splitlines()]
+        assert [(m.severity, m.text) for m in texts] == [(a["severity"], a["text"]) for a in alerts]
+        assert "WARNING" in [a["severity_name"] for a in alerts]  # at least the warning itself
+        assert all(m.get_srcSystem() == 255 and m.get_srcComponent() == 191 for m in texts)  # the monitor's own id
         hooked = [json.loads(line) for line in hook_out.read_text().splitlines()]
         assert [h["t_s"] for h in hooked] == [w["t_s"] for w in warnings]
 

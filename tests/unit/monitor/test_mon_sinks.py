@@ -1,4 +1,4 @@
-"""Warning sinks: JSON lines, rate-limited STATUSTEXT, a non-blocking command hook, the console table."""
+"""Warning sinks: JSON lines, escalating STATUSTEXT alerts, a non-blocking command hook, the console table."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from rich.console import Console
 
 from skydrift.drift import WarningEvent
 from skydrift.live.monitor import Monitor, MonitorWarning
+from skydrift.live.snapshot import StatusSnapshot
 from skydrift.live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 
 
@@ -48,30 +49,104 @@ class FakeLink:
         self.sent = []
         self.read_only = read_only
 
-    def send_statustext(self, text, severity, sysid, compid):
+    def send_statustext(self, text, severity, sysid=None, compid=None, *, as_system=None):
         if self.read_only:
             return False
-        self.sent.append((text, severity, sysid, compid))
+        self.sent.append((text, severity, as_system))
         return True
 
 
-def test_statustext_rate_limited_per_vehicle():
+def status(t, sd, threshold=0.5, state="ok", sysid=1, group="attitude"):
+    """A snapshot with one vehicle row as Monitor.vehicle_status makes them."""
+    last = {"group": group, "dominant": group} if state == "WARNING" else None
+    row = {"sysid": sysid, "state": state, "sd": sd, "threshold": threshold, "samples": 100, "warnings": 0,
+           "link": "ok", "notes": "", "last_warning": last, "not_scored_reason": None}
+    return StatusSnapshot(t_unix_s=T0_UNIX_S + t, latency_p99_ms=1.0, vehicles=(row,))
+
+
+def attitude_warning(t_s, sd, threshold=0.5, sysid=1):
+    ev = WarningEvent(t_s=t_s, t_boot_s=float("nan"), t_cross_s=t_s - 0.5, sd=sd, threshold=threshold,
+                      dominant="attitude", domain="rotational", group="attitude")
+    return MonitorWarning(sysid, ev, T0_UNIX_S + t_s, 0.002)
+
+
+def test_statustext_escalates_with_the_evidence_and_speaks_to_the_pilot():
+    now = [0.0]
+    link, gcs = FakeLink(), FakeLink()
+    alerts = []
+    sink = StatustextSink(link, min_interval_s=5.0, clock=lambda: now[0], outputs=[("gcs", gcs)], on_alert=[alerts.append])
+    for t, sd in ((0.0, 0.1), (1.0, 0.3)):  # SD/T 0.2, 0.6: quiet
+        now[0] = t
+        sink.on_status(status(t, sd))
+    assert link.sent == []
+    now[0] = 2.0
+    sink.on_status(status(2.0, 0.42))  # SD/T 0.84 >= 0.8: drift rising
+    sink.on_status(status(2.2, 0.45))  # same stage: nothing new
+    now[0] = 3.0
+    sink.on_warning(attitude_warning(3.0, 0.6))  # the detector warns: louder, so not held back by the interval
+    sink.on_status(status(3.1, 0.6, state="WARNING"))  # the same warning seen in the status: nothing new
+    now[0] = 4.0
+    sink.on_status(status(4.0, 1.1, state="WARNING"))  # SD/T 2.2 >= 2 after the warning: still growing
+    sevs = [s[1] for s in link.sent]
+    assert sevs == [5, 4, 2]  # NOTICE, WARNING, CRITICAL
+    assert [s[0] for s in link.sent] == [
+        "skydrift: flight state drift rising - monitor",
+        "skydrift: IMU/attitude inconsistency - land soon",
+        "skydrift: IMU/attitude inconsistency - land now",
+    ]
+    assert all(len(s[0]) <= 50 and s[0].isascii() for s in link.sent)
+    assert gcs.sent == link.sent  # the explicit alert output gets every alert too
+    assert all(s[2] is None for s in link.sent)  # the link's own identity, never the vehicle's
+    # the numbers are in the JSON event, not in the text
+    assert [a["severity_name"] for a in alerts] == ["NOTICE", "WARNING", "CRITICAL"]
+    assert alerts[1]["sd"] == 0.6 and alerts[1]["threshold"] == 0.5 and alerts[1]["ratio"] == pytest.approx(1.2)
+    assert alerts[2]["ratio"] == pytest.approx(2.2) and alerts[2]["group"] == "attitude"
+    assert all(a["sent_to"] == ["vehicle link", "gcs"] and a["sysid"] == 1 for a in alerts)
+    json.dumps(alerts)  # JSON-ready
+
+
+def test_statustext_rearms_after_the_episode_and_rate_limits_same_severity():
     now = [0.0]
     link = FakeLink()
     sink = StatustextSink(link, min_interval_s=5.0, clock=lambda: now[0])
-    for t in (0.0, 1.0, 2.0):
-        now[0] = t
-        sink.on_warning(make_warning(t, sysid=1))
-    now[0] = 2.5
-    sink.on_warning(make_warning(2.5, sysid=2))  # another vehicle is not limited by the first
-    now[0] = 6.0
-    sink.on_warning(make_warning(6.0, sysid=1))
-    assert [(s[2]) for s in link.sent] == [1, 2, 1]
-    assert all(s[1] == 4 for s in link.sent)  # MAV_SEVERITY_WARNING
-    assert all(len(s[0]) <= 50 for s in link.sent)
-    assert link.sent[0][0].startswith("skydrift: drift SD 0.8>T 0.5")
-    assert link.sent[2][0].endswith("+2")  # the two suppressed ones are counted in the next text
-    assert sink.n_sent == 3 and sink.n_suppressed == 2
+    sink.on_status(status(0.0, 0.45))  # NOTICE
+    now[0] = 1.0
+    sink.on_status(status(1.0, 0.1))  # SD/T 0.2 < rearm 0.6: episode over
+    now[0] = 2.0
+    sink.on_status(status(2.0, 0.45))  # a new rise within 5 s of the last NOTICE: held back, counted
+    assert [s[1] for s in link.sent] == [5] and sink.n_suppressed == 1
+    now[0] = 3.0
+    sink.on_status(status(3.0, 0.1))
+    now[0] = 8.0
+    alerts = []
+    sink._on_alert.append(alerts.append)
+    sink.on_status(status(8.0, 0.45))  # later than 5 s: sent, with the held-back count in its JSON
+    assert [s[1] for s in link.sent] == [5, 5]
+    assert alerts[0]["suppressed_before"] == 1
+    # another vehicle is not limited by the first
+    sink.on_status(status(8.1, 0.45, sysid=2))
+    assert len(link.sent) == 3
+
+
+def test_statustext_policy_is_configurable_and_can_send_as_the_vehicle():
+    from skydrift.alerts import parse_policy
+
+    link = FakeLink()
+    policy = parse_policy(["warning=error", "critical=emergency"], notice_ratio=2.0, critical_ratio=3.0)
+    sink = StatustextSink(link, min_interval_s=0.0, policy=policy, as_vehicle=True)
+    sink.on_status(status(0.0, 0.45, sysid=7))  # no early notice (ratio above 1 disables it)
+    sink.on_warning(attitude_warning(1.0, 0.6, sysid=7))
+    sink.on_status(status(2.0, 1.1, state="WARNING", sysid=7))  # SD/T 2.2 < 3: not yet critical
+    sink.on_status(status(3.0, 1.6, state="WARNING", sysid=7))
+    assert [(s[1], s[2]) for s in link.sent] == [(3, 7), (0, 7)]  # ERROR then EMERGENCY, under sysid 7
+
+
+@pytest.mark.parametrize("bad", ["warning", "loud=error", "warning=shout", "notice=critical"])
+def test_alert_policy_errors_are_clear(bad):
+    from skydrift.alerts import parse_policy
+
+    with pytest.raises(ValueError):
+        parse_policy([bad])
 
 
 def test_statustext_read_only_sends_nothing():
