@@ -185,3 +185,20 @@ def test_monitor_cli_refuses_a_vehicle_the_profile_is_not_for(tmp_path, free_udp
                                  "--heartbeat-timeout", "10", "--no-live", "--duration", "20"])
     vehicle.join(timeout=10)
     assert r.exit_code == 2 and "fixed_wing" in _text(r)
+
+
+def test_monitor_cli_refuses_to_overwrite_a_recording_and_bad_alert_options(tmp_path, free_udp_port, profile):
+    prof_path = profile.save(tmp_path / "profile.json")
+    rec = tmp_path / "rec.tlog"
+    rec.write_bytes(b"earlier flight")
+    base = ["monitor", f"udpin:127.0.0.1:{free_udp_port()}", "--profile", str(prof_path), "--no-live", "--heartbeat-timeout", "0.2"]
+    r = CliRunner().invoke(app, base + ["--record", str(rec)])
+    assert r.exit_code == 2 and "--force" in _text(r)
+    assert rec.read_bytes() == b"earlier flight"
+    r = CliRunner().invoke(app, base + ["--record", str(rec), "--force"])
+    assert r.exit_code == 2 and "no HEARTBEAT" in _text(r)  # got past the check: the file was opened for writing
+    assert rec.read_bytes() == b""
+    for bad in (["--alert-severity", "warning=shout"], ["--alert-severity", "notice=emergency"],
+                ["--alert-to", "udpout:127.0.0.1"], ["--link-budget", "0"]):
+        r = CliRunner().invoke(app, base + bad)
+        assert r.exit_code == 2, (bad, r.output)
