@@ -147,20 +147,21 @@ def test_alert_reaches_the_gcs_behind_mavproxy_only_with_alert_to(tmp_path, free
     assert sum(m.get_type() == "LOCAL_POSITION_NED" for m in gcs.msgs) > len(short_drift_flight) // 2
 
 
-def test_without_alert_to_the_gcs_behind_mavproxy_sees_no_alert(tmp_path, free_udp_port, profile):
-    """The negative half, without a flight: a STATUSTEXT sent back on MAVProxy's --out reaches the master only."""
+def test_without_alert_to_the_gcs_behind_mavproxy_sees_no_alert_but_a_second_master_forwards(tmp_path, free_udp_port):
+    """The other topologies, without a flight: a STATUSTEXT sent back on MAVProxy's --out reaches the master
+    only; one sent to a second MAVProxy master (``--alert-to`` that master's port) is forwarded to every --out."""
     _mavproxy_available()
     from skydrift.telemetry.link import MavlinkLink
 
-    p_master, p_sky = free_udp_port(), free_udp_port()
+    p_master, p_master2, p_sky = free_udp_port(), free_udp_port(), free_udp_port()
     gcs_sock, veh_sock = _bound(), _bound()
     p_gcs = gcs_sock.getsockname()[1]
     state = tmp_path / "mavproxy"
     state.mkdir()
     mavproxy = subprocess.Popen(
         [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{p_master}",
-         f"--out=udpout:127.0.0.1:{p_sky}", f"--out=udpout:127.0.0.1:{p_gcs}", "--daemon", "--nowait",
-         "--default-modules=link", f"--state-basedir={state}"],
+         f"--master=udpin:127.0.0.1:{p_master2}", f"--out=udpout:127.0.0.1:{p_sky}", f"--out=udpout:127.0.0.1:{p_gcs}",
+         "--daemon", "--nowait", "--default-modules=link", f"--state-basedir={state}"],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=state,
     )
     gcs, vehicle = Collector(gcs_sock), Collector(veh_sock)
@@ -170,7 +171,7 @@ def test_without_alert_to_the_gcs_behind_mavproxy_sees_no_alert(tmp_path, free_u
     hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0x81, 0,
                                             mavlink2.MAV_STATE_ACTIVE, 3)
     try:
-        with MavlinkLink(f"udpin:127.0.0.1:{p_sky}") as link:
+        with MavlinkLink(f"udpin:127.0.0.1:{p_sky}") as link, MavlinkLink(f"udpout:127.0.0.1:{p_master2}") as alert_to:
             deadline = time.monotonic() + 60
             while link.peer is None:
                 assert time.monotonic() < deadline and mavproxy.poll() is None, "MAVProxy did not start forwarding"
@@ -180,7 +181,8 @@ def test_without_alert_to_the_gcs_behind_mavproxy_sees_no_alert(tmp_path, free_u
                 except Exception:  # noqa: BLE001 - not up yet
                     pass
             for k in range(3):
-                assert link.send_statustext(f"skydrift: test alert {k}", 4)
+                assert link.send_statustext(f"skydrift: on the out {k}", 4)
+                assert alert_to.send_statustext(f"skydrift: to master 2 {k}", 2)
                 veh_sock.sendto(hb.pack(enc), ("127.0.0.1", p_master))
                 time.sleep(0.3)
         time.sleep(0.5)
@@ -189,10 +191,13 @@ def test_without_alert_to_the_gcs_behind_mavproxy_sees_no_alert(tmp_path, free_u
         vehicle.stop.set()
         mavproxy.terminate()
         try:
-            mavproxy.communicate(timeout=15)
+            out = mavproxy.communicate(timeout=15)[0]
         except subprocess.TimeoutExpired:
             mavproxy.kill()
-    sent = [(255, 191, 4, f"skydrift: test alert {k}") for k in range(3)]
-    assert _statustexts(vehicle.msgs) == sent  # the vehicle gets them
-    assert _statustexts(gcs.msgs) == []  # the GCS behind the same MAVProxy does not
+            out = ""
+    on_out = [(255, 191, 4, f"skydrift: on the out {k}") for k in range(3)]
+    to_master2 = [(255, 191, 2, f"skydrift: to master 2 {k}") for k in range(3)]
+    assert _statustexts(vehicle.msgs) == on_out  # the vehicle (first master) gets what came on the --out
+    assert _statustexts(gcs.msgs) == to_master2  # the GCS only what came in on the second master
     assert any(m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 for m in gcs.msgs)  # though it hears the vehicle
+    assert "skydrift" not in out  # MAVProxy's own console prints neither (only the target autopilot's texts)
