@@ -47,7 +47,7 @@ app = typer.Typer(
     name="skydrift",
     help="Early warning of slow degradation attacks on multicopters (stability drift).",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
 )
 console = Console(stderr=True)

@@ -27,4 +27,4 @@ def test_demo_warns_before_visible_instability(tmp_path):
 def test_demo_rejects_unknown_attack(tmp_path):
     res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--attack", "laser"])
     assert res.exit_code == 2
-    assert "unknown attack" in res.output
+    assert "laser" in res.output and "gyro-bias" in res.output  # the refusal lists the registry's names

@@ -38,6 +38,8 @@ from ..report import group_shares, plot_report, write_html
 log = logging.getLogger(__name__)
 
 from . import EXIT_OK, EXIT_UNUSABLE, EXIT_WARNED  # noqa: F401 - re-exported
+from .choices import Rule  # noqa: E402
+from .output import print_json  # noqa: E402
 
 
 def read_with_progress(path: Path, console: Console, show: bool) -> Any:
@@ -193,7 +195,8 @@ def register(app: typer.Typer) -> None:
         html: bool = typer.Option(False, "--html/--no-html", help="Also write a self-contained report.html."),
         figure: bool = typer.Option(True, "--figure/--no-figure", help="Draw report.png."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar while reading."),
-        rule: Optional[str] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's. The paper rule's SD and warnings are reported in both."),
+        rule: Optional[Rule] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's. The paper rule's SD and warnings are reported in both."),
+        as_json: bool = typer.Option(False, "--json", help="Print summary.json as one JSON object on stdout (nothing else goes there)."),
     ) -> None:
         """Run the stability-drift detector over a flight log and write warnings, SD_t and a report."""
         console = Console(stderr=True)
@@ -202,7 +205,7 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(EXIT_UNUSABLE)
         try:
             summary = analyze_log(log_file, profile, out, figure=figure, html=html, console=console, progress=progress,
-                                  rule=rule)
+                                  rule=None if rule is None else str(rule))
         except NotScoredError as exc:
             console.print("[bold red]error:[/bold red]", escape(f"{log_file.name}: {exc}"), soft_wrap=True)
             raise typer.Exit(EXIT_UNUSABLE)
@@ -211,7 +214,10 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(EXIT_UNUSABLE)
         result = summary.pop("_result")
         data = summary.pop("_data")
-        _print(console, summary, result, data, out)
+        if as_json:
+            print_json(summary)
+        else:
+            _print(console, summary, result, data, out)
         if fail_on_warning and result.warnings:
             raise typer.Exit(EXIT_WARNED)
 
@@ -221,8 +227,8 @@ def register(app: typer.Typer) -> None:
 def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, out: Path) -> None:
     out_console = Console()
     t = Table(title=f"skydrift analyze: {Path(summary['log']).name}")
-    t.add_column("item")
-    t.add_column("value")
+    t.add_column("item", no_wrap=True)
+    t.add_column("value", overflow="fold")  # file names are folded, never cut
     s = data.samples
     t.add_row("log", f"{data.kind} ({data.autopilot}), {len(s)} airborne samples, {s.duration_s:.1f} s, {summary['sample_rate_hz']:.1f} Hz")
     t.add_row("rule", result.rule + (f" (CUSUM limit h = {result.statistic_limit:.3g})" if result.rule == "default" else ""))

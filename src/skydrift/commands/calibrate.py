@@ -23,6 +23,8 @@ from ..calibration import calibrate
 from ..errors import SkydriftError, TelemetryError
 from ..profile import RULES
 from .analyze import read_with_progress
+from .choices import ModelPreset, Norm, Rule
+from .output import print_json
 
 log = logging.getLogger(__name__)
 
@@ -63,14 +65,15 @@ def register(app: typer.Typer) -> None:
     @app.command("calibrate")
     def calibrate_cmd(
         logs: List[Path] = typer.Argument(..., metavar="LOG...", help="Nominal flight logs (.tlog, .ulg, .bin, optionally .xz)."),
-        output: Path = typer.Option(..., "--output", "-o", help="Profile JSON to write."),
-        vehicle: str = typer.Option("x500", "--vehicle", help="Model preset for the a-priori constants (x500, generic_quad)."),
+        output: Path = typer.Option(..., "--out", "--output", "-o", help="Profile JSON to write."),
+        vehicle: ModelPreset = typer.Option(ModelPreset.x500, "--vehicle", help="Model preset for the a-priori constants."),
         alpha: float = typer.Option(2.5, "--alpha", help="Threshold sensitivity T = mu + alpha*sigma (paper: 2.5)."),
         window_s: Optional[float] = typer.Option(None, "--window-s", help="SD window length (s); default: the calibration's."),
-        norm: str = typer.Option("normalized", "--norm", help="Divergence norm: normalized or plain."),
+        norm: Norm = typer.Option(Norm.normalized, "--norm", help="Divergence norm."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars while reading."),
-        rule: str = typer.Option("default", "--rule", help="Profile's rule: default (also calibrates the evidence groups and the CUSUM) or paper (eqs. 2-5 only)."),
+        rule: Rule = typer.Option(Rule.default, "--rule", help="Profile's rule: default (also calibrates the evidence groups and the CUSUM) or paper (eqs. 2-5 only)."),
         false_alarms_per_hour: Optional[float] = typer.Option(None, "--false-alarms-per-hour", help="Default rule: false-alarm rate the CUSUM alarm level is set for (default 0.01 per flight hour)."),
+        as_json: bool = typer.Option(False, "--json", help="Print a summary of the profile and the flights as one JSON object on stdout (nothing else goes there)."),
     ) -> None:
         """Fit a vehicle profile (model parameters, nominal SD baseline, threshold) to nominal flight logs."""
         console = Console(stderr=True)
@@ -78,24 +81,43 @@ def register(app: typer.Typer) -> None:
             console.print(f"[red]error:[/red] --rule must be one of {', '.join(RULES)}, got {escape(rule)}")
             raise typer.Exit(2)
         try:
-            profile, datas = calibrate_logs(list(logs), output, vehicle=vehicle, alpha=alpha, window_s=window_s, norm=norm,
-                                            console=console, progress=progress, rule=rule,
+            profile, datas = calibrate_logs(list(logs), output, vehicle=str(vehicle), alpha=alpha, window_s=window_s,
+                                            norm=str(norm), console=console, progress=progress, rule=str(rule),
                                             false_alarms_per_hour=false_alarms_per_hour)
         except (SkydriftError, ValueError, OSError) as exc:
             console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(2)
-        _print(profile, datas, output)
+        if as_json:
+            print_json(summary_dict(profile, datas, output))
+        else:
+            _print(profile, datas, output)
         for note in profile.calibration.get("notes", []):
             console.print("[yellow]warning:[/yellow]", escape(str(note)), soft_wrap=True)
 
     return None
 
 
+def summary_dict(profile: Any, datas: list[Any], output: Path) -> dict[str, Any]:
+    """What ``calibrate --json`` prints: the profile's key numbers and the flights it learned from."""
+    ev = profile.evidence
+    return {
+        "profile": str(output), "vehicle": profile.vehicle, "frame": profile.frame, "rule": profile.rule,
+        "sample_rate_hz": profile.sample_rate_hz, "scorable_rates_hz": list(profile.scorable_rates_hz),
+        "window_samples": profile.window_samples, "window_s": profile.window_s, "norm": profile.norm,
+        "mu_sd": profile.mu_sd, "sigma_sd": profile.sigma_sd, "alpha": profile.alpha, "threshold": profile.threshold,
+        "min_duration_s": profile.min_duration_s, "rearm_s": profile.rearm_s,
+        "cusum_h": None if ev is None else ev.alarm.h, "groups": None if ev is None else list(ev.group_names),
+        "notes": list(profile.calibration.get("notes", [])),
+        "flights": [{"log": str(d.source), "kind": d.kind, "airborne_s": d.samples.duration_s, "samples": len(d.samples),
+                     "sample_rate_hz": d.sample_rate_hz} for d in datas],
+    }
+
+
 def _print(profile: Any, datas: list[Any], output: Path) -> None:
     out = Console()
     t = Table(title="nominal flights")
     for c in ("log", "kind", "airborne s", "samples", "segments", "rate Hz", "skipped"):
-        t.add_column(c)
+        t.add_column(c, overflow="fold")  # file names are folded, never cut
     for d in datas:
         s = d.samples
         st = d.stats
@@ -105,8 +127,8 @@ def _print(profile: Any, datas: list[Any], output: Path) -> None:
                   f"{d.sample_rate_hz:.1f}", str(skipped))
     out.print(t)
     p = Table(title=f"profile → {output}")
-    p.add_column("parameter")
-    p.add_column("value")
+    p.add_column("parameter", no_wrap=True)
+    p.add_column("value", overflow="fold")
     cal = profile.calibration
     p.add_row("vehicle / frame", f"{profile.vehicle} / {profile.frame}")
     p.add_row("state rate", f"{profile.sample_rate_hz:.2f} Hz")

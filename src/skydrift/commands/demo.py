@@ -15,7 +15,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from ..attacks import NAMES
+from .choices import Attack, Scenario
 
 
 def register(app: typer.Typer) -> None:
@@ -23,9 +23,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("demo")
     def demo_cmd(
-        out: Path = typer.Option(Path("skydrift-out/demo"), "--out", help="Output folder."),
-        scenario: str = typer.Option("square", "--scenario", help="hover, slow, square or aggressive."),
-        attack: str = typer.Option("imu-bias", "--attack", help="imu-bias (accelerometer ramp), none, or any of " + ", ".join(NAMES) + "."),
+        out: Path = typer.Option(Path("skydrift-out/demo"), "--out", "-o", help="Output folder."),
+        scenario: Scenario = typer.Option(Scenario.square, "--scenario", help="Mission."),
+        attack: Attack = typer.Option(Attack("imu-bias"), "--attack", help="Attack or fault of the registry (imu-bias: accelerometer ramp), or none."),
         seed: int = typer.Option(0, "--seed", help="Seed of the attacked flight."),
         n_calibration: int = typer.Option(4, "--calibration-flights", min=1, help="Nominal flights to calibrate on."),
         onset_s: float = typer.Option(20.0, "--onset", help="Attack onset (s after mission start)."),
@@ -38,12 +38,6 @@ def register(app: typer.Typer) -> None:
 
         console = Console()
         err = Console(stderr=True)
-        if scenario not in ("hover", "slow", "square", "aggressive"):
-            err.print(f"[red]unknown scenario {scenario!r}[/]: hover, slow, square or aggressive")
-            raise typer.Exit(2)
-        if attack != "none" and attack not in NAMES:
-            err.print(f"[red]unknown attack {attack!r}[/]: none, {', '.join(NAMES)}")
-            raise typer.Exit(2)
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(), console=err, transient=True) as bar:
             tasks: dict[str, int] = {}
 
@@ -52,7 +46,7 @@ def register(app: typer.Typer) -> None:
                     tasks[stage] = bar.add_task(stage, total=1.0)
                 bar.update(tasks[stage], completed=min(1.0, frac))
 
-            res = run_demo(out, scenario=scenario, attack=attack, seed=seed, n_calibration=n_calibration, onset_s=onset_s,
+            res = run_demo(out, scenario=str(scenario), attack=str(attack), seed=seed, n_calibration=n_calibration, onset_s=onset_s,
                            instability=InstabilityDefinition(f"track_{instability_m:g}m", "tracking_error_m", instability_m),
                            plot=plot, progress=progress)
 

@@ -22,6 +22,8 @@ from ..evaluation.logs import evaluate_logs
 from ..evaluation.protocol import build_protocol
 from ..evaluation.report import write_report
 from ..evaluation.runner import dask_executor, run_protocol
+from .choices import Rule
+from .output import print_json
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +43,8 @@ def register(app: typer.Typer) -> None:
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
         dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
         calibrate_from: Optional[Path] = typer.Option(None, "--calibrate-from", help="With --logs: calibrate on the nominal flights of this folder (default: leave-one-flight-out within --logs)."),
-        rule: str = typer.Option("default", "--rule", help="Decision rule: default (specific evidence + CUSUM; the paper rule is scored beside it) or paper (eqs. 2-5 only)."),
+        rule: Rule = typer.Option(Rule.default, "--rule", help="Decision rule: default (specific evidence + CUSUM; the paper rule is scored beside it) or paper (eqs. 2-5 only)."),
+        as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout (nothing else goes there)."),
     ) -> None:
         """Run the paper's protocol (or score --logs) with stability drift and the baselines."""
         console = Console(stderr=True)
@@ -51,6 +54,7 @@ def register(app: typer.Typer) -> None:
         if calibrate_from is not None and logs is None:
             console.print("[red]error:[/red] --calibrate-from needs --logs")
             raise typer.Exit(2)
+        rule = str(rule)
         try:
             if logs is not None:
                 result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers,
@@ -65,7 +69,10 @@ def register(app: typer.Typer) -> None:
         except (SkydriftError, FileNotFoundError, NotADirectoryError) as exc:
             console.print(f"[red]error:[/red] {escape(str(exc))}")
             raise typer.Exit(2)
-        _print_summary(console, summary, out)
+        if as_json:
+            print_json(summary)
+        else:
+            _print_summary(console, summary, out)
 
     return None
 

@@ -95,8 +95,8 @@ def register(app: typer.Typer) -> None:
             typer.echo(json.dumps(info, indent=2))
         else:
             t = Table(title=f"skydrift info: {log_file.name}")
-            t.add_column("item")
-            t.add_column("value")
+            t.add_column("item", no_wrap=True)
+            t.add_column("value", overflow="fold")  # file names are folded, never cut
             t.add_row("log", f"{info['kind']} ({info['autopilot']})")
             t.add_row("vehicle", f"{info['vehicle'] or 'unknown'}" + (f" (MAV_TYPE {info['vehicle_type']})" if info["vehicle_type"] is not None else ""))
             for k, v in info["streams_hz"].items():

@@ -29,6 +29,7 @@ from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
 from ..live.monitor import Monitor
 from ..live.run import STOP_SIGNALS, run
 from ..alerts import parse_policy
+from .choices import Rule
 from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 from ..live.web import FleetWebSink, parse_web_address
 from ..profile import RULES, VehicleProfile
@@ -114,13 +115,14 @@ def monitor_command(
     baud: int = typer.Option(57600, "--baud", help="Serial baud rate (bit/s) if ENDPOINT is a device without ',BAUD'."),
     heartbeat_timeout_s: float = typer.Option(30.0, "--heartbeat-timeout", help="Give up if no vehicle HEARTBEAT within this time (s)."),
     link_timeout_s: float = typer.Option(2.0, "--link-timeout", help="No message for this long is reported as link loss (s)."),
-    duration_s: float = typer.Option(0.0, "--duration", help="Stop after this long (s); 0 = until Ctrl-C."),
+    run_time_s: float = typer.Option(0.0, "--run-time", help="Stop after running this long (s); 0 = until Ctrl-C."),
+    duration_s: Optional[float] = typer.Option(None, "--duration", hidden=True, help="Old name of --run-time."),
     exit_on_idle_s: float = typer.Option(0.0, "--exit-on-idle", help="Stop after this long without any message (s); 0 = keep waiting."),
     airborne_only: bool = typer.Option(True, "--airborne-only/--all-samples", help="Score only airborne samples after the lift-off settling time, as `skydrift analyze` does for logs (default), or every aligned sample."),
     live: Optional[bool] = typer.Option(None, "--live/--no-live", help="Live status table (default: when stderr is a terminal)."),
     rcvbuf: int = typer.Option(_DEFAULT_RCVBUF, "--rcvbuf", help="UDP socket receive buffer to ask for (bytes); capped by net.core.rmem_max."),
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the final monitor and link statistics to this JSON file."),
-    rule: Optional[str] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's."),
+    rule: Optional[Rule] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's."),
     signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file (32 raw bytes, 64 hex characters, or a passphrase): incoming frames must be signed with it, what the monitor sends is signed."),
     signing_link_id: int = typer.Option(0, "--signing-link-id", help="Link id used when signing what the monitor sends."),
     reuse_port: bool = typer.Option(False, "--reuse-port", help="Share a udpin port another socket holds (SO_REUSEPORT); by default binding a taken port is an error."),
@@ -147,7 +149,7 @@ def monitor_command(
             _fail(console, f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
         if rule == "default" and prof.evidence is None:
             _fail(console, f"profile {profile} has no default-rule calibration; recalibrate with `skydrift calibrate` or use --rule paper")
-        prof = replace(prof, rule=rule)
+        prof = replace(prof, rule=str(rule))
     key = None
     if signing_key is not None:
         try:
@@ -162,6 +164,8 @@ def monitor_command(
             _fail(console, f"--web: {exc}")
     if all_vehicles and sysid:
         _fail(console, "give either --sysid or --all-vehicles, not both")
+    if duration_s is None:  # --duration is the old name of --run-time, kept for scripts
+        duration_s = run_time_s
     if rate_hz is not None and not (rate_hz > 0 and math.isfinite(rate_hz)):
         _fail(console, f"--rate-hz must be a positive number, got {rate_hz}")
     try:

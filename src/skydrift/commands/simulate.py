@@ -4,7 +4,7 @@ Writes ``OUT/flight.tlog`` (MAVLink 2 as PX4 streams it), ``OUT/truth.csv.gz`` (
 reference, attack magnitude) and ``OUT/meta.json`` (with the attack's parameters and the drawn
 airframe);  ``--attack`` takes any of ``skydrift.attacks.NAMES`` (comma-separated to combine),
 ``--param KEY=VALUE`` sets any parameter of it, ``--vehicle`` picks the airframe preset; with ``--udp udpout:HOST:PORT`` the packets
-are also streamed live at ``--speed`` x real time (0 = as fast as possible).  The flight is
+are also streamed live at ``--stream-speed`` x real time (0 = as fast as possible).  The flight is
 computed first (it runs ~100x faster than real time) and written, then streamed.  Same seed ->
 identical files.  Exit status 2 on unusable options.
 """
@@ -24,6 +24,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from ..attacks import GYRO_RATE_RAD_S2, NAMES, ImuBiasDrift, TimingJitter, attack_class, build
+from .choices import Airframe, Attack, Scenario, complete_attacks, values
 
 EXIT_UNUSABLE = 2
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -116,8 +117,8 @@ def summary_table(flight, paths: dict, n_packets: int) -> Table:
     meta = flight.meta
     tr = flight.truth
     tab = Table(title="skydrift simulate", show_header=False, title_justify="left")
-    tab.add_column("key", style="bold")
-    tab.add_column("value")
+    tab.add_column("key", style="bold", no_wrap=True)
+    tab.add_column("value", overflow="fold")  # file names are folded, never cut
     m = meta["mission"]
     tab.add_row("scenario", f"{meta['scenario']} (side {m['side_m']:g} m, speed {m['speed_m_s']:g} m/s, "
                             f"altitude {m['altitude_m']:g} m), seed {meta['seed']}")
@@ -155,13 +156,14 @@ def register(app: typer.Typer) -> None:
 
     @app.command("simulate")
     def simulate_cmd(
-        scenario: str = typer.Option("square", "--scenario", help="hover, slow, square or aggressive."),
-        attack: str = typer.Option("none", "--attack", help="none or " + ", ".join(NAMES) + " (comma-separated to combine)."),
-        vehicle: str = typer.Option("x500", "--vehicle", help="Airframe preset: x500 (with model mismatch) or x500-ideal."),
+        scenario: Scenario = typer.Option(Scenario.square, "--scenario", help="Mission."),
+        attack: str = typer.Option("none", "--attack", metavar="[" + "|".join(values(Attack)) + "]", autocompletion=complete_attacks,
+                                   help="Attack or fault of the registry, comma-separated to combine (e.g. imu-bias,jitter)."),
+        vehicle: Airframe = typer.Option(Airframe.x500, "--vehicle", help="Airframe preset: x500 (with model mismatch) or x500-ideal."),
         param: list[str] = typer.Option([], "--param", help="Attack parameter KEY=VALUE (repeatable), e.g. motor=2, final_efficiency=0.5, rate_m_s=[0.2,0,0]."),
         profile: Optional[Path] = typer.Option(None, "--profile", help="stealthy: the vehicle profile the attacker's detector uses."),
         seed: int = typer.Option(0, "--seed", help="Seed of all randomness (same seed -> identical files)."),
-        out: Path = typer.Option(Path("skydrift-out/sim"), "--out", help="Output directory."),
+        out: Path = typer.Option(Path("skydrift-out/sim"), "--out", "-o", help="Output directory."),
         duration: Optional[float] = typer.Option(None, "--duration", help="Mission duration (s); default per scenario, >= onset + 60 s under attack."),
         side: Optional[float] = typer.Option(None, "--side", help="Square side / line length (m)."),
         speed_m_s: Optional[float] = typer.Option(None, "--speed-m-s", help="Cruise speed (m/s)."),
@@ -186,7 +188,8 @@ def register(app: typer.Typer) -> None:
         turbulence: float = typer.Option(0.3, "--turbulence", help="Turbulence standard deviation (m/s); 0 = none."),
         gust: float = typer.Option(0.0, "--gust", help="Peak of random 1 - cos gusts (m/s); 0 = none."),
         udp: Optional[str] = typer.Option(None, "--udp", help="Also stream live to udpout:HOST:PORT."),
-        speed: float = typer.Option(1.0, "--speed", help="Streaming pace: 1 = real time, 0 = as fast as possible (UDP: a slow receiver may then drop packets)."),
+        stream_speed: float = typer.Option(1.0, "--stream-speed", help="Pace of the --udp stream: 1 = real time, 0 = as fast as possible (UDP: a slow receiver may then drop packets). Not the cruise speed (--speed-m-s)."),
+        speed: Optional[float] = typer.Option(None, "--speed", hidden=True, help="Old name of --stream-speed."),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
     ) -> None:
         """Simulate a flight (x500, PX4-like estimator and controller) and write tlog + truth + metadata."""
@@ -206,8 +209,11 @@ def register(app: typer.Typer) -> None:
             config = SimConfig(vehicle=VehicleParams.preset(vehicle), wind=WindModel(mean_ned_m_s=(wind_n, wind_e, 0.0), turbulence_m_s=turbulence, gust_m_s=gust))
             if udp is not None and not udp.startswith("udpout:"):
                 raise ValueError(f"--udp expects udpout:HOST:PORT, got {udp!r}")
+            if speed is not None:  # the old name, kept for scripts
+                stream_speed = speed
+            speed = stream_speed
             if not (math.isfinite(speed) and speed >= 0):
-                raise ValueError(f"--speed must be >= 0, got {speed}")
+                raise ValueError(f"--stream-speed must be >= 0, got {speed}")
             params = {"side_m": side, "speed_m_s": speed_m_s, "altitude_m": altitude,
                       "yaw_rad": None if yaw_deg is None else math.radians(yaw_deg)}
             from ..sim.missions import Mission
