@@ -21,6 +21,7 @@ import matplotlib
 matplotlib.use("Agg", force=True)  # figures go to files; never open a window in a worker
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from .protocol import IMU_BIAS_LEVELS, JITTER_LEVELS  # noqa: E402
 from .runner import DETECTORS, EvaluationResult, RunScore  # noqa: E402
@@ -111,8 +112,9 @@ def _n_levels(scores: Sequence[RunScore], attack: str | None, variant: str) -> i
     return max(defined, max(seen, default=-1) + 1, 1)
 
 
-def _attack_figure(runs: Sequence[RunScore], all_scores: Sequence[RunScore], threshold: float, title: str, path: Path,
-                   primary: str, primary_label: str) -> None:
+def attack_figure(runs: Sequence[RunScore], all_scores: Sequence[RunScore], threshold: float, title: str,
+                  primary: str, primary_label: str) -> Figure:
+    """SD of each run against time since the attack's onset, with T, the warnings and visible instability."""
     n = len(runs)
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.7 * n + 0.8), squeeze=False)
     for ax, s in zip(axes[:, 0], runs):
@@ -148,11 +150,11 @@ def _attack_figure(runs: Sequence[RunScore], all_scores: Sequence[RunScore], thr
         ax.legend(fontsize=7, loc="upper left")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def _nominal_figure(nominal: Sequence[RunScore], threshold: float, path: Path) -> None:
+def nominal_figure(nominal: Sequence[RunScore], threshold: float) -> Figure:
+    """SD of held-out nominal flights per scenario against time since their first scored sample, with T."""
     scen = sorted({s.scenario for s in nominal})
     fig, axes = plt.subplots(len(scen), 1, figsize=(9, 2.4 * len(scen) + 0.8), squeeze=False)
     for ax, sc in zip(axes[:, 0], scen):
@@ -167,11 +169,11 @@ def _nominal_figure(nominal: Sequence[RunScore], threshold: float, path: Path) -
         ax.legend(fontsize=7, loc="upper right")
     fig.suptitle("Stability drift under nominal flight (cf. paper Fig. 3)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
 
 
-def _lead_time_figure(attack_runs: Sequence[RunScore], primary: str, primary_label: str, path: Path) -> None:
+def lead_time_figure(attack_runs: Sequence[RunScore], primary: str, primary_label: str) -> Figure:
+    """Lead time of every detector per attack: points per run, a box from ``MIN_BOX_VALUES`` values on."""
     attacks = sorted({s.attack for s in attack_runs})
     fig, axes = plt.subplots(1, len(attacks), figsize=(5.5 * len(attacks), 4.0), squeeze=False)
     for ax, att in zip(axes[0], attacks):
@@ -182,7 +184,8 @@ def _lead_time_figure(attack_runs: Sequence[RunScore], primary: str, primary_lab
             total = v.size
             v = v[np.isfinite(v)]
             if v.size >= MIN_BOX_VALUES:
-                ax.boxplot([v], positions=[k], widths=0.5)
+                for box in ax.boxplot([v], positions=[k], widths=0.5)["boxes"]:
+                    box.set_gid("box")  # found again by the tests
             if v.size:
                 jitter = np.linspace(-0.12, 0.12, v.size) if v.size > 1 else np.zeros(1)
                 ax.plot(k + jitter, v, "o", ms=4, color=f"C{k - 1}", alpha=0.75)
@@ -195,6 +198,10 @@ def _lead_time_figure(attack_runs: Sequence[RunScore], primary: str, primary_lab
         ax.tick_params(axis="x", labelsize=7)
     fig.text(0.01, 0.01, f"one point per run with a lead time; boxes from {MIN_BOX_VALUES} runs on", fontsize=7, color="0.4")
     fig.tight_layout(rect=(0, 0.03, 1, 1))
+    return fig
+
+
+def _save(fig: Figure, path: Path) -> None:
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -211,7 +218,7 @@ def draw_figures(result: EvaluationResult, out_dir: Path) -> list[str]:
     nominal = [s for s in result.scores if s.attack is None]
     if nominal:
         p = out / "fig3_nominal_sd.png"
-        _nominal_figure(nominal, thr, p)
+        _save(nominal_figure(nominal, thr), p)
         paths.append(str(p))
 
     for attack, name, title in (
@@ -221,12 +228,12 @@ def draw_figures(result: EvaluationResult, out_dir: Path) -> list[str]:
         runs = _pick_attack_runs(result.scores, attack)
         if runs:
             p = out / name
-            _attack_figure(runs, result.scores, thr, title, p, primary, primary_label)
+            _save(attack_figure(runs, result.scores, thr, title, primary, primary_label), p)
             paths.append(str(p))
 
     attack_runs = [s for s in result.scores if s.attack is not None]
     if attack_runs:
         p = out / "lead_times.png"
-        _lead_time_figure(attack_runs, primary, primary_label, p)
+        _save(lead_time_figure(attack_runs, primary, primary_label), p)
         paths.append(str(p))
     return paths
