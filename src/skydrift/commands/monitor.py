@@ -108,7 +108,7 @@ def monitor_command(
     request_rates: bool = typer.Option(True, "--request-rates/--no-request-rates", help="Request the needed streams with MAV_CMD_SET_MESSAGE_INTERVAL (never in --read-only)."),
     rate_hz: Optional[float] = typer.Option(None, "--rate-hz", help="Stream rate to request (Hz). Default: the profile's sample rate."),
     jsonl: Optional[str] = typer.Option(None, "--jsonl", help="Write one JSON object per warning to this file ('-' = stdout)."),
-    statustext: bool = typer.Option(True, "--statustext/--no-statustext", help="Send each warning as a MAVLink STATUSTEXT (severity WARNING) to the ground station."),
+    statustext: bool = typer.Option(True, "--statustext/--no-statustext", help="Send the alerts as MAVLink STATUSTEXT on the vehicle link (severity escalating with the evidence: see --alert-severity; --alert-to adds outputs)."),
     statustext_interval_s: float = typer.Option(5.0, "--statustext-interval", help="At most one STATUSTEXT per vehicle this often (s)."),
     on_warning: Optional[str] = typer.Option(None, "--on-warning", help="Shell command run for each warning (warning JSON on stdin and in $SKYDRIFT_WARNING_JSON)."),
     record: Optional[Path] = typer.Option(None, "--record", help="Record the incoming link to this .tlog (same clock as the warnings)."),
