@@ -16,6 +16,7 @@ import math
 import signal
 from contextlib import contextmanager
 from dataclasses import replace
+from enum import Enum
 from pathlib import Path
 from typing import Optional
 
@@ -27,10 +28,13 @@ from ..alignment.streams import MESSAGE_TYPES, REQUIRED_STREAMS
 from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
 from ..live.monitor import Monitor
 from ..live.run import STOP_SIGNALS, run
+from ..alerts import parse_policy
+from .choices import Rule
 from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 from ..live.web import FleetWebSink, parse_web_address
 from ..profile import RULES, VehicleProfile
-from ..telemetry.link import MavlinkLink
+from ..telemetry.budget import plan_rate, serial_budget_bytes_s
+from ..telemetry.link import MavlinkLink, parse_endpoint
 from ..telemetry.signing import load_signing_key
 
 log = logging.getLogger(__name__)
@@ -38,6 +42,13 @@ log = logging.getLogger(__name__)
 from . import EXIT_UNUSABLE  # noqa: E402
 SEVERITY_NOTICE = 5
 _DEFAULT_RCVBUF = 8 << 20
+
+
+class AlertIdentity(str, Enum):
+    """Whose system id the alert STATUSTEXTs carry (``--alert-sysid``)."""
+
+    monitor = "monitor"
+    vehicle = "vehicle"
 
 
 class _Stopped(Exception):
@@ -97,24 +108,33 @@ def monitor_command(
     request_rates: bool = typer.Option(True, "--request-rates/--no-request-rates", help="Request the needed streams with MAV_CMD_SET_MESSAGE_INTERVAL (never in --read-only)."),
     rate_hz: Optional[float] = typer.Option(None, "--rate-hz", help="Stream rate to request (Hz). Default: the profile's sample rate."),
     jsonl: Optional[str] = typer.Option(None, "--jsonl", help="Write one JSON object per warning to this file ('-' = stdout)."),
-    statustext: bool = typer.Option(True, "--statustext/--no-statustext", help="Send each warning as a MAVLink STATUSTEXT (severity WARNING) to the ground station."),
+    statustext: bool = typer.Option(True, "--statustext/--no-statustext", help="Send the alerts as MAVLink STATUSTEXT on the vehicle link (severity escalating with the evidence: see --alert-severity; --alert-to adds outputs)."),
     statustext_interval_s: float = typer.Option(5.0, "--statustext-interval", help="At most one STATUSTEXT per vehicle this often (s)."),
     on_warning: Optional[str] = typer.Option(None, "--on-warning", help="Shell command run for each warning (warning JSON on stdin and in $SKYDRIFT_WARNING_JSON)."),
     record: Optional[Path] = typer.Option(None, "--record", help="Record the incoming link to this .tlog (same clock as the warnings)."),
     baud: int = typer.Option(57600, "--baud", help="Serial baud rate (bit/s) if ENDPOINT is a device without ',BAUD'."),
     heartbeat_timeout_s: float = typer.Option(30.0, "--heartbeat-timeout", help="Give up if no vehicle HEARTBEAT within this time (s)."),
     link_timeout_s: float = typer.Option(2.0, "--link-timeout", help="No message for this long is reported as link loss (s)."),
-    duration_s: float = typer.Option(0.0, "--duration", help="Stop after this long (s); 0 = until Ctrl-C."),
+    run_time_s: float = typer.Option(0.0, "--run-time", help="Stop after running this long (s); 0 = until Ctrl-C."),
+    duration_s: Optional[float] = typer.Option(None, "--duration", hidden=True, help="Old name of --run-time."),
     exit_on_idle_s: float = typer.Option(0.0, "--exit-on-idle", help="Stop after this long without any message (s); 0 = keep waiting."),
     airborne_only: bool = typer.Option(True, "--airborne-only/--all-samples", help="Score only airborne samples after the lift-off settling time, as `skydrift analyze` does for logs (default), or every aligned sample."),
     live: Optional[bool] = typer.Option(None, "--live/--no-live", help="Live status table (default: when stderr is a terminal)."),
     rcvbuf: int = typer.Option(_DEFAULT_RCVBUF, "--rcvbuf", help="UDP socket receive buffer to ask for (bytes); capped by net.core.rmem_max."),
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the final monitor and link statistics to this JSON file."),
-    rule: Optional[str] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's."),
+    rule: Optional[Rule] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's."),
     signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file (32 raw bytes, 64 hex characters, or a passphrase): incoming frames must be signed with it, what the monitor sends is signed."),
     signing_link_id: int = typer.Option(0, "--signing-link-id", help="Link id used when signing what the monitor sends."),
     reuse_port: bool = typer.Option(False, "--reuse-port", help="Share a udpin port another socket holds (SO_REUSEPORT); by default binding a taken port is an error."),
     web: Optional[str] = typer.Option(None, "--web", help="Serve a live fleet page on HOST:PORT (e.g. 127.0.0.1:8080)."),
+    alert_to: Optional[list[str]] = typer.Option(None, "--alert-to", help="Also send each alert STATUSTEXT to this MAVLink endpoint (repeatable), e.g. udpout:127.0.0.1:14550, the ground station's own port: behind MAVProxy this is the way a warning reaches the operator. Sent even with --read-only (that concerns the vehicle link)."),
+    alert_severity: Optional[list[str]] = typer.Option(None, "--alert-severity", metavar="STAGE=LEVEL", help="Severity of an alert stage (repeatable; stages notice, warning, critical; levels emergency..debug or 0..7), e.g. warning=error for a QGroundControl pop-up at the first warning. Default notice=notice,warning=warning,critical=critical."),
+    alert_notice_ratio: Optional[float] = typer.Option(None, "--alert-notice-ratio", help="SD/T from which a rising drift is announced (NOTICE); above 1 disables it. Default 0.8."),
+    alert_critical_ratio: Optional[float] = typer.Option(None, "--alert-critical-ratio", help="SD/T, after a warning, from which the alert becomes CRITICAL. Default 2."),
+    alert_sysid: AlertIdentity = typer.Option(AlertIdentity.monitor, "--alert-sysid", help="System id of the alert STATUSTEXTs: the monitor's own (255, component 191), or the vehicle's with component 191 (QGroundControl lists texts only under a vehicle's id)."),
+    alert_jsonl: Optional[str] = typer.Option(None, "--alert-jsonl", help="Write one JSON object per alert (stage, severity, text, SD, T, SD/T, where it was sent) to this file ('-' = stdout)."),
+    link_budget: Optional[float] = typer.Option(None, "--link-budget", metavar="BYTES_PER_S", help="Bytes per second the requested streams may use; the rate is lowered to fit (default for a serial ENDPOINT: 80% of its baud rate / 10)."),
+    force: bool = typer.Option(False, "--force", help="Let --record and --alert-jsonl overwrite an existing file."),
 ) -> None:
     """Monitor a live MAVLink link and warn of stability drift (IMU bias drift, control-loop timing jitter)."""
     console = Console(stderr=True)
@@ -129,7 +149,7 @@ def monitor_command(
             _fail(console, f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
         if rule == "default" and prof.evidence is None:
             _fail(console, f"profile {profile} has no default-rule calibration; recalibrate with `skydrift calibrate` or use --rule paper")
-        prof = replace(prof, rule=rule)
+        prof = replace(prof, rule=str(rule))
     key = None
     if signing_key is not None:
         try:
@@ -144,8 +164,26 @@ def monitor_command(
             _fail(console, f"--web: {exc}")
     if all_vehicles and sysid:
         _fail(console, "give either --sysid or --all-vehicles, not both")
+    if duration_s is None:  # --duration is the old name of --run-time, kept for scripts
+        duration_s = run_time_s
     if rate_hz is not None and not (rate_hz > 0 and math.isfinite(rate_hz)):
         _fail(console, f"--rate-hz must be a positive number, got {rate_hz}")
+    try:
+        policy = parse_policy(alert_severity or (), notice_ratio=alert_notice_ratio, critical_ratio=alert_critical_ratio)
+    except ValueError as exc:
+        _fail(console, f"--alert-severity: {exc}")
+    if link_budget is not None and not (link_budget > 0 and math.isfinite(link_budget)):
+        _fail(console, f"--link-budget must be a positive number of bytes per second, got {link_budget}")
+    if not force:
+        for opt, path in (("--record", record), ("--alert-jsonl", alert_jsonl)):
+            if path is not None and str(path) != "-" and Path(path).exists():
+                _fail(console, f"{opt} {path} already exists; give --force to overwrite it")
+    alert_links = []
+    for ep in alert_to or ():
+        try:
+            alert_links.append((ep, MavlinkLink(ep, signing_key=key, signing_link_id=signing_link_id)))
+        except TelemetryError as exc:
+            _fail(console, f"--alert-to {ep}: {exc}")
 
     try:
         link = MavlinkLink(endpoint, baud=baud, read_only=read_only, record=record, rcvbuf_bytes=rcvbuf,
@@ -154,6 +192,7 @@ def monitor_command(
     except TelemetryError as exc:
         _fail(console, str(exc))
     monitor = None
+    alert_out = None
     try:
         where = f" (bound to {link.local_address[0]}:{link.local_address[1]})" if link.local_address and endpoint.startswith(("udpin:", "udp:")) else ""
         console.print(f"skydrift monitor: waiting for a vehicle HEARTBEAT on {endpoint}{where} ...")
@@ -185,8 +224,13 @@ def monitor_command(
         sinks = [ConsoleSink(console, live=show_live)]
         if jsonl is not None:
             sinks.append(JsonlSink(jsonl))
-        if statustext and not read_only:
-            sinks.append(StatustextSink(link, min_interval_s=statustext_interval_s))
+        alert_out = JsonlSink(alert_jsonl) if alert_jsonl is not None else None  # alerts only, not a sink
+        if (statustext and not read_only) or alert_links:
+            sinks.append(StatustextSink(link if statustext and not read_only else None, min_interval_s=statustext_interval_s,
+                                        policy=policy, outputs=alert_links, as_vehicle=alert_sysid is AlertIdentity.vehicle,
+                                        on_alert=[alert_out.write_dict] if alert_out is not None else None))
+        elif alert_out is not None:
+            console.print("[yellow]--alert-jsonl: no alert output (--read-only or --no-statustext, and no --alert-to)[/]")
         if on_warning:
             sinks.append(CommandSink(on_warning))
         if web_addr is not None:
@@ -207,6 +251,16 @@ def monitor_command(
         else:
             monitor.missing_hint = "(requested with MAV_CMD_SET_MESSAGE_INTERVAL, not sent by the autopilot)"
         rate = float(rate_hz) if rate_hz is not None else float(prof.sample_rate_hz)
+        budget = link_budget
+        ep_kind = parse_endpoint(endpoint, baud)
+        if budget is None and ep_kind.kind == "serial":
+            budget = serial_budget_bytes_s(ep_kind.baud)
+        if budget is not None and not read_only and request_rates:
+            plan = plan_rate(_streams_to_request(hb.autopilot), rate, budget, prof.scorable_rates_hz, signed=key is not None)
+            rate = plan.rate_hz
+            console.print(f"link budget: {plan.describe()}; the profile scores {plan.scorable_hz[0]:.3g}..{plan.scorable_hz[1]:.3g} Hz")
+            if plan.problem():
+                console.print(f"[bold red]link budget: {plan.problem()}[/]")
         requested: set[int] = set()
 
         def _request_new() -> None:
@@ -268,6 +322,10 @@ def monitor_command(
             stats_json.write_text(json.dumps({"monitor": st.to_dict(), "link": link.stats.to_dict()}, indent=2, default=str))
     finally:
         link.close()
+        for _ep, alink in alert_links:
+            alink.close()
+        if alert_out is not None:
+            alert_out.close()
 
 
 def register(app: typer.Typer) -> None:

@@ -90,7 +90,7 @@ def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, free_
     if read_only:
         args.append("--read-only")
     else:
-        args += ["--on-warning", f"cat >> {hook_out}"]
+        args += ["--on-warning", f"cat >> {hook_out}", "--alert-jsonl", str(tmp_path / "alerts.jsonl")]
     result = CliRunner().invoke(app, args)
     vehicle.join(timeout=10)
     assert result.exit_code == 0, result.output
@@ -108,7 +108,11 @@ def test_monitor_cli_warns_and_recording_gives_the_same_warnings(tmp_path, free_
     else:
         assert sent == {"COMMAND_LONG", "STATUSTEXT"}
         assert all(m.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL for m in vehicle.received if m.get_type() == "COMMAND_LONG")
-        assert sum(m.get_type() == "STATUSTEXT" for m in vehicle.received) == len(warnings)
+        texts = [m for m in vehicle.received if m.get_type() == "STATUSTEXT"]
+        alerts = [json.loads(line) for line in (tmp_path / "alerts.jsonl").read_text().splitlines()]
+        assert [(m.severity, m.text) for m in texts] == [(a["severity"], a["text"]) for a in alerts]
+        assert "WARNING" in [a["severity_name"] for a in alerts]  # at least the warning itself
+        assert all(m.get_srcSystem() == 255 and m.get_srcComponent() == 191 for m in texts)  # the monitor's own id
         hooked = [json.loads(line) for line in hook_out.read_text().splitlines()]
         assert [h["t_s"] for h in hooked] == [w["t_s"] for w in warnings]
 
@@ -181,3 +185,20 @@ def test_monitor_cli_refuses_a_vehicle_the_profile_is_not_for(tmp_path, free_udp
                                  "--heartbeat-timeout", "10", "--no-live", "--duration", "20"])
     vehicle.join(timeout=10)
     assert r.exit_code == 2 and "fixed_wing" in _text(r)
+
+
+def test_monitor_cli_refuses_to_overwrite_a_recording_and_bad_alert_options(tmp_path, free_udp_port, profile):
+    prof_path = profile.save(tmp_path / "profile.json")
+    rec = tmp_path / "rec.tlog"
+    rec.write_bytes(b"earlier flight")
+    base = ["monitor", f"udpin:127.0.0.1:{free_udp_port()}", "--profile", str(prof_path), "--no-live", "--heartbeat-timeout", "0.2"]
+    r = CliRunner().invoke(app, base + ["--record", str(rec)])
+    assert r.exit_code == 2 and "--force" in _text(r)
+    assert rec.read_bytes() == b"earlier flight"
+    r = CliRunner().invoke(app, base + ["--record", str(rec), "--force"])
+    assert r.exit_code == 2 and "no HEARTBEAT" in _text(r)  # got past the check: the file was opened for writing
+    assert rec.read_bytes() == b""
+    for bad in (["--alert-severity", "warning=shout"], ["--alert-severity", "notice=emergency"],
+                ["--alert-to", "udpout:127.0.0.1"], ["--link-budget", "0"]):
+        r = CliRunner().invoke(app, base + bad)
+        assert r.exit_code == 2, (bad, r.output)
