@@ -24,7 +24,9 @@ SPEED = 8.0
 class Vehicle(threading.Thread):
     """Streams encoded cycles to the monitor (SPEED x real time) and collects what the monitor sends back.
 
-    ``pause=(t0, t1)``: nothing is sent for packets stamped in [t0, t1) s of the flight (a link outage).
+    ``pause=(t0, t1)``: nothing is sent for packets stamped in [t0, t1) s of the flight (a link outage),
+    and the link is silent for at least (t1 - t0) / SPEED wall seconds even when the sender had fallen
+    behind its schedule (a loaded machine): it does not catch up across the outage.
     """
 
     def __init__(self, packets, port, start_delay_s=0.5, pause=None):
@@ -39,17 +41,30 @@ class Vehicle(threading.Thread):
         time.sleep(self.start_delay_s)
         parser = mavlink2.MAVLink(None)
         t0_wall, t0_pk = time.monotonic(), self.packets[0][0]
+        t_first = t0_pk  # the flight's origin (the schedule's origin moves after an outage)
         i = 0
+        last_sent_wall = None
+        paused = False
         while i < len(self.packets):
             t = self.packets[i][0]
             j = i
             while j < len(self.packets) and self.packets[j][0] == t:
                 j += 1
+            in_pause = self.pause is not None and self.pause[0] <= t - t_first < self.pause[1]
+            if paused and not in_pause and last_sent_wall is not None:
+                # the first packet after the outage: keep the silence whole, then follow the schedule from here
+                silence = (self.pause[1] - self.pause[0]) / SPEED
+                rest = last_sent_wall + silence - time.monotonic()
+                if rest > 0:
+                    time.sleep(rest)
+                t0_wall, t0_pk = time.monotonic(), t
+            paused = in_pause
             delay = t0_wall + (t - t0_pk) / SPEED - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
-            if self.pause is None or not (self.pause[0] <= t - t0_pk < self.pause[1]):
+            if not in_pause:
                 self.sock.sendto(b"".join(p for _, p in self.packets[i:j]), ("127.0.0.1", self.port))
+                last_sent_wall = time.monotonic()
             i = j
             try:
                 while True:
@@ -165,9 +180,9 @@ def test_monitor_cli_several_vehicles_and_a_link_outage(tmp_path, free_udp_port,
         # the outage, and the end of the stream before the monitor stops (not resumed); a sender
         # stalled by a loaded machine for more than the link timeout is a real (reported) loss too
         assert v["link_losses"] == len(v["gaps_s"]) + 1 >= 2
-        # the outage's gap on the arrival clock: beyond the link timeout, at most the outage (a sender thread
-        # that fell behind before it catches up after it, so the wall-clock gap can be shorter)
-        assert [g for g in v["gaps_s"] if 0.25 < g <= outage_s / SPEED + 0.15], v["gaps_s"]
+        # the outage's gap on the arrival clock (the sender keeps it at least outage / SPEED of wall time; a
+        # loaded machine can only stretch it), not on the vehicle clock (which would give the 5 s of flight)
+        assert [g for g in v["gaps_s"] if 0.25 < g < outage_s / SPEED + 1.5], v["gaps_s"]
         assert v["samples"] == len(short_drift_flight) - int(outage_s / 0.02)
     warned = {json.loads(line)["sysid"] for line in (tmp_path / "w.jsonl").read_text().splitlines()}
     assert 4 in warned
