@@ -7,6 +7,12 @@ import socket
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests check equations, not speed (speed is measured in bench/): no per-example deadline,
+# which a loaded CI machine would turn into spurious failures.  Tests that set their own keep it.
+settings.register_profile("skydrift", deadline=None)
+settings.load_profile("skydrift")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("SKYDRIFT_SHARED", REPO.parent / "shared"))
