@@ -78,6 +78,7 @@ GROUP_LABELS: dict[str, str] = {
     "angular_rate": "gyro",
     "kinematics": "pos/velocity",
     "timing": "control timing",
+    "motor_balance": "motor/propeller",
 }
 GENERIC_LABEL = "flight state"
 """Label for a group this table does not know (a newer detector's group)."""

@@ -26,7 +26,8 @@ from datetime import datetime, timezone
 import numpy as np
 
 from . import __version__, regime, sequential
-from .consistency import DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals, timing_residuals
+from .consistency import (DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals, motor_torque_fraction,
+                          timing_residuals)
 from .timing import IntervalModel, fit_interval_model
 from .detector import StabilityDriftDetector
 from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
@@ -245,14 +246,15 @@ class Calibrator:
 
     # -- the default rule -------------------------------------------------------------
     def _prepare(self, profile: VehicleProfile, flights: list[SampleArrays], kin_scale: float | None,
-                 sf_fit: SpecificForceFit | None = None, interval_model: IntervalModel | None = None):
+                 sf_fit: SpecificForceFit | None = None, interval_model: IntervalModel | None = None,
+                 motor_offset: tuple[float, float, float] | None = None):
         """Per flight: (group residuals, regime features, effective segments)."""
         det = StabilityDriftDetector(profile, check_rate=False, rule="paper")
         out = []
         for f in flights:
             r = det.run(f)
             valid = np.isfinite(r.divergence)
-            gr = group_residuals(f, profile.model, r.residuals, valid, kin_scale, sf_fit, interval_model)
+            gr = group_residuals(f, profile.model, r.residuals, valid, kin_scale, sf_fit, interval_model, motor_offset)
             out.append((gr, regime.features_batch(f, profile.model.hover_thrust), r.segment))
         return out
 
@@ -298,7 +300,18 @@ class Calibrator:
                 interval_model = fit_interval_model(np.concatenate([iv for iv in intervals if iv is not None]), dt_nom)
             except ValueError as exc:
                 notes.append(f"timing: {exc}; not scored")
-        preps = self._prepare(profile, flights, kin_scale, sf_fit, interval_model)
+        # each flight's motor torque fractions at its valid transitions (the vehicle's own nominal offset:
+        # centre of gravity, motor spread)
+        fractions = []
+        for f, (gr, _, _) in zip(flights, first):
+            fr = motor_torque_fraction(f.motors, profile.model)[gr.valid]
+            fractions.append(fr[np.isfinite(fr).all(axis=1)])
+        motor_offset = None
+        if "motor_balance" in self.groups:
+            motor_offset = _mean_offset(fractions)
+            if motor_offset is None:
+                notes.append("motor balance: no motor outputs in the nominal flights; not scored")
+        preps = self._prepare(profile, flights, kin_scale, sf_fit, interval_model, motor_offset)
         stats, absent = self._group_stats(preps, k, notes, interval_model)
         if not stats:
             raise NotCalibratedError("no residual group has data in the nominal flights: the default rule cannot be calibrated")
@@ -311,21 +324,25 @@ class Calibrator:
         cap = sequential.DT_CAP_INTERVALS * dt_nom
         peaks, hours, raw_max = [], 0.0, 0.0
         for i, f in enumerate(flights):
-            fold_im, fold = interval_model, preps
-            if interval_model is not None and len(preps) > 1:
-                # the held-out flight's intervals must not be in the distribution it is scored against
+            fold_im, fold_off, fold = interval_model, motor_offset, preps
+            if len(preps) > 1 and (interval_model is not None or motor_offset is not None):
+                # the held-out flight's intervals and motor outputs must not be in what it is scored against
                 rest = [iv for j, iv in enumerate(intervals) if j != i and iv is not None]
-                try:
-                    fold_im = fit_interval_model(np.concatenate(rest), dt_nom) if rest else interval_model
-                except ValueError:
-                    fold_im = interval_model
-                fold = [_retimed(p, ff, fold_im) for p, ff in zip(preps, flights)]
+                if interval_model is not None and rest:
+                    try:
+                        fold_im = fit_interval_model(np.concatenate(rest), dt_nom)
+                    except ValueError:
+                        fold_im = interval_model
+                if motor_offset is not None:
+                    fold_off = _mean_offset([fr for j, fr in enumerate(fractions) if j != i]) or motor_offset
+                fold = [_refolded(p, ff, profile.model, fold_im, fold_off) for p, ff in zip(preps, flights)]
             gr, phi, sg = fold[i]
             others = [p for j, p in enumerate(fold) if j != i]
             sub = self._group_stats(others, k, interval_model=fold_im)[0] if len(preps) > 1 else stats
             if not sub:
                 sub = stats
-            model = EvidenceModel(sub, kin_scale, kappa, Z_CAP, placeholder, phi_max, interval_model=fold_im)
+            model = EvidenceModel(sub, kin_scale, kappa, Z_CAP, placeholder, phi_max, interval_model=fold_im,
+                                  motor_offset=fold_off)
             tr = evidence_batch(model, gr, phi, sg, k)
             if tr.raw_excess is not None and np.isfinite(tr.raw_excess).any():
                 raw_max = max(raw_max, float(np.nanmax(tr.raw_excess)))
@@ -337,7 +354,8 @@ class Calibrator:
         alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, self.false_alarms_per_hour,
                                            MIN_ALARM_EXCESS_S * (Z_CAP - kappa))
         z_abrupt = max(ABRUPT_MARGIN * raw_max, 2.0 * Z_CAP)
-        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent, sf_fit, z_abrupt, interval_model)
+        return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent, sf_fit, z_abrupt, interval_model,
+                             motor_offset)
 
     @property
     def profile(self) -> VehicleProfile:
@@ -347,13 +365,28 @@ class Calibrator:
         return self.profile_
 
 
-def _retimed(prep, flight: SampleArrays, interval_model: IntervalModel):
-    """``prep`` (group residuals, features, segments) with its timing residual under ``interval_model``."""
+def _mean_offset(fractions: list[np.ndarray]) -> tuple[float, float, float] | None:
+    """Mean motor torque fraction over flights' (M, 3) rows; None with fewer than 10 rows."""
+    rows = np.concatenate(fractions) if fractions else np.zeros((0, 3))
+    return tuple(float(x) for x in rows.mean(axis=0)) if len(rows) >= 10 else None  # type: ignore[return-value]
+
+
+def _refolded(prep, flight: SampleArrays, params, interval_model: IntervalModel | None,
+              motor_offset: tuple[float, float, float] | None):
+    """``prep`` (group residuals, features, segments) with its timing and motor-balance residuals
+    recomputed under a fold's interval distribution and motor offset (same masking as
+    ``consistency.group_residuals``: 0 where a valid transition lacks the input, NaN elsewhere)."""
     gr, phi, sg = prep
-    if not gr.present.get("timing", False):
-        return prep
-    timing = np.where(gr.valid[:, None], timing_residuals(flight, interval_model), np.nan)
-    return replace(gr, residuals={**gr.residuals, "timing": timing}), phi, sg
+    res = dict(gr.residuals)
+    if interval_model is not None and gr.present.get("timing", False):
+        res["timing"] = timing_residuals(flight, interval_model)
+    if motor_offset is not None and gr.present.get("motor_balance", False):
+        res["motor_balance"] = motor_torque_fraction(flight.motors, params) - np.asarray(motor_offset)
+    for g in ("timing", "motor_balance"):
+        r = res[g]
+        fin = np.isfinite(r).all(axis=1)
+        res[g] = np.where(gr.valid[:, None] & fin[:, None], r, np.where(gr.valid[:, None], 0.0, np.nan))
+    return replace(gr, residuals=res), phi, sg
 
 
 def longest_stretch_above(t_s: np.ndarray, sd: np.ndarray, threshold: float) -> float:

@@ -26,6 +26,13 @@ allows more one-step checks, each a *group* of residuals with its own nominal sc
   samples under the interval distribution of the nominal flights (``timing``):
   control-loop jitter shows in when the autopilot publishes its state, before it
   moves the vehicle.
+* ``motor_balance`` (dimensionless, body FRD): the roll, pitch and yaw torque that the
+  motor outputs produce, as a fraction of their collective (thrust ~ u^2 per rotor,
+  ``motor_torque_fraction``), minus its nominal mean.  A damaged propeller or a weak
+  motor makes the controller run that motor persistently harder for the same thrust: a
+  steady differential output that averages out of no manoeuvre (ArduPilot's log
+  review checks the same motor imbalance).  Calibration learns the vehicle's own
+  nominal offset (centre of gravity, motor spread).
 
 A group whose streams are absent from a flight (no IMU messages, no vehicle clock) is
 *absent*: reported as such, never scored as zero.  Single missing values inside a
@@ -53,16 +60,18 @@ Array = NDArray[np.float64]
 
 STATE_GROUPS = ("position", "velocity", "attitude", "rate")
 """The paper's state-residual groups (``drift.GROUPS``), in residual order."""
-EXTRA_GROUPS = ("kinematics", "specific_force", "angular_rate", "timing")
+EXTRA_GROUPS = ("kinematics", "specific_force", "angular_rate", "timing", "motor_balance")
 """Consistency groups of this module."""
-DEFAULT_GROUPS = ("velocity", "attitude", "rate", "kinematics", "specific_force", "angular_rate", "timing")
+DEFAULT_GROUPS = ("velocity", "attitude", "rate", "kinematics", "specific_force", "angular_rate", "timing",
+                  "motor_balance")
 """Groups the default rule scores.  ``position`` is left to the paper rule: its residual
 is the kinematic residual plus the model's acceleration term, and its nominal
 outliers are the estimator's corrections, which ``kinematics`` recognises."""
 GROUP_DIMS = {"position": 3, "velocity": 3, "attitude": 3, "rate": 3, "kinematics": 3,
-              "specific_force": 3, "angular_rate": 3, "timing": 1}
+              "specific_force": 3, "angular_rate": 3, "timing": 1, "motor_balance": 3}
 GROUP_UNITS = {"position": "m", "velocity": "m/s", "attitude": "rad", "rate": "rad/s", "kinematics": "m",
-               "specific_force": "m/s^2", "angular_rate": "rad/s", "timing": "sqrt(nat)"}
+               "specific_force": "m/s^2", "angular_rate": "rad/s", "timing": "sqrt(nat)",
+               "motor_balance": "1"}
 CORRECTION_SIGMA = 8.0
 """A kinematic residual above this many nominal RMS is an estimator correction."""
 PRESENT_FRACTION = 0.5
@@ -131,8 +140,8 @@ def specific_force_model(params: ModelParams, q_nb: Array, vel_ned_m_s: Array, t
 
 def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals: Array, valid: NDArray[np.bool_],
                     kinematic_scale_m: float | None = None,
-                    sf_fit: SpecificForceFit | None = None, interval_model: IntervalModel | None = None
-                    ) -> GroupResiduals:
+                    sf_fit: SpecificForceFit | None = None, interval_model: IntervalModel | None = None,
+                    motor_offset: tuple[float, float, float] | None = None) -> GroupResiduals:
     """Residuals of every group (state groups from ``state_residuals``, (N, 12)).
 
     Parameters
@@ -146,6 +155,7 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
         pass) recognises only reset-counter changes.
     sf_fit : the calibrated accelerometer model; None = the state model's thrust + drag.
     interval_model : the nominal interval distribution (``timing``); None = timing absent.
+    motor_offset : nominal mean of ``motor_torque_fraction`` (``motor_balance``); None = absent.
     """
     n = len(samples)
     res: dict[str, Array] = {}
@@ -161,6 +171,8 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     res["specific_force"] = samples.accel_frd_m_s2 - f_model
     res["angular_rate"] = samples.gyro_frd_rad_s - samples.omega_frd_rad_s
     res["timing"] = timing_residuals(samples, interval_model)
+    res["motor_balance"] = (motor_torque_fraction(samples.motors, params) - np.asarray(motor_offset)
+                            if motor_offset is not None else np.full((n, 3), np.nan))
     present: dict[str, bool] = {}
     missing: dict[str, NDArray[np.bool_]] = {}
     nv = max(int(valid.sum()), 1)
@@ -185,6 +197,25 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     return GroupResiduals(residuals=res, valid=valid, present=present, missing=missing, corrections=corr)
 
 
+def motor_torque_fraction(motors: Array, params: ModelParams) -> Array:
+    """(N, 3) body torque (roll, pitch, yaw; FRD) of the motor outputs over their collective (dimensionless).
+
+    Rotor thrust is taken as u^2 of the normalised output u (the model's thrust law);
+    ``params.torque_matrix()`` maps it to torque, divided by the collective sum u^2 and the
+    mean arm length.  NaN where an output is missing or the collective is (near) zero.
+    """
+    u = np.asarray(motors, dtype=float)
+    n_rot = len(params.rotor_xy_m)
+    if u.ndim != 2 or u.shape[1] != n_rot:
+        return np.full((len(u), 3), np.nan)
+    t = u * u
+    tot = t.sum(axis=1)
+    arm = float(np.mean(np.hypot(*np.asarray(params.rotor_xy_m, dtype=float).T)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = (t @ params.torque_matrix().T) / (tot * arm)[:, None]
+    return np.where((tot > 1e-6)[:, None], out, np.nan)
+
+
 def timing_residuals(samples: SampleArrays, interval_model: IntervalModel | None) -> Array:
     """(N, 1) ``timing`` residual sqrt(-ln p(dt)) (sqrt(nat)); NaN without a vehicle clock or a model."""
     n = len(samples)
@@ -195,14 +226,16 @@ def timing_residuals(samples: SampleArrays, interval_model: IntervalModel | None
 
 
 def transition_residuals(prev: Sample, cur: Sample, dt_s: float, params_kt: float, drag: tuple[float, float, float],
-                         sf_coef: tuple[float, ...] | None = None, interval_model: IntervalModel | None = None
-                         ) -> tuple[list[float], list[float], list[float], float]:
+                         sf_coef: tuple[float, ...] | None = None, interval_model: IntervalModel | None = None,
+                         motor_map: tuple[tuple[float, ...], ...] | None = None
+                         ) -> tuple[list[float], list[float], list[float], float, list[float]]:
     """Scalar twin of ``group_residuals`` for one transition: kinematics, specific force,
     angular rate (3 floats each, NaN when the input is missing) and timing.
 
     ``params_kt`` is k_T (m/s^2), ``drag`` the NED drag coefficients (1/s), ``sf_coef``
     the ``SpecificForceFit`` coefficients (None: the state model's), ``interval_model`` the
-    nominal interval distribution (None: timing NaN).
+    nominal interval distribution (None: timing NaN), ``motor_map`` the rows of
+    ``torque_matrix() / arm`` followed by the nominal offset (None: motor balance NaN).
     """
     p0, p1 = prev.pos_ned_m.tolist(), cur.pos_ned_m.tolist()
     v0, v1 = prev.vel_ned_m_s.tolist(), cur.vel_ned_m_s.tolist()
@@ -229,4 +262,12 @@ def transition_residuals(prev: Sample, cur: Sample, dt_s: float, params_kt: floa
     ar = [gx - wx, gy - wy, gz - wz]
     timing = (math.sqrt(interval_model.surprise(dt_s)) if interval_model is not None and math.isfinite(cur.t_boot_s)
               else float("nan"))
-    return kin, sf, ar, timing
+    mb = [math.nan, math.nan, math.nan]
+    if motor_map is not None:
+        t = [x * x for x in cur.motors.tolist()]
+        tot = sum(t)
+        if tot > 1e-6 and len(t) == len(motor_map[0]):  # NaN outputs make tot NaN: the comparison is False
+            mr, mp, my, off = motor_map
+            mb = [sum(a * b for a, b in zip(mr, t)) / tot - off[0], sum(a * b for a, b in zip(mp, t)) / tot - off[1],
+                  sum(a * b for a, b in zip(my, t)) / tot - off[2]]
+    return kin, sf, ar, timing, mb

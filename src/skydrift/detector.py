@@ -189,12 +189,13 @@ class StabilityDriftDetector:
             self._ev_names = ev.group_names
             # flat streaming layout: residual source index and scale coefficients per component
             src_at = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9, "kinematics": 12, "specific_force": 15,
-                      "angular_rate": 18, "timing": 21}
+                      "angular_rate": 18, "timing": 21, "motor_balance": 22}
             self._ev_comp = []
             self._ev_group_start = []
             self._ev_group_dim = []
             for g in ev.groups:
-                if g.name not in src_at or len(g.scales) != g.dim or (g.name == "timing" and ev.interval_model is None):
+                if (g.name not in src_at or len(g.scales) != g.dim or (g.name == "timing" and ev.interval_model is None)
+                        or (g.name == "motor_balance" and ev.motor_offset is None)):
                     raise NotCalibratedError(f"the streaming detector has no residual source for group {g.name!r}")
                 self._ev_group_start.append(len(self._ev_comp))
                 self._ev_group_dim.append(g.dim)
@@ -209,6 +210,11 @@ class StabilityDriftDetector:
             self._drag = (float(profile.model.drag_xy_per_s), float(profile.model.drag_xy_per_s), float(profile.model.drag_z_per_s))
             self._kt = float(profile.model.thrust_accel_m_s2)
             self._sf_coef = None if ev.specific_force_fit is None else tuple(ev.specific_force_fit.coef)
+            self._motor_map = None
+            if ev.motor_offset is not None:
+                xy = np.asarray(profile.model.rotor_xy_m, dtype=float)
+                m = profile.model.torque_matrix() / float(np.mean(np.hypot(xy[:, 0], xy[:, 1])))
+                self._motor_map = (*(tuple(float(x) for x in row) for row in m), tuple(ev.motor_offset))
         self.reset()
 
     # -- streaming ------------------------------------------------------------------------
@@ -358,7 +364,8 @@ class StabilityDriftDetector:
         few 3-vectors would exceed the whole per-sample budget.
         """
         ev = self._ev
-        kin, sf, ar, timing = transition_residuals(prev, cur, dt, self._kt, self._drag, self._sf_coef, ev.interval_model)
+        kin, sf, ar, timing, mb = transition_residuals(prev, cur, dt, self._kt, self._drag, self._sf_coef, ev.interval_model,
+                                                       self._motor_map)
         ks = ev.kinematic_scale_m
         kn2 = kin[0] * kin[0] + kin[1] * kin[1] + kin[2] * kin[2]
         corr = ks > 0 and kn2 / 3.0 > (CORRECTION_SIGMA * ks) ** 2
@@ -375,7 +382,9 @@ class StabilityDriftDetector:
             ar = [0.0, 0.0, 0.0]
         if timing != timing:
             timing = 0.0
-        src = r + kin + sf + ar + [timing]
+        if not (mb[0] == mb[0] and mb[1] == mb[1] and mb[2] == mb[2]):
+            mb = [0.0, 0.0, 0.0]
+        src = r + kin + sf + ar + [timing] + mb
         p0, p1, p2, p3 = regime.features_one(cur, self._hover)
         sqrt = math.sqrt
         us = [src[i] / sqrt(ms if ms > lo else lo)
@@ -487,7 +496,7 @@ class StabilityDriftDetector:
         """Default rule over a flight (batch twin of ``_update_evidence``), filled into ``result``."""
         ev = self._ev
         gr = group_residuals(samples, self.profile.model, result.residuals, valid, ev.kinematic_scale_m,
-                             ev.specific_force_fit, ev.interval_model)
+                             ev.specific_force_fit, ev.interval_model, ev.motor_offset)
         phi = regime.features_batch(samples, self._hover)
         trace = evidence_batch(ev, gr, phi, eff_seg, self._k)
         cap = sequential.DT_CAP_INTERVALS * self._nominal_dt
@@ -521,7 +530,7 @@ class StabilityDriftDetector:
 
 
 GROUP_DOMAIN = {**DOMAIN, "kinematics": "translational", "specific_force": "translational", "angular_rate": "rotational",
-                "timing": "timing"}
+                "timing": "timing", "motor_balance": "rotational"}
 """Domain of every group (translational / rotational / timing)."""
 
 

@@ -39,7 +39,7 @@ from .timing import IntervalModel
 Array = NDArray[np.float64]
 
 STATS = ("energy", "shift")
-SHIFT_GROUPS = ("specific_force", "angular_rate")
+SHIFT_GROUPS = ("specific_force", "angular_rate", "motor_balance")
 """Groups whose shift statistic is scored (see the module docstring)."""
 REPORT_ONLY_GROUPS = ("kinematics", "velocity")
 """Groups computed and reported but not part of the decision.  The estimator's position
@@ -124,6 +124,8 @@ class EvidenceModel:
     z_abrupt : above this excess the cap is lifted (``ABRUPT_MARGIN``); inf = never.
     interval_model : the nominal interval distribution of the ``timing`` group; None when
         it was not calibrated (profiles before it, flights without a vehicle clock).
+    motor_offset : nominal mean motor torque fraction of the ``motor_balance`` group; None
+        when it was not calibrated (no motor outputs).
     """
 
     groups: tuple[GroupStatistics, ...]
@@ -136,6 +138,7 @@ class EvidenceModel:
     specific_force_fit: SpecificForceFit | None = None
     z_abrupt: float = math.inf
     interval_model: IntervalModel | None = None
+    motor_offset: tuple[float, float, float] | None = None
 
     @property
     def group_names(self) -> tuple[str, ...]:
@@ -156,6 +159,7 @@ class EvidenceModel:
             "specific_force_fit": None if self.specific_force_fit is None else list(self.specific_force_fit.coef),
             "z_abrupt": self.z_abrupt if math.isfinite(self.z_abrupt) else None,
             "interval_model": None if self.interval_model is None else self.interval_model.to_dict(),
+            "motor_offset": None if self.motor_offset is None else list(self.motor_offset),
         }
 
     @classmethod
@@ -172,7 +176,9 @@ class EvidenceModel:
                    specific_force_fit=None if d.get("specific_force_fit") is None
                    else SpecificForceFit(tuple(float(c) for c in d["specific_force_fit"])),
                    z_abrupt=math.inf if d.get("z_abrupt") is None else float(d["z_abrupt"]),
-                   interval_model=None if d.get("interval_model") is None else IntervalModel.from_dict(d["interval_model"]))
+                   interval_model=None if d.get("interval_model") is None else IntervalModel.from_dict(d["interval_model"]),
+                   motor_offset=None if d.get("motor_offset") is None
+                   else (float(d["motor_offset"][0]), float(d["motor_offset"][1]), float(d["motor_offset"][2])))
 
 
 @dataclass

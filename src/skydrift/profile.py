@@ -190,6 +190,8 @@ class VehicleProfile:
                     raise ValueError(f"field 'evidence.groups.{g.name}.scales': needs {GROUP_DIMS[g.name]} components, got {len(g.scales)}")
                 if g.name == "timing" and kw["evidence"].interval_model is None:
                     raise ValueError("field 'evidence.interval_model': the timing group needs it")
+                if g.name == "motor_balance" and kw["evidence"].motor_offset is None:
+                    raise ValueError("field 'evidence.motor_offset': the motor_balance group needs it")
         return cls(**kw)
 
     def save(self, path: str | Path) -> Path:
@@ -293,6 +295,7 @@ class EvidenceSchema(_Strict):
     specific_force_fit: Optional[Annotated[list[_finite(-1e4, 1e4)], Field(min_length=7, max_length=7)]] = None
     z_abrupt: Optional[_finite(hi=1e12, gt=0.0)] = None
     interval_model: Optional[IntervalSchema] = None
+    motor_offset: Optional[tuple[_finite(-10.0, 10.0), _finite(-10.0, 10.0), _finite(-10.0, 10.0)]] = None
 
 
 class ProfileSchema(BaseModel):

@@ -45,7 +45,7 @@ def test_scalar_transition_residuals_equal_the_batch_groups():
     assert gr.present["timing"]
     drag = (p.drag_xy_per_s, p.drag_xy_per_s, p.drag_z_per_s)
     for i in (1, 20, 59):
-        kin, sf, ar, tm = transition_residuals(f.sample(i - 1), f.sample(i), float(f.dt_s[i]), p.thrust_accel_m_s2, drag,
+        kin, sf, ar, tm, _mb = transition_residuals(f.sample(i - 1), f.sample(i), float(f.dt_s[i]), p.thrust_accel_m_s2, drag,
                                                interval_model=im)
         np.testing.assert_allclose(kin, gr.residuals["kinematics"][i], atol=1e-12)
         np.testing.assert_allclose(sf, gr.residuals["specific_force"][i], atol=1e-12)
@@ -97,7 +97,8 @@ def test_default_profile_scores_the_imu_groups_and_paper_is_beside_it():
     ev = PROFILE.evidence
     assert PROFILE.rule == "default" and ev is not None
     assert {"specific_force", "angular_rate", "kinematics"} <= set(ev.group_names)
-    assert set(SHIFT_GROUPS) <= set(ev.group_names)
+    # its flights carry no motor outputs: that group is absent, reported as such, never scored as zero
+    assert set(SHIFT_GROUPS) - {"motor_balance"} <= set(ev.group_names) and "motor_balance" in ev.absent
     assert ev.alarm.h > 0 and ev.alarm.expected_per_hour <= ev.alarm.target_per_hour * (1 + 1e-9)
     r = StabilityDriftDetector(PROFILE).run(NOMINAL[0])
     assert r.rule == "default" and r.warnings == []          # its own calibration flight: never a warning
