@@ -62,8 +62,13 @@ STATE_GROUPS = ("position", "velocity", "attitude", "rate")
 """The paper's state-residual groups (``drift.GROUPS``), in residual order."""
 EXTRA_GROUPS = ("kinematics", "specific_force", "angular_rate", "timing", "motor_balance")
 """Consistency groups of this module."""
-DEFAULT_GROUPS = ("velocity", "attitude", "rate", "kinematics", "specific_force", "angular_rate", "timing",
-                  "motor_balance")
+DEFAULT_GROUPS = ("velocity", "attitude", "rate", "kinematics", "specific_force", "angular_rate", "timing")
+OPTIONAL_GROUPS = ("motor_balance",)
+"""Groups a profile scores only when asked (``skydrift calibrate --with-group``).  ``motor_balance``
+finds actuator faults (ArduPilot prop damage: 25 mm cuts 2 of 3 flights warned, none without it) but
+its nominal excursions raise the combined alarm level for every other group (PX4 SITL: h 15 -> 30,
+IMU-bias median delay 8.4 -> 10.4 s, jitter 7.6 -> 9.4 s); so it is a choice for vehicles whose
+expected faults are actuator faults, not a default."""
 """Groups the default rule scores.  ``position`` is left to the paper rule: its residual
 is the kinematic residual plus the model's acceleration term, and its nominal
 outliers are the estimator's corrections, which ``kinematics`` recognises."""

@@ -20,6 +20,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..calibration import calibrate
+from ..consistency import DEFAULT_GROUPS, OPTIONAL_GROUPS
 from ..errors import SkydriftError, TelemetryError
 from ..profile import RULES
 from .analyze import read_with_progress
@@ -35,9 +36,13 @@ RATE_TOLERANCE = 0.25
 def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alpha: float = 2.5,
                    window_s: float | None = None, norm: str = "normalized", console: Console | None = None,
                    progress: bool = False, rule: str = "default", false_alarms_per_hour: float | None = None,
+                   with_groups: tuple[str, ...] = (),
                    ) -> tuple[Any, list[Any]]:
     """Read ``logs``, calibrate, save to ``output``; returns (profile, LogData list)."""
     console = console or Console(stderr=True)
+    unknown = [g for g in with_groups if g not in OPTIONAL_GROUPS]
+    if unknown:
+        raise ValueError(f"--with-group: unknown group(s) {', '.join(unknown)}; optional groups: {', '.join(OPTIONAL_GROUPS)}")
     datas = []
     for p in logs:
         try:
@@ -54,6 +59,8 @@ def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alp
         kwargs["false_alarms_per_hour"] = false_alarms_per_hour
     if window_s is not None:
         kwargs["window_s"] = window_s
+    if with_groups:
+        kwargs["groups"] = DEFAULT_GROUPS + tuple(g for g in OPTIONAL_GROUPS if g in with_groups)
     profile = calibrate([d.samples for d in datas], sources=[str(p) for p in logs], **kwargs)
     profile.save(output)
     return profile, datas
@@ -74,6 +81,7 @@ def register(app: typer.Typer) -> None:
         rule: Rule = typer.Option(Rule.default, "--rule", help="Profile's rule: default (also calibrates the evidence groups and the CUSUM) or paper (eqs. 2-5 only)."),
         false_alarms_per_hour: Optional[float] = typer.Option(None, "--false-alarms-per-hour", help="Default rule: false-alarm rate the CUSUM alarm level is set for (default 0.01 per flight hour)."),
         as_json: bool = typer.Option(False, "--json", help="Print a summary of the profile and the flights as one JSON object on stdout (nothing else goes there)."),
+        with_group: List[str] = typer.Option([], "--with-group", help=f"Default rule: also score this optional group (repeatable; {', '.join(OPTIONAL_GROUPS)}: actuator faults such as propeller damage, at the cost of a higher alarm level for the other groups)."),
     ) -> None:
         """Fit a vehicle profile (model parameters, nominal SD baseline, threshold) to nominal flight logs."""
         console = Console(stderr=True)
@@ -83,7 +91,7 @@ def register(app: typer.Typer) -> None:
         try:
             profile, datas = calibrate_logs(list(logs), output, vehicle=str(vehicle), alpha=alpha, window_s=window_s,
                                             norm=str(norm), console=console, progress=progress, rule=str(rule),
-                                            false_alarms_per_hour=false_alarms_per_hour)
+                                            false_alarms_per_hour=false_alarms_per_hour, with_groups=tuple(with_group))
         except (SkydriftError, ValueError, OSError) as exc:
             console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(2)

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from skydrift import frames
 from skydrift.calibration import calibrate
+from skydrift.consistency import OPTIONAL_GROUPS
 from skydrift.consistency import CORRECTION_SIGMA, group_residuals, specific_force_model, transition_residuals
 from skydrift.detector import StabilityDriftDetector
 from skydrift.evidence import SHIFT_GROUPS, window_statistics
@@ -97,8 +98,8 @@ def test_default_profile_scores_the_imu_groups_and_paper_is_beside_it():
     ev = PROFILE.evidence
     assert PROFILE.rule == "default" and ev is not None
     assert {"specific_force", "angular_rate", "kinematics"} <= set(ev.group_names)
-    # its flights carry no motor outputs: that group is absent, reported as such, never scored as zero
-    assert set(SHIFT_GROUPS) - {"motor_balance"} <= set(ev.group_names) and "motor_balance" in ev.absent
+    assert set(SHIFT_GROUPS) - set(OPTIONAL_GROUPS) <= set(ev.group_names)
+    assert not set(OPTIONAL_GROUPS) & set(ev.group_names)  # scored only when asked for
     assert ev.alarm.h > 0 and ev.alarm.expected_per_hour <= ev.alarm.target_per_hour * (1 + 1e-9)
     r = StabilityDriftDetector(PROFILE).run(NOMINAL[0])
     assert r.rule == "default" and r.warnings == []          # its own calibration flight: never a warning

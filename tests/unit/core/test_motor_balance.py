@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from skydrift.calibration import calibrate
-from skydrift.consistency import group_residuals, motor_torque_fraction, transition_residuals
+from skydrift.consistency import DEFAULT_GROUPS, group_residuals, motor_torque_fraction, transition_residuals
 from skydrift.detector import StabilityDriftDetector
 from skydrift.model import ModelParams
 from skydrift.synthetic import model_flight, with_imu
@@ -55,7 +55,7 @@ def _flight(seed: int, weak_from: int | None = None, n: int = 3000):
 
 
 def test_a_weak_rotor_warns_in_the_motor_balance_group_and_nominal_flights_do_not():
-    prof = calibrate([_flight(s) for s in (1, 2, 3)], vehicle="x500", alpha=2.5)
+    prof = calibrate([_flight(s) for s in (1, 2, 3)], vehicle="x500", alpha=2.5, groups=DEFAULT_GROUPS + ("motor_balance",))
     assert prof.evidence is not None and prof.evidence.motor_offset is not None
     assert "motor_balance" in prof.evidence.group_names
     det = StabilityDriftDetector(prof)
@@ -69,3 +69,15 @@ def test_a_weak_rotor_warns_in_the_motor_balance_group_and_nominal_flights_do_no
     for s in _flight(8, weak_from=1500):
         det.update(s)
     assert [w.t_s for w in det.warnings] == pytest.approx([w.t_s for w in attacked.warnings])
+
+
+def test_motor_balance_is_optional_and_an_unknown_optional_group_is_refused(tmp_path):
+    from typer.testing import CliRunner
+
+    from skydrift.cli import app
+
+    assert "motor_balance" not in calibrate([_flight(s) for s in (1, 2)], vehicle="x500").evidence.group_names
+    log = tmp_path / "x.tlog"
+    log.write_bytes(b"")
+    r = CliRunner().invoke(app, ["calibrate", str(log), "-o", str(tmp_path / "p.json"), "--with-group", "vibes"])
+    assert r.exit_code == 2 and "unknown group" in " ".join(r.output.split())
