@@ -21,8 +21,10 @@ ACTUATOR_OUTPUT_STATUS.actuator (float) and SERVO_OUTPUT_RAW (integer), unused c
 
 from __future__ import annotations
 
+import inspect
 import logging
 import math
+import operator
 import struct
 import time
 from pathlib import Path
@@ -131,10 +133,97 @@ class MavlinkFrames:
     mag_field_ned_gauss: NDArray[np.float64]
 
 
+class _Packer:
+    """MAVLink 2 framing of one message type without building pymavlink message objects.
+
+    pymavlink's ``msg.pack(mav)`` builds a header object, a bytearray and a CRC object per
+    packet, which made encoding a flight cost about as much as simulating it.  This does the
+    same framing with the message class's own precompiled payload ``struct.Struct``, wire field
+    order, array lengths, CRC extra and pymavlink's ``x25crc``; so nothing of the protocol is
+    re-derived here.  ``tests/unit/sim/test_sim_mavlink.py`` checks byte identity with
+    ``msg.pack`` on whole flights.
+    """
+
+    __slots__ = ("cls", "defaults", "getter", "arrays", "struct", "crc_extra", "msgid_lo", "msgid_hi")
+
+    def __init__(self, cls) -> None:
+        self.cls = cls
+        params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+        if [p.name for p in params] != list(cls.fieldnames):
+            raise TypeError(f"{cls.__name__}: constructor arguments differ from its field names")
+        self.defaults = tuple(p.default for p in params)
+        # constructor arguments in wire order; array fields are spliced in afterwards (last first,
+        # so that the earlier positions stay valid)
+        self.getter = operator.itemgetter(*(cls.fieldnames.index(n) for n in cls.ordered_fieldnames))
+        self.arrays = tuple(reversed([i for i, k in enumerate(cls.array_lengths) if k]))
+        self.struct = cls.unpacker
+        self.crc_extra = bytes((cls.crc_extra,))
+        self.msgid_lo, self.msgid_hi = cls.id & 0xFFFF, cls.id >> 16
+
+    def pack(self, seq: int, args: tuple) -> bytes:
+        """The packet of the message ``cls(*args)`` with sequence number ``seq`` (sysid/compid of this module)."""
+        if len(args) < len(self.defaults):
+            args = tuple(args) + self.defaults[len(args):]
+        values = self.getter(args)
+        if self.arrays:
+            values = list(values)
+            for i in self.arrays:
+                values[i:i + 1] = values[i]
+        payload = self.struct.pack(*values)
+        # MAVLink 2 truncates trailing zero bytes of the payload (keeping at least one)
+        payload = payload.rstrip(b"\0") or payload[:1]
+        body = _V2_HEADER.pack(253, len(payload), 0, 0, seq, SYSTEM_ID, COMPONENT_ID, self.msgid_lo, self.msgid_hi) + payload
+        return body + _CRC.pack(_crc16(body[1:] + self.crc_extra))
+
+
+def _crc16(data: bytes) -> int:
+    """MAVLink's CRC-16/MCRF4XX of ``data`` by pymavlink (its C implementation when fastcrc is installed)."""
+    return mavlink2.x25crc(data).crc
+
+
+if getattr(mavlink2, "mcrf4xx", None) is not None:  # the function pymavlink's x25crc calls, without the object
+    def _crc16(data: bytes) -> int:  # noqa: F811
+        """MAVLink's CRC-16/MCRF4XX of ``data`` (fastcrc, as pymavlink uses it)."""
+        return mavlink2.mcrf4xx(data, 0xFFFF)
+
+
+_V2_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_PACKERS: dict[type, _Packer] = {}
+
+
+def _packer(cls) -> _Packer:
+    p = _PACKERS.get(cls)
+    if p is None:
+        p = _PACKERS[cls] = _Packer(cls)
+    return p
+
+
 def iter_packets(frames: MavlinkFrames) -> Iterator[tuple[int, bytes]]:
     """MAVLink 2 packets of the cycles ``frames`` in send order as (unix_time_us, bytes)."""
-    m = frames
+    packers: dict[type, Callable[[int, tuple], bytes]] = {}
+    seq = 0
+    for ts, cls, args in iter_messages(frames):
+        pk = packers.get(cls)
+        if pk is None:
+            pk = packers[cls] = _packer(cls).pack
+        yield ts, pk(seq, args)
+        seq = (seq + 1) & 0xFF
+
+
+def iter_packets_pymavlink(frames: MavlinkFrames) -> Iterator[tuple[int, bytes]]:
+    """The packets of ``iter_packets`` built with pymavlink's message objects (slow; the reference)."""
     mav = _encoder()
+    seq = 0
+    for ts, cls, args in iter_messages(frames):
+        mav.seq = seq
+        seq = (seq + 1) % 256
+        yield ts, cls(*args).pack(mav)
+
+
+def iter_messages(frames: MavlinkFrames) -> Iterator[tuple[int, type, tuple]]:
+    """The messages of the cycles ``frames`` in send order as (unix_time_us, pymavlink class, constructor args)."""
+    m = frames
     epoch_us = int(m.epoch_unix_us)
     boot_us = m.boot_us.tolist()
     boot_ms = m.boot_ms.tolist()
@@ -151,57 +240,50 @@ def iter_packets(frames: MavlinkFrames) -> Iterator[tuple[int, bytes]]:
     status_at = {int(i): (r, int(f), int(c)) for i, r, f, c in zip(
         m.status_index.tolist(), m.test_ratios.tolist(), m.status_flags.tolist(), m.reset_count.tolist())}
     telem_hz = int(m.telemetry_rate_hz)
-    seq = 0
     nan_cov = [float("nan")] * 21
-
-    def pack(msg) -> bytes:
-        nonlocal seq
-        mav.seq = seq
-        seq = (seq + 1) % 256
-        return msg.pack(mav)
-
-    unused = [900] * 8
+    heartbeat = (mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, _BASE_MODE, _CUSTOM_MODE, mavlink2.MAV_STATE_ACTIVE, 3)
+    ext_state = (mavlink2.MAV_VTOL_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_IN_AIR)
+    repr_offset = [0.0] * 4
+    unused = (900,) * 12
+    act_pad = [900.0] * 12 + [0.0] * 16
+    HB, ATT, ATTQ = mavlink2.MAVLink_heartbeat_message, mavlink2.MAVLink_attitude_message, mavlink2.MAVLink_attitude_quaternion_message
+    SIMU, HIMU, LPOS = mavlink2.MAVLink_scaled_imu_message, mavlink2.MAVLink_highres_imu_message, mavlink2.MAVLink_local_position_ned_message
+    ATGT, SERVO, AOUT = mavlink2.MAVLink_attitude_target_message, mavlink2.MAVLink_servo_output_raw_message, mavlink2.MAVLink_actuator_output_status_message
+    ESTS, ODOM, EXTS = mavlink2.MAVLink_estimator_status_message, mavlink2.MAVLink_odometry_message, mavlink2.MAVLink_extended_sys_state_message
+    frame_local, frame_body, est_type = mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE
     for i in range(len(boot_us)):
         ts = epoch_us + boot_us[i]
         tb = boot_ms[i]
         tu = boot_us[i]
         if i % telem_hz == 0:
-            yield ts, pack(mavlink2.MAVLink_heartbeat_message(
-                mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, _BASE_MODE, _CUSTOM_MODE,
-                mavlink2.MAV_STATE_ACTIVE, 3))
+            yield ts, HB, heartbeat
         r, p_, y = eul[i]
         wx, wy, wz = w[i]
-        yield ts, pack(mavlink2.MAVLink_attitude_message(tb, r, p_, y, wx, wy, wz))
+        yield ts, ATT, (tb, r, p_, y, wx, wy, wz)
         qi = q[i]
-        yield ts, pack(mavlink2.MAVLink_attitude_quaternion_message(tb, qi[0], qi[1], qi[2], qi[3], wx, wy, wz, [0.0] * 4))
+        yield ts, ATTQ, (tb, qi[0], qi[1], qi[2], qi[3], wx, wy, wz, repr_offset)
         # The cycle's IMU readings go out before its position, so that a receiver pairing each
         # state with the latest IMU reading at or before it pairs those of the same cycle.
         sa, sg, mm = s_acc[i], s_gyr[i], mag_mg[i]
-        yield ts, pack(mavlink2.MAVLink_scaled_imu_message(tb, sa[0], sa[1], sa[2], sg[0], sg[1], sg[2], mm[0], mm[1], mm[2], 2500))
+        yield ts, SIMU, (tb, sa[0], sa[1], sa[2], sg[0], sg[1], sg[2], mm[0], mm[1], mm[2], 2500)
         ac, gy, mg = imu_acc[i], imu_gyr[i], mag[i]
-        yield ts, pack(mavlink2.MAVLink_highres_imu_message(
-            tu, ac[0], ac[1], ac[2], gy[0], gy[1], gy[2], mg[0], mg[1], mg[2], pressure[i], 0.0, alt[i] + _HOME_ALT_AMSL_M,
-            25.0, 0x1FFF, 0))
+        yield ts, HIMU, (tu, ac[0], ac[1], ac[2], gy[0], gy[1], gy[2], mg[0], mg[1], mg[2], pressure[i], 0.0,
+                         alt[i] + _HOME_ALT_AMSL_M, 25.0, 0x1FFF, 0)
         pi, vi = pos[i], vel[i]
-        yield ts, pack(mavlink2.MAVLink_local_position_ned_message(tb, pi[0], pi[1], pi[2], vi[0], vi[1], vi[2]))
+        yield ts, LPOS, (tb, pi[0], pi[1], pi[2], vi[0], vi[1], vi[2])
         rs = rate_sp[i]
-        yield ts, pack(mavlink2.MAVLink_attitude_target_message(tb, 0, q_sp[i], rs[0], rs[1], rs[2], thrust[i]))
+        yield ts, ATGT, (tb, 0, q_sp[i], rs[0], rs[1], rs[2], thrust[i])
         a = act[i]
-        pwm = [int(round(v)) for v in a]
-        yield ts, pack(mavlink2.MAVLink_servo_output_raw_message(
-            tu & 0xFFFFFFFF, 0, pwm[0], pwm[1], pwm[2], pwm[3], *unused[:4], *unused))
-        yield ts, pack(mavlink2.MAVLink_actuator_output_status_message(tu, 16, a + [900.0] * 12 + [0.0] * 16))
+        yield ts, SERVO, (tu & 0xFFFFFFFF, 0, int(round(a[0])), int(round(a[1])), int(round(a[2])), int(round(a[3])), *unused)
+        yield ts, AOUT, (tu, 16, a + act_pad)
         st = status_at.get(i)
         if st is not None:
             rt, flags, resets = st
-            yield ts, pack(mavlink2.MAVLink_estimator_status_message(
-                tu, flags, rt[0], rt[1], rt[2], rt[3], rt[4], rt[5], 0.3, 0.5))
-            yield ts, pack(mavlink2.MAVLink_odometry_message(
-                tu, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD, pi[0], pi[1], pi[2], qi, vi[0], vi[1], vi[2],
-                wx, wy, wz, nan_cov, nan_cov, resets & 0xFF, mavlink2.MAV_ESTIMATOR_TYPE_NAIVE, 100))
+            yield ts, ESTS, (tu, flags, rt[0], rt[1], rt[2], rt[3], rt[4], rt[5], 0.3, 0.5)
+            yield ts, ODOM, (tu, frame_local, frame_body, pi[0], pi[1], pi[2], qi, vi[0], vi[1], vi[2],
+                             wx, wy, wz, nan_cov, nan_cov, resets & 0xFF, est_type, 100)
         if i % telem_hz == 0:
-            yield ts, pack(mavlink2.MAVLink_extended_sys_state_message(
-                mavlink2.MAV_VTOL_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_IN_AIR))
+            yield ts, EXTS, ext_state
 
 
 def _euler(q: np.ndarray) -> np.ndarray:

@@ -208,3 +208,33 @@ def test_write_tlog_counts_packets(tmp_path):
     n = write_tlog(tmp_path / "x.tlog", [(1, b"\xfdabc"), (2, b"\xfddef")])
     raw = (tmp_path / "x.tlog").read_bytes()
     assert n == 2 and raw == struct.pack(">Q", 1) + b"\xfdabc" + struct.pack(">Q", 2) + b"\xfddef"
+
+
+def test_fast_framing_is_byte_identical_to_pymavlink(square_nominal):
+    """The precompiled framing gives exactly pymavlink's ``msg.pack`` bytes, packet by packet, sequence included."""
+    from skydrift.sim.mavlink_out import iter_packets, iter_packets_pymavlink
+
+    fast = list(iter_packets(square_nominal.mavlink))
+    ref = list(iter_packets_pymavlink(square_nominal.mavlink))
+    assert len(fast) == len(ref) > 256  # the sequence number wraps
+    for i, (a, b) in enumerate(zip(fast, ref)):
+        assert a == b, f"packet {i}"
+
+
+def test_fast_framing_truncates_zero_payloads_like_pymavlink():
+    """An all-zero payload keeps one byte, trailing zeros go, extension defaults are filled, arrays spliced."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from skydrift.sim.mavlink_out import _encoder, _packer
+
+    cases = [
+        (mavlink2.MAVLink_attitude_message, (0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)),
+        (mavlink2.MAVLink_attitude_message, (7, 1.5, 0.0, 0.0, 0.0, 0.0, 0.0)),
+        (mavlink2.MAVLink_scaled_imu_message, (1, -1, 2, -3, 4, -5, 6, 7, 8, 9)),  # temperature: default
+        (mavlink2.MAVLink_attitude_target_message, (5, 0, [1.0, 0.0, -0.0, 0.5], 0.1, 0.2, 0.3, 0.4)),
+        (mavlink2.MAVLink_actuator_output_status_message, (9, 16, [1500.0] * 4 + [900.0] * 12 + [0.0] * 16)),
+    ]
+    mav = _encoder()
+    for seq, (cls, args) in enumerate(cases, start=250):
+        mav.seq = seq
+        assert _packer(cls).pack(seq, args) == cls(*args).pack(mav), cls.msgname
