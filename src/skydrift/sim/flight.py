@@ -366,10 +366,11 @@ def simulate(
             runtimes.append(x)
     acc_add = (errs.imu_accel_add + atk_acc).tolist()
     gyr_add = (errs.imu_gyro_add + atk_gyr).tolist()
-    scale_l = (1.0 + scale).tolist()
-    eff_l = eff.tolist()
-    vib_l = vib_amp.tolist()
-    delay_steps = np.rint(delays / dt_p).astype(np.int64).tolist()
+    # per-step lists only for the schedules the loop reads (a list of a whole flight is not free)
+    scale_l = (1.0 + scale).tolist() if has_scale else []
+    eff_l = eff.tolist() if has_eff else []
+    vib_l = vib_amp.tolist() if has_vib else []
+    delay_steps = np.rint(delays / dt_p).astype(np.int64).tolist() if has_jitter else []
     live_acc = [0.0, 0.0, 0.0]  # closed-loop attackers' bias, updated at each telemetry frame
     live_gyr = [0.0, 0.0, 0.0]
     live_mag = np.zeros(n_ticks)

@@ -334,7 +334,10 @@ class Quadrotor:
         """
         (m, jx, jy, jz, kf1, kf2, kf3, kf4, km1, km2, km3, km4, wmax, lx, ly, krd0, cbx, cby, cbz, cw,
          kbf, fac) = self._k
-        up1, up2, up3, up4, dn1, dn2, dn3, dn4 = self.motor_lag_factors(dt_s)
+        up1, up2, up3, up4, dn1, dn2, dn3, dn4 = self._lag if dt_s == self._lag_dt else self.motor_lag_factors(dt_s)
+        # inertia differences of Euler's equations (the same values as written out in place)
+        jzy, jxz, jyx = jz - jy, jx - jz, jy - jx
+        sqrt, sin, cos = math.sqrt, math.sin, math.cos
         h = 0.5 * dt_s * dt_s
         hd = 0.5 * dt_s
         # battery and ground effect change slowly: evaluated once per call (one control period)
@@ -355,7 +358,7 @@ class Quadrotor:
         u3 = 0.0 if u3 < 0.0 else (1.0 if u3 > 1.0 else u3)
         u4 = 0.0 if u4 < 0.0 else (1.0 if u4 > 1.0 else u4)
         lin = 1.0 - fac
-        sq = math.sqrt
+        sq = sqrt
         u1, u2, u3, u4 = (wmax * sq(u1 * (lin + fac * u1)), wmax * sq(u2 * (lin + fac * u2)),
                           wmax * sq(u3 * (lin + fac * u3)), wmax * sq(u4 * (lin + fac * u4)))
         w1, w2, w3, w4 = self.rot
@@ -387,7 +390,7 @@ class Quadrotor:
             ub = r00 * ax_n + r10 * ay_n + r20 * az_n
             vb = r01 * ax_n + r11 * ay_n + r21 * az_n
             wb = r02 * ax_n + r12 * ay_n + r22 * az_n
-            speed = math.sqrt(ub * ub + vb * vb + wb * wb)
+            speed = sqrt(ub * ub + vb * vb + wb * wb)
             wsum = w1 + w2 + w3 + w4
             krd = krd0 * wsum
             # blade flapping tilts the discs away from the in-plane wind: nose-up in forward flight
@@ -408,22 +411,22 @@ class Quadrotor:
 
             # rotation: Euler's equations by the explicit midpoint rule (the gyroscopic term is
             # energy-neutral only if not over-shot), then the exact attitude increment of the mean rate
-            mx = wx + hd * (tau_x - (jz - jy) * wy * wz - cw * wx) / jx
-            my = wy + hd * (tau_y - (jx - jz) * wz * wx - cw * wy) / jy
-            mz = wz + hd * (tau_z - (jy - jx) * wx * wy - cw * wz) / jz
-            nwx = wx + dt_s * (tau_x - (jz - jy) * my * mz - cw * mx) / jx
-            nwy = wy + dt_s * (tau_y - (jx - jz) * mz * mx - cw * my) / jy
-            nwz = wz + dt_s * (tau_z - (jy - jx) * mx * my - cw * mz) / jz
+            mx = wx + hd * (tau_x - jzy * wy * wz - cw * wx) / jx
+            my = wy + hd * (tau_y - jxz * wz * wx - cw * wy) / jy
+            mz = wz + hd * (tau_z - jyx * wx * wy - cw * wz) / jz
+            nwx = wx + dt_s * (tau_x - jzy * my * mz - cw * mx) / jx
+            nwy = wy + dt_s * (tau_y - jxz * mz * mx - cw * my) / jy
+            nwz = wz + dt_s * (tau_z - jyx * mx * my - cw * mz) / jz
             ox, oy, oz = 0.5 * (wx + nwx) * dt_s, 0.5 * (wy + nwy) * dt_s, 0.5 * (wz + nwz) * dt_s
-            ang = math.sqrt(ox * ox + oy * oy + oz * oz)
+            ang = sqrt(ox * ox + oy * oy + oz * oz)
             if ang > 1e-12:
-                sa = math.sin(0.5 * ang) / ang
-                dw, dx, dy, dz = math.cos(0.5 * ang), ox * sa, oy * sa, oz * sa
+                sa = sin(0.5 * ang) / ang
+                dw, dx, dy, dz = cos(0.5 * ang), ox * sa, oy * sa, oz * sa
                 nqw = qw * dw - qx * dx - qy * dy - qz * dz
                 nqx = qw * dx + qx * dw + qy * dz - qz * dy
                 nqy = qw * dy - qx * dz + qy * dw + qz * dx
                 nqz = qw * dz + qx * dy - qy * dx + qz * dw
-                nn = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+                nn = 1.0 / sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
                 qw, qx, qy, qz = nqw * nn, nqx * nn, nqy * nn, nqz * nn
             wx, wy, wz = nwx, nwy, nwz
             sfx += fx
