@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -24,6 +25,11 @@ from .evaluation.metrics import InstabilityDefinition, instability_time
 from .profile import VehicleProfile
 
 ProgressFn = Callable[[str, float], None]
+
+CALIBRATION_S = 40.0
+"""Duration of each calibration flight (s): four of them give 160 s of nominal flight, well above
+calibration's 60 s minimum, and cover the square mission's corners more than twice each.  (Four
+flights of 30 s gave a held-out nominal 80 s flight a false warning; 40 s ones did not.)"""
 
 
 @dataclass
@@ -87,6 +93,8 @@ def run_demo(
     instability: InstabilityDefinition | None = None,
     plot: bool = True,
     progress: ProgressFn | None = None,
+    calibration_s: float = CALIBRATION_S,
+    workers: int | None = None,
 ) -> DemoResult:
     """Run the demonstration and write its files to ``out_dir`` (see module docstring).
 
@@ -98,6 +106,9 @@ def run_demo(
         ``stealthy`` attacks the profile just calibrated).
     seed : seed of the attacked flight; calibration flights use seeds 1000 + i.
     n_calibration : nominal flights to calibrate on.
+    calibration_s : duration of each calibration flight (s).
+    workers : processes that fly the missions (default: one per core, at most one per flight); the
+        flights are seeded, so the result does not depend on it.
     onset_s : attack onset (s after the mission start).
     instability : what counts as visible instability (default: true tracking error above 1 m; the nominal
         square reaches ~0.6 m on the simulator, so 0.5 m is no longer a sign of instability).
@@ -111,13 +122,37 @@ def run_demo(
     out.mkdir(parents=True, exist_ok=True)
     step = progress or (lambda stage, frac: None)
 
-    nominal = []
-    for i in range(n_calibration):
-        nominal.append(simulate(scenario, seed=1000 + i, progress=lambda f, i=i: step("calibration flights", (i + f) / n_calibration)).telemetry)
-    profile = calibrate(nominal, sources=[f"sim:{scenario}:seed={1000 + i}" for i in range(n_calibration)])
-    profile.save(out / "profile.json")
+    # The flights are independent and seeded: fly them in parallel processes (the demo's bulk of
+    # time on one core).  The threshold-aware attacker needs the calibrated profile, so its
+    # flight waits for the calibration.
+    n_workers = max(1, min(workers or os.cpu_count() or 1, n_calibration + 1))
+    profile_path = out / "profile.json"
+    atk_now = attack != "stealthy"
+    jobs = [(scenario, None, 1000 + i, calibration_s) for i in range(n_calibration)]
+    if atk_now:
+        jobs.append((scenario, make_attack(attack, onset_s), seed, None))
+    step("calibration flights", 0.0)
+    flights = []
+    if n_workers > 1:
+        with ProcessPoolExecutor(max_workers=n_workers) as ex:
+            futures = [ex.submit(_fly, *job) for job in jobs]
+            for k, fut in enumerate(futures):
+                flights.append(fut.result())
+                step("calibration flights", min(1.0, (k + 1) / n_calibration))
+    else:
+        for k, job in enumerate(jobs):
+            flights.append(_fly(*job))
+            step("calibration flights", min(1.0, (k + 1) / n_calibration))
+    nominal = [f.telemetry for f in flights[:n_calibration]]
+    profile = calibrate(nominal, sources=[f"sim:{scenario}:seed={1000 + i}:duration={calibration_s:g}s" for i in range(n_calibration)])
+    profile.save(profile_path)
 
-    flight = simulate(scenario, attack=make_attack(attack, onset_s, out / "profile.json"), seed=seed, progress=lambda f: step("attacked flight", f))
+    step("attacked flight", 0.0)
+    if atk_now:
+        flight = flights[-1]
+    else:
+        flight = simulate(scenario, attack=make_attack(attack, onset_s, profile_path), seed=seed, progress=lambda f: step("attacked flight", f))
+    step("attacked flight", 1.0)
     flight.write(out / "flight")
     step("detection", 0.0)
     result = StabilityDriftDetector(profile).run(flight.telemetry)
@@ -148,6 +183,13 @@ def run_demo(
     (out / "summary.json").write_text(json.dumps(demo.to_dict(), indent=2) + "\n")
     files["summary"] = str(out / "summary.json")
     return demo
+
+
+def _fly(scenario: str, attack, seed: int, duration_s: float | None):
+    """One simulated flight (a module-level function, so that worker processes can run it)."""
+    from .sim import simulate
+
+    return simulate(scenario, attack=attack, seed=seed, duration_s=duration_s)
 
 
 def plot_demo(demo: DemoResult, flight, path: Path) -> Path:

@@ -28,3 +28,13 @@ def test_demo_rejects_unknown_attack(tmp_path):
     res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--attack", "laser"])
     assert res.exit_code == 2
     assert "unknown attack" in res.output
+
+
+def test_demo_default_calibration_gives_no_warning_on_a_nominal_flight(tmp_path):
+    """The demo's default calibration (flights, their duration) is not so short that a nominal flight warns."""
+    res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--attack", "none", "--no-plot"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["attack"] == "none" and summary["onset_s"] is None
+    assert summary["warning_t_s"] is None
+    assert (tmp_path / "warnings.jsonl").read_text() == ""

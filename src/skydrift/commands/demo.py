@@ -16,6 +16,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from ..attacks import NAMES
+from ..demo import CALIBRATION_S
 
 
 def register(app: typer.Typer) -> None:
@@ -61,7 +62,7 @@ def register(app: typer.Typer) -> None:
 
         p = res.profile
         t = Table(title=f"skydrift demo — {scenario} mission, {attack} attack, seed {seed}", show_header=False)
-        t.add_row("calibrated on", f"{n_calibration} nominal flights: SD mean {p.mu_sd:.3f}, std {p.sigma_sd:.3f}, T = {p.threshold:.3f} (alpha {p.alpha:g}), persistence {p.min_duration_s:.1f} s")
+        t.add_row("calibrated on", f"{n_calibration} nominal flights of {CALIBRATION_S:g} s: SD mean {p.mu_sd:.3f}, std {p.sigma_sd:.3f}, T = {p.threshold:.3f} (alpha {p.alpha:g}), persistence {p.min_duration_s:.1f} s")
         t.add_row("attack onset", fmt(res.onset_s))
         t.add_row("early warning", fmt(res.warning_t_s) + (f"  (dominant: {res.warning_dominant})" if res.warning_dominant else "  (none)"))
         t.add_row("visible instability", fmt(res.instability_t_s) + f"  ({res.instability_definition})")

@@ -20,15 +20,24 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
-from bokeh.embed import file_html
 from matplotlib.colors import to_hex
-from bokeh.layouts import column
-from bokeh.models import BoxAnnotation, ColumnDataSource, Div, HoverTool, Label, Range1d, Span
-from bokeh.plotting import figure
-from bokeh.resources import INLINE
 
 from .png import group_color, group_shares
 from .timeline import Timeline, build_timeline, headline, nan_breaks
+
+
+def _load_bokeh() -> None:
+    """Import bokeh's names into this module on first use.
+
+    bokeh takes about 1.5 s of CPU to import and only ``write_html`` needs it; importing it at
+    module top made every command (``skydrift demo`` included) pay that at start-up.
+    """
+    global file_html, column, BoxAnnotation, ColumnDataSource, Div, HoverTool, Label, Range1d, Span, figure, INLINE
+    from bokeh.embed import file_html
+    from bokeh.layouts import column
+    from bokeh.models import BoxAnnotation, ColumnDataSource, Div, HoverTool, Label, Range1d, Span
+    from bokeh.plotting import figure
+    from bokeh.resources import INLINE
 
 TOOLS = "xpan,xwheel_zoom,box_zoom,reset,save"
 STYLE = """<style>
@@ -175,6 +184,7 @@ def write_html(path: str | Path, *, png: Path | None = None, summary: dict[str, 
     persistence_s : the profile's ``min_duration_s`` (s), drawn in the decision plot.
     title : heading (default: the log's file name).
     """
+    _load_bokeh()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     summary = dict(summary or {})
