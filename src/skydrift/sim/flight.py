@@ -400,6 +400,7 @@ def simulate(
     vib_phase = 0.0
     frames_rows: list[list[float]] = []
     status_rows: list[list[float]] = []
+    status_resets = float("nan")
     baro_alt = -start[2]
     fsx, fsy, fsz = 0.0, 0.0, -GRAVITY_M_S2 * n_sub
     wsx = wsy = wsz = 0.0
@@ -475,9 +476,10 @@ def simulate(
                 r = est.ratios
                 status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"],
                                     r["hagl_ratio"], r["tas_ratio"], est.flags])
+                status_resets = est.reset_count
             if runtimes:
                 smp = _frame_sample(row, float(t_tick[j]), boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
-                                    status_rows[-1][7])
+                                    status_rows[-1][7], status_resets)
                 for rt in runtimes:
                     rt.observe(smp)
                 live_acc = [sum(rt.accel_bias[i] for rt in runtimes) for i in range(3)]
@@ -514,10 +516,12 @@ def simulate(
 
 
 def _frame_sample(row: list[float], t_s: float, boot0_us: int, tick_us: int, telem_every: int, first: bool,
-                  flags: float) -> Sample:
-    """The telemetry sample of one frame row as a ground station decodes it (float32 fields, ms clock)."""
+                  flags: float, resets: float = float("nan")) -> Sample:
+    """The telemetry sample of one frame row as a ground station decodes it (float32 fields, ms clock,
+    the SCALED_IMU reading in its integer units, the last ESTIMATOR_STATUS flags and reset count)."""
     f32 = np.float32
     t_boot = ((boot0_us + int(row[0]) * tick_us) // 1000) * 0.001
+    acc_mg, gyr_mrad = scaled_imu_counts(np.asarray([row[43:46]]), np.asarray([row[53:56]]))
     q = np.array(row[7:11], dtype=f32).astype(float)
     q = q / (np.sqrt((q * q).sum()) * (1.0 if q[0] >= 0 else -1.0))
     motors = np.clip((np.array(pwm_from_output(np.asarray(row[22:26])), dtype=f32).astype(float) - 1000.0) * 0.001, 0.0, 1.0)
@@ -526,6 +530,8 @@ def _frame_sample(row: list[float], t_s: float, boot0_us: int, tick_us: int, tel
         q_nb=q, omega_frd_rad_s=np.array(row[11:14], dtype=f32).astype(float), thrust=float(f32(row[14])),
         dt_s=float("nan") if first else tick_us * telem_every * 1e-6, t_boot_s=t_boot, motors=motors,
         rate_sp_frd_rad_s=np.array(row[15:18], dtype=f32).astype(float), est_flags=int(flags),
+        accel_frd_m_s2=acc_mg[0] * SCALED_IMU_ACCEL_M_S2, gyro_frd_rad_s=gyr_mrad[0] * SCALED_IMU_GYRO_RAD_S,
+        imu_t_boot_s=t_boot, est_reset_count=float(resets),
     )
 
 

@@ -129,3 +129,30 @@ def test_a_delayed_output_never_overrides_a_newer_one():
     # a 4 ms delay blocks exactly until the next tick: no update is skipped, all are delayed
     assert c["n_skipped_updates"] == 0 and c["n_delayed_updates"] == 3 * 250 + 1  # every mission tick
     assert f.truth.tracking_error_m.max() < 0.5
+
+
+def test_closed_loop_attacker_sees_the_decoded_telemetry(monkeypatch, tmp_path):
+    """Every live sample the threshold-aware attacker's detector gets equals the flight's decoded telemetry,
+    IMU reading and estimator status included (else its copy of the detector is blind to some evidence)."""
+    from skydrift import attacks
+    from skydrift.calibration import calibrate
+    from skydrift.sim import flight as flight_mod
+
+    prof = calibrate([simulate("square", seed=1, duration_s=30.0).telemetry])
+    prof.save(tmp_path / "p.json")
+    seen = []
+    orig = flight_mod._frame_sample
+
+    def spy(*a, **k):
+        s = orig(*a, **k)
+        seen.append(s)
+        return s
+
+    monkeypatch.setattr(flight_mod, "_frame_sample", spy)
+    f = simulate("square", attack=attacks.build("stealthy", onset_s=5.0, profile=str(tmp_path / "p.json")), seed=2, duration_s=12.0)
+    tel = f.telemetry
+    assert len(seen) == len(tel)
+    for name in ("t_boot_s", "pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "thrust", "motors", "rate_sp_frd_rad_s",
+                 "accel_frd_m_s2", "gyro_frd_rad_s", "imu_t_boot_s", "est_reset_count", "est_flags"):
+        live = np.array([getattr(s, name) for s in seen], dtype=float)
+        np.testing.assert_array_equal(live, np.asarray(getattr(tel, name), dtype=float), err_msg=name)
