@@ -26,6 +26,7 @@ def main() -> None:
 
     from skydrift.evaluation.protocol import build_protocol
     from skydrift.evaluation.report import write_report
+    from skydrift.evaluation.adaptive import run_study as run_adaptive_study
     from skydrift.evaluation.runner import default_workers, run_protocol
 
     out = args.out or Path(tempfile.mkdtemp(prefix="skydrift-bench-eval-"))
@@ -34,6 +35,7 @@ def main() -> None:
     print(f"runs={len(protocol)} workers={workers} out={out}", flush=True)
     t0 = time.perf_counter()
     result = run_protocol(protocol, workers=workers, progress=args.progress)
+    run_adaptive_study(result, protocol, workers=workers, progress=args.progress)
     t_runs = time.perf_counter() - t0
     summary = write_report(result, out)
     total = time.perf_counter() - t0
@@ -46,6 +48,10 @@ def main() -> None:
             parts.append(f"{att} det={ab['detected']}/{ab['runs']} delay={ab['mean_delay_s']} lead={ab['mean_lead_time_s']}")
         print("  ".join(parts))
     print(f"threshold={sd.get('threshold')}")
+    for sc, by_rule in summary.get("adaptive_attacker", {}).get("table", {}).items():
+        for rule, cell in by_rule.items():
+            print(f"adaptive {sc} aware_of={rule}: " + "  ".join(
+                f"{d}={c['max_hidden_error_m']} m ({c['warned_runs']}/{c['runs']} warned)" for d, c in cell.items()))
     sys.stdout.flush()
     print(f"full_evaluation_s={total:.2f}")
 

@@ -21,6 +21,7 @@ from ..errors import SkydriftError
 from ..evaluation.logs import evaluate_logs
 from ..evaluation.protocol import build_protocol
 from ..evaluation.report import write_report
+from ..evaluation.adaptive import run_study as run_adaptive_study
 from ..evaluation.runner import dask_executor, run_protocol
 
 log = logging.getLogger(__name__)
@@ -61,6 +62,7 @@ def register(app: typer.Typer) -> None:
                 if dask:
                     executor = dask_executor(dask)
                 result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor, rule=rule)
+                run_adaptive_study(result, protocol, workers=workers, progress=progress, executor=executor)
             summary = write_report(result, out, figures=figures)
         except (SkydriftError, FileNotFoundError, NotADirectoryError) as exc:
             console.print(f"[red]error:[/red] {escape(str(exc))}")

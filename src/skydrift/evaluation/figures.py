@@ -199,6 +199,43 @@ def _lead_time_figure(attack_runs: Sequence[RunScore], primary: str, primary_lab
     plt.close(fig)
 
 
+def _adaptive_figure(scores: Sequence[Any], path: Path) -> None:
+    """Per attacker (aware of the default / the paper rule): per scenario and detector, the largest true tracking
+    error reached before that detector's first warning; hatched = the detector never warned in some run."""
+    rules = [r for r in ("default", "paper") if any(s.aware_of == r for s in scores)]
+    scenarios = [sc for sc in ("hover", "slow", "square", "aggressive") if any(s.scenario == sc for s in scores)]
+    scenarios += sorted({s.scenario for s in scores} - set(scenarios))
+    dets = [d for d in DETECTORS if any(d in s.hidden_error_m for s in scores)]
+    fig, axes = plt.subplots(1, len(rules), figsize=(6.0 * len(rules), 4.2), squeeze=False, sharey=True)
+    width = 0.8 / max(len(dets), 1)
+    for ax, rule in zip(axes[0], rules):
+        for k, det in enumerate(dets):
+            for i, sc in enumerate(scenarios):
+                runs = [s for s in scores if s.aware_of == rule and s.scenario == sc]
+                h = np.array([s.hidden_error_m.get(det, np.nan) for s in runs], dtype=float)
+                if not np.isfinite(h).any():
+                    continue
+                silent = any(not s.warned.get(det, False) for s in runs)
+                ax.bar(i + (k - (len(dets) - 1) / 2) * width, float(np.nanmax(h)), width * 0.95, color=f"C{k}",
+                       hatch="//" if silent else None, edgecolor="0.2" if silent else None, lw=0.5,
+                       label=detector_label(det).replace("\n", " "))
+        ax.set_xticks(range(len(scenarios)), scenarios)
+        ax.set_title(f"attacker aware of the {rule} rule", fontsize=9)
+        ax.set_ylabel("largest tracking error before the warning (m)")
+        ax.grid(axis="y", alpha=0.3)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    seen: dict[str, Any] = {}
+    for h, lab in zip(handles, labels):
+        seen.setdefault(lab, h)
+    axes[0][-1].legend(seen.values(), seen.keys(), fontsize=7, loc="upper left")
+    fig.suptitle("Damage that stays hidden: threshold-aware attacker, each detector", fontsize=10)
+    fig.text(0.01, 0.01, "bar = largest over the seeds; hatched: the detector did not warn in at least one run "
+             "(the bar is then the error over the whole flight after onset)", fontsize=7, color="0.4")
+    fig.tight_layout(rect=(0, 0.04, 1, 0.95))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def draw_figures(result: EvaluationResult, out_dir: Path) -> list[str]:
     """Write the figures as PNG into ``out_dir``; return their paths."""
     out = Path(out_dir)
@@ -228,5 +265,9 @@ def draw_figures(result: EvaluationResult, out_dir: Path) -> list[str]:
     if attack_runs:
         p = out / "lead_times.png"
         _lead_time_figure(attack_runs, primary, primary_label, p)
+        paths.append(str(p))
+    if getattr(result, "adaptive", None):
+        p = out / "adaptive_hidden_error.png"
+        _adaptive_figure(result.adaptive, p)
         paths.append(str(p))
     return paths

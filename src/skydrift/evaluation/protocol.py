@@ -148,6 +148,7 @@ def build_protocol(
     nominal_duration_s: float | None = None,
     attack_duration_s: float | None = None,
     onset_s: float | None = None,
+    n_adaptive_seeds: int | None = None,
 ) -> Protocol:
     """The paper's protocol (``quick=False``) or a small version for tests (``quick=True``).
 
@@ -171,6 +172,9 @@ def build_protocol(
         Flight durations (s) (default 60 / 100; quick 30 / 50).
     onset_s : float
         Attack onset (s after the start of the flight; default 20, quick 15).
+    n_adaptive_seeds : int
+        Adaptive-attacker study (``evaluation.adaptive``): seeds per scenario and attacker
+        (default 2 over all four scenarios; quick 1, square only); 0 = no study.
     """
     onset_s = onset_s if onset_s is not None else (15.0 if quick else 20.0)
     n_nominal = n_nominal if n_nominal is not None else (3 if quick else 20)
@@ -258,4 +262,9 @@ def build_protocol(
         "imu_bias_levels": {k: [dict(d) for d in v] for k, v in bias_levels.items()},
         "jitter_levels": [dict(d) for d in jitter_levels],
     }
+    n_adaptive_seeds = n_adaptive_seeds if n_adaptive_seeds is not None else (1 if quick else 2)
+    if n_adaptive_seeds > 0:
+        # flown after calibration (the attacker needs the calibrated profile), by evaluation.adaptive
+        settings["adaptive"] = {"scenarios": ["square"] if quick else list(ALL_SCENARIOS), "n_seeds": int(n_adaptive_seeds),
+                                "duration_s": attack_duration_s, "onset_s": onset_s, "aware_of": ["default", "paper"]}
     return Protocol(runs=tuple(runs), seed=int(seed), quick=bool(quick), settings=settings)

@@ -19,6 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import metrics
+from .adaptive import ATTACKER_TARGET, summarize_adaptive
 from .runner import DETECTORS, EvaluationResult, RunScore
 
 __all__ = ["PAPER", "summarize", "write_report", "ATTACKS"]
@@ -189,6 +190,16 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
         "elapsed_s": result.elapsed_s,
         "notes": list(result.notes),
     }
+    if getattr(result, "adaptive", None):
+        ad = summarize_adaptive(result.adaptive)
+        summary["adaptive_attacker"] = {
+            "what": "threshold-aware attacker (stealthy accelerometer bias) against a copy of the calibrated detector "
+            "with the default rule or the paper's rule; per detector the largest true tracking error (m) between onset "
+            "and its first warning (the whole flight after onset if it never warned), over the seeds",
+            "attacker_target": dict(ATTACKER_TARGET),
+            "table": ad["table"],
+            "runs": ad["runs"],
+        }
     env = getattr(result, "envelope", None)
     if env is not None:
         e = summarize(env)
@@ -385,6 +396,22 @@ def _per_run_table(result: EvaluationResult) -> list[str]:
     return lines
 
 
+def _adaptive_table(ad: dict[str, Any]) -> list[str]:
+    """Markdown table: scenario x attacker rows, one column per detector (largest hidden error, warned runs)."""
+    table = ad["table"]
+    dets = [d for d in DETECTORS if any(d in cell for sc in table.values() for cell in sc.values())]
+    out = ["Largest true tracking error (m) the threshold-aware attacker reached before each detector's first warning "
+           "(warned runs / runs in brackets; no warning = the whole flight after onset). The attacker adapts to the "
+           "stability-drift rule it is aware of; the baselines are scored on the same flights.", "",
+           "| scenario | attacker aware of | " + " | ".join(dets) + " |", "|---|---|" + "---|" * len(dets)]
+    for sc, by_rule in table.items():
+        for rule, cell in by_rule.items():
+            vals = [f"{_fmt(cell[d]['max_hidden_error_m'])} ({cell[d]['warned_runs']}/{cell[d]['runs']})" if d in cell else "–"
+                    for d in dets]
+            out.append(f"| {sc} | {rule} rule | " + " | ".join(vals) + " |")
+    return out
+
+
 def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence[str] = ()) -> str:
     p = summary["protocol"]
     cal = summary["calibration"]
@@ -423,6 +450,8 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence
                 f"`{k}` {_fmt(v['mean'])} s (n={v['n']})" for k, v in sd.get("lead_time_by_definition_s", {}).items())]
     if per_run:
         out += ["", "## Every attack run", "", *per_run]
+    if summary.get("adaptive_attacker"):
+        out += ["", "## Adaptive attacker: damage that stays hidden", "", *_adaptive_table(summary["adaptive_attacker"])]
     env = summary.get("envelope_calibration")
     if env:
         c = env["calibration"]

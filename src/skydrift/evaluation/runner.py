@@ -581,6 +581,8 @@ class EvaluationResult:
     envelope: "EvaluationResult | None" = None
     """Secondary calibration variant: calibrated on the calibration flights plus some
     aggressive ones (``RunSpec.envelope_calibration``), scored on the rest."""
+    adaptive: list[Any] = field(default_factory=list)
+    """Adaptive-attacker study (``evaluation.adaptive.AdaptiveScore``), filled by ``adaptive.run_study``."""
 
     @property
     def instability(self) -> tuple[str, ...]:
