@@ -213,10 +213,14 @@ def _adaptive_figure(scores: Sequence[Any], path: Path) -> None:
             for i, sc in enumerate(scenarios):
                 runs = [s for s in scores if s.aware_of == rule and s.scenario == sc]
                 h = np.array([s.hidden_error_m.get(det, np.nan) for s in runs], dtype=float)
+                x = i + (k - (len(dets) - 1) / 2) * width
                 if not np.isfinite(h).any():
+                    if runs and all(s.warned.get(det, False) for s in runs):  # no error sample before the warning
+                        ax.text(x, 0.01, "in alarm at onset", rotation=90, fontsize=6, ha="center", va="bottom",
+                                color=f"C{k}", transform=ax.get_xaxis_transform())
                     continue
                 silent = any(not s.warned.get(det, False) for s in runs)
-                ax.bar(i + (k - (len(dets) - 1) / 2) * width, float(np.nanmax(h)), width * 0.95, color=f"C{k}",
+                ax.bar(x, float(np.nanmax(h)), width * 0.95, color=f"C{k}",
                        hatch="//" if silent else None, edgecolor="0.2" if silent else None, lw=0.5,
                        label=detector_label(det).replace("\n", " "))
         ax.set_xticks(range(len(scenarios)), scenarios)

@@ -406,8 +406,9 @@ def _adaptive_table(ad: dict[str, Any]) -> list[str]:
            "| scenario | attacker aware of | " + " | ".join(dets) + " |", "|---|---|" + "---|" * len(dets)]
     for sc, by_rule in table.items():
         for rule, cell in by_rule.items():
-            vals = [f"{_fmt(cell[d]['max_hidden_error_m'])} ({cell[d]['warned_runs']}/{cell[d]['runs']})" if d in cell else "–"
-                    for d in dets]
+            # no error sample between onset and warning: the detector was already in alarm at the onset
+            vals = [(f"{_fmt(cell[d]['max_hidden_error_m'])}" if cell[d]["max_hidden_error_m"] is not None else "in alarm at onset")
+                    + f" ({cell[d]['warned_runs']}/{cell[d]['runs']})" if d in cell else "–" for d in dets]
             out.append(f"| {sc} | {rule} rule | " + " | ".join(vals) + " |")
     return out
 
