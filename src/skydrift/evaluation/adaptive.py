@@ -29,6 +29,7 @@ import logging
 import math
 import tempfile
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -37,7 +38,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import SkydriftError
 from .protocol import RunSpec
-from .runner import RunFailure, ScoringContext, flight_from_simulation, score_flight
+from .runner import RunFailure, ScoringContext, default_workers, flight_from_simulation, parallel_map, score_flight
 
 log = logging.getLogger(__name__)
 
@@ -225,19 +226,17 @@ def run_study(result: Any, protocol: Any, workers: int | None = None, progress: 
     Failed runs go to ``result.notes``.  Runs only in the built-in simulator (the attacker
     lives in its control loop).  Returns the scores.
     """
-    from functools import partial
-
-    from .runner import default_workers, parallel_map
-
     workers = default_workers() if workers is None else int(workers)
     specs = list(protocol_specs(protocol))
+    if not specs:  # a protocol without the study (or not one of ours): leave the result alone
+        return []
     ctx = result.context
-    if specs and ctx.profile.evidence is None:
+    if ctx.profile.evidence is None:
         dropped = [s for s in specs if s.aware_of == "default"]
         specs = [s for s in specs if s.aware_of != "default"]
         if dropped:
             result.notes.append(f"adaptive study: {len(dropped)} runs against the default rule skipped (the profile has no default-rule calibration)")
-    out = parallel_map(partial(run_adaptive, ctx), specs, workers, "adaptive attacker runs", progress=progress, executor=executor) if specs else []
+    out = parallel_map(partial(run_adaptive, ctx), specs, workers, "adaptive attacker runs", progress=progress, executor=executor)
     result.notes.extend(f"adaptive run {r.run_id} failed and is not scored: {r.error}" for r in out if isinstance(r, RunFailure))
     result.adaptive = [r for r in out if not isinstance(r, RunFailure)]
     return result.adaptive
