@@ -16,7 +16,7 @@ from typer.core import TyperGroup
 from . import __version__
 from .commands import EXIT_INTERNAL
 
-COMMAND_MODULES = ("simulate", "demo", "calibrate", "analyze", "monitor", "evaluate", "info")
+COMMAND_MODULES = ("simulate", "demo", "calibrate", "analyze", "monitor", "evaluate", "info", "ingest", "worker", "warnings")
 log = logging.getLogger(__name__)
 
 

@@ -188,6 +188,10 @@ class Monitor:
         logs (``alignment.airborne``); False scores every aligned sample.
     clock : callable
         Wall clock (s, UNIX) used for latency; the arrival times must be on it.
+    origin_unix_s : float, optional
+        The origin of ``t_s`` (s, UNIX) when it is known beforehand (a fleet worker: the
+        arrival time of the ingest's first message, so that every worker that scores a
+        vehicle reports ``t_s`` on the same clock); default the first message's arrival.
     """
 
     def __init__(
@@ -203,8 +207,10 @@ class Monitor:
         detector_factory: Callable[[Any], Any] | None = None,
         airborne_only: bool = True,
         clock: Callable[[], float] = time.time,
+        origin_unix_s: float | None = None,
     ) -> None:
         self.profile = profile
+        self._origin = None if origin_unix_s is None else float(origin_unix_s)
         self.selected: frozenset[int] | None = None if vehicles is None else frozenset(int(v) for v in vehicles)
         self.follow_one = bool(follow_one) and self.selected is None
         self.sinks = list(sinks)
@@ -225,7 +231,7 @@ class Monitor:
         self._pending: dict[int, deque] = {}  # sysid -> messages received before its heartbeat
         self._also_heard: dict[int, int] = {}  # sysid -> MAV_TYPE of autopilots not followed
         self._followed: int | None = None
-        self._t0: float | None = None
+        self._t0: float | None = self._origin
         self._t_last: float | None = None
         self._messages = 0
         self._ignored_messages = 0
@@ -376,6 +382,16 @@ class Monitor:
                 self._errors += 1
                 log.warning("status sink %s failed: %s", type(sink).__name__, exc)
         return snap
+
+    def forget(self, sysid: int) -> None:
+        """Drop one vehicle's pipeline and held messages (its counters leave ``stats``); a later
+        HEARTBEAT starts a new pipeline.  For a fleet worker that hands the vehicle to another."""
+        self._vehicles.pop(sysid, None)
+        self._pending.pop(sysid, None)
+        self._ignored.discard(sysid)
+        self._also_heard.pop(sysid, None)
+        if self._followed == sysid:
+            self._followed = None
 
     # -- streaming ---------------------------------------------------------------------------------
     def update(self, msg, t_arrival_s: float, source: Hashable | None = None) -> list[MonitorWarning]:

@@ -492,6 +492,10 @@ class MavlinkLink:
     reuse_port : bool
         ``udpin`` only: share the port with other sockets (SO_REUSEADDR/SO_REUSEPORT)
         instead of failing when it is taken.
+    raw : bool
+        Decode nothing: ``recv`` returns CRC-checked (and, with a key, signature-checked)
+        ``RawFrame`` objects, those of the ``decode_only`` types (every frame without it),
+        for a relay that forwards frames without reading them (``skydrift ingest``).
 
     Notes
     -----
@@ -514,6 +518,7 @@ class MavlinkLink:
         signing_key: bytes | None = None,
         signing_link_id: int = 0,
         reuse_port: bool = False,
+        raw: bool = False,
     ) -> None:
         self.endpoint = endpoint
         self.read_only = bool(read_only)
@@ -544,6 +549,13 @@ class MavlinkLink:
         if decode_only is not None:
             ids = {message_id(n) for n in decode_only if getattr(mavlink2, f"MAVLINK_MSG_ID_{n.upper()}", None) is not None}
             ids.add(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
+        self._raw_ids: frozenset[int] | None = None
+        if raw:
+            self._raw_ids = frozenset(ids) if ids is not None else None
+            self._raw = True
+            ids = set()
+        else:
+            self._raw = False
         self._parser = FastParser(ids, verifier=self._verifier)
         self._encoders: dict[tuple[int, int], mavlink2.MAVLink] = {}
         self._recorder = TlogRecorder(record) if record is not None else None
@@ -708,9 +720,12 @@ class MavlinkLink:
                     counts = systems[key] = SequenceCounts()
             counts.update(seq)
             if type(m) is RawFrame:
-                stats.not_decoded += 1
                 if rec is not None:
                     rec.write(t_us, m.msgbuf)
+                if self._raw and (self._raw_ids is None or m.msgid in self._raw_ids):
+                    out.append(Received(m, t_s, source))
+                else:
+                    stats.not_decoded += 1
                 continue
             if rec is not None:
                 rec.write(t_us, m.get_msgbuf())

@@ -1,0 +1,65 @@
+"""Reading the fleet's warnings: a durable, acknowledged JetStream consumer.
+
+``read_warnings`` binds (or creates) the durable pull consumer ``durable`` on the
+warnings stream and hands each warning (a dict) to ``on_warning``; the message is
+acknowledged only after ``on_warning`` returned, so a reader that stops or crashes
+and starts again under the same durable name gets every warning it had not finished
+— a warning is never lost between the broker and its consumer.  With ``follow`` it
+keeps waiting for new warnings; without, it ends when the stream holds no more.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from typing import Callable
+
+import nats.errors
+from nats.js import api
+
+from . import subjects as S
+from .broker import connect, ensure_streams
+
+log = logging.getLogger(__name__)
+
+DEFAULT_DURABLE = "skydrift-warnings"
+
+
+async def read_warnings(url: str, on_warning: Callable[[dict], None], *, durable: str = DEFAULT_DURABLE,
+                        follow: bool = False, events: bool = False, stop: asyncio.Event | None = None,
+                        idle_s: float = 1.0, batch: int = 256) -> int:
+    """Deliver the warnings not yet acknowledged by ``durable``; returns how many were delivered."""
+    nc = await connect(url, name=f"skydrift-warnings-{durable}")
+    js = nc.jetstream()
+    n = 0
+    try:
+        await ensure_streams(js)
+        subject = f"{S.EVENTS_PREFIX}.>" if events else f"{S.WARNINGS_PREFIX}.>"
+        cfg = api.ConsumerConfig(durable_name=durable, ack_policy=api.AckPolicy.EXPLICIT, ack_wait=30.0,
+                                 deliver_policy=api.DeliverPolicy.ALL, filter_subject=subject, max_ack_pending=10_000)
+        psub = await js.pull_subscribe(subject, durable=durable, stream=S.WARNINGS_STREAM, config=cfg)
+        while stop is None or not stop.is_set():
+            try:
+                msgs = await psub.fetch(batch, timeout=idle_s)
+            except (nats.errors.TimeoutError, asyncio.TimeoutError):
+                if not follow:
+                    break
+                continue
+            except nats.errors.Error as exc:  # e.g. the broker restarting: the client reconnects
+                log.warning("warnings: %s; retrying", exc)
+                await asyncio.sleep(0.5)
+                continue
+            for m in msgs:
+                try:
+                    d = json.loads(m.data)
+                except ValueError:
+                    log.warning("warnings: a message on %s is not JSON; acknowledged and skipped", m.subject)
+                    await m.ack()
+                    continue
+                on_warning(d)
+                n += 1
+                await m.ack_sync()  # acknowledged by the broker before the next one: a crash re-delivers at most this one
+    finally:
+        await nc.close()
+    return n

@@ -1,0 +1,97 @@
+"""The frame batch that travels from ingest to worker (msgpack), and its decoding.
+
+One batch holds one vehicle's frames of one flush interval (``skydrift ingest --batch-ms``).
+Each record is the frames of one vehicle from one datagram (or stream read), exactly as
+received (CRC and signature already checked by the ingest), with
+
+* ``t_arrival_us``: arrival time at the ingest (µs, UNIX; kernel receive time for UDP),
+  the time the monitor uses for latency and link loss;
+* ``t_vehicle_us``: the vehicle clock of the record's last timestamped frame (µs since
+  boot: ``time_boot_ms`` or ``time_usec`` of the message; -1 when none carries one);
+* the sender (index into the batch's source labels: ``host:port`` or the endpoint).
+
+The batch also carries ``origin_unix_s``, the arrival time of the ingest's first frame:
+the origin of the warnings' ``t_s`` (as ``skydrift monitor`` counts from its first message).
+
+msgpack (a C-accelerated, well-kept format) rather than JSON: the payload is binary
+frames and this path runs tens of thousands of times per second.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+VERSION = 1
+_TIME_FIELDS = {"time_boot_ms": 1000, "time_usec": 1}
+_TYPES = {"uint32_t": struct.Struct("<I"), "uint64_t": struct.Struct("<Q")}
+
+
+def _clock_table() -> dict[int, tuple[struct.Struct, int]]:
+    """msgid -> (struct of its first wire field, µs per unit) for messages whose first wire
+    field is the vehicle clock (MAVLink sorts fields by size, so a 64-bit ``time_usec`` or a
+    32-bit ``time_boot_ms`` without 64-bit fields comes first)."""
+    out = {}
+    for msgid, cls in mavlink2.mavlink_map.items():
+        names = getattr(cls, "ordered_fieldnames", None)
+        if not names or names[0] not in _TIME_FIELDS:
+            continue
+        ftype = cls.fieldtypes[cls.fieldnames.index(names[0])]
+        if ftype in _TYPES:
+            out[msgid] = (_TYPES[ftype], _TIME_FIELDS[names[0]])
+    return out
+
+
+_CLOCK = _clock_table()
+
+
+def vehicle_clock_us(msgbuf: bytes, msgid: int) -> int:
+    """The vehicle clock (µs since boot) carried by one frame, -1 if it carries none."""
+    spec = _CLOCK.get(msgid)
+    if spec is None:
+        return -1
+    st, scale = spec
+    hdr = 10 if msgbuf[0] == 0xFD else 6
+    ln = msgbuf[1]
+    raw = msgbuf[hdr : hdr + min(ln, st.size)]
+    if len(raw) < st.size:  # MAVLink 2 drops trailing zero bytes of the payload
+        raw = raw + bytes(st.size - len(raw))
+    return st.unpack(raw)[0] * scale
+
+
+@dataclass
+class Record:
+    """The frames of one vehicle from one read."""
+
+    t_arrival_us: int
+    t_vehicle_us: int
+    source: str
+    frames: bytes
+
+
+def encode_batch(origin_unix_s: float, sysid: int, records: list[tuple[int, int, str, bytes]]) -> bytes:
+    """msgpack of ``[VERSION, origin_unix_s, sysid, sources, [[t_arrival_us, t_vehicle_us, source_index, frames], ...]]``."""
+    sources: dict[str, int] = {}
+    rows = []
+    for t_us, tv_us, src, frames in records:
+        k = sources.get(src)
+        if k is None:
+            k = sources[src] = len(sources)
+        rows.append((t_us, tv_us, k, frames))
+    return msgpack.packb((VERSION, origin_unix_s, sysid, list(sources), rows), use_bin_type=True)
+
+
+def decode_batch(data: bytes) -> tuple[float, int, list[Record]]:
+    """(origin_unix_s, sysid, records); ``ValueError`` for a batch this version cannot read."""
+    try:
+        obj: Any = msgpack.unpackb(data, raw=False, use_list=False)
+        version, origin, sysid, sources, rows = obj
+    except (ValueError, TypeError, msgpack.UnpackException) as exc:
+        raise ValueError(f"not a skydrift frame batch: {exc}") from exc
+    if version != VERSION:
+        raise ValueError(f"frame batch version {version} (this skydrift reads {VERSION})")
+    return float(origin), int(sysid), [Record(int(t), int(tv), str(sources[k]), bytes(f)) for t, tv, k, f in rows]

@@ -1,0 +1,210 @@
+"""``skydrift ingest``: MAVLink links in, each vehicle's frames out on its broker subject.
+
+One reader thread per link (``MavlinkLink(raw=True)``: frames are CRC- and
+signature-checked, never decoded here) groups the frames by vehicle; every
+``batch_s`` (default 20 ms, one 50 Hz cycle) the pending frames of each vehicle go out
+as one batch (``envelope``) on ``skydrift.frames.<shard>.<sysid>``, published with
+core NATS into the JetStream stream that captures it (no per-batch round trip: the
+broker stores it; a broker restart is ridden out by the client's reconnection and
+its outbound buffer, and the streams are declared again after each reconnection).
+
+Only the message types the monitor decodes are forwarded (the rest of the link is of
+no use to the scoring and would cost broker bytes).  Arrival times are the links'
+(kernel receive time for UDP), taken before any queueing here, so the worker's latency
+covers the whole path.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+from ..alignment.streams import MESSAGE_TYPES
+from ..errors import TelemetryError
+from ..telemetry.link import MavlinkLink, source_label
+from . import subjects as S
+from .broker import BrokerError, StreamSettings, bucket, connect, ensure_streams
+from .envelope import encode_batch, vehicle_clock_us
+
+log = logging.getLogger(__name__)
+
+#: what the monitor decodes (``skydrift monitor``'s ``decode_only``), so what is worth forwarding
+FORWARDED_TYPES = tuple(t for t in MESSAGE_TYPES if t != "BAD_DATA")
+
+
+def open_link(endpoint: str, **kw) -> MavlinkLink:
+    """A raw link for the ingest (``TelemetryError`` when it cannot be opened)."""
+    return MavlinkLink(endpoint, read_only=True, raw=True, decode_only=FORWARDED_TYPES, **kw)
+
+
+@dataclass
+class IngestStats:
+    """Counters of an ingest run."""
+
+    frames: int = 0
+    batches: int = 0
+    bytes_published: int = 0
+    publish_errors: int = 0
+    dropped_batches: int = 0
+    link_errors: int = 0
+    vehicles: set = field(default_factory=set)
+    origin_unix_s: float | None = None
+
+    def to_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["vehicles"] = sorted(self.vehicles)
+        return d
+
+
+class Ingest:
+    """Read links, batch per vehicle, publish (see the module docstring).
+
+    Parameters
+    ----------
+    links : the open links (``open_link``).
+    url : NATS server URL.
+    n_shards : shards of the fleet (must equal the fleet's ``shards`` in the config bucket).
+    batch_s : flush period (s); the added latency is at most this.
+    settings : stream retention.
+    """
+
+    def __init__(self, links: Sequence[MavlinkLink], url: str, *, n_shards: int = S.DEFAULT_SHARDS,
+                 batch_s: float = 0.02, settings: StreamSettings = StreamSettings(), name: str = "skydrift-ingest") -> None:
+        if not 1 <= int(n_shards) <= S.MAX_SHARDS:
+            raise BrokerError(f"--shards must be 1..{S.MAX_SHARDS}, got {n_shards}")
+        self.links = list(links)
+        self.url = url
+        self.n_shards = int(n_shards)
+        self.batch_s = float(batch_s)
+        self.settings = settings
+        self.name = name
+        self.stats = IngestStats()
+        self._lock = threading.Lock()
+        self._pending: dict[int, list] = {}
+        self._stop = threading.Event()
+        self._last_frame_mono = time.monotonic()
+        self.on_link_error: Callable[[str, Exception], None] | None = None
+
+    def stop(self) -> None:
+        """Ask the run to end (thread-safe; signal handlers call it)."""
+        self._stop.set()
+
+    # -- reading (threads) ---------------------------------------------------------------------
+    def _read(self, link: MavlinkLink) -> None:
+        lock = self._lock
+        failing = False
+        labels: dict = {}
+        while not self._stop.is_set():
+            try:
+                items = link.recv(timeout_s=0.05)
+                failing = False
+            except (TelemetryError, OSError) as exc:
+                self.stats.link_errors += 1
+                if not failing and self.on_link_error is not None:
+                    self.on_link_error(link.endpoint, exc)
+                failing = True
+                time.sleep(0.5)
+                continue
+            if not items:
+                continue
+            self._last_frame_mono = time.monotonic()
+            if self.stats.origin_unix_s is None:
+                self.stats.origin_unix_s = items[0].t_arrival_s
+            with lock:
+                pending = self._pending  # swapped by the flusher under the lock
+                for fr, t_s, src in items:
+                    lab = labels.get(src)
+                    if lab is None:
+                        lab = labels[src] = source_label(src) if src is not None else link.endpoint
+                    t_us = int(round(t_s * 1e6))
+                    tv = vehicle_clock_us(fr.msgbuf, fr.msgid)
+                    recs = pending.get(fr.sysid)
+                    if recs is None:
+                        recs = pending[fr.sysid] = []
+                    if recs and recs[-1][0] == t_us and recs[-1][2] == lab:
+                        last = recs[-1]
+                        last[3].append(fr.msgbuf)
+                        if tv >= 0:
+                            last[1] = tv
+                    else:
+                        recs.append([t_us, tv, lab, [fr.msgbuf]])
+                self.stats.frames += len(items)
+
+    # -- publishing (asyncio) ------------------------------------------------------------------
+    async def _setup(self, js) -> None:
+        await ensure_streams(js, self.settings)
+        cfg = await bucket(js, S.CONFIG_BUCKET)
+        try:
+            await cfg.create("shards", str(self.n_shards).encode())
+        except Exception:  # noqa: BLE001 - it exists: it must agree
+            have = int((await cfg.get("shards")).value)
+            if have != self.n_shards:
+                raise BrokerError(f"the fleet on {self.url} has {have} shards; this ingest was given --shards "
+                                  f"{self.n_shards} (every ingest of a fleet must use the same)") from None
+
+    async def _flush(self, nc) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, {}
+        if not pending:
+            return
+        origin = self.stats.origin_unix_s or 0.0
+        st = self.stats
+        n = self.n_shards
+        for sysid, recs in pending.items():
+            data = encode_batch(origin, sysid, [(r[0], r[1], r[2], b"".join(r[3])) for r in recs])
+            try:
+                await nc.publish(S.frame_subject(sysid % n, sysid), data)
+            except Exception as exc:  # noqa: BLE001 - e.g. the outbound buffer is full during an outage
+                st.dropped_batches += 1
+                if st.dropped_batches == 1:
+                    log.warning("ingest: a batch could not be published (%s); such batches are counted", exc)
+                continue
+            st.batches += 1
+            st.bytes_published += len(data)
+            st.vehicles.add(sysid)
+
+    async def run(self, *, duration_s: float = 0.0, exit_on_idle_s: float = 0.0) -> IngestStats:
+        """Publish until ``stop()``, ``duration_s`` (s, 0 = no limit) or ``exit_on_idle_s`` without a frame."""
+        nc = None
+        js_holder: dict = {}
+
+        async def _again():
+            await self._setup(js_holder["js"])
+
+        nc = await connect(self.url, name=self.name, on_reconnect=_again)
+        js = js_holder["js"] = nc.jetstream()
+        try:
+            await self._setup(js)
+            threads = [threading.Thread(target=self._read, args=(lk,), daemon=True, name=f"ingest {lk.endpoint}")
+                       for lk in self.links]
+            for t in threads:
+                t.start()
+            t0 = time.monotonic()
+            self._last_frame_mono = t0
+            next_flush = t0 + self.batch_s
+            while not self._stop.is_set():
+                await asyncio.sleep(max(0.0, next_flush - time.monotonic()))
+                next_flush = max(next_flush + self.batch_s, time.monotonic())
+                await self._flush(nc)
+                now = time.monotonic()
+                if duration_s > 0 and now - t0 >= duration_s:
+                    break
+                if exit_on_idle_s > 0 and now - self._last_frame_mono >= exit_on_idle_s:
+                    break
+            self._stop.set()
+            for t in threads:
+                t.join(timeout=2.0)
+            await self._flush(nc)
+            try:
+                await nc.flush(timeout=5)
+            except Exception as exc:  # noqa: BLE001 - broker gone at the end: say so
+                log.warning("ingest: final flush failed: %s", exc)
+        finally:
+            await nc.close()
+            for lk in self.links:
+                lk.close()
+        return self.stats

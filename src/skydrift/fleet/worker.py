@@ -1,0 +1,413 @@
+"""``skydrift worker``: score the vehicles of the shards this worker holds, publish the results.
+
+Scoring is ``live.monitor.Monitor`` — the very pipeline of ``skydrift monitor`` (aligner,
+airborne gate, rate check, detector), fed the frames the ingest received with their
+arrival times and senders, on the ingest's clock origin.  One ``Monitor`` per profile
+of ``--profiles DIR`` (``profiles.ProfileSet``); a vehicle goes to the monitor of its
+profile.
+
+Shards.  Every ``lease_ttl_s / 5`` the worker renews its leases (``leases``), writes a
+checkpoint per held shard (the stream sequence of the last frame batch it scored, in the
+``skydrift_checkpoints`` bucket, written only when every warning raised so far was
+acknowledged by the broker), and balances: with W live workers (``skydrift_workers``
+bucket, expiring entries) its share is ceil(N / W) shards; it takes free shards up to
+its share and releases those above it.  A shard it takes is read with an ordered
+JetStream consumer from the checkpoint on, so nothing between the previous owner's
+last checkpoint and now is skipped; its vehicles get new pipelines (the drift window
+restarts, as after a link loss, and the worker publishes a ``takeover`` event).  A
+worker that dies stops renewing: its leases expire after ``lease_ttl_s`` and the others
+take the shards on their next pass (scoring resumes within about ttl + 1 s + one
+vehicle heartbeat).  A batch that arrives when the lease is no longer valid is dropped
+unscored (fencing, see ``leases``): at most one worker scores a vehicle at any time.
+
+Results.  Warnings go to ``skydrift.warnings.<sysid>`` with a JetStream acknowledgement
+(retried until acknowledged; ``Nats-Msg-Id`` de-duplicates a warning scored or sent
+twice), events to ``skydrift.events.<sysid>``, the status rows of every held vehicle to
+``skydrift.status.<sysid>`` every ``status_period_s``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from nats.js import api
+
+from ..alignment.streams import MESSAGE_TYPES
+from ..live.monitor import Monitor
+from ..telemetry.link import message_id
+from ..telemetry.mavlink_frames import FastParser, RawFrame
+from . import subjects as S
+from .broker import BrokerError, StreamSettings, bucket, connect, ensure_streams
+from .envelope import decode_batch
+from .leases import Lease, Leases
+from .profiles import ProfileSet
+from .results import ResultQueue
+
+log = logging.getLogger(__name__)
+
+_DECODE_IDS = {message_id(t) for t in MESSAGE_TYPES if t != "BAD_DATA"}
+
+
+@dataclass
+class _Shard:
+    shard: int
+    lease: Lease
+    sub: object = None
+    last_seq: int = 0
+    checkpointed_seq: int = 0
+    vehicles: set = field(default_factory=set)
+    since_unix_s: float = 0.0
+
+
+def _clean(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.generic):
+        return _clean(x.item())
+    return x
+
+
+def _json(d: dict) -> bytes:
+    return json.dumps(_clean(d), default=str, allow_nan=False).encode()
+
+
+class Worker:
+    """One scoring worker of a fleet (see the module docstring).
+
+    Parameters
+    ----------
+    url : NATS server URL.
+    profiles : the profiles (``ProfileSet``).
+    name : worker id (default host-pid).
+    lease_ttl_s : shard lease expiry (s); a dead worker's shards are taken after about this.
+    airborne_only, link_timeout_s : as ``skydrift monitor``.
+    status_period_s : per-vehicle status period (s).
+    journal : append every acknowledged warning here (JSON lines, flushed at once).
+    """
+
+    def __init__(self, url: str, profiles: ProfileSet, *, name: str | None = None, lease_ttl_s: float = 2.0,
+                 airborne_only: bool = True, link_timeout_s: float = 2.0, status_period_s: float = 1.0,
+                 journal: Path | None = None, settings: StreamSettings = StreamSettings()) -> None:
+        self.url = url
+        self.profiles = profiles
+        self.name = name or f"{socket.gethostname()}-{os.getpid()}"
+        if not all(c.isalnum() or c in "-_" for c in self.name):
+            raise BrokerError(f"worker name must be letters, digits, '-' or '_', got {self.name!r}")
+        self.lease_ttl_s = float(lease_ttl_s)
+        self.airborne_only = bool(airborne_only)
+        self.link_timeout_s = float(link_timeout_s)
+        self.status_period_s = float(status_period_s)
+        self.settings = settings
+        self.journal_path = journal
+        self.n_shards = 0
+        self.results = ResultQueue(self.name, lambda sid: int(sid) % max(1, self.n_shards))
+        self.monitors: dict[Path, Monitor] = {}
+        self._vehicle_monitor: dict[int, Monitor] = {}
+        self._no_profile: set[int] = set()
+        self._shards: dict[int, _Shard] = {}
+        self._parser = FastParser(_DECODE_IDS)
+        self._stop = asyncio.Event()
+        self.stats = {"batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0,
+                      "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
+        self._samples_done: dict[int, int] = {}
+        self._journal = None
+
+    def stop(self) -> None:
+        """End the run (from a signal handler on the loop)."""
+        self._stop.set()
+
+    # -- scoring --------------------------------------------------------------------------------
+    def _monitor_for(self, sysid: int, origin: float) -> Monitor | None:
+        m = self._vehicle_monitor.get(sysid)
+        if m is not None:
+            return m
+        path = self.profiles.path_for(sysid)
+        if path is None:
+            if sysid not in self._no_profile:
+                self._no_profile.add(sysid)
+                self.results.on_event("not_scored", sysid, f"no profile for sysid {sysid} in {self.profiles.directory} "
+                                      f"(add {sysid}.json or default.json)")
+            return None
+        m = self.monitors.get(path)
+        if m is None:
+            m = self.monitors[path] = Monitor(self.profiles.load(path), None, [self.results],
+                                              link_timeout_s=self.link_timeout_s, airborne_only=self.airborne_only,
+                                              origin_unix_s=origin)
+        self._vehicle_monitor[sysid] = m
+        return m
+
+    def _on_batch(self, sh: _Shard, data: bytes, seq: int) -> None:
+        if time.monotonic() > sh.lease.valid_until_mono:
+            self.stats["fenced_batches"] += 1  # the lease may be someone else's now: never score it
+            return
+        try:
+            origin, sysid, records = decode_batch(data)
+        except ValueError as exc:
+            self.stats["bad_batches"] += 1
+            if self.stats["bad_batches"] == 1:
+                log.warning("worker %s: %s; such batches are counted and skipped", self.name, exc)
+            sh.last_seq = seq
+            return
+        sh.last_seq = seq
+        self.stats["batches"] += 1
+        mon = self._monitor_for(sysid, origin)
+        if mon is None:
+            return
+        sh.vehicles.add(sysid)
+        parse = self._parser.parse
+        update = mon.update
+        n = 0
+        for r in records:
+            t = r.t_arrival_us * 1e-6
+            for m in parse(r.frames, final=True):
+                if type(m) is RawFrame or m.get_srcSystem() != sysid:
+                    continue  # a frame the batch's subject does not own is never scored
+                n += 1
+                update(m, t, r.source)
+        self.stats["records"] += len(records)
+        self.stats["frames"] += n
+
+    def _forget(self, sh: _Shard) -> None:
+        for sid in sh.vehicles:
+            m = self._vehicle_monitor.pop(sid, None)
+            if m is not None:
+                v = m.stats.vehicles.get(sid)
+                if v is not None:
+                    self._samples_done[sid] = self._samples_done.get(sid, 0) + int(v["samples"]) + int(v["skipped_ground"])
+                m.forget(sid)
+        sh.vehicles.clear()
+
+    # -- shards ---------------------------------------------------------------------------------
+    async def _subscribe(self, sh: _Shard, start_seq: int | None) -> None:
+        async def _cb(msg, sh=sh):
+            self._on_batch(sh, msg.data, msg.metadata.sequence.stream)
+
+        if start_seq:
+            cfg = api.ConsumerConfig(deliver_policy=api.DeliverPolicy.BY_START_SEQUENCE, opt_start_seq=start_seq)
+        else:
+            cfg = api.ConsumerConfig(deliver_policy=api.DeliverPolicy.NEW)
+        sh.sub = await self.js.subscribe(S.shard_filter(sh.shard), cb=_cb, stream=S.FRAMES_STREAM, ordered_consumer=True,
+                                         config=cfg, idle_heartbeat=1.0, pending_msgs_limit=1 << 20,
+                                         pending_bytes_limit=256 << 20)
+
+    async def _start_shard(self, lease: Lease) -> None:
+        ck = None
+        try:
+            ck = json.loads((await self.kv_ck.get(S.lease_key(lease.shard))).value)
+        except Exception:  # noqa: BLE001 - no checkpoint yet: a shard nobody scored
+            ck = None
+        sh = _Shard(lease.shard, lease, since_unix_s=time.time())
+        start = int(ck["seq"]) + 1 if ck and int(ck.get("seq", 0)) > 0 else None
+        sh.last_seq = sh.checkpointed_seq = (start - 1) if start else 0
+        await self._subscribe(sh, start)
+        self._shards[lease.shard] = sh
+        if ck and ck.get("worker") != self.name:
+            self.stats["takeovers"] += 1
+            self.results.on_event("takeover", None, f"shard {lease.shard} taken over from {ck.get('worker')} at frame "
+                                  f"sequence {start}; its vehicles' drift windows restart")
+        log.info("worker %s: holds shard %d (from sequence %s)", self.name, lease.shard, start or "new")
+
+    async def _stop_shard(self, sh: _Shard, *, release: bool, why: str) -> None:
+        self._shards.pop(sh.shard, None)
+        try:
+            if sh.sub is not None:
+                await sh.sub.unsubscribe()
+        except Exception as exc:  # noqa: BLE001
+            log.debug("unsubscribe failed: %s", exc)
+        self._forget(sh)
+        self.stats["leases"].append({"shard": sh.shard, "from_unix_s": sh.since_unix_s, "to_unix_s": time.time(), "end": why})
+        if release:
+            await self._publish_warnings()
+            if not self.results.warnings:
+                await self._checkpoint(sh)
+            await self.leases.release(sh.lease)
+        log.info("worker %s: shard %d %s", self.name, sh.shard, why)
+
+    async def _checkpoint(self, sh: _Shard) -> None:
+        if sh.last_seq <= sh.checkpointed_seq:
+            return
+        seq = sh.last_seq
+        try:
+            await self.kv_ck.put(S.lease_key(sh.shard), _json({"seq": seq, "worker": self.name, "t_unix_s": time.time()}))
+            sh.checkpointed_seq = seq
+        except Exception as exc:  # noqa: BLE001 - retried next pass
+            log.debug("checkpoint %d failed: %s", sh.shard, exc)
+
+    async def _live_workers(self) -> int:
+        try:
+            info = await self.js.stream_info(f"KV_{S.WORKERS_BUCKET}", subjects_filter=f"$KV.{S.WORKERS_BUCKET}.>")
+            return max(1, len(info.state.subjects or {}))
+        except Exception as exc:  # noqa: BLE001
+            log.debug("worker list failed: %s", exc)
+            return max(1, self._last_live)
+
+    async def _balance(self) -> None:
+        try:
+            await self.kv_workers.put(self.name, _json({"shards": sorted(self._shards), "t_unix_s": time.time()}))
+        except Exception as exc:  # noqa: BLE001
+            log.debug("worker heartbeat failed: %s", exc)
+        for sh in list(self._shards.values()):
+            if not await self.leases.renew(sh.lease):
+                await self._stop_shard(sh, release=False, why="lease lost")
+        if not self.results.warnings:  # a checkpoint never passes an unacknowledged warning
+            await asyncio.gather(*(self._checkpoint(sh) for sh in list(self._shards.values())))
+        live = self._last_live = await self._live_workers()
+        share = math.ceil(self.n_shards / live)
+        held = sorted(self._shards)
+        if len(held) > share:
+            for shard in held[share - len(held):]:
+                await self._stop_shard(self._shards[shard], release=True, why=f"released (share {share} of {live} workers)")
+        elif len(held) < share:
+            off = sum(map(ord, self.name)) % self.n_shards  # workers start looking at different shards
+            free = [(off + k) % self.n_shards for k in range(self.n_shards)]
+            free = [s for s in free if s not in self._shards]
+            for shard in free:
+                if len(self._shards) >= share:
+                    break
+                lease = await self.leases.take(shard)
+                if lease is not None:
+                    await self._start_shard(lease)
+
+    async def _resubscribe_all(self) -> None:
+        """After a reconnection: the broker may have lost the consumers; read on from the last batch scored."""
+        for sh in list(self._shards.values()):
+            try:
+                if sh.sub is not None:
+                    await sh.sub.unsubscribe()
+            except Exception:  # noqa: BLE001
+                pass
+            await self._subscribe(sh, sh.last_seq + 1 if sh.last_seq else None)
+
+    # -- publishing -----------------------------------------------------------------------------
+    async def _publish_warnings(self) -> None:
+        q = self.results.warnings
+        while q:
+            d = q[0]
+            try:
+                await self.js.publish(S.warning_subject(d["sysid"]), _json(d), headers={"Nats-Msg-Id": d["id"]}, timeout=2.0)
+            except Exception as exc:  # noqa: BLE001 - kept and retried: a warning is never dropped here
+                self.stats["publish_retries"] += 1
+                log.debug("warning publish failed (%s); retrying", exc)
+                return
+            q.popleft()
+            self.stats["warnings_published"] += 1
+            if self._journal is not None:
+                self._journal.write(json.dumps(_clean(d)) + "\n")
+                self._journal.flush()
+
+    async def _publish_events(self) -> None:
+        q = self.results.events
+        while q:
+            e = q.popleft()
+            try:
+                await self.nc.publish(S.event_subject(e["sysid"]), _json(e | {"t_unix_s": time.time()}))
+            except Exception as exc:  # noqa: BLE001 - events are informative; warnings are the durable part
+                log.debug("event publish failed: %s", exc)
+
+    async def _publish_status(self) -> None:
+        for m in self.monitors.values():
+            m.publish_status()
+        rows, self.results.status = self.results.status, {}
+        for sid, r in rows.items():
+            r["shard"] = sid % self.n_shards
+            try:
+                await self.nc.publish(S.status_subject(sid), _json(r))
+            except Exception as exc:  # noqa: BLE001
+                log.debug("status publish failed: %s", exc)
+
+    # -- run ------------------------------------------------------------------------------------
+    async def _setup(self) -> None:
+        await ensure_streams(self.js, self.settings)
+        self.kv_leases = await bucket(self.js, S.LEASES_BUCKET, ttl_s=self.lease_ttl_s)
+        self.kv_ck = await bucket(self.js, S.CHECKPOINTS_BUCKET)
+        self.kv_workers = await bucket(self.js, S.WORKERS_BUCKET, ttl_s=self.lease_ttl_s)
+        self.kv_cfg = await bucket(self.js, S.CONFIG_BUCKET)
+        self.leases = Leases(self.kv_leases, self.name, self.lease_ttl_s)
+
+    async def run(self, *, duration_s: float = 0.0, wait_config_s: float = 30.0) -> dict:
+        """Score until ``stop()`` or ``duration_s`` (s; 0 = no limit); returns the statistics."""
+        self._last_live = 1
+
+        async def _again():
+            await self._setup()
+            await self._resubscribe_all()
+
+        self.nc = await connect(self.url, name=f"skydrift-worker-{self.name}", on_reconnect=_again)
+        self.js = self.nc.jetstream()
+        if self.journal_path is not None:
+            self._journal = open(self.journal_path, "a")
+        try:
+            await self._setup()
+            t_wait = time.monotonic()
+            while not self.n_shards:
+                try:
+                    self.n_shards = int((await self.kv_cfg.get("shards")).value)
+                except Exception:  # noqa: BLE001 - no ingest has declared the fleet yet
+                    if time.monotonic() - t_wait > wait_config_s:
+                        raise BrokerError(f"no fleet on {self.url}: no ingest declared the shards within {wait_config_s:g} s") from None
+                    await asyncio.sleep(0.25)
+            t0 = time.monotonic()
+            period = self.lease_ttl_s / 5
+            next_balance = next_check = next_status = 0.0
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now >= next_balance:
+                    next_balance = now + period
+                    await self._balance()
+                if now >= next_check:
+                    next_check = now + 0.1
+                    for m in self.monitors.values():
+                        m.check()
+                if now >= next_status:
+                    next_status = now + self.status_period_s
+                    await self._publish_status()
+                await self._publish_warnings()
+                await self._publish_events()
+                if duration_s > 0 and now - t0 >= duration_s:
+                    break
+                try:
+                    await asyncio.wait_for(self._stop.wait(), 0.05)
+                except asyncio.TimeoutError:
+                    pass
+            for m in self.monitors.values():
+                m.flush()
+            await self._publish_warnings()
+            await self._publish_events()
+            for sh in list(self._shards.values()):
+                await self._stop_shard(sh, release=True, why="worker stopped")
+        finally:
+            if self._journal is not None:
+                self._journal.close()
+            try:
+                await self.nc.close()
+            except Exception:  # noqa: BLE001
+                pass
+        return self.summary()
+
+    def summary(self) -> dict:
+        """Counters, samples per vehicle and latency percentiles of this worker's scoring."""
+        samples = dict(self._samples_done)
+        lats = []
+        for m in self.monitors.values():
+            for sid, v in m.stats.vehicles.items():
+                samples[sid] = samples.get(sid, 0) + int(v["samples"]) + int(v["skipped_ground"])
+            lats.append(m.latencies_s())
+        lat = np.concatenate(lats) if lats else np.zeros(0)
+        pct = (np.percentile(lat, [50, 99]) * 1e3).tolist() if lat.size else [float("nan")] * 2
+        return _clean({**self.stats, "worker": self.name, "samples": {str(k): v for k, v in sorted(samples.items())},
+                       "latency_p50_ms": pct[0], "latency_p99_ms": pct[1],
+                       "latency_max_ms": float(lat.max() * 1e3) if lat.size else None,
+                       "warnings_total": sum(m.stats.warnings for m in self.monitors.values())})
