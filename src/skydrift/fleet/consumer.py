@@ -4,8 +4,10 @@
 warnings stream and hands each warning (a dict) to ``on_warning``; the message is
 acknowledged only after ``on_warning`` returned, so a reader that stops or crashes
 and starts again under the same durable name gets every warning it had not finished
-— a warning is never lost between the broker and its consumer.  With ``follow`` it
-keeps waiting for new warnings; without, it ends when the stream holds no more.
+— a warning is never lost between the broker and its consumer (one that was being
+handled when the reader died is delivered again ``ACK_WAIT_S`` after it was first sent).
+With ``follow`` it keeps waiting for new warnings; without, it ends when the consumer has
+nothing pending: no new warning and none delivered but unacknowledged.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from .broker import connect, ensure_streams
 log = logging.getLogger(__name__)
 
 DEFAULT_DURABLE = "skydrift-warnings"
+ACK_WAIT_S = 5.0
+"""A delivered warning not acknowledged within this time (s) is delivered again."""
 
 
 async def read_warnings(url: str, on_warning: Callable[[dict], None], *, durable: str = DEFAULT_DURABLE,
@@ -36,7 +40,7 @@ async def read_warnings(url: str, on_warning: Callable[[dict], None], *, durable
     try:
         await ensure_streams(js)
         subject = f"{S.EVENTS_PREFIX}.>" if events else f"{S.WARNINGS_PREFIX}.>"
-        cfg = api.ConsumerConfig(durable_name=durable, ack_policy=api.AckPolicy.EXPLICIT, ack_wait=30.0,
+        cfg = api.ConsumerConfig(durable_name=durable, ack_policy=api.AckPolicy.EXPLICIT, ack_wait=ACK_WAIT_S,
                                  deliver_policy=api.DeliverPolicy.ALL, filter_subject=subject, max_ack_pending=10_000)
         psub = await js.pull_subscribe(subject, durable=durable, stream=S.WARNINGS_STREAM, config=cfg)
         while stop is None or not stop.is_set():
@@ -44,7 +48,9 @@ async def read_warnings(url: str, on_warning: Callable[[dict], None], *, durable
                 msgs = await psub.fetch(batch, timeout=idle_s)
             except (nats.errors.TimeoutError, asyncio.TimeoutError):
                 if not follow:
-                    break
+                    info = await psub.consumer_info()
+                    if not info.num_pending and not info.num_ack_pending:
+                        break
                 continue
             except nats.errors.Error as exc:  # e.g. the broker restarting: the client reconnects
                 log.warning("warnings: %s; retrying", exc)

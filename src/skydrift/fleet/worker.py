@@ -228,7 +228,11 @@ class Worker:
         except Exception as exc:  # noqa: BLE001
             log.debug("unsubscribe failed: %s", exc)
         self._forget(sh)
-        self.stats["leases"].append({"shard": sh.shard, "from_unix_s": sh.since_unix_s, "to_unix_s": time.time(), "end": why})
+        now_unix, now_mono = time.time(), time.monotonic()
+        # the end of the lease as far as scoring goes: batches after its validity were dropped (fenced)
+        scored_until = now_unix - max(0.0, now_mono - sh.lease.valid_until_mono)
+        self.stats["leases"].append({"shard": sh.shard, "from_unix_s": sh.since_unix_s, "to_unix_s": now_unix,
+                                     "scored_until_unix_s": scored_until, "end": why})
         if release:
             await self._publish_warnings()
             if not self.results.warnings:
@@ -321,7 +325,11 @@ class Worker:
         for m in self.monitors.values():
             m.publish_status()
         rows, self.results.status = self.results.status, {}
+        now = time.monotonic()
         for sid, r in rows.items():
+            sh = self._shards.get(sid % self.n_shards)
+            if sh is None or now > sh.lease.valid_until_mono:
+                continue  # not (or no longer surely) this worker's vehicle
             r["shard"] = sid % self.n_shards
             try:
                 await self.nc.publish(S.status_subject(sid), _json(r))
