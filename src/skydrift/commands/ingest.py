@@ -44,7 +44,7 @@ def ingest_command(
     baud: int = typer.Option(57600, "--baud", help="Serial baud rate (bit/s) for a device without ',BAUD'."),
     signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file: only validly signed frames are forwarded."),
     duration_s: float = typer.Option(0.0, "--duration", help="Stop after this long (s); 0 = until Ctrl-C / SIGTERM."),
-    exit_on_idle_s: float = typer.Option(0.0, "--exit-on-idle", help="Stop after this long without any frame (s); 0 = keep waiting."),
+    exit_on_idle_s: float = typer.Option(0.0, "--exit-on-idle", help="Stop after this long without any frame, once frames came (s); 0 = keep waiting."),
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the ingest statistics to this JSON file."),
 ) -> None:
     """Publish the MAVLink frames of one or more links to a fleet broker (NATS JetStream), one subject per vehicle."""

@@ -168,7 +168,8 @@ class Ingest:
             st.vehicles.add(sysid)
 
     async def run(self, *, duration_s: float = 0.0, exit_on_idle_s: float = 0.0) -> IngestStats:
-        """Publish until ``stop()``, ``duration_s`` (s, 0 = no limit) or ``exit_on_idle_s`` without a frame."""
+        """Publish until ``stop()``, ``duration_s`` (s, 0 = no limit) or ``exit_on_idle_s`` (s) without a
+        frame once frames came (0 = keep waiting; before the first frame it waits for ever)."""
         nc = None
         js_holder: dict = {}
 
@@ -193,7 +194,7 @@ class Ingest:
                 now = time.monotonic()
                 if duration_s > 0 and now - t0 >= duration_s:
                     break
-                if exit_on_idle_s > 0 and now - self._last_frame_mono >= exit_on_idle_s:
+                if exit_on_idle_s > 0 and self.stats.frames and now - self._last_frame_mono >= exit_on_idle_s:
                     break
             self._stop.set()
             for t in threads:

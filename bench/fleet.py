@@ -1,0 +1,312 @@
+"""Fleet-mode benchmark: broker + one ingest + 1 then 2 workers on loopback, beside a plain monitor.
+
+A simulated attacked flight (built-in simulator: hover, IMU accelerometer bias from 5 s, seed 5;
+profile calibrated on two nominal hovers) is replayed at real-time pace under N system ids, each
+vehicle's 20 ms cycle as one UDP datagram (the sender of ``bench/live.py``, in this process).
+The same stream is measured four times, one after the other (the machine has 2 cores):
+
+1. ``skydrift monitor --all-vehicles`` alone (the one-machine default);
+2. fleet, 1 worker: ``nats-server -js`` + ``skydrift ingest`` + one ``skydrift worker``;
+3. fleet, 2 workers;
+4. fleet, 2 workers, one killed (SIGKILL) half-way, and the durable ``skydrift warnings
+   --follow`` reader restarted during the run.
+
+CPU is user + system time of each process (/proc/PID/stat) from just before the first datagram
+to the end of the drain (so a part that falls behind pays for its backlog), divided by N x the
+replayed seconds: ms of CPU per vehicle-second.  ``fleet`` = broker + ingest + workers.
+
+A run *keeps up* when no aligned sample is dropped (samples + on-ground skips per vehicle versus
+the same packets offline; the ingest socket's kernel drops) and the p99 latency (the arrival of
+the message that completed a sample at the ingest's socket, kernel timestamp, to the detector
+result in the worker) stays under 50 ms.
+
+Warnings lost (run 4): warnings the plain monitor raised on the same stream (vehicle, vehicle
+clock) that the restarted durable reader never received, plus warnings a worker had published
+(broker acknowledgement, its journal) that the reader never received.
+
+Last line: ``fleet_cpu_per_vehicle_ms= monitor_cpu_per_vehicle_ms= vehicles_kept_up= p99_latency_ms=
+warnings_lost=`` (fleet CPU and p99 of the 2-worker run; ``vehicles_kept_up``: the largest N whose
+2-worker run kept up, 0 if none).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import live as benchlive  # noqa: E402  - the sender, re-addressing, CPU and socket-drop helpers
+
+REPO = Path(__file__).resolve().parents[1]
+NATS_SERVER = next((p for p in ("/usr/sbin/nats-server", "/usr/bin/nats-server") if os.path.exists(p)), "nats-server")
+LATENCY_LIMIT_MS = 50.0
+
+
+def sk(*args: str) -> list[str]:
+    return [sys.executable, "-c", "from skydrift.cli import main; main()", *args]
+
+
+def free_tcp_port() -> int:
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+class Proc:
+    """A child process whose stderr is collected; ``ready`` once a line containing ``marker`` was seen."""
+
+    def __init__(self, cmd: list[str], marker: str | None, log: Path) -> None:
+        self.log = log
+        self.p = subprocess.Popen(cmd, stdout=subprocess.PIPE if marker == "<stdout>" else subprocess.DEVNULL,
+                                  stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self.ready = threading.Event()
+        self.marker = marker
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        with self.log.open("a") as fh:
+            for line in self.p.stderr:
+                self.lines.append(line.rstrip())
+                fh.write(line)
+                if self.marker and self.marker in line:
+                    self.ready.set()
+
+    def wait_ready(self, timeout: float = 120.0) -> None:
+        if not self.ready.wait(timeout):
+            self.p.kill()
+            raise RuntimeError(f"{self.log.name}: not ready:\n" + "\n".join(self.lines[-20:]))
+
+    def cpu(self) -> float:
+        return benchlive.cpu_seconds(self.p.pid)
+
+
+def send(cycles, n: int, port: int, groups: int = 10, on_half=None) -> tuple[float, float]:
+    """Replay the cycles as N vehicles to 127.0.0.1:port; returns (wall start (monotonic), seconds sent)."""
+    sysids = np.arange(1, n + 1)
+    phase = np.random.default_rng(n).permutation(n) % groups
+    group_rows = [np.flatnonzero(phase == g) for g in range(groups)]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
+    dest = ("127.0.0.1", port)
+    t_start = time.monotonic() + 0.1
+    half = cycles[len(cycles) // 2][0]
+    halved = False
+    for t_rel, cyc in cycles:
+        if on_half is not None and not halved and t_rel >= half:
+            halved = True
+            on_half()
+        dgrams = cyc.for_vehicles(sysids)
+        for g, rows in enumerate(group_rows):
+            d = t_start + t_rel + g * benchlive.CYCLE_S / groups - time.monotonic()
+            if d > 0:
+                time.sleep(d)
+            for r in rows:
+                sock.sendto(dgrams[r].tobytes(), dest)
+    sock.close()
+    return t_start, time.monotonic() - t_start
+
+
+def run_monitor(n: int, cycles, profile: Path, expected: int, work: Path) -> dict:
+    port = benchlive._free_port()
+    stats = work / f"monitor_{n}.json"
+    jsonl = work / f"monitor_{n}_warnings.jsonl"
+    mon = Proc(sk("monitor", f"udpin:127.0.0.1:{port}", "--profile", str(profile), "--all-vehicles", "--read-only",
+                  "--no-live", "--exit-on-idle", "2", "--heartbeat-timeout", "120", "--stats-json", str(stats),
+                  "--rcvbuf", str(8 << 20), "--jsonl", str(jsonl)), "waiting for a vehicle HEARTBEAT", work / "monitor.log")
+    mon.wait_ready()
+    c0 = mon.cpu()
+    _, sent = send(cycles, n, port)
+    time.sleep(1.0)
+    drops = benchlive.socket_drops(port)
+    c1 = mon.cpu()  # before its exit: the idle wait costs nothing worth counting
+    mon.p.wait(timeout=120)
+    st = json.loads(stats.read_text())["monitor"]
+    got = {int(k): v["samples"] + v["skipped_ground"] for k, v in st["vehicles"].items()}
+    dropped = sum(max(0, expected - got.get(s, 0)) for s in range(1, n + 1))
+    warnings = [json.loads(x) for x in jsonl.read_text().splitlines() if x.strip()]
+    return {"cpu_ms": 1e3 * (c1 - c0) / (n * sent), "dropped": dropped, "kernel_drops": drops or 0,
+            "p99_ms": st["latency_p99_ms"], "warnings": warnings, "sent_s": sent}
+
+
+def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers: int, kill: bool, storage: str) -> dict:
+    tag = f"fleet{workers}{'k' if kill else ''}_{n}"
+    d = work / tag
+    d.mkdir()
+    port_nats = free_tcp_port()
+    url = f"nats://127.0.0.1:{port_nats}"
+    broker = Proc([NATS_SERVER, "-js", "-sd", str(d / "js"), "-a", "127.0.0.1", "-p", str(port_nats)],
+                  "Server is ready", d / "broker.log")
+    broker.wait_ready(30)
+    port = benchlive._free_port()
+    ingest = Proc(sk("ingest", f"udpin:127.0.0.1:{port}", "--nats", url, "--exit-on-idle", "3", "--frames-storage", storage,
+                     "--stats-json", str(d / "ingest.json")), "publishing to", d / "ingest.log")
+    ingest.wait_ready()
+    ws = []
+    for k in range(workers):
+        ws.append(Proc(sk("worker", "--nats", url, "--profiles", str(profiles), "--name", f"w{k}", "--journal",
+                          str(d / f"journal_w{k}.jsonl"), "--stats-json", str(d / f"w{k}.json")),
+                       "scoring fleet shards", d / f"w{k}.log"))
+    for w in ws:
+        w.wait_ready()
+    readers: list[Proc] = []
+
+    def start_reader():
+        readers.append(Proc(sk("warnings", "--nats", url, "--follow", "--durable", "bench", "--jsonl", str(d / "read.jsonl")),
+                            None, d / "reader.log"))
+
+    if kill:
+        start_reader()
+    time.sleep(4.0)  # leases taken, shares settled
+    parts = {"broker": [broker], "ingest": [ingest], "workers": ws}
+    c0 = {k: [p.cpu() for p in v] for k, v in parts.items()}
+    killed = {}
+
+    def on_half():
+        if kill:
+            ws[0].p.send_signal(signal.SIGKILL)
+            killed["w0"] = time.time()
+            readers[0].p.send_signal(signal.SIGTERM)  # the reader goes down too, and comes back
+            readers[0].p.wait(30)
+            start_reader()
+
+    # CPU of a killed worker: what it used until the kill (read just before it)
+    cpu_w0_at_kill = {}
+
+    def on_half_wrapped():
+        cpu_w0_at_kill["v"] = ws[0].cpu()
+        on_half()
+
+    _, sent = send(cycles, n, port, on_half=on_half_wrapped if kill else None)
+    time.sleep(1.0)
+    kdrops = benchlive.socket_drops(port) or 0
+    ingest.p.wait(timeout=120)  # exits 3 s after the last frame
+    time.sleep(1.5)  # the workers drain what is left
+    c1 = {k: [p.cpu() for p in v] for k, v in parts.items()}
+    if kill:
+        c1["workers"][0] = cpu_w0_at_kill["v"]
+    for w in ws:
+        if w.p.poll() is None:
+            w.p.send_signal(signal.SIGTERM)
+    for w in ws:
+        w.p.wait(timeout=120)
+    if kill:
+        time.sleep(2.0 + 5.0)  # the reader gets the rest (a warning delivered but not acknowledged comes again after 5 s)
+        readers[-1].p.send_signal(signal.SIGTERM)
+        readers[-1].p.wait(30)
+    broker.p.send_signal(signal.SIGTERM)
+    broker.p.wait(30)
+    cpu = {k: 1e3 * sum(b - a for a, b in zip(c0[k], c1[k])) / (n * sent) for k in parts}
+    samples: dict[int, int] = {}
+    p99s, stats = [], []
+    for k in range(workers):
+        f = d / f"w{k}.json"
+        if f.is_file():
+            st = json.loads(f.read_text())
+            stats.append(st)
+            for sid, v in st["samples"].items():
+                samples[int(sid)] = samples.get(int(sid), 0) + int(v)
+            if st["latency_p99_ms"] is not None:
+                p99s.append(st["latency_p99_ms"])
+    dropped = sum(max(0, expected - samples.get(s, 0)) for s in range(1, n + 1))
+    journal = []
+    for k in range(workers):
+        f = d / f"journal_w{k}.jsonl"
+        if f.is_file():
+            journal += [json.loads(x) for x in f.read_text().splitlines() if x.strip()]
+    read = [json.loads(x) for x in (d / "read.jsonl").read_text().splitlines() if x.strip()] if kill else []
+    return {"cpu_ms": cpu, "fleet_cpu_ms": sum(cpu.values()), "dropped": dropped if not kill else None, "kernel_drops": kdrops,
+            "p99_ms": max(p99s) if p99s else float("nan"), "journal": journal, "read": read, "sent_s": sent,
+            "ingest": json.loads((d / "ingest.json").read_text())["ingest"], "stats": stats}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--vehicles", default="150", help="N (comma-separated to try several, increasing)")
+    ap.add_argument("--duration", type=float, default=20.0, help="flight seconds replayed per run (s)")
+    ap.add_argument("--quick", action="store_true", help="50 vehicles, 12 s: a few minutes")
+    ap.add_argument("--frames-storage", choices=("file", "memory"), default="file")
+    ap.add_argument("--nice", type=int, default=-10, help="niceness of the sender and the measured processes (negative needs root)")
+    args = ap.parse_args()
+    if args.quick:
+        args.vehicles, args.duration = "50", 12.0
+    if args.nice:
+        try:
+            os.nice(args.nice)
+        except OSError as exc:
+            print(f"could not change the niceness ({exc})")
+    print(f"niceness {os.nice(0)}; load average at start {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs "
+          "(other jobs on this machine compete with every part measured here)")
+    t_bench = time.monotonic()
+    work = Path(tempfile.mkdtemp(prefix="skydrift_bench_fleet_"))
+    # the attacked flight of tests/integration/fleet (a warning ~8 s into the flight) and its profile
+    r = subprocess.run(sk("simulate", "--scenario", "hover", "--attack", "imu-bias", "--onset", "5", "--accel-rate", "0.3",
+                          "--seed", "5", "--out", str(work / "attack"), "--no-progress"), capture_output=True, text=True)
+    if r.returncode:
+        sys.exit(r.stderr)
+    profiles = work / "profiles"
+    profiles.mkdir()
+    benchlive.make_profile("sim", None, profiles / "default.json")
+    # every type the monitor decodes (the IMU streams carry this attack), as the ingest forwards them
+    from skydrift.fleet.ingest import FORWARDED_TYPES
+    from skydrift.telemetry.link import FastParser
+
+    parser = FastParser()
+    packets = [(t, p) for t, p in benchlive.load_tlog_packets(work / "attack" / "flight.tlog", 0.0, args.duration, "all")
+               if any(m.get_type() in FORWARDED_TYPES for m in parser.parse(p))]
+    cycles = benchlive.make_cycles(packets)
+    benchlive.self_check(cycles)
+    expected = benchlive.expected_samples(packets)
+    print(f"per vehicle: {len(packets) / args.duration:.0f} messages/s, {expected} aligned samples in {args.duration:g} s")
+    best, last = 0, None
+    for n in [int(x) for x in args.vehicles.split(",")]:
+        mon = run_monitor(n, cycles, profiles / "default.json", expected, work)
+        print(f"N={n} monitor: {mon['cpu_ms']:.2f} ms CPU per vehicle-second, dropped {mon['dropped']} (+{mon['kernel_drops']} kernel), "
+              f"p99 {mon['p99_ms']:.1f} ms, {len(mon['warnings'])} warnings")
+        res = {}
+        for workers, kill in ((1, False), (2, False), (2, True)):
+            f = run_fleet(n, cycles, profiles, expected, work, workers, kill, args.frames_storage)
+            res[(workers, kill)] = f
+            parts = ", ".join(f"{k} {v:.2f}" for k, v in f["cpu_ms"].items())
+            kept = f["dropped"] == 0 and not f["kernel_drops"] and f["p99_ms"] < LATENCY_LIMIT_MS if not kill else None
+            print(f"N={n} fleet {workers} worker(s){' + kill' if kill else ''}: {f['fleet_cpu_ms']:.2f} ms CPU per vehicle-second "
+                  f"({parts}), dropped {f['dropped']} (+{f['kernel_drops']} kernel), p99 {f['p99_ms']:.1f} ms"
+                  + ("" if kill else f", {'keeps up' if kept else 'FALLS BEHIND'}")
+                  + f"; ingest {f['ingest']['batches']} batches, {f['ingest']['bytes_published'] / f['sent_s'] / 1e6:.2f} MB/s")
+        f2, fk = res[(2, False)], res[(2, True)]
+        kept2 = f2["dropped"] == 0 and not f2["kernel_drops"] and f2["p99_ms"] < LATENCY_LIMIT_MS
+        key = lambda w: (int(w["sysid"]), round(float(w["t_boot_s"]), 3))  # noqa: E731
+        mon_keys = {key(w) for w in mon["warnings"]}
+        read_keys = {key(w) for w in fk["read"]}
+        read_ids = {w["id"] for w in fk["read"]}
+        missing_vs_monitor = mon_keys - read_keys
+        published_not_read = {w["id"] for w in fk["journal"]} - read_ids
+        lost = len(missing_vs_monitor) + len(published_not_read)
+        dups = len(fk["read"]) - len(read_ids)
+        print(f"N={n} kill run: monitor warned {len(mon_keys)}, the restarted reader got {len(read_keys)} "
+              f"({dups} delivered twice), {len(missing_vs_monitor)} of the monitor's missing, "
+              f"{len(published_not_read)} acknowledged by the broker but not read, {len(read_keys - mon_keys)} the monitor did not raise")
+        if kept2:
+            best = max(best, n)
+        last = (f2, mon, lost)
+    f2, mon, lost = last
+    print(f"bench time {time.monotonic() - t_bench:.0f} s; work files in {work}")
+    print(f"fleet_cpu_per_vehicle_ms={f2['fleet_cpu_ms']:.3f} monitor_cpu_per_vehicle_ms={mon['cpu_ms']:.3f} "
+          f"vehicles_kept_up={best} p99_latency_ms={f2['p99_ms']:.2f} warnings_lost={lost}")
+
+
+if __name__ == "__main__":
+    main()
