@@ -152,7 +152,7 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
                   "Server is ready", d / "broker.log")
     broker.wait_ready(30)
     port = benchlive._free_port()
-    ingest = Proc(sk("ingest", f"udpin:127.0.0.1:{port}", "--nats", url, "--exit-on-idle", "3", "--frames-storage", storage,
+    ingest = Proc(sk("ingest", f"udpin:127.0.0.1:{port}", "--nats", url, "--frames-storage", storage,
                      "--stats-json", str(d / "ingest.json")), "publishing to", d / "ingest.log")
     ingest.wait_ready()
     ws = []
@@ -193,11 +193,12 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
     _, sent = send(cycles, n, port, on_half=on_half_wrapped if kill else None)
     time.sleep(1.0)
     kdrops = benchlive.socket_drops(port) or 0
-    ingest.p.wait(timeout=120)  # exits 3 s after the last frame
-    time.sleep(1.5)  # the workers drain what is left
+    time.sleep(2.0)  # the workers drain what is left
     c1 = {k: [p.cpu() for p in v] for k, v in parts.items()}
     if kill:
         c1["workers"][0] = cpu_w0_at_kill["v"]
+    ingest.p.send_signal(signal.SIGTERM)
+    ingest.p.wait(timeout=120)
     for w in ws:
         if w.p.poll() is None:
             w.p.send_signal(signal.SIGTERM)

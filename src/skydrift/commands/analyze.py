@@ -9,6 +9,13 @@ too high, another vehicle type: ``alignment.rate``) is unusable input: the
 summary says why (``not_scored``) and the exit status is 2, never a quiet 0.
 Exit status: 0 it ran; 1 it warned and ``--fail-on-warning`` was given; 2 the
 input cannot be used (the message says why); 3 internal error.
+
+Sweeps: ``skydrift analyze LOG... --out DIR`` with several logs (a day of flights) writes each
+log's outputs, as above, into ``DIR/<log name>/`` and ``DIR/index.json`` (one entry per log, in
+the order given: its directory, whether it was scored, its warnings or the error), running the
+logs in parallel: ``--jobs N`` local processes, or ``--dask SCHEDULER`` on a Dask cluster (the
+optional ``dask`` extra).  Serial, pool and Dask runs call the same per-log function
+(``analyze_one``) and write the same files.  A single LOG keeps the layout above.
 """
 
 from __future__ import annotations
@@ -165,6 +172,68 @@ def scorable_reason(profile: Any, data: Any) -> str | None:
                              vehicle_type=data.vehicle_type)
 
 
+def analyze_one(task: dict[str, Any]) -> dict[str, Any]:
+    """One log of a sweep: ``analyze_log`` into ``task["out"]``; returns its index entry (JSON-ready).
+
+    ``task``: ``log``, ``profile``, ``out`` (paths as str), ``figure``, ``html``, ``rule``.  Unusable
+    input is an entry with ``status`` "not_scored" or "error" and the reason, never an exception, so
+    that one bad log does not stop a sweep.  Module-level and picklable: process pools and Dask
+    workers call it as the serial loop does.
+    """
+    log_path, out = Path(task["log"]), Path(task["out"])
+    entry: dict[str, Any] = {"log": str(log_path), "out": out.name}
+    try:
+        summary = analyze_log(log_path, Path(task["profile"]), out, figure=bool(task["figure"]), html=bool(task["html"]),
+                              console=Console(stderr=True, quiet=True), progress=False, rule=task.get("rule"))
+    except NotScoredError as exc:
+        return entry | {"status": "not_scored", "reason": str(exc), "n_warnings": 0}
+    except (SkydriftError, ValueError, OSError) as exc:
+        return entry | {"status": "error", "reason": f"{type(exc).__name__}: {exc}", "n_warnings": 0}
+    return entry | {"status": "ok", "n_warnings": summary["n_warnings"], "first_warning_t_s": summary["first_warning_t_s"],
+                    "samples_scored": summary["samples_scored"], "rule": summary["rule"]}
+
+
+def sweep_dirs(logs: list[Path]) -> list[str]:
+    """One output directory name per log: its file name without the compression suffix, made unique."""
+    names: list[str] = []
+    seen: set[str] = set()
+    for p in logs:
+        base = p.name[:-3] if p.name.endswith(".xz") else p.name
+        name, k = base, 2
+        while name in seen:
+            name, k = f"{base}-{k}", k + 1
+        seen.add(name)
+        names.append(name)
+    return names
+
+
+def run_sweep(logs: list[Path], profile: Path, out: Path, *, jobs: int = 1, dask: str | None = None, figure: bool = True,
+              html: bool = False, rule: str | None = None, progress: bool = False) -> dict[str, Any]:
+    """Analyze many logs (serially, over ``jobs`` processes, or on the Dask scheduler ``dask``); write
+    ``out/<log name>/`` per log and ``out/index.json``; returns the index."""
+    from ..evaluation.runner import dask_executor, parallel_map  # the evaluation's parallel map (pool / Dask)
+
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = [{"log": str(p), "profile": str(profile), "out": str(out / d), "figure": figure, "html": html, "rule": rule}
+             for p, d in zip(logs, sweep_dirs(logs))]
+    executor = dask_executor(dask) if dask else None
+    try:
+        entries = parallel_map(analyze_one, tasks, jobs, "analyze logs", progress=progress, executor=executor)
+    finally:
+        if executor is not None:
+            executor.shutdown(wait=True)
+    index = {
+        "profile": str(profile),
+        "n_logs": len(entries),
+        "n_scored": sum(e["status"] == "ok" for e in entries),
+        "n_warned": sum(e["status"] == "ok" and e["n_warnings"] > 0 for e in entries),
+        "n_unusable": sum(e["status"] != "ok" for e in entries),
+        "logs": entries,
+    }
+    (out / "index.json").write_text(json.dumps(_clean(index), indent=2, default=str) + "\n")
+    return index
+
+
 def _base_summary(log_path: Path, profile_path: Path, data: Any) -> dict[str, Any]:
     return {
         "log": str(log_path),
@@ -186,7 +255,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("analyze")
     def analyze(
-        log_file: Path = typer.Argument(..., metavar="LOG", help="Flight log: .tlog, .ulg, .bin (optionally .xz)."),
+        log_files: list[Path] = typer.Argument(..., metavar="LOG...", help="Flight log(s): .tlog, .ulg, .bin (optionally .xz). Several: a sweep, each log's outputs in DIR/<log name>/ plus DIR/index.json."),
         profile: Path = typer.Option(..., "--profile", "-p", help="Vehicle profile from `skydrift calibrate`."),
         out: Path = typer.Option(..., "--out", "-o", help="Output directory."),
         fail_on_warning: bool = typer.Option(False, "--fail-on-warning", help="Exit with status 1 when a warning was raised."),
@@ -194,12 +263,24 @@ def register(app: typer.Typer) -> None:
         figure: bool = typer.Option(True, "--figure/--no-figure", help="Draw report.png."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar while reading."),
         rule: Optional[str] = typer.Option(None, "--rule", help="Decision rule: default (specific evidence + CUSUM) or paper (eqs. 2-5 as written). Default: the profile's. The paper rule's SD and warnings are reported in both."),
+        jobs: int = typer.Option(1, "--jobs", "-j", help="Several logs: analyze this many at once (local processes)."),
+        dask: Optional[str] = typer.Option(None, "--dask", help="Several logs: run them on this Dask scheduler (address, e.g. tcp://HOST:8786); needs the 'dask' extra."),
     ) -> None:
-        """Run the stability-drift detector over a flight log and write warnings, SD_t and a report."""
+        """Run the stability-drift detector over flight log(s) and write warnings, SD_t and a report."""
         console = Console(stderr=True)
         if rule is not None and rule not in RULES:
             console.print(f"[red]error:[/red] --rule must be one of {', '.join(RULES)}, got {escape(rule)}")
             raise typer.Exit(EXIT_UNUSABLE)
+        if jobs < 1:
+            console.print(f"[red]error:[/red] --jobs must be at least 1, got {jobs}")
+            raise typer.Exit(EXIT_UNUSABLE)
+        if len(log_files) > 1:
+            _sweep(console, log_files, profile, out, jobs=jobs, dask=dask, figure=figure, html=html, rule=rule,
+                   progress=progress, fail_on_warning=fail_on_warning)
+            return
+        log_file = log_files[0]
+        if dask or jobs > 1:
+            console.print("note: --jobs and --dask apply to several logs; one log is analyzed here, as always")
         try:
             summary = analyze_log(log_file, profile, out, figure=figure, html=html, console=console, progress=progress,
                                   rule=rule)
@@ -216,6 +297,30 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(EXIT_WARNED)
 
     return None
+
+
+def _sweep(console: Console, logs: list[Path], profile: Path, out: Path, *, fail_on_warning: bool, **kw: Any) -> None:
+    if not profile.is_file():
+        console.print(f"[red]error:[/red] profile {escape(str(profile))} does not exist")
+        raise typer.Exit(EXIT_UNUSABLE)
+    try:
+        index = run_sweep(logs, profile, out, **kw)
+    except SkydriftError as exc:
+        console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
+        raise typer.Exit(EXIT_UNUSABLE)
+    t = Table(title=f"skydrift analyze: {index['n_logs']} logs")
+    for col in ("log", "status", "warnings", "first warning t_s", "outputs"):
+        t.add_column(col)
+    for e in index["logs"]:
+        first = e.get("first_warning_t_s")
+        t.add_row(Path(e["log"]).name, e["status"] if e["status"] == "ok" else f"{e['status']}: {e.get('reason', '')}",
+                  str(e["n_warnings"]), "–" if first is None else f"{first:.2f}", e["out"])
+    Console().print(t)
+    console.print(f"{index['n_scored']} scored, {index['n_warned']} warned, {index['n_unusable']} unusable; index in {out / 'index.json'}")
+    if index["n_unusable"]:
+        raise typer.Exit(EXIT_UNUSABLE)
+    if fail_on_warning and index["n_warned"]:
+        raise typer.Exit(EXIT_WARNED)
 
 
 def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, out: Path) -> None:

@@ -60,7 +60,11 @@ def register(app: typer.Typer) -> None:
                 executor = None
                 if dask:
                     executor = dask_executor(dask)
-                result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor, rule=rule)
+                try:
+                    result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor, rule=rule)
+                finally:
+                    if executor is not None:
+                        executor.shutdown(wait=True)
             summary = write_report(result, out, figures=figures)
         except (SkydriftError, FileNotFoundError, NotADirectoryError) as exc:
             console.print(f"[red]error:[/red] {escape(str(exc))}")

@@ -684,4 +684,21 @@ def dask_executor(address: str) -> Executor:
         from ..errors import SkydriftError
 
         raise SkydriftError("--dask needs the optional extra: pip install 'skydrift[dask]'") from exc
-    return Client(address).get_executor()
+    return _DaskExecutor(Client(address))
+
+
+class _DaskExecutor(Executor):
+    """A Dask client's executor that also closes the client on ``shutdown`` (no client left reconnecting)."""
+
+    def __init__(self, client) -> None:
+        self._client = client
+        self._ex = client.get_executor()
+
+    def submit(self, fn, /, *args, **kwargs):  # type: ignore[override]
+        return self._ex.submit(fn, *args, **kwargs)
+
+    def shutdown(self, wait: bool = True, **kwargs) -> None:  # type: ignore[override]
+        try:
+            self._ex.shutdown(wait=wait)
+        finally:
+            self._client.close()
