@@ -39,7 +39,7 @@ def register(app: typer.Typer) -> None:
         alpha: float = typer.Option(2.5, "--alpha", help="Threshold sensitivity T = mu + alpha*sigma (paper: 2.5)."),
         figures: bool = typer.Option(True, "--figures/--no-figures", help="Draw the PNG figures."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
-        dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
+        dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations (with --logs: the reading and calibrations) on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
         calibrate_from: Optional[Path] = typer.Option(None, "--calibrate-from", help="With --logs: calibrate on the nominal flights of this folder (default: leave-one-flight-out within --logs)."),
         rule: str = typer.Option("default", "--rule", help="Decision rule: default (specific evidence + CUSUM; the paper rule is scored beside it) or paper (eqs. 2-5 only)."),
     ) -> None:
@@ -53,8 +53,13 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         try:
             if logs is not None:
-                result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers,
-                                       calibrate_from=calibrate_from, rule=rule)
+                executor = dask_executor(dask) if dask else None
+                try:
+                    result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers,
+                                           calibrate_from=calibrate_from, rule=rule, executor=executor)
+                finally:
+                    if executor is not None:
+                        executor.shutdown(wait=True)
             else:
                 protocol = build_protocol(quick=quick, seed=seed)
                 executor = None

@@ -99,7 +99,7 @@ def ingest_command(
         st = asyncio.run(_main())
     except SkydriftError as exc:
         fail(str(exc))
-    console.print(f"done: {st.frames} frames of {len(st.vehicles)} vehicle(s) in {st.batches} batches "
+    console.print(f"done: {st.datagrams} datagram(s) + {st.frames} stream frames of {len(st.vehicles)} vehicle(s) in {st.batches} batches "
                   f"({st.bytes_published} bytes), {st.dropped_batches} batch(es) not published, {st.link_errors} link error(s)")
     if stats_json is not None:
         stats_json.parent.mkdir(parents=True, exist_ok=True)

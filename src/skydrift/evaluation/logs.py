@@ -238,8 +238,9 @@ def _calibrate_task(task: tuple[str, str | None, list[FlightData], float, str, s
         return f"{type(exc).__name__}: {exc}"
 
 
-def _read_all(runs: list[LogRun], workers: int, progress: bool, what: str, notes: list[str]) -> list[tuple[LogRun, FlightData]]:
-    flights = parallel_map(_read_or_error, runs, workers, what, progress=progress)
+def _read_all(runs: list[LogRun], workers: int, progress: bool, what: str, notes: list[str],
+              executor=None) -> list[tuple[LogRun, FlightData]]:
+    flights = parallel_map(_read_or_error, runs, workers, what, progress=progress, executor=executor)
     ok = []
     for r, f in zip(runs, flights):
         if isinstance(f, str):
@@ -250,7 +251,8 @@ def _read_all(runs: list[LogRun], workers: int, progress: bool, what: str, notes
 
 
 def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True, workers: int | None = None,
-                  vehicle: str = "x500", calibrate_from: str | Path | None = None, rule: str = "default") -> EvaluationResult:
+                  vehicle: str = "x500", calibrate_from: str | Path | None = None, rule: str = "default",
+                  executor=None) -> EvaluationResult:
     """Score every detector on a folder of recorded runs, calibration kept apart from what is scored.
 
     Flights are grouped by PX4 build (``px4.board``; the no-lockstep build has other timing).
@@ -266,6 +268,7 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
     alpha : the paper's sensitivity (threshold and CUSUM allowance).
     calibrate_from : a folder of nominal flights to calibrate on instead.
     rule : ``"default"`` (both rules scored) or ``"paper"`` (the paper rule only).
+    executor : read and calibrate there instead of local processes (``runner.dask_executor``).
     """
     from .runner import default_workers
 
@@ -273,12 +276,12 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
     runs = find_runs(folder)
     workers = default_workers() if workers is None else int(workers)
     notes: list[str] = []
-    ok = _read_all(runs, workers, progress, "read logs", notes)
+    ok = _read_all(runs, workers, progress, "read logs", notes, executor)
     if calibrate_from is not None:
         cal_runs = [r for r in find_runs(calibrate_from) if r.attack is None]
         if not cal_runs:
             raise TelemetryError(f"{calibrate_from}: no nominal run (attack none) to calibrate on")
-        pool_pairs = _read_all(cal_runs, workers, progress, "read calibration logs", notes)
+        pool_pairs = _read_all(cal_runs, workers, progress, "read calibration logs", notes, executor)
         protocol = f"calibrated on the nominal flights of {Path(calibrate_from).name}"
     else:
         pool_pairs = [(r, f) for r, f in ok if r.attack is None]
@@ -298,7 +301,7 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
             tasks.append((board, excl, cal, alpha, vehicle, rule))
         else:
             notes.append(f"board {board}: no nominal calibration flight{' besides ' + excl if excl else ''}; not scored")
-    done = parallel_map(_calibrate_task, tasks, workers, "calibrate", progress=progress)
+    done = parallel_map(_calibrate_task, tasks, workers, "calibrate", progress=progress, executor=executor)
     contexts: dict[tuple[str, str | None], ScoringContext] = {}
     for (board, excl, cal, *_), ctx in zip(tasks, done):
         if isinstance(ctx, str):

@@ -63,6 +63,62 @@ def vehicle_clock_us(msgbuf: bytes, msgid: int) -> int:
     return st.unpack(raw)[0] * scale
 
 
+def split_datagram(data: bytes, wanted: frozenset[int]) -> list[tuple[int, bytes, int]]:
+    """``[(sysid, frames, t_vehicle_us), ...]``: the frames of the ``wanted`` message ids in one
+    datagram, grouped by system id in order (usually one group: the whole datagram, not copied).
+
+    Frame boundaries come from the headers (start marker, payload length, signature flag); no
+    CRC is checked here — the worker's parser checks every frame it scores, so a bad frame costs
+    broker bytes, never a wrong sample.  Written by hand because it runs per datagram on the
+    ingest's hot path, where splitting through a full parser costs ~10x more.
+    """
+    out: list[tuple[int, bytes, int]] = []
+    n = len(data)
+    i = 0
+    parts: list[tuple[int, int, int, int]] = []  # (sysid, start, end, msgid)
+    whole = True
+    while i < n:
+        b = data[i]
+        if b == 0xFD and i + 10 <= n:
+            ln = data[i + 1]
+            end = i + 12 + ln + (13 if data[i + 2] & 0x01 else 0)
+            sysid, msgid = data[i + 5], data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        elif b == 0xFE and i + 6 <= n:
+            ln = data[i + 1]
+            end = i + 8 + ln
+            sysid, msgid = data[i + 3], data[i + 5]
+        else:
+            i += 1  # not a frame start: skip the byte (the worker's parser would drop it too)
+            whole = False
+            continue
+        if end > n:
+            whole = False
+            break
+        if msgid in wanted:
+            parts.append((sysid, i, end, msgid))
+        else:
+            whole = False
+        i = end
+    if not parts:
+        return out
+    first = parts[0][0]
+    if whole and all(p[0] == first for p in parts):
+        return [(first, data, _clock_of(data, parts))]
+    groups: dict[int, list] = {}
+    for p in parts:
+        groups.setdefault(p[0], []).append(p)
+    for sysid, ps in groups.items():
+        out.append((sysid, b"".join([data[a:e] for _, a, e, _ in ps]), _clock_of(data, ps)))
+    return out
+
+
+def _clock_of(data: bytes, parts) -> int:
+    for _, a, e, msgid in reversed(parts):
+        if msgid in _CLOCK:
+            return vehicle_clock_us(data[a:e], msgid)
+    return -1
+
+
 @dataclass
 class Record:
     """The frames of one vehicle from one read."""

@@ -1,7 +1,9 @@
 """``skydrift ingest``: MAVLink links in, each vehicle's frames out on its broker subject.
 
-One reader thread per link (``MavlinkLink(raw=True)``: frames are CRC- and
-signature-checked, never decoded here) groups the frames by vehicle; every
+One reader thread per link groups the frames by vehicle: a UDP link without signing
+hands over whole datagrams, split by vehicle from the frame headers only
+(``envelope.split_datagram``; the worker's parser checks every CRC), a stream or a signed
+link hands over frames its parser checked (``MavlinkLink(raw=True)``; never decoded here); every
 ``batch_s`` (default 20 ms, one 50 Hz cycle) the pending frames of each vehicle go out
 as one batch (``envelope``) on ``skydrift.frames.<shard>.<sysid>``, published with
 core NATS into the JetStream stream that captures it (no per-batch round trip: the
@@ -25,15 +27,16 @@ from typing import Callable, Sequence
 
 from ..alignment.streams import MESSAGE_TYPES
 from ..errors import TelemetryError
-from ..telemetry.link import MavlinkLink, source_label
+from ..telemetry.link import MavlinkLink, message_id, source_label
 from . import subjects as S
 from .broker import BrokerError, StreamSettings, bucket, connect, ensure_streams
-from .envelope import encode_batch, vehicle_clock_us
+from .envelope import encode_batch, split_datagram, vehicle_clock_us
 
 log = logging.getLogger(__name__)
 
 #: what the monitor decodes (``skydrift monitor``'s ``decode_only``), so what is worth forwarding
 FORWARDED_TYPES = tuple(t for t in MESSAGE_TYPES if t != "BAD_DATA")
+_FORWARDED_IDS = frozenset(message_id(t) for t in FORWARDED_TYPES)
 
 
 def open_link(endpoint: str, **kw) -> MavlinkLink:
@@ -46,6 +49,7 @@ class IngestStats:
     """Counters of an ingest run."""
 
     frames: int = 0
+    datagrams: int = 0
     batches: int = 0
     bytes_published: int = 0
     publish_errors: int = 0
@@ -58,6 +62,15 @@ class IngestStats:
         d = dict(self.__dict__)
         d["vehicles"] = sorted(self.vehicles)
         return d
+
+
+def _vehicle_clock(frames: list) -> int:
+    """The vehicle clock (µs) of the last frame of a record that carries one, -1 if none does."""
+    for f in reversed(frames):
+        tv = vehicle_clock_us(f.msgbuf, f.msgid)
+        if tv >= 0:
+            return tv
+    return -1
 
 
 class Ingest:
@@ -98,9 +111,10 @@ class Ingest:
         lock = self._lock
         failing = False
         labels: dict = {}
+        fast = link.datagrams_available
         while not self._stop.is_set():
             try:
-                items = link.recv(timeout_s=0.05)
+                items = link.recv_datagrams(timeout_s=0.05) if fast else link.recv(timeout_s=0.05)
                 failing = False
             except (TelemetryError, OSError) as exc:
                 self.stats.link_errors += 1
@@ -113,26 +127,49 @@ class Ingest:
                 continue
             self._last_frame_mono = time.monotonic()
             if self.stats.origin_unix_s is None:
-                self.stats.origin_unix_s = items[0].t_arrival_s
+                self.stats.origin_unix_s = items[0][1]
             with lock:
                 pending = self._pending  # swapped by the flusher under the lock
-                for fr, t_s, src in items:
-                    lab = labels.get(src)
-                    if lab is None:
-                        lab = labels[src] = source_label(src) if src is not None else link.endpoint
-                    t_us = int(round(t_s * 1e6))
-                    tv = vehicle_clock_us(fr.msgbuf, fr.msgid)
-                    recs = pending.get(fr.sysid)
-                    if recs is None:
-                        recs = pending[fr.sysid] = []
-                    if recs and recs[-1][0] == t_us and recs[-1][2] == lab:
-                        last = recs[-1]
-                        last[3].append(fr.msgbuf)
-                        if tv >= 0:
-                            last[1] = tv
-                    else:
-                        recs.append([t_us, tv, lab, [fr.msgbuf]])
-                self.stats.frames += len(items)
+                if fast:
+                    self._add_datagrams(items, pending, labels)
+                else:
+                    self._add_frames(items, pending, labels, link.endpoint)
+
+    def _add_datagrams(self, items, pending: dict, labels: dict) -> None:
+        """UDP: whole datagrams, split by vehicle from the frame headers (``split_datagram``)."""
+        wanted = _FORWARDED_IDS
+        st = self.stats
+        for data, t_s, src in items:
+            lab = labels.get(src)
+            if lab is None:
+                lab = labels[src] = source_label(src)
+            t_us = int(round(t_s * 1e6))
+            st.datagrams += 1
+            for sysid, frames, tv in split_datagram(data, wanted):
+                recs = pending.get(sysid)
+                if recs is None:
+                    recs = pending[sysid] = []
+                recs.append((t_us, lab, frames, tv))
+
+    def _add_frames(self, items, pending: dict, labels: dict, endpoint: str) -> None:
+        """Streams (TCP, serial) and signed links: frames checked by the link's parser."""
+        key = None
+        frames = None
+        for fr, t_s, src in items:
+            # the frames of one read share (vehicle, arrival, sender): one record, one lookup
+            k = (fr.sysid, t_s, src)
+            if k != key:
+                key = k
+                lab = labels.get(src)
+                if lab is None:
+                    lab = labels[src] = source_label(src) if src is not None else endpoint
+                recs = pending.get(fr.sysid)
+                if recs is None:
+                    recs = pending[fr.sysid] = []
+                frames = []
+                recs.append((int(round(t_s * 1e6)), lab, frames, None))
+            frames.append(fr)
+        self.stats.frames += len(items)
 
     # -- publishing (asyncio) ------------------------------------------------------------------
     async def _setup(self, js) -> None:
@@ -155,7 +192,9 @@ class Ingest:
         st = self.stats
         n = self.n_shards
         for sysid, recs in pending.items():
-            data = encode_batch(origin, sysid, [(r[0], r[1], r[2], b"".join(r[3])) for r in recs])
+            data = encode_batch(origin, sysid, [(t_us, tv, lab, frames) if tv is not None else
+                                                (t_us, _vehicle_clock(frames), lab, b"".join([f.msgbuf for f in frames]))
+                                                for t_us, lab, frames, tv in recs])
             try:
                 await nc.publish(S.frame_subject(sysid % n, sysid), data)
             except Exception as exc:  # noqa: BLE001 - e.g. the outbound buffer is full during an outage
@@ -194,7 +233,7 @@ class Ingest:
                 now = time.monotonic()
                 if duration_s > 0 and now - t0 >= duration_s:
                     break
-                if exit_on_idle_s > 0 and self.stats.frames and now - self._last_frame_mono >= exit_on_idle_s:
+                if exit_on_idle_s > 0 and (self.stats.frames or self.stats.datagrams) and now - self._last_frame_mono >= exit_on_idle_s:
                     break
             self._stop.set()
             for t in threads:

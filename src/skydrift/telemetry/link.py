@@ -775,6 +775,32 @@ class MavlinkLink:
         self._maybe_flush()
         return out
 
+    @property
+    def datagrams_available(self) -> bool:
+        """True when ``recv_datagrams`` can be used: a UDP link without signing."""
+        return self._sock is not None and self._verifier is None
+
+    def recv_datagrams(self, timeout_s: float = 0.1, max_reads: int = 256) -> list[tuple[bytes, float, Hashable]]:
+        """Whole UDP datagrams ``(data, t_arrival_s, source)`` as received, neither split nor checked
+        (kernel arrival time, sender), for a relay that forwards them to a decoder elsewhere
+        (``skydrift ingest``).  Only when ``datagrams_available``; counts reads and bytes."""
+        if not self.datagrams_available:
+            raise TelemetryError(f"link {self.endpoint}: whole datagrams need a UDP link without signing")
+        out = []
+        stats = self.stats
+        for k in range(max_reads):
+            data, t_us, source = self._read_udp()
+            if not data:
+                if k == 0 and timeout_s > 0 and self.wait_readable(timeout_s):
+                    continue
+                if out and self._readable_now():
+                    continue
+                break
+            stats.reads += 1
+            stats.bytes_received += len(data)
+            out.append((data, t_us * 1.0e-6, source))
+        return out
+
     def _fileno(self) -> int | None:
         if self._sock is not None:
             return self._sock.fileno()
