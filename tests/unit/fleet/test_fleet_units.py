@@ -1,0 +1,96 @@
+"""Fleet mode pieces that need no broker: the frame batch format, the datagram splitter, the vehicle
+clock read from raw frames, profile selection, shards."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+if os.environ.get("CI", "").lower() != "true":
+    pytest.importorskip("msgpack", reason="the fleet extra is not installed")
+    pytest.importorskip("nats", reason="the fleet extra is not installed")
+
+from skydrift.errors import SkydriftError  # noqa: E402
+from skydrift.fleet import subjects as S  # noqa: E402
+from skydrift.fleet.envelope import decode_batch, encode_batch, split_datagram, vehicle_clock_us  # noqa: E402
+from skydrift.fleet.ingest import _FORWARDED_IDS  # noqa: E402
+from skydrift.fleet.profiles import ProfileSet  # noqa: E402
+from skydrift.telemetry.link import FastParser  # noqa: E402
+
+
+def _enc(sysid: int) -> mavlink2.MAVLink:
+    return mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+
+
+def _att(sysid: int, t_ms: int) -> bytes:
+    return mavlink2.MAVLink_attitude_message(t_ms, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(_enc(sysid))
+
+
+def _hb(sysid: int) -> bytes:
+    return mavlink2.MAVLink_heartbeat_message(2, 12, 0x81, 0, 4, 3).pack(_enc(sysid))
+
+
+def test_batch_round_trip_keeps_times_sources_and_bytes():
+    recs = [(1_700_000_000_000_001, 12_000_000, "127.0.0.1:5000", _att(7, 12_000)),
+            (1_700_000_000_020_001, -1, "127.0.0.1:5001", _hb(7))]
+    origin, sysid, out = decode_batch(encode_batch(1_700_000_000.5, 7, recs))
+    assert origin == 1_700_000_000.5 and sysid == 7
+    assert [(r.t_arrival_us, r.t_vehicle_us, r.source, r.frames) for r in out] == recs
+
+
+@pytest.mark.parametrize("data", [b"", b"\x93\x01", b"not msgpack at all", encode_batch(0.0, 1, [])[:-1]])
+def test_a_bad_batch_is_a_value_error(data):
+    with pytest.raises(ValueError):
+        decode_batch(data)
+
+
+def test_vehicle_clock_of_raw_frames():
+    assert vehicle_clock_us(_att(1, 12_345), 30) == 12_345_000  # ATTITUDE.time_boot_ms
+    assert vehicle_clock_us(_hb(1), 0) == -1  # HEARTBEAT carries no clock
+    # MAVLink 2 truncates trailing zero bytes: a zero time_boot_ms in a short payload reads as 0
+    servo = mavlink2.MAVLink_servo_output_raw_message(0, 0, *([0] * 8)).pack(_enc(1))
+    assert vehicle_clock_us(servo, 36) == 0
+
+
+def test_split_datagram_groups_by_vehicle_and_keeps_only_wanted_frames():
+    one = _hb(3) + _att(3, 1000) + _att(3, 1020)
+    groups = split_datagram(one, _FORWARDED_IDS)
+    assert len(groups) == 1 and groups[0][0] == 3 and groups[0][1] is one and groups[0][2] == 1_020_000
+    unwanted = mavlink2.MAVLink_system_time_message(5, 6).pack(_enc(3))
+    mixed = _att(3, 1000) + b"\x00junk" + _att(4, 2000) + unwanted + _hb(3)
+    groups = split_datagram(mixed, _FORWARDED_IDS)
+    assert [g[0] for g in groups] == [3, 4]
+    for sysid, frames, _ in groups:  # what the worker's parser sees: exactly the wanted frames of that vehicle
+        msgs = FastParser().parse(frames, final=True)
+        assert msgs and all(m.get_srcSystem() == sysid and m.get_type() in ("ATTITUDE", "HEARTBEAT") for m in msgs)
+    assert [m.get_type() for m in FastParser().parse(groups[0][1], final=True)] == ["ATTITUDE", "HEARTBEAT"]
+    assert split_datagram(b"\xfd\x09", _FORWARDED_IDS) == []  # a cut header: nothing
+    assert split_datagram(_att(3, 1)[:-4], _FORWARDED_IDS) == []  # a frame running past the end: nothing
+
+
+def test_profile_selection(tmp_path, profile):
+    with pytest.raises(SkydriftError):
+        ProfileSet(tmp_path / "absent")
+    with pytest.raises(SkydriftError):
+        ProfileSet(tmp_path)  # empty
+    a = tmp_path / "a"
+    a.mkdir()
+    profile.save(a / "12.json")
+    ps = ProfileSet(a)
+    assert ps.path_for(12) == a / "12.json" and ps.path_for(5) == a / "12.json"  # the only profile serves all
+    shutil.copy(a / "12.json", a / "13.json")
+    ps = ProfileSet(a)
+    assert ps.path_for(12) == a / "12.json" and ps.path_for(5) is None  # two, no default: vehicle 5 has none
+    shutil.copy(a / "12.json", a / "default.json")
+    assert ProfileSet(a).path_for(5) == a / "default.json"
+    (a / "broken.json").write_text("{")
+    with pytest.raises(SkydriftError):
+        ProfileSet(a)
+
+
+def test_shards_and_subjects():
+    assert [S.shard_of(s, 4) for s in (1, 2, 3, 4, 5)] == [1, 2, 3, 0, 1]
+    assert S.frame_subject(3, 77) == "skydrift.frames.3.77" and S.shard_filter(3) == "skydrift.frames.3.>"
