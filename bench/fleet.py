@@ -12,8 +12,12 @@ The same stream is measured four times, one after the other (the machine has 2 c
    --follow`` reader restarted during the run.
 
 CPU is user + system time of each process (/proc/PID/stat) from just before the first datagram
-to the end of the drain (so a part that falls behind pays for its backlog), divided by N x the
-replayed seconds: ms of CPU per vehicle-second.  ``fleet`` = broker + ingest + workers.
+to the end of the drain (so a part that falls behind pays for its backlog), in ms per
+vehicle-second: divided by N x the replayed seconds ("offered"), and by the vehicle-seconds of
+data the part actually handled ("handled": datagrams read for the ingest, batches stored for the
+broker, samples scored for the workers and the monitor) — on a loaded machine a part that drops
+data does less work, and only the second figure compares like with like.  ``fleet`` = broker +
+ingest + workers.  The last line uses the "handled" figures.
 
 A run *keeps up* when no aligned sample is dropped (samples + on-ground skips per vehicle versus
 the same packets offline; the ingest socket's kernel drops) and the p99 latency (the arrival of
@@ -138,7 +142,8 @@ def run_monitor(n: int, cycles, profile: Path, expected: int, work: Path) -> dic
     got = {int(k): v["samples"] + v["skipped_ground"] for k, v in st["vehicles"].items()}
     dropped = sum(max(0, expected - got.get(s, 0)) for s in range(1, n + 1))
     warnings = [json.loads(x) for x in jsonl.read_text().splitlines() if x.strip()]
-    return {"cpu_ms": 1e3 * (c1 - c0) / (n * sent), "dropped": dropped, "kernel_drops": drops or 0,
+    handled_vs = sum(got.values()) / (expected / sent)  # vehicle-seconds of data it actually scored
+    return {"cpu_ms": 1e3 * (c1 - c0) / (n * sent), "cpu_ms_handled": 1e3 * (c1 - c0) / max(handled_vs, 1e-9), "dropped": dropped, "kernel_drops": drops or 0,
             "p99_ms": st["latency_p99_ms"], "warnings": warnings, "sent_s": sent}
 
 
@@ -210,7 +215,8 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
         readers[-1].p.wait(30)
     broker.p.send_signal(signal.SIGTERM)
     broker.p.wait(30)
-    cpu = {k: 1e3 * sum(b - a for a, b in zip(c0[k], c1[k])) / (n * sent) for k in parts}
+    used = {k: sum(b - a for a, b in zip(c0[k], c1[k])) for k in parts}
+    cpu = {k: 1e3 * v / (n * sent) for k, v in used.items()}
     samples: dict[int, int] = {}
     p99s, stats = [], []
     for k in range(workers):
@@ -229,9 +235,18 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
         if f.is_file():
             journal += [json.loads(x) for x in f.read_text().splitlines() if x.strip()]
     read = [json.loads(x) for x in (d / "read.jsonl").read_text().splitlines() if x.strip()] if kill else []
-    return {"cpu_ms": cpu, "fleet_cpu_ms": sum(cpu.values()), "dropped": dropped if not kill else None, "kernel_drops": kdrops,
+    ing = json.loads((d / "ingest.json").read_text())["ingest"]
+    # per vehicle-second of data each part actually handled (a part that drops data does less work):
+    # the ingest one datagram per vehicle per 20 ms cycle, the broker one batch per vehicle per flush,
+    # the workers the samples they scored
+    cycles_per_s = 1.0 / benchlive.CYCLE_S
+    handled = {"ingest": ing["datagrams"] / cycles_per_s, "broker": ing["batches"] / cycles_per_s,
+               "workers": sum(samples.values()) / (expected / sent)}
+    cpu_handled = {k: 1e3 * used[k] / max(handled[k], 1e-9) for k in parts}
+    return {"cpu_ms": cpu, "fleet_cpu_ms": sum(cpu.values()), "cpu_ms_handled": cpu_handled,
+            "fleet_cpu_ms_handled": sum(cpu_handled.values()), "dropped": dropped if not kill else None, "kernel_drops": kdrops,
             "p99_ms": max(p99s) if p99s else float("nan"), "journal": journal, "read": read, "sent_s": sent,
-            "ingest": json.loads((d / "ingest.json").read_text())["ingest"], "stats": stats}
+            "ingest": ing, "stats": stats}
 
 
 def main() -> None:
@@ -275,16 +290,17 @@ def main() -> None:
     best, last = 0, None
     for n in [int(x) for x in args.vehicles.split(",")]:
         mon = run_monitor(n, cycles, profiles / "default.json", expected, work)
-        print(f"N={n} monitor: {mon['cpu_ms']:.2f} ms CPU per vehicle-second, dropped {mon['dropped']} (+{mon['kernel_drops']} kernel), "
+        print(f"N={n} monitor: {mon['cpu_ms']:.2f} ms CPU per vehicle-second offered, {mon['cpu_ms_handled']:.2f} per vehicle-second scored, dropped {mon['dropped']} (+{mon['kernel_drops']} kernel), "
               f"p99 {mon['p99_ms']:.1f} ms, {len(mon['warnings'])} warnings")
         res = {}
         for workers, kill in ((1, False), (2, False), (2, True)):
             f = run_fleet(n, cycles, profiles, expected, work, workers, kill, args.frames_storage)
             res[(workers, kill)] = f
             parts = ", ".join(f"{k} {v:.2f}" for k, v in f["cpu_ms"].items())
+            parts_h = ", ".join(f"{k} {v:.2f}" for k, v in f["cpu_ms_handled"].items())
             kept = f["dropped"] == 0 and not f["kernel_drops"] and f["p99_ms"] < LATENCY_LIMIT_MS if not kill else None
-            print(f"N={n} fleet {workers} worker(s){' + kill' if kill else ''}: {f['fleet_cpu_ms']:.2f} ms CPU per vehicle-second "
-                  f"({parts}), dropped {f['dropped']} (+{f['kernel_drops']} kernel), p99 {f['p99_ms']:.1f} ms"
+            print(f"N={n} fleet {workers} worker(s){' + kill' if kill else ''}: {f['fleet_cpu_ms']:.2f} ms CPU per vehicle-second offered "
+                  f"({parts}); {f['fleet_cpu_ms_handled']:.2f} per vehicle-second handled ({parts_h}); dropped {f['dropped']} (+{f['kernel_drops']} kernel), p99 {f['p99_ms']:.1f} ms"
                   + ("" if kill else f", {'keeps up' if kept else 'FALLS BEHIND'}")
                   + f"; ingest {f['ingest']['batches']} batches, {f['ingest']['bytes_published'] / f['sent_s'] / 1e6:.2f} MB/s")
         f2, fk = res[(2, False)], res[(2, True)]
@@ -305,7 +321,7 @@ def main() -> None:
         last = (f2, mon, lost)
     f2, mon, lost = last
     print(f"bench time {time.monotonic() - t_bench:.0f} s; work files in {work}")
-    print(f"fleet_cpu_per_vehicle_ms={f2['fleet_cpu_ms']:.3f} monitor_cpu_per_vehicle_ms={mon['cpu_ms']:.3f} "
+    print(f"fleet_cpu_per_vehicle_ms={f2['fleet_cpu_ms_handled']:.3f} monitor_cpu_per_vehicle_ms={mon['cpu_ms_handled']:.3f} "
           f"vehicles_kept_up={best} p99_latency_ms={f2['p99_ms']:.2f} warnings_lost={lost}")
 
 

@@ -6,9 +6,10 @@ expire ``ttl_s`` after their last write.  A worker takes a free shard with an at
 on the revision it holds; a renewal that fails means the lease was lost.  A worker
 that dies stops renewing, the key expires and another worker creates it.
 
-Fencing: the holder treats its lease as valid only until ``sent + ttl_s * valid_fraction``,
-where ``sent`` is when it *sent* its last successful write (before the server stored
-it, so before the server's expiry clock started).  A worker cut off from the broker, or
+Fencing: the holder treats its lease as valid only until ``sent + ttl_s * valid_fraction``
+(0.9), where ``sent`` is when it *sent* its last successful write (before the server stored
+it, so before the server's expiry clock started; the margin covers the time to finish the
+batch being scored).  A worker cut off from the broker, or
 paused (SIGSTOP, a stalled machine), therefore stops scoring the shard before anybody
 else can take it, and drops what it receives afterwards.
 """
@@ -36,7 +37,7 @@ class Lease:
 class Leases:
     """Take, renew, release shard leases in a key-value bucket (see the module docstring)."""
 
-    def __init__(self, kv, worker: str, ttl_s: float, valid_fraction: float = 0.7) -> None:
+    def __init__(self, kv, worker: str, ttl_s: float, valid_fraction: float = 0.9) -> None:
         self.kv = kv
         self.worker = worker
         self.ttl_s = float(ttl_s)

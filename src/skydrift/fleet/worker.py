@@ -252,7 +252,7 @@ class Worker:
 
     async def _live_workers(self) -> int:
         try:
-            info = await self.js.stream_info(f"KV_{S.WORKERS_BUCKET}", subjects_filter=f"$KV.{S.WORKERS_BUCKET}.>")
+            info = await self.js_ctl.stream_info(f"KV_{S.WORKERS_BUCKET}", subjects_filter=f"$KV.{S.WORKERS_BUCKET}.>")
             return max(1, len(info.state.subjects or {}))
         except Exception as exc:  # noqa: BLE001
             log.debug("worker list failed: %s", exc)
@@ -301,7 +301,7 @@ class Worker:
         while q:
             d = q[0]
             try:
-                await self.js.publish(S.warning_subject(d["sysid"]), _json(d), headers={"Nats-Msg-Id": d["id"]}, timeout=2.0)
+                await self.js_ctl.publish(S.warning_subject(d["sysid"]), _json(d), headers={"Nats-Msg-Id": d["id"]}, timeout=2.0)
             except Exception as exc:  # noqa: BLE001 - kept and retried: a warning is never dropped here
                 self.stats["publish_retries"] += 1
                 log.debug("warning publish failed (%s); retrying", exc)
@@ -338,29 +338,30 @@ class Worker:
 
     # -- run ------------------------------------------------------------------------------------
     async def _setup(self) -> None:
-        await ensure_streams(self.js, self.settings)
-        self.kv_leases = await bucket(self.js, S.LEASES_BUCKET, ttl_s=self.lease_ttl_s)
-        self.kv_ck = await bucket(self.js, S.CHECKPOINTS_BUCKET)
-        self.kv_workers = await bucket(self.js, S.WORKERS_BUCKET, ttl_s=self.lease_ttl_s)
-        self.kv_cfg = await bucket(self.js, S.CONFIG_BUCKET)
+        js = self.js_ctl
+        await ensure_streams(js, self.settings)
+        self.kv_leases = await bucket(js, S.LEASES_BUCKET, ttl_s=self.lease_ttl_s)
+        self.kv_ck = await bucket(js, S.CHECKPOINTS_BUCKET)
+        self.kv_workers = await bucket(js, S.WORKERS_BUCKET, ttl_s=self.lease_ttl_s)
+        self.kv_cfg = await bucket(js, S.CONFIG_BUCKET)
         self.leases = Leases(self.kv_leases, self.name, self.lease_ttl_s)
 
     async def run(self, *, duration_s: float = 0.0, wait_config_s: float = 30.0) -> dict:
         """Score until ``stop()`` or ``duration_s`` (s; 0 = no limit); returns the statistics."""
         self._last_live = 1
 
-        async def _again():
-            await self._setup()
-            await self._resubscribe_all()
-
-        self.nc = await connect(self.url, name=f"skydrift-worker-{self.name}", on_reconnect=_again)
+        # Two connections: frames arrive on the data one; leases, checkpoints and warnings use the
+        # control one, so that a lease renewal's reply never waits behind megabytes of frames.
+        self.nc_ctl = await connect(self.url, name=f"skydrift-worker-{self.name}-control", on_reconnect=self._setup)
+        self.js_ctl = self.nc_ctl.jetstream()
+        self.nc = await connect(self.url, name=f"skydrift-worker-{self.name}", on_reconnect=self._resubscribe_all)
         self.js = self.nc.jetstream()
         if self.journal_path is not None:
             self._journal = open(self.journal_path, "a")
         try:
             await self._setup()
             t_wait = time.monotonic()
-            while not self.n_shards:
+            while not self.n_shards and not self._stop.is_set():
                 try:
                     self.n_shards = int((await self.kv_cfg.get("shards")).value)
                 except Exception:  # noqa: BLE001 - no ingest has declared the fleet yet
@@ -399,10 +400,11 @@ class Worker:
         finally:
             if self._journal is not None:
                 self._journal.close()
-            try:
-                await self.nc.close()
-            except Exception:  # noqa: BLE001
-                pass
+            for nc in (self.nc, self.nc_ctl):
+                try:
+                    await nc.close()
+                except Exception:  # noqa: BLE001
+                    pass
         return self.summary()
 
     def summary(self) -> dict:
