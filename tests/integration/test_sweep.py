@@ -1,6 +1,6 @@
 """``skydrift analyze LOG... --out DIR``: a sweep over many logs gives the same files serially, over a
-process pool and on a Dask cluster (``distributed.LocalCluster``); one LOG keeps its layout;
-``evaluate --dask`` gives the serial run's results.
+process pool and on a Dask cluster (``distributed.LocalCluster``); one LOG keeps its layout.
+(``evaluate --dask``: tests/unit/evaluation/test_dask_executor.py.)
 """
 
 from __future__ import annotations
@@ -71,12 +71,3 @@ def test_sweep_serial_pool_and_dask_write_identical_outputs(flights, dask_cluste
     one = _files(tmp_path / "one")
     assert set(one) == {"warnings.jsonl", "drift.csv", "summary.json"}
     assert {k: v for k, v in serial.items() if k.startswith("flight.tlog-2/")} == {f"flight.tlog-2/{k}": v for k, v in one.items()}
-
-
-def test_evaluate_on_dask_equals_the_serial_run(dask_cluster, tmp_path):
-    _cli("evaluate", "--quick", "--out", tmp_path / "serial", "--no-progress", "--no-figures", "--workers", "1")
-    _cli("evaluate", "--quick", "--out", tmp_path / "dask", "--no-progress", "--no-figures", "--dask", dask_cluster)
-    s, k = (json.loads((tmp_path / x / "summary.json").read_text()) for x in ("serial", "dask"))
-    s.pop("elapsed_s", None), k.pop("elapsed_s", None)
-    assert k["detectors"] == s["detectors"]
-    assert (tmp_path / "dask" / "runs.csv").read_text() == (tmp_path / "serial" / "runs.csv").read_text()
