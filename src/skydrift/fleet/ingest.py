@@ -244,7 +244,10 @@ class Ingest:
             except Exception as exc:  # noqa: BLE001 - broker gone at the end: say so
                 log.warning("ingest: final flush failed: %s", exc)
         finally:
-            await nc.close()
+            try:
+                await asyncio.wait_for(nc.close(), 5.0)
+            except (Exception, asyncio.CancelledError) as exc:  # noqa: BLE001 - a broker too slow to say goodbye
+                log.warning("ingest: closing the broker connection failed: %s", type(exc).__name__)
             for lk in self.links:
                 lk.close()
         return self.stats

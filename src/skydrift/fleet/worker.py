@@ -123,6 +123,7 @@ class Worker:
         self.stats = {"batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0,
                       "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
+        self._last_yield = 0.0
         self._journal = None
 
     def stop(self) -> None:
@@ -194,6 +195,13 @@ class Worker:
     async def _subscribe(self, sh: _Shard, start_seq: int | None) -> None:
         async def _cb(msg, sh=sh):
             self._on_batch(sh, msg.data, msg.metadata.sequence.stream)
+            now = time.monotonic()
+            if now - self._last_yield > 0.02:
+                # nats-py calls back without suspending while a backlog is queued: hand the loop
+                # to the lease renewals and the publishing every 20 ms, or a worker that is behind
+                # would let its leases expire and fence itself off its own shards
+                self._last_yield = now
+                await asyncio.sleep(0)
 
         if start_seq:
             cfg = api.ConsumerConfig(deliver_policy=api.DeliverPolicy.BY_START_SEQUENCE, opt_start_seq=start_seq)
@@ -263,8 +271,10 @@ class Worker:
             await self.kv_workers.put(self.name, _json({"shards": sorted(self._shards), "t_unix_s": time.time()}))
         except Exception as exc:  # noqa: BLE001
             log.debug("worker heartbeat failed: %s", exc)
-        for sh in list(self._shards.values()):
-            if not await self.leases.renew(sh.lease):
+        held = list(self._shards.values())
+        renewed = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held))  # one round trip, not one per shard
+        for sh, ok in zip(held, renewed):
+            if not ok:
                 await self._stop_shard(sh, release=False, why="lease lost")
         if not self.results.warnings:  # a checkpoint never passes an unacknowledged warning
             await asyncio.gather(*(self._checkpoint(sh) for sh in list(self._shards.values())))
