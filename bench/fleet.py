@@ -198,7 +198,7 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
     _, sent = send(cycles, n, port, on_half=on_half_wrapped if kill else None)
     time.sleep(1.0)
     kdrops = benchlive.socket_drops(port) or 0
-    time.sleep(2.0)  # the workers drain what is left
+    time.sleep(8.0)  # the workers drain what is left (a loaded machine: a backlog of seconds)
     c1 = {k: [p.cpu() for p in v] for k, v in parts.items()}
     if kill:
         c1["workers"][0] = cpu_w0_at_kill["v"]

@@ -17,8 +17,10 @@ last checkpoint and now is skipped; its vehicles get new pipelines (the drift wi
 restarts, as after a link loss, and the worker publishes a ``takeover`` event).  A
 worker that dies stops renewing: its leases expire after ``lease_ttl_s`` and the others
 take the shards on their next pass (scoring resumes within about ttl + 1 s + one
-vehicle heartbeat).  A batch that arrives when the lease is no longer valid is dropped
-unscored (fencing, see ``leases``): at most one worker scores a vehicle at any time.
+vehicle heartbeat).  A batch that arrives when the lease is no longer surely valid is held
+back until the renewal answers: scored if the compare-and-set renewal succeeded (nobody else
+can have held the shard), dropped if it failed (fencing, see ``leases``): at most one worker
+scores a vehicle at any time.
 
 Results.  Warnings go to ``skydrift.warnings.<sysid>`` with a JetStream acknowledgement
 (retried until acknowledged; ``Nats-Msg-Id`` de-duplicates a warning scored or sent
@@ -66,6 +68,7 @@ class _Shard:
     checkpointed_seq: int = 0
     vehicles: set = field(default_factory=set)
     since_unix_s: float = 0.0
+    held_back: list = field(default_factory=list)
 
 
 def _clean(x):
@@ -152,7 +155,10 @@ class Worker:
 
     def _on_batch(self, sh: _Shard, data: bytes, seq: int) -> None:
         if time.monotonic() > sh.lease.valid_until_mono:
-            self.stats["fenced_batches"] += 1  # the lease may be someone else's now: never score it
+            # The lease may be someone else's now: never score on it.  Hold the batch until the
+            # renewal answers: a successful compare-and-set on the same revision proves nobody
+            # else held the shard meanwhile (then it is scored); a failed one drops it (fenced).
+            sh.held_back.append((data, seq))
             return
         try:
             origin, sysid, records = decode_batch(data)
@@ -230,6 +236,8 @@ class Worker:
 
     async def _stop_shard(self, sh: _Shard, *, release: bool, why: str) -> None:
         self._shards.pop(sh.shard, None)
+        self.stats["fenced_batches"] += len(sh.held_back)
+        sh.held_back.clear()
         try:
             if sh.sub is not None:
                 await sh.sub.unsubscribe()
@@ -275,7 +283,13 @@ class Worker:
         renewed = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held))  # one round trip, not one per shard
         for sh, ok in zip(held, renewed):
             if not ok:
+                self.stats["fenced_batches"] += len(sh.held_back)
+                sh.held_back.clear()
                 await self._stop_shard(sh, release=False, why="lease lost")
+            elif sh.held_back:
+                back, sh.held_back = sh.held_back, []
+                for data, seq in back:
+                    self._on_batch(sh, data, seq)
         if not self.results.warnings:  # a checkpoint never passes an unacknowledged warning
             await asyncio.gather(*(self._checkpoint(sh) for sh in list(self._shards.values())))
         live = self._last_live = await self._live_workers()
