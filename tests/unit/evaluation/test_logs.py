@@ -1,5 +1,6 @@
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -116,13 +117,11 @@ def test_calibrate_from_another_folder_never_uses_a_scored_flight(tmp_path):
     assert {s.run_id for s in res.scores} == {"hover_nominal_03", "hover_imu_bias_acc_x_01"}
 
 
-def test_cli_dask_without_the_extra_is_a_clear_error(tmp_path):
+def test_cli_dask_without_the_extra_is_a_clear_error(tmp_path, monkeypatch):
     pytest.importorskip("skydrift.sim")
-    try:
-        import dask.distributed  # noqa: F401
-        pytest.skip("dask installed: this checks the message without it")
-    except ImportError:
-        pass
+    # the 'test' extra installs dask: make it unimportable for this test (a None entry in sys.modules)
+    monkeypatch.setitem(sys.modules, "dask", None)
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
     r = CliRunner().invoke(app, ["evaluate", "--quick", "--dask", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")])
     assert r.exit_code == 2
     assert "skydrift[dask]" in r.output
