@@ -64,12 +64,16 @@ async def connect(url: str, *, name: str, on_reconnect: Callable[[], Awaitable[N
         log.info("%s: nats: %s", name, exc)
 
     try:
-        return await nats.connect(url, name=name, connect_timeout=connect_timeout_s, max_reconnect_attempts=-1,
-                                  reconnect_time_wait=0.25, allow_reconnect=True, disconnected_cb=_disconnected,
-                                  reconnected_cb=_reconnected, error_cb=_error, pending_size=64 << 20,
-                                  ping_interval=5, max_outstanding_pings=2)
+        # reconnect for ever once connected, but a broker that is not there at start is an error:
+        # nats-py would retry the first connection for ever too, hence the time limit
+        return await asyncio.wait_for(
+            nats.connect(url, name=name, connect_timeout=connect_timeout_s, max_reconnect_attempts=-1,
+                         reconnect_time_wait=0.25, allow_reconnect=True, disconnected_cb=_disconnected,
+                         reconnected_cb=_reconnected, error_cb=_error, pending_size=64 << 20,
+                         ping_interval=5, max_outstanding_pings=2),
+            2 * connect_timeout_s)
     except (OSError, asyncio.TimeoutError, nats.errors.Error) as exc:
-        raise BrokerError(f"cannot connect to NATS at {url}: {exc}") from exc
+        raise BrokerError(f"cannot connect to NATS at {url}: {exc or type(exc).__name__} (is nats-server -js running?)") from exc
 
 
 async def _ensure_stream(js, cfg: api.StreamConfig) -> None:
