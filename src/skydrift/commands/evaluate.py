@@ -42,7 +42,7 @@ def register(app: typer.Typer) -> None:
         alpha: float = typer.Option(2.5, "--alpha", help="Threshold sensitivity T = mu + alpha*sigma (paper: 2.5)."),
         figures: bool = typer.Option(True, "--figures/--no-figures", help="Draw the PNG figures."),
         progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
-        dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
+        dask: Optional[str] = typer.Option(None, "--dask", help="Run the simulations (with --logs: the reading and calibrations) on this Dask scheduler (address) instead of local processes; needs the 'dask' extra."),
         calibrate_from: Optional[Path] = typer.Option(None, "--calibrate-from", help="With --logs: calibrate on the nominal flights of this folder (default: leave-one-flight-out within --logs)."),
         rule: Rule = typer.Option(Rule.default, "--rule", help="Decision rule: default (specific evidence + CUSUM; the paper rule is scored beside it) or paper (eqs. 2-5 only)."),
         as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object on stdout (nothing else goes there)."),
@@ -58,15 +58,24 @@ def register(app: typer.Typer) -> None:
         rule = str(rule)
         try:
             if logs is not None:
-                result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers,
-                                       calibrate_from=calibrate_from, rule=rule)
+                executor = dask_executor(dask) if dask else None
+                try:
+                    result = evaluate_logs(logs, alpha=alpha, progress=progress, workers=workers,
+                                           calibrate_from=calibrate_from, rule=rule, executor=executor)
+                finally:
+                    if executor is not None:
+                        executor.shutdown(wait=True)
             else:
                 protocol = build_protocol(quick=quick, seed=seed)
                 executor = None
                 if dask:
                     executor = dask_executor(dask)
-                result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor, rule=rule)
-                run_adaptive_study(result, protocol, workers=workers, progress=progress, executor=executor)
+                try:
+                    result = run_protocol(protocol, workers=workers, progress=progress, alpha=alpha, executor=executor, rule=rule)
+                    run_adaptive_study(result, protocol, workers=workers, progress=progress, executor=executor)
+                finally:
+                    if executor is not None:
+                        executor.shutdown(wait=True)
             summary = write_report(result, out, figures=figures)
         except (SkydriftError, FileNotFoundError, NotADirectoryError) as exc:
             console.print(f"[red]error:[/red] {escape(str(exc))}")
