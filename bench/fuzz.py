@@ -303,7 +303,7 @@ def _log_bases(max_bytes: int) -> dict[str, list[tuple[str, bytes]]]:
 
 
 def fuzz_logs(n_cases: int, seed: int, max_bytes: int, hang_s: float, tally: Tally) -> list[str]:
-    from skydrift.telemetry.logs import read_log
+    from skydrift.alignment.logs import read_log
 
     rng = random.Random(seed + 1)
     notes = []

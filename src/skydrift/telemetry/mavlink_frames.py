@@ -138,6 +138,94 @@ def _prefix_states(reflected: bytes, vec: dict) -> np.ndarray:
     return np.concatenate((p.reshape(-1), np.array([st], dtype=np.int32)))
 
 
+# Verdicts on a frame candidate (see FastParser.parse).
+_TAKE, _CUT, _BAD_CRC, _JUNK, _SWITCH = range(5)
+
+
+class _Verdicts:
+    """The verdict on every candidate of ``buf[i:]`` at once (see the note above on hostile data).
+
+    Only the candidates the parse loop must visit are kept, as Python lists in position
+    order (``stops``): those that may be taken (``_TAKE``) and those that run past the end
+    (``_CUT``, only in the last ~300 bytes).  The candidates with a bad CRC are counted in
+    bulk by ``bad_crc_before`` (those inside a frame taken excluded, as the one-at-a-time
+    path never visits them).
+    """
+
+    __slots__ = ("stops", "kind", "end", "hdr", "ln", "msgid", "incompat", "_failed", "taken_from", "taken_to")
+
+    def __init__(self, buf: bytes, i: int, n: int, final: bool) -> None:
+        vec = _vector_tables()
+        arr = np.frombuffer(buf, dtype=np.uint8)
+        a = np.zeros(n + _MAX_CRC_LEN + 16, dtype=np.int32)
+        a[:n] = arr
+        tail = arr[i:]
+        c = i + np.flatnonzero((tail == 0xFD) | (tail == 0xFE))
+        v2 = a[c] == 0xFD
+        hdr = np.where(v2, 10, 6)
+        ln = a[c + 1]
+        incompat = np.where(v2, a[c + 2], 0)
+        msgid = np.where(v2, a[c + 7] | (a[c + 8] << 8) | (a[c + 9] << 16), a[c + 5])
+        end = c + hdr + 2 + ln + SIGNATURE_LEN * (incompat & 1)
+        complete = (c + hdr <= n) & (end <= n)
+        crc_at = np.minimum(c + hdr + ln, n)
+        ids = vec["ids"]
+        k = np.minimum(np.searchsorted(ids, msgid), len(ids) - 1)
+        known = ids[k] == msgid
+        # the CRC state over [c + 1, crc_at) of every complete candidate of a known id
+        sel = np.flatnonzero(known & complete)
+        lo, hi = c[sel] + 1, crc_at[sel]
+        reflected = buf.translate(_REV8)
+        if len(sel) * _CRC_CALL_US + int(np.sum(hi - lo)) * _CRC_BYTE_US < _PREFIX_BYTE_US * n:
+            # few or short candidates: one C CRC each is cheaper than the prefix states
+            crc_hqx = binascii.crc_hqx
+            st = np.array([crc_hqx(reflected[x:y], 0xFFFF) for x, y in zip(lo.tolist(), hi.tolist())], dtype=np.int32)
+        else:
+            prefix = _prefix_states(reflected, vec)
+            x = 0xFFFF ^ prefix[lo]
+            zt = vec["zt"]
+            span = hi - lo
+            st = zt[span, x & 0xFF] ^ zt[span, 256 + (x >> 8)] ^ prefix[hi]
+        st = ((st << 8) & 0xFFFF) ^ vec["tab"][(st >> 8) ^ vec["extra"][k[sel]]]
+        rev8 = vec["rev8"]
+        calc = (rev8[st & 0xFF] << 8) | rev8[st >> 8]
+        valid_known = np.zeros(len(c), dtype=bool)
+        valid_known[sel] = calc == (a[hi] | (a[hi + 1] << 8))
+        # the unknown-id rule of FastParser._verdict, for all candidates at once
+        vk = c[valid_known]
+        next_vk = np.append(vk, n)[np.searchsorted(vk, c + 1)]
+        end_c = np.minimum(end, n)
+        followed = (a[end_c] == 0xFD) | (a[end_c] == 0xFE)
+        if final:
+            followed |= end == n
+        else:  # an unknown id is decided only once every frame that may start inside it is complete
+            complete &= known | (c + _UNKNOWN_LOOKAHEAD <= n)
+        plain = (incompat & ~KNOWN_INCOMPAT_FLAGS) == 0
+        take = valid_known | (~known & plain & complete & followed & (next_vk >= end))
+        stop = take | ~complete
+        self.stops = c[stop].tolist()
+        self.kind = np.where(take[stop], _TAKE, _CUT).tolist()
+        self.end = end[stop].tolist()
+        self.hdr = hdr[stop].tolist()
+        self.ln = ln[stop].tolist()
+        self.msgid = msgid[stop].tolist()
+        self.incompat = incompat[stop].tolist()
+        self._failed = c[known & complete & ~valid_known]
+        # the frames the parse loop took (their starts and ends), appended by the loop
+        self.taken_from: list[int] = []
+        self.taken_to: list[int] = []
+
+    def bad_crc_before(self, stop: int) -> int:
+        """Candidates with a bad CRC before ``stop``, not inside a frame taken."""
+        failed = self._failed
+        if not len(failed):
+            return 0
+        inside = 0
+        if self.taken_from:
+            inside = int(np.sum(np.searchsorted(failed, self.taken_to) - np.searchsorted(failed, self.taken_from)))
+        return int(np.searchsorted(failed, stop)) - inside
+
+
 class _Layout:
     """How to turn one message type's wire payload into a pymavlink message (as pymavlink's decode does)."""
 
@@ -219,6 +307,10 @@ class RawFrame:
 _LAYOUTS: dict[int, _Layout | None] = {}
 _HEADER = mavlink2.MAVLink_header
 _new_header = _HEADER.__new__
+_UNKNOWN = mavlink2.MAVLink_unknown
+_new_unknown = _UNKNOWN.__new__
+_UNKNOWN_TEMPLATE = {"_header": None, "_payload": None, "_msgbuf": None, "_crc": None, "_fieldnames": None, "_type": None,
+                     "_signed": False, "_link_id": None, "_instances": None, "_instance_field": None, "data": None}
 
 
 def _layout(msgid: int) -> _Layout | None:
@@ -296,230 +388,146 @@ class FastParser:
             The data is complete on its own (a UDP datagram): a frame running past its end is
             dropped as truncated and nothing is kept for the next call.  Otherwise (a stream)
             a partial frame at the end is kept and completed by the next call.
+
+        Notes
+        -----
+        One loop walks the start markers and takes frames; what it asks of each candidate
+        (complete? CRC-valid? an unknown id that may be taken?) is answered either one
+        candidate at a time (``_verdict``: cheap on valid traffic, one CRC per frame) or,
+        once a long buffer shows a bad candidate, for every remaining candidate at once
+        (``_Verdicts``, numpy): then the loop only visits the candidates that end up taken
+        or cut, and the bad ones are counted in bulk.  Both answer the same question the
+        same way, so the frames taken do not depend on which one answered.
         """
         buf = self._buf + data if self._buf else bytes(data)
         drops = self.drops
-        out = []
-        i = 0
+        out: list = []
         n = len(buf)
-        bad = False
-        truncated_seen = False
-        layouts = _LAYOUTS
-        crc_hqx = binascii.crc_hqx
-        rev8 = _REV8
+        i = 0
+        keep = n
+        bad = False  # inside a stretch of bytes that is not a frame
+        truncated_seen = False  # one truncated frame per datagram at most: the rest is its tail
         search = _STX.search
         emit = self._emit
-        # look-ahead for frames of unknown ids: no valid known frame starts in [nv_lo, nv)
-        nv_lo = nv = -1
-        keep = n
+        look = [-1, -1]  # scalar look-ahead: no CRC-valid known frame starts in [look[0], look[1])
+        vec: _Verdicts | None = None
+        k = 0  # index into vec's stops
         while i < n:
-            stx = buf[i]
-            if stx == 0xFD:
-                if n - i < 10:
-                    if not final:
-                        keep = i
-                        break
-                    hdr = 0
-                else:
-                    ln = buf[i + 1]
-                    incompat = buf[i + 2]
-                    end = i + 12 + ln + (SIGNATURE_LEN if incompat & 0x01 else 0)
-                    msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-                    hdr = 10
-            elif stx == 0xFE:
-                if n - i < 6:
-                    if not final:
-                        keep = i
-                        break
-                    hdr = 0
-                else:
-                    ln = buf[i + 1]
-                    incompat = 0
-                    end = i + 8 + ln
-                    msgid = buf[i + 5]
-                    hdr = 6
-            else:
+            if vec is None:
                 m = search(buf, i)
-                j = m.start() if m is not None else n
-                if not bad:
-                    self.bad_data += 1
-                    bad = True
-                self.bytes_skipped += j - i
-                i = j
-                continue
-            if hdr == 0 or end > n:
-                if not final:
-                    keep = i
-                    break
-                if not truncated_seen:  # one truncated frame per datagram at most: the rest is its tail
-                    drops["truncated"] += 1
-                    truncated_seen = True
-                if not bad:
-                    self.bad_data += 1
-                    bad = True
-                self.bytes_skipped += 1
-                i += 1
-                continue
-            lay = layouts.get(msgid, 0)
-            if lay == 0:
-                lay = _layout(msgid)
-            crc_at = i + hdr + ln
-            if lay is None:
-                if not final and n - i < _UNKNOWN_LOOKAHEAD:
-                    # a frame starting inside it may still be incomplete: decide with more data
-                    keep = i
-                    break
-                if n - i >= _VECTOR_MIN_BYTES:
-                    keep = self._parse_vector(buf, i, n, final, out, bad, truncated_seen)
-                    break
-                # An unknown message id cannot be CRC-checked (no CRC extra), so a start marker
-                # inside garbage would swallow real frames: take it only when another frame (or the
-                # end of the data) follows and no valid frame of a known id starts inside it.
-                # (with flags we do not know either, nothing about it can be checked: junk)
-                ok = not incompat & ~KNOWN_INCOMPAT_FLAGS and (end == n or buf[end] == 0xFD or buf[end] == 0xFE)
-                if ok:
-                    if not (nv_lo <= i + 1 <= nv):
-                        # i only grows, so each rescan starts past the previous one: linear in total
-                        nv_lo = j = i + 1
-                        while True:
-                            m = search(buf, j)
-                            if m is None:
-                                nv = n
-                                break
-                            j = m.start()
-                            if self._valid_known_at(buf, j, n):
-                                nv = j
-                                break
-                            j += 1
-                    ok = nv >= end
-                if not ok:
-                    if not bad:
-                        self.bad_data += 1
-                        bad = True
-                    self.bytes_skipped += 1
-                    i += 1
-                    continue
+                g = m.start() if m is not None else n
             else:
-                calc = crc_hqx(lay.crc_extra, crc_hqx(buf[i + 1 : crc_at].translate(rev8), 0xFFFF))
-                if ((rev8[calc & 0xFF] << 8) | rev8[calc >> 8]) != buf[crc_at] | (buf[crc_at + 1] << 8):
-                    if n - i >= _VECTOR_MIN_BYTES:
-                        keep = self._parse_vector(buf, i, n, final, out, bad, truncated_seen)
-                        break
-                    drops["bad_crc"] += 1
-                    if not bad:
-                        self.bad_data += 1
-                        bad = True
-                    self.bytes_skipped += 1
-                    i += 1
-                    continue
-            if emit(buf, i, end, hdr, ln, msgid, incompat, lay, out):
-                bad = False
-                i = end
-            else:
-                if not bad:
-                    self.bad_data += 1
-                    bad = True
-                self.bytes_skipped += 1
-                i += 1
-        self._buf = b"" if final or keep >= n else buf[keep:]
-        return out
-
-    def _parse_vector(self, buf: bytes, i: int, n: int, final: bool, out: list, bad: bool, truncated_seen: bool) -> int:
-        """Parse buf[i:] checking every candidate position at once (see the note above); return ``keep``."""
-        vec = _vector_tables()
-        arr = np.frombuffer(buf, dtype=np.uint8)
-        a = np.zeros(n + _MAX_CRC_LEN + 16, dtype=np.int32)
-        a[:n] = arr
-        tail = arr[i:]
-        c = i + np.flatnonzero((tail == 0xFD) | (tail == 0xFE))
-        v2 = a[c] == 0xFD
-        hdr = np.where(v2, 10, 6)
-        ln = a[c + 1]
-        incompat = np.where(v2, a[c + 2], 0)
-        msgid = np.where(v2, a[c + 7] | (a[c + 8] << 8) | (a[c + 9] << 16), a[c + 5])
-        end = c + hdr + 2 + ln + SIGNATURE_LEN * (incompat & 1)
-        complete = (c + hdr <= n) & (end <= n)
-        crc_at = np.minimum(c + hdr + ln, n)
-        ids = vec["ids"]
-        k = np.minimum(np.searchsorted(ids, msgid), len(ids) - 1)
-        known = ids[k] == msgid
-        # the CRC state over [c + 1, crc_at) of every complete candidate of a known id
-        sel = np.flatnonzero(known & complete)
-        lo, hi = c[sel] + 1, crc_at[sel]
-        reflected = buf.translate(_REV8)
-        if len(sel) * _CRC_CALL_US + int(np.sum(hi - lo)) * _CRC_BYTE_US < _PREFIX_BYTE_US * n:
-            # few or short candidates: one C CRC each is cheaper than the prefix states
-            crc_hqx = binascii.crc_hqx
-            st = np.array([crc_hqx(reflected[x:y], 0xFFFF) for x, y in zip(lo.tolist(), hi.tolist())], dtype=np.int32)
-        else:
-            prefix = _prefix_states(reflected, vec)
-            x = 0xFFFF ^ prefix[lo]
-            zt = vec["zt"]
-            span = hi - lo
-            st = zt[span, x & 0xFF] ^ zt[span, 256 + (x >> 8)] ^ prefix[hi]
-        st = ((st << 8) & 0xFFFF) ^ vec["tab"][(st >> 8) ^ vec["extra"][k[sel]]]
-        rev8 = vec["rev8"]
-        calc = (rev8[st & 0xFF] << 8) | rev8[st >> 8]
-        valid_known = np.zeros(len(c), dtype=bool)
-        valid_known[sel] = calc == (a[hi] | (a[hi + 1] << 8))
-        vk = c[valid_known]
-        next_vk = np.append(vk, n)[np.searchsorted(vk, c + 1)]
-        end_c = np.minimum(end, n)
-        followed = (a[end_c] == 0xFD) | (a[end_c] == 0xFE)
-        if final:
-            followed |= end == n
-        else:  # an unknown id is decided only once every frame that may start inside it is complete
-            complete &= known | (c + _UNKNOWN_LOOKAHEAD <= n)
-        plain = (incompat & ~KNOWN_INCOMPAT_FLAGS) == 0
-        good = valid_known | (~known & plain & complete & followed & (next_vk >= end))
-        goods = c[good].tolist()
-        g_end, g_hdr, g_ln, g_id, g_inc = end[good], hdr[good], ln[good], msgid[good], incompat[good]
-        cut = c[~complete].tolist()  # frames running past the end: only in the last 280 bytes
-        drops = self.drops
-        emit = self._emit
-        keep = n
-        k = 0
-        taken_from, taken_to = [], []
-        while True:
-            k = bisect_left(goods, i, k)
-            g = goods[k] if k < len(goods) else n
-            first_cut = bisect_left(cut, i)
-            if first_cut < len(cut) and cut[first_cut] < g:
-                if not final:  # a frame that may finish with the next read: stop here
-                    keep = g = cut[first_cut]
-                elif not truncated_seen:
-                    drops["truncated"] += 1
-                    truncated_seen = True
+                k = bisect_left(vec.stops, i, k)
+                g = vec.stops[k] if k < len(vec.stops) else n
             if g > i:
                 if not bad:
                     self.bad_data += 1
                     bad = True
                 self.bytes_skipped += g - i
-            if g >= n or g == keep:
+            if g >= n:
                 break
-            e = int(g_end[k])
-            mid = int(g_id[k])
-            if emit(buf, g, e, int(g_hdr[k]), int(g_ln[k]), mid, int(g_inc[k]), _layout(mid), out):
-                bad = False
-                taken_from.append(g)
-                taken_to.append(e)
-                i = e
+            if vec is None:
+                verdict, end, hdr, ln, msgid, incompat, lay = self._verdict(buf, g, n, final, look)
+                if verdict == _SWITCH or (verdict == _BAD_CRC and n - g >= _VECTOR_MIN_BYTES):
+                    vec = _Verdicts(buf, g, n, final)  # from here on: every candidate at once
+                    k = 0
+                    i = g
+                    continue
             else:
-                if not bad:
-                    self.bad_data += 1
-                    bad = True
-                self.bytes_skipped += 1
-                i = g + 1
-                k += 1
-        # bad CRCs: the failed candidates that were not inside a frame taken
-        failed = c[known & complete & ~valid_known]
-        if len(failed):
-            stop = keep if keep < n else n
-            inside = 0
-            if taken_from:
-                inside = int(np.sum(np.searchsorted(failed, taken_to) - np.searchsorted(failed, taken_from)))
-            drops["bad_crc"] += int(np.searchsorted(failed, stop)) - inside
-        return keep
+                verdict = vec.kind[k]
+                end, hdr, ln, msgid, incompat = vec.end[k], vec.hdr[k], vec.ln[k], vec.msgid[k], vec.incompat[k]
+                lay = _LAYOUTS.get(msgid, 0)
+                if lay == 0:
+                    lay = _layout(msgid)
+            if verdict == _TAKE:
+                if emit(buf, g, end, hdr, ln, msgid, incompat, lay, out):
+                    bad = False
+                    if vec is not None:
+                        vec.taken_from.append(g)
+                        vec.taken_to.append(end)
+                    i = end
+                    continue
+            elif verdict == _CUT:
+                if not final:  # a frame that may finish with the next read: stop here
+                    keep = g
+                    break
+                if not truncated_seen:
+                    drops["truncated"] += 1
+                    truncated_seen = True
+            elif verdict == _BAD_CRC:
+                drops["bad_crc"] += 1
+            # not a frame (or a dropped one, maybe a chance CRC match in junk): move on by one
+            # byte, not by the frame, so that it never hides a real frame starting inside it
+            if not bad:
+                self.bad_data += 1
+                bad = True
+            self.bytes_skipped += 1
+            i = g + 1
+        if vec is not None:
+            drops["bad_crc"] += vec.bad_crc_before(keep)
+        self._buf = b"" if final or keep >= n else buf[keep:]
+        return out
+
+    @classmethod
+    def _verdict(cls, buf: bytes, g: int, n: int, final: bool, look: list) -> tuple:
+        """What the frame candidate at ``g`` (a start marker) is: ``(verdict, end, hdr, ln, msgid, incompat, layout)``.
+
+        ``_CUT``: it runs past the end of the data (or, on a stream, is of an unknown id and
+        a frame that may start inside it is not complete yet); ``_BAD_CRC``; ``_TAKE``: a
+        CRC-valid frame of a known id, or a frame of an unknown id that may be taken;
+        ``_JUNK``: an unknown id that may not; ``_SWITCH``: an unknown id in a long buffer
+        (the look-ahead is cheaper for all candidates at once).
+        """
+        if buf[g] == 0xFD:
+            if n - g < 10:
+                return _CUT, 0, 0, 0, 0, 0, None
+            ln = buf[g + 1]
+            incompat = buf[g + 2]
+            end = g + 12 + ln + (SIGNATURE_LEN if incompat & 0x01 else 0)
+            msgid = buf[g + 7] | (buf[g + 8] << 8) | (buf[g + 9] << 16)
+            hdr = 10
+        else:
+            if n - g < 6:
+                return _CUT, 0, 0, 0, 0, 0, None
+            ln = buf[g + 1]
+            incompat = 0
+            end = g + 8 + ln
+            msgid = buf[g + 5]
+            hdr = 6
+        if end > n:
+            return _CUT, end, hdr, ln, msgid, incompat, None
+        lay = _LAYOUTS.get(msgid, 0)
+        if lay == 0:
+            lay = _layout(msgid)
+        if lay is not None:
+            crc_at = g + hdr + ln
+            calc = binascii.crc_hqx(lay.crc_extra, binascii.crc_hqx(buf[g + 1 : crc_at].translate(_REV8), 0xFFFF))
+            ok = ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) == buf[crc_at] | (buf[crc_at + 1] << 8)
+            return (_TAKE if ok else _BAD_CRC), end, hdr, ln, msgid, incompat, lay
+        if not final and n - g < _UNKNOWN_LOOKAHEAD:
+            return _CUT, end, hdr, ln, msgid, incompat, None  # decide with more data
+        if n - g >= _VECTOR_MIN_BYTES:
+            return _SWITCH, end, hdr, ln, msgid, incompat, None
+        # An unknown message id cannot be CRC-checked (no CRC extra), so a start marker inside
+        # garbage would swallow real frames: take it only when another frame (or the end of the
+        # data) follows and no valid frame of a known id starts inside it.  (With flags we do
+        # not know either, nothing about it can be checked: junk.)
+        if incompat & ~KNOWN_INCOMPAT_FLAGS or not (end == n or buf[end] == 0xFD or buf[end] == 0xFE):
+            return _JUNK, end, hdr, ln, msgid, incompat, None
+        if not (look[0] <= g + 1 <= look[1]):
+            # g only grows, so each rescan starts past the previous one: linear in total
+            look[0] = j = g + 1
+            while True:
+                m = _STX.search(buf, j)
+                if m is None:
+                    look[1] = n
+                    break
+                j = m.start()
+                if cls._valid_known_at(buf, j, n):
+                    look[1] = j
+                    break
+                j += 1
+        return (_TAKE if look[1] >= end else _JUNK), end, hdr, ln, msgid, incompat, None
 
     def _emit(self, buf: bytes, i: int, end: int, hdr: int, ln: int, msgid: int, incompat: int, lay, out: list) -> bool:
         """Take the frame buf[i:end] (CRC-valid if its id is known): check flags and signature, decode.
@@ -549,9 +557,21 @@ class FastParser:
         decode_ids = self._decode_ids
         if lay is None or (decode_ids is not None and msgid not in decode_ids):
             if lay is None and decode_ids is None:
-                mu = mavlink2.MAVLink_unknown(msgid, bytearray(buf[i:end]))
-                # pymavlink leaves an unknown message's header empty: fill it in
-                mu._header = mavlink2.MAVLink_header(msgid, incompat, buf[i + 3] if hdr == 10 else 0, ln, seq, sysid, compid)
+                # what MAVLink_unknown(msgid, frame) holds, filled in directly (its constructor
+                # chain costs more than the rest of the frame: junk can be made of such frames);
+                # pymavlink leaves an unknown message's header empty: it is filled in here
+                h = _new_header(_HEADER)
+                h.__dict__ = {"mlen": ln, "seq": seq, "srcSystem": sysid, "srcComponent": compid, "msgId": msgid,
+                              "incompat_flags": incompat, "compat_flags": buf[i + 3] if hdr == 10 else 0}
+                raw = buf[i:end]
+                d = _UNKNOWN_TEMPLATE.copy()
+                d["_header"] = h
+                d["_msgbuf"] = bytearray(raw)
+                d["data"] = bytearray(raw)
+                d["_type"] = "UNKNOWN_%u" % msgid
+                d["_fieldnames"] = ["data"]
+                mu = _new_unknown(_UNKNOWN)
+                mu.__dict__ = d
                 out.append(mu)
             else:
                 out.append(RawFrame(buf[i:end], msgid, seq, sysid, compid))

@@ -153,3 +153,18 @@ def test_v1_and_v2_decode_like_pymavlink():
     for m, f in zip(got, frames):
         ref = mavlink2.MAVLink(None).parse_buffer(f)[0]
         assert m.to_dict() == ref.to_dict() and m.get_seq() == ref.get_seq() and bytes(m.get_msgbuf()) == f
+
+
+def test_an_unknown_id_frame_holds_what_pymavlinks_unknown_message_holds():
+    unk = bytearray(attitude(6, seq=9, sysid=4))
+    unk[7:10] = (0x3333).to_bytes(3, "little")
+    (got,) = FastParser().parse(bytes(unk) + attitude(7), final=True)[:1]
+    ref = mavlink2.MAVLink_unknown(0x3333, bytearray(unk))
+    mine = dict(got.__dict__)
+    header = mine.pop("_header")
+    ref_d = dict(ref.__dict__)
+    ref_d.pop("_header")
+    assert mine == ref_d
+    assert got.data is not got._msgbuf  # two buffers, as pymavlink's constructor makes
+    assert (header.msgId, header.srcSystem, header.srcComponent, header.seq, header.mlen) == (0x3333, 4, 1, 9, unk[1])
+    assert got.get_type() == "UNKNOWN_13107" and got.get_srcSystem() == 4 and got.get_seq() == 9
