@@ -140,6 +140,7 @@ class Tally:
         self.examples: dict = {}
         self.hangs = 0
         self.worst_us_per_byte = 0.0
+        self.worst_case = ""  # what the worst case was (for a look at it)
         self.lost_frames = 0
 
     def crash(self, key: tuple, exc: BaseException) -> None:
@@ -213,7 +214,11 @@ def fuzz_decoder(n_cases: int, seed: int, hang_s: float, tally: Tally) -> None:
         if len(data) >= 1024 and dt * 1e6 / len(data) > tally.worst_us_per_byte:
             # a new worst: time it again (best of 3) so that a scheduler pause is not taken for cost
             dt = min([dt] + [_time_parse(data, final, chunks) for _ in range(2)])
-            tally.worst_us_per_byte = max(tally.worst_us_per_byte, dt * 1e6 / len(data))
+            if dt * 1e6 / len(data) > tally.worst_us_per_byte:
+                tally.worst_us_per_byte = dt * 1e6 / len(data)
+                what = "crafted" if case % 500 == 499 else ("random", "frames+junk", "mutated", "mutated stream")[kind]
+                tally.worst_case = (f"case {case} ({what}, {len(data)} bytes, {len(out)} frames out, "
+                                    f"starts {data[:12].hex()})")
         if want:
             got = {bytes(m.get_msgbuf()) for m in out}
             tally.lost_frames += sum(1 for f in want if f not in got)
@@ -381,7 +386,8 @@ def main() -> None:
     print(valid_traffic_reference(args.seed), flush=True)
     t0 = time.monotonic()
     fuzz_decoder(args.decoder_cases, args.seed, args.hang_s, tally)
-    print(f"decoder: {tally.cases} cases in {time.monotonic() - t0:.0f} s, lost_frames={tally.lost_frames}", flush=True)
+    print(f"decoder: {tally.cases} cases in {time.monotonic() - t0:.0f} s, lost_frames={tally.lost_frames}; "
+          f"worst {tally.worst_us_per_byte:.3f} µs/byte: {tally.worst_case}", flush=True)
     if args.atheris_runs > 0:
         print(run_atheris(args.atheris_runs, args.hang_s, tally), flush=True)
     fuzz_logs(args.log_cases, args.seed, args.log_bytes, max(args.hang_s, 10.0), tally)

@@ -65,8 +65,9 @@ def x25_crc(data: bytes) -> int:
 # state s is Z_(b-a)(s ^ P[a]) ^ P[b], where Z_k advances a state over k zero bytes (a linear
 # map, kept as two 256-entry tables per k).  The Python loop then only visits the frames taken.
 _MAX_CRC_LEN = 10 - 1 + 255  # header after the marker + payload
-#: Below this many bytes left, the byte-by-byte path is cheaper than setting up the vector scan.
-_VECTOR_MIN_BYTES = 128
+#: Below this many bytes left, one candidate at a time is cheaper than setting up the vector scan
+#: (measured on junk datagrams of 128 B to 40 KB; ~40 numpy calls cost as much as ~400 candidates).
+_VECTOR_MIN_BYTES = 512
 _PREFIX_NUMPY_MIN_BYTES = 4096
 # rough costs (µs, measured here) that choose between one CRC per candidate and the prefix states
 _CRC_CALL_US, _CRC_BYTE_US, _PREFIX_BYTE_US = 0.4, 0.006, 0.3
@@ -147,7 +148,7 @@ class _Verdicts:
 
     Only the candidates the parse loop must visit are kept, as Python lists in position
     order (``stops``): those that may be taken (``_TAKE``) and those that run past the end
-    (``_CUT``, only in the last ~300 bytes).  The candidates with a bad CRC are counted in
+    (``_CUT``, only in the last ~300 bytes; of a datagram, only the first).  The candidates with a bad CRC are counted in
     bulk by ``bad_crc_before`` (those inside a frame taken excluded, as the one-at-a-time
     path never visits them).
     """
@@ -202,7 +203,14 @@ class _Verdicts:
             complete &= known | (c + _UNKNOWN_LOOKAHEAD <= n)
         plain = (incompat & ~KNOWN_INCOMPAT_FLAGS) == 0
         take = valid_known | (~known & plain & complete & followed & (next_vk >= end))
-        stop = take | ~complete
+        cut = ~complete
+        if final:
+            # a datagram counts one truncated frame at most and carries nothing over: past the
+            # first cut candidate, the others (up to ~300 in the last bytes) are plain junk
+            first_cut = np.flatnonzero(cut)[:1]
+            cut[:] = False
+            cut[first_cut] = True
+        stop = take | cut
         self.stops = c[stop].tolist()
         self.kind = np.where(take[stop], _TAKE, _CUT).tolist()
         self.end = end[stop].tolist()
