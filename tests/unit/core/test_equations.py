@@ -1,0 +1,489 @@
+"""The equations themselves, against independent references (scipy's rotations, numpy's statistics).
+
+Small and fast: these are the tests mutation testing (bench/mutants.py) runs against
+frames.py, drift.py and model.py, so each pins a formula, a sign or a boundary.  The model
+is checked against its equations written out here again (scipy for the rotations), never
+against flights it generated itself.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from skydrift import frames
+from skydrift.drift import (
+    GROUP_NAMES,
+    DivergenceNorm,
+    RollingMean,
+    Threshold,
+    WarningEvent,
+    WarningRule,
+    condition_events,
+    contributions_from_group_means,
+    residual_one,
+    residuals_batch,
+    rolling_mean_segments,
+    threshold_value,
+    warning_events_batch,
+)
+from skydrift.errors import NotCalibratedError, SampleError
+from skydrift.frames import GRAVITY_M_S2
+from skydrift.model import ModelParams, Prediction, QuadrotorModel, fit_model_params, resolve_rate_model
+from skydrift.samples import Sample, SampleArrays
+
+RNG = np.random.default_rng(20261216)
+
+
+def _scipy(q_nb) -> Rotation:
+    q = np.asarray(q_nb, dtype=float)
+    return Rotation.from_quat(np.concatenate((q[..., 1:], q[..., :1]), axis=-1))
+
+
+def _q(rot: Rotation) -> np.ndarray:
+    x = rot.as_quat()
+    return frames.quat_normalize(np.concatenate((x[..., 3:], x[..., :3]), axis=-1))
+
+
+# -- frames -----------------------------------------------------------------------------------
+
+def test_quaternion_product_is_scipys_composition_for_rotations_that_do_not_commute():
+    a = Rotation.from_rotvec([0.7, 0.0, 0.0])
+    b = Rotation.from_rotvec([0.0, 0.0, 1.1])
+    ab = frames.quat_normalize(frames.quat_multiply(_q(a), _q(b)))
+    ba = frames.quat_normalize(frames.quat_multiply(_q(b), _q(a)))
+    np.testing.assert_allclose(ab, _q(a * b), atol=1e-12)  # apply b first, then a
+    np.testing.assert_allclose(ba, _q(b * a), atol=1e-12)
+    assert np.max(np.abs(ab - ba)) > 0.1  # the order matters: these two do not commute
+    # random pairs, every component of the product
+    qa = frames.quat_normalize(RNG.normal(size=(40, 4)))
+    qb = frames.quat_normalize(RNG.normal(size=(40, 4)))
+    np.testing.assert_allclose(frames.quat_normalize(frames.quat_multiply(qa, qb)), _q(_scipy(qa) * _scipy(qb)), atol=1e-12)
+
+
+def test_scalar_product_twin_equals_the_array_product():
+    qa = frames.quat_normalize(RNG.normal(size=(30, 4)))
+    qb = frames.quat_normalize(RNG.normal(size=(30, 4)))
+    ref = frames.quat_normalize(frames.quat_multiply(qa, qb))
+    got = np.array([frames.quat_multiply_unit(*a, *b) for a, b in zip(qa.tolist(), qb.tolist())])
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    assert np.all(got[:, 0] >= 0)
+
+
+def test_normalize_gives_unit_norm_and_a_non_negative_scalar_part():
+    q = np.array([[-2.0, 1.0, 0.5, -0.5], [0.0, 0.0, 0.0, 3.0], [1e-3, -4.0, 0.0, 0.0]])
+    n = frames.quat_normalize(q)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-15)
+    np.testing.assert_allclose(n[0], -q[0] / np.linalg.norm(q[0]))
+    np.testing.assert_allclose(n[1], [0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_allclose(n[2], q[2] / np.linalg.norm(q[2]))
+
+
+def test_conjugate_is_the_inverse_rotation():
+    q = frames.quat_normalize(RNG.normal(size=(10, 4)))
+    np.testing.assert_allclose(frames.quat_conjugate(q), _q(_scipy(q).inv()) * np.sign(q[:, :1]), atol=1e-12)
+    ident = frames.quat_normalize(frames.quat_multiply(q, frames.quat_conjugate(q)))
+    np.testing.assert_allclose(ident, np.tile([1.0, 0.0, 0.0, 0.0], (10, 1)), atol=1e-12)
+
+
+def test_rotation_matrix_and_vector_rotations_match_scipy():
+    q = frames.quat_normalize(RNG.normal(size=(25, 4)))
+    v = RNG.normal(size=(25, 3))
+    np.testing.assert_allclose(frames.quat_to_rotmat(q), _scipy(q).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(frames.rotate_frd_to_ned(q, v), _scipy(q).apply(v), atol=1e-12)
+    np.testing.assert_allclose(frames.rotate_ned_to_frd(q, v), _scipy(q).inv().apply(v), atol=1e-12)
+    np.testing.assert_allclose(frames.body_z_in_ned(q), _scipy(q).apply([0.0, 0.0, 1.0]), atol=1e-12)
+
+
+def test_euler_angles_are_px4s_zyx_convention():
+    eul = np.column_stack((RNG.uniform(-3, 3, 30), RNG.uniform(-1.5, 1.5, 30), RNG.uniform(-3, 3, 30)))
+    q = frames.quat_from_euler(eul[:, 0], eul[:, 1], eul[:, 2])
+    np.testing.assert_allclose(q, _q(Rotation.from_euler("ZYX", eul[:, ::-1])), atol=1e-12)
+    np.testing.assert_allclose(frames.euler_from_quat(q), eul, atol=1e-9)
+    # pitch beyond +-90 degrees: clipped, not NaN
+    q_up = np.array([math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4) * (1 + 1e-9), 0.0])
+    assert frames.euler_from_quat(q_up)[1] == pytest.approx(math.pi / 2)
+
+
+def test_rotation_vectors_match_scipy_including_tiny_and_large_angles():
+    for v in ([0.3, -0.2, 0.1], [0.0, 0.0, 3.0], [2e-9, -1e-9, 0.0], [1e-5, 0.0, 2e-5], [0.0, 0.0, 0.0]):
+        v = np.array(v)
+        np.testing.assert_allclose(frames.quat_from_rotvec(v), _q(Rotation.from_rotvec(v)), atol=1e-15)
+        np.testing.assert_allclose(frames.quat_to_rotvec(frames.quat_from_rotvec(v)), v, atol=1e-15)
+    q = frames.quat_normalize(RNG.normal(size=(20, 4)))
+    np.testing.assert_allclose(frames.quat_to_rotvec(q), _scipy(q).as_rotvec(), atol=1e-12)
+    # the shorter rotation: -q is the same attitude
+    np.testing.assert_allclose(frames.quat_to_rotvec(-q), _scipy(q).as_rotvec(), atol=1e-12)
+
+
+def test_integration_applies_the_body_rate_in_the_body_frame():
+    q0 = frames.quat_from_euler(0.3, 0.0, 0.0)  # rolled: a body yaw rate is not a NED yaw rate
+    w = np.array([0.0, 0.0, 0.8])
+    q1 = frames.quat_integrate(q0, w, 0.25)
+    np.testing.assert_allclose(q1, _q(_scipy(q0) * Rotation.from_rotvec(w * 0.25)), atol=1e-12)
+    assert not np.allclose(q1, _q(Rotation.from_rotvec(w * 0.25) * _scipy(q0)), atol=1e-6)
+
+
+def test_attitude_error_is_the_body_rotation_from_predicted_to_measured():
+    qp = frames.quat_normalize(RNG.normal(size=(10, 4)))
+    err = RNG.normal(scale=0.05, size=(10, 3))
+    qm = _q(_scipy(qp) * Rotation.from_rotvec(err))
+    np.testing.assert_allclose(frames.attitude_error_frd(qm, qp), err, atol=1e-12)
+
+
+# -- drift: residuals, divergence, window, threshold, warning rule ----------------------------
+
+def _prediction(n: int) -> Prediction:
+    return Prediction(RNG.normal(size=(n, 3)), RNG.normal(size=(n, 3)), frames.quat_normalize(RNG.normal(size=(n, 4))),
+                      RNG.normal(size=(n, 3)))
+
+
+def test_residuals_are_measured_minus_predicted_and_the_scalar_twin_agrees():
+    n = 12
+    pred = _prediction(n)
+    pos, vel, w = RNG.normal(size=(n, 3)), RNG.normal(size=(n, 3)), RNG.normal(size=(n, 3))
+    q = _q(_scipy(pred.q_nb) * Rotation.from_rotvec(RNG.normal(scale=0.1, size=(n, 3))))
+    r = residuals_batch(pos, vel, q, w, pred)
+    np.testing.assert_allclose(r[:, 0:3], pos - pred.pos_ned_m)
+    np.testing.assert_allclose(r[:, 3:6], vel - pred.vel_ned_m_s)
+    np.testing.assert_allclose(r[:, 6:9], (_scipy(pred.q_nb).inv() * _scipy(q)).as_rotvec(), atol=1e-12)
+    np.testing.assert_allclose(r[:, 9:12], w - pred.omega_frd_rad_s)
+    for j in range(n):
+        one = residual_one(pos[j].tolist(), vel[j].tolist(), q[j].tolist(), w[j].tolist(),
+                           (pred.pos_ned_m[j], pred.vel_ned_m_s[j], pred.q_nb[j], pred.omega_frd_rad_s[j]))
+        np.testing.assert_allclose(one, r[j], atol=1e-12)
+    # no attitude error: exactly zero (the small-angle branch)
+    same = residual_one([0.0] * 3, [0.0] * 3, pred.q_nb[0].tolist(), [0.0] * 3,
+                        (np.zeros(3), np.zeros(3), pred.q_nb[0], np.zeros(3)))
+    assert same[6:9] == pytest.approx([0.0, 0.0, 0.0], abs=1e-12)
+
+
+def test_divergence_norms_weigh_residuals_as_eq_2():
+    s = np.array([0.1, 0.1, 0.2, 0.5, 0.5, 1.0, 0.01, 0.01, 0.02, 0.1, 0.2, 0.3])
+    r = RNG.normal(size=(7, 12)) * s
+    norm = DivergenceNorm("normalized", tuple(s))
+    gs = norm.group_squares(r)
+    np.testing.assert_allclose(gs.sum(axis=1), np.mean((r / s) ** 2, axis=1))  # D^2 = mean_i (r_i/s_i)^2
+    for j, sl in enumerate((slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12))):
+        np.testing.assert_allclose(gs[:, j], np.sum((r[:, sl] / s[sl]) ** 2, axis=1) / 12)
+    plain = DivergenceNorm("plain")
+    np.testing.assert_allclose(plain.weights, np.ones(12))
+    np.testing.assert_allclose(plain.group_squares(r).sum(axis=1), np.sum(r**2, axis=1))
+    assert plain.square_cap == math.inf and norm.square_cap == math.inf
+    capped = DivergenceNorm("normalized", tuple(s), clip_sigma=3.0)
+    assert capped.square_cap == pytest.approx(9.0 / 12)
+    big = np.zeros((1, 12))
+    big[0, 0] = 10 * s[0]
+    assert capped.group_squares(big)[0, 0] == pytest.approx(9.0 / 12)  # counts 3 sigma, not 10
+    assert DivergenceNorm("plain", clip_sigma=3.0).square_cap == math.inf
+
+
+@pytest.mark.parametrize("bad", [dict(kind="l1"), dict(clip_sigma=0.0), dict(clip_sigma=-1.0), dict(scale=(1.0,) * 11),
+                                 dict(scale=(1.0,) * 11 + (0.0,)), dict(scale=(1.0,) * 11 + (math.nan,))])
+def test_divergence_norm_refuses_bad_settings(bad):
+    kw = dict(kind="normalized", scale=(1.0,) * 12) | bad
+    with pytest.raises(ValueError):
+        DivergenceNorm(**kw)
+
+
+def test_normalized_norm_without_scales_is_not_calibrated():
+    with pytest.raises(NotCalibratedError):
+        DivergenceNorm("normalized")
+    DivergenceNorm("normalized", (1.0,) * 12, clip_sigma=1e-9)  # any positive cap is allowed
+
+
+@pytest.mark.parametrize("k", [1, 3, 7])
+def test_rolling_mean_equals_numpy_over_the_last_k_after_every_update(k):
+    x = RNG.normal(size=(40, 2)) * 100
+    rm = RollingMean(k, width=2)
+    one = RollingMean(k)
+    for j in range(len(x)):
+        rm.update(x[j].tolist())
+        one.update(float(x[j, 0]))
+        assert rm.count == min(j + 1, k) and rm.full == (j + 1 >= k)
+        if j + 1 < k:
+            assert math.isnan(one.value) and all(math.isnan(v) for v in rm.values)
+        else:
+            np.testing.assert_allclose(rm.values, x[j + 1 - k : j + 1].mean(axis=0), rtol=1e-12)
+            assert one.value == pytest.approx(x[j + 1 - k : j + 1, 0].mean(), rel=1e-12)
+    rm.reset()
+    assert rm.count == 0 and not rm.full
+    with pytest.raises(ValueError):
+        RollingMean(0)
+
+
+def test_rolling_mean_stays_exact_over_long_runs():
+    rm = RollingMean(4)
+    for j in range(2000):
+        rm.update(1e8 if j % 2 else 1e-8)
+    assert rm.value == (2 * 1e8 + 2 * 1e-8) / 4  # the periodic exact re-sum removes the rounding drift
+
+
+def test_batch_rolling_mean_restarts_with_each_segment_and_skips_invalid_values():
+    v = np.arange(10, dtype=float)
+    valid = np.array([1, 1, 1, 0, 1, 1, 1, 1, 1, 1], dtype=bool)
+    seg = np.array([0, 0, 0, 0, 0, 1, 1, 1, 1, 1])
+    out = rolling_mean_segments(v, valid, seg, 2)
+    want = [np.nan, 0.5, 1.5, np.nan, 3.0, np.nan, 5.5, 6.5, 7.5, 8.5]
+    np.testing.assert_allclose(out, want)
+    two = rolling_mean_segments(np.column_stack((v, -v)), valid, seg, 2)
+    np.testing.assert_allclose(two[:, 1], -np.array(want))
+    assert np.all(np.isnan(rolling_mean_segments(v, np.zeros(10, bool), seg, 2)))
+
+
+def test_threshold_is_mean_plus_alpha_sample_std_of_pooled_nominal_sd():
+    sd = np.r_[RNG.gamma(2.0, 0.5, size=200), np.nan]
+    th = Threshold(alpha=3.0).fit(sd)
+    ok = sd[np.isfinite(sd)]
+    assert th.mu_ == pytest.approx(np.mean(ok)) and th.sigma_ == pytest.approx(np.std(ok, ddof=1))
+    assert th.n_ == 200
+    assert th.value == pytest.approx(np.mean(ok) + 3.0 * np.std(ok, ddof=1))
+    assert threshold_value(1.0, 0.5, 2.0) == 2.0
+    with pytest.raises(NotCalibratedError):
+        Threshold().fit([1.0, np.nan])
+    Threshold().fit([1.0, 2.0])  # two values are enough
+    with pytest.raises(NotCalibratedError):
+        _ = Threshold().value
+
+
+def test_warning_rule_persistence_one_event_per_crossing_and_rearm():
+    rule = WarningRule(1.0, min_duration_s=0.5, rearm_s=2.0)
+    t = np.arange(0, 12, 0.1)
+    sd = np.where((t >= 1.0) & (t < 3.0), 2.0, 0.5)
+    sd[(t >= 4.0) & (t < 4.4)] = 2.0  # too short, and before re-arm
+    sd[(t >= 6.0) & (t < 7.0)] = 1.0  # at T: not above
+    sd[(t >= 9.0)] = 2.0
+    fired = [(round(ti, 1), tag) for ti, s in zip(t, sd) if (tag := rule.update(float(ti), float(s), float(ti) + 100)) is not None]
+    assert [f[0] for f in fired] == [1.5, 9.5]
+    assert [f[1] for f in fired] == pytest.approx([101.0, 109.0])  # the crossing start, as tagged
+    ev = warning_events_batch(t, sd, 1.0, 0.5, 2.0)
+    assert [(round(t[a], 1), round(t[b], 1)) for a, b in ev] == [(1.5, 1.0), (9.5, 9.0)]
+    r0 = WarningRule(1.0, min_duration_s=0.0)
+    assert r0.update(0.0, 1.5) == 0.0 and r0.in_warning
+    assert r0.update(0.1, 0.5) is None and not r0.in_warning
+    r0.reset()
+    assert r0.armed and r0.update(0.2, 1.5) == 0.2
+    nan_rule = WarningRule(1.0, 0.0)
+    assert nan_rule.update(0.0, math.nan) is None
+
+
+def test_rearm_needs_the_full_quiet_time():
+    for quiet, fires_again in ((1.9, False), (2.0, True), (2.5, True)):
+        # quiet from the first sample at or below T to the last one before the next crossing
+        t = [0.0, 1.0, 1.0 + quiet, 1.1 + quiet, 1.2 + quiet]
+        above = np.array([True, False, False, True, True])
+        ev = condition_events(np.array(t), above, 0.0, 2.0)
+        assert len(ev) == (2 if fires_again else 1)
+        rule = WarningRule(0.5, 0.0, 2.0)
+        got = [rule.update(ti, 1.0 if a else 0.0) for ti, a in zip(t, above)]
+        assert sum(g is not None for g in got) == len(ev)
+    assert condition_events(np.array([]), np.array([], bool), 0.5, 2.0) == []
+
+
+def test_persistence_needs_the_full_duration():
+    t = np.array([0.0, 0.2, 0.4, 0.5, 0.6])
+    assert condition_events(t, np.array([1, 1, 1, 0, 0], bool), 0.5, 1.0) == []
+    assert condition_events(t, np.array([1, 1, 1, 1, 0], bool), 0.5, 1.0) == [(3, 0)]
+
+
+def test_contributions_share_the_windowed_squares_and_the_event_serializes_cleanly():
+    c = contributions_from_group_means([1.0, 3.0, 0.0, 4.0])
+    assert c == {"position": 0.125, "velocity": 0.375, "attitude": 0.0, "rate": 0.5}
+    assert contributions_from_group_means([0.0] * 4) == dict.fromkeys(GROUP_NAMES, 0.0)
+    ev = WarningEvent(t_s=3.0, t_boot_s=math.nan, t_cross_s=2.5, sd=1.5, threshold=1.0, dominant="rate",
+                      domain="rotational", contributions={"rate": 0.1234567}, statistic=math.inf)
+    d = ev.to_dict()
+    assert d["t_boot_s"] is None and d["statistic"] is None and d["t_s"] == 3.0 and d["t_cross_s"] == 2.5
+    assert d["contributions"] == {"rate": 0.123457} and d["group"] == "rate" and d["rule"] == "paper"
+    assert d["limit"] is None and d["regime_unseen"] == [] and d["segment"] == 0
+
+
+# -- model: the prediction x̂_{t+1} = f(x_t, u_t) (eq. 1), worked by hand ----------------------
+
+def _sample(q=None, w=(0.1, -0.2, 0.3), thrust=0.6, sp=(0.5, -0.4, 0.2), motors=(0.5, 0.6, 0.55, 0.45)) -> Sample:
+    q = frames.quat_from_euler(0.2, -0.1, 0.7) if q is None else np.asarray(q, float)
+    return Sample(t_s=0.0, pos_ned_m=np.array([1.0, -2.0, -10.0]), vel_ned_m_s=np.array([2.0, -1.0, 0.5]), q_nb=q,
+                  omega_frd_rad_s=np.array(w, float), thrust=thrust, motors=np.array(motors, float),
+                  rate_sp_frd_rad_s=np.array(sp, float))
+
+
+PARAMS = ModelParams(thrust_accel_m_s2=17.0, drag_xy_per_s=0.3, drag_z_per_s=0.7, rate_tau_s=(0.05, 0.08, 0.2),
+                     torque_gain=(0.9, 1.1, 0.7), torque_offset_rad_s2=(0.2, -0.3, 0.1))
+
+
+def _arrays(samples: list[Sample]) -> SampleArrays:
+    """Samples as arrays, the intervals measured from their times."""
+    return replace(SampleArrays.from_samples(samples), dt_s=None)
+
+
+def _expected(s: Sample, dt: float, rate_model: str, p: ModelParams = PARAMS):
+    """The model's equations written out independently (scipy for the rotations)."""
+    z_b = _scipy(s.q_nb).apply([0.0, 0.0, 1.0])
+    c = np.array([p.drag_xy_per_s, p.drag_xy_per_s, p.drag_z_per_s])
+    acc = -p.thrust_accel_m_s2 * s.thrust * z_b + np.array([0.0, 0.0, GRAVITY_M_S2]) - c * s.vel_ned_m_s
+    vel = s.vel_ned_m_s + acc * dt
+    pos = s.pos_ned_m + s.vel_ned_m_s * dt + 0.5 * acc * dt**2
+    w = s.omega_frd_rad_s
+    if rate_model == "setpoint":
+        sp = np.where(np.isfinite(s.rate_sp_frd_rad_s), s.rate_sp_frd_rad_s, w)
+        w1 = sp + (w - sp) * np.exp(-dt / np.array(p.rate_tau_s))
+    elif rate_model == "motors":
+        thrust_n = p.motor_constant_n_per_rad2_s2 * (np.nan_to_num(s.motors) * p.max_rotor_speed_rad_s) ** 2
+        xy = np.array(p.rotor_xy_m)
+        torque = np.array([np.sum(-xy[:, 1] * thrust_n), np.sum(xy[:, 0] * thrust_n),
+                           np.sum(np.array(p.rotor_spin) * p.moment_constant_m * thrust_n)])
+        w1 = w + dt * (np.array(p.torque_gain) * torque / np.array(p.inertia_kg_m2) + np.array(p.torque_offset_rad_s2))
+    else:
+        w1 = w.copy()
+    q1 = _q(_scipy(s.q_nb) * Rotation.from_rotvec(0.5 * (w + w1) * dt))
+    return pos, vel, q1, w1
+
+
+@pytest.mark.parametrize("rate_model", ["setpoint", "motors", "hold"])
+def test_one_step_prediction_is_eq_1_written_out(rate_model):
+    s = _sample()
+    model = QuadrotorModel(replace(PARAMS, rate_model=rate_model))
+    want = _expected(s, 0.02, rate_model)
+    got = model.predict_one(s, 0.02, rate_model)
+    for g, w_ in zip(got, want):
+        np.testing.assert_allclose(np.asarray(g, float), w_, rtol=1e-10, atol=1e-12)
+    batch = model.predict(SampleArrays.from_samples([s, s]), dt_s=np.array([0.02, 0.02]))
+    for g, w_ in zip((batch.pos_ned_m[0], batch.vel_ned_m_s[0], batch.q_nb[0], batch.omega_frd_rad_s[0]), want):
+        np.testing.assert_allclose(g, w_, rtol=1e-10, atol=1e-12)
+
+
+def test_a_nan_setpoint_component_holds_that_axis_and_nan_motors_count_as_off():
+    s = _sample(sp=(np.nan, -0.4, np.nan), motors=(0.5, np.nan, 0.55, 0.45))
+    for rm in ("setpoint", "motors"):
+        model = QuadrotorModel(replace(PARAMS, rate_model=rm))
+        want = _expected(s, 0.05, rm)
+        got = model.predict_one(s, 0.05, rm)
+        np.testing.assert_allclose(got[3], want[3], rtol=1e-10, atol=1e-12)
+        batch = model.predict(SampleArrays.from_samples([s, s]), dt_s=np.array([0.05, 0.05]))
+        np.testing.assert_allclose(batch.omega_frd_rad_s[0], want[3], rtol=1e-10, atol=1e-12)
+
+
+def test_rotation_uses_its_own_interval_and_the_default_intervals_are_the_next_samples():
+    s = _sample()
+    model = QuadrotorModel(replace(PARAMS, rate_model="setpoint"))
+    pos, vel, q1, w1 = model.predict_one(s, 0.02, "setpoint", dt_rot_s=0.04)
+    rot = _expected(s, 0.04, "setpoint")
+    trans = _expected(s, 0.02, "setpoint")
+    np.testing.assert_allclose(pos, trans[0], rtol=1e-12)
+    np.testing.assert_allclose(q1, rot[2], atol=1e-12)
+    np.testing.assert_allclose(w1, rot[3], atol=1e-12)
+    flight = _arrays([replace(s, t_s=t) for t in (0.0, 0.02, 0.05)])
+    pred = model.predict(flight)
+    np.testing.assert_allclose(pred.pos_ned_m[0], _expected(s, 0.02, "setpoint")[0], rtol=1e-12)
+    np.testing.assert_allclose(pred.pos_ned_m[1], _expected(s, 0.03, "setpoint")[0], rtol=1e-12)
+    assert np.all(np.isnan(pred.pos_ned_m[2]))  # no next sample
+
+
+def test_a_small_rotation_step_uses_the_series_and_stays_exact():
+    s = _sample(w=(1e-7, 0.0, 0.0))
+    model = QuadrotorModel(replace(PARAMS, rate_model="hold"))
+    q1 = model.predict_one(s, 0.02, "hold")[2]
+    np.testing.assert_allclose(q1, _expected(s, 0.02, "hold")[2], atol=1e-15)
+
+
+def test_model_constants():
+    p = ModelParams()
+    assert p.max_specific_thrust_m_s2 == pytest.approx(4 * 8.54858e-6 * 1000.0**2 / 2.0)
+    assert p.thrust_accel_m_s2 == p.max_specific_thrust_m_s2  # NaN k_T -> the a-priori value
+    assert p.hover_thrust == pytest.approx(GRAVITY_M_S2 / p.max_specific_thrust_m_s2)
+    assert ModelParams(thrust_accel_m_s2=20.0).hover_thrust == pytest.approx(GRAVITY_M_S2 / 20.0)
+    assert ModelParams.preset("generic_quad").mass_kg == 1.5
+    with pytest.raises(ValueError, match="unknown vehicle preset"):
+        ModelParams.preset("x501")
+    with pytest.raises(ValueError, match="rate_model"):
+        ModelParams(rate_model="gyro")
+    back = ModelParams.from_dict(PARAMS.to_dict())
+    assert back == PARAMS
+    with pytest.raises(ValueError, match="unknown model parameter"):
+        ModelParams.from_dict(PARAMS.to_dict() | {"mass": 1.0})
+    m = p.torque_matrix()
+    xy = np.array(p.rotor_xy_m)
+    np.testing.assert_allclose(m, np.vstack((-xy[:, 1], xy[:, 0], np.array(p.rotor_spin) * p.moment_constant_m)))
+    k = p.motor_constant_n_per_rad2_s2 * p.max_rotor_speed_rad_s**2
+    np.testing.assert_allclose(p.motor_ang_accel_matrix(), m * k / np.array(p.inertia_kg_m2)[:, None])
+
+
+def test_auto_rate_model_takes_what_nine_tenths_of_the_samples_support():
+    def flight(n_sp: int, n_mot: int) -> SampleArrays:
+        n = 20
+        sp = np.full((n, 3), np.nan)
+        sp[:n_sp] = 0.1
+        mot = np.full((n, 4), np.nan)
+        mot[:n_mot] = 0.5
+        return SampleArrays(t_s=np.arange(n) * 0.02, pos_ned_m=np.zeros((n, 3)), vel_ned_m_s=np.zeros((n, 3)),
+                            q_nb=np.tile([1.0, 0, 0, 0], (n, 1)), omega_frd_rad_s=np.zeros((n, 3)), thrust=np.full(n, 0.5),
+                            motors=mot, rate_sp_frd_rad_s=sp)
+
+    auto = ModelParams(rate_model="auto")
+    assert resolve_rate_model(auto, flight(19, 0)) == "setpoint"
+    assert resolve_rate_model(auto, flight(18, 19)) == "motors"  # 90 % is not more than 90 %
+    assert resolve_rate_model(auto, flight(18, 18)) == "hold"
+    assert resolve_rate_model(ModelParams(rate_model="motors"), flight(20, 0)) == "motors"
+
+
+@functools.lru_cache(maxsize=8)
+def _rollout(params: ModelParams, rate_model: str, n: int = 400, dt: float = 0.02, seed: int = 3) -> SampleArrays:
+    """A noise-free flight integrated with the hand-written equations above (not with the model)."""
+    rng = np.random.default_rng(seed)
+    s = _sample(q=frames.quat_from_euler(0.05, -0.03, 0.4), w=(0.0, 0.0, 0.0), thrust=params.hover_thrust)
+    out = [s]
+    for j in range(1, n):
+        sp = 0.6 * np.sin(0.02 * j + np.array([0.0, 1.0, 2.0])) + rng.normal(scale=0.05, size=3)
+        motors = np.clip(0.55 + 0.15 * np.sin(0.03 * j + np.array([0.0, 1.5, 3.0, 4.5])), 0, 1)
+        thrust = params.hover_thrust * (1 + 0.2 * math.sin(0.05 * j))
+        prev = replace(out[-1], rate_sp_frd_rad_s=sp if rate_model == "setpoint" else np.full(3, np.nan),
+                       motors=motors if rate_model == "motors" else np.full(4, np.nan), thrust=thrust)
+        out[-1] = prev
+        pos, vel, q1, w1 = _expected(prev, dt, rate_model, params)
+        out.append(replace(prev, t_s=j * dt, pos_ned_m=pos, vel_ned_m_s=vel, q_nb=q1, omega_frd_rad_s=w1))
+    return _arrays(out)
+
+
+@pytest.mark.parametrize("rate_model", ["setpoint", "motors"])
+def test_least_squares_recovers_the_parameters_of_a_noise_free_flight(rate_model):
+    true = replace(PARAMS, rate_model=rate_model)
+    fit = fit_model_params([_rollout(true, rate_model)], base=ModelParams(), rate_model="auto")
+    p = fit.params
+    assert fit.rate_model == rate_model == p.rate_model and fit.n_transitions == 399 and fit.notes == []
+    assert p.thrust_accel_m_s2 == pytest.approx(true.thrust_accel_m_s2, rel=1e-6)
+    assert (p.drag_xy_per_s, p.drag_z_per_s) == pytest.approx((true.drag_xy_per_s, true.drag_z_per_s), rel=1e-5)
+    assert fit.translational_rms_m_s2 < 1e-6
+    if rate_model == "setpoint":
+        # the first-order fit is linear in dt (a forward difference), exact only for dt << tau
+        assert p.rate_tau_s == pytest.approx(true.rate_tau_s, rel=0.25)
+        assert fit.rotational_rms_rad_s2 < 2.0
+    else:
+        assert p.torque_gain == pytest.approx(true.torque_gain, rel=1e-6)
+        assert p.torque_offset_rad_s2 == pytest.approx(true.torque_offset_rad_s2, abs=1e-6)
+        assert fit.rotational_rms_rad_s2 < 1e-6
+    # the fitted model predicts the flight it was fitted on
+    flight = _rollout(true, rate_model)
+    pred = QuadrotorModel(p).predict(flight)
+    assert np.nanmax(np.abs(pred.pos_ned_m[:-1] - flight.pos_ned_m[1:])) < 1e-6
+
+
+def test_fit_without_drag_keeps_the_base_drag_and_refuses_implausible_thrust_gains():
+    true = replace(PARAMS, rate_model="hold", drag_xy_per_s=0.0, drag_z_per_s=0.0)
+    flight = _rollout(true, "hold")
+    fit = fit_model_params([flight], base=replace(ModelParams(), drag_xy_per_s=0.0, drag_z_per_s=0.0), fit_drag=False,
+                           rate_model="hold")
+    assert fit.params.thrust_accel_m_s2 == pytest.approx(17.0, rel=1e-6)
+    assert (fit.params.drag_xy_per_s, fit.params.drag_z_per_s) == (0.0, 0.0)
+    assert fit.rotational_rms_rad_s2 == pytest.approx(0.0, abs=1e-9)  # hold: the rate never changes
+    # a thrust gain five times the a-priori one is not believed
+    weak = replace(ModelParams(), motor_constant_n_per_rad2_s2=8.54858e-6 / 10)
+    fit = fit_model_params([flight], base=weak, rate_model="hold")
+    assert fit.params.thrust_accel_m_s2 == weak.max_specific_thrust_m_s2
+    assert "implausible" in fit.notes[0]
+    with pytest.raises(SampleError):
+        fit_model_params([flight.slice(0, 1)])
