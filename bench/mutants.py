@@ -21,6 +21,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -58,6 +59,8 @@ def main() -> None:
     ap.add_argument("--show-survivors", action="store_true", help="print the diff of every survivor")
     args = ap.parse_args()
     mutmut = _mutmut()
+    # a TERM ends the run like ^C: mutmut is stopped and the temporary copy removed
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="skydrift-mutants-") as tmp:
         work = Path(tmp)

@@ -733,12 +733,15 @@ class MavlinkLink:
                     source_label(source), sysid, source_label(known), source_label(known),
                 )
 
-    def recv(self, timeout_s: float = 0.1, max_reads: int = 256) -> list[Received]:
+    def recv(self, timeout_s: float = 0.1, max_reads: int = 256, max_batch_s: float = 0.005) -> list[Received]:
         """Messages received within ``timeout_s`` (s): waits for the first read, then drains.
 
         Returns a list of ``Received(msg, t_arrival_s, source)``; messages kept back while
-        waiting for a heartbeat come first.  At most ``max_reads`` reads are made per call
-        so that a flooded link still returns control to the caller.
+        waiting for a heartbeat come first.  At most ``max_reads`` reads are made per call,
+        and reading stops once ``max_batch_s`` (s, wall clock) has passed, so that a
+        flooded link still returns control to the caller and the messages already decoded
+        are scored without waiting for the junk queued behind them (the latency a flood
+        adds stays near ``max_batch_s``).
         """
         if self._backlog:
             out, self._backlog = self._backlog, []
@@ -749,7 +752,10 @@ class MavlinkLink:
                 self._maybe_flush()
                 return []
             out = self.read_chunk()
+        t_end = time.perf_counter() + max_batch_s
         for _ in range(max_reads - 1):
+            if time.perf_counter() > t_end:
+                break
             more = self.read_chunk()
             if not more:
                 # a read that gave no message (junk, or nothing waiting): stop if nothing waits
