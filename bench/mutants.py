@@ -9,7 +9,13 @@ the working tree is left as it was; ``--keep DIR`` copies the ``mutants/`` resul
 The survivors are printed (name and diff with ``--show-survivors``); docs/mutation.md lists
 the ones that are equivalent (no test can tell them apart) and why.
 
-    python bench/mutants.py [--max-children N] [--keep DIR] [--show-survivors]
+A full run is a few thousand mutants.  ``--sample N`` tests a seeded random sample of N of
+them instead (the figures then say ``sampled=N of M``: an estimate of the whole, within
+about ±100/sqrt(N) %).  ``--work DIR`` works in DIR instead of a temporary copy and keeps
+it: a second run there reuses the mutants generated and the test coverage collected (mutmut
+regenerates what changed).
+
+    python bench/mutants.py [--max-children N] [--sample N] [--seed 0] [--work DIR] [--keep DIR] [--show-survivors]
 
 The last lines are ``total= killed= survived= timeouts=`` and then
 ``mutants_killed_pct=X`` (killed and timed-out mutants over all that were tested).
@@ -19,7 +25,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import contextlib
 import os
+import random
 import shutil
 import signal
 import subprocess
@@ -43,13 +51,22 @@ def _mutmut() -> list[str]:
 
 
 def _copy_tree(dst: Path) -> None:
+    """The checkout's sources, tests and pyproject into ``dst`` (times kept: mutmut compares them)."""
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", ".hypothesis", "mutants", "*.egg-info")
     for name in COPY:
         src = REPO / name
         if src.is_dir():
-            shutil.copytree(src, dst / name, ignore=ignore)
+            shutil.copytree(src, dst / name, ignore=ignore, dirs_exist_ok=True)
         else:
             shutil.copy2(src, dst / name)
+
+
+def _mutant_names(work: Path) -> list[str]:
+    """Every mutant mutmut generated (from its .meta files)."""
+    names = []
+    for meta in sorted((work / "mutants").rglob("*.meta")):
+        names += sorted(json.loads(meta.read_text()).get("exit_code_by_key", {}))
+    return names
 
 
 def main() -> None:
@@ -57,13 +74,20 @@ def main() -> None:
     ap.add_argument("--max-children", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--keep", type=Path, default=None, help="copy mutmut's results (mutants/) here")
     ap.add_argument("--show-survivors", action="store_true", help="print the diff of every survivor")
+    ap.add_argument("--sample", type=int, default=0, help="test a seeded random sample of this many mutants (0 = all)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--work", type=Path, default=None, help="work (and stay) in this directory")
     args = ap.parse_args()
     mutmut = _mutmut()
     # a TERM ends the run like ^C: mutmut is stopped and the temporary copy removed
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     t0 = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="skydrift-mutants-") as tmp:
-        work = Path(tmp)
+    with contextlib.ExitStack() as stack:
+        if args.work is None:
+            work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="skydrift-mutants-")))
+        else:
+            work = args.work.resolve()
+            work.mkdir(parents=True, exist_ok=True)
         _copy_tree(work)
         env = dict(os.environ)
         # the copy's sources, not an installed (or editable) skydrift; no shared data (the
@@ -71,38 +95,58 @@ def main() -> None:
         env["PYTHONPATH"] = str(work / "src")
         env.pop("SKYDRIFT_SHARED", None)
         env.setdefault("MPLBACKEND", "Agg")
-        run = subprocess.run([*mutmut, "run", "--max-children", str(args.max_children)], cwd=work, env=env,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        run_cmd = [*mutmut, "run", "--max-children", str(args.max_children)]
+        sampled: list[str] | None = None
+        if args.sample > 0:
+            # generate every mutant and collect the coverage (a pattern that names no mutant), then sample
+            gen = subprocess.run([*run_cmd, "skydrift.no_such_mutant*"], cwd=work, env=env, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True)
+            if gen.returncode != 0:
+                print(gen.stdout[-2000:])
+                sys.exit(f"mutmut (generating mutants) failed (exit {gen.returncode})")
+            every = _mutant_names(work)
+            sampled = sorted(random.Random(args.seed).sample(every, min(args.sample, len(every))))
+            run_cmd += sampled
+        run = subprocess.run(run_cmd, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         tail = [ln for ln in run.stdout.replace("\r", "\n").splitlines() if ln.strip()][-5:]
         if run.returncode != 0:
             print("\n".join(tail))
             sys.exit(f"mutmut run failed (exit {run.returncode})")
-        subprocess.run([*mutmut, "export-cicd-stats"], cwd=work, env=env, check=True, stdout=subprocess.DEVNULL)
-        stats = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
-        res = subprocess.run([*mutmut, "results"], cwd=work, env=env, check=True, stdout=subprocess.PIPE, text=True)
-        survivors = [ln.strip().rsplit(":", 1)[0] for ln in res.stdout.splitlines() if ln.strip().endswith(": survived")]
-        others = [ln.strip() for ln in res.stdout.splitlines()
-                  if ln.strip() and not ln.strip().endswith((": survived", ": killed"))]
-        for name in survivors:
-            if args.show_survivors:
+        res = subprocess.run([*mutmut, "results", "--all", "true"], cwd=work, env=env, check=True, stdout=subprocess.PIPE,
+                             text=True)
+        status = {}
+        for ln in res.stdout.splitlines():
+            if ":" in ln.strip():
+                name, st = ln.strip().rsplit(":", 1)
+                status[name.strip()] = st.strip()
+        if sampled is not None:
+            status = {k: v for k, v in status.items() if k in set(sampled)}
+        counts: dict[str, int] = {}
+        for v in status.values():
+            counts[v] = counts.get(v, 0) + 1
+        for name, st in sorted(status.items()):
+            if st == "killed":
+                continue
+            if args.show_survivors and st == "survived":
                 diff = subprocess.run([*mutmut, "show", name], cwd=work, env=env, stdout=subprocess.PIPE, text=True)
                 print(diff.stdout.rstrip())
             else:
-                print(f"survived: {name}")
-        for line in others:
-            print(f"not killed: {line}")
+                print(f"{st}: {name}")
         if args.keep is not None:
             shutil.copytree(work / "mutants", args.keep, dirs_exist_ok=True)
-    total = int(stats.get("total", 0))
-    killed = int(stats.get("killed", 0))
-    survived = int(stats.get("survived", 0))
-    timeouts = int(stats.get("timeout", 0))
-    skipped = int(stats.get("skipped", 0))
-    no_tests = int(stats.get("no_tests", 0))
+        n_all = len(_mutant_names(work))
+    total = len(status)
+    killed = counts.get("killed", 0)
+    survived = counts.get("survived", 0)
+    timeouts = counts.get("timeout", 0)
+    skipped = counts.get("skipped", 0)
+    no_tests = counts.get("no tests", 0)
+    other = total - killed - survived - timeouts - skipped - no_tests
     tested = total - skipped
     pct = 100.0 * (killed + timeouts) / tested if tested > 0 else float("nan")
-    print(f"mutmut: {stats} in {time.monotonic() - t0:.0f} s ({args.max_children} children)")
-    print(f"total={total} killed={killed} survived={survived} timeouts={timeouts} no_tests={no_tests}")
+    scope = f"sampled={total} of {n_all}" if sampled is not None else f"all {n_all}"
+    print(f"mutmut: {scope} mutants, {counts} in {time.monotonic() - t0:.0f} s ({args.max_children} children)")
+    print(f"total={total} killed={killed} survived={survived} timeouts={timeouts} no_tests={no_tests} other={other}")
     print(f"mutants_killed_pct={pct:.1f}")
 
 

@@ -91,7 +91,9 @@ def test_hostile_bytes_cost_at_most_one_crc_per_frame_plus_a_constant(data):
 @given(FRAMES, st.lists(GARBAGE, max_size=6), st.lists(st.integers(0, 10**5), max_size=20))
 def test_every_valid_frame_survives_garbage_and_any_read_boundaries(spec, junk, cuts):
     frames, stream = _stream(spec, junk)
-    stream += bytes(mavlink_frames._UNKNOWN_LOOKAHEAD)  # the link keeps reading; let pending decisions finish
+    # the link keeps reading: pending decisions finish once an unknown id's look-ahead is in, and a
+    # stream that stopped after an all-candidates scan rescans after a frame's length of new bytes
+    stream += bytes(mavlink_frames._UNKNOWN_LOOKAHEAD + mavlink_frames._MAX_FRAME_LEN)
     cuts = sorted({c % len(stream) for c in cuts})
     p = FastParser()
     got = []
@@ -119,3 +121,28 @@ def test_valid_streams_decode_exactly_like_pymavlink(spec, cuts):
         assert m.get_type() == r.get_type() and m.to_dict() == r.to_dict()
         assert (m.get_srcSystem(), m.get_srcComponent(), m.get_seq()) == (r.get_srcSystem(), r.get_srcComponent(), r.get_seq())
         assert bytes(m.get_msgbuf()) == bytes(r.get_msgbuf())
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(HOSTILE, min_size=600, max_size=1500).map(bytes), st.integers(1, 8))
+def test_a_stream_read_a_few_bytes_at_a_time_does_not_rescan_its_tail_at_every_read(data, step):
+    """Small reads (a serial link): the all-candidates scans cover each byte a bounded number of times."""
+    scanned = [0]
+
+    class CountingVerdicts(mavlink_frames._Verdicts):
+        __slots__ = ()
+
+        def __init__(self, buf, i, n, final):
+            scanned[0] += n - i  # a scan costs the bytes it covers
+            super().__init__(buf, i, n, final)
+
+    saved = mavlink_frames._Verdicts
+    mavlink_frames._Verdicts = CountingVerdicts
+    try:
+        p = FastParser()
+        for k in range(0, len(data), step):
+            p.parse(data[k : k + step])
+    finally:
+        mavlink_frames._Verdicts = saved
+    # (without the wait for new bytes after a scan, 1-8 byte reads scan each byte 20-30 times)
+    assert scanned[0] <= 4 * len(data) + mavlink_frames._UNKNOWN_LOOKAHEAD

@@ -71,6 +71,8 @@ _VECTOR_MIN_BYTES = 512
 _PREFIX_NUMPY_MIN_BYTES = 4096
 # rough costs (µs, measured here) that choose between one CRC per candidate and the prefix states
 _CRC_CALL_US, _CRC_BYTE_US, _PREFIX_BYTE_US = 0.4, 0.006, 0.3
+#: The longest frame (MAVLink 2, signed, 255-byte payload).
+_MAX_FRAME_LEN = 12 + 255 + SIGNATURE_LEN
 #: On a stream, a frame of unknown id is decided once this many bytes from its start are in.
 _UNKNOWN_LOOKAHEAD = 2 * (_MAX_CRC_LEN + 3 + SIGNATURE_LEN)
 _CRC_TAB = [binascii.crc_hqx(bytes([x]), 0) for x in range(256)]
@@ -356,6 +358,7 @@ class FastParser:
 
     def __init__(self, decode_ids: set[int] | None = None, *, verifier=None) -> None:
         self._buf = b""
+        self._need = 0  # a stream's kept bytes worth a new scan (see the end of ``parse``)
         self._decode_ids = None if decode_ids is None else frozenset(decode_ids)
         self._verifier = verifier
         self.bad_data = 0
@@ -365,6 +368,7 @@ class FastParser:
     def reset(self) -> None:
         """Forget a partial frame (e.g. after a stream reconnected)."""
         self._buf = b""
+        self._need = 0
 
     @staticmethod
     def _valid_known_at(buf: bytes, j: int, n: int) -> bool:
@@ -407,6 +411,9 @@ class FastParser:
         or cut, and the bad ones are counted in bulk.  Both answer the same question the
         same way, so the frames taken do not depend on which one answered.
         """
+        if not final and self._buf and len(self._buf) + len(data) < self._need:
+            self._buf += data  # nothing can be decided yet: see the end of this method
+            return []
         buf = self._buf + data if self._buf else bytes(data)
         drops = self.drops
         out: list = []
@@ -474,6 +481,11 @@ class FastParser:
         if vec is not None:
             drops["bad_crc"] += vec.bad_crc_before(keep)
         self._buf = b"" if final or keep >= n else buf[keep:]
+        # A stream stopped at a frame it cannot decide yet re-examines what follows it on the
+        # next call.  After an all-candidates scan that costs the whole kept tail, so the next
+        # scan waits for a frame's length of new bytes: reads of a few bytes (a serial link)
+        # then cost O(1) each instead of a scan of the tail each, and the total stays linear.
+        self._need = len(self._buf) + _MAX_FRAME_LEN if vec is not None and self._buf else 0
         return out
 
     @classmethod
