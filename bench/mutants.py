@@ -98,9 +98,10 @@ def main() -> None:
         run_cmd = [*mutmut, "run", "--max-children", str(args.max_children)]
         sampled: list[str] | None = None
         if args.sample > 0:
-            # generate every mutant and collect the coverage (a pattern that names no mutant), then sample
-            gen = subprocess.run([*run_cmd, "skydrift.no_such_mutant*"], cwd=work, env=env, stdout=subprocess.PIPE,
-                                 stderr=subprocess.STDOUT, text=True)
+            # generate every mutant and collect the coverage, testing just one mutant (mutmut wants
+            # its filter to match something), then sample
+            gen = subprocess.run([*run_cmd, "skydrift.frames.x_quat_conjugate__mutmut_1"], cwd=work, env=env,
+                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             if gen.returncode != 0:
                 print(gen.stdout[-2000:])
                 sys.exit(f"mutmut (generating mutants) failed (exit {gen.returncode})")

@@ -22,7 +22,14 @@ unsigned and badly signed frames are dropped.  Every drop is counted by reason i
 Two ways to feed it: ``parse(data)`` for a stream (TCP, serial: a frame cut by a read
 boundary is completed by the next read) and ``parse(data, final=True)`` for a UDP
 datagram (complete on its own: a frame running past its end is truncated, and nothing
-is carried over into the next datagram, which may come from another sender).
+is carried over into the next datagram, which may come from another sender).  What a
+stream decodes does not depend on where its reads end; after junk, a frame may come out
+up to one frame length (280 bytes) of stream later than the read that completed it (so
+that reads of a few bytes do not rescan the junk kept at every read).
+
+One loop takes the frames; it asks each candidate start marker for its verdict either one
+at a time or, after a bad candidate in a long buffer, gets every verdict at once from
+``_Verdicts`` (numpy): the same rules either way (tests/unit/link checks they agree).
 """
 
 from __future__ import annotations
