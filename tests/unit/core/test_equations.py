@@ -487,3 +487,16 @@ def test_fit_without_drag_keeps_the_base_drag_and_refuses_implausible_thrust_gai
     assert "implausible" in fit.notes[0]
     with pytest.raises(SampleError):
         fit_model_params([flight.slice(0, 1)])
+
+
+# -- calibration ---------------------------------------------------------------------------------
+
+def test_calibration_takes_one_flight_as_a_list_of_one_and_keeps_a_given_window():
+    from skydrift.calibration import Calibrator
+    from skydrift.synthetic import model_flight
+
+    flight = model_flight(900, seed=5, noise_scale=0.002)
+    one = Calibrator(window_samples=80).fit(flight).profile_
+    listed = Calibrator(window_samples=80).fit([flight]).profile_
+    assert one.window_samples == listed.window_samples == 80
+    assert one.threshold == listed.threshold and one.mu_sd == listed.mu_sd
