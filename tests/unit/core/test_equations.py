@@ -500,3 +500,4 @@ def test_calibration_takes_one_flight_as_a_list_of_one_and_keeps_a_given_window(
     listed = Calibrator(window_samples=80).fit([flight]).profile_
     assert one.window_samples == listed.window_samples == 80
     assert one.threshold == listed.threshold and one.mu_sd == listed.mu_sd
+    assert one.calibration["created_utc"].endswith("+00:00")  # UTC, whatever the machine's zone
