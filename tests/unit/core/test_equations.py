@@ -501,3 +501,12 @@ def test_calibration_takes_one_flight_as_a_list_of_one_and_keeps_a_given_window(
     assert one.window_samples == listed.window_samples == 80
     assert one.threshold == listed.threshold and one.mu_sd == listed.mu_sd
     assert one.calibration["created_utc"].endswith("+00:00")  # UTC, whatever the machine's zone
+
+
+def test_batch_prediction_with_the_auto_rate_model_takes_the_model_the_samples_support():
+    s = _sample()
+    flight = _arrays([replace(s, t_s=t) for t in (0.0, 0.02, 0.04)])
+    auto = QuadrotorModel(replace(PARAMS, rate_model="auto")).predict(flight)
+    setpoint = QuadrotorModel(replace(PARAMS, rate_model="setpoint")).predict(flight)
+    np.testing.assert_allclose(auto.omega_frd_rad_s[:2], setpoint.omega_frd_rad_s[:2])
+    np.testing.assert_allclose(auto.omega_frd_rad_s[0], _expected(s, 0.02, "setpoint")[3], rtol=1e-10)
