@@ -61,6 +61,9 @@ class LogData:
         Rate of that stream measured over all its intervals (``rate.state_rate_hz``).
     not_scored : list of dict
         Stretches of ``all_samples`` that are not scored: ``{"from", "to"}`` (``t_s``) and ``reason``.
+    flight_modes : list of (t_s, name)
+        The autopilot's flight mode from each change on (``t_s`` as the samples'); empty when
+        the log does not say (the report draws them).
     """
 
     samples: SampleArrays
@@ -79,6 +82,7 @@ class LogData:
     state_stream: str = STATE_STREAM
     state_rate_hz: float = float("nan")
     not_scored: list[dict[str, Any]] = field(default_factory=list)
+    flight_modes: list[tuple[float, str]] = field(default_factory=list)
 
     @property
     def sample_rate_hz(self) -> float:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pymavlink import mavutil
 
 from ..errors import TelemetryError
 from ..telemetry.files import ProgressFn, check_file, detect_kind
@@ -89,6 +90,8 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     with open_tlog(path, stats) as (plain, t0):
         al = MavlinkAligner(sysid=sysid, t0_s=t0, make_samples=False)
         autopilot_ids: set[int] = set()
+        modes: list[tuple[float, str]] = []
+        mode_src: int | None = sysid
         update = al.update
         for msg in iter_tlog_messages(plain, types=feed_types, stats=stats, progress=progress):
             ts = msg._timestamp
@@ -99,6 +102,13 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
             update(msg, ts)
             if msg.get_type() == "HEARTBEAT" and msg.autopilot != MAV_AUTOPILOT_INVALID:
                 autopilot_ids.add(int(msg.autopilot))
+                if mode_src is None:
+                    mode_src = msg.get_srcSystem()
+                if msg.get_srcSystem() == mode_src:
+                    # pymavlink names PX4's and ArduPilot's custom modes (unknown ones as "Mode(0x..)")
+                    name = mavutil.mode_string_v10(msg)
+                    if not modes or modes[-1][1] != name:
+                        modes.append((ts - t0, name))
         al.flush()
     if progress is not None:
         progress(1.0)
@@ -120,11 +130,13 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     if len(arrays["t_s"]) and not np.isfinite(arrays["imu_t_boot_s"]).any():
         notes.append("no SCALED_IMU / HIGHRES_IMU: IMU fields unknown")
     autopilot = "px4" if MAV_AUTOPILOT_PX4 in autopilot_ids else ("ardupilot" if MAV_AUTOPILOT_ARDUPILOTMEGA in autopilot_ids else "unknown")
-    return build_logdata(
+    data = build_logdata(
         arrays, in_air=in_air, armed=armed,
         estimator_t_s=est_t, estimator_test_ratios=np.array(est_r, dtype=float).reshape(-1, len(ESTIMATOR_RATIO_FIELDS)),
         stats=stats, t0_unix_s=t0, source=path, kind="tlog", autopilot=autopilot, notes=notes,
         missing=al.missing_streams(), vehicle_type=al.mav_type, state_stream=STATE_STREAM,
     )
+    data.flight_modes = modes
+    return data
 
 

@@ -175,3 +175,22 @@ def test_simulator_tlog_reads_back_as_its_direct_telemetry(tmp_path):
     np.testing.assert_array_equal(got.rotation_dt_s()[1:], tel.rotation_dt_s()[1:])
     np.testing.assert_allclose(d.estimator_test_ratios, flight.estimator_test_ratios, atol=1e-6)
     assert d.stats["stale_control"] == 0 and d.stats["stale_state"] == 0
+
+
+def test_tlog_flight_modes_are_read_from_the_vehicles_heartbeats_and_reach_the_report_timeline():
+    """The PX4 SITL excerpt in tests/data (first 26 s of hover_nominal_01): the vehicle switches
+    from LOITER to OFFBOARD 2 s after its first heartbeat (pymavlink's names of PX4's custom modes)."""
+    from skydrift.calibration import calibrate
+    from skydrift.detector import StabilityDriftDetector
+    from skydrift.report.timeline import build_timeline
+
+    ld = read_log(Path(__file__).resolve().parents[2] / "data" / "hover_nominal_01_first26s.tlog.xz")
+    names = [m for _, m in ld.flight_modes]
+    assert names[:2] == ["LOITER", "OFFBOARD"], ld.flight_modes
+    times = [t for t, _ in ld.flight_modes]
+    assert times == sorted(times) and 0.0 <= times[0] < times[1] <= ld.all_samples.t_s[-1]
+    assert all(a != b for a, b in zip(names, names[1:]))  # one entry per change, not per heartbeat
+    result = StabilityDriftDetector(calibrate([ld.samples], rule="paper"), rule="paper").run(ld.samples)
+    tl = build_timeline(ld, result)
+    assert [s.label for s in tl.modes][:2] == ["LOITER", "OFFBOARD"]
+    assert tl.modes[0].t_end_s == pytest.approx(times[1])
