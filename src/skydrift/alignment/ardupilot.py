@@ -30,6 +30,7 @@ from ..frames import quat_from_euler
 from ..telemetry.dataflash import read_dataflash_records
 from ..telemetry.files import ProgressFn
 from .logdata import LogData, build_logdata
+from .modes import ModeLog, ardupilot_mode_name
 from .zoh import Stream, segment_ids
 
 EV_NOT_LANDED, EV_LAND_COMPLETE, EV_DISARMED = 28, 18, 11
@@ -115,6 +116,10 @@ def read_dataflash(path: str | Path, *, progress: ProgressFn | None = None) -> L
     segment, dt = segment_ids(t_us, ok, (), stats)
     tk = t_us[ok]
     t0 = rec.t_first_us if rec.t_first_us is not None else (int(tk[0]) if len(tk) else 0)
+    modes = ModeLog()
+    if len(s["MODE"]):
+        modes.extend((s["MODE"].t_us - t0) * 1e-6, s["MODE"].col("Mode"),
+                     lambda m: ardupilot_mode_name(m, rec.vehicle_type))
     arrays = {
         "t_s": (tk - t0) * 1e-6, "t_boot_s": tk * 1e-6, "dt_s": dt,
         "pos_ned_m": pv[ok, :3], "vel_ned_m_s": pv[ok, 3:], "q_nb": q[ok], "omega_frd_rad_s": omega[ok],
@@ -126,8 +131,10 @@ def read_dataflash(path: str | Path, *, progress: ProgressFn | None = None) -> L
     stats["rate_source"] = rate_src
     if progress is not None:
         progress(1.0)
-    return build_logdata(
+    data = build_logdata(
         arrays, in_air=in_air[ok], armed=None, estimator_t_s=[], estimator_test_ratios=np.zeros((0, 6)),
         stats=stats, t0_unix_s=float("nan"), source=path, kind="dataflash", autopilot="ardupilot", notes=notes,
         vehicle_type=rec.vehicle_type, state_stream=kf_name,
     )
+    data.flight_modes = modes.changes
+    return data

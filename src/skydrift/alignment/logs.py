@@ -27,6 +27,7 @@ from ..telemetry.tlog import iter_tlog_messages, open_tlog
 from .ardupilot import read_dataflash
 from .logdata import LogData, build_logdata
 from .mavlink import ESTIMATOR_RATIO_FIELDS, MavlinkAligner, rows_to_arrays
+from .modes import ModeLog
 from .px4 import read_ulog
 from .streams import STATE_STREAM, feed_types
 
@@ -90,7 +91,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     with open_tlog(path, stats) as (plain, t0):
         al = MavlinkAligner(sysid=sysid, t0_s=t0, make_samples=False)
         autopilot_ids: set[int] = set()
-        modes: list[tuple[float, str]] = []
+        modes = ModeLog()
         mode_src: int | None = sysid
         update = al.update
         for msg in iter_tlog_messages(plain, types=feed_types, stats=stats, progress=progress):
@@ -106,9 +107,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
                     mode_src = msg.get_srcSystem()
                 if msg.get_srcSystem() == mode_src:
                     # pymavlink names PX4's and ArduPilot's custom modes (unknown ones as "Mode(0x..)")
-                    name = mavutil.mode_string_v10(msg)
-                    if not modes or modes[-1][1] != name:
-                        modes.append((ts - t0, name))
+                    modes.update(ts - t0, mavutil.mode_string_v10(msg))
         al.flush()
     if progress is not None:
         progress(1.0)
@@ -136,7 +135,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
         stats=stats, t0_unix_s=t0, source=path, kind="tlog", autopilot=autopilot, notes=notes,
         missing=al.missing_streams(), vehicle_type=al.mav_type, state_stream=STATE_STREAM,
     )
-    data.flight_modes = modes
+    data.flight_modes = modes.changes
     return data
 
 

@@ -17,6 +17,7 @@ held at those times (``zoh``).  Fields and fallbacks (first available wins):
 * estimator resets: vehicle_local_position xy/z/vxy/vz_reset_counter, summed (each unwrapped: uint8)
 * estimator flags: estimator_status solution_status_flags
 * airborne: vehicle_land_detected landed == false; armed: vehicle_status arming_state == 2
+* flight modes: vehicle_status nav_state changes (``modes``)
 * estimator test ratios: estimator_status (instance 0) vel, pos, hgt, mag, hagl, tas test ratios
 """
 
@@ -31,6 +32,7 @@ from ..errors import TelemetryError
 from ..telemetry.files import ProgressFn
 from ..telemetry.ulog import read_ulog_records
 from .logdata import LogData, build_logdata
+from .modes import ModeLog, px4_nav_state_name
 from .zoh import Stream, segment_ids
 
 ARMING_STATE_ARMED = 2
@@ -176,6 +178,9 @@ def read_ulog(path: str | Path, *, progress: ProgressFn | None = None) -> LogDat
     if vs is not None and vs.has("arming_state"):
         st = vs.latest(t_us, "arming_state", missing=-1)
         armed = np.where(st < 0, -1, (st == ARMING_STATE_ARMED).astype(np.int64))
+    modes = ModeLog()
+    if vs is not None and vs.has("nav_state"):
+        modes.extend((vs.t_us - start_us) * 1e-6, vs.col("nav_state"), px4_nav_state_name)
 
     keep = ok
     stats["state_messages"] = n
@@ -215,7 +220,7 @@ def read_ulog(path: str | Path, *, progress: ProgressFn | None = None) -> LogDat
         est_r = np.stack([es.col(c) for c in cols], axis=1)
     if progress is not None:
         progress(1.0)
-    return build_logdata(
+    data = build_logdata(
         arrays,
         in_air=None if in_air is None else in_air[keep],
         armed=None if armed is None else armed[keep],
@@ -223,3 +228,5 @@ def read_ulog(path: str | Path, *, progress: ProgressFn | None = None) -> LogDat
         t0_unix_s=start_us * 1e-6, source=path, kind="ulog", autopilot="px4", notes=notes,
         missing=None, vehicle_type=rec.vehicle_type, state_stream=STATE_TOPIC,
     )
+    data.flight_modes = modes.changes
+    return data

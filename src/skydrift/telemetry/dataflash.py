@@ -35,6 +35,7 @@ FIELDS = {
     "RCOU": ("C1", "C2", "C3", "C4"),
     "IMU": ("GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ"),
     "EV": ("Id",),
+    "MODE": ("Mode",),
 }
 TYPES = tuple(FIELDS) + ("PARM", "MSG")
 _MAX_TIME_US = 1 << 62  # a damaged TimeUS beyond this cannot be a boot time (and would overflow int64)

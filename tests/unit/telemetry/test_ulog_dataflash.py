@@ -152,3 +152,22 @@ def test_damaged_dataflash_copies(shared_data, tmp_path):
     d2 = read_log(flipped)
     d2.samples.validate()
     assert len(d2.all_samples) > 0.5 * len(full.all_samples)
+
+
+def test_ulog_flight_modes_follow_vehicle_status_nav_state():
+    # sample_px4_events: PX4 SITL auto take-off, loiter, return (nav_state 17 -> 4 -> 5 -> 4)
+    names = [m for _, m in read_log(SAMPLE).flight_modes]
+    assert names[:5] == ["LOITER", "TAKEOFF", "LOITER", "RTL", "LOITER"]
+    # the Pixhawk 1 log (PX4 v1.9) flies a mission and returns (nav_state 3 -> 5)
+    old = read_log(OLD).flight_modes
+    assert [m for _, m in old] == ["MISSION", "RTL"]
+    times = [t for t, _ in old]
+    assert times == sorted(times) and 0.0 < times[0] < times[1]
+
+
+def test_dataflash_flight_modes_from_the_mode_message(shared_data):
+    # SOURCES.md: every prop-damage flight is PosHold (mode 16) for its whole duration
+    p = shared_data / "real" / "ardupilot_cuav_quad_prop_damage" / "good_prop_hover_1.BIN"
+    if not p.exists():
+        pytest.skip("prop-damage logs not in the shared data")
+    assert [m for _, m in read_log(p).flight_modes] == ["POSHOLD"]
