@@ -1,6 +1,8 @@
-"""MAVLink frames for the link tests, encoded by pymavlink (the reference)."""
+"""MAVLink frames for the link tests, encoded and decoded by pymavlink (the reference)."""
 
 from __future__ import annotations
+
+import socket
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -25,3 +27,14 @@ def heartbeat(sysid: int = 1, compid: int = 1, seq: int = 0, mav_type=mavlink2.M
 
 def attitude(k: int, sysid: int = 1, seq: int = 0, **kw) -> bytes:
     return pack(mavlink2.MAVLink_attitude_message(k, 0.01 * k, 0.0, 0.0, 0.0, 0.0, 0.0), sysid, 1, seq, **kw)
+
+
+def recv_all(sock: socket.socket) -> list:
+    """Every MAVLink message that arrives on ``sock`` until its timeout, decoded by pymavlink."""
+    parser = mavlink2.MAVLink(None)
+    out = []
+    while True:
+        try:
+            out += parser.parse_buffer(sock.recv(4096)) or []
+        except socket.timeout:
+            return out

@@ -2,21 +2,9 @@
 
 from __future__ import annotations
 
-import socket
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from linkframes import recv_all
 
 from skydrift.telemetry.link import MavlinkLink
-
-
-def _recv_all(sock) -> list:
-    parser = mavlink2.MAVLink(None)
-    out = []
-    while True:
-        try:
-            out += parser.parse_buffer(sock.recv(4096)) or []
-        except socket.timeout:
-            return out
 
 
 def test_udpout_alert_output_sends_with_the_monitor_id_or_as_the_vehicle(udp_socket):
@@ -28,7 +16,7 @@ def test_udpout_alert_output_sends_with_the_monitor_id_or_as_the_vehicle(udp_soc
         assert out.send_statustext("skydrift: as the vehicle", 4, as_system=7)
         assert not out.send_statustext("bad id", 4, as_system=0)  # refused, counted
         assert out.stats.sends_refused == 1
-    got = _recv_all(gcs)
+    got = recv_all(gcs)
     assert [(m.get_srcSystem(), m.get_srcComponent(), m.get_seq(), m.severity, m.text) for m in got] == [
         (255, 191, 0, 4, "skydrift: one"),
         (255, 191, 1, 2, "skydrift: two"),

@@ -8,7 +8,7 @@ import socket
 import time
 
 import pytest
-from linkframes import attitude, heartbeat
+from linkframes import attitude, heartbeat, recv_all
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from skydrift.errors import TelemetryError
@@ -24,16 +24,6 @@ def _drain(link, want, timeout_s=3.0):
     while len(got) < want and time.monotonic() < deadline:
         got += link.recv(timeout_s=0.05)
     return got
-
-
-def _recv_all(sock) -> list:
-    parser = mavlink2.MAVLink(None)
-    out = []
-    while True:
-        try:
-            out += parser.parse_buffer(sock.recv(4096)) or []
-        except socket.timeout:
-            return out
 
 
 def test_each_datagram_keeps_its_sender_and_a_cut_frame_never_joins_another_sender(udp_socket):
@@ -81,9 +71,9 @@ def test_replies_go_to_the_vehicle_only_with_the_monitor_identity(udp_socket):
     assert link.request_streams(77, 1, ["ATTITUDE"], 50.0) == []  # never heard from sysid 77
     assert link.request_streams(255, 190, ["ATTITUDE"], 50.0) == []  # a GCS heartbeat is not a vehicle's
     assert not link.request_message_interval(1, 1, 30, 0.0)  # interval -1 would disable the stream
-    sent = _recv_all(vehicle)
+    sent = recv_all(vehicle)
     link.close()
-    assert _recv_all(stranger) == []
+    assert recv_all(stranger) == []
     assert [m.get_type() for m in sent] == ["STATUSTEXT", "COMMAND_LONG", "COMMAND_LONG"]
     assert {(m.get_srcSystem(), m.get_srcComponent()) for m in sent} == {(255, 191)}
     assert [m.get_seq() for m in sent] == [0, 1, 2]
@@ -100,7 +90,7 @@ def test_a_second_source_claiming_the_vehicle_does_not_take_the_replies(udp_sock
     assert link.stats.heartbeat_conflicts == 1 and link.vehicle_source(1) == vehicle.getsockname()
     link.request_streams(1, 1, ["ATTITUDE"], 10.0)
     link.close()
-    assert _recv_all(rogue) == [] and len(_recv_all(vehicle)) == 1
+    assert recv_all(rogue) == [] and len(recv_all(vehicle)) == 1
 
 
 def test_binding_a_taken_port_fails_clearly_unless_sharing_is_asked(free_udp_port):
@@ -159,7 +149,7 @@ def test_read_only_udpin_sends_nothing_even_to_the_vehicle(udp_socket):
     link.wait_heartbeat(timeout_s=3.0)
     assert link.request_streams(1, 1, ["ATTITUDE"], 50.0) == [] and not link.send_statustext("x")
     link.close()
-    assert _recv_all(vehicle) == [] and link.stats.messages_sent == 0
+    assert recv_all(vehicle) == [] and link.stats.messages_sent == 0
 
 
 def test_kernel_drops_are_read_from_the_socket(udp_socket):
@@ -268,4 +258,4 @@ def test_an_implausible_heartbeat_does_not_make_a_vehicle(udp_socket):
     assert len(_drain(link, len(junk_like))) == len(junk_like)
     assert all(link.request_streams(100 + k, 1, ["ATTITUDE"], 10.0) == [] for k in range(len(junk_like)))
     link.close()
-    assert _recv_all(flood) == []
+    assert recv_all(flood) == []
