@@ -26,8 +26,8 @@ from datetime import datetime, timezone
 import numpy as np
 
 from . import __version__, regime, sequential
-from .consistency import (DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals, motor_torque_fraction,
-                          timing_residuals)
+from .consistency import (DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals, mask_group_residual,
+                          motor_torque_fraction, timing_residuals)
 from .timing import IntervalModel, fit_interval_model
 from .detector import StabilityDriftDetector
 from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
@@ -374,18 +374,15 @@ def _mean_offset(fractions: list[np.ndarray]) -> tuple[float, float, float] | No
 def _refolded(prep, flight: SampleArrays, params, interval_model: IntervalModel | None,
               motor_offset: tuple[float, float, float] | None):
     """``prep`` (group residuals, features, segments) with its timing and motor-balance residuals
-    recomputed under a fold's interval distribution and motor offset (same masking as
-    ``consistency.group_residuals``: 0 where a valid transition lacks the input, NaN elsewhere)."""
+    recomputed under a fold's interval distribution and motor offset (masked as
+    ``consistency.group_residuals`` masks them)."""
     gr, phi, sg = prep
     res = dict(gr.residuals)
     if interval_model is not None and gr.present.get("timing", False):
-        res["timing"] = timing_residuals(flight, interval_model)
+        res["timing"] = mask_group_residual(timing_residuals(flight, interval_model), gr.valid)
     if motor_offset is not None and gr.present.get("motor_balance", False):
-        res["motor_balance"] = motor_torque_fraction(flight.motors, params) - np.asarray(motor_offset)
-    for g in ("timing", "motor_balance"):
-        r = res[g]
-        fin = np.isfinite(r).all(axis=1)
-        res[g] = np.where(gr.valid[:, None] & fin[:, None], r, np.where(gr.valid[:, None], 0.0, np.nan))
+        res["motor_balance"] = mask_group_residual(motor_torque_fraction(flight.motors, params) - np.asarray(motor_offset),
+                                                   gr.valid)
     return replace(gr, residuals=res), phi, sg
 
 

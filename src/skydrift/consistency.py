@@ -186,8 +186,7 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
         present[g] = bool((fin & valid).sum() >= PRESENT_FRACTION * nv) if g in EXTRA_GROUPS else True
         miss = valid & ~fin
         missing[g] = miss if present[g] else np.zeros(n, dtype=bool)
-        r = np.where(valid[:, None] & fin[:, None], r, np.where(valid[:, None], 0.0, np.nan))
-        res[g] = r
+        res[g] = mask_group_residual(r, valid)
     corr = np.zeros(n, dtype=bool)
     rc = samples.est_reset_count
     if np.isfinite(rc).any():
@@ -200,6 +199,14 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     for g in ("kinematics", "velocity"):
         res[g] = np.where(corr[:, None], 0.0, res[g])
     return GroupResiduals(residuals=res, valid=valid, present=present, missing=missing, corrections=corr)
+
+
+def mask_group_residual(residual: Array, valid: NDArray[np.bool_]) -> Array:
+    """A group's (N, d) residuals as the detector scores them: a valid transition whose input is
+    missing (any non-finite component) is neutral (0), an invalid transition is NaN."""
+    fin = np.isfinite(residual).all(axis=1)[:, None]
+    v = np.asarray(valid, dtype=bool)[:, None]
+    return np.where(v & fin, residual, np.where(v, 0.0, np.nan))
 
 
 def motor_torque_fraction(motors: Array, params: ModelParams) -> Array:
