@@ -171,7 +171,7 @@ class CascadeController:
         if sxy > vmax_xy:
             vsx *= vmax_xy / sxy
             vsy *= vmax_xy / sxy
-        vsz = _clip(vsz, vmax_z)
+        vsz = vmax_z if vsz > vmax_z else (-vmax_z if vsz < -vmax_z else vsz)  # _clip, inlined (as below)
         # -- velocity PID -> acceleration setpoint
         vx, vy, vz = est.vx, est.vy, est.vz
         vp = self._v_prev if self._v_prev is not None else (vx, vy, vz)
@@ -184,9 +184,12 @@ class CascadeController:
         self._v_prev = (vx, vy, vz)
         ex, ey, ez = vsx - vx, vsy - vy, vsz - vz
         iv = self.int_v
-        iv[0] = _clip(iv[0] + vix * ex * dt, vlim)
-        iv[1] = _clip(iv[1] + viy * ey * dt, vlim)
-        iv[2] = _clip(iv[2] + viz * ez * dt, vlim)
+        c = iv[0] + vix * ex * dt
+        iv[0] = vlim if c > vlim else (-vlim if c < -vlim else c)
+        c = iv[1] + viy * ey * dt
+        iv[1] = vlim if c > vlim else (-vlim if c < -vlim else c)
+        c = iv[2] + viz * ez * dt
+        iv[2] = vlim if c > vlim else (-vlim if c < -vlim else c)
         # D on the measured acceleration relative to the feed-forward (damps without fighting it)
         ax = ref_acc[0] + vpx * ex + iv[0] - vdx * (vd[0] - ref_acc[0])
         ay = ref_acc[1] + vpy * ey + iv[1] - vdy * (vd[1] - ref_acc[1])
@@ -226,9 +229,12 @@ class CascadeController:
         eyq = qw * qsy + qx * qsz - qy * qsw - qz * qsx
         ezq = qw * qsz - qx * qsy + qy * qsx - qz * qsw
         sgn = 2.0 if ew >= 0.0 else -2.0
-        rsx = _clip(apx * sgn * exq, rmx)
-        rsy = _clip(apy * sgn * eyq, rmy)
-        rsz = _clip(apz * sgn * ezq, rmz)
+        c = apx * sgn * exq
+        rsx = rmx if c > rmx else (-rmx if c < -rmx else c)
+        c = apy * sgn * eyq
+        rsy = rmy if c > rmy else (-rmy if c < -rmy else c)
+        c = apz * sgn * ezq
+        rsz = rmz if c > rmz else (-rmz if c < -rmz else c)
         self.rate_sp = (rsx, rsy, rsz)
         # -- rate PID -> angular acceleration -> torque
         wx, wy, wz = est.wx, est.wy, est.wz
@@ -236,9 +242,12 @@ class CascadeController:
         self._w_prev = (wx, wy, wz)
         ir = self.int_r
         erx, ery, erz = rsx - wx, rsy - wy, rsz - wz
-        ir[0] = _clip(ir[0] + rix * erx * dt, rlim)
-        ir[1] = _clip(ir[1] + riy * ery * dt, rlim)
-        ir[2] = _clip(ir[2] + riz * erz * dt, rlim)
+        c = ir[0] + rix * erx * dt
+        ir[0] = rlim if c > rlim else (-rlim if c < -rlim else c)
+        c = ir[1] + riy * ery * dt
+        ir[1] = rlim if c > rlim else (-rlim if c < -rlim else c)
+        c = ir[2] + riz * erz * dt
+        ir[2] = rlim if c > rlim else (-rlim if c < -rlim else c)
         alx = rpx * erx + ir[0] - rdx * (wx - wp[0]) / dt
         aly = rpy * ery + ir[1] - rdy * (wy - wp[1]) / dt
         alz = rpz * erz + ir[2] - rdz * (wz - wp[2]) / dt

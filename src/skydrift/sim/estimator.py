@@ -210,9 +210,14 @@ class ComplementaryEstimator:
         fy = accel_frd_m_s2[1] - self.bay
         fz = accel_frd_m_s2[2] - self.baz
         self.ax, self.ay, self.az = fx, fy, fz
-        fnx = (1 - 2 * (qy * qy + qz * qz)) * fx + 2 * (qx * qy - qw * qz) * fy + 2 * (qx * qz + qw * qy) * fz
-        fny = 2 * (qx * qy + qw * qz) * fx + (1 - 2 * (qx * qx + qz * qz)) * fy + 2 * (qy * qz - qw * qx) * fz
-        fnz = 2 * (qx * qz - qw * qy) * fx + 2 * (qy * qz + qw * qx) * fy + (1 - 2 * (qx * qx + qy * qy)) * fz
+        # R_nb f from doubled products (x2 = 2 qx, ...): scaling by 2 is exact, so this is bit for bit
+        # (1 - 2 (qy^2 + qz^2)) fx + 2 (qx qy - qw qz) fy + ... with fewer operations
+        x2, y2, z2 = qx + qx, qy + qy, qz + qz
+        xx, yy, zz, xy, xz, yz = qx * x2, qy * y2, qz * z2, qx * y2, qx * z2, qy * z2
+        wxx, wyy, wzz = qw * x2, qw * y2, qw * z2
+        fnx = (1 - (yy + zz)) * fx + (xy - wzz) * fy + (xz + wyy) * fz
+        fny = (xy + wzz) * fx + (1 - (xx + zz)) * fy + (yz - wxx) * fz
+        fnz = (xz - wyy) * fx + (yz + wxx) * fy + (1 - (xx + yy)) * fz
         s = self._fn_sum
         s[0] += fnx
         s[1] += fny

@@ -15,6 +15,8 @@ microseconds so that files are identical for identical seeds.
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import math
 from dataclasses import dataclass, field, replace
@@ -251,6 +253,25 @@ def write_truth_csv(flight: SimulatedFlight, path: str | Path) -> None:
         path.write_bytes(raw)
 
 
+@contextlib.contextmanager
+def _no_cyclic_gc() -> Iterator[None]:
+    """Pause the cyclic garbage collector (restored afterwards, also on error).
+
+    The control loop allocates only short-lived floats and small tuples, which reference
+    counting frees; but each allocation counts towards the collector's thresholds, and its
+    passes over the flight's long per-step lists (wind, sensor errors, reference) cost about
+    a tenth of a simulation.  A cycle made meanwhile (none is known) is collected once the
+    collector runs again.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+
+
 def _rng_streams(seed: int | np.random.Generator) -> dict[str, np.random.Generator]:
     """Independent generators per part, so an attack never changes the sensor noise of a seed."""
     if isinstance(seed, np.random.Generator):
@@ -410,100 +431,101 @@ def simulate(
     update = ctrl.update
     prog_every = max(1, n_ticks // 100)
     boot0_ms_us = int(round(cfg.boot_time_s * 1e6))
-    for j in range(n_ticks):
-        # -- IMU sample of the last control interval (mean of the physics steps) + errors/attacks
-        aa = acc_add[j]
-        ga = gyr_add[j]
-        fx, fy, fz = fsx / n_sub, fsy / n_sub, fsz / n_sub
-        if has_scale:
-            sc = scale_l[j]
-            fx, fy, fz = fx * sc[0], fy * sc[1], fz * sc[2]
-        gx, gy, gz = wsx / n_sub + ga[0], wsy / n_sub + ga[1], wsz / n_sub + ga[2]
-        ax, ay, az = fx + aa[0], fy + aa[1], fz + aa[2]
-        if has_vib:
-            # rotor imbalance: a force turning with the rotor, sampled by the IMU (aliased)
-            wr = veh.rot[vib_motor]
-            vib_phase = (vib_phase + wr * dt_c) % (2.0 * math.pi)
-            va = vib_l[j] * wr * wr / w_hover2
-            ax += va * math.cos(vib_phase)
-            ay += va * math.sin(vib_phase)
-        if runtimes:
-            ax, ay, az = ax + live_acc[0], ay + live_acc[1], az + live_acc[2]
-            gx, gy, gz = gx + live_gyr[0], gy + live_gyr[1], gz + live_gyr[2]
-        predict((gx, gy, gz), (ax, ay, az), dt_c)
-        if j % gps_every == 0:
-            g = j // gps_every
-            pe, ve = gps_pos_add[g], gps_vel_add[g]
-            est.fuse_gps((veh.px + pe[0], veh.py + pe[1], veh.pz + pe[2]),
-                         (veh.vx + ve[0], veh.vy + ve[1], veh.vz + ve[2]), gps_every * dt_c)
-        if j % baro_every == 0:
-            baro_alt = -veh.pz + baro_add[j // baro_every]
-            est.fuse_baro(baro_alt, baro_every * dt_c)
-        if j % head_every == 0:
-            yaw_true = math.atan2(2 * (veh.qw * veh.qz + veh.qx * veh.qy), 1 - 2 * (veh.qy * veh.qy + veh.qz * veh.qz))
-            est.fuse_heading(yaw_true + head_add[j // head_every], head_every * dt_c)
-        # -- control update (possibly delayed by the timing attack)
-        if apply_at >= 0 and k >= apply_at:  # a delayed output due now reaches the motors first
-            motors = pending
-            apply_at = -1
-        if not has_jitter:
-            update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
-            motors = ctrl.motors
-        elif k < busy_until:
-            n_skipped += 1
-        else:
-            update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
-            d = delay_steps[j]
-            if d > 0:
-                pending = ctrl.motors
-                apply_at = k + d
-                busy_until = k + d
-                n_delayed += 1
-            else:
-                motors = ctrl.motors
-        # -- telemetry frame (50 Hz), after the control update, before the physics step
-        if j >= n_warm and (j - n_warm) % telem_every == 0:
-            row = [
-                j, est.px, est.py, est.pz, est.vx, est.vy, est.vz, est.qw, est.qx, est.qy, est.qz,
-                est.wx, est.wy, est.wz, ctrl.thrust_sp, *ctrl.rate_sp, *ctrl.q_sp, *motors,
-                veh.px, veh.py, veh.pz, veh.vx, veh.vy, veh.vz, veh.qw, veh.qx, veh.qy, veh.qz,
-                veh.wx, veh.wy, veh.wz, *veh.rot, ax, ay, az, baro_alt,
-                est.bax, est.bay, est.baz, est.bgx, est.bgy, est.bgz, gx, gy, gz,
-                est.reset_count, est.flags, veh.voltage_v, veh.current_a,
-            ]
-            frames_rows.append(row)
-            if (j - n_warm) % status_every == 0:
-                r = est.ratios
-                status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"],
-                                    r["hagl_ratio"], r["tas_ratio"], est.flags])
-                status_resets = est.reset_count
+    with _no_cyclic_gc():  # the loop makes only short-lived objects; see _no_cyclic_gc
+        for j in range(n_ticks):
+            # -- IMU sample of the last control interval (mean of the physics steps) + errors/attacks
+            aa = acc_add[j]
+            ga = gyr_add[j]
+            fx, fy, fz = fsx / n_sub, fsy / n_sub, fsz / n_sub
+            if has_scale:
+                sc = scale_l[j]
+                fx, fy, fz = fx * sc[0], fy * sc[1], fz * sc[2]
+            gx, gy, gz = wsx / n_sub + ga[0], wsy / n_sub + ga[1], wsz / n_sub + ga[2]
+            ax, ay, az = fx + aa[0], fy + aa[1], fz + aa[2]
+            if has_vib:
+                # rotor imbalance: a force turning with the rotor, sampled by the IMU (aliased)
+                wr = veh.rot[vib_motor]
+                vib_phase = (vib_phase + wr * dt_c) % (2.0 * math.pi)
+                va = vib_l[j] * wr * wr / w_hover2
+                ax += va * math.cos(vib_phase)
+                ay += va * math.sin(vib_phase)
             if runtimes:
-                smp = _frame_sample(row, float(t_tick[j]), boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
-                                    status_rows[-1][7], status_resets)
-                for rt in runtimes:
-                    rt.observe(smp)
-                live_acc = [sum(rt.accel_bias[i] for rt in runtimes) for i in range(3)]
-                live_gyr = [sum(rt.gyro_bias[i] for rt in runtimes) for i in range(3)]
-        if runtimes:  # what the closed-loop attackers injected, for the ground truth
-            live_mag[j] = sum(rt.magnitude for rt in runtimes)
-            atk_acc[j] += live_acc
-            atk_gyr[j] += live_gyr
-        # -- physics (a delayed output may reach the motors between two physics steps)
-        if has_eff:
-            veh.efficiency = eff_l[j]
-        if apply_at < 0 or apply_at >= k + n_sub:
-            fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, n_sub)
-        else:
-            m1 = apply_at - k
-            fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, m1)
-            motors = pending
-            apply_at = -1
-            f2 = advance(motors, dt_p, wind_l, k + m1, n_sub - m1)
-            fsx, fsy, fsz = fsx + f2[0], fsy + f2[1], fsz + f2[2]
-            wsx, wsy, wsz = wsx + f2[3], wsy + f2[4], wsz + f2[5]
-        k += n_sub
-        if progress is not None and j % prog_every == 0:
-            progress(j / n_ticks)
+                ax, ay, az = ax + live_acc[0], ay + live_acc[1], az + live_acc[2]
+                gx, gy, gz = gx + live_gyr[0], gy + live_gyr[1], gz + live_gyr[2]
+            predict((gx, gy, gz), (ax, ay, az), dt_c)
+            if j % gps_every == 0:
+                g = j // gps_every
+                pe, ve = gps_pos_add[g], gps_vel_add[g]
+                est.fuse_gps((veh.px + pe[0], veh.py + pe[1], veh.pz + pe[2]),
+                             (veh.vx + ve[0], veh.vy + ve[1], veh.vz + ve[2]), gps_every * dt_c)
+            if j % baro_every == 0:
+                baro_alt = -veh.pz + baro_add[j // baro_every]
+                est.fuse_baro(baro_alt, baro_every * dt_c)
+            if j % head_every == 0:
+                yaw_true = math.atan2(2 * (veh.qw * veh.qz + veh.qx * veh.qy), 1 - 2 * (veh.qy * veh.qy + veh.qz * veh.qz))
+                est.fuse_heading(yaw_true + head_add[j // head_every], head_every * dt_c)
+            # -- control update (possibly delayed by the timing attack)
+            if apply_at >= 0 and k >= apply_at:  # a delayed output due now reaches the motors first
+                motors = pending
+                apply_at = -1
+            if not has_jitter:
+                update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
+                motors = ctrl.motors
+            elif k < busy_until:
+                n_skipped += 1
+            else:
+                update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
+                d = delay_steps[j]
+                if d > 0:
+                    pending = ctrl.motors
+                    apply_at = k + d
+                    busy_until = k + d
+                    n_delayed += 1
+                else:
+                    motors = ctrl.motors
+            # -- telemetry frame (50 Hz), after the control update, before the physics step
+            if j >= n_warm and (j - n_warm) % telem_every == 0:
+                row = [
+                    j, est.px, est.py, est.pz, est.vx, est.vy, est.vz, est.qw, est.qx, est.qy, est.qz,
+                    est.wx, est.wy, est.wz, ctrl.thrust_sp, *ctrl.rate_sp, *ctrl.q_sp, *motors,
+                    veh.px, veh.py, veh.pz, veh.vx, veh.vy, veh.vz, veh.qw, veh.qx, veh.qy, veh.qz,
+                    veh.wx, veh.wy, veh.wz, *veh.rot, ax, ay, az, baro_alt,
+                    est.bax, est.bay, est.baz, est.bgx, est.bgy, est.bgz, gx, gy, gz,
+                    est.reset_count, est.flags, veh.voltage_v, veh.current_a,
+                ]
+                frames_rows.append(row)
+                if (j - n_warm) % status_every == 0:
+                    r = est.ratios
+                    status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"],
+                                        r["hagl_ratio"], r["tas_ratio"], est.flags])
+                    status_resets = est.reset_count
+                if runtimes:
+                    smp = _frame_sample(row, float(t_tick[j]), boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
+                                        status_rows[-1][7], status_resets)
+                    for rt in runtimes:
+                        rt.observe(smp)
+                    live_acc = [sum(rt.accel_bias[i] for rt in runtimes) for i in range(3)]
+                    live_gyr = [sum(rt.gyro_bias[i] for rt in runtimes) for i in range(3)]
+            if runtimes:  # what the closed-loop attackers injected, for the ground truth
+                live_mag[j] = sum(rt.magnitude for rt in runtimes)
+                atk_acc[j] += live_acc
+                atk_gyr[j] += live_gyr
+            # -- physics (a delayed output may reach the motors between two physics steps)
+            if has_eff:
+                veh.efficiency = eff_l[j]
+            if apply_at < 0 or apply_at >= k + n_sub:
+                fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, n_sub)
+            else:
+                m1 = apply_at - k
+                fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, m1)
+                motors = pending
+                apply_at = -1
+                f2 = advance(motors, dt_p, wind_l, k + m1, n_sub - m1)
+                fsx, fsy, fsz = fsx + f2[0], fsy + f2[1], fsz + f2[2]
+                wsx, wsy, wsz = wsx + f2[3], wsy + f2[4], wsz + f2[5]
+            k += n_sub
+            if progress is not None and j % prog_every == 0:
+                progress(j / n_ticks)
     if progress is not None:
         progress(1.0)
 

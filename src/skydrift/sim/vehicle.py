@@ -381,9 +381,14 @@ class Quadrotor:
             tau_y = lx * (t1 - t2 + t3 - t4)
             tau_z = km1 * w12 + km2 * w22 - km3 * w32 - km4 * w42
 
-            r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
-            r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
-            r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
+            # R_nb from the doubled products: scaling by 2 is exact in binary floating point, so
+            # these are bit for bit 1 - 2 (qy^2 + qz^2), 2 (qx qy - qw qz), ... with fewer operations
+            x2, y2, z2 = qx + qx, qy + qy, qz + qz
+            xx, yy, zz, xy, xz, yz = qx * x2, qy * y2, qz * z2, qx * y2, qx * z2, qy * z2
+            wxx, wyy, wzz = qw * x2, qw * y2, qw * z2
+            r00 = 1 - (yy + zz); r01 = xy - wzz; r02 = xz + wyy
+            r10 = xy + wzz; r11 = 1 - (xx + zz); r12 = yz - wxx
+            r20 = xz - wyy; r21 = yz + wxx; r22 = 1 - (xx + yy)
             wn = winds[k]
             ax_n, ay_n, az_n = vx - wn[0], vy - wn[1], vz - wn[2]
             # air velocity in body axes (R^T v)
@@ -394,8 +399,9 @@ class Quadrotor:
             wsum = w1 + w2 + w3 + w4
             krd = krd0 * wsum
             # blade flapping tilts the discs away from the in-plane wind: nose-up in forward flight
-            tau_x -= kbf * wsum * vb
-            tau_y += kbf * wsum * ub
+            kfw = kbf * wsum
+            tau_x -= kfw * vb
+            tau_y += kfw * ub
             fx = (-krd * ub - cbx * speed * ub) / m
             fy = (-krd * vb - cby * speed * vb) / m
             fz = (-thrust - cbz * speed * wb) / m
@@ -444,7 +450,9 @@ class Quadrotor:
         if k_p > 0.0 and n > 0:
             # battery: current of the (last) thrust, voltage sag, charge drawn over the call
             power = thrust**1.5 * k_p
-            v_oc = self.params.battery_open_circuit_v(self.soc)
+            soc = self.soc  # battery_open_circuit_v, inlined (a method call per control cycle)
+            soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
+            v_oc = v_full * (3.5 + 0.7 * soc) / 4.2
             v = v_oc
             for _ in range(3):  # I = P / V with V = V_oc - R I: a few fixed-point steps converge
                 v = v_oc - r_int * power / v
