@@ -272,6 +272,17 @@ def value_at(t_s: ArrayLike, signal: ArrayLike, t_query_s: float) -> float:
     return float(np.interp(t_query_s, t, x))
 
 
+def warned_first(t_alarm_s: float, others_t_alarm_s: Sequence[float]) -> bool:
+    """Whether a warning at ``t_alarm_s`` came strictly before every other detector's (s).
+
+    A detector that never warned (``nan``) is beaten by any warning; a run the first one did not
+    warn in is never won; a tie is not a win.
+    """
+    if not np.isfinite(t_alarm_s):
+        return False
+    return all(not np.isfinite(o) or t_alarm_s < o for o in others_t_alarm_s)
+
+
 def false_alarm_rate_per_hour(n_alarms: int, flight_time_s: float) -> float:
     """False alarms per flight hour; ``nan`` with no flight time."""
     return float(n_alarms) / (flight_time_s / 3600.0) if flight_time_s > 0 else float("nan")

@@ -1,12 +1,15 @@
 """The evaluation protocol: which flights are simulated, with which seeds and attacks.
 
-It follows the paper's Experimental Setup: hover, slow translation and square
-waypoint tracking, each flown nominally and under each degradation attack, plus
-aggressive healthy maneuvers. Nominal flights of the three paper scenarios are split
-into a *calibration* part (the only data the threshold and the baseline levels are
-learned from) and a *held-out* part used only to count false warnings; aggressive
-flights are all held out. Attack runs cover IMU bias drift (accelerometer and
-gyroscope) and control-loop timing jitter at several intensities and seeds.
+It follows the paper's Experimental Setup (hover, slow translation and square waypoint
+tracking, each flown nominally and under each degradation attack, plus aggressive healthy
+maneuvers) and widens the nominal part to the regimes the detector must live with (issues 9
+and 12): every scenario, the aggressive one included, is flown in the default light
+turbulence and in gusty wind (``WIND_CONDITIONS``).  Each such *regime* has its own
+*calibration* flights (the only data the threshold and the baseline levels are learned
+from, so the calibration covers every regime the scored flights fly) and *held-out*
+flights, used only to count false warnings.  Attack runs cover IMU bias drift
+(accelerometer and gyroscope) and control-loop timing jitter at several intensities and
+seeds, in the paper's scenarios and the default wind.
 
 Every run gets its own seed derived from the protocol seed and the run id, so a run
 is the same flight whatever the run list around it or the number of workers.
@@ -20,11 +23,37 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["RunSpec", "Protocol", "build_protocol", "PAPER_SCENARIOS", "ALL_SCENARIOS", "run_seed"]
+__all__ = ["RunSpec", "Protocol", "build_protocol", "PAPER_SCENARIOS", "ALL_SCENARIOS", "WIND_CONDITIONS", "NOMINAL_REGIMES",
+           "QUICK_REGIMES", "run_seed", "wind_model"]
 
 PAPER_SCENARIOS: tuple[str, ...] = ("hover", "slow", "square")
 """The three flight scenarios of the paper (Experimental Setup, D)."""
 ALL_SCENARIOS: tuple[str, ...] = PAPER_SCENARIOS + ("aggressive",)
+
+WIND_CONDITIONS: dict[str, dict[str, Any]] = {
+    # the simulator's default: light turbulence (0.3 m/s), no mean wind, no gusts
+    "default": {},
+    # a breezy day: 3 m/s mean wind from the west, turbulence 0.6 m/s, 1 - cos gusts of up to
+    # 4 m/s lasting 2 s about every 10 s (chosen as moderate weather for a 2 kg quadrotor, not by
+    # looking at any detector)
+    "gusty": {"mean_ned_m_s": (0.0, 3.0, 0.0), "turbulence_m_s": 0.6, "gust_m_s": 4.0, "gust_rate_hz": 0.1,
+              "gust_duration_s": 2.0},
+}
+"""Named wind conditions of the protocol: ``skydrift.sim.WindModel`` arguments."""
+
+NOMINAL_REGIMES: tuple[tuple[str, str], ...] = tuple((sc, w) for w in WIND_CONDITIONS for sc in ALL_SCENARIOS)
+"""(scenario, wind) pairs flown nominally in the full protocol: each calibrates and is scored."""
+QUICK_REGIMES: tuple[tuple[str, str], ...] = tuple((sc, "default") for sc in ALL_SCENARIOS) + (("square", "gusty"),)
+"""The regimes of the quick protocol."""
+
+
+def wind_model(name: str):
+    """The ``skydrift.sim.WindModel`` of a named wind condition (``WIND_CONDITIONS``)."""
+    from ..sim.wind import WindModel  # the protocol module itself stays free of the simulator
+
+    if name not in WIND_CONDITIONS:
+        raise ValueError(f"unknown wind condition {name!r} (known: {', '.join(WIND_CONDITIONS)})")
+    return WindModel(**WIND_CONDITIONS[name])
 
 # Attack intensities, weakest first, as ``skydrift.attacks`` constructor arguments (onset
 # added per run). Bias ramps: growth of the injected offset on the body x axis after onset
@@ -71,9 +100,12 @@ class RunSpec:
     variant : str
         Attack variant label (``accel``/``gyro`` for bias drift, ``jitter``), ``""`` if nominal.
     envelope_calibration : bool
-        An aggressive flight that the secondary "envelope" calibration (calibration
-        flights + some aggressive ones) learns from; the primary calibration never
-        sees it, so it stays held out there.
+        A flight that only a secondary "envelope" calibration (the calibration flights
+        plus these) learns from; the primary calibration never sees it, so it stays held
+        out there.  ``build_protocol`` makes none (every regime calibrates in the primary
+        calibration); hand-made protocols may use it.
+    wind : str
+        Wind condition (``WIND_CONDITIONS``).
     """
 
     run_id: str
@@ -86,10 +118,16 @@ class RunSpec:
     intensity: int = -1
     variant: str = ""
     envelope_calibration: bool = False
+    wind: str = "default"
 
     @property
     def is_nominal(self) -> bool:
         return self.attack is None
+
+    @property
+    def regime(self) -> str:
+        """Scenario and wind as reports group runs: ``"square"``, ``"square+gusty"``."""
+        return self.scenario if self.wind == "default" else f"{self.scenario}+{self.wind}"
 
     @property
     def onset_s(self) -> float:
@@ -142,15 +180,14 @@ def build_protocol(
     seed: int = 0,
     n_nominal: int | None = None,
     n_calibration: int | None = None,
-    n_aggressive: int | None = None,
-    n_aggressive_calibration: int | None = None,
+    regimes: tuple[tuple[str, str], ...] | None = None,
     n_attack_seeds: int | None = None,
     nominal_duration_s: float | None = None,
     attack_duration_s: float | None = None,
     onset_s: float | None = None,
     n_adaptive_seeds: int | None = None,
 ) -> Protocol:
-    """The paper's protocol (``quick=False``) or a small version for tests (``quick=True``).
+    """The full protocol (``quick=False``) or a small version for tests (``quick=True``).
 
     Parameters
     ----------
@@ -159,13 +196,13 @@ def build_protocol(
     seed : int
         Protocol seed; every run's seed derives from it and the run id.
     n_nominal : int
-        Nominal runs per paper scenario (default 20; quick 3).
+        Nominal runs per regime (default 17; quick 2).
     n_calibration : int
-        Of those, how many form the calibration part (default 8; quick 2).
-    n_aggressive : int
-        Aggressive healthy runs, all held out (default 20; quick 1).
-    n_aggressive_calibration : int
-        Of those, how many the secondary envelope calibration learns from (default 8; quick 0).
+        Of those, how many form the calibration part (default 4; quick 1); the rest are held out.
+        With the defaults: 8 regimes, 32 calibration and 104 held-out nominal flights.
+    regimes : tuple of (scenario, wind)
+        Nominal regimes (default ``NOMINAL_REGIMES``: every scenario in every wind condition;
+        quick ``QUICK_REGIMES``).
     n_attack_seeds : int
         Seeds per scenario x attack variant x intensity (default 3; quick 1).
     nominal_duration_s, attack_duration_s : float
@@ -177,12 +214,14 @@ def build_protocol(
         (default 2 over all four scenarios; quick 1, square only); 0 = no study.
     """
     onset_s = onset_s if onset_s is not None else (15.0 if quick else 20.0)
-    n_nominal = n_nominal if n_nominal is not None else (3 if quick else 20)
-    n_calibration = n_calibration if n_calibration is not None else (2 if quick else 8)
-    n_aggressive = n_aggressive if n_aggressive is not None else (1 if quick else 20)
-    n_aggressive_calibration = n_aggressive_calibration if n_aggressive_calibration is not None else (0 if quick else 8)
-    if not 0 <= n_aggressive_calibration < max(n_aggressive, 1):
-        raise ValueError(f"need 0 <= n_aggressive_calibration ({n_aggressive_calibration}) < n_aggressive ({n_aggressive})")
+    n_nominal = n_nominal if n_nominal is not None else (2 if quick else 17)
+    n_calibration = n_calibration if n_calibration is not None else (1 if quick else 4)
+    regimes = tuple(regimes) if regimes is not None else (QUICK_REGIMES if quick else NOMINAL_REGIMES)
+    for sc, w in regimes:
+        if sc not in ALL_SCENARIOS or w not in WIND_CONDITIONS:
+            raise ValueError(f"unknown regime ({sc!r}, {w!r}): scenarios {ALL_SCENARIOS}, winds {tuple(WIND_CONDITIONS)}")
+    if len(set(regimes)) != len(regimes) or not regimes:
+        raise ValueError(f"regimes must be distinct and not empty, got {regimes}")
     n_attack_seeds = n_attack_seeds if n_attack_seeds is not None else (1 if quick else 3)
     nominal_duration_s = nominal_duration_s if nominal_duration_s is not None else (30.0 if quick else 60.0)
     attack_duration_s = attack_duration_s if attack_duration_s is not None else (50.0 if quick else 100.0)
@@ -205,15 +244,12 @@ def build_protocol(
         used.add(s)
         runs.append(RunSpec(run_id=run_id, seed=s, **kw))
 
-    for sc in PAPER_SCENARIOS:
+    for sc, wind in regimes:
+        # the default-wind ids are those of earlier releases: the same run ids, the same flights
+        name = sc if wind == "default" else f"{sc}+{wind}"
         for i in range(n_nominal):
             role = "calibration" if i < n_calibration else "heldout"
-            add(f"{sc}/nominal/{i:02d}", scenario=sc, role=role, duration_s=nominal_duration_s)
-    for i in range(n_aggressive):
-        add(
-            f"aggressive/nominal/{i:02d}", scenario="aggressive", role="heldout", duration_s=nominal_duration_s,
-            envelope_calibration=i < n_aggressive_calibration,
-        )
+            add(f"{name}/nominal/{i:02d}", scenario=sc, role=role, duration_s=nominal_duration_s, wind=wind)
 
     # quick: the strongest level of each, so that something happens in a short flight
     bias_levels = {k: (v[2:3] if quick else v) for k, v in IMU_BIAS_LEVELS.items()}
@@ -253,8 +289,8 @@ def build_protocol(
     settings = {
         "n_nominal": n_nominal,
         "n_calibration": n_calibration,
-        "n_aggressive": n_aggressive,
-        "n_aggressive_calibration": n_aggressive_calibration,
+        "regimes": [f"{sc}+{w}" if w != "default" else sc for sc, w in regimes],
+        "wind_conditions": {w: dict(WIND_CONDITIONS[w]) for w in sorted({w for _, w in regimes})},
         "n_attack_seeds": n_attack_seeds,
         "nominal_duration_s": nominal_duration_s,
         "attack_duration_s": attack_duration_s,

@@ -20,11 +20,14 @@ import numpy as np
 
 from . import metrics
 from .adaptive import ATTACKER_TARGET, summarize_adaptive
+from .protocol import PAPER_SCENARIOS
 from .runner import DETECTORS, EvaluationResult, RunScore
 
 __all__ = ["PAPER", "summarize", "write_report", "ATTACKS"]
 
 ATTACKS: tuple[str, ...] = ("imu_bias", "timing_jitter")
+BASELINES: tuple[str, ...] = ("residual", "tracking", "cusum", "ewma")
+"""The baseline detectors that ``earlier_than_every_baseline`` compares each stability-drift rule with."""
 
 PAPER: dict[str, Any] = {
     "nominal_sd_mean": 0.016,
@@ -100,6 +103,21 @@ def _attack_block(scores: Sequence[RunScore], det: str, primary: str, inst_names
     return out
 
 
+def _earlier_than_baselines(attack_runs: Sequence[RunScore], det: str) -> dict[str, Any]:
+    """Attack runs in which ``det`` warned strictly before every baseline (``metrics.warned_first``), overall and per attack."""
+    def block(runs: Sequence[RunScore]) -> dict[str, Any]:
+        runs = [s for s in runs if det in s.detectors]
+        won = [s.run_id for s in runs if metrics.warned_first(
+            s.detectors[det].t_alarm_s, [s.detectors[b].t_alarm_s for b in BASELINES if b in s.detectors])]
+        n = len(runs)
+        return {"runs": n, "earlier_runs": len(won), "fraction": len(won) / n if n else float("nan")}
+
+    out = block(attack_runs)
+    out["baselines"] = [b for b in BASELINES if any(b in s.detectors for s in attack_runs)]
+    out["by_attack"] = {a: block([s for s in attack_runs if s.attack == a]) for a in sorted({s.attack for s in attack_runs})}
+    return out
+
+
 def summarize(result: EvaluationResult) -> dict[str, Any]:
     """The summary dict written as summary.json (see the module docstring for the shape)."""
     ctx = result.context
@@ -142,6 +160,8 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
                     str(lv): _attack_block([s for s in runs if s.intensity == lv], det, primary, inst_names) for lv in levels
                 }
             block["attacks"][att] = ab
+        if det.startswith("stability_drift"):
+            block["earlier_than_every_baseline"] = _earlier_than_baselines(attack_runs, det)
         if det == "stability_drift":
             block["threshold"] = float(getattr(ctx.profile, "threshold", float("nan")))
         elif det in ctx.baselines:
@@ -151,8 +171,9 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
                 block["threshold"] = float("nan")
         detectors[det] = block
 
-    sd_heldout = np.concatenate([s.sd_values for s in nominal if s.scenario != "aggressive"] or [np.zeros(0)])
-    run_means = [s.sd_mean for s in nominal if s.scenario != "aggressive"]
+    # the paper's Fig. 3 statistic: its three scenarios in the default wind (regime names without "+wind")
+    sd_heldout = np.concatenate([s.sd_values for s in nominal if s.scenario in PAPER_SCENARIOS] or [np.zeros(0)])
+    run_means = [s.sd_mean for s in nominal if s.scenario in PAPER_SCENARIOS]
     prof = ctx.profile
     summary = {
         "source": result.source,
@@ -204,8 +225,8 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
     if env is not None:
         e = summarize(env)
         summary["envelope_calibration"] = {
-            "what": "calibrated on the calibration flights plus some aggressive healthy flights; "
-            "scored on every other run (those aggressive flights excluded)",
+            "what": "calibrated on the calibration flights plus the envelope flights (RunSpec.envelope_calibration); "
+            "scored on every other run (the envelope flights excluded)",
             "calibration": e["calibration"],
             "nominal_sd": e["nominal_sd"],
             "protocol": {k: e["protocol"][k] for k in ("calibration_runs", "heldout_nominal_runs", "attack_runs")},
@@ -266,6 +287,14 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
             w.writerow({k: ("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else v) for k, v in r.items()})
 
 
+def _regimes_total(by_regime: dict[str, Any], keep) -> dict[str, int]:
+    """Held-out runs and runs with a false warning summed over the regimes whose name ``keep`` accepts ({} if none)."""
+    blocks = [b for r, b in by_regime.items() if keep(r)]
+    if not blocks:
+        return {}
+    return {"runs": sum(b.get("runs", 0) for b in blocks), "false_alarm_runs": sum(b.get("false_alarm_runs", 0) for b in blocks)}
+
+
 def _claim_cells(detectors: dict[str, Any], nsd: dict[str, Any]) -> list[str]:
     """Our value for each paper claim (same order as ``_CLAIMS``) from one calibration's detectors."""
     sdet = detectors.get("stability_drift", {})
@@ -274,10 +303,13 @@ def _claim_cells(detectors: dict[str, Any], nsd: dict[str, Any]) -> list[str]:
     mean, std = nsd.get("mean"), nsd.get("std")
     cv = (std / mean) if mean and std is not None else None
     cells.append(f"{_fmt(mean, 3)} ± {_fmt(std, 3)} (CV {_fmt(cv)}), {nsd.get('runs')} held-out runs")
-    agg = sdet.get("nominal_by_scenario", {}).get("aggressive", {})
+    nbs = sdet.get("nominal_by_scenario", {})
+    agg = _regimes_total(nbs, lambda r: r.startswith("aggressive"))
+    gust = _regimes_total(nbs, lambda r: "+" in r)
     cells.append(
         f"{sdet.get('false_alarm_runs')} of {sdet.get('nominal_runs')} held-out runs warned "
         f"({_fmt(sdet.get('false_warnings_per_hour'), 1)} /h); aggressive: {agg.get('false_alarm_runs', '–')} of {agg.get('runs', '–')}"
+        + (f"; in gusty wind: {gust['false_alarm_runs']} of {gust['runs']}" if gust else "")
     )
     for a in ATTACKS:
         ab = att.get(a, {})
@@ -319,7 +351,7 @@ def _paper_comparison(summary: dict[str, Any]) -> tuple[list[str], list[str], li
     env = summary.get("envelope_calibration")
     if env:
         cols.append(_claim_cells(env["detectors"], env.get("nominal_sd", {})))
-        header = ["| claim | paper | skydrift (calibrated on hover/slow/square) | skydrift (calibration also covers aggressive flights) |",
+        header = ["| claim | paper | skydrift (primary calibration) | skydrift (calibration also covers the envelope flights) |",
                   "|---|---|---|---|"]
     rows = [f"| {c} | {pv} | " + " | ".join(col[i] for col in cols) + " |" for i, (c, pv) in enumerate(_CLAIMS)]
     notes: list[str] = []
@@ -328,19 +360,23 @@ def _paper_comparison(summary: dict[str, Any]) -> tuple[list[str], list[str], li
         "0.016 is not comparable with ours (we use the divergence norm chosen in calibration; with the "
         "'normalized' norm D is of order 1 in nominal flight). The spread relative to the mean (CV) is the comparable part."
     )
-    agg = sdet.get("nominal_by_scenario", {}).get("aggressive", {})
+    agg = _regimes_total(sdet.get("nominal_by_scenario", {}), lambda r: r.startswith("aggressive"))
     if sdet.get("false_alarm_runs"):
         notes.append(
             "False warnings: the threshold T = mu + 2.5 sigma is computed from calibration flights only and was not tuned "
             "afterwards; held-out flights that exceed it are reported as they are."
         )
     if agg.get("false_alarm_runs"):
-        others = sum(nb["false_alarm_runs"] for sc, nb in sdet.get("nominal_by_scenario", {}).items() if sc != "aggressive")
+        others = sum(nb["false_alarm_runs"] for sc, nb in sdet.get("nominal_by_scenario", {}).items() if not sc.startswith("aggressive"))
+        covered = [r for r in summary.get("protocol", {}).get("settings", {}).get("regimes", []) if r.startswith("aggressive")]
         notes.append(
-            f"Aggressive flights: {agg['false_alarm_runs']} of {agg['runs']} warned (other scenarios: {others} runs). "
-            "The paper reports none. The primary calibration follows the paper's scenarios (hover, slow, square) and never "
-            "sees aggressive dynamics, so the model residuals of hard maneuvers fall outside the learned baseline"
-            + ("; the second column calibrates on some aggressive flights too (same alpha, nothing learned from attacks)." if env else ".")
+            f"Aggressive flights: {agg['false_alarm_runs']} of {agg['runs']} warned (other regimes: {others} runs). "
+            "The paper reports none. "
+            + ("The calibration includes aggressive flights (" + ", ".join(covered) + "), so these are warnings on "
+               "maneuvers of a kind the baseline has seen." if covered else
+               "The calibration never saw aggressive dynamics, so the model residuals of hard maneuvers fall outside the "
+               "learned baseline.")
+            + (" The second column calibrates on the envelope flights too (same alpha, nothing learned from attacks)." if env else "")
         )
     notes.append(
         "Lead time depends on what counts as 'visible instability', which the paper does not define; we report "
@@ -438,6 +474,16 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence
         bys = ", ".join(f"{sc} {nb['false_alarm_runs']}/{nb['runs']}" for sc, nb in b["nominal_by_scenario"].items())
         out.append(f"| {det} | {_fmt(b.get('threshold'), 4)} | {b['nominal_runs']} | {b['false_alarm_runs']} | {b['false_warnings']} | "
                    f"{_fmt(b['false_warnings_per_run'])} | {_fmt(b['false_warnings_per_hour'], 1)} | {bys} |")
+    first = [(det, b["earlier_than_every_baseline"]) for det, b in summary["detectors"].items() if "earlier_than_every_baseline" in b]
+    if first:
+        out += ["", "## Warned before every baseline", "",
+                f"Attack runs in which the rule warned strictly before each of {', '.join(first[0][1]['baselines'])} "
+                "(a baseline that never warned counts as later; a run the rule missed counts as lost).", "",
+                "| rule | attack runs won | " + " | ".join(ATTACKS) + " |", "|---|---|" + "---|" * len(ATTACKS)]
+        for det, e in first:
+            cells = [f"{e['by_attack'].get(a, {}).get('earlier_runs', 0)}/{e['by_attack'].get(a, {}).get('runs', 0)}" for a in ATTACKS]
+            out.append(f"| {det} | {e['earlier_runs']}/{e['runs']} ({_fmt(100 * e['fraction'] if e['runs'] else None, 0)} %) | "
+                       + " | ".join(cells) + " |")
     for att in ATTACKS:
         out += ["", f"## {att}", "", *_detector_table(summary, att)]
         sd = summary["detectors"].get("stability_drift", {}).get("attacks", {}).get(att, {})
@@ -456,9 +502,9 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence
     env = summary.get("envelope_calibration")
     if env:
         c = env["calibration"]
-        out += ["", "## Secondary: calibration that includes aggressive flights", "",
+        out += ["", "## Secondary: calibration that includes the envelope flights", "",
                 f"Calibrated on {env['protocol']['calibration_runs']} flights (the calibration flights plus "
-                f"{summary['protocol']['settings'].get('n_aggressive_calibration', '?')} aggressive ones): "
+                f"{env['protocol']['calibration_runs'] - summary['protocol']['calibration_runs']} envelope flights): "
                 f"T = {_fmt(c['threshold'], 4)} (mu {_fmt(c['mu_sd'], 4)}, sigma {_fmt(c['sigma_sd'], 4)}). "
                 f"Scored on the other {env['protocol']['heldout_nominal_runs']} held-out and {env['protocol']['attack_runs']} attack runs. "
                 "This asks whether the aggressive false warnings are a matter of what the nominal baseline covers.", "",

@@ -31,7 +31,7 @@ from ..errors import SkydriftError
 from ..samples import SampleArrays
 from . import metrics
 from .baselines import CusumDetector, EwmaDetector, InnovationRatioDetector, TrackingErrorDetector
-from .protocol import Protocol, RunSpec
+from .protocol import Protocol, RunSpec, wind_model
 
 log = logging.getLogger(__name__)
 
@@ -166,7 +166,9 @@ def simulate_run(spec: RunSpec) -> FlightData:
     """Fly ``spec`` in the built-in simulator."""
     from .. import sim
 
-    flight = sim.simulate(scenario=spec.scenario, attack=make_attack(spec), seed=spec.seed, duration_s=spec.duration_s)
+    config = None if spec.wind == "default" else sim.SimConfig(wind=wind_model(spec.wind))
+    flight = sim.simulate(scenario=spec.scenario, attack=make_attack(spec), seed=spec.seed, duration_s=spec.duration_s,
+                          config=config)
     fd = flight_from_simulation(spec.run_id, flight)
     if spec.attack is not None and not np.isfinite(fd.onset_s):
         fd.onset_s = spec.onset_s
@@ -426,7 +428,7 @@ def score_flight(flight: FlightData, ctx: ScoringContext, spec: RunSpec | None =
         )
     return RunScore(
         run_id=flight.run_id,
-        scenario=spec.scenario,
+        scenario=spec.regime,
         role=spec.role,
         attack=spec.attack,
         variant=spec.variant,

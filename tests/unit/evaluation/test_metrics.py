@@ -100,3 +100,14 @@ def test_nan_when_undefined():
     s = m.nan_stats([np.nan, 1.0, 3.0])
     assert (s.n, s.mean, s.min, s.max) == (2, 2.0, 1.0, 3.0)
     assert m.nan_stats([]).n == 0 and np.isnan(m.nan_stats([]).mean)
+
+
+def test_warned_first_strictly_before_every_other():
+    from skydrift.evaluation.metrics import warned_first
+
+    nan = float("nan")
+    assert warned_first(10.0, [12.0, nan, 10.5])
+    assert not warned_first(10.0, [12.0, 9.9])
+    assert not warned_first(10.0, [10.0])  # a tie is not a win
+    assert warned_first(10.0, [nan, nan]) and warned_first(10.0, [])
+    assert not warned_first(nan, [nan])  # no warning never wins

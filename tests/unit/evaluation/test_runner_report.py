@@ -1,3 +1,4 @@
+import dataclasses
 import csv
 import json
 import numpy as np
@@ -73,7 +74,12 @@ def test_write_report_files(quick_result, tmp_path):
 
 
 def test_envelope_calibration_variant(tmp_path):
-    p = build_protocol(quick=True, seed=3, n_aggressive=3, n_aggressive_calibration=1)
+    # build_protocol makes no envelope flights (every regime calibrates); a hand-made protocol may
+    q = build_protocol(quick=True, seed=3, regimes=(("hover", "default"), ("slow", "default"), ("square", "default"),
+                                                    ("aggressive", "default")), n_nominal=3, n_calibration=1)
+    assert not any(r.envelope_calibration for r in q.runs)
+    env_run = next(r for r in q.runs if r.scenario == "aggressive" and r.role == "heldout")
+    p = dataclasses.replace(q, runs=tuple(dataclasses.replace(r, envelope_calibration=True) if r is env_run else r for r in q.runs))
     res = run_protocol(p, workers=1, progress=False, simulate=fake_simulate)
     env = res.envelope
     assert env is not None
@@ -85,7 +91,7 @@ def test_envelope_calibration_variant(tmp_path):
     assert env.context.profile.threshold != res.context.profile.threshold
     summary = write_report(res, tmp_path, figures=False)
     assert summary["envelope_calibration"]["protocol"]["calibration_runs"] == len(p.select(role="calibration")) + 1
-    assert "Secondary: calibration that includes aggressive flights" in (tmp_path / "summary.md").read_text()
+    assert "Secondary: calibration that includes the envelope flights" in (tmp_path / "summary.md").read_text()
 
 
 def test_external_executor_gives_the_same_results(quick_result):
@@ -108,3 +114,16 @@ def test_failed_runs_are_reported_not_fatal():
     assert "hover/nominal/00" not in ids and "hover/imu_bias_accel/L2/00" not in ids
     assert len(ids) == len(build_protocol(quick=True)) - 2
     assert sum("failed" in n for n in res.notes) == 2
+
+
+def test_earlier_than_every_baseline_counts_runs(quick_result):
+    from skydrift.evaluation.metrics import warned_first
+
+    summary = summarize(quick_result)
+    attacks = [s for s in quick_result.scores if s.attack is not None]
+    for det in ("stability_drift", "stability_drift_paper"):
+        e = summary["detectors"][det]["earlier_than_every_baseline"]
+        won = sum(warned_first(s.detectors[det].t_alarm_s, [s.detectors[b].t_alarm_s for b in e["baselines"]]) for s in attacks)
+        assert e["runs"] == len(attacks) and e["earlier_runs"] == won
+        assert sum(b["runs"] for b in e["by_attack"].values()) == len(attacks)
+    assert set(summary["detectors"]["stability_drift"]["earlier_than_every_baseline"]["baselines"]) <= {"residual", "tracking", "cusum", "ewma"}
