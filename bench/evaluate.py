@@ -48,6 +48,14 @@ def main() -> None:
             parts.append(f"{att} det={ab['detected']}/{ab['runs']} delay={ab['mean_delay_s']} lead={ab['mean_lead_time_s']}")
         print("  ".join(parts))
     print(f"threshold={sd.get('threshold')}")
+    for name in ("stability_drift", "stability_drift_paper"):
+        b = summary["detectors"].get(name, {})
+        print(f"{name}: held-out nominal by regime (warned/runs): " + ", ".join(
+            f"{r} {nb['false_alarm_runs']}/{nb['runs']}" for r, nb in b.get("nominal_by_scenario", {}).items()))
+        e = b.get("earlier_than_every_baseline")
+        if e:
+            print(f"{name}: earlier than every baseline ({', '.join(e['baselines'])}) in {e['earlier_runs']}/{e['runs']} attack runs "
+                  "(" + ", ".join(f"{a} {x['earlier_runs']}/{x['runs']}" for a, x in e["by_attack"].items()) + ")")
     for sc, by_rule in summary.get("adaptive_attacker", {}).get("table", {}).items():
         for rule, cell in by_rule.items():
             print(f"adaptive {sc} aware_of={rule}: " + "  ".join(
