@@ -307,13 +307,14 @@ def _mag_body(q: np.ndarray, field_ned: np.ndarray) -> np.ndarray:
 def write_tlog(path: str | Path, packets: Iterable[tuple[int, bytes]]) -> int:
     """Write a tlog (each packet prefixed by its 8-byte big-endian µs UNIX time); return the packet count."""
     n = 0
+    stamp = _TLOG_STAMP.pack
     with open(path, "wb") as fh:
-        buf = []
+        buf: list[bytes] = []
+        append = buf.append
         for ts, pkt in packets:
-            buf.append(_TLOG_STAMP.pack(ts))
-            buf.append(pkt)
+            append(stamp(ts) + pkt)
             n += 1
-            if len(buf) >= 4096:
+            if not n & 2047:  # written in chunks: a long flight never sits in memory twice
                 fh.write(b"".join(buf))
                 buf.clear()
         fh.write(b"".join(buf))
