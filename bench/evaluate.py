@@ -1,10 +1,11 @@
 """Time the full (not quick) evaluation on the built-in simulator.
 
-    python bench/evaluate.py [--out DIR] [--workers N] [--seed S]
+    python bench/evaluate.py [--out DIR] [--workers N] [--seed S] [--no-adaptive]
 
 Prints run counts and the headline numbers, and ends with exactly one line
 ``full_evaluation_s=<float>`` (wall-clock seconds of simulate + calibrate + score
-+ report). Target: <= 300 s on 2 cores.
++ report). Target: <= 300 s on 2 cores.  ``--no-adaptive`` leaves the adaptive-attacker study
+out (a reduced run for a loaded machine; the line then measures the rest only).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--progress", action="store_true", help="show progress bars")
+    ap.add_argument("--no-adaptive", action="store_true", help="leave the adaptive-attacker study out (reduced run)")
     args = ap.parse_args()
 
     from skydrift.evaluation.protocol import build_protocol
@@ -30,12 +32,13 @@ def main() -> None:
     from skydrift.evaluation.runner import default_workers, run_protocol
 
     out = args.out or Path(tempfile.mkdtemp(prefix="skydrift-bench-eval-"))
-    protocol = build_protocol(quick=False, seed=args.seed)
+    protocol = build_protocol(quick=False, seed=args.seed, n_adaptive_seeds=0 if args.no_adaptive else None)
     workers = args.workers or default_workers()
     print(f"runs={len(protocol)} workers={workers} out={out}", flush=True)
     t0 = time.perf_counter()
     result = run_protocol(protocol, workers=workers, progress=args.progress)
-    run_adaptive_study(result, protocol, workers=workers, progress=args.progress)
+    if not args.no_adaptive:
+        run_adaptive_study(result, protocol, workers=workers, progress=args.progress)
     t_runs = time.perf_counter() - t0
     summary = write_report(result, out)
     total = time.perf_counter() - t0
