@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from typing import Iterable
 
+from ..telemetry.link import message_id
+
 POSITION_TYPES = ("LOCAL_POSITION_NED",)
 ATTITUDE_TYPES = ("ATTITUDE_QUATERNION", "ATTITUDE")
 CONTROL_TYPES = ("ATTITUDE_TARGET", "SERVO_OUTPUT_RAW", "ACTUATOR_OUTPUT_STATUS", "VFR_HUD")
@@ -37,6 +39,9 @@ FALLBACKS = {"ATTITUDE": "ATTITUDE_QUATERNION", "VFR_HUD": "ATTITUDE_TARGET", "H
 """fallback type -> its primary: the fallback is not fed once the primary is present."""
 
 _PRIMARIES = frozenset(FALLBACKS.values())
+_IDS = {t: message_id(t) for t in MESSAGE_TYPES if t != "BAD_DATA"}
+_TYPE_OF = {i: t for t, i in _IDS.items()}
+_REFUSED_ONCE = {p: frozenset(_IDS[f] for f, q in FALLBACKS.items() if q == p) for p in _PRIMARIES}
 
 
 def feed_types(present: Iterable[str]) -> list[str]:
@@ -48,15 +53,25 @@ def feed_types(present: Iterable[str]) -> list[str]:
 class FeedFilter:
     """Streaming form of ``feed_types``: ``accept(mtype)`` once per message, in arrival order."""
 
-    __slots__ = ("_seen",)
+    __slots__ = ("_seen", "refused_ids")
 
     def __init__(self) -> None:
         self._seen: set[str] = set()
+        #: message ids ``accept`` refuses from now on (fallbacks whose primary came): a decoder
+        #: may leave them undecoded
+        self.refused_ids: frozenset[int] = frozenset()
 
     def accept(self, mtype: str) -> bool:
         """True when a message of this type is fed to the aligner."""
         if mtype in _PRIMARIES:
-            self._seen.add(mtype)
+            if mtype not in self._seen:
+                self._seen.add(mtype)
+                self.refused_ids = self.refused_ids | _REFUSED_ONCE[mtype]
             return True
         primary = FALLBACKS.get(mtype)
         return primary is None or primary not in self._seen
+
+    @staticmethod
+    def type_of(msgid: int) -> str:
+        """The name of one of the aligner's message ids (``"ATTITUDE"`` for 30), else ``"UNKNOWN_<id>"``."""
+        return _TYPE_OF.get(msgid, f"UNKNOWN_{msgid}")

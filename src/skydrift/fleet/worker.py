@@ -13,14 +13,25 @@ acknowledged by the broker), and balances: with W live workers (``skydrift_worke
 bucket, expiring entries) its share is ceil(N / W) shards; it takes free shards up to
 its share and releases those above it.  A shard it takes is read with an ordered
 JetStream consumer from the checkpoint on, so nothing between the previous owner's
-last checkpoint and now is skipped; its vehicles get new pipelines (the drift window
-restarts, as after a link loss, and the worker publishes a ``takeover`` event).  A
-worker that dies stops renewing: its leases expire after ``lease_ttl_s`` and the others
-take the shards on their next pass (scoring resumes within about ttl + 1 s + one
-vehicle heartbeat).  A batch that arrives when the lease is no longer surely valid is held
-back until the renewal answers: scored if the compare-and-set renewal succeeded (nobody else
-can have held the shard), dropped if it failed (fencing, see ``leases``): at most one worker
-scores a vehicle at any time.
+last checkpoint and now is skipped.  Warm window: the checkpoint also names the first
+batch of the last ``warm_s`` seconds before it (arrival clock; the profile's SD window +
+persistence + re-arm time + 1 s); the new owner reads from there, feeds those batches to
+new pipelines as a replay (``Monitor.replaying``: the detectors' state advances, nothing is
+reported, their samples count as ``replayed``), then scores on from the checkpoint with
+warm drift windows — the warnings the previous owner would have raised come out the same
+(and a warning both raised is stored once: ``results.warning_id``).  The worker publishes
+a ``takeover`` event.  A worker that dies stops renewing: its leases expire after
+``lease_ttl_s`` and the others take the shards on their next pass (scoring resumes within
+about ttl + 1 s + one vehicle heartbeat).  A batch that arrives when the lease is no longer
+surely valid is held back until the renewal answers: scored if the compare-and-set renewal
+succeeded (nobody else can have held the shard), dropped if it failed (fencing, see
+``leases``): at most one worker scores a vehicle at any time.
+
+Load.  The subscriptions' callbacks only queue the batches; one task scores them in slices
+of at most ``slice_s`` (10 ms) of CPU and hands the event loop back between slices, so the
+lease renewals and the publishing are served within a slice however far behind the scoring
+is: a worker that is behind keeps its leases (and its latency shows the backlog) instead of
+fencing itself off its own shards.
 
 Results.  Warnings go to ``skydrift.warnings.<sysid>`` with a JetStream acknowledgement
 (retried until acknowledged; ``Nats-Msg-Id`` de-duplicates a warning scored or sent
@@ -37,6 +48,7 @@ import math
 import os
 import socket
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,6 +81,10 @@ class _Shard:
     vehicles: set = field(default_factory=set)
     since_unix_s: float = 0.0
     held_back: list = field(default_factory=list)
+    #: batches up to this stream sequence are the warm-window replay of a takeover
+    warm_until_seq: int = 0
+    #: (arrival time of a scored batch (s, UNIX), its sequence), the last ``warm_s`` of them
+    recent: deque = field(default_factory=deque)
 
 
 def _clean(x):
@@ -85,6 +101,13 @@ def _clean(x):
 
 def _json(d: dict) -> bytes:
     return json.dumps(_clean(d), default=str, allow_nan=False).encode()
+
+
+def _warm_s(profile) -> float:
+    """The stretch of a vehicle's stream (s) that brings a new pipeline to the state of one that
+    scored all along: the SD window, the warning persistence and re-arm times, 1 s more for the
+    alignment and the rate check."""
+    return float(profile.window_s) + float(profile.min_duration_s) + float(profile.rearm_s) + 1.0
 
 
 class Worker:
@@ -123,10 +146,13 @@ class Worker:
         self._shards: dict[int, _Shard] = {}
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
-        self.stats = {"batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0,
+        self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0,
                       "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
-        self._last_yield = 0.0
+        self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
+        self._wake = asyncio.Event()
+        self.slice_s = 0.01
+        self.warm_s = max((_warm_s(self.profiles.load(p)) for p in self.profiles.files), default=0.0)
         self._journal = None
 
     def stop(self) -> None:
@@ -168,24 +194,63 @@ class Worker:
                 log.warning("worker %s: %s; such batches are counted and skipped", self.name, exc)
             sh.last_seq = seq
             return
-        sh.last_seq = seq
-        self.stats["batches"] += 1
+        warm = seq <= sh.warm_until_seq
+        if warm:
+            self.stats["replayed_batches"] += 1
+        else:
+            sh.last_seq = seq
+            self.stats["batches"] += 1
         mon = self._monitor_for(sysid, origin)
         if mon is None:
             return
         sh.vehicles.add(sysid)
+        if records:
+            rec = sh.recent
+            t_batch = records[0].t_arrival_us * 1e-6
+            rec.append((t_batch, seq))
+            while len(rec) > 1 and rec[1][0] <= t_batch - self.warm_s:
+                    rec.popleft()
         parse = self._parser.parse
         update = mon.update
+        # the fallback streams this vehicle's feed no longer takes: checked and counted, not decoded
+        skip = mon.refused_ids(sysid)
         n = 0
-        for r in records:
-            t = r.t_arrival_us * 1e-6
-            for m in parse(r.frames, final=True):
-                if type(m) is RawFrame or m.get_srcSystem() != sysid:
-                    continue  # a frame the batch's subject does not own is never scored
-                n += 1
-                update(m, t, r.source)
+        mon.replaying = warm
+        try:
+            for r in records:
+                t = r.t_arrival_us * 1e-6
+                for m in parse(r.frames, final=True, skip_ids=skip):
+                    if type(m) is RawFrame:
+                        if m.msgid in skip and m.sysid == sysid:
+                            n += 1
+                            mon.refused(m, t, r.source)
+                        continue
+                    if m._header.srcSystem != sysid:
+                        continue  # a frame the batch's subject does not own is never scored
+                    n += 1
+                    update(m, t, r.source)
+        finally:
+            mon.replaying = False
         self.stats["records"] += len(records)
         self.stats["frames"] += n
+
+    async def _score_queued(self) -> None:
+        """Score the queued batches in slices of at most ``slice_s``, handing the loop back between them."""
+        while True:
+            if not self._inbox:
+                self._wake.clear()
+                await self._wake.wait()
+                continue
+            inbox = self._inbox
+            t_end = time.process_time() + self.slice_s
+            while inbox:
+                sh, data, seq = inbox.popleft()
+                if self._shards.get(sh.shard) is sh:
+                    self._on_batch(sh, data, seq)
+                if time.process_time() > t_end:
+                    break
+                inbox = self._inbox  # _stop_shard may have replaced it
+            await asyncio.sleep(0)
 
     def _forget(self, sh: _Shard) -> None:
         for sid in sh.vehicles:
@@ -200,14 +265,9 @@ class Worker:
     # -- shards ---------------------------------------------------------------------------------
     async def _subscribe(self, sh: _Shard, start_seq: int | None) -> None:
         async def _cb(msg, sh=sh):
-            self._on_batch(sh, msg.data, msg.metadata.sequence.stream)
-            now = time.monotonic()
-            if now - self._last_yield > 0.02:
-                # nats-py calls back without suspending while a backlog is queued: hand the loop
-                # to the lease renewals and the publishing every 20 ms, or a worker that is behind
-                # would let its leases expire and fence itself off its own shards
-                self._last_yield = now
-                await asyncio.sleep(0)
+            # queue only: the scoring task works in slices (see the module docstring, Load)
+            self._inbox.append((sh, msg.data, msg.metadata.sequence.stream))
+            self._wake.set()
 
         if start_seq:
             cfg = api.ConsumerConfig(deliver_policy=api.DeliverPolicy.BY_START_SEQUENCE, opt_start_seq=start_seq)
@@ -226,18 +286,28 @@ class Worker:
         sh = _Shard(lease.shard, lease, since_unix_s=time.time())
         start = int(ck["seq"]) + 1 if ck and int(ck.get("seq", 0)) > 0 else None
         sh.last_seq = sh.checkpointed_seq = (start - 1) if start else 0
-        await self._subscribe(sh, start)
+        warm_seq = int(ck.get("warm_seq", 0) or 0) if start else 0
+        read_from = start
+        if start and 0 < warm_seq < start:
+            sh.warm_until_seq = start - 1  # the warm window: replayed, not reported
+            read_from = warm_seq
+        await self._subscribe(sh, read_from)
         self._shards[lease.shard] = sh
         if ck and ck.get("worker") != self.name:
             self.stats["takeovers"] += 1
+            warm = (f"its vehicles' pipelines are warmed on the {start - read_from} frame sequence(s) before it"
+                    if read_from != start else "its vehicles' drift windows restart")
             self.results.on_event("takeover", None, f"shard {lease.shard} taken over from {ck.get('worker')} at frame "
-                                  f"sequence {start}; its vehicles' drift windows restart")
+                                  f"sequence {start}; {warm}")
         log.info("worker %s: holds shard %d (from sequence %s)", self.name, lease.shard, start or "new")
 
     async def _stop_shard(self, sh: _Shard, *, release: bool, why: str) -> None:
         self._shards.pop(sh.shard, None)
         self.stats["fenced_batches"] += len(sh.held_back)
         sh.held_back.clear()
+        # batches still queued for it are never scored here: the next owner reads on from the checkpoint
+        if any(item[0] is sh for item in self._inbox):
+            self._inbox = deque(item for item in self._inbox if item[0] is not sh)
         try:
             if sh.sub is not None:
                 await sh.sub.unsubscribe()
@@ -260,8 +330,10 @@ class Worker:
         if sh.last_seq <= sh.checkpointed_seq:
             return
         seq = sh.last_seq
+        warm_seq = sh.recent[0][1] if sh.recent else 0  # the first batch of the warm window before seq
         try:
-            await self.kv_ck.put(S.lease_key(sh.shard), _json({"seq": seq, "worker": self.name, "t_unix_s": time.time()}))
+            await self.kv_ck.put(S.lease_key(sh.shard), _json({"seq": seq, "warm_seq": warm_seq, "worker": self.name,
+                                                               "t_unix_s": time.time()}))
             sh.checkpointed_seq = seq
         except Exception as exc:  # noqa: BLE001 - retried next pass
             log.debug("checkpoint %d failed: %s", sh.shard, exc)
@@ -392,6 +464,7 @@ class Worker:
                     if time.monotonic() - t_wait > wait_config_s:
                         raise BrokerError(f"no fleet on {self.url}: no ingest declared the shards within {wait_config_s:g} s") from None
                     await asyncio.sleep(0.25)
+            scorer = asyncio.create_task(self._score_queued())
             t0 = time.monotonic()
             period = self.lease_ttl_s / 5
             next_balance = next_check = next_status = 0.0
@@ -415,6 +488,7 @@ class Worker:
                     await asyncio.wait_for(self._stop.wait(), 0.05)
                 except asyncio.TimeoutError:
                     pass
+            scorer.cancel()
             for m in self.monitors.values():
                 m.flush()
             await self._publish_warnings()

@@ -77,6 +77,7 @@ class VehicleStats:
     link_losses: int = 0
     reboots: int = 0
     conflicts: int = 0
+    replayed: int = 0
     gaps_s: list = field(default_factory=list)
 
 
@@ -222,6 +223,10 @@ class Monitor:
         self.airborne_only = bool(airborne_only)
         #: appended to the missing-streams report (e.g. what was requested)
         self.missing_hint = ""
+        #: True while feeding a replay of what was already scored elsewhere (a fleet worker warming
+        #: up a vehicle it took over): the pipelines advance, but their samples are counted as
+        #: ``replayed`` only (no latency) and their warnings go to no sink
+        self.replaying = False
         self.reset()
 
     def reset(self) -> None:
@@ -424,6 +429,33 @@ class Monitor:
                 return out + self._route(v, msg, mtype, t_arrival_s, source)
         return self._route(v, msg, mtype, t_arrival_s, source)
 
+    def refused_ids(self, sysid: int) -> frozenset[int]:
+        """MAVLink message ids that a vehicle's pipeline no longer takes (the fallback streams whose
+        primary it receives: ``alignment.streams.FeedFilter``): a decoder may hand them over
+        undecoded to ``refused``, which counts them as ``update`` would.  Empty for a vehicle
+        that is not followed yet."""
+        v = self._vehicles.get(sysid)
+        if v is None or not v.followed:
+            return frozenset()
+        return v.feed.refused_ids
+
+    def refused(self, frame, t_arrival_s: float, source: Hashable | None = None) -> None:
+        """Count an undecoded frame (``RawFrame``) of one of ``refused_ids(frame.sysid)`` exactly as
+        ``update`` counts the decoded message (link activity, conflicts), without decoding it."""
+        self._t_last = t_arrival_s
+        self._messages += 1
+        v = self._vehicles.get(frame.sysid)
+        if v is None or not v.followed:
+            self._ignored_messages += 1  # cannot happen for ids from ``refused_ids``; counted, never fatal
+            return
+        if source is not None and v.source is not None and source != v.source:
+            self._conflict(v, source, FeedFilter.type_of(frame.msgid))
+            return
+        v.stats.messages += 1
+        if v.lost:
+            self._resumed(v, t_arrival_s)
+        v.last_arrival_s = t_arrival_s
+
     def _hold(self, sysid: int, msg, mtype: str, t_arrival_s: float, source: Hashable | None) -> None:
         """Keep a few messages of a system not known yet (bounded: bytes alone never grow memory)."""
         q = self._pending.get(sysid)
@@ -498,7 +530,10 @@ class Monitor:
                 in_air = -1 if landed < 0 else int(landed == _IN_AIR)
                 stretch = gate.update(tb, s.thrust, in_air, armed)
                 if stretch is None:
-                    v.stats.skipped_ground += 1
+                    if self.replaying:
+                        v.stats.replayed += 1
+                    else:
+                        v.stats.skipped_ground += 1
                     continue
                 # Changes whenever the aligner's segment or the airborne stretch changes (all the
                 # detector looks at); the aligner's own id in the first stretch (no new Sample).
@@ -513,6 +548,9 @@ class Monitor:
                 break
             except Exception as exc:  # noqa: BLE001
                 self._error(v, "detector", exc)
+                continue
+            if self.replaying:
+                v.stats.replayed += 1
                 continue
             v.stats.samples += 1
             now = clock()

@@ -368,6 +368,7 @@ class FastParser:
         self._need = 0  # a stream's kept bytes worth a new scan (see the end of ``parse``)
         self._decode_ids = None if decode_ids is None else frozenset(decode_ids)
         self._verifier = verifier
+        self._skip: frozenset[int] | set[int] = frozenset()
         self.bad_data = 0
         self.bytes_skipped = 0
         self.drops = dict.fromkeys(DROP_REASONS, 0)
@@ -396,7 +397,7 @@ class FastParser:
         calc = binascii.crc_hqx(lay.crc_extra, binascii.crc_hqx(buf[j + 1 : crc_at].translate(_REV8), 0xFFFF))
         return ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) == (buf[crc_at] | (buf[crc_at + 1] << 8))
 
-    def parse(self, data: bytes, final: bool = False) -> list:
+    def parse(self, data: bytes, final: bool = False, skip_ids: frozenset[int] | set[int] = frozenset()) -> list:
         """Feed bytes; return the complete frames they finish, decoded (or as ``RawFrame``).
 
         Parameters
@@ -407,6 +408,10 @@ class FastParser:
             The data is complete on its own (a UDP datagram): a frame running past its end is
             dropped as truncated and nothing is kept for the next call.  Otherwise (a stream)
             a partial frame at the end is kept and completed by the next call.
+        skip_ids : set of int
+            For this call, also return the valid frames of these ids as ``RawFrame`` (checked
+            and counted as any other, not decoded): e.g. the fallback streams a consumer
+            already knows it will not use.
 
         Notes
         -----
@@ -421,6 +426,11 @@ class FastParser:
         if not final and self._buf and len(self._buf) + len(data) < self._need:
             self._buf += data  # nothing can be decided yet: see the end of this method
             return []
+        self._skip = skip_ids
+        if not self._buf and self._verifier is None:
+            out = self._parse_clean(data, final)
+            if out is not None:
+                return out
         buf = self._buf + data if self._buf else bytes(data)
         drops = self.drops
         out: list = []
@@ -493,6 +503,69 @@ class FastParser:
         # scan waits for a frame's length of new bytes: reads of a few bytes (a serial link)
         # then cost O(1) each instead of a scan of the tail each, and the total stays linear.
         self._need = len(self._buf) + _MAX_FRAME_LEN if vec is not None and self._buf else 0
+        return out
+
+    def _parse_clean(self, data: bytes, final: bool) -> list | None:
+        """The frames of ``data`` when it is nothing but back-to-back valid frames of known ids
+        (the traffic of a healthy link), None otherwise (then ``parse``'s general loop decides,
+        from the start, with nothing counted here).
+
+        The same frames as the general loop, for less: one pass over the headers, the
+        bit-reflection of the whole buffer in one call instead of one per frame, no search
+        for start markers.  On a stream, a frame cut by the end of the read is kept for the
+        next one, as the general loop keeps it.  At most one pass over the data before the
+        general loop, so the cost stays linear.
+        """
+        buf = bytes(data)
+        n = len(buf)
+        refl = buf.translate(_REV8)
+        crc_hqx = binascii.crc_hqx
+        layouts = _LAYOUTS
+        frames = []
+        i = 0
+        while i < n:
+            b = buf[i]
+            if b == 0xFD:
+                if n - i < 10:
+                    break
+                ln = buf[i + 1]
+                incompat = buf[i + 2]
+                if incompat & ~KNOWN_INCOMPAT_FLAGS:
+                    return None
+                end = i + 12 + ln + (SIGNATURE_LEN if incompat & 0x01 else 0)
+                msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                hdr = 10
+            elif b == 0xFE:
+                if n - i < 6:
+                    break
+                ln = buf[i + 1]
+                incompat = 0
+                end = i + 8 + ln
+                msgid = buf[i + 5]
+                hdr = 6
+            else:
+                return None
+            if end > n:
+                break
+            lay = layouts.get(msgid, 0)
+            if lay == 0:
+                lay = _layout(msgid)
+            if lay is None:
+                return None  # an unknown id: the general loop's look-ahead rule decides
+            crc_at = i + hdr + ln
+            calc = crc_hqx(lay.crc_extra, crc_hqx(refl[i + 1 : crc_at], 0xFFFF))
+            if ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) != buf[crc_at] | (buf[crc_at + 1] << 8):
+                return None
+            frames.append((i, end, hdr, ln, msgid, incompat, lay))
+            i = end
+        if i < n and final:
+            return None  # a truncated frame: counted by the general loop
+        out: list = []
+        emit = self._emit
+        for f in frames:
+            emit(buf, *f, out)  # never dropped here: no verifier, flags checked above
+        self._buf = buf[i:] if i < n else b""
+        self._need = 0
         return out
 
     @classmethod
@@ -582,7 +655,7 @@ class FastParser:
                 return False
             link_id = buf[end - SIGNATURE_LEN]
         decode_ids = self._decode_ids
-        if lay is None or (decode_ids is not None and msgid not in decode_ids):
+        if lay is None or (decode_ids is not None and msgid not in decode_ids) or msgid in self._skip:
             if lay is None and decode_ids is None:
                 # what MAVLink_unknown(msgid, frame) holds, filled in directly (its constructor
                 # chain costs more than the rest of the frame: junk can be made of such frames);
