@@ -52,21 +52,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import live as benchlive  # noqa: E402  - the sender, re-addressing, CPU and socket-drop helpers
 
+from skydrift.fleet.server import NatsServer  # noqa: E402  - the one starter of a local broker (tests use it too)
+
 REPO = Path(__file__).resolve().parents[1]
-NATS_SERVER = next((p for p in ("/usr/sbin/nats-server", "/usr/bin/nats-server") if os.path.exists(p)), "nats-server")
 LATENCY_LIMIT_MS = 50.0
 
 
 def sk(*args: str) -> list[str]:
     return [sys.executable, "-c", "from skydrift.cli import main; main()", *args]
-
-
-def free_tcp_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
 
 
 class Proc:
@@ -96,6 +89,16 @@ class Proc:
 
     def cpu(self) -> float:
         return benchlive.cpu_seconds(self.p.pid)
+
+
+class Pid:
+    """CPU of a process started elsewhere (the broker)."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+
+    def cpu(self) -> float:
+        return benchlive.cpu_seconds(self.pid)
 
 
 def send(cycles, n: int, port: int, groups: int = 10, on_half=None) -> tuple[float, float]:
@@ -151,11 +154,8 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
     tag = f"fleet{workers}{'k' if kill else ''}_{n}"
     d = work / tag
     d.mkdir()
-    port_nats = free_tcp_port()
-    url = f"nats://127.0.0.1:{port_nats}"
-    broker = Proc([NATS_SERVER, "-js", "-sd", str(d / "js"), "-a", "127.0.0.1", "-p", str(port_nats)],
-                  "Server is ready", d / "broker.log")
-    broker.wait_ready(30)
+    broker = NatsServer(d / "js", log=d / "broker.log").start(30)
+    url = broker.url
     port = benchlive._free_port()
     ingest = Proc(sk("ingest", f"udpin:127.0.0.1:{port}", "--nats", url, "--frames-storage", storage,
                      "--stats-json", str(d / "ingest.json")), "publishing to", d / "ingest.log")
@@ -176,7 +176,7 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
     if kill:
         start_reader()
     time.sleep(4.0)  # leases taken, shares settled
-    parts = {"broker": [broker], "ingest": [ingest], "workers": ws}
+    parts = {"broker": [Pid(broker.proc.pid)], "ingest": [ingest], "workers": ws}
     c0 = {k: [p.cpu() for p in v] for k, v in parts.items()}
     killed = {}
 
@@ -213,8 +213,7 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
         time.sleep(2.0 + 5.0)  # the reader gets the rest (a warning delivered but not acknowledged comes again after 5 s)
         readers[-1].p.send_signal(signal.SIGTERM)
         readers[-1].p.wait(30)
-    broker.p.send_signal(signal.SIGTERM)
-    broker.p.wait(30)
+    broker.stop(30)
     used = {k: sum(b - a for a, b in zip(c0[k], c1[k])) for k in parts}
     cpu = {k: 1e3 * v / (n * sent) for k, v in used.items()}
     samples: dict[int, int] = {}

@@ -7,35 +7,22 @@ CRC-checked frames the monitor uses, with their arrival times, on ``skydrift.fra
 
 from __future__ import annotations
 
-import asyncio
-import json
-import signal
 from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 
 from ..errors import SkydriftError, TelemetryError
 from ..telemetry.signing import load_signing_key
-from . import EXIT_UNUSABLE
+from .fleet_cli import FleetCli, nats_option, write_stats
 
 _DEFAULT_RCVBUF = 8 << 20
 
 
-def _fleet_modules():
-    # Lazy: fleet mode is an optional extra (nats-py, msgpack); the other commands must not need it.
-    try:
-        from ..fleet import broker, ingest
-    except ModuleNotFoundError as exc:
-        raise SkydriftError(f"fleet mode needs the optional extra: pip install 'skydrift[fleet]' ({exc.name} is missing)") from exc
-    return broker, ingest
-
-
 def ingest_command(
     endpoints: list[str] = typer.Argument(..., metavar="ENDPOINT...", help="MAVLink connection(s): udpin:0.0.0.0:14550, tcp:HOST:PORT, /dev/ttyUSB0,57600."),
-    nats_url: str = typer.Option(..., "--nats", help="NATS server URL (JetStream enabled), e.g. nats://127.0.0.1:4222."),
+    nats_url: str = nats_option(),
     shards: int = typer.Option(16, "--shards", help="Shards of the fleet (fixed per fleet; every ingest must agree)."),
     batch_ms: float = typer.Option(20.0, "--batch-ms", help="Publish each vehicle's frames this often (ms): the latency added."),
     frames_storage: str = typer.Option("file", "--frames-storage", help="Broker storage of the frame stream: file (survives a broker restart) or memory."),
@@ -48,20 +35,13 @@ def ingest_command(
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the ingest statistics to this JSON file."),
 ) -> None:
     """Publish the MAVLink frames of one or more links to a fleet broker (NATS JetStream), one subject per vehicle."""
-    console = Console(stderr=True)
-
-    def fail(text: str) -> None:
-        console.print(f"[bold red]error:[/] {escape(text)}")
-        raise typer.Exit(EXIT_UNUSABLE)
-
+    cli = FleetCli()
+    console, fail = cli.console, cli.fail
     if frames_storage not in ("file", "memory"):
         fail(f"--frames-storage must be file or memory, got {frames_storage!r}")
     if not batch_ms > 0:
         fail(f"--batch-ms must be positive, got {batch_ms}")
-    try:
-        broker, ing = _fleet_modules()
-    except SkydriftError as exc:
-        fail(str(exc))
+    broker, ing = cli.modules("broker", "ingest")
     key = None
     if signing_key is not None:
         try:
@@ -85,25 +65,16 @@ def ingest_command(
         fail(str(exc))
     job.on_link_error = lambda ep, exc: console.print(f"[yellow]link error[/] {escape(ep)}: {escape(str(exc))}; retrying")
 
-    async def _main():
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            loop.add_signal_handler(sig, job.stop)
+    def _banner() -> None:
         for lk in links:
             where = f" (bound to {lk.local_address[0]}:{lk.local_address[1]})" if lk.local_address else ""
             console.print(f"skydrift ingest: reading {lk.endpoint}{where}")
         console.print(f"publishing to {nats_url} ({shards} shards, batches every {batch_ms:g} ms)")
-        return await job.run(duration_s=duration_s, exit_on_idle_s=exit_on_idle_s)
 
-    try:
-        st = asyncio.run(_main())
-    except SkydriftError as exc:
-        fail(str(exc))
+    st = cli.run(job, banner=_banner, duration_s=duration_s, exit_on_idle_s=exit_on_idle_s)
     console.print(f"done: {st.datagrams} datagram(s) + {st.frames} stream frames of {len(st.vehicles)} vehicle(s) in {st.batches} batches "
                   f"({st.bytes_published} bytes), {st.dropped_batches} batch(es) not published, {st.link_errors} link error(s)")
-    if stats_json is not None:
-        stats_json.parent.mkdir(parents=True, exist_ok=True)
-        stats_json.write_text(json.dumps({"ingest": st.to_dict(), "links": [lk.stats.to_dict() for lk in links]}, indent=2, default=str))
+    write_stats(stats_json, {"ingest": st.to_dict(), "links": [lk.stats.to_dict() for lk in links]})
 
 
 def register(app: typer.Typer) -> None:

@@ -18,10 +18,11 @@ from rich.markup import escape
 
 from ..errors import SkydriftError
 from . import EXIT_UNUSABLE
+from .fleet_cli import FleetCli, nats_option
 
 
 def warnings_command(
-    nats_url: str = typer.Option(..., "--nats", help="NATS server URL, e.g. nats://127.0.0.1:4222."),
+    nats_url: str = nats_option(),
     follow: bool = typer.Option(False, "--follow", "-f", help="Keep waiting for new warnings (until Ctrl-C / SIGTERM)."),
     durable: str = typer.Option("skydrift-warnings", "--durable", help="Durable consumer name: a restart under the same name resumes after the last warning printed."),
     events: bool = typer.Option(False, "--events", help="Print the fleet events (link lost, takeover, not scored, ...) instead of the warnings."),
@@ -32,11 +33,8 @@ def warnings_command(
     if not durable or not all(c.isalnum() or c in "-_" for c in durable):
         console.print(f"[bold red]error:[/] --durable must be letters, digits, - and _, got {escape(durable)!r}")
         raise typer.Exit(EXIT_UNUSABLE)
-    try:
-        from ..fleet.consumer import read_warnings  # lazy: the optional fleet extra
-    except ModuleNotFoundError as exc:
-        console.print(f"[bold red]error:[/] fleet mode needs the optional extra: pip install 'skydrift[fleet]' ({exc.name} is missing)")
-        raise typer.Exit(EXIT_UNUSABLE)
+    (consumer,) = FleetCli().modules("consumer")  # lazy: the optional fleet extra
+    read_warnings = consumer.read_warnings
     out = open(output, "a") if output else sys.stdout
 
     def _print(d: dict) -> None:

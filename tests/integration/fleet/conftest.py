@@ -8,9 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import os
-import shutil
 import socket
-import subprocess
 import sys
 import threading
 import time
@@ -19,7 +17,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-NATS_SERVER = shutil.which("nats-server") or next((p for p in ("/usr/sbin/nats-server", "/usr/bin/nats-server") if os.path.exists(p)), None)
+from skydrift.fleet.server import NatsServer, find_nats_server
+
+NATS_SERVER = find_nats_server()
 CI = os.environ.get("CI", "").lower() == "true"
 
 
@@ -30,57 +30,21 @@ def _need(ok: bool, why: str) -> None:
         pytest.skip(why)
 
 
-def _free_tcp_port() -> int:
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
-
-
-class Broker:
-    """A nats-server process with JetStream and a store directory; can be stopped and started again."""
-
-    def __init__(self, store: Path) -> None:
-        self.store = store
-        self.port = _free_tcp_port()
-        self.url = f"nats://127.0.0.1:{self.port}"
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> None:
-        self.proc = subprocess.Popen([NATS_SERVER, "-js", "-sd", str(self.store), "-a", "127.0.0.1", "-p", str(self.port)],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
-            try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=0.5).close()
-                return
-            except OSError:
-                time.sleep(0.05)
-        raise RuntimeError("nats-server did not start")
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            self.proc.wait(timeout=20)
-
-
 @pytest.fixture
 def nats_server(tmp_path):
+    """A ``NatsServer`` (skydrift.fleet.server) started on a free port; ``stop()`` / ``start()`` restart it."""
     _need(NATS_SERVER is not None, "nats-server is not installed (apt-get install nats-server)")
     try:
         import msgpack  # noqa: F401
         import nats  # noqa: F401
     except ModuleNotFoundError as exc:
         _need(False, f"the fleet extra is not installed ({exc.name})")
-    b = Broker(tmp_path / "jetstream")
+    b = NatsServer(tmp_path / "jetstream", executable=NATS_SERVER)
     b.start()
     try:
         yield b
     finally:
-        if b.proc is not None and b.proc.poll() is None:
-            b.proc.kill()
-            b.proc.wait()
+        b.kill()
 
 
 def _cli(*args: str) -> None:
