@@ -254,8 +254,12 @@ class MavlinkAligner:
         """
         st = self.stats
         st.messages += 1
-        mtype = msg.get_type()
-        st.per_type[mtype] = st.per_type.get(mtype, 0) + 1
+        try:
+            mtype = msg._type  # what pymavlink's get_type() returns, without the call
+        except AttributeError:
+            mtype = msg.get_type()
+        per = st.per_type
+        per[mtype] = per.get(mtype, 0) + 1
         if self._t0 is None:
             self._t0 = t_arrival_s
         if mtype == "BAD_DATA":
@@ -264,7 +268,17 @@ class MavlinkAligner:
         handler = self._handlers.get(mtype)
         if handler is None:
             return []
-        if not self._accept_source(msg, mtype):
+        compid = self._locked_compid
+        if compid is not None and self._locked_sysid is not None:
+            # locked on one component: what _accept_source decides then, read from the header
+            try:
+                h = msg._header
+                ok = h.srcSystem == self._locked_sysid and h.srcComponent == compid
+            except AttributeError:
+                ok = self._accept_source(msg, mtype)
+        else:
+            ok = self._accept_source(msg, mtype)
+        if not ok:
             st.other_source += 1
             return []
         n_before = len(self.rows)

@@ -346,13 +346,18 @@ class Worker:
             log.debug("worker list failed: %s", exc)
             return max(1, self._last_live)
 
-    async def _balance(self) -> None:
+    async def _heartbeat(self) -> bool:
         try:
             await self.kv_workers.put(self.name, _json({"shards": sorted(self._shards), "t_unix_s": time.time()}))
         except Exception as exc:  # noqa: BLE001
             log.debug("worker heartbeat failed: %s", exc)
+        return True
+
+    async def _balance(self) -> None:
         held = list(self._shards.values())
-        renewed = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held))  # one round trip, not one per shard
+        # the renewals first and together with the heartbeat: one round trip, not one per shard, and
+        # never behind another request (on a loaded broker a request can take a good part of the ttl)
+        *renewed, _ = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held), self._heartbeat())
         for sh, ok in zip(held, renewed):
             if not ok:
                 self.stats["fenced_batches"] += len(sh.held_back)

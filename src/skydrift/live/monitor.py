@@ -406,11 +406,12 @@ class Monitor:
             self._t0 = t_arrival_s
         self._t_last = t_arrival_s
         self._messages += 1
-        sysid = msg.get_srcSystem()
         try:
-            mtype = msg._type  # what pymavlink's get_type() returns, without the call
+            mtype = msg._type  # what pymavlink's get_type() and get_srcSystem() return, without the calls
+            sysid = msg._header.srcSystem
         except AttributeError:
             mtype = msg.get_type()
+            sysid = msg.get_srcSystem()
         v = self._vehicles.get(sysid)
         if v is None:
             v = self._new_vehicle(sysid, msg, mtype, t_arrival_s, source)
