@@ -83,8 +83,11 @@ class _Shard:
     held_back: list = field(default_factory=list)
     #: batches up to this stream sequence are the warm-window replay of a takeover
     warm_until_seq: int = 0
-    #: (arrival time of a scored batch (s, UNIX), its sequence), the last ``warm_s`` of them
+    #: (arrival time of a scored batch (s, UNIX), its sequence), one per 0.1 s, the last ``MAX_WARM_S``
     recent: deque = field(default_factory=deque)
+    #: sysid -> arrival time (s, UNIX) of the last batch after which its detector carried no memory
+    #: beyond its window (decision statistic 0, or restarted)
+    resync_t: dict = field(default_factory=dict)
 
 
 def _clean(x):
@@ -101,6 +104,10 @@ def _clean(x):
 
 def _json(d: dict) -> bytes:
     return json.dumps(_clean(d), default=str, allow_nan=False).encode()
+
+
+MAX_WARM_S = 30.0
+"""The longest warm window a takeover replays (s): bounds the cost of a takeover."""
 
 
 def _warm_s(profile) -> float:
@@ -204,11 +211,12 @@ class Worker:
         if mon is None:
             return
         sh.vehicles.add(sysid)
-        if records:
+        t_batch = records[0].t_arrival_us * 1e-6 if records else None
+        if t_batch is not None:
             rec = sh.recent
-            t_batch = records[0].t_arrival_us * 1e-6
-            rec.append((t_batch, seq))
-            while len(rec) > 1 and rec[1][0] <= t_batch - self.warm_s:
+            if not rec or t_batch - rec[-1][0] >= 0.1:
+                rec.append((t_batch, seq))
+                while len(rec) > 1 and rec[1][0] <= t_batch - MAX_WARM_S:
                     rec.popleft()
         parse = self._parser.parse
         update = mon.update
@@ -231,6 +239,8 @@ class Worker:
                     update(m, t, r.source)
         finally:
             mon.replaying = False
+        if t_batch is not None and not mon.decision_statistic(sysid) > 0.0:
+            sh.resync_t[sysid] = t_batch
         self.stats["records"] += len(records)
         self.stats["frames"] += n
 
@@ -326,11 +336,35 @@ class Worker:
             await self.leases.release(sh.lease)
         log.info("worker %s: shard %d %s", self.name, sh.shard, why)
 
+    def _warm_start(self, sh: _Shard) -> int:
+        """The first batch of the warm window before the last one scored (0: none).
+
+        A pipeline started on the same batches reaches the same state once its SD window and
+        persistence are full and its decision statistic (the CUSUM of the default rule, whose
+        memory is longer than the window) was at zero in both: started ``warm_s`` before the
+        last time every vehicle of the shard was at such a point, the replay is exact from there
+        on.  At most ``MAX_WARM_S`` back (beyond, the replay is only approximately warm).
+        """
+        rec = sh.recent
+        if not rec:
+            return 0
+        t_last = rec[-1][0]
+        t_from = t_last - self.warm_s
+        for sid in sh.vehicles:
+            t_from = min(t_from, sh.resync_t.get(sid, -math.inf) - self.warm_s)
+        t_from = max(t_from, t_last - MAX_WARM_S)
+        seq = rec[0][1]
+        for t, s in rec:
+            if t > t_from:
+                break
+            seq = s
+        return seq
+
     async def _checkpoint(self, sh: _Shard) -> None:
         if sh.last_seq <= sh.checkpointed_seq:
             return
         seq = sh.last_seq
-        warm_seq = sh.recent[0][1] if sh.recent else 0  # the first batch of the warm window before seq
+        warm_seq = self._warm_start(sh)
         try:
             await self.kv_ck.put(S.lease_key(sh.shard), _json({"seq": seq, "warm_seq": warm_seq, "worker": self.name,
                                                                "t_unix_s": time.time()}))

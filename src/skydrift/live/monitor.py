@@ -430,6 +430,12 @@ class Monitor:
                 return out + self._route(v, msg, mtype, t_arrival_s, source)
         return self._route(v, msg, mtype, t_arrival_s, source)
 
+    def decision_statistic(self, sysid: int) -> float:
+        """The decision statistic of a vehicle's detector (``statistic``: the default rule's CUSUM),
+        NaN when unknown or not yet defined."""
+        v = self._vehicles.get(sysid)
+        return math.nan if v is None else _float_attr(v.detector, "statistic")
+
     def refused_ids(self, sysid: int) -> frozenset[int]:
         """MAVLink message ids that a vehicle's pipeline no longer takes (the fallback streams whose
         primary it receives: ``alignment.streams.FeedFilter``): a decoder may hand them over
