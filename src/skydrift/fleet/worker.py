@@ -57,6 +57,7 @@ from nats.js import api
 
 from ..alignment.streams import MESSAGE_TYPES
 from ..live.monitor import Monitor
+from ..live.run import few_gc_passes, usual_gc_passes
 from ..telemetry.link import message_id
 from ..telemetry.mavlink_frames import FastParser, RawFrame
 from . import subjects as S
@@ -153,7 +154,7 @@ class Worker:
         self._shards: dict[int, _Shard] = {}
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
-        self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0,
+        self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0, "errors": 0,
                       "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
@@ -256,7 +257,12 @@ class Worker:
             while inbox:
                 sh, data, seq = inbox.popleft()
                 if self._shards.get(sh.shard) is sh:
-                    self._on_batch(sh, data, seq)
+                    try:
+                        self._on_batch(sh, data, seq)
+                    except Exception as exc:  # noqa: BLE001 - one batch must never stop the scoring task
+                        self.stats["errors"] += 1
+                        if self.stats["errors"] == 1:
+                            log.exception("worker %s: scoring a batch failed (%s); such batches are counted and skipped", self.name, exc)
                 if time.process_time() > t_end:
                     break
                 inbox = self._inbox  # _stop_shard may have replaced it
@@ -504,6 +510,7 @@ class Worker:
                         raise BrokerError(f"no fleet on {self.url}: no ingest declared the shards within {wait_config_s:g} s") from None
                     await asyncio.sleep(0.25)
             scorer = asyncio.create_task(self._score_queued())
+            gc_threshold = few_gc_passes()  # the monitor's run loop does the same (latency)
             t0 = time.monotonic()
             period = self.lease_ttl_s / 5
             next_balance = next_check = next_status = 0.0
@@ -528,6 +535,7 @@ class Worker:
                 except asyncio.TimeoutError:
                     pass
             scorer.cancel()
+            usual_gc_passes(gc_threshold)
             for m in self.monitors.values():
                 m.flush()
             await self._publish_warnings()

@@ -24,6 +24,26 @@ STOP_SIGNALS = tuple(s for s in (getattr(signal, "SIGTERM", None), getattr(signa
 """Signals that end the loop cleanly (as Ctrl-C does)."""
 
 
+def few_gc_passes() -> tuple[int, int, int]:
+    """Set the garbage collector for a live loop; returns the thresholds to restore (``usual_gc_passes``).
+
+    Latency: passes of the cyclic garbage collector over many live objects stall the loop for
+    tens of ms.  The monitor's own objects form no cycles and are freed by reference counting,
+    so: never walk the start-up objects again, and collect less often.
+    """
+    gc.collect()
+    gc.freeze()
+    old = gc.get_threshold()
+    gc.set_threshold(10_000, 20, 100)
+    return old
+
+
+def usual_gc_passes(threshold: tuple[int, int, int]) -> None:
+    """Undo ``few_gc_passes``."""
+    gc.set_threshold(*threshold)
+    gc.unfreeze()
+
+
 @dataclass(frozen=True)
 class RunResult:
     """Why and when the loop ended.
@@ -80,13 +100,7 @@ def run(
             previous[sig] = signal.signal(sig, _on_signal)
         except ValueError:  # not the main thread: the caller handles signals
             break
-    # Latency: passes of the cyclic garbage collector over many live objects stall the loop
-    # for tens of ms.  The monitor's own objects form no cycles and are freed by reference
-    # counting, so: never walk the start-up objects again, and collect less often.
-    gc.collect()
-    gc.freeze()
-    old_threshold = gc.get_threshold()
-    gc.set_threshold(10_000, 20, 100)
+    old_threshold = few_gc_passes()
     t_start = time.monotonic()
     last_msg = t_start
     last_check = last_status = 0.0
@@ -138,8 +152,7 @@ def run(
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        gc.set_threshold(*old_threshold)
-        gc.unfreeze()
+        usual_gc_passes(old_threshold)
     monitor.flush()
     monitor.publish_status()
     return RunResult(reason=reason, signal_name=caught.get("name", ""), link_errors=link_errors,

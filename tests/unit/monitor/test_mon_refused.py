@@ -1,0 +1,70 @@
+"""Fallback streams left undecoded: ``FastParser.parse(skip_ids=...)`` + ``Monitor.refused`` give the
+monitor exactly what decoding every frame and ``Monitor.update`` give (a fleet worker's fast path)."""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from skydrift.live.monitor import Monitor
+from skydrift.telemetry.mavlink_frames import FastParser, RawFrame
+
+from monitor_streams import encode_flight
+
+SRC = ("127.0.0.1", 14550)
+
+
+def _with_attitude(packets):
+    """Each cycle's ATTITUDE_QUATERNION followed by an ATTITUDE (its fallback), and one ATTITUDE
+    before the first quaternion (then the fallback is still fed)."""
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    out = []
+    first = True
+    for t, b in packets:
+        m = mavlink2.MAVLink(None).parse_buffer(b)[0]
+        if m.get_type() == "ATTITUDE_QUATERNION":
+            att = mavlink2.MAVLink_attitude_message(m.time_boot_ms, 0.01, -0.02, 0.3, m.rollspeed, m.pitchspeed, m.yawspeed).pack(enc)
+            if first:
+                out.append((t, att))
+                first = False
+            out.append((t, b))
+            out.append((t, att))
+        else:
+            out.append((t, b))
+    return out
+
+
+def _stats(mon):
+    d = mon.stats.to_dict()
+    for k in ("latency_p50_ms", "latency_p99_ms", "latency_max_ms"):
+        d.pop(k)
+    return d
+
+
+def test_refused_frames_left_undecoded_change_nothing(profile, short_drift_flight):
+    packets = _with_attitude(encode_flight(short_drift_flight))
+    clock = lambda: 0.0  # noqa: E731 - latency is not compared
+    full, fast = Monitor(profile, clock=clock), Monitor(profile, clock=clock)
+    p_full, p_fast = FastParser(), FastParser()
+    warn_full, warn_fast, skipped = [], [], 0
+    for t, b in packets:
+        for m in p_full.parse(b, final=True):
+            warn_full += full.update(m, t, SRC)
+        for m in p_fast.parse(b, final=True, skip_ids=fast.refused_ids(1)):
+            if type(m) is RawFrame:
+                assert m.msgid == mavlink2.MAVLINK_MSG_ID_ATTITUDE and m.msgbuf == b and m.sysid == 1
+                skipped += 1
+                fast.refused(m, t, SRC)
+            else:
+                warn_fast += fast.update(m, t, SRC)
+    n_att = sum(1 for _, b in packets if b[7] == mavlink2.MAVLINK_MSG_ID_ATTITUDE)
+    assert skipped == n_att - 1  # all but the one before the first quaternion
+    # ATTITUDE (its primary came) and VFR_HUD (ATTITUDE_TARGET came)
+    assert fast.refused_ids(1) == frozenset({mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_VFR_HUD})
+    assert _stats(fast) == _stats(full)
+    assert [w.event.t_s for w in warn_fast] == [w.event.t_s for w in warn_full]
+    assert warn_full, "the drift flight raises no warning: nothing compared"
+    assert full.stats.vehicles[1]["messages"] == len(packets)
+
+
+def test_refused_ids_is_empty_for_an_unknown_vehicle(profile):
+    assert Monitor(profile).refused_ids(7) == frozenset()
