@@ -31,7 +31,8 @@ Load.  The subscriptions' callbacks only queue the batches; one task scores them
 of at most ``slice_s`` (10 ms) of CPU and hands the event loop back between slices, so the
 lease renewals and the publishing are served within a slice however far behind the scoring
 is: a worker that is behind keeps its leases (and its latency shows the backlog) instead of
-fencing itself off its own shards.
+fencing itself off its own shards.  A lease that expired anyway (the process starved of CPU
+past the ttl) and that nobody took is taken again at once, pipelines kept.
 
 Results.  Warnings go to ``skydrift.warnings.<sysid>`` with a JetStream acknowledgement
 (retried until acknowledged; ``Nats-Msg-Id`` de-duplicates a warning scored or sent
@@ -154,7 +155,7 @@ class Worker:
         self._shards: dict[int, _Shard] = {}
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
-        self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0, "errors": 0,
+        self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0, "errors": 0, "leases_taken_again": 0,
                       "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
@@ -393,12 +394,32 @@ class Worker:
             log.debug("worker heartbeat failed: %s", exc)
         return True
 
+    async def _take_again(self, sh: _Shard) -> bool:
+        """A renewal failed: take the lease again if nobody holds it (it expired unclaimed, e.g. this
+        process was starved of CPU past the ttl).  The pipelines and the batches held back stay: they
+        were never scored meanwhile, and nobody holds the shard now (an atomic create).  The lease
+        period before is recorded as ended at its validity."""
+        lease = await self.leases.take(sh.shard)
+        if lease is None:
+            return False
+        now_unix, now_mono = time.time(), time.monotonic()
+        self.stats["leases"].append({"shard": sh.shard, "from_unix_s": sh.since_unix_s, "to_unix_s": now_unix,
+                                     "scored_until_unix_s": now_unix - max(0.0, now_mono - sh.lease.valid_until_mono),
+                                     "end": "expired, taken again"})
+        self.stats["leases_taken_again"] += 1
+        sh.lease = lease
+        sh.since_unix_s = now_unix
+        log.info("worker %s: shard %d lease expired unclaimed; taken again", self.name, sh.shard)
+        return True
+
     async def _balance(self) -> None:
         held = list(self._shards.values())
         # the renewals first and together with the heartbeat: one round trip, not one per shard, and
         # never behind another request (on a loaded broker a request can take a good part of the ttl)
         *renewed, _ = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held), self._heartbeat())
         for sh, ok in zip(held, renewed):
+            if not ok and self._shards.get(sh.shard) is sh:
+                ok = await self._take_again(sh)
             if not ok:
                 self.stats["fenced_batches"] += len(sh.held_back)
                 sh.held_back.clear()
