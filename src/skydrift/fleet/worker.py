@@ -13,9 +13,10 @@ acknowledged by the broker), and balances: with W live workers (``skydrift_worke
 bucket, expiring entries) its share is ceil(N / W) shards; it takes free shards up to
 its share and releases those above it.  A shard it takes is read with an ordered
 JetStream consumer from the checkpoint on, so nothing between the previous owner's
-last checkpoint and now is skipped.  Warm window: the checkpoint also names the first
-batch of the last ``warm_s`` seconds before it (arrival clock; the profile's SD window +
-persistence + re-arm time + 1 s); the new owner reads from there, feeds those batches to
+last checkpoint and now is skipped.  Warm window: the checkpoint also names an earlier
+batch, ``warm_s`` (the profile's SD window + persistence + re-arm time + 1 s, arrival clock)
+before the last point where each vehicle's detector carried nothing beyond its window
+(``_warm_start``), at most ``MAX_WARM_S`` back; the new owner reads from there, feeds those batches to
 new pipelines as a replay (``Monitor.replaying``: the detectors' state advances, nothing is
 reported, their samples count as ``replayed``), then scores on from the checkpoint with
 warm drift windows — the warnings the previous owner would have raised come out the same
@@ -155,8 +156,8 @@ class Worker:
         self._shards: dict[int, _Shard] = {}
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
-        self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0, "errors": 0, "leases_taken_again": 0,
-                      "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
+        self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0,
+                      "bad_batches": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
         self._wake = asyncio.Event()
