@@ -426,9 +426,12 @@ class Worker:
                 sh.held_back.clear()
                 await self._stop_shard(sh, release=False, why="lease lost")
             elif sh.held_back:
+                # back to the front of the queue, in order, for the scoring task: scored here at
+                # once they would hold the loop for as long as the backlog (and the next renewal
+                # would come late again)
                 back, sh.held_back = sh.held_back, []
-                for data, seq in back:
-                    self._on_batch(sh, data, seq)
+                self._inbox.extendleft((sh, data, seq) for data, seq in reversed(back))
+                self._wake.set()
         if not self.results.warnings:  # a checkpoint never passes an unacknowledged warning
             await asyncio.gather(*(self._checkpoint(sh) for sh in list(self._shards.values())))
         live = self._last_live = await self._live_workers()
