@@ -13,14 +13,27 @@ acknowledged by the broker), and balances: with W live workers (``skydrift_worke
 bucket, expiring entries) its share is ceil(N / W) shards; it takes free shards up to
 its share and releases those above it.  A shard it takes is read with an ordered
 JetStream consumer from the checkpoint on, so nothing between the previous owner's
-last checkpoint and now is skipped; its vehicles get new pipelines (the drift window
-restarts, as after a link loss, and the worker publishes a ``takeover`` event).  A
-worker that dies stops renewing: its leases expire after ``lease_ttl_s`` and the others
-take the shards on their next pass (scoring resumes within about ttl + 1 s + one
-vehicle heartbeat).  A batch that arrives when the lease is no longer surely valid is held
-back until the renewal answers: scored if the compare-and-set renewal succeeded (nobody else
-can have held the shard), dropped if it failed (fencing, see ``leases``): at most one worker
-scores a vehicle at any time.
+last checkpoint and now is skipped.  Warm window: the checkpoint also names an earlier
+batch, ``warm_s`` (the profile's SD window + persistence + re-arm time + 1 s, arrival clock)
+before the last point where each vehicle's detector carried nothing beyond its window
+(``_warm_start``), at most ``MAX_WARM_S`` back; the new owner reads from there, feeds those batches to
+new pipelines as a replay (``Monitor.replaying``: the detectors' state advances, nothing is
+reported, their samples count as ``replayed``), then scores on from the checkpoint with
+warm drift windows — the warnings the previous owner would have raised come out the same
+(and a warning both raised is stored once: ``results.warning_id``).  The worker publishes
+a ``takeover`` event.  A worker that dies stops renewing: its leases expire after
+``lease_ttl_s`` and the others take the shards on their next pass (scoring resumes within
+about ttl + 1 s + one vehicle heartbeat).  A batch that arrives when the lease is no longer
+surely valid is held back until the renewal answers: scored if the compare-and-set renewal
+succeeded (nobody else can have held the shard), dropped if it failed (fencing, see
+``leases``): at most one worker scores a vehicle at any time.
+
+Load.  The subscriptions' callbacks only queue the batches; one task scores them in slices
+of at most ``slice_s`` (10 ms) of CPU and hands the event loop back between slices, so the
+lease renewals and the publishing are served within a slice however far behind the scoring
+is: a worker that is behind keeps its leases (and its latency shows the backlog) instead of
+fencing itself off its own shards.  A lease that expired anyway (the process starved of CPU
+past the ttl) and that nobody took is taken again at once, pipelines kept.
 
 Results.  Warnings go to ``skydrift.warnings.<sysid>`` with a JetStream acknowledgement
 (retried until acknowledged; ``Nats-Msg-Id`` de-duplicates a warning scored or sent
@@ -37,6 +50,7 @@ import math
 import os
 import socket
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +59,7 @@ from nats.js import api
 
 from ..alignment.streams import MESSAGE_TYPES
 from ..live.monitor import Monitor
+from ..live.run import few_gc_passes, usual_gc_passes
 from ..telemetry.link import message_id
 from ..telemetry.mavlink_frames import FastParser, RawFrame
 from . import subjects as S
@@ -69,6 +84,13 @@ class _Shard:
     vehicles: set = field(default_factory=set)
     since_unix_s: float = 0.0
     held_back: list = field(default_factory=list)
+    #: batches up to this stream sequence are the warm-window replay of a takeover
+    warm_until_seq: int = 0
+    #: (arrival time of a scored batch (s, UNIX), its sequence), one per 0.1 s, the last ``MAX_WARM_S``
+    recent: deque = field(default_factory=deque)
+    #: sysid -> arrival time (s, UNIX) of the last batch after which its detector carried no memory
+    #: beyond its window (decision statistic 0, or restarted)
+    resync_t: dict = field(default_factory=dict)
 
 
 def _clean(x):
@@ -85,6 +107,17 @@ def _clean(x):
 
 def _json(d: dict) -> bytes:
     return json.dumps(_clean(d), default=str, allow_nan=False).encode()
+
+
+MAX_WARM_S = 30.0
+"""The longest warm window a takeover replays (s): bounds the cost of a takeover."""
+
+
+def _warm_s(profile) -> float:
+    """The stretch of a vehicle's stream (s) that brings a new pipeline to the state of one that
+    scored all along: the SD window, the warning persistence and re-arm times, 1 s more for the
+    alignment and the rate check."""
+    return float(profile.window_s) + float(profile.min_duration_s) + float(profile.rearm_s) + 1.0
 
 
 class Worker:
@@ -123,10 +156,13 @@ class Worker:
         self._shards: dict[int, _Shard] = {}
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
-        self.stats = {"batches": 0, "records": 0, "frames": 0, "fenced_batches": 0, "bad_batches": 0,
-                      "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
+        self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0,
+                      "bad_batches": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
-        self._last_yield = 0.0
+        self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
+        self._wake = asyncio.Event()
+        self.slice_s = 0.01
+        self.warm_s = max((_warm_s(self.profiles.load(p)) for p in self.profiles.files), default=0.0)
         self._journal = None
 
     def stop(self) -> None:
@@ -168,24 +204,71 @@ class Worker:
                 log.warning("worker %s: %s; such batches are counted and skipped", self.name, exc)
             sh.last_seq = seq
             return
-        sh.last_seq = seq
-        self.stats["batches"] += 1
+        warm = seq <= sh.warm_until_seq
+        if warm:
+            self.stats["replayed_batches"] += 1
+        else:
+            sh.last_seq = seq
+            self.stats["batches"] += 1
         mon = self._monitor_for(sysid, origin)
         if mon is None:
             return
         sh.vehicles.add(sysid)
+        t_batch = records[0].t_arrival_us * 1e-6 if records else None
+        if t_batch is not None:
+            rec = sh.recent
+            if not rec or t_batch - rec[-1][0] >= 0.1:
+                rec.append((t_batch, seq))
+                while len(rec) > 1 and rec[1][0] <= t_batch - MAX_WARM_S:
+                    rec.popleft()
         parse = self._parser.parse
         update = mon.update
+        # the fallback streams this vehicle's feed no longer takes: checked and counted, not decoded
+        skip = mon.refused_ids(sysid)
         n = 0
-        for r in records:
-            t = r.t_arrival_us * 1e-6
-            for m in parse(r.frames, final=True):
-                if type(m) is RawFrame or m.get_srcSystem() != sysid:
-                    continue  # a frame the batch's subject does not own is never scored
-                n += 1
-                update(m, t, r.source)
+        mon.replaying = warm
+        try:
+            for r in records:
+                t = r.t_arrival_us * 1e-6
+                for m in parse(r.frames, final=True, skip_ids=skip):
+                    if type(m) is RawFrame:
+                        if m.msgid in skip and m.sysid == sysid:
+                            n += 1
+                            mon.refused(m, t, r.source)
+                        continue
+                    if m._header.srcSystem != sysid:
+                        continue  # a frame the batch's subject does not own is never scored
+                    n += 1
+                    update(m, t, r.source)
+        finally:
+            mon.replaying = False
+        if t_batch is not None and not mon.decision_statistic(sysid) > 0.0:
+            sh.resync_t[sysid] = t_batch
         self.stats["records"] += len(records)
         self.stats["frames"] += n
+
+    async def _score_queued(self) -> None:
+        """Score the queued batches in slices of at most ``slice_s``, handing the loop back between them."""
+        while True:
+            if not self._inbox:
+                self._wake.clear()
+                await self._wake.wait()
+                continue
+            inbox = self._inbox
+            t_end = time.process_time() + self.slice_s
+            while inbox:
+                sh, data, seq = inbox.popleft()
+                if self._shards.get(sh.shard) is sh:
+                    try:
+                        self._on_batch(sh, data, seq)
+                    except Exception as exc:  # noqa: BLE001 - one batch must never stop the scoring task
+                        self.stats["errors"] += 1
+                        if self.stats["errors"] == 1:
+                            log.exception("worker %s: scoring a batch failed (%s); such batches are counted and skipped", self.name, exc)
+                if time.process_time() > t_end:
+                    break
+                inbox = self._inbox  # _stop_shard may have replaced it
+            await asyncio.sleep(0)
 
     def _forget(self, sh: _Shard) -> None:
         for sid in sh.vehicles:
@@ -200,14 +283,9 @@ class Worker:
     # -- shards ---------------------------------------------------------------------------------
     async def _subscribe(self, sh: _Shard, start_seq: int | None) -> None:
         async def _cb(msg, sh=sh):
-            self._on_batch(sh, msg.data, msg.metadata.sequence.stream)
-            now = time.monotonic()
-            if now - self._last_yield > 0.02:
-                # nats-py calls back without suspending while a backlog is queued: hand the loop
-                # to the lease renewals and the publishing every 20 ms, or a worker that is behind
-                # would let its leases expire and fence itself off its own shards
-                self._last_yield = now
-                await asyncio.sleep(0)
+            # queue only: the scoring task works in slices (see the module docstring, Load)
+            self._inbox.append((sh, msg.data, msg.metadata.sequence.stream))
+            self._wake.set()
 
         if start_seq:
             cfg = api.ConsumerConfig(deliver_policy=api.DeliverPolicy.BY_START_SEQUENCE, opt_start_seq=start_seq)
@@ -226,18 +304,28 @@ class Worker:
         sh = _Shard(lease.shard, lease, since_unix_s=time.time())
         start = int(ck["seq"]) + 1 if ck and int(ck.get("seq", 0)) > 0 else None
         sh.last_seq = sh.checkpointed_seq = (start - 1) if start else 0
-        await self._subscribe(sh, start)
+        warm_seq = int(ck.get("warm_seq", 0) or 0) if start else 0
+        read_from = start
+        if start and 0 < warm_seq < start:
+            sh.warm_until_seq = start - 1  # the warm window: replayed, not reported
+            read_from = warm_seq
+        await self._subscribe(sh, read_from)
         self._shards[lease.shard] = sh
         if ck and ck.get("worker") != self.name:
             self.stats["takeovers"] += 1
+            warm = (f"its vehicles' pipelines are warmed on the {start - read_from} frame sequence(s) before it"
+                    if read_from != start else "its vehicles' drift windows restart")
             self.results.on_event("takeover", None, f"shard {lease.shard} taken over from {ck.get('worker')} at frame "
-                                  f"sequence {start}; its vehicles' drift windows restart")
+                                  f"sequence {start}; {warm}")
         log.info("worker %s: holds shard %d (from sequence %s)", self.name, lease.shard, start or "new")
 
     async def _stop_shard(self, sh: _Shard, *, release: bool, why: str) -> None:
         self._shards.pop(sh.shard, None)
         self.stats["fenced_batches"] += len(sh.held_back)
         sh.held_back.clear()
+        # batches still queued for it are never scored here: the next owner reads on from the checkpoint
+        if any(item[0] is sh for item in self._inbox):
+            self._inbox = deque(item for item in self._inbox if item[0] is not sh)
         try:
             if sh.sub is not None:
                 await sh.sub.unsubscribe()
@@ -256,12 +344,38 @@ class Worker:
             await self.leases.release(sh.lease)
         log.info("worker %s: shard %d %s", self.name, sh.shard, why)
 
+    def _warm_start(self, sh: _Shard) -> int:
+        """The first batch of the warm window before the last one scored (0: none).
+
+        A pipeline started on the same batches reaches the same state once its SD window and
+        persistence are full and its decision statistic (the CUSUM of the default rule, whose
+        memory is longer than the window) was at zero in both: started ``warm_s`` before the
+        last time every vehicle of the shard was at such a point, the replay is exact from there
+        on.  At most ``MAX_WARM_S`` back (beyond, the replay is only approximately warm).
+        """
+        rec = sh.recent
+        if not rec:
+            return 0
+        t_last = rec[-1][0]
+        t_from = t_last - self.warm_s
+        for sid in sh.vehicles:
+            t_from = min(t_from, sh.resync_t.get(sid, -math.inf) - self.warm_s)
+        t_from = max(t_from, t_last - MAX_WARM_S)
+        seq = rec[0][1]
+        for t, s in rec:
+            if t > t_from:
+                break
+            seq = s
+        return seq
+
     async def _checkpoint(self, sh: _Shard) -> None:
         if sh.last_seq <= sh.checkpointed_seq:
             return
         seq = sh.last_seq
+        warm_seq = self._warm_start(sh)
         try:
-            await self.kv_ck.put(S.lease_key(sh.shard), _json({"seq": seq, "worker": self.name, "t_unix_s": time.time()}))
+            await self.kv_ck.put(S.lease_key(sh.shard), _json({"seq": seq, "warm_seq": warm_seq, "worker": self.name,
+                                                               "t_unix_s": time.time()}))
             sh.checkpointed_seq = seq
         except Exception as exc:  # noqa: BLE001 - retried next pass
             log.debug("checkpoint %d failed: %s", sh.shard, exc)
@@ -274,22 +388,50 @@ class Worker:
             log.debug("worker list failed: %s", exc)
             return max(1, self._last_live)
 
-    async def _balance(self) -> None:
+    async def _heartbeat(self) -> bool:
         try:
             await self.kv_workers.put(self.name, _json({"shards": sorted(self._shards), "t_unix_s": time.time()}))
         except Exception as exc:  # noqa: BLE001
             log.debug("worker heartbeat failed: %s", exc)
+        return True
+
+    async def _take_again(self, sh: _Shard) -> bool:
+        """A renewal failed: take the lease again if nobody holds it (it expired unclaimed, e.g. this
+        process was starved of CPU past the ttl).  The pipelines and the batches held back stay: they
+        were never scored meanwhile, and nobody holds the shard now (an atomic create).  The lease
+        period before is recorded as ended at its validity."""
+        lease = await self.leases.take(sh.shard)
+        if lease is None:
+            return False
+        now_unix, now_mono = time.time(), time.monotonic()
+        self.stats["leases"].append({"shard": sh.shard, "from_unix_s": sh.since_unix_s, "to_unix_s": now_unix,
+                                     "scored_until_unix_s": now_unix - max(0.0, now_mono - sh.lease.valid_until_mono),
+                                     "end": "expired, taken again"})
+        self.stats["leases_taken_again"] += 1
+        sh.lease = lease
+        sh.since_unix_s = now_unix
+        log.info("worker %s: shard %d lease expired unclaimed; taken again", self.name, sh.shard)
+        return True
+
+    async def _balance(self) -> None:
         held = list(self._shards.values())
-        renewed = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held))  # one round trip, not one per shard
+        # the renewals first and together with the heartbeat: one round trip, not one per shard, and
+        # never behind another request (on a loaded broker a request can take a good part of the ttl)
+        *renewed, _ = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held), self._heartbeat())
         for sh, ok in zip(held, renewed):
+            if not ok and self._shards.get(sh.shard) is sh:
+                ok = await self._take_again(sh)
             if not ok:
                 self.stats["fenced_batches"] += len(sh.held_back)
                 sh.held_back.clear()
                 await self._stop_shard(sh, release=False, why="lease lost")
             elif sh.held_back:
+                # back to the front of the queue, in order, for the scoring task: scored here at
+                # once they would hold the loop for as long as the backlog (and the next renewal
+                # would come late again)
                 back, sh.held_back = sh.held_back, []
-                for data, seq in back:
-                    self._on_batch(sh, data, seq)
+                self._inbox.extendleft((sh, data, seq) for data, seq in reversed(back))
+                self._wake.set()
         if not self.results.warnings:  # a checkpoint never passes an unacknowledged warning
             await asyncio.gather(*(self._checkpoint(sh) for sh in list(self._shards.values())))
         live = self._last_live = await self._live_workers()
@@ -392,6 +534,8 @@ class Worker:
                     if time.monotonic() - t_wait > wait_config_s:
                         raise BrokerError(f"no fleet on {self.url}: no ingest declared the shards within {wait_config_s:g} s") from None
                     await asyncio.sleep(0.25)
+            scorer = asyncio.create_task(self._score_queued())
+            gc_threshold = few_gc_passes()  # the monitor's run loop does the same (latency)
             t0 = time.monotonic()
             period = self.lease_ttl_s / 5
             next_balance = next_check = next_status = 0.0
@@ -415,6 +559,8 @@ class Worker:
                     await asyncio.wait_for(self._stop.wait(), 0.05)
                 except asyncio.TimeoutError:
                     pass
+            scorer.cancel()
+            usual_gc_passes(gc_threshold)
             for m in self.monitors.values():
                 m.flush()
             await self._publish_warnings()
