@@ -242,34 +242,40 @@ def transition_residuals(prev: Sample, cur: Sample, dt_s: float, params_kt: floa
     nominal interval distribution (None: timing NaN), ``motor_map`` the rows of
     ``torque_matrix() / arm`` followed by the nominal offset (None: motor balance NaN).
     """
-    p0, p1 = prev.pos_ned_m.tolist(), cur.pos_ned_m.tolist()
-    v0, v1 = prev.vel_ned_m_s.tolist(), cur.vel_ned_m_s.tolist()
+    return transition_residuals_flat(prev.flat(), cur.flat(), cur.thrust, cur.t_boot_s, dt_s, params_kt, drag, sf_coef,
+                                     interval_model, motor_map)
+
+
+def transition_residuals_flat(x0: tuple[float, ...], x1: tuple[float, ...], thrust: float, t_boot_s: float, dt_s: float,
+                              params_kt: float, drag: tuple[float, float, float], sf_coef: tuple[float, ...] | None = None,
+                              interval_model: IntervalModel | None = None,
+                              motor_map: tuple[tuple[float, ...], ...] | None = None
+                              ) -> tuple[list[float], list[float], list[float], float, list[float]]:
+    """``transition_residuals`` on the two samples' ``Sample.flat()`` tuples (the streaming detector's form);
+    ``thrust`` and ``t_boot_s`` are the arriving sample's."""
     h = 0.5 * dt_s
-    kin = [p1[0] - p0[0] - (v0[0] + v1[0]) * h, p1[1] - p0[1] - (v0[1] + v1[1]) * h, p1[2] - p0[2] - (v0[2] + v1[2]) * h]
-    qw, qx, qy, qz = cur.q_nb.tolist()
-    ax, ay, az = cur.accel_frd_m_s2.tolist()
+    kin = [x1[0] - x0[0] - (x0[3] + x1[3]) * h, x1[1] - x0[1] - (x0[4] + x1[4]) * h, x1[2] - x0[2] - (x0[5] + x1[5]) * h]
+    ux, uy, uz, qw, qx, qy, qz = x1[3:10]
+    ax, ay, az = x1[20], x1[21], x1[22]
     if sf_coef is not None:
         # body-frame velocity R_nb^T v: rows of R_nb^T are the columns of R_nb (frames.quat_to_rotmat)
-        ux, uy, uz = v1
         vbx = (1 - 2 * (qy * qy + qz * qz)) * ux + 2 * (qx * qy + qw * qz) * uy + 2 * (qx * qz - qw * qy) * uz
         vby = 2 * (qx * qy - qw * qz) * ux + (1 - 2 * (qx * qx + qz * qz)) * uy + 2 * (qy * qz + qw * qx) * uz
         vbz = 2 * (qx * qz + qw * qy) * ux + 2 * (qy * qz - qw * qx) * uy + (1 - 2 * (qx * qx + qy * qy)) * uz
         cdx, cbx, cdy, cby, ckz, cdz, cbz = sf_coef
-        sf = [ax - (-cdx * vbx + cbx), ay - (-cdy * vby + cby), az - (-ckz * cur.thrust - cdz * vbz + cbz)]
+        sf = [ax - (-cdx * vbx + cbx), ay - (-cdy * vby + cby), az - (-ckz * thrust - cdz * vbz + cbz)]
     else:
-        dx, dy, dz = drag[0] * v1[0], drag[1] * v1[1], drag[2] * v1[2]
+        dx, dy, dz = drag[0] * ux, drag[1] * uy, drag[2] * uz
         bx = (1 - 2 * (qy * qy + qz * qz)) * dx + 2 * (qx * qy + qw * qz) * dy + 2 * (qx * qz - qw * qy) * dz
         by = 2 * (qx * qy - qw * qz) * dx + (1 - 2 * (qx * qx + qz * qz)) * dy + 2 * (qy * qz + qw * qx) * dz
         bz = 2 * (qx * qz + qw * qy) * dx + 2 * (qy * qz - qw * qx) * dy + (1 - 2 * (qx * qx + qy * qy)) * dz
-        sf = [ax + bx, ay + by, az + bz + params_kt * cur.thrust]
-    gx, gy, gz = cur.gyro_frd_rad_s.tolist()
-    wx, wy, wz = cur.omega_frd_rad_s.tolist()
-    ar = [gx - wx, gy - wy, gz - wz]
-    timing = (math.sqrt(interval_model.surprise(dt_s)) if interval_model is not None and math.isfinite(cur.t_boot_s)
+        sf = [ax + bx, ay + by, az + bz + params_kt * thrust]
+    ar = [x1[23] - x1[10], x1[24] - x1[11], x1[25] - x1[12]]
+    timing = (math.sqrt(interval_model.surprise(dt_s)) if interval_model is not None and math.isfinite(t_boot_s)
               else float("nan"))
     mb = [math.nan, math.nan, math.nan]
     if motor_map is not None:
-        t = [x * x for x in cur.motors.tolist()]
+        t = [x * x for x in x1[16:20]]
         tot = sum(t)
         if tot > 1e-6 and len(t) == len(motor_map[0]):  # NaN outputs make tot NaN: the comparison is False
             mr, mp, my, off = motor_map

@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import consistency, regime, sequential
-from .consistency import CORRECTION_SIGMA, GROUP_DIMS, group_residuals, transition_residuals
+from .consistency import CORRECTION_SIGMA, GROUP_DIMS, group_residuals, transition_residuals_flat
 from .drift import (
     DOMAIN,
     GROUP_NAMES,
@@ -54,7 +54,7 @@ from .drift import (
     WarningRule,
     condition_events,
     contributions_from_group_means,
-    residual_one,
+    residual_flat,
     residuals_batch,
     rolling_mean_segments,
     warning_events_batch,
@@ -69,6 +69,8 @@ BATCH_CHUNK = 16384
 """Samples per chunk of the batch path."""
 RATE_CHECK_INTERVALS = 50
 """Streaming: intervals collected before the stream's rate is checked against the profile."""
+_PAPER_COLS = 1 + len(GROUP_NAMES)
+"""Streaming window: its first columns are D_t and the four state-group squares (the paper rule)."""
 
 
 @dataclass
@@ -202,9 +204,21 @@ class StabilityDriftDetector:
                 for c, sc in enumerate(g.scales):
                     b = tuple(float(x) for x in sc.beta)
                     self._ev_comp.append((src_at[g.name] + c, *b, regime.SCALE_FLOOR * b[0]))
-            self._ev_width = len(self._ev_comp) + len(ev.groups)
+            # One window holds the paper rule's columns (D, 4 group squares: ``_PAPER_COLS``), then
+            # per scored group the energy sum |u_g|^2, then the components u of the groups whose
+            # shift is scored; columns are independent, so sharing the window changes no value.
+            self._ev_energy = [(j, j + 1, j + 2) if d == 3 else (j,) for j, d in zip(self._ev_group_start, self._ev_group_dim)]
+            self._ev_shift_comps = []
+            self._ev_stat = []
+            n_g = len(ev.groups)
+            for gi, (g, j, d) in enumerate(zip(ev.groups, self._ev_group_start, self._ev_group_dim)):
+                shift_col = -1
+                if g.name in SHIFT_GROUPS:
+                    shift_col = _PAPER_COLS + n_g + len(self._ev_shift_comps)
+                    self._ev_shift_comps.extend(range(j, j + d))
+                self._ev_stat.append((_PAPER_COLS + gi, d, g.mu[0], g.sigma[0], shift_col, g.mu[1], g.sigma[1]))
+            self._ev_width = n_g + len(self._ev_shift_comps)
             self._dt_cap = sequential.DT_CAP_INTERVALS * self._nominal_dt
-            self._ev_ref = [(g.mu[0], g.sigma[0], g.mu[1], g.sigma[1], g.name in SHIFT_GROUPS) for g in ev.groups]
             self._ev_decide = [j for j, g in enumerate(ev.group_names) if g not in REPORT_ONLY_GROUPS]
             self._hover = float(profile.model.hover_thrust)
             self._drag = (float(profile.model.drag_xy_per_s), float(profile.model.drag_xy_per_s), float(profile.model.drag_z_per_s))
@@ -220,9 +234,10 @@ class StabilityDriftDetector:
     # -- streaming ------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget all history (windows, decision state, counters)."""
-        self._window = RollingMean(self._k, width=1 + len(GROUP_NAMES))
+        self._window = RollingMean(self._k, width=_PAPER_COLS + (self._ev_width if self._ev is not None else 0))
         self._paper_rule = WarningRule(self.profile.threshold, self.profile.min_duration_s, self.profile.rearm_s)
         self._prev: Sample | None = None
+        self._prev_flat: tuple[float, ...] = ()
         self._prev_clock = float("nan")
         self._rate_model = None if self.profile.model.rate_model == "auto" else self.profile.model.rate_model
         self._intervals: list[float] = []
@@ -238,7 +253,6 @@ class StabilityDriftDetector:
         self.excess = float("nan")
         self.group_excess: list[float] = []
         if self._ev is not None:
-            self._ev_window = RollingMean(self._k, width=self._ev_width)
             self._cusum = sequential.Cusum(self._ev.kappa)
             self._rule = WarningRule(self._ev.alarm.h, 0.0, self.profile.rearm_s)
         else:
@@ -282,22 +296,20 @@ class StabilityDriftDetector:
 
     def contributions(self) -> dict[str, float]:
         """Share of each state-residual group in the paper rule's current window."""
-        return contributions_from_group_means(self._window.values[1:])
+        return contributions_from_group_means(self._window.values[1:_PAPER_COLS])
 
     def update(self, sample: Sample) -> WarningEvent | None:
         """Feed the next aligned sample; returns a ``WarningEvent`` of the detector's rule when one fires now."""
-        pos = sample.pos_ned_m.tolist()
-        vel = sample.vel_ned_m_s.tolist()
-        q = sample.q_nb.tolist()
-        w = sample.omega_frd_rad_s.tolist()
-        if len(pos) != 3 or len(vel) != 3 or len(q) != 4 or len(w) != 3:
-            raise SampleError("sample state vectors must have 3, 3, 4 and 3 components")
+        x = sample.flat()  # raises SampleError on misshapen vectors
+        t_s = sample.t_s
         # one sum instead of 16 checks: NaN and inf propagate through it
-        if not math.isfinite(sum((*pos, *vel, *q, *w, sample.thrust, sample.t_s))):
-            raise SampleError(f"sample at t_s={sample.t_s!r} has non-finite state, thrust or time")
-        clock = sample.t_boot_s if math.isfinite(sample.t_boot_s) else sample.t_s
+        if not math.isfinite(sum(x[:13], sample.thrust + t_s)):
+            raise SampleError(f"sample at t_s={t_s!r} has non-finite state, thrust or time")
+        t_boot = sample.t_boot_s
+        clock = t_boot if math.isfinite(t_boot) else t_s
         prev = self._prev
         ev = self._ev
+        window = self._window
         self.n_samples += 1
         self.divergence = float("nan")
         self.residual = None
@@ -311,61 +323,68 @@ class StabilityDriftDetector:
                 self.n_gaps += 1
                 restart = True
         if restart:
-            self._window.reset()
+            window.reset()
             if ev is not None:
-                self._ev_window.reset()
                 self._cusum.reset()
                 self.excess = float("nan")
                 self.group_excess = [float("nan")] * len(self._ev_names)
         else:
-            self._check_rate(dt)
+            if not self._rate_checked:
+                self._check_rate(dt)
             if self._rate_model is None:
                 self._rate_model = _rate_model_of(prev)
             dt_rot = sample.att_t_boot_s - prev.att_t_boot_s
-            pred = self.model.predict_one(prev, dt, self._rate_model, dt_rot if dt_rot >= 0.0 else None)
-            r = residual_one(pos, vel, q, w, pred)
+            xp = self._prev_flat
+            pred = self.model.predict_flat(xp, prev.thrust, dt, self._rate_model, dt_rot if dt_rot >= 0.0 else None)
+            r = residual_flat(x, pred)
             wt = self._weights
             if self._cap == math.inf:
                 sq = [ri * ri * wi for ri, wi in zip(r, wt)]
             else:
                 cap = self._cap
                 sq = [min(ri * ri * wi, cap) for ri, wi in zip(r, wt)]
-            groups = (sq[0] + sq[1] + sq[2], sq[3] + sq[4] + sq[5], sq[6] + sq[7] + sq[8], sq[9] + sq[10] + sq[11])
-            d = math.sqrt(groups[0] + groups[1] + groups[2] + groups[3])
-            self._window.update((d, *groups))
+            g0, g1, g2, g3 = sq[0] + sq[1] + sq[2], sq[3] + sq[4] + sq[5], sq[6] + sq[7] + sq[8], sq[9] + sq[10] + sq[11]
+            d = math.sqrt(g0 + g1 + g2 + g3)
             self.divergence = d
             self.residual = r
             self.n_transitions += 1
-            if ev is not None:
-                self._update_evidence(prev, sample, dt, r)
+            if ev is None:
+                window.update((d, g0, g1, g2, g3))
+            else:
+                self._update_evidence(prev, sample, xp, x, dt, r, [d, g0, g1, g2, g3])
         self._prev = sample
+        self._prev_flat = x
         self._prev_clock = clock
-        values = self._window.values
+        sd = window.value
         fired = None
-        start = self._paper_rule.update(clock, values[0], sample.t_s)
+        start = self._paper_rule.update(clock, sd, t_s)
         if start is not None:
-            pe = _make_event(sample.t_s, sample.t_boot_s, start, values[0], self.threshold, values[1:], sample.segment)
+            k = self._k
+            group_means = [v / k for v in window.sums[1:_PAPER_COLS]]
+            pe = _make_event(t_s, t_boot, start, sd, self.threshold, group_means, sample.segment)
             self.paper_warnings.append(pe)
             if ev is None:
                 fired = pe
         if ev is not None:
-            s_t = self._cusum.value
-            start = self._rule.update(clock, s_t, sample.t_s)
+            start = self._rule.update(clock, self._cusum.value, t_s)
             if start is not None:
-                fired = self._default_event(sample, start, values)
+                fired = self._default_event(sample, start, sd)
         if fired is not None:
             self.warnings.append(fired)
         return fired
 
-    def _update_evidence(self, prev: Sample, cur: Sample, dt: float, r: list[float]) -> None:
+    def _update_evidence(self, prev: Sample, cur: Sample, xp: tuple[float, ...], x: tuple[float, ...], dt: float,
+                         r: list[float], row: list[float]) -> None:
         """Default rule, one transition: group residuals -> window -> excess -> CUSUM.
 
-        Written on flat Python lists (see ``_prepare_stream``): numpy's per-call cost on a
-        few 3-vectors would exceed the whole per-sample budget.
+        ``xp``, ``x``: the two samples' ``Sample.flat()``; ``row``: the paper rule's window
+        columns, extended here with the evidence columns (see ``__init__``).  Written on flat
+        Python floats: numpy's per-call cost on a few 3-vectors would exceed the whole
+        per-sample budget.
         """
         ev = self._ev
-        kin, sf, ar, timing, mb = transition_residuals(prev, cur, dt, self._kt, self._drag, self._sf_coef, ev.interval_model,
-                                                       self._motor_map)
+        kin, sf, ar, timing, mb = transition_residuals_flat(xp, x, cur.thrust, cur.t_boot_s, dt, self._kt, self._drag,
+                                                            self._sf_coef, ev.interval_model, self._motor_map)
         ks = ev.kinematic_scale_m
         kn2 = kin[0] * kin[0] + kin[1] * kin[1] + kin[2] * kin[2]
         corr = ks > 0 and kn2 / 3.0 > (CORRECTION_SIGMA * ks) ** 2
@@ -384,48 +403,56 @@ class StabilityDriftDetector:
             timing = 0.0
         if not (mb[0] == mb[0] and mb[1] == mb[1] and mb[2] == mb[2]):
             mb = [0.0, 0.0, 0.0]
-        src = r + kin + sf + ar + [timing] + mb
-        p0, p1, p2, p3 = regime.features_one(cur, self._hover)
+        src = r + kin + sf + ar
+        src.append(timing)
+        src += mb
+        # regime features (``regime.features_one``) of the arriving sample, from its flat tuple
+        sx, sy, sz = x[13], x[14], x[15]
+        p0 = x[10] * x[10] + x[11] * x[11] + x[12] * x[12]
+        p1 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+        p2 = (sx * sx if sx == sx else 0.0) + (sy * sy if sy == sy else 0.0) + (sz * sz if sz == sz else 0.0)
+        p3 = cur.thrust - self._hover
+        p3 = p3 * p3
         sqrt = math.sqrt
         us = [src[i] / sqrt(ms if ms > lo else lo)
               for i, b0, b1, b2, b3, b4, lo in self._ev_comp
               for ms in (b0 + b1 * p0 + b2 * p1 + b3 * p2 + b4 * p3,)]
-        row = us + [us[j] * us[j] + us[j + 1] * us[j + 1] + us[j + 2] * us[j + 2] if d == 3 else us[j] * us[j]
-                    for j, d in zip(self._ev_group_start, self._ev_group_dim)]
-        win = self._ev_window
+        row += [us[e[0]] * us[e[0]] + us[e[1]] * us[e[1]] + us[e[2]] * us[e[2]] if len(e) == 3 else us[e[0]] * us[e[0]]
+                for e in self._ev_energy]
+        row += [us[j] for j in self._ev_shift_comps]
+        win = self._window
         win.update(row)
         if not win.full:
             self.excess = float("nan")
             self.group_excess = [float("nan")] * len(self._ev_names)
             return
-        vals = win.values
+        sums = win.sums
         k = self._k
-        n_u = len(us)
         gz = []
-        for g, (j, d, (mu_e, sg_e, mu_b, sg_b, shift)) in enumerate(zip(self._ev_group_start, self._ev_group_dim, self._ev_ref)):
-            z = (vals[n_u + g] / d - mu_e) / sg_e
-            if shift:
-                a, b, c = vals[j], vals[j + 1], vals[j + 2]
+        for ecol, d, mu_e, sg_e, scol, mu_b, sg_b in self._ev_stat:
+            z = (sums[ecol] / k / d - mu_e) / sg_e
+            if scol >= 0:
+                a, b, c = sums[scol] / k, sums[scol + 1] / k, sums[scol + 2] / k
                 zb = (k * (a * a + b * b + c * c) / 3.0 - mu_b) / sg_b
                 if zb > z:
                     z = zb
             gz.append(z)
-        x = max([gz[j] for j in self._ev_decide]) if self._ev_decide else float("nan")
-        if ev.z_cap < x <= ev.z_abrupt:
-            x = ev.z_cap
+        x_t = max([gz[j] for j in self._ev_decide]) if self._ev_decide else float("nan")
+        if ev.z_cap < x_t <= ev.z_abrupt:
+            x_t = ev.z_cap
         self.group_excess = gz
-        self.excess = x
+        self.excess = x_t
         cap = self._dt_cap
-        self._cusum.update(x, dt if dt < cap else cap)
+        self._cusum.update(x_t, dt if dt < cap else cap)
 
-    def _default_event(self, sample: Sample, start: float, paper_values: list[float]) -> WarningEvent:
+    def _default_event(self, sample: Sample, start: float, sd: float) -> WarningEvent:
         ev = self._ev
         gz = self.group_excess
         i = max(self._ev_decide, key=lambda j: gz[j]) if gz and self._ev_decide else 0
         group = self._ev_names[i] if gz else "unknown"
         phi = regime.features_one(sample, self._hover)
         return WarningEvent(
-            t_s=float(sample.t_s), t_boot_s=float(sample.t_boot_s), t_cross_s=float(start), sd=float(paper_values[0]),
+            t_s=float(sample.t_s), t_boot_s=float(sample.t_boot_s), t_cross_s=float(start), sd=float(sd),
             threshold=float(self.threshold), dominant=group, domain=GROUP_DOMAIN.get(group, "other"),
             contributions={g: float(z) for g, z in zip(self._ev_names, gz)}, segment=int(sample.segment),
             group=group, rule="default", statistic=float(self._cusum.value), limit=float(ev.alarm.h),

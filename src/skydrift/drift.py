@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from operator import add as _add
+from operator import sub as _sub
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,6 +72,20 @@ def residual_one(pos, vel, q, w, pred) -> list[float]:
         vel[0] - v1[0], vel[1] - v1[1], vel[2] - v1[2],
         ex * k, ey * k, ez * k,
         w[0] - w1[0], w[1] - w1[1], w[2] - w1[2],
+    ]
+
+
+def residual_flat(x: tuple[float, ...], pred) -> list[float]:
+    """``residual_one`` with the measured next state given as its ``Sample.flat()`` tuple ``x``."""
+    p1, v1, q1, w1 = pred
+    ew, ex, ey, ez = frames.quat_multiply_unit(q1[0], -q1[1], -q1[2], -q1[3], x[6], x[7], x[8], x[9])
+    s = math.sqrt(ex * ex + ey * ey + ez * ez)
+    k = 2.0 * math.atan2(s, min(1.0, ew)) / s if s > 1e-12 else 2.0
+    return [
+        x[0] - p1[0], x[1] - p1[1], x[2] - p1[2],
+        x[3] - v1[0], x[4] - v1[1], x[5] - v1[2],
+        ex * k, ey * k, ez * k,
+        x[10] - w1[0], x[11] - w1[1], x[12] - w1[2],
     ]
 
 
@@ -153,10 +169,11 @@ class RollingMean:
         """Push one value (a float, or a sequence of ``width`` floats)."""
         vals = values if self.width > 1 else (values,)
         i = self._i
+        # map over operator functions: the same (s + v) - o per component as a comprehension, at half its cost
         if self._n == self.k:
-            self._sum = [s + v - o for s, v, o in zip(self._sum, vals, self._buf[i])]
+            self._sum = list(map(_sub, map(_add, self._sum, vals), self._buf[i]))
         else:
-            self._sum = [s + v for s, v in zip(self._sum, vals)]
+            self._sum = list(map(_add, self._sum, vals))
             self._n += 1
         self._buf[i] = vals
         self._i = i + 1 if i + 1 < self.k else 0
@@ -179,6 +196,11 @@ class RollingMean:
     def value(self) -> float:
         """Mean of the window (first component), NaN until full."""
         return self._sum[0] / self.k if self._n == self.k else float("nan")
+
+    @property
+    def sums(self) -> list[float]:
+        """Running sum of each component over the values in the window (k of them once full)."""
+        return self._sum
 
     @property
     def values(self) -> list[float]:

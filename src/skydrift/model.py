@@ -256,11 +256,13 @@ class QuadrotorModel:
         """Scalar twin of ``predict`` for one sample (pos, vel, q_nb, omega as float lists).
 
         ``dt_rot_s``: interval for attitude and rate (default ``dt_s``)."""
-        px, py, pz = sample.pos_ned_m.tolist()
-        vx, vy, vz = sample.vel_ned_m_s.tolist()
-        qw, qx, qy, qz = sample.q_nb.tolist()
-        wx, wy, wz = sample.omega_frd_rad_s.tolist()
-        kt = self._kt * sample.thrust
+        return self.predict_flat(sample.flat(), sample.thrust, dt_s, rate_model, dt_rot_s)
+
+    def predict_flat(self, x: tuple[float, ...], thrust: float, dt_s: float, rate_model: str, dt_rot_s: float | None = None
+                     ) -> tuple[list[float], list[float], tuple[float, float, float, float], list[float]]:
+        """``predict_one`` on a sample's ``Sample.flat()`` tuple ``x`` and its ``thrust`` (the detector's form)."""
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = x[:13]
+        kt = self._kt * thrust
         cx, cy, cz = self._drag
         zx = 2.0 * (qx * qz + qw * qy)
         zy = 2.0 * (qy * qz - qw * qx)
@@ -274,14 +276,14 @@ class QuadrotorModel:
         pos = [px + vx * dt + ax * hdt2, py + vy * dt + ay * hdt2, pz + vz * dt + az * hdt2]
         dt = dt_s if dt_rot_s is None else dt_rot_s
         if rate_model == "setpoint":
-            sx, sy, sz = sample.rate_sp_frd_rad_s.tolist()
+            sx, sy, sz = x[13], x[14], x[15]
             sx = sx if sx == sx else wx  # NaN setpoint component -> hold
             sy = sy if sy == sy else wy
             sz = sz if sz == sz else wz
             tx, ty, tz = self._tau
             w1 = [sx + (wx - sx) * math.exp(-dt / tx), sy + (wy - sy) * math.exp(-dt / ty), sz + (wz - sz) * math.exp(-dt / tz)]
         elif rate_model == "motors":
-            u = [0.0 if m != m else m * m for m in sample.motors.tolist()]
+            u = [0.0 if m != m else m * m for m in x[16:20]]
             w1 = [wc + dt * (sum(r * uu for r, uu in zip(row, u)) + off) for wc, row, off in zip((wx, wy, wz), self._m_alpha_rows, self._offset_t)]
         else:
             w1 = [wx, wy, wz]

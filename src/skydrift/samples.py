@@ -59,6 +59,10 @@ _VECTOR_FIELDS: dict[str, int] = {
 _SCALAR_FIELDS = ("t_s", "t_boot_s", "dt_s", "thrust", "att_t_boot_s", "imu_t_boot_s", "est_reset_count")
 _INT_FIELDS = ("segment", "est_flags")
 _STATE_FIELDS = ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s")
+FLAT_FIELDS = ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "rate_sp_frd_rad_s", "motors", "accel_frd_m_s2",
+               "gyro_frd_rad_s")
+"""Order of the vector fields in ``Sample.flat()``: offsets 0, 3, 6, 10, 13, 16, 20, 23 (26 floats)."""
+FLAT_SIZE = sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +86,33 @@ class Sample:
     imu_t_boot_s: float = float("nan")
     est_reset_count: float = float("nan")
     est_flags: int = -1
+    # cache of ``flat()``; not an __init__ argument, so ``dataclasses.replace`` never carries a stale one
+    _flat: tuple[float, ...] | None = field(default=None, init=False, repr=False, compare=False)
+
+    def flat(self) -> tuple[float, ...]:
+        """The vector fields as one tuple of Python floats, in ``FLAT_FIELDS`` order; built once.
+
+        The streaming detector works on Python floats (numpy's per-call cost on 3-vectors
+        exceeds its per-sample budget); converting each sample once, here, instead of at
+        every use keeps that conversion off the per-transition path.  The arrays of a
+        ``Sample`` must not be modified in place after it was first used.
+
+        Raises ``SampleError`` when a vector field does not have its shape.
+        """
+        f = self._flat
+        if f is None:
+            parts = []
+            for name in FLAT_FIELDS:
+                v = getattr(self, name)
+                n = _VECTOR_FIELDS[name]
+                if not (isinstance(v, np.ndarray) and v.dtype == np.float64 and v.shape == (n,)):
+                    v = np.asarray(v, dtype=np.float64)
+                    if v.shape != (n,):
+                        raise SampleError(f"Sample.{name} must have shape ({n},), got {v.shape}")
+                parts.extend(v.tolist())
+            f = tuple(parts)
+            object.__setattr__(self, "_flat", f)
+        return f
 
     def state_vector(self) -> NDArray[np.float64]:
         """x_t as one 13-vector: pos(3), vel(3), q_nb(4), omega(3)."""
@@ -194,8 +225,19 @@ class SampleArrays:
         return int(self.t_s.shape[0])
 
     def __iter__(self) -> Iterator[Sample]:
-        for i in range(len(self)):
-            yield self.sample(i)
+        # Rows of every field converted once for the whole flight (one ``tolist`` per field
+        # instead of several per sample); each sample gets its ``flat()`` cache from them.
+        vec = {name: getattr(self, name) for name in _VECTOR_FIELDS}
+        sca = {name: getattr(self, name).tolist() for name in _SCALAR_FIELDS + _INT_FIELDS}
+        n = len(self)
+        shaped = all(vec[name].shape == (n, _VECTOR_FIELDS[name]) for name in FLAT_FIELDS)
+        # misshapen fields (a flight not validated) are left to ``Sample.flat()``, which names them
+        flat_rows = np.concatenate([vec[name] for name in FLAT_FIELDS], axis=1).tolist() if shaped and n else None
+        for i in range(n):
+            s = Sample(**{name: v[i].copy() for name, v in vec.items()}, **{name: v[i] for name, v in sca.items()})
+            if flat_rows is not None:
+                object.__setattr__(s, "_flat", tuple(flat_rows[i]))
+            yield s
 
     def sample(self, i: int) -> Sample:
         """The i-th sample as a ``Sample``."""

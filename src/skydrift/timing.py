@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -69,9 +70,12 @@ class IntervalModel:
         """Surprise of an interval never seen in calibration (nats)."""
         return -min(self.log_prob)
 
-    @property
+    @cached_property
     def neutral_surprise(self) -> float:
-        """What an unscored interval costs: the nominal entropy sum_b p_b (-ln p_b) (nats)."""
+        """What an unscored interval costs: the nominal entropy sum_b p_b (-ln p_b) (nats).
+
+        Cached: ``surprise`` returns it for every out-of-range interval (a radio link's lost
+        messages), and the sum runs over all bins."""
         return float(-sum(math.exp(lp) * lp for lp in self.log_prob))
 
     def surprise(self, dt_s: float) -> float:
