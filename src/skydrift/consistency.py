@@ -181,13 +181,16 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     present: dict[str, bool] = {}
     missing: dict[str, NDArray[np.bool_]] = {}
     nv = max(int(valid.sum()), 1)
+    fill = np.where(valid, 0.0, np.nan)[:, None]  # a missing value at a valid transition is neutral
     for g, r in res.items():
-        fin = np.isfinite(r).all(axis=1)
-        present[g] = bool((fin & valid).sum() >= PRESENT_FRACTION * nv) if g in EXTRA_GROUPS else True
-        miss = valid & ~fin
-        missing[g] = miss if present[g] else np.zeros(n, dtype=bool)
-        r = np.where(valid[:, None] & fin[:, None], r, np.where(valid[:, None], 0.0, np.nan))
-        res[g] = r
+        # column by column: the same test as ``isfinite(r).all(axis=1)``, without its per-row cost
+        fin = np.isfinite(r[:, 0])
+        for c in range(1, r.shape[1]):
+            fin &= np.isfinite(r[:, c])
+        ok = valid & fin
+        present[g] = bool(np.count_nonzero(ok) >= PRESENT_FRACTION * nv) if g in EXTRA_GROUPS else True
+        missing[g] = (valid & ~fin) if present[g] else np.zeros(n, dtype=bool)
+        res[g] = np.where(ok[:, None], r, fill)
     corr = np.zeros(n, dtype=bool)
     rc = samples.est_reset_count
     if np.isfinite(rc).any():
@@ -195,10 +198,12 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
         d_rc[1:] = np.diff(rc)
         corr |= valid & np.isfinite(d_rc) & (d_rc != 0)
     if kinematic_scale_m is not None and kinematic_scale_m > 0:
-        kn = np.sqrt(np.sum(res["kinematics"] ** 2, axis=1) / 3.0) / kinematic_scale_m
+        k2 = res["kinematics"] ** 2
+        kn = np.sqrt((k2[:, 0] + k2[:, 1] + k2[:, 2]) / 3.0) / kinematic_scale_m  # = np.sum(axis=1), faster
         corr |= valid & (kn > CORRECTION_SIGMA)
-    for g in ("kinematics", "velocity"):
-        res[g] = np.where(corr[:, None], 0.0, res[g])
+    if corr.any():
+        for g in ("kinematics", "velocity"):
+            res[g] = np.where(corr[:, None], 0.0, res[g])
     return GroupResiduals(residuals=res, valid=valid, present=present, missing=missing, corrections=corr)
 
 

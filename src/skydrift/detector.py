@@ -487,21 +487,29 @@ class StabilityDriftDetector:
         if self.profile.model.rate_model == "auto":
             model = model.with_rate_model(resolve_rate_model(self.profile.model, samples))
         residuals = np.full((n, 12), np.nan)
-        groups = np.full((n, len(GROUP_NAMES)), np.nan)
+        paper_cols = np.full((n, _PAPER_COLS), np.nan)  # D_t, then the four group squares
+        groups = paper_cols[:, 1:]
         # Chunks keep the temporaries in cache: ~2x faster than one pass over a long flight.
         for c0 in range(0, n, BATCH_CHUNK):
             c1 = min(n, c0 + BATCH_CHUNK + 1)
-            chunk = samples.slice(c0, c1)
-            j = np.flatnonzero(valid[c0:c1][1:]) + 1  # transition (j-1) -> j within the chunk
-            if not j.size:
+            ok = valid[c0 + 1:c1]  # transition (i-1) -> i for i in c0+1 .. c1-1
+            if not ok.any():
                 continue
+            chunk = samples.slice(c0, c1)
             p = model.predict(chunk.slice(0, c1 - c0 - 1), dt_s=chunk.dt_s[1:], dt_rot_s=chunk.rotation_dt_s()[1:])
-            p = _take_prediction(p, j - 1)
+            if ok.all():  # slices instead of index arrays where every transition is valid (the common case)
+                j, rows = slice(1, None), slice(c0 + 1, c1)
+            else:
+                j = np.flatnonzero(ok) + 1
+                p = _take_prediction(p, j - 1)
+                rows = c0 + j
             r = residuals_batch(chunk.pos_ned_m[j], chunk.vel_ned_m_s[j], chunk.q_nb[j], chunk.omega_frd_rad_s[j], p)
-            residuals[c0 + j] = r
-            groups[c0 + j] = self._norm.group_squares(r)
-        divergence = np.sqrt(groups.sum(axis=1))
-        stacked = rolling_mean_segments(np.column_stack((divergence, groups)), valid, eff_seg, self._k)
+            residuals[rows] = r
+            groups[rows] = self._norm.group_squares(r)
+        # ((g0 + g1) + g2) + g3, the order of ``sum(axis=1)`` over four values and of the streaming update
+        divergence = np.sqrt(groups[:, 0] + groups[:, 1] + groups[:, 2] + groups[:, 3])
+        paper_cols[:, 0] = divergence
+        stacked = rolling_mean_segments(paper_cols, valid, eff_seg, self._k)
         # where no transition ended (segment start), streaming reports the emptied window: NaN too
         sd = stacked[:, 0]
         group_sd = stacked[:, 1:]

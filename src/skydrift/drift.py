@@ -138,8 +138,15 @@ class DivergenceNorm:
 
     def group_squares(self, residuals: NDArray[np.float64]) -> NDArray[np.float64]:
         """(N, 4) weighted squared residuals summed per group (position, velocity, attitude, rate)."""
-        sq = np.minimum(residuals * residuals * self.weights, self.square_cap)
-        return np.stack([sq[:, g].sum(axis=1) for g in GROUPS.values()], axis=1)
+        sq = residuals * residuals * self.weights
+        if self.square_cap != math.inf:
+            np.minimum(sq, self.square_cap, out=sq)
+        out = np.empty((sq.shape[0], len(GROUPS)))
+        for col, g in enumerate(GROUPS.values()):
+            # (a + b) + c per row, as ``sum(axis=1)`` adds three values, without its per-row cost
+            np.add(sq[:, g.start], sq[:, g.start + 1], out=out[:, col])
+            out[:, col] += sq[:, g.start + 2]
+        return out
 
 
 class RollingMean:
@@ -216,24 +223,55 @@ def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_],
     ``values`` (N,) or (N, m); entries where ``valid`` is false are not pushed (the
     output there is NaN). A new segment empties the window.
     """
-    v = np.asarray(values, dtype=float)
+    v = np.asarray(values, dtype=np.float64)
     squeeze = v.ndim == 1
     if squeeze:
         v = v[:, None]
-    out = np.full(v.shape, np.nan)
-    idx = np.flatnonzero(valid)
-    if idx.size:
-        seg = segment[idx]
+    n, m = v.shape
+    valid = np.asarray(valid, dtype=bool)
+    seg = np.asarray(segment)
+    invalid = np.flatnonzero(~valid)
+    # Window sums are differences of one running sum over the flight's valid values
+    # (csum[j + 1] - csum[j + 1 - k] for the window ending at valid value j).  When every
+    # invalid sample opens a segment (the detector's case: an invalid transition restarts
+    # the window) the running sum is taken in place, invalid samples adding 0.0 (which
+    # changes no sum), instead of over a compacted copy.
+    in_place = not invalid.size or bool(np.all((invalid == 0) | (seg[invalid] != seg[np.maximum(invalid - 1, 0)])))
+    if in_place:
+        vals = v
+        if invalid.size:
+            vals = v.copy()
+            vals[invalid] = 0.0
+        first = np.ones(n, dtype=bool)  # first valid value of its segment
+        first[1:] = (seg[1:] != seg[:-1]) | ~valid[:-1]
+        first &= valid
+    else:
+        idx = np.flatnonzero(valid)
         vals = v[idx]
-        # position of each valid value within its segment
-        starts = np.r_[0, np.flatnonzero(seg[1:] != seg[:-1]) + 1]
-        pos_in_seg = np.arange(idx.size) - np.repeat(starts, np.diff(np.r_[starts, idx.size]))
-        csum = np.vstack((np.zeros((1, v.shape[1])), np.cumsum(vals, axis=0)))
-        j = np.arange(idx.size)
-        ok = pos_in_seg >= k - 1
-        sums = csum[j[ok] + 1] - csum[j[ok] + 1 - k]
-        res = np.full(vals.shape, np.nan)
-        res[ok] = sums / k
+        sv = seg[idx]
+        first = np.ones(idx.size, dtype=bool)
+        first[1:] = sv[1:] != sv[:-1]
+    n_rows = vals.shape[0]
+    res = np.empty((n_rows, m))
+    if n_rows >= k:
+        csum = np.empty((n_rows + 1, m))
+        csum[0] = 0.0
+        np.cumsum(vals, axis=0, out=csum[1:])
+        np.subtract(csum[k:], csum[:-k], out=res[k - 1:])
+        res[k - 1:] /= k
+    res[:k - 1] = np.nan
+    # the first k - 1 values of every segment have no full window
+    starts = np.flatnonzero(first)
+    if starts.size:
+        filling = np.zeros(n_rows + 1, dtype=np.int64)
+        np.add.at(filling, starts, 1)
+        np.add.at(filling, np.minimum(starts + (k - 1), n_rows), -1)
+        res[np.cumsum(filling[:-1]) > 0] = np.nan
+    if in_place:
+        res[invalid] = np.nan
+        out = res
+    else:
+        out = np.full(v.shape, np.nan)
         out[idx] = res
     return out[:, 0] if squeeze else out
 

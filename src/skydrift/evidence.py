@@ -206,22 +206,51 @@ class EvidenceTrace:
 
 def evidence_batch(model: EvidenceModel, gr: GroupResiduals, phi: Array, segment: NDArray[np.int64], k: int) -> EvidenceTrace:
     """z-scores and drift excess of every calibrated group present in the flight."""
-    names, zs, absent = [], [], []
+    names, stats, absent = [], [], []
     for st in model.groups:
         if not gr.present.get(st.name, False):
             absent.append(st.name)
             continue
-        u = normalized(gr.residuals[st.name], st.scales, phi)
-        e, b = window_statistics(u, gr.valid, segment, k)
         names.append(st.name)
-        zs.append(zscores(e, b, st))
+        stats.append(st)
     n = len(gr.valid)
+    # Every group's window columns (|u|^2, then u: as ``window_statistics``) side by side, so
+    # that one ``rolling_mean_segments`` pass serves all groups; columns are independent, so
+    # the numbers are those of one pass per group.
+    phi = np.asfortranarray(phi, dtype=float)  # contiguous feature columns for ``mean_square``
+    phi_finite = tuple(bool(f) for f in np.isfinite(phi).all(axis=0))
+    cols = np.empty((n, sum(1 + st.dim for st in stats)))
+    c = 0
+    for st in stats:
+        r = gr.residuals[st.name]
+        d = st.dim
+        for i, sc in enumerate(st.scales):
+            np.divide(r[:, i], np.sqrt(sc.mean_square(phi, phi_finite)), out=cols[:, c + 1 + i])
+        u2 = cols[:, c + 1:c + 1 + d] ** 2
+        cols[:, c] = u2[:, 0]
+        for i in range(1, d):
+            cols[:, c] += u2[:, i]
+        c += 1 + d
+    stacked = rolling_mean_segments(cols, gr.valid, segment, k) if stats else cols
+    zs = []
+    c = 0
+    for st in stats:
+        d = st.dim
+        m2 = stacked[:, c + 1:c + 1 + d] ** 2
+        sh = m2[:, 0].copy()
+        for i in range(1, d):
+            sh += m2[:, i]
+        zs.append(zscores(stacked[:, c] / d, k * sh / d, st))
+        c += 1 + d
     decide = [j for j, g in enumerate(names) if g not in REPORT_ONLY_GROUPS]
     if zs and decide:
         z = np.stack(zs, axis=1)
+        # pairwise np.maximum instead of np.max over tiny axes: the same values (NaN propagates alike), faster
+        group_z = np.maximum(z[:, :, 0], z[:, :, 1])
+        raw = group_z[:, decide[0]].copy()
+        for j in decide[1:]:
+            np.maximum(raw, group_z[:, j], out=raw)
         with np.errstate(invalid="ignore"):
-            group_z = np.max(z, axis=2)
-            raw = np.max(group_z[:, decide], axis=1)
             excess = np.where(raw > model.z_abrupt, raw, np.minimum(raw, model.z_cap))
     else:
         z, group_z, excess = np.zeros((n, 0, 2)), np.zeros((n, 0)), np.full(n, np.nan)

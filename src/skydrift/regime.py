@@ -42,13 +42,16 @@ SCALE_FLOOR = 0.25
 def features_batch(samples: SampleArrays, hover_thrust: float) -> Array:
     """(N, 4) regime features of every sample."""
     w = samples.omega_frd_rad_s
+    v = samples.vel_ned_m_s
     sp = np.nan_to_num(samples.rate_sp_frd_rad_s, nan=0.0)
-    return np.column_stack((
-        np.sum(w * w, axis=1),
-        np.sum(samples.vel_ned_m_s ** 2, axis=1),
-        np.sum(sp * sp, axis=1),
-        (samples.thrust - hover_thrust) ** 2,
-    ))
+    out = np.empty((len(w), len(FEATURES)))
+    # component by component (x^2 + y^2) + z^2: the order of ``np.sum`` over 3, without its per-row cost
+    for col, a in enumerate((w, v, sp)):
+        sq = a * a
+        np.add(sq[:, 0], sq[:, 1], out=out[:, col])
+        out[:, col] += sq[:, 2]
+    out[:, 3] = (samples.thrust - hover_thrust) ** 2
+    return out
 
 
 def features_one(sample: Sample, hover_thrust: float) -> tuple[float, float, float, float]:
@@ -73,10 +76,20 @@ class RegimeScale:
 
     beta: tuple[float, ...]
 
-    def mean_square(self, phi: Array) -> Array:
-        """Nominal mean square per component at regime features ``phi`` (N, 4)."""
-        b = np.asarray(self.beta, dtype=float)
-        ms = b[0] + np.asarray(phi, dtype=float) @ b[1:]
+    def mean_square(self, phi: Array, finite_columns: tuple[bool, ...] | None = None) -> Array:
+        """Nominal mean square per component at regime features ``phi`` (N, 4).
+
+        Summed term by term in the order of ``mean_square_one`` (so both give the same
+        numbers); ``finite_columns`` (``phi``'s columns known to be all finite) lets a term
+        with a zero coefficient be skipped, which changes nothing there (x + 0 * p == x).
+        """
+        b = self.beta
+        x = np.asarray(phi, dtype=float)
+        ms = np.full(x.shape[0], float(b[0]))
+        for j, bj in enumerate(b[1:]):
+            if bj == 0.0 and finite_columns is not None and finite_columns[j]:
+                continue
+            ms += bj * x[:, j]
         return np.maximum(ms, SCALE_FLOOR * b[0])
 
     def mean_square_one(self, phi: tuple[float, float, float, float]) -> float:

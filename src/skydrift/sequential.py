@@ -42,24 +42,82 @@ MIN_TAIL_PEAKS = 5
 def cusum_batch(z: Array, dt_s: Array, kappa: float, segment: NDArray[np.int64]) -> Array:
     """CUSUM path over a flight; NaN excess adds nothing; a new segment restarts at 0.
 
-    Written as a loop on purpose: the recursion has no closed vectorised form, and this
-    keeps it the exact twin of ``Cusum.update``.
+    The exact twin of ``Cusum.update``, value for value: between two clamps at zero the
+    recursion is a plain running sum, which ``np.cumsum`` computes with the same
+    additions in the same order; only the excursions above zero are visited one by one
+    (``_cusum_excursions``).  When excursions are so many that visiting them costs more
+    than the recursion itself, the recursion runs as a loop (``_cusum_loop``).
     """
-    out = np.zeros(len(z))
+    inc = (np.asarray(z, dtype=float) - kappa) * np.asarray(dt_s, dtype=float)
+    seg = np.asarray(segment)
+    # a NaN increment adds nothing: s + 0.0 == s for every s the path can hold (>= 0, inf, NaN)
+    x = np.where(np.isnan(inc), 0.0, inc)
+    if not len(x):
+        return np.zeros(0)
+    # How many excursions: S = C - min(0, running min of C) (C the running sum) is the
+    # recursion's closed form; in floating point it is only an estimate, used here to choose.
+    c = np.cumsum(x)
+    with np.errstate(invalid="ignore"):  # inf - inf: an estimate only
+        pos = (c - np.minimum(np.minimum.accumulate(c), 0.0)) > 0.0
+    n_exc = int(np.count_nonzero(pos[1:] & ~pos[:-1])) + int(pos[0]) + len(np.flatnonzero(seg[1:] != seg[:-1]))
+    if n_exc * EXCURSION_COST_SAMPLES > len(x):
+        return _cusum_loop(x, seg)
+    return _cusum_excursions(x, seg, np.flatnonzero(x > 0.0))
+
+
+EXCURSION_COST_SAMPLES = 32
+"""``cusum_batch``: one excursion visited costs about as much as this many samples of the loop."""
+
+
+def _cusum_loop(x: Array, seg: NDArray[np.int64]) -> Array:
+    """The recursion sample by sample (increments ``x`` without NaN)."""
+    out = np.zeros(len(x))
     s = 0.0
     last_seg = None
-    inc = (np.asarray(z, dtype=float) - kappa) * np.asarray(dt_s, dtype=float)
-    segl = np.asarray(segment).tolist()
-    for i, (x, sg) in enumerate(zip(inc.tolist(), segl)):
+    for i, (xi, sg) in enumerate(zip(x.tolist(), seg.tolist())):
         if sg != last_seg:
             s = 0.0
             last_seg = sg
-        if x == x:
-            s = s + x
-            if s < 0.0:
-                s = 0.0
+        s = s + xi
+        if s < 0.0:
+            s = 0.0
         out[i] = s
     return out
+
+
+def _cusum_excursions(x: Array, seg: NDArray[np.int64], up_idx: NDArray[np.int64]) -> Array:
+    """The recursion excursion by excursion: S is 0 until an increment is positive; from there
+    it is the running sum of the increments until it goes below 0 (clamped: 0 again) or the
+    segment ends."""
+    n = len(x)
+    out = np.zeros(n)
+    seg_ends = np.r_[np.flatnonzero(seg[1:] != seg[:-1]) + 1, n]
+    cursor = 0  # S is 0 just before ``cursor`` (or ``cursor`` starts a segment)
+    while True:
+        j = int(np.searchsorted(up_idx, cursor))
+        if j == up_idx.size:
+            return out
+        t = int(up_idx[j])
+        end = int(seg_ends[np.searchsorted(seg_ends, t, side="right")])
+        s = 0.0
+        chunk = 256
+        while True:
+            stop = min(end, t + chunk)
+            # [s, x_t, x_t+1, ...] summed left to right: s + x_t, (s + x_t) + x_t+1, ... as the recursion
+            c = np.cumsum(np.concatenate(((s,), x[t:stop])))[1:]
+            below = c < 0.0
+            m = int(np.argmax(below))
+            if below[m]:
+                out[t:t + m] = c[:m]
+                cursor = t + m + 1  # clamped to 0 at t + m (``out`` is already 0 there)
+                break
+            out[t:stop] = c
+            if stop == end:
+                cursor = end
+                break
+            s = float(c[-1])
+            t = stop
+            chunk *= 2
 
 
 class Cusum:
