@@ -487,7 +487,7 @@ class StabilityDriftDetector:
         if self.profile.model.rate_model == "auto":
             model = model.with_rate_model(resolve_rate_model(self.profile.model, samples))
         residuals = np.full((n, 12), np.nan)
-        paper_cols = np.full((n, _PAPER_COLS), np.nan)  # D_t, then the four group squares
+        paper_cols = np.full((n, _PAPER_COLS), np.nan, order="F")  # D_t, then the four group squares
         groups = paper_cols[:, 1:]
         # Chunks keep the temporaries in cache: ~2x faster than one pass over a long flight.
         for c0 in range(0, n, BATCH_CHUNK):
@@ -509,7 +509,7 @@ class StabilityDriftDetector:
         # ((g0 + g1) + g2) + g3, the order of ``sum(axis=1)`` over four values and of the streaming update
         divergence = np.sqrt(groups[:, 0] + groups[:, 1] + groups[:, 2] + groups[:, 3])
         paper_cols[:, 0] = divergence
-        stacked = rolling_mean_segments(paper_cols, valid, eff_seg, self._k)
+        stacked = rolling_mean_segments(paper_cols, valid, eff_seg, self._k, overwrite_values=True)
         # where no transition ended (segment start), streaming reports the emptied window: NaN too
         sd = stacked[:, 0]
         group_sd = stacked[:, 1:]

@@ -217,11 +217,14 @@ class RollingMean:
         return [v / self.k for v in self._sum]
 
 
-def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_], segment: NDArray[np.int64], k: int) -> NDArray[np.float64]:
+def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_], segment: NDArray[np.int64], k: int,
+                          overwrite_values: bool = False) -> NDArray[np.float64]:
     """Batch twin of ``RollingMean``: mean of the last ``k`` valid values within each segment.
 
     ``values`` (N,) or (N, m); entries where ``valid`` is false are not pushed (the
-    output there is NaN). A new segment empties the window.
+    output there is NaN). A new segment empties the window.  ``overwrite_values``: the
+    caller's array may be used as scratch (saves a copy).  Column-major (Fortran-ordered)
+    ``values`` are summed fastest, and the result has the same memory order.
     """
     v = np.asarray(values, dtype=np.float64)
     squeeze = v.ndim == 1
@@ -240,7 +243,7 @@ def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_],
     if in_place:
         vals = v
         if invalid.size:
-            vals = v.copy()
+            vals = v if overwrite_values else v.copy(order="A")
             vals[invalid] = 0.0
         first = np.ones(n, dtype=bool)  # first valid value of its segment
         first[1:] = (seg[1:] != seg[:-1]) | ~valid[:-1]
@@ -252,9 +255,10 @@ def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_],
         first = np.ones(idx.size, dtype=bool)
         first[1:] = sv[1:] != sv[:-1]
     n_rows = vals.shape[0]
-    res = np.empty((n_rows, m))
+    order = "F" if (m > 1 and vals.flags.f_contiguous) else "C"
+    res = np.empty((n_rows, m), order=order)
     if n_rows >= k:
-        csum = np.empty((n_rows + 1, m))
+        csum = np.empty((n_rows + 1, m), order=order)
         csum[0] = 0.0
         np.cumsum(vals, axis=0, out=csum[1:])
         np.subtract(csum[k:], csum[:-k], out=res[k - 1:])

@@ -61,6 +61,10 @@ flights — never below twice ``Z_CAP`` — is unprecedented: it counts in full,
 an abrupt fault (a motor failing) warns within a fraction of a second."""
 
 
+EVIDENCE_BLOCK = 16384
+"""Rows per block of ``evidence_batch``'s elementwise stage."""
+
+
 @dataclass(frozen=True)
 class GroupStatistics:
     """What calibration learned about one group.
@@ -219,19 +223,23 @@ def evidence_batch(model: EvidenceModel, gr: GroupResiduals, phi: Array, segment
     # the numbers are those of one pass per group.
     phi = np.asfortranarray(phi, dtype=float)  # contiguous feature columns for ``mean_square``
     phi_finite = tuple(bool(f) for f in np.isfinite(phi).all(axis=0))
-    cols = np.empty((n, sum(1 + st.dim for st in stats)))
-    c = 0
-    for st in stats:
-        r = gr.residuals[st.name]
-        d = st.dim
-        for i, sc in enumerate(st.scales):
-            np.divide(r[:, i], np.sqrt(sc.mean_square(phi, phi_finite)), out=cols[:, c + 1 + i])
-        u2 = cols[:, c + 1:c + 1 + d] ** 2
-        cols[:, c] = u2[:, 0]
-        for i in range(1, d):
-            cols[:, c] += u2[:, i]
-        c += 1 + d
-    stacked = rolling_mean_segments(cols, gr.valid, segment, k) if stats else cols
+    cols = np.empty((n, sum(1 + st.dim for st in stats)), order="F")  # column-major: contiguous running sums
+    # in blocks of rows, so that the temporaries stay in cache (elementwise: same numbers)
+    for b0 in range(0, n, EVIDENCE_BLOCK):
+        b1 = min(n, b0 + EVIDENCE_BLOCK)
+        ph = phi[b0:b1]
+        c = 0
+        for st in stats:
+            r = gr.residuals[st.name]
+            d = st.dim
+            for i, sc in enumerate(st.scales):
+                np.divide(r[b0:b1, i], np.sqrt(sc.mean_square(ph, phi_finite)), out=cols[b0:b1, c + 1 + i])
+            u2 = cols[b0:b1, c + 1:c + 1 + d] ** 2
+            cols[b0:b1, c] = u2[:, 0]
+            for i in range(1, d):
+                cols[b0:b1, c] += u2[:, i]
+            c += 1 + d
+    stacked = rolling_mean_segments(cols, gr.valid, segment, k, overwrite_values=True) if stats else cols
     zs = []
     c = 0
     for st in stats:
