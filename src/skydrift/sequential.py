@@ -56,8 +56,8 @@ def cusum_batch(z: Array, dt_s: Array, kappa: float, segment: NDArray[np.int64])
         return np.zeros(0)
     # How many excursions: S = C - min(0, running min of C) (C the running sum) is the
     # recursion's closed form; in floating point it is only an estimate, used here to choose.
-    c = np.cumsum(x)
     with np.errstate(invalid="ignore"):  # inf - inf: an estimate only
+        c = np.cumsum(x)
         pos = (c - np.minimum(np.minimum.accumulate(c), 0.0)) > 0.0
     n_exc = int(np.count_nonzero(pos[1:] & ~pos[:-1])) + int(pos[0]) + len(np.flatnonzero(seg[1:] != seg[:-1]))
     if n_exc * EXCURSION_COST_SAMPLES > len(x):
@@ -104,7 +104,8 @@ def _cusum_excursions(x: Array, seg: NDArray[np.int64], up_idx: NDArray[np.int64
         while True:
             stop = min(end, t + chunk)
             # [s, x_t, x_t+1, ...] summed left to right: s + x_t, (s + x_t) + x_t+1, ... as the recursion
-            c = np.cumsum(np.concatenate(((s,), x[t:stop])))[1:]
+            with np.errstate(invalid="ignore"):  # inf - inf is NaN, as in the recursion
+                c = np.cumsum(np.concatenate(((s,), x[t:stop])))[1:]
             below = c < 0.0
             m = int(np.argmax(below))
             if below[m]:

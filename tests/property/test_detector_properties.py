@@ -54,6 +54,35 @@ def test_batch_window_equals_streaming_window_with_segments(values, k, seed):
             assert np.isnan(batch[i])
 
 
+@given(
+    values=arrays(np.float64, st.integers(1, 200), elements=finite),
+    k=st.integers(1, 30),
+    seed=st.integers(0, 2**16),
+)
+@settings(max_examples=100, deadline=None)
+def test_batch_window_equals_streaming_window_when_only_segment_starts_are_invalid(values, k, seed):
+    # the detector's pattern (an invalid transition opens a segment): the running sum is taken in place
+    rng = np.random.default_rng(seed)
+    segment = np.cumsum(rng.random(values.size) < 0.05)
+    starts = np.r_[True, segment[1:] != segment[:-1]]
+    valid = ~starts | (rng.random(values.size) < 0.3)
+    cols = np.asfortranarray(np.column_stack((values, -2.0 * values)))
+    cols[~valid] = np.nan
+    batch = rolling_mean_segments(cols.copy(order="F"), valid, segment, k, overwrite_values=True)
+    np.testing.assert_array_equal(batch, rolling_mean_segments(cols, valid, segment, k))
+    rm = RollingMean(k, width=2)
+    prev = None
+    for i in range(values.size):
+        if prev is not None and segment[i] != prev:
+            rm.reset()
+        prev = segment[i]
+        if valid[i]:
+            rm.update(cols[i].tolist())
+            np.testing.assert_allclose(batch[i], rm.values, rtol=1e-9, atol=1e-9, equal_nan=True)
+        else:
+            assert np.isnan(batch[i]).all()
+
+
 @given(seed=st.integers(0, 10_000), jitter=st.floats(0.0, 0.008), gap_at=st.integers(50, 250))
 @settings(max_examples=20, deadline=None)
 def test_streaming_equals_batch(seed, jitter, gap_at):

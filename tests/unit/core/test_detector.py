@@ -13,7 +13,7 @@ from skydrift.drift import GROUP_NAMES, DivergenceNorm
 from skydrift.errors import NotCalibratedError, ProfileMismatchError, SampleError
 from skydrift.model import ModelParams
 from skydrift.profile import VehicleProfile
-from skydrift.samples import SampleArrays
+from skydrift.samples import FLAT_SIZE, SampleArrays
 from skydrift.synthetic import model_flight
 
 
@@ -154,6 +154,23 @@ def test_bad_input_is_a_clear_error(profile):
         det.run(replace(f, t_boot_s=tb, dt_s=None))
     with pytest.raises(TypeError):
         StabilityDriftDetector({"mu_sd": 1.0})
+
+
+def test_a_sample_converts_its_vectors_once_and_a_replaced_sample_converts_its_own(profile):
+    f = model_flight(20, seed=3)
+    s = f.sample(5)
+    x = s.flat()
+    assert x is s.flat() and len(x) == FLAT_SIZE == 26
+    assert list(x[:13]) == s.state_vector().tolist()
+    bulk = np.array([t.flat() for t in f])  # iteration fills the caches in bulk ...
+    np.testing.assert_array_equal(bulk, [f.sample(i).flat() for i in range(len(f))])  # ... with the same values
+    moved = replace(s, pos_ned_m=s.pos_ned_m + 1.0)  # never the stale cache of the original
+    assert moved.flat()[:3] == tuple((s.pos_ned_m + 1.0).tolist())
+    np.testing.assert_array_equal(moved.flat()[3:], x[3:])
+    with pytest.raises(SampleError, match="q_nb.*shape"):
+        replace(s, q_nb=s.q_nb[:3]).flat()
+    with pytest.raises(SampleError, match="motors.*shape"):
+        StabilityDriftDetector(profile).update(replace(s, motors=np.zeros(3)))
 
 
 def test_uncalibrated_use_is_an_error():

@@ -75,3 +75,34 @@ def test_alarm_level_never_below_the_largest_nominal_peak_or_the_floor():
     assert fit_alarm_level(np.array([0.1]), 1.0, 0.01, min_h=7.5).h >= 7.5
     with pytest.raises(ValueError):
         fit_alarm_level(peaks, 1.0, 0.0, min_h=0.0)
+
+
+@given(z=st.lists(st.floats(-5, 15, allow_nan=False) | st.just(float("nan")) | st.just(float("inf"))
+                  | st.just(float("-inf")), min_size=1, max_size=400),
+       kappa=st.floats(0.0, 5.0), seed=st.integers(0, 1000), seg_rate=st.sampled_from([0.0, 0.01, 0.2]))
+@settings(max_examples=150, deadline=None)
+def test_both_batch_paths_reproduce_the_recursion_value_for_value(z, kappa, seed, seg_rate):
+    import skydrift.sequential as sequential
+
+    rng = np.random.default_rng(seed)
+    dt = rng.uniform(0.01, 0.05, len(z))
+    seg = np.cumsum(rng.random(len(z)) < seg_rate)
+    # the recursion written out (as ``Cusum.update``, except that inf - inf stays NaN, as the batch always had it)
+    stream, s, last = [], 0.0, None
+    for x, d, g in zip(z, dt.tolist(), seg.tolist()):
+        if g != last:
+            s, last = 0.0, g
+        inc = (x - kappa) * d
+        if inc == inc:
+            s = s + inc
+            if s < 0.0:
+                s = 0.0
+        stream.append(s)
+    old = sequential.EXCURSION_COST_SAMPLES
+    try:
+        for cost in (0, 10**9):  # 0: always excursion by excursion (np.cumsum); 10**9: always the loop
+            sequential.EXCURSION_COST_SAMPLES = cost
+            batch = cusum_batch(np.array(z), dt, kappa, seg)
+            np.testing.assert_array_equal(batch, stream)  # exact, NaN where the recursion has NaN
+    finally:
+        sequential.EXCURSION_COST_SAMPLES = old
