@@ -181,16 +181,11 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     present: dict[str, bool] = {}
     missing: dict[str, NDArray[np.bool_]] = {}
     nv = max(int(valid.sum()), 1)
-    fill = np.where(valid, 0.0, np.nan)[:, None]  # a missing value at a valid transition is neutral
     for g, r in res.items():
-        # column by column: the same test as ``isfinite(r).all(axis=1)``, without its per-row cost
-        fin = np.isfinite(r[:, 0])
-        for c in range(1, r.shape[1]):
-            fin &= np.isfinite(r[:, c])
-        ok = valid & fin
-        present[g] = bool(np.count_nonzero(ok) >= PRESENT_FRACTION * nv) if g in EXTRA_GROUPS else True
+        fin = finite_rows(r)
+        present[g] = bool(np.count_nonzero(fin & valid) >= PRESENT_FRACTION * nv) if g in EXTRA_GROUPS else True
         missing[g] = (valid & ~fin) if present[g] else np.zeros(n, dtype=bool)
-        res[g] = np.where(ok[:, None], r, fill)
+        res[g] = mask_group_residual(r, valid, fin)
     corr = np.zeros(n, dtype=bool)
     rc = samples.est_reset_count
     if np.isfinite(rc).any():
@@ -205,6 +200,26 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
         for g in ("kinematics", "velocity"):
             res[g] = np.where(corr[:, None], 0.0, res[g])
     return GroupResiduals(residuals=res, valid=valid, present=present, missing=missing, corrections=corr)
+
+
+def mask_group_residual(residual: Array, valid: NDArray[np.bool_], finite: NDArray[np.bool_] | None = None) -> Array:
+    """A group's (N, d) residuals as the detector scores them: a valid transition whose input is
+    missing (any non-finite component) is neutral (0), an invalid transition is NaN.
+
+    ``finite``: ``finite_rows(residual)`` when the caller has it already."""
+    fin = finite_rows(residual) if finite is None else finite
+    v = np.asarray(valid, dtype=bool)
+    return np.where((v & fin)[:, None], residual, np.where(v, 0.0, np.nan)[:, None])
+
+
+def finite_rows(residual: Array) -> NDArray[np.bool_]:
+    """(N,) all components of the row finite: ``isfinite(r).all(axis=1)``, column by column
+    (a reduction over an axis of 3 costs more per row than the test itself)."""
+    r = np.asarray(residual)
+    fin = np.isfinite(r[:, 0])
+    for c in range(1, r.shape[1]):
+        fin &= np.isfinite(r[:, c])
+    return fin
 
 
 def motor_torque_fraction(motors: Array, params: ModelParams) -> Array:
