@@ -209,7 +209,11 @@ def mask_group_residual(residual: Array, valid: NDArray[np.bool_], finite: NDArr
     ``finite``: ``finite_rows(residual)`` when the caller has it already."""
     fin = finite_rows(residual) if finite is None else finite
     v = np.asarray(valid, dtype=bool)
-    return np.where((v & fin)[:, None], residual, np.where(v, 0.0, np.nan)[:, None])
+    # a copy with the few masked rows overwritten: the values of np.where(v & fin, r, where(v, 0, nan)), in fewer passes
+    out = np.array(residual, dtype=np.float64)
+    out[np.flatnonzero(v & ~fin)] = 0.0
+    out[np.flatnonzero(~v)] = np.nan
+    return out
 
 
 def finite_rows(residual: Array) -> NDArray[np.bool_]:
