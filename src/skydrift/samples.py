@@ -63,6 +63,8 @@ FLAT_FIELDS = ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "rate_sp_f
                "gyro_frd_rad_s")
 """Order of the vector fields in ``Sample.flat()``: offsets 0, 3, 6, 10, 13, 16, 20, 23 (26 floats)."""
 FLAT_SIZE = sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS)
+_ITER_BLOCK = 4096
+"""Samples converted at a time when a ``SampleArrays`` is iterated."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -225,19 +227,21 @@ class SampleArrays:
         return int(self.t_s.shape[0])
 
     def __iter__(self) -> Iterator[Sample]:
-        # Rows of every field converted once for the whole flight (one ``tolist`` per field
+        # Rows converted to Python floats a block at a time (one ``tolist`` per field and block
         # instead of several per sample); each sample gets its ``flat()`` cache from them.
-        vec = {name: getattr(self, name) for name in _VECTOR_FIELDS}
-        sca = {name: getattr(self, name).tolist() for name in _SCALAR_FIELDS + _INT_FIELDS}
         n = len(self)
-        shaped = all(vec[name].shape == (n, _VECTOR_FIELDS[name]) for name in FLAT_FIELDS)
-        # misshapen fields (a flight not validated) are left to ``Sample.flat()``, which names them
-        flat_rows = np.concatenate([vec[name] for name in FLAT_FIELDS], axis=1).tolist() if shaped and n else None
-        for i in range(n):
-            s = Sample(**{name: v[i].copy() for name, v in vec.items()}, **{name: v[i] for name, v in sca.items()})
-            if flat_rows is not None:
-                object.__setattr__(s, "_flat", tuple(flat_rows[i]))
-            yield s
+        shaped = all(getattr(self, name).shape == (n, _VECTOR_FIELDS[name]) for name in FLAT_FIELDS)
+        for b0 in range(0, n, _ITER_BLOCK):
+            b1 = min(n, b0 + _ITER_BLOCK)
+            vec = {name: getattr(self, name)[b0:b1] for name in _VECTOR_FIELDS}
+            sca = {name: getattr(self, name)[b0:b1].tolist() for name in _SCALAR_FIELDS + _INT_FIELDS}
+            # misshapen fields (a flight not validated) are left to ``Sample.flat()``, which names them
+            flat_rows = np.concatenate([vec[name] for name in FLAT_FIELDS], axis=1).tolist() if shaped else None
+            for i in range(b1 - b0):
+                s = Sample(**{name: v[i].copy() for name, v in vec.items()}, **{name: v[i] for name, v in sca.items()})
+                if flat_rows is not None:
+                    object.__setattr__(s, "_flat", tuple(flat_rows[i]))
+                yield s
 
     def sample(self, i: int) -> Sample:
         """The i-th sample as a ``Sample``."""
