@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from operator import add as _add
+from operator import sub as _sub
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,6 +72,20 @@ def residual_one(pos, vel, q, w, pred) -> list[float]:
         vel[0] - v1[0], vel[1] - v1[1], vel[2] - v1[2],
         ex * k, ey * k, ez * k,
         w[0] - w1[0], w[1] - w1[1], w[2] - w1[2],
+    ]
+
+
+def residual_flat(x: tuple[float, ...], pred) -> list[float]:
+    """``residual_one`` with the measured next state given as its ``Sample.flat()`` tuple ``x``."""
+    p1, v1, q1, w1 = pred
+    ew, ex, ey, ez = frames.quat_multiply_unit(q1[0], -q1[1], -q1[2], -q1[3], x[6], x[7], x[8], x[9])
+    s = math.sqrt(ex * ex + ey * ey + ez * ez)
+    k = 2.0 * math.atan2(s, min(1.0, ew)) / s if s > 1e-12 else 2.0
+    return [
+        x[0] - p1[0], x[1] - p1[1], x[2] - p1[2],
+        x[3] - v1[0], x[4] - v1[1], x[5] - v1[2],
+        ex * k, ey * k, ez * k,
+        x[10] - w1[0], x[11] - w1[1], x[12] - w1[2],
     ]
 
 
@@ -122,8 +138,15 @@ class DivergenceNorm:
 
     def group_squares(self, residuals: NDArray[np.float64]) -> NDArray[np.float64]:
         """(N, 4) weighted squared residuals summed per group (position, velocity, attitude, rate)."""
-        sq = np.minimum(residuals * residuals * self.weights, self.square_cap)
-        return np.stack([sq[:, g].sum(axis=1) for g in GROUPS.values()], axis=1)
+        sq = residuals * residuals * self.weights
+        if self.square_cap != math.inf:
+            np.minimum(sq, self.square_cap, out=sq)
+        out = np.empty((sq.shape[0], len(GROUPS)))
+        for col, g in enumerate(GROUPS.values()):
+            # (a + b) + c per row, as ``sum(axis=1)`` adds three values, without its per-row cost
+            np.add(sq[:, g.start], sq[:, g.start + 1], out=out[:, col])
+            out[:, col] += sq[:, g.start + 2]
+        return out
 
 
 class RollingMean:
@@ -153,10 +176,11 @@ class RollingMean:
         """Push one value (a float, or a sequence of ``width`` floats)."""
         vals = values if self.width > 1 else (values,)
         i = self._i
+        # map over operator functions: the same (s + v) - o per component as a comprehension, at half its cost
         if self._n == self.k:
-            self._sum = [s + v - o for s, v, o in zip(self._sum, vals, self._buf[i])]
+            self._sum = list(map(_sub, map(_add, self._sum, vals), self._buf[i]))
         else:
-            self._sum = [s + v for s, v in zip(self._sum, vals)]
+            self._sum = list(map(_add, self._sum, vals))
             self._n += 1
         self._buf[i] = vals
         self._i = i + 1 if i + 1 < self.k else 0
@@ -181,6 +205,11 @@ class RollingMean:
         return self._sum[0] / self.k if self._n == self.k else float("nan")
 
     @property
+    def sums(self) -> list[float]:
+        """Running sum of each component over the values in the window (k of them once full)."""
+        return self._sum
+
+    @property
     def values(self) -> list[float]:
         """Mean of each component, NaN until full."""
         if self._n < self.k:
@@ -188,30 +217,65 @@ class RollingMean:
         return [v / self.k for v in self._sum]
 
 
-def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_], segment: NDArray[np.int64], k: int) -> NDArray[np.float64]:
+def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_], segment: NDArray[np.int64], k: int,
+                          overwrite_values: bool = False) -> NDArray[np.float64]:
     """Batch twin of ``RollingMean``: mean of the last ``k`` valid values within each segment.
 
     ``values`` (N,) or (N, m); entries where ``valid`` is false are not pushed (the
-    output there is NaN). A new segment empties the window.
+    output there is NaN). A new segment empties the window.  ``overwrite_values``: the
+    caller's array may be used as scratch (saves a copy).  Column-major (Fortran-ordered)
+    ``values`` are summed fastest, and the result has the same memory order.
     """
-    v = np.asarray(values, dtype=float)
+    v = np.asarray(values, dtype=np.float64)
     squeeze = v.ndim == 1
     if squeeze:
         v = v[:, None]
-    out = np.full(v.shape, np.nan)
-    idx = np.flatnonzero(valid)
-    if idx.size:
-        seg = segment[idx]
+    n, m = v.shape
+    valid = np.asarray(valid, dtype=bool)
+    seg = np.asarray(segment)
+    invalid = np.flatnonzero(~valid)
+    # Window sums are differences of one running sum over the flight's valid values
+    # (csum[j + 1] - csum[j + 1 - k] for the window ending at valid value j).  When every
+    # invalid sample opens a segment (the detector's case: an invalid transition restarts
+    # the window) the running sum is taken in place, invalid samples adding 0.0 (which
+    # changes no sum), instead of over a compacted copy.
+    in_place = not invalid.size or bool(np.all((invalid == 0) | (seg[invalid] != seg[np.maximum(invalid - 1, 0)])))
+    if in_place:
+        vals = v
+        if invalid.size:
+            vals = v if overwrite_values else v.copy(order="A")
+            vals[invalid] = 0.0
+        first = np.ones(n, dtype=bool)  # first valid value of its segment
+        first[1:] = (seg[1:] != seg[:-1]) | ~valid[:-1]
+        first &= valid
+    else:
+        idx = np.flatnonzero(valid)
         vals = v[idx]
-        # position of each valid value within its segment
-        starts = np.r_[0, np.flatnonzero(seg[1:] != seg[:-1]) + 1]
-        pos_in_seg = np.arange(idx.size) - np.repeat(starts, np.diff(np.r_[starts, idx.size]))
-        csum = np.vstack((np.zeros((1, v.shape[1])), np.cumsum(vals, axis=0)))
-        j = np.arange(idx.size)
-        ok = pos_in_seg >= k - 1
-        sums = csum[j[ok] + 1] - csum[j[ok] + 1 - k]
-        res = np.full(vals.shape, np.nan)
-        res[ok] = sums / k
+        sv = seg[idx]
+        first = np.ones(idx.size, dtype=bool)
+        first[1:] = sv[1:] != sv[:-1]
+    n_rows = vals.shape[0]
+    order = "F" if (m > 1 and vals.flags.f_contiguous) else "C"
+    res = np.empty((n_rows, m), order=order)
+    if n_rows >= k:
+        csum = np.empty((n_rows + 1, m), order=order)
+        csum[0] = 0.0
+        np.cumsum(vals, axis=0, out=csum[1:])
+        np.subtract(csum[k:], csum[:-k], out=res[k - 1:])
+        res[k - 1:] /= k
+    res[:k - 1] = np.nan
+    # the first k - 1 values of every segment have no full window
+    starts = np.flatnonzero(first)
+    if starts.size:
+        filling = np.zeros(n_rows + 1, dtype=np.int64)
+        np.add.at(filling, starts, 1)
+        np.add.at(filling, np.minimum(starts + (k - 1), n_rows), -1)
+        res[np.cumsum(filling[:-1]) > 0] = np.nan
+    if in_place:
+        res[invalid] = np.nan
+        out = res
+    else:
+        out = np.full(v.shape, np.nan)
         out[idx] = res
     return out[:, 0] if squeeze else out
 
