@@ -1,0 +1,201 @@
+"""The streaming detector against the batch one, warnings included, on a small default-rule profile.
+
+``StabilityDriftDetector.update`` (one sample at a time, Python floats) and ``.run`` (a whole
+flight, numpy) are written independently; every number either reports must agree, on a flight
+that has what the fast tests elsewhere lack: an IMU stream (specific-force and angular-rate
+groups), motor outputs (motor-balance group), an estimator reset, a segment break, attitude
+stamps of their own, and attacks strong enough to fire warnings of both rules.
+
+Small on purpose (three 300-sample calibration flights, a 10-sample window): these tests are
+in the selection mutation testing (bench/mutants.py) runs against detector.py.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from skydrift import frames
+from skydrift.calibration import calibrate
+from skydrift.consistency import DEFAULT_GROUPS
+from skydrift.detector import StabilityDriftDetector
+from skydrift.drift import GROUP_NAMES
+from skydrift.model import ModelParams, QuadrotorModel
+from skydrift.samples import SampleArrays
+from skydrift.synthetic import model_flight, with_imu
+
+K = 10
+SEG = 250
+
+
+def _nominal(seed: int, n: int = 300) -> SampleArrays:
+    f = model_flight(n, seed=seed, noise_scale=0.003, dt_jitter_s=0.002, rate_model="motors", att_offset_s=0.004)
+    return with_imu(f, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return calibrate([_nominal(s) for s in range(3)], window_samples=K, rate_model="motors",
+                     groups=DEFAULT_GROUPS + ("motor_balance",))
+
+
+def _attacked(seed: int = 7) -> SampleArrays:
+    """A flight with an accelerometer ramp, a roll-rate runaway, an estimator reset and a segment break."""
+    f = _nominal(seed, 500)
+    n = len(f)
+    t = f.t_s - f.t_s[0]
+    acc = f.accel_frd_m_s2.copy()
+    acc[:, 0] += np.where((t > 1.0) & (t < 1.6), 2.0 * (t - 1.0), 0.0)  # a 0.6 s accelerometer ramp from 1 s
+    w = f.omega_frd_rad_s.copy()
+    w[:, 1] += np.where(t > 7.5, 3.0 * (t - 7.5), 0.0)                  # pitch rate the model does not explain
+    resets = np.zeros(n)
+    resets[150:] = 1.0                                                  # one estimator reset at sample 150
+    seg = f.segment.copy()
+    seg[SEG:] += 1                                                      # a new telemetry segment
+    return replace(f, accel_frd_m_s2=acc, omega_frd_rad_s=w, est_reset_count=resets, segment=seg, dt_s=None)
+
+
+def _stream(det: StabilityDriftDetector, flight: SampleArrays):
+    out = {"divergence": [], "sd": [], "statistic": [], "excess": [], "group_excess": [], "in_warning": []}
+    events = []
+    for s in flight:
+        ev = det.update(s)
+        out["divergence"].append(det.divergence)
+        out["sd"].append(det.sd)
+        out["statistic"].append(det.statistic)
+        out["excess"].append(det.excess)
+        out["group_excess"].append(list(det.group_excess) if det.group_excess else [math.nan] * len(det.profile.evidence.groups))
+        out["in_warning"].append(det.in_warning)
+        if ev is not None:
+            events.append(ev)
+    return {k: np.asarray(v, dtype=float) for k, v in out.items()}, events
+
+
+def _low_h(profile, h: float = 0.5):
+    ev = profile.evidence
+    return replace(profile, evidence=replace(ev, alarm=replace(ev.alarm, h=h)))
+
+
+def test_the_profile_scores_the_imu_and_motor_groups(profile):
+    ev = profile.evidence
+    assert ev is not None and ev.specific_force_fit is not None and ev.motor_offset is not None
+    assert {"specific_force", "angular_rate", "motor_balance", "timing"} <= set(ev.group_names)
+    assert profile.model.rate_model == "motors"
+
+
+def test_streaming_equals_batch_with_warnings_of_both_rules(profile):
+    prof = _low_h(profile)
+    flight = _attacked()
+    det = StabilityDriftDetector(prof)
+    res = det.run(flight)
+    got, events = _stream(det, flight)
+    np.testing.assert_allclose(got["divergence"], res.divergence, rtol=1e-9, atol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(got["sd"], res.sd, rtol=1e-9, atol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(got["statistic"], res.statistic, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(got["excess"], res.excess, rtol=1e-7, atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(got["group_excess"], res.group_excess, rtol=1e-7, atol=1e-9, equal_nan=True)
+    assert det.n_transitions == int(np.isfinite(res.divergence).sum()) == len(flight) - 2  # two segment starts
+    assert det.n_corrections == int(res.corrections.sum()) >= 1                          # the reset is recognised
+    # warnings of the default rule, every field
+    assert len(res.warnings) >= 2 and len(events) == len(res.warnings) == len(det.warnings)
+    assert {e.group for e in res.warnings} >= {"specific_force"}
+    for a, b in zip(events, res.warnings):
+        da, db = a.to_dict(), b.to_dict()
+        assert da.pop("contributions").keys() == db.pop("contributions").keys()
+        np.testing.assert_allclose(list(a.contributions.values()), list(b.contributions.values()), rtol=1e-7, atol=1e-9)
+        assert da.pop("statistic") == pytest.approx(db.pop("statistic"), rel=1e-7)
+        assert da.pop("sd") == pytest.approx(db.pop("sd"), rel=1e-9)
+        assert da == db
+        assert a.rule == "default" and a.limit == 0.5 and a.statistic > 0.5 and a.t_cross_s <= a.t_s
+        assert a.domain == {"specific_force": "translational", "angular_rate": "rotational", "rate": "rotational",
+                            "attitude": "rotational", "motor_balance": "rotational", "timing": "timing"}[a.group]
+        i = int(np.flatnonzero(flight.t_s == a.t_s)[0])
+        assert a.segment == flight.segment[i] and a.t_boot_s == flight.t_boot_s[i]
+        # the event names the deciding group with the largest z-score at the warning
+        decide = [j for j, g in enumerate(res.groups) if g not in ("kinematics", "velocity")]
+        assert a.group == res.groups[max(decide, key=lambda j: res.group_excess[i, j])]
+    # the paper rule beside it
+    assert res.paper_warnings and len(det.paper_warnings) == len(res.paper_warnings)
+    for a, b in zip(det.paper_warnings, res.paper_warnings):
+        assert (a.t_s, a.t_cross_s, a.dominant, a.domain, a.segment, a.rule) == (b.t_s, b.t_cross_s, b.dominant, b.domain, b.segment, "paper")
+        assert a.sd == pytest.approx(b.sd, rel=1e-9) and a.sd > prof.threshold == a.threshold == a.limit
+        np.testing.assert_allclose([a.contributions[g] for g in GROUP_NAMES], [b.contributions[g] for g in GROUP_NAMES],
+                                   rtol=1e-7, atol=1e-12)
+        assert sum(a.contributions.values()) == pytest.approx(1.0)
+        assert a.dominant == max(a.contributions, key=a.contributions.get)
+
+
+def test_the_cusum_restarts_with_a_segment_and_warning_state_follows_the_limit(profile):
+    prof = _low_h(profile)
+    flight = _attacked()
+    det = StabilityDriftDetector(prof)
+    got, events = _stream(det, flight)
+    assert got["statistic"][SEG] == 0.0 and math.isnan(got["excess"][SEG])  # new segment: S = 0, window empty
+    assert np.all(np.isnan(got["excess"][SEG:SEG + K]))                  # K transitions to fill the window again
+    assert np.isfinite(got["excess"][SEG + K])
+    # in_warning from a warning until the statistic is back at or below h
+    first = int(np.flatnonzero(flight.t_s == events[0].t_s)[0])
+    assert got["in_warning"][first] == 1.0 and got["statistic"][first] > 0.5
+    assert not got["in_warning"][:first].any()
+    back = first + int(np.argmax(got["statistic"][first:] <= 0.5))
+    assert got["in_warning"][first:back].all() and got["in_warning"][back] == 0.0
+    assert det.limit == 0.5 and det.alarm_ratio == pytest.approx(det.statistic / 0.5)
+
+
+def test_unseen_regime_features_are_named_in_both_paths(profile):
+    ev = profile.evidence
+    prof = replace(_low_h(profile), evidence=replace(_low_h(profile).evidence, phi_max=(0.0,) * len(ev.phi_max)))
+    flight = _attacked()
+    det = StabilityDriftDetector(prof)
+    res = det.run(flight)
+    _, events = _stream(det, flight)
+    assert events and [e.regime_unseen for e in events] == [e.regime_unseen for e in res.warnings]
+    assert all(e.regime_unseen for e in events)  # nothing was seen: every non-zero feature is beyond
+
+
+def test_the_profiles_rate_model_is_kept_when_the_stream_carries_other_controls(profile):
+    # a profile fitted with "hold" streamed over samples that carry rate setpoints and motor outputs:
+    # the rate must be held, as the batch path does, not resolved from each sample
+    hold = replace(profile, model=replace(profile.model, rate_model="hold"), rule="paper", evidence=None)
+    f = model_flight(60, seed=3, noise_scale=0.0, rate_model="setpoint")
+    f = replace(f, motors=np.full((len(f), 4), 0.6))
+    det = StabilityDriftDetector(hold)
+    res = det.run(f)
+    streamed = []
+    for s in f:
+        det.update(s)
+        streamed.append(det.residual[9:12] if det.residual is not None else [math.nan] * 3)
+    np.testing.assert_allclose(streamed, res.residuals[:, 9:12], rtol=1e-9, atol=1e-12, equal_nan=True)
+    # and the held rate is what the residual measures: omega_{t+1} - omega_t
+    np.testing.assert_allclose(res.residuals[1:, 9:12], f.omega_frd_rad_s[1:] - f.omega_frd_rad_s[:-1], atol=1e-12)
+
+
+def test_an_auto_profile_streams_with_the_model_of_the_first_sample():
+    # "auto" resolves from the samples: a flight with setpoints is predicted with the setpoint model
+    p = replace(ModelParams(), rate_model="auto")
+    f = model_flight(40, seed=4, noise_scale=0.0, rate_model="setpoint")
+    prof = calibrate([model_flight(300, seed=s, noise_scale=0.003) for s in range(2)], window_samples=K, rule="paper")
+    prof = replace(prof, model=p)
+    det = StabilityDriftDetector(prof)
+    for s in f:
+        det.update(s)
+    want = QuadrotorModel(replace(p, rate_model="setpoint")).predict(f)
+    np.testing.assert_allclose(det.residual[9:12], f.omega_frd_rad_s[-1] - want.omega_frd_rad_s[-2], atol=1e-12)
+    assert np.max(np.abs(det.residual[9:12])) < 1e-9  # the flight was rolled out with that model
+
+
+def test_body_z_is_the_thrust_axis_of_the_streaming_prediction(profile):
+    # a tilted hover: the streaming residual of the velocity equals the batch's, which tests pin against scipy
+    q = frames.quat_from_euler(0.3, -0.2, 0.5)
+    f = model_flight(30, seed=9, noise_scale=0.0, rate_model="motors")
+    f = replace(f, q_nb=np.tile(q, (len(f), 1)))
+    det = StabilityDriftDetector(replace(profile, rule="paper", evidence=None))
+    res = det.run(f)
+    got = []
+    for s in f:
+        det.update(s)
+        got.append(det.residual[:12] if det.residual is not None else [math.nan] * 12)
+    np.testing.assert_allclose(got, res.residuals, rtol=1e-9, atol=1e-10, equal_nan=True)
