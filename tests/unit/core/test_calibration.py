@@ -283,3 +283,58 @@ def test_the_alarm_level_comes_from_held_out_flights(default_cal, imu_flights):
     loose = Calibrator(window_samples=K, rate_model="motors", false_alarms_per_hour=100.0).fit(imu_flights).evidence_
     assert strict.alarm.h >= loose.alarm.h and strict.alarm.target_per_hour == 1e-4
     assert math.isfinite(strict.alarm.h)
+
+
+def test_flights_at_different_rates_calibrate_together():
+    # 50 Hz and 30 Hz logs: the pooled nominal rate fits neither within the rate tolerance, and
+    # calibration must still score each flight (it does not check its own flights' rates)
+    flights = [with_imu(model_flight(300, seed=1, noise_scale=0.003), seed=1),
+               with_imu(model_flight(200, dt_s=1 / 30, seed=2, noise_scale=0.003), seed=2)]
+    p = Calibrator(window_samples=K).fit(flights).profile_
+    lo, hi = p.scorable_rates_hz
+    assert not lo <= 50.0 <= hi or not lo <= 30.0 <= hi
+    assert p.evidence is not None and p.calibration["n_flights"] == 2
+
+
+def test_an_estimator_correction_in_the_nominal_flights_does_not_set_the_kinematic_scale(imu_flights):
+    # a 0.8 m GNSS step in one nominal flight: recognised as a correction (> CORRECTION_SIGMA nominal RMS),
+    # so the kinematics group's nominal mean square stays what the flights without the step give
+    jumped = list(imu_flights)
+    pos = jumped[0].pos_ned_m.copy()
+    pos[150:, 0] += 0.8
+    jumped[0] = replace(jumped[0], pos_ned_m=pos)
+    kw = dict(window_samples=K, rate_model="motors", regime_conditioned=False)
+    ms = {}
+    for name, fl in (("clean", imu_flights), ("jumped", jumped)):
+        ev = Calibrator(**kw).fit(fl).evidence_
+        g = ev.groups[ev.group_names.index("kinematics")]
+        ms[name] = np.array([sc.beta[0] for sc in g.scales])
+    # one zeroed transition out of 897 instead of a 0.8 m residual, which alone would add 0.64/897 m^2
+    # (forty times the nominal mean square) to the x axis
+    np.testing.assert_allclose(ms["jumped"], ms["clean"], rtol=0.02)
+    assert 0.64 / 897 > 10 * ms["clean"].max()
+
+
+def test_a_group_missing_from_some_flights_is_noted(imu_flights, paper_flights):
+    cal = Calibrator(window_samples=K).fit(imu_flights[:2] + paper_flights[:1])
+    assert "group specific_force: streams present in 2 of 3 calibration flights" in cal.notes_
+    assert "group angular_rate: streams present in 2 of 3 calibration flights" in cal.notes_
+    assert "specific_force" in cal.evidence_.group_names
+
+
+def test_one_odd_interval_moves_the_timing_z_score_by_at_most_one():
+    # nominal flights stamped on an exact 20 ms grid: the interval distribution is one bin, so its
+    # nominal windowed surprise barely varies; calibration floors its sigma at what one never-seen
+    # interval adds to the window (timing.IntervalModel.max_surprise over k), or a single late
+    # message would be a many-sigma excess
+    flights = [model_flight(300, seed=s, noise_scale=0.003) for s in range(3)]
+    p = Calibrator(window_samples=K).fit(flights).profile_
+    f = model_flight(300, seed=7, noise_scale=0.003)
+    t = f.t_s.copy()
+    t[150:] += 0.005  # one 25 ms interval
+    odd = replace(f, t_s=t, t_boot_s=t + 100.0, dt_s=None)
+    j = p.evidence.group_names.index("timing")
+    z_base = StabilityDriftDetector(p).run(f).group_excess[:, j]
+    z_odd = StabilityDriftDetector(p).run(odd).group_excess[:, j]
+    assert np.nanmax(z_odd - z_base) <= 1.0 + 1e-9
+    assert np.nanmax(z_odd - z_base) > 0.5  # and it does move it: the interval was scored
