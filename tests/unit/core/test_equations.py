@@ -510,3 +510,86 @@ def test_batch_prediction_with_the_auto_rate_model_takes_the_model_the_samples_s
     setpoint = QuadrotorModel(replace(PARAMS, rate_model="setpoint")).predict(flight)
     np.testing.assert_allclose(auto.omega_frd_rad_s[:2], setpoint.omega_frd_rad_s[:2])
     np.testing.assert_allclose(auto.omega_frd_rad_s[0], _expected(s, 0.02, "setpoint")[3], rtol=1e-10)
+
+
+def _base_with_ratio(ratio: float) -> ModelParams:
+    """x500 constants whose a-priori k_T (4 k_m w_max^2 / m) is 17 m/s^2 / ``ratio``."""
+    return replace(ModelParams(), motor_constant_n_per_rad2_s2=17.0 / ratio * 2.0 / (4 * 1000.0**2))
+
+
+@pytest.mark.parametrize(("ratio", "believed"), [(0.15, False), (0.25, True), (4.5, True), (5.5, False)])
+def test_the_fitted_thrust_gain_is_believed_between_a_fifth_and_five_times_the_a_priori_one(ratio, believed):
+    flight = _rollout(replace(PARAMS, rate_model="hold"), "hold")
+    base = _base_with_ratio(ratio)
+    assert base.max_specific_thrust_m_s2 == pytest.approx(17.0 / ratio)
+    fit = fit_model_params([flight], base=base, rate_model="hold")
+    if believed:
+        assert fit.params.thrust_accel_m_s2 == pytest.approx(17.0, rel=1e-6) and fit.notes == []
+    else:
+        assert fit.params.thrust_accel_m_s2 == base.max_specific_thrust_m_s2
+        assert fit.notes == [f"fitted thrust gain {17.0:.2f} m/s^2 implausible for x500; kept a-priori value"]
+
+
+@pytest.mark.parametrize(("true_drag", "want"), [((-0.2, -0.1), (0.0, 0.0)), ((6.0, 7.0), (5.0, 5.0)), ((0.3, 4.9), (0.3, 4.9))])
+def test_fitted_drag_is_kept_within_zero_and_five_per_second(true_drag, want):
+    true = replace(PARAMS, rate_model="hold", drag_xy_per_s=true_drag[0], drag_z_per_s=true_drag[1])
+    fit = fit_model_params([_rollout(true, "hold", n=120)], base=ModelParams(), rate_model="hold")
+    assert (fit.params.drag_xy_per_s, fit.params.drag_z_per_s) == pytest.approx(want, rel=1e-6, abs=1e-9)
+
+
+def test_a_rate_response_outside_the_plausible_range_is_clipped_and_noted():
+    # hand-made transitions: rate steps dw = k (sp - w) dt with k = 1000 1/s on x (beyond 200), 0.1 on y
+    # (below 0.5), 20 on z (plausible); the least-squares k of each axis is that k exactly
+    n, dt = 50, 0.02
+    rng = np.random.default_rng(1)
+    w = np.zeros((n, 3))
+    sp = rng.normal(size=(n, 3))
+    k_true = np.array([1000.0, 0.1, 20.0])
+    for j in range(n - 1):
+        w[j + 1] = w[j] + k_true * (sp[j] - w[j]) * dt
+    f = SampleArrays(t_s=np.arange(n) * dt, pos_ned_m=np.zeros((n, 3)), vel_ned_m_s=np.zeros((n, 3)),
+                     q_nb=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), omega_frd_rad_s=w, thrust=np.full(n, 0.5),
+                     rate_sp_frd_rad_s=sp)
+    fit = fit_model_params([f], rate_model="setpoint")
+    assert fit.params.rate_tau_s == pytest.approx((1 / 200.0, 1 / 0.5, 1 / 20.0), rel=1e-9)
+    assert fit.notes == ["rate response axis 0: fitted 1/tau=1e+03 1/s out of range, clipped",
+                         "rate response axis 1: fitted 1/tau=0.1 1/s out of range, clipped"]
+    # residual of the clipped fit: dw - k_clipped (sp - w), pooled over the axes
+    dw = (w[1:] - w[:-1]) / dt
+    e = sp[:-1] - w[:-1]
+    want = np.sqrt(np.mean((dw - np.array([200.0, 0.5, 20.0]) * e) ** 2))
+    assert fit.rotational_rms_rad_s2 == pytest.approx(want, rel=1e-9)
+    # an axis whose setpoint never differs from its rate keeps the a-priori time constant
+    still = replace(f, rate_sp_frd_rad_s=np.column_stack((sp[:, 0], w[:, 1], sp[:, 2])))
+    assert fit_model_params([still], rate_model="setpoint").params.rate_tau_s[1] == ModelParams().rate_tau_s[1]
+
+
+def test_held_rates_fit_nothing_and_their_rms_is_the_rate_change():
+    n, dt = 30, 0.02
+    w = np.cumsum(np.full((n, 3), 0.01), axis=0)  # dw/dt = 0.5 rad/s^2 on every axis
+    f = SampleArrays(t_s=np.arange(n) * dt, pos_ned_m=np.zeros((n, 3)), vel_ned_m_s=np.zeros((n, 3)),
+                     q_nb=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), omega_frd_rad_s=w, thrust=np.full(n, 0.5))
+    fit = fit_model_params([f], rate_model="auto")
+    assert fit.rate_model == "hold" and fit.params.rate_tau_s == ModelParams().rate_tau_s
+    assert fit.rotational_rms_rad_s2 == pytest.approx(0.5, rel=1e-9)
+    assert fit.n_transitions == n - 1
+
+
+def test_flights_without_transitions_are_skipped_and_none_at_all_is_an_error():
+    flight = _rollout(replace(PARAMS, rate_model="hold"), "hold")
+    one = fit_model_params([flight.slice(0, 1), flight], rate_model="hold")
+    assert one.n_transitions == len(flight) - 1
+    assert one.params.thrust_accel_m_s2 == fit_model_params([flight], rate_model="hold").params.thrust_accel_m_s2
+    with pytest.raises(SampleError, match=r"^no valid transitions to fit the model on \(flights empty or all gaps\)$"):
+        fit_model_params([flight.slice(0, 1)])
+    assert fit_model_params([flight]).params.vehicle == "x500"  # default base: the x500 preset
+
+
+def test_motor_fit_uses_only_samples_with_every_output():
+    true = replace(PARAMS, rate_model="motors")
+    flight = _rollout(true, "motors")
+    motors = flight.motors.copy()
+    motors[::7, 2] = np.nan  # every 7th sample lost one output
+    fit = fit_model_params([replace(flight, motors=motors)], base=ModelParams(), rate_model="motors")
+    assert fit.params.torque_gain == pytest.approx(true.torque_gain, rel=1e-6)
+    assert fit.params.torque_offset_rad_s2 == pytest.approx(true.torque_offset_rad_s2, abs=1e-6)
