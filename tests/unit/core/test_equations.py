@@ -593,3 +593,89 @@ def test_motor_fit_uses_only_samples_with_every_output():
     fit = fit_model_params([replace(flight, motors=motors)], base=ModelParams(), rate_model="motors")
     assert fit.params.torque_gain == pytest.approx(true.torque_gain, rel=1e-6)
     assert fit.params.torque_offset_rad_s2 == pytest.approx(true.torque_offset_rad_s2, abs=1e-6)
+
+
+def test_divergence_norm_errors_say_what_is_wrong():
+    with pytest.raises(ValueError) as err:
+        DivergenceNorm("l1")
+    assert str(err.value) == "norm must be one of ('plain', 'normalized'), got 'l1'"
+    with pytest.raises(ValueError) as err:
+        DivergenceNorm("plain", clip_sigma=0.0)
+    assert str(err.value) == "clip_sigma must be > 0 (inf = no clipping), got 0.0"
+    with pytest.raises(ValueError, match=r"^scale must be 12 positive finite values, got \(1\.0, 1\.0\)$"):
+        DivergenceNorm("normalized", (1.0, 1.0))
+    with pytest.raises(NotCalibratedError, match="^the normalized divergence needs residual scales from calibration$"):
+        DivergenceNorm("normalized")
+    with pytest.raises(ValueError, match="clip_sigma"):
+        DivergenceNorm("plain", clip_sigma=math.nan)  # NaN is not > 0
+    DivergenceNorm("plain", scale=(0.0,) * 3)  # the plain norm ignores scales
+    assert DivergenceNorm("normalized", (2.0,) * 12).weights == pytest.approx(np.full(12, 1 / (4.0 * 12)))
+
+
+def test_rolling_mean_settings_and_components():
+    with pytest.raises(ValueError, match="^window must hold at least 1 value, got 0$"):
+        RollingMean(0)
+    rm = RollingMean(2.9, width=3)  # k is an integer count
+    assert rm.k == 2 and rm.width == 3
+    rm.update([1.0, 2.0, 3.0])
+    assert rm.count == 1 and not rm.full and math.isnan(rm.value)
+    rm.update([3.0, 6.0, 9.0])
+    assert rm.values == [2.0, 4.0, 6.0] and rm.value == 2.0 and rm.full
+    rm.update([5.0, 0.0, 0.0])  # the oldest row leaves
+    assert rm.values == [4.0, 3.0, 4.5]
+    one = RollingMean(1)
+    for x in (3.0, -1.0, 7.5):
+        one.update(x)
+        assert one.value == x and one.values == [x]
+
+
+def test_the_exact_resum_happens_every_k_updates_once_full():
+    # 0.1 + 0.2 - 0.1 ... in floating point drifts; after every k updates the sum is exact again
+    k = 3
+    rm = RollingMean(k)
+    xs = [0.1, 0.2, 0.3, 1e16, 0.1, 0.2, 0.3, 0.4, 0.5]
+    for j, x in enumerate(xs):
+        rm.update(x)
+        if j + 1 >= k and (j + 1) % k == 0:
+            assert rm.value == math.fsum(xs[j + 1 - k:j + 1]) / k
+    # after the 1e16 left the window, the running sum has lost the small terms unless re-summed
+    assert rm.value == pytest.approx((0.3 + 0.4 + 0.5) / 3, rel=1e-15)
+
+
+def test_warning_event_serialization_defaults():
+    ev = WarningEvent(t_s=1.0, t_boot_s=101.0, t_cross_s=0.5, sd=2.0, threshold=1.0, dominant="attitude",
+                      domain="rotational", group="rate", rule="default", statistic=3.0, limit=2.5, segment=4,
+                      regime_unseen=("thrust",))
+    d = ev.to_dict()
+    assert d == {"t_s": 1.0, "t_boot_s": 101.0, "t_cross_s": 0.5, "sd": 2.0, "threshold": 1.0, "dominant": "attitude",
+                 "domain": "rotational", "contributions": {}, "segment": 4, "group": "rate", "rule": "default",
+                 "statistic": 3.0, "limit": 2.5, "regime_unseen": ["thrust"]}
+    nan_times = WarningEvent(t_s=math.nan, t_boot_s=math.inf, t_cross_s=-math.inf, sd=2.0, threshold=1.0, dominant="rate",
+                             domain="rotational").to_dict()
+    assert nan_times["t_s"] is None and nan_times["t_boot_s"] is None and nan_times["t_cross_s"] is None
+    assert nan_times["group"] == "rate" and math.isnan(WarningEvent(0.0, 0.0, 0.0, 1.0, 1.0, "rate", "rotational").statistic)
+
+
+def test_contributions_of_a_non_positive_or_nan_total_are_zero():
+    for bad in ([0.0] * 4, [-1.0, 0.5, 0.0, 0.0], [math.nan, 1.0, 1.0, 1.0]):
+        assert contributions_from_group_means(bad) == dict.fromkeys(GROUP_NAMES, 0.0)
+    assert contributions_from_group_means([0.0, 0.0, 0.0, 2.0])["rate"] == 1.0
+
+
+def test_warning_rule_tags_and_stays_in_warning_while_above():
+    rule = WarningRule(1.0, min_duration_s=0.2, rearm_s=1.0)
+    assert rule.threshold == 1.0 and rule.min_duration_s == 0.2 and rule.rearm_s == 1.0
+    assert rule.update(0.0, 2.0) is None and not rule.in_warning      # above, not yet for 0.2 s
+    assert rule.update(0.1, 2.0) is None
+    assert rule.update(0.2, 2.0) == 0.0 and rule.in_warning           # exactly 0.2 s: fires, tagged with its start
+    assert rule.update(0.3, 2.0) is None and rule.in_warning and not rule.armed
+    assert rule.update(0.5, 0.5) is None and not rule.in_warning
+    assert rule.update(1.25, 0.5) is None and not rule.armed          # 0.75 s below: not yet re-armed
+    assert rule.update(1.5, 0.5) is None and rule.armed               # 1.0 s below: re-armed
+    assert rule.update(2.0, 3.0, t_tag=42.0) is None
+    assert rule.update(2.25, 3.0, t_tag=43.0) == 42.0                 # the tag of the crossing's first sample
+    # a dip below T restarts the persistence clock
+    r = WarningRule(1.0, min_duration_s=0.2)
+    r.update(0.0, 2.0)
+    r.update(0.1, 0.0)
+    assert r.update(0.2, 2.0) is None and r.update(0.4, 2.0) == 0.2
