@@ -338,3 +338,14 @@ def test_one_odd_interval_moves_the_timing_z_score_by_at_most_one():
     z_odd = StabilityDriftDetector(p).run(odd).group_excess[:, j]
     assert np.nanmax(z_odd - z_base) <= 1.0 + 1e-9
     assert np.nanmax(z_odd - z_base) > 0.5  # and it does move it: the interval was scored
+
+
+def test_a_motor_offset_needs_ten_transitions_with_every_output():
+    groups = DEFAULT_GROUPS + ("motor_balance",)
+    f = model_flight(11, seed=1, noise_scale=0.003, rate_model="motors")  # 10 transitions
+    assert Calibrator(window_samples=2, groups=groups, rate_model="motors").fit(f).evidence_.motor_offset is not None
+    motors = f.motors.copy()
+    motors[4, 1] = np.nan  # 9 transitions with every output
+    cal = Calibrator(window_samples=2, groups=groups, rate_model="motors").fit(replace(f, motors=motors))
+    assert cal.evidence_.motor_offset is None
+    assert "motor balance: no motor outputs in the nominal flights; not scored" in cal.notes_

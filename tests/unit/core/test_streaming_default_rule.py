@@ -53,9 +53,11 @@ def _attacked(seed: int = 7) -> SampleArrays:
     w[:, 1] += np.where(t > 7.5, 3.0 * (t - 7.5), 0.0)                  # pitch rate the model does not explain
     resets = np.zeros(n)
     resets[150:] = 1.0                                                  # one estimator reset at sample 150
+    pos = f.pos_ned_m.copy()
+    pos[100:, 2] += 0.8                                                 # a vertical GNSS step at sample 100
     seg = f.segment.copy()
     seg[SEG:] += 1                                                      # a new telemetry segment
-    return replace(f, accel_frd_m_s2=acc, omega_frd_rad_s=w, est_reset_count=resets, segment=seg, dt_s=None)
+    return replace(f, accel_frd_m_s2=acc, omega_frd_rad_s=w, est_reset_count=resets, pos_ned_m=pos, segment=seg, dt_s=None)
 
 
 def _stream(det: StabilityDriftDetector, flight: SampleArrays):
@@ -98,7 +100,9 @@ def test_streaming_equals_batch_with_warnings_of_both_rules(profile):
     np.testing.assert_allclose(got["excess"], res.excess, rtol=1e-7, atol=1e-9, equal_nan=True)
     np.testing.assert_allclose(got["group_excess"], res.group_excess, rtol=1e-7, atol=1e-9, equal_nan=True)
     assert det.n_transitions == int(np.isfinite(res.divergence).sum()) == len(flight) - 2  # two segment starts
-    assert det.n_corrections == int(res.corrections.sum()) >= 1                          # the reset is recognised
+    # the reset (sample 150) and the vertical step (sample 100) are recognised as estimator corrections
+    assert det.n_corrections == int(res.corrections.sum()) >= 2
+    assert res.corrections[100] and res.corrections[150]
     # warnings of the default rule, every field
     assert len(res.warnings) >= 2 and len(events) == len(res.warnings) == len(det.warnings)
     assert {e.group for e in res.warnings} >= {"specific_force"}
