@@ -349,3 +349,31 @@ def test_a_motor_offset_needs_ten_transitions_with_every_output():
     cal = Calibrator(window_samples=2, groups=groups, rate_model="motors").fit(replace(f, motors=motors))
     assert cal.evidence_.motor_offset is None
     assert "motor balance: no motor outputs in the nominal flights; not scored" in cal.notes_
+
+
+def _with_motors(f: SampleArrays, seed: int, offset: float) -> SampleArrays:
+    """Motor outputs around 0.6 (noise 0.01), motor 1 ``offset`` higher (a centre-of-gravity offset)."""
+    m = 0.6 + np.random.default_rng(seed).normal(0.0, 0.01, (len(f), 4))
+    m[:, 0] += offset
+    return replace(f, motors=m)
+
+
+def test_a_held_out_flight_is_scored_against_the_other_flights_motor_offset():
+    # the third flight's motor balance is one no other flight has: scored as unseen (cross-validated),
+    # its motor-balance excess sits at the cap for the whole flight, and the largest nominal CUSUM
+    # peak is (z_cap - kappa) times its duration; were its own outputs in the offset it is scored
+    # against, it would look like a milder imbalance (under half of that)
+    flights = [_with_motors(model_flight(300, seed=s, noise_scale=0.003), s, off) for s, off in enumerate((0.0, 0.0, 0.05))]
+    ev = Calibrator(window_samples=K, groups=DEFAULT_GROUPS + ("motor_balance",)).fit(flights).evidence_
+    assert ev.alarm.max_nominal_peak >= 0.9 * (ev.z_cap - ev.kappa) * flights[2].duration_s
+
+
+def test_a_held_out_flight_is_scored_against_the_other_flights_intervals():
+    # two flights on an exact 20 ms grid, one with +-4 ms jitter: held out, the jittered flight's
+    # intervals are unseen, its timing excess stays near the cap and its CUSUM peak reaches most of
+    # (z_cap - kappa) times its duration; with its own intervals in the interval model it would not
+    # (about a tenth of it)
+    flights = [model_flight(300, seed=0, noise_scale=0.003), model_flight(300, seed=1, noise_scale=0.003),
+               model_flight(300, seed=2, noise_scale=0.003, dt_jitter_s=0.004)]
+    ev = Calibrator(window_samples=K).fit(flights).evidence_
+    assert ev.alarm.max_nominal_peak >= 0.5 * (ev.z_cap - ev.kappa) * flights[2].duration_s
