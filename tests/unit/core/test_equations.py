@@ -679,3 +679,20 @@ def test_warning_rule_tags_and_stays_in_warning_while_above():
     r.update(0.0, 2.0)
     r.update(0.1, 0.0)
     assert r.update(0.2, 2.0) is None and r.update(0.4, 2.0) == 0.2
+
+
+def test_a_zero_scalar_part_is_kept_positive_by_both_products():
+    # (0, 1, 0, 0) = a half turn about x; the product with the identity has w = 0 exactly, and
+    # "non-negative scalar part" must not flip its sign (q and -q are the same attitude, but the
+    # twins must agree bit for bit)
+    a, ident = (0.0, 1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+    assert frames.quat_multiply_unit(*a, *ident) == (0.0, 1.0, 0.0, 0.0)
+    np.testing.assert_array_equal(frames.quat_normalize(frames.quat_multiply(a, ident)), [0.0, 1.0, 0.0, 0.0])
+    # a negative scalar part is flipped: (-1, 0, 0, 0) * identity -> identity
+    assert frames.quat_multiply_unit(-2.0, 0.0, 0.0, 0.0, *ident) == (1.0, -0.0, -0.0, -0.0)
+
+
+def test_pitch_beyond_minus_ninety_degrees_is_clipped_too():
+    q_down = np.array([math.cos(math.pi / 4), 0.0, -math.sin(math.pi / 4) * (1 + 1e-9), 0.0])
+    assert frames.euler_from_quat(q_down)[1] == pytest.approx(-math.pi / 2)
+    assert np.isfinite(frames.euler_from_quat(q_down)).all()
