@@ -43,12 +43,16 @@ def profile():
 
 
 def _attacked(seed: int = 7) -> SampleArrays:
-    """A flight with an accelerometer ramp, a roll-rate runaway, an estimator reset and a segment break."""
+    """A flight with an accelerometer ramp, a pitch-rate runaway, an estimator reset, a vertical position
+    step, single lost IMU axes (neutral in both paths) and a segment break."""
     f = _nominal(seed, 500)
     n = len(f)
     t = f.t_s - f.t_s[0]
     acc = f.accel_frd_m_s2.copy()
     acc[:, 0] += np.where((t > 1.0) & (t < 1.6), 2.0 * (t - 1.0), 0.0)  # a 0.6 s accelerometer ramp from 1 s
+    acc[120, 1] = np.nan                                                # one accelerometer axis lost
+    gyr = f.gyro_frd_rad_s.copy()
+    gyr[130, 2] = np.nan                                                # one gyroscope axis lost
     w = f.omega_frd_rad_s.copy()
     w[:, 1] += np.where(t > 7.5, 3.0 * (t - 7.5), 0.0)                  # pitch rate the model does not explain
     resets = np.zeros(n)
@@ -57,7 +61,7 @@ def _attacked(seed: int = 7) -> SampleArrays:
     pos[100:, 2] += 0.8                                                 # a vertical GNSS step at sample 100
     seg = f.segment.copy()
     seg[SEG:] += 1                                                      # a new telemetry segment
-    return replace(f, accel_frd_m_s2=acc, omega_frd_rad_s=w, est_reset_count=resets, pos_ned_m=pos, segment=seg, dt_s=None)
+    return replace(f, accel_frd_m_s2=acc, gyro_frd_rad_s=gyr, omega_frd_rad_s=w, est_reset_count=resets, pos_ned_m=pos, segment=seg, dt_s=None)
 
 
 def _stream(det: StabilityDriftDetector, flight: SampleArrays):
