@@ -203,11 +203,14 @@ def test_learned_persistence_is_the_longest_excursion_times_the_factor_within_bo
         longest = cal.longest_nominal_excursion_s_
         assert cal.min_duration_s_ == pytest.approx(min(hi, max(lo, PERSISTENCE_FACTOR * longest)))
         assert cal.profile_.min_duration_s == cal.min_duration_s_
+        assert cal.profile_.calibration["longest_nominal_excursion_s"] == round(longest, 3)  # recorded to the ms
     # a quiet and a ten times noisier flight (10 s each, 10 Hz): with alpha = 0 the noisy one's SD
     # stays above T = mu for most of its 10 s, longer than hi / factor: capped, and said so
     mixed = [model_flight(100, dt_s=0.1, seed=1, noise_scale=0.003), model_flight(100, dt_s=0.1, seed=2, noise_scale=0.03)]
     cal = Calibrator(window_samples=K, rule="paper", min_duration_s=None, alpha=0.0).fit(mixed)
     assert PERSISTENCE_FACTOR * cal.longest_nominal_excursion_s_ > hi and cal.min_duration_s_ == hi
+    assert cal.longest_nominal_excursion_s_ % 1.0 > 0.05  # not a whole number of seconds (the record keeps ms)
+    assert cal.profile_.calibration["longest_nominal_excursion_s"] == round(cal.longest_nominal_excursion_s_, 3)
     assert any(n.startswith(f"nominal SD stayed above T for {cal.longest_nominal_excursion_s_:.1f} s: persistence capped "
                             "at 10 s") for n in cal.notes_)
 
