@@ -167,9 +167,10 @@ def test_the_stream_rate_is_checked_after_enough_intervals(profile):
     with pytest.raises(ProfileMismatchError, match="33.3 Hz"):
         StabilityDriftDetector(profile).run(slow)
     assert StabilityDriftDetector(profile, check_rate=False).run(slow).rule == "default"
-    # fewer valid intervals than the check needs: not checked
-    short = slow.slice(0, RATE_CHECK_INTERVALS)
-    StabilityDriftDetector(profile).run(short)
+    # fewer valid intervals than the check needs: not checked; exactly as many: checked
+    StabilityDriftDetector(profile).run(slow.slice(0, RATE_CHECK_INTERVALS))
+    with pytest.raises(ProfileMismatchError):
+        StabilityDriftDetector(profile).run(slow.slice(0, RATE_CHECK_INTERVALS + 1))
     # once checked, not again: a later rate change is the gap logic's business
     det = StabilityDriftDetector(profile)
     ok = model_flight(RATE_CHECK_INTERVALS + 5, seed=2)

@@ -61,7 +61,11 @@ def _attacked(seed: int = 7) -> SampleArrays:
     pos[100:, 2] += 0.8                                                 # a vertical GNSS step at sample 100
     seg = f.segment.copy()
     seg[SEG:] += 1                                                      # a new telemetry segment
-    return replace(f, accel_frd_m_s2=acc, gyro_frd_rad_s=gyr, omega_frd_rad_s=w, est_reset_count=resets, pos_ned_m=pos, segment=seg, dt_s=None)
+    late = np.where(np.arange(n) >= 65, 0.04, 0.0)                      # one 3-interval step (not a gap) at 1.3 s:
+    t_s, t_boot = f.t_s + late, f.t_boot_s + late                       # the CUSUM counts it as 2 intervals
+    return replace(f, t_s=t_s, t_boot_s=t_boot, imu_t_boot_s=t_boot, att_t_boot_s=f.att_t_boot_s + late,
+                   accel_frd_m_s2=acc, gyro_frd_rad_s=gyr, omega_frd_rad_s=w, est_reset_count=resets, pos_ned_m=pos,
+                   segment=seg, dt_s=None)
 
 
 def _stream(det: StabilityDriftDetector, flight: SampleArrays):
