@@ -17,6 +17,7 @@ from skydrift.detector import RATE_CHECK_INTERVALS, StabilityDriftDetector
 from skydrift.drift import GROUP_NAMES, contributions_from_group_means
 from skydrift.errors import NotCalibratedError, ProfileMismatchError, SampleError
 from skydrift.evidence import GroupStatistics
+from skydrift.samples import SampleArrays
 from skydrift.synthetic import model_flight
 
 K = 10
@@ -140,12 +141,15 @@ def test_a_long_interval_is_a_gap_and_the_vehicle_clock_decides(profile):
         if i == 15:
             assert math.isnan(det.divergence) and det.window_fill == 0.0
     assert det.n_gaps == 1
-    # exactly max_gap_s is not a gap
-    det.reset()
-    t = np.arange(3) * gap
-    for ti in t:
-        det.update(replace(f.sample(0), t_s=float(ti), t_boot_s=float(ti)))
+    # exactly max_gap_s is not a gap, in both paths (0.125 s: exact in binary, so are its multiples)
+    det = StabilityDriftDetector(replace(profile, rule="paper", evidence=None, max_gap_s=0.125))
+    t = np.arange(3) * 0.125
+    three = SampleArrays.from_samples([replace(f.sample(i), t_s=float(ti), t_boot_s=float(ti)) for i, ti in enumerate(t)])
+    for s in three:
+        det.update(s)
     assert det.n_gaps == 0 and det.n_transitions == 2
+    assert np.isfinite(det.run(replace(three, dt_s=None)).divergence[1:]).all()
+    det = StabilityDriftDetector(replace(profile, rule="paper", evidence=None))
     # no vehicle clock: the source clock is used
     det.reset()
     for i, s in enumerate(f):
