@@ -696,3 +696,28 @@ def test_pitch_beyond_minus_ninety_degrees_is_clipped_too():
     q_down = np.array([math.cos(math.pi / 4), 0.0, -math.sin(math.pi / 4) * (1 + 1e-9), 0.0])
     assert frames.euler_from_quat(q_down)[1] == pytest.approx(-math.pi / 2)
     assert np.isfinite(frames.euler_from_quat(q_down)).all()
+
+
+def test_integer_inputs_give_the_float_results_of_float_inputs():
+    # the frame functions return float64 arrays (their annotation) whatever the input's dtype
+    qi, qj = [0, 1, 0, 0], [0, 0, 1, 0]
+    cases = {
+        "quat_multiply": (frames.quat_multiply, (qi, qj)),
+        "quat_conjugate": (frames.quat_conjugate, (qi,)),
+        "quat_to_rotmat": (frames.quat_to_rotmat, (qi,)),
+        "body_z_in_ned": (frames.body_z_in_ned, (qi,)),
+        "rotate_frd_to_ned": (frames.rotate_frd_to_ned, (qi, [1, 2, 3])),
+        "rotate_ned_to_frd": (frames.rotate_ned_to_frd, (qi, [1, 2, 3])),
+        "quat_normalize": (frames.quat_normalize, ([0, 0, 0, 2],)),
+        "quat_from_rotvec": (frames.quat_from_rotvec, ([0, 0, 0],)),
+        "quat_to_rotvec": (frames.quat_to_rotvec, (qi,)),
+        "euler_from_quat": (frames.euler_from_quat, (qi,)),
+        "quat_from_euler": (frames.quat_from_euler, (0, 0, 1)),
+        "quat_integrate": (frames.quat_integrate, (qi, [0, 0, 1], 1)),
+    }
+    for name, (fn, args) in cases.items():
+        got = fn(*args)
+        assert got.dtype == np.float64, name
+        want = fn(*(np.asarray(a, dtype=float) for a in args))
+        np.testing.assert_array_equal(got, want, err_msg=name)
+    assert frames.quat_multiply(qi, qj).tolist() == [0.0, 0.0, 0.0, 1.0]  # i j = k
