@@ -721,3 +721,26 @@ def test_integer_inputs_give_the_float_results_of_float_inputs():
         want = fn(*(np.asarray(a, dtype=float) for a in args))
         np.testing.assert_array_equal(got, want, err_msg=name)
     assert frames.quat_multiply(qi, qj).tolist() == [0.0, 0.0, 0.0, 1.0]  # i j = k
+
+
+def test_frame_functions_take_any_number_of_leading_axes():
+    # one quaternion, a (2, 3) grid of them: each entry of the grid gives what it gives alone
+    q = frames.quat_normalize(RNG.normal(size=(2, 3, 4)))
+    v = RNG.normal(size=(2, 3, 3))
+    one_arg = (frames.quat_normalize, frames.quat_conjugate, frames.quat_to_rotmat, frames.body_z_in_ned,
+               frames.euler_from_quat, frames.quat_to_rotvec)
+    for fn in one_arg:
+        grid = fn(q)
+        for i in range(2):
+            for j in range(3):
+                np.testing.assert_allclose(grid[i, j], fn(q[i, j]), rtol=0, atol=1e-15, err_msg=fn.__name__)
+    for fn in (frames.quat_multiply,):
+        grid = fn(q, q[::-1])
+        np.testing.assert_allclose(grid[1, 2], fn(q[1, 2], q[0, 2]), atol=1e-15)
+    for fn in (frames.rotate_frd_to_ned, frames.rotate_ned_to_frd):
+        np.testing.assert_allclose(fn(q, v)[1, 0], fn(q[1, 0], v[1, 0]), atol=1e-15)
+    rv = frames.quat_to_rotvec(q)
+    np.testing.assert_allclose(frames.quat_from_rotvec(rv)[0, 1], frames.quat_from_rotvec(rv[0, 1]), atol=1e-15)
+    np.testing.assert_allclose(frames.quat_integrate(q, v, np.full((2, 3), 0.1))[1, 1], frames.quat_integrate(q[1, 1], v[1, 1], 0.1),
+                               atol=1e-15)
+    np.testing.assert_allclose(frames.attitude_error_frd(q, q[::-1])[0, 2], frames.attitude_error_frd(q[0, 2], q[1, 2]), atol=1e-15)
