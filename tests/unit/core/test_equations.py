@@ -510,3 +510,237 @@ def test_batch_prediction_with_the_auto_rate_model_takes_the_model_the_samples_s
     setpoint = QuadrotorModel(replace(PARAMS, rate_model="setpoint")).predict(flight)
     np.testing.assert_allclose(auto.omega_frd_rad_s[:2], setpoint.omega_frd_rad_s[:2])
     np.testing.assert_allclose(auto.omega_frd_rad_s[0], _expected(s, 0.02, "setpoint")[3], rtol=1e-10)
+
+
+def _base_with_ratio(ratio: float) -> ModelParams:
+    """x500 constants whose a-priori k_T (4 k_m w_max^2 / m) is 17 m/s^2 / ``ratio``."""
+    return replace(ModelParams(), motor_constant_n_per_rad2_s2=17.0 / ratio * 2.0 / (4 * 1000.0**2))
+
+
+@pytest.mark.parametrize(("ratio", "believed"), [(0.15, False), (0.25, True), (4.5, True), (5.5, False)])
+def test_the_fitted_thrust_gain_is_believed_between_a_fifth_and_five_times_the_a_priori_one(ratio, believed):
+    flight = _rollout(replace(PARAMS, rate_model="hold"), "hold")
+    base = _base_with_ratio(ratio)
+    assert base.max_specific_thrust_m_s2 == pytest.approx(17.0 / ratio)
+    fit = fit_model_params([flight], base=base, rate_model="hold")
+    if believed:
+        assert fit.params.thrust_accel_m_s2 == pytest.approx(17.0, rel=1e-6) and fit.notes == []
+    else:
+        assert fit.params.thrust_accel_m_s2 == base.max_specific_thrust_m_s2
+        assert fit.notes == [f"fitted thrust gain {17.0:.2f} m/s^2 implausible for x500; kept a-priori value"]
+
+
+@pytest.mark.parametrize(("true_drag", "want"), [((-0.2, -0.1), (0.0, 0.0)), ((6.0, 7.0), (5.0, 5.0)), ((0.3, 4.9), (0.3, 4.9))])
+def test_fitted_drag_is_kept_within_zero_and_five_per_second(true_drag, want):
+    true = replace(PARAMS, rate_model="hold", drag_xy_per_s=true_drag[0], drag_z_per_s=true_drag[1])
+    fit = fit_model_params([_rollout(true, "hold", n=120)], base=ModelParams(), rate_model="hold")
+    assert (fit.params.drag_xy_per_s, fit.params.drag_z_per_s) == pytest.approx(want, rel=1e-6, abs=1e-9)
+
+
+def test_a_rate_response_outside_the_plausible_range_is_clipped_and_noted():
+    # hand-made transitions: rate steps dw = k (sp - w) dt with k = 1000 1/s on x (beyond 200), 0.1 on y
+    # (below 0.5), 20 on z (plausible); the least-squares k of each axis is that k exactly
+    n, dt = 50, 0.02
+    rng = np.random.default_rng(1)
+    w = np.zeros((n, 3))
+    sp = rng.normal(size=(n, 3))
+    k_true = np.array([1000.0, 0.1, 20.0])
+    for j in range(n - 1):
+        w[j + 1] = w[j] + k_true * (sp[j] - w[j]) * dt
+    f = SampleArrays(t_s=np.arange(n) * dt, pos_ned_m=np.zeros((n, 3)), vel_ned_m_s=np.zeros((n, 3)),
+                     q_nb=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), omega_frd_rad_s=w, thrust=np.full(n, 0.5),
+                     rate_sp_frd_rad_s=sp)
+    fit = fit_model_params([f], rate_model="setpoint")
+    assert fit.params.rate_tau_s == pytest.approx((1 / 200.0, 1 / 0.5, 1 / 20.0), rel=1e-9)
+    assert fit.notes == ["rate response axis 0: fitted 1/tau=1e+03 1/s out of range, clipped",
+                         "rate response axis 1: fitted 1/tau=0.1 1/s out of range, clipped"]
+    # residual of the clipped fit: dw - k_clipped (sp - w), pooled over the axes
+    dw = (w[1:] - w[:-1]) / dt
+    e = sp[:-1] - w[:-1]
+    want = np.sqrt(np.mean((dw - np.array([200.0, 0.5, 20.0]) * e) ** 2))
+    assert fit.rotational_rms_rad_s2 == pytest.approx(want, rel=1e-9)
+    # an axis whose setpoint never differs from its rate keeps the a-priori time constant
+    still = replace(f, rate_sp_frd_rad_s=np.column_stack((sp[:, 0], w[:, 1], sp[:, 2])))
+    assert fit_model_params([still], rate_model="setpoint").params.rate_tau_s[1] == ModelParams().rate_tau_s[1]
+
+
+def test_held_rates_fit_nothing_and_their_rms_is_the_rate_change():
+    n, dt = 30, 0.02
+    w = np.cumsum(np.full((n, 3), 0.01), axis=0)  # dw/dt = 0.5 rad/s^2 on every axis
+    f = SampleArrays(t_s=np.arange(n) * dt, pos_ned_m=np.zeros((n, 3)), vel_ned_m_s=np.zeros((n, 3)),
+                     q_nb=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), omega_frd_rad_s=w, thrust=np.full(n, 0.5))
+    fit = fit_model_params([f], rate_model="auto")
+    assert fit.rate_model == "hold" and fit.params.rate_tau_s == ModelParams().rate_tau_s
+    assert fit.rotational_rms_rad_s2 == pytest.approx(0.5, rel=1e-9)
+    assert fit.n_transitions == n - 1
+
+
+def test_flights_without_transitions_are_skipped_and_none_at_all_is_an_error():
+    flight = _rollout(replace(PARAMS, rate_model="hold"), "hold")
+    one = fit_model_params([flight.slice(0, 1), flight], rate_model="hold")
+    assert one.n_transitions == len(flight) - 1
+    assert one.params.thrust_accel_m_s2 == fit_model_params([flight], rate_model="hold").params.thrust_accel_m_s2
+    with pytest.raises(SampleError, match=r"^no valid transitions to fit the model on \(flights empty or all gaps\)$"):
+        fit_model_params([flight.slice(0, 1)])
+    assert fit_model_params([flight]).params.vehicle == "x500"  # default base: the x500 preset
+
+
+def test_motor_fit_uses_only_samples_with_every_output():
+    true = replace(PARAMS, rate_model="motors")
+    flight = _rollout(true, "motors")
+    motors = flight.motors.copy()
+    motors[::7, 2] = np.nan  # every 7th sample lost one output
+    fit = fit_model_params([replace(flight, motors=motors)], base=ModelParams(), rate_model="motors")
+    assert fit.params.torque_gain == pytest.approx(true.torque_gain, rel=1e-6)
+    assert fit.params.torque_offset_rad_s2 == pytest.approx(true.torque_offset_rad_s2, abs=1e-6)
+
+
+def test_divergence_norm_errors_say_what_is_wrong():
+    with pytest.raises(ValueError) as err:
+        DivergenceNorm("l1")
+    assert str(err.value) == "norm must be one of ('plain', 'normalized'), got 'l1'"
+    with pytest.raises(ValueError) as err:
+        DivergenceNorm("plain", clip_sigma=0.0)
+    assert str(err.value) == "clip_sigma must be > 0 (inf = no clipping), got 0.0"
+    with pytest.raises(ValueError, match=r"^scale must be 12 positive finite values, got \(1\.0, 1\.0\)$"):
+        DivergenceNorm("normalized", (1.0, 1.0))
+    with pytest.raises(NotCalibratedError, match="^the normalized divergence needs residual scales from calibration$"):
+        DivergenceNorm("normalized")
+    with pytest.raises(ValueError, match="clip_sigma"):
+        DivergenceNorm("plain", clip_sigma=math.nan)  # NaN is not > 0
+    DivergenceNorm("plain", scale=(0.0,) * 3)  # the plain norm ignores scales
+    assert DivergenceNorm("normalized", (2.0,) * 12).weights == pytest.approx(np.full(12, 1 / (4.0 * 12)))
+
+
+def test_rolling_mean_settings_and_components():
+    with pytest.raises(ValueError, match="^window must hold at least 1 value, got 0$"):
+        RollingMean(0)
+    rm = RollingMean(2.9, width=3)  # k is an integer count
+    assert rm.k == 2 and rm.width == 3
+    rm.update([1.0, 2.0, 3.0])
+    assert rm.count == 1 and not rm.full and math.isnan(rm.value)
+    rm.update([3.0, 6.0, 9.0])
+    assert rm.values == [2.0, 4.0, 6.0] and rm.value == 2.0 and rm.full
+    rm.update([5.0, 0.0, 0.0])  # the oldest row leaves
+    assert rm.values == [4.0, 3.0, 4.5]
+    one = RollingMean(1)
+    for x in (3.0, -1.0, 7.5):
+        one.update(x)
+        assert one.value == x and one.values == [x]
+
+
+def test_the_exact_resum_happens_every_k_updates_once_full():
+    # 0.1 + 0.2 - 0.1 ... in floating point drifts; after every k updates the sum is exact again
+    k = 3
+    rm = RollingMean(k)
+    xs = [0.1, 0.2, 0.3, 1e16, 0.1, 0.2, 0.3, 0.4, 0.5]
+    for j, x in enumerate(xs):
+        rm.update(x)
+        if j + 1 >= k and (j + 1) % k == 0:
+            assert rm.value == math.fsum(xs[j + 1 - k:j + 1]) / k
+    # after the 1e16 left the window, the running sum has lost the small terms unless re-summed
+    assert rm.value == pytest.approx((0.3 + 0.4 + 0.5) / 3, rel=1e-15)
+
+
+def test_warning_event_serialization_defaults():
+    ev = WarningEvent(t_s=1.0, t_boot_s=101.0, t_cross_s=0.5, sd=2.0, threshold=1.0, dominant="attitude",
+                      domain="rotational", group="rate", rule="default", statistic=3.0, limit=2.5, segment=4,
+                      regime_unseen=("thrust",))
+    d = ev.to_dict()
+    assert d == {"t_s": 1.0, "t_boot_s": 101.0, "t_cross_s": 0.5, "sd": 2.0, "threshold": 1.0, "dominant": "attitude",
+                 "domain": "rotational", "contributions": {}, "segment": 4, "group": "rate", "rule": "default",
+                 "statistic": 3.0, "limit": 2.5, "regime_unseen": ["thrust"]}
+    nan_times = WarningEvent(t_s=math.nan, t_boot_s=math.inf, t_cross_s=-math.inf, sd=2.0, threshold=1.0, dominant="rate",
+                             domain="rotational").to_dict()
+    assert nan_times["t_s"] is None and nan_times["t_boot_s"] is None and nan_times["t_cross_s"] is None
+    assert nan_times["group"] == "rate" and math.isnan(WarningEvent(0.0, 0.0, 0.0, 1.0, 1.0, "rate", "rotational").statistic)
+
+
+def test_contributions_of_a_non_positive_or_nan_total_are_zero():
+    for bad in ([0.0] * 4, [-1.0, 0.5, 0.0, 0.0], [math.nan, 1.0, 1.0, 1.0]):
+        assert contributions_from_group_means(bad) == dict.fromkeys(GROUP_NAMES, 0.0)
+    assert contributions_from_group_means([0.0, 0.0, 0.0, 2.0])["rate"] == 1.0
+
+
+def test_warning_rule_tags_and_stays_in_warning_while_above():
+    rule = WarningRule(1.0, min_duration_s=0.2, rearm_s=1.0)
+    assert rule.threshold == 1.0 and rule.min_duration_s == 0.2 and rule.rearm_s == 1.0
+    assert rule.update(0.0, 2.0) is None and not rule.in_warning      # above, not yet for 0.2 s
+    assert rule.update(0.1, 2.0) is None
+    assert rule.update(0.2, 2.0) == 0.0 and rule.in_warning           # exactly 0.2 s: fires, tagged with its start
+    assert rule.update(0.3, 2.0) is None and rule.in_warning and not rule.armed
+    assert rule.update(0.5, 0.5) is None and not rule.in_warning
+    assert rule.update(1.25, 0.5) is None and not rule.armed          # 0.75 s below: not yet re-armed
+    assert rule.update(1.5, 0.5) is None and rule.armed               # 1.0 s below: re-armed
+    assert rule.update(2.0, 3.0, t_tag=42.0) is None
+    assert rule.update(2.25, 3.0, t_tag=43.0) == 42.0                 # the tag of the crossing's first sample
+    # a dip below T restarts the persistence clock
+    r = WarningRule(1.0, min_duration_s=0.2)
+    r.update(0.0, 2.0)
+    r.update(0.1, 0.0)
+    assert r.update(0.2, 2.0) is None and r.update(0.4, 2.0) == 0.2
+
+
+def test_a_zero_scalar_part_is_kept_positive_by_both_products():
+    # (0, 1, 0, 0) = a half turn about x; the product with the identity has w = 0 exactly, and
+    # "non-negative scalar part" must not flip its sign (q and -q are the same attitude, but the
+    # twins must agree bit for bit)
+    a, ident = (0.0, 1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+    assert frames.quat_multiply_unit(*a, *ident) == (0.0, 1.0, 0.0, 0.0)
+    np.testing.assert_array_equal(frames.quat_normalize(frames.quat_multiply(a, ident)), [0.0, 1.0, 0.0, 0.0])
+    # a negative scalar part is flipped: (-1, 0, 0, 0) * identity -> identity
+    assert frames.quat_multiply_unit(-2.0, 0.0, 0.0, 0.0, *ident) == (1.0, -0.0, -0.0, -0.0)
+
+
+def test_pitch_beyond_minus_ninety_degrees_is_clipped_too():
+    q_down = np.array([math.cos(math.pi / 4), 0.0, -math.sin(math.pi / 4) * (1 + 1e-9), 0.0])
+    assert frames.euler_from_quat(q_down)[1] == pytest.approx(-math.pi / 2)
+    assert np.isfinite(frames.euler_from_quat(q_down)).all()
+
+
+def test_integer_inputs_give_the_float_results_of_float_inputs():
+    # the frame functions return float64 arrays (their annotation) whatever the input's dtype
+    qi, qj = [0, 1, 0, 0], [0, 0, 1, 0]
+    cases = {
+        "quat_multiply": (frames.quat_multiply, (qi, qj)),
+        "quat_conjugate": (frames.quat_conjugate, (qi,)),
+        "quat_to_rotmat": (frames.quat_to_rotmat, (qi,)),
+        "body_z_in_ned": (frames.body_z_in_ned, (qi,)),
+        "rotate_frd_to_ned": (frames.rotate_frd_to_ned, (qi, [1, 2, 3])),
+        "rotate_ned_to_frd": (frames.rotate_ned_to_frd, (qi, [1, 2, 3])),
+        "quat_normalize": (frames.quat_normalize, ([0, 0, 0, 2],)),
+        "quat_from_rotvec": (frames.quat_from_rotvec, ([0, 0, 0],)),
+        "quat_to_rotvec": (frames.quat_to_rotvec, (qi,)),
+        "euler_from_quat": (frames.euler_from_quat, (qi,)),
+        "quat_from_euler": (frames.quat_from_euler, (0, 0, 1)),
+        "quat_integrate": (frames.quat_integrate, (qi, [0, 0, 1], 1)),
+    }
+    for name, (fn, args) in cases.items():
+        got = fn(*args)
+        assert got.dtype == np.float64, name
+        want = fn(*(np.asarray(a, dtype=float) for a in args))
+        np.testing.assert_array_equal(got, want, err_msg=name)
+    assert frames.quat_multiply(qi, qj).tolist() == [0.0, 0.0, 0.0, 1.0]  # i j = k
+
+
+def test_frame_functions_take_any_number_of_leading_axes():
+    # one quaternion, a (2, 3) grid of them: each entry of the grid gives what it gives alone
+    q = frames.quat_normalize(RNG.normal(size=(2, 3, 4)))
+    v = RNG.normal(size=(2, 3, 3))
+    one_arg = (frames.quat_normalize, frames.quat_conjugate, frames.quat_to_rotmat, frames.body_z_in_ned,
+               frames.euler_from_quat, frames.quat_to_rotvec)
+    for fn in one_arg:
+        grid = fn(q)
+        for i in range(2):
+            for j in range(3):
+                np.testing.assert_allclose(grid[i, j], fn(q[i, j]), rtol=0, atol=1e-15, err_msg=fn.__name__)
+    for fn in (frames.quat_multiply,):
+        grid = fn(q, q[::-1])
+        np.testing.assert_allclose(grid[1, 2], fn(q[1, 2], q[0, 2]), atol=1e-15)
+    for fn in (frames.rotate_frd_to_ned, frames.rotate_ned_to_frd):
+        np.testing.assert_allclose(fn(q, v)[1, 0], fn(q[1, 0], v[1, 0]), atol=1e-15)
+    rv = frames.quat_to_rotvec(q)
+    np.testing.assert_allclose(frames.quat_from_rotvec(rv)[0, 1], frames.quat_from_rotvec(rv[0, 1]), atol=1e-15)
+    np.testing.assert_allclose(frames.quat_integrate(q, v, np.full((2, 3), 0.1))[1, 1], frames.quat_integrate(q[1, 1], v[1, 1], 0.1),
+                               atol=1e-15)
+    np.testing.assert_allclose(frames.attitude_error_frd(q, q[::-1])[0, 2], frames.attitude_error_frd(q[0, 2], q[1, 2]), atol=1e-15)
