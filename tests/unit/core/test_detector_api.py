@@ -106,7 +106,7 @@ def test_bad_samples_are_refused_with_the_reason(profile):
     f = model_flight(5, seed=2)
     det = StabilityDriftDetector(profile)
     s = f.sample(0)
-    with pytest.raises(SampleError, match=r"^sample state vectors must have 3, 3, 4 and 3 components$"):
+    with pytest.raises(SampleError, match=r"^Sample\.q_nb must have shape \(4,\), got \(3,\)$"):
         det.update(replace(s, q_nb=s.q_nb[:3]))
     for name in ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s"):
         v = getattr(s, name).copy()
