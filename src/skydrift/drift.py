@@ -62,22 +62,14 @@ def residuals_batch(measured_pos, measured_vel, measured_q, measured_w, pred) ->
 
 def residual_one(pos, vel, q, w, pred) -> list[float]:
     """Scalar twin of ``residuals_batch`` for one transition (lists of floats in, list out)."""
-    p1, v1, q1, w1 = pred
-    # attitude error: rotvec of conj(q_pred) * q_meas
-    ew, ex, ey, ez = frames.quat_multiply_unit(q1[0], -q1[1], -q1[2], -q1[3], q[0], q[1], q[2], q[3])
-    s = math.sqrt(ex * ex + ey * ey + ez * ez)
-    k = 2.0 * math.atan2(s, min(1.0, ew)) / s if s > 1e-12 else 2.0
-    return [
-        pos[0] - p1[0], pos[1] - p1[1], pos[2] - p1[2],
-        vel[0] - v1[0], vel[1] - v1[1], vel[2] - v1[2],
-        ex * k, ey * k, ez * k,
-        w[0] - w1[0], w[1] - w1[1], w[2] - w1[2],
-    ]
+    return residual_flat((*pos, *vel, *q, *w), pred)
 
 
 def residual_flat(x: tuple[float, ...], pred) -> list[float]:
-    """``residual_one`` with the measured next state given as its ``Sample.flat()`` tuple ``x``."""
+    """``residual_one`` with the measured next state given as its ``Sample.flat()`` tuple ``x``
+    (position, velocity, q_nb, omega first: the streaming detector's form)."""
     p1, v1, q1, w1 = pred
+    # attitude error: rotvec of conj(q_pred) * q_meas
     ew, ex, ey, ez = frames.quat_multiply_unit(q1[0], -q1[1], -q1[2], -q1[3], x[6], x[7], x[8], x[9])
     s = math.sqrt(ex * ex + ey * ey + ez * ez)
     k = 2.0 * math.atan2(s, min(1.0, ew)) / s if s > 1e-12 else 2.0
