@@ -30,6 +30,22 @@ def test_windowed_mean_equals_numpy_mean_of_last_k(values, k):
             assert np.isnan(rm.value)
 
 
+def _streamed(rows, valid, segment, k, width=1):
+    """The streaming reference of ``rolling_mean_segments``: for each row i, (i, the RollingMean after
+    it) where valid, (i, None) where not; a new segment resets the window."""
+    rm = RollingMean(k, width=width)
+    prev = None
+    for i, row in enumerate(rows):
+        if prev is not None and segment[i] != prev:
+            rm.reset()
+        prev = segment[i]
+        if valid[i]:
+            rm.update(row)
+            yield i, rm
+        else:
+            yield i, None
+
+
 @given(
     values=arrays(np.float64, st.integers(1, 200), elements=finite),
     k=st.integers(1, 30),
@@ -41,17 +57,11 @@ def test_batch_window_equals_streaming_window_with_segments(values, k, seed):
     valid = rng.random(values.size) > 0.1
     segment = np.cumsum(rng.random(values.size) < 0.02)
     batch = rolling_mean_segments(values, valid, segment, k)
-    rm = RollingMean(k)
-    prev = None
-    for i in range(values.size):
-        if prev is not None and segment[i] != prev:
-            rm.reset()
-        prev = segment[i]
-        if valid[i]:
-            rm.update(values[i])
-            assert np.isclose(batch[i], rm.value, rtol=1e-9, atol=1e-9, equal_nan=True)
-        else:
+    for i, window in _streamed(values.tolist(), valid, segment, k):
+        if window is None:
             assert np.isnan(batch[i])
+        else:
+            assert np.isclose(batch[i], window.value, rtol=1e-9, atol=1e-9, equal_nan=True)
 
 
 @given(
@@ -70,17 +80,11 @@ def test_batch_window_equals_streaming_window_when_only_segment_starts_are_inval
     cols[~valid] = np.nan
     batch = rolling_mean_segments(cols.copy(order="F"), valid, segment, k, overwrite_values=True)
     np.testing.assert_array_equal(batch, rolling_mean_segments(cols, valid, segment, k))
-    rm = RollingMean(k, width=2)
-    prev = None
-    for i in range(values.size):
-        if prev is not None and segment[i] != prev:
-            rm.reset()
-        prev = segment[i]
-        if valid[i]:
-            rm.update(cols[i].tolist())
-            np.testing.assert_allclose(batch[i], rm.values, rtol=1e-9, atol=1e-9, equal_nan=True)
-        else:
+    for i, window in _streamed(cols.tolist(), valid, segment, k, width=2):
+        if window is None:
             assert np.isnan(batch[i]).all()
+        else:
+            np.testing.assert_allclose(batch[i], window.values, rtol=1e-9, atol=1e-9, equal_nan=True)
 
 
 @given(seed=st.integers(0, 10_000), jitter=st.floats(0.0, 0.008), gap_at=st.integers(50, 250))
