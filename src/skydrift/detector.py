@@ -406,13 +406,7 @@ class StabilityDriftDetector:
         src = r + kin + sf + ar
         src.append(timing)
         src += mb
-        # regime features (``regime.features_one``) of the arriving sample, from its flat tuple
-        sx, sy, sz = x[13], x[14], x[15]
-        p0 = x[10] * x[10] + x[11] * x[11] + x[12] * x[12]
-        p1 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
-        p2 = (sx * sx if sx == sx else 0.0) + (sy * sy if sy == sy else 0.0) + (sz * sz if sz == sz else 0.0)
-        p3 = cur.thrust - self._hover
-        p3 = p3 * p3
+        p0, p1, p2, p3 = regime.features_flat(x, cur.thrust, self._hover)
         sqrt = math.sqrt
         us = [src[i] / sqrt(ms if ms > lo else lo)
               for i, b0, b1, b2, b3, b4, lo in self._ev_comp

@@ -56,12 +56,15 @@ def features_batch(samples: SampleArrays, hover_thrust: float) -> Array:
 
 def features_one(sample: Sample, hover_thrust: float) -> tuple[float, float, float, float]:
     """Scalar twin of ``features_batch`` for one sample."""
-    wx, wy, wz = sample.omega_frd_rad_s.tolist()
-    vx, vy, vz = sample.vel_ned_m_s.tolist()
-    sx, sy, sz = sample.rate_sp_frd_rad_s.tolist()
+    return features_flat(sample.flat(), sample.thrust, hover_thrust)
+
+
+def features_flat(x: tuple[float, ...], thrust: float, hover_thrust: float) -> tuple[float, float, float, float]:
+    """``features_one`` on a sample's ``Sample.flat()`` tuple ``x`` and its ``thrust`` (the streaming detector's form)."""
+    sx, sy, sz = x[13], x[14], x[15]
     sp = (sx * sx if sx == sx else 0.0) + (sy * sy if sy == sy else 0.0) + (sz * sz if sz == sz else 0.0)
-    dth = sample.thrust - hover_thrust
-    return wx * wx + wy * wy + wz * wz, vx * vx + vy * vy + vz * vz, sp, dth * dth
+    dth = thrust - hover_thrust
+    return x[10] * x[10] + x[11] * x[11] + x[12] * x[12], x[3] * x[3] + x[4] * x[4] + x[5] * x[5], sp, dth * dth
 
 
 @dataclass(frozen=True)
