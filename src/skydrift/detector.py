@@ -203,7 +203,7 @@ class StabilityDriftDetector:
                 self._ev_group_dim.append(g.dim)
                 for c, sc in enumerate(g.scales):
                     b = tuple(float(x) for x in sc.beta)
-                    self._ev_comp.append((src_at[g.name] + c, *b, regime.SCALE_FLOOR * b[0]))
+                    self._ev_comp.append((src_at[g.name] + c, *b, sc.lower))
             # One window holds the paper rule's columns (D, 4 group squares: ``_PAPER_COLS``), then
             # per scored group the energy sum |u_g|^2, then the components u of the groups whose
             # shift is scored; columns are independent, so sharing the window changes no value.

@@ -152,7 +152,7 @@ class EvidenceModel:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         return {
-            "groups": [{"name": g.name, "scales": [list(sc.beta) for sc in g.scales], "mu": list(g.mu), "sigma": list(g.sigma)}
+            "groups": [{"name": g.name, "scales": [sc.to_list() for sc in g.scales], "mu": list(g.mu), "sigma": list(g.sigma)}
                        for g in self.groups],
             "kinematic_scale_m": self.kinematic_scale_m,
             "kappa": self.kappa,
@@ -170,7 +170,7 @@ class EvidenceModel:
     def from_dict(cls, d: dict[str, Any]) -> "EvidenceModel":
         """Inverse of ``to_dict`` (the profile validates the values first)."""
         groups = tuple(
-            GroupStatistics(name=str(g["name"]), scales=tuple(RegimeScale(tuple(float(b) for b in sc)) for sc in g["scales"]),
+            GroupStatistics(name=str(g["name"]), scales=tuple(RegimeScale.from_list(sc) for sc in g["scales"]),
                             mu=(float(g["mu"][0]), float(g["mu"][1])), sigma=(float(g["sigma"][0]), float(g["sigma"][1])))
             for g in d["groups"]
         )

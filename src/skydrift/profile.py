@@ -261,8 +261,9 @@ class ModelSchema(_Strict):
 
 
 class GroupSchema(_Strict):
+    # scales: per component the regime coefficients beta (5), then the scale's floor (profiles before it: none)
     name: Literal[tuple(GROUP_DIMS)]  # type: ignore[valid-type]
-    scales: Annotated[list[Annotated[list[_finite(0.0, 1e12)], Field(min_length=5, max_length=5)]], Field(min_length=1, max_length=3)]
+    scales: Annotated[list[Annotated[list[_finite(0.0, 1e12)], Field(min_length=5, max_length=6)]], Field(min_length=1, max_length=3)]
     mu: tuple[_Any, _Any]
     sigma: tuple[_Pos, _Pos]
 

@@ -37,6 +37,11 @@ UNSEEN_MARGIN = 1.5
 """A feature above this factor times its calibration maximum is an unseen regime."""
 SCALE_FLOOR = 0.25
 """The conditioned mean square never falls below this fraction of the calm-flight value beta_0."""
+CALM_QUANTILE = 0.1
+"""``fit_regime_scale``: the calmest fraction of the calibration samples (by fitted level);
+their fitted level at this quantile is the scale's ``floor``."""
+CALM_FLOOR_FRACTION = 0.5
+"""``fit_regime_scale``: their fitted level is at least this fraction of their actual mean square."""
 
 
 def features_batch(samples: SampleArrays, hover_thrust: float) -> Array:
@@ -75,9 +80,18 @@ class RegimeScale:
     ----------
     beta : (1 + len(FEATURES)) non-negative coefficients: calm-flight mean square, then
         one per feature (residual unit^2 per feature unit).
+    floor : the least mean square it predicts (residual unit^2): the fitted level of the
+        calmest calibration samples (``fit_regime_scale``); None (profiles before it) =
+        ``SCALE_FLOOR`` times ``beta[0]``.
     """
 
     beta: tuple[float, ...]
+    floor: float | None = None
+
+    @property
+    def lower(self) -> float:
+        """The mean square's lower bound (see ``floor``)."""
+        return SCALE_FLOOR * self.beta[0] if self.floor is None else self.floor
 
     def mean_square(self, phi: Array, finite_columns: tuple[bool, ...] | None = None) -> Array:
         """Nominal mean square per component at regime features ``phi`` (N, 4).
@@ -93,14 +107,24 @@ class RegimeScale:
             if bj == 0.0 and finite_columns is not None and finite_columns[j]:
                 continue
             ms += bj * x[:, j]
-        return np.maximum(ms, SCALE_FLOOR * b[0])
+        return np.maximum(ms, self.lower)
 
     def mean_square_one(self, phi: tuple[float, float, float, float]) -> float:
         """Scalar twin of ``mean_square``."""
         b = self.beta
         ms = b[0] + b[1] * phi[0] + b[2] * phi[1] + b[3] * phi[2] + b[4] * phi[3]
-        lo = SCALE_FLOOR * b[0]
+        lo = self.lower
         return ms if ms > lo else lo
+
+    def to_list(self) -> list[float]:
+        """``beta`` then, when set, ``floor`` (the profile's form)."""
+        return list(self.beta) + ([] if self.floor is None else [self.floor])
+
+    @classmethod
+    def from_list(cls, values: list[float] | tuple[float, ...]) -> "RegimeScale":
+        """Inverse of ``to_list`` (5 values: a profile from before ``floor``)."""
+        v = [float(x) for x in values]
+        return cls(tuple(v[:1 + len(FEATURES)]), v[1 + len(FEATURES)] if len(v) > 1 + len(FEATURES) else None)
 
 
 def fit_regime_scale(sq_per_component: Array, phi: Array, conditioned: bool = True) -> RegimeScale:
@@ -122,9 +146,27 @@ def fit_regime_scale(sq_per_component: Array, phi: Array, conditioned: bool = Tr
     colscale = np.maximum(np.mean(np.abs(x), axis=0), 1e-12)
     a = np.column_stack((np.ones(y.size), x / colscale))
     beta, _ = nnls(a, y)
+    # The fit must not under-predict the calmest samples.  Features that are never zero in
+    # flight (a hover's rate setpoint is noise of ~1e-5 rad^2/s^2) can carry the whole fit,
+    # so that nnls puts beta_0 near 0 and a sample whose features happen to be smaller than
+    # usual gets a scale of almost nothing (RflyMAD HIL hovers: beta_0 of 4e-9 against a
+    # calm mean square of 1e-3, a 57-sigma "excess" from one sample of ordinary noise).  So
+    # where the fitted level of the calmest ``CALM_QUANTILE`` of the samples is below
+    # ``CALM_FLOOR_FRACTION`` of their actual mean square, beta_0 is raised by the
+    # difference and the feature coefficients are refitted above it (a fit that describes
+    # the calm samples is left as it is).
+    pred = a @ beta
+    calm = pred <= np.quantile(pred, CALM_QUANTILE)
+    shortfall = CALM_FLOOR_FRACTION * float(np.mean(y[calm])) - float(np.mean(pred[calm]))
+    if shortfall > 0.0:
+        b0 = float(beta[0]) + shortfall
+        slopes, _ = nnls(a[:, 1:], y - b0)
+        beta = np.r_[b0, slopes]
     beta = np.r_[beta[0], beta[1:] / colscale]
     beta[0] = max(beta[0], floor)
-    return RegimeScale(tuple(float(b) for b in beta))
+    # Nor is a regime calmer than the calmest calibration saw extrapolated below it.
+    lowest = float(np.quantile(beta[0] + x @ beta[1:], CALM_QUANTILE))
+    return RegimeScale(tuple(float(b) for b in beta), max(lowest, SCALE_FLOOR * float(beta[0])))
 
 
 def unseen_features(phi_one: tuple[float, ...], phi_max: tuple[float, ...]) -> list[str]:
