@@ -7,10 +7,11 @@
    sigma_SD, and so T = mu + alpha sigma (paper eq. 4) — the paper rule;
 5. the default rule's evidence (``evidence``): per group the regime-conditioned
    residual scales and the robust reference of its windowed statistics, then the
-   CUSUM alarm level h for the asked false-alarm rate.  h is fitted on
-   *cross-validated* CUSUM paths: each calibration flight is scored with statistics
-   learned on the other flights, so h reflects how a flight the calibration has not
-   seen behaves, not how well the calibration fits its own flights.
+   CUSUM alarm level h and the limit on the excess (``sequential``), sharing the asked
+   false-alarm rate.  Both are fitted on *cross-validated* paths: each calibration
+   flight is scored with statistics learned on the other flights, so they reflect how
+   a flight the calibration has not seen behaves, not how well the calibration fits
+   its own flights.
 
 ``Calibrator(...).fit(flights)`` sets the learned attributes (ending in ``_``);
 ``calibrate(flights, ...)`` is the one-call form returning the profile.
@@ -322,7 +323,7 @@ class Calibrator:
         kappa = self.alpha
         placeholder = sequential.AlarmLevel(1.0, self.false_alarms_per_hour, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0)
         cap = sequential.DT_CAP_INTERVALS * dt_nom
-        peaks, hours, raw_max = [], 0.0, 0.0
+        peaks, excess_peaks, hours, raw_max = [], [], 0.0, 0.0
         for i, f in enumerate(flights):
             fold_im, fold_off, fold = interval_model, motor_offset, preps
             if len(preps) > 1 and (interval_model is not None or motor_offset is not None):
@@ -346,16 +347,21 @@ class Calibrator:
             tr = evidence_batch(model, gr, phi, sg, k)
             if tr.raw_excess is not None and np.isfinite(tr.raw_excess).any():
                 raw_max = max(raw_max, float(np.nanmax(tr.raw_excess)))
+                excess_peaks.append(sequential.excess_peaks(tr.raw_excess, kappa, sg))
             dt_c = np.minimum(np.where(gr.valid, f.dt_s, np.nan), cap)
             peaks.append(sequential.excursion_peaks(sequential.cusum_batch(tr.excess, dt_c, kappa, sg)))
             hours += f.duration_s / 3600.0
         if len(preps) < 2:
             notes.append("one calibration flight: the alarm level could not be cross-validated and may be too low")
-        alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, self.false_alarms_per_hour,
+        # the combined scheme's false-alarm rate is shared between the CUSUM and the limit on the excess
+        share = sequential.LIMIT_SHARE
+        alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, (1.0 - share) * self.false_alarms_per_hour,
                                            MIN_ALARM_EXCESS_S * (Z_CAP - kappa))
+        limit_alarm = sequential.fit_alarm_level(np.concatenate(excess_peaks) if excess_peaks else np.zeros(0), hours,
+                                                 share * self.false_alarms_per_hour, 0.0)
         z_abrupt = max(ABRUPT_MARGIN * raw_max, 2.0 * Z_CAP)
         return EvidenceModel(stats, kin_scale, kappa, Z_CAP, alarm, phi_max, absent, sf_fit, z_abrupt, interval_model,
-                             motor_offset)
+                             motor_offset, limit_alarm, sequential.LIMIT_HOLD_S)
 
     @property
     def profile(self) -> VehicleProfile:

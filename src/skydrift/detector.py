@@ -95,7 +95,11 @@ class DriftResult:
     group_excess : default rule: (N, G) per-group z-score (sigma-equivalents; above
         ``kappa`` is beyond the group's nominal mu + alpha sigma); paper rule: None.
     group_threshold : (G,) the per-group level (kappa) of ``group_excess``.
-    excess : default rule: (N,) drift excess Z_t; None in paper mode.
+    excess : default rule: (N,) drift excess Z_t (as the CUSUM counts it); None in paper mode.
+    raw_excess : default rule: (N,) the same never capped, against ``excess_limit``; None in paper mode.
+    excess_limit : the limit on ``raw_excess`` (``sequential``; inf = none).
+    alarm : (N,) where a warning condition holds: default rule S > h or the excess held
+        above its limit; paper rule SD > T (``above``).
     statistic : (N,) the decision statistic (CUSUM S_t; paper mode: SD_t).
     statistic_limit : its alarm level (h; paper mode: T).
     corrections : (N,) bool, estimator corrections recognised (default rule).
@@ -118,6 +122,9 @@ class DriftResult:
     group_excess: NDArray[np.float64] | None = None
     group_threshold: NDArray[np.float64] | None = None
     excess: NDArray[np.float64] | None = None
+    raw_excess: NDArray[np.float64] | None = None
+    excess_limit: float = float("inf")
+    alarm: NDArray[np.bool_] | None = None
     statistic: NDArray[np.float64] | None = None
     statistic_limit: float = float("nan")
     corrections: NDArray[np.bool_] | None = None
@@ -251,9 +258,12 @@ class StabilityDriftDetector:
         self.n_gaps = 0
         self.n_corrections = 0
         self.excess = float("nan")
+        self.raw_excess = float("nan")
         self.group_excess: list[float] = []
         if self._ev is not None:
             self._cusum = sequential.Cusum(self._ev.kappa)
+            self._limit_hold = sequential.Hold(self._ev.limit_hold_s)
+            self._z_limit = self._ev.z_limit
             self._rule = WarningRule(self._ev.alarm.h, 0.0, self.profile.rearm_s)
         else:
             self._rule = self._paper_rule
@@ -280,9 +290,15 @@ class StabilityDriftDetector:
 
     @property
     def alarm_ratio(self) -> float:
-        """``statistic / limit``: >= 1 means the warning condition holds (NaN while filling)."""
+        """``statistic / limit`` (default rule: the larger of S/h and the excess over its
+        limit): >= 1 means a warning condition holds or is being held (NaN while filling)."""
         lim = self._rule.threshold
-        return self.statistic / lim if lim > 0 else float("nan")
+        ratio = self.statistic / lim if lim > 0 else float("nan")
+        if self._ev is not None and self._z_limit < math.inf:
+            zr = self.raw_excess / self._z_limit
+            if zr > ratio:
+                return zr
+        return ratio
 
     @property
     def in_warning(self) -> bool:
@@ -327,6 +343,7 @@ class StabilityDriftDetector:
             if ev is not None:
                 self._cusum.reset()
                 self.excess = float("nan")
+                self.raw_excess = float("nan")
                 self.group_excess = [float("nan")] * len(self._ev_names)
         else:
             if not self._rate_checked:
@@ -366,9 +383,12 @@ class StabilityDriftDetector:
             if ev is None:
                 fired = pe
         if ev is not None:
-            start = self._rule.update(clock, self._cusum.value, t_s)
+            # the combined scheme (``sequential``): the CUSUM beyond h, or the excess held above its limit
+            held = self._limit_hold.update(clock, self.raw_excess > self._z_limit)
+            stat = self._cusum.value
+            start = self._rule.update(clock, math.inf if held else stat, t_s)
             if start is not None:
-                fired = self._default_event(sample, start, sd)
+                fired = self._default_event(sample, start, sd, "cusum" if stat > self._rule.threshold else "limit")
         if fired is not None:
             self.warnings.append(fired)
         return fired
@@ -418,6 +438,7 @@ class StabilityDriftDetector:
         win.update(row)
         if not win.full:
             self.excess = float("nan")
+            self.raw_excess = float("nan")
             self.group_excess = [float("nan")] * len(self._ev_names)
             return
         sums = win.sums
@@ -432,6 +453,7 @@ class StabilityDriftDetector:
                     z = zb
             gz.append(z)
         x_t = max([gz[j] for j in self._ev_decide]) if self._ev_decide else float("nan")
+        self.raw_excess = x_t
         if ev.z_cap < x_t <= ev.z_abrupt:
             x_t = ev.z_cap
         self.group_excess = gz
@@ -439,7 +461,7 @@ class StabilityDriftDetector:
         cap = self._dt_cap
         self._cusum.update(x_t, dt if dt < cap else cap)
 
-    def _default_event(self, sample: Sample, start: float, sd: float) -> WarningEvent:
+    def _default_event(self, sample: Sample, start: float, sd: float, trigger: str) -> WarningEvent:
         ev = self._ev
         gz = self.group_excess
         i = max(self._ev_decide, key=lambda j: gz[j]) if gz and self._ev_decide else 0
@@ -450,7 +472,8 @@ class StabilityDriftDetector:
             threshold=float(self.threshold), dominant=group, domain=GROUP_DOMAIN.get(group, "other"),
             contributions={g: float(z) for g, z in zip(self._ev_names, gz)}, segment=int(sample.segment),
             group=group, rule="default", statistic=float(self._cusum.value), limit=float(ev.alarm.h),
-            regime_unseen=tuple(regime.unseen_features(phi, ev.phi_max)),
+            regime_unseen=tuple(regime.unseen_features(phi, ev.phi_max)), trigger=trigger,
+            excess=float(self.raw_excess), excess_limit=float(self._z_limit),
         )
 
     def _check_rate(self, dt: float) -> None:
@@ -515,7 +538,7 @@ class StabilityDriftDetector:
         result = DriftResult(
             t_s=samples.t_s, t_boot_s=samples.t_boot_s, divergence=divergence, sd=sd, residuals=residuals,
             group_sd=group_sd, above=sd > threshold, threshold=threshold, warnings=paper_events, segment=eff_seg,
-            rule="paper", paper_warnings=paper_events, statistic=sd, statistic_limit=threshold,
+            rule="paper", paper_warnings=paper_events, statistic=sd, statistic_limit=threshold, alarm=sd > threshold,
         )
         if self._ev is not None:
             self._run_evidence(samples, result, valid, eff_seg)
@@ -534,7 +557,11 @@ class StabilityDriftDetector:
         clock = samples.t_boot_clock()
         events = []
         decide = np.array([g not in REPORT_ONLY_GROUPS for g in trace.groups], dtype=bool)
-        for fire, start in condition_events(clock, s > ev.alarm.h, 0.0, self.profile.rearm_s):
+        # the combined scheme (``sequential``): the CUSUM beyond h, or the excess held above its limit
+        over_cusum = s > ev.alarm.h
+        with np.errstate(invalid="ignore"):
+            held = sequential.held_batch(clock, trace.raw_excess > ev.z_limit, ev.limit_hold_s)
+        for fire, start in condition_events(clock, over_cusum | held, 0.0, self.profile.rearm_s):
             gz = trace.group_z[fire]
             i = int(np.nanargmax(np.where(decide, gz, -np.inf))) if np.isfinite(gz[decide]).any() else 0
             group = trace.groups[i] if trace.groups else "unknown"
@@ -545,6 +572,8 @@ class StabilityDriftDetector:
                 contributions={g: float(z) for g, z in zip(trace.groups, gz)}, segment=int(samples.segment[fire]),
                 group=group, rule="default", statistic=float(s[fire]), limit=float(ev.alarm.h),
                 regime_unseen=tuple(regime.unseen_features(tuple(phi[fire].tolist()), ev.phi_max)),
+                trigger="cusum" if over_cusum[fire] else "limit",
+                excess=float(trace.raw_excess[fire]), excess_limit=float(ev.z_limit),
             ))
         result.rule = "default"
         result.warnings = events
@@ -552,6 +581,9 @@ class StabilityDriftDetector:
         result.group_excess = trace.group_z
         result.group_threshold = np.full(len(trace.groups), ev.kappa)
         result.excess = trace.excess
+        result.raw_excess = trace.raw_excess
+        result.excess_limit = float(ev.z_limit)
+        result.alarm = over_cusum | held
         result.statistic = s
         result.statistic_limit = float(ev.alarm.h)
         result.corrections = gr.corrections
@@ -581,5 +613,5 @@ def _make_event(t_s, t_boot_s, t_cross_s, sd, threshold, group_means, segment) -
     return WarningEvent(
         t_s=float(t_s), t_boot_s=float(t_boot_s), t_cross_s=float(t_cross_s), sd=float(sd), threshold=float(threshold),
         dominant=dominant, domain=DOMAIN[dominant], contributions=contrib, segment=int(segment),
-        group=dominant, rule="paper", statistic=float(sd), limit=float(threshold),
+        group=dominant, rule="paper", statistic=float(sd), limit=float(threshold), trigger="threshold",
     )

@@ -416,6 +416,10 @@ class WarningEvent:
         (CUSUM S and h, or SD and T).
     regime_unseen : regime features beyond what calibration saw (``regime.FEATURES``);
         empty when the flight regime was covered by the calibration flights.
+    trigger : which test fired: ``"threshold"`` (paper rule, SD > T), ``"cusum"`` (default
+        rule, S > h) or ``"limit"`` (default rule, the excess held above its limit).
+    excess, excess_limit : default rule: the uncapped drift excess Z_t at the warning and
+        its limit (sigma-equivalents; inf = no limit); NaN for the paper rule.
     """
 
     t_s: float
@@ -432,6 +436,9 @@ class WarningEvent:
     statistic: float = float("nan")
     limit: float = float("nan")
     regime_unseen: tuple[str, ...] = ()
+    trigger: str = ""
+    excess: float = float("nan")
+    excess_limit: float = float("nan")
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN times become None)."""
@@ -453,6 +460,9 @@ class WarningEvent:
             "statistic": clean(self.statistic),
             "limit": clean(self.limit),
             "regime_unseen": list(self.regime_unseen),
+            "trigger": self.trigger,
+            "excess": clean(self.excess),
+            "excess_limit": clean(self.excess_limit),
         }
 
 

@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from .consistency import GROUP_DIMS, GroupResiduals, SpecificForceFit
 from .drift import rolling_mean_segments
 from .regime import RegimeScale, fit_regime_scale
-from .sequential import AlarmLevel
+from .sequential import LIMIT_HOLD_S, AlarmLevel
 from .timing import IntervalModel
 
 Array = NDArray[np.float64]
@@ -130,6 +130,10 @@ class EvidenceModel:
         it was not calibrated (profiles before it, flights without a vehicle clock).
     motor_offset : nominal mean motor torque fraction of the ``motor_balance`` group; None
         when it was not calibrated (no motor outputs).
+    limit_alarm : the limit on the excess (``sequential``: the combined Shewhart-CUSUM
+        scheme) and its false-alarm rate; its ``h`` is the limit's height above ``kappa``.
+        None = no limit (profiles before it).
+    limit_hold_s : how long the excess must stay above the limit (s).
     """
 
     groups: tuple[GroupStatistics, ...]
@@ -143,6 +147,14 @@ class EvidenceModel:
     z_abrupt: float = math.inf
     interval_model: IntervalModel | None = None
     motor_offset: tuple[float, float, float] | None = None
+    limit_alarm: AlarmLevel | None = None
+    limit_hold_s: float = LIMIT_HOLD_S
+
+    @property
+    def z_limit(self) -> float:
+        """The limit on the drift excess (sigma-equivalents): ``kappa`` + the limit's alarm
+        level; inf when the profile has none (profiles before it: the CUSUM alone decides)."""
+        return math.inf if self.limit_alarm is None else self.kappa + self.limit_alarm.h
 
     @property
     def group_names(self) -> tuple[str, ...]:
@@ -164,6 +176,8 @@ class EvidenceModel:
             "z_abrupt": self.z_abrupt if math.isfinite(self.z_abrupt) else None,
             "interval_model": None if self.interval_model is None else self.interval_model.to_dict(),
             "motor_offset": None if self.motor_offset is None else list(self.motor_offset),
+            "limit_alarm": None if self.limit_alarm is None else dict(self.limit_alarm.__dict__),
+            "limit_hold_s": self.limit_hold_s,
         }
 
     @classmethod
@@ -182,7 +196,10 @@ class EvidenceModel:
                    z_abrupt=math.inf if d.get("z_abrupt") is None else float(d["z_abrupt"]),
                    interval_model=None if d.get("interval_model") is None else IntervalModel.from_dict(d["interval_model"]),
                    motor_offset=None if d.get("motor_offset") is None
-                   else (float(d["motor_offset"][0]), float(d["motor_offset"][1]), float(d["motor_offset"][2])))
+                   else (float(d["motor_offset"][0]), float(d["motor_offset"][1]), float(d["motor_offset"][2])),
+                   limit_alarm=None if d.get("limit_alarm") is None
+                   else AlarmLevel(**{k: float(v) for k, v in d["limit_alarm"].items()}),
+                   limit_hold_s=LIMIT_HOLD_S if d.get("limit_hold_s") is None else float(d["limit_hold_s"]))
 
 
 @dataclass

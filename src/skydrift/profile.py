@@ -297,6 +297,8 @@ class EvidenceSchema(_Strict):
     z_abrupt: Optional[_finite(hi=1e12, gt=0.0)] = None
     interval_model: Optional[IntervalSchema] = None
     motor_offset: Optional[tuple[_finite(-10.0, 10.0), _finite(-10.0, 10.0), _finite(-10.0, 10.0)]] = None
+    limit_alarm: Optional[AlarmSchema] = None
+    limit_hold_s: Optional[_finite(0.0, 60.0)] = None
 
 
 class ProfileSchema(BaseModel):

@@ -18,6 +18,18 @@ for the maxima of such excursions), and ``h`` solves rate(h) = target.  It is ne
 below ``MIN_MARGIN`` times the largest nominal peak, so the calibration flights
 themselves never warn.  The fitted tail gives the expected false-alarm rate at
 ``h``, reported in the profile.
+
+Beside the CUSUM, a limit on the excess itself (a combined Shewhart-CUSUM scheme, Lucas
+1982): a warning also fires when ``Z_t`` has stayed above ``z_limit`` for ``LIMIT_HOLD_S``
+on the vehicle clock.  The CUSUM is made for slow drifts (it accumulates small excesses,
+and caps each sample's share); an abrupt fault — a motor failing, a vehicle out of
+control within 3 s — gives an excess far beyond anything nominal at once, and a limit
+sees it without waiting for the sum.  ``z_limit`` is set like ``h``, from the peaks of
+the nominal excursions of ``Z_t`` above ``kappa``, and the false-alarm rate asked for
+is shared between the two tests (``LIMIT_SHARE``), so that the combination, not each
+test, has the stated rate.  The hold makes one odd sample (a telemetry glitch: PX4
+no-lockstep SITL logs one-sample pitch rates of 4 rad/s in nominal flight) unable to
+fire it alone; at the slowest supported state rates (10 Hz) it is two samples.
 """
 
 from __future__ import annotations
@@ -37,6 +49,10 @@ TAIL_QUANTILE = 0.8
 MIN_MARGIN = 1.2
 """h is at least this factor times the largest nominal excursion peak."""
 MIN_TAIL_PEAKS = 5
+LIMIT_SHARE = 0.5
+"""Share of the false-alarm rate given to the limit on the excess (the CUSUM has the rest)."""
+LIMIT_HOLD_S = 0.1
+"""The excess must stay above its limit this long (s, vehicle clock) before it warns."""
 
 
 def cusum_batch(z: Array, dt_s: Array, kappa: float, segment: NDArray[np.int64]) -> Array:
@@ -214,3 +230,55 @@ def fit_alarm_level(peaks: Array, nominal_hours: float, target_per_hour: float, 
     return AlarmLevel(h=float(h), target_per_hour=float(target_per_hour), expected_per_hour=float(expected),
                       max_nominal_peak=peak_max, tail_threshold=u, tail_scale=beta,
                       rate_above_threshold_per_hour=lam_u, nominal_hours=hours)
+
+
+def excess_peaks(z: Array, kappa: float, segment: NDArray[np.int64]) -> Array:
+    """Peaks of the excursions of the excess ``z`` above ``kappa``, as heights above ``kappa``.
+
+    NaN (windows filling) ends an excursion, and so does a new segment.
+    """
+    w = np.asarray(z, dtype=float) - kappa
+    w = np.where(np.isfinite(w) & (w > 0.0), w, 0.0)
+    seg = np.asarray(segment)
+    bounds = np.r_[0, np.flatnonzero(seg[1:] != seg[:-1]) + 1, len(w)]
+    parts = [excursion_peaks(w[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def held_batch(clock_s: Array, condition: NDArray[np.bool_], hold_s: float) -> NDArray[np.bool_]:
+    """Where ``condition`` has held without a break for at least ``hold_s`` (s) on ``clock_s``.
+
+    The batch twin of ``Hold``: within each run of true values, true from the first
+    sample whose time is ``hold_s`` or more after the run's first sample.
+    """
+    cond = np.asarray(condition, dtype=bool)
+    t = np.asarray(clock_s, dtype=float)
+    out = np.zeros(cond.size, dtype=bool)
+    if not cond.any():
+        return out
+    edges = np.flatnonzero(np.diff(np.r_[0, cond.astype(np.int8), 0]))
+    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist()):
+        j = a + int(np.searchsorted(t[a:b] - t[a], hold_s, side="left"))
+        out[j:b] = True
+    return out
+
+
+class Hold:
+    """Streaming: has a condition held without a break for ``hold_s`` (s)?"""
+
+    def __init__(self, hold_s: float) -> None:
+        self.hold_s = float(hold_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """No run in progress."""
+        self.since: float | None = None
+
+    def update(self, clock_s: float, condition: bool) -> bool:
+        """Feed the condition at time ``clock_s``; True when it has held for ``hold_s``."""
+        if not condition:
+            self.since = None
+            return False
+        if self.since is None:
+            self.since = clock_s
+        return clock_s - self.since >= self.hold_s

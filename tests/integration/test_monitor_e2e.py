@@ -71,7 +71,9 @@ def test_simulated_attack_streamed_live_warns_like_analyze_on_the_recording(tmp_
 
     live_w = _jsonl(live)
     assert live_w, f"the monitor raised no warning:\n{err}"
-    assert all(w["sysid"] == 1 and w["statistic"] > w["limit"] for w in live_w)  # the decision statistic beyond its level
+    # the test that fired beyond its level (the CUSUM beyond h, or the excess beyond its limit)
+    assert all(w["sysid"] == 1 and (w["statistic"] > w["limit"] if w["trigger"] == "cusum" else w["excess"] > w["excess_limit"])
+               for w in live_w)
 
     _cli("analyze", str(rec), "--profile", str(profile), "--out", str(tmp_path / "an"), "--no-progress", "--no-figure")
     ref = _jsonl(tmp_path / "an" / "warnings.jsonl")

@@ -137,6 +137,7 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
         "scored": True,
         "rule": result.rule,
         "statistic_limit": result.statistic_limit,
+        "excess_limit": result.excess_limit if math.isfinite(result.excess_limit) else None,
         "groups": list(result.groups),
         "absent_groups": list(result.absent_groups),
         "estimator_corrections": int(result.corrections.sum()) if result.corrections is not None else None,
@@ -341,7 +342,9 @@ def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, ou
     t.add_column("value", overflow="fold")  # file names are folded, never cut
     s = data.samples
     t.add_row("log", f"{data.kind} ({data.autopilot}), {len(s)} airborne samples, {s.duration_s:.1f} s, {summary['sample_rate_hz']:.1f} Hz")
-    t.add_row("rule", result.rule + (f" (CUSUM limit h = {result.statistic_limit:.3g})" if result.rule == "default" else ""))
+    limits = f" (CUSUM level h = {result.statistic_limit:.3g}" + (
+        f", limit on the excess {result.excess_limit:.3g} σ)" if math.isfinite(result.excess_limit) else ")")
+    t.add_row("rule", result.rule + (limits if result.rule == "default" else ""))
     if result.absent_groups:
         t.add_row("absent groups", ", ".join(result.absent_groups) + " (no streams in this log)")
     t.add_row("paper rule", f"T {result.threshold:.4g}, max SD " + ("–" if summary["max_sd"] is None else f"{summary['max_sd']:.4g}")

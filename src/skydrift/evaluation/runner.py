@@ -379,7 +379,7 @@ def score_flight(flight: FlightData, ctx: ScoringContext, spec: RunSpec | None =
     paper = _score_detector(t, above_paper, fires_paper, onset, inst, truth_t, err, first_2m, mag,
                             [w.group for w in res.paper_warnings])
     if res.rule == "default":
-        above_sd = np.asarray(res.statistic > res.statistic_limit, dtype=bool)
+        above_sd = np.asarray(res.alarm, dtype=bool)  # the CUSUM beyond h or the excess held above its limit
         fires_sd = np.asarray([w.t_s for w in res.warnings], dtype=float)
         dets["stability_drift"] = _score_detector(t, above_sd, fires_sd, onset, inst, truth_t, err, first_2m, mag,
                                                   [w.group for w in res.warnings])

@@ -26,6 +26,7 @@ from skydrift.detector import StabilityDriftDetector
 from skydrift.drift import GROUPS
 from skydrift.errors import NotCalibratedError, SampleError
 from skydrift.evidence import Z_CAP
+from skydrift.sequential import LIMIT_HOLD_S, LIMIT_SHARE
 from skydrift.model import fit_model_params, ModelParams
 from skydrift.samples import SampleArrays, nominal_interval_s
 from skydrift.synthetic import model_flight, with_imu
@@ -228,7 +229,10 @@ def test_evidence_settings_follow_the_calibrator(default_cal):
     assert p.rule == "default" and p.evidence is ev and default_cal.profile is p
     assert ev.kappa == 2.5 and ev.z_cap == Z_CAP and ev.z_abrupt >= 2 * Z_CAP
     assert ev.alarm.h >= MIN_ALARM_EXCESS_S * (Z_CAP - ev.kappa)
-    assert ev.alarm.target_per_hour == 0.01
+    # the combined scheme's 0.01 per hour, shared between the CUSUM and the limit on the excess
+    assert ev.alarm.target_per_hour == pytest.approx(0.01 * (1 - LIMIT_SHARE))
+    assert ev.limit_alarm.target_per_hour == pytest.approx(0.01 * LIMIT_SHARE)
+    assert ev.z_limit == ev.kappa + ev.limit_alarm.h and ev.limit_hold_s == LIMIT_HOLD_S
     assert ev.group_names == DEFAULT_GROUPS + ("motor_balance",) and ev.absent == ()
     assert p.model.rate_model == "motors"
 
@@ -284,7 +288,8 @@ def test_the_alarm_level_comes_from_held_out_flights(default_cal, imu_flights):
     # a lower false-alarm rate asks for a higher (or equal) alarm level
     strict = Calibrator(window_samples=K, rate_model="motors", false_alarms_per_hour=1e-4).fit(imu_flights).evidence_
     loose = Calibrator(window_samples=K, rate_model="motors", false_alarms_per_hour=100.0).fit(imu_flights).evidence_
-    assert strict.alarm.h >= loose.alarm.h and strict.alarm.target_per_hour == 1e-4
+    assert strict.alarm.h >= loose.alarm.h and strict.alarm.target_per_hour == pytest.approx(1e-4 * (1 - LIMIT_SHARE))
+    assert strict.z_limit >= loose.z_limit and strict.limit_alarm.target_per_hour == pytest.approx(1e-4 * LIMIT_SHARE)
     assert math.isfinite(strict.alarm.h)
 
 

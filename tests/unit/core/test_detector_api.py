@@ -94,7 +94,9 @@ def test_default_rule_read_outs(profile):
     assert det.statistic == 0.0 and det.limit == profile.evidence.alarm.h
     for s in f:
         det.update(s)
-    assert det.alarm_ratio == pytest.approx(det.statistic / profile.evidence.alarm.h)
+    # the larger of S/h and the excess over its limit
+    assert det.alarm_ratio == pytest.approx(max(det.statistic / profile.evidence.alarm.h,
+                                                det.raw_excess / profile.evidence.z_limit))
     assert len(det.group_excess) == len(profile.evidence.groups) and math.isfinite(det.excess)
     # the excess is the largest z-score of the deciding groups
     decide = [z for g, z in zip(profile.evidence.group_names, det.group_excess) if g not in ("kinematics", "velocity")]

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from skydrift.sequential import MIN_MARGIN, Cusum, cusum_batch, excursion_peaks, fit_alarm_level
+from skydrift.sequential import MIN_MARGIN, Cusum, Hold, cusum_batch, excess_peaks, excursion_peaks, fit_alarm_level, held_batch
 
 
 def test_constant_excess_accumulates_linearly_in_time():
@@ -106,3 +106,33 @@ def test_both_batch_paths_reproduce_the_recursion_value_for_value(z, kappa, seed
             np.testing.assert_array_equal(batch, stream)  # exact, NaN where the recursion has NaN
     finally:
         sequential.EXCURSION_COST_SAMPLES = old
+
+
+def test_hold_fires_only_after_the_condition_has_lasted_the_hold_time():
+    t = np.arange(10) * 0.04  # 25 Hz: 0.1 s is reached on the fourth sample of a run (0.12 s)
+    cond = np.array([True, True, False, True, True, True, True, False, True, True])
+    held = held_batch(t, cond, 0.1)
+    # first run lasts 0.04 s: never held; the second starts at 0.12 s, held from 0.24 s (its 4th sample)
+    assert held.tolist() == [False, False, False, False, False, False, True, False, False, False]
+    # exactly the hold time counts as held
+    assert held_batch(np.array([0.0, 0.05, 0.1]), np.ones(3, dtype=bool), 0.1).tolist() == [False, False, True]
+    # zero hold: held wherever the condition is
+    assert held_batch(t, cond, 0.0).tolist() == cond.tolist()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.booleans(), min_size=0, max_size=80), st.floats(0.0, 0.3), st.integers(0, 2**31 - 1))
+def test_hold_streaming_equals_batch(cond, hold_s, seed):
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.005, 0.06, len(cond)))
+    h = Hold(hold_s)
+    stream = [h.update(float(ti), bool(c)) for ti, c in zip(t, cond)]
+    assert stream == held_batch(t, np.array(cond, dtype=bool), hold_s).tolist()
+
+
+def test_excess_peaks_are_heights_above_kappa_of_each_run_broken_by_nan_and_segments():
+    z = np.array([1.0, 3.0, 4.5, 2.0, 6.0, np.nan, 7.0, 7.5, 8.0, 1.0])
+    seg = np.array([0, 0, 0, 0, 0, 0, 0, 0, 1, 1])
+    # runs above 2.5: [3.0, 4.5] -> 2.0; [6.0] -> 3.5; NaN breaks; [7.0, 7.5] -> 5.0; new segment: 8.0 -> 5.5
+    np.testing.assert_allclose(excess_peaks(z, 2.5, seg), [2.0, 3.5, 5.0, 5.5])
+    assert excess_peaks(np.full(5, 1.0), 2.5, np.zeros(5, dtype=np.int64)).size == 0

@@ -85,8 +85,85 @@ def _stream(det: StabilityDriftDetector, flight: SampleArrays):
 
 
 def _low_h(profile, h: float = 0.5):
+    """The CUSUM alone, at a low alarm level (the limit on the excess is tested on its own below)."""
     ev = profile.evidence
-    return replace(profile, evidence=replace(ev, alarm=replace(ev.alarm, h=h)))
+    return replace(profile, evidence=replace(ev, alarm=replace(ev.alarm, h=h), limit_alarm=None))
+
+
+def _gyro_step(seed: int = 8, at_s: float = 4.0, step_rad_s: float = 0.01) -> SampleArrays:
+    """A nominal flight whose gyroscope reads ``step_rad_s`` more about x from ``at_s`` on (abrupt; the
+    excess it gives stays below the level where the CUSUM counts it uncapped, so the CUSUM is slow)."""
+    f = _nominal(seed, 400)
+    t = f.t_s - f.t_s[0]
+    gyr = f.gyro_frd_rad_s.copy()
+    gyr[:, 0] += np.where(t >= at_s, step_rad_s, 0.0)
+    return replace(f, gyro_frd_rad_s=gyr)
+
+
+def _with_limit(profile, hold_s: float):
+    return replace(profile, evidence=replace(profile.evidence, limit_hold_s=hold_s))
+
+
+def _first_held(clock, over, hold_s):
+    """Reference: index of the first sample whose run of ``over`` began ``hold_s`` or more before it."""
+    since = None
+    for i, (c, o) in enumerate(zip(clock.tolist(), over.tolist())):
+        if not o:
+            since = None
+            continue
+        since = c if since is None else since
+        if c - since >= hold_s:
+            return i
+    return None
+
+
+def test_the_limit_fires_an_abrupt_fault_once_held_and_before_the_cusum(profile):
+    ev = profile.evidence
+    assert ev.limit_alarm is not None and math.isfinite(ev.z_limit) and ev.z_limit > ev.kappa
+    flight = _gyro_step()
+    res = StabilityDriftDetector(profile).run(flight)
+    assert res.excess_limit == ev.z_limit
+    fire = _first_held(flight.t_boot_clock(), res.raw_excess > ev.z_limit, ev.limit_hold_s)
+    assert fire is not None
+    w = res.warnings[0]
+    assert (w.t_s, w.trigger, w.group) == (flight.t_s[fire], "limit", "angular_rate")
+    assert w.statistic == res.statistic[fire] <= ev.alarm.h
+    # without the limit only the CUSUM decides, later
+    cusum_only = StabilityDriftDetector(replace(profile, evidence=replace(ev, limit_alarm=None))).run(flight)
+    assert not cusum_only.warnings or cusum_only.warnings[0].t_s > w.t_s
+    assert all(e.trigger == "cusum" for e in cusum_only.warnings)
+    assert cusum_only.excess_limit == math.inf
+
+
+def test_the_hold_decides_when_the_limit_fires(profile):
+    flight = _gyro_step()
+    clock = flight.t_boot_clock()
+    for hold_s in (0.0, 0.2):
+        res = StabilityDriftDetector(_with_limit(profile, hold_s)).run(flight)
+        fire = _first_held(clock, res.raw_excess > profile.evidence.z_limit, hold_s)
+        assert (res.warnings[0].t_s, res.warnings[0].trigger) == (flight.t_s[fire], "limit")
+    never = StabilityDriftDetector(_with_limit(profile, 1e3)).run(flight).warnings
+    assert all(e.trigger == "cusum" for e in never)
+
+
+def test_streaming_equals_batch_with_the_limit(profile):
+    flight = _gyro_step()
+    det = StabilityDriftDetector(profile)
+    res = det.run(flight)
+    got, events = _stream(det, flight)
+    assert events and len(events) == len(res.warnings)
+    for a, b in zip(events, res.warnings):
+        da, db = a.to_dict(), b.to_dict()
+        np.testing.assert_allclose(list(da.pop("contributions").values()), list(db.pop("contributions").values()), rtol=1e-7, atol=1e-9)
+        assert da.pop("statistic") == pytest.approx(db.pop("statistic"), rel=1e-7, abs=1e-12)
+        assert da.pop("sd") == pytest.approx(db.pop("sd"), rel=1e-9)
+        assert da.pop("excess") == pytest.approx(db.pop("excess"), rel=1e-9)
+        assert da == db
+    # in warning while the excess is held above the limit, and the ratio says which test is nearer
+    first = int(np.flatnonzero(flight.t_s == events[0].t_s)[0])
+    assert got["in_warning"][first] == 1.0 and not got["in_warning"][:first].any()
+    ratio = max(det.statistic / det.limit, det.raw_excess / profile.evidence.z_limit)
+    assert det.alarm_ratio == pytest.approx(ratio)
 
 
 def test_the_profile_scores_the_imu_and_motor_groups(profile):
@@ -120,6 +197,7 @@ def test_streaming_equals_batch_with_warnings_of_both_rules(profile):
         np.testing.assert_allclose(list(a.contributions.values()), list(b.contributions.values()), rtol=1e-7, atol=1e-9)
         assert da.pop("statistic") == pytest.approx(db.pop("statistic"), rel=1e-7)
         assert da.pop("sd") == pytest.approx(db.pop("sd"), rel=1e-9)
+        assert da.pop("excess") == pytest.approx(db.pop("excess"), rel=1e-9)
         assert da == db
         assert a.rule == "default" and a.limit == 0.5 and a.statistic > 0.5 and a.t_cross_s <= a.t_s
         assert a.domain == {"specific_force": "translational", "angular_rate": "rotational", "rate": "rotational",

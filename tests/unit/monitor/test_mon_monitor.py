@@ -57,7 +57,8 @@ def test_streaming_warnings_equal_batch_detector(profile, drift_flight):
     assert st.vehicles[1]["skipped_ground"] == n_settle
     d = warnings[0].to_dict()
     assert d["sysid"] == 1 and {"t_s", "sd", "threshold"} <= set(d)
-    assert d["statistic"] > d["limit"]  # the rule's decision statistic beyond its alarm level
+    # the test that fired beyond its level: the CUSUM beyond h, or the excess beyond its limit
+    assert (d["statistic"] > d["limit"]) if d["trigger"] == "cusum" else (d["trigger"] == "limit" and d["excess"] > d["excess_limit"])
 
 
 def interleave(*streams):
