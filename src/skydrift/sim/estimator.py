@@ -38,9 +38,11 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
+import numpy as np
 from scipy.signal import butter
 
 from ..frames import GRAVITY_M_S2
+from .jit import kernel
 
 FLAGS_NOMINAL = 1 | 2 | 4 | 8 | 16 | 32 | 64 | 256 | 512
 """ESTIMATOR_STATUS.flags of a healthy solution: attitude, velocity h/v, position h rel/abs, v abs, v agl,
@@ -107,42 +109,102 @@ class EstimatorParams:
         return asdict(self)
 
 
+# Layout of the estimator state (``ComplementaryEstimator.s``, float64), what the compiled steps use.
+(S_PX, S_PY, S_PZ, S_VX, S_VY, S_VZ, S_QW, S_QX, S_QY, S_QZ, S_BGX, S_BGY, S_BGZ, S_BAX, S_BAY, S_BAZ,
+ S_WX, S_WY, S_WZ, S_AX, S_AY, S_AZ) = range(22)
+S_FN = 22  # sum of the specific force in NED since the last GPS fix, 22..24
+S_FN_COUNT = 25
+S_YVEL, S_YPOS = 26, 29  # last GPS innovations, 3 each
+S_RATIO = 32  # test ratios in RATIO_NAMES order, 32..37
+S_NREJ = 38  # rejected measurements: gps_vel, gps_pos, baro, heading (38..41)
+S_NRESETS, S_GPS_REJ_S, S_GLITCH = 42, 43, 44
+S_LPF_Z = 45  # gyro low-pass, transposed direct form II state, two per axis (45..50)
+S_LPF_INIT = 51
+N_S = 52
+REJECT_KINDS = ("gps_vel", "gps_pos", "baro", "heading")
+# Layout of the parameters (``ComplementaryEstimator.p``): EstimatorParams, the gates' test-ratio
+# denominators gate^2 S, and the gyro low-pass coefficients for the current IMU period.
+(P_K_POS, P_K_VEL, P_K_VEL_POS, P_K_TILT, P_K_GYRO_BIAS, P_K_ACCEL_BIAS, P_K_BARO_POS, P_K_BARO_VEL, P_K_HEADING,
+ P_ACCEL_BIAS_LIMIT, P_GYRO_BIAS_LIMIT, P_DEN_VEL, P_DEN_POS, P_DEN_BARO, P_DEN_HEADING, P_RESET_TIMEOUT,
+ P_B0, P_B1, P_B2, P_A1, P_A2) = range(21)
+N_P = 21
+
+_SCALARS = (
+    ("px", S_PX), ("py", S_PY), ("pz", S_PZ), ("vx", S_VX), ("vy", S_VY), ("vz", S_VZ), ("qw", S_QW), ("qx", S_QX),
+    ("qy", S_QY), ("qz", S_QZ), ("bgx", S_BGX), ("bgy", S_BGY), ("bgz", S_BGZ), ("bax", S_BAX), ("bay", S_BAY),
+    ("baz", S_BAZ), ("wx", S_WX), ("wy", S_WY), ("wz", S_WZ), ("ax", S_AX), ("ay", S_AY), ("az", S_AZ),
+)
+
+
+def _state_property(i: int) -> property:
+    def get(self) -> float:
+        return float(self.s[i])
+
+    def set(self, value: float) -> None:
+        self.s[i] = value
+
+    return property(get, set)
+
+
 class ComplementaryEstimator:
     """Streaming estimator: ``predict`` per IMU sample, ``fuse_*`` per aiding measurement.
 
     Readable attributes: ``px..pz``, ``vx..vz`` (NED), ``qw..qz`` (body->NED), ``wx..wz``
     (bias-corrected body rate, FRD), ``bgx..bgz``, ``bax..baz`` (bias estimates, FRD),
     the last innovations ``y_vel``, ``y_pos`` and ``ratios`` (dict of test ratios), and the
-    counters ``n_rejected`` (per kind) and ``n_resets``.
+    counters ``n_rejected`` (per kind) and ``n_resets``.  They are views of the float64 state
+    array ``s`` (layout ``S_*``) that the compiled steps (``predict_kernel``, ``fuse_*_kernel``)
+    update, with the parameters ``p`` (layout ``P_*``).
     """
 
     def __init__(self, params: EstimatorParams | None = None) -> None:
         self.params = params or EstimatorParams()
+        q = self.params
+        self.p = np.zeros(N_P)
+        self.p[:P_DEN_VEL] = (q.k_pos, q.k_vel, q.k_vel_pos, q.k_tilt, q.k_gyro_bias, q.k_accel_bias, q.k_baro_pos,
+                              q.k_baro_vel, q.k_heading, q.accel_bias_limit_m_s2, q.gyro_bias_limit_rad_s)
+        self.p[P_DEN_VEL:P_B0] = (q.gate_vel**2 * q.var_vel_m2_s2, q.gate_pos**2 * q.var_pos_m2,
+                                  q.gate_baro**2 * q.var_baro_m2, q.gate_heading**2 * q.var_heading_rad2, q.reset_timeout_s)
+        self.s = np.zeros(N_S)
         self.reset()
 
     def reset(self, pos_ned_m=(0.0, 0.0, 0.0), vel_ned_m_s=(0.0, 0.0, 0.0), q_nb=(1.0, 0.0, 0.0, 0.0),
               gyro_bias_frd_rad_s=(0.0, 0.0, 0.0), accel_bias_frd_m_s2=(0.0, 0.0, 0.0)) -> None:
         """Start over from the given state (e.g. the ground alignment before take-off)."""
-        self.px, self.py, self.pz = map(float, pos_ned_m)
-        self.vx, self.vy, self.vz = map(float, vel_ned_m_s)
-        self.qw, self.qx, self.qy, self.qz = map(float, q_nb)
-        self.bgx, self.bgy, self.bgz = map(float, gyro_bias_frd_rad_s)
-        self.bax, self.bay, self.baz = map(float, accel_bias_frd_m_s2)
-        self.wx = self.wy = self.wz = 0.0
-        self.ax = self.ay = self.az = 0.0  # bias-corrected accelerometer (FRD)
-        self._fn_sum = [0.0, 0.0, 0.0]
-        self._fn_count = 0
-        self.y_vel = (0.0, 0.0, 0.0)
-        self.y_pos = (0.0, 0.0, 0.0)
-        self.ratios = {k: 0.0 for k in RATIO_NAMES}
-        self.n_rejected = {"gps_vel": 0, "gps_pos": 0, "baro": 0, "heading": 0}
-        self.n_resets = 0
-        self._gps_rejected_s = 0.0
-        self._gps_glitch = False
+        s = self.s
+        s[:] = 0.0
+        s[S_PX:S_PZ + 1] = pos_ned_m
+        s[S_VX:S_VZ + 1] = vel_ned_m_s
+        s[S_QW:S_QZ + 1] = q_nb
+        s[S_BGX:S_BGZ + 1] = gyro_bias_frd_rad_s
+        s[S_BAX:S_BAZ + 1] = accel_bias_frd_m_s2
         self._lpf_dt = None
-        self._lpf = (1.0, 0.0, 0.0, 0.0, 0.0)
-        self._lpf_z = [0.0] * 6  # transposed direct form II state, two per axis
-        self._lpf_init = False
+        self.p[P_B0:] = (1.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def y_vel(self) -> tuple[float, float, float]:
+        """Last GPS velocity innovation (NED, m/s)."""
+        return tuple(self.s[S_YVEL:S_YVEL + 3].tolist())
+
+    @property
+    def y_pos(self) -> tuple[float, float, float]:
+        """Last GPS position innovation (NED, m)."""
+        return tuple(self.s[S_YPOS:S_YPOS + 3].tolist())
+
+    @property
+    def ratios(self) -> dict[str, float]:
+        """The last innovation test ratios, by ESTIMATOR_STATUS field name (``RATIO_NAMES``)."""
+        return dict(zip(RATIO_NAMES, self.s[S_RATIO:S_RATIO + len(RATIO_NAMES)].tolist()))
+
+    @property
+    def n_rejected(self) -> dict[str, int]:
+        """Rejected measurements per kind (gps_vel, gps_pos, baro, heading)."""
+        return {k: int(v) for k, v in zip(REJECT_KINDS, self.s[S_NREJ:S_NREJ + 4])}
+
+    @property
+    def n_resets(self) -> int:
+        """Number of state resets so far (position/velocity jumps to GPS)."""
+        return int(self.s[S_NRESETS])
 
     @property
     def reset_count(self) -> int:
@@ -152,203 +214,41 @@ class ComplementaryEstimator:
     @property
     def flags(self) -> int:
         """ESTIMATOR_STATUS.flags of the current solution."""
-        f = FLAGS_NOMINAL
-        if self._gps_glitch:
-            f |= FLAG_GPS_GLITCH
-        p = self.params
-        lim_a, lim_g = 0.999 * p.accel_bias_limit_m_s2, 0.999 * p.gyro_bias_limit_rad_s
-        if max(abs(self.bax), abs(self.bay), abs(self.baz)) >= lim_a or max(abs(self.bgx), abs(self.bgy), abs(self.bgz)) >= lim_g:
-            f |= FLAG_ACCEL_ERROR
-        return f
+        return flags_kernel(self.s, self.p)
 
-    def _rate_filter(self, dt_s: float) -> tuple[float, float, float, float, float]:
-        if dt_s != self._lpf_dt:
-            fc = self.params.gyro_cutoff_hz
-            nyq = 0.5 / dt_s
-            if fc <= 0 or fc >= nyq:
-                self._lpf = (1.0, 0.0, 0.0, 0.0, 0.0)
-            else:
-                b, a = butter(2, fc / nyq)
-                self._lpf = (float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2]))
-            self._lpf_dt = dt_s
-        return self._lpf
+    def set_imu_period(self, dt_s: float) -> None:
+        """Set the gyro low-pass (``gyro_cutoff_hz``, second-order Butterworth) for IMU samples ``dt_s`` apart."""
+        if dt_s == self._lpf_dt:
+            return
+        fc = self.params.gyro_cutoff_hz
+        nyq = 0.5 / dt_s
+        if fc <= 0 or fc >= nyq:
+            self.p[P_B0:] = (1.0, 0.0, 0.0, 0.0, 0.0)
+        else:
+            b, a = butter(2, fc / nyq)
+            self.p[P_B0:] = (float(b[0]), float(b[1]), float(b[2]), float(a[1]), float(a[2]))
+        self._lpf_dt = dt_s
 
-    # -- propagation -------------------------------------------------------------------
     def predict(self, gyro_frd_rad_s, accel_frd_m_s2, dt_s: float) -> None:
         """Propagate with one IMU sample (gyro rad/s, accelerometer m/s^2, FRD) over ``dt_s``."""
-        wx = gyro_frd_rad_s[0] - self.bgx
-        wy = gyro_frd_rad_s[1] - self.bgy
-        wz = gyro_frd_rad_s[2] - self.bgz
-        b0, b1, b2, a1, a2 = self._lpf if dt_s == self._lpf_dt else self._rate_filter(dt_s)
-        z = self._lpf_z
-        if not self._lpf_init:  # start settled on the first sample
-            self._lpf_init = True
-            g = (b0 + b1 + b2) / (1.0 + a1 + a2)
-            for i, w in enumerate((wx, wy, wz)):
-                z[2 * i + 1] = (b2 - a2 * g) * w
-                z[2 * i] = (b1 - a1 * g) * w + z[2 * i + 1]
-        ox = b0 * wx + z[0]
-        z[0] = b1 * wx - a1 * ox + z[1]
-        z[1] = b2 * wx - a2 * ox
-        oy = b0 * wy + z[2]
-        z[2] = b1 * wy - a1 * oy + z[3]
-        z[3] = b2 * wy - a2 * oy
-        oz = b0 * wz + z[4]
-        z[4] = b1 * wz - a1 * oz + z[5]
-        z[5] = b2 * wz - a2 * oz
-        self.wx, self.wy, self.wz = ox, oy, oz
-        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        hx, hy, hz = 0.5 * wx * dt_s, 0.5 * wy * dt_s, 0.5 * wz * dt_s
-        nqw = qw - qx * hx - qy * hy - qz * hz
-        nqx = qx + qw * hx + qy * hz - qz * hy
-        nqy = qy - qx * hz + qw * hy + qz * hx
-        nqz = qz + qx * hy - qy * hx + qw * hz
-        n = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
-        qw, qx, qy, qz = nqw * n, nqx * n, nqy * n, nqz * n
-        self.qw, self.qx, self.qy, self.qz = qw, qx, qy, qz
-        fx = accel_frd_m_s2[0] - self.bax
-        fy = accel_frd_m_s2[1] - self.bay
-        fz = accel_frd_m_s2[2] - self.baz
-        self.ax, self.ay, self.az = fx, fy, fz
-        # R_nb f from doubled products (x2 = 2 qx, ...): scaling by 2 is exact, so this is bit for bit
-        # (1 - 2 (qy^2 + qz^2)) fx + 2 (qx qy - qw qz) fy + ... with fewer operations
-        x2, y2, z2 = qx + qx, qy + qy, qz + qz
-        xx, yy, zz, xy, xz, yz = qx * x2, qy * y2, qz * z2, qx * y2, qx * z2, qy * z2
-        wxx, wyy, wzz = qw * x2, qw * y2, qw * z2
-        fnx = (1 - (yy + zz)) * fx + (xy - wzz) * fy + (xz + wyy) * fz
-        fny = (xy + wzz) * fx + (1 - (xx + zz)) * fy + (yz - wxx) * fz
-        fnz = (xz - wyy) * fx + (yz + wxx) * fy + (1 - (xx + yy)) * fz
-        s = self._fn_sum
-        s[0] += fnx
-        s[1] += fny
-        s[2] += fnz
-        self._fn_count += 1
-        anz = fnz + GRAVITY_M_S2
-        h = 0.5 * dt_s * dt_s
-        vx, vy, vz = self.vx, self.vy, self.vz
-        self.px += vx * dt_s + fnx * h
-        self.py += vy * dt_s + fny * h
-        self.pz += vz * dt_s + anz * h
-        self.vx = vx + fnx * dt_s
-        self.vy = vy + fny * dt_s
-        self.vz = vz + anz * dt_s
+        self.set_imu_period(float(dt_s))
+        g, a = gyro_frd_rad_s, accel_frd_m_s2
+        predict_kernel(self.s, self.p, float(g[0]), float(g[1]), float(g[2]), float(a[0]), float(a[1]), float(a[2]),
+                       float(dt_s))
 
-    # -- corrections -------------------------------------------------------------------
     def fuse_gps(self, pos_ned_m, vel_ned_m_s, dt_s: float) -> None:
         """Correct with a GPS fix (position m, velocity m/s, NED); ``dt_s`` since the previous fix."""
-        p = self.params
-        yvx, yvy, yvz = vel_ned_m_s[0] - self.vx, vel_ned_m_s[1] - self.vy, vel_ned_m_s[2] - self.vz
-        ypx, ypy, ypz = pos_ned_m[0] - self.px, pos_ned_m[1] - self.py, pos_ned_m[2] - self.pz
-        self.y_vel = (yvx, yvy, yvz)
-        self.y_pos = (ypx, ypy, ypz)
-        r_vel = max(yvx * yvx, yvy * yvy, yvz * yvz) / (p.gate_vel**2 * p.var_vel_m2_s2)
-        r_pos = max(ypx * ypx, ypy * ypy) / (p.gate_pos**2 * p.var_pos_m2)
-        self.ratios["vel_ratio"] = r_vel
-        self.ratios["pos_horiz_ratio"] = r_pos
-        fn = self._fn_sum
-        c = self._fn_count
-        fnx, fny, fnz = (fn[0] / c, fn[1] / c, fn[2] / c) if c else (0.0, 0.0, -GRAVITY_M_S2)
-        self._fn_sum = [0.0, 0.0, 0.0]
-        self._fn_count = 0
-        use_vel = r_vel <= 1.0
-        use_pos = r_pos <= 1.0
-        if not use_vel:
-            self.n_rejected["gps_vel"] += 1
-        if not use_pos:
-            self.n_rejected["gps_pos"] += 1
-        self._gps_glitch = not (use_vel and use_pos)
-        if use_vel or use_pos:
-            self._gps_rejected_s = 0.0
-        else:
-            self._gps_rejected_s += dt_s
-            if self._gps_rejected_s >= p.reset_timeout_s:
-                # as EKF2: aiding lost for too long -> jump to the measurement
-                self.px, self.py = pos_ned_m[0], pos_ned_m[1]
-                self.vx, self.vy, self.vz = vel_ned_m_s[0], vel_ned_m_s[1], vel_ned_m_s[2]
-                self.n_resets += 1
-                self._gps_rejected_s = 0.0
-            return
-        if use_pos:
-            k = p.k_pos * dt_s
-            self.px += k * ypx
-            self.py += k * ypy
-            kvp = p.k_vel_pos * dt_s
-            self.vx += kvp * ypx
-            self.vy += kvp * ypy
-        if not use_vel:
-            return
-        k = p.k_vel * dt_s
-        self.vx += k * yvx
-        self.vy += k * yvy
-        self.vz += k * yvz
-        # attitude: turn the mean specific force towards f_n + K_tilt * y_v
-        f2 = fnx * fnx + fny * fny + fnz * fnz
-        if f2 > 1.0:
-            kt = p.k_tilt * dt_s / f2
-            phx = kt * (fny * yvz - fnz * yvy)
-            phy = kt * (fnz * yvx - fnx * yvz)
-            phz = kt * (fnx * yvy - fny * yvx)
-            self._rotate_ned(phx, phy, phz)
-        else:
-            phx = phy = phz = 0.0
-        # biases, in body axes
-        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
-        r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
-        r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
-        kb = p.k_gyro_bias
-        lim = p.gyro_bias_limit_rad_s
-        self.bgx = _clip(self.bgx - kb * (r00 * phx + r10 * phy + r20 * phz), lim)
-        self.bgy = _clip(self.bgy - kb * (r01 * phx + r11 * phy + r21 * phz), lim)
-        self.bgz = _clip(self.bgz - kb * (r02 * phx + r12 * phy + r22 * phz), lim)
-        ka = p.k_accel_bias * dt_s
-        lim = p.accel_bias_limit_m_s2
-        self.bax = _clip(self.bax - ka * (r00 * yvx + r10 * yvy + r20 * yvz), lim)
-        self.bay = _clip(self.bay - ka * (r01 * yvx + r11 * yvy + r21 * yvz), lim)
-        self.baz = _clip(self.baz - ka * (r02 * yvx + r12 * yvy + r22 * yvz), lim)
+        p, v = pos_ned_m, vel_ned_m_s
+        fuse_gps_kernel(self.s, self.p, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2]),
+                        float(dt_s))
 
     def fuse_baro(self, alt_m: float, dt_s: float) -> None:
         """Correct with a barometric altitude (m, up); ``dt_s`` since the previous one."""
-        p = self.params
-        y = -alt_m - self.pz
-        r = y * y / (p.gate_baro**2 * p.var_baro_m2)
-        self.ratios["pos_vert_ratio"] = r
-        if r > 1.0:
-            self.n_rejected["baro"] += 1
-            return
-        self.pz += p.k_baro_pos * dt_s * y
-        self.vz += p.k_baro_vel * dt_s * y
+        fuse_baro_kernel(self.s, self.p, float(alt_m), float(dt_s))
 
     def fuse_heading(self, yaw_rad: float, dt_s: float) -> None:
         """Correct with a heading (yaw, rad, NED); ``dt_s`` since the previous one."""
-        p = self.params
-        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-        y = (yaw_rad - yaw + math.pi) % (2 * math.pi) - math.pi
-        r = y * y / (p.gate_heading**2 * p.var_heading_rad2)
-        self.ratios["mag_ratio"] = r
-        if r > 1.0:
-            self.n_rejected["heading"] += 1
-            return
-        phz = p.k_heading * dt_s * y
-        self._rotate_ned(0.0, 0.0, phz)
-        kb = p.k_gyro_bias
-        lim = p.gyro_bias_limit_rad_s
-        # R^T (0, 0, phz): third row of R
-        self.bgx = _clip(self.bgx - kb * 2 * (qx * qz - qw * qy) * phz, lim)
-        self.bgy = _clip(self.bgy - kb * 2 * (qy * qz + qw * qx) * phz, lim)
-        self.bgz = _clip(self.bgz - kb * (1 - 2 * (qx * qx + qy * qy)) * phz, lim)
-
-    def _rotate_ned(self, phx: float, phy: float, phz: float) -> None:
-        """q <- exp(phi) (x) q for a small NED rotation vector phi (rad)."""
-        hx, hy, hz = 0.5 * phx, 0.5 * phy, 0.5 * phz
-        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        nqw = qw - hx * qx - hy * qy - hz * qz
-        nqx = qx + hx * qw + hy * qz - hz * qy
-        nqy = qy - hx * qz + hy * qw + hz * qx
-        nqz = qz + hx * qy - hy * qx + hz * qw
-        n = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
-        self.qw, self.qx, self.qy, self.qz = nqw * n, nqx * n, nqy * n, nqz * n
+        fuse_heading_kernel(self.s, self.p, float(yaw_rad), float(dt_s))
 
     @property
     def state(self) -> dict:
@@ -363,5 +263,213 @@ class ComplementaryEstimator:
         }
 
 
-def _clip(x: float, lim: float) -> float:
+for _name, _i in _SCALARS:  # px .. az: views of ComplementaryEstimator.s
+    setattr(ComplementaryEstimator, _name, _state_property(_i))
+del _name, _i
+
+
+@kernel
+def flags_kernel(s, p):
+    """ESTIMATOR_STATUS.flags of the estimate ``s`` (layout ``S_*``) with parameters ``p``."""
+    f = FLAGS_NOMINAL
+    if s[S_GLITCH] != 0.0:
+        f |= FLAG_GPS_GLITCH
+    lim_a, lim_g = 0.999 * p[P_ACCEL_BIAS_LIMIT], 0.999 * p[P_GYRO_BIAS_LIMIT]
+    if (max(abs(s[S_BAX]), abs(s[S_BAY]), abs(s[S_BAZ])) >= lim_a
+            or max(abs(s[S_BGX]), abs(s[S_BGY]), abs(s[S_BGZ])) >= lim_g):
+        f |= FLAG_ACCEL_ERROR
+    return f
+
+
+# -- propagation -----------------------------------------------------------------------
+@kernel
+def predict_kernel(s, p, gx, gy, gz, accx, accy, accz, dt_s):
+    """Propagate the estimate ``s`` in place with one IMU sample (gyro rad/s, accelerometer m/s^2, FRD)
+    over ``dt_s`` (s); ``p`` holds the gyro low-pass for this ``dt_s`` (``set_imu_period``)."""
+    wx = gx - s[S_BGX]
+    wy = gy - s[S_BGY]
+    wz = gz - s[S_BGZ]
+    b0, b1, b2, a1, a2 = p[P_B0], p[P_B1], p[P_B2], p[P_A1], p[P_A2]
+    z = s[S_LPF_Z:S_LPF_Z + 6]
+    if s[S_LPF_INIT] == 0.0:  # start settled on the first sample
+        s[S_LPF_INIT] = 1.0
+        g = (b0 + b1 + b2) / (1.0 + a1 + a2)
+        z[1] = (b2 - a2 * g) * wx
+        z[0] = (b1 - a1 * g) * wx + z[1]
+        z[3] = (b2 - a2 * g) * wy
+        z[2] = (b1 - a1 * g) * wy + z[3]
+        z[5] = (b2 - a2 * g) * wz
+        z[4] = (b1 - a1 * g) * wz + z[5]
+    ox = b0 * wx + z[0]
+    z[0] = b1 * wx - a1 * ox + z[1]
+    z[1] = b2 * wx - a2 * ox
+    oy = b0 * wy + z[2]
+    z[2] = b1 * wy - a1 * oy + z[3]
+    z[3] = b2 * wy - a2 * oy
+    oz = b0 * wz + z[4]
+    z[4] = b1 * wz - a1 * oz + z[5]
+    z[5] = b2 * wz - a2 * oz
+    s[S_WX], s[S_WY], s[S_WZ] = ox, oy, oz
+    qw, qx, qy, qz = s[S_QW], s[S_QX], s[S_QY], s[S_QZ]
+    hx, hy, hz = 0.5 * wx * dt_s, 0.5 * wy * dt_s, 0.5 * wz * dt_s
+    nqw = qw - qx * hx - qy * hy - qz * hz
+    nqx = qx + qw * hx + qy * hz - qz * hy
+    nqy = qy - qx * hz + qw * hy + qz * hx
+    nqz = qz + qx * hy - qy * hx + qw * hz
+    n = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+    qw, qx, qy, qz = nqw * n, nqx * n, nqy * n, nqz * n
+    s[S_QW], s[S_QX], s[S_QY], s[S_QZ] = qw, qx, qy, qz
+    fx = accx - s[S_BAX]
+    fy = accy - s[S_BAY]
+    fz = accz - s[S_BAZ]
+    s[S_AX], s[S_AY], s[S_AZ] = fx, fy, fz
+    # R_nb f from doubled products (x2 = 2 qx, ...): scaling by 2 is exact, so this is bit for bit
+    # (1 - 2 (qy^2 + qz^2)) fx + 2 (qx qy - qw qz) fy + ... with fewer operations
+    x2, y2, z2 = qx + qx, qy + qy, qz + qz
+    xx, yy, zz, xy, xz, yz = qx * x2, qy * y2, qz * z2, qx * y2, qx * z2, qy * z2
+    wxx, wyy, wzz = qw * x2, qw * y2, qw * z2
+    fnx = (1 - (yy + zz)) * fx + (xy - wzz) * fy + (xz + wyy) * fz
+    fny = (xy + wzz) * fx + (1 - (xx + zz)) * fy + (yz - wxx) * fz
+    fnz = (xz - wyy) * fx + (yz + wxx) * fy + (1 - (xx + yy)) * fz
+    s[S_FN] += fnx
+    s[S_FN + 1] += fny
+    s[S_FN + 2] += fnz
+    s[S_FN_COUNT] += 1.0
+    anz = fnz + GRAVITY_M_S2
+    h = 0.5 * dt_s * dt_s
+    vx, vy, vz = s[S_VX], s[S_VY], s[S_VZ]
+    s[S_PX] += vx * dt_s + fnx * h
+    s[S_PY] += vy * dt_s + fny * h
+    s[S_PZ] += vz * dt_s + anz * h
+    s[S_VX] = vx + fnx * dt_s
+    s[S_VY] = vy + fny * dt_s
+    s[S_VZ] = vz + anz * dt_s
+
+
+# -- corrections -----------------------------------------------------------------------
+@kernel
+def fuse_gps_kernel(s, p, pos_n, pos_e, pos_d, vel_n, vel_e, vel_d, dt_s):
+    """Correct ``s`` in place with a GPS fix (position m, velocity m/s, NED); ``dt_s`` since the previous fix."""
+    yvx, yvy, yvz = vel_n - s[S_VX], vel_e - s[S_VY], vel_d - s[S_VZ]
+    ypx, ypy, ypz = pos_n - s[S_PX], pos_e - s[S_PY], pos_d - s[S_PZ]
+    s[S_YVEL], s[S_YVEL + 1], s[S_YVEL + 2] = yvx, yvy, yvz
+    s[S_YPOS], s[S_YPOS + 1], s[S_YPOS + 2] = ypx, ypy, ypz
+    r_vel = max(yvx * yvx, yvy * yvy, yvz * yvz) / p[P_DEN_VEL]
+    r_pos = max(ypx * ypx, ypy * ypy) / p[P_DEN_POS]
+    s[S_RATIO] = r_vel
+    s[S_RATIO + 1] = r_pos
+    c = s[S_FN_COUNT]
+    if c != 0.0:
+        fnx, fny, fnz = s[S_FN] / c, s[S_FN + 1] / c, s[S_FN + 2] / c
+    else:
+        fnx, fny, fnz = 0.0, 0.0, -GRAVITY_M_S2
+    s[S_FN], s[S_FN + 1], s[S_FN + 2] = 0.0, 0.0, 0.0
+    s[S_FN_COUNT] = 0.0
+    use_vel = r_vel <= 1.0
+    use_pos = r_pos <= 1.0
+    if not use_vel:
+        s[S_NREJ] += 1.0
+    if not use_pos:
+        s[S_NREJ + 1] += 1.0
+    s[S_GLITCH] = 0.0 if (use_vel and use_pos) else 1.0
+    if use_vel or use_pos:
+        s[S_GPS_REJ_S] = 0.0
+    else:
+        s[S_GPS_REJ_S] += dt_s
+        if s[S_GPS_REJ_S] >= p[P_RESET_TIMEOUT]:
+            # as EKF2: aiding lost for too long -> jump to the measurement
+            s[S_PX], s[S_PY] = pos_n, pos_e
+            s[S_VX], s[S_VY], s[S_VZ] = vel_n, vel_e, vel_d
+            s[S_NRESETS] += 1.0
+            s[S_GPS_REJ_S] = 0.0
+        return
+    if use_pos:
+        k = p[P_K_POS] * dt_s
+        s[S_PX] += k * ypx
+        s[S_PY] += k * ypy
+        kvp = p[P_K_VEL_POS] * dt_s
+        s[S_VX] += kvp * ypx
+        s[S_VY] += kvp * ypy
+    if not use_vel:
+        return
+    k = p[P_K_VEL] * dt_s
+    s[S_VX] += k * yvx
+    s[S_VY] += k * yvy
+    s[S_VZ] += k * yvz
+    # attitude: turn the mean specific force towards f_n + K_tilt * y_v
+    f2 = fnx * fnx + fny * fny + fnz * fnz
+    if f2 > 1.0:
+        kt = p[P_K_TILT] * dt_s / f2
+        phx = kt * (fny * yvz - fnz * yvy)
+        phy = kt * (fnz * yvx - fnx * yvz)
+        phz = kt * (fnx * yvy - fny * yvx)
+        _rotate_ned(s, phx, phy, phz)
+    else:
+        phx = phy = phz = 0.0
+    # biases, in body axes
+    qw, qx, qy, qz = s[S_QW], s[S_QX], s[S_QY], s[S_QZ]
+    r00 = 1 - 2 * (qy * qy + qz * qz); r01 = 2 * (qx * qy - qw * qz); r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz); r11 = 1 - 2 * (qx * qx + qz * qz); r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy); r21 = 2 * (qy * qz + qw * qx); r22 = 1 - 2 * (qx * qx + qy * qy)
+    kb = p[P_K_GYRO_BIAS]
+    lim = p[P_GYRO_BIAS_LIMIT]
+    s[S_BGX] = _clip(s[S_BGX] - kb * (r00 * phx + r10 * phy + r20 * phz), lim)
+    s[S_BGY] = _clip(s[S_BGY] - kb * (r01 * phx + r11 * phy + r21 * phz), lim)
+    s[S_BGZ] = _clip(s[S_BGZ] - kb * (r02 * phx + r12 * phy + r22 * phz), lim)
+    ka = p[P_K_ACCEL_BIAS] * dt_s
+    lim = p[P_ACCEL_BIAS_LIMIT]
+    s[S_BAX] = _clip(s[S_BAX] - ka * (r00 * yvx + r10 * yvy + r20 * yvz), lim)
+    s[S_BAY] = _clip(s[S_BAY] - ka * (r01 * yvx + r11 * yvy + r21 * yvz), lim)
+    s[S_BAZ] = _clip(s[S_BAZ] - ka * (r02 * yvx + r12 * yvy + r22 * yvz), lim)
+
+
+@kernel
+def fuse_baro_kernel(s, p, alt_m, dt_s):
+    """Correct ``s`` in place with a barometric altitude (m, up); ``dt_s`` since the previous one."""
+    y = -alt_m - s[S_PZ]
+    r = y * y / p[P_DEN_BARO]
+    s[S_RATIO + 2] = r
+    if r > 1.0:
+        s[S_NREJ + 2] += 1.0
+        return
+    s[S_PZ] += p[P_K_BARO_POS] * dt_s * y
+    s[S_VZ] += p[P_K_BARO_VEL] * dt_s * y
+
+
+@kernel
+def fuse_heading_kernel(s, p, yaw_rad, dt_s):
+    """Correct ``s`` in place with a heading (yaw, rad, NED); ``dt_s`` since the previous one."""
+    qw, qx, qy, qz = s[S_QW], s[S_QX], s[S_QY], s[S_QZ]
+    yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    y = (yaw_rad - yaw + math.pi) % (2 * math.pi) - math.pi
+    r = y * y / p[P_DEN_HEADING]
+    s[S_RATIO + 3] = r
+    if r > 1.0:
+        s[S_NREJ + 3] += 1.0
+        return
+    phz = p[P_K_HEADING] * dt_s * y
+    _rotate_ned(s, 0.0, 0.0, phz)
+    kb = p[P_K_GYRO_BIAS]
+    lim = p[P_GYRO_BIAS_LIMIT]
+    # R^T (0, 0, phz): third row of R
+    s[S_BGX] = _clip(s[S_BGX] - kb * 2 * (qx * qz - qw * qy) * phz, lim)
+    s[S_BGY] = _clip(s[S_BGY] - kb * 2 * (qy * qz + qw * qx) * phz, lim)
+    s[S_BGZ] = _clip(s[S_BGZ] - kb * (1 - 2 * (qx * qx + qy * qy)) * phz, lim)
+
+
+@kernel
+def _rotate_ned(s, phx, phy, phz):
+    """q <- exp(phi) (x) q for a small NED rotation vector phi (rad)."""
+    hx, hy, hz = 0.5 * phx, 0.5 * phy, 0.5 * phz
+    qw, qx, qy, qz = s[S_QW], s[S_QX], s[S_QY], s[S_QZ]
+    nqw = qw - hx * qx - hy * qy - hz * qz
+    nqx = qx + hx * qw + hy * qz - hz * qy
+    nqy = qy - hx * qz + hy * qw + hz * qx
+    nqz = qz + hx * qy - hy * qx + hz * qw
+    n = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+    s[S_QW], s[S_QX], s[S_QY], s[S_QZ] = nqw * n, nqx * n, nqy * n, nqz * n
+
+
+@kernel
+def _clip(x, lim):
     return lim if x > lim else (-lim if x < -lim else x)

@@ -24,9 +24,10 @@ source).  Per step (fixed ``dt_s``, 500 Hz by default):
 * rotation: Euler's equations ``J dw/dt = tau - w x J w - c_w w`` (explicit midpoint), attitude by
   the exact exponential of the body rate over the step.
 
-Everything is written on Python floats: numpy's per-call overhead on 3-vectors would
-cost more than the whole step.  ``specific_force_frd_m_s2`` (what an ideal
-accelerometer measures) is kept from the last step for the IMU model.
+The step is ``advance_kernel``, compiled with numba (``skydrift.sim.jit``) on the float64
+state array of ``Quadrotor``, written out on scalars (3-vectors as numpy arrays would cost
+more than the whole step).  ``specific_force_frd_m_s2`` (what an ideal accelerometer
+measures) is kept from the last step for the IMU model.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from ..frames import GRAVITY_M_S2
+from .jit import kernel
 
 # PX4 quad-X order, FRD body: (x forward sign, y right sign, spin: +1 CCW seen from above).
 QUAD_X_LAYOUT = ((1.0, 1.0, 1.0), (-1.0, -1.0, 1.0), (1.0, -1.0, -1.0), (-1.0, 1.0, -1.0))
@@ -217,8 +219,43 @@ class RigidBodyState:
     rotor_speed_rad_s: tuple[float, float, float, float] = field(default=(0.0, 0.0, 0.0, 0.0))
 
 
+# Layout of the true state (``Quadrotor.x``, float64): what the compiled step reads and writes.
+X_PX, X_PY, X_PZ, X_VX, X_VY, X_VZ, X_QW, X_QX, X_QY, X_QZ, X_WX, X_WY, X_WZ = range(13)
+X_ROT = 13  # four rotor speeds (rad/s), 13..16
+X_FX, X_FY, X_FZ = 17, 18, 19  # specific force of the last step (FRD, m/s^2)
+X_SOC, X_VOLTAGE, X_CURRENT = 20, 21, 22
+X_EFF = 23  # four per-motor thrust efficiencies (1 = healthy), 23..26
+N_X = 27
+# Layout of the constants (``Quadrotor.k``): mass, inertia, per-motor thrust and yaw factors, ...
+(K_M, K_JX, K_JY, K_JZ, K_KF1, K_KF2, K_KF3, K_KF4, K_KM1, K_KM2, K_KM3, K_KM4, K_WMAX, K_LX, K_LY, K_KRD, K_CBX, K_CBY,
+ K_CBZ, K_CW, K_KBF, K_FAC, K_KP, K_RINT, K_CAP_AS, K_VFULL, K_RADIUS) = range(27)
+N_K = 27
+
+_SCALARS = (
+    ("px", X_PX), ("py", X_PY), ("pz", X_PZ), ("vx", X_VX), ("vy", X_VY), ("vz", X_VZ), ("qw", X_QW), ("qx", X_QX),
+    ("qy", X_QY), ("qz", X_QZ), ("wx", X_WX), ("wy", X_WY), ("wz", X_WZ), ("fx", X_FX), ("fy", X_FY), ("fz", X_FZ),
+    ("soc", X_SOC), ("voltage_v", X_VOLTAGE), ("current_a", X_CURRENT),
+)
+
+
+def _state_property(i: int) -> property:
+    def get(self) -> float:
+        return float(self.x[i])
+
+    def set(self, value: float) -> None:
+        self.x[i] = value
+
+    return property(get, set)
+
+
 class Quadrotor:
     """The true 6-DoF quadrotor, stepped with ``step(motor_outputs, dt_s, wind)``.
+
+    The state lives in the float64 array ``x`` (layout ``X_*``) and the constants in ``k``
+    (layout ``K_*``), which the compiled ``advance_kernel`` works on; the attributes ``px``
+    .. ``wz``, ``fx`` .. ``fz``, ``soc``, ``voltage_v``, ``current_a``, ``rot`` (rotor speeds,
+    rad/s) and ``efficiency`` (per-motor thrust efficiency, 1 = healthy, set by faults) read
+    and write it.
 
     Parameters
     ----------
@@ -228,11 +265,7 @@ class Quadrotor:
         Initial state; default at rest at the origin, level, rotors stopped.
     """
 
-    __slots__ = (
-        "params", "px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
-        "rot", "fx", "fy", "fz", "_k", "_lag_cache", "_lag_dt", "_lag", "soc", "voltage_v", "current_a",
-        "efficiency", "_bat",
-    )
+    __slots__ = ("params", "x", "k", "_lag_cache", "_lag_dt", "_lag")
 
     def __init__(self, params: VehicleParams | None = None, state: RigidBodyState | None = None) -> None:
         self.params = params or VehicleParams()
@@ -240,23 +273,40 @@ class Quadrotor:
         jx, jy, jz = p.inertia_kg_m2
         g, m = p.motor_thrust_gain, p.motor_torque_gain
         km = p.moment_constant_m * p.motor_constant_n_s2  # yaw torque per squared rotor speed
-        # constants as one tuple: a single unpack per step is the cheapest access in CPython
-        self._k = (
+        area = 4.0 * math.pi * p.rotor_radius_m**2
+        # induced power factor P = T^1.5 * k_p (momentum theory over the four discs)
+        k_p = 1.0 / (math.sqrt(2.0 * AIR_DENSITY_KG_M3 * area) * p.power_efficiency) if area > 0 else 0.0
+        self.k = np.array([
             p.mass_kg, jx, jy, jz, p.motor_constant_n_s2 * g[0], p.motor_constant_n_s2 * g[1],
             p.motor_constant_n_s2 * g[2], p.motor_constant_n_s2 * g[3], km * g[0] * m[0], km * g[1] * m[1], km * g[2] * m[2], km * g[3] * m[3],
             p.rotor_speed_max_rad_s, p.arm_x_m, p.arm_y_m, p.rotor_drag_n_s_m,
             p.body_drag_n_s2_m2[0], p.body_drag_n_s2_m2[1], p.body_drag_n_s2_m2[2], p.angular_drag_n_m_s,
             p.blade_flapping_n_m_s, p.thrust_curve_fac,
-        )
-        area = 4.0 * math.pi * p.rotor_radius_m**2
-        # induced power factor P = T^1.5 * k_p (momentum theory over the four discs)
-        k_p = 1.0 / (math.sqrt(2.0 * AIR_DENSITY_KG_M3 * area) * p.power_efficiency) if area > 0 else 0.0
-        self._bat = (k_p, p.battery_r_internal_ohm, p.battery_capacity_ah * 3600.0, p.battery_v_full_v, p.rotor_radius_m)
-        self._lag_cache: dict[float, tuple[float, ...]] = {}
+            k_p, p.battery_r_internal_ohm, p.battery_capacity_ah * 3600.0, p.battery_v_full_v, p.rotor_radius_m,
+        ], dtype=np.float64)
+        self.x = np.zeros(N_X)
+        self._lag_cache: dict[float, np.ndarray] = {}
         self._lag_dt = None
-        self._lag = (0.0,) * 8
-        self.efficiency = [1.0, 1.0, 1.0, 1.0]  # per-motor thrust efficiency (1 = healthy), set by faults
+        self._lag = np.zeros(8)
         self.reset(state)
+
+    @property
+    def rot(self) -> list[float]:
+        """The four rotor speeds (rad/s, PX4 order)."""
+        return self.x[X_ROT:X_ROT + 4].tolist()
+
+    @rot.setter
+    def rot(self, value) -> None:
+        self.x[X_ROT:X_ROT + 4] = value
+
+    @property
+    def efficiency(self) -> list[float]:
+        """Per-motor thrust efficiency (1 = healthy), set by faults."""
+        return self.x[X_EFF:X_EFF + 4].tolist()
+
+    @efficiency.setter
+    def efficiency(self, value) -> None:
+        self.x[X_EFF:X_EFF + 4] = value
 
     def reset(self, state: RigidBodyState | None = None) -> None:
         """Set the state (default: at rest at the origin, level, rotors stopped)."""
@@ -268,6 +318,7 @@ class Quadrotor:
         self.wx, self.wy, self.wz = map(float, s.omega_frd_rad_s)
         self.rot = [float(w) for w in s.rotor_speed_rad_s]
         self.fx, self.fy, self.fz = 0.0, 0.0, 0.0
+        self.efficiency = [1.0, 1.0, 1.0, 1.0]
         self.soc = float(self.params.battery_soc)
         self.current_a = 0.0
         self.voltage_v = self.params.battery_open_circuit_v(self.soc)
@@ -284,7 +335,7 @@ class Quadrotor:
 
     def hover_outputs(self) -> list[float]:
         """Per-motor outputs that hold the current rotor speeds at the current battery voltage."""
-        wmax = self.params.rotor_speed_max_rad_s * self.voltage_v / self._bat[3]
+        wmax = self.params.rotor_speed_max_rad_s * self.voltage_v / self.params.battery_v_full_v
         f = self.params.thrust_curve_fac
         out = []
         for w in self.rot:
@@ -306,7 +357,7 @@ class Quadrotor:
         """Non-gravitational acceleration of the last step in body axes (what an ideal accelerometer reads)."""
         return (self.fx, self.fy, self.fz)
 
-    def motor_lag_factors(self, dt_s: float) -> tuple[float, ...]:
+    def motor_lag_factors(self, dt_s: float) -> np.ndarray:
         """Exact first-order lag blend factors (up 1..4, down 1..4) for a step of ``dt_s``."""
         if dt_s == self._lag_dt:
             return self._lag
@@ -315,7 +366,7 @@ class Quadrotor:
             p = self.params
             tup = [p.motor_tau_up_s * c for c in p.motor_tau_scale]
             tdn = [p.motor_tau_down_s * c for c in p.motor_tau_scale]
-            f = tuple(1.0 - math.exp(-dt_s / t) for t in tup + tdn)
+            f = np.array([1.0 - math.exp(-dt_s / t) for t in tup + tdn])
             self._lag_cache[dt_s] = f
         self._lag_dt, self._lag = dt_s, f
         return f
@@ -329,134 +380,168 @@ class Quadrotor:
         """``n`` steps of ``dt_s`` with constant motor outputs and the winds ``winds[k0:k0+n]`` (NED, m/s).
 
         Returns the sums over the steps of the specific force (FRD, m/s^2) and of the body rate
-        after each step (FRD, rad/s), which is what an IMU integrates.  The state stays in local
-        variables across the steps (the cheapest form in CPython).
+        after each step (FRD, rad/s), which is what an IMU integrates (``advance_kernel``).
         """
-        (m, jx, jy, jz, kf1, kf2, kf3, kf4, km1, km2, km3, km4, wmax, lx, ly, krd0, cbx, cby, cbz, cw,
-         kbf, fac) = self._k
-        up1, up2, up3, up4, dn1, dn2, dn3, dn4 = self._lag if dt_s == self._lag_dt else self.motor_lag_factors(dt_s)
-        # inertia differences of Euler's equations (the same values as written out in place)
-        jzy, jxz, jyx = jz - jy, jx - jz, jy - jx
-        sqrt, sin, cos = math.sqrt, math.sin, math.cos
-        h = 0.5 * dt_s * dt_s
-        hd = 0.5 * dt_s
-        # battery and ground effect change slowly: evaluated once per call (one control period)
-        k_p, r_int, cap_as, v_full, radius = self._bat
-        wmax = wmax * self.voltage_v / v_full
-        hagl = -self.pz
-        if radius > 0.0:
-            r4 = radius / (4.0 * (hagl if hagl > radius else radius))
-            ge = 1.0 / (1.0 - r4 * r4)
-        else:
-            ge = 1.0
-        e1, e2, e3, e4 = self.efficiency
-        kf1, kf2, kf3, kf4 = kf1 * ge * e1, kf2 * ge * e2, kf3 * ge * e3, kf4 * ge * e4
-        km1, km2, km3, km4 = km1 * ge * e1, km2 * ge * e2, km3 * ge * e3, km4 * ge * e4
-        u1, u2, u3, u4 = motor_outputs
-        u1 = 0.0 if u1 < 0.0 else (1.0 if u1 > 1.0 else u1)
-        u2 = 0.0 if u2 < 0.0 else (1.0 if u2 > 1.0 else u2)
-        u3 = 0.0 if u3 < 0.0 else (1.0 if u3 > 1.0 else u3)
-        u4 = 0.0 if u4 < 0.0 else (1.0 if u4 > 1.0 else u4)
-        lin = 1.0 - fac
-        sq = sqrt
-        u1, u2, u3, u4 = (wmax * sq(u1 * (lin + fac * u1)), wmax * sq(u2 * (lin + fac * u2)),
-                          wmax * sq(u3 * (lin + fac * u3)), wmax * sq(u4 * (lin + fac * u4)))
-        w1, w2, w3, w4 = self.rot
-        px, py, pz, vx, vy, vz = self.px, self.py, self.pz, self.vx, self.vy, self.vz
-        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
-        wx, wy, wz = self.wx, self.wy, self.wz
-        fx = fy = fz = 0.0
-        sfx = sfy = sfz = swx = swy = swz = 0.0
-        thrust = 0.0
-        for k in range(k0, k0 + n):
-            # motors (first-order lag, exact) -> thrusts and torques
-            w1 += (u1 - w1) * (up1 if u1 > w1 else dn1)
-            w2 += (u2 - w2) * (up2 if u2 > w2 else dn2)
-            w3 += (u3 - w3) * (up3 if u3 > w3 else dn3)
-            w4 += (u4 - w4) * (up4 if u4 > w4 else dn4)
-            w12, w22, w32, w42 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
-            t1, t2, t3, t4 = kf1 * w12, kf2 * w22, kf3 * w32, kf4 * w42
-            thrust = t1 + t2 + t3 + t4
-            tau_x = ly * (-t1 + t2 + t3 - t4)
-            tau_y = lx * (t1 - t2 + t3 - t4)
-            tau_z = km1 * w12 + km2 * w22 - km3 * w32 - km4 * w42
+        u = np.asarray(motor_outputs, dtype=np.float64)
+        w = np.asarray(winds, dtype=np.float64).reshape(-1, 3)
+        return advance_kernel(self.x, self.k, self.motor_lag_factors(float(dt_s)), u[0], u[1], u[2], u[3], float(dt_s), w,
+                              int(k0), int(n))
 
-            # R_nb from the doubled products: scaling by 2 is exact in binary floating point, so
-            # these are bit for bit 1 - 2 (qy^2 + qz^2), 2 (qx qy - qw qz), ... with fewer operations
-            x2, y2, z2 = qx + qx, qy + qy, qz + qz
-            xx, yy, zz, xy, xz, yz = qx * x2, qy * y2, qz * z2, qx * y2, qx * z2, qy * z2
-            wxx, wyy, wzz = qw * x2, qw * y2, qw * z2
-            r00 = 1 - (yy + zz); r01 = xy - wzz; r02 = xz + wyy
-            r10 = xy + wzz; r11 = 1 - (xx + zz); r12 = yz - wxx
-            r20 = xz - wyy; r21 = yz + wxx; r22 = 1 - (xx + yy)
-            wn = winds[k]
-            ax_n, ay_n, az_n = vx - wn[0], vy - wn[1], vz - wn[2]
-            # air velocity in body axes (R^T v)
-            ub = r00 * ax_n + r10 * ay_n + r20 * az_n
-            vb = r01 * ax_n + r11 * ay_n + r21 * az_n
-            wb = r02 * ax_n + r12 * ay_n + r22 * az_n
-            speed = sqrt(ub * ub + vb * vb + wb * wb)
-            wsum = w1 + w2 + w3 + w4
-            krd = krd0 * wsum
-            # blade flapping tilts the discs away from the in-plane wind: nose-up in forward flight
-            kfw = kbf * wsum
-            tau_x -= kfw * vb
-            tau_y += kfw * ub
-            fx = (-krd * ub - cbx * speed * ub) / m
-            fy = (-krd * vb - cby * speed * vb) / m
-            fz = (-thrust - cbz * speed * wb) / m
-            axn = r00 * fx + r01 * fy + r02 * fz
-            ayn = r10 * fx + r11 * fy + r12 * fz
-            azn = r20 * fx + r21 * fy + r22 * fz + GRAVITY_M_S2
-            px += vx * dt_s + axn * h
-            py += vy * dt_s + ayn * h
-            pz += vz * dt_s + azn * h
-            vx += axn * dt_s
-            vy += ayn * dt_s
-            vz += azn * dt_s
 
-            # rotation: Euler's equations by the explicit midpoint rule (the gyroscopic term is
-            # energy-neutral only if not over-shot), then the exact attitude increment of the mean rate
-            mx = wx + hd * (tau_x - jzy * wy * wz - cw * wx) / jx
-            my = wy + hd * (tau_y - jxz * wz * wx - cw * wy) / jy
-            mz = wz + hd * (tau_z - jyx * wx * wy - cw * wz) / jz
-            nwx = wx + dt_s * (tau_x - jzy * my * mz - cw * mx) / jx
-            nwy = wy + dt_s * (tau_y - jxz * mz * mx - cw * my) / jy
-            nwz = wz + dt_s * (tau_z - jyx * mx * my - cw * mz) / jz
-            ox, oy, oz = 0.5 * (wx + nwx) * dt_s, 0.5 * (wy + nwy) * dt_s, 0.5 * (wz + nwz) * dt_s
-            ang = sqrt(ox * ox + oy * oy + oz * oz)
-            if ang > 1e-12:
-                sa = sin(0.5 * ang) / ang
-                dw, dx, dy, dz = cos(0.5 * ang), ox * sa, oy * sa, oz * sa
-                nqw = qw * dw - qx * dx - qy * dy - qz * dz
-                nqx = qw * dx + qx * dw + qy * dz - qz * dy
-                nqy = qw * dy - qx * dz + qy * dw + qz * dx
-                nqz = qw * dz + qx * dy - qy * dx + qz * dw
-                nn = 1.0 / sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
-                qw, qx, qy, qz = nqw * nn, nqx * nn, nqy * nn, nqz * nn
-            wx, wy, wz = nwx, nwy, nwz
-            sfx += fx
-            sfy += fy
-            sfz += fz
-            swx += wx
-            swy += wy
-            swz += wz
-        rot = self.rot
-        rot[0], rot[1], rot[2], rot[3] = w1, w2, w3, w4
-        self.px, self.py, self.pz, self.vx, self.vy, self.vz = px, py, pz, vx, vy, vz
-        self.qw, self.qx, self.qy, self.qz = qw, qx, qy, qz
-        self.wx, self.wy, self.wz = wx, wy, wz
-        self.fx, self.fy, self.fz = fx, fy, fz
-        if k_p > 0.0 and n > 0:
-            # battery: current of the (last) thrust, voltage sag, charge drawn over the call
-            power = thrust**1.5 * k_p
-            soc = self.soc  # battery_open_circuit_v, inlined (a method call per control cycle)
-            soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
-            v_oc = v_full * (3.5 + 0.7 * soc) / 4.2
-            v = v_oc
-            for _ in range(3):  # I = P / V with V = V_oc - R I: a few fixed-point steps converge
-                v = v_oc - r_int * power / v
-            self.current_a = power / v
-            self.voltage_v = v
-            self.soc -= self.current_a * n * dt_s / cap_as
-        return sfx, sfy, sfz, swx, swy, swz
+for _name, _i in _SCALARS:  # px .. wz, fx .. fz, soc, voltage_v, current_a: views of Quadrotor.x
+    setattr(Quadrotor, _name, _state_property(_i))
+del _name, _i
+
+
+@kernel
+def advance_kernel(x, k, lag, u1, u2, u3, u4, dt_s, winds, k0, n):
+    """``n`` physics steps of ``dt_s`` of the vehicle ``x`` (layout ``X_*``, updated in place).
+
+    Parameters
+    ----------
+    x : (N_X,) float64
+        True state, updated in place.
+    k : (N_K,) float64
+        Constants (``Quadrotor.k``).
+    lag : (8,) float64
+        Motor lag blend factors for ``dt_s`` (``Quadrotor.motor_lag_factors``).
+    u1, u2, u3, u4 : float
+        Motor outputs (0..1, PX4 order), held over the steps.
+    dt_s : float
+        Step (s).
+    winds : (M, 3) float64
+        Wind (NED, m/s) per physics step; steps ``k0 .. k0 + n - 1`` are used.
+    k0, n : int
+        First step index and number of steps.
+
+    Returns
+    -------
+    tuple of 6 float
+        Sums over the steps of the specific force (FRD, m/s^2) and of the body rate after each
+        step (FRD, rad/s).
+    """
+    m, jx, jy, jz = k[K_M], k[K_JX], k[K_JY], k[K_JZ]
+    kf1, kf2, kf3, kf4, km1, km2, km3, km4 = k[K_KF1], k[K_KF2], k[K_KF3], k[K_KF4], k[K_KM1], k[K_KM2], k[K_KM3], k[K_KM4]
+    wmax, lx, ly, krd0, cbx, cby, cbz, cw = k[K_WMAX], k[K_LX], k[K_LY], k[K_KRD], k[K_CBX], k[K_CBY], k[K_CBZ], k[K_CW]
+    kbf, fac = k[K_KBF], k[K_FAC]
+    up1, up2, up3, up4, dn1, dn2, dn3, dn4 = lag[0], lag[1], lag[2], lag[3], lag[4], lag[5], lag[6], lag[7]
+    # inertia differences of Euler's equations (the same values as written out in place)
+    jzy, jxz, jyx = jz - jy, jx - jz, jy - jx
+    h = 0.5 * dt_s * dt_s
+    hd = 0.5 * dt_s
+    # battery and ground effect change slowly: evaluated once per call (one control period)
+    k_p, r_int, cap_as, v_full, radius = k[K_KP], k[K_RINT], k[K_CAP_AS], k[K_VFULL], k[K_RADIUS]
+    wmax = wmax * x[X_VOLTAGE] / v_full
+    hagl = -x[X_PZ]
+    if radius > 0.0:
+        r4 = radius / (4.0 * (hagl if hagl > radius else radius))
+        ge = 1.0 / (1.0 - r4 * r4)
+    else:
+        ge = 1.0
+    e1, e2, e3, e4 = x[X_EFF], x[X_EFF + 1], x[X_EFF + 2], x[X_EFF + 3]
+    kf1, kf2, kf3, kf4 = kf1 * ge * e1, kf2 * ge * e2, kf3 * ge * e3, kf4 * ge * e4
+    km1, km2, km3, km4 = km1 * ge * e1, km2 * ge * e2, km3 * ge * e3, km4 * ge * e4
+    u1 = 0.0 if u1 < 0.0 else (1.0 if u1 > 1.0 else u1)
+    u2 = 0.0 if u2 < 0.0 else (1.0 if u2 > 1.0 else u2)
+    u3 = 0.0 if u3 < 0.0 else (1.0 if u3 > 1.0 else u3)
+    u4 = 0.0 if u4 < 0.0 else (1.0 if u4 > 1.0 else u4)
+    lin = 1.0 - fac
+    u1, u2, u3, u4 = (wmax * math.sqrt(u1 * (lin + fac * u1)), wmax * math.sqrt(u2 * (lin + fac * u2)),
+                      wmax * math.sqrt(u3 * (lin + fac * u3)), wmax * math.sqrt(u4 * (lin + fac * u4)))
+    w1, w2, w3, w4 = x[X_ROT], x[X_ROT + 1], x[X_ROT + 2], x[X_ROT + 3]
+    px, py, pz, vx, vy, vz = x[X_PX], x[X_PY], x[X_PZ], x[X_VX], x[X_VY], x[X_VZ]
+    qw, qx, qy, qz = x[X_QW], x[X_QX], x[X_QY], x[X_QZ]
+    wx, wy, wz = x[X_WX], x[X_WY], x[X_WZ]
+    fx = fy = fz = 0.0
+    sfx = sfy = sfz = swx = swy = swz = 0.0
+    thrust = 0.0
+    for kk in range(k0, k0 + n):
+        # motors (first-order lag, exact) -> thrusts and torques
+        w1 += (u1 - w1) * (up1 if u1 > w1 else dn1)
+        w2 += (u2 - w2) * (up2 if u2 > w2 else dn2)
+        w3 += (u3 - w3) * (up3 if u3 > w3 else dn3)
+        w4 += (u4 - w4) * (up4 if u4 > w4 else dn4)
+        w12, w22, w32, w42 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+        t1, t2, t3, t4 = kf1 * w12, kf2 * w22, kf3 * w32, kf4 * w42
+        thrust = t1 + t2 + t3 + t4
+        tau_x = ly * (-t1 + t2 + t3 - t4)
+        tau_y = lx * (t1 - t2 + t3 - t4)
+        tau_z = km1 * w12 + km2 * w22 - km3 * w32 - km4 * w42
+
+        # R_nb from the doubled products: scaling by 2 is exact in binary floating point, so
+        # these are bit for bit 1 - 2 (qy^2 + qz^2), 2 (qx qy - qw qz), ... with fewer operations
+        x2, y2, z2 = qx + qx, qy + qy, qz + qz
+        xx, yy, zz, xy, xz, yz = qx * x2, qy * y2, qz * z2, qx * y2, qx * z2, qy * z2
+        wxx, wyy, wzz = qw * x2, qw * y2, qw * z2
+        r00 = 1 - (yy + zz); r01 = xy - wzz; r02 = xz + wyy
+        r10 = xy + wzz; r11 = 1 - (xx + zz); r12 = yz - wxx
+        r20 = xz - wyy; r21 = yz + wxx; r22 = 1 - (xx + yy)
+        ax_n, ay_n, az_n = vx - winds[kk, 0], vy - winds[kk, 1], vz - winds[kk, 2]
+        # air velocity in body axes (R^T v)
+        ub = r00 * ax_n + r10 * ay_n + r20 * az_n
+        vb = r01 * ax_n + r11 * ay_n + r21 * az_n
+        wb = r02 * ax_n + r12 * ay_n + r22 * az_n
+        speed = math.sqrt(ub * ub + vb * vb + wb * wb)
+        wsum = w1 + w2 + w3 + w4
+        krd = krd0 * wsum
+        # blade flapping tilts the discs away from the in-plane wind: nose-up in forward flight
+        kfw = kbf * wsum
+        tau_x -= kfw * vb
+        tau_y += kfw * ub
+        fx = (-krd * ub - cbx * speed * ub) / m
+        fy = (-krd * vb - cby * speed * vb) / m
+        fz = (-thrust - cbz * speed * wb) / m
+        axn = r00 * fx + r01 * fy + r02 * fz
+        ayn = r10 * fx + r11 * fy + r12 * fz
+        azn = r20 * fx + r21 * fy + r22 * fz + GRAVITY_M_S2
+        px += vx * dt_s + axn * h
+        py += vy * dt_s + ayn * h
+        pz += vz * dt_s + azn * h
+        vx += axn * dt_s
+        vy += ayn * dt_s
+        vz += azn * dt_s
+
+        # rotation: Euler's equations by the explicit midpoint rule (the gyroscopic term is
+        # energy-neutral only if not over-shot), then the exact attitude increment of the mean rate
+        mx = wx + hd * (tau_x - jzy * wy * wz - cw * wx) / jx
+        my = wy + hd * (tau_y - jxz * wz * wx - cw * wy) / jy
+        mz = wz + hd * (tau_z - jyx * wx * wy - cw * wz) / jz
+        nwx = wx + dt_s * (tau_x - jzy * my * mz - cw * mx) / jx
+        nwy = wy + dt_s * (tau_y - jxz * mz * mx - cw * my) / jy
+        nwz = wz + dt_s * (tau_z - jyx * mx * my - cw * mz) / jz
+        ox, oy, oz = 0.5 * (wx + nwx) * dt_s, 0.5 * (wy + nwy) * dt_s, 0.5 * (wz + nwz) * dt_s
+        ang = math.sqrt(ox * ox + oy * oy + oz * oz)
+        if ang > 1e-12:
+            sa = math.sin(0.5 * ang) / ang
+            dw, dx, dy, dz = math.cos(0.5 * ang), ox * sa, oy * sa, oz * sa
+            nqw = qw * dw - qx * dx - qy * dy - qz * dz
+            nqx = qw * dx + qx * dw + qy * dz - qz * dy
+            nqy = qw * dy - qx * dz + qy * dw + qz * dx
+            nqz = qw * dz + qx * dy - qy * dx + qz * dw
+            nn = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+            qw, qx, qy, qz = nqw * nn, nqx * nn, nqy * nn, nqz * nn
+        wx, wy, wz = nwx, nwy, nwz
+        sfx += fx
+        sfy += fy
+        sfz += fz
+        swx += wx
+        swy += wy
+        swz += wz
+    x[X_ROT], x[X_ROT + 1], x[X_ROT + 2], x[X_ROT + 3] = w1, w2, w3, w4
+    x[X_PX], x[X_PY], x[X_PZ], x[X_VX], x[X_VY], x[X_VZ] = px, py, pz, vx, vy, vz
+    x[X_QW], x[X_QX], x[X_QY], x[X_QZ] = qw, qx, qy, qz
+    x[X_WX], x[X_WY], x[X_WZ] = wx, wy, wz
+    x[X_FX], x[X_FY], x[X_FZ] = fx, fy, fz
+    if k_p > 0.0 and n > 0:
+        # battery: current of the (last) thrust, voltage sag, charge drawn over the call
+        power = thrust**1.5 * k_p
+        soc = x[X_SOC]  # battery_open_circuit_v, inlined
+        soc = 0.0 if soc < 0.0 else (1.0 if soc > 1.0 else soc)
+        v_oc = v_full * (3.5 + 0.7 * soc) / 4.2
+        v = v_oc
+        for _ in range(3):  # I = P / V with V = V_oc - R I: a few fixed-point steps converge
+            v = v_oc - r_int * power / v
+        x[X_CURRENT] = power / v
+        x[X_VOLTAGE] = v
+        x[X_SOC] -= x[X_CURRENT] * n * dt_s / cap_as
+    return sfx, sfy, sfz, swx, swy, swz
