@@ -522,42 +522,53 @@ def run_ticks(j0, j1, cfg_i, dt_c, dt_p, w_hover2, lf, li, vx, vk, vlag, es, ep,
         # -- control update (possibly delayed by the timing attack)
         k = li[I_K]
         if li[I_APPLY_AT] >= 0 and k >= li[I_APPLY_AT]:  # a delayed output due now reaches the motors first
-            lf[L_MOTORS:L_MOTORS + 4] = lf[L_PENDING:L_PENDING + 4]
+            for i in range(4):
+                lf[L_MOTORS + i] = lf[L_PENDING + i]
             li[I_APPLY_AT] = -1
         if not has_jitter:
             update_kernel(cs, cg, es, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
-            lf[L_MOTORS:L_MOTORS + 4] = cs[C_MOTORS:C_MOTORS + 4]
+            for i in range(4):
+                lf[L_MOTORS + i] = cs[C_MOTORS + i]
         elif k < li[I_BUSY_UNTIL]:
             li[I_N_SKIPPED] += 1
         else:
             update_kernel(cs, cg, es, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
             d = delay_steps[j]
             if d > 0:
-                lf[L_PENDING:L_PENDING + 4] = cs[C_MOTORS:C_MOTORS + 4]
+                for i in range(4):
+                    lf[L_PENDING + i] = cs[C_MOTORS + i]
                 li[I_APPLY_AT] = k + d
                 li[I_BUSY_UNTIL] = k + d
                 li[I_N_DELAYED] += 1
             else:
-                lf[L_MOTORS:L_MOTORS + 4] = cs[C_MOTORS:C_MOTORS + 4]
+                for i in range(4):
+                    lf[L_MOTORS + i] = cs[C_MOTORS + i]
         # -- telemetry frame (50 Hz), after the control update, before the physics step
         frame = j >= n_warm and (j - n_warm) % telem_every == 0
         if frame:
             r = frames[li[I_N_FRAMES]]
             li[I_N_FRAMES] += 1
             r[0] = j
-            r[1:4] = es[S_PX:S_PZ + 1]
-            r[4:7] = es[S_VX:S_VZ + 1]
-            r[7:11] = es[S_QW:S_QZ + 1]
-            r[11:14] = es[S_WX:S_WZ + 1]
+            for i in range(6):  # position, velocity
+                r[1 + i] = es[S_PX + i]
+            for i in range(4):
+                r[7 + i] = es[S_QW + i]
+            for i in range(3):
+                r[11 + i] = es[S_WX + i]
             r[14] = cs[C_THRUST_SP]
-            r[15:18] = cs[C_RATE_SP:C_RATE_SP + 3]
-            r[18:22] = cs[C_Q_SP:C_Q_SP + 4]
-            r[22:26] = lf[L_MOTORS:L_MOTORS + 4]
-            r[26:39] = vx[X_PX:X_WZ + 1]
-            r[39:43] = vx[X_ROT:X_ROT + 4]
+            for i in range(3):
+                r[15 + i] = cs[C_RATE_SP + i]
+            for i in range(4):
+                r[18 + i] = cs[C_Q_SP + i]
+            for i in range(4):
+                r[22 + i] = lf[L_MOTORS + i]
+            for i in range(17):  # position, velocity, attitude, body rate, rotor speeds
+                r[26 + i] = vx[X_PX + i]
             r[43], r[44], r[45], r[46] = ax, ay, az, lf[L_BARO_ALT]
-            r[47:50] = es[S_BAX:S_BAZ + 1]
-            r[50:53] = es[S_BGX:S_BGZ + 1]
+            for i in range(3):
+                r[47 + i] = es[S_BAX + i]
+            for i in range(3):
+                r[50 + i] = es[S_BGX + i]
             r[53], r[54], r[55] = gx, gy, gz
             flags = flags_kernel(es, ep)
             r[56], r[57], r[58], r[59] = es[S_NRESETS], flags, vx[X_VOLTAGE], vx[X_CURRENT]
@@ -565,24 +576,33 @@ def run_ticks(j0, j1, cfg_i, dt_c, dt_p, w_hover2, lf, li, vx, vk, vlag, es, ep,
                 st = status[li[I_N_STATUS]]
                 li[I_N_STATUS] += 1
                 st[0] = j
-                st[1:7] = es[S_RATIO:S_RATIO + 6]
+                for i in range(6):
+                    st[1 + i] = es[S_RATIO + i]
                 st[7] = flags
                 lf[L_STATUS_RESETS] = es[S_NRESETS]
         # -- physics (a delayed output may reach the motors between two physics steps)
         if has_eff:
-            vx[X_EFF:X_EFF + 4] = eff[j]
-        apply_at = li[I_APPLY_AT]
-        m = lf[L_MOTORS:L_MOTORS + 4]
-        if apply_at < 0 or apply_at >= k + n_sub:
-            sfx, sfy, sfz, swx, swy, swz = advance_kernel(vx, vk, vlag, m[0], m[1], m[2], m[3], dt_p, wind, k, n_sub)
-        else:
-            m1 = apply_at - k
-            sfx, sfy, sfz, swx, swy, swz = advance_kernel(vx, vk, vlag, m[0], m[1], m[2], m[3], dt_p, wind, k, m1)
-            m[:] = lf[L_PENDING:L_PENDING + 4]
+            for i in range(4):
+                vx[X_EFF + i] = eff[j][0 + i]
+        # one call site of the physics step (each call site of a kernel is compiled anew), in two
+        # pieces when a delayed output arrives between two physics steps
+        k_step, n_left = k, n_sub
+        while True:
+            apply_at = li[I_APPLY_AT]
+            n_run = apply_at - k_step if k_step < apply_at < k_step + n_left else n_left
+            f0, f1, f2, f3, f4, f5 = advance_kernel(vx, vk, vlag, lf[L_MOTORS], lf[L_MOTORS + 1], lf[L_MOTORS + 2],
+                                                    lf[L_MOTORS + 3], dt_p, wind, k_step, n_run)
+            if k_step == k:
+                sfx, sfy, sfz, swx, swy, swz = f0, f1, f2, f3, f4, f5
+            else:
+                sfx, sfy, sfz, swx, swy, swz = sfx + f0, sfy + f1, sfz + f2, swx + f3, swy + f4, swz + f5
+            k_step += n_run
+            n_left -= n_run
+            if n_left == 0:
+                break
+            for i in range(4):  # the delayed output reaches the motors
+                lf[L_MOTORS + i] = lf[L_PENDING + i]
             li[I_APPLY_AT] = -1
-            f0, f1, f2, f3, f4, f5 = advance_kernel(vx, vk, vlag, m[0], m[1], m[2], m[3], dt_p, wind, k + m1, n_sub - m1)
-            sfx, sfy, sfz = sfx + f0, sfy + f1, sfz + f2
-            swx, swy, swz = swx + f3, swy + f4, swz + f5
         lf[L_FS], lf[L_FS + 1], lf[L_FS + 2], lf[L_WS], lf[L_WS + 1], lf[L_WS + 2] = sfx, sfy, sfz, swx, swy, swz
         li[I_K] = k + n_sub
         if has_rt and frame:
