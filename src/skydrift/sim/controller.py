@@ -216,8 +216,9 @@ class CascadeController:
     def update(self, est, ref_pos, ref_vel, ref_acc, yaw_sp: float) -> None:
         """One control cycle on the estimate ``est`` (a ``ComplementaryEstimator``)."""
         f64 = np.float64
-        update_kernel(self.c, self.g, est.s, np.asarray(ref_pos, dtype=f64), np.asarray(ref_vel, dtype=f64),
-                      np.asarray(ref_acc, dtype=f64), float(yaw_sp))
+        update_kernel(self.c, self.g, est.s, np.asarray(ref_pos, dtype=f64).reshape(1, 3),
+                      np.asarray(ref_vel, dtype=f64).reshape(1, 3), np.asarray(ref_acc, dtype=f64).reshape(1, 3),
+                      np.array([yaw_sp], dtype=f64), 0)
 
     def _mix(self, thrust: float, tx: float, ty: float, tz: float) -> list[float]:
         """Quad-X allocation with PX4-style desaturation; returns motor outputs 0..1 (``mix_kernel``)."""
@@ -225,7 +226,7 @@ class CascadeController:
 
 
 @kernel
-def update_kernel(c, g, e, ref_pos, ref_vel, ref_acc, yaw_sp):
+def update_kernel(c, g, e, ref_pos, ref_vel, ref_acc, ref_yaw, j):
     """One control cycle: the controller state ``c`` (layout ``C_*``) updated in place.
 
     Parameters
@@ -236,16 +237,22 @@ def update_kernel(c, g, e, ref_pos, ref_vel, ref_acc, yaw_sp):
         Gains (``CascadeController.g``).
     e : float64 array
         Estimator state (``skydrift.sim.estimator`` layout ``S_*``): position, velocity, attitude, body rate.
-    ref_pos, ref_vel, ref_acc : (3,) float64
-        Mission reference (NED, m, m/s, m/s^2).
-    yaw_sp : float
-        Yaw setpoint (rad).
+    ref_pos, ref_vel, ref_acc : (N, 3) float64
+        Mission reference (NED, m, m/s, m/s^2) per control tick.
+    ref_yaw : (N,) float64
+        Yaw setpoint (rad) per control tick.
+    j : int
+        The tick whose reference row is used.
     """
     dt = g[G_DT]
+    yaw_sp = ref_yaw[j]
+    rpx, rpy, rpz = ref_pos[j, 0], ref_pos[j, 1], ref_pos[j, 2]
+    rvx, rvy, rvz = ref_vel[j, 0], ref_vel[j, 1], ref_vel[j, 2]
+    rax, ray, raz = ref_acc[j, 0], ref_acc[j, 1], ref_acc[j, 2]
     # -- position P -> velocity setpoint
-    vsx = ref_vel[0] + g[G_PPX] * (ref_pos[0] - e[S_PX])
-    vsy = ref_vel[1] + g[G_PPY] * (ref_pos[1] - e[S_PY])
-    vsz = ref_vel[2] + g[G_PPZ] * (ref_pos[2] - e[S_PZ])
+    vsx = rvx + g[G_PPX] * (rpx - e[S_PX])
+    vsy = rvy + g[G_PPY] * (rpy - e[S_PY])
+    vsz = rvz + g[G_PPZ] * (rpz - e[S_PZ])
     vmax_xy, vmax_z = g[G_VMAX_XY], g[G_VMAX_Z]
     sxy = math.sqrt(vsx * vsx + vsy * vsy)
     if sxy > vmax_xy:
@@ -273,9 +280,9 @@ def update_kernel(c, g, e, ref_pos, ref_vel, ref_acc, yaw_sp):
     cc = c[C_INT_V + 2] + g[G_VIZ] * ez * dt
     c[C_INT_V + 2] = vlim if cc > vlim else (-vlim if cc < -vlim else cc)
     # D on the measured acceleration relative to the feed-forward (damps without fighting it)
-    ax = ref_acc[0] + g[G_VPX] * ex + c[C_INT_V] - g[G_VDX] * (c[C_VDOT] - ref_acc[0])
-    ay = ref_acc[1] + g[G_VPY] * ey + c[C_INT_V + 1] - g[G_VDY] * (c[C_VDOT + 1] - ref_acc[1])
-    az = ref_acc[2] + g[G_VPZ] * ez + c[C_INT_V + 2] - g[G_VDZ] * (c[C_VDOT + 2] - ref_acc[2])
+    ax = rax + g[G_VPX] * ex + c[C_INT_V] - g[G_VDX] * (c[C_VDOT] - rax)
+    ay = ray + g[G_VPY] * ey + c[C_INT_V + 1] - g[G_VDY] * (c[C_VDOT + 1] - ray)
+    az = raz + g[G_VPZ] * ez + c[C_INT_V + 2] - g[G_VDZ] * (c[C_VDOT + 2] - raz)
     c[C_ACC_SP], c[C_ACC_SP + 1], c[C_ACC_SP + 2] = ax, ay, az
     # -- thrust vector (force direction, up = -z), tilt limited, vertical first
     fx, fy, fz = ax, ay, az - GRAVITY_M_S2

@@ -153,8 +153,8 @@ class ComplementaryEstimator:
     (bias-corrected body rate, FRD), ``bgx..bgz``, ``bax..baz`` (bias estimates, FRD),
     the last innovations ``y_vel``, ``y_pos`` and ``ratios`` (dict of test ratios), and the
     counters ``n_rejected`` (per kind) and ``n_resets``.  They are views of the float64 state
-    array ``s`` (layout ``S_*``) that the compiled steps (``predict_kernel``, ``fuse_*_kernel``)
-    update, with the parameters ``p`` (layout ``P_*``).
+    array ``s`` (layout ``S_*``) that the compiled propagation ``predict_kernel`` and the
+    corrections ``fuse_*_state`` update, with the parameters ``p`` (layout ``P_*``).
     """
 
     def __init__(self, params: EstimatorParams | None = None) -> None:
@@ -214,7 +214,7 @@ class ComplementaryEstimator:
     @property
     def flags(self) -> int:
         """ESTIMATOR_STATUS.flags of the current solution."""
-        return flags_kernel(self.s, self.p)
+        return flags_of(self.s, self.p)
 
     def set_imu_period(self, dt_s: float) -> None:
         """Set the gyro low-pass (``gyro_cutoff_hz``, second-order Butterworth) for IMU samples ``dt_s`` apart."""
@@ -239,16 +239,16 @@ class ComplementaryEstimator:
     def fuse_gps(self, pos_ned_m, vel_ned_m_s, dt_s: float) -> None:
         """Correct with a GPS fix (position m, velocity m/s, NED); ``dt_s`` since the previous fix."""
         p, v = pos_ned_m, vel_ned_m_s
-        fuse_gps_kernel(self.s, self.p, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2]),
+        fuse_gps_state(self.s, self.p, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2]),
                         float(dt_s))
 
     def fuse_baro(self, alt_m: float, dt_s: float) -> None:
         """Correct with a barometric altitude (m, up); ``dt_s`` since the previous one."""
-        fuse_baro_kernel(self.s, self.p, float(alt_m), float(dt_s))
+        fuse_baro_state(self.s, self.p, float(alt_m), float(dt_s))
 
     def fuse_heading(self, yaw_rad: float, dt_s: float) -> None:
         """Correct with a heading (yaw, rad, NED); ``dt_s`` since the previous one."""
-        fuse_heading_kernel(self.s, self.p, float(yaw_rad), float(dt_s))
+        fuse_heading_state(self.s, self.p, float(yaw_rad), float(dt_s))
 
     @property
     def state(self) -> dict:
@@ -268,8 +268,7 @@ for _name, _i in _SCALARS:  # px .. az: views of ComplementaryEstimator.s
 del _name, _i
 
 
-@kernel
-def flags_kernel(s, p):
+def flags_of(s, p) -> int:
     """ESTIMATOR_STATUS.flags of the estimate ``s`` (layout ``S_*``) with parameters ``p``."""
     f = FLAGS_NOMINAL
     if s[S_GLITCH] != 0.0:
@@ -346,9 +345,8 @@ def predict_kernel(s, p, gx, gy, gz, accx, accy, accz, dt_s):
     s[S_VZ] = vz + anz * dt_s
 
 
-# -- corrections -----------------------------------------------------------------------
-@kernel
-def fuse_gps_kernel(s, p, pos_n, pos_e, pos_d, vel_n, vel_e, vel_d, dt_s):
+# -- corrections (10-50 Hz: plain Python on the state array, compiling them would cost more than it saves)
+def fuse_gps_state(s, p, pos_n, pos_e, pos_d, vel_n, vel_e, vel_d, dt_s):
     """Correct ``s`` in place with a GPS fix (position m, velocity m/s, NED); ``dt_s`` since the previous fix."""
     yvx, yvy, yvz = vel_n - s[S_VX], vel_e - s[S_VY], vel_d - s[S_VZ]
     ypx, ypy, ypz = pos_n - s[S_PX], pos_e - s[S_PY], pos_d - s[S_PZ]
@@ -423,8 +421,7 @@ def fuse_gps_kernel(s, p, pos_n, pos_e, pos_d, vel_n, vel_e, vel_d, dt_s):
     s[S_BAZ] = _clip(s[S_BAZ] - ka * (r02 * yvx + r12 * yvy + r22 * yvz), lim)
 
 
-@kernel
-def fuse_baro_kernel(s, p, alt_m, dt_s):
+def fuse_baro_state(s, p, alt_m, dt_s):
     """Correct ``s`` in place with a barometric altitude (m, up); ``dt_s`` since the previous one."""
     y = -alt_m - s[S_PZ]
     r = y * y / p[P_DEN_BARO]
@@ -436,8 +433,7 @@ def fuse_baro_kernel(s, p, alt_m, dt_s):
     s[S_VZ] += p[P_K_BARO_VEL] * dt_s * y
 
 
-@kernel
-def fuse_heading_kernel(s, p, yaw_rad, dt_s):
+def fuse_heading_state(s, p, yaw_rad, dt_s):
     """Correct ``s`` in place with a heading (yaw, rad, NED); ``dt_s`` since the previous one."""
     qw, qx, qy, qz = s[S_QW], s[S_QX], s[S_QY], s[S_QZ]
     yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
@@ -457,7 +453,6 @@ def fuse_heading_kernel(s, p, yaw_rad, dt_s):
     s[S_BGZ] = _clip(s[S_BGZ] - kb * (1 - 2 * (qx * qx + qy * qy)) * phz, lim)
 
 
-@kernel
 def _rotate_ned(s, phx, phy, phz):
     """q <- exp(phi) (x) q for a small NED rotation vector phi (rad)."""
     hx, hy, hz = 0.5 * phx, 0.5 * phy, 0.5 * phz
@@ -470,6 +465,5 @@ def _rotate_ned(s, phx, phy, phz):
     s[S_QW], s[S_QX], s[S_QY], s[S_QZ] = nqw * n, nqx * n, nqy * n, nqz * n
 
 
-@kernel
 def _clip(x, lim):
     return lim if x > lim else (-lim if x < -lim else x)

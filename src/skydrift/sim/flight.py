@@ -31,15 +31,15 @@ from ..samples import SampleArrays
 from ..samples import Sample
 from .controller import C_MOTORS, C_Q_SP, C_RATE_SP, C_THRUST_SP, CascadeController, ControllerParams, update_kernel
 from .estimator import (
-    RATIO_NAMES, S_BAX, S_BAZ, S_BGX, S_BGZ, S_NRESETS, S_PX, S_PZ, S_QW, S_QZ, S_RATIO, S_VX, S_VZ, S_WX, S_WZ,
-    ComplementaryEstimator, EstimatorParams, flags_kernel, fuse_baro_kernel, fuse_gps_kernel, fuse_heading_kernel,
-    predict_kernel,
+    RATIO_NAMES, S_BAX, S_BAZ, S_BGX, S_BGZ, S_NRESETS, S_PX, S_QZ, S_RATIO, S_WX, S_WZ, ComplementaryEstimator,
+    EstimatorParams, flags_of, fuse_baro_state, fuse_gps_state, fuse_heading_state, predict_kernel,
 )
-from .jit import kernel
 from .mavlink_out import SCALED_IMU_ACCEL_M_S2, SCALED_IMU_GYRO_RAD_S, MavlinkFrames, iter_packets, scaled_imu_counts, write_tlog
 from .missions import Mission
 from .sensors import SensorErrors, SensorParams
-from .vehicle import PRESETS, X_CURRENT, X_EFF, X_PX, X_PY, X_PZ, X_QW, X_QX, X_QY, X_QZ, X_ROT, X_VOLTAGE, X_VX, X_VY, X_VZ, X_WZ, Quadrotor, VehicleParams, advance_kernel
+from .vehicle import (
+    PRESETS, X_CURRENT, X_EFF, X_PX, X_PZ, X_QW, X_QZ, X_ROT, X_VOLTAGE, X_VZ, Quadrotor, VehicleParams, advance_kernel,
+)
 from .wind import WindModel
 
 FORMAT_VERSION = 1
@@ -367,13 +367,21 @@ def simulate(
         if (x := a.runtime()) is not None:
             runtimes.append(x)
     f64 = np.float64
-    acc_add = np.ascontiguousarray(errs.imu_accel_add + atk_acc, dtype=f64)
-    gyr_add = np.ascontiguousarray(errs.imu_gyro_add + atk_gyr, dtype=f64)
-    scale_1 = np.ascontiguousarray(1.0 + scale) if has_scale else scale
-    delay_steps = np.rint(delays / dt_p).astype(np.int64) if has_jitter else np.zeros(n_ticks, dtype=np.int64)
+    # per-step lists only for the schedules the loop reads (a list of a whole flight is not free);
+    # Python lists, because the loop runs in the interpreter and indexes them every step
+    acc_add = (errs.imu_accel_add + atk_acc).tolist()
+    gyr_add = (errs.imu_gyro_add + atk_gyr).tolist()
+    scale_l = (1.0 + scale).tolist() if has_scale else []
+    eff_l = eff.tolist() if has_eff else []
+    vib_l = vib_amp.tolist() if has_vib else []
+    delay_steps = np.rint(delays / dt_p).astype(np.int64).tolist() if has_jitter else []
     live_acc = [0.0, 0.0, 0.0]  # closed-loop attackers' bias, updated at each telemetry frame
     live_gyr = [0.0, 0.0, 0.0]
     live_mag = np.zeros(n_ticks)
+    # arrays for the compiled steps (one dtype and layout: one compiled version each)
+    ref_pos, ref_vel, ref_acc = (np.ascontiguousarray(a, dtype=f64) for a in (ref.pos_ned_m, ref.vel_ned_m_s, ref.acc_ned_m_s2))
+    ref_yaw = np.ascontiguousarray(ref.yaw_rad, dtype=f64)
+    wind = np.ascontiguousarray(wind, dtype=f64)
 
     # the airframe of this seed (the controller keeps the nominal one), in hover at the start point,
     # controller trimmed as after a converged hover, estimator aligned
@@ -388,226 +396,132 @@ def simulate(
     est.set_imu_period(dt_c)
     ctrl = CascadeController(cfg.controller, cfg.vehicle, dt_s=dt_c)
     ctrl.trim(veh.hover_outputs())
+    motors = ctrl.motors
+    pending = None
+    apply_at = -1
+    busy_until = -1
+    n_delayed = 0
+    n_skipped = 0
 
+    # the state arrays the steps update in place (vehicle, estimator, controller)
+    vs, vk, vlag = veh.x, veh.k, veh.motor_lag_factors(dt_p)
+    es, ep = est.s, est.p
+    cs, cg = ctrl.c, ctrl.g
+    gps_pos_add, gps_vel_add = gps_pos_err.tolist(), gps_vel_err.tolist()
+    baro_add, head_add = errs.baro_add.tolist(), errs.heading_add.tolist()
     w_hover2 = (airframe.mass_kg * GRAVITY_M_S2 / (4.0 * airframe.motor_constant_n_s2)) or 1.0
-    n_frames = (n_mission - 1) // telem_every + 1
-    n_status = (n_mission - 1) // status_every + 1
-    frames_out = np.zeros((n_frames, N_FRAME_COLUMNS))
-    status_out = np.zeros((n_status, 8))
-    lf = np.zeros(N_LF)
-    lf[L_FS + 2] = -GRAVITY_M_S2 * n_sub
-    lf[L_BARO_ALT] = -start[2]
-    lf[L_MOTORS:L_MOTORS + 4] = ctrl.motors
-    lf[L_STATUS_RESETS] = math.nan
-    li = np.zeros(N_LI, dtype=np.int64)
-    li[I_APPLY_AT] = li[I_BUSY_UNTIL] = -1
-    cfg_i = np.array([n_sub, n_warm, telem_every, status_every, gps_every, baro_every, head_every, vib_motor,
-                      has_scale, has_vib, has_jitter, has_eff, bool(runtimes)], dtype=np.int64)
-    arrays = (
-        veh.x, veh.k, veh.motor_lag_factors(dt_p), est.s, est.p, ctrl.c, ctrl.g, acc_add, gyr_add, scale_1,
-        np.ascontiguousarray(vib_amp, dtype=f64), np.ascontiguousarray(eff, dtype=f64), delay_steps,
-        np.ascontiguousarray(gps_pos_err, dtype=f64), np.ascontiguousarray(gps_vel_err, dtype=f64),
-        np.ascontiguousarray(errs.baro_add, dtype=f64), np.ascontiguousarray(errs.heading_add, dtype=f64),
-        np.ascontiguousarray(ref.pos_ned_m, dtype=f64), np.ascontiguousarray(ref.vel_ned_m_s, dtype=f64),
-        np.ascontiguousarray(ref.acc_ned_m_s2, dtype=f64), np.ascontiguousarray(ref.yaw_rad, dtype=f64),
-        np.ascontiguousarray(wind, dtype=f64), frames_out, status_out,
-    )
-    # one call for the whole flight; in pieces when someone wants progress reports, and frame by
-    # frame with closed-loop attackers (they observe each telemetry frame before the next IMU sample)
+    vib_phase = 0.0
+    frames_rows: list[list[float]] = []
+    status_rows: list[list[float]] = []
+    status_resets = float("nan")
+    baro_alt = -start[2]
+    fsx, fsy, fsz = 0.0, 0.0, -GRAVITY_M_S2 * n_sub
+    wsx = wsy = wsz = 0.0
+    k = 0
     prog_every = max(1, n_ticks // 100)
-    chunk = prog_every if progress is not None else n_ticks
     boot0_ms_us = int(round(cfg.boot_time_s * 1e6))
-    j = 0
-    while j < n_ticks:
-        j_next = int(run_ticks(j, min(n_ticks, j + chunk), cfg_i, dt_c, dt_p, w_hover2, lf, li, *arrays))
-        if runtimes:  # what the closed-loop attackers injected, for the ground truth
-            jf = j_next - 1
-            frame = jf >= n_warm and (jf - n_warm) % telem_every == 0
-            stop = jf if frame else j_next
-            live_mag[j:stop] = sum(rt.magnitude for rt in runtimes)
-            atk_acc[j:stop] += live_acc
-            atk_gyr[j:stop] += live_gyr
-            if frame:
-                nf = int(li[I_N_FRAMES])
-                smp = _frame_sample(frames_out[nf - 1].tolist(), float(t_tick[jf]), boot0_ms_us, tick_us, telem_every,
-                                    nf == 1, status_out[int(li[I_N_STATUS]) - 1, 7], lf[L_STATUS_RESETS])
+    m0 = C_MOTORS
+    for j in range(n_ticks):
+        # -- IMU sample of the last control interval (mean of the physics steps) + errors/attacks
+        aa = acc_add[j]
+        ga = gyr_add[j]
+        fx, fy, fz = fsx / n_sub, fsy / n_sub, fsz / n_sub
+        if has_scale:
+            sc = scale_l[j]
+            fx, fy, fz = fx * sc[0], fy * sc[1], fz * sc[2]
+        gx, gy, gz = wsx / n_sub + ga[0], wsy / n_sub + ga[1], wsz / n_sub + ga[2]
+        ax, ay, az = fx + aa[0], fy + aa[1], fz + aa[2]
+        if has_vib:
+            # rotor imbalance: a force turning with the rotor, sampled by the IMU (aliased)
+            wr = float(vs[X_ROT + vib_motor])
+            vib_phase = (vib_phase + wr * dt_c) % (2.0 * math.pi)
+            va = vib_l[j] * wr * wr / w_hover2
+            ax += va * math.cos(vib_phase)
+            ay += va * math.sin(vib_phase)
+        if runtimes:
+            ax, ay, az = ax + live_acc[0], ay + live_acc[1], az + live_acc[2]
+            gx, gy, gz = gx + live_gyr[0], gy + live_gyr[1], gz + live_gyr[2]
+        predict_kernel(es, ep, gx, gy, gz, ax, ay, az, dt_c)
+        if j % gps_every == 0:
+            g = j // gps_every
+            pe, ve = gps_pos_add[g], gps_vel_add[g]
+            px, py, pz, vx, vy, vz = vs[X_PX:X_VZ + 1].tolist()
+            fuse_gps_state(es, ep, px + pe[0], py + pe[1], pz + pe[2], vx + ve[0], vy + ve[1], vz + ve[2], gps_every * dt_c)
+        if j % baro_every == 0:
+            baro_alt = -float(vs[X_PZ]) + baro_add[j // baro_every]
+            fuse_baro_state(es, ep, baro_alt, baro_every * dt_c)
+        if j % head_every == 0:
+            qw, qx, qy, qz = vs[X_QW:X_QZ + 1].tolist()
+            yaw_true = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            fuse_heading_state(es, ep, yaw_true + head_add[j // head_every], head_every * dt_c)
+        # -- control update (possibly delayed by the timing attack)
+        if apply_at >= 0 and k >= apply_at:  # a delayed output due now reaches the motors first
+            motors = pending
+            apply_at = -1
+        if not has_jitter:
+            update_kernel(cs, cg, es, ref_pos, ref_vel, ref_acc, ref_yaw, j)
+            motors = cs[m0:m0 + 4].tolist()
+        elif k < busy_until:
+            n_skipped += 1
+        else:
+            update_kernel(cs, cg, es, ref_pos, ref_vel, ref_acc, ref_yaw, j)
+            d = delay_steps[j]
+            if d > 0:
+                pending = cs[m0:m0 + 4].tolist()
+                apply_at = k + d
+                busy_until = k + d
+                n_delayed += 1
+            else:
+                motors = cs[m0:m0 + 4].tolist()
+        # -- telemetry frame (50 Hz), after the control update, before the physics step
+        if j >= n_warm and (j - n_warm) % telem_every == 0:
+            flags = flags_of(es, ep)
+            row = [
+                j, *es[S_PX:S_QZ + 1].tolist(), *es[S_WX:S_WZ + 1].tolist(), float(cs[C_THRUST_SP]),
+                *cs[C_RATE_SP:C_Q_SP + 4].tolist(), *motors,
+                *vs[X_PX:X_ROT + 4].tolist(), ax, ay, az, baro_alt, *es[S_BAX:S_BAZ + 1].tolist(),
+                *es[S_BGX:S_BGZ + 1].tolist(), gx, gy, gz, int(es[S_NRESETS]), flags, float(vs[X_VOLTAGE]), float(vs[X_CURRENT]),
+            ]
+            frames_rows.append(row)
+            if (j - n_warm) % status_every == 0:
+                status_rows.append([j, *es[S_RATIO:S_RATIO + len(RATIO_NAMES)].tolist(), flags])
+                status_resets = int(es[S_NRESETS])
+            if runtimes:
+                smp = _frame_sample(row, float(t_tick[j]), boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
+                                    status_rows[-1][7], status_resets)
                 for rt in runtimes:
                     rt.observe(smp)
                 live_acc = [sum(rt.accel_bias[i] for rt in runtimes) for i in range(3)]
                 live_gyr = [sum(rt.gyro_bias[i] for rt in runtimes) for i in range(3)]
-                lf[L_LIVE_ACC:L_LIVE_ACC + 3] = live_acc
-                lf[L_LIVE_GYR:L_LIVE_GYR + 3] = live_gyr
-                live_mag[jf] = sum(rt.magnitude for rt in runtimes)
-                atk_acc[jf] += live_acc
-                atk_gyr[jf] += live_gyr
-        if progress is not None:
-            for jp in range(-(-j // prog_every) * prog_every, j_next, prog_every):
-                progress(jp / n_ticks)
-        j = j_next
+        if runtimes:  # what the closed-loop attackers injected, for the ground truth
+            live_mag[j] = sum(rt.magnitude for rt in runtimes)
+            atk_acc[j] += live_acc
+            atk_gyr[j] += live_gyr
+        # -- physics (a delayed output may reach the motors between two physics steps)
+        if has_eff:
+            vs[X_EFF:X_EFF + 4] = eff_l[j]
+        if apply_at < 0 or apply_at >= k + n_sub:
+            fsx, fsy, fsz, wsx, wsy, wsz = advance_kernel(vs, vk, vlag, *motors, dt_p, wind, k, n_sub)
+        else:
+            m1 = apply_at - k
+            fsx, fsy, fsz, wsx, wsy, wsz = advance_kernel(vs, vk, vlag, *motors, dt_p, wind, k, m1)
+            motors = pending
+            apply_at = -1
+            f2 = advance_kernel(vs, vk, vlag, *motors, dt_p, wind, k + m1, n_sub - m1)
+            fsx, fsy, fsz = fsx + f2[0], fsy + f2[1], fsz + f2[2]
+            wsx, wsy, wsz = wsx + f2[3], wsy + f2[4], wsz + f2[5]
+        k += n_sub
+        if progress is not None and j % prog_every == 0:
+            progress(j / n_ticks)
     if progress is not None:
         progress(1.0)
-    n_delayed, n_skipped = int(li[I_N_DELAYED]), int(li[I_N_SKIPPED])
-    frames_rows = frames_out[: int(li[I_N_FRAMES])]
-    status_rows = status_out[: int(li[I_N_STATUS])]
 
     counters = {"n_delayed_updates": n_delayed, "n_skipped_updates": n_skipped,
                 "estimator_rejected": dict(est.n_rejected), "estimator_resets": est.n_resets}
     if runtimes:
         counters["closed_loop_attackers"] = [rt.summary() for rt in runtimes]
-    return _assemble(cfg, airframe, mission, attacks, seed, frames_rows, status_rows, errs,
+    return _assemble(cfg, airframe, mission, attacks, seed, np.asarray(frames_rows), np.asarray(status_rows), errs,
                      atk_acc, atk_gyr, live_mag if runtimes else None, t_tick, tick_us, n_warm, counters)
-
-
-# The closed loop's own state between calls of ``run_ticks``: floats (``lf``) and integers (``li``).
-L_FS, L_WS = 0, 3  # sums of the specific force (FRD) and body rate over the last control period's physics steps
-L_VIB_PHASE, L_BARO_ALT = 6, 7  # rotor-imbalance phase (rad); last barometer altitude (m)
-L_MOTORS, L_PENDING = 8, 12  # motor outputs applied now; delayed outputs waiting (timing attack)
-L_LIVE_ACC, L_LIVE_GYR = 16, 19  # closed-loop attackers' IMU bias (FRD)
-L_STATUS_RESETS = 22  # estimator reset count at the last ESTIMATOR_STATUS
-N_LF = 23
-I_K, I_APPLY_AT, I_BUSY_UNTIL, I_N_DELAYED, I_N_SKIPPED, I_N_FRAMES, I_N_STATUS = range(7)
-N_LI = 7
-(CFG_N_SUB, CFG_N_WARM, CFG_TELEM_EVERY, CFG_STATUS_EVERY, CFG_GPS_EVERY, CFG_BARO_EVERY, CFG_HEAD_EVERY, CFG_VIB_MOTOR,
- CFG_HAS_SCALE, CFG_HAS_VIB, CFG_HAS_JITTER, CFG_HAS_EFF, CFG_HAS_RUNTIMES) = range(13)
-N_FRAME_COLUMNS = 60
-"""Columns of a telemetry frame row (``run_ticks``; ``_assemble`` reads them by position)."""
-
-
-@kernel
-def run_ticks(j0, j1, cfg_i, dt_c, dt_p, w_hover2, lf, li, vx, vk, vlag, es, ep, cs, cg, acc_add, gyr_add, scale, vib,
-              eff, delay_steps, gps_pos_add, gps_vel_add, baro_add, head_add, ref_pos, ref_vel, ref_acc, ref_yaw, wind,
-              frames, status):
-    """Control ticks ``j0 .. j1 - 1`` of the closed loop (compiled; see the module docstring for one tick).
-
-    Updates the vehicle ``vx``, estimator ``es``, controller ``cs`` and loop state ``lf``/``li`` in
-    place and appends telemetry frames to ``frames`` and ESTIMATOR_STATUS rows to ``status``
-    (counts in ``li``).  With closed-loop attackers (``cfg_i[CFG_HAS_RUNTIMES]``) it returns after
-    the first tick that records a frame, so that they observe it before the next IMU sample.
-    Returns the next tick to run.
-    """
-    n_sub, n_warm, telem_every, status_every = cfg_i[CFG_N_SUB], cfg_i[CFG_N_WARM], cfg_i[CFG_TELEM_EVERY], cfg_i[CFG_STATUS_EVERY]
-    gps_every, baro_every, head_every, vib_motor = cfg_i[CFG_GPS_EVERY], cfg_i[CFG_BARO_EVERY], cfg_i[CFG_HEAD_EVERY], cfg_i[CFG_VIB_MOTOR]
-    has_scale, has_vib, has_jitter = cfg_i[CFG_HAS_SCALE] != 0, cfg_i[CFG_HAS_VIB] != 0, cfg_i[CFG_HAS_JITTER] != 0
-    has_eff, has_rt = cfg_i[CFG_HAS_EFF] != 0, cfg_i[CFG_HAS_RUNTIMES] != 0
-    for j in range(j0, j1):
-        # -- IMU sample of the last control interval (mean of the physics steps) + errors/attacks
-        fx, fy, fz = lf[L_FS] / n_sub, lf[L_FS + 1] / n_sub, lf[L_FS + 2] / n_sub
-        if has_scale:
-            fx, fy, fz = fx * scale[j, 0], fy * scale[j, 1], fz * scale[j, 2]
-        gx, gy, gz = lf[L_WS] / n_sub + gyr_add[j, 0], lf[L_WS + 1] / n_sub + gyr_add[j, 1], lf[L_WS + 2] / n_sub + gyr_add[j, 2]
-        ax, ay, az = fx + acc_add[j, 0], fy + acc_add[j, 1], fz + acc_add[j, 2]
-        if has_vib:
-            # rotor imbalance: a force turning with the rotor, sampled by the IMU (aliased)
-            wr = vx[X_ROT + vib_motor]
-            lf[L_VIB_PHASE] = (lf[L_VIB_PHASE] + wr * dt_c) % (2.0 * math.pi)
-            va = vib[j] * wr * wr / w_hover2
-            ax += va * math.cos(lf[L_VIB_PHASE])
-            ay += va * math.sin(lf[L_VIB_PHASE])
-        if has_rt:
-            ax, ay, az = ax + lf[L_LIVE_ACC], ay + lf[L_LIVE_ACC + 1], az + lf[L_LIVE_ACC + 2]
-            gx, gy, gz = gx + lf[L_LIVE_GYR], gy + lf[L_LIVE_GYR + 1], gz + lf[L_LIVE_GYR + 2]
-        predict_kernel(es, ep, gx, gy, gz, ax, ay, az, dt_c)
-        if j % gps_every == 0:
-            g = j // gps_every
-            fuse_gps_kernel(es, ep, vx[X_PX] + gps_pos_add[g, 0], vx[X_PY] + gps_pos_add[g, 1], vx[X_PZ] + gps_pos_add[g, 2],
-                            vx[X_VX] + gps_vel_add[g, 0], vx[X_VY] + gps_vel_add[g, 1], vx[X_VZ] + gps_vel_add[g, 2],
-                            gps_every * dt_c)
-        if j % baro_every == 0:
-            lf[L_BARO_ALT] = -vx[X_PZ] + baro_add[j // baro_every]
-            fuse_baro_kernel(es, ep, lf[L_BARO_ALT], baro_every * dt_c)
-        if j % head_every == 0:
-            qw, qx, qy, qz = vx[X_QW], vx[X_QX], vx[X_QY], vx[X_QZ]
-            yaw_true = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-            fuse_heading_kernel(es, ep, yaw_true + head_add[j // head_every], head_every * dt_c)
-        # -- control update (possibly delayed by the timing attack)
-        k = li[I_K]
-        if li[I_APPLY_AT] >= 0 and k >= li[I_APPLY_AT]:  # a delayed output due now reaches the motors first
-            for i in range(4):
-                lf[L_MOTORS + i] = lf[L_PENDING + i]
-            li[I_APPLY_AT] = -1
-        if not has_jitter:
-            update_kernel(cs, cg, es, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
-            for i in range(4):
-                lf[L_MOTORS + i] = cs[C_MOTORS + i]
-        elif k < li[I_BUSY_UNTIL]:
-            li[I_N_SKIPPED] += 1
-        else:
-            update_kernel(cs, cg, es, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
-            d = delay_steps[j]
-            if d > 0:
-                for i in range(4):
-                    lf[L_PENDING + i] = cs[C_MOTORS + i]
-                li[I_APPLY_AT] = k + d
-                li[I_BUSY_UNTIL] = k + d
-                li[I_N_DELAYED] += 1
-            else:
-                for i in range(4):
-                    lf[L_MOTORS + i] = cs[C_MOTORS + i]
-        # -- telemetry frame (50 Hz), after the control update, before the physics step
-        frame = j >= n_warm and (j - n_warm) % telem_every == 0
-        if frame:
-            r = frames[li[I_N_FRAMES]]
-            li[I_N_FRAMES] += 1
-            r[0] = j
-            for i in range(6):  # position, velocity
-                r[1 + i] = es[S_PX + i]
-            for i in range(4):
-                r[7 + i] = es[S_QW + i]
-            for i in range(3):
-                r[11 + i] = es[S_WX + i]
-            r[14] = cs[C_THRUST_SP]
-            for i in range(3):
-                r[15 + i] = cs[C_RATE_SP + i]
-            for i in range(4):
-                r[18 + i] = cs[C_Q_SP + i]
-            for i in range(4):
-                r[22 + i] = lf[L_MOTORS + i]
-            for i in range(17):  # position, velocity, attitude, body rate, rotor speeds
-                r[26 + i] = vx[X_PX + i]
-            r[43], r[44], r[45], r[46] = ax, ay, az, lf[L_BARO_ALT]
-            for i in range(3):
-                r[47 + i] = es[S_BAX + i]
-            for i in range(3):
-                r[50 + i] = es[S_BGX + i]
-            r[53], r[54], r[55] = gx, gy, gz
-            flags = flags_kernel(es, ep)
-            r[56], r[57], r[58], r[59] = es[S_NRESETS], flags, vx[X_VOLTAGE], vx[X_CURRENT]
-            if (j - n_warm) % status_every == 0:
-                st = status[li[I_N_STATUS]]
-                li[I_N_STATUS] += 1
-                st[0] = j
-                for i in range(6):
-                    st[1 + i] = es[S_RATIO + i]
-                st[7] = flags
-                lf[L_STATUS_RESETS] = es[S_NRESETS]
-        # -- physics (a delayed output may reach the motors between two physics steps)
-        if has_eff:
-            for i in range(4):
-                vx[X_EFF + i] = eff[j][0 + i]
-        # one call site of the physics step (each call site of a kernel is compiled anew), in two
-        # pieces when a delayed output arrives between two physics steps
-        k_step, n_left = k, n_sub
-        while True:
-            apply_at = li[I_APPLY_AT]
-            n_run = apply_at - k_step if k_step < apply_at < k_step + n_left else n_left
-            f0, f1, f2, f3, f4, f5 = advance_kernel(vx, vk, vlag, lf[L_MOTORS], lf[L_MOTORS + 1], lf[L_MOTORS + 2],
-                                                    lf[L_MOTORS + 3], dt_p, wind, k_step, n_run)
-            if k_step == k:
-                sfx, sfy, sfz, swx, swy, swz = f0, f1, f2, f3, f4, f5
-            else:
-                sfx, sfy, sfz, swx, swy, swz = sfx + f0, sfy + f1, sfz + f2, swx + f3, swy + f4, swz + f5
-            k_step += n_run
-            n_left -= n_run
-            if n_left == 0:
-                break
-            for i in range(4):  # the delayed output reaches the motors
-                lf[L_MOTORS + i] = lf[L_PENDING + i]
-            li[I_APPLY_AT] = -1
-        lf[L_FS], lf[L_FS + 1], lf[L_FS + 2], lf[L_WS], lf[L_WS + 1], lf[L_WS + 2] = sfx, sfy, sfz, swx, swy, swz
-        li[I_K] = k + n_sub
-        if has_rt and frame:
-            return j + 1
-    return j1
 
 
 def _frame_sample(row: list[float], t_s: float, boot0_us: int, tick_us: int, telem_every: int, first: bool,

@@ -25,4 +25,4 @@ F = TypeVar("F", bound=Callable)
 
 def kernel(fn: F) -> F:
     """Compile ``fn`` with numba (nopython mode, cached on disk, no fast-math)."""
-    return njit(cache=True, error_model="numpy")(fn)
+    return njit(cache=True)(fn)
