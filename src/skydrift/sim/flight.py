@@ -11,6 +11,10 @@ The flight starts airborne in trimmed hover at the first point of the mission, w
 estimator aligned (biases known as after a ground alignment), and runs ``warmup_s``
 before the mission and the telemetry start (``t_s = 0``).  Time is counted in integer
 microseconds so that files are identical for identical seeds.
+
+The loop runs in the interpreter and calls, per cycle, the compiled estimator propagation,
+controller and physics steps (``skydrift.sim.jit``) on the state arrays of the vehicle,
+estimator and controller objects; schedules are read from Python lists.
 """
 
 from __future__ import annotations

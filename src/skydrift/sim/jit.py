@@ -1,17 +1,22 @@
 """Compilation of the simulator's per-step kernels to machine code (numba).
 
-The vehicle, estimator and controller steps and the closed loop that chains them are plain
-Python functions on float64 arrays; ``kernel`` compiles each one with numba the first time it
-is called and keeps the machine code in numba's on-disk cache (``cache=True``: the next
-process loads it instead of compiling).  There is one implementation: with the environment
-variable ``NUMBA_DISABLE_JIT=1`` numba hands back the function unchanged, and the same code
-runs in the interpreter (slowly, but with the same results).
+What runs every physics step or control cycle (``vehicle.advance_kernel``,
+``estimator.predict_kernel``, ``controller.update_kernel`` with its mixer) is written as plain
+Python functions on float64 state arrays; ``kernel`` compiles each one with numba the first
+time it is called and keeps the machine code in numba's on-disk cache (``cache=True``: later
+processes load it instead of compiling).  The closed loop that chains them and the 10-50 Hz
+estimator corrections stay in the interpreter: compiled as well, a flight ran about 4x faster
+again, but the first compile on a new machine took about 10 s of CPU instead of about 4.5 s,
+more than ``skydrift demo``'s first run can spend (docs/simulator.md, "Speed").  There is one
+implementation: with the
+environment variable ``NUMBA_DISABLE_JIT=1`` numba hands back the functions unchanged, and the
+same code runs in the interpreter (slower, with the same results).
 
 No ``fastmath``: LLVM then neither reorders nor fuses the floating-point operations, so a
 kernel computes bit for bit what the interpreter computes for the same expression
-(``+ - * /`` and ``sqrt`` are correctly rounded either way; ``sin``, ``cos``, ``exp``,
-``atan2`` and ``pow`` are the C library's in both).  Division by zero raises
-``ZeroDivisionError`` as in Python (numba's default ``error_model="python"``).
+(``+ - * /`` and ``sqrt`` are correctly rounded either way; ``sin``, ``cos``, ``exp`` and
+``pow`` are the C library's in both; ``tests/unit/sim/test_sim_jit.py`` checks it).
+Division by zero raises ``ZeroDivisionError`` as in Python (numba's default ``error_model``).
 """
 
 from __future__ import annotations
