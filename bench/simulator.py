@@ -6,7 +6,8 @@ prints the real-time factor = simulated seconds / wall seconds.  Run: ``python b
 It also prints ``cpu_realtime_factor``, the same over the process's CPU time: on a machine
 shared with other jobs the wall figure falls with the load, the CPU figure much less.
 Run 0 includes loading the simulator's compiled steps from numba's cache (about 0.3 s of CPU;
-on a machine that never ran them, compiling them, about 4.5 s): the median leaves it out.
+on a machine that never ran them, compiling them, about 4.5 s); the figure reported is the median
+of the three runs.
 """
 
 from __future__ import annotations
