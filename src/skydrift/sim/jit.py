@@ -21,13 +21,30 @@ Division by zero raises ``ZeroDivisionError`` as in Python (numba's default ``er
 
 from __future__ import annotations
 
+import logging
 from typing import Callable, TypeVar
 
 from numba import njit
 
 F = TypeVar("F", bound=Callable)
 
+_log = logging.getLogger(__name__)
+_warned_no_cache = False
+
 
 def kernel(fn: F) -> F:
-    """Compile ``fn`` with numba (nopython mode, cached on disk, no fast-math)."""
-    return njit(cache=True)(fn)
+    """Compile ``fn`` with numba (nopython mode, cached on disk, no fast-math).
+
+    Where numba finds no writable cache directory (the package's ``__pycache__``,
+    ``NUMBA_CACHE_DIR`` or the user cache directory), the kernel is compiled in every process
+    instead, and a warning says so once.
+    """
+    global _warned_no_cache
+    try:
+        return njit(cache=True)(fn)
+    except RuntimeError as exc:  # numba: "cannot cache function ...: no locator available"
+        if not _warned_no_cache:
+            _warned_no_cache = True
+            _log.warning("skydrift.sim: no writable numba cache directory (%s); the simulator's steps are "
+                         "compiled anew in each process (set NUMBA_CACHE_DIR to a writable directory)", exc)
+        return njit(fn)

@@ -59,3 +59,22 @@ def test_estimator_and_controller_compiled_equal_interpreted():
     for _ in range(200):  # the mixer's saturated branches too
         args = (rng.uniform(0, 1.2), *rng.normal(0, 3, 2), rng.normal(0, 1))
         assert mix_kernel(ctrl.g, *args) == mix_kernel.py_func(ctrl.g, *args)
+
+
+@compiled
+def test_without_a_writable_cache_directory_kernels_still_compile(monkeypatch, caplog):
+    from numba.core import caching
+
+    from skydrift.sim import jit
+
+    monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [])  # as on a read-only install without a home
+    monkeypatch.setattr(jit, "_warned_no_cache", False)
+
+    def twice(x):
+        return 2.0 * x
+
+    with caplog.at_level("WARNING", logger="skydrift.sim.jit"):
+        k = jit.kernel(twice)
+        jit.kernel(twice)
+    assert k(1.5) == 3.0 and hasattr(k, "py_func")
+    assert sum("no writable numba cache directory" in r.getMessage() for r in caplog.records) == 1
