@@ -11,12 +11,14 @@ The flight starts airborne in trimmed hover at the first point of the mission, w
 estimator aligned (biases known as after a ground alignment), and runs ``warmup_s``
 before the mission and the telemetry start (``t_s = 0``).  Time is counted in integer
 microseconds so that files are identical for identical seeds.
+
+The loop runs in the interpreter and calls, per cycle, the compiled estimator propagation,
+controller and physics steps (``skydrift.sim.jit``) on the state arrays of the vehicle,
+estimator and controller objects; schedules are read from Python lists.
 """
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import json
 import math
 from dataclasses import dataclass, field, replace
@@ -31,12 +33,17 @@ from ..attacks import as_attack_list
 from ..frames import GRAVITY_M_S2
 from ..samples import SampleArrays
 from ..samples import Sample
-from .controller import CascadeController, ControllerParams
-from .estimator import RATIO_NAMES, ComplementaryEstimator, EstimatorParams
+from .controller import C_MOTORS, C_Q_SP, C_RATE_SP, C_THRUST_SP, CascadeController, ControllerParams, update_kernel
+from .estimator import (
+    RATIO_NAMES, S_BAX, S_BAZ, S_BGX, S_BGZ, S_NRESETS, S_PX, S_QZ, S_RATIO, S_WX, S_WZ, ComplementaryEstimator,
+    EstimatorParams, flags_of, fuse_baro_state, fuse_gps_state, fuse_heading_state, predict_kernel,
+)
 from .mavlink_out import SCALED_IMU_ACCEL_M_S2, SCALED_IMU_GYRO_RAD_S, MavlinkFrames, iter_packets, scaled_imu_counts, write_tlog
 from .missions import Mission
 from .sensors import SensorErrors, SensorParams
-from .vehicle import PRESETS, Quadrotor, VehicleParams
+from .vehicle import (
+    PRESETS, X_CURRENT, X_EFF, X_PX, X_PZ, X_QW, X_QZ, X_ROT, X_VOLTAGE, X_VZ, Quadrotor, VehicleParams, advance_kernel,
+)
 from .wind import WindModel
 
 FORMAT_VERSION = 1
@@ -253,25 +260,6 @@ def write_truth_csv(flight: SimulatedFlight, path: str | Path) -> None:
         path.write_bytes(raw)
 
 
-@contextlib.contextmanager
-def _no_cyclic_gc() -> Iterator[None]:
-    """Pause the cyclic garbage collector (restored afterwards, also on error).
-
-    The control loop allocates only short-lived floats and small tuples, which reference
-    counting frees; but each allocation counts towards the collector's thresholds, and its
-    passes over the flight's long per-step lists (wind, sensor errors, reference) cost about
-    a tenth of a simulation.  A cycle made meanwhile (none is known) is collected once the
-    collector runs again.
-    """
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
-
-
 def _rng_streams(seed: int | np.random.Generator) -> dict[str, np.random.Generator]:
     """Independent generators per part, so an attack never changes the sensor noise of a seed."""
     if isinstance(seed, np.random.Generator):
@@ -339,8 +327,6 @@ def simulate(
     t_tick = (np.arange(n_ticks) - n_warm) * dt_c  # mission time of each control tick
 
     ref = mission.reference(t_tick)
-    ref_pos, ref_vel, ref_acc = ref.pos_ned_m.tolist(), ref.vel_ned_m_s.tolist(), ref.acc_ned_m_s2.tolist()
-    ref_yaw = ref.yaw_rad.tolist()
 
     sp = cfg.sensors
     errs = SensorErrors.draw(
@@ -348,9 +334,8 @@ def simulate(
         n_ticks // baro_every + 1, baro_every * dt_c, n_ticks // head_every + 1,
     )
     wind = cfg.wind.sample(n_ticks * n_sub, dt_p, rngs["wind"])
-    wind_l = wind.tolist()
 
-    # attacks and faults: every schedule drawn before the loop, as lists for the per-step code
+    # attacks and faults: every schedule drawn before the loop, as arrays for the compiled loop
     atk_acc = np.zeros((n_ticks, 3))
     atk_gyr = np.zeros((n_ticks, 3))
     scale = np.zeros((n_ticks, 3))
@@ -385,9 +370,11 @@ def simulate(
             has_jitter = True
         if (x := a.runtime()) is not None:
             runtimes.append(x)
+    f64 = np.float64
+    # per-step lists only for the schedules the loop reads (a list of a whole flight is not free);
+    # Python lists, because the loop runs in the interpreter and indexes them every step
     acc_add = (errs.imu_accel_add + atk_acc).tolist()
     gyr_add = (errs.imu_gyro_add + atk_gyr).tolist()
-    # per-step lists only for the schedules the loop reads (a list of a whole flight is not free)
     scale_l = (1.0 + scale).tolist() if has_scale else []
     eff_l = eff.tolist() if has_eff else []
     vib_l = vib_amp.tolist() if has_vib else []
@@ -395,6 +382,10 @@ def simulate(
     live_acc = [0.0, 0.0, 0.0]  # closed-loop attackers' bias, updated at each telemetry frame
     live_gyr = [0.0, 0.0, 0.0]
     live_mag = np.zeros(n_ticks)
+    # arrays for the compiled steps (one dtype and layout: one compiled version each)
+    ref_pos, ref_vel, ref_acc = (np.ascontiguousarray(a, dtype=f64) for a in (ref.pos_ned_m, ref.vel_ned_m_s, ref.acc_ned_m_s2))
+    ref_yaw = np.ascontiguousarray(ref.yaw_rad, dtype=f64)
+    wind = np.ascontiguousarray(wind, dtype=f64)
 
     # the airframe of this seed (the controller keeps the nominal one), in hover at the start point,
     # controller trimmed as after a converged hover, estimator aligned
@@ -406,15 +397,20 @@ def simulate(
         pos_ned_m=start, q_nb=(veh.qw, veh.qx, veh.qy, veh.qz),
         gyro_bias_frd_rad_s=tuple(errs.gyro_bias_frd_rad_s[0]), accel_bias_frd_m_s2=tuple(errs.accel_bias_frd_m_s2[0]),
     )
+    est.set_imu_period(dt_c)
     ctrl = CascadeController(cfg.controller, cfg.vehicle, dt_s=dt_c)
     ctrl.trim(veh.hover_outputs())
-    motors = list(ctrl.motors)
+    motors = ctrl.motors
     pending = None
     apply_at = -1
     busy_until = -1
     n_delayed = 0
     n_skipped = 0
 
+    # the state arrays the steps update in place (vehicle, estimator, controller)
+    vs, vk, vlag = veh.x, veh.k, veh.motor_lag_factors(dt_p)
+    es, ep = est.s, est.p
+    cs, cg = ctrl.c, ctrl.g
     gps_pos_add, gps_vel_add = gps_pos_err.tolist(), gps_vel_err.tolist()
     baro_add, head_add = errs.baro_add.tolist(), errs.heading_add.tolist()
     w_hover2 = (airframe.mass_kg * GRAVITY_M_S2 / (4.0 * airframe.motor_constant_n_s2)) or 1.0
@@ -426,106 +422,101 @@ def simulate(
     fsx, fsy, fsz = 0.0, 0.0, -GRAVITY_M_S2 * n_sub
     wsx = wsy = wsz = 0.0
     k = 0
-    advance = veh.advance
-    predict = est.predict
-    update = ctrl.update
     prog_every = max(1, n_ticks // 100)
     boot0_ms_us = int(round(cfg.boot_time_s * 1e6))
-    with _no_cyclic_gc():  # the loop makes only short-lived objects; see _no_cyclic_gc
-        for j in range(n_ticks):
-            # -- IMU sample of the last control interval (mean of the physics steps) + errors/attacks
-            aa = acc_add[j]
-            ga = gyr_add[j]
-            fx, fy, fz = fsx / n_sub, fsy / n_sub, fsz / n_sub
-            if has_scale:
-                sc = scale_l[j]
-                fx, fy, fz = fx * sc[0], fy * sc[1], fz * sc[2]
-            gx, gy, gz = wsx / n_sub + ga[0], wsy / n_sub + ga[1], wsz / n_sub + ga[2]
-            ax, ay, az = fx + aa[0], fy + aa[1], fz + aa[2]
-            if has_vib:
-                # rotor imbalance: a force turning with the rotor, sampled by the IMU (aliased)
-                wr = veh.rot[vib_motor]
-                vib_phase = (vib_phase + wr * dt_c) % (2.0 * math.pi)
-                va = vib_l[j] * wr * wr / w_hover2
-                ax += va * math.cos(vib_phase)
-                ay += va * math.sin(vib_phase)
+    m0 = C_MOTORS
+    for j in range(n_ticks):
+        # -- IMU sample of the last control interval (mean of the physics steps) + errors/attacks
+        aa = acc_add[j]
+        ga = gyr_add[j]
+        fx, fy, fz = fsx / n_sub, fsy / n_sub, fsz / n_sub
+        if has_scale:
+            sc = scale_l[j]
+            fx, fy, fz = fx * sc[0], fy * sc[1], fz * sc[2]
+        gx, gy, gz = wsx / n_sub + ga[0], wsy / n_sub + ga[1], wsz / n_sub + ga[2]
+        ax, ay, az = fx + aa[0], fy + aa[1], fz + aa[2]
+        if has_vib:
+            # rotor imbalance: a force turning with the rotor, sampled by the IMU (aliased)
+            wr = float(vs[X_ROT + vib_motor])
+            vib_phase = (vib_phase + wr * dt_c) % (2.0 * math.pi)
+            va = vib_l[j] * wr * wr / w_hover2
+            ax += va * math.cos(vib_phase)
+            ay += va * math.sin(vib_phase)
+        if runtimes:
+            ax, ay, az = ax + live_acc[0], ay + live_acc[1], az + live_acc[2]
+            gx, gy, gz = gx + live_gyr[0], gy + live_gyr[1], gz + live_gyr[2]
+        predict_kernel(es, ep, gx, gy, gz, ax, ay, az, dt_c)
+        if j % gps_every == 0:
+            g = j // gps_every
+            pe, ve = gps_pos_add[g], gps_vel_add[g]
+            px, py, pz, vx, vy, vz = vs[X_PX:X_VZ + 1].tolist()
+            fuse_gps_state(es, ep, px + pe[0], py + pe[1], pz + pe[2], vx + ve[0], vy + ve[1], vz + ve[2], gps_every * dt_c)
+        if j % baro_every == 0:
+            baro_alt = -float(vs[X_PZ]) + baro_add[j // baro_every]
+            fuse_baro_state(es, ep, baro_alt, baro_every * dt_c)
+        if j % head_every == 0:
+            qw, qx, qy, qz = vs[X_QW:X_QZ + 1].tolist()
+            yaw_true = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            fuse_heading_state(es, ep, yaw_true + head_add[j // head_every], head_every * dt_c)
+        # -- control update (possibly delayed by the timing attack)
+        if apply_at >= 0 and k >= apply_at:  # a delayed output due now reaches the motors first
+            motors = pending
+            apply_at = -1
+        if not has_jitter:
+            update_kernel(cs, cg, es, ref_pos, ref_vel, ref_acc, ref_yaw, j)
+            motors = cs[m0:m0 + 4].tolist()
+        elif k < busy_until:
+            n_skipped += 1
+        else:
+            update_kernel(cs, cg, es, ref_pos, ref_vel, ref_acc, ref_yaw, j)
+            d = delay_steps[j]
+            if d > 0:
+                pending = cs[m0:m0 + 4].tolist()
+                apply_at = k + d
+                busy_until = k + d
+                n_delayed += 1
+            else:
+                motors = cs[m0:m0 + 4].tolist()
+        # -- telemetry frame (50 Hz), after the control update, before the physics step
+        if j >= n_warm and (j - n_warm) % telem_every == 0:
+            flags = flags_of(es, ep)
+            row = [
+                j, *es[S_PX:S_QZ + 1].tolist(), *es[S_WX:S_WZ + 1].tolist(), float(cs[C_THRUST_SP]),
+                *cs[C_RATE_SP:C_Q_SP + 4].tolist(), *motors,
+                *vs[X_PX:X_ROT + 4].tolist(), ax, ay, az, baro_alt, *es[S_BAX:S_BAZ + 1].tolist(),
+                *es[S_BGX:S_BGZ + 1].tolist(), gx, gy, gz, int(es[S_NRESETS]), flags, float(vs[X_VOLTAGE]), float(vs[X_CURRENT]),
+            ]
+            frames_rows.append(row)
+            if (j - n_warm) % status_every == 0:
+                status_rows.append([j, *es[S_RATIO:S_RATIO + len(RATIO_NAMES)].tolist(), flags])
+                status_resets = int(es[S_NRESETS])
             if runtimes:
-                ax, ay, az = ax + live_acc[0], ay + live_acc[1], az + live_acc[2]
-                gx, gy, gz = gx + live_gyr[0], gy + live_gyr[1], gz + live_gyr[2]
-            predict((gx, gy, gz), (ax, ay, az), dt_c)
-            if j % gps_every == 0:
-                g = j // gps_every
-                pe, ve = gps_pos_add[g], gps_vel_add[g]
-                est.fuse_gps((veh.px + pe[0], veh.py + pe[1], veh.pz + pe[2]),
-                             (veh.vx + ve[0], veh.vy + ve[1], veh.vz + ve[2]), gps_every * dt_c)
-            if j % baro_every == 0:
-                baro_alt = -veh.pz + baro_add[j // baro_every]
-                est.fuse_baro(baro_alt, baro_every * dt_c)
-            if j % head_every == 0:
-                yaw_true = math.atan2(2 * (veh.qw * veh.qz + veh.qx * veh.qy), 1 - 2 * (veh.qy * veh.qy + veh.qz * veh.qz))
-                est.fuse_heading(yaw_true + head_add[j // head_every], head_every * dt_c)
-            # -- control update (possibly delayed by the timing attack)
-            if apply_at >= 0 and k >= apply_at:  # a delayed output due now reaches the motors first
-                motors = pending
-                apply_at = -1
-            if not has_jitter:
-                update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
-                motors = ctrl.motors
-            elif k < busy_until:
-                n_skipped += 1
-            else:
-                update(est, ref_pos[j], ref_vel[j], ref_acc[j], ref_yaw[j])
-                d = delay_steps[j]
-                if d > 0:
-                    pending = ctrl.motors
-                    apply_at = k + d
-                    busy_until = k + d
-                    n_delayed += 1
-                else:
-                    motors = ctrl.motors
-            # -- telemetry frame (50 Hz), after the control update, before the physics step
-            if j >= n_warm and (j - n_warm) % telem_every == 0:
-                row = [
-                    j, est.px, est.py, est.pz, est.vx, est.vy, est.vz, est.qw, est.qx, est.qy, est.qz,
-                    est.wx, est.wy, est.wz, ctrl.thrust_sp, *ctrl.rate_sp, *ctrl.q_sp, *motors,
-                    veh.px, veh.py, veh.pz, veh.vx, veh.vy, veh.vz, veh.qw, veh.qx, veh.qy, veh.qz,
-                    veh.wx, veh.wy, veh.wz, *veh.rot, ax, ay, az, baro_alt,
-                    est.bax, est.bay, est.baz, est.bgx, est.bgy, est.bgz, gx, gy, gz,
-                    est.reset_count, est.flags, veh.voltage_v, veh.current_a,
-                ]
-                frames_rows.append(row)
-                if (j - n_warm) % status_every == 0:
-                    r = est.ratios
-                    status_rows.append([j, r["vel_ratio"], r["pos_horiz_ratio"], r["pos_vert_ratio"], r["mag_ratio"],
-                                        r["hagl_ratio"], r["tas_ratio"], est.flags])
-                    status_resets = est.reset_count
-                if runtimes:
-                    smp = _frame_sample(row, float(t_tick[j]), boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
-                                        status_rows[-1][7], status_resets)
-                    for rt in runtimes:
-                        rt.observe(smp)
-                    live_acc = [sum(rt.accel_bias[i] for rt in runtimes) for i in range(3)]
-                    live_gyr = [sum(rt.gyro_bias[i] for rt in runtimes) for i in range(3)]
-            if runtimes:  # what the closed-loop attackers injected, for the ground truth
-                live_mag[j] = sum(rt.magnitude for rt in runtimes)
-                atk_acc[j] += live_acc
-                atk_gyr[j] += live_gyr
-            # -- physics (a delayed output may reach the motors between two physics steps)
-            if has_eff:
-                veh.efficiency = eff_l[j]
-            if apply_at < 0 or apply_at >= k + n_sub:
-                fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, n_sub)
-            else:
-                m1 = apply_at - k
-                fsx, fsy, fsz, wsx, wsy, wsz = advance(motors, dt_p, wind_l, k, m1)
-                motors = pending
-                apply_at = -1
-                f2 = advance(motors, dt_p, wind_l, k + m1, n_sub - m1)
-                fsx, fsy, fsz = fsx + f2[0], fsy + f2[1], fsz + f2[2]
-                wsx, wsy, wsz = wsx + f2[3], wsy + f2[4], wsz + f2[5]
-            k += n_sub
-            if progress is not None and j % prog_every == 0:
-                progress(j / n_ticks)
+                smp = _frame_sample(row, float(t_tick[j]), boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
+                                    status_rows[-1][7], status_resets)
+                for rt in runtimes:
+                    rt.observe(smp)
+                live_acc = [sum(rt.accel_bias[i] for rt in runtimes) for i in range(3)]
+                live_gyr = [sum(rt.gyro_bias[i] for rt in runtimes) for i in range(3)]
+        if runtimes:  # what the closed-loop attackers injected, for the ground truth
+            live_mag[j] = sum(rt.magnitude for rt in runtimes)
+            atk_acc[j] += live_acc
+            atk_gyr[j] += live_gyr
+        # -- physics (a delayed output may reach the motors between two physics steps)
+        if has_eff:
+            vs[X_EFF:X_EFF + 4] = eff_l[j]
+        if apply_at < 0 or apply_at >= k + n_sub:
+            fsx, fsy, fsz, wsx, wsy, wsz = advance_kernel(vs, vk, vlag, *motors, dt_p, wind, k, n_sub)
+        else:
+            m1 = apply_at - k
+            fsx, fsy, fsz, wsx, wsy, wsz = advance_kernel(vs, vk, vlag, *motors, dt_p, wind, k, m1)
+            motors = pending
+            apply_at = -1
+            f2 = advance_kernel(vs, vk, vlag, *motors, dt_p, wind, k + m1, n_sub - m1)
+            fsx, fsy, fsz = fsx + f2[0], fsy + f2[1], fsz + f2[2]
+            wsx, wsy, wsz = wsx + f2[3], wsy + f2[4], wsz + f2[5]
+        k += n_sub
+        if progress is not None and j % prog_every == 0:
+            progress(j / n_ticks)
     if progress is not None:
         progress(1.0)
 
