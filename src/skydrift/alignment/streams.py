@@ -14,7 +14,7 @@ one table.
 
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Callable, Iterable
 
 from ..telemetry.link import message_id
 
@@ -53,13 +53,15 @@ def feed_types(present: Iterable[str]) -> list[str]:
 class FeedFilter:
     """Streaming form of ``feed_types``: ``accept(mtype)`` once per message, in arrival order."""
 
-    __slots__ = ("_seen", "refused_ids")
+    __slots__ = ("_seen", "refused_ids", "on_refused")
 
-    def __init__(self) -> None:
+    def __init__(self, on_refused: Callable[[frozenset[int]], None] | None = None) -> None:
         self._seen: set[str] = set()
         #: message ids ``accept`` refuses from now on (fallbacks whose primary came): a decoder
         #: may leave them undecoded
         self.refused_ids: frozenset[int] = frozenset()
+        #: called with the new ``refused_ids`` whenever they grow (at most once per primary)
+        self.on_refused = on_refused
 
     def accept(self, mtype: str) -> bool:
         """True when a message of this type is fed to the aligner."""
@@ -67,6 +69,8 @@ class FeedFilter:
             if mtype not in self._seen:
                 self._seen.add(mtype)
                 self.refused_ids = self.refused_ids | _REFUSED_ONCE[mtype]
+                if self.on_refused is not None:
+                    self.on_refused(self.refused_ids)
             return True
         primary = FALLBACKS.get(mtype)
         return primary is None or primary not in self._seen

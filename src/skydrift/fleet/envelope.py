@@ -1,32 +1,36 @@
 """The frame batch that travels from ingest to worker (msgpack), and its decoding.
 
-One batch holds one vehicle's frames of one flush interval (``skydrift ingest --batch-ms``).
-Each record is the frames of one vehicle from one datagram (or stream read), exactly as
-received (CRC and signature already checked by the ingest), with
+One batch holds the frames of one flush interval (``skydrift ingest --batch-ms``) of every
+vehicle of one shard that sent something (one broker message per shard and flush, not one
+per vehicle: the broker, the ingest's publishing and the worker's delivery cost per message,
+and at 20 ms per flush a vehicle's frames alone are a few hundred bytes).  Each record is the
+frames of one vehicle from one datagram (or stream read), exactly as received, with
 
+* ``sysid``: the vehicle (every frame of the record has this system id in its header; the
+  worker checks it, and scores a record only if the vehicle belongs to the batch's shard);
 * ``t_arrival_us``: arrival time at the ingest (µs, UNIX; kernel receive time for UDP),
   the time the monitor uses for latency and link loss;
 * ``t_vehicle_us``: the vehicle clock of the record's last timestamped frame (µs since
   boot: ``time_boot_ms`` or ``time_usec`` of the message; -1 when none carries one);
 * the sender (index into the batch's source labels: ``host:port`` or the endpoint).
 
-The batch also carries ``origin_unix_s``, the arrival time of the ingest's first frame:
-the origin of the warnings' ``t_s`` (as ``skydrift monitor`` counts from its first message).
+The records of one vehicle keep their arrival order.  The batch also carries
+``origin_unix_s``, the arrival time of the ingest's first frame: the origin of the warnings'
+``t_s`` (as ``skydrift monitor`` counts from its first message).
 
 msgpack (a C-accelerated, well-kept format) rather than JSON: the payload is binary
-frames and this path runs tens of thousands of times per second.
+frames and this path runs thousands of times per second.
 """
 
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-VERSION = 1
+VERSION = 2
 _TIME_FIELDS = {"time_boot_ms": 1000, "time_usec": 1}
 _TYPES = {"uint32_t": struct.Struct("<I"), "uint64_t": struct.Struct("<Q")}
 
@@ -119,35 +123,42 @@ def _clock_of(data: bytes, parts) -> int:
     return -1
 
 
-@dataclass
-class Record:
+class Record(NamedTuple):
     """The frames of one vehicle from one read."""
 
+    sysid: int
     t_arrival_us: int
     t_vehicle_us: int
     source: str
     frames: bytes
 
 
-def encode_batch(origin_unix_s: float, sysid: int, records: list[tuple[int, int, str, bytes]]) -> bytes:
-    """msgpack of ``[VERSION, origin_unix_s, sysid, sources, [[t_arrival_us, t_vehicle_us, source_index, frames], ...]]``."""
+def encode_batch(origin_unix_s: float, records: list[tuple[int, int, int, str, bytes]]) -> bytes:
+    """msgpack of ``[VERSION, origin_unix_s, sources, [[sysid, t_arrival_us, t_vehicle_us, source_index, frames], ...]]``
+    from ``records`` ``(sysid, t_arrival_us, t_vehicle_us, source, frames)``."""
     sources: dict[str, int] = {}
     rows = []
-    for t_us, tv_us, src, frames in records:
+    for sysid, t_us, tv_us, src, frames in records:
         k = sources.get(src)
         if k is None:
             k = sources[src] = len(sources)
-        rows.append((t_us, tv_us, k, frames))
-    return msgpack.packb((VERSION, origin_unix_s, sysid, list(sources), rows), use_bin_type=True)
+        rows.append((sysid, t_us, tv_us, k, frames))
+    return msgpack.packb((VERSION, origin_unix_s, list(sources), rows), use_bin_type=True)
 
 
-def decode_batch(data: bytes) -> tuple[float, int, list[Record]]:
-    """(origin_unix_s, sysid, records); ``ValueError`` for a batch this version cannot read."""
+def decode_batch(data: bytes) -> tuple[float, list[Record]]:
+    """(origin_unix_s, records); ``ValueError`` for a batch this version cannot read (malformed,
+    another version, a system id outside 0..255)."""
     try:
         obj: Any = msgpack.unpackb(data, raw=False, use_list=False)
-        version, origin, sysid, sources, rows = obj
-    except (ValueError, TypeError, msgpack.UnpackException) as exc:
+        version = obj[0]
+        if version != VERSION:
+            raise ValueError(f"frame batch version {version} (this skydrift reads {VERSION})")
+        _, origin, sources, rows = obj
+        out = [Record(int(sid), int(t), int(tv), str(sources[k]), bytes(f)) for sid, t, tv, k, f in rows]
+    except (ValueError, TypeError, IndexError, KeyError, msgpack.UnpackException) as exc:
         raise ValueError(f"not a skydrift frame batch: {exc}") from exc
-    if version != VERSION:
-        raise ValueError(f"frame batch version {version} (this skydrift reads {VERSION})")
-    return float(origin), int(sysid), [Record(int(t), int(tv), str(sources[k]), bytes(f)) for t, tv, k, f in rows]
+    for r in out:
+        if not 0 <= r.sysid <= 255:
+            raise ValueError(f"not a skydrift frame batch: system id {r.sysid}")
+    return float(origin), out

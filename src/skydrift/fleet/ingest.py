@@ -4,8 +4,8 @@ One reader thread per link groups the frames by vehicle: a UDP link without sign
 hands over whole datagrams, split by vehicle from the frame headers only
 (``envelope.split_datagram``; the worker's parser checks every CRC), a stream or a signed
 link hands over frames its parser checked (``MavlinkLink(raw=True)``; never decoded here); every
-``batch_s`` (default 20 ms, one 50 Hz cycle) the pending frames of each vehicle go out
-as one batch (``envelope``) on ``skydrift.frames.<shard>.<sysid>``, published with
+``batch_s`` (default 20 ms, one 50 Hz cycle) the pending frames of the vehicles of each
+shard go out as one batch (``envelope``) on ``skydrift.frames.<shard>.batch``, published with
 core NATS into the JetStream stream that captures it (no per-batch round trip: the
 broker stores it; a broker restart is ridden out by the client's reconnection and
 its outbound buffer, and the streams are declared again after each reconnection).
@@ -37,6 +37,8 @@ log = logging.getLogger(__name__)
 #: what the monitor decodes (``skydrift monitor``'s ``decode_only``), so what is worth forwarding
 FORWARDED_TYPES = tuple(t for t in MESSAGE_TYPES if t != "BAD_DATA")
 _FORWARDED_IDS = frozenset(message_id(t) for t in FORWARDED_TYPES)
+MAX_BATCH_BYTES = 256 << 10
+"""A shard's frames of one flush beyond this many bytes go out in several batches."""
 
 
 def open_link(endpoint: str, **kw) -> MavlinkLink:
@@ -50,7 +52,10 @@ class IngestStats:
 
     frames: int = 0
     datagrams: int = 0
+    #: broker messages published (one per shard with data per flush, more if very large)
     batches: int = 0
+    #: (vehicle, flush) pairs published: the batches there would be with one per vehicle
+    vehicle_batches: int = 0
     bytes_published: int = 0
     publish_errors: int = 0
     dropped_batches: int = 0
@@ -189,22 +194,44 @@ class Ingest:
         if not pending:
             return
         origin = self.stats.origin_unix_s or 0.0
-        st = self.stats
         n = self.n_shards
+        shards: dict[int, list] = {}
+        sizes: dict[int, int] = {}
+        vehicles: dict[int, int] = {}
         for sysid, recs in pending.items():
-            data = encode_batch(origin, sysid, [(t_us, tv, lab, frames) if tv is not None else
-                                                (t_us, _vehicle_clock(frames), lab, b"".join([f.msgbuf for f in frames]))
-                                                for t_us, lab, frames, tv in recs])
-            try:
-                await nc.publish(S.frame_subject(sysid % n, sysid), data)
-            except Exception as exc:  # noqa: BLE001 - e.g. the outbound buffer is full during an outage
-                st.dropped_batches += 1
-                if st.dropped_batches == 1:
-                    log.warning("ingest: a batch could not be published (%s); such batches are counted", exc)
-                continue
-            st.batches += 1
-            st.bytes_published += len(data)
-            st.vehicles.add(sysid)
+            shard = sysid % n
+            rows = shards.get(shard)
+            if rows is None:
+                rows = shards[shard] = []
+                sizes[shard] = vehicles[shard] = 0
+            vehicles[shard] += 1
+            for t_us, lab, frames, tv in recs:
+                if tv is None:
+                    tv, frames = _vehicle_clock(frames), b"".join([f.msgbuf for f in frames])
+                rows.append((sysid, t_us, tv, lab, frames))
+                sizes[shard] += len(frames)
+                if sizes[shard] >= MAX_BATCH_BYTES:  # far below the broker's message size limit (1 MB)
+                    await self._publish(nc, shard, origin, rows, vehicles[shard])
+                    rows = shards[shard] = []
+                    sizes[shard] = vehicles[shard] = 0
+        for shard, rows in shards.items():
+            if rows:
+                await self._publish(nc, shard, origin, rows, vehicles[shard])
+
+    async def _publish(self, nc, shard: int, origin: float, rows: list, n_vehicles: int) -> None:
+        st = self.stats
+        data = encode_batch(origin, rows)
+        try:
+            await nc.publish(S.frame_subject(shard), data)
+        except Exception as exc:  # noqa: BLE001 - e.g. the outbound buffer is full during an outage
+            st.dropped_batches += 1
+            if st.dropped_batches == 1:
+                log.warning("ingest: a batch could not be published (%s); such batches are counted", exc)
+            return
+        st.batches += 1
+        st.vehicle_batches += n_vehicles
+        st.bytes_published += len(data)
+        st.vehicles.update(r[0] for r in rows)
 
     async def run(self, *, duration_s: float = 0.0, exit_on_idle_s: float = 0.0) -> IngestStats:
         """Publish until ``stop()``, ``duration_s`` (s, 0 = no limit) or ``exit_on_idle_s`` (s) without a

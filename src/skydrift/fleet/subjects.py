@@ -1,10 +1,11 @@
 """Names on the broker: streams, subjects, key-value buckets, and the shard of a vehicle.
 
-Frames: stream ``SKYDRIFT_FRAMES`` captures ``skydrift.frames.<shard>.<sysid>``: one
-subject per vehicle, grouped in ``N`` shards (``shard = sysid mod N``; N is fixed per
-fleet and kept in the ``skydrift_config`` bucket, key ``shards``).  A worker consumes a
-shard with one filter ``skydrift.frames.<shard>.>``, so a vehicle is scored where its
-shard is held, and a shard is held by one worker at a time (``leases``).
+Frames: stream ``SKYDRIFT_FRAMES`` captures ``skydrift.frames.<shard>.batch``: the vehicles
+are grouped in ``N`` shards (``shard = sysid mod N``; N is fixed per fleet and kept in the
+``skydrift_config`` bucket, key ``shards``), and each flush of an ingest publishes one batch
+per shard holding every vehicle of it (``envelope``).  A worker consumes a shard with one
+filter ``skydrift.frames.<shard>.>``, so a vehicle is scored where its shard is held, and a
+shard is held by one worker at a time (``leases``).
 
 Results: stream ``SKYDRIFT_WARNINGS`` (file storage, durable) captures
 ``skydrift.warnings.<sysid>`` (one message per warning, JSON) and
@@ -38,9 +39,9 @@ def shard_of(sysid: int, n_shards: int) -> int:
     return int(sysid) % int(n_shards)
 
 
-def frame_subject(shard: int, sysid: int) -> str:
-    """Subject of one vehicle's frame batches."""
-    return f"{FRAMES_PREFIX}.{shard}.{sysid}"
+def frame_subject(shard: int) -> str:
+    """Subject of one shard's frame batches (every vehicle of the shard in each)."""
+    return f"{FRAMES_PREFIX}.{shard}.batch"
 
 
 def shard_filter(shard: int) -> str:

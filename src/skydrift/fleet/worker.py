@@ -157,7 +157,7 @@ class Worker:
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
         self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0,
-                      "bad_batches": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
+                      "bad_batches": 0, "foreign_records": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
         self._wake = asyncio.Event()
@@ -197,7 +197,7 @@ class Worker:
             sh.held_back.append((data, seq))
             return
         try:
-            origin, sysid, records = decode_batch(data)
+            origin, records = decode_batch(data)
         except ValueError as exc:
             self.stats["bad_batches"] += 1
             if self.stats["bad_batches"] == 1:
@@ -210,10 +210,6 @@ class Worker:
         else:
             sh.last_seq = seq
             self.stats["batches"] += 1
-        mon = self._monitor_for(sysid, origin)
-        if mon is None:
-            return
-        sh.vehicles.add(sysid)
         t_batch = records[0].t_arrival_us * 1e-6 if records else None
         if t_batch is not None:
             rec = sh.recent
@@ -222,13 +218,31 @@ class Worker:
                 while len(rec) > 1 and rec[1][0] <= t_batch - MAX_WARM_S:
                     rec.popleft()
         parse = self._parser.parse
-        update = mon.update
-        # the fallback streams this vehicle's feed no longer takes: checked and counted, not decoded
-        skip = mon.refused_ids(sysid)
+        n_shards = self.n_shards
         n = 0
-        mon.replaying = warm
+        seen: dict[int, Monitor] = {}  # the vehicles of this batch and their monitors
+        sysid = mon = update = skip = None
         try:
             for r in records:
+                if r.sysid != sysid:
+                    sysid = r.sysid
+                    if sysid % n_shards != sh.shard:
+                        # a vehicle of another shard is never scored here (its owner scores it)
+                        self.stats["foreign_records"] += 1
+                        sysid = None
+                        continue
+                    mon = seen.get(sysid)
+                    if mon is None:
+                        mon = self._monitor_for(sysid, origin)
+                        if mon is None:
+                            sysid = None  # no profile (reported once); the next record looks again
+                            continue
+                        seen[sysid] = mon
+                        sh.vehicles.add(sysid)
+                        mon.replaying = warm
+                    update = mon.update
+                # the fallback streams this vehicle's feed no longer takes: checked and counted, not decoded
+                skip = mon.refused_ids(sysid)
                 t = r.t_arrival_us * 1e-6
                 for m in parse(r.frames, final=True, skip_ids=skip):
                     if type(m) is RawFrame:
@@ -237,13 +251,16 @@ class Worker:
                             mon.refused(m, t, r.source)
                         continue
                     if m._header.srcSystem != sysid:
-                        continue  # a frame the batch's subject does not own is never scored
+                        continue  # a frame the record's vehicle does not own is never scored
                     n += 1
                     update(m, t, r.source)
         finally:
-            mon.replaying = False
-        if t_batch is not None and not mon.decision_statistic(sysid) > 0.0:
-            sh.resync_t[sysid] = t_batch
+            for m in seen.values():
+                m.replaying = False
+        if t_batch is not None:
+            for sid, m in seen.items():
+                if not m.decision_statistic(sid) > 0.0:
+                    sh.resync_t[sid] = t_batch
         self.stats["records"] += len(records)
         self.stats["frames"] += n
 

@@ -47,6 +47,7 @@ from ..alignment.streams import POSITION_TYPES, STATE_STREAM, FeedFilter
 from ..detector import StabilityDriftDetector
 from ..errors import ProfileMismatchError
 from ..telemetry.link import is_vehicle_heartbeat
+from ..telemetry.mavlink_frames import RawFrame
 from .sinks import Sink
 from .snapshot import MonitorWarning, StatusSnapshot
 
@@ -244,6 +245,13 @@ class Monitor:
         self._errors = 0
         self._latencies = array("d")
         self._lat_next = 0  # ring position once the latency record is full
+        # sysid -> message ids its pipeline no longer takes (followed vehicles only); the same dict
+        # for the monitor's whole life, since a link reads it at every frame (``refused_by_sysid``)
+        refused = getattr(self, "_refused_by_sysid", None)
+        if refused is None:
+            self._refused_by_sysid: dict[int, frozenset[int]] = {}
+        else:
+            refused.clear()
 
     # -- properties ---------------------------------------------------------------------------------
     @property
@@ -392,6 +400,7 @@ class Monitor:
         """Drop one vehicle's pipeline and held messages (its counters leave ``stats``); a later
         HEARTBEAT starts a new pipeline.  For a fleet worker that hands the vehicle to another."""
         self._vehicles.pop(sysid, None)
+        self._refused_by_sysid.pop(sysid, None)
         self._pending.pop(sysid, None)
         self._ignored.discard(sysid)
         self._also_heard.pop(sysid, None)
@@ -406,6 +415,10 @@ class Monitor:
             self._t0 = t_arrival_s
         self._t_last = t_arrival_s
         self._messages += 1
+        if type(msg) is RawFrame:  # left undecoded on ``refused_by_sysid``: counted, as ``refused``
+            self._messages -= 1
+            self.refused(msg, t_arrival_s, source)
+            return []
         try:
             mtype = msg._type  # what pymavlink's get_type() and get_srcSystem() return, without the calls
             sysid = msg._header.srcSystem
@@ -445,6 +458,13 @@ class Monitor:
         if v is None or not v.followed:
             return frozenset()
         return v.feed.refused_ids
+
+    @property
+    def refused_by_sysid(self) -> dict[int, frozenset[int]]:
+        """``refused_ids`` of every followed vehicle that refuses any, as one live dict (kept up to
+        date by the monitor, never replaced): hand it to a decoder once (``MavlinkLink.skip_undecoded``)
+        and feed the ``RawFrame`` objects it then returns to ``update`` like any message."""
+        return self._refused_by_sysid
 
     def refused(self, frame, t_arrival_s: float, source: Hashable | None = None) -> None:
         """Count an undecoded frame (``RawFrame``) of one of ``refused_ids(frame.sysid)`` exactly as
@@ -675,6 +695,7 @@ class Monitor:
             self._event("error", sysid, f"cannot start a detector: {exc}")
             return None
         v = _Vehicle(sysid, aligner, detector, t_arrival_s)
+        v.feed.on_refused = lambda ids, v=v: self._note_refused(v, ids)
         v.source = source
         v.compid = msg.get_srcComponent()
         v.mav_type = int(msg.type)
@@ -692,8 +713,14 @@ class Monitor:
             self._started(v)
         return v
 
+    def _note_refused(self, v: _Vehicle, ids: frozenset[int]) -> None:
+        if v.followed and self._vehicles.get(v.sysid) is v:
+            self._refused_by_sysid[v.sysid] = ids
+
     def _follow(self, v: _Vehicle) -> None:
         v.followed = True
+        if v.feed.refused_ids:
+            self._note_refused(v, v.feed.refused_ids)
         self._followed = v.sysid
         self._also_heard.pop(v.sysid, None)
         self._started(v)

@@ -108,6 +108,11 @@ def run(
     failing = False
     reason = "stopped"
     update = monitor.update
+    skip = getattr(link, "skip_undecoded", None)
+    if skip is not None:
+        # the fallback streams a vehicle's pipeline no longer takes are checked and counted by
+        # the link but not decoded (``Monitor.refused_by_sysid``): about a quarter of a PX4 stream
+        skip(monitor.refused_by_sysid)
     try:
         while True:
             if caught:

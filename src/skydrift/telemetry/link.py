@@ -702,6 +702,7 @@ class MavlinkLink:
         out = []
         rec = self._recorder
         systems = src.systems
+        skm = parser.skip_by_sysid
         src.frames += len(msgs)
         for m in msgs:
             if type(m) is RawFrame:
@@ -724,6 +725,8 @@ class MavlinkLink:
                     rec.write(t_us, m.msgbuf)
                 if self._raw and (self._raw_ids is None or m.msgid in self._raw_ids):
                     out.append(Received(m, t_s, source))
+                elif skm and m.msgid in skm.get(m.sysid, ()):
+                    out.append(Received(m, t_s, source))  # left undecoded on the consumer's word: it counts it
                 else:
                     stats.not_decoded += 1
                 continue
@@ -780,6 +783,15 @@ class MavlinkLink:
             out.extend(more)
         self._maybe_flush()
         return out
+
+    def skip_undecoded(self, by_sysid: dict[int, frozenset[int]]) -> None:
+        """Leave frames undecoded per vehicle: ``by_sysid`` maps a system id to message ids whose
+        valid frames ``recv`` returns as ``RawFrame`` (CRC- and signature-checked, counted,
+        recorded, not decoded).  The mapping is read at every frame, so the caller may keep
+        updating it (``Monitor.refused_by_sysid``: the fallback streams each vehicle's
+        pipeline no longer takes).  Messages already decoded (kept while waiting for a
+        heartbeat) are returned as they are."""
+        self._parser.skip_by_sysid = by_sysid
 
     @property
     def datagrams_available(self) -> bool:

@@ -322,6 +322,7 @@ class RawFrame:
 
 
 _LAYOUTS: dict[int, _Layout | None] = {}
+_NOTHING: frozenset[int] = frozenset()
 _HEADER = mavlink2.MAVLink_header
 _new_header = _HEADER.__new__
 _UNKNOWN = mavlink2.MAVLink_unknown
@@ -355,6 +356,11 @@ class FastParser:
 
     Attributes
     ----------
+    skip_by_sysid : dict
+        ``sysid -> message ids``: valid frames of these ids from that system come out as
+        ``RawFrame`` (checked, counted, not decoded); empty by default.  A consumer that
+        knows it will not use a stream of one vehicle (a fallback whose primary it
+        receives) saves its decoding this way.
     bad_data : int
         Stretches of bytes that were not a valid frame (each stretch counted once).
     bytes_skipped : int
@@ -369,6 +375,10 @@ class FastParser:
         self._decode_ids = None if decode_ids is None else frozenset(decode_ids)
         self._verifier = verifier
         self._skip: frozenset[int] | set[int] = frozenset()
+        #: sysid -> message ids returned as ``RawFrame`` (checked and counted, not decoded) for that
+        #: system only: the fallback streams a consumer already knows it will not use (see
+        #: ``skip_by_sysid`` below); the live monitor keeps this mapping up to date
+        self.skip_by_sysid: dict[int, frozenset[int]] = {}
         self.bad_data = 0
         self.bytes_skipped = 0
         self.drops = dict.fromkeys(DROP_REASONS, 0)
@@ -512,16 +522,26 @@ class FastParser:
 
         The same frames as the general loop, for less: one pass over the headers, the
         bit-reflection of the whole buffer in one call instead of one per frame, no search
-        for start markers.  On a stream, a frame cut by the end of the read is kept for the
-        next one, as the general loop keeps it.  At most one pass over the data before the
-        general loop, so the cost stays linear.
+        for start markers, and the messages of the common types (``_Layout.build``) built in
+        that pass, without ``_emit``'s checks that cannot fail here (no verifier, flags
+        checked).  What is built before a bad frame is thrown away with the verdict None:
+        building has no side effect.  On a stream, a frame cut by the end of the read is kept
+        for the next one, as the general loop keeps it.  At most one pass over the data
+        before the general loop, so the cost stays linear.
         """
         buf = bytes(data)
         n = len(buf)
         refl = buf.translate(_REV8)
         crc_hqx = binascii.crc_hqx
         layouts = _LAYOUTS
-        frames = []
+        decode_ids = self._decode_ids
+        skip = self._skip
+        skm = self.skip_by_sysid
+        emit = self._emit
+        new_header = _new_header
+        header_cls = _HEADER
+        out: list = []
+        append = out.append
         i = 0
         while i < n:
             b = buf[i]
@@ -554,16 +574,34 @@ class FastParser:
                 return None  # an unknown id: the general loop's look-ahead rule decides
             crc_at = i + hdr + ln
             calc = crc_hqx(lay.crc_extra, crc_hqx(refl[i + 1 : crc_at], 0xFFFF))
-            if ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) != buf[crc_at] | (buf[crc_at + 1] << 8):
+            crc = buf[crc_at] | (buf[crc_at + 1] << 8)
+            if ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) != crc:
                 return None
-            frames.append((i, end, hdr, ln, msgid, incompat, lay))
+            build = lay.build
+            if hdr == 10:
+                seq, sysid, compid, compat = buf[i + 4], buf[i + 5], buf[i + 6], buf[i + 3]
+            else:
+                seq, sysid, compid, compat = buf[i + 2], buf[i + 3], buf[i + 4], 0
+            if (build is None or ln != lay.size or incompat or (decode_ids is not None and msgid not in decode_ids)
+                    or msgid in skip or (skm and msgid in skm.get(sysid, _NOTHING))):
+                emit(buf, i, end, hdr, ln, msgid, incompat, lay, out)  # never dropped here: no verifier, flags checked
+            else:
+                # _emit's decode of an unsigned full-length frame of a common type, inline
+                msgbuf = bytearray(buf[i:end])
+                d = build(lay.unpack_from(buf, i + hdr))
+                d["_msgbuf"] = msgbuf
+                d["_payload"] = msgbuf[6 : crc_at - i]
+                d["_crc"] = crc
+                h = new_header(header_cls)
+                h.__dict__ = {"mlen": ln, "seq": seq, "srcSystem": sysid, "srcComponent": compid, "msgId": msgid,
+                              "incompat_flags": 0, "compat_flags": compat}
+                d["_header"] = h
+                m = lay.cls.__new__(lay.cls)
+                m.__dict__ = d
+                append(m)
             i = end
         if i < n and final:
             return None  # a truncated frame: counted by the general loop
-        out: list = []
-        emit = self._emit
-        for f in frames:
-            emit(buf, *f, out)  # never dropped here: no verifier, flags checked above
         self._buf = buf[i:] if i < n else b""
         self._need = 0
         return out
@@ -655,7 +693,9 @@ class FastParser:
                 return False
             link_id = buf[end - SIGNATURE_LEN]
         decode_ids = self._decode_ids
-        if lay is None or (decode_ids is not None and msgid not in decode_ids) or msgid in self._skip:
+        skm = self.skip_by_sysid
+        if (lay is None or (decode_ids is not None and msgid not in decode_ids) or msgid in self._skip
+                or (skm and msgid in skm.get(sysid, _NOTHING))):
             if lay is None and decode_ids is None:
                 # what MAVLink_unknown(msgid, frame) holds, filled in directly (its constructor
                 # chain costs more than the rest of the frame: junk can be made of such frames);

@@ -26,7 +26,7 @@ def _batches(tlog, origin_unix_s: float = 1.7e9) -> list[bytes]:
     out = []
     for t, (dgram,) in vehicle_cycles(load_packets(tlog), [SYSID]):
         for sid, frames, tv in split_datagram(dgram, _FORWARDED_IDS):
-            out.append(encode_batch(origin_unix_s, sid, [(int(round((origin_unix_s + t) * 1e6)), tv, "127.0.0.1:14550", frames)]))
+            out.append(encode_batch(origin_unix_s, [(sid, int(round((origin_unix_s + t) * 1e6)), tv, "127.0.0.1:14550", frames)]))
     return out
 
 
@@ -67,7 +67,7 @@ def test_a_takeover_with_the_warm_window_warns_as_the_worker_that_scored_all_alo
     assert ref, "the attacked flight raises no warning: nothing to compare"
     first = min(ref.values(), key=lambda d: d["t_unix_s"])
     # the checkpoint: the last batch scored 1 s (arrival clock) before the first warning
-    t_of = {k + 1: decode_batch(b)[2][0].t_arrival_us * 1e-6 for k, b in enumerate(batches)}
+    t_of = {k + 1: decode_batch(b)[1][0].t_arrival_us * 1e-6 for k, b in enumerate(batches)}
     ck_seq = max(s for s, t in t_of.items() if t <= first["t_unix_s"] - 1.0)
     # what the previous owner's checkpoint names as the start of the warm window
     w_prev, sh_prev = _worker(profiles)

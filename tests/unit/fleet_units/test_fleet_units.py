@@ -13,6 +13,8 @@ if os.environ.get("CI", "").lower() != "true":
     pytest.importorskip("msgpack", reason="the fleet extra is not installed")
     pytest.importorskip("nats", reason="the fleet extra is not installed")
 
+import msgpack  # noqa: E402
+
 from skydrift.errors import SkydriftError  # noqa: E402
 from skydrift.fleet import subjects as S  # noqa: E402
 from skydrift.fleet.envelope import decode_batch, encode_batch, split_datagram, vehicle_clock_us  # noqa: E402
@@ -33,15 +35,21 @@ def _hb(sysid: int) -> bytes:
     return mavlink2.MAVLink_heartbeat_message(2, 12, 0x81, 0, 4, 3).pack(_enc(sysid))
 
 
-def test_batch_round_trip_keeps_times_sources_and_bytes():
-    recs = [(1_700_000_000_000_001, 12_000_000, "127.0.0.1:5000", _att(7, 12_000)),
-            (1_700_000_000_020_001, -1, "127.0.0.1:5001", _hb(7))]
-    origin, sysid, out = decode_batch(encode_batch(1_700_000_000.5, 7, recs))
-    assert origin == 1_700_000_000.5 and sysid == 7
-    assert [(r.t_arrival_us, r.t_vehicle_us, r.source, r.frames) for r in out] == recs
+def test_batch_round_trip_keeps_vehicles_times_sources_and_bytes():
+    recs = [(7, 1_700_000_000_000_001, 12_000_000, "127.0.0.1:5000", _att(7, 12_000)),
+            (23, 1_700_000_000_000_050, 12_000_000, "127.0.0.1:5002", _att(23, 12_000)),
+            (7, 1_700_000_000_020_001, -1, "127.0.0.1:5001", _hb(7))]
+    origin, out = decode_batch(encode_batch(1_700_000_000.5, recs))
+    assert origin == 1_700_000_000.5
+    assert [tuple(r) for r in out] == recs
+    assert [(r.sysid, r.source) for r in out] == [(7, "127.0.0.1:5000"), (23, "127.0.0.1:5002"), (7, "127.0.0.1:5001")]
 
 
-@pytest.mark.parametrize("data", [b"", b"\x93\x01", b"not msgpack at all", encode_batch(0.0, 1, [])[:-1]])
+@pytest.mark.parametrize("data", [b"", b"\x93\x01", b"not msgpack at all", encode_batch(0.0, [])[:-1],
+                                  msgpack.packb((1, 0.0, 7, [], [])),  # the one-vehicle batch of version 1
+                                  msgpack.packb((2, 0.0, ["a"], [(300, 1, 1, 0, b"")])),  # no such system id
+                                  msgpack.packb((2, 0.0, ["a"], [(7, 1, 1, 3, b"")])),  # no such source
+                                  msgpack.packb((2, 0.0, ["a"], [(7, 1, 1)]))])  # a short record
 def test_a_bad_batch_is_a_value_error(data):
     with pytest.raises(ValueError):
         decode_batch(data)
@@ -93,4 +101,4 @@ def test_profile_selection(tmp_path, profile):
 
 def test_shards_and_subjects():
     assert [S.shard_of(s, 4) for s in (1, 2, 3, 4, 5)] == [1, 2, 3, 0, 1]
-    assert S.frame_subject(3, 77) == "skydrift.frames.3.77" and S.shard_filter(3) == "skydrift.frames.3.>"
+    assert S.frame_subject(3) == "skydrift.frames.3.batch" and S.shard_filter(3) == "skydrift.frames.3.>"

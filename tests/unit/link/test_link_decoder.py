@@ -168,3 +168,52 @@ def test_an_unknown_id_frame_holds_what_pymavlinks_unknown_message_holds():
     assert got.data is not got._msgbuf  # two buffers, as pymavlink's constructor makes
     assert (header.msgId, header.srcSystem, header.srcComponent, header.seq, header.mlen) == (0x3333, 4, 1, 9, unk[1])
     assert got.get_type() == "UNKNOWN_13107" and got.get_srcSystem() == 4 and got.get_seq() == 9
+
+
+def _monitor_stream_messages(rng: random.Random) -> list:
+    """One message of every type the monitor decodes, random field values (zeros too: MAVLink 2
+    then truncates the payload)."""
+    from skydrift.alignment.streams import MESSAGE_TYPES
+
+    out = []
+    for name in MESSAGE_TYPES:
+        if name == "BAD_DATA":
+            continue
+        cls = mavlink2.mavlink_map[getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")]
+        args = []
+        wire_len = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
+        for name_, ftype in zip(cls.fieldnames, cls.fieldtypes):
+            alen = wire_len[name_]
+            if ftype.startswith("float"):
+                v = [rng.choice((0.0, rng.uniform(-100, 100))) for _ in range(max(alen, 1))]
+            elif ftype == "char":
+                v = [b"x"]
+            else:
+                bits = int("".join(c for c in ftype if c.isdigit()) or 8)
+                v = [rng.choice((0, rng.randrange(0, 2 ** (bits - 1)))) for _ in range(max(alen, 1))]
+            args.append(v if alen else v[0])
+        out.append(cls(*args))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_inline_clean_datagram_path_decodes_exactly_like_pymavlink(seed):
+    """The clean-datagram fast path builds the message objects itself (no constructor): every
+    attribute pymavlink's decoder sets must come out the same, for every type the monitor reads."""
+    rng = random.Random(seed)
+    msgs = _monitor_stream_messages(rng)
+    frames = [pack(m, seq=k, sysid=rng.randrange(1, 255)) for k, m in enumerate(msgs)]
+    frames.append(heartbeat(seq=99, v1=True))
+    got = FastParser().parse(b"".join(frames), final=True)
+    assert len(got) == len(frames)
+    # both kinds of frame: full-length payloads (built inline) and truncated ones (through _emit)
+    full = [f[1] == type(m).unpacker.size for m, f in zip(msgs, frames)]
+    assert any(full) and not all(full)
+    for m, f in zip(got, frames):
+        ref = mavlink2.MAVLink(None).parse_buffer(f)[0]
+        assert type(m) is type(ref) and m.to_dict() == ref.to_dict()
+        assert m._header.__dict__ == ref._header.__dict__
+        assert bytes(m.get_msgbuf()) == f == bytes(ref.get_msgbuf())
+        assert bytes(m.get_payload()) == bytes(ref.get_payload()) and m.get_crc() == ref.get_crc()
+        assert (m._signed, m._link_id, m._type, m._fieldnames) == (ref._signed, ref._link_id, ref._type, ref._fieldnames)
+        assert set(m.__dict__) == set(ref.__dict__)

@@ -68,3 +68,36 @@ def test_refused_frames_left_undecoded_change_nothing(profile, short_drift_fligh
 
 def test_refused_ids_is_empty_for_an_unknown_vehicle(profile):
     assert Monitor(profile).refused_ids(7) == frozenset()
+
+
+def test_the_plain_monitor_path_leaves_refused_frames_undecoded_and_changes_nothing(profile, short_drift_flight):
+    """``FastParser.skip_by_sysid`` = ``Monitor.refused_by_sysid`` (what ``live.run`` hands the link):
+    the RawFrames fed to ``Monitor.update`` count as the decoded messages did; other vehicles' frames
+    are decoded as before."""
+    packets = _with_attitude(encode_flight(short_drift_flight))
+    enc2 = mavlink2.MAVLink(None, srcSystem=2, srcComponent=1)
+    other = mavlink2.MAVLink_attitude_message(5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(enc2)  # vehicle 2: no pipeline
+    clock = lambda: 0.0  # noqa: E731
+    full, fast = Monitor(profile, clock=clock), Monitor(profile, clock=clock)
+    p_full, p_fast = FastParser(), FastParser()
+    p_fast.skip_by_sysid = fast.refused_by_sysid
+    warn_full, warn_fast, raw = [], [], 0
+    for t, b in packets:
+        for m in p_full.parse(b + other, final=True):
+            warn_full += full.update(m, t, SRC)
+        for m in p_fast.parse(b + other, final=True):
+            if type(m) is RawFrame:
+                assert m.sysid == 1 and m.msgid == mavlink2.MAVLINK_MSG_ID_ATTITUDE
+                raw += 1
+            else:
+                assert m.get_srcSystem() == 2 or m.get_type() != "ATTITUDE" or raw == 0
+            warn_fast += fast.update(m, t, SRC)
+    n_att = sum(1 for _, b in packets if b[7] == mavlink2.MAVLINK_MSG_ID_ATTITUDE)
+    assert raw == n_att - 1
+    assert fast.refused_by_sysid == {1: fast.refused_ids(1)}
+    assert _stats(fast) == _stats(full)
+    assert [w.event.t_s for w in warn_fast] == [w.event.t_s for w in warn_full] and warn_full
+    fast.forget(1)
+    assert fast.refused_by_sysid == {}
+    fast.reset()
+    assert fast.refused_by_sysid is p_fast.skip_by_sysid  # the link keeps reading the same dict

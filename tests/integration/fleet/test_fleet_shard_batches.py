@@ -1,0 +1,71 @@
+"""One frame batch per shard: a worker scores every vehicle of its shard from a batch holding several
+vehicles exactly as from one batch per vehicle, and never scores a vehicle of another shard that a
+batch carries.
+
+No broker: the batches an ingest would publish are fed to ``Worker._on_batch`` in stream order.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from .conftest import load_packets, vehicle_cycles
+
+pytest.importorskip("msgpack")
+pytest.importorskip("nats")
+
+OWN = (3, 5)  # shard 1 of 2
+FOREIGN = 4  # shard 0
+ORIGIN = 1.7e9
+
+
+def _records(tlog, sysids):
+    from skydrift.fleet.envelope import split_datagram
+    from skydrift.fleet.ingest import _FORWARDED_IDS
+
+    out = []  # per 20 ms cycle: the records of every vehicle
+    for t, dgrams in vehicle_cycles(load_packets(tlog), list(sysids)):
+        t_us = int(round((ORIGIN + t) * 1e6))
+        out.append([(sid, t_us + k, tv, f"127.0.0.1:{14550 + k}", frames)
+                    for k, dgram in enumerate(dgrams) for sid, frames, tv in split_datagram(dgram, _FORWARDED_IDS)])
+    return out
+
+
+def _score(profiles, batches):
+    from skydrift.fleet.leases import Lease
+    from skydrift.fleet.profiles import ProfileSet
+    from skydrift.fleet.worker import Worker, _Shard
+
+    w = Worker("nats://127.0.0.1:1", ProfileSet(profiles), name="w")
+    w.n_shards = 2
+    sh = _Shard(1, Lease(1, 1, math.inf))
+    for seq, b in enumerate(batches, 1):
+        w._on_batch(sh, b, seq)
+    for m in w.monitors.values():
+        m.flush()
+    return w, sh
+
+
+def test_a_shard_batch_of_several_vehicles_scores_as_one_batch_per_vehicle(fleet_flights):
+    from skydrift.fleet.envelope import encode_batch
+
+    profiles, tlog = fleet_flights
+    cycles = _records(tlog, (*OWN, FOREIGN))
+    # what the ingest publishes now: one batch per shard and flush, here with a vehicle of the other shard in it
+    together, _ = _score(profiles, [encode_batch(ORIGIN, recs) for recs in cycles])
+    # one batch per vehicle and flush (the foreign vehicle left out)
+    apart, _ = _score(profiles, [encode_batch(ORIGIN, [r]) for recs in cycles for r in recs if r[0] != FOREIGN])
+
+    got = {d["id"]: d for d in together.results.warnings}
+    ref = {d["id"]: d for d in apart.results.warnings}
+    assert ref, "the attacked flight raises no warning: nothing to compare"
+    assert {d["sysid"] for d in ref.values()} == set(OWN)
+    assert got.keys() == ref.keys()
+    for k, d in ref.items():
+        assert (got[k]["t_s"], got[k]["t_boot_s"], got[k]["sd"]) == (d["t_s"], d["t_boot_s"], d["sd"])
+    s_together, s_apart = together.summary(), apart.summary()
+    assert s_together["samples"] == s_apart["samples"] and set(s_together["samples"]) == {str(s) for s in OWN}
+    assert s_together["foreign_records"] == len(cycles)  # one record of vehicle 4 per cycle, none scored
+    assert s_together["frames"] == s_apart["frames"] > 0
