@@ -24,9 +24,13 @@ the same packets offline; the ingest socket's kernel drops) and the p99 latency 
 the message that completed a sample at the ingest's socket, kernel timestamp, to the detector
 result in the worker) stays under 50 ms.
 
-Warnings lost (run 4): warnings the plain monitor raised on the same stream (vehicle, vehicle
-clock) that the restarted durable reader never received, plus warnings a worker had published
-(broker acknowledgement, its journal) that the reader never received.
+Warnings lost (run 4): warnings the stream must raise (vehicle, vehicle clock) that the restarted
+durable reader never received, plus warnings a worker had published (broker acknowledgement, its
+journal) that the reader never received.  What the stream must raise is the same stream scored
+offline, in this process (the monitor's pipeline fed every datagram, no clock to keep up with):
+the plain live monitor's own warnings are printed beside it, but a monitor that falls behind
+(kernel drops) warns less and would make the comparison vacuous.  When the offline scoring raises
+no warning at all, the bench says so: ``warnings_lost=0`` then means nothing.
 
 Last line: ``fleet_cpu_per_vehicle_ms= monitor_cpu_per_vehicle_ms= vehicles_kept_up= p99_latency_ms=
 warnings_lost=`` (fleet CPU and p99 of the 2-worker run; ``vehicles_kept_up``: the largest N whose
@@ -125,6 +129,23 @@ def send(cycles, n: int, port: int, groups: int = 10, on_half=None) -> tuple[flo
                 sock.sendto(dgrams[r].tobytes(), dest)
     sock.close()
     return t_start, time.monotonic() - t_start
+
+
+def offline_warnings(cycles, profile: Path) -> list[float]:
+    """Vehicle clock (s) of the warnings of one vehicle's stream scored offline (every datagram, in order)."""
+    from skydrift.live.monitor import Monitor
+    from skydrift.profile import VehicleProfile
+    from skydrift.telemetry.link import FastParser
+
+    t0 = 1.7e9
+    mon = Monitor(VehicleProfile.load(profile), None, [], clock=lambda: t0)
+    parser = FastParser()
+    out = []
+    for t_rel, cyc in cycles:
+        for m in parser.parse(cyc.for_vehicles(np.array([1]))[0].tobytes(), final=True):
+            out += [w.event.t_boot_s for w in mon.update(m, t0 + t_rel, ("127.0.0.1", 1))]
+    out += [w.event.t_boot_s for w in mon.flush()]
+    return out
 
 
 def run_monitor(n: int, cycles, profile: Path, expected: int, work: Path) -> dict:
@@ -239,7 +260,7 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
     # the ingest one datagram per vehicle per 20 ms cycle, the broker one batch per vehicle per flush,
     # the workers the samples they scored
     cycles_per_s = 1.0 / benchlive.CYCLE_S
-    handled = {"ingest": ing["datagrams"] / cycles_per_s, "broker": ing["batches"] / cycles_per_s,
+    handled = {"ingest": ing["datagrams"] / cycles_per_s, "broker": ing["vehicle_batches"] / cycles_per_s,
                "workers": sum(samples.values()) / (expected / sent)}
     cpu_handled = {k: 1e3 * used[k] / max(handled[k], 1e-9) for k in parts}
     return {"cpu_ms": cpu, "fleet_cpu_ms": sum(cpu.values()), "cpu_ms_handled": cpu_handled,
@@ -286,6 +307,10 @@ def main() -> None:
     benchlive.self_check(cycles)
     expected = benchlive.expected_samples(packets)
     print(f"per vehicle: {len(packets) / args.duration:.0f} messages/s, {expected} aligned samples in {args.duration:g} s")
+    offline = offline_warnings(cycles, profiles / "default.json")
+    print(f"scored offline, each vehicle's stream raises {len(offline)} warning(s)"
+          + (f" (vehicle clock {', '.join(f'{t:.2f}' for t in offline)} s)" if offline else
+             ": NO WARNING, so warnings_lost below compares nothing"))
     best, last = 0, None
     for n in [int(x) for x in args.vehicles.split(",")]:
         mon = run_monitor(n, cycles, profiles / "default.json", expected, work)
@@ -305,16 +330,19 @@ def main() -> None:
         f2, fk = res[(2, False)], res[(2, True)]
         kept2 = f2["dropped"] == 0 and not f2["kernel_drops"] and f2["p99_ms"] < LATENCY_LIMIT_MS
         key = lambda w: (int(w["sysid"]), round(float(w["t_boot_s"]), 3))  # noqa: E731
+        ref_keys = {(sid, round(float(t), 3)) for sid in range(1, n + 1) for t in offline}
         mon_keys = {key(w) for w in mon["warnings"]}
         read_keys = {key(w) for w in fk["read"]}
         read_ids = {w["id"] for w in fk["read"]}
-        missing_vs_monitor = mon_keys - read_keys
+        missing = ref_keys - read_keys
         published_not_read = {w["id"] for w in fk["journal"]} - read_ids
-        lost = len(missing_vs_monitor) + len(published_not_read)
+        lost = len(missing) + len(published_not_read)
         dups = len(fk["read"]) - len(read_ids)
-        print(f"N={n} kill run: monitor warned {len(mon_keys)}, the restarted reader got {len(read_keys)} "
-              f"({dups} delivered twice), {len(missing_vs_monitor)} of the monitor's missing, "
-              f"{len(published_not_read)} acknowledged by the broker but not read, {len(read_keys - mon_keys)} the monitor did not raise")
+        print(f"N={n} kill run: the stream must raise {len(ref_keys)} (offline), the live monitor raised {len(mon_keys)} "
+              f"({len(ref_keys - mon_keys)} of them missing, {len(mon_keys - ref_keys)} others); the restarted reader got "
+              f"{len(read_keys)} ({dups} delivered twice): {len(missing)} missing, {len(published_not_read)} acknowledged "
+              f"by the broker but not read, {len(read_keys - ref_keys)} not in the offline scoring"
+              + ("" if ref_keys else "; NO WARNING to lose: warnings_lost is not meaningful"))
         if kept2:
             best = max(best, n)
         last = (f2, mon, lost)

@@ -123,6 +123,11 @@ class Received(NamedTuple):
     source: Hashable
 
 
+# ``Received(m, t, source)`` without the Python-level ``__new__`` a NamedTuple call goes through
+# (the same tuple; once per message on the link's hot path)
+_received = tuple.__new__
+_NO_IDS: frozenset[int] = frozenset()
+
 _MAV_TYPES = frozenset(mavlink2.enums["MAV_TYPE"]) - {max(mavlink2.enums["MAV_TYPE"])}  # minus the _ENUM_END entry
 _MAV_AUTOPILOTS = frozenset(mavlink2.enums["MAV_AUTOPILOT"]) - {max(mavlink2.enums["MAV_AUTOPILOT"])}
 _MAV_STATES = frozenset(mavlink2.enums["MAV_STATE"]) - {max(mavlink2.enums["MAV_STATE"])}
@@ -704,29 +709,39 @@ class MavlinkLink:
         systems = src.systems
         skm = parser.skip_by_sysid
         src.frames += len(msgs)
+        raw_ids = self._raw_ids if self._raw else _NO_IDS
+        last_key = counts = None
         for m in msgs:
-            if type(m) is RawFrame:
+            raw = type(m) is RawFrame
+            if raw:
                 key = (m.sysid, m.compid)
                 seq = m.seq
             else:
                 h = m._header
                 key = (h.srcSystem, h.srcComponent)
                 seq = h.seq
-            counts = systems.get(key)
-            if counts is None:
-                if len(systems) >= MAX_TRACKED_SYSTEMS:
-                    key = "other"
-                    counts = systems.get(key)
+            if key != last_key:  # a datagram's frames are mostly one component's: one lookup
+                last_key = key
+                counts = systems.get(key)
                 if counts is None:
-                    counts = systems[key] = SequenceCounts()
-            counts.update(seq)
-            if type(m) is RawFrame:
+                    if len(systems) >= MAX_TRACKED_SYSTEMS:
+                        key = "other"
+                        counts = systems.get(key)
+                    if counts is None:
+                        counts = systems[key] = SequenceCounts()
+            last = counts.last_seq
+            if last >= 0 and (seq - last) & 0xFF == 1:  # the in-order frame: SequenceCounts.update, inline
+                counts.frames += 1
+                counts.last_seq = seq
+            else:
+                counts.update(seq)
+            if raw:
                 if rec is not None:
                     rec.write(t_us, m.msgbuf)
-                if self._raw and (self._raw_ids is None or m.msgid in self._raw_ids):
-                    out.append(Received(m, t_s, source))
+                if raw_ids is None or m.msgid in raw_ids:
+                    out.append(_received(Received, (m, t_s, source)))
                 elif skm and m.msgid in skm.get(m.sysid, ()):
-                    out.append(Received(m, t_s, source))  # left undecoded on the consumer's word: it counts it
+                    out.append(_received(Received, (m, t_s, source)))  # left undecoded on the consumer's word: it counts it
                 else:
                     stats.not_decoded += 1
                 continue
@@ -734,7 +749,7 @@ class MavlinkLink:
                 rec.write(t_us, m.get_msgbuf())
             if type(m) is _HEARTBEAT and is_vehicle_heartbeat(m):
                 self._note_vehicle(m.get_srcSystem(), source)
-            out.append(Received(m, t_s, source))
+            out.append(_received(Received, (m, t_s, source)))
         stats.messages += len(out)
         return out
 

@@ -582,13 +582,15 @@ class FastParser:
                 seq, sysid, compid, compat = buf[i + 4], buf[i + 5], buf[i + 6], buf[i + 3]
             else:
                 seq, sysid, compid, compat = buf[i + 2], buf[i + 3], buf[i + 4], 0
-            if (build is None or ln != lay.size or incompat or (decode_ids is not None and msgid not in decode_ids)
+            if (build is None or ln > lay.size or incompat or (decode_ids is not None and msgid not in decode_ids)
                     or msgid in skip or (skm and msgid in skm.get(sysid, _NOTHING))):
                 emit(buf, i, end, hdr, ln, msgid, incompat, lay, out)  # never dropped here: no verifier, flags checked
             else:
-                # _emit's decode of an unsigned full-length frame of a common type, inline
+                # _emit's decode of an unsigned frame of a common type, inline (MAVLink 2 drops the
+                # payload's trailing zero bytes: put them back)
                 msgbuf = bytearray(buf[i:end])
-                d = build(lay.unpack_from(buf, i + hdr))
+                size = lay.size
+                d = build(lay.unpack_from(buf, i + hdr) if ln == size else lay.unpack(buf[i + hdr : crc_at] + bytes(size - ln)))
                 d["_msgbuf"] = msgbuf
                 d["_payload"] = msgbuf[6 : crc_at - i]
                 d["_crc"] = crc

@@ -206,7 +206,7 @@ def test_the_inline_clean_datagram_path_decodes_exactly_like_pymavlink(seed):
     frames.append(heartbeat(seq=99, v1=True))
     got = FastParser().parse(b"".join(frames), final=True)
     assert len(got) == len(frames)
-    # both kinds of frame: full-length payloads (built inline) and truncated ones (through _emit)
+    # both kinds of frame: full-length payloads and truncated ones (trailing zeros dropped)
     full = [f[1] == type(m).unpacker.size for m, f in zip(msgs, frames)]
     assert any(full) and not all(full)
     for m, f in zip(got, frames):
