@@ -272,7 +272,8 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--vehicles", default="150", help="N (comma-separated to try several, increasing)")
-    ap.add_argument("--duration", type=float, default=20.0, help="flight seconds replayed per run (s)")
+    ap.add_argument("--duration", type=float, default=30.0,
+                    help="flight seconds replayed per run (s); the attack warns about 20 s into the flight, after the kill at half")
     ap.add_argument("--quick", action="store_true", help="50 vehicles, 12 s: a few minutes")
     ap.add_argument("--frames-storage", choices=("file", "memory"), default="file")
     ap.add_argument("--nice", type=int, default=-10, help="niceness of the sender and the measured processes (negative needs root)")

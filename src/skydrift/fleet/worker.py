@@ -29,8 +29,9 @@ succeeded (nobody else can have held the shard), dropped if it failed (fencing, 
 ``leases``): at most one worker scores a vehicle at any time.
 
 Load.  The subscriptions' callbacks only queue the batches; one task scores them in slices
-of at most ``slice_s`` (10 ms) of CPU and hands the event loop back between slices, so the
-lease renewals and the publishing are served within a slice however far behind the scoring
+of at most ``slice_s`` (10 ms, wall clock) and hands the event loop back between slices, and
+the renewals run in a task of their own (never behind a warning's acknowledgement or a
+checkpoint write of the main loop), so they are sent on time however far behind the scoring
 is: a worker that is behind keeps its leases (and its latency shows the backlog) instead of
 fencing itself off its own shards.  A lease that expired anyway (the process starved of CPU
 past the ttl) and that nobody took is taken again at once, pipelines kept.
@@ -272,7 +273,9 @@ class Worker:
                 await self._wake.wait()
                 continue
             inbox = self._inbox
-            t_end = time.process_time() + self.slice_s
+            # wall time, not CPU time: what the other tasks wait (a process starved of CPU by other
+            # jobs would otherwise hold the loop for many times the slice)
+            t_end = time.perf_counter() + self.slice_s
             while inbox:
                 sh, data, seq = inbox.popleft()
                 if self._shards.get(sh.shard) is sh:
@@ -282,7 +285,7 @@ class Worker:
                         self.stats["errors"] += 1
                         if self.stats["errors"] == 1:
                             log.exception("worker %s: scoring a batch failed (%s); such batches are counted and skipped", self.name, exc)
-                if time.process_time() > t_end:
+                if time.perf_counter() > t_end:
                     break
                 inbox = self._inbox  # _stop_shard may have replaced it
             await asyncio.sleep(0)
@@ -430,14 +433,17 @@ class Worker:
         log.info("worker %s: shard %d lease expired unclaimed; taken again", self.name, sh.shard)
         return True
 
-    async def _balance(self) -> None:
+    async def _renew(self) -> None:
+        """Renew every held lease and the worker heartbeat (one round trip, not one per shard)."""
         held = list(self._shards.values())
-        # the renewals first and together with the heartbeat: one round trip, not one per shard, and
-        # never behind another request (on a loaded broker a request can take a good part of the ttl)
         *renewed, _ = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held), self._heartbeat())
         for sh, ok in zip(held, renewed):
-            if not ok and self._shards.get(sh.shard) is sh:
+            if self._shards.get(sh.shard) is not sh:
+                continue  # released or lost meanwhile (the balance runs beside the renewals)
+            if not ok:
                 ok = await self._take_again(sh)
+                if self._shards.get(sh.shard) is not sh:
+                    continue
             if not ok:
                 self.stats["fenced_batches"] += len(sh.held_back)
                 sh.held_back.clear()
@@ -449,6 +455,22 @@ class Worker:
                 back, sh.held_back = sh.held_back, []
                 self._inbox.extendleft((sh, data, seq) for data, seq in reversed(back))
                 self._wake.set()
+
+    async def _keep_leases(self) -> None:
+        """Renew every ``lease_ttl_s / 5``, in a task of its own: never behind the main loop's other
+        round trips (a warning's acknowledgement, checkpoints, the worker list), which on a loaded
+        broker can each take a good part of the ttl and made leases expire."""
+        period = self.lease_ttl_s / 5
+        while True:
+            t = time.monotonic()
+            try:
+                await self._renew()
+            except Exception as exc:  # noqa: BLE001 - the next pass tries again (leases fence themselves)
+                log.debug("lease renewal pass failed: %s", exc)
+            await asyncio.sleep(max(0.0, period - (time.monotonic() - t)))
+
+    async def _balance(self) -> None:
+        """Checkpoints, then take free shards up to this worker's share or release those above it."""
         if not self.results.warnings:  # a checkpoint never passes an unacknowledged warning
             await asyncio.gather(*(self._checkpoint(sh) for sh in list(self._shards.values())))
         live = self._last_live = await self._live_workers()
@@ -552,6 +574,7 @@ class Worker:
                         raise BrokerError(f"no fleet on {self.url}: no ingest declared the shards within {wait_config_s:g} s") from None
                     await asyncio.sleep(0.25)
             scorer = asyncio.create_task(self._score_queued())
+            keeper = asyncio.create_task(self._keep_leases())
             gc_threshold = few_gc_passes()  # the monitor's run loop does the same (latency)
             t0 = time.monotonic()
             period = self.lease_ttl_s / 5
@@ -577,6 +600,11 @@ class Worker:
                 except asyncio.TimeoutError:
                     pass
             scorer.cancel()
+            keeper.cancel()
+            try:
+                await keeper  # no renewal runs while the shards are released below
+            except asyncio.CancelledError:
+                pass
             usual_gc_passes(gc_threshold)
             for m in self.monitors.values():
                 m.flush()
