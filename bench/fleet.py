@@ -289,7 +289,7 @@ def main() -> None:
           "(other jobs on this machine compete with every part measured here)")
     t_bench = time.monotonic()
     work = Path(tempfile.mkdtemp(prefix="skydrift_bench_fleet_"))
-    # the attacked flight of tests/integration/fleet (a warning ~8 s into the flight) and its profile
+    # the attacked flight of tests/integration/fleet and its profile (its warnings: scored offline below)
     r = subprocess.run(sk("simulate", "--scenario", "hover", "--attack", "imu-bias", "--onset", "5", "--accel-rate", "0.3",
                           "--seed", "5", "--out", str(work / "attack"), "--no-progress"), capture_output=True, text=True)
     if r.returncode:

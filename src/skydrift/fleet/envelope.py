@@ -76,20 +76,19 @@ def split_datagram(data: bytes, wanted: frozenset[int]) -> list[tuple[int, bytes
     broker bytes, never a wrong sample.  Written by hand because it runs per datagram on the
     ingest's hot path, where splitting through a full parser costs ~10x more.
     """
-    out: list[tuple[int, bytes, int]] = []
     n = len(data)
     i = 0
     parts: list[tuple[int, int, int, int]] = []  # (sysid, start, end, msgid)
-    whole = True
+    whole = True  # every byte of the datagram is in a wanted frame
+    first = -1
+    one = True  # every frame is of the first frame's system
     while i < n:
         b = data[i]
         if b == 0xFD and i + 10 <= n:
-            ln = data[i + 1]
-            end = i + 12 + ln + (13 if data[i + 2] & 0x01 else 0)
+            end = i + 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
             sysid, msgid = data[i + 5], data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
         elif b == 0xFE and i + 6 <= n:
-            ln = data[i + 1]
-            end = i + 8 + ln
+            end = i + 8 + data[i + 1]
             sysid, msgid = data[i + 3], data[i + 5]
         else:
             i += 1  # not a frame start: skip the byte (the worker's parser would drop it too)
@@ -100,20 +99,22 @@ def split_datagram(data: bytes, wanted: frozenset[int]) -> list[tuple[int, bytes
             break
         if msgid in wanted:
             parts.append((sysid, i, end, msgid))
+            if sysid != first:
+                if first < 0:
+                    first = sysid
+                else:
+                    one = False
         else:
             whole = False
         i = end
     if not parts:
-        return out
-    first = parts[0][0]
-    if whole and all(p[0] == first for p in parts):
+        return []
+    if whole and one:
         return [(first, data, _clock_of(data, parts))]
     groups: dict[int, list] = {}
     for p in parts:
         groups.setdefault(p[0], []).append(p)
-    for sysid, ps in groups.items():
-        out.append((sysid, b"".join([data[a:e] for _, a, e, _ in ps]), _clock_of(data, ps)))
-    return out
+    return [(sysid, b"".join([data[a:e] for _, a, e, _ in ps]), _clock_of(data, ps)) for sysid, ps in groups.items()]
 
 
 def _clock_of(data: bytes, parts) -> int:
