@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -102,3 +103,47 @@ def test_profile_selection(tmp_path, profile):
 def test_shards_and_subjects():
     assert [S.shard_of(s, 4) for s in (1, 2, 3, 4, 5)] == [1, 2, 3, 0, 1]
     assert S.frame_subject(3) == "skydrift.frames.3.batch" and S.shard_filter(3) == "skydrift.frames.3.>"
+
+
+def test_lease_renewals_go_on_while_a_warning_waits_for_its_acknowledgement(tmp_path, profile):
+    """The renewals run in their own task: a broker slow to acknowledge a warning (the main loop
+    awaits it) no longer delays them past the ttl (the leases of the 2-worker bench expired so)."""
+    import asyncio
+    import math
+
+    from skydrift.fleet.leases import Lease
+    from skydrift.fleet.worker import Worker, _Shard
+
+    profile.save(tmp_path / "default.json")
+    w = Worker("nats://127.0.0.1:1", ProfileSet(tmp_path), name="w", lease_ttl_s=0.5)
+    renewals = []
+
+    class _Leases:
+        async def renew(self, lease):
+            renewals.append(time.monotonic())
+            return True
+
+    class _KV:
+        async def put(self, key, value):
+            return 1
+
+    class _HangingAck:
+        async def publish(self, *a, **kw):
+            await asyncio.sleep(3600)  # never acknowledged
+
+    w.leases, w.kv_workers, w.js_ctl = _Leases(), _KV(), _HangingAck()
+    w._shards[0] = _Shard(0, Lease(0, 1, math.inf))
+    w.results.warnings.append({"sysid": 1, "id": "x"})
+
+    async def _go():
+        keeper = asyncio.create_task(w._keep_leases())
+        try:
+            await asyncio.wait_for(w._publish_warnings(), 1.0)  # what the main loop awaits
+        except asyncio.TimeoutError:
+            pass
+        keeper.cancel()
+
+    asyncio.run(_go())
+    assert w.results.warnings  # still queued: never dropped
+    assert len(renewals) >= 5  # every ttl/5 = 0.1 s during the 1 s wait
+    assert max(b - a for a, b in zip(renewals, renewals[1:])) < 0.5
