@@ -1,8 +1,9 @@
-"""``skydrift ingest ENDPOINT... --nats URL``: MAVLink links in, per-vehicle frame batches to the fleet broker.
+"""``skydrift ingest ENDPOINT... --nats URL``: MAVLink links in, per-shard frame batches to the fleet broker.
 
 Fleet mode (``pip install 'skydrift[fleet]'``): see ``skydrift.fleet.ingest`` and docs/scaling.md.
 The ingest never sends anything on the links (read-only) and decodes nothing: it forwards the
-CRC-checked frames the monitor uses, with their arrival times, on ``skydrift.frames.<shard>.<sysid>``.
+frames the monitor uses, with their vehicles and arrival times, on ``skydrift.frames.<shard>.batch``
+(the worker checks every CRC; see ``skydrift.fleet.ingest`` for what is checked where).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def ingest_command(
     endpoints: list[str] = typer.Argument(..., metavar="ENDPOINT...", help="MAVLink connection(s): udpin:0.0.0.0:14550, tcp:HOST:PORT, /dev/ttyUSB0,57600."),
     nats_url: str = nats_option(),
     shards: int = typer.Option(16, "--shards", help="Shards of the fleet (fixed per fleet; every ingest must agree)."),
-    batch_ms: float = typer.Option(20.0, "--batch-ms", help="Publish each vehicle's frames this often (ms): the latency added."),
+    batch_ms: float = typer.Option(20.0, "--batch-ms", help="Publish the frames of each shard's vehicles this often (ms): the latency added."),
     frames_storage: str = typer.Option("file", "--frames-storage", help="Broker storage of the frame stream: file (survives a broker restart) or memory."),
     frames_max_age_s: float = typer.Option(120.0, "--frames-max-age", help="How long the broker keeps frames (s): the longest a worker may lag."),
     rcvbuf: int = typer.Option(_DEFAULT_RCVBUF, "--rcvbuf", help="UDP socket receive buffer to ask for (bytes)."),
