@@ -158,7 +158,7 @@ class Worker:
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
         self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0,
-                      "bad_batches": 0, "foreign_records": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
+                      "bad_batches": 0, "foreign_records": 0, "foreign_frames": 0, "undecoded_frames": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
         self._wake = asyncio.Event()
@@ -220,7 +220,7 @@ class Worker:
                     rec.popleft()
         parse = self._parser.parse
         n_shards = self.n_shards
-        n = 0
+        n = foreign = undecoded = 0
         seen: dict[int, Monitor] = {}  # the vehicles of this batch and their monitors
         sysid = mon = update = skip = None
         try:
@@ -247,12 +247,17 @@ class Worker:
                 t = r.t_arrival_us * 1e-6
                 for m in parse(r.frames, final=True, skip_ids=skip):
                     if type(m) is RawFrame:
-                        if m.msgid in skip and m.sysid == sysid:
+                        if m.sysid != sysid:
+                            foreign += 1
+                        elif m.msgid in skip:
                             n += 1
                             mon.refused(m, t, r.source)
+                        else:
+                            undecoded += 1  # a type the monitor does not read (the ingest forwards none)
                         continue
                     if m._header.srcSystem != sysid:
-                        continue  # a frame the record's vehicle does not own is never scored
+                        foreign += 1  # a frame the record's vehicle does not own is never scored
+                        continue
                     n += 1
                     update(m, t, r.source)
         finally:
@@ -264,6 +269,8 @@ class Worker:
                     sh.resync_t[sid] = t_batch
         self.stats["records"] += len(records)
         self.stats["frames"] += n
+        self.stats["foreign_frames"] += foreign
+        self.stats["undecoded_frames"] += undecoded
 
     async def _score_queued(self) -> None:
         """Score the queued batches in slices of at most ``slice_s``, handing the loop back between them."""

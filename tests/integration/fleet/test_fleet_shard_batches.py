@@ -11,6 +11,8 @@ import math
 
 import pytest
 
+from skydrift.telemetry.mavlink_frames import FastParser
+
 from .conftest import load_packets, vehicle_cycles
 
 pytest.importorskip("msgpack")
@@ -69,3 +71,19 @@ def test_a_shard_batch_of_several_vehicles_scores_as_one_batch_per_vehicle(fleet
     assert s_together["samples"] == s_apart["samples"] and set(s_together["samples"]) == {str(s) for s in OWN}
     assert s_together["foreign_records"] == len(cycles)  # one record of vehicle 4 per cycle, none scored
     assert s_together["frames"] == s_apart["frames"] > 0
+    assert s_together["foreign_frames"] == 0
+
+
+def test_frames_of_another_vehicle_inside_a_record_are_counted_never_scored(fleet_flights):
+    from skydrift.fleet.envelope import encode_batch
+
+    profiles, tlog = fleet_flights
+    cycles = _records(tlog, (3, 5))[:100]
+    # every record of vehicle 3 also carries vehicle 5's frames (a forged or broken batch)
+    forged = [encode_batch(ORIGIN, [(3, t, tv, src, frames + recs[1][4]) for sid, t, tv, src, frames in recs[:1]])
+              for recs in cycles]
+    w, _ = _score(profiles, forged)
+    s = w.summary()
+    assert set(s["samples"]) <= {"3"}  # vehicle 5 (also of shard 1) is never scored from vehicle 3's records
+    n5 = sum(len(FastParser().parse(recs[1][4], final=True)) for recs in cycles)
+    assert s["foreign_frames"] == n5 > 0 and s["frames"] > 0
