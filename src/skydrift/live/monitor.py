@@ -411,14 +411,13 @@ class Monitor:
     def update(self, msg, t_arrival_s: float, source: Hashable | None = None) -> list[MonitorWarning]:
         """Feed one message received at ``t_arrival_s`` (s, UNIX) from ``source`` (the sender's
         link address, None if unknown); return the warnings it caused."""
+        if type(msg) is RawFrame:  # left undecoded on ``refused_by_sysid`` (its vehicle is known): counted there
+            self.refused(msg, t_arrival_s, source)
+            return []
         if self._t0 is None:
             self._t0 = t_arrival_s
         self._t_last = t_arrival_s
         self._messages += 1
-        if type(msg) is RawFrame:  # left undecoded on ``refused_by_sysid``: counted, as ``refused``
-            self._messages -= 1
-            self.refused(msg, t_arrival_s, source)
-            return []
         try:
             mtype = msg._type  # what pymavlink's get_type() and get_srcSystem() return, without the calls
             sysid = msg._header.srcSystem
