@@ -29,8 +29,9 @@ succeeded (nobody else can have held the shard), dropped if it failed (fencing, 
 ``leases``): at most one worker scores a vehicle at any time.
 
 Load.  The subscriptions' callbacks only queue the batches; one task scores them in slices
-of at most ``slice_s`` (10 ms) of CPU and hands the event loop back between slices, so the
-lease renewals and the publishing are served within a slice however far behind the scoring
+of at most ``slice_s`` (10 ms, wall clock) and hands the event loop back between slices, and
+the renewals run in a task of their own (never behind a warning's acknowledgement or a
+checkpoint write of the main loop), so they are sent on time however far behind the scoring
 is: a worker that is behind keeps its leases (and its latency shows the backlog) instead of
 fencing itself off its own shards.  A lease that expired anyway (the process starved of CPU
 past the ttl) and that nobody took is taken again at once, pipelines kept.
@@ -157,7 +158,7 @@ class Worker:
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
         self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0,
-                      "bad_batches": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
+                      "bad_batches": 0, "foreign_records": 0, "foreign_frames": 0, "undecoded_frames": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
         self._wake = asyncio.Event()
@@ -197,7 +198,7 @@ class Worker:
             sh.held_back.append((data, seq))
             return
         try:
-            origin, sysid, records = decode_batch(data)
+            origin, records = decode_batch(data)
         except ValueError as exc:
             self.stats["bad_batches"] += 1
             if self.stats["bad_batches"] == 1:
@@ -210,10 +211,6 @@ class Worker:
         else:
             sh.last_seq = seq
             self.stats["batches"] += 1
-        mon = self._monitor_for(sysid, origin)
-        if mon is None:
-            return
-        sh.vehicles.add(sysid)
         t_batch = records[0].t_arrival_us * 1e-6 if records else None
         if t_batch is not None:
             rec = sh.recent
@@ -222,30 +219,58 @@ class Worker:
                 while len(rec) > 1 and rec[1][0] <= t_batch - MAX_WARM_S:
                     rec.popleft()
         parse = self._parser.parse
-        update = mon.update
-        # the fallback streams this vehicle's feed no longer takes: checked and counted, not decoded
-        skip = mon.refused_ids(sysid)
-        n = 0
-        mon.replaying = warm
+        n_shards = self.n_shards
+        n = foreign = undecoded = 0
+        seen: dict[int, Monitor] = {}  # the vehicles of this batch and their monitors
+        sysid = mon = update = skip = None
         try:
             for r in records:
+                if r.sysid != sysid:
+                    sysid = r.sysid
+                    if sysid % n_shards != sh.shard:
+                        # a vehicle of another shard is never scored here (its owner scores it)
+                        self.stats["foreign_records"] += 1
+                        sysid = None
+                        continue
+                    mon = seen.get(sysid)
+                    if mon is None:
+                        mon = self._monitor_for(sysid, origin)
+                        if mon is None:
+                            sysid = None  # no profile (reported once); the next record looks again
+                            continue
+                        seen[sysid] = mon
+                        sh.vehicles.add(sysid)
+                        mon.replaying = warm
+                    update = mon.update
+                # the fallback streams this vehicle's feed no longer takes: checked and counted, not decoded
+                skip = mon.refused_ids(sysid)
                 t = r.t_arrival_us * 1e-6
                 for m in parse(r.frames, final=True, skip_ids=skip):
                     if type(m) is RawFrame:
-                        if m.msgid in skip and m.sysid == sysid:
+                        if m.sysid != sysid:
+                            foreign += 1
+                        elif m.msgid in skip:
                             n += 1
                             mon.refused(m, t, r.source)
+                        else:
+                            undecoded += 1  # a type the monitor does not read (the ingest forwards none)
                         continue
                     if m._header.srcSystem != sysid:
-                        continue  # a frame the batch's subject does not own is never scored
+                        foreign += 1  # a frame the record's vehicle does not own is never scored
+                        continue
                     n += 1
                     update(m, t, r.source)
         finally:
-            mon.replaying = False
-        if t_batch is not None and not mon.decision_statistic(sysid) > 0.0:
-            sh.resync_t[sysid] = t_batch
+            for m in seen.values():
+                m.replaying = False
+        if t_batch is not None:
+            for sid, m in seen.items():
+                if not m.decision_statistic(sid) > 0.0:
+                    sh.resync_t[sid] = t_batch
         self.stats["records"] += len(records)
         self.stats["frames"] += n
+        self.stats["foreign_frames"] += foreign
+        self.stats["undecoded_frames"] += undecoded
 
     async def _score_queued(self) -> None:
         """Score the queued batches in slices of at most ``slice_s``, handing the loop back between them."""
@@ -255,7 +280,9 @@ class Worker:
                 await self._wake.wait()
                 continue
             inbox = self._inbox
-            t_end = time.process_time() + self.slice_s
+            # wall time, not CPU time: what the other tasks wait (a process starved of CPU by other
+            # jobs would otherwise hold the loop for many times the slice)
+            t_end = time.perf_counter() + self.slice_s
             while inbox:
                 sh, data, seq = inbox.popleft()
                 if self._shards.get(sh.shard) is sh:
@@ -265,7 +292,7 @@ class Worker:
                         self.stats["errors"] += 1
                         if self.stats["errors"] == 1:
                             log.exception("worker %s: scoring a batch failed (%s); such batches are counted and skipped", self.name, exc)
-                if time.process_time() > t_end:
+                if time.perf_counter() > t_end:
                     break
                 inbox = self._inbox  # _stop_shard may have replaced it
             await asyncio.sleep(0)
@@ -413,14 +440,17 @@ class Worker:
         log.info("worker %s: shard %d lease expired unclaimed; taken again", self.name, sh.shard)
         return True
 
-    async def _balance(self) -> None:
+    async def _renew(self) -> None:
+        """Renew every held lease and the worker heartbeat (one round trip, not one per shard)."""
         held = list(self._shards.values())
-        # the renewals first and together with the heartbeat: one round trip, not one per shard, and
-        # never behind another request (on a loaded broker a request can take a good part of the ttl)
         *renewed, _ = await asyncio.gather(*(self.leases.renew(sh.lease) for sh in held), self._heartbeat())
         for sh, ok in zip(held, renewed):
-            if not ok and self._shards.get(sh.shard) is sh:
+            if self._shards.get(sh.shard) is not sh:
+                continue  # released or lost meanwhile (the balance runs beside the renewals)
+            if not ok:
                 ok = await self._take_again(sh)
+                if self._shards.get(sh.shard) is not sh:
+                    continue
             if not ok:
                 self.stats["fenced_batches"] += len(sh.held_back)
                 sh.held_back.clear()
@@ -432,6 +462,22 @@ class Worker:
                 back, sh.held_back = sh.held_back, []
                 self._inbox.extendleft((sh, data, seq) for data, seq in reversed(back))
                 self._wake.set()
+
+    async def _keep_leases(self) -> None:
+        """Renew every ``lease_ttl_s / 5``, in a task of its own: never behind the main loop's other
+        round trips (a warning's acknowledgement, checkpoints, the worker list), which on a loaded
+        broker can each take a good part of the ttl and made leases expire."""
+        period = self.lease_ttl_s / 5
+        while True:
+            t = time.monotonic()
+            try:
+                await self._renew()
+            except Exception as exc:  # noqa: BLE001 - the next pass tries again (leases fence themselves)
+                log.debug("lease renewal pass failed: %s", exc)
+            await asyncio.sleep(max(0.0, period - (time.monotonic() - t)))
+
+    async def _balance(self) -> None:
+        """Checkpoints, then take free shards up to this worker's share or release those above it."""
         if not self.results.warnings:  # a checkpoint never passes an unacknowledged warning
             await asyncio.gather(*(self._checkpoint(sh) for sh in list(self._shards.values())))
         live = self._last_live = await self._live_workers()
@@ -535,6 +581,7 @@ class Worker:
                         raise BrokerError(f"no fleet on {self.url}: no ingest declared the shards within {wait_config_s:g} s") from None
                     await asyncio.sleep(0.25)
             scorer = asyncio.create_task(self._score_queued())
+            keeper = asyncio.create_task(self._keep_leases())
             gc_threshold = few_gc_passes()  # the monitor's run loop does the same (latency)
             t0 = time.monotonic()
             period = self.lease_ttl_s / 5
@@ -560,6 +607,11 @@ class Worker:
                 except asyncio.TimeoutError:
                     pass
             scorer.cancel()
+            keeper.cancel()
+            try:
+                await keeper  # no renewal runs while the shards are released below
+            except asyncio.CancelledError:
+                pass
             usual_gc_passes(gc_threshold)
             for m in self.monitors.values():
                 m.flush()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
@@ -12,6 +13,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 if os.environ.get("CI", "").lower() != "true":
     pytest.importorskip("msgpack", reason="the fleet extra is not installed")
     pytest.importorskip("nats", reason="the fleet extra is not installed")
+
+import msgpack  # noqa: E402
 
 from skydrift.errors import SkydriftError  # noqa: E402
 from skydrift.fleet import subjects as S  # noqa: E402
@@ -33,15 +36,21 @@ def _hb(sysid: int) -> bytes:
     return mavlink2.MAVLink_heartbeat_message(2, 12, 0x81, 0, 4, 3).pack(_enc(sysid))
 
 
-def test_batch_round_trip_keeps_times_sources_and_bytes():
-    recs = [(1_700_000_000_000_001, 12_000_000, "127.0.0.1:5000", _att(7, 12_000)),
-            (1_700_000_000_020_001, -1, "127.0.0.1:5001", _hb(7))]
-    origin, sysid, out = decode_batch(encode_batch(1_700_000_000.5, 7, recs))
-    assert origin == 1_700_000_000.5 and sysid == 7
-    assert [(r.t_arrival_us, r.t_vehicle_us, r.source, r.frames) for r in out] == recs
+def test_batch_round_trip_keeps_vehicles_times_sources_and_bytes():
+    recs = [(7, 1_700_000_000_000_001, 12_000_000, "127.0.0.1:5000", _att(7, 12_000)),
+            (23, 1_700_000_000_000_050, 12_000_000, "127.0.0.1:5002", _att(23, 12_000)),
+            (7, 1_700_000_000_020_001, -1, "127.0.0.1:5001", _hb(7))]
+    origin, out = decode_batch(encode_batch(1_700_000_000.5, recs))
+    assert origin == 1_700_000_000.5
+    assert [tuple(r) for r in out] == recs
+    assert [(r.sysid, r.source) for r in out] == [(7, "127.0.0.1:5000"), (23, "127.0.0.1:5002"), (7, "127.0.0.1:5001")]
 
 
-@pytest.mark.parametrize("data", [b"", b"\x93\x01", b"not msgpack at all", encode_batch(0.0, 1, [])[:-1]])
+@pytest.mark.parametrize("data", [b"", b"\x93\x01", b"not msgpack at all", encode_batch(0.0, [])[:-1],
+                                  msgpack.packb((1, 0.0, 7, [], [])),  # the one-vehicle batch of version 1
+                                  msgpack.packb((2, 0.0, ["a"], [(300, 1, 1, 0, b"")])),  # no such system id
+                                  msgpack.packb((2, 0.0, ["a"], [(7, 1, 1, 3, b"")])),  # no such source
+                                  msgpack.packb((2, 0.0, ["a"], [(7, 1, 1)]))])  # a short record
 def test_a_bad_batch_is_a_value_error(data):
     with pytest.raises(ValueError):
         decode_batch(data)
@@ -93,4 +102,48 @@ def test_profile_selection(tmp_path, profile):
 
 def test_shards_and_subjects():
     assert [S.shard_of(s, 4) for s in (1, 2, 3, 4, 5)] == [1, 2, 3, 0, 1]
-    assert S.frame_subject(3, 77) == "skydrift.frames.3.77" and S.shard_filter(3) == "skydrift.frames.3.>"
+    assert S.frame_subject(3) == "skydrift.frames.3.batch" and S.shard_filter(3) == "skydrift.frames.3.>"
+
+
+def test_lease_renewals_go_on_while_a_warning_waits_for_its_acknowledgement(tmp_path, profile):
+    """The renewals run in their own task: a broker slow to acknowledge a warning (the main loop
+    awaits it) no longer delays them past the ttl (the leases of the 2-worker bench expired so)."""
+    import asyncio
+    import math
+
+    from skydrift.fleet.leases import Lease
+    from skydrift.fleet.worker import Worker, _Shard
+
+    profile.save(tmp_path / "default.json")
+    w = Worker("nats://127.0.0.1:1", ProfileSet(tmp_path), name="w", lease_ttl_s=0.5)
+    renewals = []
+
+    class _Leases:
+        async def renew(self, lease):
+            renewals.append(time.monotonic())
+            return True
+
+    class _KV:
+        async def put(self, key, value):
+            return 1
+
+    class _HangingAck:
+        async def publish(self, *a, **kw):
+            await asyncio.sleep(3600)  # never acknowledged
+
+    w.leases, w.kv_workers, w.js_ctl = _Leases(), _KV(), _HangingAck()
+    w._shards[0] = _Shard(0, Lease(0, 1, math.inf))
+    w.results.warnings.append({"sysid": 1, "id": "x"})
+
+    async def _go():
+        keeper = asyncio.create_task(w._keep_leases())
+        try:
+            await asyncio.wait_for(w._publish_warnings(), 1.0)  # what the main loop awaits
+        except asyncio.TimeoutError:
+            pass
+        keeper.cancel()
+
+    asyncio.run(_go())
+    assert w.results.warnings  # still queued: never dropped
+    assert len(renewals) >= 5  # every ttl/5 = 0.1 s during the 1 s wait
+    assert max(b - a for a, b in zip(renewals, renewals[1:])) < 0.5
