@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from . import frames
+from . import frames, kernel
 from .model import ModelParams
 from .samples import Sample, SampleArrays
 from .timing import IntervalModel
@@ -180,10 +180,9 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
                             if motor_offset is not None else np.full((n, 3), np.nan))
     present: dict[str, bool] = {}
     missing: dict[str, NDArray[np.bool_]] = {}
-    nv = max(int(valid.sum()), 1)
     for g, r in res.items():
         fin = finite_rows(r)
-        present[g] = bool(np.count_nonzero(fin & valid) >= PRESENT_FRACTION * nv) if g in EXTRA_GROUPS else True
+        present[g] = is_present(g, fin, valid)
         missing[g] = (valid & ~fin) if present[g] else np.zeros(n, dtype=bool)
         res[g] = mask_group_residual(r, valid, fin)
     corr = np.zeros(n, dtype=bool)
@@ -200,6 +199,32 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
         for g in ("kinematics", "velocity"):
             res[g] = np.where(corr[:, None], 0.0, res[g])
     return GroupResiduals(residuals=res, valid=valid, present=present, missing=missing, corrections=corr)
+
+
+def is_present(group: str, finite: NDArray[np.bool_], valid: NDArray[np.bool_]) -> bool:
+    """A group's streams exist in a flight: its input is finite at ``PRESENT_FRACTION`` of the valid
+    transitions (the state groups always are)."""
+    if group not in EXTRA_GROUPS:
+        return True
+    nv = max(int(np.count_nonzero(valid)), 1)
+    return bool(np.count_nonzero(finite & valid) >= PRESENT_FRACTION * nv)
+
+
+def present_groups(samples: SampleArrays, valid: NDArray[np.bool_], params: ModelParams,
+                   interval_model: IntervalModel | None = None,
+                   motor_offset: tuple[float, float, float] | None = None) -> dict[str, bool]:
+    """``group_residuals(...).present`` from the input streams alone, without computing the residuals:
+    a group's residual is finite exactly where its inputs are (the state of validated samples always is)."""
+    n = len(samples)
+    fin = {
+        "kinematics": np.isfinite(samples.dt_s),
+        "specific_force": finite_rows(samples.accel_frd_m_s2),
+        "angular_rate": finite_rows(samples.gyro_frd_rad_s),
+        "timing": (np.isfinite(samples.t_boot_s) if interval_model is not None else np.zeros(n, dtype=bool)),
+        "motor_balance": (finite_rows(motor_torque_fraction(samples.motors, params)) if motor_offset is not None
+                          else np.zeros(n, dtype=bool)),
+    }
+    return {g: is_present(g, fin.get(g, np.ones(n, dtype=bool)), valid) for g in GROUP_DIMS}
 
 
 def mask_group_residual(residual: Array, valid: NDArray[np.bool_], finite: NDArray[np.bool_] | None = None) -> Array:
@@ -275,34 +300,24 @@ def transition_residuals_flat(x0: tuple[float, ...], x1: tuple[float, ...], thru
                               interval_model: IntervalModel | None = None,
                               motor_map: tuple[tuple[float, ...], ...] | None = None
                               ) -> tuple[list[float], list[float], list[float], float, list[float]]:
-    """``transition_residuals`` on the two samples' ``Sample.flat()`` tuples (the streaming detector's form);
-    ``thrust`` and ``t_boot_s`` are the arriving sample's."""
-    h = 0.5 * dt_s
-    kin = [x1[0] - x0[0] - (x0[3] + x1[3]) * h, x1[1] - x0[1] - (x0[4] + x1[4]) * h, x1[2] - x0[2] - (x0[5] + x1[5]) * h]
-    ux, uy, uz, qw, qx, qy, qz = x1[3:10]
-    ax, ay, az = x1[20], x1[21], x1[22]
-    if sf_coef is not None:
-        # body-frame velocity R_nb^T v: rows of R_nb^T are the columns of R_nb (frames.quat_to_rotmat)
-        vbx = (1 - 2 * (qy * qy + qz * qz)) * ux + 2 * (qx * qy + qw * qz) * uy + 2 * (qx * qz - qw * qy) * uz
-        vby = 2 * (qx * qy - qw * qz) * ux + (1 - 2 * (qx * qx + qz * qz)) * uy + 2 * (qy * qz + qw * qx) * uz
-        vbz = 2 * (qx * qz + qw * qy) * ux + 2 * (qy * qz - qw * qx) * uy + (1 - 2 * (qx * qx + qy * qy)) * uz
-        cdx, cbx, cdy, cby, ckz, cdz, cbz = sf_coef
-        sf = [ax - (-cdx * vbx + cbx), ay - (-cdy * vby + cby), az - (-ckz * thrust - cdz * vbz + cbz)]
-    else:
-        dx, dy, dz = drag[0] * ux, drag[1] * uy, drag[2] * uz
-        bx = (1 - 2 * (qy * qy + qz * qz)) * dx + 2 * (qx * qy + qw * qz) * dy + 2 * (qx * qz - qw * qy) * dz
-        by = 2 * (qx * qy - qw * qz) * dx + (1 - 2 * (qx * qx + qz * qz)) * dy + 2 * (qy * qz + qw * qx) * dz
-        bz = 2 * (qx * qz + qw * qy) * dx + 2 * (qy * qz - qw * qx) * dy + (1 - 2 * (qx * qx + qy * qy)) * dz
-        sf = [ax + bx, ay + by, az + bz + params_kt * thrust]
-    ar = [x1[23] - x1[10], x1[24] - x1[11], x1[25] - x1[12]]
-    timing = (math.sqrt(interval_model.surprise(dt_s)) if interval_model is not None and math.isfinite(t_boot_s)
-              else float("nan"))
-    mb = [math.nan, math.nan, math.nan]
-    if motor_map is not None:
-        t = [x * x for x in x1[16:20]]
-        tot = sum(t)
-        if tot > 1e-6 and len(t) == len(motor_map[0]):  # NaN outputs make tot NaN: the comparison is False
-            mr, mp, my, off = motor_map
-            mb = [sum(a * b for a, b in zip(mr, t)) / tot - off[0], sum(a * b for a, b in zip(mp, t)) / tot - off[1],
-                  sum(a * b for a, b in zip(my, t)) / tot - off[2]]
+    """``transition_residuals`` on the two samples' ``Sample.flat()`` tuples (``kernel.consistency``, the
+    streaming detector's form); ``thrust`` and ``t_boot_s`` are the arriving sample's."""
+    mm = None
+    if motor_map is not None and len(motor_map[0]) == len(x1[16:20]):
+        mm = [list(row) for row in motor_map[:3]]
+    P, I, log_prob = kernel.pack(
+        thrust_accel_m_s2=params_kt, drag_ned_per_s=drag, rate_tau_s=(1.0, 1.0, 1.0), motor_ang_accel=np.zeros((3, 4)),
+        ang_accel_offset_rad_s2=(0.0, 0.0, 0.0), gravity_m_s2=0.0, weights=np.ones(12), square_cap=math.inf,
+        window_samples=1,
+        evidence={"components": [], "groups": [], "width": kernel.PAPER_COLS, "kinematic_scale_m": 0.0,
+                  "correction_sigma": CORRECTION_SIGMA, "hover_thrust": 0.0, "specific_force_fit": sf_coef,
+                  "motor_map": mm, "motor_offset": None if mm is None else motor_map[3],
+                  "interval": None if interval_model is None else (interval_model.bin_s, interval_model.max_interval_s,
+                                                                   interval_model.neutral_surprise, interval_model.log_prob),
+                  "z_cap": 0.0, "z_abrupt": 0.0, "kappa": 0.0, "dt_cap_s": 0.0})
+    out = np.full(kernel.N_SRC, np.nan)
+    kernel.consistency(np.asarray(x0, dtype=float), np.asarray(x1, dtype=float), float(thrust), float(t_boot_s), float(dt_s),
+                       P, I, log_prob, out)
+    o = out.tolist()
+    kin, sf, ar, timing, mb = o[12:15], o[15:18], o[18:21], o[21], o[22:25]
     return kin, sf, ar, timing, mb

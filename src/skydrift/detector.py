@@ -44,33 +44,28 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from . import consistency, regime, sequential
-from .consistency import CORRECTION_SIGMA, GROUP_DIMS, group_residuals, transition_residuals_flat
+from . import kernel, regime, sequential
+from .consistency import CORRECTION_SIGMA, present_groups
 from .drift import (
     DOMAIN,
     GROUP_NAMES,
-    RollingMean,
+    N_RESIDUALS,
     WarningEvent,
     WarningRule,
     condition_events,
     contributions_from_group_means,
-    residual_flat,
-    residuals_batch,
-    rolling_mean_segments,
     warning_events_batch,
 )
 from .errors import NotCalibratedError, SampleError
-from .evidence import REPORT_ONLY_GROUPS, SHIFT_GROUPS, EvidenceModel, evidence_batch
-from .model import Prediction, QuadrotorModel, resolve_rate_model
+from .evidence import REPORT_ONLY_GROUPS, SHIFT_GROUPS, EvidenceModel, GroupStatistics
+from .model import QuadrotorModel, resolve_rate_model
 from .profile import RULES, VehicleProfile
-from .samples import Sample, SampleArrays, nominal_interval_s
+from .samples import FLAT_FIELDS, N_MOTORS, Sample, SampleArrays, nominal_interval_s
 
 BATCH_CHUNK = 16384
-"""Samples per chunk of the batch path."""
+"""Samples per chunk of the batch path (their flat states are gathered a chunk at a time)."""
 RATE_CHECK_INTERVALS = 50
 """Streaming: intervals collected before the stream's rate is checked against the profile."""
-_PAPER_COLS = 1 + len(GROUP_NAMES)
-"""Streaming window: its first columns are D_t and the four state-group squares (the paper rule)."""
 
 
 @dataclass
@@ -178,85 +173,107 @@ class StabilityDriftDetector:
         self.rule = rule
         self.check_rate = check_rate
         self.model = QuadrotorModel(profile.model)
-        norm = profile.divergence_norm()
-        self._weights = norm.weights.tolist()
-        self._cap = norm.square_cap
-        self._norm = norm
         self._max_gap_s = float(profile.max_gap_s)
         self._k = int(profile.window_samples)
         self._nominal_dt = 1.0 / float(profile.sample_rate_hz)
         self._ev: EvidenceModel | None = profile.evidence if rule == "default" else None
+        self._hover = float(profile.model.hover_thrust)
         if self._ev is not None:
             ev = self._ev
             self._ev_names = ev.group_names
-            # flat streaming layout: residual source index and scale coefficients per component
-            src_at = {"position": 0, "velocity": 3, "attitude": 6, "rate": 9, "kinematics": 12, "specific_force": 15,
-                      "angular_rate": 18, "timing": 21, "motor_balance": 22}
-            self._ev_comp = []
-            self._ev_group_start = []
-            self._ev_group_dim = []
             for g in ev.groups:
-                if (g.name not in src_at or len(g.scales) != g.dim or (g.name == "timing" and ev.interval_model is None)
+                if (g.name not in kernel.SRC_AT or len(g.scales) != g.dim or (g.name == "timing" and ev.interval_model is None)
                         or (g.name == "motor_balance" and ev.motor_offset is None)):
                     raise NotCalibratedError(f"the streaming detector has no residual source for group {g.name!r}")
-                self._ev_group_start.append(len(self._ev_comp))
-                self._ev_group_dim.append(g.dim)
+            self._ev_decide = [j for j, g in enumerate(ev.group_names) if g not in REPORT_ONLY_GROUPS]
+        self._rate_fixed = None if profile.model.rate_model == "auto" else kernel.RATE_CODES[profile.model.rate_model]
+        self._P, self._I, self._log_prob = self._pack(self._ev.groups if self._ev is not None else None)
+        self.reset()
+
+    def _pack(self, groups: tuple[GroupStatistics, ...] | None) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+        """The kernel's parameters for scoring ``groups`` (None: the paper rule only).
+
+        One window holds the paper rule's columns (D, 4 group squares: ``kernel.PAPER_COLS``), then
+        per scored group the energy sum |u_g|^2, then the components u of the groups whose shift is
+        scored; columns are independent, so sharing the window changes no value.
+        """
+        prof = self.profile
+        mp = prof.model
+        norm = prof.divergence_norm()
+        evidence = None
+        if groups is not None:
+            ev = self._ev
+            comps, starts = [], []
+            for g in groups:
+                starts.append(len(comps))
                 for c, sc in enumerate(g.scales):
                     b = tuple(float(x) for x in sc.beta)
-                    self._ev_comp.append((src_at[g.name] + c, *b, regime.SCALE_FLOOR * b[0]))
-            # One window holds the paper rule's columns (D, 4 group squares: ``_PAPER_COLS``), then
-            # per scored group the energy sum |u_g|^2, then the components u of the groups whose
-            # shift is scored; columns are independent, so sharing the window changes no value.
-            self._ev_energy = [(j, j + 1, j + 2) if d == 3 else (j,) for j, d in zip(self._ev_group_start, self._ev_group_dim)]
-            self._ev_shift_comps = []
-            self._ev_stat = []
-            n_g = len(ev.groups)
-            for gi, (g, j, d) in enumerate(zip(ev.groups, self._ev_group_start, self._ev_group_dim)):
+                    comps.append((kernel.SRC_AT[g.name] + c, b, regime.SCALE_FLOOR * b[0]))
+            n_shift = 0
+            rows = []
+            for gi, (g, j) in enumerate(zip(groups, starts)):
                 shift_col = -1
                 if g.name in SHIFT_GROUPS:
-                    shift_col = _PAPER_COLS + n_g + len(self._ev_shift_comps)
-                    self._ev_shift_comps.extend(range(j, j + d))
-                self._ev_stat.append((_PAPER_COLS + gi, d, g.mu[0], g.sigma[0], shift_col, g.mu[1], g.sigma[1]))
-            self._ev_width = n_g + len(self._ev_shift_comps)
-            self._dt_cap = sequential.DT_CAP_INTERVALS * self._nominal_dt
-            self._ev_decide = [j for j, g in enumerate(ev.group_names) if g not in REPORT_ONLY_GROUPS]
-            self._hover = float(profile.model.hover_thrust)
-            self._drag = (float(profile.model.drag_xy_per_s), float(profile.model.drag_xy_per_s), float(profile.model.drag_z_per_s))
-            self._kt = float(profile.model.thrust_accel_m_s2)
-            self._sf_coef = None if ev.specific_force_fit is None else tuple(ev.specific_force_fit.coef)
-            self._motor_map = None
-            if ev.motor_offset is not None:
-                xy = np.asarray(profile.model.rotor_xy_m, dtype=float)
-                m = profile.model.torque_matrix() / float(np.mean(np.hypot(xy[:, 0], xy[:, 1])))
-                self._motor_map = (*(tuple(float(x) for x in row) for row in m), tuple(ev.motor_offset))
-        self.reset()
+                    shift_col = kernel.PAPER_COLS + len(groups) + n_shift
+                    n_shift += g.dim
+                rows.append((j, g.dim, shift_col, g.name not in REPORT_ONLY_GROUPS, g.mu[0], g.sigma[0], g.mu[1], g.sigma[1]))
+            motor_map = None
+            if ev.motor_offset is not None and len(mp.rotor_xy_m) == N_MOTORS:
+                xy = np.asarray(mp.rotor_xy_m, dtype=float)
+                motor_map = mp.torque_matrix() / float(np.mean(np.hypot(xy[:, 0], xy[:, 1])))
+            im = ev.interval_model
+            evidence = {
+                "components": comps, "groups": rows, "width": kernel.PAPER_COLS + len(groups) + n_shift,
+                "kinematic_scale_m": ev.kinematic_scale_m, "correction_sigma": CORRECTION_SIGMA, "hover_thrust": self._hover,
+                "specific_force_fit": None if ev.specific_force_fit is None else tuple(ev.specific_force_fit.coef),
+                "motor_map": motor_map, "motor_offset": ev.motor_offset,
+                "interval": None if im is None else (im.bin_s, im.max_interval_s, im.neutral_surprise, im.log_prob),
+                "z_cap": ev.z_cap, "z_abrupt": ev.z_abrupt, "kappa": ev.kappa,
+                "dt_cap_s": sequential.DT_CAP_INTERVALS * self._nominal_dt,
+            }
+        return kernel.pack(**self.model.kernel_args(), weights=norm.weights, square_cap=norm.square_cap,
+                           window_samples=self._k, evidence=evidence)
 
     # -- streaming ------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget all history (windows, decision state, counters)."""
-        self._window = RollingMean(self._k, width=_PAPER_COLS + (self._ev_width if self._ev is not None else 0))
+        self._state = kernel.State(self._I)
         self._paper_rule = WarningRule(self.profile.threshold, self.profile.min_duration_s, self.profile.rearm_s)
         self._prev: Sample | None = None
         self._prev_flat: tuple[float, ...] = ()
         self._prev_clock = float("nan")
-        self._rate_model = None if self.profile.model.rate_model == "auto" else self.profile.model.rate_model
+        self._rate_code = self._rate_fixed
         self._intervals: list[float] = []
         self._rate_checked = not self.check_rate
         self.divergence = float("nan")
-        self.residual: list[float] | None = None
+        self._has_residual = False
+        self._scored = False  # a sample was scored by the default rule since the reset
         self.warnings: list[WarningEvent] = []
         self.paper_warnings: list[WarningEvent] = []
         self.n_samples = 0
         self.n_transitions = 0
         self.n_gaps = 0
         self.n_corrections = 0
-        self.excess = float("nan")
-        self.group_excess: list[float] = []
         if self._ev is not None:
-            self._cusum = sequential.Cusum(self._ev.kappa)
             self._rule = WarningRule(self._ev.alarm.h, 0.0, self.profile.rearm_s)
         else:
             self._rule = self._paper_rule
+
+    @property
+    def residual(self) -> list[float] | None:
+        """x_t - x̂_t of the last sample (12, see ``drift.RESIDUAL_NAMES``); None when no transition ended there."""
+        return self._state.res.tolist() if self._has_residual else None
+
+    @property
+    def excess(self) -> float:
+        """Drift excess Z_t of the last sample (default rule; NaN while the window fills, and in paper mode)."""
+        return float(self._state.sc[kernel.O_EXCESS]) if self._ev is not None else float("nan")
+
+    @property
+    def group_excess(self) -> list[float]:
+        """Per-group z-scores of the last sample (default rule; NaN while the window fills; empty before
+        the first sample and in paper mode)."""
+        return self._state.gz.tolist() if self._scored else []
 
     @property
     def threshold(self) -> float:
@@ -266,12 +283,12 @@ class StabilityDriftDetector:
     @property
     def sd(self) -> float:
         """Current SD_t of the paper rule (NaN until the window is full)."""
-        return self._window.value
+        return float(self._state.sc[kernel.O_SD])
 
     @property
     def statistic(self) -> float:
         """The decision statistic: CUSUM S_t (default rule) or SD_t (paper rule)."""
-        return self._cusum.value if self._ev is not None else self._window.value
+        return float(self._state.sc[kernel.O_S if self._ev is not None else kernel.O_SD])
 
     @property
     def limit(self) -> float:
@@ -292,11 +309,11 @@ class StabilityDriftDetector:
     @property
     def window_fill(self) -> float:
         """Fraction of the window filled since the last segment start (0..1)."""
-        return self._window.count / self._k
+        return int(self._state.counters[kernel.S_N]) / self._k
 
     def contributions(self) -> dict[str, float]:
         """Share of each state-residual group in the paper rule's current window."""
-        return contributions_from_group_means(self._window.values[1:_PAPER_COLS])
+        return contributions_from_group_means(self._state.gsd.tolist())
 
     def update(self, sample: Sample) -> WarningEvent | None:
         """Feed the next aligned sample; returns a ``WarningEvent`` of the detector's rule when one fires now."""
@@ -308,136 +325,56 @@ class StabilityDriftDetector:
         t_boot = sample.t_boot_s
         clock = t_boot if math.isfinite(t_boot) else t_s
         prev = self._prev
-        ev = self._ev
-        window = self._window
+        st = self._state
         self.n_samples += 1
-        self.divergence = float("nan")
-        self.residual = None
-        dt = float("nan")
-        restart = prev is None or sample.segment != prev.segment
-        if not restart:
+        dt = dt_rot = float("nan")
+        valid = prev is not None and sample.segment == prev.segment
+        if valid:
             dt = clock - self._prev_clock
             if not dt > 0:
                 raise SampleError(f"time does not increase: {self._prev_clock!r} -> {clock!r} s within segment {sample.segment}")
             if dt > self._max_gap_s:
                 self.n_gaps += 1
-                restart = True
-        if restart:
-            window.reset()
-            if ev is not None:
-                self._cusum.reset()
-                self.excess = float("nan")
-                self.group_excess = [float("nan")] * len(self._ev_names)
-        else:
+                valid = False
+        if valid:
             if not self._rate_checked:
                 self._check_rate(dt)
-            if self._rate_model is None:
-                self._rate_model = _rate_model_of(prev)
-            dt_rot = sample.att_t_boot_s - prev.att_t_boot_s
-            xp = self._prev_flat
-            pred = self.model.predict_flat(xp, prev.thrust, dt, self._rate_model, dt_rot if dt_rot >= 0.0 else None)
-            r = residual_flat(x, pred)
-            wt = self._weights
-            if self._cap == math.inf:
-                sq = [ri * ri * wi for ri, wi in zip(r, wt)]
-            else:
-                cap = self._cap
-                sq = [min(ri * ri * wi, cap) for ri, wi in zip(r, wt)]
-            g0, g1, g2, g3 = sq[0] + sq[1] + sq[2], sq[3] + sq[4] + sq[5], sq[6] + sq[7] + sq[8], sq[9] + sq[10] + sq[11]
-            d = math.sqrt(g0 + g1 + g2 + g3)
-            self.divergence = d
-            self.residual = r
+            if self._rate_code is None:
+                self._rate_code = kernel.RATE_CODES[_rate_model_of(prev)]
+            dt_rot = sample.att_t_boot_s - prev.att_t_boot_s  # NaN or negative: the kernel uses dt
+            if not dt_rot >= 0.0:
+                dt_rot = float("nan")
+            kernel.step(True, self._prev_flat, x, prev.thrust, sample.thrust, t_boot, dt, dt_rot, prev.est_reset_count,
+                        sample.est_reset_count, self._rate_code, self._P, self._I, self._log_prob, st.buf, st.sums,
+                        st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
+        else:
+            kernel.step(False, x, x, 0.0, 0.0, t_boot, dt, dt_rot, 0.0, 0.0, 0, self._P, self._I, self._log_prob, st.buf,
+                        st.sums, st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
+        d, sd, _excess, s_t, corr, _full = st.sc.tolist()
+        self.divergence = d
+        self._has_residual = valid
+        if valid:
             self.n_transitions += 1
-            if ev is None:
-                window.update((d, g0, g1, g2, g3))
-            else:
-                self._update_evidence(prev, sample, xp, x, dt, r, [d, g0, g1, g2, g3])
+            if corr:
+                self.n_corrections += 1
         self._prev = sample
         self._prev_flat = x
         self._prev_clock = clock
-        sd = window.value
         fired = None
         start = self._paper_rule.update(clock, sd, t_s)
         if start is not None:
-            k = self._k
-            group_means = [v / k for v in window.sums[1:_PAPER_COLS]]
-            pe = _make_event(t_s, t_boot, start, sd, self.threshold, group_means, sample.segment)
+            pe = _make_event(t_s, t_boot, start, sd, self.threshold, st.gsd.tolist(), sample.segment)
             self.paper_warnings.append(pe)
-            if ev is None:
+            if self._ev is None:
                 fired = pe
-        if ev is not None:
-            start = self._rule.update(clock, self._cusum.value, t_s)
+        if self._ev is not None:
+            self._scored = True
+            start = self._rule.update(clock, s_t, t_s)
             if start is not None:
                 fired = self._default_event(sample, start, sd)
         if fired is not None:
             self.warnings.append(fired)
         return fired
-
-    def _update_evidence(self, prev: Sample, cur: Sample, xp: tuple[float, ...], x: tuple[float, ...], dt: float,
-                         r: list[float], row: list[float]) -> None:
-        """Default rule, one transition: group residuals -> window -> excess -> CUSUM.
-
-        ``xp``, ``x``: the two samples' ``Sample.flat()``; ``row``: the paper rule's window
-        columns, extended here with the evidence columns (see ``__init__``).  Written on flat
-        Python floats: numpy's per-call cost on a few 3-vectors would exceed the whole
-        per-sample budget.
-        """
-        ev = self._ev
-        kin, sf, ar, timing, mb = transition_residuals_flat(xp, x, cur.thrust, cur.t_boot_s, dt, self._kt, self._drag,
-                                                            self._sf_coef, ev.interval_model, self._motor_map)
-        ks = ev.kinematic_scale_m
-        kn2 = kin[0] * kin[0] + kin[1] * kin[1] + kin[2] * kin[2]
-        corr = ks > 0 and kn2 / 3.0 > (CORRECTION_SIGMA * ks) ** 2
-        rc0, rc1 = prev.est_reset_count, cur.est_reset_count
-        if rc0 == rc0 and rc1 == rc1 and rc1 != rc0:
-            corr = True
-        if corr:
-            self.n_corrections += 1
-            r = r[:3] + [0.0, 0.0, 0.0] + r[6:]
-            kin = [0.0, 0.0, 0.0]
-        if not (sf[0] == sf[0] and sf[1] == sf[1] and sf[2] == sf[2]):
-            sf = [0.0, 0.0, 0.0]  # a missing input is neutral (the batch reports count it)
-        if not (ar[0] == ar[0] and ar[1] == ar[1] and ar[2] == ar[2]):
-            ar = [0.0, 0.0, 0.0]
-        if timing != timing:
-            timing = 0.0
-        if not (mb[0] == mb[0] and mb[1] == mb[1] and mb[2] == mb[2]):
-            mb = [0.0, 0.0, 0.0]
-        src = r + kin + sf + ar
-        src.append(timing)
-        src += mb
-        p0, p1, p2, p3 = regime.features_flat(x, cur.thrust, self._hover)
-        sqrt = math.sqrt
-        us = [src[i] / sqrt(ms if ms > lo else lo)
-              for i, b0, b1, b2, b3, b4, lo in self._ev_comp
-              for ms in (b0 + b1 * p0 + b2 * p1 + b3 * p2 + b4 * p3,)]
-        row += [us[e[0]] * us[e[0]] + us[e[1]] * us[e[1]] + us[e[2]] * us[e[2]] if len(e) == 3 else us[e[0]] * us[e[0]]
-                for e in self._ev_energy]
-        row += [us[j] for j in self._ev_shift_comps]
-        win = self._window
-        win.update(row)
-        if not win.full:
-            self.excess = float("nan")
-            self.group_excess = [float("nan")] * len(self._ev_names)
-            return
-        sums = win.sums
-        k = self._k
-        gz = []
-        for ecol, d, mu_e, sg_e, scol, mu_b, sg_b in self._ev_stat:
-            z = (sums[ecol] / k / d - mu_e) / sg_e
-            if scol >= 0:
-                a, b, c = sums[scol] / k, sums[scol + 1] / k, sums[scol + 2] / k
-                zb = (k * (a * a + b * b + c * c) / 3.0 - mu_b) / sg_b
-                if zb > z:
-                    z = zb
-            gz.append(z)
-        x_t = max([gz[j] for j in self._ev_decide]) if self._ev_decide else float("nan")
-        if ev.z_cap < x_t <= ev.z_abrupt:
-            x_t = ev.z_cap
-        self.group_excess = gz
-        self.excess = x_t
-        cap = self._dt_cap
-        self._cusum.update(x_t, dt if dt < cap else cap)
 
     def _default_event(self, sample: Sample, start: float, sd: float) -> WarningEvent:
         ev = self._ev
@@ -449,7 +386,7 @@ class StabilityDriftDetector:
             t_s=float(sample.t_s), t_boot_s=float(sample.t_boot_s), t_cross_s=float(start), sd=float(sd),
             threshold=float(self.threshold), dominant=group, domain=GROUP_DOMAIN.get(group, "other"),
             contributions={g: float(z) for g, z in zip(self._ev_names, gz)}, segment=int(sample.segment),
-            group=group, rule="default", statistic=float(self._cusum.value), limit=float(ev.alarm.h),
+            group=group, rule="default", statistic=self.statistic, limit=float(ev.alarm.h),
             regime_unseen=tuple(regime.unseen_features(phi, ev.phi_max)),
         )
 
@@ -463,7 +400,12 @@ class StabilityDriftDetector:
 
     # -- batch ------------------------------------------------------------------------------
     def run(self, samples: SampleArrays) -> DriftResult:
-        """Stability drift over a whole flight, with the same numbers as feeding ``update``."""
+        """Stability drift over a whole flight, with the same numbers as feeding ``update``.
+
+        The same kernel step as ``update`` (``kernel.run`` loops it), on the groups whose
+        streams the flight has (``consistency.present_groups``; a calibrated group the flight
+        lacks is reported absent instead of scored as zero).
+        """
         samples.validate()
         n = len(samples)
         seg = samples.segment
@@ -477,36 +419,35 @@ class StabilityDriftDetector:
             ok_dt = dt[valid]
             if ok_dt.size >= RATE_CHECK_INTERVALS:
                 self.profile.check_stream(sample_rate_hz=1.0 / nominal_interval_s(ok_dt[:RATE_CHECK_INTERVALS]))
-        model = self.model
-        if self.profile.model.rate_model == "auto":
-            model = model.with_rate_model(resolve_rate_model(self.profile.model, samples))
-        residuals = np.full((n, 12), np.nan)
-        paper_cols = np.full((n, _PAPER_COLS), np.nan, order="F")  # D_t, then the four group squares
-        groups = paper_cols[:, 1:]
-        # Chunks keep the temporaries in cache: ~2x faster than one pass over a long flight.
+        rate_code = kernel.RATE_CODES[resolve_rate_model(self.profile.model, samples)]
+        ev = self._ev
+        groups: tuple[GroupStatistics, ...] = ()
+        absent: tuple[str, ...] = ()
+        P, I, log_prob = self._P, self._I, self._log_prob
+        if ev is not None:
+            present = present_groups(samples, valid, self.profile.model, ev.interval_model, ev.motor_offset)
+            groups = tuple(g for g in ev.groups if present[g.name])
+            absent = tuple(sorted(g.name for g in ev.groups if not present[g.name]))
+            if len(groups) < len(ev.groups):
+                P, I, log_prob = self._pack(groups)
+        residuals = np.empty((n, N_RESIDUALS))
+        group_sd = np.empty((n, len(GROUP_NAMES)))
+        group_z = np.empty((n, len(groups)))
+        out = np.empty((n, kernel.N_OUT))
+        dt_rot = samples.rotation_dt_s()
+        buf = np.zeros((self._k, int(I[kernel.I_WIDTH])))
+        sums = np.zeros(int(I[kernel.I_WIDTH]) + 1)
+        counters = np.zeros(3, dtype=np.int64)
+        work = np.empty(kernel.work_size(I))
+        # in chunks (each with its previous sample), so that the flat state rows stay in cache
         for c0 in range(0, n, BATCH_CHUNK):
-            c1 = min(n, c0 + BATCH_CHUNK + 1)
-            ok = valid[c0 + 1:c1]  # transition (i-1) -> i for i in c0+1 .. c1-1
-            if not ok.any():
-                continue
-            chunk = samples.slice(c0, c1)
-            p = model.predict(chunk.slice(0, c1 - c0 - 1), dt_s=chunk.dt_s[1:], dt_rot_s=chunk.rotation_dt_s()[1:])
-            if ok.all():  # slices instead of index arrays where every transition is valid (the common case)
-                j, rows = slice(1, None), slice(c0 + 1, c1)
-            else:
-                j = np.flatnonzero(ok) + 1
-                p = _take_prediction(p, j - 1)
-                rows = c0 + j
-            r = residuals_batch(chunk.pos_ned_m[j], chunk.vel_ned_m_s[j], chunk.q_nb[j], chunk.omega_frd_rad_s[j], p)
-            residuals[rows] = r
-            groups[rows] = self._norm.group_squares(r)
-        # ((g0 + g1) + g2) + g3, the order of ``sum(axis=1)`` over four values and of the streaming update
-        divergence = np.sqrt(groups[:, 0] + groups[:, 1] + groups[:, 2] + groups[:, 3])
-        paper_cols[:, 0] = divergence
-        stacked = rolling_mean_segments(paper_cols, valid, eff_seg, self._k, overwrite_values=True)
-        # where no transition ended (segment start), streaming reports the emptied window: NaN too
-        sd = stacked[:, 0]
-        group_sd = stacked[:, 1:]
+            lo, c1 = max(c0 - 1, 0), min(n, c0 + BATCH_CHUNK)
+            x = np.concatenate([getattr(samples, name)[lo:c1] for name in FLAT_FIELDS], axis=1)
+            kernel.run(valid[lo:c1], x, samples.thrust[lo:c1], samples.t_boot_s[lo:c1], dt[lo:c1], dt_rot[lo:c1],
+                       samples.est_reset_count[lo:c1], rate_code, P, I, log_prob, buf, sums, counters, work, c0 - lo,
+                       residuals[lo:c1], group_sd[lo:c1], group_z[lo:c1], out[lo:c1])
+        divergence = out[:, kernel.O_D].copy()
+        sd = out[:, kernel.O_SD].copy()
         threshold = self.profile.threshold
         clock = samples.t_boot_clock()
         paper_events = []
@@ -517,45 +458,35 @@ class StabilityDriftDetector:
             group_sd=group_sd, above=sd > threshold, threshold=threshold, warnings=paper_events, segment=eff_seg,
             rule="paper", paper_warnings=paper_events, statistic=sd, statistic_limit=threshold,
         )
-        if self._ev is not None:
-            self._run_evidence(samples, result, valid, eff_seg)
+        if ev is not None:
+            names = tuple(g.name for g in groups)
+            excess = out[:, kernel.O_EXCESS].copy()
+            s = out[:, kernel.O_S].copy()
+            events = []
+            decide = np.array([g not in REPORT_ONLY_GROUPS for g in names], dtype=bool)
+            for fire, start in condition_events(clock, s > ev.alarm.h, 0.0, self.profile.rearm_s):
+                gz = group_z[fire]
+                i = int(np.nanargmax(np.where(decide, gz, -np.inf))) if np.isfinite(gz[decide]).any() else 0
+                group = names[i] if names else "unknown"
+                phi = regime.features_one(samples.sample(int(fire)), self._hover)
+                events.append(WarningEvent(
+                    t_s=float(samples.t_s[fire]), t_boot_s=float(samples.t_boot_s[fire]), t_cross_s=float(samples.t_s[start]),
+                    sd=float(sd[fire]), threshold=float(threshold), dominant=group, domain=GROUP_DOMAIN.get(group, "other"),
+                    contributions={g: float(z) for g, z in zip(names, gz)}, segment=int(samples.segment[fire]),
+                    group=group, rule="default", statistic=float(s[fire]), limit=float(ev.alarm.h),
+                    regime_unseen=tuple(regime.unseen_features(phi, ev.phi_max)),
+                ))
+            result.rule = "default"
+            result.warnings = events
+            result.groups = names
+            result.group_excess = group_z
+            result.group_threshold = np.full(len(names), ev.kappa)
+            result.excess = excess
+            result.statistic = s
+            result.statistic_limit = float(ev.alarm.h)
+            result.corrections = out[:, kernel.O_CORR] == 1.0
+            result.absent_groups = absent
         return result
-
-    def _run_evidence(self, samples: SampleArrays, result: DriftResult, valid: NDArray[np.bool_], eff_seg: NDArray[np.int64]) -> None:
-        """Default rule over a flight (batch twin of ``_update_evidence``), filled into ``result``."""
-        ev = self._ev
-        gr = group_residuals(samples, self.profile.model, result.residuals, valid, ev.kinematic_scale_m,
-                             ev.specific_force_fit, ev.interval_model, ev.motor_offset)
-        phi = regime.features_batch(samples, self._hover)
-        trace = evidence_batch(ev, gr, phi, eff_seg, self._k)
-        cap = sequential.DT_CAP_INTERVALS * self._nominal_dt
-        dt_c = np.minimum(np.where(valid, samples.dt_s, np.nan), cap)
-        s = sequential.cusum_batch(trace.excess, dt_c, ev.kappa, eff_seg)
-        clock = samples.t_boot_clock()
-        events = []
-        decide = np.array([g not in REPORT_ONLY_GROUPS for g in trace.groups], dtype=bool)
-        for fire, start in condition_events(clock, s > ev.alarm.h, 0.0, self.profile.rearm_s):
-            gz = trace.group_z[fire]
-            i = int(np.nanargmax(np.where(decide, gz, -np.inf))) if np.isfinite(gz[decide]).any() else 0
-            group = trace.groups[i] if trace.groups else "unknown"
-            events.append(WarningEvent(
-                t_s=float(samples.t_s[fire]), t_boot_s=float(samples.t_boot_s[fire]), t_cross_s=float(samples.t_s[start]),
-                sd=float(result.sd[fire]), threshold=float(result.threshold), dominant=group,
-                domain=GROUP_DOMAIN.get(group, "other"),
-                contributions={g: float(z) for g, z in zip(trace.groups, gz)}, segment=int(samples.segment[fire]),
-                group=group, rule="default", statistic=float(s[fire]), limit=float(ev.alarm.h),
-                regime_unseen=tuple(regime.unseen_features(tuple(phi[fire].tolist()), ev.phi_max)),
-            ))
-        result.rule = "default"
-        result.warnings = events
-        result.groups = trace.groups
-        result.group_excess = trace.group_z
-        result.group_threshold = np.full(len(trace.groups), ev.kappa)
-        result.excess = trace.excess
-        result.statistic = s
-        result.statistic_limit = float(ev.alarm.h)
-        result.corrections = gr.corrections
-        result.absent_groups = tuple(sorted(set(trace.absent) | {g for g in trace.groups if not gr.present.get(g, False)}))
 
 
 GROUP_DOMAIN = {**DOMAIN, "kinematics": "translational", "specific_force": "translational", "angular_rate": "rotational",
@@ -569,10 +500,6 @@ def _rate_model_of(sample: Sample) -> str:
     if np.isfinite(sample.motors).all():
         return "motors"
     return "hold"
-
-
-def _take_prediction(pred: Prediction, idx) -> Prediction:
-    return Prediction(pred.pos_ned_m[idx], pred.vel_ned_m_s[idx], pred.q_nb[idx], pred.omega_frd_rad_s[idx])
 
 
 def _make_event(t_s, t_boot_s, t_cross_s, sd, threshold, group_means, segment) -> WarningEvent:

@@ -22,13 +22,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from operator import add as _add
-from operator import sub as _sub
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import frames
+from . import frames, kernel
 from .errors import NotCalibratedError
 
 N_RESIDUALS = 12
@@ -67,18 +65,12 @@ def residual_one(pos, vel, q, w, pred) -> list[float]:
 
 def residual_flat(x: tuple[float, ...], pred) -> list[float]:
     """``residual_one`` with the measured next state given as its ``Sample.flat()`` tuple ``x``
-    (position, velocity, q_nb, omega first: the streaming detector's form)."""
+    (position, velocity, q_nb, omega first) and ``pred`` as (pos, vel, q_nb, omega): ``kernel.residual``,
+    the streaming detector's form."""
     p1, v1, q1, w1 = pred
-    # attitude error: rotvec of conj(q_pred) * q_meas
-    ew, ex, ey, ez = frames.quat_multiply_unit(q1[0], -q1[1], -q1[2], -q1[3], x[6], x[7], x[8], x[9])
-    s = math.sqrt(ex * ex + ey * ey + ez * ez)
-    k = 2.0 * math.atan2(s, min(1.0, ew)) / s if s > 1e-12 else 2.0
-    return [
-        x[0] - p1[0], x[1] - p1[1], x[2] - p1[2],
-        x[3] - v1[0], x[4] - v1[1], x[5] - v1[2],
-        ex * k, ey * k, ez * k,
-        x[10] - w1[0], x[11] - w1[1], x[12] - w1[2],
-    ]
+    out = np.empty(N_RESIDUALS)
+    kernel.residual(np.asarray(x, dtype=float), np.array([*p1, *v1, *q1, *w1], dtype=float), out)
+    return out.tolist()
 
 
 @dataclass(frozen=True)
@@ -146,7 +138,8 @@ class RollingMean:
 
     ``value`` is NaN until ``k`` values arrived since the last ``reset()``.  The running
     sum is recomputed exactly from the buffer every ``k`` updates so rounding does
-    not accumulate over long flights.
+    not accumulate over long flights.  The arithmetic is ``kernel.window_push``, the
+    detector's own window.
     """
 
     def __init__(self, k: int, width: int = 1) -> None:
@@ -154,59 +147,48 @@ class RollingMean:
             raise ValueError(f"window must hold at least 1 value, got {k}")
         self.k = int(k)
         self.width = int(width)
-        self._buf = [[0.0] * self.width for _ in range(self.k)]
+        self._buf = np.zeros((self.k, self.width))
+        self._sums = np.zeros(self.width + 1)  # the kernel's layout: one slot past the window's columns
+        self._counters = np.zeros(3, dtype=np.int64)
         self.reset()
 
     def reset(self) -> None:
         """Empty the window."""
-        self._sum = [0.0] * self.width
-        self._n = 0
-        self._i = 0
-        self._since_exact = 0
+        kernel.window_reset(self._sums, self._counters)
 
     def update(self, values) -> None:
         """Push one value (a float, or a sequence of ``width`` floats)."""
-        vals = values if self.width > 1 else (values,)
-        i = self._i
-        # map over operator functions: the same (s + v) - o per component as a comprehension, at half its cost
-        if self._n == self.k:
-            self._sum = list(map(_sub, map(_add, self._sum, vals), self._buf[i]))
-        else:
-            self._sum = list(map(_add, self._sum, vals))
-            self._n += 1
-        self._buf[i] = vals
-        self._i = i + 1 if i + 1 < self.k else 0
-        self._since_exact += 1
-        if self._since_exact >= self.k and self._n == self.k:
-            self._sum = [math.fsum(col) for col in zip(*self._buf)]
-            self._since_exact = 0
+        row = np.asarray(values if self.width > 1 else (values,), dtype=float).reshape(-1)
+        if row.shape != (self.width,):
+            raise ValueError(f"expected {self.width} values, got {row.shape[0]}")
+        kernel.window_push(self._buf, self._sums, self._counters, row, self.width)
 
     @property
     def count(self) -> int:
         """Values currently in the window."""
-        return self._n
+        return int(self._counters[kernel.S_N])
 
     @property
     def full(self) -> bool:
         """True once ``k`` values are in the window."""
-        return self._n == self.k
+        return self.count == self.k
 
     @property
     def value(self) -> float:
         """Mean of the window (first component), NaN until full."""
-        return self._sum[0] / self.k if self._n == self.k else float("nan")
+        return float(self._sums[0]) / self.k if self.full else float("nan")
 
     @property
     def sums(self) -> list[float]:
         """Running sum of each component over the values in the window (k of them once full)."""
-        return self._sum
+        return self._sums[:self.width].tolist()
 
     @property
     def values(self) -> list[float]:
         """Mean of each component, NaN until full."""
-        if self._n < self.k:
+        if not self.full:
             return [float("nan")] * self.width
-        return [v / self.k for v in self._sum]
+        return [v / self.k for v in self.sums]
 
 
 def rolling_mean_segments(values: NDArray[np.float64], valid: NDArray[np.bool_], segment: NDArray[np.int64], k: int,

@@ -23,6 +23,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernel
+
 GRAVITY_M_S2 = 9.80665
 """Standard gravity (m/s^2), +z in NED."""
 
@@ -155,21 +157,10 @@ def quat_integrate(q_nb: ArrayLike, omega_frd_rad_s: ArrayLike, dt_s: ArrayLike)
     return quat_normalize(quat_multiply(q_nb, dq))
 
 
-def quat_multiply_unit(aw: float, ax: float, ay: float, az: float,
-                       bw: float, bx: float, by: float, bz: float) -> tuple[float, float, float, float]:
-    """Scalar ``normalize(a * b)`` with a non-negative scalar part, on Python floats.
-
-    The streaming detector's twin of ``quat_normalize(quat_multiply(a, b))``: numpy's
-    per-call overhead on one quaternion costs more than the arithmetic.
-    """
-    w = aw * bw - ax * bx - ay * by - az * bz
-    x = aw * bx + ax * bw + ay * bz - az * by
-    y = aw * by - ax * bz + ay * bw + az * bx
-    z = aw * bz + ax * by - ay * bx + az * bw
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if w < 0.0:
-        n = -n
-    return w / n, x / n, y / n, z / n
+quat_multiply_unit = kernel.quat_multiply_unit
+"""Scalar ``normalize(a * b)`` with a non-negative scalar part, on floats (``aw, ax, ay, az, bw, bx, by, bz``):
+the streaming twin of ``quat_normalize(quat_multiply(a, b))``, compiled in ``kernel`` (numpy's per-call
+overhead on one quaternion costs more than the arithmetic)."""
 
 
 def as_scipy_rotation(q_nb: ArrayLike):

@@ -39,7 +39,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from . import frames
+from . import frames, kernel
 from .errors import SampleError
 from .frames import GRAVITY_M_S2
 from .samples import Sample, SampleArrays
@@ -205,6 +205,11 @@ class QuadrotorModel:
         self._m_alpha_rows = tuple(tuple(float(v) for v in row) for row in self._m_alpha)
         self._offset_t = tuple(float(v) for v in self._offset)
 
+    def kernel_args(self) -> dict:
+        """The model's constants as ``kernel.pack`` takes them (k_T, drag, tau, u^2 -> angular acceleration, offsets, g)."""
+        return {"thrust_accel_m_s2": self._kt, "drag_ned_per_s": self._drag, "rate_tau_s": self._tau,
+                "motor_ang_accel": self._m_alpha, "ang_accel_offset_rad_s2": self._offset_t, "gravity_m_s2": GRAVITY_M_S2}
+
     def with_rate_model(self, rate_model: str) -> "QuadrotorModel":
         """A copy of this model with another rotational model."""
         return QuadrotorModel(replace(self.params, rate_model=rate_model))
@@ -260,42 +265,21 @@ class QuadrotorModel:
 
     def predict_flat(self, x: tuple[float, ...], thrust: float, dt_s: float, rate_model: str, dt_rot_s: float | None = None
                      ) -> tuple[list[float], list[float], tuple[float, float, float, float], list[float]]:
-        """``predict_one`` on a sample's ``Sample.flat()`` tuple ``x`` and its ``thrust`` (the detector's form)."""
-        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = x[:13]
-        kt = self._kt * thrust
-        cx, cy, cz = self._drag
-        zx = 2.0 * (qx * qz + qw * qy)
-        zy = 2.0 * (qy * qz - qw * qx)
-        zz = 1.0 - 2.0 * (qx * qx + qy * qy)
-        ax = -kt * zx - cx * vx
-        ay = -kt * zy - cy * vy
-        az = -kt * zz - cz * vz + GRAVITY_M_S2
-        dt = dt_s
-        hdt2 = 0.5 * dt * dt
-        vel = [vx + ax * dt, vy + ay * dt, vz + az * dt]
-        pos = [px + vx * dt + ax * hdt2, py + vy * dt + ay * hdt2, pz + vz * dt + az * hdt2]
-        dt = dt_s if dt_rot_s is None else dt_rot_s
-        if rate_model == "setpoint":
-            sx, sy, sz = x[13], x[14], x[15]
-            sx = sx if sx == sx else wx  # NaN setpoint component -> hold
-            sy = sy if sy == sy else wy
-            sz = sz if sz == sz else wz
-            tx, ty, tz = self._tau
-            w1 = [sx + (wx - sx) * math.exp(-dt / tx), sy + (wy - sy) * math.exp(-dt / ty), sz + (wz - sz) * math.exp(-dt / tz)]
-        elif rate_model == "motors":
-            u = [0.0 if m != m else m * m for m in x[16:20]]
-            w1 = [wc + dt * (sum(r * uu for r, uu in zip(row, u)) + off) for wc, row, off in zip((wx, wy, wz), self._m_alpha_rows, self._offset_t)]
-        else:
-            w1 = [wx, wy, wz]
-        # attitude: q ⊗ exp(mean rate * dt / 2)
-        rx = 0.5 * (wx + w1[0]) * dt
-        ry = 0.5 * (wy + w1[1]) * dt
-        rz = 0.5 * (wz + w1[2]) * dt
-        ang = math.sqrt(rx * rx + ry * ry + rz * rz)
-        half = 0.5 * ang
-        s = math.sin(half) / ang if ang > 1e-8 else 0.5 - ang * ang / 48.0
-        q1 = frames.quat_multiply_unit(qw, qx, qy, qz, math.cos(half), rx * s, ry * s, rz * s)
-        return pos, vel, q1, w1
+        """``predict_one`` on a sample's ``Sample.flat()`` tuple ``x`` and its ``thrust`` (``kernel.predict``,
+        the streaming detector's form)."""
+        out = np.empty(13)
+        kernel.predict(np.asarray(x, dtype=float), float(thrust), float(dt_s), math.nan if dt_rot_s is None else float(dt_rot_s),
+                       kernel.RATE_CODES[rate_model], self._kernel_p, out)
+        o = out.tolist()
+        return o[0:3], o[3:6], (o[6], o[7], o[8], o[9]), o[10:13]
+
+    @property
+    def _kernel_p(self) -> NDArray[np.float64]:
+        p = self.__dict__.get("_kp")
+        if p is None:
+            p = kernel.pack(**self.kernel_args(), weights=np.ones(12), square_cap=math.inf, window_samples=1)[0]
+            self.__dict__["_kp"] = p
+        return p
 
 
 # -- calibration of the model -------------------------------------------------------

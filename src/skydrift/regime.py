@@ -27,6 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import nnls
 
+from . import kernel
+
 from .samples import Sample, SampleArrays
 
 Array = NDArray[np.float64]
@@ -60,11 +62,9 @@ def features_one(sample: Sample, hover_thrust: float) -> tuple[float, float, flo
 
 
 def features_flat(x: tuple[float, ...], thrust: float, hover_thrust: float) -> tuple[float, float, float, float]:
-    """``features_one`` on a sample's ``Sample.flat()`` tuple ``x`` and its ``thrust`` (the streaming detector's form)."""
-    sx, sy, sz = x[13], x[14], x[15]
-    sp = (sx * sx if sx == sx else 0.0) + (sy * sy if sy == sy else 0.0) + (sz * sz if sz == sz else 0.0)
-    dth = thrust - hover_thrust
-    return x[10] * x[10] + x[11] * x[11] + x[12] * x[12], x[3] * x[3] + x[4] * x[4] + x[5] * x[5], sp, dth * dth
+    """``features_one`` on a sample's ``Sample.flat()`` tuple ``x`` and its ``thrust`` (``kernel.features``,
+    the streaming detector's form)."""
+    return kernel.features(np.asarray(x, dtype=float), float(thrust), float(hover_thrust))
 
 
 @dataclass(frozen=True)
@@ -96,11 +96,9 @@ class RegimeScale:
         return np.maximum(ms, SCALE_FLOOR * b[0])
 
     def mean_square_one(self, phi: tuple[float, float, float, float]) -> float:
-        """Scalar twin of ``mean_square``."""
-        b = self.beta
-        ms = b[0] + b[1] * phi[0] + b[2] * phi[1] + b[3] * phi[2] + b[4] * phi[3]
-        lo = SCALE_FLOOR * b[0]
-        return ms if ms > lo else lo
+        """Scalar twin of ``mean_square`` (``kernel.mean_square``, the streaming detector's form)."""
+        b = [float(v) for v in self.beta]
+        return kernel.mean_square(*b, SCALE_FLOOR * b[0], *(float(p) for p in phi))
 
 
 def fit_regime_scale(sq_per_component: Array, phi: Array, conditioned: bool = True) -> RegimeScale:

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernel
+
 Array = NDArray[np.float64]
 
 DT_CAP_INTERVALS = 2.0
@@ -134,10 +136,7 @@ class Cusum:
 
     def update(self, z: float, dt_s: float) -> float:
         """Add one excess ``z`` over ``dt_s`` (s); NaN adds nothing; returns S_t."""
-        x = (z - self.kappa) * dt_s
-        if x == x:
-            s = self.value + x
-            self.value = s if s > 0.0 else 0.0
+        self.value = kernel.cusum_step(self.value, float(z), self.kappa, float(dt_s))
         return self.value
 
 

@@ -37,6 +37,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernel
+
 Array = NDArray[np.float64]
 
 BIN_S = 0.001
@@ -80,9 +82,12 @@ class IntervalModel:
 
     def surprise(self, dt_s: float) -> float:
         """-ln p(dt) of one interval (nats); the neutral value outside (0, max_interval_s]."""
-        if not (0.0 < dt_s <= self.max_interval_s):  # also NaN
-            return self.neutral_surprise
-        return -self.log_prob[min(int(round(dt_s / self.bin_s)), len(self.log_prob) - 1)]
+        return float(kernel.surprise(float(dt_s), self._log_prob_array, self.bin_s, self.max_interval_s,
+                                     self.neutral_surprise))
+
+    @cached_property
+    def _log_prob_array(self) -> Array:
+        return np.asarray(self.log_prob, dtype=float)
 
     def surprise_batch(self, dt_s: Array) -> Array:
         """``surprise`` of every interval (N,) (nats)."""
