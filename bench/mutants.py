@@ -1,4 +1,4 @@
-"""Mutation bench: mutmut over the equations (model, drift, frames, detector, calibration).
+"""Mutation bench: mutmut over the equations (model, drift, frames, detector, calibration, kernel).
 
 mutmut 3 (``pip install -e .[mutation]``) changes one operator, constant or call at a time in
 the modules named in ``[tool.mutmut]`` of pyproject.toml and runs the tests named there that
@@ -95,6 +95,10 @@ def main() -> None:
         env["PYTHONPATH"] = str(work / "src")
         env.pop("SKYDRIFT_SHARED", None)
         env.setdefault("MPLBACKEND", "Agg")
+        # the compiled kernel runs as plain Python: mutmut turns each function into a trampoline that
+        # picks the mutant at call time, which numba cannot compile (and a compiled caller would never
+        # call the mutants)
+        env["NUMBA_DISABLE_JIT"] = "1"
         run_cmd = [*mutmut, "run", "--max-children", str(args.max_children)]
         sampled: list[str] | None = None
         if args.sample > 0:

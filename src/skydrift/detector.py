@@ -62,8 +62,8 @@ from .model import QuadrotorModel, resolve_rate_model
 from .profile import RULES, VehicleProfile
 from .samples import FLAT_FIELDS, N_MOTORS, Sample, SampleArrays, nominal_interval_s
 
-BATCH_CHUNK = 16384
-"""Samples per chunk of the batch path (their flat states are gathered a chunk at a time)."""
+BATCH_CHUNK = 65536
+"""Samples per stretch of the batch path (``kernel.run`` is called once per stretch)."""
 RATE_CHECK_INTERVALS = 50
 """Streaming: intervals collected before the stream's rate is checked against the profile."""
 
@@ -435,17 +435,18 @@ class StabilityDriftDetector:
         group_z = np.empty((n, len(groups)))
         out = np.empty((n, kernel.N_OUT))
         dt_rot = samples.rotation_dt_s()
+        fields = tuple(np.ascontiguousarray(getattr(samples, name)) for name in FLAT_FIELDS)
         buf = np.zeros((self._k, int(I[kernel.I_WIDTH])))
         sums = np.zeros(int(I[kernel.I_WIDTH]) + 1)
         counters = np.zeros(3, dtype=np.int64)
         work = np.empty(kernel.work_size(I))
-        # in chunks (each with its previous sample), so that the flat state rows stay in cache
+        # in stretches (each with the sample before it), the window state carried over: the same numbers
+        # as one pass (the tests check it), and the interpreted fallback (NUMBA_DISABLE_JIT) stays interruptible
         for c0 in range(0, n, BATCH_CHUNK):
             lo, c1 = max(c0 - 1, 0), min(n, c0 + BATCH_CHUNK)
-            x = np.concatenate([getattr(samples, name)[lo:c1] for name in FLAT_FIELDS], axis=1)
-            kernel.run(valid[lo:c1], x, samples.thrust[lo:c1], samples.t_boot_s[lo:c1], dt[lo:c1], dt_rot[lo:c1],
-                       samples.est_reset_count[lo:c1], rate_code, P, I, log_prob, buf, sums, counters, work, c0 - lo,
-                       residuals[lo:c1], group_sd[lo:c1], group_z[lo:c1], out[lo:c1])
+            kernel.run(valid[lo:c1], tuple(f[lo:c1] for f in fields), samples.thrust[lo:c1], samples.t_boot_s[lo:c1],
+                       dt[lo:c1], dt_rot[lo:c1], samples.est_reset_count[lo:c1], rate_code, P, I, log_prob, buf, sums,
+                       counters, work, c0 - lo, residuals[lo:c1], group_sd[lo:c1], group_z[lo:c1], out[lo:c1])
         divergence = out[:, kernel.O_D].copy()
         sd = out[:, kernel.O_SD].copy()
         threshold = self.profile.threshold

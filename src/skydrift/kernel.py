@@ -343,6 +343,42 @@ def exact_sum(col_values, partials):
 exact_sum = _jit(exact_sum)
 
 
+def window_sums(buf, width, sums):
+    """``sums[:width]`` = the column sums of ``buf`` (k, width), as ``math.fsum`` rounds them.
+
+    A column of non-negative values (divergences, squares, energies: most of the window) is summed
+    in double-double (each addition's rounding error kept exactly by Knuth's TwoSum and added up;
+    branch-free, so the columns are summed side by side) and rounded once: without cancellation
+    the error terms are tiny and this is fsum's correctly rounded sum, unless the exact sum lies
+    within ~1e-12 of an ulp of a rounding tie.  A column with negative values is summed exactly
+    (``exact_sum``), where cancellation could defeat the double-double.
+    """
+    k = buf.shape[0]
+    err = np.zeros(width)
+    signed = np.zeros(width, dtype=np.bool_)
+    for c in range(width):
+        sums[c] = buf[0, c]
+        signed[c] = buf[0, c] < 0.0
+    for r in range(1, k):
+        for c in range(width):
+            a = sums[c]
+            v = buf[r, c]
+            s = a + v
+            bv = s - a
+            err[c] += (a - (s - bv)) + (v - bv)
+            sums[c] = s
+            signed[c] |= v < 0.0
+    partials = np.empty(k + 1)
+    for c in range(width):
+        if signed[c] or not math.isfinite(sums[c]):
+            sums[c] = exact_sum(buf[:, c], partials)
+        else:
+            sums[c] = sums[c] + err[c]
+
+
+window_sums = _jit(window_sums)
+
+
 def window_reset(sums, counters):
     """Empty the window (the CUSUM value in ``sums[-1]`` is cleared too)."""
     sums[:] = 0.0
@@ -371,9 +407,7 @@ def window_push(buf, sums, counters, row, width):
     counters[S_I] = i + 1 if i + 1 < k else 0
     counters[S_SINCE] += 1
     if counters[S_SINCE] >= k and counters[S_N] == k:
-        partials = np.empty(k + 1)
-        for c in range(width):
-            sums[c] = exact_sum(buf[:, c], partials)
+        window_sums(buf, width, sums)
         counters[S_SINCE] = 0
 
 
@@ -508,15 +542,37 @@ def step(valid, x0, x1, thrust0, thrust1, t_boot1, dt_s, dt_rot_s, rc0, rc1, rat
 step = _jit(step)
 
 
-def run(valid, X, thrust, t_boot_s, dt_s, dt_rot_s, reset_count, rate_code, P, I, log_prob, buf, sums, counters,
+def gather(fields, i, out):
+    """Sample i's flat state (``Sample.flat()`` order) into ``out`` from the (N, d) arrays ``fields``
+    of ``samples.FLAT_FIELDS``."""
+    o = 0
+    for f in fields:
+        for c in range(f.shape[1]):
+            out[o] = f[i, c]
+            o += 1
+
+
+gather = _jit(gather)
+
+
+def run(valid, fields, thrust, t_boot_s, dt_s, dt_rot_s, reset_count, rate_code, P, I, log_prob, buf, sums, counters,
         work, first, res, gsd, gz, sc):
-    """``step`` over a stretch of a flight: row i of ``X`` (N, 26 flat states) ends the transition
-    (i-1) -> i where ``valid[i]``, for i from ``first`` (0 at a flight's start; 1 when row 0 is the last
-    sample of the previous stretch); the window state (``buf``, ``sums``, ``counters``) carries over.
-    Outputs row by row into ``res`` (N, 12), ``gsd`` (N, 4), ``gz`` (N, G), ``sc`` (N, ``N_OUT``)."""
-    for i in range(first, X.shape[0]):
+    """``step`` over a stretch of a flight: sample i ends the transition (i-1) -> i where ``valid[i]``,
+    for i from ``first`` (0 at a flight's start; 1 when sample 0 is the last one of the previous
+    stretch); the window state (``buf``, ``sums``, ``counters``) carries over from stretch to stretch.
+
+    ``fields``: the (N, d) arrays of ``samples.FLAT_FIELDS``, in that order; each sample's flat state is
+    gathered from them (26 floats, cheaper than a numpy copy of the whole flight).  Outputs row by row
+    into ``res`` (N, 12), ``gsd`` (N, 4), ``gz`` (N, G), ``sc`` (N, ``N_OUT``).
+    """
+    xx = np.empty((2, 26))
+    if first > 0:
+        gather(fields, first - 1, xx[(first - 1) % 2])
+    for i in range(first, thrust.shape[0]):
+        cur = i % 2
+        gather(fields, i, xx[cur])
         j = i - 1 if i > 0 else 0
-        step(valid[i], X[j], X[i], thrust[j], thrust[i], t_boot_s[i], dt_s[i], dt_rot_s[i], reset_count[j],
+        step(valid[i], xx[1 - cur], xx[cur], thrust[j], thrust[i], t_boot_s[i], dt_s[i], dt_rot_s[i], reset_count[j],
              reset_count[i], rate_code, P, I, log_prob, buf, sums, counters, work, res[i], gsd[i], gz[i], sc[i])
 
 

@@ -1,0 +1,206 @@
+"""The compiled per-transition kernel (``skydrift.kernel``).
+
+``StabilityDriftDetector.update`` and ``.run`` both call ``kernel.step``, so they agree by
+construction; what keeps the kernel honest is an independent reference: the numpy batch
+functions calibration uses (``QuadrotorModel.predict``, ``drift.residuals_batch``,
+``rolling_mean_segments``, ``consistency.group_residuals``, ``evidence.evidence_batch``,
+``sequential.cusum_batch``), written separately and column-wise.  Also: the window's exact
+resummation against ``math.fsum``, the plain-Python fallback (``NUMBA_DISABLE_JIT=1``) giving
+the compiled numbers, and the module importing nothing from skydrift (numba's cache is checked
+against the kernel's own file only, so a compiled function must not depend on another file).
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skydrift import kernel, regime, sequential
+from skydrift.calibration import calibrate
+from skydrift.consistency import DEFAULT_GROUPS, group_residuals
+from skydrift.detector import StabilityDriftDetector
+from skydrift.drift import residuals_batch, rolling_mean_segments
+from skydrift.evidence import evidence_batch
+from skydrift.samples import FLAT_FIELDS, SampleArrays
+from skydrift.synthetic import model_flight, with_imu
+
+SRC = Path(kernel.__file__)
+K = 10
+
+
+def _nominal(seed: int, n: int = 300) -> SampleArrays:
+    f = model_flight(n, seed=seed, noise_scale=0.003, dt_jitter_s=0.002, rate_model="motors", att_offset_s=0.004)
+    return with_imu(f, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def profile():
+    return calibrate([_nominal(s) for s in range(3)], window_samples=K, rate_model="motors",
+                     groups=DEFAULT_GROUPS + ("motor_balance",))
+
+
+def _flight() -> SampleArrays:
+    """An accelerometer ramp, a lost gyro axis, an estimator reset and a segment break."""
+    f = _nominal(11, 400)
+    t = f.t_s - f.t_s[0]
+    acc = f.accel_frd_m_s2.copy()
+    acc[:, 0] += np.where(t > 2.0, 1.5 * (t - 2.0), 0.0)
+    gyr = f.gyro_frd_rad_s.copy()
+    gyr[90, 1] = np.nan
+    resets = np.zeros(len(f))
+    resets[120:] = 1.0
+    seg = f.segment.copy()
+    seg[200:] += 1
+    return replace(f, accel_frd_m_s2=acc, gyro_frd_rad_s=gyr, est_reset_count=resets, segment=seg, dt_s=None)
+
+
+def test_the_kernel_imports_nothing_from_skydrift():
+    tree = ast.parse(SRC.read_text())
+    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    imported |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level == 0}
+    assert not any(isinstance(n, ast.ImportFrom) and n.level > 0 for n in ast.walk(tree))
+    assert imported <= {"__future__", "math", "numba", "numpy"}
+
+
+def test_the_flat_layout_is_the_kernels():
+    # the kernel reads the flat state at fixed offsets: pos 0, vel 3, q 6, omega 10, rate sp 13,
+    # motors 16, accel 20, gyro 23
+    assert FLAT_FIELDS == ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "rate_sp_frd_rad_s", "motors",
+                           "accel_frd_m_s2", "gyro_frd_rad_s")
+
+
+def test_batch_equals_the_independent_numpy_pipeline(profile):
+    f = _flight()
+    det = StabilityDriftDetector(profile)
+    res = det.run(f)
+    n = len(f)
+    valid = np.zeros(n, dtype=bool)
+    valid[1:] = (f.segment[1:] == f.segment[:-1]) & (f.dt_s[1:] > 0) & (f.dt_s[1:] <= profile.max_gap_s)
+    seg = np.cumsum(~valid)
+    # the paper rule: prediction, residual, divergence and its window, column-wise numpy
+    pred = det.model.predict(f.slice(0, n - 1), dt_s=f.dt_s[1:], dt_rot_s=f.rotation_dt_s()[1:])
+    r = np.full((n, 12), np.nan)
+    r[1:] = residuals_batch(f.pos_ned_m[1:], f.vel_ned_m_s[1:], f.q_nb[1:], f.omega_frd_rad_s[1:], pred)
+    r[~valid] = np.nan
+    np.testing.assert_allclose(res.residuals, r, rtol=1e-9, atol=1e-12, equal_nan=True)
+    gsq = profile.divergence_norm().group_squares(r)
+    d = np.sqrt(gsq.sum(axis=1))
+    np.testing.assert_allclose(res.divergence, d, rtol=1e-12, atol=1e-15, equal_nan=True)
+    sd = rolling_mean_segments(d, valid, seg, K)
+    np.testing.assert_allclose(res.sd, sd, rtol=1e-9, atol=1e-12, equal_nan=True)
+    np.testing.assert_allclose(res.group_sd, rolling_mean_segments(gsq, valid, seg, K), rtol=1e-9, atol=1e-12,
+                               equal_nan=True)
+    # the default rule: group residuals, evidence and CUSUM as calibration computes them
+    ev = profile.evidence
+    gr = group_residuals(f, profile.model, res.residuals, valid, ev.kinematic_scale_m, ev.specific_force_fit,
+                         ev.interval_model, ev.motor_offset)
+    trace = evidence_batch(ev, gr, regime.features_batch(f, profile.model.hover_thrust), seg, K)
+    assert res.groups == trace.groups and set(res.groups) >= {"specific_force", "angular_rate", "motor_balance", "timing"}
+    np.testing.assert_array_equal(res.corrections, gr.corrections)
+    assert res.corrections[120] and not res.corrections[119]
+    np.testing.assert_allclose(res.group_excess, trace.group_z, rtol=1e-7, atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(res.excess, trace.excess, rtol=1e-7, atol=1e-9, equal_nan=True)
+    dt_c = np.minimum(np.where(valid, f.dt_s, np.nan), sequential.DT_CAP_INTERVALS / profile.sample_rate_hz)
+    s = sequential.cusum_batch(trace.excess, dt_c, ev.kappa, seg)
+    np.testing.assert_allclose(res.statistic, s, rtol=1e-7, atol=1e-9)
+    assert np.nanmax(res.excess) > ev.kappa  # the ramp is seen: the comparison covers a moving statistic
+
+
+def test_a_group_the_flight_lacks_is_absent_in_batch_and_neutral_when_streaming(profile):
+    f = replace(_flight(), gyro_frd_rad_s=np.full((400, 3), np.nan))
+    det = StabilityDriftDetector(profile)
+    res = det.run(f)
+    assert "angular_rate" in res.absent_groups and "angular_rate" not in res.groups
+    assert res.group_excess.shape == (len(f), len(profile.evidence.groups) - 1)
+    for s in f:
+        det.update(s)
+    j = profile.evidence.group_names.index("angular_rate")
+    gz = det.group_excess
+    assert len(gz) == len(profile.evidence.groups)
+    # zero residuals: the group's energy is at its floor, far below its nominal mean
+    assert gz[j] < 0
+
+
+def test_streaming_and_batch_are_the_same_numbers(profile):
+    f = _flight()
+    det = StabilityDriftDetector(profile)
+    res = det.run(f)
+    got = {"divergence": [], "sd": [], "statistic": [], "excess": []}
+    for s in f:
+        det.update(s)
+        for k in got:
+            got[k].append(getattr(det, k))
+    for k, v in got.items():
+        np.testing.assert_array_equal(np.asarray(v), getattr(res, k), err_msg=k)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_window_resummation_is_fsums_correctly_rounded_sum(seed):
+    rng = np.random.default_rng(seed)
+    k, width = 97, 6
+    buf = np.column_stack([
+        rng.normal(size=k),                                   # mixed signs
+        rng.normal(size=k) ** 2 * 1e-8,                       # tiny squares
+        np.r_[1e16, 1.0, -1e16, rng.normal(size=k - 3)],      # catastrophic cancellation
+        rng.normal(size=k) * 10.0 ** rng.integers(-12, 12, size=k),  # wide range of magnitudes
+        np.full(k, 0.1),                                      # one value repeated
+        np.r_[1.0, np.full(k - 1, 2.0 ** -53)],               # half-ulp increments: rounding ties
+    ])
+    sums = np.zeros(width + 1)
+    kernel.window_sums(buf, width, sums)
+    assert sums[:width].tolist() == [math.fsum(buf[:, c]) for c in range(width)]
+
+
+def test_the_window_recomputes_its_sums_every_k_pushes():
+    k = 4
+    buf = np.zeros((k, 1))
+    sums, counters = np.zeros(2), np.zeros(3, dtype=np.int64)
+    vals = [1e16, 1.0, -1e16, 3.0, 5.0, 7.0, 11.0, 13.0]
+    for i, v in enumerate(vals):
+        kernel.window_push(buf, sums, counters, np.array([v]), 1)
+        if i == k - 1:  # (1e16 + 1 - 1e16 + 3) in floating point is 2 or 4; exact: 4
+            assert sums[0] == 4.0 and counters[kernel.S_SINCE] == 0
+    assert sums[0] == 36.0 and counters[kernel.S_N] == k and counters[kernel.S_I] == 0
+
+
+_FALLBACK = """
+import json, sys
+import numpy as np
+from skydrift.detector import StabilityDriftDetector
+from skydrift.profile import VehicleProfile
+from skydrift.synthetic import model_flight, with_imu
+profile = VehicleProfile.load(sys.argv[1])
+f = with_imu(model_flight(120, seed=5, noise_scale=0.003, rate_model="motors"), seed=5)
+res = StabilityDriftDetector(profile).run(f)
+print(json.dumps({k: np.asarray(getattr(res, k)).tolist() for k in ("divergence", "sd", "excess", "statistic")}))
+"""
+
+
+def test_the_plain_python_fallback_gives_the_compiled_numbers(profile, tmp_path):
+    path = tmp_path / "profile.json"
+    profile.save(path)
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1", PYTHONPATH=str(SRC.parents[1]))
+    out = subprocess.run([sys.executable, "-c", _FALLBACK, str(path)], env=env, capture_output=True, text=True,
+                         timeout=300, check=True)
+    plain = json.loads(out.stdout.replace("NaN", "null"))
+    f = with_imu(model_flight(120, seed=5, noise_scale=0.003, rate_model="motors"), seed=5)
+    res = StabilityDriftDetector(type(profile).load(path)).run(f)
+    for k, v in plain.items():
+        np.testing.assert_array_equal(np.array(v, dtype=float), getattr(res, k), err_msg=k)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_exact_sum_is_fsum(seed):
+    rng = np.random.default_rng(seed)
+    x = np.r_[1e16, 1.0, -1e16, rng.normal(size=50) * 10.0 ** rng.integers(-20, 20, size=50), 2.0 ** -53, 1.0]
+    rng.shuffle(x)
+    assert kernel.exact_sum(x, np.empty(x.size + 1)) == math.fsum(x)
