@@ -60,7 +60,7 @@ from .errors import NotCalibratedError, SampleError
 from .evidence import REPORT_ONLY_GROUPS, SHIFT_GROUPS, EvidenceModel, GroupStatistics
 from .model import QuadrotorModel, resolve_rate_model
 from .profile import RULES, VehicleProfile
-from .samples import FLAT_FIELDS, N_MOTORS, Sample, SampleArrays, nominal_interval_s
+from .samples import FLAT_FIELDS, FLAT_SIZE, N_MOTORS, Sample, SampleArrays, nominal_interval_s
 
 BATCH_CHUNK = 65536
 """Samples per stretch of the batch path (``kernel.run`` is called once per stretch)."""
@@ -240,7 +240,10 @@ class StabilityDriftDetector:
         self._state = kernel.State(self._I)
         self._paper_rule = WarningRule(self.profile.threshold, self.profile.min_duration_s, self.profile.rearm_s)
         self._prev: Sample | None = None
-        self._prev_flat: tuple[float, ...] = ()
+        # the previous and the current sample's flat state: rows of one array, so that the kernel's step
+        # is compiled once, for the array rows the batch path gives it too
+        xx = np.zeros((2, FLAT_SIZE))
+        self._rows = (xx[0], xx[1])
         self._prev_clock = float("nan")
         self._rate_code = self._rate_fixed
         self._intervals: list[float] = []
@@ -326,6 +329,8 @@ class StabilityDriftDetector:
         clock = t_boot if math.isfinite(t_boot) else t_s
         prev = self._prev
         st = self._state
+        x1, x0 = self._rows
+        x1[:] = x
         self.n_samples += 1
         dt = dt_rot = float("nan")
         valid = prev is not None and sample.segment == prev.segment
@@ -344,11 +349,11 @@ class StabilityDriftDetector:
             dt_rot = sample.att_t_boot_s - prev.att_t_boot_s  # NaN or negative: the kernel uses dt
             if not dt_rot >= 0.0:
                 dt_rot = float("nan")
-            kernel.step(True, self._prev_flat, x, prev.thrust, sample.thrust, t_boot, dt, dt_rot, prev.est_reset_count,
+            kernel.step(True, x0, x1, prev.thrust, sample.thrust, t_boot, dt, dt_rot, prev.est_reset_count,
                         sample.est_reset_count, self._rate_code, self._P, self._I, self._log_prob, st.buf, st.sums,
                         st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
         else:
-            kernel.step(False, x, x, 0.0, 0.0, t_boot, dt, dt_rot, 0.0, 0.0, 0, self._P, self._I, self._log_prob, st.buf,
+            kernel.step(False, x1, x1, 0.0, 0.0, t_boot, dt, dt_rot, 0.0, 0.0, 0, self._P, self._I, self._log_prob, st.buf,
                         st.sums, st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
         d, sd, _excess, s_t, corr, _full = st.sc.tolist()
         self.divergence = d
@@ -358,7 +363,7 @@ class StabilityDriftDetector:
             if corr:
                 self.n_corrections += 1
         self._prev = sample
-        self._prev_flat = x
+        self._rows = (x0, x1)
         self._prev_clock = clock
         fired = None
         start = self._paper_rule.update(clock, sd, t_s)

@@ -150,6 +150,7 @@ class RollingMean:
         self._buf = np.zeros((self.k, self.width))
         self._sums = np.zeros(self.width + 1)  # the kernel's layout: one slot past the window's columns
         self._counters = np.zeros(3, dtype=np.int64)
+        self._scratch = np.zeros(2 * self.width + self.k + 1)
         self.reset()
 
     def reset(self) -> None:
@@ -161,7 +162,7 @@ class RollingMean:
         row = np.asarray(values if self.width > 1 else (values,), dtype=float).reshape(-1)
         if row.shape != (self.width,):
             raise ValueError(f"expected {self.width} values, got {row.shape[0]}")
-        kernel.window_push(self._buf, self._sums, self._counters, row, self.width)
+        kernel.window_push(self._buf, self._sums, self._counters, row, self.width, self._scratch)
 
     @property
     def count(self) -> int:

@@ -215,7 +215,11 @@ def surprise(dt_s, log_prob, bin_s, max_interval_s, neutral):
     (``timing.IntervalModel``); ``neutral`` outside (0, ``max_interval_s``]."""
     if not (0.0 < dt_s <= max_interval_s):  # also NaN
         return neutral
-    b = int(np.rint(dt_s / bin_s))  # round half to even, as Python's round and np.round
+    q = dt_s / bin_s
+    b = math.floor(q)  # round half to even, as Python's round and np.round
+    if q - b > 0.5 or (q - b == 0.5 and b - 2.0 * math.floor(0.5 * b) == 1.0):
+        b += 1.0
+    b = int(b)
     n = len(log_prob)
     return -log_prob[b if b < n - 1 else n - 1]
 
@@ -343,7 +347,7 @@ def exact_sum(col_values, partials):
 exact_sum = _jit(exact_sum)
 
 
-def window_sums(buf, width, sums):
+def window_sums(buf, width, sums, scratch):
     """``sums[:width]`` = the column sums of ``buf`` (k, width), as ``math.fsum`` rounds them.
 
     A column of non-negative values (divergences, squares, energies: most of the window) is summed
@@ -351,14 +355,17 @@ def window_sums(buf, width, sums):
     branch-free, so the columns are summed side by side) and rounded once: without cancellation
     the error terms are tiny and this is fsum's correctly rounded sum, unless the exact sum lies
     within ~1e-12 of an ulp of a rounding tie.  A column with negative values is summed exactly
-    (``exact_sum``), where cancellation could defeat the double-double.
+    (``exact_sum``), where cancellation could defeat the double-double.  ``scratch``: at least
+    ``2 width + k + 1`` floats.
     """
     k = buf.shape[0]
-    err = np.zeros(width)
-    signed = np.zeros(width, dtype=np.bool_)
+    err = scratch[0:width]
+    smallest = scratch[width:2 * width]
+    partials = scratch[2 * width:]
     for c in range(width):
         sums[c] = buf[0, c]
-        signed[c] = buf[0, c] < 0.0
+        err[c] = 0.0
+        smallest[c] = buf[0, c]
     for r in range(1, k):
         for c in range(width):
             a = sums[c]
@@ -367,10 +374,10 @@ def window_sums(buf, width, sums):
             bv = s - a
             err[c] += (a - (s - bv)) + (v - bv)
             sums[c] = s
-            signed[c] |= v < 0.0
-    partials = np.empty(k + 1)
+            if v < smallest[c]:
+                smallest[c] = v
     for c in range(width):
-        if signed[c] or not math.isfinite(sums[c]):
+        if smallest[c] < 0.0 or not math.isfinite(sums[c]):
             sums[c] = exact_sum(buf[:, c], partials)
         else:
             sums[c] = sums[c] + err[c]
@@ -381,7 +388,8 @@ window_sums = _jit(window_sums)
 
 def window_reset(sums, counters):
     """Empty the window (the CUSUM value in ``sums[-1]`` is cleared too)."""
-    sums[:] = 0.0
+    for c in range(len(sums)):
+        sums[c] = 0.0
     counters[S_N] = 0
     counters[S_I] = 0
     counters[S_SINCE] = 0
@@ -390,9 +398,10 @@ def window_reset(sums, counters):
 window_reset = _jit(window_reset)
 
 
-def window_push(buf, sums, counters, row, width):
+def window_push(buf, sums, counters, row, width, scratch):
     """Push ``row[:width]`` into the window ``buf`` (k, width) with running ``sums``: (s + v) - oldest once
-    full; every k pushes the sums are recomputed exactly from ``buf``, so rounding never accumulates."""
+    full; every k pushes the sums are recomputed exactly from ``buf`` (``window_sums``, with its
+    ``scratch``), so rounding never accumulates."""
     k = buf.shape[0]
     i = counters[S_I]
     if counters[S_N] == k:
@@ -407,11 +416,27 @@ def window_push(buf, sums, counters, row, width):
     counters[S_I] = i + 1 if i + 1 < k else 0
     counters[S_SINCE] += 1
     if counters[S_SINCE] >= k and counters[S_N] == k:
-        window_sums(buf, width, sums)
+        window_sums(buf, width, sums, scratch)
         counters[S_SINCE] = 0
 
 
 window_push = _jit(window_push)
+
+
+def neutral_if_missing(src):
+    """A consistency group whose input is missing (any NaN component) counts as zero residual
+    (specific force, angular rate, timing, motor balance: ``SRC_AT``)."""
+    for start, dim in ((15, 3), (18, 3), (21, 1), (22, 3)):
+        missing = False
+        for i in range(start, start + dim):
+            if src[i] != src[i]:
+                missing = True
+        if missing:
+            for i in range(start, start + dim):
+                src[i] = 0.0
+
+
+neutral_if_missing = _jit(neutral_if_missing)
 
 
 # -- sequential decision -----------------------------------------------------------------------
@@ -428,8 +453,9 @@ cusum_step = _jit(cusum_step)
 
 
 def work_size(I):
-    """Scratch floats ``step`` needs: prediction, sources, window row, normalised components."""
-    return 13 + N_SRC + I[I_WIDTH] + I[I_NCOMP]
+    """Scratch floats ``step`` and ``run`` need: prediction, sources, window row, normalised components,
+    the window's resummation, and (``run``) two flat states."""
+    return 13 + N_SRC + I[I_WIDTH] + I[I_NCOMP] + 2 * I[I_WIDTH] + I[I_K] + 1 + 2 * 26
 
 
 work_size = _jit(work_size)
@@ -455,7 +481,8 @@ def step(valid, x0, x1, thrust0, thrust1, t_boot1, dt_s, dt_rot_s, rc0, rc1, rat
     if not valid:
         window_reset(sums, counters)
         sc[O_D] = nan
-        res[:] = nan
+        for i in range(N_RES):
+            res[i] = nan
     else:
         C = I[I_NCOMP]
         pred = work[0:13]
@@ -464,7 +491,8 @@ def step(valid, x0, x1, thrust0, thrust1, t_boot1, dt_s, dt_rot_s, rc0, rc1, rat
         u = work[13 + N_SRC + width:13 + N_SRC + width + C]
         predict(x0, thrust0, dt_s, dt_rot_s, rate_code, P, pred)
         residual(x1, pred, src)
-        res[:] = src[:N_RES]
+        for i in range(N_RES):
+            res[i] = src[i]
         d = group_squares(src, P, row[1:PAPER_COLS])
         row[0] = d
         sc[O_D] = d
@@ -472,7 +500,7 @@ def step(valid, x0, x1, thrust0, thrust1, t_boot1, dt_s, dt_rot_s, rc0, rc1, rat
             consistency(x0, x1, thrust1, t_boot1, dt_s, P, I, log_prob, src)
             ks = P[P_KIN_SCALE]
             kn2 = src[12] * src[12] + src[13] * src[13] + src[14] * src[14]
-            corr = ks > 0 and kn2 / 3.0 > (P[P_CORR_SIGMA] * ks) ** 2
+            corr = ks > 0 and kn2 / 3.0 > (P[P_CORR_SIGMA] * ks) * (P[P_CORR_SIGMA] * ks)
             if rc0 == rc0 and rc1 == rc1 and rc1 != rc0:
                 corr = True
             if corr:
@@ -480,13 +508,8 @@ def step(valid, x0, x1, thrust0, thrust1, t_boot1, dt_s, dt_rot_s, rc0, rc1, rat
                 for i in range(3):  # an estimator correction: neutral in velocity and kinematics
                     src[3 + i] = 0.0
                     src[12 + i] = 0.0
-            for g0, g1 in ((15, 18), (18, 21), (21, 22), (22, 25)):
-                missing = False
-                for i in range(g0, g1):
-                    if src[i] != src[i]:
-                        missing = True
-                if missing:  # a missing input is neutral (the batch reports count it)
-                    src[g0:g1] = 0.0
+            # a missing input is neutral (the batch reports count it)
+            neutral_if_missing(src)
             p0, p1, p2, p3 = features(x1, thrust1, P[P_HOVER])
             for c in range(C):
                 b = P_HEADER + 6 * c
@@ -502,14 +525,16 @@ def step(valid, x0, x1, thrust0, thrust1, t_boot1, dt_s, dt_rot_s, rc0, rc1, rat
                 if scol >= 0:
                     for c in range(dim):
                         row[scol + c] = u[j + c]
-        window_push(buf, sums, counters, row, width)
+        w0 = 13 + N_SRC + width + C
+        window_push(buf, sums, counters, row, width, work[w0:w0 + 2 * width + k + 1])
     full = counters[S_N] == k
     sc[O_FULL] = 1.0 if full else 0.0
     sc[O_SD] = sums[0] / k if full else nan
     for g in range(4):
         gsd[g] = sums[1 + g] / k if full else nan
     sc[O_EXCESS] = nan
-    gz[:] = nan
+    for g in range(G):
+        gz[g] = nan
     if not valid:
         sums[width] = 0.0
     elif has_ev and full:
@@ -565,14 +590,15 @@ def run(valid, fields, thrust, t_boot_s, dt_s, dt_rot_s, reset_count, rate_code,
     gathered from them (26 floats, cheaper than a numpy copy of the whole flight).  Outputs row by row
     into ``res`` (N, 12), ``gsd`` (N, 4), ``gz`` (N, G), ``sc`` (N, ``N_OUT``).
     """
-    xx = np.empty((2, 26))
+    m = len(work) - 2 * 26
+    rows = (work[m:m + 26], work[m + 26:m + 52])
     if first > 0:
-        gather(fields, first - 1, xx[(first - 1) % 2])
+        gather(fields, first - 1, rows[(first - 1) % 2])
     for i in range(first, thrust.shape[0]):
         cur = i % 2
-        gather(fields, i, xx[cur])
+        gather(fields, i, rows[cur])
         j = i - 1 if i > 0 else 0
-        step(valid[i], xx[1 - cur], xx[cur], thrust[j], thrust[i], t_boot_s[i], dt_s[i], dt_rot_s[i], reset_count[j],
+        step(valid[i], rows[1 - cur], rows[cur], thrust[j], thrust[i], t_boot_s[i], dt_s[i], dt_rot_s[i], reset_count[j],
              reset_count[i], rate_code, P, I, log_prob, buf, sums, counters, work, res[i], gsd[i], gz[i], sc[i])
 
 
@@ -661,7 +687,7 @@ class State:
         self.buf = np.zeros((k, width))
         self.sums = np.zeros(width + 1)
         self.counters = np.zeros(3, dtype=np.int64)
-        self.work = np.zeros(13 + N_SRC + width + int(I[I_NCOMP]))
+        self.work = np.zeros(work_size(I))
         self.res = np.full(N_RES, np.nan)
         self.gsd = np.full(4, np.nan)
         self.gz = np.full(n_groups, np.nan)

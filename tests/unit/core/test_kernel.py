@@ -156,7 +156,7 @@ def test_the_window_resummation_is_fsums_correctly_rounded_sum(seed):
         np.r_[1.0, np.full(k - 1, 2.0 ** -53)],               # half-ulp increments: rounding ties
     ])
     sums = np.zeros(width + 1)
-    kernel.window_sums(buf, width, sums)
+    kernel.window_sums(buf, width, sums, np.zeros(2 * width + k + 1))
     assert sums[:width].tolist() == [math.fsum(buf[:, c]) for c in range(width)]
 
 
@@ -166,7 +166,7 @@ def test_the_window_recomputes_its_sums_every_k_pushes():
     sums, counters = np.zeros(2), np.zeros(3, dtype=np.int64)
     vals = [1e16, 1.0, -1e16, 3.0, 5.0, 7.0, 11.0, 13.0]
     for i, v in enumerate(vals):
-        kernel.window_push(buf, sums, counters, np.array([v]), 1)
+        kernel.window_push(buf, sums, counters, np.array([v]), 1, np.zeros(2 + k + 1))
         if i == k - 1:  # (1e16 + 1 - 1e16 + 3) in floating point is 2 or 4; exact: 4
             assert sums[0] == 4.0 and counters[kernel.S_SINCE] == 0
     assert sums[0] == 36.0 and counters[kernel.S_N] == k and counters[kernel.S_I] == 0
