@@ -12,10 +12,10 @@ against the kernel's own file only, so a compiled function must not depend on an
 
 from __future__ import annotations
 
-import ast
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from dataclasses import replace
@@ -64,11 +64,11 @@ def _flight() -> SampleArrays:
 
 
 def test_the_kernel_imports_nothing_from_skydrift():
-    tree = ast.parse(SRC.read_text())
-    imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    imported |= {n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level == 0}
-    assert not any(isinstance(n, ast.ImportFrom) and n.level > 0 for n in ast.walk(tree))
-    assert imported <= {"__future__", "math", "numba", "numpy"}
+    text = SRC.read_text()
+    found = re.findall(r"^\s*(?:from\s+(\S+)\s+import|import\s+(\S+))", text, re.M)
+    modules = {a or b for a, b in found}
+    # (under mutation testing the file also imports mutmut's trampoline)
+    assert {m for m in modules if not m.startswith("mutmut")} == {"__future__", "math", "numba", "numpy"}
 
 
 def test_the_flat_layout_is_the_kernels():
