@@ -18,7 +18,6 @@ callers that want scipy's richer API.
 
 from __future__ import annotations
 
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
