@@ -355,7 +355,7 @@ class StabilityDriftDetector:
         else:
             kernel.step(False, x1, x1, 0.0, 0.0, t_boot, dt, dt_rot, 0.0, 0.0, 0, self._P, self._I, self._log_prob, st.buf,
                         st.sums, st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
-        d, sd, _excess, s_t, corr, _full = st.sc.tolist()
+        d, sd, _excess, s_t, corr = st.sc.tolist()
         self.divergence = d
         self._has_residual = valid
         if valid:

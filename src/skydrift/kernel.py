@@ -92,8 +92,8 @@ I_HEADER = 9
 # -- streaming state: window counters (int) and the CUSUM value (in the float sums' last slot)
 S_N, S_I, S_SINCE = 0, 1, 2
 # -- per-sample scalar outputs ``sc``
-O_D, O_SD, O_EXCESS, O_S, O_CORR, O_FULL = 0, 1, 2, 3, 4, 5
-N_OUT = 6
+O_D, O_SD, O_EXCESS, O_S, O_CORR = 0, 1, 2, 3, 4
+N_OUT = 5
 
 
 # -- frames ---------------------------------------------------------------------------------
@@ -528,7 +528,6 @@ def step(valid, x0, x1, thrust0, thrust1, t_boot1, dt_s, dt_rot_s, rc0, rc1, rat
         w0 = 13 + N_SRC + width + C
         window_push(buf, sums, counters, row, width, work[w0:w0 + 2 * width + k + 1])
     full = counters[S_N] == k
-    sc[O_FULL] = 1.0 if full else 0.0
     sc[O_SD] = sums[0] / k if full else nan
     for g in range(4):
         gsd[g] = sums[1 + g] / k if full else nan
@@ -702,4 +701,3 @@ class State:
         self.gz[:] = np.nan
         self.sc[:] = np.nan
         self.sc[O_S] = 0.0
-        self.sc[O_FULL] = 0.0

@@ -204,3 +204,11 @@ def test_exact_sum_is_fsum(seed):
     x = np.r_[1e16, 1.0, -1e16, rng.normal(size=50) * 10.0 ** rng.integers(-20, 20, size=50), 2.0 ** -53, 1.0]
     rng.shuffle(x)
     assert kernel.exact_sum(x, np.empty(x.size + 1)) == math.fsum(x)
+
+
+def test_the_timing_bin_rounds_half_to_even_as_python_and_numpy():
+    from skydrift.timing import IntervalModel
+
+    im = IntervalModel(bin_s=1.0, max_interval_s=10.0, log_prob=tuple(-1.0 - 0.1 * b for b in range(11)))
+    for dt in (0.5, 1.5, 2.5, 3.5, 2.4999, 2.5001, 3.0):
+        assert im.surprise(dt) == -im.log_prob[round(dt)] == im.surprise_batch(np.array([dt]))[0]
