@@ -1,7 +1,9 @@
 """The streaming detector against the batch one, warnings included, on a small default-rule profile.
 
-``StabilityDriftDetector.update`` (one sample at a time, Python floats) and ``.run`` (a whole
-flight, numpy) are written independently; every number either reports must agree, on a flight
+``StabilityDriftDetector.update`` (one sample at a time) and ``.run`` (a whole flight) share the
+compiled per-transition kernel (``kernel.step``) but not the decision around it (warning rule,
+limit hold, events), and the kernel itself is checked against the independent numpy functions in
+``test_kernel.py``; every number either path reports must agree, on a flight
 that has what the fast tests elsewhere lack: an IMU stream (specific-force and angular-rate
 groups), motor outputs (motor-balance group), an estimator reset, a segment break, attitude
 stamps of their own, and attacks strong enough to fire warnings of both rules.
