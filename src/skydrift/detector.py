@@ -193,6 +193,9 @@ class StabilityDriftDetector:
                         or (g.name == "motor_balance" and ev.motor_offset is None)):
                     raise NotCalibratedError(f"the streaming detector has no residual source for group {g.name!r}")
             self._ev_decide = [j for j, g in enumerate(ev.group_names) if g not in REPORT_ONLY_GROUPS]
+            self._limit_hold = sequential.Hold(ev.limit_hold_s)
+        # the limit on the excess (``sequential``); inf: none (paper rule, profiles without one)
+        self._z_limit = self._ev.z_limit if self._ev is not None else math.inf
         self._rate_fixed = None if profile.model.rate_model == "auto" else kernel.RATE_CODES[profile.model.rate_model]
         self._P, self._I, self._log_prob = self._pack(self._ev.groups if self._ev is not None else None)
         self.reset()
@@ -265,8 +268,7 @@ class StabilityDriftDetector:
         self.n_gaps = 0
         self.n_corrections = 0
         if self._ev is not None:
-            self._limit_hold = sequential.Hold(self._ev.limit_hold_s)
-            self._z_limit = self._ev.z_limit
+            self._limit_hold.reset()
             self._rule = WarningRule(self._ev.alarm.h, 0.0, self.profile.rearm_s)
         else:
             self._rule = self._paper_rule
@@ -318,7 +320,7 @@ class StabilityDriftDetector:
         limit): >= 1 means a warning condition holds or is being held (NaN while filling)."""
         lim = self._rule.threshold
         ratio = self.statistic / lim if lim > 0 else float("nan")
-        if self._ev is not None and self._z_limit < math.inf:
+        if self._z_limit < math.inf:
             zr = self.raw_excess / self._z_limit
             if zr > ratio:
                 return zr
