@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernel, regime, sequential
+from . import kernel, regime, sequential, tiered
 from .consistency import CORRECTION_SIGMA, present_groups
 from .drift import (
     DOMAIN,
@@ -469,14 +469,16 @@ class StabilityDriftDetector:
         buf = np.zeros((self._k, int(I[kernel.I_WIDTH])))
         sums = np.zeros(int(I[kernel.I_WIDTH]) + 1)
         counters = np.zeros(3, dtype=np.int64)
-        work = np.empty(kernel.work_size(I))
+        # compiled, or interpreted while the compile cache is cold and the job short (``tiered``): same numbers
+        impl = tiered.batch_kernel(n)
+        work = np.empty(impl.work_size(I))
         # in stretches (each with the sample before it), the window state carried over: the same numbers
         # as one pass (the tests check it), and the interpreted fallback (NUMBA_DISABLE_JIT) stays interruptible
         for c0 in range(0, n, BATCH_CHUNK):
             lo, c1 = max(c0 - 1, 0), min(n, c0 + BATCH_CHUNK)
-            kernel.run(valid[lo:c1], tuple(f[lo:c1] for f in fields), samples.thrust[lo:c1], samples.t_boot_s[lo:c1],
-                       dt[lo:c1], dt_rot[lo:c1], samples.est_reset_count[lo:c1], rate_code, P, I, log_prob, buf, sums,
-                       counters, work, c0 - lo, residuals[lo:c1], group_sd[lo:c1], group_z[lo:c1], out[lo:c1])
+            impl.run(valid[lo:c1], tuple(f[lo:c1] for f in fields), samples.thrust[lo:c1], samples.t_boot_s[lo:c1],
+                     dt[lo:c1], dt_rot[lo:c1], samples.est_reset_count[lo:c1], rate_code, P, I, log_prob, buf, sums,
+                     counters, work, c0 - lo, residuals[lo:c1], group_sd[lo:c1], group_z[lo:c1], out[lo:c1])
         divergence = out[:, kernel.O_D].copy()
         sd = out[:, kernel.O_SD].copy()
         threshold = self.profile.threshold

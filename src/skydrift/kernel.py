@@ -18,7 +18,8 @@ every operation rounds as IEEE 754 and Python do).  Numba's cache is checked aga
 this file only, which is why every compiled function lives here and this module imports
 nothing from skydrift: a compiled caller never keeps a stale copy of a callee from
 another file.  With ``NUMBA_DISABLE_JIT=1`` the same code runs as plain Python (the
-mutation bench runs it so, since mutmut's trampolines cannot be compiled).  Functions
+mutation bench runs it so, since mutmut's trampolines cannot be compiled); ``tiered`` runs it
+so for a short batch job while the cache is cold, from an interpreted twin of this module.  Functions
 are wrapped by assignment (``f = _jit(f)``), not by a decorator, so that mutation
 testing still mutates them (mutmut leaves decorated functions alone).
 
@@ -34,7 +35,10 @@ import math
 import numba
 import numpy as np
 
-_jit = numba.njit(cache=True)
+_INTERPRETED = globals().get("_INTERPRETED", False)
+"""True in the interpreted twin of this module (``tiered.interpreted_kernel``: this same source executed
+again as plain Python, for short jobs on a machine whose compile cache is cold)."""
+_jit = (lambda f: f) if _INTERPRETED else numba.njit(cache=True)
 
 RATE_HOLD, RATE_SETPOINT, RATE_MOTORS = 0, 1, 2
 RATE_CODES = {"hold": RATE_HOLD, "setpoint": RATE_SETPOINT, "motors": RATE_MOTORS}
