@@ -115,7 +115,7 @@ def run_demo(
     plot : write demo.png.
     progress : called with (stage, fraction done).
     """
-    from .sim import simulate
+    from .sim import simulate, warm_up
 
     instability = instability or InstabilityDefinition("track_1m", "tracking_error_m", 1.0)
     out = Path(out_dir)
@@ -134,6 +134,8 @@ def run_demo(
     step("calibration flights", 0.0)
     flights = []
     if n_workers > 1:
+        # compiled here once, inherited by the forked workers (else each compiles it on a cold cache)
+        warm_up()
         with ProcessPoolExecutor(max_workers=n_workers) as ex:
             futures = [ex.submit(_fly, *job) for job in jobs]
             for k, fut in enumerate(futures):

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from .controller import CascadeController, ControllerParams
 from .estimator import RATIO_NAMES, ComplementaryEstimator, EstimatorParams
-from .flight import SimConfig, SimulatedFlight, Truth, simulate
+from .flight import SimConfig, SimulatedFlight, Truth, simulate, warm_up
 from .missions import SCENARIOS, Mission, Reference
 from .sensors import SensorErrors, SensorParams
 from .mavlink_out import MavlinkFrames
@@ -22,5 +22,5 @@ from .wind import WindModel
 __all__ = [
     "CascadeController", "ComplementaryEstimator", "ControllerParams", "EstimatorParams", "MavlinkFrames", "Mission", "PRESETS",
     "Quadrotor", "RATIO_NAMES", "Reference", "RigidBodyState", "SCENARIOS", "SensorErrors", "SensorParams",
-    "SimConfig", "SimulatedFlight", "Truth", "VehicleParams", "WindModel", "simulate",
+    "SimConfig", "SimulatedFlight", "Truth", "VehicleParams", "WindModel", "simulate", "warm_up",
 ]

@@ -269,6 +269,17 @@ def _rng_streams(seed: int | np.random.Generator) -> dict[str, np.random.Generat
     return dict(zip(("sensors", "wind", "attack", "vehicle"), children))
 
 
+def warm_up() -> None:
+    """Compile every per-step kernel of the simulator in this process (or load it from numba's cache).
+
+    Flies 0.5 s of a hover, which runs each kernel at least once.  Worker processes forked after
+    it inherit the machine code instead of each compiling it: on a cold cache on the project's
+    2-core machine, two workers compiling at once took about 12 s each, against about 6 s for
+    one compile in one process.  Costs about 0.4 s when the cache is warm.
+    """
+    simulate("hover", seed=0, duration_s=0.5)
+
+
 def simulate(
     scenario: str = "square",
     attack=None,
