@@ -327,6 +327,7 @@ def simulate(
     tick_us = 1_000_000 // cfg.control_rate_hz
     dt_c = tick_us * 1e-6
     dt_p = dt_c / n_sub
+    dt_p_us = tick_us // n_sub  # physics step (µs): the grid on which a late frame leaves
     telem_every = cfg.control_rate_hz // cfg.telemetry_rate_hz
     status_every = telem_every * (cfg.telemetry_rate_hz // cfg.status_rate_hz)
     gps_every = cfg.control_rate_hz // cfg.gps_rate_hz
@@ -417,6 +418,10 @@ def simulate(
     busy_until = -1
     n_delayed = 0
     n_skipped = 0
+    # telemetry under the timing attack: a frame due while the hog holds the CPU leaves when it frees it
+    last_pub_k = -1  # physics step at which the last frame left
+    n_late = 0
+    n_dropped = 0
 
     # the state arrays the steps update in place (vehicle, estimator, controller)
     vs, vk, vlag = veh.x, veh.k, veh.motor_lag_factors(dt_p)
@@ -488,14 +493,23 @@ def simulate(
                 n_delayed += 1
             else:
                 motors = cs[m0:m0 + 4].tolist()
-        # -- telemetry frame (50 Hz), after the control update, before the physics step
-        if j >= n_warm and (j - n_warm) % telem_every == 0:
+        # -- telemetry frame (50 Hz), after the control update, before the physics step.  Under the timing
+        # attack the hog blocks the whole flight software, telemetry included (as in PX4 without
+        # lockstep): a frame due while it holds the CPU leaves when it frees it, stamped then; one that
+        # would leave with or before the previous frame is not sent (its stream's next message carries on)
+        pub_k = busy_until if has_jitter and k < busy_until else k
+        if j >= n_warm and (j - n_warm) % telem_every == 0 and pub_k <= last_pub_k:
+            n_dropped += 1
+        elif j >= n_warm and (j - n_warm) % telem_every == 0:
+            last_pub_k = pub_k
+            n_late += pub_k > k
             flags = flags_of(es, ep)
             row = [
                 j, *es[S_PX:S_QZ + 1].tolist(), *es[S_WX:S_WZ + 1].tolist(), float(cs[C_THRUST_SP]),
                 *cs[C_RATE_SP:C_Q_SP + 4].tolist(), *motors,
                 *vs[X_PX:X_ROT + 4].tolist(), ax, ay, az, baro_alt, *es[S_BAX:S_BAZ + 1].tolist(),
                 *es[S_BGX:S_BGZ + 1].tolist(), gx, gy, gz, int(es[S_NRESETS]), flags, float(vs[X_VOLTAGE]), float(vs[X_CURRENT]),
+                (pub_k - k) * dt_p_us,
             ]
             frames_rows.append(row)
             if (j - n_warm) % status_every == 0:
@@ -532,6 +546,7 @@ def simulate(
         progress(1.0)
 
     counters = {"n_delayed_updates": n_delayed, "n_skipped_updates": n_skipped,
+                "n_late_frames": n_late, "n_dropped_frames": n_dropped,
                 "estimator_rejected": dict(est.n_rejected), "estimator_resets": est.n_resets}
     if runtimes:
         counters["closed_loop_attackers"] = [rt.summary() for rt in runtimes]
@@ -544,7 +559,7 @@ def _frame_sample(row: list[float], t_s: float, boot0_us: int, tick_us: int, tel
     """The telemetry sample of one frame row as a ground station decodes it (float32 fields, ms clock,
     the SCALED_IMU reading in its integer units, the last ESTIMATOR_STATUS flags and reset count)."""
     f32 = np.float32
-    t_boot = ((boot0_us + int(row[0]) * tick_us) // 1000) * 0.001
+    t_boot = ((boot0_us + int(row[0]) * tick_us + int(row[60])) // 1000) * 0.001
     acc_mg, gyr_mrad = scaled_imu_counts(np.asarray([row[43:46]]), np.asarray([row[53:56]]))
     q = np.array(row[7:11], dtype=f32).astype(float)
     q = q / (np.sqrt((q * q).sum()) * (1.0 if q[0] >= 0 else -1.0))
@@ -589,7 +604,7 @@ def pwm_from_output(u: NDArray[np.float64]) -> NDArray[np.float64]:
 def _assemble(cfg, airframe, mission, attacks, seed, rows, status, errs, atk_acc, atk_gyr, live_mag, t_tick, tick_us,
               n_warm, counters):
     j = rows[:, 0].astype(np.int64)
-    boot_us = int(round(cfg.boot_time_s * 1e6)) + j * tick_us
+    boot_us = int(round(cfg.boot_time_s * 1e6)) + j * tick_us + rows[:, 60].astype(np.int64)  # + late publication
     boot_ms = boot_us // 1000
     seed_val = int(seed) if not isinstance(seed, np.random.Generator) else None
     # one wall-clock hour per seed keeps recordings of different seeds apart in time; the
@@ -643,7 +658,7 @@ def _assemble(cfg, airframe, mission, attacks, seed, rows, status, errs, atk_acc
         if not np.all(np.isfinite(m)):  # closed-loop attackers: the bias they applied
             m = live_mag[j] if live_mag is not None else np.zeros(len(j))
         mag = mag + m
-    est_t = _t_since_first_packet(epoch_us + int(round(cfg.boot_time_s * 1e6)) + sj * tick_us, epoch_us + boot_us[0])
+    est_t = _t_since_first_packet(epoch_us + boot_us[status_idx], epoch_us + boot_us[0])
     ratios = _f32(status[:, 1:7]) if len(status) else np.zeros((0, len(RATIO_NAMES)))
     onset = min(a.onset_s for a in attacks) if attacks else None
     meta = {

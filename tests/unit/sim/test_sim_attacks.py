@@ -56,20 +56,29 @@ def _before(f, t=ONSET_S):
 def test_nothing_changes_before_onset(hover_nominal, attacked, request):
     f = request.getfixturevalue(attacked)
     m = _before(f)
+    n = int(m.sum())  # the frames before onset (the first ones: stamps are increasing)
+    assert np.all(m[:n])
     for name in ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "thrust", "motors", "rate_sp_frd_rad_s"):
-        assert np.array_equal(getattr(f.telemetry, name)[m], getattr(hover_nominal.telemetry, name)[m]), name
-    assert np.array_equal(f.truth.pos_ned_m[m], hover_nominal.truth.pos_ned_m[m])
+        assert np.array_equal(getattr(f.telemetry, name)[:n], getattr(hover_nominal.telemetry, name)[:n]), name
+    assert np.array_equal(f.truth.pos_ned_m[:n], hover_nominal.truth.pos_ned_m[:n])
     assert np.all(f.attack_magnitude[m] == 0)
     assert f.onset_s == ONSET_S
-    # the attack never touches the sensors' own errors or the clocks
-    assert np.array_equal(f.truth.accel_bias_frd_m_s2, hover_nominal.truth.accel_bias_frd_m_s2)
-    assert np.array_equal(f.truth.gyro_bias_frd_rad_s, hover_nominal.truth.gyro_bias_frd_rad_s)
-    assert np.array_equal(f.telemetry.t_s, hover_nominal.telemetry.t_s)
-    assert np.array_equal(f.telemetry.t_boot_s, hover_nominal.telemetry.t_boot_s)
-    assert np.array_equal(f.estimator_t_s, hover_nominal.estimator_t_s)
+    # the attack never touches the sensors' own errors, nor the clocks before onset
+    # (under jitter a frame may not be sent: the attacked flight's frames are then a subsequence of the nominal ones)
+    for name in ("accel_bias_frd_m_s2", "gyro_bias_frd_rad_s"):
+        where = {row.tobytes(): i for i, row in enumerate(getattr(hover_nominal.truth, name))}
+        idx = np.array([where.get(row.tobytes(), -1) for row in getattr(f.truth, name)])
+        assert np.all(idx >= 0) and np.all(np.diff(idx) > 0), name
+    assert np.array_equal(f.telemetry.t_s[:n], hover_nominal.telemetry.t_s[:n])
+    assert np.array_equal(f.telemetry.t_boot_s[:n], hover_nominal.telemetry.t_boot_s[:n])
+    n_st = int(np.sum(f.estimator_t_s < ONSET_S))
+    assert np.array_equal(f.estimator_t_s[:n_st], hover_nominal.estimator_t_s[:n_st])
+    if attacked == "hover_bias":  # the IMU attack leaves every stamp where it was
+        assert np.array_equal(f.telemetry.t_s, hover_nominal.telemetry.t_s)
+        assert np.array_equal(f.telemetry.t_boot_s, hover_nominal.telemetry.t_boot_s)
+        assert np.array_equal(f.estimator_t_s, hover_nominal.estimator_t_s)
     # ... and something does change after onset
-    after = ~m
-    assert not np.array_equal(f.telemetry.q_nb[after], hover_nominal.telemetry.q_nb[after])
+    assert not np.array_equal(f.telemetry.q_nb[n:], hover_nominal.telemetry.q_nb[n:])
 
 
 def test_imu_bias_changes_the_imu_samples_only(hover_bias, hover_nominal):
@@ -99,6 +108,31 @@ def test_jitter_changes_control_timing_only(hover_jitter, hover_nominal):
     assert np.all(hover_jitter.attack_magnitude[hover_jitter.telemetry.t_s >= ONSET_S] > 0)
 
 
+def test_jitter_delays_and_drops_the_telemetry_the_hog_blocks(hover_jitter, hover_nominal):
+    """The hog blocks the flight software, telemetry included: frames due while it holds the CPU leave
+    late, on the physics grid, stamped when they leave; a frame that would leave with or before the one
+    before it is not sent.  Stamps stay strictly increasing; nothing changes before onset."""
+    c = hover_jitter.meta["counters"]
+    tel, nom = hover_jitter.telemetry, hover_nominal.telemetry
+    assert c["n_late_frames"] > 0 and c["n_dropped_frames"] > 0
+    assert len(nom) - len(tel) == c["n_dropped_frames"]  # a dropped frame is missing, not duplicated
+    assert np.all(np.diff(tel.t_boot_s) > 0) and np.all(np.diff(tel.t_s) > 0)
+    # every sent frame is the nominal schedule's frame of its content, stamped at most one delay later
+    grid_ms = 1000.0 / hover_jitter.meta["rates_hz"]["telemetry"]
+    boot_ms = np.rint(tel.t_boot_s * 1000.0)
+    nominal_ms = np.rint(nom.t_boot_s * 1000.0)
+    slot = np.searchsorted(nominal_ms, boot_ms, side="right") - 1
+    late_ms = boot_ms - nominal_ms[slot]
+    assert np.all(late_ms >= 0) and np.all(late_ms < grid_ms)
+    n_late = int(np.sum(late_ms > 0))
+    assert 0 < n_late <= c["n_late_frames"]  # (a frame late by a whole slot or more reads as on time in the next)
+    assert np.all(late_ms[tel.t_s < ONSET_S] == 0)
+    physics_ms = 1000.0 / hover_jitter.meta["rates_hz"]["physics"]
+    assert np.all(np.mod(late_ms, physics_ms) == 0)
+    d = np.diff(tel.t_boot_s[tel.t_s > ONSET_S + 2.0]) * 1000.0
+    assert d.std() > 1.0 and np.diff(nom.t_boot_s).std() * 1000.0 < 1e-9
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario, attack", [
     ("square", ImuBiasDrift()),
@@ -111,7 +145,9 @@ def test_default_attacks_degrade_gradually(scenario, attack):
     f = simulate(scenario, attack=attack, seed=11)
     g = simulate(scenario, seed=11, duration_s=f.meta["mission"]["duration_s"])
     t = f.truth.t_s
-    dev = np.linalg.norm(f.truth.pos_ned_m - g.truth.pos_ned_m, axis=1)
+    # frame by frame (under jitter a frame may leave late or not at all: the nominal one due at or before it)
+    gi = np.searchsorted(g.truth.t_s, t, side="right") - 1
+    dev = np.linalg.norm(f.truth.pos_ned_m - g.truth.pos_ned_m[gi], axis=1)
     on = f.onset_s
     early = (t >= on) & (t < on + 10.0)
     assert dev[early].max() < 0.5

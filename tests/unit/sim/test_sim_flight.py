@@ -67,7 +67,9 @@ def test_generator_seed_is_accepted():
 
 def test_attack_extends_default_duration():
     f = simulate("hover", attack=TimingJitter(onset_s=30.0))
-    assert f.duration_s == pytest.approx(90.0)
+    assert f.meta["mission"]["duration_s"] == 90.0
+    # the telemetry ends with the mission; its last frame may leave up to one frame period late (the hog)
+    assert 90.0 <= f.duration_s < 90.0 + 1.0 / f.meta["rates_hz"]["telemetry"]
     assert f.onset_s == 30.0
 
 
