@@ -9,6 +9,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from skydrift.calibration import Calibrator, calibrate
 from skydrift.consistency import DEFAULT_GROUPS
@@ -114,3 +115,92 @@ def test_motor_balance_streams_like_the_batch_for_an_asymmetric_rotor_layout():
         got.append(det.group_excess[j] if det.group_excess else math.nan)
     np.testing.assert_allclose(got, res.group_excess[:, j], rtol=1e-7, atol=1e-9, equal_nan=True)
     assert np.isfinite(res.group_excess[:, j]).sum() > 200
+
+
+# -- found in the --seed 3 sample (docs/mutation.md) ---------------------------------------------
+
+def test_the_kernels_model_specific_force_is_the_numpy_one_at_any_attitude_and_velocity():
+    """Without a fitted accelerometer model, the specific-force residual is the IMU minus the state
+    model's thrust and drag (``consistency.specific_force_model``, numpy and scipy-tested frames),
+    transition by transition, for attitudes and velocities that exercise every rotation term."""
+    from skydrift.consistency import specific_force_model, transition_residuals_flat
+    from skydrift.samples import SampleArrays
+
+    rng = np.random.default_rng(7)
+    f = with_imu(model_flight(40, seed=2, noise_scale=0.003), seed=2)
+    q = rng.normal(size=(len(f), 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True) * np.where(q[:, :1] < 0, -1.0, 1.0)
+    g = replace(f, q_nb=q, vel_ned_m_s=rng.normal(scale=3.0, size=(len(f), 3)))
+    p = replace(ModelParams(), drag_xy_per_s=0.31, drag_z_per_s=0.57)
+    want = g.accel_frd_m_s2 - specific_force_model(p, g.q_nb, g.vel_ned_m_s, g.thrust)
+    drag = (p.drag_xy_per_s, p.drag_xy_per_s, p.drag_z_per_s)
+    for i in range(1, len(g)):
+        x0, x1 = g.sample(i - 1).flat(), g.sample(i).flat()
+        _, sf, _, _, _ = transition_residuals_flat(x0, x1, float(g.thrust[i]), float(g.t_boot_s[i]), float(g.dt_s[i]),
+                                                   p.thrust_accel_m_s2, drag)
+        np.testing.assert_allclose(sf, want[i], rtol=1e-12, atol=1e-12)
+    assert isinstance(g, SampleArrays)
+
+
+def test_a_batch_scored_in_short_stretches_gives_the_one_pass_numbers(monkeypatch):
+    """``run`` scores a flight in stretches of ``BATCH_CHUNK`` samples, each with the sample before it;
+    with stretches of 37 samples the numbers are those of one pass (every stretch is scored)."""
+    import skydrift.detector as det_mod
+
+    prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=K)
+    f = with_imu(model_flight(200, seed=9, noise_scale=0.003), seed=9)
+    one = StabilityDriftDetector(prof).run(f)
+    monkeypatch.setattr(det_mod, "BATCH_CHUNK", 37)
+    short = StabilityDriftDetector(prof).run(f)
+    for name in ("divergence", "sd", "residuals", "excess", "statistic"):
+        np.testing.assert_array_equal(getattr(short, name), getattr(one, name), err_msg=name)
+    assert np.isfinite(one.sd[150:]).all()  # the later stretches hold real numbers, compared above
+
+
+def test_a_paper_warning_carries_its_statistic_and_limit():
+    flights = [model_flight(300, seed=s, noise_scale=0.003) for s in range(2)]
+    prof = calibrate(flights, window_samples=K, rule="paper")
+    f = model_flight(300, seed=6, noise_scale=0.003)
+    vel = f.vel_ned_m_s.copy()
+    vel[150:, 0] += 0.05 * np.arange(150)
+    ev = StabilityDriftDetector(prof).run(replace(f, vel_ned_m_s=vel)).warnings[0]
+    assert (ev.statistic, ev.limit, ev.trigger) == (ev.sd, prof.threshold, "threshold")
+
+
+def test_every_gap_on_the_vehicle_clock_is_counted(profile_k=K):
+    prof = calibrate([model_flight(300, seed=s, noise_scale=0.003) for s in range(2)], window_samples=profile_k, rule="paper")
+    f = model_flight(60, seed=3, noise_scale=0.003)
+    t_b = f.t_boot_s.copy()
+    t_b[20:] += 2.0 * prof.max_gap_s
+    t_b[40:] += 2.0 * prof.max_gap_s
+    det = StabilityDriftDetector(prof)
+    for s in replace(f, t_boot_s=t_b, dt_s=None):
+        det.update(s)
+    assert det.n_gaps == 2
+
+
+def test_two_calibration_flights_are_cross_validated_without_a_note():
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)]
+    one = Calibrator(window_samples=K).fit(flights[:1]).notes_
+    two = Calibrator(window_samples=K).fit(flights).notes_
+    note = "one calibration flight: the alarm level could not be cross-validated and may be too low"
+    assert note in one and note not in two
+
+
+def test_the_alarm_levels_rest_on_the_calibration_flights_hours():
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(3)]
+    prof = calibrate(flights, window_samples=K)
+    hours = sum(f.duration_s for f in flights) / 3600.0
+    assert prof.evidence.alarm.nominal_hours == pytest.approx(hours, rel=1e-12)
+    assert prof.evidence.limit_alarm.nominal_hours == pytest.approx(hours, rel=1e-12)
+
+
+def test_a_rotation_below_the_series_switch_gives_half_the_rotation_vector():
+    """Below 1e-8 rad the quaternion of a rotation vector r is (cos |r|/2, r sin(|r|/2)/|r|) with
+    sin(x/2)/x = 1/2 - x^2/48 + ...: at |r| = 0.9e-8 the correction is 1.7e-18, below half an ulp
+    of 1/2, so from the identity the vector part is exactly r / 2."""
+    f = model_flight(3, seed=1, noise_scale=0.0)
+    s = replace(f.sample(0), q_nb=np.array([1.0, 0.0, 0.0, 0.0]), omega_frd_rad_s=np.array([0.9e-6, 0.0, 0.0]))
+    _, _, q, _ = QuadrotorModel(ModelParams()).predict_one(s, 0.01, "hold")
+    r = 0.9e-6 * 0.01
+    assert q == (math.cos(0.5 * r), 0.5 * r, 0.0, 0.0)
