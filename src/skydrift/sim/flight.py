@@ -67,6 +67,13 @@ class SimConfig:
         ``onset + attack_tail_s`` (s).
     boot_time_s : float
         Vehicle clock (time since boot) at the start of the warm-up (s).
+    telemetry_latency_ms, telemetry_latency_max_ms : float
+        Scheduling latency of the telemetry: each frame leaves an exponentially distributed time
+        (this mean, capped at the max; ms) after it is due, and is stamped when it leaves; its
+        content is the state at the due tick.  PX4 SITL without lockstep (``../shared/data/px4sitl``
+        README: ATTITUDE ``time_boot_ms`` interval std ~2 ms in nominal flight) gives the default
+        1.4 ms: the difference of two such latencies has a standard deviation of sqrt(2) x 1.4 ms.
+        0 sends every frame on time (as PX4's lockstep SITL nearly does).
     epoch_unix_s : float
         UNIX time of boot for seed 0; seed ``n`` boots ``n`` hours later (packet timestamps).
     vehicle, sensors, estimator, controller, wind :
@@ -84,6 +91,8 @@ class SimConfig:
     warmup_s: float = 2.0
     attack_tail_s: float = 60.0
     boot_time_s: float = 10.0
+    telemetry_latency_ms: float = 1.4
+    telemetry_latency_max_ms: float = 8.0
     epoch_unix_s: float = 1_780_000_000.0
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     sensors: SensorParams = field(default_factory=SensorParams)
@@ -104,6 +113,10 @@ class SimConfig:
                 raise ValueError(f"{b}={vb} must be a positive divisor of {a}={va}")
         if 1_000_000 % self.control_rate_hz:
             raise ValueError("control_rate_hz must divide 1e6 (integer microsecond ticks)")
+        period_ms = 1000.0 / self.telemetry_rate_hz
+        if not (0.0 <= self.telemetry_latency_ms and 0.0 <= self.telemetry_latency_max_ms < period_ms):
+            raise ValueError(f"telemetry_latency_ms must be >= 0 and telemetry_latency_max_ms within 0..{period_ms:g} ms "
+                             f"(one frame period), got {self.telemetry_latency_ms} / {self.telemetry_latency_max_ms}")
 
     def to_dict(self) -> dict:
         """Plain-JSON settings."""
@@ -263,10 +276,10 @@ def write_truth_csv(flight: SimulatedFlight, path: str | Path) -> None:
 def _rng_streams(seed: int | np.random.Generator) -> dict[str, np.random.Generator]:
     """Independent generators per part, so an attack never changes the sensor noise of a seed."""
     if isinstance(seed, np.random.Generator):
-        children = seed.spawn(4)
-    else:
-        children = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(4)]
-    return dict(zip(("sensors", "wind", "attack", "vehicle"), children))
+        children = seed.spawn(5)
+    else:  # (spawned children are numbered: a stream added at the end leaves the others as they were)
+        children = [np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(5)]
+    return dict(zip(("sensors", "wind", "attack", "vehicle", "schedule"), children))
 
 
 def warm_up() -> None:
@@ -391,6 +404,10 @@ def simulate(
     eff_l = eff.tolist() if has_eff else []
     vib_l = vib_amp.tolist() if has_vib else []
     delay_steps = np.rint(delays / dt_p).astype(np.int64).tolist() if has_jitter else []
+    # the telemetry's scheduling latency, one draw per frame (µs; SimConfig.telemetry_latency_ms)
+    n_frames = (n_ticks - n_warm + telem_every - 1) // telem_every
+    lat = rngs["schedule"].exponential(max(cfg.telemetry_latency_ms, 0.0) * 1e3, n_frames) if cfg.telemetry_latency_ms > 0 else np.zeros(n_frames)
+    latency_us = np.rint(np.minimum(lat, cfg.telemetry_latency_max_ms * 1e3)).astype(np.int64).tolist()
     live_acc = [0.0, 0.0, 0.0]  # closed-loop attackers' bias, updated at each telemetry frame
     live_gyr = [0.0, 0.0, 0.0]
     live_mag = np.zeros(n_ticks)
@@ -419,7 +436,7 @@ def simulate(
     n_delayed = 0
     n_skipped = 0
     # telemetry under the timing attack: a frame due while the hog holds the CPU leaves when it frees it
-    last_pub_k = -1  # physics step at which the last frame left
+    last_pub_ms = -1  # time_boot_ms of the last frame sent
     n_late = 0
     n_dropped = 0
 
@@ -497,19 +514,21 @@ def simulate(
         # attack the hog blocks the whole flight software, telemetry included (as in PX4 without
         # lockstep): a frame due while it holds the CPU leaves when it frees it, stamped then; one that
         # would leave with or before the previous frame is not sent (its stream's next message carries on)
-        pub_k = busy_until if has_jitter and k < busy_until else k
-        if j >= n_warm and (j - n_warm) % telem_every == 0 and pub_k <= last_pub_k:
+        due = j >= n_warm and (j - n_warm) % telem_every == 0
+        pub_us = ((busy_until if has_jitter and k < busy_until else k) * dt_p_us
+                  + latency_us[(j - n_warm) // telem_every]) if due else 0
+        if due and (boot0_ms_us + pub_us) // 1000 <= last_pub_ms:  # time_boot_ms would not advance
             n_dropped += 1
-        elif j >= n_warm and (j - n_warm) % telem_every == 0:
-            last_pub_k = pub_k
-            n_late += pub_k > k
+        elif due:
+            last_pub_ms = (boot0_ms_us + pub_us) // 1000
+            n_late += has_jitter and k < busy_until
             flags = flags_of(es, ep)
             row = [
                 j, *es[S_PX:S_QZ + 1].tolist(), *es[S_WX:S_WZ + 1].tolist(), float(cs[C_THRUST_SP]),
                 *cs[C_RATE_SP:C_Q_SP + 4].tolist(), *motors,
                 *vs[X_PX:X_ROT + 4].tolist(), ax, ay, az, baro_alt, *es[S_BAX:S_BAZ + 1].tolist(),
                 *es[S_BGX:S_BGZ + 1].tolist(), gx, gy, gz, int(es[S_NRESETS]), flags, float(vs[X_VOLTAGE]), float(vs[X_CURRENT]),
-                (pub_k - k) * dt_p_us,
+                pub_us - k * dt_p_us,
             ]
             frames_rows.append(row)
             if (j - n_warm) % status_every == 0:

@@ -130,7 +130,7 @@ def test_jitter_delays_and_drops_the_telemetry_the_hog_blocks(hover_jitter, hove
     physics_ms = 1000.0 / hover_jitter.meta["rates_hz"]["physics"]
     assert np.all(np.mod(late_ms, physics_ms) == 0)
     d = np.diff(tel.t_boot_s[tel.t_s > ONSET_S + 2.0]) * 1000.0
-    assert d.std() > 1.0 and np.diff(nom.t_boot_s).std() * 1000.0 < 1e-9
+    assert d.std() > 2.0 * np.diff(nom.t_boot_s).std() * 1000.0
 
 
 @pytest.mark.slow
