@@ -73,7 +73,8 @@ class SimConfig:
         content is the state at the due tick.  PX4 SITL without lockstep (``../shared/data/px4sitl``
         README: ATTITUDE ``time_boot_ms`` interval std ~2 ms in nominal flight) gives the default
         1.4 ms: the difference of two such latencies has a standard deviation of sqrt(2) x 1.4 ms.
-        0 sends every frame on time (as PX4's lockstep SITL nearly does).
+        0 sends every frame on time (as PX4's lockstep SITL nearly does).  The first frame always
+        leaves on time: it is the telemetry's t = 0, the mission's t = 0.
     epoch_unix_s : float
         UNIX time of boot for seed 0; seed ``n`` boots ``n`` hours later (packet timestamps).
     vehicle, sensors, estimator, controller, wind :
@@ -407,7 +408,9 @@ def simulate(
     # the telemetry's scheduling latency, one draw per frame (µs; SimConfig.telemetry_latency_ms)
     n_frames = (n_ticks - n_warm + telem_every - 1) // telem_every
     lat = rngs["schedule"].exponential(max(cfg.telemetry_latency_ms, 0.0) * 1e3, n_frames) if cfg.telemetry_latency_ms > 0 else np.zeros(n_frames)
-    latency_us = np.rint(np.minimum(lat, cfg.telemetry_latency_max_ms * 1e3)).astype(np.int64).tolist()
+    latency_us = np.rint(np.minimum(lat, cfg.telemetry_latency_max_ms * 1e3)).astype(np.int64)
+    latency_us[:1] = 0  # the first frame defines the telemetry clock's zero: the mission's t = 0
+    latency_us = latency_us.tolist()
     live_acc = [0.0, 0.0, 0.0]  # closed-loop attackers' bias, updated at each telemetry frame
     live_gyr = [0.0, 0.0, 0.0]
     live_mag = np.zeros(n_ticks)

@@ -83,7 +83,11 @@ def test_nothing_changes_before_onset(hover_nominal, attacked, request):
 
 def test_imu_bias_changes_the_imu_samples_only(hover_bias, hover_nominal):
     tr = hover_bias.truth
-    t = tr.t_s
+    # each frame's content is the state at the tick it was due, on the 20 ms grid; it leaves a scheduling
+    # latency (< half a frame period) later, so rounding its stamp to the grid gives that tick
+    period = 1.0 / hover_bias.meta["rates_hz"]["telemetry"]
+    t = np.round(tr.t_s / period) * period
+    assert np.all((tr.t_s - t >= -1e-6) & (tr.t_s - t < 0.5 * period))
     on = t >= ONSET_S
     assert np.allclose(tr.attack_accel_frd_m_s2[on], np.outer(t[on] - ONSET_S, (0.2, 0.0, 0.1)))
     assert np.allclose(tr.attack_gyro_frd_rad_s[on], np.outer(t[on] - ONSET_S, (0.0, 0.004, 0.0)))
@@ -115,17 +119,15 @@ def test_jitter_delays_and_drops_the_telemetry_the_hog_blocks(hover_jitter, hove
     c = hover_jitter.meta["counters"]
     tel, nom = hover_jitter.telemetry, hover_nominal.telemetry
     assert c["n_late_frames"] > 0 and c["n_dropped_frames"] > 0
-    assert len(nom) - len(tel) == c["n_dropped_frames"]  # a dropped frame is missing, not duplicated
     assert np.all(np.diff(tel.t_boot_s) > 0) and np.all(np.diff(tel.t_s) > 0)
-    # every sent frame is the nominal schedule's frame of its content, stamped at most one delay later
-    grid_ms = 1000.0 / hover_jitter.meta["rates_hz"]["telemetry"]
-    boot_ms = np.rint(tel.t_boot_s * 1000.0)
-    nominal_ms = np.rint(nom.t_boot_s * 1000.0)
-    slot = np.searchsorted(nominal_ms, boot_ms, side="right") - 1
-    late_ms = boot_ms - nominal_ms[slot]
-    assert np.all(late_ms >= 0) and np.all(late_ms < grid_ms)
-    n_late = int(np.sum(late_ms > 0))
-    assert 0 < n_late <= c["n_late_frames"]  # (a frame late by a whole slot or more reads as on time in the next)
+    # each sent frame is a nominal frame (the one due at the same tick: the sensors' own errors of that
+    # tick identify it), stamped later by the time the hog held the CPU (same scheduling latency)
+    where = {row.tobytes(): i for i, row in enumerate(hover_nominal.truth.accel_bias_frd_m_s2)}
+    slot = np.array([where[row.tobytes()] for row in hover_jitter.truth.accel_bias_frd_m_s2])
+    assert np.all(np.diff(slot) > 0)
+    late_ms = np.rint((tel.t_boot_s - nom.t_boot_s[slot]) * 1000.0)
+    assert np.all(late_ms >= 0) and int(np.sum(late_ms > 0)) == c["n_late_frames"]
+    assert len(nom) - len(tel) == c["n_dropped_frames"] == int(np.sum(np.diff(slot) - 1))
     assert np.all(late_ms[tel.t_s < ONSET_S] == 0)
     physics_ms = 1000.0 / hover_jitter.meta["rates_hz"]["physics"]
     assert np.all(np.mod(late_ms, physics_ms) == 0)

@@ -36,9 +36,18 @@ def test_telemetry_is_valid_50_hz_sample_arrays(square_nominal):
     assert isinstance(tel, SampleArrays)
     tel.validate()
     assert len(tel) == 20 * 50 + 1
-    # t_s from µs UNIX packet stamps (float seconds: ~0.2 µs resolution at today's epoch)
-    assert tel.t_s[0] == 0.0 and np.allclose(np.diff(tel.t_s), 0.02, atol=1e-6)
-    assert np.allclose(np.diff(tel.t_boot_s), 0.02, atol=1e-9)
+    # t_s from µs UNIX packet stamps (float seconds: ~0.2 µs resolution at today's epoch); each frame
+    # due on the 20 ms grid leaves within the scheduling latency's cap after it, the first on time
+    cfg = square_nominal.meta["config"]
+    cap_s = cfg["telemetry_latency_max_ms"] * 1e-3
+    grid = np.arange(len(tel)) * 0.02
+    late = tel.t_s - grid
+    assert tel.t_s[0] == 0.0 and np.all(late > -1e-6) and np.all(late <= cap_s + 1e-6)
+    boot_late = tel.t_boot_s - tel.t_boot_s[0] - grid
+    assert np.all(boot_late > -1e-9) and np.all(boot_late <= cap_s + 1e-9)
+    assert np.all(np.diff(tel.t_boot_s) > 0)
+    # the interval spread of PX4 without lockstep (~2 ms) from an exponential latency of mean 1.4 ms
+    assert cfg["telemetry_latency_ms"] == 1.4 and 1.5e-3 < np.diff(tel.t_s).std() < 2.5e-3
     assert np.all(np.isfinite(tel.motors)) and tel.motors.min() > 0 and tel.motors.max() < 1
     assert np.all(np.isfinite(tel.rate_sp_frd_rad_s))
     # MAVLink float fields: values are exactly float32

@@ -48,7 +48,8 @@ def test_tlog_parses_with_the_stated_rates(written):
         ms = msgs[name]
         assert len(ms) == len(flight.telemetry), name
         t = np.array([m._timestamp for m in ms])
-        assert (len(t) - 1) / (t[-1] - t[0]) == pytest.approx(50.0, rel=1e-6), name
+        # 50 Hz within the last frame's scheduling latency (<= 8 ms over the flight)
+        assert (len(t) - 1) / (t[-1] - t[0]) == pytest.approx(50.0, rel=0.008 / dur), name
     assert len(msgs["ESTIMATOR_STATUS"]) == int(dur * 10) + 1 == len(msgs["ODOMETRY"])
     assert len(msgs["HEARTBEAT"]) == int(dur) + 1 and len(msgs["EXTENDED_SYS_STATE"]) == int(dur) + 1
     hb = msgs["HEARTBEAT"][0]
