@@ -21,7 +21,9 @@ def test_hidden_error_is_the_largest_error_between_onset_and_warning():
     assert adaptive.hidden_error(t, err, 1.0, 6.0) == 0.9  # t = 6 (the warning) and before onset excluded
     assert adaptive.hidden_error(t, err, 1.0, 7.5) == 3.0
     assert adaptive.hidden_error(t, err, 1.0, float("nan")) == 3.0  # never warned: the whole flight after onset
-    assert math.isnan(adaptive.hidden_error(t, err, 8.0, 9.0))  # only a NaN error in the interval
+    assert adaptive.hidden_error(t, err, 8.0, 9.0) == 1.0  # only a NaN in the interval: the warning sample's error
+    assert adaptive.hidden_error(t, err, 5.5, 6.0) == 2.0  # warned at the first sample after onset: its error
+    assert math.isnan(adaptive.hidden_error(t, err, 7.5, 8.0))  # nothing finite from onset to the warning
 
 
 @pytest.fixture(scope="module")

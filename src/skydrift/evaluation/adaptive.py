@@ -112,13 +112,18 @@ class AdaptiveScore:
 def hidden_error(t_s: ArrayLike, error_m: ArrayLike, onset_s: float, t_alarm_s: float) -> float:
     """Largest ``error_m`` at ``onset_s <= t < t_alarm_s`` (until the end if ``t_alarm_s`` is NaN).
 
-    NaN errors are ignored; NaN if no finite error lies in the interval.
+    NaN errors are ignored.  A warning at the first sample after onset hides nothing: the
+    interval holds no sample, and the error of that sample (the one the warning came with) is
+    returned.  NaN only if no finite error lies at or after onset up to the warning.
     """
     t = np.asarray(t_s, dtype=float)
     e = np.asarray(error_m, dtype=float)
     end = t_alarm_s if math.isfinite(t_alarm_s) else math.inf
     sel = (t >= onset_s) & (t < end) & np.isfinite(e)
-    return float(e[sel].max()) if sel.any() else float("nan")
+    if sel.any():
+        return float(e[sel].max())
+    at = (t >= onset_s) & (t <= end) & np.isfinite(e)
+    return float(e[at][0]) if at.any() else float("nan")
 
 
 def adaptive_specs(
