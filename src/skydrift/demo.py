@@ -128,9 +128,9 @@ def run_demo(
     n_workers = max(1, min(workers or os.cpu_count() or 1, n_calibration + 1))
     profile_path = out / "profile.json"
     atk_now = attack != "stealthy"
-    jobs = [(scenario, None, 1000 + i, calibration_s) for i in range(n_calibration)]
-    if atk_now:
-        jobs.append((scenario, make_attack(attack, onset_s), seed, None))
+    jobs = [(scenario, None, 1000 + i, calibration_s, None) for i in range(n_calibration)]
+    if atk_now:  # its worker writes its files too, while the others fly or the profile is fitted
+        jobs.append((scenario, make_attack(attack, onset_s), seed, None, out / "flight"))
     step("calibration flights", 0.0)
     flights = []
     if n_workers > 1:
@@ -154,8 +154,8 @@ def run_demo(
         flight = flights[-1]
     else:
         flight = simulate(scenario, attack=make_attack(attack, onset_s, profile_path), seed=seed, progress=lambda f: step("attacked flight", f))
+        flight.write(out / "flight")
     step("attacked flight", 1.0)
-    flight.write(out / "flight")
     step("detection", 0.0)
     result = StabilityDriftDetector(profile).run(flight.telemetry)
     step("detection", 1.0)
@@ -187,11 +187,15 @@ def run_demo(
     return demo
 
 
-def _fly(scenario: str, attack, seed: int, duration_s: float | None):
-    """One simulated flight (a module-level function, so that worker processes can run it)."""
+def _fly(scenario: str, attack, seed: int, duration_s: float | None, write_to: Path | None = None):
+    """One simulated flight (a module-level function, so that worker processes can run it), written
+    to ``write_to`` when given."""
     from .sim import simulate
 
-    return simulate(scenario, attack=attack, seed=seed, duration_s=duration_s)
+    flight = simulate(scenario, attack=attack, seed=seed, duration_s=duration_s)
+    if write_to is not None:
+        flight.write(write_to)
+    return flight
 
 
 def plot_demo(demo: DemoResult, flight, path: Path) -> Path:
