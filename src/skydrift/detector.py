@@ -245,6 +245,20 @@ class StabilityDriftDetector:
                            window_samples=self._k, evidence=evidence)
 
     # -- streaming ------------------------------------------------------------------------
+    def prepare(self) -> None:
+        """Compile the streaming step now (or load it from numba's cache), not at the first sample.
+
+        On a machine whose compile cache is empty the first ``update`` would otherwise stall for
+        the compile (10-15 s of CPU on a 2-core machine) while a live link's datagrams pile up.
+        Runs one restart step on scratch state with the argument types ``update`` passes; the
+        detector's own state is not touched.
+        """
+        st = kernel.State(self._I)
+        xx = np.zeros((2, FLAT_SIZE))
+        nan = float("nan")
+        kernel.step(False, xx[0], xx[1], 0.0, 0.0, 0.0, nan, nan, 0.0, 0.0, 0, self._P, self._I, self._log_prob, st.buf,
+                    st.sums, st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
+
     def reset(self) -> None:
         """Forget all history (windows, decision state, counters)."""
         self._state = kernel.State(self._I)

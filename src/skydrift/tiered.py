@@ -72,16 +72,17 @@ def interpreted_kernel() -> ModuleType:
     return _twin
 
 
-def compiled_ready() -> bool:
-    """True when the compiled ``kernel.run`` costs no compile: already compiled in this process, or
-    numba's cache holds it for the current ``kernel.py``.
+def compiled_ready(name: str = "run") -> bool:
+    """True when the compiled ``kernel.<name>`` (``run``: the batch path, ``step``: the streaming one)
+    costs no compile: already compiled in this process, or numba's cache holds it for the current
+    ``kernel.py``.
 
     The cache is read through numba's own index loader (``_load_index`` of the dispatcher's cache
     file, numba 0.5x-0.6x: an empty index means absent or stale); numba has no public call for it.
     Should that internal change, this answers True -- compile, as without tiering.
     """
-    run = kernel.run
-    if not hasattr(run, "signatures"):  # NUMBA_DISABLE_JIT: kernel.run is already the plain function
+    run = getattr(kernel, name)
+    if not hasattr(run, "signatures"):  # NUMBA_DISABLE_JIT: the function is already the plain one
         return True
     if run.signatures:
         return True

@@ -24,7 +24,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from .. import tiered
 from ..alignment.streams import MESSAGE_TYPES, REQUIRED_STREAMS
+from ..detector import StabilityDriftDetector
 from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
 from ..live.monitor import Monitor
 from ..live.run import STOP_SIGNALS, run
@@ -185,6 +187,11 @@ def monitor_command(
         except TelemetryError as exc:
             _fail(console, f"--alert-to {ep}: {exc}")
 
+    # the detector's streaming step is compiled before the link opens, not at the first sample (a stall
+    # of 10-15 s on a machine whose compile cache is empty, while the datagrams pile up)
+    if not tiered.compiled_ready("step"):
+        console.print("skydrift monitor: preparing the detector (compiled once on this machine, about 10 s) ...")
+    StabilityDriftDetector(prof, check_rate=False).prepare()
     try:
         link = MavlinkLink(endpoint, baud=baud, read_only=read_only, record=record, rcvbuf_bytes=rcvbuf,
                            decode_only=_decoded_types(), signing_key=key, signing_link_id=signing_link_id,

@@ -129,3 +129,29 @@ def test_numbas_cache_index_is_read(tmp_path):
     assert probe() == "True True"
     (tmp_path / "probe_mod.py").write_text((tmp_path / "probe_mod.py").read_text() + "\n# edited\n")
     assert probe() == "False True"  # the source changed: the cached code is stale
+
+
+_PREPARE = """
+import sys
+from skydrift import kernel, tiered
+from skydrift.profile import VehicleProfile
+from skydrift.detector import StabilityDriftDetector
+det = StabilityDriftDetector(VehicleProfile.load(sys.argv[1]))
+before = tiered.compiled_ready("step")
+det.prepare()
+print(before, len(kernel.step.signatures), det.n_samples, det.window_fill)
+"""
+
+
+@pytest.mark.skipif(not hasattr(kernel.run, "signatures"), reason="NUMBA_DISABLE_JIT=1: nothing is compiled")
+def test_prepare_compiles_the_streaming_step_without_touching_the_detector(profile, tmp_path):
+    """In a fresh process on an empty cache: the step is not ready, ``prepare`` compiles the one
+    signature ``update`` uses (a first ``update`` then compiles nothing more), and the detector has
+    seen no sample."""
+    path = tmp_path / "profile.json"
+    profile.save(path)
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PATH": "/usr/bin:/bin"}
+    out = subprocess.run([sys.executable, "-c", _PREPARE + "det.update(__import__('skydrift.synthetic', fromlist=['x'])"
+                          ".model_flight(3, seed=1).sample(0)); print(len(kernel.step.signatures))", str(path)],
+                         capture_output=True, text=True, timeout=300, env=env, check=True)
+    assert out.stdout.split() == ["False", "1", "0", "0.0", "1"]
