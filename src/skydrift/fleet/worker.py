@@ -59,6 +59,7 @@ import numpy as np
 from nats.js import api
 
 from ..alignment.streams import MESSAGE_TYPES
+from ..detector import StabilityDriftDetector
 from ..live.monitor import Monitor
 from ..live.run import few_gc_passes, usual_gc_passes
 from ..telemetry.link import message_id
@@ -561,6 +562,11 @@ class Worker:
     async def run(self, *, duration_s: float = 0.0, wait_config_s: float = 30.0) -> dict:
         """Score until ``stop()`` or ``duration_s`` (s; 0 = no limit); returns the statistics."""
         self._last_live = 1
+        # the detector's streaming step is compiled before any lease is taken: on an empty compile cache
+        # the first sample would otherwise block this event loop, lease renewals included, for the compile
+        # (10-15 s of CPU on a 2-core machine); one profile suffices, every profile runs the same step
+        for path in self.profiles.files[:1]:
+            StabilityDriftDetector(self.profiles.load(path), check_rate=False).prepare()
 
         # Two connections: frames arrive on the data one; leases, checkpoints and warnings use the
         # control one, so that a lease renewal's reply never waits behind megabytes of frames.

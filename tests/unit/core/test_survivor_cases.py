@@ -204,3 +204,52 @@ def test_a_rotation_below_the_series_switch_gives_half_the_rotation_vector():
     _, _, q, _ = QuadrotorModel(ModelParams()).predict_one(s, 0.01, "hold")
     r = 0.9e-6 * 0.01
     assert q == (math.cos(0.5 * r), 0.5 * r, 0.0, 0.0)
+
+
+# -- found in the --seed 4 sample (docs/mutation.md) ---------------------------------------------
+
+def test_the_default_rules_result_names_its_alarm_level():
+    prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=K)
+    res = StabilityDriftDetector(prof).run(with_imu(model_flight(100, seed=4, noise_scale=0.003), seed=4))
+    assert res.rule == "default" and res.statistic_limit == prof.evidence.alarm.h
+
+
+def test_exact_sum_never_reads_scratch_it_did_not_write():
+    from skydrift import kernel
+
+    x = np.array([1e16, 1.0, -1e16, 3.0, 2.0 ** -60, -7.5])
+    for fill in (0.0, 1e300, -2.5, np.nan):
+        assert kernel.exact_sum(x, np.full(x.size + 1, fill)) == math.fsum(x)
+
+
+def test_an_interval_counts_at_most_its_cap_in_the_cusum():
+    """The CUSUM adds (z - kappa) dt with dt capped at ``DT_CAP_INTERVALS`` nominal intervals: the
+    detector's statistic is ``sequential.cusum_batch`` of its own excess over capped intervals."""
+    from skydrift import sequential
+
+    prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=K)
+    f = with_imu(model_flight(200, seed=8, noise_scale=0.003), seed=8)
+    acc = f.accel_frd_m_s2.copy()
+    acc[60:, 1] += 2.0  # an excess for the CUSUM to sum
+    t_b = f.t_boot_s.copy()
+    for i in (90, 120, 150):  # intervals of 3 nominal ones: longer than the cap, not a gap
+        t_b[i:] += 2.0 / prof.sample_rate_hz
+    g = replace(f, accel_frd_m_s2=acc, t_boot_s=t_b, t_s=t_b - t_b[0] + f.t_s[0], dt_s=None)
+    assert 2.0 / prof.sample_rate_hz + 0.02 < prof.max_gap_s
+    res = StabilityDriftDetector(prof, check_rate=False).run(g)
+    dt = np.minimum(np.r_[np.nan, np.diff(g.t_boot_s)], sequential.DT_CAP_INTERVALS / prof.sample_rate_hz)
+    want = sequential.cusum_batch(res.excess, dt, prof.evidence.kappa, res.segment)
+    np.testing.assert_allclose(res.statistic, want, rtol=1e-12, atol=1e-12)
+    assert res.statistic[160] > 1.0  # the excess was summed, over the long intervals too
+
+
+def test_a_fit_with_the_drag_kept_recovers_the_thrust_gain():
+    """``fit_drag=False`` keeps the a-priori drag and fits k_T alone: on a noise-free flight of a
+    model with that drag, the fitted k_T is the flight's."""
+    from skydrift.model import fit_model_params
+
+    true = replace(ModelParams(), thrust_accel_m_s2=17.5, drag_xy_per_s=0.4, drag_z_per_s=0.6)
+    f = model_flight(400, seed=3, params=true)
+    fit = fit_model_params([f], base=replace(ModelParams(), drag_xy_per_s=0.4, drag_z_per_s=0.6), fit_drag=False)
+    assert fit.params.thrust_accel_m_s2 == pytest.approx(17.5, rel=1e-6)
+    assert (fit.params.drag_xy_per_s, fit.params.drag_z_per_s) == (0.4, 0.6)
