@@ -538,7 +538,7 @@ def simulate(
                 status_rows.append([j, *es[S_RATIO:S_RATIO + len(RATIO_NAMES)].tolist(), flags])
                 status_resets = int(es[S_NRESETS])
             if runtimes:
-                smp = _frame_sample(row, float(t_tick[j]), boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
+                smp = _frame_sample(row, float(t_tick[j]) + row[60] * 1e-6, boot0_ms_us, tick_us, telem_every, len(frames_rows) == 1,
                                     status_rows[-1][7], status_resets)
                 for rt in runtimes:
                     rt.observe(smp)

@@ -194,3 +194,7 @@ def test_closed_loop_attacker_sees_the_decoded_telemetry(monkeypatch, tmp_path):
                  "accel_frd_m_s2", "gyro_frd_rad_s", "imu_t_boot_s", "est_reset_count", "est_flags"):
         live = np.array([getattr(s, name) for s in seen], dtype=float)
         np.testing.assert_array_equal(live, np.asarray(getattr(tel, name), dtype=float), err_msg=name)
+    # the arrival clock too, scheduling latency included (to the telemetry's float seconds since the
+    # first packet: ~0.2 µs resolution at today's UNIX epoch)
+    np.testing.assert_allclose([s.t_s for s in seen], tel.t_s, rtol=0, atol=1e-6)
+    assert np.ptp(np.diff(tel.t_s)) > 1e-3  # the latency is there to be followed
