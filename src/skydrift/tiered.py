@@ -7,10 +7,10 @@ the machine code in its cache (``__pycache__`` beside ``kernel.py``).  That firs
 after installing scores some 25 000 transitions -- finishes sooner interpreted than compiled.
 
 So the batch path is tiered, by the rule of the ski-rental problem: while neither the cache nor
-this process holds the compiled ``run``, batches run interpreted until the transitions scored
-interpreted in this process reach ``BREAK_EVEN_TRANSITIONS`` (about one compile's worth of
-interpreted work); from then on the kernel is compiled (once, then cached for every later
-process).  Whatever the job, this costs at most about twice what the better of the two choices
+this process holds the compiled ``run``, a batch runs interpreted as long as the transitions
+scored interpreted in this process, this batch's included, stay below ``BREAK_EVEN_TRANSITIONS``
+(about one compile's worth of interpreted work); the batch that would pass it, and every one
+after, runs compiled (compiled once, then cached for every later process).  Whatever the job, this costs at most about twice what the better of the two choices
 made in hindsight would have.  Both forms are the same source with the same IEEE 754 operations
 (no fastmath), so they give the same numbers, bit for bit (the tests check it); which one ran
 changes only the time taken.
@@ -104,9 +104,12 @@ def batch_kernel(n_transitions: int) -> ModuleType:
         return kernel
     if m == "interpreted":
         return interpreted_kernel()
-    if compiled_ready() or _interpreted_transitions >= BREAK_EVEN_TRANSITIONS:
+    n = max(0, int(n_transitions))
+    # a batch's size is known before it runs: one that would take the interpreted work past the
+    # break-even is compiled at once (else one long log on a cold cache would run interpreted whole)
+    if compiled_ready() or _interpreted_transitions + n >= BREAK_EVEN_TRANSITIONS:
         return kernel
-    _interpreted_transitions += max(0, int(n_transitions))
+    _interpreted_transitions += n
     return interpreted_kernel()
 
 

@@ -64,7 +64,7 @@ def test_interpreted_and_compiled_give_the_same_numbers(profile, monkeypatch):
     assert slow.warnings  # the ramp is detected, so the events compared are not an empty list
 
 
-def test_auto_runs_interpreted_until_the_break_even_then_compiled(monkeypatch):
+def test_auto_runs_interpreted_until_a_batch_would_pass_the_break_even_then_compiled(monkeypatch):
     monkeypatch.delenv(tiered.ENV, raising=False)
     monkeypatch.setattr(tiered, "compiled_ready", lambda: False)
     monkeypatch.setattr(tiered, "_interpreted_transitions", 0)
@@ -72,10 +72,13 @@ def test_auto_runs_interpreted_until_the_break_even_then_compiled(monkeypatch):
     twin = tiered.interpreted_kernel()
     assert tiered.batch_kernel(600) is twin
     assert tiered.interpreted_transitions() == 600
-    assert tiered.batch_kernel(600) is twin  # 600 < 1000 before this batch: still interpreted
-    assert tiered.interpreted_transitions() == 1200
-    assert tiered.batch_kernel(5) is kernel  # the interpreted work reached the break-even
-    assert tiered.interpreted_transitions() == 1200  # compiled batches are not counted
+    assert tiered.batch_kernel(399) is twin  # 600 + 399 < 1000: still interpreted
+    assert tiered.interpreted_transitions() == 999
+    assert tiered.batch_kernel(1) is kernel  # 999 + 1 reaches the break-even: compiled
+    assert tiered.batch_kernel(5) is kernel
+    assert tiered.interpreted_transitions() == 999  # compiled batches are not counted
+    monkeypatch.setattr(tiered, "_interpreted_transitions", 0)
+    assert tiered.batch_kernel(1000) is kernel  # one batch as long as the break-even: compiled at once
 
 
 def test_auto_runs_compiled_at_once_when_the_compiled_code_is_ready(monkeypatch):
