@@ -3,15 +3,15 @@
 numba compiles ``kernel.run`` (with ``step`` and everything it calls) on its first call and keeps
 the machine code in its cache (``__pycache__`` beside ``kernel.py``).  That first compile costs
 10-15 s of CPU on a 2-core machine; a compiled transition then costs about 1 µs against about
-150 µs interpreted.  A short job on a machine whose cache is cold -- the first ``skydrift demo``
-after installing scores some 25 000 transitions -- finishes sooner interpreted than compiled.
+80-150 µs interpreted.  A short job on a machine whose cache is cold -- the first ``skydrift demo``
+after installing scores some 36 000 transitions -- finishes sooner interpreted than compiled.
 
 So the batch path is tiered, by the rule of the ski-rental problem: while neither the cache nor
 this process holds the compiled ``run``, a batch runs interpreted as long as the transitions
 scored interpreted in this process, this batch's included, stay below ``BREAK_EVEN_TRANSITIONS``
 (about one compile's worth of interpreted work); the batch that would pass it, and every one
-after, runs compiled (compiled once, then cached for every later process).  Whatever the job, this costs at most about twice what the better of the two choices
-made in hindsight would have.  Both forms are the same source with the same IEEE 754 operations
+after, runs compiled (compiled once, then cached for every later process).  Whatever the job,
+this costs at most about twice what the better of the two choices made in hindsight would have.  Both forms are the same source with the same IEEE 754 operations
 (no fastmath), so they give the same numbers, bit for bit (the tests check it); which one ran
 changes only the time taken.
 
@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 
 BREAK_EVEN_TRANSITIONS = 75_000
 """Transitions scored interpreted before the kernel is compiled: the compile's cost (measured 10-15 s
-of CPU on the project's 2-core machine) over the interpreted cost of a transition (130-200 µs)."""
+of CPU on the project's 2-core machine) over the interpreted cost of a transition (80-200 µs)."""
 
 MODES = ("auto", "compiled", "interpreted")
 ENV = "SKYDRIFT_KERNEL"
