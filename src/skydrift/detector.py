@@ -250,13 +250,15 @@ class StabilityDriftDetector:
 
         On a machine whose compile cache is empty the first ``update`` would otherwise stall for
         the compile (10-15 s of CPU on a 2-core machine) while a live link's datagrams pile up.
-        Runs one restart step on scratch state with the argument types ``update`` passes; the
-        detector's own state is not touched.
+        Runs ``update``'s restart step (same argument types) on scratch state; the detector's own
+        state is not touched.
         """
-        st = kernel.State(self._I)
-        xx = np.zeros((2, FLAT_SIZE))
-        nan = float("nan")
-        kernel.step(False, xx[0], xx[1], 0.0, 0.0, 0.0, nan, nan, 0.0, 0.0, 0, self._P, self._I, self._log_prob, st.buf,
+        self._restart(kernel.State(self._I), np.zeros(FLAT_SIZE), 0.0, float("nan"), float("nan"))
+
+    def _restart(self, st: kernel.State, x: NDArray[np.float64], t_boot: float, dt: float, dt_rot: float) -> None:
+        """The kernel step of a sample that ends no transition (first sample, new segment, gap): the
+        window and the CUSUM of ``st`` restart."""
+        kernel.step(False, x, x, 0.0, 0.0, t_boot, dt, dt_rot, 0.0, 0.0, 0, self._P, self._I, self._log_prob, st.buf,
                     st.sums, st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
 
     def reset(self) -> None:
@@ -389,8 +391,7 @@ class StabilityDriftDetector:
                         sample.est_reset_count, self._rate_code, self._P, self._I, self._log_prob, st.buf, st.sums,
                         st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
         else:
-            kernel.step(False, x1, x1, 0.0, 0.0, t_boot, dt, dt_rot, 0.0, 0.0, 0, self._P, self._I, self._log_prob, st.buf,
-                        st.sums, st.counters, st.work, st.res, st.gsd, st.gz, st.sc)
+            self._restart(st, x1, t_boot, dt, dt_rot)
         d, sd, _excess, s_t, corr, _raw = st.sc.tolist()
         self.divergence = d
         self._has_residual = valid
