@@ -518,13 +518,16 @@ def simulate(
         # lockstep): a frame due while it holds the CPU leaves when it frees it, stamped then; one that
         # would leave with or before the previous frame is not sent (its stream's next message carries on)
         due = j >= n_warm and (j - n_warm) % telem_every == 0
-        pub_us = ((busy_until if has_jitter and k < busy_until else k) * dt_p_us
-                  + latency_us[(j - n_warm) // telem_every]) if due else 0
-        if due and (boot0_ms_us + pub_us) // 1000 <= last_pub_ms:  # time_boot_ms would not advance
-            n_dropped += 1
-        elif due:
-            last_pub_ms = (boot0_ms_us + pub_us) // 1000
-            n_late += has_jitter and k < busy_until
+        if due:
+            blocked = has_jitter and k < busy_until
+            pub_us = (busy_until if blocked else k) * dt_p_us + latency_us[(j - n_warm) // telem_every]
+            pub_ms = (boot0_ms_us + pub_us) // 1000
+            if pub_ms <= last_pub_ms:  # time_boot_ms would not advance
+                n_dropped += 1
+                due = False
+        if due:
+            last_pub_ms = pub_ms
+            n_late += blocked
             flags = flags_of(es, ep)
             row = [
                 j, *es[S_PX:S_QZ + 1].tolist(), *es[S_WX:S_WZ + 1].tolist(), float(cs[C_THRUST_SP]),
