@@ -25,32 +25,26 @@ import numpy as np
 import pytest
 
 from skydrift import kernel, regime, sequential
-from skydrift.calibration import calibrate
-from skydrift.consistency import DEFAULT_GROUPS, group_residuals
+from skydrift.consistency import group_residuals
 from skydrift.detector import StabilityDriftDetector
 from skydrift.drift import residuals_batch, rolling_mean_segments
 from skydrift.evidence import evidence_batch
 from skydrift.samples import FLAT_FIELDS, SampleArrays
 from skydrift.synthetic import model_flight, with_imu
 
+from .flights import K, default_profile, nominal
+
 SRC = Path(kernel.__file__)
-K = 10
-
-
-def _nominal(seed: int, n: int = 300) -> SampleArrays:
-    f = model_flight(n, seed=seed, noise_scale=0.003, dt_jitter_s=0.002, rate_model="motors", att_offset_s=0.004)
-    return with_imu(f, seed=seed)
 
 
 @pytest.fixture(scope="module")
 def profile():
-    return calibrate([_nominal(s) for s in range(3)], window_samples=K, rate_model="motors",
-                     groups=DEFAULT_GROUPS + ("motor_balance",))
+    return default_profile()
 
 
 def _flight() -> SampleArrays:
     """An accelerometer ramp, a lost gyro axis, an estimator reset and a segment break."""
-    f = _nominal(11, 400)
+    f = nominal(11, 400)
     t = f.t_s - f.t_s[0]
     acc = f.accel_frd_m_s2.copy()
     acc[:, 0] += np.where(t > 2.0, 1.5 * (t - 2.0), 0.0)

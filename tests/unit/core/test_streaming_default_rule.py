@@ -22,32 +22,26 @@ import pytest
 
 from skydrift import frames
 from skydrift.calibration import calibrate
-from skydrift.consistency import DEFAULT_GROUPS
 from skydrift.detector import StabilityDriftDetector
 from skydrift.drift import GROUP_NAMES
 from skydrift.model import ModelParams, QuadrotorModel
 from skydrift.samples import SampleArrays
-from skydrift.synthetic import model_flight, with_imu
+from skydrift.synthetic import model_flight
 
-K = 10
+from .flights import K, default_profile, nominal
+
 SEG = 250
-
-
-def _nominal(seed: int, n: int = 300) -> SampleArrays:
-    f = model_flight(n, seed=seed, noise_scale=0.003, dt_jitter_s=0.002, rate_model="motors", att_offset_s=0.004)
-    return with_imu(f, seed=seed)
 
 
 @pytest.fixture(scope="module")
 def profile():
-    return calibrate([_nominal(s) for s in range(3)], window_samples=K, rate_model="motors",
-                     groups=DEFAULT_GROUPS + ("motor_balance",))
+    return default_profile()
 
 
 def _attacked(seed: int = 7) -> SampleArrays:
     """A flight with an accelerometer ramp, a pitch-rate runaway, an estimator reset, a vertical position
     step, single lost IMU axes (neutral in both paths) and a segment break."""
-    f = _nominal(seed, 500)
+    f = nominal(seed, 500)
     n = len(f)
     t = f.t_s - f.t_s[0]
     acc = f.accel_frd_m_s2.copy()
@@ -95,7 +89,7 @@ def _low_h(profile, h: float = 0.5):
 def _gyro_step(seed: int = 8, at_s: float = 4.0, step_rad_s: float = 0.01) -> SampleArrays:
     """A nominal flight whose gyroscope reads ``step_rad_s`` more about x from ``at_s`` on (abrupt; the
     excess it gives stays below the level where the CUSUM counts it uncapped, so the CUSUM is slow)."""
-    f = _nominal(seed, 400)
+    f = nominal(seed, 400)
     t = f.t_s - f.t_s[0]
     gyr = f.gyro_frd_rad_s.copy()
     gyr[:, 0] += np.where(t >= at_s, step_rad_s, 0.0)

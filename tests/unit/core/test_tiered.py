@@ -19,21 +19,14 @@ import numpy as np
 import pytest
 
 from skydrift import kernel, tiered
-from skydrift.calibration import calibrate
-from skydrift.consistency import DEFAULT_GROUPS
 from skydrift.detector import StabilityDriftDetector
-from skydrift.synthetic import model_flight, with_imu
 
-
-def _flight(seed: int, n: int = 300):
-    f = model_flight(n, seed=seed, noise_scale=0.003, dt_jitter_s=0.002, rate_model="motors", att_offset_s=0.004)
-    return with_imu(f, seed=seed)
+from .flights import default_profile, nominal
 
 
 @pytest.fixture(scope="module")
 def profile():
-    return calibrate([_flight(s) for s in range(3)], window_samples=10, rate_model="motors",
-                     groups=DEFAULT_GROUPS + ("motor_balance",))
+    return default_profile()
 
 
 def test_the_twin_is_the_kernels_source_left_uncompiled():
@@ -49,7 +42,7 @@ def test_the_twin_is_the_kernels_source_left_uncompiled():
 
 @pytest.mark.skipif(not hasattr(kernel.run, "signatures"), reason="NUMBA_DISABLE_JIT=1: there is no compiled form")
 def test_interpreted_and_compiled_give_the_same_numbers(profile, monkeypatch):
-    f = _flight(11, 400)
+    f = nominal(11, 400)
     acc = f.accel_frd_m_s2.copy()
     acc[200:, 0] += np.linspace(0.0, 3.0, len(f) - 200)
     f = replace(f, accel_frd_m_s2=acc)
