@@ -4,9 +4,13 @@ The aligner needs a state stream (LOCAL_POSITION_NED), an attitude stream and a
 control stream; it also reads the vehicle's heartbeat (armed), landed state,
 estimator status and one IMU stream.  Some streams are only fallbacks of a
 primary one (``FALLBACKS``): ATTITUDE when there is no ATTITUDE_QUATERNION,
-VFR_HUD throttle when there is no ATTITUDE_TARGET, HIGHRES_IMU when there is no
-SCALED_IMU (SCALED_IMU is the autopilot-calibrated reading without the
-estimator's bias correction).  A replay knows every type in the file before
+VFR_HUD throttle when there is no ATTITUDE_TARGET, SERVO_OUTPUT_RAW when there is
+no ACTUATOR_OUTPUT_STATUS (PX4 sends both; the aligner takes the motors from the
+float outputs first, so the integer PWM copy adds nothing but cost: a sixth of
+the messages of a PX4 feed), HIGHRES_IMU when there is no SCALED_IMU (SCALED_IMU
+is the autopilot-calibrated reading without the estimator's bias correction).
+A primary that stops later is not replaced by its fallback: the stream is then
+reported missing, as any other.  A replay knows every type in the file before
 decoding (``feed_types``); a live link learns them as they come
 (``FeedFilter``): both drop a fallback once its primary is there, from this
 one table.
@@ -35,7 +39,8 @@ REQUIRED_STREAMS = {
     "control": CONTROL_TYPES,
 }
 
-FALLBACKS = {"ATTITUDE": "ATTITUDE_QUATERNION", "VFR_HUD": "ATTITUDE_TARGET", "HIGHRES_IMU": "SCALED_IMU"}
+FALLBACKS = {"ATTITUDE": "ATTITUDE_QUATERNION", "VFR_HUD": "ATTITUDE_TARGET", "SERVO_OUTPUT_RAW": "ACTUATOR_OUTPUT_STATUS",
+             "HIGHRES_IMU": "SCALED_IMU"}
 """fallback type -> its primary: the fallback is not fed once the primary is present."""
 
 _PRIMARIES = frozenset(FALLBACKS.values())
