@@ -116,6 +116,23 @@ class Sample:
             object.__setattr__(self, "_flat", f)
         return f
 
+    @classmethod
+    def from_flat(cls, flat: tuple[float, ...], *, t_s: float, thrust: float, **scalars) -> "Sample":
+        """A sample whose vector fields come as one sequence in ``FLAT_FIELDS`` order (what
+        ``flat()`` returns; units and frames as the fields), the scalars as keywords.
+
+        The streaming paths build every sample this way: one array whose slices are the vector
+        fields and the ``flat()`` tuple ready, instead of eight arrays converted back to floats.
+        Raises ``SampleError`` when ``flat`` does not hold ``FLAT_SIZE`` values.
+        """
+        a = np.array(flat, dtype=np.float64)
+        if a.shape != (FLAT_SIZE,):
+            raise SampleError(f"Sample.from_flat needs {FLAT_SIZE} values in FLAT_FIELDS order, got shape {a.shape}")
+        s = cls(t_s=t_s, thrust=thrust, pos_ned_m=a[0:3], vel_ned_m_s=a[3:6], q_nb=a[6:10], omega_frd_rad_s=a[10:13],
+                rate_sp_frd_rad_s=a[13:16], motors=a[16:20], accel_frd_m_s2=a[20:23], gyro_frd_rad_s=a[23:26], **scalars)
+        object.__setattr__(s, "_flat", tuple(a.tolist()))
+        return s
+
     def state_vector(self) -> NDArray[np.float64]:
         """x_t as one 13-vector: pos(3), vel(3), q_nb(4), omega(3)."""
         return np.concatenate((self.pos_ned_m, self.vel_ned_m_s, self.q_nb, self.omega_frd_rad_s))

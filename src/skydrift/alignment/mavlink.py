@@ -650,21 +650,16 @@ class MavlinkAligner:
     # -- conversion ---------------------------------------------------------------------
     @staticmethod
     def _row_to_sample(r: tuple) -> Sample:
-        return Sample(
+        # the row's vectors in FLAT_FIELDS order: pos vel q omega (3:16), rate setpoint (21:24),
+        # motors (17:21), accel gyro (28:34)
+        return Sample.from_flat(
+            r[3:16] + r[21:24] + r[17:21] + r[28:34],
             t_s=r[0],
             t_boot_s=r[1],
             dt_s=r[2],
-            pos_ned_m=np.array(r[3:6]),
-            vel_ned_m_s=np.array(r[6:9]),
-            q_nb=np.array(r[9:13]),
-            omega_frd_rad_s=np.array(r[13:16]),
             thrust=r[16],
-            motors=np.array(r[17:21]),
-            rate_sp_frd_rad_s=np.array(r[21:24]),
             segment=r[24],
             att_t_boot_s=r[27],
-            accel_frd_m_s2=np.array(r[28:31]),
-            gyro_frd_rad_s=np.array(r[31:34]),
             imu_t_boot_s=r[34],
             est_flags=r[35],
         )

@@ -13,7 +13,7 @@ from skydrift.drift import GROUP_NAMES, DivergenceNorm
 from skydrift.errors import NotCalibratedError, ProfileMismatchError, SampleError
 from skydrift.model import ModelParams
 from skydrift.profile import VehicleProfile
-from skydrift.samples import FLAT_SIZE, SampleArrays
+from skydrift.samples import FLAT_FIELDS, FLAT_SIZE, Sample, SampleArrays
 from skydrift.synthetic import model_flight
 
 
@@ -171,6 +171,23 @@ def test_a_sample_converts_its_vectors_once_and_a_replaced_sample_converts_its_o
         replace(s, q_nb=s.q_nb[:3]).flat()
     with pytest.raises(SampleError, match="motors.*shape"):
         StabilityDriftDetector(profile).update(replace(s, motors=np.zeros(3)))
+
+
+def test_a_sample_built_from_its_flat_vector_is_the_sample_built_field_by_field():
+    f = model_flight(20, seed=4)
+    s = f.sample(7)
+    scalars = dict(t_boot_s=s.t_boot_s, dt_s=s.dt_s, segment=s.segment, att_t_boot_s=s.att_t_boot_s,
+                   imu_t_boot_s=s.imu_t_boot_s, est_reset_count=s.est_reset_count, est_flags=s.est_flags)
+    fresh = replace(s)  # no cache: flat() converts the fields
+    b = Sample.from_flat(fresh.flat(), t_s=s.t_s, thrust=s.thrust, **scalars)
+    np.testing.assert_array_equal(b.flat(), fresh.flat())  # (the flight has no motors: NaN)
+    for name in FLAT_FIELDS:
+        np.testing.assert_array_equal(getattr(b, name), getattr(s, name), err_msg=name)
+    assert (b.t_s, b.thrust, b.segment, b.est_flags, b.dt_s) == (s.t_s, s.thrust, s.segment, s.est_flags, s.dt_s)
+    moved = replace(b, vel_ned_m_s=b.vel_ned_m_s * 2.0)
+    assert moved.flat()[3:6] == tuple((s.vel_ned_m_s * 2.0).tolist()) and moved.flat()[:3] == b.flat()[:3]
+    with pytest.raises(SampleError, match="26 values"):
+        Sample.from_flat(fresh.flat()[:25], t_s=s.t_s, thrust=s.thrust)
 
 
 def test_uncalibrated_use_is_an_error():
