@@ -242,25 +242,26 @@ class Worker:
                         seen[sysid] = mon
                         sh.vehicles.add(sysid)
                         mon.replaying = warm
-                    update = mon.update
+                    update = mon.update_record
                 # the fallback streams this vehicle's feed no longer takes: checked and counted, not decoded
                 skip = mon.refused_ids(sysid)
-                t = r.t_arrival_us * 1e-6
+                msgs = []
+                keep = msgs.append
                 for m in parse(r.frames, final=True, skip_ids=skip):
                     if type(m) is RawFrame:
                         if m.sysid != sysid:
                             foreign += 1
                         elif m.msgid in skip:
-                            n += 1
-                            mon.refused(m, t, r.source)
+                            keep(m)
                         else:
                             undecoded += 1  # a type the monitor does not read (the ingest forwards none)
                         continue
                     if m._header.srcSystem != sysid:
                         foreign += 1  # a frame the record's vehicle does not own is never scored
                         continue
-                    n += 1
-                    update(m, t, r.source)
+                    keep(m)
+                n += len(msgs)
+                update(sysid, msgs, r.t_arrival_us * 1e-6, r.source)
         finally:
             for m in seen.values():
                 m.replaying = False

@@ -442,6 +442,54 @@ class Monitor:
                 return out + self._route(v, msg, mtype, t_arrival_s, source)
         return self._route(v, msg, mtype, t_arrival_s, source)
 
+    def update_record(self, sysid: int, msgs: list, t_arrival_s: float, source: Hashable | None = None) -> list[MonitorWarning]:
+        """Feed what one read brought from one vehicle: ``msgs`` (decoded messages, or ``RawFrame``
+        of ``refused_ids(sysid)``), every one with system id ``sysid``, all received at
+        ``t_arrival_s`` (s, UNIX) from ``source``; return the warnings they caused.
+
+        The same as ``update`` on each message in turn (a test holds the two equal); for a
+        followed vehicle on its own sender the per-read bookkeeping (link activity, sender check,
+        the refused frames' counts) is done once instead of once per message.
+        """
+        v = self._vehicles.get(sysid)
+        if (v is None or not v.followed or self._t0 is None
+                or (source is not None and v.source is not None and source != v.source)):
+            out: list[MonitorWarning] = []
+            for m in msgs:
+                out += self.update(m, t_arrival_s, source)
+            return out
+        if not msgs:
+            return []
+        n = len(msgs)
+        self._t_last = t_arrival_s
+        self._messages += n
+        v.stats.messages += n
+        if v.lost:
+            self._resumed(v, t_arrival_s)
+        v.last_arrival_s = t_arrival_s
+        out = []
+        accept = v.feed.accept
+        aligner_update = v.aligner.update
+        for m in msgs:
+            if type(m) is RawFrame:
+                continue  # a refused stream: counted above, as ``refused`` counts it
+            try:
+                mtype = m._type
+            except AttributeError:
+                mtype = m.get_type()
+            if mtype == "HEARTBEAT":
+                self._heartbeat(v, m)
+            if not accept(mtype):
+                continue
+            try:
+                samples = aligner_update(m, t_arrival_s)
+            except Exception as exc:  # noqa: BLE001 - one bad message must not stop the monitor
+                self._error(v, "aligner", exc)
+                continue
+            if samples:
+                out += self._process(v, samples, t_arrival_s)
+        return out
+
     def decision_statistic(self, sysid: int) -> float:
         """The decision statistic of a vehicle's detector (``statistic``: the default rule's CUSUM),
         NaN when unknown or not yet defined."""

@@ -101,3 +101,38 @@ def test_the_plain_monitor_path_leaves_refused_frames_undecoded_and_changes_noth
     assert fast.refused_by_sysid == {}
     fast.reset()
     assert fast.refused_by_sysid is p_fast.skip_by_sysid  # the link keeps reading the same dict
+
+
+def test_a_read_fed_at_once_equals_its_messages_fed_one_by_one(profile, short_drift_flight):
+    """``Monitor.update_record`` (a fleet worker feeds each record so) gives what ``update`` on each
+    message gives: the same warnings and counters, through a link outage, a second sender using
+    the same system id, and the refused fallback frames left undecoded."""
+    reads: dict[float, bytes] = {}
+    for t, b in _with_attitude(encode_flight(short_drift_flight)):
+        reads[t] = reads.get(t, b"") + b  # one read per arrival time: a cycle's messages come together
+    reads = sorted(reads.items())
+    t_mid = reads[len(reads) // 2][0]
+    reads = [(t, b) for t, b in reads if not t_mid <= t < t_mid + 3.0]  # a 3 s outage
+    other = ("127.0.0.1", 14999)
+    clock = lambda: 0.0  # noqa: E731 - latency is not compared
+    one, rec = Monitor(profile, clock=clock), Monitor(profile, clock=clock)
+    p_one, p_rec = FastParser(), FastParser()
+    warn_one, warn_rec = [], []
+    t_prev = reads[0][0]
+    for k, (t, b) in enumerate(reads):
+        if t - t_prev > 1.0:  # the run loop's checks go on while nothing arrives
+            one.check(t_prev + 2.9)
+            rec.check(t_prev + 2.9)
+        t_prev = t
+        src = other if k % 97 == 50 else SRC
+        for m in p_one.parse(b, final=True, skip_ids=one.refused_ids(1)):
+            warn_one += one.update(m, t, src)
+        warn_rec += rec.update_record(1, p_rec.parse(b, final=True, skip_ids=rec.refused_ids(1)), t, src)
+        if k % 10 == 0:
+            one.check(t)
+            rec.check(t)
+    v = rec.stats.vehicles[1]
+    assert v["conflicts"] > 0 and v["link_losses"] == 1 and len(v["gaps_s"]) == 1, v  # both paths were exercised
+    assert _stats(rec) == _stats(one)
+    assert [(w.event.t_s, w.event.t_boot_s) for w in warn_rec] == [(w.event.t_s, w.event.t_boot_s) for w in warn_one]
+    assert warn_one, "the drift flight raises no warning: nothing compared"
