@@ -119,18 +119,29 @@ class Sample:
     @classmethod
     def from_flat(cls, flat: tuple[float, ...], *, t_s: float, thrust: float, **scalars) -> "Sample":
         """A sample whose vector fields come as one sequence in ``FLAT_FIELDS`` order (what
-        ``flat()`` returns; units and frames as the fields), the scalars as keywords.
+        ``flat()`` returns; units and frames as the fields), the other fields as keywords
+        (their defaults as the constructor's).
 
         The streaming paths build every sample this way: one array whose slices are the vector
         fields and the ``flat()`` tuple ready, instead of eight arrays converted back to floats.
-        Raises ``SampleError`` when ``flat`` does not hold ``FLAT_SIZE`` values.
+        The fields are set directly: the frozen dataclass constructor costs more than the rest
+        of the sample (about 8 µs of the 16 it took per sample).
+        Raises ``SampleError`` when ``flat`` does not hold ``FLAT_SIZE`` values, ``TypeError``
+        for a keyword that is not a scalar field.
         """
         a = np.array(flat, dtype=np.float64)
         if a.shape != (FLAT_SIZE,):
             raise SampleError(f"Sample.from_flat needs {FLAT_SIZE} values in FLAT_FIELDS order, got shape {a.shape}")
-        s = cls(t_s=t_s, thrust=thrust, pos_ned_m=a[0:3], vel_ned_m_s=a[3:6], q_nb=a[6:10], omega_frd_rad_s=a[10:13],
-                rate_sp_frd_rad_s=a[13:16], motors=a[16:20], accel_frd_m_s2=a[20:23], gyro_frd_rad_s=a[23:26], **scalars)
-        object.__setattr__(s, "_flat", tuple(a.tolist()))
+        s = _new_object(cls)
+        _set(s, "t_s", t_s)
+        _set(s, "thrust", thrust)
+        for name, default in _OTHER_SCALARS:
+            _set(s, name, scalars.pop(name, default))
+        if scalars:
+            raise TypeError(f"Sample.from_flat: not scalar fields of a Sample: {sorted(scalars)}")
+        for name, i, j in _FLAT_SLICES:
+            _set(s, name, a[i:j])
+        _set(s, "_flat", tuple(a.tolist()))
         return s
 
     def state_vector(self) -> NDArray[np.float64]:
@@ -154,6 +165,17 @@ class Sample:
         if abs(qn - 1.0) > 1e-3:
             raise SampleError(f"Sample.q_nb is not a unit quaternion (norm {qn:.6f})")
         return self
+
+
+
+_new_object = object.__new__
+_set = object.__setattr__  # how the frozen dataclass sets its own fields
+_OTHER_SCALARS = tuple((f.name, f.default) for f in fields(Sample)
+                       if f.name in _SCALAR_FIELDS + _INT_FIELDS and f.name not in ("t_s", "thrust"))
+"""(name, default) of the scalar fields ``Sample.from_flat`` takes as keywords, the constructor's defaults."""
+_FLAT_SLICES = tuple((name, sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS[:k]), sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS[:k + 1]))
+                     for k, name in enumerate(FLAT_FIELDS))
+"""(vector field, start, end) of each vector field in the ``flat()`` layout."""
 
 
 @dataclass(frozen=True)

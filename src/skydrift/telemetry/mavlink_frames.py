@@ -540,6 +540,7 @@ class FastParser:
         emit = self._emit
         new_header = _new_header
         header_cls = _HEADER
+        raw_frame = RawFrame
         out: list = []
         append = out.append
         i = 0
@@ -582,8 +583,9 @@ class FastParser:
                 seq, sysid, compid, compat = buf[i + 4], buf[i + 5], buf[i + 6], buf[i + 3]
             else:
                 seq, sysid, compid, compat = buf[i + 2], buf[i + 3], buf[i + 4], 0
-            if (build is None or ln > lay.size or incompat or (decode_ids is not None and msgid not in decode_ids)
-                    or msgid in skip or (skm and msgid in skm.get(sysid, _NOTHING))):
+            if msgid in skip or (skm and msgid in skm.get(sysid, _NOTHING)) or (decode_ids is not None and msgid not in decode_ids):
+                append(raw_frame(buf[i:end], msgid, seq, sysid, compid))  # what _emit gives it here (a known id)
+            elif build is None or ln > lay.size or incompat:
                 emit(buf, i, end, hdr, ln, msgid, incompat, lay, out)  # never dropped here: no verifier, flags checked
             else:
                 # _emit's decode of an unsigned frame of a common type, inline (MAVLink 2 drops the

@@ -2,7 +2,7 @@
 
 import json
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import pytest
@@ -188,6 +188,15 @@ def test_a_sample_built_from_its_flat_vector_is_the_sample_built_field_by_field(
     assert moved.flat()[3:6] == tuple((s.vel_ned_m_s * 2.0).tolist()) and moved.flat()[:3] == b.flat()[:3]
     with pytest.raises(SampleError, match="26 values"):
         Sample.from_flat(fresh.flat()[:25], t_s=s.t_s, thrust=s.thrust)
+    with pytest.raises(TypeError, match="not scalar fields"):
+        Sample.from_flat(fresh.flat(), t_s=s.t_s, thrust=s.thrust, q_nb=s.q_nb)
+    # every field set, the omitted ones to the constructor's defaults
+    vectors = {name: getattr(s, name) for name in FLAT_FIELDS}
+    by_init = Sample(t_s=s.t_s, thrust=s.thrust, **vectors)
+    by_flat = Sample.from_flat(fresh.flat(), t_s=s.t_s, thrust=s.thrust)
+    for fld in fields(Sample):
+        if fld.name != "_flat":
+            np.testing.assert_array_equal(getattr(by_flat, fld.name), getattr(by_init, fld.name), err_msg=fld.name)
 
 
 def test_uncalibrated_use_is_an_error():
