@@ -266,10 +266,7 @@ class StabilityDriftDetector:
         self._state = kernel.State(self._I)
         self._paper_rule = WarningRule(self.profile.threshold, self.profile.min_duration_s, self.profile.rearm_s)
         self._prev: Sample | None = None
-        # the previous and the current sample's flat state: rows of one array, so that the kernel's step
-        # is compiled once, for the array rows the batch path gives it too
-        xx = np.zeros((2, FLAT_SIZE))
-        self._rows = (xx[0], xx[1])
+        self._x_prev: NDArray[np.float64] | None = None  # the previous sample's flat_array()
         self._prev_clock = float("nan")
         self._rate_code = self._rate_fixed
         self._intervals: list[float] = []
@@ -359,6 +356,7 @@ class StabilityDriftDetector:
     def update(self, sample: Sample) -> WarningEvent | None:
         """Feed the next aligned sample; returns a ``WarningEvent`` of the detector's rule when one fires now."""
         x = sample.flat()  # raises SampleError on misshapen vectors
+        x1 = sample.flat_array()  # the kernel reads it, never writes it
         t_s = sample.t_s
         # one sum instead of 16 checks: NaN and inf propagate through it
         if not math.isfinite(sum(x[:13], sample.thrust + t_s)):
@@ -367,8 +365,7 @@ class StabilityDriftDetector:
         clock = t_boot if math.isfinite(t_boot) else t_s
         prev = self._prev
         st = self._state
-        x1, x0 = self._rows
-        x1[:] = x
+        x0 = self._x_prev
         self.n_samples += 1
         dt = dt_rot = float("nan")
         valid = prev is not None and sample.segment == prev.segment
@@ -400,7 +397,7 @@ class StabilityDriftDetector:
             if corr:
                 self.n_corrections += 1
         self._prev = sample
-        self._rows = (x0, x1)
+        self._x_prev = x1
         self._prev_clock = clock
         fired = None
         start = self._paper_rule.update(clock, sd, t_s)

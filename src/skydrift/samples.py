@@ -90,6 +90,8 @@ class Sample:
     est_flags: int = -1
     # cache of ``flat()``; not an __init__ argument, so ``dataclasses.replace`` never carries a stale one
     _flat: tuple[float, ...] | None = field(default=None, init=False, repr=False, compare=False)
+    # the same as one float64 array (``flat_array()``), likewise
+    _flat_array: NDArray[np.float64] | None = field(default=None, init=False, repr=False, compare=False)
 
     def flat(self) -> tuple[float, ...]:
         """The vector fields as one tuple of Python floats, in ``FLAT_FIELDS`` order; built once.
@@ -116,6 +118,15 @@ class Sample:
             object.__setattr__(self, "_flat", f)
         return f
 
+    def flat_array(self) -> NDArray[np.float64]:
+        """``flat()`` as one float64 array (``FLAT_SIZE``,), built once: the streaming detector hands
+        it to the kernel as it is.  Never modify it (nor the sample's arrays, see ``flat``)."""
+        a = self._flat_array
+        if a is None:
+            a = np.array(self.flat(), dtype=np.float64)
+            object.__setattr__(self, "_flat_array", a)
+        return a
+
     @classmethod
     def from_flat(cls, flat: tuple[float, ...], *, t_s: float, thrust: float, **scalars) -> "Sample":
         """A sample whose vector fields come as one sequence in ``FLAT_FIELDS`` order (what
@@ -123,7 +134,8 @@ class Sample:
         (their defaults as the constructor's).
 
         The streaming paths build every sample this way: one array whose slices are the vector
-        fields and the ``flat()`` tuple ready, instead of eight arrays converted back to floats.
+        fields and which is ``flat_array()``, and the ``flat()`` tuple ready, instead of eight
+        arrays converted back to floats.
         The fields are set directly: the frozen dataclass constructor costs more than the rest
         of the sample (about 8 µs of the 16 it took per sample).
         Raises ``SampleError`` when ``flat`` does not hold ``FLAT_SIZE`` values, ``TypeError``
@@ -142,6 +154,7 @@ class Sample:
         for name, i, j in _FLAT_SLICES:
             _set(s, name, a[i:j])
         _set(s, "_flat", tuple(a.tolist()))
+        _set(s, "_flat_array", a)
         return s
 
     def state_vector(self) -> NDArray[np.float64]:
@@ -266,21 +279,22 @@ class SampleArrays:
         return int(self.t_s.shape[0])
 
     def __iter__(self) -> Iterator[Sample]:
-        # Rows converted to Python floats a block at a time (one ``tolist`` per field and block
-        # instead of several per sample); each sample gets its ``flat()`` cache from them.
+        # The vector fields joined into flat rows a block at a time (one array per block), each
+        # sample built from its row (``Sample.from_flat``), scalars converted once per block.
         n = len(self)
         shaped = all(getattr(self, name).shape == (n, _VECTOR_FIELDS[name]) for name in FLAT_FIELDS)
         for b0 in range(0, n, _ITER_BLOCK):
             b1 = min(n, b0 + _ITER_BLOCK)
-            vec = {name: getattr(self, name)[b0:b1] for name in _VECTOR_FIELDS}
             sca = {name: getattr(self, name)[b0:b1].tolist() for name in _SCALAR_FIELDS + _INT_FIELDS}
-            # misshapen fields (a flight not validated) are left to ``Sample.flat()``, which names them
-            flat_rows = np.concatenate([vec[name] for name in FLAT_FIELDS], axis=1).tolist() if shaped else None
-            for i in range(b1 - b0):
-                s = Sample(**{name: v[i].copy() for name, v in vec.items()}, **{name: v[i] for name, v in sca.items()})
-                if flat_rows is not None:
-                    object.__setattr__(s, "_flat", tuple(flat_rows[i]))
-                yield s
+            if shaped:
+                rows = np.concatenate([getattr(self, name)[b0:b1] for name in FLAT_FIELDS], axis=1)
+                for i in range(b1 - b0):
+                    yield Sample.from_flat(rows[i], **{name: v[i] for name, v in sca.items()})
+            else:
+                # misshapen fields (a flight not validated) are left to ``Sample.flat()``, which names them
+                vec = {name: getattr(self, name)[b0:b1] for name in _VECTOR_FIELDS}
+                for i in range(b1 - b0):
+                    yield Sample(**{name: v[i].copy() for name, v in vec.items()}, **{name: v[i] for name, v in sca.items()})
 
     def sample(self, i: int) -> Sample:
         """The i-th sample as a ``Sample``."""

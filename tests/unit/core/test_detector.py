@@ -186,16 +186,20 @@ def test_a_sample_built_from_its_flat_vector_is_the_sample_built_field_by_field(
     assert (b.t_s, b.thrust, b.segment, b.est_flags, b.dt_s) == (s.t_s, s.thrust, s.segment, s.est_flags, s.dt_s)
     moved = replace(b, vel_ned_m_s=b.vel_ned_m_s * 2.0)
     assert moved.flat()[3:6] == tuple((s.vel_ned_m_s * 2.0).tolist()) and moved.flat()[:3] == b.flat()[:3]
+    # the flat vector as one array, the same numbers, built once
+    for t in (b, fresh, by_init := Sample(t_s=s.t_s, thrust=s.thrust, **{n: getattr(s, n) for n in FLAT_FIELDS})):
+        assert t.flat_array() is t.flat_array() and t.flat_array().dtype == np.float64
+        np.testing.assert_array_equal(t.flat_array(), t.flat())
+    assert np.shares_memory(b.flat_array(), b.q_nb)  # from_flat: the fields are its slices
+    np.testing.assert_array_equal(moved.flat_array()[3:6], s.vel_ned_m_s * 2.0)  # never the original's cache
     with pytest.raises(SampleError, match="26 values"):
         Sample.from_flat(fresh.flat()[:25], t_s=s.t_s, thrust=s.thrust)
     with pytest.raises(TypeError, match="not scalar fields"):
         Sample.from_flat(fresh.flat(), t_s=s.t_s, thrust=s.thrust, q_nb=s.q_nb)
     # every field set, the omitted ones to the constructor's defaults
-    vectors = {name: getattr(s, name) for name in FLAT_FIELDS}
-    by_init = Sample(t_s=s.t_s, thrust=s.thrust, **vectors)
     by_flat = Sample.from_flat(fresh.flat(), t_s=s.t_s, thrust=s.thrust)
     for fld in fields(Sample):
-        if fld.name != "_flat":
+        if not fld.name.startswith("_"):  # the caches
             np.testing.assert_array_equal(getattr(by_flat, fld.name), getattr(by_init, fld.name), err_msg=fld.name)
 
 
