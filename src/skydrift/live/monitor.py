@@ -463,13 +463,9 @@ class Monitor:
         n = len(msgs)
         self._t_last = t_arrival_s
         self._messages += n
-        v.stats.messages += n
-        if v.lost:
-            self._resumed(v, t_arrival_s)
-        v.last_arrival_s = t_arrival_s
+        self._heard(v, t_arrival_s, n)
         out = []
-        accept = v.feed.accept
-        aligner_update = v.aligner.update
+        feed = self._feed
         for m in msgs:
             if type(m) is RawFrame:
                 continue  # a refused stream: counted above, as ``refused`` counts it
@@ -477,17 +473,7 @@ class Monitor:
                 mtype = m._type
             except AttributeError:
                 mtype = m.get_type()
-            if mtype == "HEARTBEAT":
-                self._heartbeat(v, m)
-            if not accept(mtype):
-                continue
-            try:
-                samples = aligner_update(m, t_arrival_s)
-            except Exception as exc:  # noqa: BLE001 - one bad message must not stop the monitor
-                self._error(v, "aligner", exc)
-                continue
-            if samples:
-                out += self._process(v, samples, t_arrival_s)
+            out += feed(v, m, mtype, t_arrival_s)
         return out
 
     def decision_statistic(self, sysid: int) -> float:
@@ -525,10 +511,7 @@ class Monitor:
         if source is not None and v.source is not None and source != v.source:
             self._conflict(v, source, FeedFilter.type_of(frame.msgid))
             return
-        v.stats.messages += 1
-        if v.lost:
-            self._resumed(v, t_arrival_s)
-        v.last_arrival_s = t_arrival_s
+        self._heard(v, t_arrival_s)
 
     def _hold(self, sysid: int, msg, mtype: str, t_arrival_s: float, source: Hashable | None) -> None:
         """Keep a few messages of a system not known yet (bounded: bytes alone never grow memory)."""
@@ -560,10 +543,19 @@ class Monitor:
                     except Exception as exc:  # noqa: BLE001
                         self._error(v, "aligner", exc)
                 return []
-        v.stats.messages += 1
+        self._heard(v, t_arrival_s)
+        return self._feed(v, msg, mtype, t_arrival_s)
+
+    def _heard(self, v: _Vehicle, t_arrival_s: float, n: int = 1) -> None:
+        """Link activity of a followed vehicle: ``n`` messages from its own sender at ``t_arrival_s``."""
+        v.stats.messages += n
         if v.lost:
             self._resumed(v, t_arrival_s)
         v.last_arrival_s = t_arrival_s
+
+    def _feed(self, v: _Vehicle, msg, mtype: str, t_arrival_s: float) -> list[MonitorWarning]:
+        """One decoded message of a followed vehicle, its link activity counted: heartbeat, the feed
+        filter, the aligner, and the samples it completes through the detector."""
         if mtype == "HEARTBEAT":
             self._heartbeat(v, msg)
         if not v.feed.accept(mtype):
