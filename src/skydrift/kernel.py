@@ -176,12 +176,35 @@ predict = _jit(predict)
 
 
 # -- divergence (paper eq. 2) ----------------------------------------------------------------
+SERIES_MAX_TAN_HALF = 0.01
+"""Below this tan(theta/2) the rotation angle comes from atan's series (``rotation_angle_over_sin_half``)."""
+
+
+def rotation_angle_over_sin_half(s, w):
+    """theta / sin(theta/2) = 2 atan2(s, w) / s of a unit quaternion with vector norm ``s`` and scalar
+    part ``w`` >= 0 (2 when s = 0): the factor from its vector part to its rotation vector.
+
+    A one-step residual rotation is small (tan(theta/2) = s/w is about 1e-3), and there the series
+    atan(x)/x = 1 - x^2/3 + x^4/5 - x^6/7 + x^8/9 is exact to well below a double's rounding (the
+    next term, x^10/11, is under 1e-21 for x < 0.01); libm's atan2 and the division by s cost
+    8 % of a whole transition.  Written by hand for that reason; larger angles use atan2.
+    """
+    if s <= SERIES_MAX_TAN_HALF * w:
+        x = s / w
+        x2 = x * x
+        return 2.0 / w * (1.0 - x2 * (1.0 / 3.0 - x2 * (0.2 - x2 * (1.0 / 7.0 - x2 * (1.0 / 9.0)))))
+    return 2.0 * math.atan2(s, w) / s
+
+
+rotation_angle_over_sin_half = _jit(rotation_angle_over_sin_half)
+
+
 def residual(x, pred, out):
     """``out`` (12,) = x_t - x̂_t: position, velocity, attitude (rotation vector of conj(q̂) q, rad,
     predicted FRD), rate; ``x`` the measured flat state, ``pred`` the prediction (13,)."""
     ew, ex, ey, ez = quat_multiply_unit(pred[6], -pred[7], -pred[8], -pred[9], x[6], x[7], x[8], x[9])
     s = math.sqrt(ex * ex + ey * ey + ez * ez)
-    k = 2.0 * math.atan2(s, ew if ew < 1.0 else 1.0) / s if s > 1e-12 else 2.0
+    k = rotation_angle_over_sin_half(s, ew if ew < 1.0 else 1.0)
     for i in range(6):
         out[i] = x[i] - pred[i]
     out[6] = ex * k
@@ -354,37 +377,36 @@ exact_sum = _jit(exact_sum)
 def window_sums(buf, width, sums, scratch):
     """``sums[:width]`` = the column sums of ``buf`` (k, width), as ``math.fsum`` rounds them.
 
-    A column of non-negative values (divergences, squares, energies: most of the window) is summed
-    in double-double (each addition's rounding error kept exactly by Knuth's TwoSum and added up;
-    branch-free, so the columns are summed side by side) and rounded once: without cancellation
-    the error terms are tiny and this is fsum's correctly rounded sum, unless the exact sum lies
-    within ~1e-12 of an ulp of a rounding tie.  A column with negative values is summed exactly
-    (``exact_sum``), where cancellation could defeat the double-double.  ``scratch``: at least
-    ``2 width + k + 1`` floats.
+    Each column is summed in double-double: the running sum, and the exact rounding error of
+    each of its additions (Knuth's TwoSum, branch-free) added up beside it, with the sum of
+    their magnitudes.  The errors' own sum is off by at most k u times that magnitude
+    (u = 2^-53; bounded here by k 2^-52 times it), so when the sum rounded with either end of
+    that interval gives the same double, that double is the correctly rounded sum -- fsum's
+    (round to nearest is monotonic).  Otherwise (a near tie, catastrophic cancellation, a
+    non-finite value) the column is summed exactly (``exact_sum``).  Written by hand because
+    numba compiles no ``math.fsum``; one column at a time, so the accumulators stay in
+    registers.  ``scratch``: at least ``k + 1`` floats.
     """
     k = buf.shape[0]
-    err = scratch[0:width]
-    smallest = scratch[width:2 * width]
-    partials = scratch[2 * width:]
+    slack = k * 2.0 ** -52
     for c in range(width):
-        sums[c] = buf[0, c]
-        err[c] = 0.0
-        smallest[c] = buf[0, c]
-    for r in range(1, k):
-        for c in range(width):
-            a = sums[c]
+        hi = buf[0, c]
+        err = 0.0
+        mag = 0.0
+        for r in range(1, k):
             v = buf[r, c]
-            s = a + v
-            bv = s - a
-            err[c] += (a - (s - bv)) + (v - bv)
-            sums[c] = s
-            if v < smallest[c]:
-                smallest[c] = v
-    for c in range(width):
-        if smallest[c] < 0.0 or not math.isfinite(sums[c]):
-            sums[c] = exact_sum(buf[:, c], partials)
+            s = hi + v
+            bv = s - hi
+            e = (hi - (s - bv)) + (v - bv)
+            err += e
+            mag += abs(e)
+            hi = s
+        out = hi + err
+        b = slack * mag
+        if math.isfinite(out) and hi + (err - b) == out and hi + (err + b) == out:
+            sums[c] = out
         else:
-            sums[c] = sums[c] + err[c]
+            sums[c] = exact_sum(buf[:, c], scratch)
 
 
 window_sums = _jit(window_sums)
@@ -405,7 +427,7 @@ window_reset = _jit(window_reset)
 def window_push(buf, sums, counters, row, width, scratch):
     """Push ``row[:width]`` into the window ``buf`` (k, width) with running ``sums``: (s + v) - oldest once
     full; every k pushes the sums are recomputed exactly from ``buf`` (``window_sums``, with its
-    ``scratch``), so rounding never accumulates."""
+    ``scratch`` of k + 1 floats), so rounding never accumulates."""
     k = buf.shape[0]
     i = counters[S_I]
     if counters[S_N] == k:
@@ -459,7 +481,7 @@ cusum_step = _jit(cusum_step)
 def work_size(I):
     """Scratch floats ``step`` and ``run`` need: prediction, sources, window row, normalised components,
     the window's resummation, and (``run``) two flat states."""
-    return 13 + N_SRC + I[I_WIDTH] + I[I_NCOMP] + 2 * I[I_WIDTH] + I[I_K] + 1 + 2 * 26
+    return 13 + N_SRC + I[I_WIDTH] + I[I_NCOMP] + I[I_K] + 1 + 2 * 26
 
 
 work_size = _jit(work_size)
@@ -530,7 +552,7 @@ def step(valid, x0, x1, thrust0, thrust1, t_boot1, dt_s, dt_rot_s, rc0, rc1, rat
                     for c in range(dim):
                         row[scol + c] = u[j + c]
         w0 = 13 + N_SRC + width + C
-        window_push(buf, sums, counters, row, width, work[w0:w0 + 2 * width + k + 1])
+        window_push(buf, sums, counters, row, width, work[w0:w0 + k + 1])
     full = counters[S_N] == k
     sc[O_SD] = sums[0] / k if full else nan
     for g in range(4):

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from skydrift import kernel, regime, sequential
 from skydrift.consistency import group_residuals
@@ -150,8 +152,43 @@ def test_the_window_resummation_is_fsums_correctly_rounded_sum(seed):
         np.r_[1.0, np.full(k - 1, 2.0 ** -53)],               # half-ulp increments: rounding ties
     ])
     sums = np.zeros(width + 1)
-    kernel.window_sums(buf, width, sums, np.zeros(2 * width + k + 1))
+    kernel.window_sums(buf, width, sums, np.zeros(k + 1))
     assert sums[:width].tolist() == [math.fsum(buf[:, c]) for c in range(width)]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.lists(st.floats(min_value=-1e290, max_value=1e290, allow_nan=False, allow_infinity=False)
+                         | st.sampled_from([0.0, 1.0, -1.0, 2.0 ** -53, -(2.0 ** -53), 1e16, -1e16, 0.1]),
+                         min_size=3, max_size=3), min_size=1, max_size=60))
+def test_the_window_resummation_is_fsum_on_any_window(rows):
+    """Whatever the window holds -- ties, cancellation, magnitudes 1e-300..1e290 -- each column's sum is
+    fsum's: the double-double sum where its error bound proves the rounding, the exact sum elsewhere."""
+    buf = np.array(rows, dtype=float)
+    k, width = buf.shape
+    sums = np.zeros(width + 1)
+    kernel.window_sums(buf, width, sums, np.full(k + 1, np.nan))
+    assert sums[:width].tolist() == [math.fsum(buf[:, c]) for c in range(width)]
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.floats(min_value=0.0, max_value=math.pi), st.integers(min_value=0, max_value=8))
+def test_the_rotation_angle_factor_is_atan2s_to_the_last_bits(angle_rad, decades):
+    """theta / sin(theta/2) of a unit quaternion, from atan's series for the small one-step rotations
+    and from atan2 above: within 4 ulp of 2 atan2(s, w) / s at every angle, the series' limit included."""
+    angle_rad *= 10.0 ** -decades  # small angles as often as large ones
+    s, w = math.sin(angle_rad / 2), math.cos(angle_rad / 2)
+    got = kernel.rotation_angle_over_sin_half(s, w)
+    want = 2.0 * math.atan2(s, w) / s if s > 0 else 2.0
+    assert abs(got - want) <= 4 * math.ulp(want)
+
+
+def test_the_rotation_angle_factor_switches_to_atan2_above_the_series_range():
+    x = kernel.SERIES_MAX_TAN_HALF
+    for tan_half in (0.5 * x, x, 1.5 * x, 0.3, 1.0, 1e3):
+        w = 1.0 / math.sqrt(1.0 + tan_half * tan_half)
+        s = tan_half * w
+        assert abs(kernel.rotation_angle_over_sin_half(s, w) - 2.0 * math.atan2(s, w) / s) <= 4 * math.ulp(2.0)
+    assert kernel.rotation_angle_over_sin_half(0.0, 1.0) == 2.0
 
 
 def test_the_window_recomputes_its_sums_every_k_pushes():
