@@ -491,8 +491,9 @@ class StabilityDriftDetector:
             impl.run(valid[lo:c1], tuple(f[lo:c1] for f in fields), samples.thrust[lo:c1], samples.t_boot_s[lo:c1],
                      dt[lo:c1], dt_rot[lo:c1], samples.est_reset_count[lo:c1], rate_code, P, I, log_prob, buf, sums,
                      counters, work, c0 - lo, residuals[lo:c1], group_sd[lo:c1], group_z[lo:c1], out[lo:c1])
-        divergence = out[:, kernel.O_D].copy()
-        sd = out[:, kernel.O_SD].copy()
+        cols = out.T.copy()  # the scalar outputs as contiguous columns, in one pass
+        divergence = cols[kernel.O_D]
+        sd = cols[kernel.O_SD]
         threshold = self.profile.threshold
         clock = samples.t_boot_clock()
         paper_events = []
@@ -505,9 +506,9 @@ class StabilityDriftDetector:
         )
         if ev is not None:
             names = tuple(g.name for g in groups)
-            excess = out[:, kernel.O_EXCESS].copy()
-            raw_excess = out[:, kernel.O_RAW].copy()
-            s = out[:, kernel.O_S].copy()
+            excess = cols[kernel.O_EXCESS]
+            raw_excess = cols[kernel.O_RAW]
+            s = cols[kernel.O_S]
             events = []
             decide = np.array([g not in REPORT_ONLY_GROUPS for g in names], dtype=bool)
             # the combined scheme (``sequential``): the CUSUM beyond h, or the excess held above its limit
@@ -539,7 +540,7 @@ class StabilityDriftDetector:
             result.alarm = over_cusum | held
             result.statistic = s
             result.statistic_limit = float(ev.alarm.h)
-            result.corrections = out[:, kernel.O_CORR] == 1.0
+            result.corrections = cols[kernel.O_CORR] == 1.0
             result.absent_groups = absent
         return result
 

@@ -370,7 +370,7 @@ class SampleArrays:
             if bad.any():
                 idx = int(np.argwhere(bad)[0][0])
                 raise SampleError(f"SampleArrays.{name} has non-finite values (first at sample {idx})")
-        qn = np.linalg.norm(self.q_nb, axis=1)
+        qn = np.sqrt(np.einsum("ij,ij->i", self.q_nb, self.q_nb))
         if n and np.max(np.abs(qn - 1.0)) > 1e-3:
             raise SampleError(f"SampleArrays.q_nb is not unit norm (sample {int(np.argmax(np.abs(qn - 1)))})")
         same = self.segment[1:] == self.segment[:-1]

@@ -252,14 +252,14 @@ def held_batch(clock_s: Array, condition: NDArray[np.bool_], hold_s: float) -> N
     """
     cond = np.asarray(condition, dtype=bool)
     t = np.asarray(clock_s, dtype=float)
-    out = np.zeros(cond.size, dtype=bool)
     if not cond.any():
-        return out
-    edges = np.flatnonzero(np.diff(np.r_[0, cond.astype(np.int8), 0]))
-    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist()):
-        j = a + int(np.searchsorted(t[a:b] - t[a], hold_s, side="left"))
-        out[j:b] = True
-    return out
+        return np.zeros(cond.size, dtype=bool)
+    # each sample's run start: the index of the last false-to-true edge at or before it
+    first = cond.copy()
+    first[1:] &= ~cond[:-1]
+    run_start = np.maximum.accumulate(np.where(first, np.arange(cond.size), 0))
+    # the same comparison as ``Hold.update``: time since the run's first sample >= hold_s
+    return cond & (t - t[run_start] >= hold_s)
 
 
 class Hold:
