@@ -253,3 +253,108 @@ def test_a_fit_with_the_drag_kept_recovers_the_thrust_gain():
     fit = fit_model_params([f], base=replace(ModelParams(), drag_xy_per_s=0.4, drag_z_per_s=0.6), fit_drag=False)
     assert fit.params.thrust_accel_m_s2 == pytest.approx(17.5, rel=1e-6)
     assert (fit.params.drag_xy_per_s, fit.params.drag_z_per_s) == (0.4, 0.6)
+
+
+# -- found in the --seed 0 sample of 2026-12-21 (docs/mutation.md) -----------------------------
+def test_motor_balance_of_an_asymmetric_rotor_layout_is_the_numpy_torque_fraction():
+    """The kernel's motor-balance residual against ``consistency.motor_torque_fraction`` (numpy, the mean
+    arm from both rotor coordinates): on rotors at (+-0.2, +-0.1) m an arm taken from one coordinate
+    scales every torque fraction by 1.58."""
+    from skydrift import kernel
+    from skydrift.consistency import motor_torque_fraction
+
+    xy = ((0.2, 0.1), (-0.2, -0.1), (0.2, -0.1), (-0.2, 0.1))
+    base = replace(ModelParams(), rotor_xy_m=xy)
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003, rate_model="motors", params=base), seed=s,
+                        params=base) for s in range(3)]
+    prof = Calibrator(window_samples=K, rate_model="motors", groups=DEFAULT_GROUPS + ("motor_balance",)).fit(flights).profile_
+    prof = replace(prof, model=replace(prof.model, rotor_xy_m=xy))
+    det = StabilityDriftDetector(prof, check_rate=False)
+    f = flights[0]
+    fraction = motor_torque_fraction(f.motors[1:2], prof.model)[0]
+    want = fraction - np.asarray(prof.evidence.motor_offset)
+    src = np.zeros(kernel.N_SRC)
+    x0, x1 = f.sample(0).flat_array(), f.sample(1).flat_array()
+    kernel.consistency(x0, x1, float(f.thrust[1]), float(f.t_boot_s[1]), float(f.dt_s[1]), det._P, det._I,
+                       det._log_prob, src)
+    at = kernel.SRC_AT["motor_balance"]
+    np.testing.assert_allclose(src[at:at + 3], want, rtol=1e-12, atol=1e-15)
+    assert np.abs(fraction).max() > 1e-4  # a wrong arm would scale it far beyond the tolerance
+
+
+def test_the_kernels_regime_features_are_the_numpy_ones():
+    """``kernel.features`` (the streaming form) against ``regime.features_batch`` (numpy), rate-setpoint
+    components all different and one missing (counted as 0)."""
+    from skydrift import kernel, regime
+
+    f = model_flight(50, seed=4, noise_scale=0.01, rate_model="setpoint")
+    sp = np.random.default_rng(4).uniform(0.1, 1.0, size=(len(f), 3)) * np.array([1.0, -2.0, 3.0])
+    sp[5, 1] = np.nan
+    f = replace(f, rate_sp_frd_rad_s=sp)
+    want = regime.features_batch(f, 0.45)
+    got = np.array([kernel.features(f.sample(i).flat_array(), float(f.thrust[i]), 0.45) for i in range(len(f))])
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=0.0)
+    assert np.nanmin(np.abs(np.abs(sp[:, 0]) - np.abs(sp[:, 1]))) > 1e-3  # x^2 != y^2: a swapped axis shows
+
+
+def test_a_sum_with_an_infinity_is_that_infinity():
+    """A window holding an infinity (a corrupted residual) sums to it, with its sign -- as ``math.fsum``
+    and plain addition do -- and inf - inf is NaN, not an error."""
+    from skydrift import kernel
+
+    scratch = np.zeros(8)
+    assert kernel.exact_sum(np.array([1.0, math.inf, 2.0]), scratch) == math.inf
+    assert kernel.exact_sum(np.array([1.0, -math.inf]), scratch) == -math.inf
+    assert math.isnan(kernel.exact_sum(np.array([math.inf, -math.inf]), scratch))
+    buf = np.array([[1.0, -1.0], [math.inf, -math.inf], [2.0, 3.0]])
+    sums = np.zeros(3)
+    kernel.window_sums(buf, 2, sums, scratch)
+    assert sums[:2].tolist() == [math.inf, -math.inf] == [math.fsum(buf[:, 0]), math.fsum(buf[:, 1])]
+
+
+def test_a_one_sample_flight_is_scored_as_no_transition():
+    """A flight of one sample: nothing to predict, every read-out NaN, no error (the kernel's loop
+    must not read a sample after the only one)."""
+    prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003, rate_model="motors"), seed=s)
+                      for s in range(3)], window_samples=K, rate_model="motors")
+    f = with_imu(model_flight(300, seed=9, noise_scale=0.003, rate_model="motors"), seed=9).slice(0, 1)
+    res = StabilityDriftDetector(prof, check_rate=False).run(f)
+    assert len(res.sd) == 1 and np.isnan(res.sd[0]) and np.isnan(res.divergence[0])
+    assert np.isnan(res.residuals).all() and res.warnings == []
+
+
+def test_calm_flights_get_the_alarm_level_floor_of_one_second_of_the_capped_excess():
+    """Nominal flights whose CUSUM never climbs: h is the floor, (Z_CAP - kappa) sigma for 1 s --
+    no warning on less than one second of the largest excess that counts."""
+    from skydrift.calibration import MIN_ALARM_EXCESS_S
+
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003, rate_model="motors"), seed=s) for s in range(3)]
+    ev = calibrate(flights, window_samples=K, rate_model="motors").evidence
+    assert ev.alarm.max_nominal_peak < 7.5 * 0.5  # the fitted tail alone would be far lower
+    assert ev.alarm.h == MIN_ALARM_EXCESS_S * (Z_CAP - ev.kappa) == 1.0 * (10.0 - 2.5)
+
+
+def test_a_group_note_names_only_the_streams_some_flights_lack():
+    """Calibration notes a group whose streams only some flights have -- and only then."""
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003, rate_model="motors"), seed=s) for s in range(3)]
+    cal = Calibrator(window_samples=K, rate_model="motors")
+    cal.fit(flights)
+    assert not [n for n in cal.notes_ if "streams present in" in n]
+    no_imu = replace(flights[2], accel_frd_m_s2=np.full((300, 3), np.nan), gyro_frd_rad_s=np.full((300, 3), np.nan))
+    cal = Calibrator(window_samples=K, rate_model="motors")
+    cal.fit(flights[:2] + [no_imu])
+    lacking = sorted(n for n in cal.notes_ if "streams present in" in n)
+    assert lacking == ["group angular_rate: streams present in 2 of 3 calibration flights",
+                       "group specific_force: streams present in 2 of 3 calibration flights"]
+
+
+def test_the_streaming_state_is_float64_throughout():
+    """The compiled kernel takes float64 arrays only: every array of a streaming state is one."""
+    from skydrift import kernel
+
+    det = StabilityDriftDetector(calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003, rate_model="motors"),
+                                                     seed=s) for s in range(3)], window_samples=K, rate_model="motors"))
+    st = kernel.State(det._I)
+    for name in ("buf", "sums", "work", "res", "gsd", "gz", "sc"):
+        assert getattr(st, name).dtype == np.float64, name
+    assert st.counters.dtype == np.int64 and len(st.gz) == int(det._I[kernel.I_NGROUP]) > 0
