@@ -11,11 +11,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from skydrift.calibration import Calibrator, calibrate
-from skydrift.consistency import DEFAULT_GROUPS
+from skydrift import kernel, regime, sequential
+from skydrift.calibration import MIN_ALARM_EXCESS_S, Calibrator, calibrate
+from skydrift.consistency import DEFAULT_GROUPS, motor_torque_fraction, specific_force_model, transition_residuals_flat
 from skydrift.detector import StabilityDriftDetector
 from skydrift.evidence import Z_CAP
-from skydrift.model import ModelParams, QuadrotorModel
+from skydrift.model import ModelParams, QuadrotorModel, fit_model_params
+from skydrift.samples import SampleArrays
 from skydrift.synthetic import model_flight, with_imu
 
 K = 10
@@ -123,8 +125,6 @@ def test_the_kernels_model_specific_force_is_the_numpy_one_at_any_attitude_and_v
     """Without a fitted accelerometer model, the specific-force residual is the IMU minus the state
     model's thrust and drag (``consistency.specific_force_model``, numpy and scipy-tested frames),
     transition by transition, for attitudes and velocities that exercise every rotation term."""
-    from skydrift.consistency import specific_force_model, transition_residuals_flat
-    from skydrift.samples import SampleArrays
 
     rng = np.random.default_rng(7)
     f = with_imu(model_flight(40, seed=2, noise_scale=0.003), seed=2)
@@ -215,7 +215,6 @@ def test_the_default_rules_result_names_its_alarm_level():
 
 
 def test_exact_sum_never_reads_scratch_it_did_not_write():
-    from skydrift import kernel
 
     x = np.array([1e16, 1.0, -1e16, 3.0, 2.0 ** -60, -7.5])
     for fill in (0.0, 1e300, -2.5, np.nan):
@@ -225,7 +224,6 @@ def test_exact_sum_never_reads_scratch_it_did_not_write():
 def test_an_interval_counts_at_most_its_cap_in_the_cusum():
     """The CUSUM adds (z - kappa) dt with dt capped at ``DT_CAP_INTERVALS`` nominal intervals: the
     detector's statistic is ``sequential.cusum_batch`` of its own excess over capped intervals."""
-    from skydrift import sequential
 
     prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=K)
     f = with_imu(model_flight(200, seed=8, noise_scale=0.003), seed=8)
@@ -246,7 +244,6 @@ def test_an_interval_counts_at_most_its_cap_in_the_cusum():
 def test_a_fit_with_the_drag_kept_recovers_the_thrust_gain():
     """``fit_drag=False`` keeps the a-priori drag and fits k_T alone: on a noise-free flight of a
     model with that drag, the fitted k_T is the flight's."""
-    from skydrift.model import fit_model_params
 
     true = replace(ModelParams(), thrust_accel_m_s2=17.5, drag_xy_per_s=0.4, drag_z_per_s=0.6)
     f = model_flight(400, seed=3, params=true)
@@ -260,8 +257,6 @@ def test_motor_balance_of_an_asymmetric_rotor_layout_is_the_numpy_torque_fractio
     """The kernel's motor-balance residual against ``consistency.motor_torque_fraction`` (numpy, the mean
     arm from both rotor coordinates): on rotors at (+-0.2, +-0.1) m an arm taken from one coordinate
     scales every torque fraction by 1.58."""
-    from skydrift import kernel
-    from skydrift.consistency import motor_torque_fraction
 
     xy = ((0.2, 0.1), (-0.2, -0.1), (0.2, -0.1), (-0.2, 0.1))
     base = replace(ModelParams(), rotor_xy_m=xy)
@@ -285,7 +280,6 @@ def test_motor_balance_of_an_asymmetric_rotor_layout_is_the_numpy_torque_fractio
 def test_the_kernels_regime_features_are_the_numpy_ones():
     """``kernel.features`` (the streaming form) against ``regime.features_batch`` (numpy), rate-setpoint
     components all different and one missing (counted as 0)."""
-    from skydrift import kernel, regime
 
     f = model_flight(50, seed=4, noise_scale=0.01, rate_model="setpoint")
     sp = np.random.default_rng(4).uniform(0.1, 1.0, size=(len(f), 3)) * np.array([1.0, -2.0, 3.0])
@@ -300,7 +294,6 @@ def test_the_kernels_regime_features_are_the_numpy_ones():
 def test_a_sum_with_an_infinity_is_that_infinity():
     """A window holding an infinity (a corrupted residual) sums to it, with its sign -- as ``math.fsum``
     and plain addition do -- and inf - inf is NaN, not an error."""
-    from skydrift import kernel
 
     scratch = np.zeros(8)
     assert kernel.exact_sum(np.array([1.0, math.inf, 2.0]), scratch) == math.inf
@@ -326,7 +319,6 @@ def test_a_one_sample_flight_is_scored_as_no_transition():
 def test_calm_flights_get_the_alarm_level_floor_of_one_second_of_the_capped_excess():
     """Nominal flights whose CUSUM never climbs: h is the floor, (Z_CAP - kappa) sigma for 1 s --
     no warning on less than one second of the largest excess that counts."""
-    from skydrift.calibration import MIN_ALARM_EXCESS_S
 
     flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003, rate_model="motors"), seed=s) for s in range(3)]
     ev = calibrate(flights, window_samples=K, rate_model="motors").evidence
@@ -350,7 +342,6 @@ def test_a_group_note_names_only_the_streams_some_flights_lack():
 
 def test_the_streaming_state_is_float64_throughout():
     """The compiled kernel takes float64 arrays only: every array of a streaming state is one."""
-    from skydrift import kernel
 
     det = StabilityDriftDetector(calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003, rate_model="motors"),
                                                      seed=s) for s in range(3)], window_samples=K, rate_model="motors"))
