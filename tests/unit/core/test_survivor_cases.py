@@ -19,6 +19,7 @@ from skydrift.evidence import Z_CAP
 from skydrift.model import ModelParams, QuadrotorModel, fit_model_params
 from skydrift.samples import SampleArrays
 from skydrift.synthetic import model_flight, with_imu
+from skydrift.timing import IntervalModel
 
 K = 10
 
@@ -349,3 +350,36 @@ def test_the_streaming_state_is_float64_throughout():
     for name in ("buf", "sums", "work", "res", "gsd", "gz", "sc"):
         assert getattr(st, name).dtype == np.float64, name
     assert st.counters.dtype == np.int64 and len(st.gz) == int(det._I[kernel.I_NGROUP]) > 0
+
+
+# -- found in the --seed 5 sample of 2026-12-21 (docs/mutation.md) -----------------------------
+@pytest.mark.parametrize("rule", ["paper", "default"])
+def test_a_batch_result_carries_the_profiles_threshold(rule):
+    """``DriftResult.threshold`` is the profile's T under either rule, and ``above`` compares SD with it."""
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(3)]
+    prof = calibrate(flights, window_samples=K, rule=rule)
+    res = StabilityDriftDetector(prof).run(with_imu(model_flight(200, seed=7, noise_scale=0.003), seed=7))
+    assert res.threshold == prof.threshold > 0.0
+    np.testing.assert_array_equal(res.above, res.sd > prof.threshold)
+
+
+def test_prepare_runs_the_restart_step_and_leaves_the_detector_untouched():
+    prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(3)], window_samples=K)
+    flight = with_imu(model_flight(120, seed=4, noise_scale=0.003), seed=4)
+    fresh = StabilityDriftDetector(prof)
+    prepared = StabilityDriftDetector(prof)
+    prepared.prepare()
+    assert prepared.n_transitions == 0 and prepared.warnings == []
+    a = [fresh.update(s) for s in flight]
+    b = [prepared.update(s) for s in flight]
+    assert a == b and fresh.sd == prepared.sd and fresh.statistic == prepared.statistic
+
+
+def test_an_interval_past_the_last_bin_scores_as_the_last_bin():
+    """A profile whose ``max_interval_s`` reaches past its histogram (hand-written, or from another
+    version) scores the intervals beyond the last bin as that bin, never past the table."""
+    im = IntervalModel(bin_s=0.01, max_interval_s=0.1, log_prob=(-3.0, -0.5, -2.0))
+    assert (im.surprise(0.01), im.surprise(0.02)) == (0.5, 2.0)
+    assert im.surprise(0.03) == 2.0 and im.surprise(0.09) == 2.0
+    np.testing.assert_array_equal(im.surprise_batch(np.array([0.01, 0.03, 0.09])), [0.5, 2.0, 2.0])
+    assert im.surprise(0.2) == im.neutral_surprise  # past max_interval_s: neutral
