@@ -652,17 +652,8 @@ class MavlinkAligner:
     def _row_to_sample(r: tuple) -> Sample:
         # the row's vectors in FLAT_FIELDS order: pos vel q omega (3:16), rate setpoint (21:24),
         # motors (17:21), accel gyro (28:34)
-        return Sample.from_flat(
-            r[3:16] + r[21:24] + r[17:21] + r[28:34],
-            t_s=r[0],
-            t_boot_s=r[1],
-            dt_s=r[2],
-            thrust=r[16],
-            segment=r[24],
-            att_t_boot_s=r[27],
-            imu_t_boot_s=r[34],
-            est_flags=r[35],
-        )
+        return Sample.from_flat_fields(r[3:16] + r[21:24] + r[17:21] + r[28:34], r[0], r[16], r[2], r[1], r[24], r[27],
+                                       r[34], _NAN, r[35])
 
 
 def rows_to_arrays(rows: list[tuple]) -> dict[str, np.ndarray]:

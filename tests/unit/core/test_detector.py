@@ -201,6 +201,16 @@ def test_a_sample_built_from_its_flat_vector_is_the_sample_built_field_by_field(
     for fld in fields(Sample):
         if not fld.name.startswith("_"):  # the caches
             np.testing.assert_array_equal(getattr(by_flat, fld.name), getattr(by_init, fld.name), err_msg=fld.name)
+    # the positional form (the aligners'): every scalar in its own field, here all distinct
+    distinct = dict(dt_s=0.02, t_boot_s=3.5, segment=4, att_t_boot_s=3.49, imu_t_boot_s=3.48, est_reset_count=2.0,
+                    est_flags=9)
+    by_kw = Sample.from_flat(fresh.flat(), t_s=1.5, thrust=0.4, **distinct)
+    by_pos = Sample.from_flat_fields(fresh.flat(), 1.5, 0.4, *distinct.values())
+    for fld in fields(Sample):
+        np.testing.assert_array_equal(getattr(by_pos, fld.name), getattr(by_kw, fld.name), err_msg=fld.name)
+    assert (by_pos.segment, by_pos.est_flags, by_pos.imu_t_boot_s) == (4, 9, 3.48)
+    with pytest.raises(SampleError, match="26 values"):
+        Sample.from_flat_fields(fresh.flat()[:25], 1.5, 0.4, *distinct.values())
 
 
 def test_uncalibrated_use_is_an_error():
