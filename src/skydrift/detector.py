@@ -54,6 +54,7 @@ from .drift import (
     WarningRule,
     condition_events,
     contributions_from_group_means,
+    group_shares,
     warning_events_batch,
 )
 from .errors import NotCalibratedError, SampleError
@@ -130,21 +131,45 @@ class DriftResult:
         """Time of the first warning (s), NaN if none."""
         return self.warnings[0].t_s if self.warnings else float("nan")
 
-    def to_csv(self, path: str | Path) -> Path:
-        """Write the time series: t_s, t_boot_s, divergence, sd, threshold, above, per-group shares."""
+    def to_csv(self, path: str | Path, segment: NDArray[np.int64] | None = None) -> Path:
+        """Write the time series, one row per sample (``analyze`` and ``demo`` write ``drift.csv`` so).
+
+        Columns: ``t_s``, ``t_boot_s`` (s), ``segment`` (``segment`` if given, else the result's
+        effective segments; empty when neither is known), ``divergence`` (D_t), ``sd`` (SD_t),
+        ``threshold`` (T), ``above`` (SD_t > T, 0/1), ``contrib_<group>`` (each state group's share
+        of the windowed divergence, ``drift.group_shares``); then ``statistic`` and
+        ``statistic_limit`` (the rule's decision statistic and its alarm level: the CUSUM S_t
+        and h, sigma*s, for the default rule; SD_t and T for the paper rule), ``alarm`` (0/1);
+        and, for the default rule only, ``excess`` (the uncapped drift excess Z_t, sigma),
+        ``excess_limit`` and ``z_<group>`` (each scored group's z-score).  Numbers with 6
+        significant digits (``t_s`` with 6 decimals); NaN is an empty field.  The directory is
+        created.
+        """
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        total = self.group_sd.sum(axis=1, keepdims=True)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            share = np.where(total > 0, self.group_sd / total, np.nan)
+        n = len(self.t_s)
+        seg = segment if segment is not None else self.segment
+        shares = group_shares(self.group_sd)
+        statistic = self.statistic if self.statistic is not None else self.sd
+        limit = self.statistic_limit if math.isfinite(self.statistic_limit) else self.threshold
+        alarm = self.alarm if self.alarm is not None else self.above
+        grouped = self.group_excess is not None and self.raw_excess is not None
+        header = (["t_s", "t_boot_s", "segment", "divergence", "sd", "threshold", "above"]
+                  + [f"contrib_{g}" for g in GROUP_NAMES] + ["statistic", "statistic_limit", "alarm"])
+        if grouped:
+            header += ["excess", "excess_limit"] + [f"z_{g}" for g in self.groups]
+        thr, lim, xlim = f"{self.threshold:.6g}", _fmt(limit), _fmt(self.excess_limit)
         with p.open("w", newline="") as fh:
             w = csv.writer(fh)
-            w.writerow(["t_s", "t_boot_s", "divergence", "sd", "threshold", "above"] + [f"share_{g}" for g in GROUP_NAMES])
-            for i in range(len(self.t_s)):
-                w.writerow(
-                    [f"{self.t_s[i]:.6f}", _fmt(self.t_boot_s[i]), _fmt(self.divergence[i]), _fmt(self.sd[i]),
-                     f"{self.threshold:.6g}", int(self.above[i])] + [_fmt(v) for v in share[i]]
-                )
+            w.writerow(header)
+            for i in range(n):
+                row = [f"{self.t_s[i]:.6f}", _fmt(self.t_boot_s[i]), "" if seg is None else int(seg[i]),
+                       _fmt(self.divergence[i]), _fmt(self.sd[i]), thr, int(bool(self.above[i]))]
+                row += [_fmt(v) for v in shares[i]]
+                row += [_fmt(statistic[i]), lim, int(bool(alarm[i]))]
+                if grouped:
+                    row += [_fmt(self.raw_excess[i]), xlim] + [_fmt(v) for v in self.group_excess[i]]
+                w.writerow(row)
         return p
 
 

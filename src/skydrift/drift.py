@@ -449,6 +449,15 @@ class WarningEvent:
         }
 
 
+def group_shares(group_sd: np.ndarray) -> np.ndarray:
+    """Per-sample share of each state-residual group in the windowed divergence: (N, 4) windowed
+    group squares -> (N, 4) shares, rows summing to 1; NaN where the total is zero or undefined."""
+    g = np.asarray(group_sd, dtype=float)
+    total = g.sum(axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, g / total, np.nan)
+
+
 def contributions_from_group_means(group_means) -> dict[str, float]:
     """Normalize windowed per-group squares into shares that sum to 1."""
     total = float(sum(group_means))

@@ -2,7 +2,7 @@
 
 Writes ``DIR/warnings.jsonl`` (one JSON object per warning: ``t_s`` since the
 log's first message, ``t_boot_s`` on the vehicle clock, ``sd``, ``threshold``,
-``dominant``, ``contributions``...), ``DIR/drift.csv`` (the SD_t time series),
+``dominant``, ``contributions``...), ``DIR/drift.csv`` (the SD_t time series and the rule's statistic, ``DriftResult.to_csv``),
 ``DIR/summary.json``, ``DIR/report.png`` and, with ``--html``, a self-contained
 ``DIR/report.html``.  A log the profile cannot score (state rate too low or
 too high, another vehicle type: ``alignment.rate``) is unusable input: the
@@ -20,7 +20,6 @@ optional ``dask`` extra).  Serial, pool and Dask runs call the same per-log func
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -37,10 +36,9 @@ from rich.table import Table
 from ..alignment.logs import read_log
 from ..alignment.rate import not_scored_reason
 from ..detector import StabilityDriftDetector
-from ..drift import GROUP_NAMES
 from ..errors import ProfileMismatchError, SkydriftError
 from ..profile import RULES, VehicleProfile
-from ..report import group_shares, plot_report, write_html
+from ..report import plot_report, write_html
 
 log = logging.getLogger(__name__)
 
@@ -86,24 +84,6 @@ def warning_records(data: Any, result: Any) -> list[dict[str, Any]]:
     return out
 
 
-def write_drift_csv(path: Path, data: Any, result: Any) -> Path:
-    """t_s, t_boot_s, segment, divergence, sd, threshold, above, and each group's share of SD_t."""
-    shares = group_shares(result.group_sd)
-    seg = result.segment if result.segment is not None else data.samples.segment
-
-    def f(x: float) -> str:
-        return "" if not math.isfinite(x) else f"{x:.6g}"
-
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t_s", "t_boot_s", "segment", "divergence", "sd", "threshold", "above"] + [f"contrib_{g}" for g in GROUP_NAMES])
-        thr = f"{result.threshold:.6g}"
-        for i in range(len(result.t_s)):
-            w.writerow([f"{result.t_s[i]:.6f}", f(result.t_boot_s[i]), int(seg[i]), f(result.divergence[i]), f(result.sd[i]),
-                        thr, int(bool(result.above[i]))] + [f(v) for v in shares[i]])
-    return path
-
-
 def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool = True, html: bool = False,
                 console: Console | None = None, progress: bool = False, rule: str | None = None) -> dict[str, Any]:
     """Read, detect and write the outputs; returns the summary dict.
@@ -131,7 +111,7 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     with (out / "warnings.jsonl").open("w") as fh:
         for w in warnings:
             fh.write(json.dumps(w) + "\n")
-    write_drift_csv(out / "drift.csv", data, result)
+    result.to_csv(out / "drift.csv", segment=result.segment if result.segment is not None else data.samples.segment)
     summary = _base_summary(log_path, profile_path, data)
     summary.update({
         "scored": True,

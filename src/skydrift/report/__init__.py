@@ -6,7 +6,7 @@ one time axis: ``png.plot_report`` with matplotlib, ``html.write_html`` with bok
 """
 
 from .html import write_html
-from .png import group_shares, plot_report
+from .png import plot_report
 from .timeline import Timeline, build_timeline
 
-__all__ = ["Timeline", "build_timeline", "group_shares", "plot_report", "write_html"]
+__all__ = ["Timeline", "build_timeline", "plot_report", "write_html"]

@@ -22,7 +22,8 @@ from typing import Any, Iterable
 import numpy as np
 from matplotlib.colors import to_hex
 
-from .png import group_color, group_shares
+from ..drift import group_shares
+from .png import group_color
 from .timeline import Timeline, build_timeline, headline, nan_breaks
 
 

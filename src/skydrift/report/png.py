@@ -22,6 +22,7 @@ matplotlib.use("Agg", force=False)  # a report is drawn to a file, never to a wi
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
 
+from ..drift import group_shares  # noqa: E402
 from .timeline import Timeline, build_timeline, headline, nan_breaks  # noqa: E402
 
 GROUP_COLORS = {"position": "tab:blue", "velocity": "tab:orange", "attitude": "tab:green", "rate": "tab:red",
@@ -32,14 +33,6 @@ TIME_LABEL = "time since the log's first message (s)"
 def group_color(name: str, k: int) -> str:
     """A stable colour per group name (matplotlib's cycle for unknown names)."""
     return GROUP_COLORS.get(name, f"C{k % 10}")
-
-
-def group_shares(group_sd: np.ndarray) -> np.ndarray:
-    """Per-sample share of each residual group in the windowed divergence (rows sum to 1; NaN where undefined)."""
-    g = np.asarray(group_sd, dtype=float)
-    total = g.sum(axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(total > 0, g / total, np.nan)
 
 
 def _segment(data: Any, result: Any) -> np.ndarray:

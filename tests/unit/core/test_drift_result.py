@@ -22,22 +22,43 @@ def _result() -> DriftResult:
 
 
 def test_the_csv_has_one_row_per_sample_with_the_shares_of_the_groups(tmp_path):
-    path = _result().to_csv(tmp_path / "sub" / "drift.csv")  # the directory is created
+    path = _result().to_csv(tmp_path / "sub" / "drift.csv", segment=np.array([0, 0, 1, 1]))  # the directory is created
     assert path == tmp_path / "sub" / "drift.csv"
     with path.open(newline="") as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["t_s", "t_boot_s", "divergence", "sd", "threshold", "above"] + [f"share_{g}" for g in GROUP_NAMES]
+    assert rows[0] == (["t_s", "t_boot_s", "segment", "divergence", "sd", "threshold", "above"]
+                       + [f"contrib_{g}" for g in GROUP_NAMES] + ["statistic", "statistic_limit", "alarm"])
     assert len(rows) == 5
     # t_s with 6 decimals; other numbers with 6 significant digits; NaN is an empty field
-    assert rows[1][:6] == ["0.000000", "100", "", "", "1.23457", "0"]
-    assert rows[2][:6] == ["0.020000", "", "1.5", "", "1.23457", "0"]
-    assert rows[3][:6] == ["0.040000", "100.04", "2.25", "1.875", "1.23457", "1"]
-    assert rows[4][:6] == ["0.333333", "100.333", "1e-07", "123457", "1.23457", "1"]
+    assert rows[1][:7] == ["0.000000", "100", "0", "", "", "1.23457", "0"]
+    assert rows[2][:7] == ["0.020000", "", "0", "1.5", "", "1.23457", "0"]
+    assert rows[3][:7] == ["0.040000", "100.04", "1", "2.25", "1.875", "1.23457", "1"]
+    assert rows[4][:7] == ["0.333333", "100.333", "1", "1e-07", "123457", "1.23457", "1"]
     # shares of the windowed group squares: 1/8, 1/8, 2/8, 4/8; a zero or NaN total has no shares
-    assert rows[1][6:] == ["0.125", "0.125", "0.25", "0.5"]
-    assert rows[2][6:] == ["", "", "", ""]
-    assert rows[3][6:] == ["", "", "", ""]
-    assert rows[4][6:] == ["0.75", "0", "0.25", "0"]
+    assert rows[1][7:11] == ["0.125", "0.125", "0.25", "0.5"]
+    assert rows[2][7:11] == ["", "", "", ""]
+    assert rows[3][7:11] == ["", "", "", ""]
+    assert rows[4][7:11] == ["0.75", "0", "0.25", "0"]
+    # the paper rule's statistic is SD against T
+    assert [r[11:] for r in rows[1:]] == [["", "1.23457", "0"], ["", "1.23457", "0"], ["1.875", "1.23457", "1"],
+                                         ["123457", "1.23457", "1"]]
+    # without segments given or known, the column is empty
+    with _result().to_csv(tmp_path / "n.csv").open(newline="") as fh:
+        assert [r[2] for r in list(csv.reader(fh))[1:]] == ["", "", "", ""]
+
+
+def test_the_default_rules_csv_carries_its_statistic_excess_and_group_scores(tmp_path):
+    r = _result()
+    r.rule, r.groups = "default", ("velocity", "timing")
+    r.statistic, r.statistic_limit = np.array([0.0, 0.5, 17.25, np.nan]), 16.5
+    r.alarm = np.array([False, False, True, False])
+    r.raw_excess, r.excess_limit = np.array([np.nan, 0.25, 9.5, -1.0]), 15.0
+    r.group_excess = np.array([[np.nan, np.nan], [0.25, -0.5], [9.5, 3.0], [-1.0, -2.0]])
+    with r.to_csv(tmp_path / "d.csv").open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][11:] == ["statistic", "statistic_limit", "alarm", "excess", "excess_limit", "z_velocity", "z_timing"]
+    assert [x[11:] for x in rows[1:]] == [["0", "16.5", "0", "", "15", "", ""], ["0.5", "16.5", "0", "0.25", "15", "0.25", "-0.5"],
+                                         ["17.25", "16.5", "1", "9.5", "15", "9.5", "3"], ["", "16.5", "0", "-1", "15", "-1", "-2"]]
 
 
 def test_first_warning_time_is_nan_without_warnings():
