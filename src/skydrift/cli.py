@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
+import sys
 
 import typer
 from rich.console import Console
 from typer.core import TyperGroup
 
 from . import __version__
-from .commands import EXIT_INTERNAL
+from .commands import EXIT_BROKEN_PIPE, EXIT_INTERNAL
 
 COMMAND_MODULES = ("simulate", "demo", "calibrate", "analyze", "monitor", "evaluate", "info", "ingest", "worker", "warnings")
 log = logging.getLogger(__name__)
@@ -26,11 +28,29 @@ _CLICK_EXCEPTION = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "
 
 
 class _Group(TyperGroup):
-    """Exit status 3 for an internal error (a crash), never 1 ("warned" for ``--fail-on-warning``)."""
+    """Exit status 3 for an internal error (a crash), never 1 ("warned" for ``--fail-on-warning``);
+    141 when the output's reader went away."""
 
     def invoke(self, ctx):
         try:
-            return super().invoke(ctx)
+            try:
+                return super().invoke(ctx)
+            finally:
+                # what is still buffered goes out here, so that a reader gone away shows below and
+                # not in click's exit path (which would exit 1, "warned")
+                sys.stdout.flush()
+        except BrokenPipeError:
+            # The reader went away (``skydrift ... | head``): not a bug.  As Python's documentation
+            # of SIGPIPE advises, stdout goes to devnull so that the flush at exit does not fail again.
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise typer.Exit(EXIT_BROKEN_PIPE) from None
+        except SystemExit as exc:
+            # rich's own answer to a broken pipe (typer prints the help with it): stdout pointed at
+            # devnull, then SystemExit(1), which would read as "warned"; skydrift itself never
+            # raises SystemExit
+            if exc.code == 1 and _stdout_is_devnull():
+                raise typer.Exit(EXIT_BROKEN_PIPE) from None
+            raise
         except (typer.Exit, typer.Abort, _CLICK_EXCEPTION, SystemExit, KeyboardInterrupt):
             raise
         except Exception as exc:  # noqa: BLE001 - the one place that turns a crash into its exit status
@@ -40,6 +60,14 @@ class _Group(TyperGroup):
             if logging.getLogger().isEnabledFor(logging.INFO):
                 Console(stderr=True).print_exception()
             raise typer.Exit(EXIT_INTERNAL) from exc
+
+
+def _stdout_is_devnull() -> bool:
+    try:
+        out, null = os.fstat(sys.stdout.fileno()), os.stat(os.devnull)
+    except (OSError, ValueError):
+        return False
+    return (out.st_dev, out.st_ino) == (null.st_dev, null.st_ino)
 
 
 app = typer.Typer(

@@ -170,3 +170,22 @@ def test_tables_fold_file_names_instead_of_cutting_them(logs_and_profile):
     r = runner.invoke(app, ["calibrate", str(log), "-o", str(tmp / "p3.json"), "--no-progress"], env={"COLUMNS": "80"})
     assert r.exit_code == 0, r.output
     assert log.name in _column(r.output, 0) and "…" not in r.output
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="F_SETPIPE_SZ (the pipe's size) is Linux's")
+def test_a_reader_that_goes_away_is_not_an_internal_error():
+    """``skydrift calibrate --help | head -3``: the help is longer than the (shrunk) pipe, the reader
+    closes it after its first bytes; the command exits 141 (128 + SIGPIPE) without "internal error"."""
+    import fcntl
+
+    r, w = os.pipe()
+    fcntl.fcntl(w, 1031, 4096)  # F_SETPIPE_SZ: one page, less than the help text
+    env = {**os.environ, "COLUMNS": "200"}
+    p = subprocess.Popen([sys.executable, "-m", "skydrift", "calibrate", "--help"], stdout=w, stderr=subprocess.PIPE,
+                         env=env)
+    os.close(w)
+    first = os.read(r, 100)
+    os.close(r)
+    _, err = p.communicate(timeout=60)
+    assert first and p.returncode == 141, (p.returncode, err)
+    assert b"internal error" not in err

@@ -8,3 +8,6 @@ EXIT_UNUSABLE = 2
 """The input cannot be used (unreadable log, bad profile, a log the profile cannot score)."""
 EXIT_INTERNAL = 3
 """Internal error (a crash): never 1, which scripts read as "warned"."""
+EXIT_BROKEN_PIPE = 141
+"""The reader of the output went away (``skydrift ... | head``): 128 + SIGPIPE, what a shell
+reports for a process that SIGPIPE ended."""

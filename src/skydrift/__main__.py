@@ -1,0 +1,5 @@
+"""``python -m skydrift``: the ``skydrift`` command."""
+
+from .cli import main
+
+main()
