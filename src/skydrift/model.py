@@ -202,7 +202,6 @@ class QuadrotorModel:
         self._gain = np.asarray(p.torque_gain, dtype=float)
         self._offset = np.asarray(p.torque_offset_rad_s2, dtype=float)
         self._m_alpha = p.motor_ang_accel_matrix() * self._gain[:, None]
-        self._m_alpha_rows = tuple(tuple(float(v) for v in row) for row in self._m_alpha)
         self._offset_t = tuple(float(v) for v in self._offset)
 
     def kernel_args(self) -> dict:

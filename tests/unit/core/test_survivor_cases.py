@@ -383,3 +383,44 @@ def test_an_interval_past_the_last_bin_scores_as_the_last_bin():
     assert im.surprise(0.03) == 2.0 and im.surprise(0.09) == 2.0
     np.testing.assert_array_equal(im.surprise_batch(np.array([0.01, 0.03, 0.09])), [0.5, 2.0, 2.0])
     assert im.surprise(0.2) == im.neutral_surprise  # past max_interval_s: neutral
+
+
+# -- found in the --seed 6 sample of 2026-12-21 (docs/mutation.md) -----------------------------
+def test_the_streams_rate_is_judged_once_on_its_first_intervals():
+    """``update`` compares the median of the first ``RATE_CHECK_INTERVALS`` intervals with the
+    profile's rate, once: a stream that starts at the profile's rate is scored on (a later change of
+    rate is the timing group's evidence, not a refusal); one that starts off-rate is refused."""
+    from skydrift.detector import RATE_CHECK_INTERVALS
+    from skydrift.errors import ProfileMismatchError
+
+    prof = calibrate([model_flight(300, seed=s, noise_scale=0.003) for s in range(2)], window_samples=K, rule="paper")
+    f = model_flight(400, seed=3, noise_scale=0.003)
+    dt = float(np.median(np.diff(f.t_boot_s)))
+    slow = 1.0 + 2.0 * prof.rate_tolerance  # outside the tolerance, within the gap limit
+    assert slow * dt < prof.max_gap_s
+    n0 = RATE_CHECK_INTERVALS + 10
+    t_b = np.r_[f.t_boot_s[:n0], f.t_boot_s[n0 - 1] + slow * dt * np.arange(1, len(f) - n0 + 1)]
+    det = StabilityDriftDetector(prof)
+    for s in replace(f, t_boot_s=t_b, dt_s=None):
+        det.update(s)  # most intervals are slow by the end: judged on the first ones, never again
+    assert det.n_transitions == len(f) - 1
+    off = replace(f, t_boot_s=f.t_boot_s[0] + slow * dt * np.arange(len(f)), dt_s=None)
+    det = StabilityDriftDetector(prof)
+    with pytest.raises(ProfileMismatchError, match="state rate"):
+        for s in off:
+            det.update(s)
+    assert det.n_transitions == RATE_CHECK_INTERVALS - 1  # refused at the transition that completed the check
+
+
+def test_the_timing_residual_needs_an_interval_model_and_the_vehicle_clock():
+    """``kernel.consistency``'s timing residual sqrt(-ln p(dt)) exists only with an interval model
+    and a vehicle-clock stamp; otherwise it is missing (NaN), which the detector scores as neutral."""
+    f = model_flight(10, seed=1, noise_scale=0.003)
+    x0, x1 = f.sample(3).flat(), f.sample(4).flat()
+    dt = float(f.dt_s[4])
+    im = IntervalModel(bin_s=0.001, max_interval_s=0.1, log_prob=tuple(float(x) for x in np.log(np.full(101, 1 / 101))))
+    kt, drag = 20.0, (0.1, 0.1, 0.1)
+    with_clock = transition_residuals_flat(x0, x1, 0.5, float(f.t_boot_s[4]), dt, kt, drag, interval_model=im)[3]
+    assert with_clock == pytest.approx(math.sqrt(math.log(101)), rel=1e-12)
+    assert math.isnan(transition_residuals_flat(x0, x1, 0.5, math.nan, dt, kt, drag, interval_model=im)[3])
+    assert math.isnan(transition_residuals_flat(x0, x1, 0.5, float(f.t_boot_s[4]), dt, kt, drag)[3])
