@@ -33,8 +33,9 @@ the plain live monitor's own warnings are printed beside it, but a monitor that 
 no warning at all, the bench says so: ``warnings_lost=0`` then means nothing.
 
 Last line: ``fleet_cpu_per_vehicle_ms= monitor_cpu_per_vehicle_ms= vehicles_kept_up= p99_latency_ms=
-warnings_lost=`` (fleet CPU and p99 of the 2-worker run; ``vehicles_kept_up``: the largest N whose
-2-worker run kept up, 0 if none).
+warnings_lost=`` (fleet CPU and p99 of the 2-worker run at the last, largest N; ``vehicles_kept_up``: the largest
+N whose 2-worker run kept up, 0 if none).  By default N = 50, 100, 150 (about 10 minutes), so
+that a run short of the 150 target still says how many it keeps up.
 """
 
 from __future__ import annotations
@@ -271,7 +272,7 @@ def run_fleet(n: int, cycles, profiles: Path, expected: int, work: Path, workers
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--vehicles", default="150", help="N (comma-separated to try several, increasing)")
+    ap.add_argument("--vehicles", default="50,100,150", help="N (comma-separated to try several, increasing)")
     ap.add_argument("--duration", type=float, default=30.0,
                     help="flight seconds replayed per run (s); the attack warns about 20 s into the flight, after the kill at half")
     ap.add_argument("--quick", action="store_true", help="50 vehicles, 12 s: a few minutes")
