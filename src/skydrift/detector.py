@@ -134,8 +134,8 @@ class DriftResult:
     def to_csv(self, path: str | Path, segment: NDArray[np.int64] | None = None) -> Path:
         """Write the time series, one row per sample (``analyze`` and ``demo`` write ``drift.csv`` so).
 
-        Columns: ``t_s``, ``t_boot_s`` (s), ``segment`` (``segment`` if given, else the result's
-        effective segments; empty when neither is known), ``divergence`` (D_t), ``sd`` (SD_t),
+        Columns: ``t_s``, ``t_boot_s`` (s), ``segment`` (the result's effective segments, else
+        ``segment``, e.g. the samples' own; empty when neither is known), ``divergence`` (D_t), ``sd`` (SD_t),
         ``threshold`` (T), ``above`` (SD_t > T, 0/1), ``contrib_<group>`` (each state group's share
         of the windowed divergence, ``drift.group_shares``); then ``statistic`` and
         ``statistic_limit`` (the rule's decision statistic and its alarm level: the CUSUM S_t
@@ -148,7 +148,7 @@ class DriftResult:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         n = len(self.t_s)
-        seg = segment if segment is not None else self.segment
+        seg = self.segment if self.segment is not None else segment
         shares = group_shares(self.group_sd)
         statistic = self.statistic if self.statistic is not None else self.sd
         limit = self.statistic_limit if math.isfinite(self.statistic_limit) else self.threshold

@@ -141,13 +141,10 @@ class Sample:
         Raises ``SampleError`` when ``flat`` does not hold ``FLAT_SIZE`` values, ``TypeError``
         for a keyword that is not a scalar field.
         """
-        a = np.array(flat, dtype=np.float64)
-        if a.shape != (FLAT_SIZE,):
-            raise SampleError(f"Sample.from_flat needs {FLAT_SIZE} values in FLAT_FIELDS order, got shape {a.shape}")
         values = [scalars.pop(name, default) for name, default in _OTHER_SCALARS]
         if scalars:
             raise TypeError(f"Sample.from_flat: not scalar fields of a Sample: {sorted(scalars)}")
-        return cls._from_array(a, t_s, thrust, *values)
+        return cls.from_flat_fields(flat, t_s, thrust, *values)
 
     @classmethod
     def from_flat_fields(cls, flat: tuple[float, ...], t_s: float, thrust: float, dt_s: float, t_boot_s: float,
@@ -159,12 +156,6 @@ class Sample:
         a = np.array(flat, dtype=np.float64)
         if a.shape != (FLAT_SIZE,):
             raise SampleError(f"Sample.from_flat needs {FLAT_SIZE} values in FLAT_FIELDS order, got shape {a.shape}")
-        return cls._from_array(a, t_s, thrust, dt_s, t_boot_s, segment, att_t_boot_s, imu_t_boot_s, est_reset_count,
-                               est_flags)
-
-    @classmethod
-    def _from_array(cls, a: NDArray[np.float64], t_s: float, thrust: float, dt_s: float, t_boot_s: float, segment: int,
-                    att_t_boot_s: float, imu_t_boot_s: float, est_reset_count: float, est_flags: int) -> "Sample":
         # the scalars in ``_OTHER_SCALARS`` order (checked at import below); every field set
         # once, written out: a loop over the names costs a third of the sample
         s = _new_object(cls)
@@ -222,12 +213,12 @@ _OTHER_SCALARS = tuple((f.name, f.default) for f in fields(Sample)
 _FLAT_SLICES = tuple((name, sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS[:k]), sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS[:k + 1]))
                      for k, name in enumerate(FLAT_FIELDS))
 """(vector field, start, end) of each vector field in the ``flat()`` layout."""
-# ``Sample._from_array`` writes these layouts out by hand: a change to the fields must change it too
+# ``Sample.from_flat_fields`` writes these layouts out by hand: a change to the fields must change it too
 if [n for n, _ in _OTHER_SCALARS] != ["dt_s", "t_boot_s", "segment", "att_t_boot_s", "imu_t_boot_s", "est_reset_count",
                                       "est_flags"] or _FLAT_SLICES != (
         ("pos_ned_m", 0, 3), ("vel_ned_m_s", 3, 6), ("q_nb", 6, 10), ("omega_frd_rad_s", 10, 13),
         ("rate_sp_frd_rad_s", 13, 16), ("motors", 16, 20), ("accel_frd_m_s2", 20, 23), ("gyro_frd_rad_s", 23, 26)):
-    raise ImportError("skydrift.samples: Sample._from_array no longer matches the Sample fields")
+    raise ImportError("skydrift.samples: Sample.from_flat_fields no longer matches the Sample fields")
 
 
 @dataclass(frozen=True)

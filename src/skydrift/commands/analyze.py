@@ -111,7 +111,7 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     with (out / "warnings.jsonl").open("w") as fh:
         for w in warnings:
             fh.write(json.dumps(w) + "\n")
-    result.to_csv(out / "drift.csv", segment=result.segment if result.segment is not None else data.samples.segment)
+    result.to_csv(out / "drift.csv", segment=data.samples.segment)
     summary = _base_summary(log_path, profile_path, data)
     summary.update({
         "scored": True,
