@@ -34,11 +34,19 @@ import math
 
 import numba
 import numpy as np
+from numba.core.cpu import CPUTargetOptions
 
 _INTERPRETED = globals().get("_INTERPRETED", False)
 """True in the interpreted twin of this module (``tiered.interpreted_kernel``: this same source executed
 again as plain Python, for short jobs on a machine whose compile cache is cold)."""
-_jit = (lambda f: f) if _INTERPRETED else numba.njit(cache=True)
+_JIT_OPTIONS: dict[str, object] = {"cache": True}
+# Compiled without numba's reference-counting runtime (NRT): nothing here allocates, and with it every
+# call increfs and decrefs each array argument on entry and exit (atomic operations the refcount pruning
+# pass cannot remove across calls, numba issue #2345) -- 40 per transition, a quarter of the batch time.
+# ``_nrt`` is a private numba option, so it is passed only where numba's CPU target still lists it.
+if hasattr(CPUTargetOptions, "_nrt"):
+    _JIT_OPTIONS["_nrt"] = False
+_jit = (lambda f: f) if _INTERPRETED else numba.njit(**_JIT_OPTIONS)
 
 RATE_HOLD, RATE_SETPOINT, RATE_MOTORS = 0, 1, 2
 RATE_CODES = {"hold": RATE_HOLD, "setpoint": RATE_SETPOINT, "motors": RATE_MOTORS}
@@ -596,12 +604,24 @@ step = _jit(step)
 
 def gather(fields, i, out):
     """Sample i's flat state (``Sample.flat()`` order) into ``out`` from the (N, d) arrays ``fields``
-    of ``samples.FLAT_FIELDS``."""
-    o = 0
-    for f in fields:
-        for c in range(f.shape[1]):
-            out[o] = f[i, c]
-            o += 1
+    of ``samples.FLAT_FIELDS`` (widths 3, 3, 4, 3, 3, 4, 3, 3: ``samples`` checks that layout when it
+    is imported).  Each field by a constant index, so that the copy compiles to straight-line loads."""
+    f = fields[0]
+    out[0], out[1], out[2] = f[i, 0], f[i, 1], f[i, 2]
+    f = fields[1]
+    out[3], out[4], out[5] = f[i, 0], f[i, 1], f[i, 2]
+    f = fields[2]
+    out[6], out[7], out[8], out[9] = f[i, 0], f[i, 1], f[i, 2], f[i, 3]
+    f = fields[3]
+    out[10], out[11], out[12] = f[i, 0], f[i, 1], f[i, 2]
+    f = fields[4]
+    out[13], out[14], out[15] = f[i, 0], f[i, 1], f[i, 2]
+    f = fields[5]
+    out[16], out[17], out[18], out[19] = f[i, 0], f[i, 1], f[i, 2], f[i, 3]
+    f = fields[6]
+    out[20], out[21], out[22] = f[i, 0], f[i, 1], f[i, 2]
+    f = fields[7]
+    out[23], out[24], out[25] = f[i, 0], f[i, 1], f[i, 2]
 
 
 gather = _jit(gather)

@@ -213,7 +213,8 @@ _OTHER_SCALARS = tuple((f.name, f.default) for f in fields(Sample)
 _FLAT_SLICES = tuple((name, sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS[:k]), sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS[:k + 1]))
                      for k, name in enumerate(FLAT_FIELDS))
 """(vector field, start, end) of each vector field in the ``flat()`` layout."""
-# ``Sample.from_flat_fields`` writes these layouts out by hand: a change to the fields must change it too
+# ``Sample.from_flat_fields`` and ``kernel.gather`` write these layouts out by hand: a change to the fields
+# must change them too
 if [n for n, _ in _OTHER_SCALARS] != ["dt_s", "t_boot_s", "segment", "att_t_boot_s", "imu_t_boot_s", "est_reset_count",
                                       "est_flags"] or _FLAT_SLICES != (
         ("pos_ned_m", 0, 3), ("vel_ned_m_s", 3, 6), ("q_nb", 6, 10), ("omega_frd_rad_s", 10, 13),
