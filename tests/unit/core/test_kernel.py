@@ -70,7 +70,7 @@ def test_the_kernel_imports_nothing_from_skydrift():
 @pytest.mark.skipif(not hasattr(kernel.run, "targetoptions"), reason="NUMBA_DISABLE_JIT=1: nothing is compiled")
 def test_every_compiled_function_runs_without_reference_counting():
     # nothing in the kernel allocates; with numba's refcounting runtime each call would incref and decref
-    # every array argument (a quarter of the batch path's time, docs/scaling.md)
+    # every array argument (22 % of the kernel's time, docs/method.md)
     compiled = [f for f in vars(kernel).values() if hasattr(f, "targetoptions") and hasattr(f, "py_func")]
     assert {f.py_func.__name__ for f in compiled} >= {"run", "step", "predict", "residual", "consistency", "gather"}
     assert all(f.targetoptions.get("_nrt") is False for f in compiled)
