@@ -43,6 +43,8 @@ import numpy as np
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from . import frame_walk
+
 #: Incompatibility flags this decoder understands (MAVLINK_IFLAG_SIGNED); any other bit -> drop.
 KNOWN_INCOMPAT_FLAGS = 0x01
 SIGNATURE_LEN = 13
@@ -322,6 +324,7 @@ class RawFrame:
 
 
 _LAYOUTS: dict[int, _Layout | None] = {}
+_CRC_EXTRA = frame_walk.crc_extra_table({msgid: cls.crc_extra for msgid, cls in mavlink2.mavlink_map.items()})
 _NOTHING: frozenset[int] = frozenset()
 _HEADER = mavlink2.MAVLink_header
 _new_header = _HEADER.__new__
@@ -382,6 +385,7 @@ class FastParser:
         self.bad_data = 0
         self.bytes_skipped = 0
         self.drops = dict.fromkeys(DROP_REASONS, 0)
+        self._rows = np.empty((0, frame_walk.N_COLS), dtype=np.int64)  # frame_walk.walk's output, grown as needed
 
     def reset(self) -> None:
         """Forget a partial frame (e.g. after a stream reconnected)."""
@@ -520,19 +524,22 @@ class FastParser:
         (the traffic of a healthy link), None otherwise (then ``parse``'s general loop decides,
         from the start, with nothing counted here).
 
-        The same frames as the general loop, for less: one pass over the headers, the
-        bit-reflection of the whole buffer in one call instead of one per frame, no search
-        for start markers, and the messages of the common types (``_Layout.build``) built in
-        that pass, without ``_emit``'s checks that cannot fail here (no verifier, flags
-        checked).  What is built before a bad frame is thrown away with the verdict None:
-        building has no side effect.  On a stream, a frame cut by the end of the read is kept
-        for the next one, as the general loop keeps it.  At most one pass over the data
-        before the general loop, so the cost stays linear.
+        The same frames as the general loop, for less: the headers are walked and every CRC
+        checked by compiled code (``frame_walk.walk``) before anything is built, with no search
+        for start markers; then the messages of the common types (``_Layout.build``) are built
+        without ``_emit``'s checks that cannot fail here (no verifier, flags checked).  On a
+        stream, a frame cut by the end of the read is kept for the next one, as the general
+        loop keeps it.  At most one pass over the data before the general loop, so the cost
+        stays linear.
         """
         buf = bytes(data)
         n = len(buf)
-        refl = buf.translate(_REV8)
-        crc_hqx = binascii.crc_hqx
+        rows = self._rows
+        if len(rows) < frame_walk.rows_for(n):
+            rows = self._rows = np.empty((frame_walk.rows_for(n), frame_walk.N_COLS), dtype=np.int64)
+        count, stop = frame_walk.walk(buf, n, _CRC_EXTRA, rows)
+        if count == frame_walk.NOT_CLEAN or (final and stop < n):
+            return None  # not valid frames (or a truncated one): the general loop decides and counts
         layouts = _LAYOUTS
         decode_ids = self._decode_ids
         skip = self._skip
@@ -543,41 +550,12 @@ class FastParser:
         raw_frame = RawFrame
         out: list = []
         append = out.append
-        i = 0
-        while i < n:
-            b = buf[i]
-            if b == 0xFD:
-                if n - i < 10:
-                    break
-                ln = buf[i + 1]
-                incompat = buf[i + 2]
-                if incompat & ~KNOWN_INCOMPAT_FLAGS:
-                    return None
-                end = i + 12 + ln + (SIGNATURE_LEN if incompat & 0x01 else 0)
-                msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
-                hdr = 10
-            elif b == 0xFE:
-                if n - i < 6:
-                    break
-                ln = buf[i + 1]
-                incompat = 0
-                end = i + 8 + ln
-                msgid = buf[i + 5]
-                hdr = 6
-            else:
-                return None
-            if end > n:
-                break
+        for i, end, hdr, ln, msgid, incompat in rows[:count].tolist():
             lay = layouts.get(msgid, 0)
             if lay == 0:
                 lay = _layout(msgid)
-            if lay is None:
-                return None  # an unknown id: the general loop's look-ahead rule decides
             crc_at = i + hdr + ln
-            calc = crc_hqx(lay.crc_extra, crc_hqx(refl[i + 1 : crc_at], 0xFFFF))
             crc = buf[crc_at] | (buf[crc_at + 1] << 8)
-            if ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) != crc:
-                return None
             build = lay.build
             if hdr == 10:
                 seq, sysid, compid, compat = buf[i + 4], buf[i + 5], buf[i + 6], buf[i + 3]
@@ -603,10 +581,7 @@ class FastParser:
                 m = lay.cls.__new__(lay.cls)
                 m.__dict__ = d
                 append(m)
-            i = end
-        if i < n and final:
-            return None  # a truncated frame: counted by the general loop
-        self._buf = buf[i:] if i < n else b""
+        self._buf = buf[stop:] if stop < n else b""
         self._need = 0
         return out
 
