@@ -747,7 +747,7 @@ class MavlinkLink:
                 continue
             if rec is not None:
                 rec.write(t_us, m.get_msgbuf())
-            if type(m) is _HEARTBEAT and is_vehicle_heartbeat(m):
+            if isinstance(m, _HEARTBEAT) and is_vehicle_heartbeat(m):
                 self._note_vehicle(m.get_srcSystem(), source)
             out.append(_received(Received, (m, t_s, source)))
         stats.messages += len(out)

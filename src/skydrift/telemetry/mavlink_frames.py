@@ -35,6 +35,7 @@ at a time or, after a bad candidate in a long buffer, gets every verdict at once
 from __future__ import annotations
 
 import binascii
+import functools
 import math
 import re
 from bisect import bisect_left
@@ -245,11 +246,38 @@ class _Verdicts:
         return int(np.searchsorted(failed, stop)) - inside
 
 
+def _frame_msgbuf(m) -> bytearray:
+    return bytearray(m._frame)
+
+
+def _frame_payload(m) -> bytearray:
+    return bytearray(m._frame[6 : m._plen])
+
+
+def _decoded_class(cls, constants: dict) -> type:
+    """The class of the messages of ``cls`` that the parser builds itself: a subclass of
+    pymavlink's, so every method and ``isinstance`` check works as on pymavlink's own.
+
+    What is the same for every message of the type (``_type``, ``_fieldnames``, ...) is an
+    attribute of the class instead of eight entries of each message's dict; the raw frame
+    is kept as the bytes received, and ``_msgbuf`` / ``_payload`` (pymavlink's bytearray
+    copies) are made from it on first use.  Registered in this module under its name, so
+    that its messages pickle.
+    """
+    name = f"Decoded_{cls.__name__}"
+    ns = dict(constants)
+    ns.update(__module__=__name__, __qualname__=name, __doc__=f"{cls.msgname}, decoded by FastParser (see _decoded_class).",
+              _msgbuf=functools.cached_property(_frame_msgbuf), _payload=functools.cached_property(_frame_payload))
+    sub = type(name, (cls,), ns)
+    globals()[name] = sub
+    return sub
+
+
 class _Layout:
     """How to turn one message type's wire payload into a pymavlink message (as pymavlink's decode does)."""
 
     __slots__ = ("cls", "unpack", "unpack_from", "size", "crc_extra", "plain", "orders", "slices", "has_bytes", "names",
-                 "template", "direct", "build")
+                 "template", "direct", "build", "decoded_cls")
 
     def __init__(self, cls) -> None:
         self.cls = cls
@@ -283,21 +311,24 @@ class _Layout:
             except Exception:  # noqa: BLE001 - unusual type: use the constructor
                 self.direct = False
         self.build = self._compile() if self.direct else None
+        self.decoded_cls = None
+        if self.build is not None:
+            constants = {k: v for k, v in self.template.items() if k not in ("_payload", "_msgbuf", "_crc")}
+            self.decoded_cls = _decoded_class(cls, constants)
 
     def _compile(self):
-        """A function: unpacked wire tuple -> the message's instance dict, as one dict display.
+        """A function: (unpacked wire tuple, header, CRC, frame bytes, CRC offset in the frame) ->
+        the message's instance dict, as one dict display.
 
         Generated from pymavlink's own field tables (names, wire order, array lengths); this
         is what makes decoding cheap.
         """
-        ns = {f"_v{k}": v for k, v in enumerate(self.template.values())}
-        items = [f"{k!r}: _v{j}" for j, k in enumerate(self.template)]
+        items = ["'_header': h", "'_crc': crc", "'_frame': frame", "'_plen': plen"]
         for name, (tip, k) in zip(self.names, self.slices):
             if not name.isidentifier():
                 return None
             items.append(f"{name!r}: t[{tip}]" if k == 1 else f"{name!r}: list(t[{tip}:{tip + k}])")
-        args = ", ".join(f"_v{k}=_v{k}" for k in range(len(ns)))
-        return eval(f"lambda t, {args}: {{{', '.join(items)}}}", ns)  # noqa: S307 - code built from pymavlink's tables
+        return eval(f"lambda t, h, crc, frame, plen: {{{', '.join(items)}}}", {})  # noqa: S307 - code built from pymavlink's tables
 
     def args(self, t: tuple) -> list:
         """Constructor arguments from the unpacked wire tuple (wire order -> declaration order, arrays)."""
@@ -548,6 +579,7 @@ class FastParser:
         new_header = _new_header
         header_cls = _HEADER
         raw_frame = RawFrame
+        new_object = object.__new__
         out: list = []
         append = out.append
         for i, end, hdr, ln, msgid, incompat in rows[:count].tolist():
@@ -568,18 +600,13 @@ class FastParser:
             else:
                 # _emit's decode of an unsigned frame of a common type, inline (MAVLink 2 drops the
                 # payload's trailing zero bytes: put them back)
-                msgbuf = bytearray(buf[i:end])
                 size = lay.size
-                d = build(lay.unpack_from(buf, i + hdr) if ln == size else lay.unpack(buf[i + hdr : crc_at] + bytes(size - ln)))
-                d["_msgbuf"] = msgbuf
-                d["_payload"] = msgbuf[6 : crc_at - i]
-                d["_crc"] = crc
                 h = new_header(header_cls)
                 h.__dict__ = {"mlen": ln, "seq": seq, "srcSystem": sysid, "srcComponent": compid, "msgId": msgid,
                               "incompat_flags": 0, "compat_flags": compat}
-                d["_header"] = h
-                m = lay.cls.__new__(lay.cls)
-                m.__dict__ = d
+                m = new_object(lay.decoded_cls)
+                m.__dict__ = build(lay.unpack_from(buf, i + hdr) if ln == size else lay.unpack(buf[i + hdr : crc_at] + bytes(size - ln)),
+                                   h, crc, buf[i:end], crc_at - i)
                 append(m)
         self._buf = buf[stop:] if stop < n else b""
         self._need = 0
@@ -702,24 +729,24 @@ class FastParser:
         else:
             payload = buf[i + hdr : crc_at]
             t = lay.unpack(payload + bytes(size - ln) if ln < size else payload[:size])
-        msgbuf = bytearray(buf[i:end])
-        build = lay.build
-        if build is not None:
-            m = lay.cls.__new__(lay.cls)
-            d = build(t)
-            m.__dict__ = d
-        else:
-            m = lay.cls(*lay.args(t))
-            d = m.__dict__
-        d["_msgbuf"] = msgbuf
-        d["_payload"] = msgbuf[6 : crc_at - i]
-        d["_crc"] = buf[crc_at] | (buf[crc_at + 1] << 8)
-        if link_id is not None:  # as pymavlink: _signed is True only for a verified signature
-            d["_signed"] = True
-            d["_link_id"] = link_id
         h = _new_header(_HEADER)
         h.__dict__ = {"mlen": ln, "seq": seq, "srcSystem": sysid, "srcComponent": compid, "msgId": msgid,
                       "incompat_flags": incompat, "compat_flags": buf[i + 3] if hdr == 10 else 0}
-        d["_header"] = h
+        crc = buf[crc_at] | (buf[crc_at + 1] << 8)
+        build = lay.build
+        if build is not None:
+            m = object.__new__(lay.decoded_cls)
+            m.__dict__ = d = build(t, h, crc, buf[i:end], crc_at - i)
+        else:
+            m = lay.cls(*lay.args(t))
+            d = m.__dict__
+            msgbuf = bytearray(buf[i:end])
+            d["_msgbuf"] = msgbuf
+            d["_payload"] = msgbuf[6 : crc_at - i]
+            d["_crc"] = crc
+            d["_header"] = h
+        if link_id is not None:  # as pymavlink: _signed is True only for a verified signature
+            d["_signed"] = True
+            d["_link_id"] = link_id
         out.append(m)
         return True

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 import random
 
 import pytest
@@ -211,9 +212,13 @@ def test_the_inline_clean_datagram_path_decodes_exactly_like_pymavlink(seed):
     assert any(full) and not all(full)
     for m, f in zip(got, frames):
         ref = mavlink2.MAVLink(None).parse_buffer(f)[0]
-        assert type(m) is type(ref) and m.to_dict() == ref.to_dict()
+        # pymavlink's class (or the parser's subclass of it) and everything pymavlink's methods read
+        assert isinstance(m, type(ref)) and m.to_dict() == ref.to_dict() and m == ref
         assert m._header.__dict__ == ref._header.__dict__
-        assert bytes(m.get_msgbuf()) == f == bytes(ref.get_msgbuf())
+        assert bytes(m.get_msgbuf()) == f == bytes(ref.get_msgbuf()) and type(m.get_msgbuf()) is bytearray
+        assert (m.get_fieldnames(), m.get_signed(), m.get_link_id()) == (ref.get_fieldnames(), False, None)
+        assert pickle.loads(pickle.dumps(m)) == m
         assert bytes(m.get_payload()) == bytes(ref.get_payload()) and m.get_crc() == ref.get_crc()
         assert (m._signed, m._link_id, m._type, m._fieldnames) == (ref._signed, ref._link_id, ref._type, ref._fieldnames)
-        assert set(m.__dict__) == set(ref.__dict__)
+        # every attribute pymavlink's message holds, with its value (constants may live on the class)
+        assert all(getattr(m, k) == v for k, v in ref.__dict__.items() if k != "_header")

@@ -174,7 +174,9 @@ def _same(a, b) -> bool:
     if isinstance(a, dict):
         return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if hasattr(a, "__dict__") and not isinstance(a, type):
-        return type(a) is type(b) and _same(a.__dict__, b.__dict__)
+        # pymavlink's class or the parser's subclass of it; every attribute pymavlink's object
+        # holds, with its value (the parser keeps per-type constants on the class)
+        return isinstance(a, type(b)) and all(hasattr(a, k) and _same(getattr(a, k), v) for k, v in b.__dict__.items())
     return a == b
 
 
