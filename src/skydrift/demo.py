@@ -19,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from . import attacks
 from .calibration import calibrate
 from .detector import DriftResult, StabilityDriftDetector
 from .evaluation.metrics import InstabilityDefinition, instability_time
@@ -72,8 +73,6 @@ def make_attack(kind: str, onset_s: float, profile_path: str | Path | None = Non
 
     ``stealthy`` attacks with ``profile_path`` (the demo's freshly calibrated profile).
     """
-    from . import attacks
-
     if kind == "none":
         return None
     if kind not in attacks.NAMES:
@@ -115,7 +114,7 @@ def run_demo(
     plot : write demo.png.
     progress : called with (stage, fraction done).
     """
-    from .sim import simulate, warm_up
+    from .sim import simulate, warm_up  # the simulator loads only when a demo runs (every CLI command imports this module)
 
     instability = instability or InstabilityDefinition("track_1m", "tracking_error_m", 1.0)
     out = Path(out_dir)
@@ -190,7 +189,7 @@ def run_demo(
 def _fly(scenario: str, attack, seed: int, duration_s: float | None, write_to: Path | None = None):
     """One simulated flight (a module-level function, so that worker processes can run it), written
     to ``write_to`` when given."""
-    from .sim import simulate
+    from .sim import simulate  # as in run_demo
 
     flight = simulate(scenario, attack=attack, seed=seed, duration_s=duration_s)
     if write_to is not None:
@@ -201,10 +200,10 @@ def _fly(scenario: str, attack, seed: int, duration_s: float | None, write_to: P
 def plot_demo(demo: DemoResult, flight, path: Path) -> Path:
     """Two panels: SD_t against T with onset / warning / instability marks; true tracking error."""
     os.environ.setdefault("MPLBACKEND", "Agg")
-    import matplotlib
+    import matplotlib  # matplotlib loads only when a plot is written
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after use("Agg"): no display needed
 
     r = demo.result
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)

@@ -163,7 +163,7 @@ overhead on one quaternion costs more than the arithmetic)."""
 
 def as_scipy_rotation(q_nb: ArrayLike):
     """``scipy.spatial.transform.Rotation`` of ``q_nb`` (converts scalar-first to scalar-last)."""
-    from scipy.spatial.transform import Rotation
+    from scipy.spatial.transform import Rotation  # scipy.spatial only for this helper (start-up cost)
 
     q = np.asarray(q_nb, dtype=float)
     return Rotation.from_quat(np.concatenate((q[..., 1:], q[..., :1]), axis=-1))

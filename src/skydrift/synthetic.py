@@ -13,6 +13,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from .consistency import specific_force_model
 from .frames import quat_from_rotvec, quat_multiply, quat_normalize
 from .model import ModelParams, QuadrotorModel
 from .samples import SampleArrays
@@ -98,10 +99,6 @@ def with_imu(flight: SampleArrays, seed: int | np.random.Generator = 0, accel_no
     the gyroscope the body rate; ``accel_bias`` (N, 3) or (3,) m/s^2 is added to the
     accelerometer (a bias attack).  Noise in m/s^2 and rad/s.
     """
-    from dataclasses import replace
-
-    from .consistency import specific_force_model
-
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
     params = params if params is not None else ModelParams.preset("x500")
     n = len(flight)

@@ -15,7 +15,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from ..demo import CALIBRATION_S
+from ..demo import CALIBRATION_S, run_demo
+from ..evaluation.metrics import InstabilityDefinition
 from .choices import Attack, Scenario
 
 
@@ -34,8 +35,6 @@ def register(app: typer.Typer) -> None:
         plot: bool = typer.Option(True, "--plot/--no-plot", help="Write demo.png."),
     ) -> None:
         """Simulate a square mission under IMU bias drift and show when skydrift warned (no drone needed)."""
-        from ..demo import run_demo
-        from ..evaluation.metrics import InstabilityDefinition
 
         console = Console()
         err = Console(stderr=True)

@@ -193,6 +193,7 @@ def register(app: typer.Typer) -> None:
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
     ) -> None:
         """Simulate a flight (x500, PX4-like estimator and controller) and write tlog + truth + metadata."""
+        # the simulator loads only for this command (the CLI imports every command module at start-up)
         from ..sim import SimConfig, VehicleParams, WindModel, simulate
         from ..sim.flight import write_meta_json, write_truth_csv
         from ..sim.mavlink_out import stream_udp, write_tlog
@@ -216,7 +217,7 @@ def register(app: typer.Typer) -> None:
                 raise ValueError(f"--stream-speed must be >= 0, got {speed}")
             params = {"side_m": side, "speed_m_s": speed_m_s, "altitude_m": altitude,
                       "yaw_rad": None if yaw_deg is None else math.radians(yaw_deg)}
-            from ..sim.missions import Mission
+            from ..sim.missions import Mission  # see above: the simulator loads only for this command
 
             Mission.create(scenario, duration_s=duration, **params)  # validate before the work starts
         except (ValueError, TypeError, OSError) as exc:

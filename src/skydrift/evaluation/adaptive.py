@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import SkydriftError
-from .protocol import RunSpec
+from .protocol import RunSpec, run_seed
 from .runner import RunFailure, ScoringContext, default_workers, flight_from_simulation, parallel_map, score_flight
 
 log = logging.getLogger(__name__)
@@ -131,7 +131,6 @@ def adaptive_specs(
     aware_of: Sequence[str] = AWARE_OF,
 ) -> tuple[AdaptiveSpec, ...]:
     """The study's flights: every scenario x attacker x seed (seeds from the protocol seed and run id)."""
-    from .protocol import run_seed
 
     out = []
     for sc in scenarios:

@@ -35,10 +35,11 @@ from typing import Any
 
 import numpy as np
 
+from ..alignment.logs import read_log
 from ..errors import SkydriftError, TelemetryError
 from ..samples import SampleArrays
 from .protocol import RunSpec
-from .runner import EvaluationResult, FlightData, RunScore, ScoringContext, calibrate_context, parallel_map, score_flight
+from .runner import EvaluationResult, FlightData, RunScore, ScoringContext, calibrate_context, default_workers, parallel_map, score_flight
 
 log = logging.getLogger(__name__)
 
@@ -159,7 +160,6 @@ def _instability_times(run: LogRun, gt: dict[str, np.ndarray] | None, t0_unix_s:
 
 def read_run(run: LogRun) -> FlightData:
     """Read one recorded run into ``FlightData`` (telemetry from the log, truth from gt.csv)."""
-    from ..alignment.logs import read_log
 
     ld = read_log(run.log_path)
     tel: SampleArrays = ld.samples
@@ -270,7 +270,6 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
     rule : ``"default"`` (both rules scored) or ``"paper"`` (the paper rule only).
     executor : read and calibrate there instead of local processes (``runner.dask_executor``).
     """
-    from .runner import default_workers
 
     t_start = time.perf_counter()
     runs = find_runs(folder)

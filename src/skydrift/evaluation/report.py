@@ -529,7 +529,7 @@ def write_report(result: EvaluationResult, out_dir: str | Path, figures: bool = 
     summary = summarize(result)
     figs: list[str] = []
     if figures:
-        from .figures import draw_figures
+        from .figures import draw_figures  # matplotlib loads only when figures are drawn
 
         figs = draw_figures(result, out)
     summary["figures"] = [Path(f).name for f in figs]

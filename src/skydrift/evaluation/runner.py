@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import partial
@@ -24,6 +25,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..calibration import calibrate
 from ..detector import StabilityDriftDetector
@@ -164,7 +166,7 @@ def make_attack(spec: RunSpec) -> Any:
 
 def simulate_run(spec: RunSpec) -> FlightData:
     """Fly ``spec`` in the built-in simulator."""
-    from .. import sim
+    from .. import sim  # imported lazily: workers only (the simulator is the heaviest import)
 
     config = None if spec.wind == "default" else sim.SimConfig(wind=wind_model(spec.wind))
     flight = sim.simulate(scenario=spec.scenario, attack=make_attack(spec), seed=spec.seed, duration_s=spec.duration_s,
@@ -541,8 +543,6 @@ def parallel_map(
     ``executor``: any ``concurrent.futures.Executor`` to use instead of a local process
     pool (e.g. ``dask.distributed.Client.get_executor()``).
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
     results: list[Any] = [None] * len(items)
     cols = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*cols, disable=not progress, transient=False) as prog:
@@ -628,8 +628,6 @@ def run_protocol(
         Run the simulations there instead of a local process pool (see ``dask_executor``).
     rule : ``"default"`` (the paper rule scored beside it) or ``"paper"``.
     """
-    import time
-
     t0 = time.perf_counter()
     workers = default_workers() if workers is None else int(workers)
     calib_specs = protocol.select(role="calibration")
@@ -683,10 +681,8 @@ def dask_executor(address: str) -> Executor:
     The workers need skydrift installed; the same run list and seeds give the same results.
     """
     try:
-        from dask.distributed import Client
-    except ImportError as exc:  # optional dependency
-        from ..errors import SkydriftError
-
+        from dask.distributed import Client  # optional dependency (skydrift[dask])
+    except ImportError as exc:
         raise SkydriftError("--dask needs the optional extra: pip install 'skydrift[dask]'") from exc
     return _DaskExecutor(Client(address))
 

@@ -19,6 +19,8 @@ estimator and controller objects; schedules are read from Python lists.
 
 from __future__ import annotations
 
+import gzip
+import io
 import json
 import math
 from dataclasses import dataclass, field, replace
@@ -249,8 +251,6 @@ def write_meta_json(flight: SimulatedFlight, path: str | Path, files: dict[str, 
 
 def write_truth_csv(flight: SimulatedFlight, path: str | Path) -> None:
     """Ground truth + attack magnitude as CSV (gzip if the name ends in .gz), deterministic bytes."""
-    import gzip
-    import io
 
     tr = flight.truth
     names, cols = [], []

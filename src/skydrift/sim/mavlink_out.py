@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .sensors import pressure_from_altitude_hpa
@@ -332,8 +333,6 @@ def stream_udp(
     Pacing follows the packet timestamps; ``on_packet`` is called for each packet after it is
     sent (e.g. to also write the tlog or advance a progress bar).  Returns the packet count.
     """
-    from pymavlink import mavutil
-
     if not url.startswith("udpout:"):
         raise ValueError(f"expected udpout:HOST:PORT, got {url!r}")
     if not (speed >= 0) or not math.isfinite(speed):
