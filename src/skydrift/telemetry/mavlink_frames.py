@@ -374,6 +374,17 @@ def _layout(msgid: int) -> _Layout | None:
     return lay
 
 
+def __getattr__(name: str):
+    """``Decoded_<pymavlink class>`` on demand: a pickled message loads in a process that has
+    not decoded that type yet (the classes are otherwise made on a type's first frame)."""
+    if name.startswith("Decoded_"):
+        cls = getattr(mavlink2, name[len("Decoded_"):], None)
+        lay = _layout(cls.id) if isinstance(cls, type) and issubclass(cls, mavlink2.MAVLink_message) else None
+        if lay is not None and lay.decoded_cls is not None and lay.decoded_cls.__name__ == name:
+            return lay.decoded_cls
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 class FastParser:
     """A MAVLink 1/2 frame parser that decodes what pymavlink decodes, faster and in linear time.
 

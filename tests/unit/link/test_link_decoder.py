@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pickle
+import subprocess
+import sys
 import random
 
 import pytest
@@ -222,3 +224,23 @@ def test_the_inline_clean_datagram_path_decodes_exactly_like_pymavlink(seed):
         assert (m._signed, m._link_id, m._type, m._fieldnames) == (ref._signed, ref._link_id, ref._type, ref._fieldnames)
         # every attribute pymavlink's message holds, with its value (constants may live on the class)
         assert all(getattr(m, k) == v for k, v in ref.__dict__.items() if k != "_header")
+
+
+def test_decoded_messages_unpickle_in_a_process_that_never_decoded_their_type():
+    """A worker process gets messages by pickle before its own parser has seen the type: the
+    parser's subclass must come back by name, equal to what was sent."""
+    m = FastParser().parse(attitude(7, seq=3), final=True)[0]
+    assert type(m).__name__.startswith("Decoded_")
+    code = ("import pickle, sys\n"
+            "m = pickle.loads(sys.stdin.buffer.read())\n"
+            "print(type(m).__name__, m.get_type(), m.roll, m.get_seq(), bytes(m.get_msgbuf()).hex())")
+    res = subprocess.run([sys.executable, "-c", code], input=pickle.dumps(m), capture_output=True, timeout=120)
+    assert res.returncode == 0, res.stderr.decode()
+    assert res.stdout.decode().split() == [type(m).__name__, "ATTITUDE", repr(m.roll), "3", bytes(m.get_msgbuf()).hex()]
+
+
+def test_an_unknown_decoded_name_is_an_attribute_error():
+    with pytest.raises(AttributeError):
+        mavlink_frames.Decoded_MAVLink_no_such_message  # noqa: B018
+    with pytest.raises(AttributeError):
+        mavlink_frames.Decoded_x25crc  # a pymavlink name that is no message class  # noqa: B018
