@@ -38,6 +38,11 @@ COL_START, COL_END, COL_HEADER, COL_LEN, COL_MSGID, COL_INCOMPAT = range(6)
 N_COLS = 6
 MIN_FRAME_LEN = 8
 """The shortest frame (MAVLink 1, empty payload): a buffer of n bytes holds at most n // 8 frames."""
+KNOWN_INCOMPAT_FLAGS = 0x01
+"""MAVLink 2 incompatibility flags understood (MAVLINK_IFLAG_SIGNED); any other bit is not clean.
+Defined here, where the compiled walk reads it, and taken from here by ``mavlink_frames``."""
+SIGNATURE_LEN = 13
+"""Bytes of a MAVLink 2 signature (link id, 6-byte timestamp, 6-byte signature) after the CRC."""
 
 _OPTIONS: dict[str, object] = {}
 # every call would otherwise incref and decref its array arguments (see kernel.py); ``_nrt`` is a
@@ -80,9 +85,9 @@ def _walk(buf, n, crc_extra, out):
                 break
             ln = buf[i + 1]
             incompat = buf[i + 2]
-            if incompat & 0xFE:
+            if incompat & ~KNOWN_INCOMPAT_FLAGS:
                 return -1, i
-            end = i + 12 + ln + (13 if incompat & 0x01 else 0)
+            end = i + 12 + ln + (SIGNATURE_LEN if incompat & 0x01 else 0)
             msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
             hdr = 10
         elif b == 0xFE:

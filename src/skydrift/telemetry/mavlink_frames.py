@@ -47,8 +47,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from . import frame_walk
 
 #: Incompatibility flags this decoder understands (MAVLINK_IFLAG_SIGNED); any other bit -> drop.
-KNOWN_INCOMPAT_FLAGS = 0x01
-SIGNATURE_LEN = 13
+#: One definition for this module and the compiled walk of clean buffers.
+KNOWN_INCOMPAT_FLAGS = frame_walk.KNOWN_INCOMPAT_FLAGS
+SIGNATURE_LEN = frame_walk.SIGNATURE_LEN
 #: Reasons a frame (or stretch of bytes) is dropped: keys of ``FastParser.drops``.
 DROP_REASONS = ("bad_crc", "incompat_flags", "unsigned", "bad_signature", "truncated")
 
