@@ -66,6 +66,13 @@ def x25_crc(data: bytes) -> int:
     return (_REV8[x & 0xFF] << 8) | _REV8[x >> 8]
 
 
+def _frame_crc_ok(buf: bytes, start: int, crc_at: int, crc_extra: int) -> bool:
+    """True when the frame starting at ``start`` (its start marker) carries the right X.25 CRC at
+    ``crc_at``: over the bytes after the marker up to the CRC, then the message's CRC extra."""
+    calc = binascii.crc_hqx(crc_extra, binascii.crc_hqx(buf[start + 1 : crc_at].translate(_REV8), 0xFFFF))
+    return ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) == (buf[crc_at] | (buf[crc_at + 1] << 8))
+
+
 # -- hostile data: every candidate at once ----------------------------------------------------------
 # On valid traffic every frame's CRC is computed once, in C, and the loop below visits each
 # frame once.  Crafted data can instead put a plausible header (start marker, known id, length
@@ -451,8 +458,7 @@ class FastParser:
         crc_at = j + hdr + ln
         if lay is None or crc_at + 2 > n:
             return False
-        calc = binascii.crc_hqx(lay.crc_extra, binascii.crc_hqx(buf[j + 1 : crc_at].translate(_REV8), 0xFFFF))
-        return ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) == (buf[crc_at] | (buf[crc_at + 1] << 8))
+        return _frame_crc_ok(buf, j, crc_at, lay.crc_extra)
 
     def parse(self, data: bytes, final: bool = False, skip_ids: frozenset[int] | set[int] = frozenset()) -> list:
         """Feed bytes; return the complete frames they finish, decoded (or as ``RawFrame``).
@@ -657,8 +663,7 @@ class FastParser:
             lay = _layout(msgid)
         if lay is not None:
             crc_at = g + hdr + ln
-            calc = binascii.crc_hqx(lay.crc_extra, binascii.crc_hqx(buf[g + 1 : crc_at].translate(_REV8), 0xFFFF))
-            ok = ((_REV8[calc & 0xFF] << 8) | _REV8[calc >> 8]) == buf[crc_at] | (buf[crc_at + 1] << 8)
+            ok = _frame_crc_ok(buf, g, crc_at, lay.crc_extra)
             return (_TAKE if ok else _BAD_CRC), end, hdr, ln, msgid, incompat, lay
         if not final and n - g < _UNKNOWN_LOOKAHEAD:
             return _CUT, end, hdr, ln, msgid, incompat, None  # decide with more data
