@@ -28,15 +28,6 @@ LEG_SPEED_M_S = 1.5
 (the squares fly their legs at 2-2.4 m/s; corners and hovers are left out)."""
 
 
-def _quat_from_euler(roll, pitch, yaw):
-    """Quaternion (w, x, y, z), body FRD to NED, from ZYX Euler angles (rad)."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.column_stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-
-
 @pytest.fixture(scope="module")
 def squares(shared_data):
     folder = shared_data / "px4sitl"
@@ -53,7 +44,7 @@ def squares(shared_data):
         # yaw through its sine and cosine: a plain interpolation across +-pi would turn the vehicle round
         at["gt_yaw"] = np.arctan2(np.interp(t, gt["unix_s"], np.sin(gt["gt_yaw"])),
                                   np.interp(t, gt["unix_s"], np.cos(gt["gt_yaw"])))
-        truth_q = _quat_from_euler(at["gt_roll"], at["gt_pitch"], at["gt_yaw"])
+        truth_q = frames.quat_from_euler(at["gt_roll"], at["gt_pitch"], at["gt_yaw"])
         truth_v = np.column_stack([at["gt_vx"], at["gt_vy"], at["gt_vz"]])
         out.append((s, truth_q, truth_v))
     return out
@@ -85,6 +76,6 @@ def test_with_the_true_state_the_accelerometer_model_holds_on_every_leg(squares)
     # with the true attitude and velocity at least half of every such offset is gone, on every leg
     assert true.max() < 0.5 * est.max()
     # SIH's drag is isotropic; the fitted horizontal drag of the true state is too (the axes were not mixed up)
-    dx, _, dy = true_fit.coef[0], true_fit.coef[1], true_fit.coef[2]
+    dx, dy = true_fit.coef[0], true_fit.coef[2]  # coef = (d_x, b_x, d_y, b_y, ...)
     assert dx > 0.0 and dy > 0.0
     assert abs(dx - dy) < 0.1 * max(dx, dy)
