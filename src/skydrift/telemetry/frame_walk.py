@@ -86,7 +86,7 @@ def _walk(buf, n, crc_extra, out):
             ln = buf[i + 1]
             incompat = buf[i + 2]
             if incompat & ~KNOWN_INCOMPAT_FLAGS:
-                return -1, i
+                return NOT_CLEAN, i
             end = i + 12 + ln + (SIGNATURE_LEN if incompat & 0x01 else 0)
             msgid = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
             hdr = 10
@@ -99,11 +99,11 @@ def _walk(buf, n, crc_extra, out):
             msgid = buf[i + 5]
             hdr = 6
         else:
-            return -1, i
+            return NOT_CLEAN, i
         if end > n:
             break
         if msgid >= 65536 or crc_extra[msgid] < 0:
-            return -1, i
+            return NOT_CLEAN, i
         crc_at = i + hdr + ln
         crc = 0xFFFF
         for j in range(i + 1, crc_at + 1):
@@ -112,7 +112,7 @@ def _walk(buf, n, crc_extra, out):
             t = (t ^ (t << 4)) & 0xFF
             crc = ((crc >> 8) ^ (t << 8) ^ (t << 3) ^ (t >> 4)) & 0xFFFF
         if crc != (buf[crc_at] | (buf[crc_at + 1] << 8)):
-            return -1, i
+            return NOT_CLEAN, i
         out[k, 0] = i
         out[k, 1] = end
         out[k, 2] = hdr
