@@ -35,7 +35,7 @@ from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
 from .errors import NotCalibratedError, SampleError
 from .evidence import ABRUPT_MARGIN, Z_CAP, EvidenceModel, evidence_batch, fit_group_statistics
 from .model import ModelParams, fit_model_params
-from .profile import RULES, VehicleProfile
+from .profile import AUTOPILOTS, RULES, VehicleProfile
 from .samples import SampleArrays, nominal_interval_s
 
 log = logging.getLogger(__name__)
@@ -82,6 +82,8 @@ class Calibrator:
         flight hour) its CUSUM alarm level is set for.
     regime_conditioned : condition the default rule's residual scales on the flight regime.
     groups : groups the default rule scores (``consistency.DEFAULT_GROUPS``).
+    autopilot : the calibration flights' autopilot (``profile.AUTOPILOTS``), recorded in the
+        profile so that it refuses another autopilot's streams; None = not known.
     """
 
     def __init__(
@@ -103,6 +105,7 @@ class Calibrator:
         false_alarms_per_hour: float = FALSE_ALARMS_PER_HOUR,
         regime_conditioned: bool = True,
         groups: tuple[str, ...] = DEFAULT_GROUPS,
+        autopilot: str | None = None,
     ) -> None:
         if rule not in RULES:
             raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
@@ -133,6 +136,9 @@ class Calibrator:
         self.false_alarms_per_hour = float(false_alarms_per_hour)
         self.regime_conditioned = bool(regime_conditioned)
         self.groups = tuple(groups)
+        if autopilot is not None and autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot must be one of {AUTOPILOTS} or None, got {autopilot!r}")
+        self.autopilot = autopilot
 
     def fit(self, flights: list[SampleArrays] | SampleArrays, sources: list[str] | None = None) -> "Calibrator":
         """Learn the profile from nominal flights; sets ``profile_`` and the other ``*_``."""
@@ -227,6 +233,7 @@ class Calibrator:
             min_duration_s=min_duration,
             rule=self.rule,
             evidence=evidence,
+            autopilot=self.autopilot,
             calibration={
                 "longest_nominal_excursion_s": round(longest, 3),
                 "n_flights": len(flights),

@@ -52,6 +52,20 @@ def frame_of(vehicle_type: int | str) -> str:
     return MAV_TYPE_FRAMES.get(int(vehicle_type), f"other(MAV_TYPE={int(vehicle_type)})")
 
 
+# MAVLink MAV_AUTOPILOT -> the autopilot families a profile can be calibrated on
+MAV_AUTOPILOT_NAMES = {12: "px4", 3: "ardupilot"}
+AUTOPILOTS = tuple(MAV_AUTOPILOT_NAMES.values())
+
+
+def autopilot_name(autopilot: int | str | None) -> str | None:
+    """``"px4"`` or ``"ardupilot"`` from a MAV_AUTOPILOT number or a name; None when unknown."""
+    if autopilot is None:
+        return None
+    if isinstance(autopilot, str):
+        return autopilot if autopilot in AUTOPILOTS else None
+    return MAV_AUTOPILOT_NAMES.get(int(autopilot))
+
+
 @dataclass(frozen=True)
 class VehicleProfile:
     """What calibration learned about one vehicle (see the module docstring).
@@ -74,6 +88,9 @@ class VehicleProfile:
     calibration : provenance (flights, samples, durations, sources, notes).
     rule : the rule applied when none is asked for: ``"default"`` (needs ``evidence``) or ``"paper"``.
     evidence : the default rule's calibration; None for a paper-only profile.
+    autopilot : the autopilot of the calibration flights (``AUTOPILOTS``); None = not known
+        (profiles before it, logs that do not say). ``check_stream`` refuses a stream of
+        another autopilot: its estimator, streams and noise are not what the profile learned.
     """
 
     vehicle: str
@@ -97,8 +114,11 @@ class VehicleProfile:
     skydrift_version: str = __version__
     rule: str = "paper"
     evidence: EvidenceModel | None = None
+    autopilot: str | None = None
 
     def __post_init__(self) -> None:
+        if self.autopilot is not None and self.autopilot not in AUTOPILOTS:
+            raise ValueError(f"profile autopilot must be one of {AUTOPILOTS} or None, got {self.autopilot!r}")
         if self.rule not in RULES:
             raise ValueError(f"profile rule must be one of {RULES}, got {self.rule!r}")
         if self.rule == "default" and self.evidence is None:
@@ -132,8 +152,16 @@ class VehicleProfile:
         """The same profile with another sensitivity alpha."""
         return replace(self, alpha=float(alpha))
 
-    def check_stream(self, sample_rate_hz: float | None = None, vehicle_type: int | str | None = None) -> None:
-        """Raise ``ProfileMismatchError`` if a stream's rate or vehicle type does not fit this profile."""
+    def check_stream(self, sample_rate_hz: float | None = None, vehicle_type: int | str | None = None,
+                     autopilot: int | str | None = None) -> None:
+        """Raise ``ProfileMismatchError`` if a stream's rate, vehicle type or autopilot (MAV_AUTOPILOT
+        number or ``AUTOPILOTS`` name; unknown ones are not judged) does not fit this profile."""
+        stream_autopilot = autopilot_name(autopilot)
+        if self.autopilot is not None and stream_autopilot is not None and stream_autopilot != self.autopilot:
+            raise ProfileMismatchError(
+                f"profile was calibrated on {self.autopilot} flights but the stream is from {stream_autopilot}; "
+                "calibrate a profile for this vehicle with `skydrift calibrate`"
+            )
         if vehicle_type is not None and frame_of(vehicle_type) != self.frame:
             raise ProfileMismatchError(
                 f"profile is for a {self.frame} ({self.vehicle}) but the stream is from a {frame_of(vehicle_type)}; "
@@ -331,6 +359,7 @@ class ProfileSchema(BaseModel):
     skydrift_version: Annotated[str, Field(max_length=64)] = __version__
     rule: Literal[RULES] = "paper"  # type: ignore[valid-type]
     evidence: Optional[EvidenceSchema] = None
+    autopilot: Optional[Literal[AUTOPILOTS]] = None  # type: ignore[valid-type]
 
 
 def _describe(exc: ValidationError) -> str:

@@ -55,7 +55,7 @@ class RateMeter:
 
 
 def not_scored_reason(profile: Any, *, stream: str, rate_hz: float | None = None,
-                      vehicle_type: int | str | None = None) -> str | None:
+                      vehicle_type: int | str | None = None, autopilot: int | str | None = None) -> str | None:
     """Why ``profile`` cannot score the stream (a short text), or None when it can.
 
     Parameters
@@ -64,7 +64,13 @@ def not_scored_reason(profile: Any, *, stream: str, rate_hz: float | None = None
     stream : name of the state stream (e.g. ``LOCAL_POSITION_NED``), for the message.
     rate_hz : measured state rate (Hz); NaN or None: not judged.
     vehicle_type : MAV_TYPE number or frame name; None: not judged.
+    autopilot : MAV_AUTOPILOT number or ``"px4"`` / ``"ardupilot"``; None or unknown: not judged.
     """
+    if autopilot is not None:
+        try:
+            profile.check_stream(autopilot=autopilot)
+        except ProfileMismatchError as exc:
+            return f"not scored: {exc}"
     if vehicle_type is not None:
         try:
             profile.check_stream(vehicle_type=vehicle_type)

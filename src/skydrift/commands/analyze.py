@@ -146,13 +146,13 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
 
 
 class NotScoredError(SkydriftError, ValueError):
-    """The profile cannot score this log (rate, vehicle type); the message says why."""
+    """The profile cannot score this log (rate, vehicle type, autopilot); the message says why."""
 
 
 def scorable_reason(profile: Any, data: Any) -> str | None:
     """Why ``profile`` cannot score ``data`` (``LogData``), None when it can (``alignment.rate``)."""
     return not_scored_reason(profile, stream=data.state_stream, rate_hz=data.state_rate_hz,
-                             vehicle_type=data.vehicle_type)
+                             vehicle_type=data.vehicle_type, autopilot=data.autopilot)
 
 
 def analyze_one(task: dict[str, Any]) -> dict[str, Any]:

@@ -22,7 +22,7 @@ from rich.table import Table
 from ..calibration import calibrate
 from ..consistency import DEFAULT_GROUPS, OPTIONAL_GROUPS
 from ..errors import SkydriftError, TelemetryError
-from ..profile import RULES
+from ..profile import RULES, autopilot_name
 from .analyze import read_with_progress
 from .choices import ModelPreset, Norm, Rule
 from .output import print_json
@@ -54,7 +54,13 @@ def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alp
     if ok and (max(ok) - min(ok)) / min(ok) > RATE_TOLERANCE:
         listing = ", ".join(f"{Path(d.source).name}: {r:.1f} Hz" for d, r in zip(datas, rates))
         raise TelemetryError(f"the logs have different state rates ({listing}); calibrate one profile per rate")
-    kwargs: dict[str, Any] = {"vehicle": vehicle, "alpha": alpha, "norm": norm, "rule": rule}
+    # one profile per vehicle: flights of two autopilots (estimators, streams) cannot share one
+    autopilots = sorted({a for d in datas if (a := autopilot_name(d.autopilot)) is not None})
+    if len(autopilots) > 1:
+        listing = ", ".join(f"{Path(d.source).name}: {d.autopilot}" for d in datas)
+        raise TelemetryError(f"the logs come from different autopilots ({listing}); calibrate one profile per vehicle")
+    kwargs: dict[str, Any] = {"vehicle": vehicle, "alpha": alpha, "norm": norm, "rule": rule,
+                              "autopilot": autopilots[0] if autopilots else None}
     if false_alarms_per_hour is not None:
         kwargs["false_alarms_per_hour"] = false_alarms_per_hour
     if window_s is not None:

@@ -223,7 +223,7 @@ def monitor_command(
         if sysid:
             # the chosen vehicle is known: a profile for another vehicle type is unusable input
             try:
-                prof.check_stream(vehicle_type=hb.mav_type)
+                prof.check_stream(vehicle_type=hb.mav_type, autopilot=hb.autopilot)
             except ProfileMismatchError as exc:
                 _fail(console, str(exc))
         vehicles = None if (all_vehicles or not sysid) else set(sysid)

@@ -768,7 +768,7 @@ class Monitor:
 
     def _started(self, v: _Vehicle) -> None:
         self._event("vehicle", v.sysid, "new vehicle on the link")
-        reason = not_scored_reason(self.profile, stream=STATE_STREAM, vehicle_type=v.mav_type)
+        reason = not_scored_reason(self.profile, stream=STATE_STREAM, vehicle_type=v.mav_type, autopilot=v.autopilot)
         if reason is not None:
             self._set_not_scored(v, reason)
 

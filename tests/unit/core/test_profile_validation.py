@@ -89,3 +89,28 @@ def test_profile_loader_never_crashes(tmp_path_factory, path, value):
         return
     # accepted: then every number it carries is finite and in range
     assert prof.sample_rate_hz > 0 and prof.window_samples <= 10_000 and prof.alpha > 0
+
+
+def test_a_profile_refuses_another_autopilots_stream_and_judges_only_what_it_knows(tmp_path):
+    from dataclasses import replace
+
+    from skydrift.alignment.rate import not_scored_reason
+    from skydrift.errors import ProfileMismatchError
+
+    px4 = replace(PROFILE, autopilot="px4")
+    for other in (3, "ardupilot"):  # MAV_AUTOPILOT_ARDUPILOTMEGA, or the name a log reader gives
+        with pytest.raises(ProfileMismatchError, match="calibrated on px4 flights but the stream is from ardupilot"):
+            px4.check_stream(autopilot=other)
+    for same_or_unknown in (12, "px4", None, 8, 0, "unknown"):  # 8: MAV_AUTOPILOT_INVALID, 0: generic
+        px4.check_stream(autopilot=same_or_unknown)
+    PROFILE.check_stream(autopilot=3)  # a profile that does not know its autopilot judges none
+    reason = not_scored_reason(px4, stream="LOCAL_POSITION_NED", rate_hz=PROFILE.sample_rate_hz, autopilot=3)
+    assert reason is not None and reason.startswith("not scored: profile was calibrated on px4")
+    assert not_scored_reason(px4, stream="LOCAL_POSITION_NED", rate_hz=PROFILE.sample_rate_hz, autopilot=12) is None
+    # saved and read back with it; a file naming another autopilot family is refused with the field
+    assert VehicleProfile.load(px4.save(tmp_path / "p.json")).autopilot == "px4"
+    d = json.loads((tmp_path / "p.json").read_text())
+    d["autopilot"] = "betaflight"
+    (tmp_path / "bad.json").write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="autopilot"):
+        VehicleProfile.load(tmp_path / "bad.json")

@@ -215,6 +215,28 @@ def test_profile_mismatch_is_a_loud_not_scored_status(profile, nominal_flight):
     assert row["state"] == "NOT SCORED" and "fixed_wing" in row["not_scored_reason"]
 
 
+
+def test_a_vehicle_of_another_autopilot_is_not_scored(profile, nominal_flight):
+    from dataclasses import replace
+
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4,
+                                            3).pack(enc)
+    px4_stream = encode_flight(nominal_flight.slice(0, 200))
+    px4 = replace(profile, autopilot="px4")
+    # the same stream with its own (PX4) HEARTBEAT is scored by the PX4 profile ...
+    mon = Monitor(px4, sinks=[Recorder()], clock=lambda: T0_UNIX_S)
+    run(mon, decode(px4_stream))
+    assert mon.stats.samples > 0 and mon.vehicle_status()[0]["not_scored_reason"] is None
+    # ... and refused, loudly, when an ArduPilot autopilot sends it
+    rec = Recorder()
+    mon = Monitor(px4, sinks=[rec], clock=lambda: T0_UNIX_S)
+    run(mon, decode([(T0_UNIX_S, hb)] + px4_stream[1:]))
+    row = mon.vehicle_status()[0]
+    assert mon.stats.samples == 0 and row["state"] == "NOT SCORED"
+    assert "calibrated on px4 flights but the stream is from ardupilot" in row["not_scored_reason"]
+    assert [text for k, _, text in rec.events if k == "not_scored"] == [row["not_scored_reason"]]
+
 def test_latency_is_measured_from_arrival(profile, nominal_flight):
     msgs = decode(encode_flight(nominal_flight.slice(0, 200)))
     ticks = iter(np.arange(len(msgs) * 4) * 0.0)

@@ -36,8 +36,12 @@ def truth(k: int) -> dict:
 
 
 def px4_stream(n_cycles: int = 1500, *, ground_s: float = 2.0, sysid: int = 1, boot_ms0: int = 5000,
-               seed: int | np.random.Generator = 0, noise: float = 0.0, vel_bias_from_s: float | None = None):
+               seed: int | np.random.Generator = 0, noise: float = 0.0, vel_bias_from_s: float | None = None,
+               autopilot: int = 12):
     """Yield (arrival_s, bytes, kind) for a synthetic PX4 flight of ``n_cycles`` 20 ms cycles.
+
+    ``autopilot``: the MAV_AUTOPILOT its HEARTBEAT names (12 PX4; 3 ArduPilot for a stream that
+    only claims to be another autopilot's).
 
     ``noise`` scales seeded measurement noise (1 = 2 mm, 5 mm/s, 1 mrad, 5 mrad/s);
     ``vel_bias_from_s``: from then on the reported velocity drifts away (0.5 m/s per s)
@@ -67,7 +71,7 @@ def px4_stream(n_cycles: int = 1500, *, ground_s: float = 2.0, sysid: int = 1, b
         t = k * PERIOD_S
         if k % 50 == 0:
             armed = 128 if 0.5 < t < dur - 0.5 else 0
-            yield arr, mavlink.MAVLink_heartbeat_message(2, 12, 1 | armed, 0, 4, 3).pack(mav), "HEARTBEAT"
+            yield arr, mavlink.MAVLink_heartbeat_message(2, autopilot, 1 | armed, 0, 4, 3).pack(mav), "HEARTBEAT"
             yield arr, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(gcs), "HEARTBEAT"
             landed = 1 if (t < ground_s or t > dur - ground_s) else 2
             yield arr, mavlink.MAVLink_extended_sys_state_message(0, landed).pack(mav), "EXTENDED_SYS_STATE"

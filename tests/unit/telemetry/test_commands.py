@@ -45,6 +45,20 @@ def test_calibrate_writes_a_loadable_profile(profile_path):
     assert len(prof.calibration["sources"]) == 2
 
 
+def test_a_profile_knows_its_autopilot_and_refuses_another_ones_log(flights, profile_path, tmp_path):
+    assert VehicleProfile.load(profile_path).autopilot == "px4"
+    other = mavgen.write_tlog(tmp_path / "ardupilot.tlog", mavgen.px4_stream(N, noise=1.0, seed=5, autopilot=3))
+    res = runner.invoke(app, ["analyze", str(other), "--profile", str(profile_path), "--out", str(tmp_path / "a"),
+                              "--no-progress"])
+    assert res.exit_code == 2
+    assert "calibrated on px4 flights but the stream is from ardupilot" in " ".join(res.output.split())
+    # the flights of one profile come from one autopilot
+    res = runner.invoke(app, ["calibrate", str(flights["nominal1"]), str(other), "-o", str(tmp_path / "p.json"),
+                              "--no-progress"])
+    assert res.exit_code == 2 and "different autopilots" in " ".join(res.output.split())
+    assert not (tmp_path / "p.json").exists()
+
+
 def test_calibrate_warns_on_thin_data(flights, tmp_path):
     res = runner.invoke(app, ["calibrate", str(flights["nominal1"]), "-o", str(tmp_path / "p.json"), "--no-progress"])
     assert res.exit_code == 0
