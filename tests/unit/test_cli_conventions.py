@@ -137,6 +137,7 @@ def test_calibrate_and_analyze_json_is_the_only_thing_on_stdout(logs_and_profile
     cal = json.loads(r.stdout)  # the whole of stdout is one JSON object
     saved = json.loads((tmp / "p2.json").read_text())
     assert cal["sample_rate_hz"] == saved["sample_rate_hz"] and cal["flights"][0]["log"] == str(log)
+    assert cal["autopilot"] == saved["autopilot"] == "px4"
     r = subprocess.run([sys.executable, "-c", "from skydrift.cli import main; main()", "analyze", str(log), "-p", str(prof),
                         "-o", str(tmp / "an"), "--no-progress", "--no-figure", "--json"],
                        capture_output=True, text=True, timeout=300)

@@ -115,7 +115,8 @@ def summary_dict(profile: Any, datas: list[Any], output: Path) -> dict[str, Any]
     """What ``calibrate --json`` prints: the profile's key numbers and the flights it learned from."""
     ev = profile.evidence
     return {
-        "profile": str(output), "vehicle": profile.vehicle, "frame": profile.frame, "rule": profile.rule,
+        "profile": str(output), "vehicle": profile.vehicle, "frame": profile.frame, "autopilot": profile.autopilot,
+        "rule": profile.rule,
         "sample_rate_hz": profile.sample_rate_hz, "scorable_rates_hz": list(profile.scorable_rates_hz),
         "window_samples": profile.window_samples, "window_s": profile.window_s, "norm": profile.norm,
         "mu_sd": profile.mu_sd, "sigma_sd": profile.sigma_sd, "alpha": profile.alpha, "threshold": profile.threshold,
