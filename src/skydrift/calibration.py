@@ -27,6 +27,7 @@ from datetime import datetime, timezone
 import numpy as np
 
 from . import __version__, regime, sequential
+from .alignment.logdata import AUTOPILOTS
 from .consistency import (DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals, mask_group_residual,
                           motor_torque_fraction, timing_residuals)
 from .timing import IntervalModel, fit_interval_model
@@ -35,7 +36,7 @@ from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
 from .errors import NotCalibratedError, SampleError
 from .evidence import ABRUPT_MARGIN, Z_CAP, EvidenceModel, evidence_batch, fit_group_statistics
 from .model import ModelParams, fit_model_params
-from .profile import AUTOPILOTS, RULES, VehicleProfile
+from .profile import RULES, VehicleProfile
 from .samples import SampleArrays, nominal_interval_s
 
 log = logging.getLogger(__name__)

@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from . import __version__
 from .consistency import GROUP_DIMS
 from .drift import N_RESIDUALS, NORMS, DivergenceNorm, threshold_value
+from .alignment.logdata import AUTOPILOTS, autopilot_name
 from .errors import ProfileMismatchError
 from .evidence import EvidenceModel
 from .model import RATE_MODELS, ModelParams
@@ -50,20 +51,6 @@ def frame_of(vehicle_type: int | str) -> str:
     if isinstance(vehicle_type, str):
         return vehicle_type
     return MAV_TYPE_FRAMES.get(int(vehicle_type), f"other(MAV_TYPE={int(vehicle_type)})")
-
-
-# MAVLink MAV_AUTOPILOT -> the autopilot families a profile can be calibrated on
-MAV_AUTOPILOT_NAMES = {12: "px4", 3: "ardupilot"}
-AUTOPILOTS = tuple(MAV_AUTOPILOT_NAMES.values())
-
-
-def autopilot_name(autopilot: int | str | None) -> str | None:
-    """``"px4"`` or ``"ardupilot"`` from a MAV_AUTOPILOT number or a name; None when unknown."""
-    if autopilot is None:
-        return None
-    if isinstance(autopilot, str):
-        return autopilot if autopilot in AUTOPILOTS else None
-    return MAV_AUTOPILOT_NAMES.get(int(autopilot))
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,21 @@ from .airborne import GROUND, REASONS, SCORED, airborne_codes, airborne_mask
 from .rate import state_rate_hz
 from .streams import STATE_STREAM
 
+
+# MAVLink MAV_AUTOPILOT -> the autopilot families the readers name (``LogData.autopilot``)
+MAV_AUTOPILOT_NAMES = {12: "px4", 3: "ardupilot"}
+AUTOPILOTS = tuple(MAV_AUTOPILOT_NAMES.values())
+
+
+def autopilot_name(autopilot: int | str | None) -> str | None:
+    """``"px4"`` or ``"ardupilot"`` from a MAV_AUTOPILOT number or a name; None when unknown."""
+    if autopilot is None:
+        return None
+    if isinstance(autopilot, str):
+        return autopilot if autopilot in AUTOPILOTS else None
+    return MAV_AUTOPILOT_NAMES.get(int(autopilot))
+
+
 @dataclass
 class LogData:
     """A flight log turned into aligned samples (see module docstring).

@@ -25,7 +25,7 @@ from ..errors import TelemetryError
 from ..telemetry.files import ProgressFn, check_file, detect_kind
 from ..telemetry.tlog import iter_tlog_messages, open_tlog
 from .ardupilot import read_dataflash
-from .logdata import LogData, build_logdata
+from .logdata import LogData, autopilot_name, build_logdata
 from .mavlink import ESTIMATOR_RATIO_FIELDS, MavlinkAligner, rows_to_arrays
 from .modes import ModeLog
 from .px4 import read_ulog
@@ -36,8 +36,6 @@ __all__ = ["LogData", "read_log", "read_tlog", "read_ulog", "read_dataflash"]
 log = logging.getLogger(__name__)
 
 MAV_LANDED_STATE_IN_AIR = 2
-MAV_AUTOPILOT_PX4 = 12
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_INVALID = 8
 
 
@@ -128,7 +126,8 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
         notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
     if len(arrays["t_s"]) and not np.isfinite(arrays["imu_t_boot_s"]).any():
         notes.append("no SCALED_IMU / HIGHRES_IMU: IMU fields unknown")
-    autopilot = "px4" if MAV_AUTOPILOT_PX4 in autopilot_ids else ("ardupilot" if MAV_AUTOPILOT_ARDUPILOTMEGA in autopilot_ids else "unknown")
+    named = {autopilot_name(a) for a in autopilot_ids}
+    autopilot = "px4" if "px4" in named else ("ardupilot" if "ardupilot" in named else "unknown")
     data = build_logdata(
         arrays, in_air=in_air, armed=armed,
         estimator_t_s=est_t, estimator_test_ratios=np.array(est_r, dtype=float).reshape(-1, len(ESTIMATOR_RATIO_FIELDS)),

@@ -22,7 +22,8 @@ from rich.table import Table
 from ..calibration import calibrate
 from ..consistency import DEFAULT_GROUPS, OPTIONAL_GROUPS
 from ..errors import SkydriftError, TelemetryError
-from ..profile import RULES, autopilot_name
+from ..alignment.logdata import autopilot_name
+from ..profile import RULES
 from .analyze import read_with_progress
 from .choices import ModelPreset, Norm, Rule
 from .output import print_json
