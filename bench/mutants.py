@@ -15,7 +15,11 @@ about ±100/sqrt(N) %).  ``--work DIR`` works in DIR instead of a temporary copy
 it: a second run there reuses the mutants generated and the test coverage collected (mutmut
 regenerates what changed).
 
-    python bench/mutants.py [--max-children N] [--sample N] [--seed 0] [--work DIR] [--keep DIR] [--show-survivors]
+    python bench/mutants.py [--max-children N] [--sample N] [--seed 0] [--module NAME ...] [--work DIR] [--keep DIR]
+                            [--show-survivors]
+
+``--module NAME`` (repeatable, with ``--sample``) draws the sample from the mutants of those
+modules only (``skydrift.NAME``), to measure one part of the equations.
 
 The last lines are ``total= killed= survived= timeouts=`` and then
 ``mutants_killed_pct=X`` (killed and timed-out mutants over all that were tested).
@@ -77,6 +81,8 @@ def main() -> None:
     ap.add_argument("--sample", type=int, default=0, help="test a seeded random sample of this many mutants (0 = all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", type=Path, default=None, help="work (and stay) in this directory")
+    ap.add_argument("--module", action="append", default=[],
+                    help="sample only the mutants of this module of skydrift (e.g. evidence; repeatable)")
     args = ap.parse_args()
     mutmut = _mutmut()
     # a TERM ends the run like ^C: mutmut is stopped and the temporary copy removed
@@ -110,6 +116,10 @@ def main() -> None:
                 print(gen.stdout[-2000:])
                 sys.exit(f"mutmut (generating mutants) failed (exit {gen.returncode})")
             every = _mutant_names(work)
+            if args.module:
+                every = [m for m in every if any(m.startswith(f"skydrift.{mod}.") for mod in args.module)]
+                if not every:
+                    sys.exit(f"no mutants in module(s) {', '.join(args.module)}")
             sampled = sorted(random.Random(args.seed).sample(every, min(args.sample, len(every))))
             run_cmd += sampled
         run = subprocess.run(run_cmd, cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

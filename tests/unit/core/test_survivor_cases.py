@@ -424,3 +424,57 @@ def test_the_timing_residual_needs_an_interval_model_and_the_vehicle_clock():
     assert with_clock == pytest.approx(math.sqrt(math.log(101)), rel=1e-12)
     assert math.isnan(transition_residuals_flat(x0, x1, 0.5, math.nan, dt, kt, drag, interval_model=im)[3])
     assert math.isnan(transition_residuals_flat(x0, x1, 0.5, float(f.t_boot_s[4]), dt, kt, drag)[3])
+
+
+# -- found in the --seed 7 sample of the default rule's modules, 2026-12-21 (docs/mutation.md) ----
+def test_a_kinematic_residual_of_exactly_the_correction_limit_is_not_a_correction():
+    """An estimator correction is a kinematic residual *beyond* ``CORRECTION_SIGMA`` nominal RMS
+    (the kernel's ``kn^2 / 3 > (sigma ks)^2``): exactly at the limit it is flight, one ulp above a
+    correction (numbers chosen so that every step is exact in binary floating point)."""
+    from skydrift.consistency import CORRECTION_SIGMA, group_residuals
+
+    f = model_flight(20, seed=2, noise_scale=0.0)
+    scale = 0.25
+    step = CORRECTION_SIGMA * scale  # 2.0 m on each axis: sqrt((4 + 4 + 4) / 3) / 0.25 == 8.0 exactly
+    valid = np.ones(len(f), dtype=bool)
+    valid[0] = False
+    for jump, corrected in ((step, False), (np.nextafter(step, np.inf), True)):
+        pos = np.zeros((len(f), 3))
+        pos[10:] = jump
+        g = replace(f, pos_ned_m=pos, vel_ned_m_s=np.zeros((len(f), 3)))
+        gr = group_residuals(g, ModelParams.preset("x500"), np.zeros((len(f), 12)), valid, kinematic_scale_m=scale)
+        assert bool(gr.corrections[10]) is corrected
+        assert not gr.corrections[np.arange(len(f)) != 10].any()
+
+
+def test_a_zero_collective_gives_nan_torque_fractions_without_a_numpy_warning():
+    import warnings
+
+    params = ModelParams.preset("x500")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a motor-off sample is no reason for a RuntimeWarning
+        out = motor_torque_fraction(np.array([[0.0, 0.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5]]), params)
+    assert np.isnan(out[0]).all() and np.isfinite(out[1]).all()
+
+
+def test_the_limits_hold_time_is_read_back_from_a_profile(tmp_path):
+    from skydrift.profile import VehicleProfile
+
+    prof = calibrate([with_imu(model_flight(600, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=25)
+    held = replace(prof, evidence=replace(prof.evidence, limit_hold_s=0.35))
+    assert VehicleProfile.load(held.save(tmp_path / "p.json")).evidence.limit_hold_s == 0.35
+
+
+def test_a_regime_scale_ignores_samples_whose_residual_is_missing():
+    rng = np.random.default_rng(4)
+    phi = rng.uniform(0.0, 2.0, size=(400, len(regime.FEATURES)))
+    y = 0.1 + 0.3 * phi[:, 1] + rng.uniform(0.0, 0.05, 400)
+    y_missing = y.copy()
+    y_missing[::7] = np.nan
+    keep = np.isfinite(y_missing)
+    assert regime.fit_regime_scale(y_missing, phi) == regime.fit_regime_scale(y[keep], phi[keep])
+
+
+def test_an_empty_flight_has_an_empty_cusum_path():
+    out = sequential.cusum_batch(np.zeros(0), np.zeros(0), 2.5, np.zeros(0, dtype=np.int64))
+    assert out.shape == (0,) and out.dtype == np.float64
