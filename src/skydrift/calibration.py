@@ -27,7 +27,6 @@ from datetime import datetime, timezone
 import numpy as np
 
 from . import __version__, regime, sequential
-from .alignment.logdata import AUTOPILOTS
 from .consistency import (DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, group_residuals, mask_group_residual,
                           motor_torque_fraction, timing_residuals)
 from .timing import IntervalModel, fit_interval_model
@@ -83,8 +82,8 @@ class Calibrator:
         flight hour) its CUSUM alarm level is set for.
     regime_conditioned : condition the default rule's residual scales on the flight regime.
     groups : groups the default rule scores (``consistency.DEFAULT_GROUPS``).
-    autopilot : the calibration flights' autopilot (``profile.AUTOPILOTS``), recorded in the
-        profile so that it refuses another autopilot's streams; None = not known.
+    autopilot : the calibration flights' autopilot (``alignment.logdata.AUTOPILOTS``), recorded
+        in the profile so that it refuses another autopilot's streams; None = not known.
     """
 
     def __init__(
@@ -137,8 +136,6 @@ class Calibrator:
         self.false_alarms_per_hour = float(false_alarms_per_hour)
         self.regime_conditioned = bool(regime_conditioned)
         self.groups = tuple(groups)
-        if autopilot is not None and autopilot not in AUTOPILOTS:
-            raise ValueError(f"autopilot must be one of {AUTOPILOTS} or None, got {autopilot!r}")
         self.autopilot = autopilot
 
     def fit(self, flights: list[SampleArrays] | SampleArrays, sources: list[str] | None = None) -> "Calibrator":
@@ -167,7 +164,7 @@ class Calibrator:
                 vehicle=self.vehicle, frame=self.frame, model=fit.params, norm=norm, residual_scale=tuple(scale),
                 window_samples=k, window_s=k / rate, sample_rate_hz=rate, max_gap_s=max_gap_s, mu_sd=mu,
                 sigma_sd=sigma, alpha=self.alpha, min_duration_s=PERSISTENCE_BOUNDS_S[0], rearm_s=self.rearm_s,
-                clip_sigma=self.clip_sigma if norm == "normalized" else None,
+                clip_sigma=self.clip_sigma if norm == "normalized" else None, autopilot=self.autopilot,
             )
 
         # residual RMS per component, with the fitted model
@@ -234,7 +231,6 @@ class Calibrator:
             min_duration_s=min_duration,
             rule=self.rule,
             evidence=evidence,
-            autopilot=self.autopilot,
             calibration={
                 "longest_nominal_excursion_s": round(longest, 3),
                 "n_flights": len(flights),

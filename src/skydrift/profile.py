@@ -25,9 +25,9 @@ from typing import Annotated, Any, Literal, Optional
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from . import __version__
+from .alignment.logdata import AUTOPILOTS, autopilot_name
 from .consistency import GROUP_DIMS
 from .drift import N_RESIDUALS, NORMS, DivergenceNorm, threshold_value
-from .alignment.logdata import AUTOPILOTS, autopilot_name
 from .errors import ProfileMismatchError
 from .evidence import EvidenceModel
 from .model import RATE_MODELS, ModelParams

@@ -19,10 +19,10 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from ..alignment.logdata import autopilot_name
 from ..calibration import calibrate
 from ..consistency import DEFAULT_GROUPS, OPTIONAL_GROUPS
 from ..errors import SkydriftError, TelemetryError
-from ..alignment.logdata import autopilot_name
 from ..profile import RULES
 from .analyze import read_with_progress
 from .choices import ModelPreset, Norm, Rule
