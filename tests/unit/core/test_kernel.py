@@ -113,6 +113,9 @@ def test_batch_equals_the_independent_numpy_pipeline(profile):
     np.testing.assert_array_equal(res.corrections, gr.corrections)
     assert res.corrections[120] and not res.corrections[119]
     np.testing.assert_allclose(res.group_excess, trace.group_z, rtol=1e-7, atol=1e-9, equal_nan=True)
+    # the trace's z holds both statistics per group; the group's excess is the larger one
+    assert trace.z.shape == (n, len(trace.groups), 2)
+    np.testing.assert_array_equal(np.maximum(trace.z[:, :, 0], trace.z[:, :, 1]), trace.group_z)
     np.testing.assert_allclose(res.excess, trace.excess, rtol=1e-7, atol=1e-9, equal_nan=True)
     dt_c = np.minimum(np.where(valid, f.dt_s, np.nan), sequential.DT_CAP_INTERVALS / profile.sample_rate_hz)
     s = sequential.cusum_batch(trace.excess, dt_c, ev.kappa, seg)

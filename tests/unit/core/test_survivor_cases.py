@@ -478,3 +478,59 @@ def test_a_regime_scale_ignores_samples_whose_residual_is_missing():
 def test_an_empty_flight_has_an_empty_cusum_path():
     out = sequential.cusum_batch(np.zeros(0), np.zeros(0), 2.5, np.zeros(0, dtype=np.int64))
     assert out.shape == (0,) and out.dtype == np.float64
+
+
+# -- found in the --seed 8 sample of the default rule's modules, 2026-12-21 (docs/mutation.md) ----
+def test_the_specific_force_fit_recovers_its_coefficients_in_climbs_and_turns():
+    """Accelerometer readings made by the model itself (random attitudes, velocities with a vertical
+    part, thrusts) give back the model's seven coefficients, the vertical drag with its sign."""
+    from skydrift.consistency import SpecificForceFit, fit_specific_force
+    from skydrift.frames import quat_from_euler
+
+    rng = np.random.default_rng(11)
+    n = 500
+    q = quat_from_euler(rng.uniform(-0.4, 0.4, n), rng.uniform(-0.4, 0.4, n), rng.uniform(-np.pi, np.pi, n))
+    v = rng.uniform(-3.0, 3.0, (n, 3))
+    thrust = rng.uniform(0.3, 0.7, n)
+    truth = SpecificForceFit((0.4, 0.05, 0.6, -0.03, 19.0, 0.3, 0.2))
+    fit = fit_specific_force(truth.predict(q, v, thrust), q, v, thrust)
+    np.testing.assert_allclose(fit.coef, truth.coef, rtol=1e-9, atol=1e-9)
+
+
+def test_motor_outputs_of_another_rotor_count_give_float_nan_fractions():
+    out = motor_torque_fraction(np.full((5, 6), 0.5), ModelParams.preset("x500"))  # six outputs, four rotors
+    assert out.shape == (5, 3) and out.dtype == np.float64 and np.isnan(out).all()
+
+
+def test_a_group_with_two_full_windows_calibrates_and_one_does_not():
+    from skydrift.evidence import fit_group_statistics
+
+    k = 5
+    rng = np.random.default_rng(2)
+    for n_windows, ok in ((2, True), (1, False)):
+        n = k + n_windows  # the first sample ends no transition; then k for the first window, one more each
+        r = rng.normal(0.0, 0.1, (n, 3))
+        valid = np.ones(n, dtype=bool)
+        valid[0] = False
+        r[0] = np.nan
+        args = ("specific_force", [r], [np.zeros((n, len(regime.FEATURES)))], [valid], [np.zeros(n, dtype=np.int64)], k, 2.5)
+        if ok:
+            assert fit_group_statistics(*args).name == "specific_force"
+        else:
+            with pytest.raises(ValueError, match="no full window"):
+                fit_group_statistics(*args)
+
+
+def test_an_evidence_model_without_an_interval_model_reads_back_without_one():
+    from skydrift.evidence import EvidenceModel
+
+    prof = calibrate([with_imu(model_flight(600, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=25)
+    ev = replace(prof.evidence, interval_model=None)
+    assert EvidenceModel.from_dict(ev.to_dict()).interval_model is None
+    assert EvidenceModel.from_dict(prof.evidence.to_dict()).interval_model == prof.evidence.interval_model
+
+
+def test_an_alarm_level_for_no_false_alarms_is_refused_with_the_reason():
+    for target in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="target false-alarm rate must be > 0 per hour"):
+            sequential.fit_alarm_level(np.ones(10), 1.0, target, 0.0)
