@@ -20,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from . import attacks
+from .alignment.logdata import autopilot_name
 from .calibration import calibrate
 from .detector import DriftResult, StabilityDriftDetector
 from .evaluation.metrics import InstabilityDefinition, instability_time
@@ -114,7 +115,7 @@ def run_demo(
     plot : write demo.png.
     progress : called with (stage, fraction done).
     """
-    from .sim import simulate, warm_up  # the simulator loads only when a demo runs (every CLI command imports this module)
+    from .sim import mavlink_out, simulate, warm_up  # the simulator loads only when a demo runs (every CLI command imports this module)
 
     instability = instability or InstabilityDefinition("track_1m", "tracking_error_m", 1.0)
     out = Path(out_dir)
@@ -145,7 +146,9 @@ def run_demo(
             flights.append(_fly(*job))
             step("calibration flights", min(1.0, (k + 1) / n_calibration))
     nominal = [f.telemetry for f in flights[:n_calibration]]
-    profile = calibrate(nominal, sources=[f"sim:{scenario}:seed={1000 + i}:duration={calibration_s:g}s" for i in range(n_calibration)])
+    # the simulated telemetry is a PX4 vehicle's (its HEARTBEAT says so): the profile records that, as `calibrate` does
+    profile = calibrate(nominal, sources=[f"sim:{scenario}:seed={1000 + i}:duration={calibration_s:g}s" for i in range(n_calibration)],
+                        autopilot=autopilot_name(mavlink_out.AUTOPILOT))
     profile.save(profile_path)
 
     step("attacked flight", 0.0)

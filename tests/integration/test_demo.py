@@ -5,7 +5,9 @@ import math
 
 from typer.testing import CliRunner
 
+from skydrift.alignment.logs import read_log
 from skydrift.cli import app
+from skydrift.profile import VehicleProfile
 
 
 def test_demo_warns_before_visible_instability(tmp_path):
@@ -22,6 +24,9 @@ def test_demo_warns_before_visible_instability(tmp_path):
     lines = (tmp_path / "warnings.jsonl").read_text().splitlines()
     assert any(json.loads(line)["t_s"] == summary["warning_t_s"] for line in lines)
     assert "lead time" in res.output
+    # the profile knows its (simulated PX4) autopilot, and the demo's own flight log reads as one
+    prof = VehicleProfile.load(tmp_path / "profile.json")
+    assert prof.autopilot == read_log(tmp_path / "flight" / "flight.tlog").autopilot == "px4"
 
 
 def test_demo_rejects_unknown_attack(tmp_path):

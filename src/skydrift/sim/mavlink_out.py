@@ -43,6 +43,8 @@ log = logging.getLogger(__name__)
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1
+AUTOPILOT = mavlink2.MAV_AUTOPILOT_PX4
+"""The autopilot the simulated vehicle's HEARTBEAT names (its estimator and streams are PX4's)."""
 # PX4 offboard, armed: base mode custom|stabilize|guided|auto|armed; PX4 main mode 6 = OFFBOARD
 _BASE_MODE = 157
 _CUSTOM_MODE = 6 << 16
@@ -242,7 +244,7 @@ def iter_messages(frames: MavlinkFrames) -> Iterator[tuple[int, type, tuple]]:
         m.status_index.tolist(), m.test_ratios.tolist(), m.status_flags.tolist(), m.reset_count.tolist())}
     telem_hz = int(m.telemetry_rate_hz)
     nan_cov = [float("nan")] * 21
-    heartbeat = (mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, _BASE_MODE, _CUSTOM_MODE, mavlink2.MAV_STATE_ACTIVE, 3)
+    heartbeat = (mavlink2.MAV_TYPE_QUADROTOR, AUTOPILOT, _BASE_MODE, _CUSTOM_MODE, mavlink2.MAV_STATE_ACTIVE, 3)
     ext_state = (mavlink2.MAV_VTOL_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_IN_AIR)
     repr_offset = [0.0] * 4
     unused = (900,) * 12
