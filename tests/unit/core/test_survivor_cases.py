@@ -24,6 +24,12 @@ from skydrift.timing import IntervalModel
 K = 10
 
 
+@pytest.fixture(scope="module")
+def two_flight_profile():
+    """A default-rule profile of two short model flights with an IMU stream (window K)."""
+    return calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=K)
+
+
 def test_default_intervals_propagate_the_rotation_over_the_attitude_stamps():
     f = model_flight(30, seed=1, noise_scale=0.0, att_offset_s=0.006)
     model = QuadrotorModel(replace(ModelParams(), rate_model="setpoint"))
@@ -143,12 +149,12 @@ def test_the_kernels_model_specific_force_is_the_numpy_one_at_any_attitude_and_v
     assert isinstance(g, SampleArrays)
 
 
-def test_a_batch_scored_in_short_stretches_gives_the_one_pass_numbers(monkeypatch):
+def test_a_batch_scored_in_short_stretches_gives_the_one_pass_numbers(monkeypatch, two_flight_profile):
     """``run`` scores a flight in stretches of ``BATCH_CHUNK`` samples, each with the sample before it;
     with stretches of 37 samples the numbers are those of one pass (every stretch is scored)."""
     import skydrift.detector as det_mod
 
-    prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=K)
+    prof = two_flight_profile
     f = with_imu(model_flight(200, seed=9, noise_scale=0.003), seed=9)
     one = StabilityDriftDetector(prof).run(f)
     monkeypatch.setattr(det_mod, "BATCH_CHUNK", 37)
@@ -209,8 +215,8 @@ def test_a_rotation_below_the_series_switch_gives_half_the_rotation_vector():
 
 # -- found in the --seed 4 sample (docs/mutation.md) ---------------------------------------------
 
-def test_the_default_rules_result_names_its_alarm_level():
-    prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=K)
+def test_the_default_rules_result_names_its_alarm_level(two_flight_profile):
+    prof = two_flight_profile
     res = StabilityDriftDetector(prof).run(with_imu(model_flight(100, seed=4, noise_scale=0.003), seed=4))
     assert res.rule == "default" and res.statistic_limit == prof.evidence.alarm.h
 
@@ -222,11 +228,11 @@ def test_exact_sum_never_reads_scratch_it_did_not_write():
         assert kernel.exact_sum(x, np.full(x.size + 1, fill)) == math.fsum(x)
 
 
-def test_an_interval_counts_at_most_its_cap_in_the_cusum():
+def test_an_interval_counts_at_most_its_cap_in_the_cusum(two_flight_profile):
     """The CUSUM adds (z - kappa) dt with dt capped at ``DT_CAP_INTERVALS`` nominal intervals: the
     detector's statistic is ``sequential.cusum_batch`` of its own excess over capped intervals."""
 
-    prof = calibrate([with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=K)
+    prof = two_flight_profile
     f = with_imu(model_flight(200, seed=8, noise_scale=0.003), seed=8)
     acc = f.accel_frd_m_s2.copy()
     acc[60:, 1] += 2.0  # an excess for the CUSUM to sum
@@ -457,10 +463,10 @@ def test_a_zero_collective_gives_nan_torque_fractions_without_a_numpy_warning():
     assert np.isnan(out[0]).all() and np.isfinite(out[1]).all()
 
 
-def test_the_limits_hold_time_is_read_back_from_a_profile(tmp_path):
+def test_the_limits_hold_time_is_read_back_from_a_profile(tmp_path, two_flight_profile):
     from skydrift.profile import VehicleProfile
 
-    prof = calibrate([with_imu(model_flight(600, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=25)
+    prof = two_flight_profile
     held = replace(prof, evidence=replace(prof.evidence, limit_hold_s=0.35))
     assert VehicleProfile.load(held.save(tmp_path / "p.json")).evidence.limit_hold_s == 0.35
 
@@ -521,10 +527,10 @@ def test_a_group_with_two_full_windows_calibrates_and_one_does_not():
                 fit_group_statistics(*args)
 
 
-def test_an_evidence_model_without_an_interval_model_reads_back_without_one():
+def test_an_evidence_model_without_an_interval_model_reads_back_without_one(two_flight_profile):
     from skydrift.evidence import EvidenceModel
 
-    prof = calibrate([with_imu(model_flight(600, seed=s, noise_scale=0.003), seed=s) for s in range(2)], window_samples=25)
+    prof = two_flight_profile
     ev = replace(prof.evidence, interval_model=None)
     assert EvidenceModel.from_dict(ev.to_dict()).interval_model is None
     assert EvidenceModel.from_dict(prof.evidence.to_dict()).interval_model == prof.evidence.interval_model
