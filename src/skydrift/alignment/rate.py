@@ -66,16 +66,10 @@ def not_scored_reason(profile: Any, *, stream: str, rate_hz: float | None = None
     vehicle_type : MAV_TYPE number or frame name; None: not judged.
     autopilot : MAV_AUTOPILOT number or ``"px4"`` / ``"ardupilot"``; None or unknown: not judged.
     """
-    if autopilot is not None:
-        try:
-            profile.check_stream(autopilot=autopilot)
-        except ProfileMismatchError as exc:
-            return f"not scored: {exc}"
-    if vehicle_type is not None:
-        try:
-            profile.check_stream(vehicle_type=vehicle_type)
-        except ProfileMismatchError as exc:
-            return f"not scored: {exc}"
+    try:  # the autopilot, then the vehicle type (``check_stream`` judges only what it is given)
+        profile.check_stream(vehicle_type=vehicle_type, autopilot=autopilot)
+    except ProfileMismatchError as exc:
+        return f"not scored: {exc}"
     if rate_hz is not None and rate_hz == rate_hz:
         try:
             profile.check_stream(sample_rate_hz=rate_hz)
