@@ -11,7 +11,11 @@
    false-alarm rate.  Both are fitted on *cross-validated* paths: each calibration
    flight is scored with statistics learned on the other flights, so they reflect how
    a flight the calibration has not seen behaves, not how well the calibration fits
-   its own flights.
+   its own flights.  A single calibration flight is cut into ``SINGLE_FLIGHT_BLOCKS``
+   contiguous stretches, each scored by what the others teach (blocked K-fold: time
+   order kept, so a stretch's neighbours do not leak into it sample by sample).  That
+   sees the flight's own changes of regime and noise, not how flights differ (offsets
+   that hold for a whole flight), so the calibration still says to use several.
 
 ``Calibrator(...).fit(flights)`` sets the learned attributes (ending in ``_``);
 ``calibrate(flights, ...)`` is the one-call form returning the profile.
@@ -51,6 +55,11 @@ PERSISTENCE_BOUNDS_S = (0.5, 10.0)
 """``min_duration_s=None``: the learned persistence is kept within these bounds (s)."""
 MIN_ALARM_EXCESS_S = 1.0
 """h is at least this many seconds of the largest excess (z_cap - kappa): no warning on less."""
+SINGLE_FLIGHT_BLOCKS = 5
+"""One calibration flight: its alarm level is cross-validated between this many contiguous
+stretches of it (blocked K-fold, the usual 5), each scored by what the others teach."""
+MIN_BLOCK_WINDOWS = 4
+"""A stretch must hold this many SD windows; a shorter single flight is not cross-validated."""
 SCALE_BY = ("group", "component")
 """Residual normalization: one nominal RMS per group (position, velocity, attitude, rate) or per component."""
 
@@ -309,8 +318,7 @@ class Calibrator:
         # centre of gravity, motor spread)
         fractions = []
         for f, (gr, _, _) in zip(flights, first):
-            fr = motor_torque_fraction(f.motors, profile.model)[gr.valid]
-            fractions.append(fr[np.isfinite(fr).all(axis=1)])
+            fractions.append(_finite_rows(motor_torque_fraction(f.motors, profile.model)[gr.valid]))
         motor_offset = None
         if "motor_balance" in self.groups:
             motor_offset = _mean_offset(fractions)
@@ -318,6 +326,19 @@ class Calibrator:
                 notes.append("motor balance: no motor outputs in the nominal flights; not scored")
         preps = self._prepare(profile, flights, kin_scale, sf_fit, interval_model, motor_offset)
         stats, absent = self._group_stats(preps, k, notes, interval_model)
+        # the cross-validation units: the flights, or the stretches of a single flight
+        units = flights
+        if len(flights) == 1 and SINGLE_FLIGHT_BLOCKS > 1 and len(flights[0]) >= SINGLE_FLIGHT_BLOCKS * MIN_BLOCK_WINDOWS * k:
+            units = _stretches(flights[0], SINGLE_FLIGHT_BLOCKS)
+            preps = self._prepare(profile, units, kin_scale, sf_fit, interval_model, motor_offset)
+            intervals = [u.dt_s[u.transition_mask().nonzero()[0] + 1] if np.isfinite(u.t_boot_s).any() else None
+                         for u in units]
+            fractions = [_finite_rows(motor_torque_fraction(u.motors, profile.model)[gr.valid]) for u, (gr, _, _) in
+                         zip(units, preps)]
+            notes.append(f"one calibration flight: the alarm level is cross-validated between {len(units)} stretches "
+                         "of it, which does not show how flights differ; calibrate on several")
+        elif len(flights) == 1:
+            notes.append("one calibration flight: the alarm level could not be cross-validated and may be too low")
         if not stats:
             raise NotCalibratedError("no residual group has data in the nominal flights: the default rule cannot be calibrated")
         if absent:
@@ -328,7 +349,7 @@ class Calibrator:
         placeholder = sequential.AlarmLevel(1.0, self.false_alarms_per_hour, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0)
         cap = sequential.DT_CAP_INTERVALS * dt_nom
         peaks, excess_peaks, hours, raw_max = [], [], 0.0, 0.0
-        for i, f in enumerate(flights):
+        for i, f in enumerate(units):
             fold_im, fold_off, fold = interval_model, motor_offset, preps
             if len(preps) > 1 and (interval_model is not None or motor_offset is not None):
                 # the held-out flight's intervals and motor outputs must not be in what it is scored against
@@ -340,7 +361,7 @@ class Calibrator:
                         fold_im = interval_model
                 if motor_offset is not None:
                     fold_off = _mean_offset([fr for j, fr in enumerate(fractions) if j != i]) or motor_offset
-                fold = [_refolded(p, ff, profile.model, fold_im, fold_off) for p, ff in zip(preps, flights)]
+                fold = [_refolded(p, ff, profile.model, fold_im, fold_off) for p, ff in zip(preps, units)]
             gr, phi, sg = fold[i]
             others = [p for j, p in enumerate(fold) if j != i]
             sub = self._group_stats(others, k, interval_model=fold_im)[0] if len(preps) > 1 else stats
@@ -355,8 +376,6 @@ class Calibrator:
             dt_c = np.minimum(np.where(gr.valid, f.dt_s, np.nan), cap)
             peaks.append(sequential.excursion_peaks(sequential.cusum_batch(tr.excess, dt_c, kappa, sg)))
             hours += f.duration_s / 3600.0
-        if len(preps) < 2:
-            notes.append("one calibration flight: the alarm level could not be cross-validated and may be too low")
         # the combined scheme's false-alarm rate is shared between the CUSUM and the limit on the excess
         share = sequential.LIMIT_SHARE
         alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, (1.0 - share) * self.false_alarms_per_hour,
@@ -373,6 +392,17 @@ class Calibrator:
         if not hasattr(self, "profile_"):
             raise NotCalibratedError("Calibrator.profile read before fit()")
         return self.profile_
+
+
+def _stretches(flight: SampleArrays, n: int) -> list[SampleArrays]:
+    """``flight`` cut into ``n`` contiguous stretches of about equal length (time order kept)."""
+    edges = np.linspace(0, len(flight), n + 1).round().astype(int)
+    return [flight.slice(a, b) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def _finite_rows(rows: np.ndarray) -> np.ndarray:
+    """The rows of (M, 3) ``rows`` without a NaN."""
+    return rows[np.isfinite(rows).all(axis=1)]
 
 
 def _mean_offset(fractions: list[np.ndarray]) -> tuple[float, float, float] | None:

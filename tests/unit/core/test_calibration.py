@@ -18,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from skydrift import regime
+from skydrift import calibration, regime
 from skydrift.calibration import (MIN_ALARM_EXCESS_S, PERSISTENCE_BOUNDS_S, PERSISTENCE_FACTOR, Calibrator, calibrate,
                                   longest_stretch_above)
 from skydrift.consistency import DEFAULT_GROUPS, fit_specific_force, motor_torque_fraction
@@ -275,8 +275,21 @@ def test_groups_without_streams_are_absent_and_noted(paper_flights):
     assert ev.interval_model is None and "timing" not in ev.group_names
 
 
-def test_one_calibration_flight_cannot_cross_validate_the_alarm_level(imu_flights):
-    cal = Calibrator(window_samples=K).fit(imu_flights[0])
+def test_one_calibration_flight_is_cross_validated_between_its_stretches(imu_flights, monkeypatch):
+    blocked = Calibrator(window_samples=K).fit(imu_flights[0])
+    assert any("cross-validated between 5 stretches" in n for n in blocked.notes_)
+    monkeypatch.setattr(calibration, "SINGLE_FLIGHT_BLOCKS", 1)  # one stretch: the flight scored by what it teaches
+    in_sample = Calibrator(window_samples=K).fit(imu_flights[0])
+    assert "one calibration flight: the alarm level could not be cross-validated and may be too low" in in_sample.notes_
+    # a stretch scored by what the other stretches teach looks less nominal than the flight scored by itself
+    assert blocked.evidence_.z_limit > in_sample.evidence_.z_limit
+    assert blocked.evidence_.alarm.h >= in_sample.evidence_.alarm.h >= MIN_ALARM_EXCESS_S * (Z_CAP - blocked.evidence_.kappa)
+
+
+def test_a_single_flight_too_short_to_cut_is_not_cross_validated():
+    # 150 samples cannot hold 5 stretches of 4 windows of K samples
+    flight = with_imu(model_flight(150, seed=10, noise_scale=0.003, dt_jitter_s=0.002, rate_model="motors"), seed=0)
+    cal = Calibrator(window_samples=K).fit(flight)
     assert "one calibration flight: the alarm level could not be cross-validated and may be too low" in cal.notes_
     assert cal.evidence_.alarm.h >= MIN_ALARM_EXCESS_S * (Z_CAP - cal.evidence_.kappa)
 
