@@ -39,6 +39,7 @@ from ..alignment.logs import read_log
 from ..errors import SkydriftError, TelemetryError
 from ..samples import SampleArrays
 from .protocol import RunSpec
+from .sidecar import ValidationError, sidecar_error, validate_sidecar
 from .runner import EvaluationResult, FlightData, RunScore, ScoringContext, calibrate_context, default_workers, parallel_map, score_flight
 
 log = logging.getLogger(__name__)
@@ -82,22 +83,37 @@ class LogRun:
         return "jitter" if self.attack == "timing_jitter" else ""
 
 
-def find_runs(folder: str | Path) -> list[LogRun]:
-    """Every ``<name>.json`` sidecar in ``folder`` with a readable log next to it (sorted by name)."""
+def find_runs(folder: str | Path, skipped: list[str] | None = None) -> list[LogRun]:
+    """Every ``<name>.json`` sidecar in ``folder`` with a readable log next to it (sorted by name).
+
+    A sidecar that cannot be read, is not a run's, has fields of the wrong type (``sidecar``)
+    or has no log beside it is skipped with a logged warning, also appended to ``skipped``.
+    """
     d = Path(folder)
     if not d.exists():
         raise FileNotFoundError(f"--logs folder not found: {d}")
     if not d.is_dir():
         raise NotADirectoryError(f"--logs is not a folder: {d}")
     runs = []
+
+    def skip(why: str) -> None:
+        log.warning("%s", why)
+        if skipped is not None:
+            skipped.append(why)
+
     for js in sorted(d.glob("*.json")):
         try:
             meta = json.loads(js.read_text())
         except (OSError, ValueError) as exc:
-            log.warning("skipping %s: unreadable sidecar (%s)", js.name, exc)
+            skip(f"skipped {js.name}: unreadable sidecar ({exc})")
             continue
         if not isinstance(meta, dict) or "scenario" not in meta or "attack" not in meta:
-            log.warning("skipping %s: not a run sidecar (no scenario/attack)", js.name)
+            skip(f"skipped {js.name}: not a run sidecar (no scenario/attack)")
+            continue
+        try:
+            meta = validate_sidecar(meta)
+        except ValidationError as exc:
+            skip(f"skipped {js.name}: invalid sidecar, {sidecar_error(exc)}")
             continue
         name = js.name[: -len(".json")]
         log_path = None
@@ -107,7 +123,7 @@ def find_runs(folder: str | Path) -> list[LogRun]:
                 log_path = p
                 break
         if log_path is None:
-            log.warning("skipping %s: no log (.tlog / .ulg[.xz]) next to the sidecar", name)
+            skip(f"skipped {name}: no log (.tlog / .ulg[.xz]) next to the sidecar")
             continue
         gt = d / f"{name}.gt.csv.gz"
         runs.append(LogRun(name=name, sidecar=meta, log_path=log_path, gt_path=gt if gt.exists() else None))
@@ -116,11 +132,20 @@ def find_runs(folder: str | Path) -> list[LogRun]:
     return runs
 
 
+GT_COLUMNS = ("unix_s", "err3d", "gt_roll", "gt_pitch", "est_x", "est_y", "est_z", "sp_x", "sp_y", "sp_z")
+"""The ground-truth extract's columns that scoring reads (``<run>.gt.csv.gz``, see the data set's README)."""
+
+
 def _read_gt(path: Path) -> dict[str, np.ndarray]:
+    """The ground-truth extract's columns (``TelemetryError`` when it is empty or lacks one)."""
     with gzip.open(path, "rt") as fh:
         header = fh.readline().strip().split(",")
         data = np.genfromtxt(fh, delimiter=",", dtype=float)
     data = np.atleast_2d(data)
+    missing = [c for c in GT_COLUMNS if c not in header]
+    if missing or data.shape[0] < 2 or data.shape[1] != len(header):
+        why = f"no column {', '.join(missing)}" if missing else f"{data.shape[0]} rows of {data.shape[1]} columns"
+        raise TelemetryError(f"{path.name}: not a ground-truth extract ({why})")
     return {h: data[:, i] for i, h in enumerate(header)}
 
 
@@ -170,7 +195,12 @@ def read_run(run: LogRun) -> FlightData:
     if run.attack is not None and not math.isfinite(onset):
         rel = ((run.sidecar.get("times") or {}).get("t_on") or {}).get("tlog_rel_s")
         onset = float(rel) if rel is not None else float("nan")
-    gt = _read_gt(run.gt_path) if run.gt_path is not None else None
+    gt, truth_note = None, None
+    if run.gt_path is not None:
+        try:
+            gt = _read_gt(run.gt_path)
+        except (OSError, ValueError, EOFError, TelemetryError) as exc:  # gzip.BadGzipFile is an OSError
+            truth_note = f"ground truth unreadable ({exc}): scored without it, no lead times"
     if gt is not None and math.isfinite(t0):
         tt = gt["unix_s"] - t0
         err = gt["err3d"]
@@ -201,7 +231,8 @@ def read_run(run: LogRun) -> FlightData:
         estimator_test_ratios=np.asarray(ld.estimator_test_ratios, dtype=float).reshape(len(ld.estimator_t_s), -1),
         onset_s=onset,
         instability_s=_instability_times(run, gt, t0, onset),
-        meta={"scenario": run.scenario, "board": run.board, "log": run.log_path.name, **_magnitude_meta(run)},
+        meta={"scenario": run.scenario, "board": run.board, "log": run.log_path.name, **_magnitude_meta(run),
+              **({"truth_note": truth_note} if truth_note else {})},
     )
 
 
@@ -244,8 +275,12 @@ def _read_all(runs: list[LogRun], workers: int, progress: bool, what: str, notes
     ok = []
     for r, f in zip(runs, flights):
         if isinstance(f, str):
+            log.warning("skipped %s: %s", r.name, f)
             notes.append(f"skipped {r.name}: {f}")
         else:
+            if f.meta.get("truth_note"):
+                log.warning("%s: %s", r.name, f.meta["truth_note"])
+                notes.append(f"{r.name}: {f.meta['truth_note']}")
             ok.append((r, f))
     return ok
 
@@ -272,12 +307,12 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
     """
 
     t_start = time.perf_counter()
-    runs = find_runs(folder)
-    workers = default_workers() if workers is None else int(workers)
     notes: list[str] = []
+    runs = find_runs(folder, notes)
+    workers = default_workers() if workers is None else int(workers)
     ok = _read_all(runs, workers, progress, "read logs", notes, executor)
     if calibrate_from is not None:
-        cal_runs = [r for r in find_runs(calibrate_from) if r.attack is None]
+        cal_runs = [r for r in find_runs(calibrate_from, notes) if r.attack is None]
         if not cal_runs:
             raise TelemetryError(f"{calibrate_from}: no nominal run (attack none) to calibrate on")
         pool_pairs = _read_all(cal_runs, workers, progress, "read calibration logs", notes, executor)

@@ -125,3 +125,52 @@ def test_cli_dask_without_the_extra_is_a_clear_error(tmp_path, monkeypatch):
     r = CliRunner().invoke(app, ["evaluate", "--quick", "--dask", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o")])
     assert r.exit_code == 2
     assert "skydrift[dask]" in r.output
+
+
+SIDECAR = {"scenario": "hover", "attack": "imu_bias_drift", "px4": {"board": "px4_sitl_default"},
+           "times": {"t_on": {"unix_s": 1.0e9, "tlog_rel_s": 10.0}},
+           "attack_params": {"param": "CAL_ACC0_XOFF", "rate_per_s": 0.15},
+           "ground_truth_summary": {"thresholds": {"2.0": {"since_t_on": {"first_rel_t_on_s": 3.0}}}}}
+
+
+@pytest.mark.parametrize("path, value, field", [
+    (("attack",), ["imu_bias_drift"], "attack"),
+    (("px4",), "px4_sitl_default", "px4"),
+    (("times",), [1, 2], "times"),
+    (("times", "t_on", "unix_s"), [1.0], "times.t_on.unix_s"),
+    (("attack_params",), [1], "attack_params"),
+    (("attack_params", "rate_per_s"), "fast", "attack_params.rate_per_s"),
+    (("ground_truth_summary", "thresholds", "2.0"), "x", "ground_truth_summary.thresholds.2.0"),
+])
+def test_a_sidecar_field_of_the_wrong_type_skips_that_run_and_names_the_field(tmp_path, path, value, field):
+    import copy
+
+    bad = copy.deepcopy(SIDECAR)
+    node = bad
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    for name, meta in (("good", SIDECAR), ("bad", bad)):
+        (tmp_path / f"{name}.json").write_text(json.dumps(meta))
+        (tmp_path / f"{name}.tlog").write_bytes(b"")  # find_runs only looks for the log
+    skipped: list[str] = []
+    runs = find_runs(tmp_path, skipped)
+    assert [r.name for r in runs] == ["good"]
+    assert runs[0].sidecar["attack_params"]["rate_per_s"] == 0.15 and runs[0].attack == "imu_bias"
+    assert len(skipped) == 1 and skipped[0].startswith("skipped bad.json: invalid sidecar, field " + field)
+
+
+def test_unreadable_ground_truth_scores_the_run_without_it(tmp_path):
+    import gzip
+    import shutil
+
+    shutil.copy(Path(__file__).resolve().parents[2] / "data" / "hover_nominal_01_first26s.tlog.xz",
+                tmp_path / "run.tlog.xz")
+    (tmp_path / "run.json").write_text(json.dumps({**SIDECAR, "attack": "none"}))
+    (tmp_path / "run.gt.csv.gz").write_bytes(gzip.compress(b""))  # an empty extract
+    f = read_run(find_runs(tmp_path)[0])
+    assert len(f.telemetry) > 100  # the telemetry is scored ...
+    assert f.truth_t_s.size == 0 and np.isnan(f.observed_error_m).all()  # ... without truth, and says so
+    assert "ground truth unreadable" in f.meta["truth_note"] and "not a ground-truth extract" in f.meta["truth_note"]
+    (tmp_path / "run.gt.csv.gz").write_bytes(b"not gzip at all")
+    assert "ground truth unreadable" in read_run(find_runs(tmp_path)[0]).meta["truth_note"]
