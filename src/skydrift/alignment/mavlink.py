@@ -23,8 +23,9 @@ duplicates (same type, same vehicle time), out-of-order messages (vehicle time
 going back a little), non-finite values, data from other systems, CRC
 failures (pymavlink ``BAD_DATA``).  A gap in the state stream (more than
 ``gap_factor`` nominal intervals) or a clock reset (vehicle time going back by
-more than ``reset_s``: a reboot) starts a new segment; segments are never
-bridged.  The streaming path does no per-message numpy work, so replaying a log
+more than ``reset_s``: a reboot, once the stream's next packet goes on from the new
+clock; a lone packet on another clock is dropped and counted as a clock outlier)
+starts a new segment; segments are never bridged.  The streaming path does no per-message numpy work, so replaying a log
 costs little more than parsing it.
 """
 
@@ -93,7 +94,14 @@ class AlignmentStats:
     gaps : int
         State intervals longer than ``gap_factor`` nominal intervals (a new segment each).
     clock_resets : int
-        Vehicle clock going back by more than ``reset_s`` (reboot; a new segment each).
+        Vehicle clock going back by more than ``reset_s`` (reboot; a new segment each).  A
+        state stream's first packet on the new clock is held back until its next packet
+        confirms the reboot (goes on from it); that first packet is not scored.
+    clock_outliers : int
+        State packets whose vehicle time went back by more than ``reset_s`` while the stream's
+        next packet went on on the old clock: a lone packet on another clock (damage, or
+        injected: a spoofed ``time_boot_ms`` = 0 would otherwise restart the windows each time).
+        Dropped; no new segment.
     stale_state : int
         Position messages without an attitude close enough in vehicle time (no sample).
     stale_control : int
@@ -114,6 +122,7 @@ class AlignmentStats:
     invalid: int = 0
     gaps: int = 0
     clock_resets: int = 0
+    clock_outliers: int = 0
     stale_state: int = 0
     stale_control: int = 0
     other_source: int = 0
@@ -129,7 +138,7 @@ class AlignmentStats:
     def dropped(self) -> int:
         """Messages or cycles dropped for any reason."""
         return (self.duplicates + self.out_of_order + self.non_finite + self.invalid
-                + self.stale_state + self.stale_control + self.bad_data)
+                + self.stale_state + self.stale_control + self.bad_data + self.clock_outliers)
 
 
 def _finite(*values: float) -> bool:
@@ -288,7 +297,12 @@ class MavlinkAligner:
         return [self._row_to_sample(r) for r in self.rows[n_before:]]
 
     def flush(self) -> list[Sample]:
-        """Emit the cycle still waiting for its control messages (end of a log or stream)."""
+        """Emit the cycle still waiting for its control messages (end of a log or stream).
+
+        A packet on another clock that nothing confirmed by now is counted as a clock outlier.
+        """
+        self.stats.clock_outliers += len(self._clock_jump)
+        self._clock_jump.clear()
         if self._pending is None:
             return []
         n_before = len(self.rows)
@@ -366,6 +380,9 @@ class MavlinkAligner:
             self.stats.clock_resets += 1
             log.warning("vehicle clock reset (reboot?): starting a new segment")
         self._last_tb: dict[str, float] = {}
+        # per state stream: the vehicle time of a packet that went back by more than reset_s,
+        # held until the stream's next packet confirms the reboot or continues the old clock
+        self._clock_jump: dict[str, float] = {}
         self._att: tuple | None = None  # (tb, qw, qx, qy, qz, p, q, r)
         self._have_quat_tb = -math.inf
         # latest message of each control stream: (tb, thrust, rx, ry, rz) / (tb, m1..m4)
@@ -391,10 +408,17 @@ class MavlinkAligner:
             if tb < last:
                 if last - tb > self.reset_s:
                     if state:
+                        first = self._clock_jump.get(mtype)
+                        if first is None or not first < tb < first + self.reset_s:
+                            # one packet on another clock: a reboot only if the next one agrees
+                            self._clock_jump[mtype] = tb
+                            return False
                         self._reset_vehicle_clock()
                 else:
                     self.stats.out_of_order += 1
                     return False
+            elif state and self._clock_jump.pop(mtype, None) is not None:
+                self.stats.clock_outliers += 1  # the stream went on on its clock: that packet was not a reboot
         self._last_tb[mtype] = tb
         return True
 

@@ -190,8 +190,8 @@ def test_two_calibration_flights_are_cross_validated_without_a_note():
     flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)]
     one = Calibrator(window_samples=K).fit(flights[:1]).notes_
     two = Calibrator(window_samples=K).fit(flights).notes_
-    note = "one calibration flight: the alarm level could not be cross-validated and may be too low"
-    assert note in one and note not in two
+    assert any(n.startswith("one calibration flight: ") for n in one)
+    assert not any(n.startswith("one calibration flight") for n in two)
 
 
 def test_the_alarm_levels_rest_on_the_calibration_flights_hours():

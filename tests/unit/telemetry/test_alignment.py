@@ -220,3 +220,35 @@ def test_damaged_streams_never_crash_and_stay_valid(clean_pairs, drops, swaps, d
     if samples:
         SampleArrays.from_samples(samples).validate()  # increasing vehicle time within each segment
     assert al.stats.samples == len(samples)
+
+
+def test_a_lone_packet_on_another_clock_is_an_outlier_not_a_reboot():
+    # one LOCAL_POSITION_NED a second with time_boot_ms = 0 (damaged, or injected with a valid CRC)
+    pairs = mavgen.messages(mavgen.px4_stream(400))
+    spoofed, n_pos = [], 0
+    for t, m in pairs:
+        spoofed.append((t, m))
+        n_pos += m.get_type() == "LOCAL_POSITION_NED"
+        if m.get_type() == "LOCAL_POSITION_NED" and n_pos % 50 == 0:
+            fake = mavlink.MAVLink_local_position_ned_message(0, m.x, m.y, m.z, m.vx, m.vy, m.vz)
+            fake._header = m._header
+            spoofed.append((t + 1e-4, fake))
+    n_fake = len(spoofed) - len(pairs)
+    assert n_fake >= 5
+    al = MavlinkAligner()
+    arr = SampleArrays.from_samples(feed(al, spoofed) + al.flush()).validate()
+    # the last one is still unconfirmed when the stream ends: flush counts it
+    assert al.stats.clock_resets == 0 and al.stats.clock_outliers == n_fake
+    assert len(np.unique(arr.segment)) == 1 and len(arr) == 400  # nothing of the vehicle's stream is lost
+
+
+def test_a_reboot_is_confirmed_by_the_packets_after_it():
+    first = mavgen.messages(mavgen.px4_stream(200, boot_ms0=60_000))
+    second = mavgen.messages(mavgen.px4_stream(200, boot_ms0=2_000, seed=1))
+    shift = first[-1][0] - second[0][0] + 1.0
+    al = MavlinkAligner()
+    arr = SampleArrays.from_samples(feed(al, first + [(t + shift, m) for t, m in second])).validate()
+    assert al.stats.clock_resets == 1 and al.stats.clock_outliers == 0
+    # the new clock's first position packet waits for the next one to confirm it, and is not scored
+    after = arr.t_boot_s[arr.segment == arr.segment[-1]]
+    assert after[0] == pytest.approx(2.008 + 0.020, abs=1e-6)
