@@ -34,13 +34,33 @@ TypeSelector = Callable[[Iterable[str]], Iterable[str]]
 """Given the message types present in a file, the ones to decode."""
 
 
+START_PROBE_PACKETS = 64
+"""The log's start time is checked against the median arrival time of this many first packets."""
+START_AGREEMENT_S = 86400.0
+"""A first packet's arrival time further than this (s) from that median is a damaged stamp."""
+
+
 def first_timestamp_s(path: Path) -> float:
-    """Arrival time of the first packet (s, UNIX)."""
+    """Arrival time the log starts at (s, UNIX): the first packet's.
+
+    Unless that stamp is damaged (zeroed, or a wild value: more than a day from the median of
+    the first ``START_PROBE_PACKETS`` packets' stamps); then the first packet's that agrees
+    with them, so that one bad stamp cannot shift every later time (``read_tlog`` replaces
+    the stamps that disagree with the start).
+    """
     with open(path, "rb") as f:
-        head = f.read(8)
+        head = f.read(START_PROBE_PACKETS * 288)  # a MAVLink 2 packet is at most 280 bytes, plus the 8-byte stamp
     if len(head) < 8:
         raise TelemetryError(f"{path}: too short to be a tlog ({len(head)} bytes)")
-    return struct.unpack(">Q", head)[0] * 1e-6
+    stamps, o = [], 0
+    while len(stamps) < START_PROBE_PACKETS and o + 11 <= len(head) and head[o + 8] in (0xFE, 0xFD):
+        stamps.append(struct.unpack_from(">Q", head, o)[0] * 1e-6)
+        o += _packet_len(head, o)
+    first = struct.unpack_from(">Q", head, 0)[0] * 1e-6
+    if len(stamps) < 3:
+        return first
+    median = float(np.median(stamps))
+    return next((t for t in stamps if abs(t - median) <= START_AGREEMENT_S), first)
 
 
 @contextmanager

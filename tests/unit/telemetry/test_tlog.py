@@ -194,3 +194,69 @@ def test_tlog_flight_modes_are_read_from_the_vehicles_heartbeats_and_reach_the_r
     tl = build_timeline(ld, result)
     assert [s.label for s in tl.modes][:2] == ["LOITER", "OFFBOARD"]
     assert tl.modes[0].t_end_s == pytest.approx(times[1])
+
+
+def _records(raw: bytes) -> list[int]:
+    """Offsets of a tlog's records (8-byte stamp + MAVLink packet), assuming no damage."""
+    out, o = [], 0
+    while o + 11 <= len(raw) and raw[o + 8] in (0xFE, 0xFD):
+        out.append(o)
+        n = raw[o + 9] + (8 if raw[o + 8] == 0xFE else 12) + (13 if raw[o + 8] == 0xFD and raw[o + 10] & 1 else 0)
+        o += 8 + n
+    return out
+
+
+@pytest.fixture(scope="module")
+def excerpt() -> bytes:
+    return lzma.decompress((DATA / "hover_nominal_01_first26s.tlog.xz").read_bytes())
+
+
+def test_a_damaged_first_stamp_does_not_shift_the_rest(excerpt, tmp_path):
+    clean = read_log(DATA / "hover_nominal_01_first26s.tlog.xz")
+    p = tmp_path / "first_zero.tlog"
+    p.write_bytes(bytes(8) + excerpt[8:])  # the first packet's arrival time zeroed
+    damaged = read_log(p)
+    # the start is the next stamp that agrees with the others: every time within one packet interval
+    assert damaged.t0_unix_s == pytest.approx(clean.t0_unix_s, abs=0.05)
+    np.testing.assert_allclose(damaged.samples.t_s, clean.samples.t_s, atol=0.05)
+    assert len(damaged.samples) == len(clean.samples)
+
+
+def test_stamps_that_do_not_advance_leave_the_vehicle_clock(excerpt, tmp_path):
+    raw = bytearray(excerpt)
+    offsets = _records(excerpt)
+    assert len(offsets) > 1000
+    for o in offsets:
+        struct.pack_into(">Q", raw, o, 1_700_000_000_000_000)  # every packet stamped alike
+    p = tmp_path / "constant.tlog"
+    p.write_bytes(bytes(raw))
+    d = read_log(p)
+    assert any("do not advance" in n for n in d.notes)
+    s = d.samples
+    np.testing.assert_allclose(np.diff(s.t_s), np.diff(s.t_boot_s), atol=1e-9)  # the vehicle clock's intervals
+    assert s.t_s[-1] - s.t_s[0] > 5.0
+
+
+def test_injected_packets_on_another_clock_lose_nothing_and_are_noted(excerpt, tmp_path):
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    clean = read_log(DATA / "hover_nominal_01_first26s.tlog.xz")
+    mav = None
+    out, n_pos, n_fake = bytearray(), 0, 0
+    offsets = _records(excerpt) + [len(excerpt)]
+    for a, b in zip(offsets[:-1], offsets[1:]):
+        out += excerpt[a:b]
+        if excerpt[a + 8] == 0xFD and int.from_bytes(excerpt[a + 15:a + 18], "little") == 32:  # LOCAL_POSITION_NED
+            n_pos += 1
+            if mav is None:
+                mav = mavlink.MAVLink(None, srcSystem=excerpt[a + 13], srcComponent=excerpt[a + 14])
+            if n_pos % 50 == 0:  # once a second, a CRC-valid position with time_boot_ms = 0
+                out += excerpt[a:a + 8] + mav.local_position_ned_encode(0, 0.0, 0.0, -10.0, 0.0, 0.0, 0.0).pack(mav)
+                n_fake += 1
+    assert n_fake >= 10
+    p = tmp_path / "injected.tlog"
+    p.write_bytes(bytes(out))
+    d = read_log(p)
+    assert d.stats["clock_resets"] == 0 and d.stats["clock_outliers"] == n_fake
+    assert any("another vehicle clock" in n for n in d.notes)
+    assert len(d.samples) == len(clean.samples) and len(np.unique(d.samples.segment)) == len(np.unique(clean.samples.segment))
