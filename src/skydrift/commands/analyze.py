@@ -100,10 +100,12 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
             result = StabilityDriftDetector(profile, rule=rule).run(data.samples)
         except ProfileMismatchError as exc:
             reason = f"not scored: {exc}"
+        else:
+            reason = _no_full_window_reason(data.samples, int(profile.window_samples), result.sd)
     out.mkdir(parents=True, exist_ok=True)
     if reason is not None:
         summary = _base_summary(log_path, profile_path, data)
-        summary.update(n_warnings=0, scored=False, not_scored_reason=reason,
+        summary.update(n_warnings=0, scored=False, not_scored_reason=reason, notes=data.notes, reader_stats=data.stats,
                        not_scored=[{"from": float(data.all_samples.t_s[0]), "to": float(data.all_samples.t_s[-1]), "reason": reason}])
         (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2, default=str) + "\n")
         raise NotScoredError(reason)
@@ -143,6 +145,20 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     summary["_result"] = result
     summary["_data"] = data
     return summary
+
+
+def _no_full_window_reason(samples, window: int, sd: np.ndarray) -> str | None:
+    """Why nothing was scored when no stretch of the flight filled one SD window (else None).
+
+    A flight broken into stretches shorter than the window (gaps, clock resets, dropped
+    packets) has no stability drift anywhere: that is "not scored", never "no warning".
+    """
+    if len(sd) == 0 or np.isfinite(sd).any():
+        return None
+    _, counts = np.unique(samples.segment, return_counts=True)
+    return (f"not scored: no stretch of the {len(samples)} airborne samples filled the {window}-sample SD window "
+            f"({len(counts)} stretch(es), the longest {int(counts.max()) if len(counts) else 0} samples; "
+            "see the reader's counts for what broke them)")
 
 
 class NotScoredError(SkydriftError, ValueError):

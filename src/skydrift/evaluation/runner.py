@@ -25,6 +25,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from ..calibration import calibrate
@@ -545,7 +546,8 @@ def parallel_map(
     """
     results: list[Any] = [None] * len(items)
     cols = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*cols, disable=not progress, transient=False) as prog:
+    # progress goes to stderr: stdout stays the command's own output (``--json`` is JSON only)
+    with Progress(*cols, console=Console(stderr=True), disable=not progress, transient=False) as prog:
         task = prog.add_task(description, total=len(items))
         if executor is not None:
             futs0: dict[Future, int] = {executor.submit(fn, x): i for i, x in enumerate(items)}

@@ -146,3 +146,31 @@ def test_px4_sitl_nominal_flights_give_no_warning(shared_data, tmp_path):
         assert res.exit_code == 0, (log.name, res.output)
         summary = json.loads((out / "summary.json").read_text())
         assert summary["n_warnings"] == 0 and summary["samples_scored"] > 2000
+
+
+def test_a_flight_in_stretches_shorter_than_the_window_is_not_scored_not_quiet(profile_path, tmp_path):
+    # every 40th position cycle onwards 10 are lost: no stretch of the flight fills one SD window
+    window = VehicleProfile.load(profile_path).window_samples
+    assert window > 40
+    items, n_pos = [], 0
+    for item in mavgen.px4_stream(N, noise=1.0, seed=5):
+        if item[2] == "LOCAL_POSITION_NED":
+            n_pos += 1
+            if n_pos % 50 >= 40:
+                continue
+        items.append(item)
+    log = mavgen.write_tlog(tmp_path / "stretches.tlog", iter(items))
+    res = runner.invoke(app, ["analyze", str(log), "--profile", str(profile_path), "--out", str(tmp_path / "o"), "--no-progress"])
+    assert res.exit_code == 2 and "filled the" in res.output
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["scored"] is False and "SD window" in summary["not_scored_reason"]
+    assert summary["reader_stats"]["gaps"] > 10
+
+
+def test_a_sweep_with_json_writes_only_json_to_stdout(flights, profile_path, tmp_path):
+    # the progress bar of a several-log sweep goes to stderr, never into the JSON on stdout
+    res = runner.invoke(app, ["analyze", str(flights["nominal3"]), str(flights["drift"]), "--profile", str(profile_path),
+                              "--out", str(tmp_path / "o"), "--json", "--progress"])
+    assert res.exit_code in (0, 1), res.output
+    doc = json.loads(res.stdout)
+    assert doc["n_scored"] == 2
