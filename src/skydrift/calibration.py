@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 MIN_NOMINAL_S = 60.0
 """Less nominal flight than this (s) gives a calibration warning: the baseline is thin."""
 MIN_NOMINAL_FLIGHTS = 2
+MIN_STATE_RATE_HZ = 5.0
+"""A state stream slower than this (Hz) gives a calibration warning (ArduPilot logs at 10 Hz work)."""
 FALSE_ALARMS_PER_HOUR = 0.01
 """Default false-alarm rate the CUSUM's alarm level is set for: one per 100 flight hours."""
 PERSISTENCE_FACTOR = 1.5
@@ -167,6 +169,11 @@ class Calibrator:
         base = ModelParams.preset(self.vehicle)
         fit = fit_model_params(flights, base=base, rate_model=self.rate_model, fit_drag=self.fit_drag)
         notes += fit.notes
+        if rate < MIN_STATE_RATE_HZ:
+            notes.append(f"state rate {rate:.3g} Hz is below {MIN_STATE_RATE_HZ:g} Hz: a one-step model of the control "
+                         "cycle predicts little across such intervals; stream the state faster (or log it)")
+        if k < 3:
+            notes.append(f"SD window of {k} sample(s): the stability drift is hardly an average; use a longer --window-s")
 
         def profile_with(norm: str, scale, mu: float, sigma: float) -> VehicleProfile:
             return VehicleProfile(

@@ -398,3 +398,12 @@ def test_a_held_out_flight_is_scored_against_the_other_flights_intervals():
                model_flight(300, seed=2, noise_scale=0.003, dt_jitter_s=0.004)]
     ev = Calibrator(window_samples=K).fit(flights).evidence_
     assert ev.alarm.max_nominal_peak >= 0.5 * (ev.z_cap - ev.kappa) * flights[2].duration_s
+
+
+def test_a_slow_state_stream_and_a_tiny_window_are_noted():
+    slow = with_imu(model_flight(300, dt_s=1.0, seed=3, noise_scale=0.003), seed=3)  # 1 Hz
+    cal = Calibrator(window_s=2.0).fit(slow)
+    assert any(n.startswith("state rate 1 Hz is below 5 Hz") for n in cal.notes_)
+    assert any(n.startswith("SD window of 2 sample(s)") for n in cal.notes_)
+    fast = Calibrator(window_samples=K).fit(with_imu(model_flight(300, seed=3, noise_scale=0.003), seed=3))
+    assert not any("state rate" in n or "SD window of" in n for n in fast.notes_)
