@@ -16,7 +16,9 @@ in ``stats["packets_undecodable"]``), and a truncated last packet is ignored (co
 from __future__ import annotations
 
 import logging
+import os
 import struct
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
@@ -86,10 +88,25 @@ def iter_tlog_messages(path: Path, types: Iterable[str] | TypeSelector | None = 
     of the file read now and then.
     """
     stats = {} if stats is None else stats
+    cut_copy = None
     try:
         conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
     except Exception as exc:  # pymavlink raises bare Exceptions on unreadable files
-        raise TelemetryError(f"{path}: pymavlink cannot open it as a tlog ({exc})") from exc
+        cut = _cut_short_record(path)
+        if cut is None:
+            raise TelemetryError(f"{path}: pymavlink cannot open it as a tlog ({exc})") from exc
+        # pymavlink's indexer reads back the first packet of each type and fails when that
+        # packet is the one cut short at the end of the file: index the file without it
+        fd, name = tempfile.mkstemp(suffix=".tlog", prefix="skydrift-")
+        cut_copy = Path(name)
+        with os.fdopen(fd, "wb") as f, open(path, "rb") as src:
+            f.write(src.read(cut))
+        try:
+            conn = mavutil.mavlink_connection(name, dialect="ardupilotmega")
+        except Exception as exc2:
+            cut_copy.unlink(missing_ok=True)
+            raise TelemetryError(f"{path}: pymavlink cannot open it as a tlog ({exc2})") from exc2
+        stats["truncated_tail_bytes"] = path.stat().st_size - cut
     if getattr(conn, "data_map", None) is None:
         raise TelemetryError(f"{path}: empty tlog")
     try:
@@ -122,11 +139,34 @@ def iter_tlog_messages(path: Path, types: Iterable[str] | TypeSelector | None = 
             msg._timestamp = unpack_ts(data, o)[0] * 1e-6
             yield msg
         stats["packets_undecodable"] = bad
-        if not stats["truncated_tail_bytes"]:
+        if cut_copy is not None:
+            stats["truncated_tail_bytes"] = path.stat().st_size - size
+        elif not stats["truncated_tail_bytes"]:
             stats["truncated_tail_bytes"] = _tail_bytes(conn)
     finally:
         stats["packets_indexed"] = int(getattr(conn, "_count", 0))
         conn.close()
+        if cut_copy is not None:
+            cut_copy.unlink(missing_ok=True)
+
+
+def _cut_short_record(path: Path) -> int | None:
+    """Offset of a last record that the file's end cuts short (None if there is none).
+
+    Walks the records as pymavlink's mmap indexer does (stamp + packet; a byte that cannot
+    start a packet is skipped), only to find where the file was cut.
+    """
+    data = path.read_bytes()
+    n, o = len(data), 0
+    while o + 14 < n:
+        if data[o + 8] not in (0xFE, 0xFD):
+            o += 1
+            continue
+        end = o + _packet_len(data, o)
+        if end > n:
+            return o
+        o = end
+    return None
 
 
 def _packet_len(data: Any, o: int) -> int:

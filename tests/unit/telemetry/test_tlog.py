@@ -260,3 +260,15 @@ def test_injected_packets_on_another_clock_lose_nothing_and_are_noted(excerpt, t
     assert d.stats["clock_resets"] == 0 and d.stats["clock_outliers"] == n_fake
     assert any("another vehicle clock" in n for n in d.notes)
     assert len(d.samples) == len(clean.samples) and len(np.unique(d.samples.segment)) == len(np.unique(clean.samples.segment))
+
+
+def test_a_log_cut_inside_the_first_packet_of_its_type_keeps_everything_before(excerpt, tmp_path):
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    clean = read_log(DATA / "hover_nominal_01_first26s.tlog.xz")
+    packet = mavlink.MAVLink(None, srcSystem=1).debug_vect_encode(b"cut", 0, 1.0, 2.0, 3.0).pack(mavlink.MAVLink(None))
+    p = tmp_path / "cut.tlog"
+    p.write_bytes(excerpt + excerpt[:8] + packet[:12])  # a type the log has not had yet, cut short by the end
+    d = read_log(p)
+    assert len(d.samples) == len(clean.samples)
+    assert d.stats["truncated_tail_bytes"] == 20 and any("truncated tail" in n for n in d.notes)
