@@ -14,6 +14,9 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import os
+import re
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -96,11 +99,11 @@ def _read(path: Path) -> DataflashRecords:
         if not name.lower().endswith(".bin"):
             raise TelemetryError(f"{path}: DataFlash logs must be named .bin")
         junk = io.StringIO()  # DFReader prints every skipped byte ("bad header"); count them instead
-        try:
-            with contextlib.redirect_stderr(junk):
-                conn = mavutil.mavlink_connection(name)
-        except Exception as exc:
-            raise TelemetryError(f"{path}: pymavlink cannot read it as DataFlash ({type(exc).__name__}: {exc})") from exc
+        conn, blanked, stop, copy = _open_indexed(path, Path(name), junk)
+        if blanked:
+            stats["unknown_type_records_blanked"] = blanked
+        if stop is not None:
+            stats["unread_bytes"] = int(conn.data_len) - stop
         t_first: int | None = None
         n = errors = 0
         wanted = list(TYPES)
@@ -145,6 +148,9 @@ def _read(path: Path) -> DataflashRecords:
         stats["records_read"] = n
         stats["bad_header_bytes_skipped"] = junk.getvalue().count("bad header")
         stats["decode_errors"] = errors
+        conn.close()
+        if copy is not None:
+            copy.unlink(missing_ok=True)
     streams = {}
     for typ, (t, rows) in cols.items():
         v = np.asarray(rows, dtype=float).reshape(len(t), len(FIELDS[typ]))
@@ -153,6 +159,12 @@ def _read(path: Path) -> DataflashRecords:
             d[f] = v[:, j]
         streams[typ] = d
     notes = []
+    if stats.get("unknown_type_records_blanked"):
+        notes.append(f"{stats['unknown_type_records_blanked']} records of an unknown type (damage) stepped over: "
+                     "DFReader stops indexing at such a record")
+    if stats.get("unread_bytes"):
+        notes.append(f"reading stopped {stats['unread_bytes']} bytes before the end of the log (more damaged records "
+                     f"than the {MAX_UNKNOWN_RECORDS} stepped over): the rest of the log is not read")
     if errors:
         notes.append(f"{errors} damaged records skipped")
     if stats["bad_header_bytes_skipped"]:
@@ -165,3 +177,61 @@ def _read(path: Path) -> DataflashRecords:
         vehicle_type = 1
     return DataflashRecords(streams=streams, t_first_us=t_first, vehicle_type=vehicle_type, firmware=firmware,
                             stats=stats, notes=notes)
+
+
+MAX_UNKNOWN_RECORDS = 50
+"""At most this many records of an unknown type are stepped over (each costs one more index pass)."""
+_UNKNOWN_TYPE = re.compile(r"unknown msg type 0x[0-9a-f]+ \(\d+\) at (\d+)")
+
+
+def _open_indexed(path: Path, plain: Path, junk: io.StringIO):
+    """pymavlink's DataFlash reader on ``plain``, stepping over records of an unknown type.
+
+    DFReader's indexer stops at the first record whose type has no FMT (a damaged type byte)
+    and says so only on stderr, so the rest of the log would be lost without a word.  Its
+    messages (printed from C by the compiled indexer, hence the fd-level capture) name the
+    record's offset; that record's first sync byte is cleared in a copy of the log, which
+    makes DFReader skip it byte by byte and read on.  Returns (connection, records stepped
+    over, offset where reading still stops or None, the copy to delete or None).
+    """
+    data: bytearray | None = None
+    copy: Path | None = None
+    name = str(plain)
+    for blanked in range(MAX_UNKNOWN_RECORDS + 1):
+        captured = io.StringIO()
+        try:
+            with contextlib.redirect_stderr(captured), _c_stderr_into(captured):
+                conn = mavutil.mavlink_connection(name)
+        except Exception as exc:
+            if copy is not None:
+                copy.unlink(missing_ok=True)
+            raise TelemetryError(f"{path}: pymavlink cannot read it as DataFlash ({type(exc).__name__}: {exc})") from exc
+        text = captured.getvalue()
+        junk.write(text)
+        found = _UNKNOWN_TYPE.findall(text)
+        if not found:
+            return conn, blanked, None, copy
+        stop = int(found[-1])
+        if blanked == MAX_UNKNOWN_RECORDS:
+            return conn, blanked, stop, copy
+        conn.close()
+        if data is None:
+            data = bytearray(plain.read_bytes())
+            fd, tmp = tempfile.mkstemp(suffix=".bin", prefix="skydrift-")
+            os.close(fd)
+            copy, name = Path(tmp), tmp
+        data[stop] = 0
+        copy.write_bytes(data)
+    raise AssertionError("unreachable")
+
+
+@contextlib.contextmanager
+def _c_stderr_into(sink: io.StringIO):
+    """Capture what C code writes to the process's stderr (fd 2) into ``sink`` (wurlitzer)."""
+    try:
+        from wurlitzer import pipes
+    except ImportError:  # not on this platform: C-level messages reach the terminal uncounted
+        yield
+        return
+    with pipes(stdout=None, stderr=sink):
+        yield

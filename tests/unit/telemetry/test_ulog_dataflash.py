@@ -171,3 +171,23 @@ def test_dataflash_flight_modes_from_the_mode_message(shared_data):
     if not p.exists():
         pytest.skip("prop-damage logs not in the shared data")
     assert [m for _, m in read_log(p).flight_modes] == ["POSHOLD"]
+
+
+def test_a_record_of_unknown_type_does_not_end_the_dataflash_log(shared_data, tmp_path):
+    # DFReader stops indexing at a record whose type has no FMT (one damaged type byte);
+    # the reader steps over it and the rest of the log is read
+    p = shared_data / "real" / "ardupilot_cuav_quad_prop_damage" / "good_prop_hover_1.BIN"
+    if not p.exists():
+        pytest.skip("prop-damage logs not in the shared data")
+    raw = bytearray(p.read_bytes())
+    full = read_log(p)
+    defined = {raw[o + 3] for o in range(len(raw) - 4) if raw[o:o + 3] == b"\xa3\x95\x80"}
+    unknown = next(t for t in range(1, 256) if t not in defined)
+    o = raw.index(b"\xa3\x95", len(raw) // 3)
+    raw[o + 2] = unknown
+    damaged = tmp_path / "unknown_type.bin"
+    damaged.write_bytes(bytes(raw))
+    d = read_log(damaged)
+    assert d.stats["unknown_type_records_blanked"] == 1 and "unread_bytes" not in d.stats
+    assert any("unknown type" in n for n in d.notes)
+    assert len(d.all_samples) >= len(full.all_samples) - 2  # 294 of 947 before: the rest was lost
