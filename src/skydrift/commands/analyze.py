@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 
 from . import EXIT_OK, EXIT_UNUSABLE, EXIT_WARNED  # noqa: F401 - re-exported
 from .choices import Rule  # noqa: E402
-from .output import print_json  # noqa: E402
+from .output import output_dir_problem, print_json  # noqa: E402
 
 
 def read_with_progress(path: Path, console: Console, show: bool) -> Any:
@@ -273,6 +273,9 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(EXIT_UNUSABLE)
         if jobs < 1:
             console.print(f"[red]error:[/red] --jobs must be at least 1, got {jobs}")
+            raise typer.Exit(EXIT_UNUSABLE)
+        if (problem := output_dir_problem(out)) is not None:
+            console.print("[red]error:[/red]", escape(problem), soft_wrap=True)
             raise typer.Exit(EXIT_UNUSABLE)
         if len(log_files) > 1:
             _sweep(console, log_files, profile, out, jobs=jobs, dask=dask, figure=figure, html=html,

@@ -26,7 +26,7 @@ from ..errors import SkydriftError, TelemetryError
 from ..profile import RULES
 from .analyze import read_with_progress
 from .choices import ModelPreset, Norm, Rule
-from .output import print_json
+from .output import output_file_problem, print_json
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +95,13 @@ def register(app: typer.Typer) -> None:
         if rule not in RULES:
             console.print(f"[red]error:[/red] --rule must be one of {', '.join(RULES)}, got {escape(rule)}")
             raise typer.Exit(2)
+        if (problem := output_file_problem(output)) is not None:
+            console.print("[red]error:[/red]", escape(problem), soft_wrap=True)
+            raise typer.Exit(2)
+        # the calibration's notes are printed below, once; its log lines would say them twice
+        cal_log = logging.getLogger("skydrift.calibration")
+        level = cal_log.level
+        cal_log.setLevel(logging.ERROR)
         try:
             profile, datas = calibrate_logs(list(logs), output, vehicle=str(vehicle), alpha=alpha, window_s=window_s,
                                             norm=str(norm), console=console, progress=progress, rule=str(rule),
@@ -102,6 +109,8 @@ def register(app: typer.Typer) -> None:
         except (SkydriftError, ValueError, OSError) as exc:
             console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(2)
+        finally:
+            cal_log.setLevel(level)
         if as_json:
             print_json(summary_dict(profile, datas, output))
         else:

@@ -24,7 +24,7 @@ from ..evaluation.report import write_report
 from ..evaluation.adaptive import run_study as run_adaptive_study
 from ..evaluation.runner import dask_executor, run_protocol
 from .choices import Rule
-from .output import print_json
+from .output import output_dir_problem, print_json
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +54,9 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(2)
         if calibrate_from is not None and logs is None:
             console.print("[red]error:[/red] --calibrate-from needs --logs")
+            raise typer.Exit(2)
+        if (problem := output_dir_problem(out)) is not None:
+            console.print("[red]error:[/red]", escape(problem), soft_wrap=True)
             raise typer.Exit(2)
         rule = str(rule)
         try:

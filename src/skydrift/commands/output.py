@@ -30,3 +30,13 @@ def print_json(obj: Any) -> None:
     """Write ``obj`` as one line of strict JSON to stdout (the only thing a ``--json`` run prints there)."""
     sys.stdout.write(json.dumps(_strict(obj), default=str, allow_nan=False) + "\n")
     sys.stdout.flush()
+
+
+def output_dir_problem(out: Path) -> str | None:
+    """Why ``out`` cannot be an output directory (it is an existing file), else None: checked before any work."""
+    return f"--out {out}: exists and is not a directory" if out.exists() and not out.is_dir() else None
+
+
+def output_file_problem(out: Path) -> str | None:
+    """Why ``out`` cannot be an output file (it is a directory), else None: checked before any work."""
+    return f"--out {out}: is a directory; give the file to write, e.g. {out / 'profile.json'}" if out.is_dir() else None

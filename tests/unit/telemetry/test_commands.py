@@ -174,3 +174,23 @@ def test_a_sweep_with_json_writes_only_json_to_stdout(flights, profile_path, tmp
     assert res.exit_code in (0, 1), res.output
     doc = json.loads(res.stdout)
     assert doc["n_scored"] == 2
+
+
+def test_an_unusable_output_path_is_refused_before_any_work(flights, profile_path, tmp_path):
+    a_file = tmp_path / "afile"
+    a_file.write_text("")
+    res = runner.invoke(app, ["analyze", str(flights["nominal3"]), "--profile", str(profile_path), "--out", str(a_file)])
+    assert res.exit_code == 2 and "exists and is not a directory" in res.output
+    res = runner.invoke(app, ["calibrate", str(flights["nominal1"]), "-o", str(tmp_path), "--no-progress"])
+    assert res.exit_code == 2 and "is a directory" in res.output
+
+
+def test_calibrate_says_each_note_once(flights, tmp_path):
+    # through the installed entry point: its logging set-up is what printed the notes a second time
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-m", "skydrift", "calibrate", str(flights["nominal1"]), "-o",
+                          str(tmp_path / "one.json"), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert (res.stdout + res.stderr).count("only 1 nominal flight(s)") == 1
