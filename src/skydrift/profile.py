@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from . import __version__
 from .alignment.logdata import AUTOPILOTS, autopilot_name
@@ -315,6 +315,17 @@ class EvidenceSchema(_Strict):
     limit_alarm: Optional[AlarmSchema] = None
     limit_hold_s: Optional[_finite(0.0, 60.0)] = None
 
+    @model_validator(mode="after")
+    def _groups_once(self) -> "EvidenceSchema":
+        names = [g.name for g in self.groups]
+        if len(set(names)) != len(names):
+            raise ValueError(f"evidence groups must be named once each, got {names}")
+        return self
+
+
+WINDOW_TOLERANCE = 1e-3
+"""Relative disagreement allowed between ``window_s`` and ``window_samples / sample_rate_hz``."""
+
 
 class ProfileSchema(BaseModel):
     """Types, ranges and sizes of a profile file (see the module docstring).
@@ -347,6 +358,18 @@ class ProfileSchema(BaseModel):
     rule: Literal[RULES] = "paper"  # type: ignore[valid-type]
     evidence: Optional[EvidenceSchema] = None
     autopilot: Optional[Literal[AUTOPILOTS]] = None  # type: ignore[valid-type]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "ProfileSchema":
+        # the window is stored twice (samples, seconds); calibration writes window_s = window_samples / rate
+        implied = self.window_samples / self.sample_rate_hz
+        if not math.isclose(self.window_s, implied, rel_tol=WINDOW_TOLERANCE):
+            raise ValueError(f"window_s {self.window_s:g} s disagrees with window_samples {self.window_samples} at "
+                             f"{self.sample_rate_hz:g} Hz ({implied:g} s)")
+        if self.format_version >= 2 and "rule" not in self.model_fields_set:
+            raise ValueError("a format-2 profile names its rule ('default' or 'paper'); only format-1 profiles "
+                             "are read as paper-rule profiles")
+        return self
 
 
 def _describe(exc: ValidationError) -> str:

@@ -114,3 +114,23 @@ def test_a_profile_refuses_another_autopilots_stream_and_judges_only_what_it_kno
     (tmp_path / "bad.json").write_text(json.dumps(d))
     with pytest.raises(ValueError, match="autopilot"):
         VehicleProfile.load(tmp_path / "bad.json")
+
+
+def _load_edited(tmp_path, edit):
+    d = json.loads(json.dumps(PROFILE.to_dict()))
+    edit(d)
+    p = tmp_path / "p.json"
+    p.write_text(json.dumps(d))
+    return VehicleProfile.load(p)
+
+
+def test_contradicting_or_duplicated_fields_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="window_s .* disagrees with window_samples 1"):
+        _load_edited(tmp_path, lambda d: d.update(window_samples=1))
+    with pytest.raises(ValueError, match="named once each"):
+        _load_edited(tmp_path, lambda d: d["evidence"]["groups"].append(d["evidence"]["groups"][0]))
+    with pytest.raises(ValueError, match="names its rule"):
+        _load_edited(tmp_path, lambda d: d.pop("rule"))
+    # a format-1 profile (release 0.1) had no rule and still reads as a paper-rule profile
+    old = _load_edited(tmp_path, lambda d: (d.pop("rule"), d.pop("evidence"), d.update(format_version=1)))
+    assert old.rule == "paper"
