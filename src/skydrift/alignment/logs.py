@@ -151,6 +151,9 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
         notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
     if len(arrays["t_s"]) and not np.isfinite(arrays["imu_t_boot_s"]).any():
         notes.append("no SCALED_IMU / HIGHRES_IMU: IMU fields unknown")
+    if not autopilot_ids:
+        notes.append("no HEARTBEAT from an autopilot: the vehicle type and autopilot are unknown, so a profile "
+                     "cannot check that this log is of its vehicle")
     named = {autopilot_name(a) for a in autopilot_ids}
     autopilot = "px4" if "px4" in named else ("ardupilot" if "ardupilot" in named else "unknown")
     data = build_logdata(

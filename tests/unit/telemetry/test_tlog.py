@@ -272,3 +272,10 @@ def test_a_log_cut_inside_the_first_packet_of_its_type_keeps_everything_before(e
     d = read_log(p)
     assert len(d.samples) == len(clean.samples)
     assert d.stats["truncated_tail_bytes"] == 20 and any("truncated tail" in n for n in d.notes)
+
+
+def test_a_tlog_without_heartbeats_says_its_vehicle_is_unknown(tmp_path):
+    stream = [item for item in mavgen.px4_stream(600, noise=1.0) if item[2] != "HEARTBEAT"]
+    d = read_log(mavgen.write_tlog(tmp_path / "no_heartbeat.tlog", iter(stream)))
+    assert d.autopilot == "unknown" and any("no HEARTBEAT" in n for n in d.notes)
+    assert not any("no HEARTBEAT" in n for n in read_log(mavgen.write_tlog(tmp_path / "with.tlog", mavgen.px4_stream(600))).notes)
