@@ -106,6 +106,13 @@ for _name in COMMAND_MODULES:
     _mod.register(app)
 
 
+PIPE_COLUMNS = "140"
+"""Table width when the output is not a terminal (rich's default there is 80 columns, which truncates
+the wider tables to ``stabil…`` and wraps sentences); ``COLUMNS`` set by the user wins."""
+
+
 def main() -> None:
     """Console-script entry point."""
+    if not (sys.stdout.isatty() or sys.stderr.isatty()):
+        os.environ.setdefault("COLUMNS", PIPE_COLUMNS)
     app()
