@@ -229,7 +229,7 @@ def _open_indexed(path: Path, plain: Path, junk: io.StringIO):
 def _c_stderr_into(sink: io.StringIO):
     """Capture what C code writes to the process's stderr (fd 2) into ``sink`` (wurlitzer)."""
     try:
-        from wurlitzer import pipes
+        from wurlitzer import pipes  # here: not installed on Windows (POSIX file descriptors only)
     except ImportError:  # not on this platform: C-level messages reach the terminal uncounted
         yield
         return

@@ -149,7 +149,7 @@ def test_thin_baselines_are_noted_and_logged(paper_flights, caplog):
     assert any(n.startswith("only 6 s of nominal flight (< 60 s)") for n in cal.notes_)
     assert "only 1 nominal flight(s): calibrate on several to avoid false warnings" in cal.notes_
     assert [r.getMessage() for r in caplog.records] == [f"calibration: {n}" for n in cal.notes_]
-    long = [model_flight(130, dt_s=0.25, seed=s, noise_scale=0.003) for s in range(2)]  # 2 x 32.25 s
+    long = [model_flight(161, dt_s=0.2, seed=s, noise_scale=0.003) for s in range(2)]  # 2 x 32 s at 5 Hz
     assert Calibrator(window_samples=K, rule="paper").fit(long).notes_ == []
 
 
