@@ -28,6 +28,9 @@ def _decode(chunks) -> list[bytes]:
     out = []
     for c in chunks:
         out += [bytes(m.get_msgbuf()) for m in p.parse(c)]
+    # the end of the stream: what the parser still holds back (a candidate frame of an unknown id
+    # near the end waits for the bytes that could decide it) is decided now
+    out += [bytes(m.get_msgbuf()) for m in p.parse(b"", final=True)]
     return out
 
 
