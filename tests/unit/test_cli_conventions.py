@@ -104,6 +104,8 @@ def test_old_option_names_still_work_and_are_hidden(tmp_path):
     assert r.exit_code == 2 and "--stream-speed must be >= 0" in r.output  # the old name reaches the same check
     mon = _help("monitor")
     assert "--run-time" in mon and "--duration" not in mon
+    for cmd in ("ingest", "worker"):  # the fleet commands take the monitor's name too (--duration stays theirs)
+        assert "--run-time" in _help(cmd) and "--duration" in _help(cmd)
     r = runner.invoke(app, ["calibrate", str(tmp_path / "missing.tlog"), "--output", str(tmp_path / "p.json")])
     assert r.exit_code == 2 and "No such option" not in r.output  # --output is still accepted
 

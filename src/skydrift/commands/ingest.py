@@ -31,7 +31,7 @@ def ingest_command(
     rcvbuf: int = typer.Option(_DEFAULT_RCVBUF, "--rcvbuf", help="UDP socket receive buffer to ask for (bytes)."),
     baud: int = typer.Option(57600, "--baud", help="Serial baud rate (bit/s) for a device without ',BAUD'."),
     signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file: only validly signed frames are forwarded."),
-    duration_s: float = typer.Option(0.0, "--duration", help="Stop after this long (s); 0 = until Ctrl-C / SIGTERM."),
+    duration_s: float = typer.Option(0.0, "--run-time", "--duration", help="Stop after running this long (s); 0 = until Ctrl-C / SIGTERM (--duration: the same, as monitor names it --run-time)."),
     exit_on_idle_s: float = typer.Option(0.0, "--exit-on-idle", help="Stop after this long without any frame, once frames came (s); 0 = keep waiting."),
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the ingest statistics to this JSON file."),
 ) -> None:

@@ -24,7 +24,7 @@ def worker_command(
     link_timeout_s: float = typer.Option(2.0, "--link-timeout", help="No frame from a vehicle for this long is reported as link loss (s)."),
     airborne_only: bool = typer.Option(True, "--airborne-only/--all-samples", help="Score only airborne samples, as `skydrift monitor` and `analyze` do (default)."),
     status_period_s: float = typer.Option(1.0, "--status-period", help="Publish each vehicle's status this often (s)."),
-    duration_s: float = typer.Option(0.0, "--duration", help="Stop after this long (s); 0 = until Ctrl-C / SIGTERM."),
+    duration_s: float = typer.Option(0.0, "--run-time", "--duration", help="Stop after running this long (s); 0 = until Ctrl-C / SIGTERM (--duration: the same, as monitor names it --run-time)."),
     journal: Optional[Path] = typer.Option(None, "--journal", help="Append each warning the broker acknowledged to this JSON-lines file."),
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the worker statistics (samples per vehicle, latency, leases) to this JSON file."),
 ) -> None:
