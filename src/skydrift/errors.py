@@ -16,6 +16,14 @@ class TelemetryError(SkydriftError, ValueError):
     """Telemetry or a log that cannot be used (missing streams, unreadable file, bad values)."""
 
 
+class NoAirborneError(TelemetryError):
+    """A log read and aligned, but with no airborne stretch to score; ``data`` is what was read (``LogData``)."""
+
+    def __init__(self, message: str, data: object) -> None:
+        super().__init__(message)
+        self.data = data
+
+
 class SampleError(SkydriftError, ValueError):
     """Aligned samples with wrong shapes, non-finite values or non-increasing time."""
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import TelemetryError
+from ..errors import NoAirborneError, TelemetryError
 from ..samples import SampleArrays
 from .airborne import GROUND, REASONS, SCORED, airborne_codes, airborne_mask
 from .rate import state_rate_hz
@@ -194,17 +194,17 @@ def build_logdata(
     air = all_s.select(mask)
     stats["samples_aligned"] = n
     stats["samples_airborne"] = len(air)
-    if len(air) < 2:
-        raise TelemetryError(
-            f"{source}: no airborne flight found ({n} aligned samples, airborne rule: {rule})")
     est_t = np.asarray(estimator_t_s, dtype=float).reshape(-1)
     est_r = np.asarray(estimator_test_ratios, dtype=float).reshape(len(est_t), -1) if len(est_t) else np.zeros((0, 6))
-    return LogData(
+    data = LogData(
         samples=air, all_samples=all_s, airborne=mask, airborne_rule=rule,
         estimator_t_s=est_t, estimator_test_ratios=est_r, stats=stats, t0_unix_s=float(t0_unix_s),
         source=str(source), kind=kind, autopilot=autopilot, notes=notes, vehicle_type=vehicle_type,
         state_stream=state_stream, state_rate_hz=state_rate_hz(clock), not_scored=not_scored_stretches(all_s.t_s, codes),
     )
+    if len(air) < 2:  # what was read still goes with the error: `skydrift info` shows it
+        raise NoAirborneError(f"{source}: no airborne flight found ({n} aligned samples, airborne rule: {rule})", data)
+    return data
 
 
 def not_scored_stretches(t_s: NDArray[np.float64], codes: NDArray[np.int8]) -> list[dict[str, Any]]:

@@ -4,7 +4,8 @@ Vehicle type and autopilot, the state stream and its rate (measured over every
 state interval, as ``analyze`` and ``monitor`` judge it), the other streams
 with their rates, the airborne stretches, the stretches not scored and why,
 and — with ``--profile`` — whether that profile can score the log, and why not.
-Exit status: 0 (the log can be read and, with ``--profile``, scored), 2 otherwise.
+Exit status: 0 (the log can be read and, with ``--profile``, scored), 2 otherwise; a log with
+nothing airborne is still described, with exit status 2.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..alignment.logs import read_log
-from ..errors import SkydriftError
+from ..errors import NoAirborneError, SkydriftError
 from ..profile import VehicleProfile, frame_of
 from .analyze import EXIT_UNUSABLE, _clean, scorable_reason
 
@@ -32,8 +33,16 @@ def _rate(t_boot_s: np.ndarray) -> float:
 
 
 def log_info(path: Path, profile_path: Path | None = None) -> dict[str, Any]:
-    """The facts ``skydrift info`` prints, as a JSON-ready dict (raises ``SkydriftError``)."""
-    data = read_log(path)
+    """The facts ``skydrift info`` prints, as a JSON-ready dict (raises ``SkydriftError``).
+
+    A log with nothing airborne is still described (streams, rates, the stretches not scored);
+    ``airborne_error`` then says why nothing can be scored.
+    """
+    airborne_error = None
+    try:
+        data = read_log(path)
+    except NoAirborneError as exc:
+        data, airborne_error = exc.data, str(exc)
     a = data.all_samples
     streams = {data.state_stream: data.state_rate_hz}
     for name, col in (("attitude", a.att_t_boot_s), ("imu", a.imu_t_boot_s)):
@@ -65,8 +74,11 @@ def log_info(path: Path, profile_path: Path | None = None) -> dict[str, Any]:
         "scored_segments": stretches,
         "not_scored": data.not_scored,
         "notes": data.notes,
+        "airborne_error": airborne_error,
     }
-    if profile_path is not None:
+    if profile_path is not None and airborne_error is not None:
+        info.update(profile=str(profile_path), profile_can_score=False, profile_reason=airborne_error)
+    elif profile_path is not None:
         prof = VehicleProfile.load(profile_path)
         reason = scorable_reason(prof, data)
         info["profile"] = str(profile_path)
@@ -109,8 +121,10 @@ def register(app: typer.Typer) -> None:
                 t.add_row("not scored", f"t {ns['from']:.1f}-{ns['to']:.1f} s: {ns['reason']}")
             for n in info["notes"]:
                 t.add_row("note", n)
+            if info["airborne_error"]:
+                t.add_row("airborne", f"[bold red]nothing airborne: {escape(info['airborne_error'])}[/]")
             if profile is not None:
                 t.add_row("profile", "can score this log" if info["profile_can_score"] else f"[bold red]{info['profile_reason']}[/]")
             Console().print(t)
-        if profile is not None and not info["profile_can_score"]:
+        if info["airborne_error"] or (profile is not None and not info["profile_can_score"]):
             raise typer.Exit(EXIT_UNUSABLE)

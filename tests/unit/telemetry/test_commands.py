@@ -194,3 +194,14 @@ def test_calibrate_says_each_note_once(flights, tmp_path):
                           str(tmp_path / "one.json"), "--no-progress"], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert (res.stdout + res.stderr).count("only 1 nominal flight(s)") == 1
+
+
+def test_info_describes_a_log_with_nothing_airborne_and_says_so(tmp_path):
+    # the vehicle never leaves the ground: 200 cycles of the synthetic stream's ground phase only
+    items = [item for item in mavgen.px4_stream(N, noise=1.0, seed=6)][:600]
+    log = mavgen.write_tlog(tmp_path / "ground.tlog", iter(items))
+    res = runner.invoke(app, ["info", str(log), "--json"])
+    assert res.exit_code == 2
+    info = json.loads(res.stdout)
+    assert info["samples"] > 10 and info["samples_airborne"] == 0 and "LOCAL_POSITION_NED" in info["streams_hz"]
+    assert "no airborne flight found" in info["airborne_error"]
