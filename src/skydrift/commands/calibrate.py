@@ -167,7 +167,10 @@ def _print(profile: Any, datas: list[Any], output: Path) -> None:
     if ev is not None:
         p.add_row("default rule groups", ", ".join(ev.group_names) + (f" (absent: {', '.join(ev.absent)})" if ev.absent else ""))
         p.add_row("CUSUM alarm level h", f"{ev.alarm.h:.3g} sigma*s, {ev.alarm.expected_per_hour:.2g} false warnings/h expected "
-                  f"(asked {ev.alarm.target_per_hour:g}/h, {ev.alarm.nominal_hours * 60:.1f} nominal min)")
+                  f"(its share {ev.alarm.target_per_hour:g}/h of the rate asked, {ev.alarm.nominal_hours * 60:.1f} nominal min)")
+        if ev.limit_alarm is not None:
+            p.add_row("limit on the excess", f"{ev.z_limit:.3g} sigma (held {ev.limit_hold_s:g} s; its share "
+                      f"{ev.limit_alarm.target_per_hour:g}/h of the rate asked)")
     p.add_row("paper rule persistence", f"{profile.min_duration_s:.2f} s (re-arm {profile.rearm_s:.1f} s)")
     if "sd_max" in cal:
         p.add_row("max nominal SD", f"{cal['sd_max']:.4g}")
