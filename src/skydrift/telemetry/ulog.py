@@ -10,7 +10,9 @@ are passed on.  A file pyulog cannot read raises ``TelemetryError``.
 
 from __future__ import annotations
 
+import contextlib
 import io
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +22,8 @@ from pyulog import ULog
 
 from ..errors import TelemetryError
 from .files import decompress_xz
+
+log = logging.getLogger(__name__)
 
 TOPICS = (
     "vehicle_local_position", "vehicle_attitude", "vehicle_angular_velocity", "vehicle_thrust_setpoint",
@@ -64,7 +68,12 @@ def read_ulog_records(path: str | Path) -> UlogRecords:
     if path.name.lower().endswith(".xz"):
         src = io.BytesIO(decompress_xz(path, stats))
     try:
-        ulog = ULog(src, message_name_filter_list=list(TOPICS))
+        said = io.StringIO()  # pyulog prints what it finds damaged to stdout, which is a --json run's output
+        with contextlib.redirect_stdout(said):
+            ulog = ULog(src, message_name_filter_list=list(TOPICS))
+        if said.getvalue().strip():
+            stats["reader_messages"] = [line for line in said.getvalue().splitlines() if line.strip()][:5]
+            log.warning("%s: pyulog: %s", path, "; ".join(stats["reader_messages"]))
         topics: dict[str, dict[str, np.ndarray]] = {}
         for d in ulog.data_list:
             if d.multi_id == 0 and d.name in TOPICS and len(d.data.get("timestamp", ())):

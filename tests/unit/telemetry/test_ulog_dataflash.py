@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import lzma
 from pathlib import Path
 
@@ -191,3 +192,20 @@ def test_a_record_of_unknown_type_does_not_end_the_dataflash_log(shared_data, tm
     assert d.stats["unknown_type_records_blanked"] == 1 and "unread_bytes" not in d.stats
     assert any("unknown type" in n for n in d.notes)
     assert len(d.all_samples) >= len(full.all_samples) - 2  # 294 of 947 before: the rest was lost
+
+
+def test_pyulogs_damage_messages_never_reach_stdout(sample_raw, tmp_path, capfd, caplog):
+    # pyulog prints "File corruption detected ..." to stdout, which is a --json run's only output
+    said = []
+    for k, frac in enumerate((0.02, 0.05, 0.1, 0.3, 0.6)):
+        p = tmp_path / f"cut{k}.ulg"
+        p.write_bytes(sample_raw[: int(len(sample_raw) * frac)])
+        with caplog.at_level(logging.WARNING, logger="skydrift.telemetry.ulog"):
+            try:
+                read_log(p)
+            except TelemetryError:
+                pass
+        said += [r.getMessage() for r in caplog.records if "pyulog:" in r.getMessage()]
+        caplog.clear()
+    assert capfd.readouterr().out == ""
+    assert any("corruption" in m.lower() for m in said)  # what it said is logged instead
