@@ -74,6 +74,6 @@ def not_scored_reason(profile: Any, *, stream: str, rate_hz: float | None = None
         try:
             profile.check_stream(sample_rate_hz=rate_hz)
         except ProfileMismatchError:
-            return (f"not scored: {stream} at {rate_hz:.1f} Hz, profile needs {profile.sample_rate_hz:g} Hz "
+            return (f"not scored: {stream} at {rate_hz:.1f} Hz, profile needs {profile.sample_rate_hz:.1f} Hz "
                     f"(state rate within ±{100 * profile.rate_tolerance:.0f}%)")
     return None

@@ -119,7 +119,7 @@ def test_a_slow_stream_is_not_scored_exit_2_not_a_quiet_zero(profile, drift_flig
     res = CliRunner().invoke(app, ["analyze", str(path), "-p", str(prof), "-o", str(out), "--no-progress", "--fail-on-warning"])
     assert res.exit_code == 2, res.output
     text = " ".join(res.output.split())
-    assert "not scored: LOCAL_POSITION_NED at 1.0 Hz, profile needs 50 Hz" in text
+    assert "not scored: LOCAL_POSITION_NED at 1.0 Hz, profile needs 50.0 Hz" in text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["scored"] is False and summary["not_scored"][0]["reason"].startswith("not scored: LOCAL_POSITION_NED at 1.0 Hz")
     info = CliRunner().invoke(app, ["info", str(path), "-p", str(prof), "--json"])
@@ -139,7 +139,7 @@ def test_a_slow_stream_is_a_loud_repeated_status_live(profile, drift_flight):
         mon.update(m, t)
         mon.check(t)
     said = [text for k, _, text in rec.events if k == "not_scored"]
-    assert said and said[0].startswith("not scored: LOCAL_POSITION_NED at 5.0 Hz, profile needs 50 Hz")
+    assert said and said[0].startswith("not scored: LOCAL_POSITION_NED at 5.0 Hz, profile needs 50.0 Hz")
     assert len(said) >= 3  # repeated while it lasts (the stream is 30 s long)
     assert mon.stats.samples == 0 and mon.stats.warnings == 0
     snap = mon.publish_status(msgs[-1][1])
