@@ -51,7 +51,10 @@ def build_attacks(
     owners = {k: [n for n in kinds if n != "none" and k in attack_class(n).__dataclass_fields__] for k in params}
     for k, who in owners.items():
         if not who:
-            raise ValueError(f"--param {k}: none of the attacks {', '.join(kinds)} has this parameter")
+            attacks = [n for n in kinds if n != "none"]
+            if not attacks:
+                raise ValueError(f"--param {k}: --param sets an attack's parameter; choose an attack with --attack")
+            raise ValueError(f"--param {k}: none of the attacks {', '.join(attacks)} has this parameter")
     out = []
     if "imu-bias" in kinds:
         if axis not in _AXES:

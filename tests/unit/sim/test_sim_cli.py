@@ -45,6 +45,13 @@ def test_bad_options_exit_2_with_a_message(args, tmp_path):
     assert not (tmp_path / "x" / "flight.tlog").exists()
 
 
+def test_a_parameter_without_an_attack_says_to_choose_one(tmp_path):
+    r = _run("--param", "foo=1", "--out", str(tmp_path / "x"))
+    assert r.exit_code == 2 and "choose an attack with --attack" in r.output
+    r = _run("--attack", "imu-bias", "--param", "foo=1", "--out", str(tmp_path / "x"))
+    assert r.exit_code == 2 and "none of the attacks imu-bias has this parameter" in r.output
+
+
 def test_build_attacks_combines():
     atk = build_attacks("imu-bias,jitter", 5.0, "both", "z", 0.1, 0.002, 2.0, 0.1, 0.01, 0.5, 1.0, 5.0, 0.0, 30.0)
     assert [a.kind for a in atk] == ["imu_bias", "timing_jitter"]
