@@ -47,9 +47,9 @@ def test_bad_options_exit_2_with_a_message(args, tmp_path):
 
 def test_a_parameter_without_an_attack_says_to_choose_one(tmp_path):
     r = _run("--param", "foo=1", "--out", str(tmp_path / "x"))
-    assert r.exit_code == 2 and "choose an attack with --attack" in r.output
+    assert r.exit_code == 2 and "choose an attack with --attack" in " ".join(r.output.split())
     r = _run("--attack", "imu-bias", "--param", "foo=1", "--out", str(tmp_path / "x"))
-    assert r.exit_code == 2 and "none of the attacks imu-bias has this parameter" in r.output
+    assert r.exit_code == 2 and "none of the attacks imu-bias has this parameter" in " ".join(r.output.split())
 
 
 def test_build_attacks_combines():
