@@ -82,6 +82,10 @@ def read_dataflash(path: str | Path, *, progress: ProgressFn | None = None) -> L
         i_imu, ok_imu = s["IMU"].at(t_us, sdt)
         imu = np.where(ok_imu[:, None], np.stack([s["IMU"].col(f) for f in ("AccX", "AccY", "AccZ", "GyrX", "GyrY", "GyrZ")], axis=1)[i_imu], np.nan)
         imu_t = np.where(ok_imu, s["IMU"].t_us[i_imu] * 1e-6, np.nan)
+        bad_imu = ok_imu & ~np.isfinite(imu).all(axis=1)
+        if bad_imu.any():  # the IMU groups treat these as missing (neutral, counted); say so here too
+            stats["imu_non_finite"] = int(bad_imu.sum())
+            notes.append(f"{int(bad_imu.sum())} samples paired with an IMU record holding NaN/inf: their IMU fields are unknown")
     else:
         imu = np.full((n, 6), np.nan)
         imu_t = np.full(n, np.nan)

@@ -209,3 +209,19 @@ def test_pyulogs_damage_messages_never_reach_stdout(sample_raw, tmp_path, capfd,
         caplog.clear()
     assert capfd.readouterr().out == ""
     assert any("corruption" in m.lower() for m in said)  # what it said is logged instead
+
+
+def test_dataflash_imu_records_with_nan_are_counted_and_noted(shared_data, monkeypatch):
+    from skydrift.alignment import ardupilot
+    from skydrift.telemetry.dataflash import read_dataflash_records
+
+    p = shared_data / "real" / "ardupilot_cuav_quad_prop_damage" / "good_prop_hover_1.BIN"
+    if not p.exists():
+        pytest.skip("prop-damage logs not in the shared data")
+    rec = read_dataflash_records(p)
+    rec.streams["IMU"]["GyrX"][::3] = np.nan  # a third of the IMU records damaged
+    monkeypatch.setattr(ardupilot, "read_dataflash_records", lambda path: rec)
+    d = read_log(p)
+    assert d.stats["imu_non_finite"] > 0.2 * len(d.all_samples)
+    assert any("IMU record holding NaN" in n for n in d.notes)
+    assert np.isnan(d.all_samples.gyro_frd_rad_s[:, 0]).sum() >= d.stats["imu_non_finite"]
