@@ -99,9 +99,11 @@ def _read(path: Path) -> DataflashRecords:
         if not name.lower().endswith(".bin"):
             raise TelemetryError(f"{path}: DataFlash logs must be named .bin")
         junk = io.StringIO()  # DFReader prints every skipped byte ("bad header"); count them instead
-        conn, blanked, stop, copy = _open_indexed(path, Path(name), junk)
+        conn, blanked, stop, copy, repaired = _open_indexed(path, Path(name), junk)
         if blanked:
             stats["unknown_type_records_blanked"] = blanked
+        if repaired:
+            stats["formats_neutralised"] = repaired
         if stop is not None:
             stats["unread_bytes"] = int(conn.data_len) - stop
         t_first: int | None = None
@@ -109,7 +111,8 @@ def _read(path: Path) -> DataflashRecords:
         wanted = list(TYPES)
         while True:
             try:
-                with contextlib.redirect_stderr(junk):
+                # DFReader reports undecodable records with print(): stdout, a --json run's output
+                with contextlib.redirect_stderr(junk), contextlib.redirect_stdout(junk):
                     m = conn.recv_match(type=wanted)
             except Exception as exc:  # a damaged record pymavlink could not skip by itself
                 errors += 1
@@ -147,6 +150,7 @@ def _read(path: Path) -> DataflashRecords:
                 stats["malformed_records"] = stats.get("malformed_records", 0) + 1
         stats["records_read"] = n
         stats["bad_header_bytes_skipped"] = junk.getvalue().count("bad header")
+        stats["undecodable_records"] = junk.getvalue().count("bad msg at offset")
         stats["decode_errors"] = errors
         conn.close()
         if copy is not None:
@@ -162,6 +166,10 @@ def _read(path: Path) -> DataflashRecords:
     if stats.get("unknown_type_records_blanked"):
         notes.append(f"{stats['unknown_type_records_blanked']} records of an unknown type (damage) stepped over: "
                      "DFReader stops indexing at such a record")
+    if stats.get("formats_neutralised"):
+        notes.append(f"damaged FMT of {', '.join(stats['formats_neutralised'])}: its records were stepped over"
+                     + (" (PARM/MSG: the vehicle type may be unknown)" if {"PARM", "MSG"} & set(stats["formats_neutralised"])
+                        else ""))
     if stats.get("unread_bytes"):
         notes.append(f"reading stopped {stats['unread_bytes']} bytes before the end of the log (more damaged records "
                      f"than the {MAX_UNKNOWN_RECORDS} stepped over): the rest of the log is not read")
@@ -181,6 +189,9 @@ def _read(path: Path) -> DataflashRecords:
 
 MAX_UNKNOWN_RECORDS = 50
 """At most this many records of an unknown type are stepped over (each costs one more index pass)."""
+_UNSUPPORTED_FORMAT = re.compile(r"Unsupported format char: '.' in message (\w+)")
+_FMT_HEAD = b"\xa3\x95\x80"
+_FMT_LEN = 89  # header 3, Type 1, Length 1, Name 4, Format 16, Columns 64
 _UNKNOWN_TYPE = re.compile(r"unknown msg type 0x[0-9a-f]+ \(\d+\) at (\d+)")
 
 
@@ -192,37 +203,73 @@ def _open_indexed(path: Path, plain: Path, junk: io.StringIO):
     messages (printed from C by the compiled indexer, hence the fd-level capture) name the
     record's offset; that record's first sync byte is cleared in a copy of the log, which
     makes DFReader skip it byte by byte and read on.  Returns (connection, records stepped
-    over, offset where reading still stops or None, the copy to delete or None).
+    over, offset where reading still stops or None, the copy to delete or None, the types
+    whose damaged FMT was neutralised: ``_neutralise_format``).
     """
     data: bytearray | None = None
     copy: Path | None = None
     name = str(plain)
-    for blanked in range(MAX_UNKNOWN_RECORDS + 1):
+    blanked = 0
+    repaired: list[str] = []
+    for _ in range(2 * MAX_UNKNOWN_RECORDS + 1):
         captured = io.StringIO()
         try:
-            with contextlib.redirect_stderr(captured), _c_stderr_into(captured):
+            with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), _c_stderr_into(captured):
                 conn = mavutil.mavlink_connection(name)
         except Exception as exc:
-            if copy is not None:
-                copy.unlink(missing_ok=True)
-            raise TelemetryError(f"{path}: pymavlink cannot read it as DataFlash ({type(exc).__name__}: {exc})") from exc
-        text = captured.getvalue()
-        junk.write(text)
-        found = _UNKNOWN_TYPE.findall(text)
-        if not found:
-            return conn, blanked, None, copy
-        stop = int(found[-1])
-        if blanked == MAX_UNKNOWN_RECORDS:
-            return conn, blanked, stop, copy
-        conn.close()
-        if data is None:
-            data = bytearray(plain.read_bytes())
+            bad = _UNSUPPORTED_FORMAT.search(str(exc))
+            if data is None:
+                data = bytearray(plain.read_bytes())
+            if bad is None or bad.group(1) in FIELDS or not _neutralise_format(data, bad.group(1)):
+                if copy is not None:
+                    copy.unlink(missing_ok=True)
+                raise TelemetryError(f"{path}: pymavlink cannot read it as DataFlash ({type(exc).__name__}: {exc})") from exc
+            # a damaged FMT of a type skydrift does not read: its records keep their length, unread
+            junk.write(captured.getvalue())
+            repaired.append(bad.group(1))
+        else:
+            text = captured.getvalue()
+            junk.write(text)
+            found = _UNKNOWN_TYPE.findall(text)
+            if not found:
+                return conn, blanked, None, copy, repaired
+            stop = int(found[-1])
+            if blanked == MAX_UNKNOWN_RECORDS:
+                return conn, blanked, stop, copy, repaired
+            conn.close()
+            if data is None:
+                data = bytearray(plain.read_bytes())
+            data[stop] = 0
+            blanked += 1
+        if copy is None:
             fd, tmp = tempfile.mkstemp(suffix=".bin", prefix="skydrift-")
             os.close(fd)
             copy, name = Path(tmp), tmp
-        data[stop] = 0
         copy.write_bytes(data)
-    raise AssertionError("unreachable")
+    if copy is not None:
+        copy.unlink(missing_ok=True)
+    raise TelemetryError(f"{path}: too many damaged formats and records to read on")
+
+
+def _neutralise_format(data: bytearray, name: str) -> bool:
+    """Give the FMT of message ``name`` a plain format of the same record length (True if found).
+
+    DFReader refuses the whole log when one FMT has a format character it does not know.
+    For a type skydrift does not need (any but ``FIELDS``'), a format of the same size (64-, 16-, 4- and 1-byte
+    fields) keeps its records' length, so that the reader steps over them as before.
+    """
+    key = name.encode()[:4].ljust(4, b"\0")
+    for o in (m.start() for m in re.finditer(re.escape(_FMT_HEAD), data)):
+        rec = data[o:o + _FMT_LEN]
+        if len(rec) < _FMT_LEN or bytes(rec[5:9]) != key:
+            continue
+        size = rec[4] - 3  # the record's length, minus its 3-byte header
+        fmt = "Z" * (size // 64) + "N" * (size % 64 // 16) + "n" * (size % 16 // 4) + "B" * (size % 4)
+        cols = ",".join(f"c{i}" for i in range(len(fmt)))
+        data[o + 9:o + 25] = fmt.encode().ljust(16, b"\0")
+        data[o + 25:o + 89] = cols.encode().ljust(64, b"\0")
+        return True
+    return False
 
 
 @contextlib.contextmanager

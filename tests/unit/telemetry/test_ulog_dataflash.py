@@ -225,3 +225,25 @@ def test_dataflash_imu_records_with_nan_are_counted_and_noted(shared_data, monke
     assert d.stats["imu_non_finite"] > 0.2 * len(d.all_samples)
     assert any("IMU record holding NaN" in n for n in d.notes)
     assert np.isnan(d.all_samples.gyro_frd_rad_s[:, 0]).sum() >= d.stats["imu_non_finite"]
+
+
+def test_a_damaged_format_of_a_type_not_read_does_not_refuse_the_log(shared_data, tmp_path, capfd):
+    p = shared_data / "real" / "ardupilot_cuav_quad_prop_damage" / "good_prop_hover_1.BIN"
+    if not p.exists():
+        pytest.skip("prop-damage logs not in the shared data")
+    raw = bytearray(p.read_bytes())
+    full = read_log(p)
+    o = next(o for o in range(len(raw) - 89) if raw[o:o + 3] == b"\xa3\x95\x80" and raw[o + 5:o + 9] == b"GPS\0")
+    raw[o + 9] = ord("Y")  # a format character DFReader does not know, in the GPS record's FMT
+    damaged = tmp_path / "fmt.bin"
+    damaged.write_bytes(bytes(raw))
+    d = read_log(damaged)
+    assert len(d.all_samples) == len(full.all_samples)
+    assert d.stats["formats_neutralised"] == ["GPS"] and any("damaged FMT of GPS" in n for n in d.notes)
+    assert capfd.readouterr().out == ""  # DFReader's complaints about the stepped-over records stay off stdout
+    # the same damage in a type the detector reads is refused, clearly
+    o = next(o for o in range(len(raw) - 89) if raw[o:o + 3] == b"\xa3\x95\x80" and raw[o + 5:o + 9] == b"ATT\0")
+    raw[o + 9] = ord("Y")
+    damaged.write_bytes(bytes(raw))
+    with pytest.raises(TelemetryError, match="Unsupported format char"):
+        read_log(damaged)
