@@ -135,7 +135,7 @@ def test_threshold_grows_with_alpha(mu, sigma, a1, a2):
        norm=st.sampled_from(["plain", "normalized"]))
 @settings(max_examples=50)
 def test_profile_roundtrips_through_json(tmp_path_factory, alpha, k, mu, rate, norm):
-    p = replace(PROFILE, alpha=alpha, window_samples=k, mu_sd=mu, sample_rate_hz=rate, norm=norm)
+    p = replace(PROFILE, alpha=alpha, window_samples=k, window_s=k / rate, mu_sd=mu, sample_rate_hz=rate, norm=norm)
     path = tmp_path_factory.mktemp("prof") / "p.json"
     p.save(path)
     assert VehicleProfile.load(path) == p

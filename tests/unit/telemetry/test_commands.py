@@ -123,7 +123,8 @@ def test_analyze_refuses_a_profile_of_another_rate(flights, profile_path, tmp_pa
     prof = VehicleProfile.load(profile_path)
     from dataclasses import replace
 
-    other = replace(prof, sample_rate_hz=prof.sample_rate_hz / 5).save(tmp_path / "slow.json")
+    slow = prof.sample_rate_hz / 5
+    other = replace(prof, sample_rate_hz=slow, window_s=prof.window_samples / slow).save(tmp_path / "slow.json")
     res = runner.invoke(app, ["analyze", str(flights["nominal3"]), "--profile", str(other), "--out", str(tmp_path / "o"), "--no-progress"])
     assert res.exit_code == 2 and "rate" in res.output
 
