@@ -124,27 +124,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
         notes.append(f"{stats.get('bad_data', 0)} damaged packets skipped (bad CRC / garbage), reading resynchronised")
     if stats.get("bad_timestamps"):
         notes.append(f"{stats['bad_timestamps']} damaged arrival time stamps replaced by the previous one")
-    t_arr, t_boot = arrays["t_s"], arrays["t_boot_s"]
-    if len(t_arr) > 1:
-        boot_span = float(np.nanmax(t_boot) - np.nanmin(t_boot)) if np.isfinite(t_boot).any() else 0.0
-        if float(np.max(t_arr) - np.min(t_arr)) < 0.01 * boot_span and stats.get("clock_resets", 0) == 0:
-            # the host stamped every packet alike (zeros, a constant): keep the vehicle's own clock
-            arrays["t_s"] = t_boot - t_boot[np.isfinite(t_boot)][0]
-            notes.append("the arrival time stamps do not advance: times are the vehicle clock since the first sample")
-        elif (back := int(np.count_nonzero(np.diff(t_arr) < -1.0))):
-            notes.append(f"the arrival clock went back by more than 1 s {back} time(s) (host clock set back?): "
-                         "times in the outputs are not monotonic there")
-    n_state = int(stats.get("per_type", {}).get(STATE_STREAM, 0))
-    if stats.get("clock_outliers"):
-        notes.append(f"{stats['clock_outliers']} state packets on another vehicle clock dropped (no reboot followed: "
-                     "damaged or injected packets)")
-    if n_state and stats.get("out_of_order", 0) > LOSS_NOTE_FRACTION * n_state:
-        notes.append(f"{stats['out_of_order']} packets dropped as out of order ({100 * stats['out_of_order'] / n_state:.0f} % "
-                     f"of the {STATE_STREAM} count): vehicle time went back a little, a reordering link or packets "
-                     "stamped ahead of the vehicle's clock")
-    if stats.get("other_source", 0) > LOSS_NOTE_FRACTION * max(stats.get("messages", 0), 1):
-        notes.append(f"{stats['other_source']} messages from other systems or components left out "
-                     "(another vehicle or a changed system id on the link)")
+    notes += _arrival_clock(arrays, stats) + _loss_notes(stats)
     if stats.get("truncated_tail_bytes"):
         notes.append(f"truncated tail: last {stats['truncated_tail_bytes']} bytes are not a complete packet")
     if not np.any(landed >= 0):
@@ -166,3 +146,34 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     return data
 
 
+def _arrival_clock(arrays: dict[str, np.ndarray], stats: dict[str, Any]) -> list[str]:
+    """Notes on the host's arrival stamps; stamps that do not advance are replaced by the vehicle clock."""
+    t_arr, t_boot = arrays["t_s"], arrays["t_boot_s"]
+    if len(t_arr) < 2:
+        return []
+    boot_span = float(np.nanmax(t_boot) - np.nanmin(t_boot)) if np.isfinite(t_boot).any() else 0.0
+    if float(np.max(t_arr) - np.min(t_arr)) < 0.01 * boot_span and stats.get("clock_resets", 0) == 0:
+        # the host stamped every packet alike (zeros, a constant): keep the vehicle's own clock
+        arrays["t_s"] = t_boot - t_boot[np.isfinite(t_boot)][0]
+        return ["the arrival time stamps do not advance: times are the vehicle clock since the first sample"]
+    if back := int(np.count_nonzero(np.diff(t_arr) < -1.0)):
+        return [f"the arrival clock went back by more than 1 s {back} time(s) (host clock set back?): "
+                "times in the outputs are not monotonic there"]
+    return []
+
+
+def _loss_notes(stats: dict[str, Any]) -> list[str]:
+    """Notes on packets the aligner dropped in numbers worth saying (they are all counted in ``stats``)."""
+    notes = []
+    n_state = int(stats.get("per_type", {}).get(STATE_STREAM, 0))
+    if stats.get("clock_outliers"):
+        notes.append(f"{stats['clock_outliers']} state packets on another vehicle clock dropped (no reboot followed: "
+                     "damaged or injected packets)")
+    if n_state and stats.get("out_of_order", 0) > LOSS_NOTE_FRACTION * n_state:
+        notes.append(f"{stats['out_of_order']} packets dropped as out of order ({100 * stats['out_of_order'] / n_state:.0f} % "
+                     f"of the {STATE_STREAM} count): vehicle time went back a little, a reordering link or packets "
+                     "stamped ahead of the vehicle's clock")
+    if stats.get("other_source", 0) > LOSS_NOTE_FRACTION * max(stats.get("messages", 0), 1):
+        notes.append(f"{stats['other_source']} messages from other systems or components left out "
+                     "(another vehicle or a changed system id on the link)")
+    return notes
