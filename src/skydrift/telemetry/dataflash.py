@@ -255,8 +255,9 @@ def _neutralise_format(data: bytearray, name: str) -> bool:
     """Give the FMT of message ``name`` a plain format of the same record length (True if found).
 
     DFReader refuses the whole log when one FMT has a format character it does not know.
-    For a type skydrift does not need (any but ``FIELDS``'), a format of the same size (64-, 16-, 4- and 1-byte
-    fields) keeps its records' length, so that the reader steps over them as before.
+    For a type skydrift does not need (any but those of ``FIELDS``), a format of the same size
+    (64-, 16-, 4- and 1-byte fields) keeps its records' length, so that the reader steps over
+    them as before.  Each FMT of that name not yet neutralised is, once (False when none is left).
     """
     key = name.encode()[:4].ljust(4, b"\0")
     for o in (m.start() for m in re.finditer(re.escape(_FMT_HEAD), data)):
@@ -264,9 +265,11 @@ def _neutralise_format(data: bytearray, name: str) -> bool:
         if len(rec) < _FMT_LEN or bytes(rec[5:9]) != key:
             continue
         size = rec[4] - 3  # the record's length, minus its 3-byte header
-        fmt = "Z" * (size // 64) + "N" * (size % 64 // 16) + "n" * (size % 16 // 4) + "B" * (size % 4)
+        fmt = ("Z" * (size // 64) + "N" * (size % 64 // 16) + "n" * (size % 16 // 4) + "B" * (size % 4)).encode()
+        if bytes(rec[9:25]).rstrip(b"\0") == fmt:
+            continue  # neutralised already
         cols = ",".join(f"c{i}" for i in range(len(fmt)))
-        data[o + 9:o + 25] = fmt.encode().ljust(16, b"\0")
+        data[o + 9:o + 25] = fmt.ljust(16, b"\0")
         data[o + 25:o + 89] = cols.encode().ljust(64, b"\0")
         return True
     return False
