@@ -29,6 +29,7 @@ import json
 import logging
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -138,7 +139,8 @@ GT_COLUMNS = ("unix_s", "err3d", "gt_roll", "gt_pitch", "est_x", "est_y", "est_z
 
 def _read_gt(path: Path) -> dict[str, np.ndarray]:
     """The ground-truth extract's columns (``TelemetryError`` when it is empty or lacks one)."""
-    with gzip.open(path, "rt") as fh:
+    with gzip.open(path, "rt") as fh, warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # numpy's "empty input": judged below, with the file named
         header = fh.readline().strip().split(",")
         data = np.genfromtxt(fh, delimiter=",", dtype=float)
     data = np.atleast_2d(data)
