@@ -192,3 +192,12 @@ def test_a_reader_that_goes_away_is_not_an_internal_error():
     _, err = p.communicate(timeout=60)
     assert first and p.returncode == 141, (p.returncode, err)
     assert b"internal error" not in err
+
+
+def test_tables_tell_apart_logs_of_the_same_name():
+    from skydrift.commands.output import distinct_labels
+
+    assert distinct_labels(["/d/nom1/flight.tlog", "/d/nom2/flight.tlog", "/d/other.tlog"]) == \
+        ["nom1/flight.tlog", "nom2/flight.tlog", "other.tlog"]
+    assert distinct_labels(["/x/a/f.tlog", "/y/a/f.tlog"]) == ["x/a/f.tlog", "y/a/f.tlog"]
+    assert distinct_labels(["f.tlog", "f.tlog"]) == ["f.tlog", "f.tlog"]  # the same file twice stays as it is

@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 
 from . import EXIT_OK, EXIT_UNUSABLE, EXIT_WARNED  # noqa: F401 - re-exported
 from .choices import Rule  # noqa: E402
-from .output import output_dir_problem, print_json  # noqa: E402
+from .output import distinct_labels, output_dir_problem, print_json  # noqa: E402
 
 
 def read_with_progress(path: Path, console: Console, show: bool) -> Any:
@@ -322,9 +322,9 @@ def _sweep(console: Console, logs: list[Path], profile: Path, out: Path, *, fail
         t = Table(title=f"skydrift analyze: {index['n_logs']} logs")
         for col in ("log", "status", "warnings", "first warning t_s", "outputs"):
             t.add_column(col, overflow="fold")  # file names are folded, never cut
-        for e in index["logs"]:
+        for e, label in zip(index["logs"], distinct_labels([e["log"] for e in index["logs"]])):
             first = e.get("first_warning_t_s")
-            t.add_row(Path(e["log"]).name, e["status"] if e["status"] == "ok" else f"{e['status']}: {e.get('reason', '')}",
+            t.add_row(label, e["status"] if e["status"] == "ok" else f"{e['status']}: {e.get('reason', '')}",
                       str(e["n_warnings"]), "–" if first is None else f"{first:.2f}", e["out"])
         Console().print(t)
     console.print(f"{index['n_scored']} scored, {index['n_warned']} warned, {index['n_unusable']} unusable; index in {out / 'index.json'}")

@@ -40,3 +40,18 @@ def output_dir_problem(out: Path) -> str | None:
 def output_file_problem(out: Path) -> str | None:
     """Why ``out`` cannot be an output file (it is a directory), else None: checked before any work."""
     return f"--out {out}: is a directory; give the file to write, e.g. {out / 'profile.json'}" if out.is_dir() else None
+
+
+def distinct_labels(paths: list[str | Path]) -> list[str]:
+    """Short labels for files in a table: the file name, with as many parent folders as it takes
+    to tell apart files of the same name (``nom1/flight.tlog``, ``nom2/flight.tlog``)."""
+    parts = [Path(p).parts or (str(p),) for p in paths]
+    depth = [1] * len(parts)
+    while True:
+        labels = ["/".join(pp[-d:]) for pp, d in zip(parts, depth)]
+        clash = {lab for lab in labels if labels.count(lab) > 1}
+        grow = [i for i, lab in enumerate(labels) if lab in clash and depth[i] < len(parts[i])]
+        if not grow:
+            return labels
+        for i in grow:
+            depth[i] += 1
