@@ -540,3 +540,57 @@ def test_an_alarm_level_for_no_false_alarms_is_refused_with_the_reason():
     for target in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="target false-alarm rate must be > 0 per hour"):
             sequential.fit_alarm_level(np.ones(10), 1.0, target, 0.0)
+
+
+# -- found in the --seed 9 sample of calibration.py, 2026-12-21 (docs/mutation.md) ---------------
+def test_a_single_flights_stretches_are_contiguous_and_cover_it():
+    from skydrift.calibration import _stretches
+
+    f = model_flight(203, seed=3, noise_scale=0.003)
+    parts = _stretches(f, 5)
+    assert len(parts) == 5 and max(map(len, parts)) - min(map(len, parts)) <= 1
+    np.testing.assert_array_equal(np.concatenate([p.t_s for p in parts]), f.t_s)  # in order, nothing twice
+
+
+def test_a_single_flights_stretches_are_scored_with_the_flights_own_residual_models(monkeypatch):
+    # the stretches are prepared with the same specific-force fit and interval model as the whole flight,
+    # and each stretch's intervals are left out of the interval model it is scored against
+    import skydrift.calibration as calibration
+
+    seen, fitted = [], []
+    prepare = calibration.Calibrator._prepare
+    fit_im = calibration.fit_interval_model
+
+    def spy_prepare(self, profile, flights, kin_scale, sf_fit=None, interval_model=None, motor_offset=None):
+        seen.append((len(flights), sf_fit, interval_model))
+        return prepare(self, profile, flights, kin_scale, sf_fit, interval_model, motor_offset)
+
+    def spy_fit(intervals, dt):
+        fitted.append(len(intervals))
+        return fit_im(intervals, dt)
+
+    monkeypatch.setattr(calibration.Calibrator, "_prepare", spy_prepare)
+    monkeypatch.setattr(calibration, "fit_interval_model", spy_fit)
+    flight = with_imu(model_flight(300, seed=10, noise_scale=0.003, dt_jitter_s=0.002, rate_model="motors"), seed=0)
+    Calibrator(window_samples=K).fit(flight)
+    whole, units = seen[-2], seen[-1]
+    assert units[0] == 5 and whole[0] == 1
+    assert units[1] is not None and units[1] == whole[1] and units[2] is not None and units[2] == whole[2]
+    assert len(fitted) == 1 + 5 and all(n < fitted[0] for n in fitted[1:])  # the whole flight, then one per stretch
+
+
+def test_two_calibration_flights_are_each_scored_without_their_own_intervals(monkeypatch):
+    import skydrift.calibration as calibration
+
+    fitted = []
+    fit_im = calibration.fit_interval_model
+    monkeypatch.setattr(calibration, "fit_interval_model", lambda iv, dt: (fitted.append(len(iv)), fit_im(iv, dt))[1])
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003, dt_jitter_s=0.002), seed=s) for s in range(2)]
+    Calibrator(window_samples=K).fit(flights)
+    assert len(fitted) == 3 and fitted[1] + fitted[2] == fitted[0]
+
+
+def test_calibrate_records_the_sources_it_was_given():
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)]
+    prof = calibrate(flights, sources=["a.tlog", "b.tlog"], window_samples=K)
+    assert prof.calibration["sources"] == ["a.tlog", "b.tlog"]
