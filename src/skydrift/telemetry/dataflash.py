@@ -11,7 +11,6 @@ reading raises ``TelemetryError``, the only error this reader raises.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import logging
 import os
@@ -25,7 +24,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from ..errors import TelemetryError
-from .files import plain_file
+from .files import library_output, plain_file
 
 log = logging.getLogger(__name__)
 
@@ -111,8 +110,8 @@ def _read(path: Path) -> DataflashRecords:
         wanted = list(TYPES)
         while True:
             try:
-                # DFReader reports undecodable records with print(): stdout, a --json run's output
-                with contextlib.redirect_stderr(junk), contextlib.redirect_stdout(junk):
+                # DFReader reports undecodable records with print(): counted, never on stdout
+                with library_output(junk):
                     m = conn.recv_match(type=wanted)
             except Exception as exc:  # a damaged record pymavlink could not skip by itself
                 errors += 1
@@ -214,7 +213,7 @@ def _open_indexed(path: Path, plain: Path, junk: io.StringIO):
     for _ in range(2 * MAX_UNKNOWN_RECORDS + 1):
         captured = io.StringIO()
         try:
-            with contextlib.redirect_stderr(captured), contextlib.redirect_stdout(captured), _c_stderr_into(captured):
+            with library_output(captured, c_level=True):
                 conn = mavutil.mavlink_connection(name)
         except Exception as exc:
             bad = _UNSUPPORTED_FORMAT.search(str(exc))
@@ -273,15 +272,3 @@ def _neutralise_format(data: bytearray, name: str) -> bool:
         data[o + 25:o + 89] = cols.encode().ljust(64, b"\0")
         return True
     return False
-
-
-@contextlib.contextmanager
-def _c_stderr_into(sink: io.StringIO):
-    """Capture what C code writes to the process's stderr (fd 2) into ``sink`` (wurlitzer)."""
-    try:
-        from wurlitzer import pipes  # here: not installed on Windows (POSIX file descriptors only)
-    except ImportError:  # not on this platform: C-level messages reach the terminal uncounted
-        yield
-        return
-    with pipes(stdout=None, stderr=sink):
-        yield

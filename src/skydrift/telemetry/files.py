@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import lzma
 import os
@@ -112,3 +114,25 @@ def plain_file(path: Path, stats: dict[str, Any]) -> Iterator[Path]:
             os.unlink(tmp)
         except OSError:
             pass
+
+
+@contextmanager
+def library_output(sink: io.StringIO, c_level: bool = False) -> Iterator[None]:
+    """Send what a reading library prints (to stdout or stderr) into ``sink`` instead.
+
+    pyulog and pymavlink print the damage they meet; on stdout that would break a ``--json``
+    run's output, and the readers count it instead.  ``c_level``: also what compiled code
+    writes to the process's stderr (fd 2; pymavlink's compiled DataFlash indexer), through
+    wurlitzer where it is installed (not on Windows: there such lines reach the terminal).
+    """
+    with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+        if not c_level:
+            yield
+            return
+        try:
+            from wurlitzer import pipes  # here: not installed on Windows (POSIX file descriptors only)
+        except ImportError:
+            yield
+            return
+        with pipes(stdout=None, stderr=sink):
+            yield

@@ -10,7 +10,6 @@ are passed on.  A file pyulog cannot read raises ``TelemetryError``.
 
 from __future__ import annotations
 
-import contextlib
 import io
 import logging
 from dataclasses import dataclass, field
@@ -21,7 +20,7 @@ import numpy as np
 from pyulog import ULog
 
 from ..errors import TelemetryError
-from .files import decompress_xz
+from .files import decompress_xz, library_output
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +68,7 @@ def read_ulog_records(path: str | Path) -> UlogRecords:
         src = io.BytesIO(decompress_xz(path, stats))
     try:
         said = io.StringIO()  # pyulog prints what it finds damaged to stdout, which is a --json run's output
-        with contextlib.redirect_stdout(said):
+        with library_output(said):
             ulog = ULog(src, message_name_filter_list=list(TOPICS))
         if said.getvalue().strip():
             stats["reader_messages"] = [line for line in said.getvalue().splitlines() if line.strip()][:5]
