@@ -96,25 +96,20 @@ def find_runs(folder: str | Path, skipped: list[str] | None = None) -> list[LogR
     if not d.is_dir():
         raise NotADirectoryError(f"--logs is not a folder: {d}")
     runs = []
-
-    def skip(why: str) -> None:
-        log.warning("%s", why)
-        if skipped is not None:
-            skipped.append(why)
-
+    skipped = [] if skipped is None else skipped
     for js in sorted(d.glob("*.json")):
         try:
             meta = json.loads(js.read_text())
         except (OSError, ValueError) as exc:
-            skip(f"skipped {js.name}: unreadable sidecar ({exc})")
+            _noted(skipped, f"skipped {js.name}: unreadable sidecar ({exc})")
             continue
         if not isinstance(meta, dict) or "scenario" not in meta or "attack" not in meta:
-            skip(f"skipped {js.name}: not a run sidecar (no scenario/attack)")
+            _noted(skipped, f"skipped {js.name}: not a run sidecar (no scenario/attack)")
             continue
         try:
             meta = validate_sidecar(meta)
         except ValidationError as exc:
-            skip(f"skipped {js.name}: invalid sidecar, {sidecar_error(exc)}")
+            _noted(skipped, f"skipped {js.name}: invalid sidecar, {sidecar_error(exc)}")
             continue
         name = js.name[: -len(".json")]
         log_path = None
@@ -124,7 +119,7 @@ def find_runs(folder: str | Path, skipped: list[str] | None = None) -> list[LogR
                 log_path = p
                 break
         if log_path is None:
-            skip(f"skipped {name}: no log (.tlog / .ulg[.xz]) next to the sidecar")
+            _noted(skipped, f"skipped {name}: no log (.tlog / .ulg[.xz]) next to the sidecar")
             continue
         gt = d / f"{name}.gt.csv.gz"
         runs.append(LogRun(name=name, sidecar=meta, log_path=log_path, gt_path=gt if gt.exists() else None))
@@ -201,7 +196,7 @@ def read_run(run: LogRun) -> FlightData:
     if run.gt_path is not None:
         try:
             gt = _read_gt(run.gt_path)
-        except (OSError, ValueError, EOFError, TelemetryError) as exc:  # gzip.BadGzipFile is an OSError
+        except (OSError, ValueError, EOFError) as exc:  # gzip.BadGzipFile is an OSError, TelemetryError a ValueError
             truth_note = f"ground truth unreadable ({exc}): scored without it, no lead times"
     if gt is not None and math.isfinite(t0):
         tt = gt["unix_s"] - t0
@@ -277,14 +272,18 @@ def _read_all(runs: list[LogRun], workers: int, progress: bool, what: str, notes
     ok = []
     for r, f in zip(runs, flights):
         if isinstance(f, str):
-            log.warning("skipped %s: %s", r.name, f)
-            notes.append(f"skipped {r.name}: {f}")
+            _noted(notes, f"skipped {r.name}: {f}")
         else:
             if f.meta.get("truth_note"):
-                log.warning("%s: %s", r.name, f.meta["truth_note"])
-                notes.append(f"{r.name}: {f.meta['truth_note']}")
+                _noted(notes, f"{r.name}: {f.meta['truth_note']}")
             ok.append((r, f))
     return ok
+
+
+def _noted(notes: list[str], why: str) -> None:
+    """A run left out, or read in part: said on the console and kept for the summary's notes."""
+    log.warning("%s", why)
+    notes.append(why)
 
 
 def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True, workers: int | None = None,
