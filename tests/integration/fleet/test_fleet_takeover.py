@@ -121,6 +121,7 @@ def test_paused_and_killed_workers_are_taken_over_within_5_s_and_never_overlap(n
         ingest.stop()
         ti.join(30)
         status.stop.set()
+        status.join(10)  # close its connection while the broker is still up (the fixture stops it next)
     st = json.loads((tmp_path / "wa.json").read_text())
     assert any(le["end"] == "lease lost" for le in st["leases"]), st["leases"]
     assert st["takeovers"] >= 1
