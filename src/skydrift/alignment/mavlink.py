@@ -48,6 +48,8 @@ log = logging.getLogger(__name__)
 MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_LANDED_STATE_IN_AIR = 2
+SERVO_CLOCK_PERIOD_S = 2**32 * 1e-6
+"""SERVO_OUTPUT_RAW.time_usec is a uint32 count of µs: it wraps after this many seconds."""
 
 __all__ = ["MavlinkAligner", "AlignmentStats", "rows_to_arrays", "ROW_FIELDS", "MESSAGE_TYPES", "REQUIRED_STREAMS",
            "POSITION_TYPES", "ATTITUDE_TYPES", "CONTROL_TYPES", "IMU_TYPES", "EXTRA_TYPES", "ESTIMATOR_RATIO_FIELDS"]
@@ -397,8 +399,8 @@ class MavlinkAligner:
         """Vehicle-time bookkeeping per type; False when the message must be dropped.
 
         Only the state streams (``state=True``) can declare a clock reset: a
-        control stream going back a lot (e.g. ArduPilot's 32-bit ``time_usec``
-        wrapping) only restarts that stream's own bookkeeping.
+        control stream going back a lot only restarts that stream's own bookkeeping
+        (SERVO_OUTPUT_RAW's 32-bit wrap is undone before, ``_servo_clock_s``).
         """
         last = self._last_tb.get(mtype)
         if last is not None:
@@ -591,7 +593,7 @@ class MavlinkAligner:
         self._on_control("ATTITUDE_TARGET", (tb, thrust, rx, ry, rz))
 
     def _on_servo(self, m: Any, t: float) -> None:
-        tb = m.time_usec * 1e-6
+        tb = self._servo_clock_s(m.time_usec)
         if m.port != 0:
             return
         if not self._check_time("SERVO_OUTPUT_RAW", tb):
@@ -599,6 +601,22 @@ class MavlinkAligner:
         self._seen.add("SERVO_OUTPUT_RAW")
         self._on_control("SERVO_OUTPUT_RAW", (tb, _pwm_to_unit(m.servo1_raw), _pwm_to_unit(m.servo2_raw),
                                               _pwm_to_unit(m.servo3_raw), _pwm_to_unit(m.servo4_raw)))
+
+    def _servo_clock_s(self, time_usec: int) -> float:
+        """SERVO_OUTPUT_RAW's stamp on the state streams' vehicle clock (s).
+
+        Its ``time_usec`` is a uint32 count of µs since boot, so it wraps every 4294.97 s
+        (71.6 min) while ``time_boot_ms`` does not for 49 days: a vehicle powered up an
+        hour before its flight sends wrapped stamps. The wrap count is the one that puts
+        the stamp nearest the latest state time; before any state message, none.
+        """
+        t_s = time_usec * 1e-6
+        ref = self._last_tb.get("LOCAL_POSITION_NED")
+        if ref is None and self._att is not None:
+            ref = self._att[0]
+        if ref is None:
+            return t_s
+        return t_s + round((ref - t_s) / SERVO_CLOCK_PERIOD_S) * SERVO_CLOCK_PERIOD_S
 
     def _on_actuator_status(self, m: Any, t: float) -> None:
         a = m.actuator

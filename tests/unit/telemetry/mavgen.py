@@ -82,7 +82,7 @@ def px4_stream(n_cycles: int = 1500, *, ground_s: float = 2.0, sysid: int = 1, b
         yield arr + 0.008, mavlink.MAVLink_attitude_target_message(tb_ms + 8, 0, list(q), 0.0, 0.0, 0.01, s["thrust"]).pack(mav), "ATTITUDE_TARGET"
         yield arr + 0.008, mavlink.MAVLink_local_position_ned_message(tb_ms + 8, *s["pos"], *s["vel"]).pack(mav), "LOCAL_POSITION_NED"
         pwm = int(1000 + 1000 * s["thrust"])
-        yield arr + 0.016, mavlink.MAVLink_servo_output_raw_message((tb_ms + 16) * 1000, 0, pwm, pwm, pwm, pwm, 900, 900, 900, 900).pack(mav), "SERVO_OUTPUT_RAW"
+        yield arr + 0.016, mavlink.MAVLink_servo_output_raw_message((tb_ms + 16) * 1000 % 2**32, 0, pwm, pwm, pwm, pwm, 900, 900, 900, 900).pack(mav), "SERVO_OUTPUT_RAW"
         if k % 5 == 0:
             yield arr + 0.017, mavlink.MAVLink_estimator_status_message((tb_ms + 17) * 1000, 0, 0.1, 0.2, 0.3, 0.05, 0.0, 0.0, 0.5, 0.5).pack(mav), "ESTIMATOR_STATUS"
 

@@ -252,3 +252,14 @@ def test_a_reboot_is_confirmed_by_the_packets_after_it():
     # the new clock's first position packet waits for the next one to confirm it, and is not scored
     after = arr.t_boot_s[arr.segment == arr.segment[-1]]
     assert after[0] == pytest.approx(2.008 + 0.020, abs=1e-6)
+
+
+@pytest.mark.parametrize("boot_ms0", [4_292_000, 9_000_000], ids=["wraps in flight", "wrapped before"])
+def test_servo_output_raw_32_bit_clock_wrap_keeps_the_motors(boot_ms0):
+    """SERVO_OUTPUT_RAW.time_usec is uint32 (wraps at 4294.97 s of uptime): the motor outputs
+    must still pair with the positions after the wrap, and when the log starts after one."""
+    al = MavlinkAligner()
+    arr = SampleArrays.from_samples(feed(al, mavgen.messages(mavgen.px4_stream(400, boot_ms0=boot_ms0)))).validate()
+    assert len(arr.t_s) == 400 and al.stats.segments == 1
+    assert np.isfinite(arr.motors[1:]).all()
+    np.testing.assert_allclose(arr.motors[1:], np.round(1000 * arr.thrust[:-1]).repeat(4).reshape(-1, 4) / 1000, atol=1.5e-3)
