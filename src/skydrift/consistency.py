@@ -53,7 +53,7 @@ from numpy.typing import NDArray
 
 from . import frames, kernel
 from .model import ModelParams
-from .samples import Sample, SampleArrays
+from .samples import FLAT_SLICES, Sample, SampleArrays
 from .timing import IntervalModel
 
 Array = NDArray[np.float64]
@@ -201,13 +201,51 @@ def group_residuals(samples: SampleArrays, params: ModelParams, state_residuals:
     return GroupResiduals(residuals=res, valid=valid, present=present, missing=missing, corrections=corr)
 
 
+def present_by_count(n_finite: int, n_valid: int) -> bool:
+    """The presence rule: a group's input was finite at ``PRESENT_FRACTION`` of ``n_valid`` transitions."""
+    return n_finite >= PRESENT_FRACTION * max(n_valid, 1)
+
+
 def is_present(group: str, finite: NDArray[np.bool_], valid: NDArray[np.bool_]) -> bool:
     """A group's streams exist in a flight: its input is finite at ``PRESENT_FRACTION`` of the valid
     transitions (the state groups always are)."""
     if group not in EXTRA_GROUPS:
         return True
-    nv = max(int(np.count_nonzero(valid)), 1)
-    return bool(np.count_nonzero(finite & valid) >= PRESENT_FRACTION * nv)
+    return present_by_count(int(np.count_nonzero(finite & valid)), int(np.count_nonzero(valid)))
+
+
+_SENSOR_INPUT = {"specific_force": "accel_frd_m_s2", "angular_rate": "gyro_frd_rad_s", "motor_balance": "motors"}
+"""The ``Sample`` field each sensor group's residual needs (``present_groups`` reads the same)."""
+
+
+class StreamPresence:
+    """``present_groups`` for a stream: counts, transition by transition, where each group's input
+    is finite, and names the groups the flight lacks so far by the same rule (``present_by_count``).
+
+    The batch detector decides presence on the whole flight before scoring; a live detector cannot
+    look ahead, so it scores a missing input as neutral (as single missing values) and reports the
+    group absent through this count.
+    """
+
+    def __init__(self, groups: tuple[str, ...]) -> None:
+        self._sensors = tuple((g, FLAT_SLICES[f].start, FLAT_SLICES[f].stop) for g, f in _SENSOR_INPUT.items() if g in groups)
+        self._timing = "timing" in groups
+        self.n_valid = 0
+        self.n_finite = {g: 0 for g, _, _ in self._sensors} | ({"timing": 0} if self._timing else {})
+
+    def update(self, flat: tuple[float, ...], t_boot_s: float) -> None:
+        """Count one valid transition ending in the sample whose ``Sample.flat()`` is ``flat``."""
+        self.n_valid += 1
+        n = self.n_finite
+        for g, lo, hi in self._sensors:
+            if math.isfinite(sum(flat[lo:hi])):  # NaN and inf propagate through the sum
+                n[g] += 1
+        if self._timing and math.isfinite(t_boot_s):
+            n["timing"] += 1
+
+    def absent(self) -> tuple[str, ...]:
+        """Groups whose input was finite at fewer than ``PRESENT_FRACTION`` of the transitions so far."""
+        return tuple(sorted(g for g, k in self.n_finite.items() if not present_by_count(k, self.n_valid)))
 
 
 def present_groups(samples: SampleArrays, valid: NDArray[np.bool_], params: ModelParams,

@@ -45,7 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import kernel, regime, sequential, tiered
-from .consistency import CORRECTION_SIGMA, present_groups
+from .consistency import CORRECTION_SIGMA, StreamPresence, present_groups
 from .drift import (
     DOMAIN,
     GROUP_NAMES,
@@ -305,6 +305,7 @@ class StabilityDriftDetector:
         self.n_transitions = 0
         self.n_gaps = 0
         self.n_corrections = 0
+        self._presence = StreamPresence(self._ev.group_names if self._ev is not None else ())
         if self._ev is not None:
             self._limit_hold.reset()
             self._rule = WarningRule(self._ev.alarm.h, 0.0, self.profile.rearm_s)
@@ -370,6 +371,13 @@ class StabilityDriftDetector:
         return self._rule.in_warning
 
     @property
+    def absent_groups(self) -> tuple[str, ...]:
+        """Calibrated groups whose input streams this flight has lacked so far (default rule), by
+        the rule ``run`` applies to a whole flight (``consistency.present_by_count``). Their missing
+        inputs are scored as neutral, so they cannot warn: say so (the monitor reports it)."""
+        return self._presence.absent()
+
+    @property
     def window_fill(self) -> float:
         """Fraction of the window filled since the last segment start (0..1)."""
         return int(self._state.counters[kernel.S_N]) / self._k
@@ -419,6 +427,7 @@ class StabilityDriftDetector:
         self._has_residual = valid
         if valid:
             self.n_transitions += 1
+            self._presence.update(x, t_boot)
             if corr:
                 self.n_corrections += 1
         self._prev = sample

@@ -63,6 +63,9 @@ FLAT_FIELDS = ("pos_ned_m", "vel_ned_m_s", "q_nb", "omega_frd_rad_s", "rate_sp_f
                "gyro_frd_rad_s")
 """Order of the vector fields in ``Sample.flat()``: offsets 0, 3, 6, 10, 13, 16, 20, 23 (26 floats)."""
 FLAT_SIZE = sum(_VECTOR_FIELDS[f] for f in FLAT_FIELDS)
+FLAT_SLICES: dict[str, slice] = {f: slice(a, a + _VECTOR_FIELDS[f]) for f, a in
+                                 zip(FLAT_FIELDS, np.cumsum([0] + [_VECTOR_FIELDS[f] for f in FLAT_FIELDS]).tolist())}
+"""Where each vector field stands in ``Sample.flat()``."""
 _ITER_BLOCK = 4096
 """Samples converted at a time when a ``SampleArrays`` is iterated."""
 

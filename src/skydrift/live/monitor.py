@@ -43,7 +43,7 @@ import numpy as np
 from ..alignment.airborne import AirborneGate
 from ..alignment.mavlink import MavlinkAligner
 from ..alignment.rate import RateMeter, not_scored_reason
-from ..alignment.streams import POSITION_TYPES, STATE_STREAM, FeedFilter
+from ..alignment.streams import IMU_TYPES, POSITION_TYPES, STATE_STREAM, FeedFilter
 from ..detector import StabilityDriftDetector
 from ..errors import ProfileMismatchError
 from ..telemetry.link import is_vehicle_heartbeat
@@ -62,6 +62,13 @@ _EPOCH_STRIDE = 1 << 32
 _MAX_ALIGNER_ROWS = 0
 _MAX_PENDING_SYSTEMS = 255  # every MAVLink system id: memory is bounded by the id space
 _MAX_PENDING_MESSAGES = 256  # > 1 s of a 50 Hz vehicle before its 1 Hz heartbeat
+_GROUP_STREAMS = {
+    "specific_force": "accelerometer: " + " or ".join(IMU_TYPES),
+    "angular_rate": "gyroscope: " + " or ".join(IMU_TYPES),
+    "motor_balance": "motor outputs: SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS",
+    "timing": "the vehicle clock",
+}
+"""What each sensor group reads from a MAVLink link (for the absent-group report)."""
 NOT_SCORED_REPEAT_S = 5.0
 """A vehicle that cannot be scored is reported again this often (s)."""
 
@@ -89,7 +96,7 @@ class _Vehicle:
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
         "lost", "mav_type", "autopilot", "compid", "source", "streams_checked", "missing",
         "error_kinds", "notes", "not_scored", "not_scored_reported_s", "gate", "feed", "rate", "last_warning",
-        "followed", "rate_judged",
+        "followed", "rate_judged", "groups_checked", "absent_groups",
     )
 
     def __init__(self, sysid: int, aligner, detector, t_arrival_s: float) -> None:
@@ -116,6 +123,8 @@ class _Vehicle:
         self.last_warning: dict | None = None
         self.followed = True
         self.rate_judged = False
+        self.groups_checked = False  # the absent-group check ran (once a window of airborne transitions is in)
+        self.absent_groups: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -321,6 +330,7 @@ class Monitor:
             d = dict(v.stats.__dict__)
             d["gaps_s"] = list(v.stats.gaps_s)
             d["missing_streams"] = list(v.missing)
+            d["absent_groups"] = list(v.absent_groups)
             d["not_scored_reason"] = v.not_scored
             per[sid] = d
         dur = (self._t_last - self._t0) if self._t0 is not None and self._t_last is not None else 0.0
@@ -360,6 +370,8 @@ class Monitor:
             notes = v.notes
             if v.missing:
                 notes = (notes + " " if notes else "") + "missing: " + ",".join(v.missing)
+            if v.absent_groups:
+                notes = (notes + " " if notes else "") + "not scored: " + ",".join(v.absent_groups)
             rows.append(
                 {
                     "sysid": sid,
@@ -700,6 +712,8 @@ class Monitor:
             if not v.streams_checked and not v.not_scored and now - v.first_arrival_s >= self.startup_grace_s:
                 v.streams_checked = True
                 self._check_streams(v)
+            if not v.groups_checked:
+                self._check_groups(v)
 
     def close(self) -> None:
         """Close every sink."""
@@ -709,7 +723,6 @@ class Monitor:
             except Exception as exc:  # noqa: BLE001
                 log.warning("closing sink %s failed: %s", type(sink).__name__, exc)
 
-    # -- internals -----------------------------------------------------------------------------
     # -- internals -----------------------------------------------------------------------------
     def _new_vehicle(self, sysid: int, msg, mtype: str, t_arrival_s: float, source: Hashable | None) -> _Vehicle | None:
         """A pipeline for a system that sent a valid autopilot HEARTBEAT (None otherwise)."""
@@ -822,6 +835,23 @@ class Monitor:
             self._event(
                 "missing_streams", v.sysid,
                 f"required streams missing after {self.startup_grace_s:g} s: {', '.join(v.missing)}{found}{hint}",
+            )
+
+    def _check_groups(self, v: _Vehicle) -> None:
+        """Once the detector has a window of transitions: report the calibrated groups whose input
+        streams the vehicle does not send (``Detector.absent_groups``), which cannot warn."""
+        det = v.detector
+        k = getattr(getattr(det, "profile", None), "window_samples", None)
+        if not isinstance(k, int) or getattr(det, "n_transitions", 0) < k:
+            return
+        v.groups_checked = True
+        v.absent_groups = tuple(getattr(det, "absent_groups", ()))
+        if v.absent_groups:
+            self._event(
+                "absent_groups", v.sysid,
+                "groups not scored, their input streams are missing: "
+                + "; ".join(f"{g} ({_GROUP_STREAMS.get(g, 'its stream')})" for g in v.absent_groups)
+                + "; the other groups still decide",
             )
 
     def _error(self, v: _Vehicle, where: str, exc: Exception) -> None:

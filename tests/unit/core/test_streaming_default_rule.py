@@ -285,3 +285,34 @@ def test_body_z_is_the_thrust_axis_of_the_streaming_prediction(profile):
         det.update(s)
         got.append(det.residual[:12] if det.residual is not None else [math.nan] * 12)
     np.testing.assert_allclose(got, res.residuals, rtol=1e-9, atol=1e-10, equal_nan=True)
+
+
+def test_stream_presence_counts_each_sensor_groups_input_by_the_batch_rule():
+    """A group is present when its input was finite at PRESENT_FRACTION of the valid transitions
+    (``consistency.is_present`` on a whole flight); the streaming count applies the same rule."""
+    import numpy as np
+
+    from skydrift.consistency import PRESENT_FRACTION, StreamPresence, is_present
+    from skydrift.samples import FLAT_SIZE, FLAT_SLICES
+
+    n = 40
+    k_accel = int(np.ceil(PRESENT_FRACTION * n))  # just enough finite accelerometer rows
+    p = StreamPresence(("velocity", "specific_force", "angular_rate", "motor_balance", "timing"))
+    fin = {"specific_force": np.zeros(n, bool), "angular_rate": np.zeros(n, bool)}
+    for i in range(n):
+        x = [0.0] * FLAT_SIZE
+        if i >= k_accel:
+            x[FLAT_SLICES["accel_frd_m_s2"].start + 1] = float("nan")
+        fin["specific_force"][i] = i < k_accel
+        if i % 2 == 0 or i < 3:  # fewer than half
+            x[FLAT_SLICES["gyro_frd_rad_s"].start + 2] = float("inf")
+        fin["angular_rate"][i] = not (i % 2 == 0 or i < 3)
+        x[FLAT_SLICES["motors"].start] = float("nan")  # never any motor output
+        p.update(tuple(x), 1.0 + 0.02 * i)
+    valid = np.ones(n, bool)
+    assert is_present("specific_force", fin["specific_force"], valid)
+    assert not is_present("angular_rate", fin["angular_rate"], valid)
+    assert p.n_finite == {"specific_force": k_accel, "angular_rate": int(fin["angular_rate"].sum()), "motor_balance": 0, "timing": n}
+    assert p.absent() == ("angular_rate", "motor_balance")
+    p.update(tuple([0.0] * (FLAT_SIZE - 3) + [float("nan")] * 3), float("nan"))  # one more, without gyroscope or vehicle clock
+    assert p.n_valid == n + 1 and p.n_finite["timing"] == n

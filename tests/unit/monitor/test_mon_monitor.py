@@ -328,3 +328,53 @@ def test_long_sessions_do_not_accumulate_aligner_history(profile, nominal_flight
     al = mon.aligner(1)
     assert al.rows == [] and al.estimator_ratios[0] == [] and al.estimator_ratios[1] == []
     assert mon.stats.samples == 400
+
+
+@pytest.fixture(scope="module")
+def px4_log_and_messages(tmp_path_factory):
+    """The 26 s PX4 SITL hover in tests/data: its aligned samples and its messages with arrival times."""
+    import lzma
+    from pathlib import Path
+
+    from pymavlink import mavutil
+
+    from skydrift.alignment.logs import read_log
+
+    src = Path(__file__).resolve().parents[2] / "data" / "hover_nominal_01_first26s.tlog.xz"
+    raw = tmp_path_factory.mktemp("px4") / "hover.tlog"
+    raw.write_bytes(lzma.decompress(src.read_bytes()))
+    mf = mavutil.mavlink_connection(str(raw), dialect="ardupilotmega")
+    msgs = []
+    while (m := mf.recv_msg()) is not None:
+        msgs.append((m, m._timestamp))
+    mf.close()
+    return read_log(src), msgs
+
+
+def test_groups_whose_streams_are_missing_are_reported_absent_live_as_in_replay(px4_log_and_messages):
+    from dataclasses import replace
+
+    from skydrift.calibration import calibrate
+    from skydrift.detector import StabilityDriftDetector
+
+    ld, msgs = px4_log_and_messages
+    prof = calibrate([ld.samples])
+    assert {"specific_force", "angular_rate"} <= set(prof.evidence.group_names)
+    reports = {}
+    for drop in ((), ("SCALED_IMU", "HIGHRES_IMU")):
+        rec = Recorder()
+        mon = Monitor(prof, sinks=[rec], clock=lambda: msgs[0][1])
+        run(mon, [(m, t) for m, t in msgs if m.get_type() not in drop])
+        mon.check(msgs[-1][1])
+        assert mon.stats.samples > prof.window_samples
+        reports[drop] = ([text for k, _, text in rec.events if k == "absent_groups"], mon.stats.vehicles[1]["absent_groups"],
+                         mon.vehicle_status()[0]["notes"])
+    assert reports[()] == ([], [], "")
+    texts, absent, notes = reports[("SCALED_IMU", "HIGHRES_IMU")]
+    assert absent == ["angular_rate", "specific_force"]
+    assert len(texts) == 1 and "specific_force (accelerometer: SCALED_IMU" in texts[0] and "angular_rate (gyroscope" in texts[0]
+    assert "not scored: angular_rate,specific_force" in notes
+    # the batch detector (analyze) names the same groups on the same flight without its IMU
+    nan3 = np.full_like(ld.samples.accel_frd_m_s2, np.nan)
+    no_imu = replace(ld.samples, accel_frd_m_s2=nan3, gyro_frd_rad_s=nan3)
+    assert list(StabilityDriftDetector(prof).run(no_imu).absent_groups) == absent
