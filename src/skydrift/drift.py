@@ -319,14 +319,21 @@ class WarningRule:
         self._above_since: float | None = None
         self._above_since_tag: float | None = None
         self._below_since: float | None = None
+        self._last_t = math.inf
+        self._clock_offset = 0.0  # what the clock's backward steps took away (``elapsed_clock``)
 
     def update(self, t_s: float, sd: float, t_tag: float | None = None) -> float | None:
         """Feed one SD value at time ``t_s``; the crossing start (its ``t_tag``) when an event fires."""
+        t_tag = t_s if t_tag is None else t_tag
+        if t_s < self._last_t < math.inf:
+            self._clock_offset += self._last_t - t_s
+        self._last_t = t_s
+        t_s += self._clock_offset
         if sd > self.threshold:
             self._below_since = None
             if self._above_since is None:
                 self._above_since = t_s
-                self._above_since_tag = t_s if t_tag is None else t_tag
+                self._above_since_tag = t_tag
             if self.armed and t_s - self._above_since >= self.min_duration_s:
                 self.armed = False
                 self.in_warning = True
@@ -340,6 +347,17 @@ class WarningRule:
             if t_s - self._below_since >= self.rearm_s:
                 self.armed = True
         return None
+
+
+def elapsed_clock(t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``t_s`` with every backward step counted as no time: the clock the rules' durations are
+    measured on. A reboot sets the vehicle clock back; without this a re-arm time that began
+    before it would never end (the new clock is far behind), and the stream and batch faces
+    would part."""
+    t = np.asarray(t_s, dtype=float)
+    if t.size < 2 or not (t[1:] < t[:-1]).any():
+        return t
+    return t[0] + np.concatenate(([0.0], np.cumsum(np.maximum(np.diff(t), 0.0))))
 
 
 def warning_events_batch(t_s: NDArray[np.float64], sd: NDArray[np.float64], threshold: float, min_duration_s: float, rearm_s: float) -> list[tuple[int, int]]:
@@ -356,7 +374,7 @@ def condition_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], min_dur
     same persistence and re-arm rule.
     """
     above = np.asarray(above, dtype=bool)
-    t_s = np.asarray(t_s, dtype=float)
+    t_s = elapsed_clock(t_s)
     n = above.size
     if n == 0:
         return []

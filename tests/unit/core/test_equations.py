@@ -25,6 +25,7 @@ from skydrift.drift import (
     WarningEvent,
     WarningRule,
     condition_events,
+    elapsed_clock,
     contributions_from_group_means,
     residual_one,
     residuals_batch,
@@ -283,6 +284,27 @@ def test_rearm_needs_the_full_quiet_time():
         got = [rule.update(ti, 1.0 if a else 0.0) for ti, a in zip(t, above)]
         assert sum(g is not None for g in got) == len(ev)
     assert condition_events(np.array([]), np.array([], bool), 0.5, 2.0) == []
+
+
+def test_a_clock_reset_counts_as_no_time_in_both_faces_of_the_rule():
+    """A reboot sets the vehicle clock back: a re-arm (or persistence) time that began before it
+    goes on after it, instead of waiting until the new clock passes the old one."""
+    # flight 1 on 1000..1010 s, above T 1008..1009.5 (one event), then the reboot: clock from 5 s
+    t = np.r_[np.arange(1000, 1010, 0.02), np.arange(5, 120, 0.02)]
+    above = ((t >= 1008) & (t < 1009.5)) | ((t >= 60) & (t < 70))
+    want = [int(np.argmax(t >= 1008)), int(np.argmax((t >= 60) & (t < 70)))]
+    assert [f for f, _ in condition_events(t, above, 0.0, 2.0)] == want
+    rule = WarningRule(0.5, 0.0, 2.0)
+    fired = [i for i, (ti, a) in enumerate(zip(t, above)) if rule.update(float(ti), 1.0 if a else 0.0) is not None]
+    assert fired == want
+    # the crossing start returned is the sample's own time (tag), not the shifted clock
+    rule = WarningRule(0.5, 0.0, 2.0)
+    starts = [s for ti, a in zip(t, above) if (s := rule.update(float(ti), 1.0 if a else 0.0)) is not None]
+    assert starts == pytest.approx([1008.0, 60.0], abs=0.021)
+    # persistence across a reset: 0.4 s above before and 0.2 s after is 0.6 s, enough for 0.5 s
+    t2 = np.array([10.0, 10.2, 10.4, 1.0, 1.2])
+    assert condition_events(t2, np.ones(5, bool), 0.5, 2.0) == [(4, 0)]
+    assert elapsed_clock(t2) == pytest.approx([10.0, 10.2, 10.4, 10.4, 10.6])
 
 
 def test_persistence_needs_the_full_duration():
