@@ -126,8 +126,8 @@ class Calibrator:
             raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
         if scale_by not in SCALE_BY:
             raise ValueError(f"scale_by must be one of {SCALE_BY}, got {scale_by!r}")
-        if not alpha >= 0:
-            raise ValueError(f"alpha must be >= 0, got {alpha!r}")
+        if not alpha > 0:
+            raise ValueError(f"alpha must be > 0 (T = mu + alpha sigma, and the default rule's levels scale with it), got {alpha!r}")
         if window_samples is None and not window_s > 0:
             raise ValueError(f"window_s must be > 0, got {window_s!r}")
         self.vehicle = vehicle

@@ -91,7 +91,7 @@ class VehicleProfile:
     mu_sd: float
     sigma_sd: float
     alpha: float = 2.5
-    min_duration_s: float = 0.5
+    min_duration_s: float = 0.0
     rearm_s: float = 2.0
     frame: str = "quadrotor"
     rate_tolerance: float = 0.25

@@ -52,6 +52,9 @@ def register(app: typer.Typer) -> None:
         if rule not in ("default", "paper"):
             console.print(f"[red]error:[/red] --rule must be default or paper, got {escape(rule)}")
             raise typer.Exit(2)
+        if not alpha > 0:
+            console.print(f"[red]error:[/red] --alpha must be > 0 (T = mu + alpha sigma), got {alpha:g}")
+            raise typer.Exit(2)
         if calibrate_from is not None and logs is None:
             console.print("[red]error:[/red] --calibrate-from needs --logs")
             raise typer.Exit(2)

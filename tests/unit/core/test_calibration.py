@@ -176,7 +176,8 @@ def test_calibration_refuses_too_little_data(paper_flights):
     (dict(false_alarms_per_hour=0.0), "false_alarms_per_hour must be > 0, got 0.0"),
     (dict(norm="l1"), "norm must be one of ('plain', 'normalized'), got 'l1'"),
     (dict(scale_by="axis"), "scale_by must be one of ('group', 'component'), got 'axis'"),
-    (dict(alpha=-0.1), "alpha must be >= 0, got -0.1"),
+    (dict(alpha=-0.1), "alpha must be > 0 (T = mu + alpha sigma, and the default rule's levels scale with it), got -0.1"),
+    (dict(alpha=0.0), "alpha must be > 0 (T = mu + alpha sigma, and the default rule's levels scale with it), got 0.0"),
     (dict(window_s=0.0), "window_s must be > 0, got 0.0"),
 ])
 def test_bad_settings_are_refused_with_the_reason(kw, msg):
@@ -186,7 +187,7 @@ def test_bad_settings_are_refused_with_the_reason(kw, msg):
 
 
 def test_boundary_settings_are_accepted(paper_flights):
-    Calibrator(alpha=0.0)
+    Calibrator(alpha=1e-6)  # any alpha > 0 (a saved profile must load: the profile schema asks alpha > 0)
     Calibrator(window_s=0.0, window_samples=5)  # the window in samples wins
     c = Calibrator(norm="plain", rule="paper", clip_sigma=3.0, window_samples=K, min_duration_s=0.25, rearm_s=1.5,
                    frame="hexarotor")
@@ -199,16 +200,16 @@ def test_boundary_settings_are_accepted(paper_flights):
 
 def test_learned_persistence_is_the_longest_excursion_times_the_factor_within_bounds(paper_flights):
     lo, hi = PERSISTENCE_BOUNDS_S
-    for alpha in (0.0, 1.0, 3.0):
+    for alpha in (0.01, 1.0, 3.0):
         cal = Calibrator(window_samples=K, rule="paper", min_duration_s=None, alpha=alpha).fit(paper_flights)
         longest = cal.longest_nominal_excursion_s_
         assert cal.min_duration_s_ == pytest.approx(min(hi, max(lo, PERSISTENCE_FACTOR * longest)))
         assert cal.profile_.min_duration_s == cal.min_duration_s_
         assert cal.profile_.calibration["longest_nominal_excursion_s"] == round(longest, 3)  # recorded to the ms
-    # a quiet and a ten times noisier flight (10 s each, 10 Hz): with alpha = 0 the noisy one's SD
-    # stays above T = mu for most of its 10 s, longer than hi / factor: capped, and said so
+    # a quiet and a ten times noisier flight (10 s each, 10 Hz): with alpha near 0 the noisy one's SD
+    # stays above T ~ mu for most of its 10 s, longer than hi / factor: capped, and said so
     mixed = [model_flight(100, dt_s=0.1, seed=1, noise_scale=0.003), model_flight(100, dt_s=0.1, seed=2, noise_scale=0.03)]
-    cal = Calibrator(window_samples=K, rule="paper", min_duration_s=None, alpha=0.0).fit(mixed)
+    cal = Calibrator(window_samples=K, rule="paper", min_duration_s=None, alpha=0.01).fit(mixed)
     assert PERSISTENCE_FACTOR * cal.longest_nominal_excursion_s_ > hi and cal.min_duration_s_ == hi
     assert cal.longest_nominal_excursion_s_ % 1.0 > 0.05  # not a whole number of seconds (the record keeps ms)
     assert cal.profile_.calibration["longest_nominal_excursion_s"] == round(cal.longest_nominal_excursion_s_, 3)
