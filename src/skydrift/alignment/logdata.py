@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from ..errors import NoAirborneError, TelemetryError
 from ..samples import SampleArrays
 from .airborne import GROUND, REASONS, SCORED, airborne_codes, airborne_mask
+from .plausible import plausible_mask
 from .rate import state_rate_hz
 from .streams import STATE_STREAM
 
@@ -134,24 +135,6 @@ class LogData:
         }
 
 
-MAX_ABS_POS_M = 1e5
-MAX_ABS_VEL_M_S = 300.0
-MAX_ABS_RATE_RAD_S = 100.0
-
-
-def plausible_mask(s: SampleArrays) -> NDArray[np.bool_]:
-    """Samples whose values a multicopter can have (|pos| < 100 km, |vel| < 300 m/s,
-    |rate| < 100 rad/s, thrust in [-0.5, 1.5], unit quaternion); false for damaged data."""
-    with np.errstate(invalid="ignore"):
-        ok = np.all(np.abs(s.pos_ned_m) < MAX_ABS_POS_M, axis=1)
-        ok &= np.all(np.abs(s.vel_ned_m_s) < MAX_ABS_VEL_M_S, axis=1)
-        ok &= np.all(np.abs(s.omega_frd_rad_s) < MAX_ABS_RATE_RAD_S, axis=1)
-        ok &= (s.thrust > -0.5) & (s.thrust < 1.5)
-        ok &= np.abs(np.linalg.norm(s.q_nb, axis=1) - 1.0) < 1e-3
-    return ok
-
-
-
 def build_logdata(
     arrays: dict[str, NDArray],
     *,
@@ -180,10 +163,13 @@ def build_logdata(
     all_s = SampleArrays(**{k: arrays[k] for k in fields_ if k in arrays})
     stats = dict(stats)
     plausible = plausible_mask(all_s)
+    # dropped here (ULog, DataFlash) or already by the MAVLink aligner (tlogs: stats["implausible"])
+    implausible = int((~plausible).sum()) + int(stats.get("implausible", 0))
+    if implausible:
+        stats["implausible_samples"] = implausible
+        notes = notes + [f"{implausible} samples with physically impossible values dropped"]
     if not plausible.all():
-        # Logs without checksums (ULog, DataFlash) can carry damaged values: drop, count, split segments.
-        stats["implausible_samples"] = int((~plausible).sum())
-        notes = notes + [f"{stats['implausible_samples']} samples with physically impossible values dropped"]
+        # drop, count, split segments (``plausible``)
         keep = plausible
         all_s = all_s.select(keep)
         in_air = None if in_air is None else np.asarray(in_air)[keep]

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..samples import Sample
+from .plausible import plausible_state
 from .streams import (ATTITUDE_TYPES, CONTROL_TYPES, EXTRA_TYPES, IMU_TYPES, MESSAGE_TYPES, POSITION_TYPES,
                       REQUIRED_STREAMS)
 
@@ -104,6 +105,9 @@ class AlignmentStats:
         next packet went on on the old clock: a lone packet on another clock (damage, or
         injected: a spoofed ``time_boot_ms`` = 0 would otherwise restart the windows each time).
         Dropped; no new segment.
+    implausible : int
+        Samples dropped for values no multicopter has (``alignment.plausible``; the next
+        sample starts a new segment), as a log reader drops them.
     stale_state : int
         Position messages without an attitude close enough in vehicle time (no sample).
     stale_control : int
@@ -122,6 +126,7 @@ class AlignmentStats:
     out_of_order: int = 0
     non_finite: int = 0
     invalid: int = 0
+    implausible: int = 0
     gaps: int = 0
     clock_resets: int = 0
     clock_outliers: int = 0
@@ -512,6 +517,10 @@ class MavlinkAligner:
             thrust = self._vfr[1]
         else:
             self.stats.stale_control += 1
+            self._break = True
+            return
+        if not plausible_state((x, y, z), (vx, vy, vz), att[1:5], att[5:8], thrust):
+            self.stats.implausible += 1
             self._break = True
             return
         # Segments: a gap or anything that broke the chain starts a new one.

@@ -263,3 +263,55 @@ def test_servo_output_raw_32_bit_clock_wrap_keeps_the_motors(boot_ms0):
     assert len(arr.t_s) == 400 and al.stats.segments == 1
     assert np.isfinite(arr.motors[1:]).all()
     np.testing.assert_allclose(arr.motors[1:], np.round(1000 * arr.thrust[:-1]).repeat(4).reshape(-1, 4) / 1000, atol=1.5e-3)
+
+
+def test_an_implausible_sample_is_dropped_counted_and_splits_the_segment_live_and_in_replay(clean_pairs, tmp_path):
+    """A CRC-valid LOCAL_POSITION_NED with a velocity no multicopter has (1000 m/s): the aligner that
+    live and tlog replay share drops that sample and starts a new segment after it; the log reader
+    counts and notes it as it does for a damaged ULog or DataFlash sample."""
+    from skydrift.alignment.logs import read_log
+
+    mav = mavgen.encoder()
+    bad_ms = 5008 + 20 * 50
+    pairs = []
+    for t, m in clean_pairs:
+        if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms == bad_ms:
+            m = mavgen.parse(mavlink.MAVLink_local_position_ned_message(bad_ms, m.x, m.y, m.z, 1000.0, m.vy, m.vz).pack(mav))[0]
+        pairs.append((t, m))
+    al = MavlinkAligner()
+    arr = SampleArrays.from_samples(feed(al, pairs)).validate()
+    assert al.stats.implausible == 1 and len(arr) == 399
+    assert bad_ms * 1e-3 not in set(np.round(arr.t_boot_s, 6))
+    assert al.stats.segments == 2 and int(np.argmax(arr.segment)) == 50  # the sample after the dropped one
+    # the same packets in a tlog, read as a log
+    stream = [(a, raw, kind) for a, raw, kind in mavgen.px4_stream(400)]
+    out = []
+    for a, raw, kind in stream:
+        if kind == "LOCAL_POSITION_NED":
+            m = mavgen.parse(raw)[0]
+            if m.time_boot_ms == bad_ms:
+                raw = mavlink.MAVLink_local_position_ned_message(bad_ms, m.x, m.y, m.z, 1000.0, m.vy, m.vz).pack(mavgen.encoder())
+        out.append((a, raw, kind))
+    ld = read_log(mavgen.write_tlog(tmp_path / "implausible.tlog", out))
+    assert ld.stats["implausible"] == 1 and ld.stats["implausible_samples"] == 1
+    assert "1 samples with physically impossible values dropped" in ld.notes
+
+
+def test_the_per_sample_plausibility_check_is_the_array_check():
+    from hypothesis import given as _given
+
+    from skydrift.alignment.plausible import plausible_mask, plausible_state
+
+    edge = st.sampled_from([0.0, 1.0, -1.0, 99.9, 100.0, 299.9, 300.0, 1e5, -1e5, 99_999.0, 1.4999, 1.5, -0.5, -0.4999,
+                            float("nan"), float("inf")])
+
+    @_given(st.lists(edge, min_size=14, max_size=14), st.floats(0.998, 1.002))
+    @settings(max_examples=300, deadline=None)
+    def check(v, qn):
+        q = np.array([0.6, 0.0, 0.8, 0.0]) * qn
+        pos, vel, omega, thrust = v[0:3], v[3:6], v[6:9], v[9]
+        arrays = SampleArrays(t_s=np.array([0.0]), pos_ned_m=np.array([pos]), vel_ned_m_s=np.array([vel]), q_nb=np.array([q]),
+                              omega_frd_rad_s=np.array([omega]), thrust=np.array([thrust]))
+        assert bool(plausible_mask(arrays)[0]) == plausible_state(tuple(pos), tuple(vel), tuple(q), tuple(omega), thrust)
+
+    check()
