@@ -4,11 +4,16 @@ Pure decisions, no I/O: the sinks that send STATUSTEXT or print call these.  The
 severity escalates with the evidence, on the MAVLink ``MAV_SEVERITY`` scale
 (0 EMERGENCY ... 7 DEBUG, smaller is louder):
 
-* ``NOTICE`` (5) when the stability drift rises towards its limit
-  (SD / T >= ``notice_ratio``, before the detector has decided anything),
-* ``WARNING`` (4) when the detector raises a warning (SD > T for its persistence),
-* ``CRITICAL`` (2) when, after the warning, the drift keeps growing
-  (SD / T >= ``critical_ratio``).
+* ``NOTICE`` (5) when the evidence rises towards the alarm level (alarm ratio >=
+  ``notice_ratio``, before the detector has decided anything),
+* ``WARNING`` (4) when the detector raises a warning,
+* ``CRITICAL`` (2) when, after the warning, the evidence keeps growing (alarm ratio >=
+  ``critical_ratio``).
+
+The *alarm ratio* is the detector's decision statistic over its alarm level
+(``Detector.alarm_ratio``; >= 1 where a warning condition holds): SD / T under the paper
+rule, the larger of S / h (CUSUM) and the excess over its limit under the default rule.
+Callers that give none get SD / T.
 
 What a ground station does with each level matters for the choice: QGroundControl
 shows every STATUSTEXT in its message list and toolbar indicator, but pops up a
@@ -90,10 +95,10 @@ class SeverityPolicy:
 
     Attributes
     ----------
-    notice_ratio : SD / T from which a rising drift is announced (NOTICE); > 1 or NaN
+    notice_ratio : alarm ratio from which a rising drift is announced (NOTICE); > 1 or NaN
         disables the early notice.
-    critical_ratio : SD / T, after a warning, from which the alert becomes CRITICAL.
-    rearm_ratio : SD / T under which an episode is over and the next rise is announced
+    critical_ratio : alarm ratio, after a warning, from which the alert becomes CRITICAL.
+    rearm_ratio : alarm ratio under which an episode is over and the next rise is announced
         again (hysteresis against flapping around ``notice_ratio``).
     notice, warning, critical : the severities sent at each stage.
     """
@@ -109,9 +114,9 @@ class SeverityPolicy:
         for name in ("notice", "warning", "critical"):
             object.__setattr__(self, name, parse_severity(getattr(self, name)))
         if not (math.isfinite(self.critical_ratio) and self.critical_ratio > 1.0):
-            raise ValueError(f"critical_ratio must be a finite SD/T above 1, got {self.critical_ratio!r}")
+            raise ValueError(f"critical_ratio must be a finite alarm ratio above 1, got {self.critical_ratio!r}")
         if not (math.isfinite(self.rearm_ratio) and 0.0 <= self.rearm_ratio):
-            raise ValueError(f"rearm_ratio must be a finite SD/T >= 0, got {self.rearm_ratio!r}")
+            raise ValueError(f"rearm_ratio must be a finite alarm ratio >= 0, got {self.rearm_ratio!r}")
         if math.isfinite(self.notice_ratio) and not (self.rearm_ratio <= self.notice_ratio):
             raise ValueError(f"rearm_ratio {self.rearm_ratio} must not exceed notice_ratio {self.notice_ratio}")
         if not (self.critical <= self.warning <= self.notice):
@@ -129,11 +134,11 @@ class Stage(IntEnum):
 
 
 def stage_for(ratio: float, in_warning: bool, policy: SeverityPolicy) -> Stage:
-    """The evidence stage from SD / T and the detector's warning state (pure).
+    """The evidence stage from the alarm ratio and the detector's warning state (pure).
 
     Parameters
     ----------
-    ratio : SD_t / T (NaN while the window fills: QUIET unless in warning).
+    ratio : the alarm ratio (NaN while the window fills: QUIET unless in warning).
     in_warning : the detector has raised a warning and SD has not fallen back under T.
     policy : the stages' limits.
     """
@@ -184,8 +189,9 @@ class AlertEvent:
     severity : MAV_SEVERITY to send it with.
     text : the STATUSTEXT text (<= 50 characters).
     group : the divergence group that dominated ("" if unknown).
-    sd, threshold : SD_t and T (divergence units); ratio = SD_t / T.
+    sd, threshold : SD_t and T (divergence units; the paper rule's numbers).
     sysid : the vehicle it is about (None if not known here).
+    ratio : the alarm ratio the stage was decided on (see the module docstring).
     """
 
     t_s: float
@@ -196,11 +202,7 @@ class AlertEvent:
     sd: float
     threshold: float
     sysid: int | None = None
-
-    @property
-    def ratio(self) -> float:
-        """SD_t / T (NaN when T is not positive)."""
-        return self.sd / self.threshold if self.threshold > 0 else float("nan")
+    ratio: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN becomes None) for the event stream."""
@@ -220,7 +222,7 @@ class AlertEscalator:
     Feed every SD value (``update``); an ``AlertEvent`` comes back when the stage rises
     within an episode (QUIET -> RISING -> WARNING -> GROWING, stages may be skipped),
     never twice for the same stage.  The episode ends when the detector's warning is
-    over and SD / T falls under ``rearm_ratio`` (or the window restarts, SD NaN); the
+    over and the alarm ratio falls under ``rearm_ratio`` (or the window restarts: NaN); the
     next rise is announced again.
 
     Parameters
@@ -239,18 +241,22 @@ class AlertEscalator:
         self.stage = Stage.QUIET
         self.group = ""
 
-    def update(self, t_s: float, sd: float, threshold: float, in_warning: bool, group: str | None = None) -> AlertEvent | None:
-        """Next SD value; returns the alert to send now, or None.
+    def update(self, t_s: float, sd: float, threshold: float, in_warning: bool, group: str | None = None,
+               ratio: float | None = None) -> AlertEvent | None:
+        """Next value of the evidence; returns the alert to send now, or None.
 
         Parameters
         ----------
         t_s : time of the value (s).
-        sd, threshold : SD_t and T (divergence units, T > 0).
+        sd, threshold : SD_t and T (divergence units, T > 0), recorded in the alert.
         in_warning : the detector's warning state now (``detector.in_warning``).
         group : the dominating group now (the warning's ``group``/``dominant``); kept
             from the warning for the later, louder alerts of the same episode.
+        ratio : the alarm ratio (``Detector.alarm_ratio``); None: SD / T.
         """
-        ratio = sd / threshold if threshold > 0 and math.isfinite(sd) else float("nan")
+        if ratio is None:
+            ratio = sd / threshold if threshold > 0 and math.isfinite(sd) else float("nan")
+        ratio = float(ratio)
         if not in_warning and not ratio >= self.policy.rearm_ratio:
             self.reset()
             return None
@@ -263,7 +269,7 @@ class AlertEscalator:
         sev = severity_for(stage, self.policy)
         assert sev is not None  # stage > QUIET here
         return AlertEvent(t_s=float(t_s), stage=stage, severity=sev, text=pilot_text(self.group, stage), group=self.group,
-                          sd=float(sd), threshold=float(threshold), sysid=self.sysid)
+                          sd=float(sd), threshold=float(threshold), sysid=self.sysid, ratio=ratio)
 
 
 POLICY_STAGES = ("notice", "warning", "critical")
@@ -278,7 +284,7 @@ def parse_policy(pairs: list[str] | tuple[str, ...] = (), *, notice_ratio: float
     ----------
     pairs : e.g. ``["warning=error", "critical=emergency"]`` or ``["warning=error,notice=info"]``;
         STAGE is one of ``POLICY_STAGES``, LEVEL a MAVLink severity name or number.
-    notice_ratio, critical_ratio : SD / T limits of the stages (None: keep ``base``'s).
+    notice_ratio, critical_ratio : alarm-ratio limits of the stages (None: keep ``base``'s).
     base : the policy to start from (default ``SeverityPolicy()``).
 
     Raises

@@ -441,6 +441,27 @@ class WarningEvent:
     excess: float = float("nan")
     excess_limit: float = float("nan")
 
+    @property
+    def alarm_ratio(self) -> float:
+        """The test that fired, as a ratio to its level (>= 1 at a warning): SD/T under the paper
+        rule; the larger of S/h and the excess over its limit under the default rule (what
+        ``Detector.alarm_ratio`` says of the live detector). NaN when the levels are unknown."""
+        if self.rule == "default" and self.limit > 0:
+            r = self.statistic / self.limit
+            if self.excess_limit > 0 and math.isfinite(self.excess_limit):
+                r = max(r, self.excess / self.excess_limit)
+            return r
+        return self.sd / self.threshold if self.threshold > 0 else float("nan")
+
+    def decision_text(self) -> str:
+        """What decided the warning, in one phrase with its numbers, e.g. ``CUSUM 31.9 > h 16.3 σ·s``
+        (default rule), ``excess 25.0 > limit 23.7 σ`` or ``SD 0.0712 > T 0.0650`` (paper rule)."""
+        if self.trigger == "limit":
+            return f"excess {self.excess:.3g} > limit {self.excess_limit:.3g} σ"
+        if self.trigger == "cusum" or (self.rule == "default" and self.trigger != "threshold"):
+            return f"CUSUM {self.statistic:.3g} > h {self.limit:.3g} σ·s"
+        return f"SD {self.sd:.4g} > T {self.threshold:.4g}"
+
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN times become None)."""
         def clean(x: float):
@@ -464,6 +485,8 @@ class WarningEvent:
             "trigger": self.trigger,
             "excess": clean(self.excess),
             "excess_limit": clean(self.excess_limit),
+            "alarm_ratio": clean(self.alarm_ratio),
+            "decision": self.decision_text(),
         }
 
 

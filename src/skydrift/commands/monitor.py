@@ -131,10 +131,10 @@ def monitor_command(
     web: Optional[str] = typer.Option(None, "--web", help="Serve a live fleet page on HOST:PORT (e.g. 127.0.0.1:8080)."),
     alert_to: Optional[list[str]] = typer.Option(None, "--alert-to", help="Also send each alert STATUSTEXT to this MAVLink endpoint (repeatable), e.g. udpout:127.0.0.1:14550, the ground station's own port: behind MAVProxy this is the way a warning reaches the operator. Sent even with --read-only (that concerns the vehicle link)."),
     alert_severity: Optional[list[str]] = typer.Option(None, "--alert-severity", metavar="STAGE=LEVEL", help="Severity of an alert stage (repeatable; stages notice, warning, critical; levels emergency..debug or 0..7), e.g. warning=error for a QGroundControl pop-up at the first warning. Default notice=notice,warning=warning,critical=critical."),
-    alert_notice_ratio: Optional[float] = typer.Option(None, "--alert-notice-ratio", help="SD/T from which a rising drift is announced (NOTICE); above 1 disables it. Default 0.8."),
-    alert_critical_ratio: Optional[float] = typer.Option(None, "--alert-critical-ratio", help="SD/T, after a warning, from which the alert becomes CRITICAL. Default 2."),
+    alert_notice_ratio: Optional[float] = typer.Option(None, "--alert-notice-ratio", help="Alarm ratio (the rule's statistic over its level; SD/T under --rule paper) from which a rising drift is announced (NOTICE); above 1 disables it. Default 0.8."),
+    alert_critical_ratio: Optional[float] = typer.Option(None, "--alert-critical-ratio", help="Alarm ratio, after a warning, from which the alert becomes CRITICAL. Default 2."),
     alert_sysid: AlertIdentity = typer.Option(AlertIdentity.monitor, "--alert-sysid", help="System id of the alert STATUSTEXTs: the monitor's own (255, component 191), or the vehicle's with component 191 (QGroundControl lists texts only under a vehicle's id)."),
-    alert_jsonl: Optional[str] = typer.Option(None, "--alert-jsonl", help="Write one JSON object per alert (stage, severity, text, SD, T, SD/T, where it was sent) to this file ('-' = stdout)."),
+    alert_jsonl: Optional[str] = typer.Option(None, "--alert-jsonl", help="Write one JSON object per alert (stage, severity, text, alarm ratio, SD, T, where it was sent) to this file ('-' = stdout)."),
     link_budget: Optional[float] = typer.Option(None, "--link-budget", metavar="BYTES_PER_S", help="Bytes per second the requested streams may use; the rate is lowered to fit (default for a serial ENDPOINT: 80% of its baud rate / 10)."),
     force: bool = typer.Option(False, "--force", help="Let --record and --alert-jsonl overwrite an existing file."),
 ) -> None:

@@ -348,8 +348,9 @@ class Monitor:
         )
 
     def vehicle_status(self) -> list[dict]:
-        """One row per followed vehicle: sysid, state, sd, threshold, samples, warnings, link, notes,
-        last_warning, not_scored_reason."""
+        """One row per followed vehicle: sysid, state, sd, threshold (the paper rule's SD and T), rule,
+        statistic, limit, alarm_ratio (what the rule decides on: ``Detector.alarm_ratio``), samples,
+        warnings, link, notes, last_warning, not_scored_reason."""
         rows = []
         for sid, v in self._vehicles.items():
             if not v.followed:
@@ -378,6 +379,10 @@ class Monitor:
                     "state": state,
                     "sd": sd,
                     "threshold": thr,
+                    "rule": str(getattr(det, "rule", "")),
+                    "statistic": _float_attr(det, "statistic"),
+                    "limit": _float_attr(det, "limit"),
+                    "alarm_ratio": _float_attr(det, "alarm_ratio"),
                     "samples": v.stats.samples,
                     "warnings": v.stats.warnings,
                     "link": "LOST" if v.lost else "ok",

@@ -147,6 +147,19 @@ class JsonlSink(BaseSink):
                 pass
 
 
+def decision_numbers(row: dict) -> tuple[float, float, float]:
+    """(statistic, its limit, alarm ratio) of a status row (``Monitor.vehicle_status``): the numbers
+    the vehicle's rule decides on (CUSUM S and h under the default rule, SD and T under the paper
+    rule); rows without them (older producers) give SD, T and SD / T."""
+    sd, thr = float(row.get("sd", math.nan)), float(row.get("threshold", math.nan))
+    stat = row.get("statistic")
+    lim = row.get("limit")
+    ratio = row.get("alarm_ratio")
+    if stat is None or lim is None or ratio is None:
+        return sd, thr, (sd / thr if math.isfinite(sd) and math.isfinite(thr) and thr > 0 else math.nan)
+    return float(stat), float(lim), float(ratio)
+
+
 class StatustextSink(BaseSink):
     """MAVLink STATUSTEXT alerts whose severity escalates with the evidence (``alerts.py``).
 
@@ -155,7 +168,7 @@ class StatustextSink(BaseSink):
     (drift rising -> warning -> drift still growing) one STATUSTEXT with a pilot's text
     (``alerts.pilot_text``, <= 50 ASCII characters) goes to every output: the vehicle
     link and any explicit alert outputs (``--alert-to``, e.g. the ground station's own
-    UDP port).  The numbers behind each alert (SD, T, SD/T, severity, group) go to
+    UDP port).  The numbers behind each alert (SD, T, the alarm ratio, severity, group) go to
     ``on_alert`` callbacks as a JSON-ready dict, never into the text.
 
     Everything is sent under each link's own system/component id (255/191 by default)
@@ -176,7 +189,7 @@ class StatustextSink(BaseSink):
     clock : callable
         Time source (s); injectable for tests.
     policy : alerts.SeverityPolicy, optional
-        Severities and SD/T limits of the stages (default ``SeverityPolicy()``).
+        Severities and alarm-ratio limits of the stages (default ``SeverityPolicy()``).
     outputs : list of (label, link), optional
         Extra alert outputs (``send_statustext`` like ``MavlinkLink``).
     as_vehicle : bool
@@ -217,7 +230,9 @@ class StatustextSink(BaseSink):
     def on_warning(self, warning: MonitorWarning) -> None:
         ev = warning.event
         group = getattr(ev, "group", "") or getattr(ev, "dominant", "")
-        alert = self._escalator(warning.sysid).update(warning.t_arrival_unix_s, float(ev.sd), float(ev.threshold), True, group)
+        ratio = getattr(ev, "alarm_ratio", None)
+        alert = self._escalator(warning.sysid).update(warning.t_arrival_unix_s, float(ev.sd), float(ev.threshold), True, group,
+                                                      ratio=None if ratio is None else float(ratio))
         if alert is not None:
             self._deliver(alert)
 
@@ -229,7 +244,7 @@ class StatustextSink(BaseSink):
             group = last.get("group") or last.get("dominant") or ""
             in_warning = row.get("state") == "WARNING"
             alert = self._escalator(int(row["sysid"])).update(snapshot.t_unix_s, float(row["sd"]), float(row["threshold"]),
-                                                              in_warning, group)
+                                                              in_warning, group, ratio=decision_numbers(row)[2])
             if alert is not None:
                 self._deliver(alert)
 
@@ -386,10 +401,10 @@ class ConsoleSink(BaseSink):
 
     def on_warning(self, warning: MonitorWarning) -> None:
         ev = warning.event
-        dom = getattr(ev, "dominant", "")
+        group = getattr(ev, "group", "") or getattr(ev, "dominant", "")
+        decided = ev.decision_text() if hasattr(ev, "decision_text") else f"SD {ev.sd:.4g} > T {ev.threshold:.4g}"
         self.console.print(
-            f"[bold red]WARNING[/] sysid {warning.sysid}  t={ev.t_s:.2f} s  SD={ev.sd:.4g} > T={ev.threshold:.4g}"
-            + (f"  dominant={dom}" if dom else "")
+            f"[bold red]WARNING[/] sysid {warning.sysid}  t={ev.t_s:.2f} s  {decided}" + (f"  group={group}" if group else "")
         )
 
     def on_event(self, kind: str, sysid: int | None, text: str) -> None:
@@ -419,11 +434,11 @@ class ConsoleSink(BaseSink):
             + (f"  latency p99 {p99:.1f} ms" if math.isfinite(p99) else "")
         )
         t = Table(title=title, expand=False)
-        for col in ("sysid", "state", "SD", "T", "SD/T", "samples", "warnings", "link", "notes"):
-            t.add_column(col, justify="right" if col in ("SD", "T", "SD/T", "samples", "warnings") else "left")
+        numeric = ("statistic", "limit", "alarm ratio", "samples", "warnings")
+        for col in ("sysid", "state", "statistic", "limit", "alarm ratio", "samples", "warnings", "link", "notes"):
+            t.add_column(col, justify="right" if col in numeric else "left")
         for r in rows[:max_rows]:
-            sd, thr = r["sd"], r["threshold"]
-            ratio = sd / thr if (math.isfinite(sd) and math.isfinite(thr) and thr > 0) else float("nan")
+            sd, thr, ratio = decision_numbers(r)
             state = r["state"]
             style = {"WARNING": "bold red", "NOT SCORED": "bold red", "ok": "green", "warming up": "dim"}.get(state, "yellow")
             t.add_row(

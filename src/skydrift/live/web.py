@@ -36,7 +36,8 @@ STATIC_DIR = Path(__file__).with_name("static")
 """The page's files (package data)."""
 KEEPALIVE_S = 10.0
 """An SSE comment this often keeps proxies and the browser from closing an idle stream."""
-VEHICLE_KEYS = ("sysid", "state", "sd", "threshold", "samples", "warnings", "link", "notes", "last_warning", "not_scored_reason")
+VEHICLE_KEYS = ("sysid", "state", "sd", "threshold", "rule", "statistic", "limit", "alarm_ratio", "samples", "warnings", "link",
+                "notes", "last_warning", "not_scored_reason")
 """What the page shows per vehicle (the monitor snapshot's keys)."""
 
 
@@ -149,14 +150,18 @@ class FleetState:
             self._changed()
 
     def to_dict(self) -> dict[str, Any]:
-        """The page's data: vehicles sorted by system id, each with its last warning and SD/T."""
+        """The page's data: vehicles sorted by system id, each with its last warning and its alarm ratio."""
         with self._lock:
             vehicles = []
             for sysid in sorted(set(self._vehicles) | set(self._last_warning)):
                 v = dict(self._vehicles.get(sysid) or {"sysid": sysid, "state": "unknown"})
                 v["last_warning"] = _with_text(v.get("last_warning")) if isinstance(v.get("last_warning"), dict) else self._last_warning.get(sysid)
-                sd, thr = v.get("sd"), v.get("threshold")
-                v["ratio"] = sd / thr if isinstance(sd, (int, float)) and isinstance(thr, (int, float)) and thr > 0 else None
+                ar = v.get("alarm_ratio")
+                if isinstance(ar, (int, float)):  # what the rule decides on (``Monitor.vehicle_status``)
+                    v["ratio"] = ar
+                else:
+                    sd, thr = v.get("sd"), v.get("threshold")
+                    v["ratio"] = sd / thr if isinstance(sd, (int, float)) and isinstance(thr, (int, float)) and thr > 0 else None
                 vehicles.append(v)
             return {"version": self.version, "t_unix_s": self._t_unix_s, "latency_p99_ms": self._latency_p99_ms,
                     "vehicles": vehicles, "events": list(self._events)}

@@ -378,3 +378,18 @@ def test_groups_whose_streams_are_missing_are_reported_absent_live_as_in_replay(
     nan3 = np.full_like(ld.samples.accel_frd_m_s2, np.nan)
     no_imu = replace(ld.samples, accel_frd_m_s2=nan3, gyro_frd_rad_s=nan3)
     assert list(StabilityDriftDetector(prof).run(no_imu).absent_groups) == absent
+
+
+def test_status_rows_carry_what_the_rule_decides_on(px4_log_and_messages):
+    from skydrift.calibration import calibrate
+
+    ld, msgs = px4_log_and_messages
+    prof = calibrate([ld.samples])
+    mon = Monitor(prof, clock=lambda: msgs[0][1])
+    run(mon, msgs)
+    row = mon.vehicle_status()[0]
+    det = mon._vehicles[1].detector
+    assert row["rule"] == "default" and math.isfinite(row["alarm_ratio"])
+    assert row["statistic"] == det.statistic and row["limit"] == det.limit == prof.evidence.alarm.h
+    assert row["alarm_ratio"] == det.alarm_ratio
+    assert row["sd"] == det.sd and row["threshold"] == prof.threshold  # the paper rule's numbers stay beside them

@@ -196,3 +196,46 @@ def test_console_table_and_lines(profile, drift_flight):
     rows = mon.vehicle_status()
     assert rows[0]["sysid"] == 1 and rows[0]["samples"] == len(drift_flight)
     assert rows[0]["threshold"] == pytest.approx(profile.threshold)
+
+
+def default_rule_warning(t_s, *, trigger="limit", sysid=1):
+    """A default-rule warning as the detector makes it: SD is *below* T (the paper rule's numbers say
+    nothing here); the limit on the excess fired (excess 25.0 > 23.7) with the CUSUM at 0.4 h."""
+    ev = WarningEvent(t_s=t_s, t_boot_s=t_s + 100.0, t_cross_s=t_s - 0.1, sd=0.99, threshold=1.268, dominant="specific_force",
+                      domain="translational", group="specific_force", rule="default", statistic=6.4, limit=16.0,
+                      trigger=trigger, excess=25.0, excess_limit=23.7)
+    return MonitorWarning(sysid, ev, T0_UNIX_S + t_s, 0.002)
+
+
+def test_default_rule_alerts_and_console_follow_the_test_that_decides_not_sd_over_t():
+    ev = default_rule_warning(47.0).event
+    assert ev.alarm_ratio == pytest.approx(25.0 / 23.7)
+    assert ev.decision_text() == "excess 25 > limit 23.7 σ"
+    cusum = default_rule_warning(47.0, trigger="cusum").event
+    assert cusum.decision_text() == "CUSUM 6.4 > h 16 σ·s"  # (a made-up pair: the text shows the numbers as given)
+    paper = make_warning(1.0).event
+    assert paper.alarm_ratio == pytest.approx(0.8 / 0.5) and paper.decision_text() == "SD 0.8 > T 0.5"
+    d = ev.to_dict()
+    assert d["decision"] == "excess 25 > limit 23.7 σ" and d["alarm_ratio"] == pytest.approx(25.0 / 23.7)
+
+    # status rows of a default-rule vehicle: SD/T of 0.9 is no evidence; the alarm ratio is
+    def row(t, alarm_ratio, state="ok"):
+        snap = status(t, 0.9 * 0.5, state=state, group="specific_force")
+        r = dict(snap.vehicles[0], rule="default", statistic=alarm_ratio * 16.0, limit=16.0, alarm_ratio=alarm_ratio)
+        return StatusSnapshot(t_unix_s=snap.t_unix_s, latency_p99_ms=1.0, vehicles=(r,))
+
+    link, alerts = FakeLink(), []
+    sink = StatustextSink(link, min_interval_s=0.0, on_alert=[alerts.append])
+    sink.on_status(row(0.0, 0.3))  # SD/T 0.9 would be "drift rising"; the rule's own evidence is at 0.3
+    assert link.sent == []
+    sink.on_status(row(1.0, 0.85))
+    sink.on_warning(default_rule_warning(2.0))
+    sink.on_status(row(3.0, 2.5, state="WARNING"))
+    assert [s[1] for s in link.sent] == [5, 4, 2]
+    assert [round(a["ratio"], 3) for a in alerts] == [0.85, round(25.0 / 23.7, 3), 2.5]
+    assert link.sent[1][0] == "skydrift: accelerometer inconsistency - land soon"
+
+    buf = io.StringIO()
+    ConsoleSink(Console(file=buf, width=200, color_system=None), live=False).on_warning(default_rule_warning(47.04))
+    line = buf.getvalue()
+    assert "excess 25 > limit 23.7 σ" in line and "group=specific_force" in line and "SD" not in line

@@ -31,7 +31,9 @@ function driftCell(v) {
   const tick = el("i");
   tick.style.left = "50%";
   bar.append(fill, tick);
-  td.append(bar, document.createTextNode(" " + fmt(v.sd, 3) + " / " + fmt(v.threshold, 3)));
+  // the numbers the vehicle's rule decides on: CUSUM S / h (default rule) or SD / T (paper rule)
+  const pair = (v.rule === "default" && typeof v.statistic === "number") ? [v.statistic, v.limit] : [v.sd, v.threshold];
+  td.append(bar, document.createTextNode(" " + fmt(pair[0], 3) + " / " + fmt(pair[1], 3)));
   td.dataset.ratio = r === null ? "" : r.toFixed(4);
   return td;
 }
@@ -42,7 +44,8 @@ function warningCell(w) {
   td.append(el("div", "alert", w.text || "warning"));
   const parts = [];
   if (typeof w.t_s === "number") parts.push("t = " + w.t_s.toFixed(1) + " s");
-  if (typeof w.sd === "number" && typeof w.threshold === "number") parts.push("SD " + w.sd.toFixed(3) + " > T " + w.threshold.toFixed(3));
+  if (typeof w.decision === "string" && w.decision) parts.push(w.decision);
+  else if (typeof w.sd === "number" && typeof w.threshold === "number") parts.push("SD " + w.sd.toFixed(3) + " > T " + w.threshold.toFixed(3));
   if (w.group) parts.push(w.group);
   td.append(el("div", "muted", parts.join(" \u00b7 ")));
   return td;
