@@ -351,7 +351,7 @@ def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, ou
     t.add_row("warnings", str(len(result.warnings)))
     for w in result.warnings[:10]:
         extra = f", regime unseen: {', '.join(w.regime_unseen)}" if w.regime_unseen else ""
-        t.add_row("", f"t = {w.t_s:.2f} s (boot {w.t_boot_s:.2f} s), group {w.group}{extra}")
+        t.add_row("", f"t = {w.t_s:.2f} s (boot {w.t_boot_s:.2f} s), group {w.group}: {w.decision_text()}{extra}")
     if len(result.warnings) > 10:
         t.add_row("", f"... {len(result.warnings) - 10} more in warnings.jsonl")
     skipped = {k: v for k, v in data.stats.items() if k in ("bad_data", "duplicates", "out_of_order", "non_finite", "gaps",
