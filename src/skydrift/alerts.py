@@ -163,19 +163,26 @@ def group_label(group: str | None) -> str:
     return GROUP_LABELS.get(str(group or "").strip().lower(), GENERIC_LABEL)
 
 
-def pilot_text(group: str | None, stage: Stage = Stage.WARNING) -> str:
+def pilot_text(group: str | None, stage: Stage = Stage.WARNING, vehicle: int | None = None) -> str:
     """STATUSTEXT text for a pilot: what is inconsistent and what to do, <= 50 ASCII characters.
+
+    ``vehicle``: the system id to name, when one ground station hears of several vehicles
+    (``#2 ...``; the ``skydrift`` prefix goes when the id would not fit with it).
 
     >>> pilot_text("attitude")
     'skydrift: IMU/attitude inconsistency - land soon'
+    >>> pilot_text("motor_balance", vehicle=12)
+    '#12 motor/propeller inconsistency - land soon'
     """
     stage = Stage(stage)
-    if stage == Stage.QUIET:
-        return "skydrift: consistency back to normal"
-    text = f"skydrift: {group_label(group)} {_NOUNS[stage]} - {_ACTIONS[stage]}"
-    if len(text) > STATUSTEXT_MAX_CHARS:  # only a label added later could be this long
-        text = f"skydrift: {_NOUNS[stage]} - {_ACTIONS[stage]}"
-    return text
+    what = ("consistency back to normal",) if stage == Stage.QUIET else (
+        f"{group_label(group)} {_NOUNS[stage]} - {_ACTIONS[stage]}", f"{_NOUNS[stage]} - {_ACTIONS[stage]}")
+    heads = ("skydrift: ",) if vehicle is None else (f"skydrift #{int(vehicle)}: ", f"#{int(vehicle)} ")
+    for body in what:  # the label goes last: only a label added later could need that
+        for head in heads:
+            if len(head + body) <= STATUSTEXT_MAX_CHARS:
+                return head + body
+    return (heads[-1] + what[-1])[:STATUSTEXT_MAX_CHARS]
 
 
 @dataclass(frozen=True)
@@ -229,11 +236,13 @@ class AlertEscalator:
     ----------
     policy : the severities and limits.
     sysid : vehicle id copied into the events.
+    name_vehicle : put ``sysid`` into the pilot's text (several vehicles on one ground station).
     """
 
-    def __init__(self, policy: SeverityPolicy | None = None, sysid: int | None = None) -> None:
+    def __init__(self, policy: SeverityPolicy | None = None, sysid: int | None = None, name_vehicle: bool = False) -> None:
         self.policy = policy or SeverityPolicy()
         self.sysid = sysid
+        self.name_vehicle = bool(name_vehicle) and sysid is not None
         self.reset()
 
     def reset(self) -> None:
@@ -268,7 +277,8 @@ class AlertEscalator:
         self.stage = stage
         sev = severity_for(stage, self.policy)
         assert sev is not None  # stage > QUIET here
-        return AlertEvent(t_s=float(t_s), stage=stage, severity=sev, text=pilot_text(self.group, stage), group=self.group,
+        text = pilot_text(self.group, stage, self.sysid if self.name_vehicle else None)
+        return AlertEvent(t_s=float(t_s), stage=stage, severity=sev, text=text, group=self.group,
                           sd=float(sd), threshold=float(threshold), sysid=self.sysid, ratio=ratio)
 
 

@@ -177,7 +177,7 @@ def monitor_command(
     if link_budget is not None and not (link_budget > 0 and math.isfinite(link_budget)):
         _fail(console, f"--link-budget must be a positive number of bytes per second, got {link_budget}")
     if not force:
-        for opt, path in (("--record", record), ("--alert-jsonl", alert_jsonl)):
+        for opt, path in (("--record", record), ("--jsonl", jsonl), ("--alert-jsonl", alert_jsonl)):
             if path is not None and str(path) != "-" and Path(path).exists():
                 _fail(console, f"{opt} {path} already exists; give --force to overwrite it")
     alert_links = []
@@ -200,7 +200,21 @@ def monitor_command(
         _fail(console, str(exc))
     monitor = None
     alert_out = None
+    web_sink = None
+
+    def write_stats() -> None:
+        if stats_json is not None:
+            stats_json.parent.mkdir(parents=True, exist_ok=True)
+            st_d = monitor.stats.to_dict() if monitor is not None else None
+            stats_json.write_text(json.dumps({"monitor": st_d, "link": link.stats.to_dict()}, indent=2, default=str))
+
     try:
+        if web_addr is not None:  # a taken port is found now, not once a vehicle is heard
+            try:
+                web_sink = FleetWebSink(*web_addr)
+            except OSError as exc:
+                _fail(console, f"--web {web}: {exc}")
+            console.print(f"fleet page on http://{web_addr[0]}:{web_sink.port}/")
         where = f" (bound to {link.local_address[0]}:{link.local_address[1]})" if link.local_address and endpoint.startswith(("udpin:", "udp:")) else ""
         console.print(f"skydrift monitor: waiting for a vehicle HEARTBEAT on {endpoint}{where} ...")
         if read_only:
@@ -208,17 +222,17 @@ def monitor_command(
         if endpoint.startswith("udpout:") and not read_only:
             # A udpout peer (e.g. PX4's GCS port) only learns where to send once it hears from us.
             link.send_statustext("skydrift monitor listening", severity=SEVERITY_NOTICE, sysid=255)
-        first_sysid = sysid[0] if sysid else None
         try:
             with _stop_signals_interrupt():
-                hb = link.wait_heartbeat(heartbeat_timeout_s, sysid=first_sysid)
+                hb = link.wait_heartbeat(heartbeat_timeout_s, sysid=sysid or None)  # any of the vehicles asked for
         except TelemetryError as exc:
+            write_stats()
             _fail(console, str(exc))
-        except _Stopped as exc:  # SIGTERM / SIGHUP while waiting: a clean stop (the recording is flushed)
-            console.print(f"{exc}: stopping")
+        except (_Stopped, KeyboardInterrupt) as exc:
+            # Ctrl-C, SIGTERM or SIGHUP while waiting: a clean stop, as during the run (the recording is flushed)
+            console.print(f"{str(exc) or 'interrupted'}: stopping before any vehicle was heard")
+            write_stats()
             raise typer.Exit(0)
-        except KeyboardInterrupt:
-            raise typer.Exit(130)
         console.print(f"heartbeat from {hb.description}")
         if sysid:
             # the chosen vehicle is known: a profile for another vehicle type is unusable input
@@ -235,18 +249,14 @@ def monitor_command(
         if (statustext and not read_only) or alert_links:
             sinks.append(StatustextSink(link if statustext and not read_only else None, min_interval_s=statustext_interval_s,
                                         policy=policy, outputs=alert_links, as_vehicle=alert_sysid is AlertIdentity.vehicle,
-                                        on_alert=[alert_out.write_dict] if alert_out is not None else None))
+                                        on_alert=[alert_out.write_dict] if alert_out is not None else None,
+                                        name_vehicles=all_vehicles or len(sysid or ()) > 1))
         elif alert_out is not None:
             console.print("[yellow]--alert-jsonl: no alert output (--read-only or --no-statustext, and no --alert-to)[/]")
         if on_warning:
             sinks.append(CommandSink(on_warning))
-        if web_addr is not None:
-            try:
-                web_sink = FleetWebSink(*web_addr)
-            except OSError as exc:
-                _fail(console, f"--web {web}: {exc}")
+        if web_sink is not None:
             sinks.append(web_sink)
-            console.print(f"fleet page on http://{web_addr[0]}:{web_sink.port}/")
         # Without --sysid: follow the autopilot that sends the state stream (a rogue heartbeat
         # sent first must not capture the monitor); every autopilot with --all-vehicles.
         monitor = Monitor(prof, vehicles, sinks, follow_one=not all_vehicles and not sysid,
@@ -275,8 +285,8 @@ def monitor_command(
             if read_only or not request_rates:
                 return
             for sid in monitor.vehicle_ids:
-                if sid in requested:
-                    continue
+                if sid in requested or monitor.not_scored_reason(sid):
+                    continue  # a vehicle the profile is not for keeps its stream rates
                 requested.add(sid)
                 compid = monitor.compid_of(sid) or 1
                 done = link.request_streams(sid, compid, _streams_to_request(monitor.autopilot_of(sid)), rate)
@@ -324,10 +334,15 @@ def monitor_command(
         )
         if record is not None:
             console.print(f"recorded {link.stats.recorded} messages to {record}")
-        if stats_json is not None:
-            stats_json.parent.mkdir(parents=True, exist_ok=True)
-            stats_json.write_text(json.dumps({"monitor": st.to_dict(), "link": link.stats.to_dict()}, indent=2, default=str))
+        write_stats()
+        refused = {sid: v["not_scored_reason"] for sid, v in st.vehicles.items() if v.get("not_scored_reason")}
+        if refused and not st.samples:
+            # nothing was scored and the vehicles heard were refused: the input could not be used
+            console.print(f"[bold red]error:[/] no vehicle was scored ({len(refused)} refused, reasons above)")
+            raise typer.Exit(EXIT_UNUSABLE)
     finally:
+        if monitor is None and web_sink is not None:
+            web_sink.close()
         link.close()
         for _ep, alink in alert_links:
             alink.close()

@@ -197,13 +197,17 @@ class StatustextSink(BaseSink):
     on_alert : list of callables, optional
         Each gets the alert's dict (``AlertEvent.to_dict`` + ``t_unix_s``, ``sent_to``,
         ``suppressed_before``).
+    name_vehicles : bool
+        Name the vehicle in the pilot's text (``#2 ...``): the monitor follows several vehicles
+        and the alerts go out under its own id (not with ``as_vehicle``).
     """
 
     def __init__(self, link: "MavlinkLink | None", min_interval_s: float = 5.0, clock=time.monotonic,
                  component_id: int | None = None, *, policy: SeverityPolicy | None = None,
                  outputs: list[tuple[str, Any]] | None = None, as_vehicle: bool = False,
-                 on_alert: list | None = None) -> None:
+                 on_alert: list | None = None, name_vehicles: bool = False) -> None:
         self._outputs: list[tuple[str, Any]] = []
+        self.name_vehicles = bool(name_vehicles) and not as_vehicle
         if link is not None:
             self._outputs.append(("vehicle link", link))
         self._outputs.extend(outputs or [])
@@ -224,7 +228,7 @@ class StatustextSink(BaseSink):
     def _escalator(self, sysid: int) -> AlertEscalator:
         esc = self._escalators.get(sysid)
         if esc is None:
-            esc = self._escalators[sysid] = AlertEscalator(self.policy, sysid=sysid)
+            esc = self._escalators[sysid] = AlertEscalator(self.policy, sysid=sysid, name_vehicle=self.name_vehicles)
         return esc
 
     def on_warning(self, warning: MonitorWarning) -> None:

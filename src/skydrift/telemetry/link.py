@@ -873,8 +873,8 @@ class MavlinkLink:
             self.stats.recorded = self._recorder.n_messages
 
     # -- start-up ------------------------------------------------------------------------------
-    def wait_heartbeat(self, timeout_s: float = 10.0, sysid: int | None = None) -> HeartbeatInfo:
-        """Wait for an autopilot HEARTBEAT (of ``sysid`` if given) and return who sent it.
+    def wait_heartbeat(self, timeout_s: float = 10.0, sysid: int | Iterable[int] | None = None) -> HeartbeatInfo:
+        """Wait for an autopilot HEARTBEAT (of ``sysid``, or of any of several, if given) and return who sent it.
 
         Everything received meanwhile is kept and returned first by ``recv`` (so the
         monitor sees the link from its first message, as the recording does).  With
@@ -886,6 +886,7 @@ class MavlinkLink:
             No matching heartbeat within ``timeout_s`` (s); the message says what was heard.
         """
         deadline = time.monotonic() + float(timeout_s)
+        wanted = None if sysid is None else ({int(sysid)} if isinstance(sysid, int) else {int(s) for s in sysid})
         seen: dict[int, str] = {}
         kept: list[Received] = []
         found: HeartbeatInfo | None = None
@@ -907,13 +908,13 @@ class MavlinkLink:
                         continue
                     src = m.get_srcSystem()
                     seen.setdefault(src, f"sysid {src} type {m.type} autopilot {m.autopilot} from {source_label(source)}")
-                    if found is None and is_vehicle_heartbeat(m) and (sysid is None or src == sysid):
+                    if found is None and is_vehicle_heartbeat(m) and (wanted is None or src in wanted):
                         found = HeartbeatInfo(src, m.get_srcComponent(), int(m.type), int(m.autopilot), t, source)
         self._backlog = kept + self._backlog
         self._maybe_flush()
         if found is None:
             heard = ", ".join(seen.values()) or "no HEARTBEAT at all"
-            who = f"from sysid {sysid}" if sysid is not None else "from an autopilot"
+            who = f"from sysid {' or '.join(map(str, sorted(wanted)))}" if wanted is not None else "from an autopilot"
             refused = ""
             if self._verifier is not None:
                 refused = (f"; signing: {self.stats.drops['unsigned']} unsigned and "

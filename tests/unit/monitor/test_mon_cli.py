@@ -213,7 +213,87 @@ def test_monitor_cli_refuses_to_overwrite_a_recording_and_bad_alert_options(tmp_
     r = CliRunner().invoke(app, base + ["--record", str(rec), "--force"])
     assert r.exit_code == 2 and "no HEARTBEAT" in _text(r)  # got past the check: the file was opened for writing
     assert rec.read_bytes() == b""
+    warnings_file = tmp_path / "warnings.jsonl"
+    warnings_file.write_text('{"t_s": 1.0}\n')
+    r = CliRunner().invoke(app, base + ["--jsonl", str(warnings_file)])
+    assert r.exit_code == 2 and "--jsonl" in _text(r) and "--force" in _text(r)
+    assert warnings_file.read_text() == '{"t_s": 1.0}\n'  # an earlier session's warnings are kept
     for bad in (["--alert-severity", "warning=shout"], ["--alert-severity", "notice=emergency"],
                 ["--alert-to", "udpout:127.0.0.1"], ["--link-budget", "0"]):
         r = CliRunner().invoke(app, base + bad)
         assert r.exit_code == 2, (bad, r.output)
+
+
+def test_monitor_cli_without_sysid_refuses_a_vehicle_of_another_autopilot_and_leaves_its_rates(tmp_path, free_udp_port, profile,
+                                                                                               short_drift_flight):
+    """Without --sysid the followed vehicle is known only from its state stream: a profile of another
+    autopilot is reported, no stream rate of that vehicle is changed, and nothing scored is exit 2."""
+    from dataclasses import replace
+
+    prof_path = replace(profile, autopilot="ardupilot").save(tmp_path / "ardupilot.json")
+    port = free_udp_port()
+    vehicle = Vehicle(encode_flight(short_drift_flight), port)
+    vehicle.start()
+    r = CliRunner().invoke(app, ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--no-live",
+                                 "--heartbeat-timeout", "10", "--exit-on-idle", "1.0", "--stats-json", str(tmp_path / "s.json")])
+    vehicle.join(timeout=10)
+    out = _text(r)
+    assert r.exit_code == 2, r.output
+    assert "ardupilot" in out and "px4" in out and "no vehicle was scored" in out
+    assert "requested" not in out
+    assert not [m for m in vehicle.received if m.get_type() == "COMMAND_LONG"]  # no MAV_CMD_SET_MESSAGE_INTERVAL
+    st = json.loads((tmp_path / "s.json").read_text())["monitor"]
+    assert st["samples"] == 0 and st["vehicles"]["1"]["not_scored_reason"]
+
+
+def test_monitor_cli_waits_for_any_of_the_vehicles_asked_for_and_names_them_in_alerts(tmp_path, free_udp_port, profile,
+                                                                                      short_drift_flight):
+    prof_path = profile.save(tmp_path / "profile.json")
+    port = free_udp_port()
+    vehicle = Vehicle(encode_flight(short_drift_flight, sysid=4), port)
+    vehicle.start()
+    # sysid 7 never comes; 4 does: the monitor starts on 4 (it refused to before, waiting for the first id only)
+    r = CliRunner().invoke(app, ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--no-live",
+                                 "--sysid", "7", "--sysid", "4", "--heartbeat-timeout", "10", "--exit-on-idle", "1.0",
+                                 "--all-samples", "--alert-jsonl", str(tmp_path / "alerts.jsonl")])
+    vehicle.join(timeout=10)
+    assert r.exit_code == 0, r.output
+    texts = [m.text for m in vehicle.received if m.get_type() == "STATUSTEXT" and m.text.startswith(("#", "skydrift #"))]
+    alerts = [json.loads(line) for line in (tmp_path / "alerts.jsonl").read_text().splitlines()]
+    assert alerts and all(a["sysid"] == 4 for a in alerts)
+    # two vehicles asked for, one ground station: each text says which vehicle it is about
+    assert texts and all(t.startswith(("skydrift #4: ", "#4 ")) for t in texts), texts
+    assert [a["text"] for a in alerts] == texts
+
+
+def test_monitor_cli_stops_cleanly_on_a_signal_before_any_heartbeat(tmp_path, free_udp_port, profile):
+    import os
+    import signal as signal_
+
+    prof_path = profile.save(tmp_path / "profile.json")
+    timer = threading.Timer(1.0, lambda: os.kill(os.getpid(), signal_.SIGINT))
+    timer.start()
+    try:
+        r = CliRunner().invoke(app, ["monitor", f"udpin:127.0.0.1:{free_udp_port()}", "--profile", str(prof_path), "--no-live",
+                                     "--heartbeat-timeout", "30", "--stats-json", str(tmp_path / "s.json")])
+    finally:
+        timer.cancel()
+    assert r.exit_code == 0 and "stopping before any vehicle was heard" in _text(r), r.output
+    st = json.loads((tmp_path / "s.json").read_text())
+    assert st["monitor"] is None and st["link"]["messages"] == 0
+
+
+def test_monitor_cli_a_taken_web_port_is_refused_before_waiting_for_a_vehicle(tmp_path, free_udp_port, profile):
+    prof_path = profile.save(tmp_path / "profile.json")
+    held = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    held.bind(("127.0.0.1", 0))
+    held.listen(1)
+    try:
+        t0 = time.monotonic()
+        r = CliRunner().invoke(app, ["monitor", f"udpin:127.0.0.1:{free_udp_port()}", "--profile", str(prof_path), "--no-live",
+                                     "--heartbeat-timeout", "30", "--web", f"127.0.0.1:{held.getsockname()[1]}"])
+        waited = time.monotonic() - t0
+    finally:
+        held.close()
+    assert r.exit_code == 2 and "--web" in _text(r) and "no HEARTBEAT" not in _text(r), r.output
+    assert waited < 25  # refused at once, not after the 30 s heartbeat wait
