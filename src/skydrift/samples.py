@@ -340,15 +340,18 @@ class SampleArrays:
         return replace(self, **{f.name: getattr(self, f.name)[sl] for f in fields(self)})
 
     def select(self, mask: NDArray[np.bool_]) -> "SampleArrays":
-        """Keep the samples where ``mask`` is true; removed runs split segments (gaps are marked)."""
+        """Keep the samples where ``mask`` is true; removed runs split segments (gaps are marked).
+
+        The kept samples' segments are numbered 0, 1, ... in order (what a live monitor's warnings
+        report for the same stretches)."""
         mask = np.asarray(mask, dtype=bool)
         seg = self.segment.copy()
         # A dropped run between two kept samples is a gap: give what follows a new segment id.
         new_seg = np.cumsum(np.concatenate(([0], (~mask[:-1] & mask[1:]).astype(np.int64)))) if len(mask) else seg
         seg = seg * (len(mask) + 1) + new_seg
-        _, seg = np.unique(seg, return_inverse=True)
+        _, kept = np.unique(seg[mask], return_inverse=True)
         out = {f.name: getattr(self, f.name)[mask] for f in fields(self)}
-        out["segment"] = seg[mask].astype(np.int64)
+        out["segment"] = kept.reshape(-1).astype(np.int64)
         out["dt_s"] = None
         return SampleArrays(**out)
 

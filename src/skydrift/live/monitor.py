@@ -96,7 +96,7 @@ class _Vehicle:
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
         "lost", "mav_type", "autopilot", "compid", "source", "streams_checked", "missing",
         "error_kinds", "notes", "not_scored", "not_scored_reported_s", "gate", "feed", "rate", "last_warning",
-        "followed", "rate_judged", "groups_checked", "absent_groups",
+        "followed", "rate_judged", "groups_checked", "absent_groups", "segment_key", "segment_ordinal",
     )
 
     def __init__(self, sysid: int, aligner, detector, t_arrival_s: float) -> None:
@@ -125,6 +125,10 @@ class _Vehicle:
         self.rate_judged = False
         self.groups_checked = False  # the absent-group check ran (once a window of airborne transitions is in)
         self.absent_groups: tuple[str, ...] = ()
+        # the scored samples' segment id (aligner segment and airborne stretch) and its ordinal: 0 for
+        # the first gap-free scored stretch, +1 at each break, as ``SampleArrays.select`` numbers a log's
+        self.segment_key: int | None = None
+        self.segment_ordinal = -1
 
 
 @dataclass(frozen=True)
@@ -623,6 +627,9 @@ class Monitor:
                 seg = s.segment + _EPOCH_STRIDE * stretch
                 if seg != s.segment:
                     s = replace(s, segment=seg)
+            if s.segment != v.segment_key:  # the ordinal a warning reports: as a replay numbers its segments
+                v.segment_key = s.segment
+                v.segment_ordinal += 1
             try:
                 ev = det.update(s)
             except ProfileMismatchError as exc:
@@ -643,6 +650,8 @@ class Monitor:
                 lat[self._lat_next] = now - t_arrival_s
                 self._lat_next = (self._lat_next + 1) % _MAX_LATENCIES
             if ev is not None:
+                if ev.segment != v.segment_ordinal:
+                    ev = replace(ev, segment=v.segment_ordinal)
                 w = MonitorWarning(v.sysid, ev, t_arrival_s, now - t_arrival_s)
                 v.stats.warnings += 1
                 v.last_warning = w.to_dict()

@@ -672,7 +672,7 @@ def test_warning_event_serialization_defaults():
     assert d == {"t_s": 1.0, "t_boot_s": 101.0, "t_cross_s": 0.5, "sd": 2.0, "threshold": 1.0, "dominant": "attitude",
                  "domain": "rotational", "contributions": {}, "segment": 4, "group": "rate", "rule": "default",
                  "statistic": 3.0, "limit": 2.5, "regime_unseen": ["thrust"], "trigger": "", "excess": None,
-                 "excess_limit": None}
+                 "excess_limit": None, "alarm_ratio": 3.0 / 2.5, "decision": "CUSUM 3 > h 2.5 σ·s"}
     limited = WarningEvent(t_s=1.0, t_boot_s=1.0, t_cross_s=1.0, sd=1.0, threshold=1.0, dominant="rate", domain="rotational",
                            trigger="limit", excess=40.0, excess_limit=12.5).to_dict()
     assert (limited["trigger"], limited["excess"], limited["excess_limit"]) == ("limit", 40.0, 12.5)

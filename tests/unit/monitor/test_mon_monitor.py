@@ -393,3 +393,19 @@ def test_status_rows_carry_what_the_rule_decides_on(px4_log_and_messages):
     assert row["statistic"] == det.statistic and row["limit"] == det.limit == prof.evidence.alarm.h
     assert row["alarm_ratio"] == det.alarm_ratio
     assert row["sd"] == det.sd and row["threshold"] == prof.threshold  # the paper rule's numbers stay beside them
+
+
+def test_a_warning_names_the_same_segment_live_and_in_replay(profile, drift_flight):
+    """Segments are numbered 0, 1, ... over the scored stretches in both paths: a warning after a
+    link outage is in segment 1 live as in the replay of the same messages (before: 0 or 2**32 + 1
+    live, a number that counted the dropped ground run in replay)."""
+    msgs = decode(encode_flight(drift_flight))
+    t = np.array([ta for _, ta in msgs])
+    kept = [(m, ta) for m, ta in msgs if not (T0_UNIX_S + 6.0 <= ta < T0_UNIX_S + 8.0)]  # an outage before the drift
+    mon = Monitor(profile, clock=lambda: T0_UNIX_S)
+    live = run(mon, kept) + mon.flush()
+    ref, air = batch_reference(kept, profile)
+    assert ref and len(np.unique(air.segment)) == 2 and air.segment[0] == 0
+    assert [w.event.t_s for w in live] == pytest.approx([w.t_s for w in ref], abs=1e-9)
+    assert [w.event.segment for w in live] == [w.segment for w in ref] == [1] * len(ref)
+    assert t.size > len(kept)
