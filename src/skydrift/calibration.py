@@ -35,7 +35,7 @@ from .consistency import (DEFAULT_GROUPS, SpecificForceFit, fit_specific_force, 
                           motor_torque_fraction, timing_residuals)
 from .timing import IntervalModel, fit_interval_model
 from .detector import StabilityDriftDetector
-from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold
+from .drift import GROUPS, N_RESIDUALS, NORMS, Threshold, elapsed_clock
 from .errors import NotCalibratedError, SampleError
 from .evidence import ABRUPT_MARGIN, Z_CAP, EvidenceModel, evidence_batch, fit_group_statistics
 from .model import ModelParams, fit_model_params
@@ -157,7 +157,7 @@ class Calibrator:
         if not flights:
             raise NotCalibratedError("no nominal samples to calibrate on")
         notes: list[str] = []
-        dts = np.concatenate([f.dt_s[f.transition_mask().nonzero()[0] + 1] for f in flights])
+        dts = np.concatenate([f.transition_intervals_s() for f in flights])
         dts = dts[np.isfinite(dts) & (dts > 0)]
         if dts.size < 10:
             raise NotCalibratedError(f"only {dts.size} valid transitions in the nominal data; need far more")
@@ -207,7 +207,9 @@ class Calibrator:
             )
         thr = Threshold(self.alpha).fit(sd_all)
         threshold = thr.value
-        longest = max((longest_stretch_above(f.t_s, sd, threshold) for f, sd in zip(flights, sd_runs)), default=0.0)
+        # on the clock the warning rule measures its persistence on (the vehicle clock, ``drift.elapsed_clock``)
+        longest = max((longest_stretch_above(elapsed_clock(f.t_boot_clock()), sd, threshold) for f, sd in zip(flights, sd_runs)),
+                      default=0.0)
         if self.min_duration_s is None:
             lo, hi = PERSISTENCE_BOUNDS_S
             min_duration = float(np.clip(PERSISTENCE_FACTOR * longest, lo, hi))
@@ -314,7 +316,7 @@ class Calibrator:
                 notes.append(f"specific force: {exc}; the state model's thrust and drag are used")
         dt_nom = 1.0 / profile.sample_rate_hz
         # each flight's vehicle-clock transition intervals (None without a vehicle clock)
-        intervals = [f.dt_s[f.transition_mask().nonzero()[0] + 1] if np.isfinite(f.t_boot_s).any() else None for f in flights]
+        intervals = [f.transition_intervals_s() if np.isfinite(f.t_boot_s).any() else None for f in flights]
         interval_model = None
         if "timing" in self.groups and any(iv is not None for iv in intervals):
             try:
@@ -338,7 +340,7 @@ class Calibrator:
         if len(flights) == 1 and SINGLE_FLIGHT_BLOCKS > 1 and len(flights[0]) >= SINGLE_FLIGHT_BLOCKS * MIN_BLOCK_WINDOWS * k:
             units = _stretches(flights[0], SINGLE_FLIGHT_BLOCKS)
             preps = self._prepare(profile, units, kin_scale, sf_fit, interval_model, motor_offset)
-            intervals = [u.dt_s[u.transition_mask().nonzero()[0] + 1] if np.isfinite(u.t_boot_s).any() else None
+            intervals = [u.transition_intervals_s() if np.isfinite(u.t_boot_s).any() else None
                          for u in units]
             fractions = [_finite_rows(motor_torque_fraction(u.motors, profile.model)[gr.valid]) for u, (gr, _, _) in
                          zip(units, preps)]

@@ -63,15 +63,15 @@ STATE_GROUPS = ("position", "velocity", "attitude", "rate")
 EXTRA_GROUPS = ("kinematics", "specific_force", "angular_rate", "timing", "motor_balance")
 """Consistency groups of this module."""
 DEFAULT_GROUPS = ("velocity", "attitude", "rate", "kinematics", "specific_force", "angular_rate", "timing")
+"""Groups the default rule scores.  ``position`` is left to the paper rule: its residual
+is the kinematic residual plus the model's acceleration term, and its nominal
+outliers are the estimator's corrections, which ``kinematics`` recognises."""
 OPTIONAL_GROUPS = ("motor_balance",)
 """Groups a profile scores only when asked (``skydrift calibrate --with-group``).  ``motor_balance``
 finds actuator faults (ArduPilot prop damage: 25 mm cuts 2 of 3 flights warned, none without it) but
 its nominal excursions raise the combined alarm level for every other group (PX4 SITL: h 15 -> 30,
 IMU-bias median delay 8.4 -> 10.4 s, jitter 7.6 -> 9.4 s); so it is a choice for vehicles whose
 expected faults are actuator faults, not a default."""
-"""Groups the default rule scores.  ``position`` is left to the paper rule: its residual
-is the kinematic residual plus the model's acceleration term, and its nominal
-outliers are the estimator's corrections, which ``kinematics`` recognises."""
 GROUP_DIMS = {"position": 3, "velocity": 3, "attitude": 3, "rate": 3, "kinematics": 3,
               "specific_force": 3, "angular_rate": 3, "timing": 1, "motor_balance": 3}
 GROUP_UNITS = {"position": "m", "velocity": "m/s", "attitude": "rad", "rate": "rad/s", "kinematics": "m",

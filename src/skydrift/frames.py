@@ -18,6 +18,8 @@ callers that want scipy's richer API.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -110,6 +112,21 @@ def quat_from_euler(roll_rad: ArrayLike, pitch_rad: ArrayLike, yaw_rad: ArrayLik
         axis=-1,
     )
     return quat_normalize(q)
+
+
+def quat_from_euler_scalar(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
+    """``quat_from_euler`` for one attitude on Python floats (w, x, y, z; w >= 0): the telemetry
+    aligner's per-message path, where numpy's per-call cost exceeds the formula itself."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    w = cr * cp * cy + sr * sp * sy
+    x = sr * cp * cy - cr * sp * sy
+    y = cr * sp * cy + sr * cp * sy
+    z = cr * cp * sy - sr * sp * cy
+    if w < 0.0:
+        return -w, -x, -y, -z
+    return w, x, y, z
 
 
 def euler_from_quat(q_nb: ArrayLike) -> Array:

@@ -136,7 +136,10 @@ class VehicleProfile:
         return (self.sample_rate_hz * (1.0 - self.rate_tolerance), self.sample_rate_hz * (1.0 + self.rate_tolerance))
 
     def with_alpha(self, alpha: float) -> "VehicleProfile":
-        """The same profile with another sensitivity alpha."""
+        """The same profile with the paper rule's threshold at another alpha (T = mu + alpha sigma).
+
+        The default rule's levels (its z-scores' alpha, h, the limit on the excess) were fitted at
+        the calibration's alpha and stay as they are: recalibrate to move them."""
         return replace(self, alpha=float(alpha))
 
     def check_stream(self, sample_rate_hz: float | None = None, vehicle_type: int | str | None = None,
@@ -179,6 +182,8 @@ class VehicleProfile:
         if not isinstance(d, dict):
             raise ValueError("a profile must be a JSON object")
         version = d.get("format_version")
+        if "format_version" not in d:
+            raise ValueError("not a skydrift profile (no format_version field; make one with `skydrift calibrate`)")
         if version not in READABLE_VERSIONS:
             raise ProfileMismatchError(f"profile format version {version!r} is not supported (this skydrift reads {READABLE_VERSIONS})")
         d = dict(d)

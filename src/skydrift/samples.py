@@ -369,6 +369,10 @@ class SampleArrays:
             dt_att[1:] = np.diff(self.att_t_boot_s)
         return np.where(np.isfinite(dt_att) & (dt_att >= 0), dt_att, self.dt_s)
 
+    def transition_intervals_s(self) -> NDArray[np.float64]:
+        """The interval (s) that ends each valid transition (``transition_mask``), in order."""
+        return self.dt_s[self.transition_mask().nonzero()[0] + 1]
+
     def state_matrix(self) -> NDArray[np.float64]:
         """x_t for all samples, (N, 13): pos, vel, q_nb, omega."""
         return np.concatenate((self.pos_ned_m, self.vel_ned_m_s, self.q_nb, self.omega_frd_rad_s), axis=1)

@@ -123,6 +123,11 @@ def airborne_codes(t_boot_s: NDArray[np.float64], thrust: NDArray[np.float64], i
 def airborne_mask(t_boot_s, thrust, in_air, armed, *, settle_s: float = SETTLE_S) -> tuple[NDArray[np.bool_], str]:
     """Which samples are scored (batch form of ``AirborneGate``), and the rule used (text)."""
     codes = airborne_codes(t_boot_s, thrust, in_air, armed, settle_s=settle_s)
+    return codes == SCORED, airborne_rule(in_air, settle_s=settle_s)
+
+
+def airborne_rule(in_air, *, settle_s: float = SETTLE_S) -> str:
+    """The airborne rule ``airborne_codes`` applies to a log with these landed-state reports, in words."""
     if in_air is not None and len(in_air) and np.any(np.asarray(in_air) >= 0):
         known = np.asarray(in_air) >= 0
         rule = "landed state reported by the autopilot" + ("" if known.all() else " (thrust fallback before the first report)")
@@ -130,4 +135,4 @@ def airborne_mask(t_boot_s, thrust, in_air, armed, *, settle_s: float = SETTLE_S
         rule = f"armed and thrust > {AIRBORNE_THRUST_MIN:g} (no landed state in the log)"
     if settle_s > 0:
         rule += f", minus the first {settle_s:g} s after every lift-off (vehicle clock)"
-    return codes == SCORED, rule
+    return rule

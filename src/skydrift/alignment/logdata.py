@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from ..errors import NoAirborneError, TelemetryError
 from ..samples import SampleArrays
-from .airborne import GROUND, REASONS, SCORED, airborne_codes, airborne_mask
+from .airborne import GROUND, REASONS, SCORED, airborne_codes, airborne_rule
 from .plausible import plausible_mask
 from .rate import state_rate_hz
 from .streams import STATE_STREAM
@@ -175,8 +175,8 @@ def build_logdata(
         in_air = None if in_air is None else np.asarray(in_air)[keep]
         armed = None if armed is None else np.asarray(armed)[keep]
     clock = all_s.t_boot_clock()
-    mask, rule = airborne_mask(clock, all_s.thrust, in_air, armed)
     codes = airborne_codes(clock, all_s.thrust, in_air, armed)
+    mask, rule = codes == SCORED, airborne_rule(in_air)
     air = all_s.select(mask)
     stats["samples_aligned"] = n
     stats["samples_airborne"] = len(air)

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from ..frames import quat_from_euler_scalar
 from ..samples import Sample
 from .plausible import plausible_state
 from .streams import (ATTITUDE_TYPES, CONTROL_TYPES, EXTRA_TYPES, IMU_TYPES, MESSAGE_TYPES, POSITION_TYPES,
@@ -153,20 +154,6 @@ def _finite(*values: float) -> bool:
     for v in values:
         s += v
     return s - s == 0.0  # NaN or +-inf anywhere makes this NaN
-
-
-def _quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """Scalar Z-Y-X Euler -> q_nb (w, x, y, z); same formula as ``frames.quat_from_euler``."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    w = cr * cp * cy + sr * sp * sy
-    x = sr * cp * cy - cr * sp * sy
-    y = cr * sp * cy + sr * cp * sy
-    z = cr * cp * sy - sr * sp * cy
-    if w < 0.0:
-        return -w, -x, -y, -z
-    return w, x, y, z
 
 
 def _pwm_to_unit(pwm: float) -> float:
@@ -586,7 +573,7 @@ class MavlinkAligner:
         # ATTITUDE_QUATERNION, when streamed, is the primary source (no Euler singularity).
         if tb - self._have_quat_tb <= 1.0:
             return
-        self._att = (tb,) + _quat_from_euler(roll, pitch, yaw) + (p, q, r)
+        self._att = (tb,) + quat_from_euler_scalar(roll, pitch, yaw) + (p, q, r)
 
     def _on_attitude_target(self, m: Any, t: float) -> None:
         thrust, rx, ry, rz = m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate

@@ -9,9 +9,11 @@ tlog's clock). The rules, as the data set's README asks:
   runs and their own nominal baselines) has different baseline timing from the
   lockstep build, so each group is calibrated on its own nominal flights and its
   attack runs are scored with that calibration;
-* in each group, per scenario, the first half of the non-aggressive nominal flights
-  (by name) calibrates; the rest and every aggressive flight are held out and only
-  count false warnings;
+* leave-one-flight-out within each group: every nominal flight (aggressive ones
+  included) is scored by a profile calibrated on the group's other nominal flights and
+  counts false warnings only; every attack run is scored by a profile calibrated on all
+  of them (``--calibrate-from DIR2``: the nominal flights of another folder instead); a
+  run with an attack label never calibrates;
 * visible instability comes from the sidecar's ground-truth error crossings after
   onset (``gt_2m``, ``gt_3m``, ``gt_2m_sust1s``), mapped from the PX4 clock to the
   tlog clock through the gt.csv's (ulog_us, unix_s) pairs. Nominal PX4 flights
@@ -387,12 +389,11 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
         "`gt_2m_sust1s` reported too."
     )
     contexts_by_board = dict(full)
-    calib_scores: list[RunScore] = []
     res = EvaluationResult(
-        protocol=None,  # type: ignore[arg-type]
+        protocol=None,  # recorded flights: no simulated protocol
         context=main_ctx,
         scores=scores,
-        calibration_scores=calib_scores,
+        calibration_scores=[],  # leave-one-out: every calibration flight is also a scored run
         elapsed_s=time.perf_counter() - t_start,
         source=f"recorded logs ({Path(folder).name})",
         notes=notes,

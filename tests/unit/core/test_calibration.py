@@ -127,7 +127,7 @@ def test_threshold_is_mean_plus_alpha_sample_std_of_the_pooled_nominal_sd(paper_
     c = p.calibration
     assert c["n_sd_values"] == sd.size == paper_cal.n_sd_
     assert c["sd_max"] == pytest.approx(float(sd.max()), rel=1e-12)
-    longest = max(longest_stretch_above(f.t_s, det.run(f).sd, p.threshold) for f in paper_flights)
+    longest = max(longest_stretch_above(f.t_boot_clock(), det.run(f).sd, p.threshold) for f in paper_flights)
     assert c["longest_nominal_excursion_s"] == pytest.approx(round(longest, 3)) and paper_cal.longest_nominal_excursion_s_ == longest
 
 

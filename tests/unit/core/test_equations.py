@@ -106,6 +106,8 @@ def test_euler_angles_are_px4s_zyx_convention():
     q = frames.quat_from_euler(eul[:, 0], eul[:, 1], eul[:, 2])
     np.testing.assert_allclose(q, _q(Rotation.from_euler("ZYX", eul[:, ::-1])), atol=1e-12)
     np.testing.assert_allclose(frames.euler_from_quat(q), eul, atol=1e-9)
+    # the aligner's scalar twin gives the same quaternion (ATTITUDE messages carry Euler angles)
+    np.testing.assert_allclose([frames.quat_from_euler_scalar(*e) for e in eul.tolist()], q, atol=1e-12)
     # pitch beyond +-90 degrees: clipped, not NaN
     q_up = np.array([math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4) * (1 + 1e-9), 0.0])
     assert frames.euler_from_quat(q_up)[1] == pytest.approx(math.pi / 2)
