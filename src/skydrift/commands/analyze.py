@@ -40,11 +40,11 @@ from ..errors import ProfileMismatchError, SkydriftError
 from ..profile import RULES, VehicleProfile
 from ..report import plot_report, write_html
 
-log = logging.getLogger(__name__)
-
 from . import EXIT_OK, EXIT_UNUSABLE, EXIT_WARNED  # noqa: F401 - re-exported
-from .choices import Rule  # noqa: E402
-from .output import distinct_labels, output_dir_problem, print_json  # noqa: E402
+from .choices import Rule
+from .output import distinct_labels, output_dir_problem, print_json, profile_file_problem
+
+log = logging.getLogger(__name__)
 
 
 def read_with_progress(path: Path, console: Console, show: bool) -> Any:
@@ -210,7 +210,7 @@ def run_sweep(logs: list[Path], profile: Path, out: Path, *, jobs: int = 1, dask
               html: bool = False, rule: str | None = None, progress: bool = False) -> dict[str, Any]:
     """Analyze many logs (serially, over ``jobs`` processes, or on the Dask scheduler ``dask``); write
     ``out/<log name>/`` per log and ``out/index.json``; returns the index."""
-    from ..evaluation.runner import dask_executor, parallel_map  # the evaluation's parallel map (pool / Dask)
+    from ..evaluation.runner import dask_executor, parallel_map  # imported when used: the evaluation package is heavy, a one-log analyze does not need it
 
     out.mkdir(parents=True, exist_ok=True)
     tasks = [{"log": str(p), "profile": str(profile), "out": str(out / d), "figure": figure, "html": html, "rule": rule}
@@ -274,7 +274,7 @@ def register(app: typer.Typer) -> None:
         if jobs < 1:
             console.print(f"[red]error:[/red] --jobs must be at least 1, got {jobs}")
             raise typer.Exit(EXIT_UNUSABLE)
-        if (problem := output_dir_problem(out)) is not None:
+        if (problem := output_dir_problem(out) or profile_file_problem(profile)) is not None:
             console.print("[red]error:[/red]", escape(problem), soft_wrap=True)
             raise typer.Exit(EXIT_UNUSABLE)
         if len(log_files) > 1:
@@ -308,9 +308,6 @@ def register(app: typer.Typer) -> None:
 
 def _sweep(console: Console, logs: list[Path], profile: Path, out: Path, *, fail_on_warning: bool, as_json: bool = False,
            **kw: Any) -> None:
-    if not profile.is_file():
-        console.print(f"[red]error:[/red] profile {escape(str(profile))} does not exist")
-        raise typer.Exit(EXIT_UNUSABLE)
     try:
         index = run_sweep(logs, profile, out, **kw)
     except SkydriftError as exc:

@@ -32,6 +32,7 @@ from ..live.monitor import Monitor
 from ..live.run import STOP_SIGNALS, run
 from ..alerts import parse_policy
 from .choices import Rule
+from .output import profile_file_problem
 from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 from ..live.web import FleetWebSink, parse_web_address
 from ..profile import RULES, VehicleProfile
@@ -140,8 +141,8 @@ def monitor_command(
 ) -> None:
     """Monitor a live MAVLink link and warn of stability drift (IMU bias drift, control-loop timing jitter)."""
     console = Console(stderr=True)
-    if not profile.is_file():
-        _fail(console, f"profile {profile} does not exist (create one with `skydrift calibrate`)")
+    if (problem := profile_file_problem(profile)) is not None:
+        _fail(console, problem)
     try:
         prof = VehicleProfile.load(profile)
     except (SkydriftError, ValueError, OSError, KeyError, TypeError) as exc:
@@ -291,7 +292,7 @@ def monitor_command(
                 compid = monitor.compid_of(sid) or 1
                 done = link.request_streams(sid, compid, _streams_to_request(monitor.autopilot_of(sid)), rate)
                 if done:
-                    console.print(f"sysid {sid}: requested {', '.join(done)} at {rate:g} Hz (MAV_CMD_SET_MESSAGE_INTERVAL)")
+                    console.print(f"sysid {sid}: requested {', '.join(done)} at {rate:.1f} Hz (MAV_CMD_SET_MESSAGE_INTERVAL)")
 
         def _link_error(exc: Exception) -> None:
             console.print(f"[yellow]link error[/] {exc}; retrying")

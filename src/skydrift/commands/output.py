@@ -1,4 +1,5 @@
-"""What the commands print for scripts: one strict JSON object on stdout (``--json``)."""
+"""What the commands print for scripts (one strict JSON object on stdout, ``--json``), and the
+checks of the paths they read and write, made before any work."""
 
 from __future__ import annotations
 
@@ -55,3 +56,12 @@ def distinct_labels(paths: list[str | Path]) -> list[str]:
             return labels
         for i in grow:
             depth[i] += 1
+
+
+def profile_file_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a profile (missing, or a directory), else None."""
+    if path.is_dir():
+        return f"profile {path} is a directory; give the profile file (e.g. {path / 'profile.json'})"
+    if not path.is_file():
+        return f"profile {path} does not exist (create one with `skydrift calibrate`)"
+    return None

@@ -671,9 +671,8 @@ class Monitor:
     def _set_not_scored(self, v: _Vehicle, reason: str) -> None:
         if v.not_scored is not None:
             return
-        v.not_scored = reason
+        v.not_scored = reason  # said loudly (event, status, summary), not counted as an error: nothing failed
         v.notes = "not scored"
-        self._errors += 1
         v.not_scored_reported_s = self._t_last if self._t_last is not None else self._clock()
         self._event("not_scored", v.sysid, reason)
 
@@ -772,8 +771,8 @@ class Monitor:
         if self.follow_one and self._followed != sysid:
             v.followed = False
             self._also_heard[sysid] = v.mav_type
-            self._event("also_heard", sysid, f"autopilot heartbeat (MAV_TYPE {v.mav_type}); followed only once it sends "
-                        f"{STATE_STREAM}" if self._followed is None else
+            self._event("also_heard", sysid, f"autopilot heartbeat (MAV_TYPE {v.mav_type}); waiting for its {STATE_STREAM}: "
+                        "the autopilot that sends the state stream is the one followed" if self._followed is None else
                         f"another autopilot on the link (MAV_TYPE {v.mav_type}); not followed (sysid {self._followed} is)")
         else:
             self._started(v)
