@@ -59,7 +59,7 @@ from .drift import (
 )
 from .errors import NotCalibratedError, SampleError
 from .evidence import REPORT_ONLY_GROUPS, SHIFT_GROUPS, EvidenceModel, GroupStatistics
-from .model import QuadrotorModel, resolve_rate_model
+from .model import QuadrotorModel
 from .profile import RULES, VehicleProfile
 from .samples import FLAT_FIELDS, FLAT_SIZE, N_MOTORS, Sample, SampleArrays, nominal_interval_s
 
@@ -495,7 +495,10 @@ class StabilityDriftDetector:
             ok_dt = dt[valid]
             if ok_dt.size >= RATE_CHECK_INTERVALS:
                 self.profile.check_stream(sample_rate_hz=1.0 / nominal_interval_s(ok_dt[:RATE_CHECK_INTERVALS]))
-        rate_code = kernel.RATE_CODES[resolve_rate_model(self.profile.model, samples)]
+        rate_code = self._rate_fixed
+        if rate_code is None:  # "auto": decided as ``update`` decides, on the first valid transition's first sample
+            first = np.flatnonzero(valid)
+            rate_code = kernel.RATE_CODES[_rate_model_of(samples.sample(int(first[0]) - 1)) if first.size else "hold"]
         ev = self._ev
         groups: tuple[GroupStatistics, ...] = ()
         absent: tuple[str, ...] = ()

@@ -17,7 +17,9 @@ telemetry interval dt (all SI, NED world, FRD body):
     offset ``b`` (absorbs trim and the unknown output-to-speed curve);
   - ``"hold"``: constant rate (``w' = w``), when the telemetry carries no control
     of the rotation;
-  - ``"auto"``: the first of these that the samples support.
+  - ``"auto"``: the first of these that the samples support (calibration: those that 90 % of
+    the calibration samples support, stored resolved in the profile; a detector given an
+    unresolved profile decides on the first valid transition, live and in replay alike).
 
 * attitude: ``q' = q ⊗ exp((w + w') dt / 4)``, i.e. the mean rate over the step.
 

@@ -313,3 +313,22 @@ def test_nominal_interval_ignores_grid_and_gaps():
     d = np.array([0.016, 0.024, 0.020, 0.016, 0.024, 0.020, 1.5])
     assert nominal_interval_s(d) == pytest.approx(0.020)
     assert np.isnan(nominal_interval_s([]))
+
+
+def test_an_auto_rate_model_is_decided_alike_by_stream_and_batch(profile):
+    """A profile with rate_model "auto" (calibrate always resolves it; a hand-built profile may not)
+    decides the rotational model on the first valid transition in both faces, so a flight whose
+    first sample lacks its rate setpoint gets the same numbers streamed and in one pass."""
+    auto = replace(profile, model=replace(profile.model, rate_model="auto"))
+    f = model_flight(600, seed=5, noise_scale=0.002)
+    sp = f.rate_sp_frd_rad_s.copy()
+    sp[0] = np.nan  # the first cycle came before its ATTITUDE_TARGET
+    motors = np.full((len(f), 4), 0.5)  # and a motor-output stream is there throughout
+    f = replace(f, rate_sp_frd_rad_s=sp, motors=motors)
+    batch = StabilityDriftDetector(auto).run(f)
+    det = StabilityDriftDetector(auto)
+    streamed = []
+    for s in f:
+        det.update(s)
+        streamed.append(det.divergence)
+    np.testing.assert_allclose(streamed, batch.divergence, rtol=1e-12, equal_nan=True)
