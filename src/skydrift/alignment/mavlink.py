@@ -457,7 +457,10 @@ class MavlinkAligner:
         imu = self._imu_last  # latest at or before the position, checked for freshness in _finalize
         if imu is not None and imu[0] > tb:
             imu = None
-        self._pending = (t, tb, x, y, z, vx, vy, vz, att, picks, imu)
+        # the vehicle's landed / armed state and estimator flags as of this position message: the row
+        # must not depend on which later messages arrive before the cycle is finalised
+        status = (self._landed_state, self._armed, self._est_flags)
+        self._pending = (t, tb, x, y, z, vx, vy, vz, att, picks, imu, status)
         if not waiting:
             self._finalize()
 
@@ -482,7 +485,7 @@ class MavlinkAligner:
 
     def _finalize(self) -> None:
         """Turn the pending position cycle into a row (or a counted drop)."""
-        t, tb, x, y, z, vx, vy, vz, att, picks, imu = self._pending
+        t, tb, x, y, z, vx, vy, vz, att, picks, imu, (landed, armed, est_flags) = self._pending
         self._pending = None
         max_age = self._max_age()
 
@@ -532,16 +535,15 @@ class MavlinkAligner:
             self._break = False
         self._last_sample_tb = tb
         self.stats.samples += 1
-        armed = self._armed
         self.rows.append((
             t, tb, dt, x, y, z, vx, vy, vz,
             att[1], att[2], att[3], att[4], att[5], att[6], att[7],
             thrust, m1, m2, m3, m4, rx, ry, rz,
             self._segment,
-            -1 if self._landed_state is None else self._landed_state,
+            -1 if landed is None else landed,
             -1 if armed is None else int(armed),
             att[0],
-        ) + (imu[1:] + (imu[0],) if imu is not None and tb - imu[0] <= max_age else _NO_IMU) + (self._est_flags,))
+        ) + (imu[1:] + (imu[0],) if imu is not None and tb - imu[0] <= max_age else _NO_IMU) + (est_flags,))
 
     def _on_attitude_quaternion(self, m: Any, t: float) -> None:
         qw, qx, qy, qz, p, q, r = m.q1, m.q2, m.q3, m.q4, m.rollspeed, m.pitchspeed, m.yawspeed
