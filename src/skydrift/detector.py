@@ -134,8 +134,9 @@ class DriftResult:
     def to_csv(self, path: str | Path, segment: NDArray[np.int64] | None = None) -> Path:
         """Write the time series, one row per sample (``analyze`` and ``demo`` write ``drift.csv`` so).
 
-        Columns: ``t_s``, ``t_boot_s`` (s), ``segment`` (the result's effective segments, else
-        ``segment``, e.g. the samples' own; empty when neither is known), ``divergence`` (D_t), ``sd`` (SD_t),
+        Columns: ``t_s``, ``t_boot_s`` (s), ``segment`` (``segment`` when given: ``analyze`` gives the
+        samples' own, the numbering its warnings use; else the result's effective segments, where
+        the window restarted; empty when neither is known), ``divergence`` (D_t), ``sd`` (SD_t),
         ``threshold`` (T), ``above`` (SD_t > T, 0/1), ``contrib_<group>`` (each state group's share
         of the windowed divergence, ``drift.group_shares``); then ``statistic`` and
         ``statistic_limit`` (the rule's decision statistic and its alarm level: the CUSUM S_t
@@ -148,7 +149,7 @@ class DriftResult:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         n = len(self.t_s)
-        seg = self.segment if self.segment is not None else segment
+        seg = segment if segment is not None else self.segment
         shares = group_shares(self.group_sd)
         statistic = self.statistic if self.statistic is not None else self.sd
         limit = self.statistic_limit if math.isfinite(self.statistic_limit) else self.threshold
@@ -357,13 +358,35 @@ class StabilityDriftDetector:
     def alarm_ratio(self) -> float:
         """``statistic / limit`` (default rule: the larger of S/h and the excess over its
         limit): >= 1 means a warning condition holds or is being held (NaN while filling)."""
+        return self.deciding[3]
+
+    @property
+    def leading_group(self) -> str:
+        """The group carrying the most evidence now: the deciding group with the largest z (default
+        rule) or the largest share of the windowed divergence (paper rule); "" before any score."""
+        if self._ev is not None:
+            gz = self.group_excess
+            if not gz or not self._ev_decide:
+                return ""
+            j = max(self._ev_decide, key=lambda i: gz[i] if gz[i] == gz[i] else -math.inf)
+            return self._ev_names[j] if gz[j] == gz[j] else ""
+        shares = self.contributions()
+        return max(shares, key=shares.get) if any(v > 0 for v in shares.values()) else ""
+
+    @property
+    def deciding(self) -> tuple[str, float, float, float]:
+        """The test nearest to firing now: ``(test, value, level, value / level)`` with test
+        ``"cusum"`` (S, h), ``"limit"`` (the excess, its limit) or ``"threshold"`` (SD, T: the
+        paper rule). What a status display shows beside ``alarm_ratio``."""
         lim = self._rule.threshold
-        ratio = self.statistic / lim if lim > 0 else float("nan")
+        value = self.statistic
+        ratio = value / lim if lim > 0 else float("nan")
         if self._z_limit < math.inf:
-            zr = self.raw_excess / self._z_limit
+            z = self.raw_excess
+            zr = z / self._z_limit
             if zr > ratio:
-                return zr
-        return ratio
+                return "limit", z, self._z_limit, zr
+        return ("cusum" if self._ev is not None else "threshold"), value, lim, ratio
 
     @property
     def in_warning(self) -> bool:
@@ -478,9 +501,9 @@ class StabilityDriftDetector:
     def run(self, samples: SampleArrays) -> DriftResult:
         """Stability drift over a whole flight, with the same numbers as feeding ``update``.
 
-        The same kernel step as ``update`` (``kernel.run`` loops it), on the groups whose
-        streams the flight has (``consistency.present_groups``; a calibrated group the flight
-        lacks is reported absent instead of scored as zero).
+        The same kernel step as ``update`` (``kernel.run`` loops it), on every calibrated group; a
+        group whose streams the flight mostly lacks (``consistency.present_groups``) is reported in
+        ``absent_groups`` (its missing inputs are neutral: it cannot warn there).
         """
         samples.validate()
         n = len(samples)
@@ -504,11 +527,12 @@ class StabilityDriftDetector:
         absent: tuple[str, ...] = ()
         P, I, log_prob = self._P, self._I, self._log_prob
         if ev is not None:
+            # Every calibrated group is scored, a missing input as neutral, as ``update`` must (it cannot
+            # look ahead): a stream that starts late in the flight is scored from then on in both faces.
+            # A group whose input is mostly missing is reported absent (``consistency.present_by_count``).
             present = present_groups(samples, valid, self.profile.model, ev.interval_model, ev.motor_offset)
-            groups = tuple(g for g in ev.groups if present[g.name])
+            groups = ev.groups
             absent = tuple(sorted(g.name for g in ev.groups if not present[g.name]))
-            if len(groups) < len(ev.groups):
-                P, I, log_prob = self._pack(groups)
         residuals = np.empty((n, N_RESIDUALS))
         group_sd = np.empty((n, len(GROUP_NAMES)))
         group_z = np.empty((n, len(groups)))

@@ -396,6 +396,16 @@ def condition_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], min_dur
     return events
 
 
+def _crossed(name: str, value: float, level_name: str, level: float, unit: str) -> str:
+    """``"CUSUM 31.9 > h 16.3 σ·s"``; at 3 significant digits a value that has just crossed its level
+    often prints as the level itself, so then it says ``"CUSUM reached h 2422 σ·s"``."""
+    unit = f" {unit}" if unit else ""
+    v, lv = f"{value:.3g}", f"{level:.3g}"
+    if v == lv:
+        return f"{name} reached {level_name} {level:.4g}{unit}"
+    return f"{name} {v} > {level_name} {lv}{unit}"
+
+
 @dataclass(frozen=True)
 class WarningEvent:
     """One early warning: SD_t crossed T and stayed above it for the minimum duration.
@@ -457,10 +467,10 @@ class WarningEvent:
         """What decided the warning, in one phrase with its numbers, e.g. ``CUSUM 31.9 > h 16.3 σ·s``
         (default rule), ``excess 25.0 > limit 23.7 σ`` or ``SD 0.0712 > T 0.0650`` (paper rule)."""
         if self.trigger == "limit":
-            return f"excess {self.excess:.3g} > limit {self.excess_limit:.3g} σ"
+            return _crossed("excess", self.excess, "limit", self.excess_limit, "σ")
         if self.trigger == "cusum" or (self.rule == "default" and self.trigger != "threshold"):
-            return f"CUSUM {self.statistic:.3g} > h {self.limit:.3g} σ·s"
-        return f"SD {self.sd:.4g} > T {self.threshold:.4g}"
+            return _crossed("CUSUM", self.statistic, "h", self.limit, "σ·s")
+        return _crossed("SD", self.sd, "T", self.threshold, "")
 
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN times become None)."""

@@ -84,9 +84,11 @@ def _fail(console: Console, text: str) -> None:
 MAV_AUTOPILOT_PX4 = 12
 
 
-def _streams_to_request(autopilot: int | None = None) -> list[str]:
+def _streams_to_request(autopilot: int | None = None, imu: bool = False) -> list[str]:
     """The streams the aligner needs: position, attitude, control, and one motor-output stream
-    (ACTUATOR_OUTPUT_STATUS on PX4, SERVO_OUTPUT_RAW elsewhere, both when the autopilot is unknown)."""
+    (ACTUATOR_OUTPUT_STATUS on PX4, SERVO_OUTPUT_RAW elsewhere, both when the autopilot is unknown);
+    with ``imu`` (the profile scores the accelerometer or gyroscope groups) also SCALED_IMU, the
+    aligner's primary IMU stream (the sensor before the estimator's bias correction)."""
     names = [group[0] for group in REQUIRED_STREAMS.values()]
     if autopilot == MAV_AUTOPILOT_PX4:
         motors = ["ACTUATOR_OUTPUT_STATUS"]
@@ -94,7 +96,11 @@ def _streams_to_request(autopilot: int | None = None) -> list[str]:
         motors = ["ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW"]
     else:
         motors = ["SERVO_OUTPUT_RAW"]
-    return names + [m for m in motors if m not in names]
+    return names + [m for m in motors if m not in names] + (["SCALED_IMU"] if imu else [])
+
+
+IMU_GROUPS = ("specific_force", "angular_rate")
+"""The default rule's groups that read the IMU stream."""
 
 
 def _decoded_types() -> list[str]:
@@ -137,7 +143,7 @@ def monitor_command(
     alert_sysid: AlertIdentity = typer.Option(AlertIdentity.monitor, "--alert-sysid", help="System id of the alert STATUSTEXTs: the monitor's own (255, component 191), or the vehicle's with component 191 (QGroundControl lists texts only under a vehicle's id)."),
     alert_jsonl: Optional[str] = typer.Option(None, "--alert-jsonl", help="Write one JSON object per alert (stage, severity, text, alarm ratio, SD, T, where it was sent) to this file ('-' = stdout)."),
     link_budget: Optional[float] = typer.Option(None, "--link-budget", metavar="BYTES_PER_S", help="Bytes per second the requested streams may use; the rate is lowered to fit (default for a serial ENDPOINT: 80% of its baud rate / 10)."),
-    force: bool = typer.Option(False, "--force", help="Let --record and --alert-jsonl overwrite an existing file."),
+    force: bool = typer.Option(False, "--force", help="Let --record, --jsonl and --alert-jsonl overwrite an existing file."),
 ) -> None:
     """Monitor a live MAVLink link and warn of stability drift (IMU bias drift, control-loop timing jitter)."""
     console = Console(stderr=True)
@@ -269,12 +275,13 @@ def monitor_command(
         else:
             monitor.missing_hint = "(requested with MAV_CMD_SET_MESSAGE_INTERVAL, not sent by the autopilot)"
         rate = float(rate_hz) if rate_hz is not None else float(prof.sample_rate_hz)
+        needs_imu = prof.rule == "default" and prof.evidence is not None and any(g in prof.evidence.group_names for g in IMU_GROUPS)
         budget = link_budget
         ep_kind = parse_endpoint(endpoint, baud)
         if budget is None and ep_kind.kind == "serial":
             budget = serial_budget_bytes_s(ep_kind.baud)
         if budget is not None and not read_only and request_rates:
-            plan = plan_rate(_streams_to_request(hb.autopilot), rate, budget, prof.scorable_rates_hz, signed=key is not None)
+            plan = plan_rate(_streams_to_request(hb.autopilot, needs_imu), rate, budget, prof.scorable_rates_hz, signed=key is not None)
             rate = plan.rate_hz
             console.print(f"link budget: {plan.describe()}; the profile scores {plan.scorable_hz[0]:.3g}..{plan.scorable_hz[1]:.3g} Hz")
             if plan.problem():
@@ -290,7 +297,7 @@ def monitor_command(
                     continue  # a vehicle the profile is not for keeps its stream rates
                 requested.add(sid)
                 compid = monitor.compid_of(sid) or 1
-                done = link.request_streams(sid, compid, _streams_to_request(monitor.autopilot_of(sid)), rate)
+                done = link.request_streams(sid, compid, _streams_to_request(monitor.autopilot_of(sid), needs_imu), rate)
                 if done:
                     console.print(f"sysid {sid}: requested {', '.join(done)} at {rate:.1f} Hz (MAV_CMD_SET_MESSAGE_INTERVAL)")
 

@@ -123,7 +123,7 @@ class _Vehicle:
         self.last_warning: dict | None = None
         self.followed = True
         self.rate_judged = False
-        self.groups_checked = False  # the absent-group check ran (once a window of airborne transitions is in)
+        self.groups_checked = False  # the absent-group check has run (from a window of airborne transitions on)
         self.absent_groups: tuple[str, ...] = ()
         # the scored samples' segment id (aligner segment and airborne stretch) and its ordinal: 0 for
         # the first gap-free scored stretch, +1 at each break, as ``SampleArrays.select`` numbers a log's
@@ -353,8 +353,9 @@ class Monitor:
 
     def vehicle_status(self) -> list[dict]:
         """One row per followed vehicle: sysid, state, sd, threshold (the paper rule's SD and T), rule,
-        statistic, limit, alarm_ratio (what the rule decides on: ``Detector.alarm_ratio``), samples,
-        warnings, link, notes, last_warning, not_scored_reason."""
+        test, statistic, limit, alarm_ratio (the test nearest to firing, its value and level, their
+        ratio: ``Detector.deciding``), group (``Detector.leading_group``), samples, warnings, link, notes,
+        last_warning, not_scored_reason."""
         rows = []
         for sid, v in self._vehicles.items():
             if not v.followed:
@@ -384,9 +385,7 @@ class Monitor:
                     "sd": sd,
                     "threshold": thr,
                     "rule": str(getattr(det, "rule", "")),
-                    "statistic": _float_attr(det, "statistic"),
-                    "limit": _float_attr(det, "limit"),
-                    "alarm_ratio": _float_attr(det, "alarm_ratio"),
+                    **_deciding(det),
                     "samples": v.stats.samples,
                     "warnings": v.stats.warnings,
                     "link": "LOST" if v.lost else "ok",
@@ -725,8 +724,7 @@ class Monitor:
             if not v.streams_checked and not v.not_scored and now - v.first_arrival_s >= self.startup_grace_s:
                 v.streams_checked = True
                 self._check_streams(v)
-            if not v.groups_checked:
-                self._check_groups(v)
+            self._check_groups(v)
 
     def close(self) -> None:
         """Close every sink."""
@@ -851,21 +849,28 @@ class Monitor:
             )
 
     def _check_groups(self, v: _Vehicle) -> None:
-        """Once the detector has a window of transitions: report the calibrated groups whose input
-        streams the vehicle does not send (``Detector.absent_groups``), which cannot warn."""
+        """Once the detector has a window of transitions, and whenever it changes after: report the
+        calibrated groups whose input streams the vehicle mostly has not sent (``Detector.absent_groups``,
+        the rule a log replay applies to the whole flight), and the ones whose streams came since."""
         det = v.detector
         k = getattr(getattr(det, "profile", None), "window_samples", None)
         if not isinstance(k, int) or getattr(det, "n_transitions", 0) < k:
             return
+        absent = tuple(getattr(det, "absent_groups", ()))
+        if v.groups_checked and absent == v.absent_groups:
+            return
+        new, back = [g for g in absent if g not in v.absent_groups], [g for g in v.absent_groups if g not in absent]
         v.groups_checked = True
-        v.absent_groups = tuple(getattr(det, "absent_groups", ()))
-        if v.absent_groups:
+        v.absent_groups = absent
+        if new:
             self._event(
                 "absent_groups", v.sysid,
                 "groups not scored, their input streams are missing: "
-                + "; ".join(f"{g} ({_GROUP_STREAMS.get(g, 'its stream')})" for g in v.absent_groups)
+                + "; ".join(f"{g} ({_GROUP_STREAMS.get(g, 'its stream')})" for g in new)
                 + "; the other groups still decide",
             )
+        if back:
+            self._event("groups_present", v.sysid, f"input streams now present (on most transitions so far): {', '.join(back)}")
 
     def _error(self, v: _Vehicle, where: str, exc: Exception) -> None:
         self._errors += 1
@@ -887,6 +892,17 @@ class Monitor:
 def _is_ground_station(msg) -> bool:
     # MAV_TYPE_GCS = 6, MAV_AUTOPILOT_INVALID = 8
     return int(getattr(msg, "type", -1)) == 6 and int(getattr(msg, "autopilot", -1)) == 8
+
+
+def _deciding(det) -> dict[str, Any]:
+    """The status row's decision fields: the test nearest to firing (``Detector.deciding``), its
+    value and level, and their ratio (``alarm_ratio``); NaN where the detector cannot say yet."""
+    try:
+        test, value, level, ratio = det.deciding
+        group = str(det.leading_group)
+    except Exception:  # noqa: BLE001 - a detector that cannot say it yet
+        return {"test": "", "statistic": math.nan, "limit": math.nan, "alarm_ratio": math.nan, "group": ""}
+    return {"test": str(test), "statistic": float(value), "limit": float(level), "alarm_ratio": float(ratio), "group": group}
 
 
 def _float_attr(obj, name: str) -> float:

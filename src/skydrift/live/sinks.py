@@ -148,9 +148,9 @@ class JsonlSink(BaseSink):
 
 
 def decision_numbers(row: dict) -> tuple[float, float, float]:
-    """(statistic, its limit, alarm ratio) of a status row (``Monitor.vehicle_status``): the numbers
-    the vehicle's rule decides on (CUSUM S and h under the default rule, SD and T under the paper
-    rule); rows without them (older producers) give SD, T and SD / T."""
+    """(value, level, alarm ratio) of a status row (``Monitor.vehicle_status``): the test nearest to
+    firing (CUSUM S and h, or the excess and its limit, under the default rule; SD and T under the
+    paper rule); rows without them (older producers) give SD, T and SD / T."""
     sd, thr = float(row.get("sd", math.nan)), float(row.get("threshold", math.nan))
     stat = row.get("statistic")
     lim = row.get("limit")
@@ -244,9 +244,10 @@ class StatustextSink(BaseSink):
         for row in snapshot.vehicles:
             if row.get("not_scored_reason"):
                 continue
-            last = row.get("last_warning") or {}
-            group = last.get("group") or last.get("dominant") or ""
             in_warning = row.get("state") == "WARNING"
+            last = row.get("last_warning") or {}
+            # the group carrying the evidence now; in a warning, the escalator keeps the warning's own
+            group = row.get("group") or (last.get("group") or last.get("dominant") or "" if in_warning else "")
             alert = self._escalator(int(row["sysid"])).update(snapshot.t_unix_s, float(row["sd"]), float(row["threshold"]),
                                                               in_warning, group, ratio=decision_numbers(row)[2])
             if alert is not None:
@@ -438,16 +439,18 @@ class ConsoleSink(BaseSink):
             + (f"  latency p99 {p99:.1f} ms" if math.isfinite(p99) else "")
         )
         t = Table(title=title, expand=False)
-        numeric = ("statistic", "limit", "alarm ratio", "samples", "warnings")
-        for col in ("sysid", "state", "statistic", "limit", "alarm ratio", "samples", "warnings", "link", "notes"):
+        numeric = ("value", "level", "alarm ratio", "samples", "warnings")
+        for col in ("sysid", "state", "test", "value", "level", "alarm ratio", "samples", "warnings", "link", "notes"):
             t.add_column(col, justify="right" if col in numeric else "left")
         for r in rows[:max_rows]:
             sd, thr, ratio = decision_numbers(r)
+            test = {"cusum": "CUSUM", "limit": "excess", "threshold": "SD"}.get(str(r.get("test", "")), "SD")
             state = r["state"]
             style = {"WARNING": "bold red", "NOT SCORED": "bold red", "ok": "green", "warming up": "dim"}.get(state, "yellow")
             t.add_row(
                 str(r["sysid"]),
                 f"[{style}]{state}[/]",
+                test,
                 f"{sd:.4g}" if math.isfinite(sd) else "-",
                 f"{thr:.4g}" if math.isfinite(thr) else "-",
                 f"{ratio:.2f}" if math.isfinite(ratio) else "-",
@@ -457,7 +460,7 @@ class ConsoleSink(BaseSink):
                 r["notes"] if not r.get("not_scored_reason") else f"{r['not_scored_reason']}; {r['notes']}".rstrip("; "),
             )
         if len(rows) > max_rows:
-            t.add_row("...", f"{len(rows) - max_rows} more", "", "", "", "", "", "", "")
+            t.add_row("...", f"{len(rows) - max_rows} more", "", "", "", "", "", "", "", "")
         return t
 
     def close(self) -> None:

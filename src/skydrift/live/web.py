@@ -36,7 +36,7 @@ STATIC_DIR = Path(__file__).with_name("static")
 """The page's files (package data)."""
 KEEPALIVE_S = 10.0
 """An SSE comment this often keeps proxies and the browser from closing an idle stream."""
-VEHICLE_KEYS = ("sysid", "state", "sd", "threshold", "rule", "statistic", "limit", "alarm_ratio", "samples", "warnings", "link",
+VEHICLE_KEYS = ("sysid", "state", "sd", "threshold", "rule", "test", "statistic", "limit", "alarm_ratio", "samples", "warnings", "link",
                 "notes", "last_warning", "not_scored_reason")
 """What the page shows per vehicle (the monitor snapshot's keys)."""
 

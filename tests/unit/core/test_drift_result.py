@@ -75,3 +75,15 @@ def test_first_warning_time_is_nan_without_warnings():
 def test_zero_and_nan_totals_raise_no_numpy_warning(tmp_path, recwarn):
     _result().to_csv(tmp_path / "z.csv")  # rows 2 and 3: 0/0 and NaN/NaN
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+def test_the_csv_numbers_segments_as_the_warnings_do_when_given_them(tmp_path):
+    """``analyze`` passes the samples' segments (0, 1, ... over the scored stretches, the numbering of
+    warnings.jsonl); they win over the result's own window restarts (which start at 1)."""
+    from dataclasses import replace
+
+    r = replace(_result(), segment=np.array([1, 1, 2, 3]))
+    with r.to_csv(tmp_path / "own.csv").open(newline="") as fh:
+        assert [row[2] for row in list(csv.reader(fh))[1:]] == ["1", "1", "2", "3"]
+    with r.to_csv(tmp_path / "given.csv", segment=np.array([0, 0, 1, 1])).open(newline="") as fh:
+        assert [row[2] for row in list(csv.reader(fh))[1:]] == ["0", "0", "1", "1"]

@@ -123,19 +123,40 @@ def test_batch_equals_the_independent_numpy_pipeline(profile):
     assert np.nanmax(res.excess) > ev.kappa  # the ramp is seen: the comparison covers a moving statistic
 
 
-def test_a_group_the_flight_lacks_is_absent_in_batch_and_neutral_when_streaming(profile):
+def test_a_group_the_flight_lacks_is_reported_absent_and_neutral_in_both_faces(profile):
     f = replace(_flight(), gyro_frd_rad_s=np.full((400, 3), np.nan))
     det = StabilityDriftDetector(profile)
     res = det.run(f)
-    assert "angular_rate" in res.absent_groups and "angular_rate" not in res.groups
-    assert res.group_excess.shape == (len(f), len(profile.evidence.groups) - 1)
+    assert res.absent_groups == ("angular_rate",) and res.groups == profile.evidence.group_names
+    assert res.group_excess.shape == (len(f), len(profile.evidence.groups))
     for s in f:
         det.update(s)
+    assert det.absent_groups == res.absent_groups
     j = profile.evidence.group_names.index("angular_rate")
     gz = det.group_excess
-    assert len(gz) == len(profile.evidence.groups)
+    np.testing.assert_allclose(gz, res.group_excess[-1], rtol=1e-12)  # the same numbers
     # zero residuals: the group's energy is at its floor, far below its nominal mean
     assert gz[j] < 0
+
+
+def test_a_stream_that_starts_late_is_scored_from_then_on_in_both_faces(profile):
+    """The gyroscope is missing for the first 60 % of the flight, then present: the batch face scores
+    it where it is (as the streaming face must), and both report it absent by the same count."""
+    f = _flight()
+    gyro = f.gyro_frd_rad_s.copy()
+    gyro[: int(0.6 * len(f))] = np.nan
+    f = replace(f, gyro_frd_rad_s=gyro)
+    det = StabilityDriftDetector(profile)
+    res = det.run(f)
+    streamed = []
+    for s in f:
+        det.update(s)
+        streamed.append(det.group_excess or [np.nan] * len(profile.evidence.groups))
+    j = profile.evidence.group_names.index("angular_rate")
+    np.testing.assert_allclose(np.array(streamed)[:, j], res.group_excess[:, j], rtol=1e-9, equal_nan=True)
+    late = res.group_excess[int(0.6 * len(f)) + profile.window_samples:, j]
+    assert np.isfinite(late).all() and (late > res.group_excess[int(0.6 * len(f)) - 1, j]).all()  # scored, not floored
+    assert res.absent_groups == det.absent_groups == ("angular_rate",)
 
 
 def test_streaming_and_batch_are_the_same_numbers(profile):

@@ -297,3 +297,36 @@ def test_monitor_cli_a_taken_web_port_is_refused_before_waiting_for_a_vehicle(tm
         held.close()
     assert r.exit_code == 2 and "--web" in _text(r) and "no HEARTBEAT" not in _text(r), r.output
     assert waited < 25  # refused at once, not after the 30 s heartbeat wait
+
+
+def test_monitor_cli_requests_the_imu_stream_when_the_profile_scores_it(tmp_path, free_udp_port):
+    """A profile with the accelerometer and gyroscope groups needs SCALED_IMU: it is requested with the
+    other streams (a PX4 GCS link does not stream it by default)."""
+    import lzma
+    from pathlib import Path
+
+    from pymavlink import mavutil
+
+    from skydrift.alignment.logs import read_log
+    from skydrift.calibration import calibrate
+
+    src = Path(__file__).resolve().parents[2] / "data" / "hover_nominal_01_first26s.tlog.xz"
+    prof = calibrate([read_log(src).samples])
+    assert {"specific_force", "angular_rate"} <= set(prof.evidence.group_names)
+    prof_path = prof.save(tmp_path / "px4.json")
+    raw = tmp_path / "hover.tlog"
+    raw.write_bytes(lzma.decompress(src.read_bytes()))
+    mf = mavutil.mavlink_connection(str(raw), dialect="ardupilotmega")
+    packets = []
+    while (m := mf.recv_msg()) is not None and len(packets) < 3000:  # the first seconds are enough
+        packets.append((m._timestamp, m.get_msgbuf()))
+    mf.close()
+    port = free_udp_port()
+    vehicle = Vehicle(packets, port)
+    vehicle.start()
+    r = CliRunner().invoke(app, ["monitor", f"udpin:127.0.0.1:{port}", "--profile", str(prof_path), "--no-live",
+                                 "--heartbeat-timeout", "10", "--exit-on-idle", "1.0"])
+    vehicle.join(timeout=20)
+    assert r.exit_code == 0, r.output
+    asked = {int(m.param1) for m in vehicle.received if m.get_type() == "COMMAND_LONG"}
+    assert mavlink2.MAVLINK_MSG_ID_SCALED_IMU in asked and mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED in asked

@@ -390,8 +390,15 @@ def test_status_rows_carry_what_the_rule_decides_on(px4_log_and_messages):
     row = mon.vehicle_status()[0]
     det = mon._vehicles[1].detector
     assert row["rule"] == "default" and math.isfinite(row["alarm_ratio"])
-    assert row["statistic"] == det.statistic and row["limit"] == det.limit == prof.evidence.alarm.h
-    assert row["alarm_ratio"] == det.alarm_ratio
+    # the test nearest to firing, with its own value and level: their ratio is the alarm ratio
+    test, value, level, ratio = det.deciding
+    assert (row["test"], row["statistic"], row["limit"], row["alarm_ratio"]) == (test, value, level, ratio)
+    assert row["alarm_ratio"] == det.alarm_ratio == pytest.approx(row["statistic"] / row["limit"])
+    assert test in ("cusum", "limit")
+    if test == "cusum":
+        assert level == prof.evidence.alarm.h and value == det.statistic
+    else:
+        assert level == prof.evidence.z_limit and value == det.raw_excess
     assert row["sd"] == det.sd and row["threshold"] == prof.threshold  # the paper rule's numbers stay beside them
 
 
@@ -409,3 +416,29 @@ def test_a_warning_names_the_same_segment_live_and_in_replay(profile, drift_flig
     assert [w.event.t_s for w in live] == pytest.approx([w.t_s for w in ref], abs=1e-9)
     assert [w.event.segment for w in live] == [w.segment for w in ref] == [1] * len(ref)
     assert t.size > len(kept)
+
+
+def test_an_imu_stream_that_starts_late_is_reported_then_withdrawn_and_scored_as_in_replay(px4_log_and_messages):
+    from skydrift.alignment.logs import read_log  # noqa: F401 - the fixture read the log
+    from skydrift.calibration import calibrate
+
+    ld, msgs = px4_log_and_messages
+    prof = calibrate([ld.samples])
+    t_air = ld.samples.t_s[0] + msgs[0][1]  # arrival time of the first scored sample
+    late = [(m, t) for m, t in msgs if not (m.get_type() in ("SCALED_IMU", "HIGHRES_IMU") and t < t_air + 3.0)]
+    rec = Recorder()
+    mon = Monitor(prof, sinks=[rec], clock=lambda: msgs[0][1])
+    next_check = msgs[0][1]
+    for m, t in late:
+        mon.update(m, t)
+        if t >= next_check:
+            mon.check(t)
+            next_check = t + 0.25
+    mon.flush()
+    mon.check(late[-1][1])
+    kinds = [(k, text) for k, _, text in rec.events if k in ("absent_groups", "groups_present")]
+    assert [k for k, _ in kinds] == ["absent_groups", "groups_present"], kinds
+    assert "specific_force" in kinds[0][1] and "specific_force" in kinds[1][1]
+    assert mon.stats.vehicles[1]["absent_groups"] == []
+    det = mon._vehicles[1].detector
+    assert det.absent_groups == ()

@@ -213,6 +213,9 @@ def test_default_rule_alerts_and_console_follow_the_test_that_decides_not_sd_ove
     assert ev.decision_text() == "excess 25 > limit 23.7 σ"
     cusum = default_rule_warning(47.0, trigger="cusum").event
     assert cusum.decision_text() == "CUSUM 6.4 > h 16 σ·s"  # (a made-up pair: the text shows the numbers as given)
+    just = WarningEvent(t_s=1.0, t_boot_s=1.0, t_cross_s=1.0, sd=1.0, threshold=1.0, dominant="timing", domain="timing",
+                        rule="default", statistic=2421.93, limit=2421.8, trigger="cusum")
+    assert just.decision_text() == "CUSUM reached h 2422 σ·s"  # not "2.42e+03 > h 2.42e+03"
     paper = make_warning(1.0).event
     assert paper.alarm_ratio == pytest.approx(0.8 / 0.5) and paper.decision_text() == "SD 0.8 > T 0.5"
     d = ev.to_dict()
@@ -239,3 +242,13 @@ def test_default_rule_alerts_and_console_follow_the_test_that_decides_not_sd_ove
     ConsoleSink(Console(file=buf, width=200, color_system=None), live=False).on_warning(default_rule_warning(47.04))
     line = buf.getvalue()
     assert "excess 25 > limit 23.7 σ" in line and "group=specific_force" in line and "SD" not in line
+
+
+def test_an_early_notice_names_the_group_that_carries_the_evidence_now_not_the_last_warnings():
+    snap = status(0.0, 0.1, group="rate")  # (a quiet row; its last_warning is None unless in WARNING)
+    earlier = {"group": "rate", "dominant": "rate"}  # the previous episode's warning
+    row = dict(snap.vehicles[0], rule="default", test="cusum", statistic=0.85, limit=1.0, alarm_ratio=0.85, group="timing",
+               last_warning=earlier)
+    link = FakeLink()
+    StatustextSink(link, min_interval_s=0.0).on_status(StatusSnapshot(t_unix_s=snap.t_unix_s, latency_p99_ms=1.0, vehicles=(row,)))
+    assert link.sent == [("skydrift: control timing drift rising - monitor", 5, None)]

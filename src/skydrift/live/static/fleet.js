@@ -31,9 +31,13 @@ function driftCell(v) {
   const tick = el("i");
   tick.style.left = "50%";
   bar.append(fill, tick);
-  // the numbers the vehicle's rule decides on: CUSUM S / h (default rule) or SD / T (paper rule)
-  const pair = (v.rule === "default" && typeof v.statistic === "number") ? [v.statistic, v.limit] : [v.sd, v.threshold];
-  td.append(bar, document.createTextNode(" " + fmt(pair[0], 3) + " / " + fmt(pair[1], 3)));
+  // the test nearest to firing, its value and level: CUSUM S / h or the excess / its limit (default
+  // rule), SD / T (paper rule): the bar is their ratio
+  const names = {cusum: "S", limit: "excess", threshold: "SD"};
+  const own = typeof v.statistic === "number" && typeof v.limit === "number";
+  const label = own ? (names[v.test] || "") : "SD";
+  const pair = own ? [v.statistic, v.limit] : [v.sd, v.threshold];
+  td.append(bar, document.createTextNode(" " + (label ? label + " " : "") + fmt(pair[0], 3) + " / " + fmt(pair[1], 3)));
   td.dataset.ratio = r === null ? "" : r.toFixed(4);
   return td;
 }
