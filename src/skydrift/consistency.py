@@ -215,16 +215,17 @@ def is_present(group: str, finite: NDArray[np.bool_], valid: NDArray[np.bool_]) 
 
 
 _SENSOR_INPUT = {"specific_force": "accel_frd_m_s2", "angular_rate": "gyro_frd_rad_s", "motor_balance": "motors"}
-"""The ``Sample`` field each sensor group's residual needs (``present_groups`` reads the same)."""
+"""The ``Sample`` field each sensor group's residual needs (``motor_balance``: through
+``motor_torque_fraction`` in ``present_groups``)."""
 
 
 class StreamPresence:
     """``present_groups`` for a stream: counts, transition by transition, where each group's input
     is finite, and names the groups the flight lacks so far by the same rule (``present_by_count``).
 
-    The batch detector decides presence on the whole flight before scoring; a live detector cannot
-    look ahead, so it scores a missing input as neutral (as single missing values) and reports the
-    group absent through this count.
+    Both faces of the detector score a missing input as neutral (a live one cannot look ahead);
+    the streaming face reports a group absent through this count, the batch face by
+    ``present_groups`` on the whole flight.
     """
 
     def __init__(self, groups: tuple[str, ...]) -> None:
@@ -256,8 +257,7 @@ def present_groups(samples: SampleArrays, valid: NDArray[np.bool_], params: Mode
     n = len(samples)
     fin = {
         "kinematics": np.isfinite(samples.dt_s),
-        "specific_force": finite_rows(samples.accel_frd_m_s2),
-        "angular_rate": finite_rows(samples.gyro_frd_rad_s),
+        **{g: finite_rows(getattr(samples, _SENSOR_INPUT[g])) for g in ("specific_force", "angular_rate")},
         "timing": (np.isfinite(samples.t_boot_s) if interval_model is not None else np.zeros(n, dtype=bool)),
         "motor_balance": (finite_rows(motor_torque_fraction(samples.motors, params)) if motor_offset is not None
                           else np.zeros(n, dtype=bool)),

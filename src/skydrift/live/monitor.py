@@ -96,7 +96,7 @@ class _Vehicle:
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
         "lost", "mav_type", "autopilot", "compid", "source", "streams_checked", "missing",
         "error_kinds", "notes", "not_scored", "not_scored_reported_s", "gate", "feed", "rate", "last_warning",
-        "followed", "rate_judged", "groups_checked", "absent_groups", "segment_key", "segment_ordinal",
+        "followed", "rate_judged", "absent_groups", "segment_key", "segment_ordinal",
     )
 
     def __init__(self, sysid: int, aligner, detector, t_arrival_s: float) -> None:
@@ -123,8 +123,7 @@ class _Vehicle:
         self.last_warning: dict | None = None
         self.followed = True
         self.rate_judged = False
-        self.groups_checked = False  # the absent-group check has run (from a window of airborne transitions on)
-        self.absent_groups: tuple[str, ...] = ()
+        self.absent_groups: tuple[str, ...] = ()  # as last reported (``_check_groups``)
         # the scored samples' segment id (aligner segment and airborne stretch) and its ordinal: 0 for
         # the first gap-free scored stretch, +1 at each break, as ``SampleArrays.select`` numbers a log's
         self.segment_key: int | None = None
@@ -857,10 +856,9 @@ class Monitor:
         if not isinstance(k, int) or getattr(det, "n_transitions", 0) < k:
             return
         absent = tuple(getattr(det, "absent_groups", ()))
-        if v.groups_checked and absent == v.absent_groups:
+        if absent == v.absent_groups:
             return
         new, back = [g for g in absent if g not in v.absent_groups], [g for g in v.absent_groups if g not in absent]
-        v.groups_checked = True
         v.absent_groups = absent
         if new:
             self._event(
