@@ -55,6 +55,8 @@ from .drift import (
     condition_events,
     contributions_from_group_means,
     group_shares,
+    leading_index,
+    nearest_test,
     warning_events_batch,
 )
 from .errors import NotCalibratedError, SampleError
@@ -366,10 +368,8 @@ class StabilityDriftDetector:
         rule) or the largest share of the windowed divergence (paper rule); "" before any score."""
         if self._ev is not None:
             gz = self.group_excess
-            if not gz or not self._ev_decide:
-                return ""
-            j = max(self._ev_decide, key=lambda i: gz[i] if gz[i] == gz[i] else -math.inf)
-            return self._ev_names[j] if gz[j] == gz[j] else ""
+            j = leading_index(gz, self._ev_decide) if gz else None
+            return "" if j is None else self._ev_names[j]
         shares = self.contributions()
         return max(shares, key=shares.get) if any(v > 0 for v in shares.values()) else ""
 
@@ -378,15 +378,8 @@ class StabilityDriftDetector:
         """The test nearest to firing now: ``(test, value, level, value / level)`` with test
         ``"cusum"`` (S, h), ``"limit"`` (the excess, its limit) or ``"threshold"`` (SD, T: the
         paper rule). What a status display shows beside ``alarm_ratio``."""
-        lim = self._rule.threshold
-        value = self.statistic
-        ratio = value / lim if lim > 0 else float("nan")
-        if self._z_limit < math.inf:
-            z = self.raw_excess
-            zr = z / self._z_limit
-            if zr > ratio:
-                return "limit", z, self._z_limit, zr
-        return ("cusum" if self._ev is not None else "threshold"), value, lim, ratio
+        return nearest_test("cusum" if self._ev is not None else "threshold", self.statistic,
+                            self._rule.threshold, self.raw_excess, self._z_limit)
 
     @property
     def in_warning(self) -> bool:
@@ -477,8 +470,7 @@ class StabilityDriftDetector:
     def _default_event(self, sample: Sample, start: float, sd: float, trigger: str) -> WarningEvent:
         ev = self._ev
         gz = self.group_excess
-        i = max(self._ev_decide, key=lambda j: gz[j]) if gz and self._ev_decide else 0
-        group = self._ev_names[i] if gz else "unknown"
+        group = self.leading_group or "unknown"
         phi = regime.features_one(sample, self._hover)
         return WarningEvent(
             t_s=float(sample.t_s), t_boot_s=float(sample.t_boot_s), t_cross_s=float(start), sd=float(sd),
@@ -571,15 +563,15 @@ class StabilityDriftDetector:
             raw_excess = cols[kernel.O_RAW]
             s = cols[kernel.O_S]
             events = []
-            decide = np.array([g not in REPORT_ONLY_GROUPS for g in names], dtype=bool)
+            decide = [j for j, g in enumerate(names) if g not in REPORT_ONLY_GROUPS]
             # the combined scheme (``sequential``): the CUSUM beyond h, or the excess held above its limit
             over_cusum = s > ev.alarm.h
             with np.errstate(invalid="ignore"):
                 held = sequential.held_batch(clock, raw_excess > ev.z_limit, ev.limit_hold_s)
             for fire, start in condition_events(clock, over_cusum | held, 0.0, self.profile.rearm_s):
                 gz = group_z[fire]
-                i = int(np.nanargmax(np.where(decide, gz, -np.inf))) if np.isfinite(gz[decide]).any() else 0
-                group = names[i] if names else "unknown"
+                i = leading_index(gz, decide)
+                group = "unknown" if i is None else names[i]
                 phi = regime.features_one(samples.sample(int(fire)), self._hover)
                 events.append(WarningEvent(
                     t_s=float(samples.t_s[fire]), t_boot_s=float(samples.t_boot_s[fire]), t_cross_s=float(samples.t_s[start]),

@@ -396,6 +396,40 @@ def condition_events(t_s: NDArray[np.float64], above: NDArray[np.bool_], min_dur
     return events
 
 
+def nearest_test(test: str, value: float, level: float, excess: float = math.nan,
+                 excess_limit: float = math.inf) -> tuple[str, float, float, float]:
+    """The test nearest to firing: ``(test, value, level, value / level)``.
+
+    ``test``/``value``/``level`` are the main test (``"cusum"``: S and h in sigma * s, or
+    ``"threshold"``: SD and T); ``excess``/``excess_limit`` the default rule's limit on the
+    uncapped drift excess (sigma; inf = none). The limit is named when its ratio is the larger,
+    or when the main test's level is unknown (<= 0 or NaN). The ratio is >= 1 where a warning
+    condition holds, NaN where neither level is known. One rule for the live detector
+    (``Detector.deciding``) and for a fired warning (``WarningEvent.alarm_ratio``).
+    """
+    ratio = value / level if level > 0 else math.nan
+    if 0.0 < excess_limit < math.inf:
+        excess_ratio = excess / excess_limit
+        if excess_ratio > ratio or (ratio != ratio and excess_ratio == excess_ratio):
+            return "limit", excess, excess_limit, excess_ratio
+    return test, value, level, ratio
+
+
+def leading_index(z, deciding) -> int | None:
+    """Index of the deciding group with the largest finite z-score (None when none is finite).
+
+    ``z``: the groups' z-scores (sigma); ``deciding``: the indices of the groups that may decide
+    (report-only groups left out). The group a warning names and a status row shows, in both
+    the streaming and the batch face.
+    """
+    best, best_z = None, -math.inf
+    for j in deciding:
+        zj = float(z[j])
+        if zj == zj and (best is None or zj > best_z):
+            best, best_z = j, zj
+    return best
+
+
 def _crossed(name: str, value: float, level_name: str, level: float, unit: str) -> str:
     """``"CUSUM 31.9 > h 16.3 σ·s"``; at 3 significant digits a value that has just crossed its level
     often prints as the level itself, so then it says ``"CUSUM reached h 2422 σ·s"``."""
@@ -456,12 +490,9 @@ class WarningEvent:
         """The test that fired, as a ratio to its level (>= 1 at a warning): SD/T under the paper
         rule; the larger of S/h and the excess over its limit under the default rule (what
         ``Detector.alarm_ratio`` says of the live detector). NaN when the levels are unknown."""
-        if self.rule == "default" and self.limit > 0:
-            r = self.statistic / self.limit
-            if self.excess_limit > 0 and math.isfinite(self.excess_limit):
-                r = max(r, self.excess / self.excess_limit)
-            return r
-        return self.sd / self.threshold if self.threshold > 0 else float("nan")
+        if self.rule == "default":
+            return nearest_test("cusum", self.statistic, self.limit, self.excess, self.excess_limit)[3]
+        return nearest_test("threshold", self.sd, self.threshold)[3]
 
     def decision_text(self) -> str:
         """What decided the warning, in one phrase with its numbers, e.g. ``CUSUM 31.9 > h 16.3 σ·s``

@@ -209,3 +209,28 @@ def test_an_attitude_stamp_going_back_propagates_the_rotation_over_the_state_int
         got.append(det.divergence)
     np.testing.assert_allclose(got, res.divergence, rtol=1e-9, equal_nan=True)
     assert res.divergence[10] > 0
+
+
+def test_the_nearest_test_names_the_larger_ratio_and_a_known_level_over_an_unknown_one():
+    from skydrift.drift import nearest_test
+
+    assert nearest_test("cusum", 8.0, 16.0, 20.0, 10.0) == ("limit", 20.0, 10.0, 2.0)
+    assert nearest_test("cusum", 32.0, 16.0, 10.0, 10.0) == ("cusum", 32.0, 16.0, 2.0)
+    # h unknown: the limit's ratio is the one to show, not NaN
+    assert nearest_test("cusum", 8.0, math.nan, 5.0, 10.0) == ("limit", 5.0, 10.0, 0.5)
+    assert nearest_test("cusum", 8.0, 0.0, 5.0, 10.0) == ("limit", 5.0, 10.0, 0.5)
+    # no limit on the excess (the paper rule, or inf): the main test alone
+    assert nearest_test("threshold", 0.6, 0.5) == ("threshold", 0.6, 0.5, pytest.approx(1.2))
+    test, value, level, ratio = nearest_test("threshold", 0.6, 0.0)
+    assert (test, value, level) == ("threshold", 0.6, 0.0) and math.isnan(ratio)
+    assert nearest_test("cusum", 1.0, 2.0, math.nan, 10.0)[0] == "cusum"
+
+
+def test_the_leading_group_skips_unknown_scores_and_report_only_groups():
+    from skydrift.drift import leading_index
+
+    assert leading_index([math.nan, 3.0, 9.0, 1.0], [0, 1, 3]) == 1      # group 2 may not decide
+    assert leading_index([math.nan, math.nan], [0, 1]) is None
+    assert leading_index([-2.0, -1.0], [0, 1]) == 1
+    assert leading_index(np.array([1.0, 4.0]), [0, 1]) == 1
+

@@ -316,3 +316,24 @@ def test_stream_presence_counts_each_sensor_groups_input_by_the_batch_rule():
     assert p.absent() == ("angular_rate", "motor_balance")
     p.update(tuple([0.0] * (FLAT_SIZE - 3) + [float("nan")] * 3), float("nan"))  # one more, without gyroscope or vehicle clock
     assert p.n_valid == n + 1 and p.n_finite["timing"] == n
+
+
+@pytest.mark.parametrize("which", ["cusum", "limit"])
+def test_a_fired_warning_reports_the_ratio_test_and_group_the_live_detector_shows(profile, which):
+    """``WarningEvent.alarm_ratio`` / ``group`` and ``Detector.deciding`` / ``leading_group`` at the
+    sample that fired are one rule (``drift.nearest_test``, ``drift.leading_index``)."""
+    prof, flight = (_low_h(profile), _attacked()) if which == "cusum" else (profile, _gyro_step())
+    det = StabilityDriftDetector(prof)
+    fired = []
+    for s in flight:
+        ev = det.update(s)
+        if ev is not None:
+            fired.append((ev, det.deciding, det.leading_group))
+    assert fired and any(ev.trigger == which for ev, _, _ in fired)
+    for ev, (test, value, level, ratio), lead in fired:
+        assert ev.alarm_ratio == pytest.approx(ratio, rel=1e-12) and ratio >= 1.0
+        if ev.trigger == "limit":  # S <= h when the limit fires, so the limit is the nearer test
+            assert test == "limit" and value == pytest.approx(ev.excess) and level == ev.excess_limit
+        else:
+            assert value / level >= 1.0 if test == "cusum" else ev.statistic > ev.limit
+        assert ev.group == lead
