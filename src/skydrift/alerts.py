@@ -191,7 +191,7 @@ class AlertEvent:
 
     Attributes
     ----------
-    t_s : when (s, the source clock of the samples).
+    t_s : when (s, the caller's clock: the status snapshot's or the warning's arrival, Unix).
     stage : the evidence stage that triggered it.
     severity : MAV_SEVERITY to send it with.
     text : the STATUSTEXT text (<= 50 characters).
@@ -199,6 +199,8 @@ class AlertEvent:
     sd, threshold : SD_t and T (divergence units; the paper rule's numbers).
     sysid : the vehicle it is about (None if not known here).
     ratio : the alarm ratio the stage was decided on (see the module docstring).
+    t_boot_s : the same instant on the vehicle clock (s since boot): its last scored sample's;
+        NaN if unknown.
     """
 
     t_s: float
@@ -210,6 +212,7 @@ class AlertEvent:
     threshold: float
     sysid: int | None = None
     ratio: float = float("nan")
+    t_boot_s: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN becomes None) for the event stream."""
@@ -220,6 +223,7 @@ class AlertEvent:
             "t_s": clean(self.t_s), "sysid": self.sysid, "stage": self.stage.name.lower(),
             "severity": int(self.severity), "severity_name": self.severity.name, "text": self.text,
             "group": self.group, "sd": clean(self.sd), "threshold": clean(self.threshold), "ratio": clean(self.ratio),
+            "t_boot_s": clean(self.t_boot_s),
         }
 
 
@@ -251,7 +255,7 @@ class AlertEscalator:
         self.group = ""
 
     def update(self, t_s: float, sd: float, threshold: float, in_warning: bool, group: str | None = None,
-               ratio: float | None = None) -> AlertEvent | None:
+               ratio: float | None = None, t_boot_s: float = float("nan")) -> AlertEvent | None:
         """Next value of the evidence; returns the alert to send now, or None.
 
         Parameters
@@ -262,6 +266,7 @@ class AlertEscalator:
         group : the dominating group now (the warning's ``group``/``dominant``); kept
             from the warning for the later, louder alerts of the same episode.
         ratio : the alarm ratio (``Detector.alarm_ratio``); None: SD / T.
+        t_boot_s : the value's instant on the vehicle clock (s since boot), copied into the alert.
         """
         if ratio is None:
             ratio = sd / threshold if threshold > 0 and math.isfinite(sd) else float("nan")
@@ -279,7 +284,8 @@ class AlertEscalator:
         assert sev is not None  # stage > QUIET here
         text = pilot_text(self.group, stage, self.sysid if self.name_vehicle else None)
         return AlertEvent(t_s=float(t_s), stage=stage, severity=sev, text=text, group=self.group,
-                          sd=float(sd), threshold=float(threshold), sysid=self.sysid, ratio=ratio)
+                          sd=float(sd), threshold=float(threshold), sysid=self.sysid, ratio=ratio,
+                          t_boot_s=float(t_boot_s))
 
 
 POLICY_STAGES = ("notice", "warning", "critical")

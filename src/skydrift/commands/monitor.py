@@ -141,7 +141,7 @@ def monitor_command(
     alert_notice_ratio: Optional[float] = typer.Option(None, "--alert-notice-ratio", help="Alarm ratio (the rule's statistic over its level; SD/T under --rule paper) from which a rising drift is announced (NOTICE); above 1 disables it. Default 0.8."),
     alert_critical_ratio: Optional[float] = typer.Option(None, "--alert-critical-ratio", help="Alarm ratio, after a warning, from which the alert becomes CRITICAL. Default 2."),
     alert_sysid: AlertIdentity = typer.Option(AlertIdentity.monitor, "--alert-sysid", help="System id of the alert STATUSTEXTs: the monitor's own (255, component 191), or the vehicle's with component 191 (QGroundControl lists texts only under a vehicle's id)."),
-    alert_jsonl: Optional[str] = typer.Option(None, "--alert-jsonl", help="Write one JSON object per alert (stage, severity, text, alarm ratio, SD, T, where it was sent) to this file ('-' = stdout)."),
+    alert_jsonl: Optional[str] = typer.Option(None, "--alert-jsonl", help="Write one JSON object per alert (stage, severity, text, alarm ratio, SD, T, where it was sent, the sample's t_s and t_boot_s) to this file ('-' = stdout)."),
     link_budget: Optional[float] = typer.Option(None, "--link-budget", metavar="BYTES_PER_S", help="Bytes per second the requested streams may use; the rate is lowered to fit (default for a serial ENDPOINT: 80% of its baud rate / 10)."),
     force: bool = typer.Option(False, "--force", help="Let --record, --jsonl and --alert-jsonl overwrite an existing file."),
 ) -> None:

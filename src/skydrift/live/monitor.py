@@ -96,7 +96,7 @@ class _Vehicle:
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
         "lost", "mav_type", "autopilot", "compid", "source", "streams_checked", "missing",
         "error_kinds", "notes", "not_scored", "not_scored_reported_s", "gate", "feed", "rate", "last_warning",
-        "followed", "rate_judged", "absent_groups", "segment_key", "segment_ordinal",
+        "followed", "rate_judged", "absent_groups", "segment_key", "segment_ordinal", "last_t_s", "last_t_boot_s",
     )
 
     def __init__(self, sysid: int, aligner, detector, t_arrival_s: float) -> None:
@@ -128,6 +128,9 @@ class _Vehicle:
         # the first gap-free scored stretch, +1 at each break, as ``SampleArrays.select`` numbers a log's
         self.segment_key: int | None = None
         self.segment_ordinal = -1
+        # the last scored sample's clocks (s: arrival since the first message; vehicle since boot)
+        self.last_t_s = math.nan
+        self.last_t_boot_s = math.nan
 
 
 @dataclass(frozen=True)
@@ -351,7 +354,7 @@ class Monitor:
         )
 
     def vehicle_status(self) -> list[dict]:
-        """One row per followed vehicle: sysid, state, sd, threshold (the paper rule's SD and T), rule,
+        """One row per followed vehicle: sysid, t_s and t_boot_s (the last scored sample's clocks), state, sd, threshold (the paper rule's SD and T), rule,
         test, statistic, limit, alarm_ratio (the test nearest to firing, its value and level, their
         ratio: ``Detector.deciding``), group (``Detector.leading_group``), samples, warnings, link, notes,
         last_warning, not_scored_reason."""
@@ -380,6 +383,8 @@ class Monitor:
             rows.append(
                 {
                     "sysid": sid,
+                    "t_s": v.last_t_s,
+                    "t_boot_s": v.last_t_boot_s,
                     "state": state,
                     "sd": sd,
                     "threshold": thr,
@@ -641,6 +646,7 @@ class Monitor:
                 v.stats.replayed += 1
                 continue
             v.stats.samples += 1
+            v.last_t_s, v.last_t_boot_s = float(s.t_s), float(s.t_boot_s)
             now = clock()
             if len(lat) < _MAX_LATENCIES:
                 lat.append(now - t_arrival_s)

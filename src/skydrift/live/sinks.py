@@ -236,9 +236,10 @@ class StatustextSink(BaseSink):
         group = getattr(ev, "group", "") or getattr(ev, "dominant", "")
         ratio = getattr(ev, "alarm_ratio", None)
         alert = self._escalator(warning.sysid).update(warning.t_arrival_unix_s, float(ev.sd), float(ev.threshold), True, group,
-                                                      ratio=None if ratio is None else float(ratio))
+                                                      ratio=None if ratio is None else float(ratio),
+                                                      t_boot_s=float(getattr(ev, "t_boot_s", math.nan)))
         if alert is not None:
-            self._deliver(alert)
+            self._deliver(alert, float(getattr(ev, "t_s", math.nan)))
 
     def on_status(self, snapshot: StatusSnapshot) -> None:
         for row in snapshot.vehicles:
@@ -249,11 +250,13 @@ class StatustextSink(BaseSink):
             # the group carrying the evidence now; in a warning, the escalator keeps the warning's own
             group = row.get("group") or (last.get("group") or last.get("dominant") or "" if in_warning else "")
             alert = self._escalator(int(row["sysid"])).update(snapshot.t_unix_s, float(row["sd"]), float(row["threshold"]),
-                                                              in_warning, group, ratio=decision_numbers(row)[2])
+                                                              in_warning, group, ratio=decision_numbers(row)[2],
+                                                              t_boot_s=float(row.get("t_boot_s", math.nan)))
             if alert is not None:
-                self._deliver(alert)
+                self._deliver(alert, float(row.get("t_s", math.nan)))
 
-    def _deliver(self, alert: AlertEvent) -> None:
+    def _deliver(self, alert: AlertEvent, t_s: float = math.nan) -> None:
+        """Send ``alert`` (``t_s``: its sample's arrival clock, s since the monitor's first message)."""
         now = self._clock()
         sysid = int(alert.sysid) if alert.sysid is not None else 0
         last = self._last_sent.get(sysid)
@@ -270,6 +273,7 @@ class StatustextSink(BaseSink):
         self._last_sent[sysid] = (now, alert.severity)
         d = alert.to_dict()
         d["t_unix_s"] = d.pop("t_s")
+        d["t_s"] = t_s if math.isfinite(t_s) else None  # the two clocks every output carries (README)
         d["kind"] = "alert"
         d["sent_to"] = sent_to
         d["suppressed_before"] = self._suppressed.pop(sysid, 0)

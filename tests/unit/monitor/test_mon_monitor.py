@@ -400,6 +400,9 @@ def test_status_rows_carry_what_the_rule_decides_on(px4_log_and_messages):
     else:
         assert level == prof.evidence.z_limit and value == det.raw_excess
     assert row["sd"] == det.sd and row["threshold"] == prof.threshold  # the paper rule's numbers stay beside them
+    # the clocks of the last scored sample: the replay's last airborne sample
+    last = ld.samples.t_boot_s[np.isfinite(ld.samples.t_boot_s)]
+    assert row["t_boot_s"] <= last.max() and row["t_boot_s"] > last.max() - 60.0 and row["t_s"] > 0
 
 
 def test_a_warning_names_the_same_segment_live_and_in_replay(profile, drift_flight):

@@ -105,6 +105,24 @@ def test_statustext_escalates_with_the_evidence_and_speaks_to_the_pilot():
     json.dumps(alerts)  # JSON-ready
 
 
+def test_alerts_carry_both_clocks_of_the_sample_they_are_about():
+    """An alert's JSON has ``t_s`` (arrival clock) and ``t_boot_s`` (vehicle clock) of the sample it was
+    decided on, as warnings and drift.csv do, beside the wall clock ``t_unix_s``."""
+    alerts = []
+    sink = StatustextSink(FakeLink(), min_interval_s=0.0, on_alert=[alerts.append])
+    snap = status(2.0, 0.42)
+    row = dict(snap.vehicles[0], t_s=2.0, t_boot_s=3302.5)
+    sink.on_status(StatusSnapshot(t_unix_s=snap.t_unix_s, latency_p99_ms=1.0, vehicles=(row,)))
+    w = attitude_warning(3.0, 0.6)
+    w = MonitorWarning(w.sysid, WarningEvent(**{**w.event.__dict__, "t_boot_s": 3303.5}), w.t_arrival_unix_s, 0.002)
+    sink.on_warning(w)
+    assert [(a["t_s"], a["t_boot_s"], a["t_unix_s"]) for a in alerts] == [
+        (2.0, 3302.5, T0_UNIX_S + 2.0), (3.0, 3303.5, T0_UNIX_S + 3.0)]
+    sink.on_status(status(4.0, 1.1, state="WARNING"))  # a row without the clocks (an older producer): null
+    assert alerts[-1]["t_s"] is None and alerts[-1]["t_boot_s"] is None
+    json.dumps(alerts, allow_nan=False)
+
+
 def test_statustext_rearms_after_the_episode_and_rate_limits_same_severity():
     now = [0.0]
     link = FakeLink()
