@@ -19,6 +19,13 @@ drift excess is the largest z over the deciding groups and both statistics (the
 ``REPORT_ONLY_GROUPS`` are shown, not decided on): one group diverging is enough; quiet groups cannot dilute it (as they do in a norm over all
 residuals).  ``GroupStatistics`` is the fitted description; ``evidence_batch`` the
 batch computation.
+
+The same equations exist twice on purpose, in two forms: ``kernel`` computes them one
+transition at a time (compiled; the detector's streaming and batch faces both run it),
+``evidence_batch`` column by column in numpy over a whole flight (calibration scores its
+cross-validation folds with it, on residuals it has already computed).  Each is the other's
+independent check: ``tests/unit/core/test_kernel.py`` holds them equal number for number, so
+a change to one that is not made to the other fails there.
 """
 
 from __future__ import annotations
