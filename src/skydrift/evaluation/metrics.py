@@ -19,11 +19,13 @@ No function raises on "nothing happened": it returns ``nan`` (or an empty array)
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.stats import poisson
 
 from ..drift import condition_events
 
@@ -286,6 +288,16 @@ def warned_first(t_alarm_s: float, others_t_alarm_s: Sequence[float]) -> bool:
 def false_alarm_rate_per_hour(n_alarms: int, flight_time_s: float) -> float:
     """False alarms per flight hour; ``nan`` with no flight time."""
     return float(n_alarms) / (flight_time_s / 3600.0) if flight_time_s > 0 else float("nan")
+
+
+def poisson_at_least(n: int, expected: float) -> float:
+    """P(N >= n) for N ~ Poisson(``expected``): how likely ``n`` or more false warnings are when the
+    calibration's promised rate holds (1 for n <= 0; NaN for an unknown expectation)."""
+    if n <= 0:
+        return 1.0
+    if not (expected >= 0 and math.isfinite(expected)):
+        return float("nan")
+    return float(poisson.sf(n - 1, expected))
 
 
 def detection_rate(detected: Sequence[bool]) -> float:

@@ -59,10 +59,14 @@ def _clean(x: Any) -> Any:
     return x
 
 
+PROMISE_KEYS = ("promised_false_warnings", "promised_false_warnings_per_hour", "chance_of_as_many_if_promised")
+"""What the scoring calibrations' alarm levels promised on the held-out nominal flights (default rule)."""
+
+
 def _nominal_block(scores: Sequence[RunScore], det: str) -> dict[str, Any]:
     n_warn = [len(s.detectors[det].warnings_s) for s in scores if det in s.detectors]
     hours = sum(s.flight_time_s for s in scores) / 3600.0
-    return {
+    out = {
         "runs": len(n_warn),
         "false_alarm_runs": int(sum(1 for w in n_warn if w > 0)),
         "false_warnings": int(sum(n_warn)),
@@ -70,6 +74,15 @@ def _nominal_block(scores: Sequence[RunScore], det: str) -> dict[str, Any]:
         "false_warnings_per_hour": metrics.false_alarm_rate_per_hour(int(sum(n_warn)), hours * 3600.0),
         "flight_hours": hours,
     }
+    # what the calibrations that scored these flights promised, to hold against what was seen
+    promised = [(s.detectors[det].promised_per_hour, s.flight_time_s / 3600.0) for s in scores if det in s.detectors]
+    if promised and all(math.isfinite(r) for r, _ in promised):
+        expected = sum(r * h for r, h in promised)
+        out["promised_false_warnings"] = expected
+        out["promised_false_warnings_per_hour"] = expected / hours if hours > 0 else float("nan")
+        # how likely so many false warnings are if the promise holds (Poisson; 1 when none was seen)
+        out["chance_of_as_many_if_promised"] = metrics.poisson_at_least(int(sum(n_warn)), expected)
+    return out
 
 
 def _attack_block(scores: Sequence[RunScore], det: str, primary: str, inst_names: Sequence[str]) -> dict[str, Any]:
@@ -136,6 +149,7 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
             "false_warnings": nb["false_warnings"],
             "false_warnings_per_run": nb["false_warnings_per_run"],
             "false_warnings_per_hour": nb["false_warnings_per_hour"],
+            **{k: nb[k] for k in PROMISE_KEYS if k in nb},
             "nominal_by_scenario": {
                 sc: _nominal_block([s for s in nominal if s.scenario == sc], det)
                 for sc in scenarios
@@ -474,6 +488,16 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence
         bys = ", ".join(f"{sc} {nb['false_alarm_runs']}/{nb['runs']}" for sc, nb in b["nominal_by_scenario"].items())
         out.append(f"| {det} | {_fmt(b.get('threshold'), 4)} | {b['nominal_runs']} | {b['false_alarm_runs']} | {b['false_warnings']} | "
                    f"{_fmt(b['false_warnings_per_run'])} | {_fmt(b['false_warnings_per_hour'], 1)} | {bys} |")
+    for det, b in summary["detectors"].items():
+        if "promised_false_warnings" in b:
+            def g(x: Any) -> str:
+                return "–" if x is None or not math.isfinite(x) else f"{x:.2g}"
+
+            out += ["", f"The alarm levels of `{det}` promised {g(b['promised_false_warnings'])} false warnings over these "
+                        f"held-out flights ({g(b['promised_false_warnings_per_hour'])} /h, the calibrations' fitted tails); "
+                        f"{b['false_warnings']} came. The chance of {b['false_warnings']} or more if the promise held: "
+                        f"{g(b['chance_of_as_many_if_promised'])} (Poisson); a small chance says the calibration flights were "
+                        "too few to show the nominal tail."]
     first = [(det, b["earlier_than_every_baseline"]) for det, b in summary["detectors"].items() if "earlier_than_every_baseline" in b]
     if first:
         out += ["", "## Warned before every baseline", "",

@@ -16,6 +16,7 @@ never on the number of workers or the order of completion.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
@@ -222,6 +223,10 @@ class DetectorScore:
     lead_time_first_2m_s: float = float("nan")
     magnitude_at_warning: float = float("nan")
     group: str | None = None
+    promised_per_hour: float = float("nan")
+    """False warnings per flight hour that the scoring calibration's alarm levels promise (the
+    default rule: the CUSUM's and the limit's fitted tails at their levels, summed); NaN for
+    detectors that state none."""
 
     @property
     def detected(self) -> bool:
@@ -279,6 +284,8 @@ class RunScore:
             row[f"{name}_magnitude_at_warning"] = d.magnitude_at_warning
             row[f"{name}_group"] = d.group or ""
             row[f"{name}_pre_onset_warnings"] = d.pre_onset_warnings
+            if math.isfinite(d.promised_per_hour):
+                row[f"{name}_promised_per_hour"] = d.promised_per_hour
         return row
 
     def to_summary(self) -> dict[str, Any]:
@@ -319,6 +326,19 @@ def _score_detector(
         magnitude_at_warning=magnitude(t_alarm) if magnitude is not None and np.isfinite(t_alarm) else float("nan"),
         group=group,
     )
+
+
+def promised_false_warnings_per_hour(profile) -> float:
+    """The default rule's false warnings per nominal flight hour as its calibration fitted them: the
+    CUSUM's alarm level and the limit on the excess each at their fitted tail's rate
+    (``sequential.AlarmLevel.expected_per_hour``), summed (either test warns).  NaN without them."""
+    ev = getattr(profile, "evidence", None)
+    if ev is None:
+        return float("nan")
+    rate = float(ev.alarm.expected_per_hour)
+    if ev.limit_alarm is not None:
+        rate += float(ev.limit_alarm.expected_per_hour)
+    return rate
 
 
 def attack_magnitude(meta: Mapping[str, Any], onset_s: float) -> Callable[[float], float] | None:
@@ -386,6 +406,7 @@ def score_flight(flight: FlightData, ctx: ScoringContext, spec: RunSpec | None =
         fires_sd = np.asarray([w.t_s for w in res.warnings], dtype=float)
         dets["stability_drift"] = _score_detector(t, above_sd, fires_sd, onset, inst, truth_t, err, first_2m, mag,
                                                   [w.group for w in res.warnings])
+        dets["stability_drift"].promised_per_hour = promised_false_warnings_per_hour(ctx.profile)
     else:
         dets["stability_drift"] = paper
     dets["stability_drift_paper"] = paper

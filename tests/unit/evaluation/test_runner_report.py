@@ -127,3 +127,35 @@ def test_earlier_than_every_baseline_counts_runs(quick_result):
         assert e["runs"] == len(attacks) and e["earlier_runs"] == won
         assert sum(b["runs"] for b in e["by_attack"].values()) == len(attacks)
     assert set(summary["detectors"]["stability_drift"]["earlier_than_every_baseline"]["baselines"]) <= {"residual", "tracking", "cusum", "ewma"}
+
+
+def test_the_summary_holds_the_seen_false_warnings_against_what_the_calibration_promised(quick_result):
+    """Each held-out run carries its calibration's promised rate (both tests' fitted tails summed);
+    the summary turns it into an expected count over the held-out hours and the Poisson chance of
+    at least as many warnings as came."""
+    from scipy.stats import poisson
+
+    from skydrift.evaluation.runner import promised_false_warnings_per_hour
+
+    ev = quick_result.context.profile.evidence
+    rate = ev.alarm.expected_per_hour + ev.limit_alarm.expected_per_hour
+    assert promised_false_warnings_per_hour(quick_result.context.profile) == pytest.approx(rate) and rate > 0
+    nominal = [s for s in quick_result.scores if s.attack is None and s.role == "heldout"]
+    assert all(s.detectors["stability_drift"].promised_per_hour == pytest.approx(rate) for s in nominal)
+    hours = sum(s.flight_time_s for s in nominal) / 3600.0
+    d = summarize(quick_result)["detectors"]["stability_drift"]
+    assert d["promised_false_warnings"] == pytest.approx(rate * hours)
+    assert d["promised_false_warnings_per_hour"] == pytest.approx(rate)
+    n = d["false_warnings"]
+    assert d["chance_of_as_many_if_promised"] == pytest.approx(1.0 if n == 0 else poisson.sf(n - 1, rate * hours))
+    # the baselines state no rate, so they carry none
+    assert "promised_false_warnings" not in summarize(quick_result)["detectors"]["cusum"]
+
+
+def test_poisson_at_least():
+    from skydrift.evaluation.metrics import poisson_at_least
+
+    assert poisson_at_least(0, 3.0) == 1.0
+    assert poisson_at_least(1, 0.01) == pytest.approx(1.0 - np.exp(-0.01))
+    assert poisson_at_least(2, 1.0) == pytest.approx(1.0 - 2.0 * np.exp(-1.0))
+    assert np.isnan(poisson_at_least(1, float("nan")))
