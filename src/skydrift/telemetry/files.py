@@ -124,6 +124,11 @@ def library_output(sink: io.StringIO, c_level: bool = False) -> Iterator[None]:
     run's output, and the readers count it instead.  ``c_level``: also what compiled code
     writes to the process's stderr (fd 2; pymavlink's compiled DataFlash indexer), through
     wurlitzer where it is installed (not on Windows: there such lines reach the terminal).
+
+    The fd-level capture goes to a temporary file, not through a pipe: the compiled indexer
+    writes while it holds the GIL, so once its lines fill a pipe's buffer (64 KiB: about 40 kB
+    of zeroed log) the write blocks and the thread that would drain the pipe never runs (a
+    hang for good). A file never blocks; what it got is copied into ``sink`` afterwards.
     """
     with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
         if not c_level:
@@ -134,5 +139,10 @@ def library_output(sink: io.StringIO, c_level: bool = False) -> Iterator[None]:
         except ImportError:
             yield
             return
-        with pipes(stdout=None, stderr=sink):
-            yield
+        with tempfile.TemporaryFile(prefix="skydrift-") as captured:
+            try:
+                with pipes(stdout=None, stderr=captured):  # a file with fileno(): dup2 onto it, no pipe
+                    yield
+            finally:
+                captured.seek(0)
+                sink.write(captured.read().decode("utf-8", errors="replace"))

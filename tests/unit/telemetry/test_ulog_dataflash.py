@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import lzma
 from pathlib import Path
@@ -247,3 +248,29 @@ def test_a_damaged_format_of_a_type_not_read_does_not_refuse_the_log(shared_data
     damaged.write_bytes(bytes(raw))
     with pytest.raises(TelemetryError, match="Unsupported format char"):
         read_log(damaged)
+
+
+def test_a_long_zeroed_stretch_of_dataflash_is_read_past_not_hung_on(shared_data, tmp_path):
+    """400 kB of zeros: the compiled indexer prints one line per byte it steps over, far more than
+    a pipe holds while it keeps the GIL; the capture must not block it (before: a hang for good).
+    Read in a child process so that a hang fails the test instead of the suite."""
+    import subprocess
+    import sys
+
+    p = shared_data / "real" / "ardupilot_cuav_quad_prop_damage" / "good_prop_hover_1.BIN"
+    if not p.exists():
+        pytest.skip("prop-damage logs not in the shared data")
+    raw = bytearray(p.read_bytes())
+    mid = len(raw) // 2
+    raw[mid:mid + 400_000] = bytes(400_000)
+    damaged = tmp_path / "zeroed.bin"
+    damaged.write_bytes(bytes(raw))
+    code = ("import json, sys; from skydrift.alignment.logs import read_log; d = read_log(sys.argv[1]); "
+            "print(json.dumps([d.stats['bad_header_bytes_skipped'], len(d.all_samples), float(d.all_samples.t_boot_s[-1])]))")
+    out = subprocess.run([sys.executable, "-c", code, str(damaged)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    skipped, n, last_s = json.loads(out.stdout.strip().splitlines()[-1])
+    full = read_log(p)
+    assert skipped >= 390_000                                        # counted, not silent
+    assert last_s == pytest.approx(float(full.all_samples.t_boot_s[-1]), abs=0.5)  # the data after the hole is kept
+    assert 0.5 * len(full.all_samples) < n < len(full.all_samples)
