@@ -135,6 +135,10 @@ class LogData:
         }
 
 
+DROPPED_STAMPS = "_dropped_non_increasing"
+"""Suffix of the per-topic counts of stamps ``zoh.Stream`` dropped."""
+
+
 def build_logdata(
     arrays: dict[str, NDArray],
     *,
@@ -162,6 +166,10 @@ def build_logdata(
         raise TelemetryError(f"{source}: no usable aligned state/control samples ({n} found){what}")
     all_s = SampleArrays(**{k: arrays[k] for k in fields_ if k in arrays})
     stats = dict(stats)
+    dropped = {k[: -len(DROPPED_STAMPS)]: int(v) for k, v in stats.items() if k.endswith(DROPPED_STAMPS) and v}
+    if dropped:  # ``zoh.monotonic_keep``: said, not only counted
+        notes = notes + [f"{sum(dropped.values())} damaged, repeated or out-of-order time stamps dropped ("
+                         + ", ".join(f"{k} {v}" for k, v in sorted(dropped.items())) + "); the records after them are kept"]
     plausible = plausible_mask(all_s)
     # dropped here (ULog, DataFlash) or already by the MAVLink aligner (tlogs: stats["implausible"])
     implausible = int((~plausible).sum()) + int(stats.get("implausible", 0))

@@ -24,11 +24,14 @@ MAX_AGE_INTERVALS = 3.0
 
 
 def monotonic_keep(t: NDArray) -> NDArray[np.bool_]:
-    """Which time stamps to keep so that time strictly increases.
+    """Which time stamps to keep so that time strictly increases, losing as few as possible.
 
     An isolated damaged stamp (one far ahead or behind both neighbours, which
-    agree with each other) is dropped on its own, so it cannot hide the rest
-    of the log; then duplicates and out-of-order stamps are dropped.
+    agree with each other) is dropped on its own; then, when stamps are still out
+    of order (duplicates, reordering, several damaged stamps in a row), the longest
+    strictly increasing run of stamps is kept (``longest_increasing``).  Dropping
+    whatever is not above the running maximum instead would let two damaged stamps
+    far ahead hide every later record of the log.
     """
     t = np.asarray(t)
     n = len(t)
@@ -42,11 +45,41 @@ def monotonic_keep(t: NDArray) -> NDArray[np.bool_]:
             keep[0] = False
     idx = np.flatnonzero(keep)
     tk = t[idx]
-    ok = np.ones(len(tk), dtype=bool)
-    if len(tk) > 1:
-        ok[1:] = tk[1:] > np.maximum.accumulate(tk)[:-1]
-    keep[idx[~ok]] = False
+    if len(tk) > 1 and not (tk[1:] > tk[:-1]).all():
+        keep[idx[~longest_increasing(tk)]] = False
     return keep
+
+
+def longest_increasing(t: NDArray) -> NDArray[np.bool_]:
+    """A longest strictly increasing subsequence of ``t`` (patience sorting, O(n log n)), as a mask.
+
+    Written here because neither numpy nor scipy has one; only called on a stream whose stamps
+    are out of order, so the Python loop runs on damaged logs only.  Of repeated stamps the first is kept.
+    """
+    from bisect import bisect_left
+
+    values = t.tolist()
+    n = len(values)
+    tails: list = []          # tails[j]: the smallest last stamp of an increasing run of length j + 1
+    tail_at: list[int] = []   # its index
+    back = [-1] * n           # the previous index of the run ending at i
+    for i, x in enumerate(values):
+        j = bisect_left(tails, x)
+        if j == len(tails):
+            tails.append(x)
+            tail_at.append(i)
+        elif tails[j] == x:  # a repeated stamp: the first of them stays
+            continue
+        else:
+            tails[j] = x
+            tail_at[j] = i
+        back[i] = tail_at[j - 1] if j > 0 else -1
+    mask = np.zeros(n, dtype=bool)
+    i = tail_at[-1] if tail_at else -1
+    while i >= 0:
+        mask[i] = True
+        i = back[i]
+    return mask
 
 
 class Stream:

@@ -274,3 +274,26 @@ def test_a_long_zeroed_stretch_of_dataflash_is_read_past_not_hung_on(shared_data
     assert skipped >= 390_000                                        # counted, not silent
     assert last_s == pytest.approx(float(full.all_samples.t_boot_s[-1]), abs=0.5)  # the data after the hole is kept
     assert 0.5 * len(full.all_samples) < n < len(full.all_samples)
+
+
+def test_bit_flips_in_the_middle_of_a_dataflash_log_keep_the_records_after_them(shared_data, tmp_path):
+    """2000 bit flips in 20 kB at the middle damage, among others, two ATT stamps in a row far ahead:
+    the stamps are dropped and said, the second half of the flight is kept (before: 268 of 626
+    airborne samples, and the rest of the log silently gone)."""
+    import random
+
+    p = shared_data / "real" / "ardupilot_cuav_quad_prop_damage" / "5_mm_cut_hover_1.BIN"
+    if not p.exists():
+        pytest.skip("prop-damage logs not in the shared data")
+    raw = bytearray(p.read_bytes())
+    rng, mid = random.Random(1), len(raw) // 2
+    for _ in range(2000):
+        raw[mid + rng.randrange(20000)] ^= 1 << rng.randrange(8)
+    f = tmp_path / "flipped.bin"
+    f.write_bytes(bytes(raw))
+    d = read_log(f)
+    full = read_log(p)
+    assert d.stats.get("ATT_dropped_non_increasing", 0) >= 2
+    assert any("time stamps dropped" in n and "the records after them are kept" in n for n in d.notes)
+    assert d.samples.t_boot_s[-1] == pytest.approx(full.samples.t_boot_s[-1], abs=0.5)
+    assert len(d.samples) > 0.9 * len(full.samples)
