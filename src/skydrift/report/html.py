@@ -198,8 +198,10 @@ def write_html(path: str | Path, *, png: Path | None = None, summary: dict[str, 
     head = f'<h1>skydrift analysis: {html.escape(tl.title)}</h1><div class="headline {kind}">{html.escape(headline(tl))}</div>'
     sub = (f'<p class="muted">{html.escape(tl.start_text)} &middot; {len(data.samples)} of {len(data.all_samples)} samples scored'
            f' &middot; drag or scroll on any plot: every plot follows (one time axis); click a legend entry to hide it.</p>')
-    warn_rows = [(w["t_s"], w["t_boot_s"], w["sd"], w["threshold"], w["group"], w["text"], w["contributions"]) for w in tl.warnings]
-    tables = ("<h2>Warnings</h2>" + _table(["t (s)", "vehicle clock (s)", "SD", "T", "group", "pilot alert", "contributions"],
+    warn_rows = [(w["t_s"], w["t_boot_s"], w["decision"], w["sd"], w["threshold"], w["group"], w["text"], w["contributions"])
+                 for w in tl.warnings]
+    tables = ("<h2>Warnings</h2>" + _table(["t (s)", "vehicle clock (s)", "decided by", "SD", "T", "group", "pilot alert",
+                                            "contributions"],
                                            warn_rows, "no warning")
               + "<h2>Not scored</h2>" + _table(["from (s)", "to (s)", "reason"],
                                                [(s.t_start_s, s.t_end_s, s.label) for s in tl.not_scored], "every sample was scored")
@@ -216,11 +218,11 @@ def write_html(path: str | Path, *, png: Path | None = None, summary: dict[str, 
 def _static_page(path: Path, png: Path, summary: dict[str, Any], warnings: list[dict[str, Any]]) -> Path:
     """The page without the log: the PNG inline and the tables (for callers that only have the figure)."""
     img = base64.b64encode(Path(png).read_bytes()).decode("ascii")
-    rows = [(w.get("t_s"), w.get("t_boot_s"), w.get("sd"), w.get("threshold"), w.get("group", w.get("dominant")), w.get("contributions"))
-            for w in warnings]
+    rows = [(w.get("t_s"), w.get("t_boot_s"), w.get("decision", ""), w.get("sd"), w.get("threshold"), w.get("group", w.get("dominant")),
+             w.get("contributions")) for w in warnings]
     page = (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>skydrift analysis: "
             f"{html.escape(str(summary.get('log', '')))}</title>{STYLE}</head><body><h1>skydrift analysis</h1><h2>Warnings</h2>"
-            + _table(["t (s)", "vehicle clock (s)", "SD", "T", "group", "contributions"], rows, "no warning")
+            + _table(["t (s)", "vehicle clock (s)", "decided by", "SD", "T", "group", "contributions"], rows, "no warning")
             + f'<img alt="report figure" style="max-width:100%" src="data:image/png;base64,{img}"><h2>Details</h2>'
             + _table(["", ""], list(summary.items()), "-") + "</body></html>\n")
     path.write_text(page, encoding="utf-8")

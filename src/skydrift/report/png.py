@@ -106,7 +106,7 @@ def _draw_summary(ax: Any, tl: Timeline) -> None:
     ax.axis("off")
     lines = [headline(tl), "", tl.start_text]
     for w in tl.warnings[:6]:
-        lines += ["", f"warning at t = {w['t_s']:.1f} s: SD {w['sd']:.3g} > T {w['threshold']:.3g}, group {w['group']}",
+        lines += ["", f"warning at t = {w['t_s']:.1f} s: {w['decision']}, group {w['group']}",
                   f"  alert: {w['text']}"]
     reasons = sorted({s.label for s in tl.not_scored})
     if reasons:

@@ -69,6 +69,9 @@ class Timeline:
     modes: list[Span] = field(default_factory=list)
     start_text: str = ""
     rule: str = ""
+    paper_warnings: int = 0
+    peaks: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, math.nan)
+    """Default rule: (largest CUSUM S, h, largest excess, its limit) over the log (``_peak_ratios``)."""
 
 
 def start_text(data: Any) -> str:
@@ -189,12 +192,32 @@ def _warning_records(result: Any, decision_kind: str) -> list[dict[str, Any]]:
     for w in getattr(result, "warnings", []) or []:
         group = getattr(w, "group", None) or getattr(w, "dominant", "") or ""
         sd, thr = float(getattr(w, "sd", float("nan"))), float(getattr(w, "threshold", float("nan")))
+        # what decided it, in the rule's own numbers (``WarningEvent.decision_text``): the default rule
+        # decides on the CUSUM or the limit on the excess, not on SD against T
+        said = getattr(w, "decision_text", None)
+        decision = said() if callable(said) else f"SD {sd:.3g} > T {thr:.3g}"
         out.append({
             "t_s": float(w.t_s), "t_boot_s": float(getattr(w, "t_boot_s", float("nan"))),
             "t_cross_s": float(getattr(w, "t_cross_s", float("nan"))), "sd": sd, "threshold": thr, "group": str(group),
             "contributions": dict(getattr(w, "contributions", {}) or {}), "text": pilot_text(group, Stage.WARNING),
+            "decision": decision,
         })
     return out
+
+
+def _peak_ratios(result: Any) -> tuple[float, float, float, float]:
+    """The default rule's largest CUSUM and excess over the log with their levels (S max, h, Z max,
+    its limit); NaN where the result has none."""
+    nan = float("nan")
+    if getattr(result, "rule", "") != "default":
+        return nan, nan, nan, nan
+
+    def peak(x: Any) -> float:
+        a = np.asarray(x if x is not None else [], dtype=float)
+        return float(np.nanmax(a)) if np.isfinite(a).any() else nan
+
+    return (peak(getattr(result, "statistic", None)), float(getattr(result, "statistic_limit", nan)),
+            peak(getattr(result, "raw_excess", None)), float(getattr(result, "excess_limit", nan)))
 
 
 def build_timeline(data: Any, result: Any, *, title: str | None = None, persistence_s: float | None = None) -> Timeline:
@@ -254,6 +277,7 @@ def build_timeline(data: Any, result: Any, *, title: str | None = None, persiste
         track_t_s=ta, pos_ned_m=np.asarray(a.pos_ned_m, dtype=float), euler_deg=eul,
         warnings=_warning_records(result, decision_kind), not_scored=_not_scored(data, result, t_s, sd, segment),
         modes=_modes(data, t_range[1]), start_text=start_text(data), rule=str(getattr(result, "rule", "") or ""),
+        paper_warnings=len(getattr(result, "paper_warnings", None) or []), peaks=_peak_ratios(result),
     )
 
 
@@ -262,10 +286,19 @@ def headline(tl: Timeline) -> str:
     if not tl.scored:
         return tl.not_scored_message
     if not tl.warnings:
+        s_max, h, z_max, z_lim = tl.peaks
+        if tl.rule == "default" and math.isfinite(h):
+            said = f"No warning: the CUSUM of the drift excess peaked at {s_max:.3g} of h = {h:.3g} σ·s"
+            if math.isfinite(z_lim) and math.isfinite(z_max):
+                said += f", the excess at {z_max:.3g} of its limit {z_lim:.3g} σ"
+            if tl.paper_warnings:
+                said += (f". The paper rule, scored beside it (SD against T = {tl.threshold:.3g}), warned "
+                         f"{tl.paper_warnings} time(s); the default rule decides")
+            return said + "."
         peak = float(np.nanmax(tl.sd)) if np.isfinite(tl.sd).any() else float("nan")
         return f"No warning: the stability drift peaked at {peak:.3g}, threshold T = {tl.threshold:.3g}."
     w = tl.warnings[0]
     more = f" ({len(tl.warnings) - 1} more later)" if len(tl.warnings) > 1 else ""
     boot = f" (vehicle clock {w['t_boot_s']:.1f} s)" if math.isfinite(w["t_boot_s"]) else ""
-    return (f"Warned at t = {w['t_s']:.1f} s{boot}{more}: stability drift {w['sd']:.3g} above its threshold "
-            f"{w['threshold']:.3g}, mostly from the {w['group'] or 'unknown'} group - pilot alert \"{w['text']}\".")
+    return (f"Warned at t = {w['t_s']:.1f} s{boot}{more}: {w['decision']}, mostly from the "
+            f"{w['group'] or 'unknown'} group - pilot alert \"{w['text']}\".")

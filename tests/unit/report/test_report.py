@@ -121,3 +121,39 @@ def test_static_page_without_data_still_works(tmp_path):
     assert "data:image/png;base64," in page and "rate" in page
     with pytest.raises(ValueError, match="needs data and result"):
         write_html(tmp_path / "x.html")
+
+
+def _default_rule_run(profile, h=None, attack=True):
+    from dataclasses import replace
+
+    from skydrift.detector import StabilityDriftDetector
+
+    if h is not None:
+        ev = profile.evidence
+        profile = replace(profile, evidence=replace(ev, alarm=replace(ev.alarm, h=h), limit_alarm=None))
+    data = make_log(attack=attack)
+    return data, StabilityDriftDetector(profile, rule="default").run(data.samples)
+
+
+def test_a_default_rule_warning_is_explained_by_the_test_that_fired_not_by_sd_over_t(profile, tmp_path):
+    data, result = _default_rule_run(profile, h=1.0)
+    assert result.warnings
+    w = result.warnings[0]
+    tl = build_timeline(data, result)
+    assert tl.warnings[0]["decision"] == w.decision_text() and w.decision_text().startswith("CUSUM ")
+    said = headline(tl)
+    assert f": {w.decision_text()}, mostly from the {w.group} group" in said
+    assert "above its threshold" not in said and "SD " not in said
+    page = write_html(tmp_path / "r.html", data=data, result=result).read_text()
+    # the page's text sits HTML-escaped inside the embedded document
+    assert "decided by" in page and f"CUSUM {w.statistic:.3g} &amp;gt; h {w.limit:.3g}" in page
+
+
+def test_no_warning_under_the_default_rule_says_how_near_its_tests_came(profile):
+    data, result = _default_rule_run(profile)
+    assert not result.warnings and result.paper_warnings
+    said = headline(build_timeline(data, result))
+    s_max, h = float(np.nanmax(result.statistic)), result.statistic_limit
+    assert said.startswith(f"No warning: the CUSUM of the drift excess peaked at {s_max:.3g} of h = {h:.3g} σ·s")
+    assert f"the excess at {float(np.nanmax(result.raw_excess)):.3g} of its limit {result.excess_limit:.3g} σ" in said
+    assert f"The paper rule, scored beside it (SD against T = {result.threshold:.3g}), warned {len(result.paper_warnings)} time(s)" in said
