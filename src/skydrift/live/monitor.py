@@ -9,7 +9,10 @@ only for a system that sent a valid autopilot HEARTBEAT.  With
 actually sends the state stream is followed; other autopilots are reported as
 "also heard" and never scored or commanded.  A second sender using a followed
 vehicle's system id from another address is reported once as a conflict, its
-messages counted and dropped; scoring of the real vehicle goes on.
+messages counted and dropped; scoring of the real vehicle goes on.  Once the
+vehicle's own sender has been silent for ``link_timeout_s`` (its link lost), a
+new sender of that system id is the vehicle back on another address: scoring
+follows it (``source_changed``).
 
 Same semantics as ``skydrift analyze`` on the recording: the aligner is fed
 the messages the log reader feeds it (``alignment.streams``), the airborne
@@ -532,8 +535,7 @@ class Monitor:
         if v is None or not v.followed:
             self._ignored_messages += 1  # cannot happen for ids from ``refused_ids``; counted, never fatal
             return
-        if source is not None and v.source is not None and source != v.source:
-            self._conflict(v, source, FeedFilter.type_of(frame.msgid))
+        if not self._own_source(v, source, t_arrival_s, FeedFilter.type_of(frame.msgid)):
             return
         self._heard(v, t_arrival_s)
 
@@ -549,8 +551,7 @@ class Monitor:
         q.append((msg, t_arrival_s, source, mtype))
 
     def _route(self, v: _Vehicle, msg, mtype: str, t_arrival_s: float, source: Hashable | None) -> list[MonitorWarning]:
-        if source is not None and v.source is not None and source != v.source:
-            self._conflict(v, source, mtype)
+        if not self._own_source(v, source, t_arrival_s, mtype):
             return []
         if not v.followed:
             if not (self.follow_one and self._followed is None):
@@ -807,6 +808,22 @@ class Monitor:
             reason = not_scored_reason(self.profile, stream=STATE_STREAM, vehicle_type=v.mav_type)
             if reason is not None:
                 self._set_not_scored(v, reason)
+
+    def _own_source(self, v: _Vehicle, source: Hashable | None, t_arrival_s: float, mtype: str) -> bool:
+        """Whether a message from ``source`` is the vehicle's own: its sender's, or, once that sender
+        has been silent for ``link_timeout_s`` (the link lost), a new sender's, which scoring then
+        follows (a vehicle back on another address or route: a new radio, a restarted router or
+        ingest). Otherwise it is a conflict: counted and dropped."""
+        if source is None or v.source is None or source == v.source:
+            return True
+        if v.lost or t_arrival_s - v.last_arrival_s > self.link_timeout_s:
+            self._event("source_changed", v.sysid,
+                        f"heard again from {source!r} after {t_arrival_s - v.last_arrival_s:.1f} s without a message from "
+                        f"{v.source!r}: scoring follows the new source")
+            v.source = source
+            return True
+        self._conflict(v, source, mtype)
+        return False
 
     def _conflict(self, v: _Vehicle, source: Hashable, mtype: str) -> None:
         v.stats.conflicts += 1

@@ -207,6 +207,33 @@ def test_a_second_source_with_the_vehicles_sysid_is_a_conflict_not_a_freeze(prof
     assert mon.aligner(1).stats.clock_resets == 0
 
 
+def test_a_vehicle_back_on_another_address_after_its_link_was_lost_is_scored_again(profile, drift_flight):
+    """The vehicle's sender goes silent (link lost), then the same system id comes from another
+    address (a new radio, a restarted router or ingest): scoring follows the new sender and the
+    attack flight warns as it does alone (was: every later message a 'conflict', no warning)."""
+    first = decode(encode_flight(drift_flight.slice(0, 400), boot_offset_s=3000.0))
+    t_back = first[-1][1] + 6.0
+    back = decode(encode_flight(drift_flight, boot_offset_s=100.0, t0_unix_s=t_back))
+    old, new = ("10.0.0.1", 14550), ("10.0.0.1", 40001)
+    rec = Recorder()
+    mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S)
+    got = []
+    for m, t in first:
+        got += mon.update(m, t, old)
+    mon.check(first[-1][1] + 3.0)  # the run loop notices the silence
+    got_back = []
+    for m, t in back:
+        got_back += mon.update(m, t, new)
+    alone, _ = live_warnings(back, profile, 1.0)
+    assert alone and [w.event.t_boot_s for w in got_back] == pytest.approx([w.event.t_boot_s for w in alone])
+    kinds = [k for k, _, _ in rec.events]
+    assert "source_changed" in kinds and "conflict" not in kinds
+    changed = next(text for k, _, text in rec.events if k == "source_changed")
+    assert "40001" in changed and "14550" in changed
+    # from here on the old address is the second sender: a conflict while the new one is heard
+    assert mon.update(first[5][0], back[-1][1] + 0.1, old) == [] and "conflict" in [k for k, _, _ in rec.events]
+
+
 def test_no_pipeline_without_a_valid_autopilot_heartbeat(profile):
     """A flood of frames from 200 system ids that never send an autopilot heartbeat creates no
     vehicle (and so nothing is ever sent to them); memory stays bounded."""
