@@ -24,13 +24,13 @@ from .fleet_cli import FleetCli, nats_option
 def warnings_command(
     nats_url: str = nats_option(),
     follow: bool = typer.Option(False, "--follow", "-f", help="Keep waiting for new warnings (until Ctrl-C / SIGTERM)."),
-    durable: str = typer.Option("skydrift-warnings", "--durable", help="Durable consumer name: a restart under the same name resumes after the last warning printed."),
+    durable: Optional[str] = typer.Option(None, "--durable", help="Durable consumer name: a restart under the same name resumes after the last warning printed (default skydrift-warnings, or skydrift-events with --events; one name reads one of them)."),
     events: bool = typer.Option(False, "--events", help="Print the fleet events (link lost, takeover, not scored, ...) instead of the warnings."),
     output: Optional[str] = typer.Option(None, "--jsonl", help="Append to this file instead of stdout."),
 ) -> None:
     """Print the fleet's warnings (JSON lines) from the durable warnings stream."""
     console = Console(stderr=True)
-    if not durable or not all(c.isalnum() or c in "-_" for c in durable):
+    if durable is not None and (not durable or not all(c.isalnum() or c in "-_" for c in durable)):
         console.print(f"[bold red]error:[/] --durable must be letters, digits, - and _, got {escape(durable)!r}")
         raise typer.Exit(EXIT_UNUSABLE)
     (consumer,) = FleetCli().modules("consumer")  # lazy: the optional fleet extra

@@ -14,7 +14,7 @@ from typing import Awaitable, Callable
 
 import nats
 from nats.js import api
-from nats.js.errors import BadRequestError
+from nats.js.errors import BadRequestError, NoStreamResponseError, ServiceUnavailableError
 
 from ..errors import SkydriftError
 from . import subjects as S
@@ -73,7 +73,9 @@ async def connect(url: str, *, name: str, on_reconnect: Callable[[], Awaitable[N
                          ping_interval=5, max_outstanding_pings=2),
             2 * connect_timeout_s)
     except (OSError, asyncio.TimeoutError, nats.errors.Error) as exc:
-        raise BrokerError(f"cannot connect to NATS at {url}: {exc or type(exc).__name__} (is nats-server -js running?)") from exc
+        why = str(exc) or (f"no answer within {2 * connect_timeout_s:g} s" if isinstance(exc, asyncio.TimeoutError)
+                           else type(exc).__name__)
+        raise BrokerError(f"cannot connect to NATS at {url}: {why} (is nats-server -js running?)") from exc
 
 
 async def _ensure_stream(js, cfg: api.StreamConfig) -> None:
@@ -85,8 +87,26 @@ async def _ensure_stream(js, cfg: api.StreamConfig) -> None:
         await js.update_stream(cfg)
 
 
+NO_JETSTREAM = (ServiceUnavailableError, NoStreamResponseError, nats.errors.NoRespondersError)
+"""What nats-py raises when the broker answers but has no JetStream (``nats-server`` without ``-js``)."""
+
+
+def _no_jetstream(exc: Exception) -> BrokerError:
+    return BrokerError(f"the NATS broker has no JetStream ({type(exc).__name__}): start it with "
+                       "`nats-server -js` (the fleet keeps its frames, warnings and leases in JetStream)")
+
+
 async def ensure_streams(js, settings: StreamSettings = StreamSettings()) -> None:
-    """Declare the frames, warnings and status streams and the buckets (no-op when present)."""
+    """Declare the frames, warnings and status streams and the buckets (no-op when present).
+
+    Raises ``BrokerError`` when the broker has no JetStream."""
+    try:
+        await _declare_streams(js, settings)
+    except NO_JETSTREAM as exc:
+        raise _no_jetstream(exc) from exc
+
+
+async def _declare_streams(js, settings: StreamSettings) -> None:
     await _ensure_stream(js, api.StreamConfig(
         name=S.FRAMES_STREAM, subjects=[f"{S.FRAMES_PREFIX}.>"], storage=_storage(settings.frames_storage),
         retention=api.RetentionPolicy.LIMITS, max_age=settings.frames_max_age_s, max_bytes=settings.frames_max_bytes,
@@ -101,9 +121,15 @@ async def ensure_streams(js, settings: StreamSettings = StreamSettings()) -> Non
 
 
 async def bucket(js, name: str, *, ttl_s: float | None = None):
-    """The key-value bucket ``name`` (created with ``ttl_s`` expiry when absent)."""
+    """The key-value bucket ``name`` (created with ``ttl_s`` expiry when absent); ``BrokerError``
+    when the broker has no JetStream."""
     try:
-        return await js.key_value(name)
-    except Exception:  # noqa: BLE001 - nats-py raises BucketNotFoundError / NotFoundError by version
-        return await js.create_key_value(api.KeyValueConfig(bucket=name, history=1, ttl=ttl_s,
-                                                            storage=api.StorageType.FILE))
+        try:
+            return await js.key_value(name)
+        except NO_JETSTREAM:
+            raise
+        except Exception:  # noqa: BLE001 - nats-py raises BucketNotFoundError / NotFoundError by version
+            return await js.create_key_value(api.KeyValueConfig(bucket=name, history=1, ttl=ttl_s,
+                                                                storage=api.StorageType.FILE))
+    except NO_JETSTREAM as exc:
+        raise _no_jetstream(exc) from exc

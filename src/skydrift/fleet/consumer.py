@@ -18,28 +18,49 @@ import logging
 from typing import Callable
 
 import nats.errors
+import nats.js.errors
 from nats.js import api
 
 from . import subjects as S
-from .broker import connect, ensure_streams
+from .broker import BrokerError, connect, ensure_streams
 
 log = logging.getLogger(__name__)
 
 DEFAULT_DURABLE = "skydrift-warnings"
+DEFAULT_EVENTS_DURABLE = "skydrift-events"
+"""``--events``' own default durable: one consumer cannot read both subjects."""
 ACK_WAIT_S = 5.0
 """A delivered warning not acknowledged within this time (s) is delivered again."""
 
 
-async def read_warnings(url: str, on_warning: Callable[[dict], None], *, durable: str = DEFAULT_DURABLE,
+async def _check_durable(js, durable: str, subject: str) -> None:
+    """Refuse a durable consumer that already reads the other subject: binding it would print the
+    warnings as events (or the reverse) and acknowledge them for the other reader (``BrokerError``)."""
+    try:
+        info = await js.consumer_info(S.WARNINGS_STREAM, durable)
+    except nats.js.errors.NotFoundError:
+        return
+    existing = getattr(info.config, "filter_subject", None)
+    if existing and existing != subject:
+        what = "events" if existing.startswith(S.EVENTS_PREFIX) else "warnings"
+        raise BrokerError(f"the durable consumer {durable!r} reads the fleet's {what} ({existing}), not {subject}: "
+                          f"give this reader another --durable name")
+
+
+async def read_warnings(url: str, on_warning: Callable[[dict], None], *, durable: str | None = None,
                         follow: bool = False, events: bool = False, stop: asyncio.Event | None = None,
                         idle_s: float = 1.0, batch: int = 256) -> int:
-    """Deliver the warnings not yet acknowledged by ``durable``; returns how many were delivered."""
+    """Deliver the warnings (``events``: the events) not yet acknowledged by ``durable`` (None: the
+    default of each, ``DEFAULT_DURABLE`` / ``DEFAULT_EVENTS_DURABLE``); returns how many were delivered."""
+    if durable is None:
+        durable = DEFAULT_EVENTS_DURABLE if events else DEFAULT_DURABLE
     nc = await connect(url, name=f"skydrift-warnings-{durable}")
     js = nc.jetstream()
     n = 0
     try:
         await ensure_streams(js)
         subject = f"{S.EVENTS_PREFIX}.>" if events else f"{S.WARNINGS_PREFIX}.>"
+        await _check_durable(js, durable, subject)
         cfg = api.ConsumerConfig(durable_name=durable, ack_policy=api.AckPolicy.EXPLICIT, ack_wait=ACK_WAIT_S,
                                  deliver_policy=api.DeliverPolicy.ALL, filter_subject=subject, max_ack_pending=10_000)
         psub = await js.pull_subscribe(subject, durable=durable, stream=S.WARNINGS_STREAM, config=cfg)
