@@ -355,8 +355,14 @@ class Worker:
         # batches still queued for it are never scored here: the next owner reads on from the checkpoint
         if any(item[0] is sh for item in self._inbox):
             self._inbox = deque(item for item in self._inbox if item[0] is not sh)
+        up = self._broker_up()
+        if release and not up:
+            # each broker call would wait out its timeout (about 13 s a shard: past a service
+            # manager's stop timeout with a few shards); the lease expires on its own and the next
+            # owner reads on from the last checkpoint, so the warnings not published yet are raised there
+            why += "; broker unreachable: lease left to expire"
         try:
-            if sh.sub is not None:
+            if sh.sub is not None and up:
                 await sh.sub.unsubscribe()
         except Exception as exc:  # noqa: BLE001
             log.debug("unsubscribe failed: %s", exc)
@@ -366,12 +372,16 @@ class Worker:
         scored_until = now_unix - max(0.0, now_mono - sh.lease.valid_until_mono)
         self.stats["leases"].append({"shard": sh.shard, "from_unix_s": sh.since_unix_s, "to_unix_s": now_unix,
                                      "scored_until_unix_s": scored_until, "end": why})
-        if release:
+        if release and up:
             await self._publish_warnings()
             if not self.results.warnings:
                 await self._checkpoint(sh)
             await self.leases.release(sh.lease)
         log.info("worker %s: shard %d %s", self.name, sh.shard, why)
+
+    def _broker_up(self) -> bool:
+        """Both connections to the broker are up now (nats-py: not reconnecting, not closed)."""
+        return all(nc is not None and nc.is_connected for nc in (self.nc, self.nc_ctl))
 
     def _warm_start(self, sh: _Shard) -> int:
         """The first batch of the warm window before the last one scored (0: none).

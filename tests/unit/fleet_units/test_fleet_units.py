@@ -147,3 +147,51 @@ def test_lease_renewals_go_on_while_a_warning_waits_for_its_acknowledgement(tmp_
     assert w.results.warnings  # still queued: never dropped
     assert len(renewals) >= 5  # every ttl/5 = 0.1 s during the 1 s wait
     assert max(b - a for a, b in zip(renewals, renewals[1:])) < 0.5
+
+
+@pytest.mark.parametrize("broker_up", [True, False])
+def test_stopping_a_shard_talks_to_the_broker_only_while_it_is_reachable(tmp_path, profile, broker_up):
+    """Released shards are checkpointed, unsubscribed and given back when the broker is up; with
+    the broker down each call would wait out its timeout (87 s to stop a 16-shard worker), so the
+    leases are left to expire and the stop is said (the next owner reads on from the checkpoint)."""
+    import asyncio
+    import math
+
+    from skydrift.fleet.leases import Lease
+    from skydrift.fleet.worker import Worker, _Shard
+
+    profile.save(tmp_path / "default.json")
+    w = Worker("nats://127.0.0.1:1", ProfileSet(tmp_path), name="w")
+    calls = []
+
+    class _Conn:
+        is_connected = broker_up
+
+    class _Leases:
+        async def release(self, lease):
+            calls.append(("release", lease.shard))
+
+    class _KV:
+        async def put(self, key, value):
+            calls.append(("checkpoint", key))
+            return 1
+
+    class _Sub:
+        async def unsubscribe(self):
+            calls.append(("unsubscribe",))
+
+    w.nc, w.nc_ctl, w.leases, w.kv_ck = _Conn(), _Conn(), _Leases(), _KV()
+    for k in range(3):
+        w._shards[k] = _Shard(k, Lease(k, 1, math.inf), sub=_Sub(), last_seq=10)
+
+    async def _go():
+        for sh in list(w._shards.values()):
+            await w._stop_shard(sh, release=True, why="worker stopped")
+
+    asyncio.run(_go())
+    assert not w._shards
+    if broker_up:
+        assert sorted(c[0] for c in calls) == ["checkpoint"] * 3 + ["release"] * 3 + ["unsubscribe"] * 3
+    else:
+        assert calls == []
+        assert all(e["end"].endswith("broker unreachable: lease left to expire") for e in w.stats["leases"])
