@@ -152,7 +152,9 @@ class Worker:
         self.journal_path = journal
         self.n_shards = 0
         self.results = ResultQueue(self.name, lambda sid: int(sid) % max(1, self.n_shards))
-        self.monitors: dict[Path, Monitor] = {}
+        # one Monitor per (profile, ingest clock origin): a warning's t_s counts from the first frame of
+        # the ingest that forwarded it, whichever worker scores it and whenever that worker started
+        self.monitors: dict[tuple[Path, float], Monitor] = {}
         self._vehicle_monitor: dict[int, Monitor] = {}
         self._no_profile: set[int] = set()
         self._shards: dict[int, _Shard] = {}
@@ -161,6 +163,7 @@ class Worker:
         self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0,
                       "bad_batches": 0, "foreign_records": 0, "foreign_frames": 0, "undecoded_frames": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
+        self._warnings_done = 0  # warnings of the vehicles whose pipelines this worker dropped (``_retire``)
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
         self._wake = asyncio.Event()
         self.slice_s = 0.01
@@ -175,7 +178,12 @@ class Worker:
     def _monitor_for(self, sysid: int, origin: float) -> Monitor | None:
         m = self._vehicle_monitor.get(sysid)
         if m is not None:
-            return m
+            if m.t0_unix_s == origin:
+                return m
+            # the ingest's clock origin changed (it restarted, or the vehicle moved to another
+            # ingest): the vehicle goes on in the monitor of that origin (its link gap restarts the
+            # drift window there as it would here)
+            self._retire(sysid, m)
         path = self.profiles.path_for(sysid)
         if path is None:
             if sysid not in self._no_profile:
@@ -183,9 +191,9 @@ class Worker:
                 self.results.on_event("not_scored", sysid, f"no profile for sysid {sysid} in {self.profiles.directory} "
                                       f"(add {sysid}.json or default.json)")
             return None
-        m = self.monitors.get(path)
+        m = self.monitors.get((path, origin))
         if m is None:
-            m = self.monitors[path] = Monitor(self.profiles.load(path), None, [self.results],
+            m = self.monitors[(path, origin)] = Monitor(self.profiles.load(path), None, [self.results],
                                               link_timeout_s=self.link_timeout_s, airborne_only=self.airborne_only,
                                               origin_unix_s=origin)
         self._vehicle_monitor[sysid] = m
@@ -301,13 +309,19 @@ class Worker:
 
     def _forget(self, sh: _Shard) -> None:
         for sid in sh.vehicles:
-            m = self._vehicle_monitor.pop(sid, None)
+            m = self._vehicle_monitor.get(sid)
             if m is not None:
-                v = m.stats.vehicles.get(sid)
-                if v is not None:
-                    self._samples_done[sid] = self._samples_done.get(sid, 0) + int(v["samples"]) + int(v["skipped_ground"])
-                m.forget(sid)
+                self._retire(sid, m)
         sh.vehicles.clear()
+
+    def _retire(self, sid: int, m: Monitor) -> None:
+        """Drop a vehicle's pipeline from ``m``, keeping its samples and warnings in this worker's counts."""
+        self._vehicle_monitor.pop(sid, None)
+        v = m.stats.vehicles.get(sid)
+        if v is not None:
+            self._samples_done[sid] = self._samples_done.get(sid, 0) + int(v["samples"]) + int(v["skipped_ground"])
+            self._warnings_done += int(v["warnings"])
+        m.forget(sid)
 
     # -- shards ---------------------------------------------------------------------------------
     async def _subscribe(self, sh: _Shard, start_seq: int | None) -> None:
@@ -659,4 +673,4 @@ class Worker:
         return _clean({**self.stats, "worker": self.name, "samples": {str(k): v for k, v in sorted(samples.items())},
                        "latency_p50_ms": pct[0], "latency_p99_ms": pct[1],
                        "latency_max_ms": float(lat.max() * 1e3) if lat.size else None,
-                       "warnings_total": sum(m.stats.warnings for m in self.monitors.values())})
+                       "warnings_total": self._warnings_done + sum(m.stats.warnings for m in self.monitors.values())})

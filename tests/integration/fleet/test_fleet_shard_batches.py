@@ -87,3 +87,27 @@ def test_frames_of_another_vehicle_inside_a_record_are_counted_never_scored(flee
     assert set(s["samples"]) <= {"3"}  # vehicle 5 (also of shard 1) is never scored from vehicle 3's records
     n5 = sum(len(FastParser().parse(recs[1][4], final=True)) for recs in cycles)
     assert s["foreign_frames"] == n5 > 0 and s["frames"] > 0
+
+
+def test_a_warnings_arrival_clock_is_the_forwarding_ingests_whichever_worker_scores_it(fleet_flights):
+    """A worker that scored a vehicle before an ingest restart (a new clock origin) and one started
+    after it give the same t_s for the same warning (before: 1385.41 s against 58.96 s), and the
+    first worker's count of warnings keeps those of the pipeline it replaced."""
+    from skydrift.fleet.envelope import encode_batch
+
+    profiles, tlog = fleet_flights
+    cycles = _records(tlog, (3,))
+    n_before = 50
+    restarted = ORIGIN + 1000.0  # the restarted ingest's first frame, on the UNIX clock
+    later = [encode_batch(restarted, recs) for recs in cycles[n_before:]]
+    old_worker, _ = _score(profiles, [encode_batch(ORIGIN, recs) for recs in cycles[:n_before]] + later)
+    new_worker, _ = _score(profiles, later)
+    got = {d["id"]: d for d in old_worker.results.warnings}
+    ref = {d["id"]: d for d in new_worker.results.warnings}
+    assert ref, "the attacked flight raises no warning after the restart: nothing to compare"
+    assert got.keys() == ref.keys()
+    for k, d in ref.items():
+        assert (got[k]["t_s"], got[k]["t_boot_s"]) == (d["t_s"], d["t_boot_s"])
+        # seconds since the restarted ingest's first frame (the sample completes with a message of its cycle)
+        assert d["t_s"] == pytest.approx(d["t_unix_s"] - restarted, abs=0.1)
+    assert old_worker.summary()["warnings_total"] == len(got)
