@@ -161,7 +161,7 @@ class Worker:
         self._parser = FastParser(_DECODE_IDS)
         self._stop = asyncio.Event()
         self.stats = {"batches": 0, "replayed_batches": 0, "records": 0, "frames": 0, "fenced_batches": 0,
-                      "bad_batches": 0, "foreign_records": 0, "foreign_frames": 0, "undecoded_frames": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
+                      "bad_batches": 0, "duplicate_batches": 0, "foreign_records": 0, "foreign_frames": 0, "undecoded_frames": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
         self._warnings_done = 0  # warnings of the vehicles whose pipelines this worker dropped (``_retire``)
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
@@ -215,6 +215,12 @@ class Worker:
             sh.last_seq = seq
             return
         warm = seq <= sh.warm_until_seq
+        if not warm and seq <= sh.last_seq:
+            # delivered again (a resubscription after a reconnection reads on from the last batch
+            # scored while later ones were still queued): scoring it twice would send the vehicle
+            # clock back (a false reboot, a new segment)
+            self.stats["duplicate_batches"] += 1
+            return
         if warm:
             self.stats["replayed_batches"] += 1
         else:
@@ -622,7 +628,10 @@ class Worker:
                 if now >= next_balance:
                     next_balance = now + period
                     await self._balance()
-                if now >= next_check:
+                if now >= next_check and not self._inbox:
+                    # link loss is judged on the wall clock, so only once the queued batches are scored:
+                    # during a catch-up or a takeover's warm replay the vehicles' last arrivals are old
+                    # (before: link_lost / link_resumed pairs for vehicles still flying)
                     next_check = now + 0.1
                     for m in self.monitors.values():
                         m.check()

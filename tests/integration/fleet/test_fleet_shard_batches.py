@@ -111,3 +111,32 @@ def test_a_warnings_arrival_clock_is_the_forwarding_ingests_whichever_worker_sco
         # seconds since the restarted ingest's first frame (the sample completes with a message of its cycle)
         assert d["t_s"] == pytest.approx(d["t_unix_s"] - restarted, abs=0.1)
     assert old_worker.summary()["warnings_total"] == len(got)
+
+
+def test_batches_delivered_again_after_a_resubscription_are_scored_once(fleet_flights):
+    """After a reconnection the worker reads on from the last batch scored while later ones are still
+    queued, so some arrive twice: each is scored once (before: the vehicle clock went back, a false
+    'reboot' event and a new segment)."""
+    from skydrift.fleet.envelope import encode_batch
+    from skydrift.fleet.leases import Lease
+    from skydrift.fleet.profiles import ProfileSet
+    from skydrift.fleet.worker import Worker, _Shard
+
+    profiles, tlog = fleet_flights
+    batches = [encode_batch(ORIGIN, recs) for recs in _records(tlog, (3,))]
+    once, _ = _score(profiles, batches)
+    w = Worker("nats://127.0.0.1:1", ProfileSet(profiles), name="w")
+    w.n_shards = 2
+    sh = _Shard(1, Lease(1, 1, math.inf))
+    seqs = list(range(1, len(batches) + 1))
+    cut = len(seqs) // 2
+    order = seqs[:cut] + seqs[cut - 250:]  # 5 s of batches delivered again (a broker restart)
+    for seq in order:
+        w._on_batch(sh, batches[seq - 1], seq)
+    for m in w.monitors.values():
+        m.flush()
+    (mon,) = w.monitors.values()
+    assert mon.aligner(3).stats.clock_resets == 0  # what the run loop's check reports as a reboot
+    assert [(d["t_s"], d["t_boot_s"]) for d in w.results.warnings] == [(d["t_s"], d["t_boot_s"]) for d in once.results.warnings]
+    assert once.results.warnings
+    assert w.stats["duplicate_batches"] == 250
