@@ -30,6 +30,7 @@ def ingest_command(
     frames_max_age_s: float = typer.Option(120.0, "--frames-max-age", help="How long the broker keeps frames (s): the longest a worker may lag."),
     rcvbuf: int = typer.Option(_DEFAULT_RCVBUF, "--rcvbuf", help="UDP socket receive buffer to ask for (bytes)."),
     baud: int = typer.Option(57600, "--baud", help="Serial baud rate (bit/s) for a device without ',BAUD'."),
+    reuse_port: bool = typer.Option(False, "--reuse-port", help="Share a udpin port another socket holds (SO_REUSEPORT); by default binding a taken port is an error."),
     signing_key: Optional[Path] = typer.Option(None, "--signing-key", help="MAVLink 2 signing key file: only validly signed frames are forwarded."),
     duration_s: float = typer.Option(0.0, "--run-time", "--duration", help="Stop after running this long (s); 0 = until Ctrl-C / SIGTERM (--duration: the same, as monitor names it --run-time)."),
     exit_on_idle_s: float = typer.Option(0.0, "--exit-on-idle", help="Stop after this long without any frame, once frames came (s); 0 = keep waiting."),
@@ -52,7 +53,7 @@ def ingest_command(
     links = []
     try:
         for ep in endpoints:
-            links.append(ing.open_link(ep, baud=baud, rcvbuf_bytes=rcvbuf, signing_key=key))
+            links.append(ing.open_link(ep, baud=baud, rcvbuf_bytes=rcvbuf, signing_key=key, reuse_port=reuse_port))
     except TelemetryError as exc:
         for lk in links:
             lk.close()

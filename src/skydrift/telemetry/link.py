@@ -429,7 +429,7 @@ def _open_udp(ep: Endpoint, endpoint: str, reuse_port: bool) -> tuple[socket.soc
                     raise TelemetryError(
                         f"cannot listen on {endpoint!r}: UDP port {ep.port} is already in use by another socket "
                         "(a ground station, a router or another monitor). Listen on another port and have the "
-                        "router forward to it, or ask explicitly to share it (reuse_port / --reuse-port): the "
+                        "router forward to it, or ask explicitly to share it (--reuse-port; MavlinkLink(reuse_port=True)): the "
                         "kernel then delivers the stream to one of the sockets only."
                     ) from exc
                 raise TelemetryError(f"cannot listen on {endpoint!r}: {exc}") from exc

@@ -259,3 +259,27 @@ def test_an_implausible_heartbeat_does_not_make_a_vehicle(udp_socket):
     assert all(link.request_streams(100 + k, 1, ["ATTITUDE"], 10.0) == [] for k in range(len(junk_like)))
     link.close()
     assert recv_all(flood) == []
+
+
+def test_the_taken_port_advice_names_an_option_every_listening_command_has(free_udp_port):
+    """The error says '--reuse-port'; `ingest` listens on udpin ports too and had no such option."""
+    import re
+
+    import typer
+
+    from skydrift.cli import app
+
+    port = free_udp_port()
+    holder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    holder.bind(("127.0.0.1", port))
+    try:
+        with pytest.raises(TelemetryError) as err:
+            MavlinkLink(f"udpin:127.0.0.1:{port}")
+    finally:
+        holder.close()
+    named = set(re.findall(r"--[a-z][a-z-]+", str(err.value)))
+    assert named == {"--reuse-port"}
+    cli = typer.main.get_command(app)
+    for name in ("monitor", "ingest"):
+        options = {o for p in cli.commands[name].params for o in p.opts}
+        assert named <= options, name
