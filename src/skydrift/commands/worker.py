@@ -26,6 +26,7 @@ def worker_command(
     status_period_s: float = typer.Option(1.0, "--status-period", help="Publish each vehicle's status this often (s)."),
     duration_s: float = typer.Option(0.0, "--run-time", "--duration", help="Stop after running this long (s); 0 = until Ctrl-C / SIGTERM (--duration: the same, as monitor names it --run-time)."),
     journal: Optional[Path] = typer.Option(None, "--journal", help="Append each warning the broker acknowledged to this JSON-lines file."),
+    wait_config_s: float = typer.Option(30.0, "--wait-config", help="How long to wait for an ingest to declare the fleet's shards (s) before giving up (exit 2): start the ingest first, or give a worker started ahead of it more time."),
     stats_json: Optional[Path] = typer.Option(None, "--stats-json", help="Write the worker statistics (samples per vehicle, latency, leases) to this JSON file."),
 ) -> None:
     """Score the vehicles of the fleet shards this worker holds; publish warnings and status to the broker."""
@@ -33,6 +34,8 @@ def worker_command(
     console, fail = cli.console, cli.fail
     if not lease_ttl_s >= 0.5:
         fail(f"--lease-ttl must be at least 0.5 s, got {lease_ttl_s}")
+    if not wait_config_s > 0:
+        fail(f"--wait-config must be > 0 s, got {wait_config_s}")
     prof, wk = cli.modules("profiles", "worker")
     try:
         pset = prof.ProfileSet(profiles_dir)
@@ -42,8 +45,11 @@ def worker_command(
         fail(str(exc))
 
     st = cli.run(job, banner=lambda: console.print(f"skydrift worker {job.name}: scoring fleet shards from {nats_url} "
-                                                   f"with the profiles of {profiles_dir}"), duration_s=duration_s)
-    console.print(f"done: {st['batches']} batches, {st['frames']} frames, {len(st['samples'])} vehicle(s), "
+                                                   f"with the profiles of {profiles_dir}"), duration_s=duration_s,
+                 wait_config_s=wait_config_s)
+    scored = sum(1 for n in st["samples"].values() if n)
+    replayed = f" (and {st['replayed_batches']} replayed to warm up taken-over vehicles)" if st["replayed_batches"] else ""
+    console.print(f"done: {st['batches']} batches scored{replayed}, {scored} vehicle(s) scored, "
                   f"{st['warnings_published']} warning(s) published, {st['takeovers']} takeover(s), "
                   f"{st['fenced_batches']} batch(es) dropped after a lease ended")
     write_stats(stats_json, st)

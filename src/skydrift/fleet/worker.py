@@ -366,6 +366,12 @@ class Worker:
                     if read_from != start else "its vehicles' drift windows restart")
             self.results.on_event("takeover", None, f"shard {lease.shard} taken over from {ck.get('worker')} at frame "
                                   f"sequence {start}; {warm}")
+            # the checkpoint names its owner at once: an idle shard writes none later, and the next
+            # takeover would name an owner from before this one
+            try:
+                await self.kv_ck.put(S.lease_key(lease.shard), _json({**ck, "worker": self.name, "t_unix_s": time.time()}))
+            except Exception as exc:  # noqa: BLE001 - only the next takeover's message depends on it
+                log.debug("checkpoint owner %d failed: %s", lease.shard, exc)
         log.info("worker %s: holds shard %d (from sequence %s)", self.name, lease.shard, start or "new")
 
     async def _stop_shard(self, sh: _Shard, *, release: bool, why: str) -> None:

@@ -100,3 +100,17 @@ def test_an_unreachable_broker_says_why(tmp_path):
     said = " ".join(out.split())
     assert code == 2 and "cannot connect to NATS" in said
     assert ": (is" not in said  # a reason, never an empty one
+
+
+def test_a_worker_started_before_any_ingest_waits_as_long_as_told(nats_server, tmp_path):
+    from skydrift.calibration import calibrate
+    from skydrift.synthetic import model_flight
+
+    profiles = tmp_path / "profiles"
+    profiles.mkdir()
+    calibrate([model_flight(300, seed=s, noise_scale=0.003) for s in range(2)], window_samples=10).save(profiles / "default.json")
+    r = CliRunner().invoke(app, ["worker", "--nats", nats_server.url, "--profiles", str(profiles), "--wait-config", "1"])
+    said = " ".join(r.output.split())
+    assert r.exit_code == 2 and "no ingest declared the shards within 1 s" in said, r.output
+    r = CliRunner().invoke(app, ["worker", "--nats", nats_server.url, "--profiles", str(profiles), "--wait-config", "0"])
+    assert r.exit_code == 2 and "--wait-config must be > 0 s" in r.output

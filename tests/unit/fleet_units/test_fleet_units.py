@@ -195,3 +195,39 @@ def test_stopping_a_shard_talks_to_the_broker_only_while_it_is_reachable(tmp_pat
     else:
         assert calls == []
         assert all(e["end"].endswith("broker unreachable: lease left to expire") for e in w.stats["leases"])
+
+
+def test_a_taken_over_shard_names_its_new_owner_in_its_checkpoint_at_once(tmp_path, profile):
+    """An idle shard writes no checkpoint later, so without this the next takeover named the owner
+    before the last one."""
+    import asyncio
+    import json
+    import math
+
+    from skydrift.fleet.leases import Lease
+    from skydrift.fleet.worker import Worker
+
+    profile.save(tmp_path / "default.json")
+    w = Worker("nats://127.0.0.1:1", ProfileSet(tmp_path), name="wB")
+    puts = []
+
+    class _Entry:
+        value = json.dumps({"seq": 40, "warm_seq": 10, "worker": "wA", "t_unix_s": 1.0}).encode()
+
+    class _KV:
+        async def get(self, key):
+            return _Entry()
+
+        async def put(self, key, value):
+            puts.append((key, json.loads(value)))
+            return 1
+
+    async def _no_subscription(sh, start_seq):
+        sh.sub = None
+
+    w.kv_ck = _KV()
+    w._subscribe = _no_subscription
+    asyncio.run(w._start_shard(Lease(3, 1, math.inf)))
+    assert [e["text"] for e in w.results.events if e["kind"] == "takeover"][0].startswith("shard 3 taken over from wA")
+    ((key, ck),) = puts
+    assert (ck["worker"], ck["seq"], ck["warm_seq"]) == ("wB", 40, 10)
