@@ -221,7 +221,7 @@ class Calibrator:
         else:
             min_duration = self.min_duration_s
 
-        duration = float(sum(f.duration_s for f in flights))
+        duration = float(sum(f.covered_s for f in flights))
         if duration < MIN_NOMINAL_S:
             notes.append(f"only {duration:.0f} s of nominal flight (< {MIN_NOMINAL_S:.0f} s): the baseline may be too narrow")
         if len(flights) < MIN_NOMINAL_FLIGHTS:
@@ -384,7 +384,7 @@ class Calibrator:
                 excess_peaks.append(sequential.excess_peaks(tr.raw_excess, kappa, sg))
             dt_c = np.minimum(np.where(gr.valid, f.dt_s, np.nan), cap)
             peaks.append(sequential.excursion_peaks(sequential.cusum_batch(tr.excess, dt_c, kappa, sg)))
-            hours += f.duration_s / 3600.0
+            hours += f.covered_s / 3600.0
         # the combined scheme's false-alarm rate is shared between the CUSUM and the limit on the excess
         share = sequential.LIMIT_SHARE
         alarm = sequential.fit_alarm_level(np.concatenate(peaks), hours, (1.0 - share) * self.false_alarms_per_hour,

@@ -386,8 +386,20 @@ class SampleArrays:
 
     @property
     def duration_s(self) -> float:
-        """Time covered by the samples (s)."""
+        """Time from the first sample to the last (s), gaps between segments included."""
         return float(self.t_s[-1] - self.t_s[0]) if len(self) else 0.0
+
+    @property
+    def covered_s(self) -> float:
+        """Time covered by the gap-free stretches (s): each segment's last minus first sample time,
+        summed; what lies between segments (ground time between flights, link outages) is not
+        counted.  The flight time behind a calibration's false-alarm rate."""
+        n = len(self)
+        if n < 2:
+            return 0.0
+        starts = np.r_[0, np.flatnonzero(self.segment[1:] != self.segment[:-1]) + 1]
+        ends = np.r_[starts[1:] - 1, n - 1]
+        return float(np.sum(self.t_s[ends] - self.t_s[starts]))
 
     @property
     def median_dt_s(self) -> float:

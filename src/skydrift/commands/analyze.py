@@ -337,7 +337,7 @@ def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, ou
     t.add_column("item", no_wrap=True)
     t.add_column("value", overflow="fold")  # file names are folded, never cut
     s = data.samples
-    t.add_row("log", f"{data.kind} ({data.autopilot}), {len(s)} airborne samples, {s.duration_s:.1f} s, {summary['sample_rate_hz']:.1f} Hz")
+    t.add_row("log", f"{data.kind} ({data.autopilot}), {len(s)} airborne samples, {s.covered_s:.1f} s, {summary['sample_rate_hz']:.1f} Hz")
     limits = f" (CUSUM level h = {result.statistic_limit:.3g}" + (
         f", limit on the excess {result.excess_limit:.3g} σ)" if math.isfinite(result.excess_limit) else ")")
     t.add_row("rule", result.rule + (limits if result.rule == "default" else ""))

@@ -133,7 +133,7 @@ def summary_dict(profile: Any, datas: list[Any], output: Path) -> dict[str, Any]
         "min_duration_s": profile.min_duration_s, "rearm_s": profile.rearm_s,
         "cusum_h": None if ev is None else ev.alarm.h, "groups": None if ev is None else list(ev.group_names),
         "notes": list(profile.calibration.get("notes", [])),
-        "flights": [{"log": str(d.source), "kind": d.kind, "airborne_s": d.samples.duration_s, "samples": len(d.samples),
+        "flights": [{"log": str(d.source), "kind": d.kind, "airborne_s": d.samples.covered_s, "samples": len(d.samples),
                      "sample_rate_hz": d.sample_rate_hz} for d in datas],
     }
 
@@ -148,7 +148,7 @@ def _print(profile: Any, datas: list[Any], output: Path) -> None:
         st = d.stats
         skipped = sum(int(st.get(k, 0) or 0) for k in ("bad_data", "duplicates", "out_of_order", "non_finite", "stale_control",
                                                      "stale_state", "decode_errors"))
-        t.add_row(label, d.kind, f"{s.duration_s:.1f}", str(len(s)), str(len(set(s.segment.tolist()))),
+        t.add_row(label, d.kind, f"{s.covered_s:.1f}", str(len(s)), str(len(set(s.segment.tolist()))),
                   f"{d.sample_rate_hz:.1f}", str(skipped))
     out.print(t)
     p = Table(title=f"profile → {output}")
@@ -175,5 +175,7 @@ def _print(profile: Any, datas: list[Any], output: Path) -> None:
     if "sd_max" in cal:
         p.add_row("max nominal SD", f"{cal['sd_max']:.4g}")
     if "nominal_duration_s" in cal:
-        p.add_row("nominal data", f"{cal.get('n_flights')} flights, {cal['nominal_duration_s']:.0f} s, {cal.get('n_samples')} samples")
+        nf = cal.get("n_flights")
+        p.add_row("nominal data", f"{nf} flight{'' if nf == 1 else 's'}, {cal['nominal_duration_s']:.0f} s airborne, "
+                                  f"{cal.get('n_samples')} samples")
     out.print(p)

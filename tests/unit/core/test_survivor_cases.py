@@ -594,3 +594,24 @@ def test_calibrate_records_the_sources_it_was_given():
     flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(2)]
     prof = calibrate(flights, sources=["a.tlog", "b.tlog"], window_samples=K)
     assert prof.calibration["sources"] == ["a.tlog", "b.tlog"]
+
+
+def test_the_alarm_levels_count_the_airborne_stretches_not_the_time_between_them():
+    """A log holding several flights: the ground time between its stretches is no nominal flight
+    (before: 531 s counted for 250 s flown, halving the promised false-alarm rate)."""
+    flights = [with_imu(model_flight(300, seed=s, noise_scale=0.003), seed=s) for s in range(3)]
+    f = flights[0]
+    keep = np.ones(len(f), dtype=bool)
+    keep[100:110] = False                                   # a dropped run: two stretches
+    split = f.select(keep)
+    shifted = split.t_s.copy()
+    shifted[100:] += 200.0                                  # 200 s on the ground between them
+    split = replace(split, t_s=shifted)
+    assert split.duration_s > 200.0 and len(set(split.segment.tolist())) == 2
+    first, second = split.segment == split.segment[0], split.segment != split.segment[0]
+    expected = float(np.ptp(split.t_s[first]) + np.ptp(split.t_s[second]))
+    assert split.covered_s == pytest.approx(expected) and expected < 10.0
+    prof = calibrate([split] + flights[1:], window_samples=K)
+    hours = (split.covered_s + sum(x.duration_s for x in flights[1:])) / 3600.0
+    assert prof.evidence.alarm.nominal_hours == pytest.approx(hours, rel=1e-12)
+    assert prof.calibration["nominal_duration_s"] == pytest.approx(round(hours * 3600.0, 3))
