@@ -103,12 +103,17 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
         else:
             reason = _no_full_window_reason(data.samples, int(profile.window_samples), result.sd)
     out.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUT_FILES:  # an earlier run's outputs in a reused folder would contradict this one
+        (out / name).unlink(missing_ok=True)
     if reason is not None:
         summary = _base_summary(log_path, profile_path, data)
-        summary.update(n_warnings=0, scored=False, not_scored_reason=reason, notes=data.notes, reader_stats=data.stats,
+        # nothing was scored: no count of warnings to give (null, not a zero that reads as 'none')
+        summary.update(samples_scored=0, samples_airborne=len(data.samples), n_warnings=None, scored=False,
+                       not_scored_reason=reason, notes=data.notes, reader_stats=data.stats,
                        not_scored=[{"from": float(data.all_samples.t_s[0]), "to": float(data.all_samples.t_s[-1]), "reason": reason}])
-        (out / "summary.json").write_text(json.dumps(_clean(summary), indent=2, default=str) + "\n")
-        raise NotScoredError(reason)
+        summary = _clean(summary)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
+        raise NotScoredError(reason, summary)
     warnings = warning_records(data, result)
     with (out / "warnings.jsonl").open("w") as fh:
         for w in warnings:
@@ -161,8 +166,17 @@ def _no_full_window_reason(samples, window: int, sd: np.ndarray) -> str | None:
             "see the reader's counts for what broke them)")
 
 
+OUTPUT_FILES = ("warnings.jsonl", "drift.csv", "summary.json", "report.png", "report.html")
+"""What ``analyze_log`` writes into its folder; removed first, so that none is left from an earlier run."""
+
+
 class NotScoredError(SkydriftError, ValueError):
-    """The profile cannot score this log (rate, vehicle type, autopilot); the message says why."""
+    """The profile cannot score this log (rate, vehicle type, autopilot); the message says why.
+    ``summary``: the summary.json written for it."""
+
+    def __init__(self, reason: str, summary: dict[str, Any] | None = None) -> None:
+        super().__init__(reason)
+        self.summary = summary or {}
 
 
 def scorable_reason(profile: Any, data: Any) -> str | None:
@@ -185,9 +199,9 @@ def analyze_one(task: dict[str, Any]) -> dict[str, Any]:
         summary = analyze_log(log_path, Path(task["profile"]), out, figure=bool(task["figure"]), html=bool(task["html"]),
                               console=Console(stderr=True, quiet=True), progress=False, rule=task.get("rule"))
     except NotScoredError as exc:
-        return entry | {"status": "not_scored", "reason": str(exc), "n_warnings": 0}
+        return entry | {"status": "not_scored", "reason": str(exc), "n_warnings": None}
     except (SkydriftError, ValueError, OSError) as exc:
-        return entry | {"status": "error", "reason": f"{type(exc).__name__}: {exc}", "n_warnings": 0}
+        return entry | {"status": "error", "reason": f"{type(exc).__name__}: {exc}", "n_warnings": None}
     return entry | {"status": "ok", "n_warnings": summary["n_warnings"], "first_warning_t_s": summary["first_warning_t_s"],
                     "samples_scored": summary["samples_scored"], "rule": summary["rule"]}
 
@@ -290,6 +304,8 @@ def register(app: typer.Typer) -> None:
                                   rule=None if rule is None else str(rule))
         except NotScoredError as exc:
             console.print("[bold red]error:[/bold red]", escape(f"{log_file.name}: {exc}"), soft_wrap=True)
+            if as_json:  # the script still gets its one object, saying why (scored: false)
+                print_json(exc.summary)
             raise typer.Exit(EXIT_UNUSABLE)
         except (SkydriftError, ValueError, OSError) as exc:
             console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
@@ -322,7 +338,8 @@ def _sweep(console: Console, logs: list[Path], profile: Path, out: Path, *, fail
         for e, label in zip(index["logs"], distinct_labels([e["log"] for e in index["logs"]])):
             first = e.get("first_warning_t_s")
             t.add_row(label, e["status"] if e["status"] == "ok" else f"{e['status']}: {e.get('reason', '')}",
-                      str(e["n_warnings"]), "–" if first is None else f"{first:.2f}", e["out"])
+                      "–" if e["n_warnings"] is None else str(e["n_warnings"]), "–" if first is None else f"{first:.2f}",
+                      e["out"])
         Console().print(t)
     console.print(f"{index['n_scored']} scored, {index['n_warned']} warned, {index['n_unusable']} unusable; index in {out / 'index.json'}")
     if index["n_unusable"]:

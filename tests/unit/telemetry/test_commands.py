@@ -168,6 +168,32 @@ def test_a_flight_in_stretches_shorter_than_the_window_is_not_scored_not_quiet(p
     assert summary["reader_stats"]["gaps"] > 10
 
 
+def test_a_log_that_cannot_be_scored_leaves_no_earlier_outputs_and_says_so_in_its_json(flights, profile_path, tmp_path):
+    """A reused --out folder: the first run's warnings, drift and figure are gone when the second
+    log is not scored (before: they stayed beside a summary saying scored: false); the summary
+    gives no warning count (null, not 0) and --json prints it as the one object on stdout."""
+    out = tmp_path / "o"
+    res = runner.invoke(app, ["analyze", str(flights["drift"]), "--profile", str(profile_path), "--out", str(out), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert (out / "warnings.jsonl").exists() and (out / "report.png").exists() and (out / "drift.csv").exists()
+    window = VehicleProfile.load(profile_path).window_samples
+    items, n_pos = [], 0
+    for item in mavgen.px4_stream(N, noise=1.0, seed=5):  # stretches shorter than the SD window
+        if item[2] == "LOCAL_POSITION_NED":
+            n_pos += 1
+            if n_pos % (window + 10) >= window - 10:
+                continue
+        items.append(item)
+    log = mavgen.write_tlog(tmp_path / "stretches.tlog", iter(items))
+    res = runner.invoke(app, ["analyze", str(log), "--profile", str(profile_path), "--out", str(out), "--no-progress", "--json"])
+    assert res.exit_code == 2
+    printed = json.loads(res.stdout)
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert printed == summary and summary["scored"] is False
+    assert summary["n_warnings"] is None and summary["samples_scored"] == 0 and summary["samples_airborne"] > 0
+
+
 def test_a_sweep_with_json_writes_only_json_to_stdout(flights, profile_path, tmp_path):
     # the progress bar of a several-log sweep goes to stderr, never into the JSON on stdout
     res = runner.invoke(app, ["analyze", str(flights["nominal3"]), str(flights["drift"]), "--profile", str(profile_path),
