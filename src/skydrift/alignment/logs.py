@@ -127,6 +127,10 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     notes += _arrival_clock(arrays, stats) + _loss_notes(stats)
     if stats.get("truncated_tail_bytes"):
         notes.append(f"truncated tail: last {stats['truncated_tail_bytes']} bytes are not a complete packet")
+    if stats.get("skipped_bytes"):
+        notes.append(f"{stats['skipped_bytes']} bytes between packets skipped (damage), reading resynchronised after them")
+    if stats.get("gaps"):
+        notes.append(f"{stats['gaps']} gap(s) in the vehicle's state stream: each starts a new segment (the SD window restarts)")
     if not np.any(landed >= 0):
         notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
     if len(arrays["t_s"]) and not np.isfinite(arrays["imu_t_boot_s"]).any():

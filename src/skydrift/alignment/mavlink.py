@@ -520,14 +520,13 @@ class MavlinkAligner:
             if len(self._dts) >= 3:
                 srt = sorted(self._dts)
                 self._nominal_dt = srt[len(srt) // 2]
-        if self._break or dt != dt:
-            new_segment = True
-        else:
-            nd = self._nominal_dt
-            limit = 1.0 if nd != nd else self.gap_factor * nd
-            new_segment = dt > limit
-            if new_segment:
-                self.stats.gaps += 1
+        # a gap is counted as such even when something else broke the chain too (a stretch of damaged
+        # or stale messages that is also a hole in vehicle time: before, it went uncounted)
+        nd = self._nominal_dt
+        gap = dt == dt and dt > (1.0 if nd != nd else self.gap_factor * nd)
+        if gap:
+            self.stats.gaps += 1
+        new_segment = self._break or dt != dt or gap
         if new_segment:
             self._segment += 1
             self.stats.segments += 1

@@ -143,6 +143,7 @@ def iter_tlog_messages(path: Path, types: Iterable[str] | TypeSelector | None = 
             stats["truncated_tail_bytes"] = path.stat().st_size - size
         elif not stats["truncated_tail_bytes"]:
             stats["truncated_tail_bytes"] = _tail_bytes(conn)
+        stats["skipped_bytes"], stats["packets_of_unknown_types"] = _unindexed_bytes(conn)
     finally:
         stats["packets_indexed"] = int(getattr(conn, "_count", 0))
         conn.close()
@@ -174,6 +175,33 @@ def _packet_len(data: Any, o: int) -> int:
     if data[o + 8] == 0xFD and data[o + 10] & 0x01:
         n += 13
     return 8 + n
+
+
+def _unindexed_bytes(conn: Any) -> tuple[int, int]:
+    """(damaged bytes, packets of ids the dialect does not know) between the packets pymavlink
+    indexed, up to its last one (a cut-short tail is counted apart, ``_tail_bytes``).
+
+    The indexer steps over both: a stretch between two indexed packets is walked here, a
+    complete frame (time stamp, magic, its length) at a time where one fits, a byte at a time
+    where none does; only the latter is damage."""
+    parts = [np.asarray(offs, dtype=np.int64) for offs in conn.offsets.values() if offs]
+    size = int(conn.data_len)
+    if not parts:
+        return 0, 0
+    o = np.sort(np.concatenate(parts))
+    data = conn.data_map
+    ends = np.array([x + _packet_len(data, x) if x + 11 <= size else size for x in o.tolist()], dtype=np.int64)
+    junk = unknown = 0
+    for a, b in zip(np.r_[0, ends[:-1]].tolist(), o.tolist()):  # from the start of the file, then after each packet
+        pos = a
+        while pos < b:
+            if pos + 11 <= b and data[pos + 8] in (0xFD, 0xFE) and pos + _packet_len(data, pos) <= b:
+                unknown += 1
+                pos += _packet_len(data, pos)
+            else:
+                junk += 1
+                pos += 1
+    return junk, unknown
 
 
 def _tail_bytes(conn: Any) -> int:

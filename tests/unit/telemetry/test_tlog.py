@@ -279,3 +279,25 @@ def test_a_tlog_without_heartbeats_says_its_vehicle_is_unknown(tmp_path):
     d = read_log(mavgen.write_tlog(tmp_path / "no_heartbeat.tlog", iter(stream)))
     assert d.autopilot == "unknown" and any("no HEARTBEAT" in n for n in d.notes)
     assert not any("no HEARTBEAT" in n for n in read_log(mavgen.write_tlog(tmp_path / "with.tlog", mavgen.px4_stream(600))).notes)
+
+
+def test_a_zeroed_stretch_is_counted_and_said_and_packets_of_unknown_types_are_not_damage(excerpt, tmp_path):
+    """50 kB of zeros in the middle: the bytes stepped over are counted and the hole in the state
+    stream is a counted gap, both said in the notes (before: 'gaps 0', no note, only
+    stale_state). The clean excerpt's packets of ids the dialect does not know (PX4's events)
+    are stepped over by the indexer too: counted apart, never as damage."""
+    clean = read_log(DATA / "hover_nominal_01_first26s.tlog.xz")
+    assert clean.stats["skipped_bytes"] == 0 and clean.stats["packets_of_unknown_types"] > 0
+    assert not any("skipped (damage)" in n for n in clean.notes)
+    raw = bytearray(excerpt)
+    mid = len(raw) // 2
+    raw[mid:mid + 50_000] = bytes(50_000)
+    p = tmp_path / "zeroed.tlog"
+    p.write_bytes(bytes(raw))
+    d = read_log(p)
+    # the zeros and the parts of the two packets they cut into
+    assert 50_000 <= d.stats["skipped_bytes"] < 50_000 + 2 * 300
+    assert d.stats["gaps"] >= 1 and d.stats["segments"] >= 2
+    assert any(f"{d.stats['skipped_bytes']} bytes between packets skipped" in n for n in d.notes)
+    assert any("gap(s) in the vehicle's state stream" in n for n in d.notes)
+    assert d.all_samples.t_boot_s[-1] == pytest.approx(clean.all_samples.t_boot_s[-1], abs=0.1)  # read on after it
