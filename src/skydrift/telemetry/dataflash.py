@@ -151,6 +151,9 @@ def _read(path: Path) -> DataflashRecords:
         stats["bad_header_bytes_skipped"] = junk.getvalue().count("bad header")
         stats["undecodable_records"] = junk.getvalue().count("bad msg at offset")
         stats["decode_errors"] = errors
+        cut = _cut_last_record(conn)
+        if cut:
+            stats["truncated_tail_bytes"] = cut
         conn.close()
         if copy is not None:
             copy.unlink(missing_ok=True)
@@ -169,6 +172,9 @@ def _read(path: Path) -> DataflashRecords:
         notes.append(f"damaged FMT of {', '.join(stats['formats_neutralised'])}: its records were stepped over"
                      + (" (PARM/MSG: the vehicle type may be unknown)" if {"PARM", "MSG"} & set(stats["formats_neutralised"])
                         else ""))
+    if stats.get("truncated_tail_bytes"):
+        notes.append(f"truncated tail: the log ends inside its last record ({stats['truncated_tail_bytes']} bytes of it): "
+                     "written until power-off, or cut short")
     if stats.get("unread_bytes"):
         notes.append(f"reading stopped {stats['unread_bytes']} bytes before the end of the log (more damaged records "
                      f"than the {MAX_UNKNOWN_RECORDS} stepped over): the rest of the log is not read")
@@ -248,6 +254,20 @@ def _open_indexed(path: Path, plain: Path, junk: io.StringIO):
     if copy is not None:
         copy.unlink(missing_ok=True)
     raise TelemetryError(f"{path}: too many damaged formats and records to read on")
+
+
+def _cut_last_record(conn) -> int:
+    """Bytes of the log's last indexed record when the file ends inside it (0 when it is whole or
+    the reader does not say): DFReader drops such a record without a word."""
+    offsets, formats = getattr(conn, "offsets", None), getattr(conn, "formats", {})
+    if not offsets:
+        return 0
+    ends = [(offs[-1], t) for t, offs in enumerate(offsets) if offs and t in formats]
+    if not ends:
+        return 0
+    last, mtype = max(ends)
+    left = int(conn.data_len) - int(last)
+    return left if left < int(formats[mtype].len) else 0
 
 
 def _neutralise_format(data: bytearray, name: str) -> bool:

@@ -145,6 +145,9 @@ def test_damaged_dataflash_copies(shared_data, tmp_path):
     cut.write_bytes(raw[: int(len(raw) * 0.7) + 3])
     d = read_log(cut)
     assert 0 < len(d.all_samples) < len(full.all_samples)
+    # the cut record is counted and said (DFReader drops it without a word)
+    assert 0 < d.stats["truncated_tail_bytes"] < 300
+    assert any(f"ends inside its last record ({d.stats['truncated_tail_bytes']} bytes" in n for n in d.notes)
     rng = np.random.default_rng(5)
     b = bytearray(raw)
     for i in rng.integers(len(b) // 10, len(b), 60):
