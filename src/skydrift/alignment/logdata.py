@@ -135,6 +135,9 @@ class LogData:
         }
 
 
+WALL_CLOCK_MIN_S = 1.0e9
+"""A log start (``LogData.t0_unix_s``) below this (2001-09-09 as UNIX s) is on the vehicle's boot
+clock (a ULog's), never a wall-clock time."""
 DROPPED_STAMPS = "_dropped_non_increasing"
 """Suffix of the per-topic counts of stamps ``zoh.Stream`` dropped."""
 

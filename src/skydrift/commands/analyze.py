@@ -33,6 +33,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from ..alignment.logdata import WALL_CLOCK_MIN_S
 from ..alignment.logs import read_log
 from ..alignment.rate import not_scored_reason
 from ..detector import StabilityDriftDetector
@@ -254,7 +255,9 @@ def _base_summary(log_path: Path, profile_path: Path, data: Any) -> dict[str, An
         "kind": data.kind,
         "autopilot": data.autopilot,
         "vehicle_type": data.vehicle_type,
-        "t0_unix_s": data.t0_unix_s,
+        # a wall-clock start only (a ULog starts on the vehicle's boot clock: that is t0_boot_s)
+        "t0_unix_s": data.t0_unix_s if data.t0_unix_s >= WALL_CLOCK_MIN_S else None,
+        "t0_boot_s": data.t0_unix_s if 0.0 <= data.t0_unix_s < WALL_CLOCK_MIN_S else None,
         "samples_scored": len(data.samples),
         "airborne_rule": data.airborne_rule,
         "sample_rate_hz": data.sample_rate_hz,

@@ -23,10 +23,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..alerts import Stage, pilot_text
+from ..alignment.logdata import WALL_CLOCK_MIN_S
 from ..frames import euler_from_quat
 
-WALL_CLOCK_MIN_S = 1.0e9
-"""A start time below this (2001-09-09 as UNIX s) is a boot clock, never shown as a date."""
 GAP_FACTOR = 5.0
 """An interval longer than this many median intervals between scored samples is a gap."""
 OLD_GROUPS = ("position", "velocity", "attitude", "rate")

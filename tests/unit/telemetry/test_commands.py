@@ -232,3 +232,18 @@ def test_info_describes_a_log_with_nothing_airborne_and_says_so(tmp_path):
     info = json.loads(res.stdout)
     assert info["samples"] > 10 and info["samples_airborne"] == 0 and "LOCAL_POSITION_NED" in info["streams_hz"]
     assert "no airborne flight found" in info["airborne_error"]
+
+
+@pytest.mark.parametrize("log, wall", [("esc_status_log.ulg.xz", False), ("sample_px4_events.ulg.xz", True)])
+def test_the_summary_gives_a_logs_start_on_the_clock_it_is_on(profile_path, tmp_path, log, wall):
+    """A ULog's start is on the vehicle's boot clock (a real Pixhawk's: 5076.5 s) unless the logger
+    had a wall clock (this SITL log's): t0_boot_s then, never a t0_unix_s that reads as 1970."""
+    from skydrift.alignment.logs import read_log
+
+    ulog = Path(__file__).resolve().parents[2] / "data" / log
+    out = tmp_path / "u"
+    runner.invoke(app, ["analyze", str(ulog), "--profile", str(profile_path), "--out", str(out), "--no-progress", "--no-figure"])
+    s = json.loads((out / "summary.json").read_text())
+    t0 = read_log(ulog).t0_unix_s
+    assert s["kind"] == "ulog"
+    assert (s["t0_unix_s"], s["t0_boot_s"]) == ((t0, None) if wall else (None, t0))
