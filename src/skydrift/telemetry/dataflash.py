@@ -15,10 +15,12 @@ import io
 import logging
 import os
 import re
+import shutil
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 from pymavlink import mavutil
@@ -93,10 +95,8 @@ def _read(path: Path) -> DataflashRecords:
     cols: dict[str, tuple[list[int], list[tuple]]] = {k: ([], []) for k in FIELDS}
     params: dict[str, float] = {}
     firmware = ""
-    with plain_file(path, stats) as plain:
+    with plain_file(path, stats) as plain, _named_bin(plain) as plain:
         name = str(plain)
-        if not name.lower().endswith(".bin"):
-            raise TelemetryError(f"{path}: DataFlash logs must be named .bin")
         junk = io.StringIO()  # DFReader prints every skipped byte ("bad header"); count them instead
         conn, blanked, stop, copy, repaired = _open_indexed(path, Path(name), junk)
         if blanked:
@@ -198,6 +198,22 @@ _UNSUPPORTED_FORMAT = re.compile(r"Unsupported format char: '.' in message (\w+)
 _FMT_HEAD = b"\xa3\x95\x80"
 _FMT_LEN = 89  # header 3, Type 1, Length 1, Name 4, Format 16, Columns 64
 _UNKNOWN_TYPE = re.compile(r"unknown msg type 0x[0-9a-f]+ \(\d+\) at (\d+)")
+
+
+@contextmanager
+def _named_bin(path: Path) -> Iterator[Path]:
+    """``path`` under a name ending in .bin (pymavlink chooses its DataFlash reader by the name):
+    the file itself, or a symbolic link to it in a temporary folder (a log found by its content)."""
+    if path.name.lower().endswith(".bin"):
+        yield path
+        return
+    with tempfile.TemporaryDirectory(prefix="skydrift-") as tmp:
+        link = Path(tmp) / "log.bin"
+        try:
+            link.symlink_to(path.resolve())
+        except OSError:  # no symbolic links here (some Windows setups): a copy
+            shutil.copyfile(path, link)
+        yield link
 
 
 def _open_indexed(path: Path, plain: Path, junk: io.StringIO):

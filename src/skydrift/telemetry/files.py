@@ -33,23 +33,26 @@ def check_file(path: Path) -> None:
 
 
 def detect_kind(path: Path) -> str:
-    """"tlog", "ulog" or "dataflash" from the file name, else from the first bytes."""
+    """"tlog", "ulog" or "dataflash": from the first bytes where they say it (a ULog's magic, a
+    DataFlash log's first FMT record), whatever the file is named; else from the name (.tlog, .ulg,
+    .bin, optionally .xz); else a tlog when its first record looks like one (a time stamp, then a
+    MAVLink magic byte).  A ULog or DataFlash log renamed .tlog is read as what it is."""
     name = path.name.lower()
     if name.endswith(".xz"):
         name = name[:-3]
-    if name.endswith(".tlog"):
-        return "tlog"
-    if name.endswith(".ulg"):
-        return "ulog"
-    if name.endswith(".bin"):
-        return "dataflash"
     try:
         with opened(path) as f:
             head = f.read(16)
-    except (OSError, lzma.LZMAError) as exc:
+    except (OSError, lzma.LZMAError, EOFError) as exc:
         raise TelemetryError(f"{path}: cannot read it ({exc})") from exc
     if head.startswith(ULOG_MAGIC):
         return "ulog"
+    if head.startswith(DATAFLASH_MAGIC + b"\x80"):  # the FMT record that opens every DataFlash log
+        return "dataflash"
+    by_name = {".tlog": "tlog", ".ulg": "ulog", ".bin": "dataflash"}
+    for ext, kind in by_name.items():
+        if name.endswith(ext):
+            return kind  # a damaged start of a named log: its reader says what is wrong
     if head.startswith(DATAFLASH_MAGIC):
         return "dataflash"
     if len(head) >= 10 and head[8] in (0xFD, 0xFE):

@@ -99,6 +99,23 @@ def test_kind_detection_by_content(tmp_path, sample_raw):
         detect_kind(q)
 
 
+def test_a_log_is_read_as_what_its_first_bytes_say_whatever_its_name(tmp_path, sample_raw, shared_data):
+    """A ULog or DataFlash log renamed .tlog, or without an extension, is read as what it is
+    (before: '.tlog' gave 'no usable aligned state samples ... missing LOCAL_POSITION_NED', and a
+    DataFlash log without .bin was recognised, then refused: 'must be named .bin')."""
+    ulog_as_tlog = tmp_path / "flight.tlog"
+    ulog_as_tlog.write_bytes(sample_raw)
+    assert detect_kind(ulog_as_tlog) == "ulog"
+    bins = _bins(shared_data)
+    raw = bins[0].read_bytes()
+    for name in ("flight.tlog", "flight", "flight.log"):
+        p = tmp_path / name
+        p.write_bytes(raw)
+        assert detect_kind(p) == "dataflash"
+        d = read_log(p)
+        assert d.kind == "dataflash" and len(d.all_samples) == len(read_log(bins[0]).all_samples)
+
+
 def test_all_shared_ulogs_parse(shared_data):
     files = sorted((shared_data / "real").glob("*/*.ulg")) + sorted((shared_data / "px4sitl").glob("*.ulg.xz"))
     if not files:
