@@ -61,6 +61,8 @@ SINGLE_FLIGHT_BLOCKS = 5
 """One calibration flight: its alarm level is cross-validated between this many contiguous
 stretches of it (blocked K-fold, the usual 5), each scored by what the others teach."""
 MIN_BLOCK_WINDOWS = 4
+MIN_SD_WINDOWS = 2
+"""Nominal SD values needed, in windows: fewer leave about one independent value (no spread)."""
 """A stretch must hold this many SD windows; a shorter single flight is not cross-validated."""
 SCALE_BY = ("group", "component")
 """Residual normalization: one nominal RMS per group (position, velocity, attitude, rate) or per component."""
@@ -201,9 +203,13 @@ class Calibrator:
         sd_runs = [det.run(f).sd for f in flights]
         sd_all = np.concatenate(sd_runs)
         sd_all = sd_all[np.isfinite(sd_all)]
-        if sd_all.size < 2:
+        if sd_all.size < MIN_SD_WINDOWS * k:
+            # consecutive SD values share all but one sample of their window: fewer than two windows'
+            # worth is about one independent value, from which no spread (sigma_SD) can be learned
             raise NotCalibratedError(
-                f"nominal flights too short for the window of {k} samples ({k / rate:.2f} s): no full window"
+                f"nominal flights too short for the window of {k} samples ({k / rate:.2f} s): {sd_all.size} SD value(s), "
+                f"need at least {MIN_SD_WINDOWS * k} ({MIN_SD_WINDOWS} windows, {MIN_SD_WINDOWS * k / rate:.1f} s of flight "
+                "beyond the first window)"
             )
         thr = Threshold(self.alpha).fit(sd_all)
         threshold = thr.value

@@ -162,9 +162,11 @@ def _no_full_window_reason(samples, window: int, sd: np.ndarray) -> str | None:
     if len(sd) == 0 or np.isfinite(sd).any():
         return None
     _, counts = np.unique(samples.segment, return_counts=True)
-    return (f"not scored: no stretch of the {len(samples)} airborne samples filled the {window}-sample SD window "
-            f"({len(counts)} stretch(es), the longest {int(counts.max()) if len(counts) else 0} samples; "
-            "see the reader's counts for what broke them)")
+    longest = int(counts.max()) if len(counts) else 0
+    # the window averages transitions: a stretch of n samples holds n - 1 of them
+    return (f"not scored: no stretch of the {len(samples)} airborne samples filled the SD window of {window} "
+            f"transitions ({window + 1} samples in a row); {len(counts)} stretch(es), the longest {longest} samples "
+            f"({max(longest - 1, 0)} transitions); see the reader's counts for what broke them")
 
 
 OUTPUT_FILES = ("warnings.jsonl", "drift.csv", "summary.json", "report.png", "report.html")
@@ -358,7 +360,7 @@ def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, ou
     t.add_column("value", overflow="fold")  # file names are folded, never cut
     s = data.samples
     t.add_row("log", f"{data.kind} ({data.autopilot}), {len(s)} airborne samples, {s.covered_s:.1f} s, {summary['sample_rate_hz']:.1f} Hz")
-    limits = f" (CUSUM level h = {result.statistic_limit:.3g}" + (
+    limits = f" (CUSUM level h = {result.statistic_limit:.3g} σ·s" + (
         f", limit on the excess {result.excess_limit:.3g} σ)" if math.isfinite(result.excess_limit) else ")")
     t.add_row("rule", result.rule + (limits if result.rule == "default" else ""))
     if result.absent_groups:

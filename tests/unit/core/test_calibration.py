@@ -167,6 +167,11 @@ def test_calibration_refuses_too_little_data(paper_flights):
     Calibrator(window_samples=2, rule="paper").fit(paper_flights[0].slice(0, 11))  # 10 transitions are enough
     with pytest.raises(NotCalibratedError, match=r"nominal flights too short for the window of 300 samples \(6\.0\d s\)"):
         Calibrator(window_samples=300, rule="paper").fit(paper_flights)
+    # fewer than two windows of SD values: about one independent value, no spread to learn
+    one = paper_flights[0]
+    with pytest.raises(NotCalibratedError, match=r"\d+ SD value\(s\), need at least 100 \(2 windows"):
+        Calibrator(window_samples=50, rule="paper").fit(one.slice(0, 140))
+    Calibrator(window_samples=50, rule="paper").fit(one.slice(0, 160))
     with pytest.raises(SampleError, match="calibrate\\(\\) needs SampleArrays or a list of them, got dict"):
         calibrate({"t_s": []})
 
