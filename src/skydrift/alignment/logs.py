@@ -179,5 +179,5 @@ def _loss_notes(stats: dict[str, Any]) -> list[str]:
                      "stamped ahead of the vehicle's clock")
     if stats.get("other_source", 0) > LOSS_NOTE_FRACTION * max(stats.get("messages", 0), 1):
         notes.append(f"{stats['other_source']} messages from other systems or components left out "
-                     "(another vehicle or a changed system id on the link)")
+                     "(a ground station or radio on the link, another vehicle, or a changed system id)")
     return notes

@@ -43,7 +43,7 @@ from ..report import plot_report, write_html
 
 from . import EXIT_OK, EXIT_UNUSABLE, EXIT_WARNED  # noqa: F401 - re-exported
 from .choices import Rule
-from .output import distinct_labels, output_dir_problem, print_json, profile_file_problem
+from .output import distinct_labels, output_dir_problem, print_json, profile_file_problem, skipped_text
 
 log = logging.getLogger(__name__)
 
@@ -373,11 +373,9 @@ def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, ou
         t.add_row("", f"t = {w.t_s:.2f} s (boot {w.t_boot_s:.2f} s), group {w.group}: {w.decision_text()}{extra}")
     if len(result.warnings) > 10:
         t.add_row("", f"... {len(result.warnings) - 10} more in warnings.jsonl")
-    skipped = {k: v for k, v in data.stats.items() if k in ("bad_data", "duplicates", "out_of_order", "non_finite", "gaps",
-                                                              "clock_resets", "stale_control", "stale_state", "decode_errors",
-                                                              "truncated_tail_bytes", "logger_dropouts", "file_corruption") and v}
+    skipped = skipped_text(data.stats)
     if skipped:
-        t.add_row("skipped", ", ".join(f"{k}={v}" for k, v in skipped.items()))
+        t.add_row("skipped", skipped)
     for n in data.notes:
         t.add_row("note", n)
     t.add_row("outputs", str(out))

@@ -26,7 +26,7 @@ from ..errors import SkydriftError, TelemetryError
 from ..profile import RULES
 from .analyze import read_with_progress
 from .choices import ModelPreset, Norm, Rule
-from .output import distinct_labels, output_file_problem, print_json
+from .output import distinct_labels, output_file_problem, print_json, skipped_text
 
 log = logging.getLogger(__name__)
 
@@ -145,11 +145,8 @@ def _print(profile: Any, datas: list[Any], output: Path) -> None:
         t.add_column(c, overflow="fold")  # file names are folded, never cut
     for d, label in zip(datas, distinct_labels([d.source for d in datas])):
         s = d.samples
-        st = d.stats
-        skipped = sum(int(st.get(k, 0) or 0) for k in ("bad_data", "duplicates", "out_of_order", "non_finite", "stale_control",
-                                                     "stale_state", "decode_errors"))
         t.add_row(label, d.kind, f"{s.covered_s:.1f}", str(len(s)), str(len(set(s.segment.tolist()))),
-                  f"{d.sample_rate_hz:.1f}", str(skipped))
+                  f"{d.sample_rate_hz:.1f}", skipped_text(d.stats) or "–")
     out.print(t)
     p = Table(title=f"profile → {output}")
     p.add_column("parameter", no_wrap=True)

@@ -65,3 +65,15 @@ def profile_file_problem(path: Path) -> str | None:
     if not path.is_file():
         return f"profile {path} does not exist (create one with `skydrift calibrate`)"
     return None
+
+
+SKIP_COUNTERS = ("bad_data", "skipped_bytes", "duplicates", "out_of_order", "non_finite", "gaps", "clock_resets",
+                 "stale_control", "stale_state", "decode_errors", "truncated_tail_bytes", "logger_dropouts",
+                 "file_corruption")
+"""The reader's counts of what it skipped or broke on (``LogData.stats``), as the consoles show them."""
+
+
+def skipped_text(stats: dict[str, Any]) -> str:
+    """``"stale_state=31, gaps=1"``: the reader's non-zero skip counts by name ("" when none)."""
+    return ", ".join(f"{k}={stats[k]}" for k in SKIP_COUNTERS if stats.get(k))
+

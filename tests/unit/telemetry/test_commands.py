@@ -247,3 +247,10 @@ def test_the_summary_gives_a_logs_start_on_the_clock_it_is_on(profile_path, tmp_
     t0 = read_log(ulog).t0_unix_s
     assert s["kind"] == "ulog"
     assert (s["t0_unix_s"], s["t0_boot_s"]) == ((t0, None) if wall else (None, t0))
+
+
+def test_the_skip_counts_are_shown_by_name_in_both_consoles():
+    from skydrift.commands.output import skipped_text
+
+    assert skipped_text({"stale_state": 31, "gaps": 1, "samples": 900, "bad_data": 0}) == "gaps=1, stale_state=31"
+    assert skipped_text({"samples": 10}) == ""
