@@ -190,9 +190,17 @@ def _unindexed_bytes(conn: Any) -> tuple[int, int]:
         return 0, 0
     o = np.sort(np.concatenate(parts))
     data = conn.data_map
-    ends = np.array([x + _packet_len(data, x) if x + 11 <= size else size for x in o.tolist()], dtype=np.int64)
+    raw = np.frombuffer(data, dtype=np.uint8, count=size)
+    inside = o + 11 <= size
+    oi = o[inside]
+    magic = raw[oi + 8]
+    ends = np.full(len(o), size, dtype=np.int64)
+    ends[inside] = (oi + 8 + raw[oi + 9].astype(np.int64) + np.where(magic == 0xFE, 8, 12)
+                    + 13 * ((magic == 0xFD) & ((raw[oi + 10] & 0x01) == 1)))  # as ``_packet_len``
+    starts = np.r_[0, ends[:-1]]  # from the start of the file, then after each packet
+    holes = np.flatnonzero(o > starts)
     junk = unknown = 0
-    for a, b in zip(np.r_[0, ends[:-1]].tolist(), o.tolist()):  # from the start of the file, then after each packet
+    for a, b in zip(starts[holes].tolist(), o[holes].tolist()):  # only the stretches no packet covers
         pos = a
         while pos < b:
             if pos + 11 <= b and data[pos + 8] in (0xFD, 0xFE) and pos + _packet_len(data, pos) <= b:
