@@ -14,6 +14,7 @@ intervals or a logger dropout starts a new one; segments are never bridged.
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from typing import Any
 
 import numpy as np
@@ -56,8 +57,6 @@ def longest_increasing(t: NDArray) -> NDArray[np.bool_]:
     Written here because neither numpy nor scipy has one; only called on a stream whose stamps
     are out of order, so the Python loop runs on damaged logs only.  Of repeated stamps the first is kept.
     """
-    from bisect import bisect_left
-
     values = t.tolist()
     n = len(values)
     tails: list = []          # tails[j]: the smallest last stamp of an increasing run of length j + 1
