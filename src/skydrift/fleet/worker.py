@@ -175,15 +175,21 @@ class Worker:
         self._stop.set()
 
     # -- scoring --------------------------------------------------------------------------------
-    def _monitor_for(self, sysid: int, origin: float) -> Monitor | None:
+    def _monitor_for(self, sysid: int, origin: float, t_arrival_s: float) -> Monitor | None:
+        """The monitor that scores ``sysid``'s record forwarded by the ingest of clock ``origin``
+        (s, UNIX) and received at ``t_arrival_s``; None without a profile."""
         m = self._vehicle_monitor.get(sysid)
         if m is not None:
-            if m.t0_unix_s == origin:
+            if m.t0_unix_s == origin or not t_arrival_s - m.last_arrival_s(sysid) > self.link_timeout_s:
+                # the same ingest, or another one while the vehicle is still heard through the first
+                # (two ground links): the vehicle stays where it is scored (a second sender is its conflict)
                 return m
-            # the ingest's clock origin changed (it restarted, or the vehicle moved to another
-            # ingest): the vehicle goes on in the monitor of that origin (its link gap restarts the
-            # drift window there as it would here)
+            # the vehicle is back through an ingest of another clock origin (restarted, or another
+            # one) after its link was lost: it goes on in the monitor of that origin (its link gap
+            # restarts the drift window there as it would here)
             self._retire(sysid, m)
+            if not m.vehicle_ids and not m.also_heard:  # a monitor of an ingest no vehicle comes through any more
+                self.monitors = {k: v for k, v in self.monitors.items() if v is not m}
         path = self.profiles.path_for(sysid)
         if path is None:
             if sysid not in self._no_profile:
@@ -249,7 +255,7 @@ class Worker:
                         continue
                     mon = seen.get(sysid)
                     if mon is None:
-                        mon = self._monitor_for(sysid, origin)
+                        mon = self._monitor_for(sysid, origin, r.t_arrival_us * 1e-6)
                         if mon is None:
                             sysid = None  # no profile (reported once); the next record looks again
                             continue

@@ -282,6 +282,11 @@ class Monitor:
         """System ids being scored (valid autopilot heartbeat; followed), in order of appearance."""
         return [sid for sid, v in self._vehicles.items() if v.followed]
 
+    def last_arrival_s(self, sysid: int) -> float:
+        """Arrival time (s, UNIX) of the last message of a known vehicle; NaN for an unknown one."""
+        v = self._vehicles.get(sysid)
+        return math.nan if v is None else v.last_arrival_s
+
     @property
     def also_heard(self) -> dict[int, int]:
         """Autopilots heard but not followed: sysid -> MAV_TYPE."""

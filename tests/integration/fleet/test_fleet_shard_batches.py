@@ -98,8 +98,10 @@ def test_a_warnings_arrival_clock_is_the_forwarding_ingests_whichever_worker_sco
     profiles, tlog = fleet_flights
     cycles = _records(tlog, (3,))
     n_before = 50
-    restarted = ORIGIN + 1000.0  # the restarted ingest's first frame, on the UNIX clock
-    later = [encode_batch(restarted, recs) for recs in cycles[n_before:]]
+    down_us = 5_000_000  # the ingest is down 5 s: longer than the link timeout
+    shifted = [[(sid, t + down_us, tv, src, fr) for sid, t, tv, src, fr in recs] for recs in cycles[n_before:]]
+    restarted = shifted[0][0][1] * 1e-6  # the restarted ingest's first frame, on the UNIX clock
+    later = [encode_batch(restarted, recs) for recs in shifted]
     old_worker, _ = _score(profiles, [encode_batch(ORIGIN, recs) for recs in cycles[:n_before]] + later)
     new_worker, _ = _score(profiles, later)
     got = {d["id"]: d for d in old_worker.results.warnings}
@@ -140,3 +142,23 @@ def test_batches_delivered_again_after_a_resubscription_are_scored_once(fleet_fl
     assert [(d["t_s"], d["t_boot_s"]) for d in w.results.warnings] == [(d["t_s"], d["t_boot_s"]) for d in once.results.warnings]
     assert once.results.warnings
     assert w.stats["duplicate_batches"] == 250
+
+
+def test_a_vehicle_forwarded_by_two_ingests_at_once_is_scored_as_through_one(fleet_flights):
+    """Two ground links, each with its ingest (another clock origin and sender): the vehicle stays
+    in the monitor that scores it and the second sender is its conflict (a first version of the
+    per-origin monitors restarted the pipeline at every batch: 130 of 3251 samples, no warning)."""
+    from skydrift.fleet.envelope import encode_batch
+
+    profiles, tlog = fleet_flights
+    cycles = _records(tlog, (3,))
+    alone, _ = _score(profiles, [encode_batch(ORIGIN, recs) for recs in cycles])
+    both = []
+    for recs in cycles:
+        both.append(encode_batch(ORIGIN, recs))
+        both.append(encode_batch(ORIGIN + 7.0, [(sid, t + 500, tv, "10.0.0.9:14550", fr) for sid, t, tv, src, fr in recs]))
+    w, _ = _score(profiles, both)
+    assert alone.results.warnings
+    assert [d["t_boot_s"] for d in w.results.warnings] == [d["t_boot_s"] for d in alone.results.warnings]
+    assert w.summary()["samples"] == alone.summary()["samples"]
+    assert "conflict" in [e["kind"] for e in w.results.events] and len(w.monitors) == 1
