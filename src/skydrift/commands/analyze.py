@@ -94,6 +94,9 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     """
     console = console or Console(stderr=True)
     profile = VehicleProfile.load(profile_path)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUT_FILES:  # an earlier run's outputs in a reused folder would contradict this one,
+        (out / name).unlink(missing_ok=True)  # even if this log cannot be read at all
     data = read_with_progress(log_path, console, progress)
     reason = scorable_reason(profile, data)
     if reason is None:
@@ -103,9 +106,6 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
             reason = f"not scored: {exc}"
         else:
             reason = _no_full_window_reason(data.samples, int(profile.window_samples), result.sd)
-    out.mkdir(parents=True, exist_ok=True)
-    for name in OUTPUT_FILES:  # an earlier run's outputs in a reused folder would contradict this one
-        (out / name).unlink(missing_ok=True)
     if reason is not None:
         summary = _base_summary(log_path, profile_path, data)
         # nothing was scored: no count of warnings to give (null, not a zero that reads as 'none')

@@ -192,6 +192,12 @@ def test_a_log_that_cannot_be_scored_leaves_no_earlier_outputs_and_says_so_in_it
     summary = json.loads((out / "summary.json").read_text())
     assert printed == summary and summary["scored"] is False
     assert summary["n_warnings"] is None and summary["samples_scored"] == 0 and summary["samples_airborne"] > 0
+    # a log that cannot be read at all leaves nothing either
+    runner.invoke(app, ["analyze", str(flights["drift"]), "--profile", str(profile_path), "--out", str(out), "--no-progress"])
+    garbage = tmp_path / "garbage.tlog"
+    garbage.write_bytes(bytes(range(100)))
+    res = runner.invoke(app, ["analyze", str(garbage), "--profile", str(profile_path), "--out", str(out), "--no-progress"])
+    assert res.exit_code == 2 and list(out.iterdir()) == []
 
 
 def test_a_sweep_with_json_writes_only_json_to_stdout(flights, profile_path, tmp_path):
