@@ -88,6 +88,8 @@ class _Shard:
     held_back: list = field(default_factory=list)
     #: batches up to this stream sequence are the warm-window replay of a takeover
     warm_until_seq: int = 0
+    #: the last batch of the warm window replayed so far (``warm_until_seq`` once the replay is over)
+    replayed_seq: int = 0
     #: (arrival time of a scored batch (s, UNIX), its sequence), one per 0.1 s, the last ``MAX_WARM_S``
     recent: deque = field(default_factory=deque)
     #: sysid -> arrival time (s, UNIX) of the last batch after which its detector carried no memory
@@ -164,6 +166,8 @@ class Worker:
                       "bad_batches": 0, "duplicate_batches": 0, "foreign_records": 0, "foreign_frames": 0, "undecoded_frames": 0, "errors": 0, "leases_taken_again": 0, "warnings_published": 0, "publish_retries": 0, "takeovers": 0, "leases": []}
         self._samples_done: dict[int, int] = {}
         self._warnings_done = 0  # warnings of the vehicles whose pipelines this worker dropped (``_retire``)
+        # per monitor: (arrival time of the latest record it scored (s, UNIX), wall time then)
+        self._data_clock: dict[Monitor, tuple[float, float]] = {}
         self._inbox: deque = deque()  # (shard, batch, stream sequence) queued by the subscriptions
         self._wake = asyncio.Event()
         self.slice_s = 0.01
@@ -190,6 +194,7 @@ class Worker:
             self._retire(sysid, m)
             if not m.vehicle_ids and not m.also_heard:  # a monitor of an ingest no vehicle comes through any more
                 self.monitors = {k: v for k, v in self.monitors.items() if v is not m}
+                self._data_clock.pop(m, None)
         path = self.profiles.path_for(sysid)
         if path is None:
             if sysid not in self._no_profile:
@@ -285,6 +290,17 @@ class Worker:
         finally:
             for m in seen.values():
                 m.replaying = False
+        if warm:
+            sh.replayed_seq = seq
+        elif sh.replayed_seq < sh.warm_until_seq:
+            sh.replayed_seq = sh.warm_until_seq  # the replay is over (what it lacked had expired)
+        if records:
+            t_last = records[-1].t_arrival_us * 1e-6
+            wall = time.time()
+            for m in set(seen.values()):
+                clock = self._data_clock.get(m)
+                if clock is None or t_last >= clock[0]:
+                    self._data_clock[m] = (t_last, wall)
         if t_batch is not None:
             for sid, m in seen.items():
                 if not m.decision_statistic(sid) > 0.0:
@@ -325,6 +341,20 @@ class Worker:
             if m is not None:
                 self._retire(sid, m)
         sh.vehicles.clear()
+
+    def _check_monitors(self) -> None:
+        """Each monitor's housekeeping (``Monitor.check``) on the clock of the data it scores: the
+        arrival time of its latest record plus the wall time since it was scored, never beyond the
+        wall clock.  A worker catching up on queued batches is behind the wall clock, and judged
+        on it every vehicle still flying would be 'lost' (before: link_lost / link_resumed pairs);
+        a silent vehicle is still found, as the data clock runs on with the wall clock.  No link
+        is judged while a takeover's warm replay runs: its vehicles' arrivals are older still."""
+        wall = time.time()
+        replaying = any(sh.replayed_seq < sh.warm_until_seq for sh in self._shards.values())
+        for m in self.monitors.values():
+            clock = self._data_clock.get(m)
+            now_s = wall if clock is None else min(wall, clock[0] + (wall - clock[1]))
+            m.check(now_s, judge_links=not replaying)
 
     def _retire(self, sid: int, m: Monitor) -> None:
         """Drop a vehicle's pipeline from ``m``, keeping its samples and warnings in this worker's counts."""
@@ -640,13 +670,9 @@ class Worker:
                 if now >= next_balance:
                     next_balance = now + period
                     await self._balance()
-                if now >= next_check and not self._inbox:
-                    # link loss is judged on the wall clock, so only once the queued batches are scored:
-                    # during a catch-up or a takeover's warm replay the vehicles' last arrivals are old
-                    # (before: link_lost / link_resumed pairs for vehicles still flying)
+                if now >= next_check:
                     next_check = now + 0.1
-                    for m in self.monitors.values():
-                        m.check()
+                    self._check_monitors()
                 if now >= next_status:
                     next_status = now + self.status_period_s
                     await self._publish_status()

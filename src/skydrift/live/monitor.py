@@ -701,7 +701,7 @@ class Monitor:
             out.extend(self._process(v, samples, now))
         return out
 
-    def check(self, now_s: float | None = None) -> None:
+    def check(self, now_s: float | None = None, *, judge_links: bool = True) -> None:
         """Periodic housekeeping (call a few times per second): link loss, missing streams, and the
         repeated report of a vehicle that is not scored.  (Status goes to the sinks with ``publish_status``.)
 
@@ -709,6 +709,8 @@ class Monitor:
         ----------
         now_s : float, optional
             Current time on the arrival clock (s, UNIX); default the monitor's clock.
+        judge_links : bool
+            Judge link loss now (False while replayed messages are being fed: their arrivals are old).
         """
         now = self._clock() if now_s is None else float(now_s)
         for v in self._vehicles.values():
@@ -724,7 +726,7 @@ class Monitor:
             if isinstance(est, tuple) and len(est) == 2 and all(isinstance(x, list) for x in est) and est[0]:
                 # likewise the estimator test ratios the aligner collects for log reports
                 del est[0][:], est[1][:]
-            if not v.lost and now - v.last_arrival_s > self.link_timeout_s:
+            if judge_links and not v.lost and now - v.last_arrival_s > self.link_timeout_s:
                 v.lost = True
                 v.stats.link_losses += 1
                 self._event("link_lost", v.sysid, f"no message for {now - v.last_arrival_s:.1f} s; waiting")

@@ -162,3 +162,30 @@ def test_a_vehicle_forwarded_by_two_ingests_at_once_is_scored_as_through_one(fle
     assert [d["t_boot_s"] for d in w.results.warnings] == [d["t_boot_s"] for d in alone.results.warnings]
     assert w.summary()["samples"] == alone.summary()["samples"]
     assert "conflict" in [e["kind"] for e in w.results.events] and len(w.monitors) == 1
+
+
+def test_link_loss_is_judged_on_the_clock_of_the_data_being_scored(fleet_flights, monkeypatch):
+    """A worker scoring batches received long ago (a catch-up: here years, ORIGIN is 2023) does not
+    call every vehicle lost by the wall clock; once no batch comes, the data clock runs on with
+    the wall clock and a silent vehicle is found."""
+    import time as real_time
+
+    from skydrift.fleet import worker as worker_module
+    from skydrift.fleet.envelope import encode_batch
+
+    profiles, tlog = fleet_flights
+    cycles = _records(tlog, (3,))[:500]
+    w, _ = _score(profiles, [encode_batch(ORIGIN, recs) for recs in cycles])
+    w._check_monitors()
+    assert "link_lost" not in [e["kind"] for e in w.results.events]
+
+    class _Later:
+        monotonic = staticmethod(real_time.monotonic)
+
+        @staticmethod
+        def time():
+            return real_time.time() + 5.0  # 5 s without a batch
+
+    monkeypatch.setattr(worker_module, "time", _Later)
+    w._check_monitors()
+    assert [e["sysid"] for e in w.results.events if e["kind"] == "link_lost"] == [3]
