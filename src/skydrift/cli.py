@@ -16,7 +16,7 @@ from rich.console import Console
 from typer.core import TyperGroup
 
 from . import __version__
-from .commands import EXIT_BROKEN_PIPE, EXIT_INTERNAL
+from .commands import EXIT_BROKEN_PIPE, EXIT_INTERNAL, EXIT_INTERRUPTED
 
 COMMAND_MODULES = ("simulate", "demo", "calibrate", "analyze", "monitor", "evaluate", "info", "ingest", "worker", "warnings")
 log = logging.getLogger(__name__)
@@ -51,7 +51,13 @@ class _Group(TyperGroup):
             if exc.code == 1 and _stdout_is_devnull():
                 raise typer.Exit(EXIT_BROKEN_PIPE) from None
             raise
-        except (typer.Exit, typer.Abort, _CLICK_EXCEPTION, SystemExit, KeyboardInterrupt):
+        except KeyboardInterrupt:
+            # Ctrl-C in a batch command (the monitor and the fleet parts stop cleanly on their own,
+            # exit 0): said, and the shell's status for an interrupt; outputs are written at the end,
+            # so nothing half-written is left
+            Console(stderr=True).print("[yellow]interrupted[/] (Ctrl-C): stopped, nothing more written")
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+        except (typer.Exit, typer.Abort, _CLICK_EXCEPTION, SystemExit):
             raise
         except Exception as exc:  # noqa: BLE001 - the one place that turns a crash into its exit status
             log.debug("internal error", exc_info=True)

@@ -201,3 +201,19 @@ def test_tables_tell_apart_logs_of_the_same_name():
         ["nom1/flight.tlog", "nom2/flight.tlog", "other.tlog"]
     assert distinct_labels(["/x/a/f.tlog", "/y/a/f.tlog"]) == ["x/a/f.tlog", "y/a/f.tlog"]
     assert distinct_labels(["f.tlog", "f.tlog"]) == ["f.tlog", "f.tlog"]  # the same file twice stays as it is
+
+
+def test_ctrl_c_in_a_batch_command_is_said_and_exits_130(monkeypatch, tmp_path):
+    """Ctrl-C (KeyboardInterrupt) in a batch command: 'interrupted' and the shell's 130, never
+    the silent 130 (or click's 'Aborted!' 1, which reads as 'warned')."""
+    from skydrift.commands import EXIT_INTERRUPTED, info
+
+    def _interrupted(*a, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(info, "read_log", _interrupted)
+    log = tmp_path / "x.tlog"
+    log.write_bytes(b"\0" * 64)
+    res = runner.invoke(app, ["info", str(log)])
+    assert res.exit_code == EXIT_INTERRUPTED == 130
+    assert "interrupted (Ctrl-C): stopped" in res.output

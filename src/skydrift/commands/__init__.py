@@ -11,3 +11,5 @@ EXIT_INTERNAL = 3
 EXIT_BROKEN_PIPE = 141
 """The reader of the output went away (``skydrift ... | head``): 128 + SIGPIPE, what a shell
 reports for a process that SIGPIPE ended."""
+EXIT_INTERRUPTED = 130
+"""A batch command stopped by Ctrl-C: 128 + SIGINT, what a shell reports for an interrupted process."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import signal
 import time
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
@@ -581,12 +582,31 @@ def parallel_map(
                 results[i] = fn(x)
                 prog.advance(task)
             return results
-        with ProcessPoolExecutor(max_workers=min(workers, len(items))) as ex:
+        ex = ProcessPoolExecutor(max_workers=min(workers, len(items)), initializer=_leave_ctrl_c_to_the_parent)
+        try:
             futs: dict[Future, int] = {ex.submit(fn, x): i for i, x in enumerate(items)}
             for fut in as_completed(futs):
                 results[futs[fut]] = fut.result()
                 prog.advance(task)
+        except BaseException:
+            # Ctrl-C or a failed item: stop now. Leaving a ``with`` block would wait for every item
+            # already handed to a worker (about 40 s of calibrations after a Ctrl-C), so the queue is
+            # dropped and the workers ended; there is no public call for the latter before Python 3.14
+            # (``terminate_workers``), hence the executor's own process table
+            procs = list((getattr(ex, "_processes", None) or {}).values())  # ``shutdown`` forgets them
+            ex.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                proc.terminate()
+            raise
+        ex.shutdown(wait=True)
     return results
+
+
+def _leave_ctrl_c_to_the_parent() -> None:
+    """Worker processes ignore SIGINT: a Ctrl-C reaches the whole process group, and the parent
+    (``parallel_map``) stops the pool; a worker would otherwise report the interrupt as its
+    item's result and go on to the next."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @dataclass

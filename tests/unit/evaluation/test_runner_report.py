@@ -159,3 +159,29 @@ def test_poisson_at_least():
     assert poisson_at_least(1, 0.01) == pytest.approx(1.0 - np.exp(-0.01))
     assert poisson_at_least(2, 1.0) == pytest.approx(1.0 - 2.0 * np.exp(-1.0))
     assert np.isnan(poisson_at_least(1, float("nan")))
+
+
+def _fails_or_marks(item):
+    import time
+    from pathlib import Path
+
+    kind, folder = item
+    if kind == "fail":
+        raise ValueError("this item fails")
+    time.sleep(2.0)
+    Path(folder, f"{kind}.done").write_text("")
+    return kind
+
+
+def test_a_failing_item_stops_the_pool_without_running_the_rest(tmp_path):
+    """The work not started is dropped and the workers ended (after a Ctrl-C, leaving the pool
+    waited for every queued item: 40 s of calibrations)."""
+    import time
+
+    from skydrift.evaluation.runner import parallel_map
+
+    items = [("fail", str(tmp_path))] + [(f"slow{k}", str(tmp_path)) for k in range(6)]
+    with pytest.raises(ValueError, match="this item fails"):
+        parallel_map(_fails_or_marks, items, 2, "test", progress=False)
+    time.sleep(3.0)  # what a worker would still do, had it been left running
+    assert list(tmp_path.glob("*.done")) == []
