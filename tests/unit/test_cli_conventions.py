@@ -217,3 +217,31 @@ def test_ctrl_c_in_a_batch_command_is_said_and_exits_130(monkeypatch, tmp_path):
     res = runner.invoke(app, ["info", str(log)])
     assert res.exit_code == EXIT_INTERRUPTED == 130
     assert "interrupted (Ctrl-C): stopped" in res.output
+
+
+@pytest.mark.parametrize("args, said", [
+    (["simulate", "--attack", "imu-bias", "--duration", "10"], "starts at 20 s, at or after the end of the 10 s mission"),
+    (["simulate", "--attack", "imu-bias", "--onset", "-3"], "the onset must be >= 0 s"),
+    (["simulate", "--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["demo", "--onset", "nan"], "--onset must be a finite number of seconds >= 0, got nan"),
+    (["demo", "--onset", "-5"], "--onset must be a finite number of seconds >= 0"),
+    (["demo", "--instability-m", "-1"], "--instability-m must be a finite distance > 0 m"),
+    (["demo", "--instability-m", "nan"], "--instability-m must be a finite distance > 0 m"),
+    (["demo", "--seed", "-2"], "--seed must be >= 0"),
+    (["evaluate", "--quick", "--alpha", "inf"], "--alpha must be a finite number > 0"),
+    (["evaluate", "--quick", "--workers", "0"], "--workers must be >= 1, got 0"),
+])
+def test_simulator_and_evaluation_settings_that_cannot_work_are_refused_before_any_work(args, said, tmp_path):
+    """Each was exit 0 with a flight the attack never touched (or a biased flight from t = 0), or
+    exit 3, 'a bug in skydrift'."""
+    res = runner.invoke(app, [*args, "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2, res.output
+    assert said in " ".join(res.output.split())
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_an_output_path_that_is_a_file_is_refused_by_demo(tmp_path):
+    f = tmp_path / "afile"
+    f.write_text("")
+    res = runner.invoke(app, ["demo", "--out", str(f)])
+    assert res.exit_code == 2 and "exists and is not a directory" in " ".join(res.output.split())

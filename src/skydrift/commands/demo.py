@@ -17,7 +17,9 @@ from rich.table import Table
 
 from ..demo import CALIBRATION_S, run_demo
 from ..evaluation.metrics import InstabilityDefinition
+from . import EXIT_UNUSABLE
 from .choices import Attack, Scenario
+from .output import output_dir_problem
 
 
 def register(app: typer.Typer) -> None:
@@ -38,6 +40,14 @@ def register(app: typer.Typer) -> None:
 
         console = Console()
         err = Console(stderr=True)
+        problems = [f"--onset must be a finite number of seconds >= 0, got {onset_s}" if not (math.isfinite(onset_s) and onset_s >= 0) else "",
+                    f"--instability-m must be a finite distance > 0 m, got {instability_m}" if not (math.isfinite(instability_m) and instability_m > 0) else "",
+                    f"--seed must be >= 0, got {seed}" if seed < 0 else "",
+                    output_dir_problem(out) or ""]
+        for p in filter(None, problems):
+            err.print(f"[red]error:[/red] {p}")
+        if any(problems):
+            raise typer.Exit(EXIT_UNUSABLE)
         with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(), console=err, transient=True) as bar:
             tasks: dict[str, int] = {}
 

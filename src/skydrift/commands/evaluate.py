@@ -9,6 +9,7 @@ runs.csv and figures to ``--out``. See docs/evaluation.md.
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 from typing import Optional
 
@@ -52,8 +53,11 @@ def register(app: typer.Typer) -> None:
         if rule not in ("default", "paper"):
             console.print(f"[red]error:[/red] --rule must be default or paper, got {escape(rule)}")
             raise typer.Exit(2)
-        if not alpha > 0:
-            console.print(f"[red]error:[/red] --alpha must be > 0 (T = mu + alpha sigma), got {alpha:g}")
+        if not (alpha > 0 and math.isfinite(alpha)):
+            console.print(f"[red]error:[/red] --alpha must be a finite number > 0 (T = mu + alpha sigma), got {alpha:g}")
+            raise typer.Exit(2)
+        if workers is not None and workers < 1:
+            console.print(f"[red]error:[/red] --workers must be >= 1, got {workers}")
             raise typer.Exit(2)
         if calibrate_from is not None and logs is None:
             console.print("[red]error:[/red] --calibrate-from needs --logs")
@@ -113,4 +117,4 @@ def _print_summary(console: Console, summary: dict, out: Path) -> None:
             f(tj.get("mean_lead_time_s")),
         )
     console.print(table)
-    console.print(f"wrote {out}/summary.md, summary.csv, summary.json, runs.csv and figures")
+    console.print(f"wrote {out}/summary.md, summary.csv, summary.json, runs.csv" + (" and figures" if summary.get("figures") else ""))

@@ -207,6 +207,8 @@ def register(app: typer.Typer) -> None:
                                     jitter_probability_rate, jitter_max_probability, jitter_delay_min_ms,
                                     jitter_delay_max_ms, jitter_growth, jitter_max_delay_ms, jitter_distribution,
                                     params=parse_params(param), profile=None if profile is None else str(profile))
+            if seed < 0:
+                raise ValueError(f"--seed must be >= 0, got {seed}")
             for name, v in (("--wind-n", wind_n), ("--wind-e", wind_e), ("--turbulence", turbulence), ("--gust", gust)):
                 if not math.isfinite(v) or (name in ("--turbulence", "--gust") and v < 0):
                     raise ValueError(f"{name} must be a finite number{' >= 0' if name in ('--turbulence', '--gust') else ''}, got {v}")
@@ -220,9 +222,9 @@ def register(app: typer.Typer) -> None:
                 raise ValueError(f"--stream-speed must be >= 0, got {speed}")
             params = {"side_m": side, "speed_m_s": speed_m_s, "altitude_m": altitude,
                       "yaw_rad": None if yaw_deg is None else math.radians(yaw_deg)}
-            from ..sim.missions import Mission  # see above: the simulator loads only for this command
+            from ..sim.flight import attacked_mission  # see above: the simulator loads only for this command
 
-            Mission.create(scenario, duration_s=duration, **params)  # validate before the work starts
+            attacked_mission(scenario, attacks, duration, config, **params)  # validate before the work starts
         except (ValueError, TypeError, OSError) as exc:
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(EXIT_UNUSABLE)

@@ -86,17 +86,18 @@ class LogRun:
         return "jitter" if self.attack == "timing_jitter" else ""
 
 
-def find_runs(folder: str | Path, skipped: list[str] | None = None) -> list[LogRun]:
-    """Every ``<name>.json`` sidecar in ``folder`` with a readable log next to it (sorted by name).
+def find_runs(folder: str | Path, skipped: list[str] | None = None, option: str = "--logs") -> list[LogRun]:
+    """Every ``<name>.json`` sidecar in ``folder`` with a readable log next to it (sorted by name);
+    ``option`` names the folder in the errors (``--logs`` or ``--calibrate-from``).
 
     A sidecar that cannot be read, is not a run's, has fields of the wrong type (``sidecar``)
     or has no log beside it is skipped with a logged warning, also appended to ``skipped``.
     """
     d = Path(folder)
     if not d.exists():
-        raise FileNotFoundError(f"--logs folder not found: {d}")
+        raise FileNotFoundError(f"{option} folder not found: {d}")
     if not d.is_dir():
-        raise NotADirectoryError(f"--logs is not a folder: {d}")
+        raise NotADirectoryError(f"{option} is not a folder: {d}")
     runs = []
     skipped = [] if skipped is None else skipped
     for js in sorted(d.glob("*.json")):
@@ -315,7 +316,7 @@ def evaluate_logs(folder: str | Path, alpha: float = 2.5, progress: bool = True,
     workers = default_workers() if workers is None else int(workers)
     ok = _read_all(runs, workers, progress, "read logs", notes, executor)
     if calibrate_from is not None:
-        cal_runs = [r for r in find_runs(calibrate_from, notes) if r.attack is None]
+        cal_runs = [r for r in find_runs(calibrate_from, notes, option="--calibrate-from") if r.attack is None]
         if not cal_runs:
             raise TelemetryError(f"{calibrate_from}: no nominal run (attack none) to calibrate on")
         pool_pairs = _read_all(cal_runs, workers, progress, "read calibration logs", notes, executor)

@@ -727,7 +727,11 @@ def dask_executor(address: str) -> Executor:
         from dask.distributed import Client  # optional dependency (skydrift[dask])
     except ImportError as exc:
         raise SkydriftError("--dask needs the optional extra: pip install 'skydrift[dask]'") from exc
-    return _DaskExecutor(Client(address))
+    try:
+        client = Client(address)
+    except (OSError, TimeoutError) as exc:  # an address nobody answers on is the user's input, not a crash
+        raise SkydriftError(f"--dask {address}: cannot reach the Dask scheduler ({exc})") from exc
+    return _DaskExecutor(client)
 
 
 class _DaskExecutor(Executor):

@@ -25,7 +25,7 @@ import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 from numpy.typing import NDArray
@@ -294,6 +294,26 @@ def warm_up() -> None:
     simulate("hover", seed=0, duration_s=0.5)
 
 
+def attacked_mission(scenario: str, attacks: list, duration_s: float | None, cfg: SimConfig | None = None,
+                     **mission_params: Any) -> Mission:
+    """The mission ``simulate`` flies: without a ``duration_s``, long enough for ``cfg.attack_tail_s``
+    after the first onset.  ``ValueError`` for an attack that starts before the mission (onset < 0)
+    or at or after its end (it would never act, and the flight would be written as attacked)."""
+    cfg = cfg or SimConfig()
+    mission = Mission.create(scenario, duration_s=duration_s, **mission_params)
+    if duration_s is None and attacks:
+        onset = min(a.onset_s for a in attacks)
+        mission = replace(mission, duration_s=max(mission.duration_s, onset + cfg.attack_tail_s))
+    for a in attacks:
+        onset = float(a.onset_s)
+        if not onset >= 0.0:
+            raise ValueError(f"{type(a).__name__}: the onset must be >= 0 s (after the mission start), got {onset:g}")
+        if onset >= mission.duration_s:
+            raise ValueError(f"{type(a).__name__} starts at {onset:g} s, at or after the end of the {mission.duration_s:g} s "
+                             "mission: it would never act (give a --duration beyond the onset)")
+    return mission
+
+
 def simulate(
     scenario: str = "square",
     attack=None,
@@ -331,10 +351,7 @@ def simulate(
     cfg = config or SimConfig()
     cfg.check()
     attacks = as_attack_list(attack)
-    mission = Mission.create(scenario, duration_s=duration_s, **mission_params)
-    if duration_s is None and attacks:
-        onset = min(a.onset_s for a in attacks)
-        mission = replace(mission, duration_s=max(mission.duration_s, onset + cfg.attack_tail_s))
+    mission = attacked_mission(scenario, attacks, duration_s, cfg, **mission_params)
     rngs = _rng_streams(seed)
 
     n_sub = cfg.physics_rate_hz // cfg.control_rate_hz

@@ -34,7 +34,7 @@ def test_cli_exit_2_on_unusable_logs_folder(tmp_path):
     # an alpha the profiles cannot hold is refused before anything runs (it once failed after the simulations)
     for a in ("0", "-1"):
         r = CliRunner().invoke(app, ["evaluate", "--quick", "--alpha", a, "--out", str(tmp_path / "o")])
-        assert r.exit_code == 2 and "--alpha must be > 0" in r.output and not (tmp_path / "o").exists()
+        assert r.exit_code == 2 and "--alpha must be a finite number > 0" in r.output and not (tmp_path / "o").exists()
 
 
 @needs_data
