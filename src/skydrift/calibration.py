@@ -61,9 +61,9 @@ SINGLE_FLIGHT_BLOCKS = 5
 """One calibration flight: its alarm level is cross-validated between this many contiguous
 stretches of it (blocked K-fold, the usual 5), each scored by what the others teach."""
 MIN_BLOCK_WINDOWS = 4
+"""A stretch must hold this many SD windows; a shorter single flight is not cross-validated."""
 MIN_SD_WINDOWS = 2
 """Nominal SD values needed, in windows: fewer leave about one independent value (no spread)."""
-"""A stretch must hold this many SD windows; a shorter single flight is not cross-validated."""
 SCALE_BY = ("group", "component")
 """Residual normalization: one nominal RMS per group (position, velocity, attitude, rate) or per component."""
 

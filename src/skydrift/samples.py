@@ -391,15 +391,13 @@ class SampleArrays:
 
     @property
     def covered_s(self) -> float:
-        """Time covered by the gap-free stretches (s): each segment's last minus first sample time,
-        summed; what lies between segments (ground time between flights, link outages) is not
-        counted.  The flight time behind a calibration's false-alarm rate."""
-        n = len(self)
-        if n < 2:
+        """Time covered by the gap-free stretches (s, vehicle clock): the intervals of the valid
+        transitions, summed; what lies between segments (ground time between flights, link
+        outages) is not counted.  The flight time behind a calibration's false-alarm rate, and
+        every "airborne s" the commands print."""
+        if len(self) < 2:
             return 0.0
-        starts = np.r_[0, np.flatnonzero(self.segment[1:] != self.segment[:-1]) + 1]
-        ends = np.r_[starts[1:] - 1, n - 1]
-        return float(np.sum(self.t_s[ends] - self.t_s[starts]))
+        return float(np.nansum(np.where(self.transition_mask(), np.roll(self.dt_s, -1), 0.0)))
 
     @property
     def median_dt_s(self) -> float:

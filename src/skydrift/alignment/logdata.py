@@ -19,6 +19,7 @@ from ..errors import NoAirborneError, TelemetryError
 from ..samples import SampleArrays
 from .airborne import GROUND, REASONS, SCORED, airborne_codes, airborne_rule
 from .plausible import plausible_mask
+from .zoh import DROPPED_STAMPS
 from .rate import state_rate_hz
 from .streams import STATE_STREAM
 
@@ -122,7 +123,7 @@ class LogData:
             "n_samples_all": len(self.all_samples),
             "n_samples_airborne": len(s),
             "n_segments_airborne": int(len(np.unique(s.segment))) if len(s) else 0,
-            "airborne_s": float(np.nansum(np.where(s.transition_mask(), np.roll(s.dt_s, -1), 0.0))) if len(s) else 0.0,
+            "airborne_s": s.covered_s,
             "sample_rate_hz": self.sample_rate_hz,
             "airborne_rule": self.airborne_rule,
             "vehicle_type": self.vehicle_type,
@@ -138,8 +139,6 @@ class LogData:
 WALL_CLOCK_MIN_S = 1.0e9
 """A log start (``LogData.t0_unix_s``) below this (2001-09-09 as UNIX s) is on the vehicle's boot
 clock (a ULog's), never a wall-clock time."""
-DROPPED_STAMPS = "_dropped_non_increasing"
-"""Suffix of the per-topic counts of stamps ``zoh.Stream`` dropped."""
 
 
 def build_logdata(

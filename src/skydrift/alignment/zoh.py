@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+DROPPED_STAMPS = "_dropped_non_increasing"
+"""Suffix of the per-topic counts of the stamps ``Stream`` dropped (``stats["<TOPIC>" + DROPPED_STAMPS]``)."""
 GAP_FACTOR = 3.0
 MAX_AGE_INTERVALS = 3.0
 
@@ -47,7 +49,10 @@ def monotonic_keep(t: NDArray) -> NDArray[np.bool_]:
     idx = np.flatnonzero(keep)
     tk = t[idx]
     if len(tk) > 1 and not (tk[1:] > tk[:-1]).all():
-        keep[idx[~longest_increasing(tk)]] = False
+        if (tk[1:] >= tk[:-1]).all():  # repeated stamps only: the first of each stays (no search needed)
+            keep[idx[1:][tk[1:] == tk[:-1]]] = False
+        else:
+            keep[idx[~longest_increasing(tk)]] = False
     return keep
 
 
@@ -55,7 +60,9 @@ def longest_increasing(t: NDArray) -> NDArray[np.bool_]:
     """A longest strictly increasing subsequence of ``t`` (patience sorting, O(n log n)), as a mask.
 
     Written here because neither numpy nor scipy has one; only called on a stream whose stamps
-    are out of order, so the Python loop runs on damaged logs only.  Of repeated stamps the first is kept.
+    go back somewhere (damage, reordering; repeated stamps alone are dropped without it), so the
+    Python loop runs on such logs only (about 1 s per million stamps).  Of repeated stamps the
+    first is kept.
     """
     values = t.tolist()
     n = len(values)
@@ -101,7 +108,7 @@ class Stream:
         keep = monotonic_keep(t)
         dropped = int((~keep).sum())
         if dropped:
-            stats[f"{name}_dropped_non_increasing"] = dropped
+            stats[f"{name}{DROPPED_STAMPS}"] = dropped
         self.name = name
         self.t_us = t[keep]
         self.data = {k: np.asarray(v)[keep] for k, v in columns.items() if len(v) == len(t)}

@@ -199,11 +199,16 @@ def _unindexed_bytes(conn: Any) -> tuple[int, int]:
                     + 13 * ((magic == 0xFD) & ((raw[oi + 10] & 0x01) == 1)))  # as ``_packet_len``
     starts = np.r_[0, ends[:-1]]  # from the start of the file, then after each packet
     holes = np.flatnonzero(o > starts)
+    stamp = struct.Struct(">Q").unpack_from
     junk = unknown = 0
-    for a, b in zip(starts[holes].tolist(), o[holes].tolist()):  # only the stretches no packet covers
-        pos = a
+    for h in holes.tolist():  # only the stretches no packet covers
+        pos, b = int(starts[h]), int(o[h])
+        # a packet of an unknown id carries an arrival stamp between its neighbours' (noise rarely does)
+        lo = stamp(data, int(o[h - 1]))[0] if h > 0 else 0
+        hi = stamp(data, b)[0]
         while pos < b:
-            if pos + 11 <= b and data[pos + 8] in (0xFD, 0xFE) and pos + _packet_len(data, pos) <= b:
+            if (pos + 11 <= b and data[pos + 8] in (0xFD, 0xFE) and pos + _packet_len(data, pos) <= b
+                    and lo <= stamp(data, pos)[0] <= hi):
                 unknown += 1
                 pos += _packet_len(data, pos)
             else:

@@ -604,12 +604,13 @@ def test_the_alarm_levels_count_the_airborne_stretches_not_the_time_between_them
     keep = np.ones(len(f), dtype=bool)
     keep[100:110] = False                                   # a dropped run: two stretches
     split = f.select(keep)
-    shifted = split.t_s.copy()
+    shifted, boot = split.t_s.copy(), split.t_boot_s.copy()
     shifted[100:] += 200.0                                  # 200 s on the ground between them
-    split = replace(split, t_s=shifted)
+    boot[100:] += 200.0
+    split = replace(split, t_s=shifted, t_boot_s=boot, dt_s=None)
     assert split.duration_s > 200.0 and len(set(split.segment.tolist())) == 2
     first, second = split.segment == split.segment[0], split.segment != split.segment[0]
-    expected = float(np.ptp(split.t_s[first]) + np.ptp(split.t_s[second]))
+    expected = float(np.ptp(split.t_boot_s[first]) + np.ptp(split.t_boot_s[second]))  # the vehicle clock
     assert split.covered_s == pytest.approx(expected) and expected < 10.0
     prof = calibrate([split] + flights[1:], window_samples=K)
     hours = (split.covered_s + sum(x.duration_s for x in flights[1:])) / 3600.0
