@@ -141,6 +141,8 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
     scenarios = sorted({s.scenario for s in result.scores})
     detectors: dict[str, Any] = {}
     present = [d for d in DETECTORS if any(d in s.detectors for s in result.scores)]
+    prof0 = ctx.profile
+    rule = "default" if getattr(prof0, "evidence", None) is not None and getattr(prof0, "rule", "default") == "default" else "paper"
     for det in present:
         nb = _nominal_block(nominal, det)
         block: dict[str, Any] = {
@@ -176,8 +178,14 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
             block["attacks"][att] = ab
         if det.startswith("stability_drift"):
             block["earlier_than_every_baseline"] = _earlier_than_baselines(attack_runs, det)
-        if det == "stability_drift":
-            block["threshold"] = float(getattr(ctx.profile, "threshold", float("nan")))
+        if det == "stability_drift" and rule == "default":
+            # what the default rule decides on (the main calibration's; in --logs mode each fold has its own)
+            ev = ctx.profile.evidence
+            block.update(rule=rule, threshold=float(ev.alarm.h), threshold_kind="CUSUM alarm level h (sigma*s)",
+                         excess_limit=float(ev.z_limit))
+        elif det.startswith("stability_drift"):
+            block.update(rule="paper", threshold=float(getattr(ctx.profile, "threshold", float("nan"))),
+                         threshold_kind="T (SD, divergence units)")
         elif det in ctx.baselines:
             try:
                 block["threshold"] = float(ctx.baselines[det].threshold)
@@ -199,6 +207,7 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
             "heldout_nominal_runs": len(nominal),
             "attack_runs": len(attack_runs),
             "settings": result.protocol.settings if result.protocol else {},
+            "rule": rule,
         },
         "calibration": {
             "alpha": float(getattr(prof, "alpha", float("nan"))),
@@ -473,7 +482,10 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence
         + (f"Seed {p['seed']}, quick={p['quick']}, " if p.get("seed") is not None else "")
         + f"elapsed {_fmt(summary.get('elapsed_s'), 1)} s."
     )
-    out += ["", f"Stability drift: alpha = {_fmt(cal['alpha'])}, mu_SD = {_fmt(cal['mu_sd'], 4)}, sigma_SD = {_fmt(cal['sigma_sd'], 4)}, T = {_fmt(cal['threshold'], 4)}.", ""]
+    out += ["", f"Stability drift: alpha = {_fmt(cal['alpha'])}, mu_SD = {_fmt(cal['mu_sd'], 4)}, sigma_SD = {_fmt(cal['sigma_sd'], 4)}, T = {_fmt(cal['threshold'], 4)}. "
+            f"Rule of `stability_drift`: **{p.get('rule', 'default')}**"
+            + (" (the paper rule alone: its row and `stability_drift_paper` are the same detector)." if p.get("rule") == "paper"
+               else " (CUSUM of the drift excess and a limit on it; `stability_drift_paper` is the paper's rule beside it)."), ""]
     out.append("Visible instability definitions: " + ", ".join(
         f"`{d['name']}`" + (f" ({d['signal']} > {d['level']:.3g}" + (f" for {d['sustain_s']} s" if d.get("sustain_s") else "") + ")" if "signal" in d else "")
         for d in summary["instability_definitions"]
@@ -482,7 +494,7 @@ def _markdown(summary: dict[str, Any], figures: Sequence[str], per_run: Sequence
     out += ["", "## Paper vs. skydrift", "", *header, *rows, "", "### Notes", ""]
     out += [f"- {n}" for n in notes + list(summary.get("notes", []))]
     out += ["", "## False warnings in healthy flight (held-out runs)", "",
-            "| detector | threshold | runs | runs with a warning | warnings | per run | per flight hour | by scenario (runs warned / runs) |",
+            "| detector | threshold (h for the default rule, T for the paper rule) | runs | runs with a warning | warnings | per run | per flight hour | by scenario (runs warned / runs) |",
             "|---|---|---|---|---|---|---|---|"]
     for det, b in summary["detectors"].items():
         bys = ", ".join(f"{sc} {nb['false_alarm_runs']}/{nb['runs']}" for sc, nb in b["nominal_by_scenario"].items())

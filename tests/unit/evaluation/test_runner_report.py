@@ -185,3 +185,14 @@ def test_a_failing_item_stops_the_pool_without_running_the_rest(tmp_path):
         parallel_map(_fails_or_marks, items, 2, "test", progress=False)
     time.sleep(3.0)  # what a worker would still do, had it been left running
     assert list(tmp_path.glob("*.done")) == []
+
+
+def test_the_summary_says_which_rule_decided_and_gives_each_rule_its_own_level(quick_result):
+    """Before: the default rule's row carried the paper rule's T, the paper row none, and a
+    --rule paper run could not be told from a default one."""
+    summary = summarize(quick_result)
+    prof = quick_result.context.profile
+    d, p = summary["detectors"]["stability_drift"], summary["detectors"]["stability_drift_paper"]
+    assert summary["protocol"]["rule"] == "default" == d["rule"]
+    assert d["threshold"] == prof.evidence.alarm.h and d["excess_limit"] == prof.evidence.z_limit
+    assert p["rule"] == "paper" and p["threshold"] == prof.threshold
