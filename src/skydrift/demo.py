@@ -172,7 +172,7 @@ def run_demo(
     with (out / "warnings.jsonl").open("w") as fh:
         for w in result.warnings:
             fh.write(json.dumps(w.to_dict()) + "\n")
-    result.to_csv(out / "drift.csv")
+    result.to_csv(out / "drift.csv", segment=flight.telemetry.segment)  # the numbering its warnings use, as analyze writes it
     files = {"profile": str(out / "profile.json"), "warnings": str(out / "warnings.jsonl"), "drift": str(out / "drift.csv"), "flight": str(out / "flight")}
     demo = DemoResult(
         scenario=scenario, attack=attack, seed=seed, onset_s=onset, warning_t_s=t_warn,

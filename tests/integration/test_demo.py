@@ -23,6 +23,13 @@ def test_demo_warns_before_visible_instability(tmp_path):
     assert (tmp_path / "demo.png").stat().st_size > 10_000
     lines = (tmp_path / "warnings.jsonl").read_text().splitlines()
     assert any(json.loads(line)["t_s"] == summary["warning_t_s"] for line in lines)
+    # drift.csv numbers the segments as the warnings do (it said 1 where warnings.jsonl said 0)
+    import csv
+
+    rows = {round(float(r["t_s"]), 6): r["segment"] for r in csv.DictReader((tmp_path / "drift.csv").open())}
+    for line in lines:
+        w = json.loads(line)
+        assert rows[round(w["t_s"], 6)] == str(w["segment"])
     assert "lead time" in res.output
     # the profile knows its (simulated PX4) autopilot, and the demo's own flight log reads as one
     prof = VehicleProfile.load(tmp_path / "profile.json")
