@@ -269,6 +269,7 @@ class RunScore:
             "seed": self.seed,
             "flight_time_s": round(self.flight_time_s, 3),
             "onset_s": self.onset_s,
+            "magnitude_unit": self.meta.get("magnitude_unit") or "",  # of every *_magnitude_at_warning
             "sd_mean": self.sd_mean,
             "sd_max": self.sd_max,
             "max_tracking_error_m": self.max_tracking_error_m,

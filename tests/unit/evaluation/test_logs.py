@@ -100,6 +100,10 @@ def test_evaluate_a_small_log_folder(tmp_path):
         assert sd["lead_time_first_2m_s"] == pytest.approx(by["hover_imu_bias_acc_x_01"].instability_s["gt_2m"] - sd["t_alarm_s"])
     md = (out / "summary.md").read_text()
     assert "## Every attack run" in md and "hover_imu_bias_acc_x_01" in md
+    import csv
+
+    rows = {r["run_id"]: r for r in csv.DictReader((out / "runs.csv").open())}
+    assert rows["hover_imu_bias_acc_x_01"]["magnitude_unit"] == "m/s^2"  # the unit of its magnitude columns
 
 
 @needs_data
