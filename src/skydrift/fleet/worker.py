@@ -184,7 +184,7 @@ class Worker:
         (s, UNIX) and received at ``t_arrival_s``; None without a profile."""
         m = self._vehicle_monitor.get(sysid)
         if m is not None:
-            if m.t0_unix_s == origin or not t_arrival_s - m.last_arrival_s(sysid) > self.link_timeout_s:
+            if m.t0_unix_s == origin or not m.is_silent(sysid, t_arrival_s):
                 # the same ingest, or another one while the vehicle is still heard through the first
                 # (two ground links): the vehicle stays where it is scored (a second sender is its conflict)
                 return m

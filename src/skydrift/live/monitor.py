@@ -282,10 +282,15 @@ class Monitor:
         """System ids being scored (valid autopilot heartbeat; followed), in order of appearance."""
         return [sid for sid, v in self._vehicles.items() if v.followed]
 
-    def last_arrival_s(self, sysid: int) -> float:
-        """Arrival time (s, UNIX) of the last message of a known vehicle; NaN for an unknown one."""
+    def is_silent(self, sysid: int, t_s: float) -> bool:
+        """Whether a known vehicle has sent nothing for more than ``link_timeout_s`` at ``t_s`` (s,
+        UNIX, the arrival clock): its link is lost or would be judged so; False for an unknown one."""
         v = self._vehicles.get(sysid)
-        return math.nan if v is None else v.last_arrival_s
+        return v is not None and self._silent(v, t_s)
+
+    def _silent(self, v: _Vehicle, t_s: float) -> bool:
+        """The one link-loss rule: no message from ``v`` for more than ``link_timeout_s`` at ``t_s``."""
+        return t_s - v.last_arrival_s > self.link_timeout_s
 
     @property
     def also_heard(self) -> dict[int, int]:
@@ -726,7 +731,7 @@ class Monitor:
             if isinstance(est, tuple) and len(est) == 2 and all(isinstance(x, list) for x in est) and est[0]:
                 # likewise the estimator test ratios the aligner collects for log reports
                 del est[0][:], est[1][:]
-            if judge_links and not v.lost and now - v.last_arrival_s > self.link_timeout_s:
+            if judge_links and not v.lost and self._silent(v, now):
                 v.lost = True
                 v.stats.link_losses += 1
                 self._event("link_lost", v.sysid, f"no message for {now - v.last_arrival_s:.1f} s; waiting")
@@ -823,7 +828,7 @@ class Monitor:
         ingest). Otherwise it is a conflict: counted and dropped."""
         if source is None or v.source is None or source == v.source:
             return True
-        if v.lost or t_arrival_s - v.last_arrival_s > self.link_timeout_s:
+        if v.lost or self._silent(v, t_arrival_s):
             self._event("source_changed", v.sysid,
                         f"heard again from {source!r} after {t_arrival_s - v.last_arrival_s:.1f} s without a message from "
                         f"{v.source!r}: scoring follows the new source")
