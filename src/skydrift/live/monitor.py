@@ -244,7 +244,9 @@ class Monitor:
         self.missing_hint = ""
         #: True while feeding a replay of what was already scored elsewhere (a fleet worker warming
         #: up a vehicle it took over): the pipelines advance, but their samples are counted as
-        #: ``replayed`` only (no latency) and their warnings go to no sink
+        #: ``replayed`` only (no latency), and neither their warnings nor their events (a new vehicle,
+        #: a stream absent, ...: the previous owner reported them when it scored those messages) go
+        #: to a sink; the events are logged
         self.replaying = False
         self.reset()
 
@@ -914,7 +916,9 @@ class Monitor:
             log.warning("sysid %d: %s error (%s: %s); skipped and counted from now on", v.sysid, where, type(exc).__name__, exc)
 
     def _event(self, kind: str, sysid: int | None, text: str) -> None:
-        log.info("%s sysid %s: %s", kind, sysid, text)
+        log.info("%s sysid %s: %s%s", kind, sysid, text, " (replay: not reported)" if self.replaying else "")
+        if self.replaying:
+            return
         for sink in self.sinks:
             try:
                 sink.on_event(kind, sysid, text)

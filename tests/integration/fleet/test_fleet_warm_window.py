@@ -99,3 +99,20 @@ def test_a_takeover_with_the_warm_window_warns_as_the_worker_that_scored_all_alo
     assert first["id"] not in cold
 
 
+
+
+def test_a_takeover_reports_no_event_of_its_warm_replay(fleet_flights):
+    """The previous owner reported what the replayed messages said (a new vehicle on the link, ...);
+    the new owner says it once more only if it happens after the checkpoint."""
+    profiles, tlog = fleet_flights
+    batches = _batches(tlog)
+    ref_w, _, _ = _run(profiles, batches, 1)
+    ref_kinds = [e["kind"] for e in ref_w.results.events if e["sysid"] == SYSID]
+    assert ref_kinds.count("vehicle") == 1, ref_kinds
+    ck_seq = len(batches) // 2
+    new_w, _, _ = _run(profiles, batches, 1, warm_until_seq=ck_seq)
+    new_kinds = [e["kind"] for e in new_w.results.events if e["sysid"] == SYSID]
+    assert "vehicle" not in new_kinds, new_kinds
+    # the pipeline did start in the replay (its samples were replayed, then scored)
+    st = next(iter(new_w.monitors.values())).stats.vehicles[SYSID]
+    assert st["replayed"] > 0 and st["samples"] > 0
