@@ -114,7 +114,10 @@ class AlignmentStats:
     stale_control : int
         Position messages without a recent control input (no sample).
     other_source : int
-        Messages from another system / component than the locked vehicle.
+        Messages from another system / component than the locked vehicle, and attitude messages
+        before the vehicle's autopilot component is known (a gimbal or a companion computer of
+        the same system sends ATTITUDE too: the component is taken from the autopilot's
+        HEARTBEAT or its first state message, never from an attitude).
     bad_data : int
         Packets pymavlink could not decode (bad CRC, garbage); it resynchronises on the next packet.
     """
@@ -191,6 +194,10 @@ class MavlinkAligner:
     make_samples : bool
         ``update`` returns ``Sample`` objects (default).  False: rows are only
         appended to ``rows`` (the log readers' fast path) and ``update`` returns [].
+    compid : int or None
+        The autopilot's component id when known beforehand (a live monitor knows it from the
+        heartbeat that made the vehicle); None: taken from the first autopilot HEARTBEAT or
+        state message.
     """
 
     def __init__(
@@ -203,8 +210,10 @@ class MavlinkAligner:
         t0_s: float | None = None,
         collect_imu: bool = False,
         make_samples: bool = True,
+        compid: int | None = None,
     ) -> None:
         self.sysid = sysid
+        self.compid = compid
         self.gap_factor = float(gap_factor)
         self.reset_s = float(reset_s)
         self.max_age_intervals = float(max_age_intervals)
@@ -234,7 +243,7 @@ class MavlinkAligner:
         self.rows: list[tuple] = []
         self._t0 = self.t0_s
         self._locked_sysid = self.sysid
-        self._locked_compid: int | None = None
+        self._locked_compid: int | None = self.compid if self.sysid is not None else None
         self._seen: set[str] = set()
         self._est_t: list[float] = []
         self._est_ratios: list[tuple[float, ...]] = []
@@ -355,16 +364,18 @@ class MavlinkAligner:
                 self._locked_compid = msg.get_srcComponent()
                 log.info("following system %d component %d", sysid, self._locked_compid)
                 return True
-            if mtype in POSITION_TYPES or mtype in ATTITUDE_TYPES:
+            if mtype in POSITION_TYPES:
                 self._locked_sysid = sysid
                 self._locked_compid = msg.get_srcComponent()
                 return True
-            return False
+            return False  # an attitude alone may be a gimbal's: it names no vehicle
         if sysid != self._locked_sysid:
             return False
         if self._locked_compid is None:
             if mtype == "HEARTBEAT" and msg.autopilot == MAV_AUTOPILOT_INVALID:
                 return False
+            if mtype in ATTITUDE_TYPES:
+                return False  # a gimbal or companion computer of the vehicle sends ATTITUDE too
             self._locked_compid = msg.get_srcComponent()
         # Other components of the vehicle (camera, gimbal) may send ATTITUDE too.
         return msg.get_srcComponent() == self._locked_compid

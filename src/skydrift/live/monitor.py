@@ -171,8 +171,8 @@ class MonitorStats:
         }
 
 
-def _default_aligner_factory(sysid: int, t0_s: float):
-    return MavlinkAligner(sysid=sysid, t0_s=t0_s)
+def _default_aligner_factory(sysid: int, t0_s: float, compid: int):
+    return MavlinkAligner(sysid=sysid, t0_s=t0_s, compid=compid)
 
 
 def _default_detector_factory(profile):
@@ -200,9 +200,10 @@ class Monitor:
         After a vehicle's first message, its missing required streams are reported
         once this much time has passed (s).
     aligner_factory, detector_factory : callable, optional
-        ``aligner_factory(sysid, t0_s)`` (``t0_s``: arrival time of the monitor's first
-        message, the origin of ``Sample.t_s``) and ``detector_factory(profile)``; default
-        ``MavlinkAligner(sysid=sysid, t0_s=t0_s)`` and ``StabilityDriftDetector(profile)``.
+        ``aligner_factory(sysid, t0_s, compid)`` (``t0_s``: arrival time of the monitor's first
+        message, the origin of ``Sample.t_s``; ``compid``: the component of the autopilot
+        heartbeat that made the vehicle) and ``detector_factory(profile)``; default
+        ``MavlinkAligner(sysid=sysid, t0_s=t0_s, compid=compid)`` and ``StabilityDriftDetector(profile)``.
     airborne_only : bool
         Score only airborne samples, with the rule ``skydrift analyze`` applies to
         logs (``alignment.airborne``); False scores every aligned sample.
@@ -566,6 +567,10 @@ class Monitor:
         if not self._own_source(v, source, t_arrival_s, mtype):
             return []
         if not v.followed:
+            # its sender's link activity, which ``_own_source`` judges the next sender by: a
+            # candidate that sends heartbeats is not silent, and another sender of its system id
+            # is a conflict, not the vehicle back on another address
+            v.last_arrival_s = t_arrival_s
             if not (self.follow_one and self._followed is None):
                 self._ignored_messages += 1
                 return []
@@ -770,7 +775,7 @@ class Monitor:
             return None
         assert self._t0 is not None
         try:
-            aligner = self._aligner_factory(sysid, self._t0)
+            aligner = self._aligner_factory(sysid, self._t0, msg.get_srcComponent())
             detector = self._detector_factory(self.profile)
         except Exception as exc:  # noqa: BLE001 - e.g. a profile the detector refuses
             self._errors += 1
@@ -878,6 +883,9 @@ class Monitor:
             counts = getattr(stats, "per_type", None)
             if isinstance(counts, dict) and counts:
                 found = "; found: " + ", ".join(sorted(map(str, counts)))
+            others = int(getattr(stats, "other_source", 0) or 0)
+            if others:  # a type found may be another component's only (a gimbal's ATTITUDE)
+                found += f" ({others} of them from another component or before the autopilot's, not used)"
             hint = f" {self.missing_hint}" if self.missing_hint else ""
             self._event(
                 "missing_streams", v.sysid,

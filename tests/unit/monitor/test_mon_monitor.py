@@ -169,7 +169,7 @@ def test_bad_input_is_counted_not_fatal(profile, nominal_flight):
     assert al.duplicates > 0 and al.non_finite == 1
     assert mon.stats.samples > 500
     # an aligner that raises on everything: counted, never propagated
-    mon2 = Monitor(profile, aligner_factory=lambda sid, t0: Broken(), clock=lambda: T0_UNIX_S)
+    mon2 = Monitor(profile, aligner_factory=lambda sid, t0, compid: Broken(), clock=lambda: T0_UNIX_S)
     run(mon2, msgs[:50])
     assert mon2.stats.errors == 50 and mon2.stats.samples == 0
 

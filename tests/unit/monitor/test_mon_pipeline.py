@@ -248,3 +248,50 @@ def test_no_pipeline_without_a_valid_autopilot_heartbeat(profile):
         mon.update(m, t)
     assert mon.vehicle_ids == [] and mon.stats.samples == 0
     assert sum(len(q) for q in mon._pending.values()) <= 255 * 256  # bounded by the MAVLink id space
+
+
+def test_a_waiting_vehicle_that_sends_heartbeats_is_not_taken_over_by_a_second_sender(profile, drift_flight):
+    """An autopilot heard (heartbeats) but not yet followed (its state stream not started) is not
+    silent: another address sending a state message with its system id is a conflict, not the
+    vehicle back on a new address (was: the candidate's heartbeats did not count as link activity,
+    the other sender was followed and every message of the real vehicle dropped as a conflict)."""
+    real = decode(encode_flight(drift_flight))
+    hb = next(m for m, _ in real if m.get_type() == "HEARTBEAT")
+    t0 = real[0][1] - 10.0
+    mine, rogue = ("10.0.0.1", 14550), ("10.6.6.6", 14550)
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    fake_pos = [mavlink2.MAVLink(None).parse_buffer(
+        mavlink2.MAVLink_local_position_ned_message(1000 + 500 * k, 0, 0, 0, 0, 0, 0).pack(enc))[0] for k in range(10)]
+    items = [(hb, t0 + 0.5 * k, mine) for k in range(20)]  # 10 s of heartbeats, no state yet
+    items += [(m, t0 + 4.25 + 0.5 * k, rogue) for k, m in enumerate(fake_pos)]
+    items += [(m, t, mine) for m, t in real]
+    items.sort(key=lambda x: x[1])
+    rec = Recorder()
+    mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S, follow_one=True)  # as the CLI runs it
+    got = []
+    for m, t, src in items:
+        got += mon.update(m, t, src)
+    kinds = [k for k, _, _ in rec.events]
+    assert "source_changed" not in kinds and "conflict" in kinds, rec.events
+    assert mon.stats.vehicles[1]["conflicts"] == len(fake_pos)
+    alone, _ = live_warnings(real, profile, 1.0)
+    assert alone and [w.event.t_boot_s for w in got] == pytest.approx([w.event.t_boot_s for w in alone])
+
+
+def test_an_attitude_of_another_component_before_the_heartbeat_does_not_capture_the_vehicle(profile, drift_flight):
+    """A gimbal or companion computer of the vehicle (same system id, component 154) sends an
+    ATTITUDE before the autopilot's next heartbeat (the CLI's wait for a heartbeat consumed the
+    first): the vehicle's pipeline follows the heartbeat's component (was: it locked onto the
+    gimbal, scored nothing and said LOCAL_POSITION_NED was missing)."""
+    real = decode(encode_flight(drift_flight))
+    first_hb = next(i for i, (m, _) in enumerate(real) if m.get_type() == "HEARTBEAT")
+    stream = real[:first_hb] + real[first_hb + 1:]
+    enc = mavlink2.MAVLink(None, srcSystem=1, srcComponent=154)
+    gimbal = mavlink2.MAVLink(None).parse_buffer(mavlink2.MAVLink_attitude_message(100000, 0, 0, 0, 0, 0, 0).pack(enc))[0]
+    mon = Monitor(profile, clock=lambda: T0_UNIX_S)
+    got = []
+    for m, t in [(gimbal, stream[0][1] - 0.001)] + stream:
+        got += mon.update(m, t)
+    alone, _ = live_warnings(real, profile, 1.0)
+    assert alone and [w.event.t_boot_s for w in got] == pytest.approx([w.event.t_boot_s for w in alone])
+    assert mon.aligner(1).stats.other_source == 1

@@ -145,6 +145,8 @@ def test_missing_streams_and_stale_control():
     mav = mavgen.encoder()
     al = MavlinkAligner()
     assert len(al.missing_streams()) == 3
+    for m in mavgen.parse(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(mav)):
+        al.update(m, 0.0)  # the autopilot's component: the first attitude is its (not a gimbal's)
     for k in range(20):
         for buf in (mavlink.MAVLink_attitude_quaternion_message(1000 + 20 * k, 1, 0, 0, 0, 0, 0, 0, [0, 0, 0, 0]).pack(mav),
                     mavlink.MAVLink_local_position_ned_message(1004 + 20 * k, 0, 0, -1, 0, 0, 0).pack(mav)):
@@ -315,3 +317,25 @@ def test_the_per_sample_plausibility_check_is_the_array_check():
         assert bool(plausible_mask(arrays)[0]) == plausible_state(tuple(pos), tuple(vel), tuple(q), tuple(omega), thrust)
 
     check()
+
+
+def test_an_attitude_names_no_vehicle_component_a_heartbeat_or_state_message_does():
+    """A gimbal or companion computer of the vehicle (same system id) sends ATTITUDE too: before the
+    autopilot's HEARTBEAT or first state message no attitude is used (counted ``other_source``),
+    and the component locked is the autopilot's, whose messages then all pass."""
+    autopilot, gimbal = mavgen.encoder(), mavlink.MAVLink(None, srcSystem=1, srcComponent=154)
+    al = MavlinkAligner()
+    for m in mavgen.parse(mavlink.MAVLink_attitude_message(900, 0.1, 0, 0, 0, 0, 0).pack(gimbal)):
+        al.update(m, 0.0)
+    assert al.stats.other_source == 1 and al.locked_sysid is None
+    for m in mavgen.parse(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3).pack(autopilot)):
+        al.update(m, 0.01)
+    assert al.locked_sysid == 1
+    for m in mavgen.parse(mavlink.MAVLink_attitude_message(1000, 0.1, 0, 0, 0, 0, 0).pack(gimbal)):
+        al.update(m, 0.02)
+    assert al.stats.other_source == 2
+    # known beforehand (a live monitor's vehicle, from its heartbeat): the gimbal is never used
+    al2 = MavlinkAligner(sysid=1, compid=1)
+    for m in mavgen.parse(mavlink.MAVLink_attitude_message(900, 0.1, 0, 0, 0, 0, 0).pack(gimbal)):
+        al2.update(m, 0.0)
+    assert al2.stats.other_source == 1
