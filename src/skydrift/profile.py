@@ -17,6 +17,7 @@ off) is refused with a ``ValueError`` naming the field, never applied.
 from __future__ import annotations
 
 import json
+import re
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -44,6 +45,10 @@ MAV_TYPE_FRAMES = {
     1: "fixed_wing", 2: "quadrotor", 3: "coaxial", 4: "helicopter", 13: "hexarotor", 14: "octorotor",
     15: "tricopter", 19: "vtol", 20: "vtol", 21: "vtol", 22: "vtol", 23: "vtol", 24: "vtol",
 }
+
+
+FRAMES = frozenset(MAV_TYPE_FRAMES.values())
+_OTHER_FRAME = re.compile(r"other\(MAV_TYPE=\d+\)")
 
 
 def frame_of(vehicle_type: int | str) -> str:
@@ -187,7 +192,7 @@ class VehicleProfile:
         if version not in READABLE_VERSIONS:
             raise ProfileMismatchError(f"profile format version {version!r} is not supported (this skydrift reads {READABLE_VERSIONS})")
         d = dict(d)
-        d.pop("threshold", None)
+        written = d.pop("threshold", None)
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
@@ -199,6 +204,11 @@ class VehicleProfile:
             if isinstance(exc, ValidationError):
                 raise ValueError(_describe(exc)) from None
             raise ValueError(f"profile cannot be read as JSON data: {exc}") from None
+        if written is not None:
+            implied = threshold_value(v.mu_sd, v.sigma_sd, v.alpha)
+            if not (isinstance(written, (int, float)) and math.isclose(float(written), implied, rel_tol=1e-9, abs_tol=1e-12)):
+                raise ValueError(f"field 'threshold': {written!r} disagrees with mu_sd + alpha sigma_sd = {implied:.6g} "
+                                 "(it is written for reading only: change alpha, or recalibrate)")
         kw = v.model_dump()
         kw["model"] = ModelParams.from_dict(kw["model"])
         kw["residual_scale"] = tuple(kw["residual_scale"])
@@ -234,11 +244,13 @@ class VehicleProfile:
         except UnicodeDecodeError as exc:
             raise ValueError(f"profile {p} is not UTF-8 text: {exc}") from None
         try:
-            d = json.loads(text)
+            d = json.loads(text, object_pairs_hook=_no_duplicate_keys)
         except json.JSONDecodeError as exc:
             raise ValueError(f"profile {p} is not valid JSON: {exc}") from None
         except RecursionError:
             raise ValueError(f"profile {p} is nested too deeply to be a profile") from None
+        except ValueError as exc:  # a key given twice, an integer of thousands of digits
+            raise ValueError(f"profile {p} is not a profile: {exc}") from None
         try:
             return cls.from_dict(d)
         except (TypeError, ValueError) as exc:
@@ -248,6 +260,16 @@ class VehicleProfile:
 
 
 # -- validation of profiles read from disk ------------------------------------------------
+def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object whose keys are unique (json keeps the last of a repeated key, silently)."""
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        twice = sorted({k for k, _ in pairs if k in seen or seen.add(k)})
+        raise ValueError(f"key(s) given twice: {twice}")
+    return d
+
+
 def _finite(lo: float | None = None, hi: float | None = None, *, gt: float | None = None):
     return Annotated[float, Field(ge=lo, le=hi, gt=gt, allow_inf_nan=False)]
 
@@ -279,6 +301,12 @@ class ModelSchema(_Strict):
     torque_offset_rad_s2: tuple[_finite(-1e5, 1e5), _finite(-1e5, 1e5), _finite(-1e5, 1e5)]
     rate_model: Literal[RATE_MODELS]  # type: ignore[valid-type]
 
+    @model_validator(mode="after")
+    def _one_entry_per_rotor(self) -> "ModelSchema":
+        if len(self.rotor_xy_m) != len(self.rotor_spin):
+            raise ValueError(f"rotor_xy_m has {len(self.rotor_xy_m)} rotors, rotor_spin {len(self.rotor_spin)}: one entry per rotor in both")
+        return self
+
 
 class GroupSchema(_Strict):
     # scales: per component the regime coefficients beta (5), then the scale's floor (profiles before it: none)
@@ -286,6 +314,16 @@ class GroupSchema(_Strict):
     scales: Annotated[list[Annotated[list[_finite(0.0, 1e12)], Field(min_length=5, max_length=6)]], Field(min_length=1, max_length=3)]
     mu: tuple[_Any, _Any]
     sigma: tuple[_Pos, _Pos]
+
+    @model_validator(mode="after")
+    def _positive_scales(self) -> "GroupSchema":
+        # the residuals are divided by the scale: its calm level (beta[0]) and its floor must be > 0
+        # (the regime slopes may be 0), or the group's evidence is infinite or NaN
+        for k, c in enumerate(self.scales):
+            if c[0] <= 0.0 or (len(c) == 6 and c[5] <= 0.0):
+                raise ValueError(f"group {self.name} component {k}: the scale's calm level (first value) and floor "
+                                 f"(sixth) must be > 0, got {c}")
+        return self
 
 
 class AlarmSchema(_Strict):
@@ -312,7 +350,7 @@ class EvidenceSchema(_Strict):
     z_cap: _finite(hi=1e4, gt=0.0)
     alarm: AlarmSchema
     phi_max: tuple[_finite(0.0, 1e12), _finite(0.0, 1e12), _finite(0.0, 1e12), _finite(0.0, 1e12)]
-    absent: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=16)] = []
+    absent: Annotated[list[Literal[tuple(GROUP_DIMS)]], Field(max_length=16)] = []  # type: ignore[valid-type]
     specific_force_fit: Optional[Annotated[list[_finite(-1e4, 1e4)], Field(min_length=7, max_length=7)]] = None
     z_abrupt: Optional[_finite(hi=1e12, gt=0.0)] = None
     interval_model: Optional[IntervalSchema] = None
@@ -371,6 +409,13 @@ class ProfileSchema(BaseModel):
         if not math.isclose(self.window_s, implied, rel_tol=WINDOW_TOLERANCE):
             raise ValueError(f"window_s {self.window_s:g} s disagrees with window_samples {self.window_samples} at "
                              f"{self.sample_rate_hz:g} Hz ({implied:g} s)")
+        if self.max_gap_s < 1.0 / self.sample_rate_hz:
+            raise ValueError(f"max_gap_s {self.max_gap_s:g} s is shorter than the sample interval {1.0 / self.sample_rate_hz:g} s "
+                             "of sample_rate_hz: every interval would be a gap")
+        if self.frame not in FRAMES and not _OTHER_FRAME.fullmatch(self.frame):
+            raise ValueError(f"frame {self.frame!r} is not a frame name ({', '.join(sorted(FRAMES))} or other(MAV_TYPE=N))")
+        if self.format_version == 1 and self.rule != "paper":
+            raise ValueError("a format-1 profile (0.1) has the paper rule only; the default rule needs format 2 (recalibrate)")
         if self.format_version >= 2 and "rule" not in self.model_fields_set:
             raise ValueError("a format-2 profile names its rule ('default' or 'paper'); only format-1 profiles "
                              "are read as paper-rule profiles")

@@ -134,3 +134,45 @@ def test_contradicting_or_duplicated_fields_are_refused(tmp_path):
     # a format-1 profile (release 0.1) had no rule and still reads as a paper-rule profile
     old = _load_edited(tmp_path, lambda d: (d.pop("rule"), d.pop("evidence"), d.update(format_version=1)))
     assert old.rule == "paper"
+
+
+def _zero_scales(d, k=0):
+    for g in d["evidence"]["groups"]:
+        if len(g["scales"][0]) > k:
+            g["scales"][0][k] = 0.0
+
+
+def test_edits_that_no_vehicle_or_rule_can_use_are_refused_with_the_field_named(tmp_path):
+    """Each of these loaded before and gave an internal error (rotor lists of two lengths), an
+    infinite statistic and a false warning at the first sample (a zero scale), a profile that
+    split every interval into a gap, or a silently ignored edit."""
+    cases = [
+        (lambda d: d["model"].update(rotor_spin=d["model"]["rotor_spin"][:3]), "rotor_xy_m has 4 rotors, rotor_spin 3"),
+        (lambda d: d["model"].update(rotor_xy_m=d["model"]["rotor_xy_m"][:3]), "rotor_xy_m has 3 rotors, rotor_spin 4"),
+        (_zero_scales, "calm level"),
+        (lambda d: _zero_scales(d, 5), "floor"),
+        (lambda d: d.update(max_gap_s=0.5 / d["sample_rate_hz"]), "max_gap_s .* shorter than the sample interval"),
+        (lambda d: d.update(frame="submarine"), "frame 'submarine' is not a frame name"),
+        (lambda d: d["evidence"].update(absent=["warp_drive"]), "evidence.absent"),
+        (lambda d: d.update(threshold=99.0), "field 'threshold': 99.0 disagrees"),
+        (lambda d: d.update(format_version=1), "format-1 profile .* paper rule only"),
+    ]
+    assert PROFILE.rule == "default" and any(len(c) == 6 for g in PROFILE.to_dict()["evidence"]["groups"] for c in g["scales"])
+    for edit, match in cases:
+        with pytest.raises(ValueError, match=match):
+            _load_edited(tmp_path, edit)
+    # what calibration writes still loads: its threshold, a frame of another MAV_TYPE
+    assert _load_edited(tmp_path, lambda d: d.update(frame="other(MAV_TYPE=42)")).frame == "other(MAV_TYPE=42)"
+    assert _load_edited(tmp_path, lambda d: None).threshold == pytest.approx(PROFILE.threshold)
+
+
+def test_a_key_given_twice_or_a_number_of_thousands_of_digits_is_refused_naming_the_file(tmp_path):
+    text = json.dumps(PROFILE.to_dict())
+    p = tmp_path / "twice.json"
+    p.write_text(text[:-1] + ', "alpha": 99.0}')
+    with pytest.raises(ValueError, match=r"twice\.json .*given twice: \['alpha'\]"):
+        VehicleProfile.load(p)
+    p = tmp_path / "digits.json"
+    p.write_text(text.replace(f'"window_samples": {PROFILE.window_samples}', '"window_samples": ' + "9" * 5001))
+    with pytest.raises(ValueError, match=r"digits\.json is not a profile"):
+        VehicleProfile.load(p)
