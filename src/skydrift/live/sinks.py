@@ -40,15 +40,10 @@ from rich.live import Live
 from rich.table import Table
 
 from ..alerts import AlertEscalator, AlertEvent, Severity, SeverityPolicy
-from ..telemetry.link import MONITOR_COMPONENT_ID, MavlinkLink
+from ..telemetry.link import MavlinkLink
 from .snapshot import MonitorWarning, StatusSnapshot
 
 log = logging.getLogger(__name__)
-
-#: MAV_SEVERITY_WARNING
-SEVERITY_WARNING = 4
-#: MAV_SEVERITY_NOTICE
-SEVERITY_NOTICE = 5
 
 
 class Sink(Protocol):
@@ -178,7 +173,9 @@ class StatustextSink(BaseSink):
 
     Within ``min_interval_s`` of the last text sent for a vehicle, an alert that is not
     louder than that text is held back and counted (``n_suppressed``; the count is in the
-    next alert's JSON); a louder one always goes out at once.
+    next alert's JSON); a louder one always goes out at once.  The last alert held back goes
+    out with the first status snapshot after the interval (its JSON says how long it was held,
+    ``held_s``), unless a later alert went out first or the episode it belongs to is over.
 
     Parameters
     ----------
@@ -203,7 +200,7 @@ class StatustextSink(BaseSink):
     """
 
     def __init__(self, link: "MavlinkLink | None", min_interval_s: float = 5.0, clock=time.monotonic,
-                 component_id: int | None = None, *, policy: SeverityPolicy | None = None,
+                 *, policy: SeverityPolicy | None = None,
                  outputs: list[tuple[str, Any]] | None = None, as_vehicle: bool = False,
                  on_alert: list | None = None, name_vehicles: bool = False) -> None:
         self._outputs: list[tuple[str, Any]] = []
@@ -213,14 +210,14 @@ class StatustextSink(BaseSink):
         self._outputs.extend(outputs or [])
         self.min_interval_s = float(min_interval_s)
         self._clock = clock
-        # kept for old callers: the component id is the link's own (MavlinkLink.component_id)
-        self._compid = MONITOR_COMPONENT_ID if component_id is None else int(component_id)
         self.policy = policy or SeverityPolicy()
         self.as_vehicle = bool(as_vehicle)
         self._on_alert = list(on_alert or [])
         self._escalators: dict[int, AlertEscalator] = {}
         self._last_sent: dict[int, tuple[float, Severity]] = {}
         self._suppressed: dict[int, int] = {}
+        #: per vehicle the last alert held back: (alert, its sample's t_s, when it was held)
+        self._held: dict[int, tuple[AlertEvent, float, float]] = {}
         self.alerts: list[dict] = []
         self.n_sent = 0
         self.n_suppressed = 0
@@ -254,16 +251,34 @@ class StatustextSink(BaseSink):
                                                               t_boot_s=float(row.get("t_boot_s", math.nan)))
             if alert is not None:
                 self._deliver(alert, float(row.get("t_s", math.nan)))
+        self._send_held()
 
-    def _deliver(self, alert: AlertEvent, t_s: float = math.nan) -> None:
-        """Send ``alert`` (``t_s``: its sample's arrival clock, s since the monitor's first message)."""
+    def _send_held(self) -> None:
+        """Send the alerts held back whose interval is over and whose episode still runs (its
+        escalator at the alert's stage or beyond); drop those whose episode ended."""
+        if not self._held:
+            return
+        now = self._clock()
+        for sysid, (alert, t_s, held_at) in list(self._held.items()):
+            esc = self._escalators.get(sysid)
+            if esc is None or esc.stage < alert.stage:
+                del self._held[sysid]  # the episode is over: a late "drift rising" would mislead
+            elif now - self._last_sent[sysid][0] >= self.min_interval_s:
+                del self._held[sysid]
+                self._deliver(alert, t_s, held_s=now - held_at)
+
+    def _deliver(self, alert: AlertEvent, t_s: float = math.nan, held_s: float = 0.0) -> None:
+        """Send ``alert`` (``t_s``: its sample's arrival clock, s since the monitor's first message;
+        ``held_s``: how long it was held back), or hold it back (see the class docstring)."""
         now = self._clock()
         sysid = int(alert.sysid) if alert.sysid is not None else 0
         last = self._last_sent.get(sysid)
         if last is not None and now - last[0] < self.min_interval_s and not alert.severity < last[1]:
             self._suppressed[sysid] = self._suppressed.get(sysid, 0) + 1
             self.n_suppressed += 1
+            self._held[sysid] = (alert, t_s, now)
             return
+        self._held.pop(sysid, None)  # a later alert of this vehicle goes out: the held one is stale
         sent_to = []
         for label, out in self._outputs:
             if out.send_statustext(alert.text, int(alert.severity), as_system=sysid if self.as_vehicle else None):
@@ -277,6 +292,7 @@ class StatustextSink(BaseSink):
         d["kind"] = "alert"
         d["sent_to"] = sent_to
         d["suppressed_before"] = self._suppressed.pop(sysid, 0)
+        d["held_s"] = float(held_s)
         self.alerts.append(d)
         for fn in self._on_alert:
             try:

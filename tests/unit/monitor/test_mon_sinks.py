@@ -270,3 +270,38 @@ def test_an_early_notice_names_the_group_that_carries_the_evidence_now_not_the_l
     link = FakeLink()
     StatustextSink(link, min_interval_s=0.0).on_status(StatusSnapshot(t_unix_s=snap.t_unix_s, latency_p99_ms=1.0, vehicles=(row,)))
     assert link.sent == [("skydrift: control timing drift rising - monitor", 5, None)]
+
+
+def test_an_alert_held_back_by_the_interval_goes_out_after_it_while_its_episode_runs():
+    """With a policy that gives the notice the warning's severity, the detector's warning comes
+    within the interval of the notice and is not louder: it is held back, then sent with the
+    first status after the interval (was: dropped for good, the pilot never told to land soon)."""
+    from skydrift.alerts import parse_policy
+
+    now = [1.0]
+    link = FakeLink()
+    alerts = []
+    sink = StatustextSink(link, min_interval_s=5.0, clock=lambda: now[0], on_alert=[alerts.append],
+                          policy=parse_policy(["notice=warning"]))
+    sink.on_status(status(1.0, 0.42))  # drift rising: sent
+    now[0] = 3.0
+    sink.on_warning(attitude_warning(3.0, 0.6))  # the warning, same severity, within 5 s: held
+    assert len(link.sent) == 1 and sink.n_suppressed == 1
+    for t in (4.0, 5.0):
+        now[0] = t
+        sink.on_status(status(t, 0.6, state="WARNING"))
+    assert len(link.sent) == 1  # still within the interval
+    now[0] = 6.5
+    sink.on_status(status(6.5, 0.6, state="WARNING"))
+    assert [s[0] for s in link.sent][-1] == "skydrift: IMU/attitude inconsistency - land soon"
+    assert alerts[-1]["held_s"] == pytest.approx(3.5) and alerts[-1]["suppressed_before"] == 1
+    # a held alert whose episode ended before the interval did is not sent late
+    now[0] = 20.0
+    sink.on_status(status(20.0, 0.1))  # episode over
+    sink.on_status(status(20.5, 0.42))  # a new rise: sent
+    now[0] = 21.0
+    sink.on_warning(attitude_warning(21.0, 0.6))  # held
+    sink.on_status(status(21.5, 0.1))  # over again
+    now[0] = 30.0
+    sink.on_status(status(30.0, 0.1))
+    assert [s[0] for s in link.sent][-1] == "skydrift: flight state drift rising - monitor"
