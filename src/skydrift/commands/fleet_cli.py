@@ -21,6 +21,7 @@ from rich.markup import escape
 
 from ..errors import SkydriftError
 from . import EXIT_UNUSABLE
+from .output import writable_file_problem
 
 NATS_HELP = "NATS server URL (JetStream enabled), e.g. nats://127.0.0.1:4222."
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -41,6 +42,12 @@ class FleetCli:
         """Print the error and exit with ``EXIT_UNUSABLE``."""
         self.console.print(f"[bold red]error:[/] {escape(text)}")
         raise typer.Exit(EXIT_UNUSABLE)
+
+    def check_outputs(self, *options: tuple[str, Path | str | None]) -> None:
+        """Fail now (exit 2) on an output file that cannot be written: (option, path) pairs."""
+        for opt, path in options:
+            if (problem := writable_file_problem(opt, path)) is not None:
+                self.fail(problem)
 
     def modules(self, *names: str) -> list[ModuleType]:
         """``skydrift.fleet.<name>`` for each name; a missing extra is a clear error, not a traceback."""

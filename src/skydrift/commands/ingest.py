@@ -43,6 +43,7 @@ def ingest_command(
         fail(f"--frames-storage must be file or memory, got {frames_storage!r}")
     if not batch_ms > 0:
         fail(f"--batch-ms must be positive, got {batch_ms}")
+    cli.check_outputs(("--stats-json", stats_json))
     broker, ing = cli.modules("broker", "ingest")
     key = None
     if signing_key is not None:

@@ -32,7 +32,7 @@ from ..live.monitor import Monitor
 from ..live.run import STOP_SIGNALS, run
 from ..alerts import parse_policy
 from .choices import Rule
-from .output import profile_file_problem
+from .output import profile_file_problem, writable_file_problem
 from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 from ..live.web import FleetWebSink, parse_web_address
 from ..profile import RULES, VehicleProfile
@@ -183,10 +183,12 @@ def monitor_command(
         _fail(console, f"--alert-severity: {exc}")
     if link_budget is not None and not (link_budget > 0 and math.isfinite(link_budget)):
         _fail(console, f"--link-budget must be a positive number of bytes per second, got {link_budget}")
-    if not force:
-        for opt, path in (("--record", record), ("--jsonl", jsonl), ("--alert-jsonl", alert_jsonl)):
-            if path is not None and str(path) != "-" and Path(path).exists():
-                _fail(console, f"{opt} {path} already exists; give --force to overwrite it")
+    outputs = (("--record", record), ("--jsonl", jsonl), ("--alert-jsonl", alert_jsonl), ("--stats-json", stats_json))
+    for opt, path in outputs:
+        if (problem := writable_file_problem(opt, path)) is not None:
+            _fail(console, problem)  # now, not once a vehicle is heard or when the session ends
+        if not force and opt != "--stats-json" and path is not None and str(path) != "-" and Path(path).exists():
+            _fail(console, f"{opt} {path} already exists; give --force to overwrite it")
     alert_links = []
     for ep in alert_to or ():
         try:
@@ -211,9 +213,12 @@ def monitor_command(
 
     def write_stats() -> None:
         if stats_json is not None:
-            stats_json.parent.mkdir(parents=True, exist_ok=True)
             st_d = monitor.stats.to_dict() if monitor is not None else None
-            stats_json.write_text(json.dumps({"monitor": st_d, "link": link.stats.to_dict()}, indent=2, default=str))
+            try:
+                stats_json.parent.mkdir(parents=True, exist_ok=True)
+                stats_json.write_text(json.dumps({"monitor": st_d, "link": link.stats.to_dict()}, indent=2, default=str))
+            except OSError as exc:  # checked at the start; a disk full or a folder removed since
+                console.print(f"[red]--stats-json {stats_json}: cannot write it: {exc.strerror or exc}[/]")
 
     try:
         if web_addr is not None:  # a taken port is found now, not once a vehicle is heard

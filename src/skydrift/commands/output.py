@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,25 @@ def output_dir_problem(out: Path) -> str | None:
 def output_file_problem(out: Path) -> str | None:
     """Why ``out`` cannot be an output file (it is a directory), else None: checked before any work."""
     return f"--out {out}: is a directory; give the file to write, e.g. {out / 'profile.json'}" if out.is_dir() else None
+
+
+def writable_file_problem(option: str, path: Path | str | None) -> str | None:
+    """Why ``path`` cannot be written as the file of ``option`` (a directory, under a file, or in
+    a folder this user may not write), else None; creates nothing.  ``-`` (stdout) and None pass.
+    Checked before a session starts, not when the first vehicle is heard or at its end."""
+    if path is None or str(path) == "-":
+        return None
+    p = Path(path)
+    if p.is_dir():
+        return f"{option} {p}: is a directory; give the file to write"
+    parent = p.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"{option} {p}: {parent} is a file, not a folder"
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        return f"{option} {p}: no permission to write there"
+    return None
 
 
 def distinct_labels(paths: list[str | Path]) -> list[str]:

@@ -8,16 +8,11 @@ from __future__ import annotations
 
 import asyncio
 import json
-import signal
 import sys
 from typing import Optional
 
 import typer
-from rich.console import Console
-from rich.markup import escape
 
-from ..errors import SkydriftError
-from . import EXIT_UNUSABLE
 from .fleet_cli import FleetCli, nats_option
 
 
@@ -29,30 +24,35 @@ def warnings_command(
     output: Optional[str] = typer.Option(None, "--jsonl", help="Append to this file instead of stdout."),
 ) -> None:
     """Print the fleet's warnings (JSON lines) from the durable warnings stream."""
-    console = Console(stderr=True)
+    cli = FleetCli()
+    console = cli.console
     if durable is not None and (not durable or not all(c.isalnum() or c in "-_" for c in durable)):
-        console.print(f"[bold red]error:[/] --durable must be letters, digits, - and _, got {escape(durable)!r}")
-        raise typer.Exit(EXIT_UNUSABLE)
-    (consumer,) = FleetCli().modules("consumer")  # lazy: the optional fleet extra
-    read_warnings = consumer.read_warnings
-    out = open(output, "a") if output else sys.stdout
+        cli.fail(f"--durable must be letters, digits, - and _, got {durable!r}")
+    cli.check_outputs(("--jsonl", output))
+    (consumer,) = cli.modules("consumer")  # lazy: the optional fleet extra
+    try:
+        out = open(output, "a") if output else sys.stdout
+    except OSError as exc:
+        cli.fail(f"--jsonl {output}: {exc.strerror or exc}")
 
     def _print(d: dict) -> None:
         out.write(json.dumps(d) + "\n")
         out.flush()
 
-    async def _main():
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            loop.add_signal_handler(sig, stop.set)
-        return await read_warnings(nats_url, _print, durable=durable, follow=follow, events=events, stop=stop)
+    class _Reader:
+        """The reading as a fleet part: ``run`` until the stream is read (or ``stop``: a signal)."""
+
+        def __init__(self) -> None:
+            self._stop = asyncio.Event()
+
+        def stop(self) -> None:
+            self._stop.set()
+
+        async def run(self) -> int:
+            return await consumer.read_warnings(nats_url, _print, durable=durable, follow=follow, events=events, stop=self._stop)
 
     try:
-        n = asyncio.run(_main())
-    except SkydriftError as exc:
-        console.print(f"[bold red]error:[/] {escape(str(exc))}")
-        raise typer.Exit(EXIT_UNUSABLE)
+        n = cli.run(_Reader())
     finally:
         if output:
             out.close()

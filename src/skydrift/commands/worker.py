@@ -36,6 +36,7 @@ def worker_command(
         fail(f"--lease-ttl must be at least 0.5 s, got {lease_ttl_s}")
     if not wait_config_s > 0:
         fail(f"--wait-config must be > 0 s, got {wait_config_s}")
+    cli.check_outputs(("--journal", journal), ("--stats-json", stats_json))
     prof, wk = cli.modules("profiles", "worker")
     try:
         pset = prof.ProfileSet(profiles_dir)

@@ -330,3 +330,24 @@ def test_monitor_cli_requests_the_imu_stream_when_the_profile_scores_it(tmp_path
     assert r.exit_code == 0, r.output
     asked = {int(m.param1) for m in vehicle.received if m.get_type() == "COMMAND_LONG"}
     assert mavlink2.MAVLINK_MSG_ID_SCALED_IMU in asked and mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED in asked
+
+
+def test_monitor_and_fleet_output_files_that_cannot_be_written_are_refused_before_the_session(tmp_path, free_udp_port, profile):
+    """Was exit 3 (an internal error) once a vehicle was heard, or at the session's end for
+    --stats-json (the statistics lost); now exit 2 at once, naming the option."""
+    prof_path = profile.save(tmp_path / "profile.json")
+    a_file = tmp_path / "hover.json"
+    a_file.write_text("{}")
+    base = ["monitor", f"udpin:127.0.0.1:{free_udp_port()}", "--profile", str(prof_path), "--no-live", "--heartbeat-timeout", "5"]
+    for opt in ("--jsonl", "--alert-jsonl", "--stats-json", "--record"):
+        r = CliRunner().invoke(app, base + [opt, str(a_file / "out.jsonl")])
+        assert r.exit_code == 2 and opt in _text(r) and "is a file, not a folder" in _text(r), (opt, r.output)
+        assert "waiting for a vehicle" not in _text(r)
+    r = CliRunner().invoke(app, base + ["--stats-json", str(tmp_path)])
+    assert r.exit_code == 2 and "is a directory" in _text(r)
+    pytest.importorskip("nats")
+    for cmd in (["warnings", "--nats", "nats://127.0.0.1:1", "--jsonl", str(a_file / "w.jsonl")],
+                ["worker", "--nats", "nats://127.0.0.1:1", "--profiles", str(tmp_path), "--journal", str(a_file / "j.jsonl")],
+                ["ingest", "udpin:127.0.0.1:0", "--nats", "nats://127.0.0.1:1", "--stats-json", str(a_file / "s.json")]):
+        r = CliRunner().invoke(app, cmd)
+        assert r.exit_code == 2 and "is a file, not a folder" in _text(r), (cmd, r.output)
