@@ -28,6 +28,7 @@ import logging
 import math
 import os
 import queue
+import signal
 import subprocess
 import sys
 import threading
@@ -301,6 +302,18 @@ class StatustextSink(BaseSink):
                 log.warning("alert consumer failed: %s", exc)
 
 
+def _kill_group(proc: subprocess.Popen) -> None:
+    """End a command's whole process group (SIGKILL) and reap it."""
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass  # already gone
+    try:
+        proc.communicate(timeout=5.0)
+    except subprocess.TimeoutExpired:  # a grandchild that left the group still holds the pipe
+        proc.kill()
+
+
 class CommandSink(BaseSink):
     """Run a shell command for each warning, in a worker thread (never blocks the monitor).
 
@@ -354,16 +367,20 @@ class CommandSink(BaseSink):
                 SKYDRIFT_THRESHOLD=repr(float(warning.event.threshold)),
             )
             try:
-                proc = subprocess.run(
-                    self.command, shell=True, input=payload + "\n", text=True, env=env,
-                    timeout=self.timeout_s, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                )
-                self.n_run += 1
-                if proc.returncode != 0:
-                    self._failed(f"exit status {proc.returncode}: {proc.stderr.strip()[:200]}")
-            except subprocess.TimeoutExpired:
-                self.n_run += 1
-                self._failed(f"killed after {self.timeout_s:g} s")
+                # its own process group, so that a timeout ends what the shell started too
+                # (subprocess.run's timeout kills the shell only: its commands ran on, orphaned)
+                proc = subprocess.Popen(self.command, shell=True, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                        stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+                try:
+                    _, err = proc.communicate(payload + "\n", timeout=self.timeout_s)
+                except subprocess.TimeoutExpired:
+                    _kill_group(proc)
+                    self.n_run += 1
+                    self._failed(f"killed after {self.timeout_s:g} s")
+                else:
+                    self.n_run += 1
+                    if proc.returncode != 0:
+                        self._failed(f"exit status {proc.returncode}: {err.strip()[:200]}")
             except OSError as exc:
                 self._failed(str(exc))
             finally:

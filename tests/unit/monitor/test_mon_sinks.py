@@ -305,3 +305,30 @@ def test_an_alert_held_back_by_the_interval_goes_out_after_it_while_its_episode_
     now[0] = 30.0
     sink.on_status(status(30.0, 0.1))
     assert [s[0] for s in link.sent][-1] == "skydrift: flight state drift rising - monitor"
+
+
+def test_a_command_hook_past_its_timeout_is_ended_with_everything_it_started(tmp_path):
+    """The timeout ends the shell's whole process group (was: only the shell; the commands it
+    started ran on, orphaned, one more with each slow warning)."""
+    import os
+
+    mark = tmp_path / "pid"
+    sink = CommandSink(f"sleep 30 & echo $! > {mark}; wait", timeout_s=1.0)
+    sink.on_warning(make_warning())
+    sink.close(wait_s=10.0)
+    assert sink.n_failed == 1 and sink.n_run == 1
+    pid = int(mark.read_text())
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        # a zombie already ended: its parent (the shell) is gone, init reaps it
+        with open(f"/proc/{pid}/stat") as f:
+            if f.read().split(")")[-1].split()[0] == "Z":
+                break
+        time.sleep(0.05)
+    else:
+        os.kill(pid, 9)
+        pytest.fail(f"the hook's child {pid} still runs after the timeout")
