@@ -30,6 +30,19 @@ SETTLING = 1
 SCORED = 2
 """Per-sample reason code: scored."""
 REASONS = {GROUND: "on the ground", SETTLING: f"lift-off settling ({SETTLE_S:g} s)"}
+MAV_LANDED_STATE_IN_AIR = 2
+"""EXTENDED_SYS_STATE.landed_state of a vehicle in the air (taking off and landing are not)."""
+
+
+def in_air_flags(landed_state: NDArray[np.int64]) -> NDArray[np.int64]:
+    """``in_air`` of MAVLink landed states: 1 in the air, 0 otherwise, -1 where not reported (< 0).
+    ``in_air_flag`` is the same rule for one value (the live path, without numpy's per-call cost)."""
+    return np.where(landed_state >= 0, (landed_state == MAV_LANDED_STATE_IN_AIR).astype(np.int64), -1)
+
+
+def in_air_flag(landed_state: int) -> int:
+    """``in_air_flags`` for one landed state."""
+    return -1 if landed_state < 0 else int(landed_state == MAV_LANDED_STATE_IN_AIR)
 
 
 def is_airborne(in_air: int, thrust: float, armed: int) -> bool:

@@ -24,6 +24,7 @@ from pymavlink import mavutil
 from ..errors import TelemetryError
 from ..telemetry.files import ProgressFn, check_file, detect_kind
 from ..telemetry.tlog import iter_tlog_messages, open_tlog
+from .airborne import in_air_flags
 from .ardupilot import read_dataflash
 from .logdata import LogData, autopilot_name, build_logdata
 from .mavlink import ESTIMATOR_RATIO_FIELDS, MavlinkAligner, rows_to_arrays
@@ -35,7 +36,6 @@ __all__ = ["LogData", "read_log", "read_tlog", "read_ulog", "read_dataflash"]
 
 log = logging.getLogger(__name__)
 
-MAV_LANDED_STATE_IN_AIR = 2
 MAV_AUTOPILOT_INVALID = 8
 
 
@@ -117,7 +117,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     arrays = rows_to_arrays(al.rows)
     landed = arrays.pop("landed_state")
     armed = arrays.pop("armed")
-    in_air = np.where(landed >= 0, (landed == MAV_LANDED_STATE_IN_AIR).astype(np.int64), -1)
+    in_air = in_air_flags(landed)
     est_t, est_r = al.estimator_ratios
     notes = []
     if stats.get("bad_data"):

@@ -49,7 +49,6 @@ log = logging.getLogger(__name__)
 
 MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_SAFETY_ARMED = 128
-MAV_LANDED_STATE_IN_AIR = 2
 SERVO_CLOCK_PERIOD_S = 2**32 * 1e-6
 """SERVO_OUTPUT_RAW.time_usec is a uint32 count of µs: it wraps after this many seconds."""
 

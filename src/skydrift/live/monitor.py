@@ -43,7 +43,7 @@ from typing import Any, Callable, Hashable, Iterable, Sequence
 
 import numpy as np
 
-from ..alignment.airborne import AirborneGate
+from ..alignment.airborne import AirborneGate, in_air_flag
 from ..alignment.mavlink import MavlinkAligner
 from ..alignment.rate import RateMeter, not_scored_reason
 from ..alignment.streams import IMU_TYPES, POSITION_TYPES, STATE_STREAM, FeedFilter
@@ -58,8 +58,6 @@ __all__ = ["Monitor", "MonitorWarning", "MonitorStats", "VehicleStats", "StatusS
 
 log = logging.getLogger(__name__)
 
-#: MAV_LANDED_STATE_IN_AIR
-_IN_AIR = 2
 _MAX_LATENCIES = 2_000_000
 _EPOCH_STRIDE = 1 << 32
 _MAX_ALIGNER_ROWS = 0
@@ -635,7 +633,7 @@ class Monitor:
                     armed = getattr(v.aligner, "armed", None)
                     landed = -1 if landed is None else landed
                     armed = -1 if armed is None else int(armed)
-                in_air = -1 if landed < 0 else int(landed == _IN_AIR)
+                in_air = in_air_flag(landed)
                 stretch = gate.update(tb, s.thrust, in_air, armed)
                 if stretch is None:
                     if self.replaying:
