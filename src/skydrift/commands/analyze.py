@@ -38,7 +38,8 @@ from ..alignment.logs import read_log
 from ..alignment.rate import not_scored_reason
 from ..detector import StabilityDriftDetector
 from ..errors import ProfileMismatchError, SkydriftError
-from ..profile import RULES, VehicleProfile
+from ..jsonsafe import json_ready
+from ..profile import VehicleProfile
 from ..report import plot_report, write_html
 
 from . import EXIT_OK, EXIT_UNUSABLE, EXIT_WARNED  # noqa: F401 - re-exported
@@ -59,20 +60,6 @@ def read_with_progress(path: Path, console: Console, show: bool) -> Any:
     return data
 
 
-def _clean(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, (np.floating,)):
-        return _clean(float(x))
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    return x
-
-
 def warning_records(data: Any, result: Any) -> list[dict[str, Any]]:
     """The warnings as JSON-ready dicts (adds the UNIX time for tlogs and the log's name)."""
     out = []
@@ -81,7 +68,7 @@ def warning_records(data: Any, result: Any) -> list[dict[str, Any]]:
         if data.kind == "tlog" and math.isfinite(data.t0_unix_s):
             d["t_unix_s"] = data.t0_unix_s + w.t_s
         d["log"] = Path(data.source).name
-        out.append(_clean(d))
+        out.append(json_ready(d))
     return out
 
 
@@ -112,7 +99,7 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
         summary.update(samples_scored=0, samples_airborne=len(data.samples), n_warnings=None, scored=False,
                        not_scored_reason=reason, notes=data.notes, reader_stats=data.stats,
                        not_scored=[{"from": float(data.all_samples.t_s[0]), "to": float(data.all_samples.t_s[-1]), "reason": reason}])
-        summary = _clean(summary)
+        summary = json_ready(summary)
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
         raise NotScoredError(reason, summary)
     warnings = warning_records(data, result)
@@ -139,7 +126,7 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
         "notes": data.notes,
         "not_scored": data.not_scored,
     })
-    summary = _clean(summary)
+    summary = json_ready(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     if figure or html:
         persistence = float(profile.min_duration_s)
@@ -246,7 +233,7 @@ def run_sweep(logs: list[Path], profile: Path, out: Path, *, jobs: int = 1, dask
         "n_unusable": sum(e["status"] != "ok" for e in entries),
         "logs": entries,
     }
-    (out / "index.json").write_text(json.dumps(_clean(index), indent=2, default=str) + "\n")
+    (out / "index.json").write_text(json.dumps(json_ready(index), indent=2, default=str) + "\n")
     return index
 
 
@@ -287,9 +274,6 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Run the stability-drift detector over flight log(s) and write warnings, SD_t and a report."""
         console = Console(stderr=True)
-        if rule is not None and rule not in RULES:
-            console.print(f"[red]error:[/red] --rule must be one of {', '.join(RULES)}, got {escape(rule)}")
-            raise typer.Exit(EXIT_UNUSABLE)
         if jobs < 1:
             console.print(f"[red]error:[/red] --jobs must be at least 1, got {jobs}")
             raise typer.Exit(EXIT_UNUSABLE)

@@ -23,7 +23,8 @@ from rich.table import Table
 from ..alignment.logs import read_log
 from ..errors import NoAirborneError, SkydriftError
 from ..profile import VehicleProfile, frame_of
-from .analyze import EXIT_UNUSABLE, _clean, scorable_reason
+from ..jsonsafe import json_ready
+from .analyze import EXIT_UNUSABLE, scorable_reason
 
 
 def _rate(t_boot_s: np.ndarray) -> float:
@@ -84,7 +85,7 @@ def log_info(path: Path, profile_path: Path | None = None) -> dict[str, Any]:
         info["profile"] = str(profile_path)
         info["profile_can_score"] = reason is None
         info["profile_reason"] = reason
-    return _clean(info)
+    return json_ready(info)
 
 
 def register(app: typer.Typer) -> None:

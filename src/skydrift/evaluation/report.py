@@ -18,6 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ..jsonsafe import json_ready
 from . import metrics
 from .adaptive import ATTACKER_TARGET, summarize_adaptive
 from .protocol import PAPER_SCENARIOS
@@ -41,22 +42,6 @@ PAPER: dict[str, Any] = {
     "residual_detection_after_onset_s": {"imu_bias": 40.0},
 }
 """The paper's claims (Results section and Introduction)."""
-
-
-def _clean(x: Any) -> Any:
-    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return [_clean(v) for v in x.tolist()]
-    if isinstance(x, (np.floating, float)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
 
 
 PROMISE_KEYS = ("promised_false_warnings", "promised_false_warnings_per_hour", "chance_of_as_many_if_promised")
@@ -255,7 +240,7 @@ def summarize(result: EvaluationResult) -> dict[str, Any]:
             "protocol": {k: e["protocol"][k] for k in ("calibration_runs", "heldout_nominal_runs", "attack_runs")},
             "detectors": e["detectors"],
         }
-    return _clean(summary)
+    return json_ready(summary)
 
 
 # --------------------------------------------------------------------------------------
@@ -569,7 +554,7 @@ def write_report(result: EvaluationResult, out_dir: str | Path, figures: bool = 
 
         figs = draw_figures(result, out)
     summary["figures"] = [Path(f).name for f in figs]
-    summary["runs"] = _clean([s.to_summary() for s in result.scores])
+    summary["runs"] = json_ready([s.to_summary() for s in result.scores])
     (out / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     _write_csv(out / "summary.csv", _csv_rows(summary))
     _write_csv(out / "runs.csv", [s.to_row() for s in list(result.calibration_scores) + list(result.scores)])

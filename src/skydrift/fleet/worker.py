@@ -60,6 +60,7 @@ from nats.js import api
 
 from ..alignment.streams import MESSAGE_TYPES
 from ..detector import StabilityDriftDetector
+from ..jsonsafe import json_ready
 from ..live.monitor import Monitor
 from ..live.run import few_gc_passes, usual_gc_passes
 from ..telemetry.link import message_id
@@ -97,20 +98,8 @@ class _Shard:
     resync_t: dict = field(default_factory=dict)
 
 
-def _clean(x):
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.generic):
-        return _clean(x.item())
-    return x
-
-
 def _json(d: dict) -> bytes:
-    return json.dumps(_clean(d), default=str, allow_nan=False).encode()
+    return json.dumps(json_ready(d), default=str, allow_nan=False).encode()
 
 
 MAX_WARM_S = 30.0
@@ -595,7 +584,7 @@ class Worker:
             q.popleft()
             self.stats["warnings_published"] += 1
             if self._journal is not None:
-                self._journal.write(json.dumps(_clean(d)) + "\n")
+                self._journal.write(json.dumps(json_ready(d)) + "\n")
                 self._journal.flush()
 
     async def _publish_events(self) -> None:
@@ -717,7 +706,7 @@ class Worker:
             lats.append(m.latencies_s())
         lat = np.concatenate(lats) if lats else np.zeros(0)
         pct = (np.percentile(lat, [50, 99]) * 1e3).tolist() if lat.size else [float("nan")] * 2
-        return _clean({**self.stats, "worker": self.name, "samples": {str(k): v for k, v in sorted(samples.items())},
+        return json_ready({**self.stats, "worker": self.name, "samples": {str(k): v for k, v in sorted(samples.items())},
                        "latency_p50_ms": pct[0], "latency_p99_ms": pct[1],
                        "latency_max_ms": float(lat.max() * 1e3) if lat.size else None,
                        "warnings_total": self._warnings_done + sum(m.stats.warnings for m in self.monitors.values())})

@@ -40,6 +40,7 @@ from rich.console import Console
 from rich.live import Live
 from rich.table import Table
 
+from ..jsonsafe import json_ready
 from ..alerts import AlertEscalator, AlertEvent, Severity, SeverityPolicy
 from ..telemetry.link import MavlinkLink
 from .snapshot import MonitorWarning, StatusSnapshot
@@ -83,20 +84,9 @@ def _json_default(x: Any):
     return str(x)
 
 
-def _clean(obj: Any) -> Any:
-    """Replace non-finite floats by None so the output is strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
 def warning_json(warning: MonitorWarning) -> str:
     """One warning as a single line of strict JSON."""
-    return json.dumps(_clean(warning.to_dict()), default=_json_default, separators=(",", ":"))
+    return json.dumps(json_ready(warning.to_dict()), default=_json_default, separators=(",", ":"))
 
 
 class JsonlSink(BaseSink):
@@ -124,7 +114,7 @@ class JsonlSink(BaseSink):
 
     def write_dict(self, d: dict) -> None:
         """Write one JSON-ready dict as a line of strict JSON (e.g. an alert)."""
-        self._f.write(json.dumps(_clean(d), default=_json_default, separators=(",", ":")) + "\n")
+        self._f.write(json.dumps(json_ready(d), default=_json_default, separators=(",", ":")) + "\n")
         self._f.flush()
         self.n_written += 1
 

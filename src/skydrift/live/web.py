@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import threading
 import time
 from collections import deque
@@ -29,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from ..alerts import Stage, pilot_text
+from ..jsonsafe import json_ready
 
 log = logging.getLogger(__name__)
 
@@ -53,25 +53,6 @@ def parse_web_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, 
     if not 0 <= n <= 65535:
         raise ValueError(f"web address {text!r}: expected HOST:PORT or PORT with a port 0..65535, e.g. 127.0.0.1:8080")
     return (host.strip("[]") or default_host), n
-
-
-def jsonable(x: Any) -> Any:
-    """``x`` with NaN/inf as None, tuples as lists, numpy scalars as Python, objects via ``to_dict``."""
-    if x is None or isinstance(x, (bool, str)):
-        return x
-    if isinstance(x, int):
-        return int(x)
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple, deque)):
-        return [jsonable(v) for v in x]
-    if hasattr(x, "to_dict"):
-        return jsonable(x.to_dict())
-    if hasattr(x, "tolist"):  # numpy array or scalar
-        return jsonable(x.tolist())
-    return str(x)
 
 
 def _get(obj: Any, key: str, default: Any = None) -> Any:
@@ -113,7 +94,7 @@ class FleetState:
         """Take a monitor snapshot (``t_unix_s``, ``latency_p99_ms``, ``vehicles``: dicts by ``VEHICLE_KEYS``)."""
         vehicles = {}
         for v in _get(snapshot, "vehicles", ()) or ():
-            rec = {k: jsonable(_get(v, k)) for k in VEHICLE_KEYS}
+            rec = {k: json_ready(_get(v, k)) for k in VEHICLE_KEYS}
             try:
                 sysid = int(rec["sysid"])
             except (TypeError, ValueError):
@@ -123,13 +104,13 @@ class FleetState:
             vehicles[sysid] = rec
         with self._lock:
             self._vehicles = vehicles
-            self._t_unix_s = jsonable(_get(snapshot, "t_unix_s"))
-            self._latency_p99_ms = jsonable(_get(snapshot, "latency_p99_ms"))
+            self._t_unix_s = json_ready(_get(snapshot, "t_unix_s"))
+            self._latency_p99_ms = json_ready(_get(snapshot, "latency_p99_ms"))
             self._changed()
 
     def apply_warning(self, warning: Any) -> None:
         """Record a warning (an object with ``to_dict()`` or a dict with ``sysid``, ``t_s``, ``sd``, ``threshold``, ``group``)."""
-        w = _with_text(jsonable(warning))
+        w = _with_text(json_ready(warning))
         sysid = w.get("sysid") if w else None
         with self._lock:
             if isinstance(sysid, int):

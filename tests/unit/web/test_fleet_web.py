@@ -7,7 +7,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from skydrift.live.web import FleetState, FleetWebSink, jsonable, parse_web_address
+from skydrift.jsonsafe import json_ready as jsonable
+from skydrift.live.web import FleetState, FleetWebSink, parse_web_address
 
 
 def test_parse_web_address():
