@@ -23,7 +23,6 @@ from ..alignment.logdata import autopilot_name
 from ..calibration import calibrate
 from ..consistency import DEFAULT_GROUPS, OPTIONAL_GROUPS
 from ..errors import SkydriftError, TelemetryError
-from ..profile import RULES
 from .analyze import read_with_progress
 from .choices import ModelPreset, Norm, Rule
 from .output import distinct_labels, output_file_problem, print_json, skipped_text
@@ -92,9 +91,6 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fit a vehicle profile (model parameters, nominal SD baseline, threshold) to nominal flight logs."""
         console = Console(stderr=True)
-        if rule not in RULES:
-            console.print(f"[red]error:[/red] --rule must be one of {', '.join(RULES)}, got {escape(rule)}")
-            raise typer.Exit(2)
         if (problem := output_file_problem(output)) is not None:
             console.print("[red]error:[/red]", escape(problem), soft_wrap=True)
             raise typer.Exit(2)

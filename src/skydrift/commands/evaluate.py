@@ -50,9 +50,6 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Run the paper's protocol (or score --logs) with stability drift and the baselines."""
         console = Console(stderr=True)
-        if rule not in ("default", "paper"):
-            console.print(f"[red]error:[/red] --rule must be default or paper, got {escape(rule)}")
-            raise typer.Exit(2)
         if not (alpha > 0 and math.isfinite(alpha)):
             console.print(f"[red]error:[/red] --alpha must be a finite number > 0 (T = mu + alpha sigma), got {alpha:g}")
             raise typer.Exit(2)

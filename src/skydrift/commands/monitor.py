@@ -30,12 +30,13 @@ from ..detector import StabilityDriftDetector
 from ..errors import ProfileMismatchError, SkydriftError, TelemetryError
 from ..live.monitor import Monitor
 from ..live.run import STOP_SIGNALS, run
-from ..alerts import parse_policy
+from ..alerts import Severity, parse_policy
+from ..alignment.logdata import autopilot_name
 from .choices import Rule
 from .output import profile_file_problem, writable_file_problem
 from ..live.sinks import CommandSink, ConsoleSink, JsonlSink, StatustextSink
 from ..live.web import FleetWebSink, parse_web_address
-from ..profile import RULES, VehicleProfile
+from ..profile import VehicleProfile
 from ..telemetry.budget import plan_rate, serial_budget_bytes_s
 from ..telemetry.link import MavlinkLink, parse_endpoint
 from ..telemetry.signing import load_signing_key
@@ -43,7 +44,6 @@ from ..telemetry.signing import load_signing_key
 log = logging.getLogger(__name__)
 
 from . import EXIT_UNUSABLE  # noqa: E402
-SEVERITY_NOTICE = 5
 _DEFAULT_RCVBUF = 8 << 20
 
 
@@ -81,8 +81,6 @@ def _fail(console: Console, text: str) -> None:
     raise typer.Exit(EXIT_UNUSABLE)
 
 
-MAV_AUTOPILOT_PX4 = 12
-
 
 def _streams_to_request(autopilot: int | None = None, imu: bool = False) -> list[str]:
     """The streams the aligner needs: position, attitude, control, and one motor-output stream
@@ -90,7 +88,7 @@ def _streams_to_request(autopilot: int | None = None, imu: bool = False) -> list
     with ``imu`` (the profile scores the accelerometer or gyroscope groups) also SCALED_IMU, the
     aligner's primary IMU stream (the sensor before the estimator's bias correction)."""
     names = [group[0] for group in REQUIRED_STREAMS.values()]
-    if autopilot == MAV_AUTOPILOT_PX4:
+    if autopilot_name(autopilot) == "px4":
         motors = ["ACTUATOR_OUTPUT_STATUS"]
     elif autopilot is None:
         motors = ["ACTUATOR_OUTPUT_STATUS", "SERVO_OUTPUT_RAW"]
@@ -154,8 +152,6 @@ def monitor_command(
     except (SkydriftError, ValueError, OSError, KeyError, TypeError) as exc:
         _fail(console, f"cannot use profile {profile}: {exc}")
     if rule is not None:
-        if rule not in RULES:
-            _fail(console, f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
         if rule == "default" and prof.evidence is None:
             _fail(console, f"profile {profile} has no default-rule calibration; recalibrate with `skydrift calibrate` or use --rule paper")
         prof = replace(prof, rule=str(rule))
@@ -233,7 +229,7 @@ def monitor_command(
             console.print("read-only: nothing will be sent on the link")
         if endpoint.startswith("udpout:") and not read_only:
             # A udpout peer (e.g. PX4's GCS port) only learns where to send once it hears from us.
-            link.send_statustext("skydrift monitor listening", severity=SEVERITY_NOTICE, sysid=255)
+            link.send_statustext("skydrift monitor listening", severity=int(Severity.NOTICE), sysid=255)
         try:
             with _stop_signals_interrupt():
                 hb = link.wait_heartbeat(heartbeat_timeout_s, sysid=sysid or None)  # any of the vehicles asked for
