@@ -9,6 +9,7 @@ logs disagree on their state rate, or calibration is impossible.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 from pathlib import Path
@@ -23,9 +24,10 @@ from ..alignment.logdata import autopilot_name
 from ..calibration import calibrate
 from ..consistency import DEFAULT_GROUPS, OPTIONAL_GROUPS
 from ..errors import SkydriftError, TelemetryError
+from ..evaluation.sidecar import attack_label_beside
 from .analyze import read_with_progress
 from .choices import ModelPreset, Norm, Rule
-from .output import distinct_labels, output_file_problem, print_json, skipped_text
+from .output import distinct_labels, output_file_problem, print_json, skipped_text, writable_file_problem
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +45,9 @@ def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alp
     unknown = [g for g in with_groups if g not in OPTIONAL_GROUPS]
     if unknown:
         raise ValueError(f"--with-group: unknown group(s) {', '.join(unknown)}; optional groups: {', '.join(OPTIONAL_GROUPS)}")
+    if with_groups and rule != "default":
+        raise ValueError(f"--with-group {', '.join(with_groups)}: the paper rule has no groups (one norm); use --rule default")
+    _check_nominal_and_distinct(logs)
     datas = []
     for p in logs:
         try:
@@ -72,6 +77,27 @@ def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alp
     return profile, datas
 
 
+def _check_nominal_and_distinct(logs: list[Path]) -> None:
+    """Refuse (``ValueError``) a log given twice, as a path or as a copy (each flight is held out
+    in turn to set the alarm levels: one scored by its own copy teaches a level far too low), and
+    a log whose run sidecar labels it an attack run (an attack in the nominal data hides it)."""
+    seen: dict[Any, Path] = {}
+    for p in logs:
+        try:
+            with open(p, "rb") as f:
+                key = (p.stat().st_size, hashlib.file_digest(f, "sha256").hexdigest())
+        except OSError:
+            continue  # not readable: the reader says why
+        if key in seen:
+            raise ValueError(f"{p} is the same flight as {seen[key]} (same content): give each nominal flight once")
+        seen[key] = p
+        labelled = attack_label_beside(p)
+        if labelled is not None:
+            label, sidecar = labelled
+            raise ValueError(f"{p}: its run sidecar {sidecar.name} labels it an attack run ({label}); calibrate on "
+                             "nominal flights only")
+
+
 def register(app: typer.Typer) -> None:
     """Add the ``calibrate`` subcommand to ``app``."""
 
@@ -91,7 +117,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fit a vehicle profile (model parameters, nominal SD baseline, threshold) to nominal flight logs."""
         console = Console(stderr=True)
-        if (problem := output_file_problem(output)) is not None:
+        if (problem := output_file_problem(output) or writable_file_problem("--out", output)) is not None:
             console.print("[red]error:[/red]", escape(problem), soft_wrap=True)
             raise typer.Exit(2)
         # the calibration's notes are printed below, once; its log lines would say them twice
@@ -111,6 +137,9 @@ def register(app: typer.Typer) -> None:
             print_json(summary_dict(profile, datas, output))
         else:
             _print(profile, datas, output)
+        for d, label in zip(datas, distinct_labels([d.source for d in datas])):
+            for note in d.notes:  # what the reader left out of a flight (another vehicle, damage)
+                console.print(f"[yellow]note:[/yellow] {escape(label)}: {escape(str(note))}", soft_wrap=True)
         for note in profile.calibration.get("notes", []):
             console.print("[yellow]warning:[/yellow]", escape(str(note)), soft_wrap=True)
 

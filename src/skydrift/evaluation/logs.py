@@ -42,14 +42,15 @@ from ..alignment.logs import read_log
 from ..errors import SkydriftError, TelemetryError
 from ..samples import SampleArrays
 from .protocol import RunSpec
-from .sidecar import ValidationError, sidecar_error, validate_sidecar
+from .sidecar import ValidationError, attack_label, sidecar_error, validate_sidecar
 from .runner import EvaluationResult, FlightData, RunScore, ScoringContext, calibrate_context, default_workers, parallel_map, score_flight
 
 log = logging.getLogger(__name__)
 
 PRIMARY = "gt_visible"
 INSTABILITY_NAMES = (PRIMARY, "gt_2m", "gt_3m", "gt_2m_sust1s")
-_ATTACKS = {"imu_bias_drift": "imu_bias", "timing_jitter": "timing_jitter", "none": None, None: None}
+_ATTACKS = {"imu_bias_drift": "imu_bias", "timing_jitter": "timing_jitter"}
+"""The sidecar's attack labels as the evaluation names them (other labels: as they are)."""
 
 
 @dataclass
@@ -67,10 +68,8 @@ class LogRun:
 
     @property
     def attack(self) -> str | None:
-        a = self.sidecar.get("attack")
-        if a not in _ATTACKS:
-            return str(a)
-        return _ATTACKS[a]
+        label = attack_label(self.sidecar)
+        return _ATTACKS.get(label, label)
 
     @property
     def board(self) -> str:

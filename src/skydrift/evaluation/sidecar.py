@@ -14,11 +14,18 @@ after ``t_on`` (PX4 clock), ``rate_per_s`` the bias ramp (m/s^2 or rad/s per sec
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, StrictStr, ValidationError
 
-__all__ = ["ValidationError", "validate_sidecar", "sidecar_error"]
+__all__ = ["ValidationError", "validate_sidecar", "sidecar_error", "attack_label", "attack_label_beside"]
+
+NOT_ATTACKED = (None, "none")
+"""``attack`` values of a nominal run."""
+LOG_SUFFIXES = (".tlog.xz", ".ulg.xz", ".bin.xz", ".tlog", ".ulg", ".bin")
+"""Log file endings a sidecar ``<run>.json`` sits beside (longest first)."""
 
 
 class _Fields(BaseModel):
@@ -83,3 +90,27 @@ def sidecar_error(exc: ValidationError) -> str:
     where = ".".join(str(p) for p in first["loc"]) or "(top level)"
     more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
     return f"field {where}: {first['msg']}{more}"
+
+
+def attack_label(meta: dict[str, Any]) -> str | None:
+    """The run's attack (or fault) label, None for a nominal run: the one rule that keeps a
+    labelled run out of every calibration."""
+    a = meta.get("attack")
+    return None if a in NOT_ATTACKED else str(a)
+
+
+def attack_label_beside(log_path: str | Path) -> tuple[str, Path] | None:
+    """(label, sidecar path) when a run sidecar beside ``log_path`` labels it an attack run, else
+    None (no sidecar, not a run's, unreadable: nothing is known of the flight)."""
+    p = Path(log_path)
+    name = p.name
+    stem = next((name[: -len(s)] for s in LOG_SUFFIXES if name.lower().endswith(s)), p.stem)
+    js = p.with_name(stem + ".json")
+    try:
+        meta = json.loads(js.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(meta, dict) or "scenario" not in meta or "attack" not in meta:
+        return None
+    label = attack_label(meta)
+    return None if label is None else (label, js)

@@ -260,3 +260,34 @@ def test_the_skip_counts_are_shown_by_name_in_both_consoles():
 
     assert skipped_text({"stale_state": 31, "gaps": 1, "samples": 900, "bad_data": 0}) == "gaps=1, stale_state=31"
     assert skipped_text({"samples": 10}) == ""
+
+
+def test_calibrate_refuses_a_flight_given_twice_an_attack_run_and_options_it_cannot_honour(flights, tmp_path):
+    """A flight given twice (its path again, or a copy) was scored by its own copy when each flight
+    is held out in turn: alarm levels far too low, false warnings after.  A log whose run sidecar
+    labels it an attack was calibrated as nominal.  --with-group under the paper rule was ignored.
+    An --out under a file failed only after reading and fitting.  Each is now exit 2 at once."""
+    import shutil
+
+    a, b = flights["nominal1"], flights["nominal2"]
+    out = tmp_path / "p.json"
+    copy = shutil.copy(a, tmp_path / "copy.tlog")
+    for logs, match in (([a, a], "same flight"), ([a, copy], "same flight")):
+        r = runner.invoke(app, ["calibrate", *map(str, logs), "-o", str(out), "--no-progress"])
+        assert r.exit_code == 2 and match in r.output, r.output
+    attacked = Path(shutil.copy(b, tmp_path / "hover_imu_bias_acc_x_09.tlog"))
+    attacked.with_suffix(".json").write_text(json.dumps({"scenario": "hover", "attack": "imu_bias_drift"}))
+    r = runner.invoke(app, ["calibrate", str(a), str(attacked), "-o", str(out), "--no-progress"])
+    assert r.exit_code == 2 and "labels it an attack run (imu_bias_drift)" in r.output, r.output
+    nominal = Path(shutil.copy(b, tmp_path / "hover_nominal_09.tlog"))
+    nominal.with_suffix(".json").write_text(json.dumps({"scenario": "hover", "attack": "none"}))
+    r = runner.invoke(app, ["calibrate", str(a), str(nominal), "-o", str(out), "--no-progress", "--rule", "paper",
+                            "--with-group", "motor_balance"])
+    assert r.exit_code == 2 and "paper rule has no groups" in r.output, r.output
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    r = runner.invoke(app, ["calibrate", str(a), str(nominal), "-o", str(blocker / "p.json"), "--no-progress"])
+    assert r.exit_code == 2 and "is a file, not a folder" in r.output and "nominal flights" not in r.output, r.output
+    assert not out.exists()
+    r = runner.invoke(app, ["calibrate", str(a), str(nominal), "-o", str(out), "--no-progress"])  # a nominal sidecar: fine
+    assert r.exit_code == 0 and out.exists(), r.output
