@@ -192,6 +192,14 @@ def monitor_command(
         except TelemetryError as exc:
             _fail(console, f"--alert-to {ep}: {exc}")
 
+    # the output files are opened before the link: one that cannot be is exit 2 now, not when
+    # the first vehicle is heard (an empty file is left when none is)
+    try:
+        jsonl_sink = JsonlSink(jsonl) if jsonl is not None else None
+        alert_out = JsonlSink(alert_jsonl) if alert_jsonl is not None else None  # alerts only, not a sink
+    except OSError as exc:
+        _fail(console, f"cannot write {exc.filename}: {exc.strerror or exc}")
+
     # the detector's streaming step is compiled before the link opens, not at the first sample (a stall
     # of 10-15 s on a machine whose compile cache is empty, while the datagrams pile up)
     if not tiered.compiled_ready("step"):
@@ -203,8 +211,9 @@ def monitor_command(
                            reuse_port=reuse_port)
     except TelemetryError as exc:
         _fail(console, str(exc))
+    except OSError as exc:  # e.g. the --record file
+        _fail(console, f"cannot write {exc.filename}: {exc.strerror or exc}")
     monitor = None
-    alert_out = None
     web_sink = None
 
     def write_stats() -> None:
@@ -251,9 +260,8 @@ def monitor_command(
         vehicles = None if (all_vehicles or not sysid) else set(sysid)
         show_live = console.is_terminal if live is None else live
         sinks = [ConsoleSink(console, live=show_live)]
-        if jsonl is not None:
-            sinks.append(JsonlSink(jsonl))
-        alert_out = JsonlSink(alert_jsonl) if alert_jsonl is not None else None  # alerts only, not a sink
+        if jsonl_sink is not None:
+            sinks.append(jsonl_sink)
         if (statustext and not read_only) or alert_links:
             sinks.append(StatustextSink(link if statustext and not read_only else None, min_interval_s=statustext_interval_s,
                                         policy=policy, outputs=alert_links, as_vehicle=alert_sysid is AlertIdentity.vehicle,
@@ -337,9 +345,13 @@ def monitor_command(
         if monitor.also_heard:
             console.print("also heard (not followed): " + ", ".join(f"sysid {s}" for s in monitor.also_heard))
         lat = f", arrival-to-result p50 {st.latency_p50_ms:.2f} ms p99 {st.latency_p99_ms:.2f} ms" if st.samples else ""
+        ls = link.stats
+        damage = sum(ls.drops.values()) + ls.bad_data
+        link_note = (f"; link: {damage} damaged or refused frame(s), {ls.bytes_skipped} byte(s) skipped"
+                     if damage or ls.bytes_skipped else "")
         console.print(
             f"done: {st.messages} messages, {st.samples} samples, {st.warnings} warning(s), "
-            f"{st.errors} error(s) skipped{lat}"
+            f"{st.errors} error(s) skipped{lat}{link_note}"
         )
         if record is not None:
             console.print(f"recorded {link.stats.recorded} messages to {record}")
@@ -350,8 +362,10 @@ def monitor_command(
             console.print(f"[bold red]error:[/] no vehicle was scored ({len(refused)} refused, reasons above)")
             raise typer.Exit(EXIT_UNUSABLE)
     finally:
-        if monitor is None and web_sink is not None:
-            web_sink.close()
+        if monitor is None:  # the monitor closes its sinks; these never reached one
+            for early in (web_sink, jsonl_sink):
+                if early is not None:
+                    early.close()
         link.close()
         for _ep, alink in alert_links:
             alink.close()

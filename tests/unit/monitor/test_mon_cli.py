@@ -345,6 +345,10 @@ def test_monitor_and_fleet_output_files_that_cannot_be_written_are_refused_befor
         assert "waiting for a vehicle" not in _text(r)
     r = CliRunner().invoke(app, base + ["--stats-json", str(tmp_path)])
     assert r.exit_code == 2 and "is a directory" in _text(r)
+    # a folder the checks pass but the system refuses (as root only /proc does): still exit 2, at once
+    for opt in ("--jsonl", "--alert-jsonl", "--record"):
+        r = CliRunner().invoke(app, base + [opt, "/proc/skydrift-cannot-write-here"])
+        assert r.exit_code == 2 and "cannot write" in _text(r) and "waiting for a vehicle" not in _text(r), (opt, r.output)
     pytest.importorskip("nats")
     for cmd in (["warnings", "--nats", "nats://127.0.0.1:1", "--jsonl", str(a_file / "w.jsonl")],
                 ["worker", "--nats", "nats://127.0.0.1:1", "--profiles", str(tmp_path), "--journal", str(a_file / "j.jsonl")],
