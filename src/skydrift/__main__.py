@@ -1,5 +1,5 @@
 """``python -m skydrift``: the ``skydrift`` command."""
 
-from .cli import main
+from .entry import main
 
 main()

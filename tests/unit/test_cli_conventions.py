@@ -245,3 +245,27 @@ def test_an_output_path_that_is_a_file_is_refused_by_demo(tmp_path):
     f.write_text("")
     res = runner.invoke(app, ["demo", "--out", str(f)])
     assert res.exit_code == 2 and "exists and is not a directory" in " ".join(res.output.split())
+
+
+def test_ctrl_c_while_the_command_line_loads_exits_130_without_a_traceback():
+    """The command line takes seconds to import on a cold machine; a Ctrl-C then printed a
+    KeyboardInterrupt traceback and died of the signal.  The console script's entry catches it:
+    here the KeyboardInterrupt is raised where a Ctrl-C during that import raises it."""
+    code = ("import builtins, sys\n"
+            "from skydrift import entry\n"
+            "real = builtins.__import__\n"
+            "def hook(name, globals=None, locals=None, fromlist=(), level=0):\n"
+            "    if level and name == 'cli':\n"
+            "        raise KeyboardInterrupt\n"
+            "    return real(name, globals, locals, fromlist, level)\n"
+            "builtins.__import__ = hook\n"
+            "sys.argv = ['skydrift', '--help']\n"
+            "entry.main()\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 130 and "Traceback" not in r.stderr and "interrupted" in r.stderr, (r.returncode, r.stderr)
+    # the entry point is the console script's
+    import tomllib
+    from pathlib import Path
+
+    scripts = tomllib.loads((Path(__file__).parents[2] / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["skydrift"] == "skydrift.entry:main"
