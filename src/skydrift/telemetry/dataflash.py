@@ -16,6 +16,7 @@ import logging
 import os
 import re
 import shutil
+import struct
 import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ from typing import Any, Iterator
 
 import numpy as np
 from pymavlink import mavutil
+from pymavlink.DFReader import FORMAT_TO_STRUCT
 
 from ..errors import TelemetryError
 from .files import library_output, plain_file
@@ -194,7 +196,7 @@ def _read(path: Path) -> DataflashRecords:
 
 MAX_UNKNOWN_RECORDS = 50
 """At most this many records of an unknown type are stepped over (each costs one more index pass)."""
-_UNSUPPORTED_FORMAT = re.compile(r"Unsupported format char: '.' in message (\w+)")
+_FMT_NAME = re.compile(rb"[A-Z0-9]{1,4}\0*")  # what an FMT's name is, undamaged (a stray header match is not)
 _FMT_HEAD = b"\xa3\x95\x80"
 _FMT_LEN = 89  # header 3, Type 1, Length 1, Name 4, Format 16, Columns 64
 _UNKNOWN_TYPE = re.compile(r"unknown msg type 0x[0-9a-f]+ \(\d+\) at (\d+)")
@@ -238,19 +240,33 @@ def _open_indexed(path: Path, plain: Path, junk: io.StringIO):
             with library_output(captured, c_level=True):
                 conn = mavutil.mavlink_connection(name)
         except Exception as exc:
-            bad = _UNSUPPORTED_FORMAT.search(str(exc))
+            # whatever DFReader raised (an unknown format character, struct.error on a format whose
+            # instance field it cannot size...), the FMT records themselves say which are damaged
             if data is None:
                 data = bytearray(plain.read_bytes())
-            if bad is None or bad.group(1) in FIELDS or not _neutralise_format(data, bad.group(1)):
+            bad = _damaged_formats(data)
+            needed = [b for b in bad if b in FIELDS]
+            fixed = [] if needed else [b for b in bad if _neutralise_format(data, b)]
+            if not fixed:
                 if copy is not None:
                     copy.unlink(missing_ok=True)
-                raise TelemetryError(f"{path}: pymavlink cannot read it as DataFlash ({type(exc).__name__}: {exc})") from exc
+                what = (f"damaged FMT of {', '.join(needed)}, a message type skydrift reads: " if needed else "")
+                raise TelemetryError(f"{path}: {what}pymavlink cannot read it as DataFlash "
+                                     f"({type(exc).__name__}: {exc})") from exc
             # a damaged FMT of a type skydrift does not read: its records keep their length, unread
             junk.write(captured.getvalue())
-            repaired.append(bad.group(1))
+            repaired += [b for b in fixed if b not in repaired]
         else:
             text = captured.getvalue()
             junk.write(text)
+            unfit = [f for f in conn.formats.values() if f.name in FIELDS and _record_size(f.format) != f.len - 3]
+            if unfit:  # DFReader opens it, but every record of that type would fail to decode
+                conn.close()
+                if copy is not None:
+                    copy.unlink(missing_ok=True)
+                raise TelemetryError(f"{path}: damaged FMT of {', '.join(f.name for f in unfit)}, a message type skydrift "
+                                     f"reads: its format ({', '.join(f.format for f in unfit)}) does not fit the length "
+                                     "of its records")
             found = _UNKNOWN_TYPE.findall(text)
             if not found:
                 return conn, blanked, None, copy, repaired
@@ -286,22 +302,90 @@ def _cut_last_record(conn) -> int:
     return left if left < int(formats[mtype].len) else 0
 
 
+def _format_records(data: bytearray) -> Iterator[tuple[int, int, int, str, str, str]]:
+    """(offset, type, length, name, format, columns) of each FMT record with a plausible name."""
+    for o in (m.start() for m in re.finditer(re.escape(_FMT_HEAD), data)):
+        rec = bytes(data[o:o + _FMT_LEN])
+        if len(rec) < _FMT_LEN or not _FMT_NAME.fullmatch(rec[5:9]):
+            continue
+        text = [rec[a:b].split(b"\0", 1)[0].decode("latin-1") for a, b in ((5, 9), (9, 25), (25, 89))]
+        yield o, rec[3], rec[4], text[0], text[1], text[2]
+
+
+def _record_size(fmt: str) -> int:
+    """Bytes of a record body of format ``fmt`` as DFReader unpacks it; -1 for an unknown character."""
+    try:
+        return struct.calcsize("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in fmt))
+    except (KeyError, struct.error):
+        return -1
+
+
+def _damaged_formats(data: bytearray) -> list[str]:
+    """Names of the message types whose FMT DFReader cannot use, in file order.
+
+    Checked on the records themselves, whatever DFReader raised: a format character it does not
+    know, a format whose size is not the record's length (one flipped bit turns ``B`` into ``C``,
+    a byte into a centi-scaled half-word), or an instance field (the ``#`` of the type's FMTU
+    units) whose format character cannot be sized.
+    """
+    bad: list[str] = []
+    fmts: dict[int, tuple[str, str, str]] = {}
+    for _, typ, length, name, fmt, cols in _format_records(data):
+        fmts[typ] = (name, fmt, cols)
+        if _record_size(fmt) != length - 3 and name not in bad:
+            bad.append(name)
+    fmtu = next(((t, f, c.split(",")) for t, (n, f, c) in fmts.items() if n == "FMTU"), None)
+    if fmtu is None or not {"FmtType", "UnitIds"} <= set(fmtu[2]) or _record_size(fmtu[1]) < 0:
+        return bad
+    typ, fmt, cols = fmtu
+    body = struct.Struct("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in fmt))
+    head = _FMT_HEAD[:2] + bytes([typ])
+    for o in (m.start() for m in re.finditer(re.escape(head), data)):
+        if o + 3 + body.size > len(data):
+            break
+        try:
+            el = body.unpack_from(data, o + 3)
+            ftype, units = int(el[cols.index("FmtType")]), el[cols.index("UnitIds")]
+        except (struct.error, IndexError, TypeError, ValueError):
+            continue
+        if ftype not in fmts or not isinstance(units, bytes):
+            continue
+        name, f, _ = fmts[ftype]
+        i = units.split(b"\0", 1)[0].find(b"#")
+        if i < 0 or name in bad:
+            continue
+        try:
+            struct.calcsize(f[i])
+        except (IndexError, struct.error):
+            bad.append(name)
+    return bad
+
+
+def _neutral_format(size: int) -> bytes:
+    """A format of ``size`` bytes that DFReader reads as plain fields: 1-, 4-, 16- and 64-byte ones,
+    as many as 16 characters allow, the small ones first (an instance field named by FMTU is then
+    still one DFReader can size)."""
+    parts = [64] * (size // 64) + [16] * (size % 64 // 16) + [4] * (size % 16 // 4) + [1] * (size % 4)
+    while len(parts) + 3 <= 16 and any(p > 1 for p in parts):
+        k = min(p for p in parts if p > 1)
+        parts.remove(k)
+        parts += [k // 4] * 4
+    return "".join({1: "B", 4: "n", 16: "N", 64: "Z"}[p] for p in sorted(parts)).encode()
+
+
 def _neutralise_format(data: bytearray, name: str) -> bool:
     """Give the FMT of message ``name`` a plain format of the same record length (True if found).
 
-    DFReader refuses the whole log when one FMT has a format character it does not know.
+    DFReader refuses the whole log when one FMT is damaged (``_damaged_formats``).
     For a type skydrift does not need (any but those of ``FIELDS``), a format of the same size
-    (64-, 16-, 4- and 1-byte fields) keeps its records' length, so that the reader steps over
+    (``_neutral_format``) keeps its records' length, so that the reader steps over
     them as before.  Each FMT of that name not yet neutralised is, once (False when none is left).
     """
-    key = name.encode()[:4].ljust(4, b"\0")
-    for o in (m.start() for m in re.finditer(re.escape(_FMT_HEAD), data)):
-        rec = data[o:o + _FMT_LEN]
-        if len(rec) < _FMT_LEN or bytes(rec[5:9]) != key:
+    for o, _, length, rec_name, fmt_text, _ in list(_format_records(data)):
+        if rec_name != name:
             continue
-        size = rec[4] - 3  # the record's length, minus its 3-byte header
-        fmt = ("Z" * (size // 64) + "N" * (size % 64 // 16) + "n" * (size % 16 // 4) + "B" * (size % 4)).encode()
-        if bytes(rec[9:25]).rstrip(b"\0") == fmt:
+        fmt = _neutral_format(length - 3)
+        if fmt_text.encode("latin-1") == fmt:
             continue  # neutralised already
         cols = ",".join(f"c{i}" for i in range(len(fmt)))
         data[o + 9:o + 25] = fmt.ljust(16, b"\0")

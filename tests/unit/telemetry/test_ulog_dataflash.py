@@ -270,6 +270,34 @@ def test_a_damaged_format_of_a_type_not_read_does_not_refuse_the_log(shared_data
         read_log(damaged)
 
 
+def test_one_flipped_bit_in_the_format_of_a_type_not_read_is_stepped_over_whatever_dfreader_raises(shared_data, tmp_path):
+    # B -> C in the instance field of BARO's FMT: DFReader raises struct.error ("bad char in struct
+    # format") while it sizes that field, a message naming no type; the FMT records say which it is
+    p = shared_data / "real" / "ardupilot_sitl_motor_fault" / "quad-x_m1.bin"
+    if not p.exists():
+        pytest.skip("ArduPilot SITL motor-fault log not in the shared data")
+    raw = bytearray(p.read_bytes())
+    full = read_log(p)
+
+    def flipped(name: bytes) -> Path:
+        b = bytearray(raw)
+        o = next(o for o in range(len(b) - 89) if b[o:o + 3] == b"\xa3\x95\x80" and b[o + 5:o + 9] == name)
+        b[o + 10] ^= 1
+        out = tmp_path / f"{name.strip(bytes(1)).decode()}.bin"
+        out.write_bytes(bytes(b))
+        return out
+
+    for name in (b"BARO", b"GPS\0", b"MAG\0"):
+        d = read_log(flipped(name))
+        typ = name.strip(bytes(1)).decode()
+        assert d.stats["formats_neutralised"] == [typ], name
+        assert any(f"damaged FMT of {typ}" in n for n in d.notes)
+        assert len(d.all_samples) == len(full.all_samples)
+    # the same bit in a type the detector reads: refused, naming it
+    with pytest.raises(TelemetryError, match="damaged FMT of ATT"):
+        read_log(flipped(b"ATT\0"))
+
+
 def test_a_long_zeroed_stretch_of_dataflash_is_read_past_not_hung_on(shared_data, tmp_path):
     """400 kB of zeros: the compiled indexer prints one line per byte it steps over, far more than
     a pipe holds while it keeps the GIL; the capture must not block it (before: a hang for good).
