@@ -127,8 +127,13 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     notes += _arrival_clock(arrays, stats) + _loss_notes(stats)
     if stats.get("truncated_tail_bytes"):
         notes.append(f"truncated tail: last {stats['truncated_tail_bytes']} bytes are not a complete packet")
+    lead = int(stats.get("leading_damaged_bytes", 0))
     if stats.get("skipped_bytes"):
-        notes.append(f"{stats['skipped_bytes']} bytes between packets skipped (damage), reading resynchronised after them")
+        at_start = f"; {min(lead, stats['skipped_bytes'])} of them at the start, before the first intact packet" if lead else ""
+        notes.append(f"{stats['skipped_bytes']} bytes between packets skipped (damage{at_start}), "
+                     "reading resynchronised after them")
+    elif lead:
+        notes.append(f"the first {lead} bytes are damaged packets: the log's start time is the first intact packet's")
     if stats.get("gaps"):
         notes.append(f"{stats['gaps']} gap(s) in the vehicle's state stream: each starts a new segment (the SD window restarts)")
     if not np.any(landed >= 0):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import struct
 import tempfile
 from contextlib import contextmanager
@@ -42,27 +43,59 @@ START_AGREEMENT_S = 86400.0
 """A first packet's arrival time further than this (s) from that median is a damaged stamp."""
 
 
-def first_timestamp_s(path: Path) -> float:
+START_CHAIN_PACKETS = 4
+"""Leading damage ends where this many packets follow one another (stamp, magic byte, length)."""
+START_SEARCH_BYTES = 1 << 20
+"""How far into the file the first such chain is looked for (bytes)."""
+
+
+def first_timestamp_s(path: Path, stats: dict[str, Any] | None = None) -> float:
     """Arrival time the log starts at (s, UNIX): the first packet's.
 
     Unless that stamp is damaged (zeroed, or a wild value: more than a day from the median of
     the first ``START_PROBE_PACKETS`` packets' stamps); then the first packet's that agrees
     with them, so that one bad stamp cannot shift every later time (``read_tlog`` replaces
-    the stamps that disagree with the start).
+    the stamps that disagree with the start).  Damage at the very start of the file (the
+    first packet zeroed with its stamp) is stepped over to the first chain of
+    ``START_CHAIN_PACKETS`` packets; its length goes to ``stats["leading_damaged_bytes"]``.
     """
     with open(path, "rb") as f:
-        head = f.read(START_PROBE_PACKETS * 288)  # a MAVLink 2 packet is at most 280 bytes, plus the 8-byte stamp
+        # a MAVLink 2 packet is at most 280 bytes, plus the 8-byte stamp
+        want = START_SEARCH_BYTES + START_PROBE_PACKETS * 288
+        head = f.read(want)
     if len(head) < 8:
         raise TelemetryError(f"{path}: too short to be a tlog ({len(head)} bytes)")
-    stamps, o = [], 0
+    start = _chain_start(head, len(head) < want)
+    if start and stats is not None:
+        stats["leading_damaged_bytes"] = start
+    stamps, o = [], start
     while len(stamps) < START_PROBE_PACKETS and o + 11 <= len(head) and head[o + 8] in (0xFE, 0xFD):
         stamps.append(struct.unpack_from(">Q", head, o)[0] * 1e-6)
         o += _packet_len(head, o)
-    first = struct.unpack_from(">Q", head, 0)[0] * 1e-6
+    first = struct.unpack_from(">Q", head, start)[0] * 1e-6
     if len(stamps) < 3:
         return first
     median = float(np.median(stamps))
     return next((t for t in stamps if abs(t - median) <= START_AGREEMENT_S), first)
+
+
+def _chain_start(head: bytes, whole_file: bool) -> int:
+    """Offset of the first record that begins a chain of ``START_CHAIN_PACKETS`` packets (fewer
+    when they end the file), whose stamps after the first are set and within
+    ``START_AGREEMENT_S`` of each other (the first may be a damaged stamp, which
+    ``first_timestamp_s`` steps over); 0 when there is none."""
+    stamp = struct.Struct(">Q").unpack_from
+    for m in re.finditer(b"[\xfd\xfe]", head[8:START_SEARCH_BYTES + 8]):
+        o = p = m.start()
+        stamps: list[int] = []
+        while len(stamps) < START_CHAIN_PACKETS and p + 11 <= len(head) and head[p + 8] in (0xFE, 0xFD):
+            stamps.append(stamp(head, p)[0])
+            p += _packet_len(head, p)
+        later = stamps[1:]
+        if ((len(stamps) == START_CHAIN_PACKETS or (stamps and whole_file and p == len(head)))
+                and all(later) and (not later or (max(later) - min(later)) * 1e-6 <= START_AGREEMENT_S)):
+            return o
+    return 0
 
 
 @contextmanager
@@ -70,7 +103,7 @@ def open_tlog(path: str | Path, stats: dict[str, Any] | None = None) -> Iterator
     """The tlog as a plain file (decompressed for .xz) and its first packet's time (s, UNIX)."""
     stats = {} if stats is None else stats
     with plain_file(Path(path), stats) as plain:
-        yield plain, first_timestamp_s(plain)
+        yield plain, first_timestamp_s(plain, stats)
 
 
 def iter_tlog_messages(path: Path, types: Iterable[str] | TypeSelector | None = None, stats: dict[str, Any] | None = None,

@@ -222,6 +222,24 @@ def test_a_damaged_first_stamp_does_not_shift_the_rest(excerpt, tmp_path):
     assert len(damaged.samples) == len(clean.samples)
 
 
+@pytest.mark.parametrize("damage", ["zeros", "noise"])
+def test_damage_before_the_first_intact_packet_keeps_the_arrival_clock(excerpt, tmp_path, damage):
+    """The first record (stamp and packet) zeroed or overwritten: the start is the first packet
+    that begins a chain, so the arrival clock is kept (before: a start time of 0, every later
+    stamp 'damaged' and replaced, the times thrown away for the vehicle clock)."""
+    clean = read_log(DATA / "hover_nominal_01_first26s.tlog.xz")
+    first = _records(excerpt)[1]  # the first record's length
+    head = bytes(first) if damage == "zeros" else np.random.default_rng(5).integers(0, 256, first, dtype=np.uint8).tobytes()
+    p = tmp_path / f"{damage}_first.tlog"
+    p.write_bytes(head + excerpt[first:])
+    d = read_log(p)
+    assert d.t0_unix_s == pytest.approx(clean.t0_unix_s, abs=0.05)
+    assert "bad_timestamps" not in d.stats and not any("do not advance" in n for n in d.notes)
+    np.testing.assert_allclose(d.samples.t_s, clean.samples.t_s, atol=0.05)
+    assert d.stats["leading_damaged_bytes"] == first
+    assert any(f"{first} of them at the start, before the first intact packet" in n for n in d.notes)
+
+
 def test_stamps_that_do_not_advance_leave_the_vehicle_clock(excerpt, tmp_path):
     raw = bytearray(excerpt)
     offsets = _records(excerpt)
