@@ -22,7 +22,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from ..errors import TelemetryError
-from ..telemetry.files import ProgressFn, check_file, detect_kind
+from ..telemetry.files import ProgressFn, check_file, detect_kind, xz_notes
 from ..telemetry.tlog import iter_tlog_messages, open_tlog
 from .airborne import in_air_flags
 from .ardupilot import read_dataflash
@@ -119,7 +119,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     armed = arrays.pop("armed")
     in_air = in_air_flags(landed)
     est_t, est_r = al.estimator_ratios
-    notes = []
+    notes = xz_notes(stats)
     if stats.get("bad_data"):
         notes.append(f"{stats.get('bad_data', 0)} damaged packets skipped (bad CRC / garbage), reading resynchronised")
     if stats.get("bad_timestamps"):

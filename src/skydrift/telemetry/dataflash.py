@@ -28,7 +28,7 @@ from pymavlink import mavutil
 from pymavlink.DFReader import FORMAT_TO_STRUCT
 
 from ..errors import TelemetryError
-from .files import library_output, plain_file
+from .files import library_output, plain_file, xz_notes
 
 log = logging.getLogger(__name__)
 
@@ -166,7 +166,7 @@ def _read(path: Path) -> DataflashRecords:
         for j, f in enumerate(FIELDS[typ]):
             d[f] = v[:, j]
         streams[typ] = d
-    notes = []
+    notes = xz_notes(stats)
     if stats.get("unknown_type_records_blanked"):
         notes.append(f"{stats['unknown_type_records_blanked']} records of an unknown type (damage) stepped over: "
                      "DFReader stops indexing at such a record")

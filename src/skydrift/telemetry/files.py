@@ -99,6 +99,15 @@ def decompress_xz(path: Path, stats: dict[str, Any]) -> bytes:
     return b"".join(out)
 
 
+def xz_notes(stats: dict[str, Any]) -> list[str]:
+    """The notes on a damaged or truncated compressed stream (``decompress_xz``'s counts)."""
+    if stats.get("xz_corrupt"):
+        return ["the compressed (.xz) stream is damaged: only the data before the damage were read"]
+    if stats.get("xz_truncated"):
+        return ["the compressed (.xz) stream is truncated: only the data it holds were read (the log was cut short)"]
+    return []
+
+
 @contextmanager
 def plain_file(path: Path, stats: dict[str, Any]) -> Iterator[Path]:
     """The log as an uncompressed file on disk (a temporary copy for .xz)."""

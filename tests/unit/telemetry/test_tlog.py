@@ -97,6 +97,9 @@ def test_xz_tlog_and_truncated_xz(tlog, tmp_path):
     d2 = read_log(trunc)
     assert d2.stats.get("xz_truncated") == 1
     assert 0 < len(d2.all_samples) < N
+    # said, not only counted (before: a warning on stderr only)
+    assert any("compressed (.xz) stream is truncated" in n for n in d2.notes)
+    assert not any("compressed" in n for n in d.notes)
 
 
 @pytest.mark.parametrize(
