@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import TelemetryError
-from ..telemetry.files import ProgressFn
+from ..telemetry.files import ProgressFn, xz_notes
 from ..telemetry.ulog import read_ulog_records
 from .logdata import LogData, build_logdata
 from .modes import ModeLog, px4_nav_state_name
@@ -56,9 +56,12 @@ def read_ulog(path: str | Path, *, progress: ProgressFn | None = None) -> LogDat
     stats: dict[str, Any] = dict(rec.stats)
     stats["file_corruption"] = rec.file_corruption
     stats["logger_dropouts"] = len(rec.dropouts_us)
-    notes: list[str] = []
+    notes: list[str] = xz_notes(stats)
     if rec.file_corruption:
         notes.append("pyulog reported file corruption: damaged data were skipped")
+    if stats.get("truncated_tail_bytes"):
+        notes.append(f"truncated tail: the log ends inside its last message ({stats['truncated_tail_bytes']} bytes of it): "
+                     "written until power-off, or cut short")
     topics = {name: Stream(d["timestamp"], d, name, stats) for name, d in rec.topics.items()}
     start_us = rec.start_us
 
@@ -67,7 +70,11 @@ def read_ulog(path: str | Path, *, progress: ProgressFn | None = None) -> LogDat
     missing = [n for n, t in ((STATE_TOPIC, pos), ("vehicle_attitude", att)) if t is None or not len(t)]
     if missing:
         found = ", ".join(sorted(topics)) or "none"
-        raise TelemetryError(f"{path}: ULog lacks required topics {', '.join(missing)} (found: {found})")
+        said = rec.stats.get("reader_messages", [])
+        why = "".join(f"; {n}" for n in notes)  # the damage that lost them (the corruption flag, a cut)
+        if said:
+            why += f" (pyulog: {'; '.join(said[:2])})"
+        raise TelemetryError(f"{path}: ULog lacks required topics {', '.join(missing)} (found: {found}){why}")
 
     t_us = pos.t_us
     n = len(t_us)

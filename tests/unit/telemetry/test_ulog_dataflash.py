@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import lzma
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 from skydrift.errors import TelemetryError
 from skydrift.alignment.airborne import SETTLE_S
 from skydrift.alignment.logs import read_log
+from skydrift.commands.info import log_info
 from skydrift.telemetry.files import detect_kind
 
 DATA = Path(__file__).resolve().parents[2] / "data"
@@ -58,6 +60,51 @@ def test_truncated_ulog_keeps_what_came_before(sample_raw, tmp_path):
     assert 0 < len(d.all_samples) < len(full.all_samples)
     n = len(d.all_samples)
     np.testing.assert_array_equal(d.all_samples.pos_ned_m[: n - 1], full.all_samples.pos_ned_m[: n - 1])
+
+
+def _ulog_messages(raw: bytes) -> list[tuple[int, int, int]]:
+    """(offset, payload size, type) of each message after the 16-byte file header (no damage assumed)."""
+    out, o = [], 16
+    while o + 3 <= len(raw):
+        size, typ = struct.unpack_from("<HB", raw, o)
+        out.append((o, size, typ))
+        o += 3 + size
+    return out
+
+
+def test_a_ulog_cut_inside_a_message_says_so(sample_raw, tmp_path):
+    """pyulog stops at a cut message without a word (no corruption flag): counted and noted;
+    a cut on a message's end cannot be told from a whole log, and says nothing."""
+    assert "truncated_tail_bytes" not in read_log(SAMPLE).stats
+    o, size, _ = _ulog_messages(sample_raw)[int(len(_ulog_messages(sample_raw)) * 0.9)]
+    for cut, tail in ((o + 3 + size // 2, 3 + size // 2), (o + 2, 2), (o, 0)):
+        p = tmp_path / "cut.ulg"
+        p.write_bytes(sample_raw[:cut])
+        d = read_log(p)
+        assert d.stats.get("truncated_tail_bytes", 0) == tail, cut
+        assert any("the log ends inside its last message" in n for n in d.notes) == bool(tail)
+
+
+def test_a_truncated_ulg_xz_is_said_in_the_notes(tmp_path):
+    xz = SAMPLE.read_bytes()
+    p = tmp_path / "cut.ulg.xz"
+    p.write_bytes(xz[: len(xz) * 2 // 3])
+    d = read_log(p)
+    assert d.stats["xz_truncated"] == 1
+    assert any("compressed (.xz) stream is truncated" in n for n in log_info(p)["notes"])
+    assert not any("compressed" in n for n in read_log(SAMPLE).notes)
+
+
+def test_a_ulog_whose_definitions_are_lost_to_damage_says_so_in_its_error(sample_raw, tmp_path):
+    # one flipped bit in a parameter message's size: pyulog loses the definitions after it,
+    # so the required topics are not found; the error says why (before: only what was found)
+    o, size, _ = next(m for m in _ulog_messages(sample_raw) if m[2] == ord("P"))
+    b = bytearray(sample_raw)
+    struct.pack_into("<H", b, o, size ^ (1 << 14))
+    p = tmp_path / "param.ulg"
+    p.write_bytes(bytes(b))
+    with pytest.raises(TelemetryError, match=r"lacks required topics .* \(found: .*\); pyulog reported file corruption.*\(pyulog: File corruption detected"):
+        read_log(p)
 
 
 def test_byte_flipped_ulog_is_read_or_refused_clearly(sample_raw, tmp_path):
