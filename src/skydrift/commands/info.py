@@ -27,6 +27,10 @@ from ..jsonsafe import json_ready
 from .analyze import EXIT_UNUSABLE, scorable_reason
 
 
+TABLE_ROWS = 10
+"""The table shows this many scored and this many not-scored stretches, then how many more there are."""
+
+
 def _rate(t_boot_s: np.ndarray) -> float:
     d = np.diff(np.asarray(t_boot_s, dtype=float))
     d = d[np.isfinite(d) & (d > 0)]
@@ -116,10 +120,15 @@ def register(app: typer.Typer) -> None:
                 t.add_row("stream", f"{k}: " + ("-" if v is None else (f"{v:.2f}" if "fraction" in k else f"{v:.1f} Hz")))
             t.add_row("samples", f"{info['samples']} aligned, {info['samples_airborne']} airborne and scored")
             t.add_row("airborne rule", info["airborne_rule"])
-            for st in info["scored_segments"][:10]:
+            scored, skipped = info["scored_segments"], info["not_scored"]
+            for st in scored[:TABLE_ROWS]:
                 t.add_row("scored", f"t {st['from_t_s']:.1f}-{st['to_t_s']:.1f} s (boot {st['from_boot_s']:.1f}-{st['to_boot_s']:.1f} s)")
-            for ns in info["not_scored"][:10]:
+            if len(scored) > TABLE_ROWS:
+                t.add_row("scored", f"... {len(scored) - TABLE_ROWS} more in --json")
+            for ns in skipped[:TABLE_ROWS]:
                 t.add_row("not scored", f"t {ns['from']:.1f}-{ns['to']:.1f} s: {ns['reason']}")
+            if len(skipped) > TABLE_ROWS:
+                t.add_row("not scored", f"... {len(skipped) - TABLE_ROWS} more in --json")
             for n in info["notes"]:
                 t.add_row("note", n)
             if info["airborne_error"]:

@@ -240,6 +240,33 @@ def test_info_describes_a_log_with_nothing_airborne_and_says_so(tmp_path):
     assert "no airborne flight found" in info["airborne_error"]
 
 
+def _stretches_log(path: Path, seed: int = 5) -> Path:
+    """A flight whose every 40th position cycle onwards 10 are lost: 40 gaps, one segment each."""
+    items, n_pos = [], 0
+    for item in mavgen.px4_stream(N, noise=1.0, seed=seed):
+        if item[2] == "LOCAL_POSITION_NED":
+            n_pos += 1
+            if n_pos % 50 >= 40:
+                continue
+        items.append(item)
+    return mavgen.write_tlog(path, iter(items))
+
+
+def test_the_info_table_says_how_many_stretches_it_leaves_out(tmp_path, monkeypatch):
+    log = _stretches_log(tmp_path / "stretches.tlog")
+    info = json.loads(runner.invoke(app, ["info", str(log), "--json"]).stdout)
+    n = len(info["scored_segments"])
+    assert n > 20
+    res = runner.invoke(app, ["info", str(log)], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert res.output.count("│ scored ") == 11 and f"... {n - 10} more in --json" in res.output
+    # the stretches not scored alike (a flight landing and lifting off again and again)
+    info["not_scored"] = [{"from": float(k), "to": k + 0.5, "reason": "on the ground"} for k in range(13)]
+    monkeypatch.setattr("skydrift.commands.info.log_info", lambda path, profile: info)
+    res = runner.invoke(app, ["info", str(log)], env={"COLUMNS": "200"})
+    assert res.output.count("│ not scored ") == 11 and "... 3 more in --json" in res.output
+
+
 @pytest.mark.parametrize("log, wall", [("esc_status_log.ulg.xz", False), ("sample_px4_events.ulg.xz", True)])
 def test_the_summary_gives_a_logs_start_on_the_clock_it_is_on(profile_path, tmp_path, log, wall):
     """A ULog's start is on the vehicle's boot clock (a real Pixhawk's: 5076.5 s) unless the logger
