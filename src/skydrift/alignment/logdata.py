@@ -172,6 +172,7 @@ def build_logdata(
     if dropped:  # ``zoh.monotonic_keep``: said, not only counted
         notes = notes + [f"{sum(dropped.values())} damaged, repeated or out-of-order time stamps dropped ("
                          + ", ".join(f"{k} {v}" for k, v in sorted(dropped.items())) + "); the records after them are kept"]
+    notes = notes + segment_notes(stats)
     plausible = plausible_mask(all_s)
     # dropped here (ULog, DataFlash) or already by the MAVLink aligner (tlogs: stats["implausible"])
     implausible = int((~plausible).sum()) + int(stats.get("implausible", 0))
@@ -201,6 +202,19 @@ def build_logdata(
     if len(air) < 2:  # what was read still goes with the error: `skydrift info` shows it
         raise NoAirborneError(f"{source}: no airborne flight found ({n} aligned samples, airborne rule: {rule})", data)
     return data
+
+
+def segment_notes(stats: dict[str, Any]) -> list[str]:
+    """What broke the state stream into segments, said once for every log kind (counted in ``stats``)."""
+    notes = []
+    restart = "each starts a new segment (the SD window restarts)"
+    if stats.get("gaps"):
+        notes.append(f"{stats['gaps']} gap(s) in the vehicle's state stream: {restart}")
+    if stats.get("clock_resets"):
+        notes.append(f"{stats['clock_resets']} vehicle clock reset(s) (the autopilot rebooted?): {restart}")
+    if stats.get("logger_dropouts"):
+        notes.append(f"{stats['logger_dropouts']} logger dropout(s) (data the logger could not write): {restart}")
+    return notes
 
 
 def not_scored_stretches(t_s: NDArray[np.float64], codes: NDArray[np.int8]) -> list[dict[str, Any]]:

@@ -134,8 +134,6 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
                      "reading resynchronised after them")
     elif lead:
         notes.append(f"the first {lead} bytes are damaged packets: the log's start time is the first intact packet's")
-    if stats.get("gaps"):
-        notes.append(f"{stats['gaps']} gap(s) in the vehicle's state stream: each starts a new segment (the SD window restarts)")
     if not np.any(landed >= 0):
         notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
     if len(arrays["t_s"]) and not np.isfinite(arrays["imu_t_boot_s"]).any():

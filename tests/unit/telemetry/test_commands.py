@@ -267,6 +267,29 @@ def test_the_info_table_says_how_many_stretches_it_leaves_out(tmp_path, monkeypa
     assert res.output.count("│ not scored ") == 11 and "... 3 more in --json" in res.output
 
 
+def test_a_vehicle_clock_reset_is_said_once_in_the_notes_of_info_and_analyze(profile_path, tmp_path):
+    """A reboot in the middle of the log (before: only a logging warning on stderr; the notes said none)."""
+    first = list(mavgen.px4_stream(N // 2, noise=1.0, boot_ms0=60_000, seed=7))
+    second = list(mavgen.px4_stream(N // 2, noise=1.0, boot_ms0=2_000, seed=8))
+    shift = first[-1][0] - second[0][0] + 1.0
+    log = mavgen.write_tlog(tmp_path / "reboot.tlog", iter(first + [(t + shift, *rest) for t, *rest in second]))
+    info = json.loads(runner.invoke(app, ["info", str(log), "--json"]).stdout)
+    said = [n for n in info["notes"] if "clock reset" in n]
+    assert said == ["1 vehicle clock reset(s) (the autopilot rebooted?): each starts a new segment (the SD window restarts)"]
+    res = runner.invoke(app, ["analyze", str(log), "--profile", str(profile_path), "--out", str(tmp_path / "o"), "--no-progress"])
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["reader_stats"]["clock_resets"] == 1
+    assert [n for n in summary["notes"] if "clock reset" in n] == said
+
+
+def test_gaps_are_said_once_for_every_log_kind():
+    """A ULog's gaps (a real Pixhawk's: 6 of them, 7 segments) get the note a tlog's get."""
+    info = json.loads(runner.invoke(app, ["info", str(Path(__file__).resolve().parents[2] / "data" / "esc_status_log.ulg.xz"),
+                                          "--json"]).stdout)
+    assert [n for n in info["notes"] if "gap(s)" in n] == [
+        "6 gap(s) in the vehicle's state stream: each starts a new segment (the SD window restarts)"]
+
+
 @pytest.mark.parametrize("log, wall", [("esc_status_log.ulg.xz", False), ("sample_px4_events.ulg.xz", True)])
 def test_the_summary_gives_a_logs_start_on_the_clock_it_is_on(profile_path, tmp_path, log, wall):
     """A ULog's start is on the vehicle's boot clock (a real Pixhawk's: 5076.5 s) unless the logger
