@@ -225,9 +225,11 @@ def _open_indexed(path: Path, plain: Path, junk: io.StringIO):
     and says so only on stderr, so the rest of the log would be lost without a word.  Its
     messages (printed from C by the compiled indexer, hence the fd-level capture) name the
     record's offset; that record's first sync byte is cleared in a copy of the log, which
-    makes DFReader skip it byte by byte and read on.  Returns (connection, records stepped
-    over, offset where reading still stops or None, the copy to delete or None, the types
-    whose damaged FMT was neutralised: ``_neutralise_format``).
+    makes DFReader skip it byte by byte and read on.  When DFReader refuses the log, whatever
+    it raised, the damaged FMTs are found on the records (``_damaged_formats``): those of
+    types not read are neutralised, one of a type read is a ``TelemetryError`` naming it.
+    Returns (connection, records stepped over, offset where reading still stops or None, the
+    copy to delete or None, the types whose damaged FMT was neutralised: ``_neutralise_format``).
     """
     data: bytearray | None = None
     copy: Path | None = None
