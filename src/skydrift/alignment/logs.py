@@ -65,6 +65,10 @@ def read_log(path: str | os.PathLike, *, progress: ProgressFn | None = None, **k
     check_file(p)
     kind = detect_kind(p)
     align = {"tlog": read_tlog, "ulog": read_ulog, "dataflash": read_dataflash}[kind]
+    if kwargs.get("sysid") is not None and kind != "tlog":
+        raise TelemetryError(f"{p}: a system id picks one vehicle of a MAVLink log (.tlog); a {kind} log holds one vehicle")
+    if kind != "tlog":
+        kwargs.pop("sysid", None)
     try:
         return align(p, progress=progress, **kwargs)
     except TelemetryError:
@@ -93,6 +97,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
     with open_tlog(path, stats) as (plain, t0):
         al = MavlinkAligner(sysid=sysid, t0_s=t0, make_samples=False)
         autopilot_ids: set[int] = set()
+        autopilot_sysids: set[int] = set()
         modes = ModeLog()
         mode_src: int | None = sysid
         update = al.update
@@ -105,6 +110,7 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
             update(msg, ts)
             if msg.get_type() == "HEARTBEAT" and msg.autopilot != MAV_AUTOPILOT_INVALID:
                 autopilot_ids.add(int(msg.autopilot))
+                autopilot_sysids.add(msg.get_srcSystem())
                 if mode_src is None:
                     mode_src = msg.get_srcSystem()
                 if msg.get_srcSystem() == mode_src:
@@ -138,6 +144,11 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
         notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
     if len(arrays["t_s"]) and not np.isfinite(arrays["imu_t_boot_s"]).any():
         notes.append("no SCALED_IMU / HIGHRES_IMU: IMU fields unknown")
+    if len(autopilot_sysids) > 1:
+        others = sorted(autopilot_sysids - {al.locked_sysid})
+        picked = "the first heard" if sysid is None else "as asked"
+        notes.append(f"autopilots of {len(autopilot_sysids)} systems on this log: system {al.locked_sysid} read ({picked}); "
+                     f"the others ({', '.join(map(str, others))}) left out: --sysid N reads one of them")
     if not autopilot_ids:
         notes.append("no HEARTBEAT from an autopilot: the vehicle type and autopilot are unknown, so a profile "
                      "cannot check that this log is of its vehicle")

@@ -49,15 +49,19 @@ from .output import distinct_labels, output_dir_problem, print_json, profile_fil
 log = logging.getLogger(__name__)
 
 
-def read_with_progress(path: Path, console: Console, show: bool) -> Any:
-    """``read_log`` with a rich progress bar (on stderr) when ``show``."""
+def read_with_progress(path: Path, console: Console, show: bool, sysid: int | None = None) -> Any:
+    """``read_log`` with a rich progress bar (on stderr) when ``show``; ``sysid``: the vehicle of a
+    MAVLink log with several (None: the first autopilot heard)."""
     if not show:
-        return read_log(path)
+        return read_log(path, sysid=sysid)
     with Progress(TextColumn("[bold]reading[/bold] {task.description}"), BarColumn(), TimeElapsedColumn(),
                   console=console, transient=True) as prog:
         task = prog.add_task(path.name, total=1.0)
-        data = read_log(path, progress=lambda f: prog.update(task, completed=f))
+        data = read_log(path, progress=lambda f: prog.update(task, completed=f), sysid=sysid)
     return data
+
+
+SYSID_HELP = "The vehicle (MAVLink system id) to read from a .tlog that holds several; default: the first autopilot heard."
 
 
 def warning_records(data: Any, result: Any) -> list[dict[str, Any]]:
@@ -73,7 +77,8 @@ def warning_records(data: Any, result: Any) -> list[dict[str, Any]]:
 
 
 def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool = True, html: bool = False,
-                console: Console | None = None, progress: bool = False, rule: str | None = None) -> dict[str, Any]:
+                console: Console | None = None, progress: bool = False, rule: str | None = None,
+                sysid: int | None = None) -> dict[str, Any]:
     """Read, detect and write the outputs; returns the summary dict.
 
     Raises ``SkydriftError`` / ``ValueError``; ``NotScoredError`` (after writing
@@ -84,7 +89,7 @@ def analyze_log(log_path: Path, profile_path: Path, out: Path, *, figure: bool =
     out.mkdir(parents=True, exist_ok=True)
     for name in OUTPUT_FILES:  # an earlier run's outputs in a reused folder would contradict this one,
         (out / name).unlink(missing_ok=True)  # even if this log cannot be read at all
-    data = read_with_progress(log_path, console, progress)
+    data = read_with_progress(log_path, console, progress, sysid)
     reason = scorable_reason(profile, data)
     if reason is None:
         try:
@@ -178,7 +183,7 @@ def scorable_reason(profile: Any, data: Any) -> str | None:
 def analyze_one(task: dict[str, Any]) -> dict[str, Any]:
     """One log of a sweep: ``analyze_log`` into ``task["out"]``; returns its index entry (JSON-ready).
 
-    ``task``: ``log``, ``profile``, ``out`` (paths as str), ``figure``, ``html``, ``rule``.  Unusable
+    ``task``: ``log``, ``profile``, ``out`` (paths as str), ``figure``, ``html``, ``rule``, ``sysid``.  Unusable
     input is an entry with ``status`` "not_scored" or "error" and the reason, never an exception, so
     that one bad log does not stop a sweep.  Module-level and picklable: process pools and Dask
     workers call it as the serial loop does.
@@ -187,7 +192,8 @@ def analyze_one(task: dict[str, Any]) -> dict[str, Any]:
     entry: dict[str, Any] = {"log": str(log_path), "out": out.name}
     try:
         summary = analyze_log(log_path, Path(task["profile"]), out, figure=bool(task["figure"]), html=bool(task["html"]),
-                              console=Console(stderr=True, quiet=True), progress=False, rule=task.get("rule"))
+                              console=Console(stderr=True, quiet=True), progress=False, rule=task.get("rule"),
+                              sysid=task.get("sysid"))
     except NotScoredError as exc:
         return entry | {"status": "not_scored", "reason": str(exc), "n_warnings": None}
     except (SkydriftError, ValueError, OSError) as exc:
@@ -211,14 +217,15 @@ def sweep_dirs(logs: list[Path]) -> list[str]:
 
 
 def run_sweep(logs: list[Path], profile: Path, out: Path, *, jobs: int = 1, dask: str | None = None, figure: bool = True,
-              html: bool = False, rule: str | None = None, progress: bool = False) -> dict[str, Any]:
+              html: bool = False, rule: str | None = None, progress: bool = False,
+              sysid: int | None = None) -> dict[str, Any]:
     """Analyze many logs (serially, over ``jobs`` processes, or on the Dask scheduler ``dask``); write
     ``out/<log name>/`` per log and ``out/index.json``; returns the index."""
     from ..evaluation.runner import dask_executor, parallel_map  # imported when used: the evaluation package is heavy, a one-log analyze does not need it
 
     out.mkdir(parents=True, exist_ok=True)
-    tasks = [{"log": str(p), "profile": str(profile), "out": str(out / d), "figure": figure, "html": html, "rule": rule}
-             for p, d in zip(logs, sweep_dirs(logs))]
+    tasks = [{"log": str(p), "profile": str(profile), "out": str(out / d), "figure": figure, "html": html, "rule": rule,
+              "sysid": sysid} for p, d in zip(logs, sweep_dirs(logs))]
     executor = dask_executor(dask) if dask else None
     try:
         entries = parallel_map(analyze_one, tasks, jobs, "analyze logs", progress=progress, executor=executor)
@@ -271,6 +278,7 @@ def register(app: typer.Typer) -> None:
         as_json: bool = typer.Option(False, "--json", help="Print summary.json as one JSON object on stdout (nothing else goes there)."),
         jobs: int = typer.Option(1, "--jobs", "-j", help="Several logs: analyze this many at once (local processes)."),
         dask: Optional[str] = typer.Option(None, "--dask", help="Several logs: run them on this Dask scheduler (address, e.g. tcp://HOST:8786); needs the 'dask' extra."),
+        sysid: Optional[int] = typer.Option(None, "--sysid", min=1, max=255, help=SYSID_HELP),
     ) -> None:
         """Run the stability-drift detector over flight log(s) and write warnings, SD_t and a report."""
         console = Console(stderr=True)
@@ -283,14 +291,14 @@ def register(app: typer.Typer) -> None:
         if len(log_files) > 1:
             _sweep(console, log_files, profile, out, jobs=jobs, dask=dask, figure=figure, html=html,
                    rule=None if rule is None else str(rule), progress=progress, fail_on_warning=fail_on_warning,
-                   as_json=as_json)
+                   as_json=as_json, sysid=sysid)
             return
         log_file = log_files[0]
         if dask or jobs > 1:
             console.print("note: --jobs and --dask apply to several logs; one log is analyzed here, as always")
         try:
             summary = analyze_log(log_file, profile, out, figure=figure, html=html, console=console, progress=progress,
-                                  rule=None if rule is None else str(rule))
+                                  rule=None if rule is None else str(rule), sysid=sysid)
         except NotScoredError as exc:
             console.print("[bold red]error:[/bold red]", escape(f"{log_file.name}: {exc}"), soft_wrap=True)
             if as_json:  # the script still gets its one object, saying why (scored: false)

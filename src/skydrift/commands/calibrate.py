@@ -25,7 +25,7 @@ from ..calibration import calibrate
 from ..consistency import DEFAULT_GROUPS, OPTIONAL_GROUPS
 from ..errors import SkydriftError, TelemetryError
 from ..evaluation.sidecar import attack_label_beside
-from .analyze import read_with_progress
+from .analyze import SYSID_HELP, read_with_progress
 from .choices import ModelPreset, Norm, Rule
 from .output import distinct_labels, output_file_problem, print_json, skipped_text, writable_file_problem
 
@@ -38,7 +38,7 @@ RATE_TOLERANCE = 0.25
 def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alpha: float = 2.5,
                    window_s: float | None = None, norm: str = "normalized", console: Console | None = None,
                    progress: bool = False, rule: str = "default", false_alarms_per_hour: float | None = None,
-                   with_groups: tuple[str, ...] = (),
+                   with_groups: tuple[str, ...] = (), sysid: int | None = None,
                    ) -> tuple[Any, list[Any]]:
     """Read ``logs``, calibrate, save to ``output``; returns (profile, LogData list)."""
     console = console or Console(stderr=True)
@@ -51,7 +51,7 @@ def calibrate_logs(logs: list[Path], output: Path, *, vehicle: str = "x500", alp
     datas = []
     for p in logs:
         try:
-            datas.append(read_with_progress(p, console, progress))
+            datas.append(read_with_progress(p, console, progress, sysid))
         except TelemetryError as exc:
             raise TelemetryError(f"cannot calibrate on {p}: {exc}") from exc
     rates = [d.sample_rate_hz for d in datas]
@@ -113,6 +113,7 @@ def register(app: typer.Typer) -> None:
         rule: Rule = typer.Option(Rule.default, "--rule", help="Profile's rule: default (also calibrates the evidence groups and the CUSUM) or paper (eqs. 2-5 only)."),
         false_alarms_per_hour: Optional[float] = typer.Option(None, "--false-alarms-per-hour", help="Default rule: false-alarm rate the CUSUM alarm level is set for (default 0.01 per flight hour)."),
         as_json: bool = typer.Option(False, "--json", help="Print a summary of the profile and the flights as one JSON object on stdout (nothing else goes there)."),
+        sysid: Optional[int] = typer.Option(None, "--sysid", min=1, max=255, help=SYSID_HELP),
         with_group: List[str] = typer.Option([], "--with-group", help=f"Default rule: also score this optional group (repeatable; {', '.join(OPTIONAL_GROUPS)}: actuator faults such as propeller damage, at the cost of a higher alarm level for the other groups)."),
     ) -> None:
         """Fit a vehicle profile (model parameters, nominal SD baseline, threshold) to nominal flight logs."""
@@ -127,7 +128,8 @@ def register(app: typer.Typer) -> None:
         try:
             profile, datas = calibrate_logs(list(logs), output, vehicle=str(vehicle), alpha=alpha, window_s=window_s,
                                             norm=str(norm), console=console, progress=progress, rule=str(rule),
-                                            false_alarms_per_hour=false_alarms_per_hour, with_groups=tuple(with_group))
+                                            false_alarms_per_hour=false_alarms_per_hour, with_groups=tuple(with_group),
+                                            sysid=sysid)
         except (SkydriftError, ValueError, OSError) as exc:
             console.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(2)

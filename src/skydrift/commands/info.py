@@ -24,7 +24,7 @@ from ..alignment.logs import read_log
 from ..errors import NoAirborneError, SkydriftError
 from ..profile import VehicleProfile, frame_of
 from ..jsonsafe import json_ready
-from .analyze import EXIT_UNUSABLE, scorable_reason
+from .analyze import EXIT_UNUSABLE, SYSID_HELP, scorable_reason
 
 
 TABLE_ROWS = 10
@@ -37,7 +37,7 @@ def _rate(t_boot_s: np.ndarray) -> float:
     return float(len(d) / d.sum()) if d.size else float("nan")
 
 
-def log_info(path: Path, profile_path: Path | None = None) -> dict[str, Any]:
+def log_info(path: Path, profile_path: Path | None = None, sysid: int | None = None) -> dict[str, Any]:
     """The facts ``skydrift info`` prints, as a JSON-ready dict (raises ``SkydriftError``).
 
     A log with nothing airborne is still described (streams, rates, the stretches not scored);
@@ -45,7 +45,7 @@ def log_info(path: Path, profile_path: Path | None = None) -> dict[str, Any]:
     """
     airborne_error = None
     try:
-        data = read_log(path)
+        data = read_log(path, sysid=sysid)
     except NoAirborneError as exc:
         data, airborne_error = exc.data, str(exc)
     a = data.all_samples
@@ -100,11 +100,12 @@ def register(app: typer.Typer) -> None:
         log_file: Path = typer.Argument(..., metavar="LOG", help="Flight log: .tlog, .ulg, .bin (optionally .xz)."),
         profile: Optional[Path] = typer.Option(None, "--profile", "-p", help="Say whether this profile can score the log."),
         as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
+        sysid: Optional[int] = typer.Option(None, "--sysid", min=1, max=255, help=SYSID_HELP),
     ) -> None:
         """Say what a flight log holds: vehicle, autopilot, streams with rates, airborne stretches, scorability."""
         err = Console(stderr=True)
         try:
-            info = log_info(log_file, profile)
+            info = log_info(log_file, profile, sysid)
         except (SkydriftError, ValueError, OSError) as exc:
             err.print("[red]error:[/red]", escape(str(exc)), soft_wrap=True)
             raise typer.Exit(EXIT_UNUSABLE)

@@ -341,3 +341,29 @@ def test_calibrate_refuses_a_flight_given_twice_an_attack_run_and_options_it_can
     assert not out.exists()
     r = runner.invoke(app, ["calibrate", str(a), str(nominal), "-o", str(out), "--no-progress"])  # a nominal sidecar: fine
     assert r.exit_code == 0 and out.exists(), r.output
+
+
+def test_a_tlog_of_two_vehicles_says_so_and_sysid_reads_either(flights, profile_path, tmp_path):
+    """A recording of two vehicles (the monitor's --record with --all-vehicles) was read for the
+    first autopilot heard only, with nothing but a count of messages left out, and no way to read
+    the other: the note now names the other system and --sysid reads it, as it reads alone."""
+    nominal = list(mavgen.px4_stream(N, noise=1.0, seed=1, sysid=1))
+    drift = list(mavgen.px4_stream(N, noise=1.0, seed=4, vel_bias_from_s=20.0, sysid=2))
+    both = mavgen.write_tlog(tmp_path / "both.tlog", sorted(nominal + drift, key=lambda x: x[0]))
+    alone = mavgen.write_tlog(tmp_path / "alone.tlog", drift)
+    res = runner.invoke(app, ["analyze", str(both), "-p", str(profile_path), "-o", str(tmp_path / "first"), "--no-figure",
+                              "--no-progress"])
+    assert res.exit_code == 0, res.output
+    notes = json.loads((tmp_path / "first" / "summary.json").read_text())["notes"]
+    assert any("system 1 read (the first heard)" in n and "(2) left out: --sysid N" in n for n in notes), notes
+    for log, out, extra in ((both, "second", ["--sysid", "2"]), (alone, "alone", [])):
+        res = runner.invoke(app, ["analyze", str(log), "-p", str(profile_path), "-o", str(tmp_path / out), "--no-figure",
+                                  "--no-progress", "--rule", "paper", *extra])  # the rule this synthetic drift trips
+        assert res.exit_code == 0, res.output
+    second, ref = ([json.loads(x)["t_boot_s"] for x in (tmp_path / d / "warnings.jsonl").read_text().splitlines()]
+                   for d in ("second", "alone"))
+    assert ref and second == ref
+    info = runner.invoke(app, ["info", str(both), "--sysid", "2", "--json"])
+    assert info.exit_code == 0 and "system 2 read (as asked)" in info.output, info.output
+    cal = runner.invoke(app, ["calibrate", str(both), str(flights["nominal2"]), "-o", str(tmp_path / "p.json"), "--no-progress"])
+    assert cal.exit_code == 0 and "--sysid N reads one of them" in cal.output, cal.output
