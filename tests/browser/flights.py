@@ -28,8 +28,17 @@ PERSISTENCE_S = 0.5
 """Paper-rule persistence of the report fixtures (s), so the decision panel has a duration to show."""
 
 
+SECOND_FLIGHT_NORTH_M = 40.0
+"""How far north of the first the second flight of a two-flight log (``make_log(landed=...)``) flies (m)."""
+
+
 def make_log(attack: bool = True, t0_unix_s: float = 1.7e9, kind: str = "tlog", airborne_from: int = 200,
-             airborne_to: int = 1800) -> LogData:
+             airborne_to: int = 1800, landed: tuple[int, int] | None = None) -> LogData:
+    """The synthetic log: airborne on samples [airborne_from, airborne_to) (0.02 s each).
+
+    ``landed`` = (first, end) sample indices of a landing inside that stretch: two flights in one log,
+    the second a new segment (as after a reboot) flown ``SECOND_FLIGHT_NORTH_M`` further north.
+    """
     f = model_flight(2000, seed=42, noise_scale=0.002)
     if attack:
         vel = f.vel_ned_m_s.copy()
@@ -38,6 +47,12 @@ def make_log(attack: bool = True, t0_unix_s: float = 1.7e9, kind: str = "tlog", 
     f = replace(f, t_boot_s=f.t_s + 100.0, dt_s=None)
     airborne = np.zeros(len(f), bool)
     airborne[airborne_from:airborne_to] = True
+    if landed is not None:
+        airborne[landed[0]:landed[1]] = False
+        pos, segment = f.pos_ned_m.copy(), np.asarray(f.segment).copy()
+        pos[landed[1]:, 0] += SECOND_FLIGHT_NORTH_M
+        segment[landed[1]:] = segment[landed[1] - 1] + 1
+        f = replace(f, pos_ned_m=pos, segment=segment, dt_s=None)
     return LogData(samples=_subset(f, airborne), all_samples=f, airborne=airborne, airborne_rule="test rule",
                    estimator_t_s=np.zeros(0), estimator_test_ratios=np.zeros((0, 6)), stats={}, t0_unix_s=t0_unix_s,
                    source="/logs/synthetic_attack.tlog", kind=kind, autopilot="px4", notes=["a test note"])

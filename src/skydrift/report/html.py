@@ -24,7 +24,7 @@ from matplotlib.colors import to_hex
 
 from ..drift import group_shares
 from .png import group_color
-from .timeline import Timeline, build_timeline, headline, nan_breaks
+from .timeline import Timeline, build_timeline, headline, nan_breaks, segment_slices
 
 
 def _load_bokeh() -> None:
@@ -106,12 +106,12 @@ def _figures(tl: Timeline, seg: np.ndarray | None, track_seg: np.ndarray | None)
         else:
             f = _fig("What diverged: each group's share of SD", x, "share of SD", height=200, y_range=(0, 1))
             shares = np.nan_to_num(group_shares(tl.group_sd))
-            tt, *cols = nan_breaks(tl.t_s, seg, *[shares[:, k] for k in range(shares.shape[1])])
-            cols = [np.nan_to_num(c) for c in cols]
-            src = ColumnDataSource({"t": np.nan_to_num(tt, nan=0.0), **{g: c for g, c in zip(tl.groups, cols)}})
-            if len(tt):
+            colors = [to_hex(group_color(g, k)) for k, g in enumerate(tl.groups)]
+            # one stack per segment: a filled area cannot break at NaN, it would be drawn across the gap
+            for part in segment_slices(seg, len(tl.t_s)):
+                src = ColumnDataSource({"t": tl.t_s[part], **{g: shares[part, k] for k, g in enumerate(tl.groups)}})
                 f.varea_stack(stackers=list(tl.groups), x="t", source=src, legend_label=list(tl.groups),
-                              color=[to_hex(group_color(g, k)) for k, g in enumerate(tl.groups)], alpha=0.8)
+                              color=colors, alpha=0.8)
             figs.append(f)
 
     name = "persistence needed" if tl.decision_kind == "time_above" else "decision limit"

@@ -96,6 +96,16 @@ def nan_breaks(t: NDArray, segment: NDArray | None, *ys: NDArray) -> tuple[NDArr
     return tuple(out)
 
 
+def segment_slices(segment: NDArray | None, n: int) -> list[slice]:
+    """One slice of ``range(n)`` per run of equal ``segment`` ids (one slice when ``segment`` is None),
+    for drawings that cannot take NaN breaks (filled areas)."""
+    if segment is None or n < 2:
+        return [slice(0, n)] if n else []
+    seg = np.asarray(segment)
+    cut = (np.flatnonzero(seg[1:] != seg[:-1]) + 1).tolist()
+    return [slice(a, b) for a, b in zip([0] + cut, cut + [n])]
+
+
 def runs(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
     """(first, last) index of each run of True in ``mask``."""
     m = np.asarray(mask, dtype=np.int8)

@@ -11,6 +11,9 @@ import pytest
 from browser.flights import PERSISTENCE_S, make_log, synthetic_profile  # tests/ is on sys.path (tests/conftest.py): one flight for unit and browser tests
 from skydrift.detector import StabilityDriftDetector
 
+LANDED = (700, 900)
+"""The landing of the two-flight log (sample indices of ``make_log``)."""
+
 
 @pytest.fixture(scope="session")
 def profile():
@@ -21,6 +24,13 @@ def profile():
 def analysed(profile):
     data = make_log()
     # the 0.1-shaped result: the paper rule, with a persistence so the decision panel has something to show
+    return data, StabilityDriftDetector(replace(profile, min_duration_s=PERSISTENCE_S), rule="paper").run(data.samples)
+
+
+@pytest.fixture(scope="session")
+def two_flights(profile):
+    """Two flights in one log (a landing between, the second elsewhere), scored by the paper rule."""
+    data = make_log(landed=LANDED)
     return data, StabilityDriftDetector(replace(profile, min_duration_s=PERSISTENCE_S), rule="paper").run(data.samples)
 
 

@@ -157,3 +157,28 @@ def test_no_warning_under_the_default_rule_says_how_near_its_tests_came(profile)
     assert said.startswith(f"No warning: the CUSUM of the drift excess peaked at {s_max:.3g} of h = {h:.3g} σ·s")
     assert f"the excess at {float(np.nanmax(result.raw_excess)):.3g} of its limit {result.excess_limit:.3g} σ" in said
     assert f"The paper rule, scored beside it (SD against T = {result.threshold:.3g}), warned {len(result.paper_warnings)} time(s)" in said
+
+
+def test_html_share_areas_stay_within_each_flight(two_flights):
+    """The stacked shares are drawn per segment: an area filled across the landing (or to t = 0) is a wedge
+    nobody flew."""
+    from bokeh.models import ColumnDataSource
+
+    from skydrift.report import html as page
+
+    data, result = two_flights
+    tl = build_timeline(data, result)
+    page._load_bokeh()
+    figs = page._figures(tl, result.segment, data.all_samples.segment)
+    shares = [f for f in figs if f.title.text.startswith("What diverged")]
+    assert len(shares) == 1
+    stretches = [(tl.t_s[result.segment == k][0], tl.t_s[result.segment == k][-1]) for k in np.unique(result.segment)]
+    assert len(stretches) == 2
+    sources = {id(r.data_source): r.data_source for r in shares[0].renderers if isinstance(r.data_source, ColumnDataSource)}
+    assert sources
+    for src in sources.values():
+        t = np.asarray(src.data["t"], dtype=float)
+        assert np.isfinite(t).all()
+        assert any(a <= t.min() and t.max() <= b for a, b in stretches), (t.min(), t.max(), stretches)
+    covered = sorted((float(np.min(s.data["t"])), float(np.max(s.data["t"]))) for s in sources.values())
+    assert covered == [pytest.approx(x) for x in stretches]
