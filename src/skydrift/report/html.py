@@ -50,21 +50,48 @@ th{background:#f6f6f6}.muted{color:#666;font-size:13px}
 </style>"""
 
 
-def _cell(v: Any) -> str:
-    if isinstance(v, float):
-        return "" if not math.isfinite(v) else f"{v:.4g}"
+def _is_seconds(name: Any) -> bool:
+    """Whether a column header (``t (s)``) or a summary key (``t0_unix_s``) names a time or clock in s."""
+    name = str(name)
+    return name.endswith("(s)") or name.endswith("_s")
+
+
+def _number(v: Any, seconds: bool = False) -> str:
+    """A number as the JSON outputs give it: a time or clock in s to the ms (``t_boot_s`` 2633.952, never
+    2634), an integer as an integer, any other float to 4 significant digits; '' when not finite."""
+    if isinstance(v, (bool, np.bool_)):
+        return str(bool(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    v = float(v)
+    if not math.isfinite(v):
+        return ""
+    return f"{v:.3f}" if seconds else f"{v:.4g}"
+
+
+def _cell(v: Any, seconds: bool = False) -> str:
+    """One table cell; ``seconds``: the value is a time or clock in s (a dict's entries say so by their keys)."""
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return _number(v, seconds)
     if isinstance(v, (dict, list, tuple)):
-        if isinstance(v, dict) and all(isinstance(x, (int, float)) for x in v.values()):
-            return html.escape(", ".join(f"{k} {x:.2f}" for k, x in v.items()))
+        if isinstance(v, dict) and all(isinstance(x, (int, float, np.integer, np.floating)) for x in v.values()):
+            return html.escape(", ".join(f"{k} {_number(x, _is_seconds(k))}" for k, x in v.items()))
         return html.escape(json.dumps(v, default=str))
     return html.escape("" if v is None else str(v))
 
 
-def _table(header: Iterable[str], rows: Iterable[Iterable[Any]], empty: str) -> str:
+def _table(header: Iterable[str], rows: Iterable[Iterable[Any]], empty: str, *, keyed: bool = False) -> str:
+    """An HTML table; a column whose header ends in "(s)" holds times in s.  ``keyed``: rows of (key, value),
+    the value a time when its key names one (``t0_unix_s``)."""
+    header = list(header)
+    secs = [_is_seconds(h) for h in header]
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{_cell(c)}</td>" for c in r) + "</tr>" for r in rows)
-    n = len(list(header)) if not isinstance(header, (list, tuple)) else len(header)
-    return f"<table><tr>{head}</tr>{body or f'<tr><td colspan={n}>{html.escape(empty)}</td></tr>'}</table>"
+    body = ""
+    for r in rows:
+        r = list(r)
+        flags = [False, _is_seconds(r[0])] if keyed else secs
+        body += "<tr>" + "".join(f"<td>{_cell(c, k < len(flags) and flags[k])}</td>" for k, c in enumerate(r)) + "</tr>"
+    return f"<table><tr>{head}</tr>{body or f'<tr><td colspan={len(header)}>{html.escape(empty)}</td></tr>'}</table>"
 
 
 def _fig(title: str, x_range: Range1d, y_label: str, height: int = 230, **kw: Any) -> Any:
@@ -206,7 +233,8 @@ def write_html(path: str | Path, *, png: Path | None = None, summary: dict[str, 
               + "<h2>Not scored</h2>" + _table(["from (s)", "to (s)", "reason"],
                                                [(s.t_start_s, s.t_end_s, s.label) for s in tl.not_scored], "every sample was scored")
               + "<h2>Notes</h2>" + _table(["note"], [(n,) for n in (getattr(data, "notes", None) or [])], "none")
-              + "<h2>Details</h2>" + _table(["", ""], [(k, v) for k, v in summary.items() if not str(k).startswith("_")], "-"))
+              + "<h2>Details</h2>" + _table(["", ""], [(k, v) for k, v in summary.items() if not str(k).startswith("_")], "-",
+                                             keyed=True))
     seg = getattr(result, "segment", None)
     layout = column(Div(text=STYLE + head + sub, sizing_mode="stretch_width"),
                     *_figures(tl, data.samples.segment if seg is None else seg, data.all_samples.segment),
@@ -224,6 +252,6 @@ def _static_page(path: Path, png: Path, summary: dict[str, Any], warnings: list[
             f"{html.escape(str(summary.get('log', '')))}</title>{STYLE}</head><body><h1>skydrift analysis</h1><h2>Warnings</h2>"
             + _table(["t (s)", "vehicle clock (s)", "decided by", "SD", "T", "group", "contributions"], rows, "no warning")
             + f'<img alt="report figure" style="max-width:100%" src="data:image/png;base64,{img}"><h2>Details</h2>'
-            + _table(["", ""], list(summary.items()), "-") + "</body></html>\n")
+            + _table(["", ""], list(summary.items()), "-", keyed=True) + "</body></html>\n")
     path.write_text(page, encoding="utf-8")
     return path

@@ -182,3 +182,25 @@ def test_html_share_areas_stay_within_each_flight(two_flights):
         assert any(a <= t.min() and t.max() <= b for a, b in stretches), (t.min(), t.max(), stretches)
     covered = sorted((float(np.min(s.data["t"])), float(np.max(s.data["t"]))) for s in sources.values())
     assert covered == [pytest.approx(x) for x in stretches]
+
+
+def test_html_tables_give_times_to_the_ms_and_counts_as_integers(analysed, tmp_path):
+    """Times and clocks read as in warnings.jsonl (to the ms), not rounded to 4 significant digits (a vehicle
+    clock of 2633.952 s read 2634, a UNIX start 1.797e+09), and counts as integers (3, not 3.00)."""
+    import html
+
+    data, result = analysed
+    summary = {"t0_unix_s": 1797165324.1943169, "t0_boot_s": 2633.952, "samples_scored": 7250, "max_sd": 1.4386012678795705,
+               "reader_stats": {"clock_resets": 3, "stale_state": 133},
+               "paper_rule": {"threshold": 1.2681531798876233, "n_warnings": 2, "first_warning_t_s": 65.23637008666992}}
+    page = html.unescape(write_html(tmp_path / "r.html", data=data, result=result, summary=summary).read_text())
+    for said in ("<td>t0_unix_s</td><td>1797165324.194</td>", "<td>t0_boot_s</td><td>2633.952</td>",
+                 "<td>samples_scored</td><td>7250</td>", "<td>max_sd</td><td>1.439</td>",
+                 "<td>clock_resets 3, stale_state 133</td>",
+                 "<td>threshold 1.268, n_warnings 2, first_warning_t_s 65.236</td>"):
+        assert said in page, said
+    # the warnings table: log time and vehicle clock to the ms, SD and T to 4 digits
+    w = result.warnings[0]
+    assert f"<td>{w.t_s:.3f}</td><td>{w.t_boot_s:.3f}</td><td>{html.escape(w.decision_text())}</td><td>{w.sd:.4g}</td>" in page
+    s0 = build_timeline(data, result).not_scored[0]
+    assert f"<td>{s0.t_start_s:.3f}</td><td>{s0.t_end_s:.3f}</td>" in page
