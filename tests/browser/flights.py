@@ -13,7 +13,8 @@ from skydrift.calibration import calibrate
 from skydrift.profile import VehicleProfile
 from skydrift.samples import SampleArrays
 from skydrift.synthetic import model_flight
-from skydrift.alignment.logdata import LogData
+from skydrift.alignment.airborne import GROUND, SCORED, SETTLING
+from skydrift.alignment.logdata import LogData, not_scored_stretches
 
 
 def _subset(f: SampleArrays, keep: np.ndarray) -> SampleArrays:
@@ -28,6 +29,8 @@ PERSISTENCE_S = 0.5
 """Paper-rule persistence of the report fixtures (s), so the decision panel has a duration to show."""
 
 
+SETTLING_SAMPLES = 50
+"""Samples marked as lift-off settling before each airborne stretch of ``make_log`` (1 s)."""
 SECOND_FLIGHT_NORTH_M = 40.0
 """How far north of the first the second flight of a two-flight log (``make_log(landed=...)``) flies (m)."""
 
@@ -53,7 +56,13 @@ def make_log(attack: bool = True, t0_unix_s: float = 1.7e9, kind: str = "tlog", 
         pos[landed[1]:, 0] += SECOND_FLIGHT_NORTH_M
         segment[landed[1]:] = segment[landed[1] - 1] + 1
         f = replace(f, pos_ned_m=pos, segment=segment, dt_s=None)
+    # what the log says was not scored, as ``build_logdata`` gives it: the ground, and the lift-off settling
+    # (here the samples just before each airborne stretch, so that the scored ones stay these)
+    codes = np.where(airborne, SCORED, GROUND).astype(np.int8)
+    for a in np.flatnonzero(airborne[1:] & ~airborne[:-1]) + 1:
+        codes[max(0, a - SETTLING_SAMPLES):a] = SETTLING
     return LogData(samples=_subset(f, airborne), all_samples=f, airborne=airborne, airborne_rule="test rule",
+                   not_scored=not_scored_stretches(f.t_s, codes),
                    estimator_t_s=np.zeros(0), estimator_test_ratios=np.zeros((0, 6)), stats={}, t0_unix_s=t0_unix_s,
                    source="/logs/synthetic_attack.tlog", kind=kind, autopilot="px4", notes=["a test note"])
 

@@ -7,7 +7,7 @@ the warnings in a pilot's words, the flight modes when the log has them, and the
 start as a date only when it is a wall-clock time.  Both results are understood: the
 0.1 one (one SD against one T, group shares) and the grouped one (``groups``,
 ``group_sd`` per group against ``group_threshold``, a decision ``statistic`` against
-``statistic_limit``, ``not_scored``); attributes are read with ``getattr`` so either
+``statistic_limit``); attributes are read with ``getattr`` so either
 draws what it has.
 """
 
@@ -152,33 +152,26 @@ def _modes(data: Any, t_end_s: float) -> list[Span]:
     return [Span(t, pts[i + 1][0] if i + 1 < len(pts) else t_end_s, name) for i, (t, name) in enumerate(pts)]
 
 
-def _not_scored(data: Any, result: Any, t_s: NDArray, sd: NDArray, segment: NDArray | None) -> list[Span]:
-    """The not-scored stretches: the result's own list when it has one, else derived from the log."""
-    own = getattr(result, "not_scored", None)
-    if own is not None:
-        spans = []
-        for d in own:
-            get = d.get if isinstance(d, dict) else (lambda k, _d=d: getattr(_d, k, None))
-            a, b = get("t_start_s"), get("t_end_s")
-            if a is not None and b is not None:
-                spans.append(Span(float(a), float(b), str(get("reason") or "not scored")))
-        return spans
-    spans: list[Span] = []
-    a = data.all_samples
-    airborne = np.asarray(getattr(data, "airborne", np.ones(len(a), bool)), dtype=bool)
-    rule = getattr(data, "airborne_rule", "")
-    reason = "on the ground / not airborne" + (f" ({rule})" if rule else "")
-    ta = np.asarray(a.t_s, dtype=float)
-    for i, j in runs(~airborne):
-        spans.append(Span(float(ta[i]), float(ta[min(j + 1, len(ta) - 1)]), reason))
-    if len(t_s):
-        for i, j in runs(~np.isfinite(sd)):
-            spans.append(Span(float(t_s[i]), float(t_s[min(j + 1, len(t_s) - 1)]), "SD window filling"))
-        dt = np.diff(t_s)
-        if dt.size:
-            med = float(np.median(dt[dt > 0])) if (dt > 0).any() else 0.0
-            for k in np.flatnonzero(dt > GAP_FACTOR * med if med > 0 else np.zeros_like(dt, bool)):
-                spans.append(Span(float(t_s[k]), float(t_s[k + 1]), "telemetry gap"))
+def _not_scored(data: Any, t_s: NDArray, sd: NDArray, segment: NDArray | None) -> list[Span]:
+    """The not-scored stretches (s, log time): the log's own (``LogData.not_scored``, as summary.json and
+    ``info`` give them: on the ground, lift-off settling), then where the SD window was filling and where
+    the telemetry stopped (an interval of the log's samples longer than ``GAP_FACTOR`` median ones) outside
+    the log's own stretches (one of those keeps the name summary.json gives it)."""
+    own = [Span(float(d["from"]), float(d["to"]), str(d.get("reason") or "not scored"))
+           for d in (getattr(data, "not_scored", None) or [])]
+    spans = list(own)
+    seg = np.zeros(len(t_s), dtype=np.int64) if segment is None else np.asarray(segment)
+    for i, j in runs(~np.isfinite(sd)) if len(t_s) else []:
+        # to the first sample with an SD, unless the segment ended first (then it never filled)
+        end = j + 1 if j + 1 < len(t_s) and seg[j + 1] == seg[j] else j
+        spans.append(Span(float(t_s[i]), float(t_s[end]), "SD window filling"))
+    ta = np.asarray(data.all_samples.t_s, dtype=float)
+    dt = np.diff(ta)
+    if (dt > 0).any():
+        med = float(np.median(dt[dt > 0]))
+        for k in np.flatnonzero(dt > GAP_FACTOR * med):
+            if not any(o.t_start_s <= ta[k] and ta[k + 1] <= o.t_end_s for o in own):
+                spans.append(Span(float(ta[k]), float(ta[k + 1]), "telemetry gap"))
     return sorted(spans, key=lambda s: s.t_start_s)
 
 
@@ -284,7 +277,7 @@ def build_timeline(data: Any, result: Any, *, title: str | None = None, persiste
         scored=not reason, not_scored_message=reason, groups=groups, group_sd=gsd, group_threshold=group_threshold,
         decision_kind=decision_kind, decision=decision, decision_limit=limit, decision_label=label,
         track_t_s=ta, pos_ned_m=np.asarray(a.pos_ned_m, dtype=float), euler_deg=eul,
-        warnings=_warning_records(result, decision_kind), not_scored=_not_scored(data, result, t_s, sd, segment),
+        warnings=_warning_records(result, decision_kind), not_scored=_not_scored(data, t_s, sd, segment),
         modes=_modes(data, t_range[1]), start_text=start_text(data), rule=str(getattr(result, "rule", "") or ""),
         paper_warnings=len(getattr(result, "paper_warnings", None) or []), peaks=_peak_ratios(result),
     )

@@ -47,6 +47,4 @@ def grouped(analysed):
     return data, SimpleNamespace(t_s=r.t_s, t_boot_s=r.t_boot_s, divergence=r.divergence, sd=r.sd, residuals=r.residuals,
                                  above=r.above, threshold=r.threshold, segment=r.segment, warnings=warnings,
                                  groups=("position", "velocity", "attitude", "rate"), group_sd=g, group_threshold=thr,
-                                 statistic=stat, statistic_limit=1.0, rule="default",
-                                 not_scored=[{"t_start_s": 0.0, "t_end_s": 4.0, "reason": "on the ground"},
-                                             {"t_start_s": 30.0, "t_end_s": 31.0, "reason": "estimator reset"}])
+                                 statistic=stat, statistic_limit=1.0, rule="default")

@@ -45,7 +45,7 @@ def test_timeline_of_an_old_result(analysed, profile):
     assert tl.decision[i] == pytest.approx(PERSISTENCE_S, abs=0.05)
     assert (tl.decision[:i] < PERSISTENCE_S).all()
     reasons = {s.label for s in tl.not_scored}
-    assert "on the ground / not airborne (test rule)" in reasons and "SD window filling" in reasons
+    assert {"on the ground", "lift-off settling (3 s)", "SD window filling"} <= reasons
     ground = [s for s in tl.not_scored if s.label.startswith("on the ground")]
     assert ground[0].t_start_s == pytest.approx(data.all_samples.t_s[0])
     assert ground[-1].t_end_s == pytest.approx(data.all_samples.t_s[-1])
@@ -57,7 +57,8 @@ def test_timeline_of_a_grouped_result(grouped):
     tl = build_timeline(data, result)
     assert tl.groups == result.groups and tl.group_threshold is not None
     assert tl.decision_kind == "statistic" and tl.decision_limit == 1.0
-    assert [s.label for s in tl.not_scored] == ["on the ground", "estimator reset"]
+    assert [s.label for s in tl.not_scored if s.label != "SD window filling"] == [
+        d["reason"] for d in data.not_scored]
     assert tl.warnings[0]["group"] == "velocity"
     assert tl.warnings[0]["text"] == "skydrift: velocity/accel inconsistency - land soon"
 
@@ -204,3 +205,34 @@ def test_html_tables_give_times_to_the_ms_and_counts_as_integers(analysed, tmp_p
     assert f"<td>{w.t_s:.3f}</td><td>{w.t_boot_s:.3f}</td><td>{html.escape(w.decision_text())}</td><td>{w.sd:.4g}</td>" in page
     s0 = build_timeline(data, result).not_scored[0]
     assert f"<td>{s0.t_start_s:.3f}</td><td>{s0.t_end_s:.3f}</td>" in page
+
+
+def test_not_scored_stretches_are_the_logs_own_then_the_window_and_the_gaps(two_flights, tmp_path):
+    """PNG, HTML and summary.json name every stretch alike: the log's own list (``LogData.not_scored``, what
+    summary.json gives), not one re-derived from ``airborne`` that called the lift-off settling 'on the
+    ground' and the landing between two flights a 'telemetry gap'."""
+    import html
+    from dataclasses import replace
+
+    from browser.flights import SETTLING_SAMPLES
+
+    data, result = two_flights
+    tl = build_timeline(data, result)
+    own = [(s.t_start_s, s.t_end_s, s.label) for s in tl.not_scored if s.label in {d["reason"] for d in data.not_scored}]
+    assert own == [(d["from"], d["to"], d["reason"]) for d in data.not_scored]
+    assert [d["reason"] for d in data.summary()["not_scored"]] == ["on the ground", "lift-off settling (3 s)"] * 2 + ["on the ground"]
+    labels = [s.label for s in tl.not_scored]
+    assert "telemetry gap" not in labels and labels.count("SD window filling") == 2  # once in each flight
+    settling = [s for s in tl.not_scored if s.label.startswith("lift-off")]
+    assert settling[0].t_end_s - settling[0].t_start_s == pytest.approx((SETTLING_SAMPLES - 1) * 0.02)
+    page = html.unescape(write_html(tmp_path / "r.html", data=data, result=result).read_text())
+    for d in data.not_scored:
+        assert f"<td>{d['from']:.3f}</td><td>{d['to']:.3f}</td><td>{d['reason']}</td>" in page
+    # a hole in the log's own samples while airborne is a telemetry gap; one on the ground stays the ground
+    keep = np.ones(len(data.all_samples), bool)
+    keep[1200:1300] = False
+    keep[750:800] = False
+    holed = replace(data, all_samples=data.all_samples.select(keep), airborne=data.airborne[keep])
+    gaps = [s for s in build_timeline(holed, result).not_scored if s.label == "telemetry gap"]
+    assert [(g.t_start_s, g.t_end_s) for g in gaps] == [(pytest.approx(data.all_samples.t_s[1199]),
+                                                         pytest.approx(data.all_samples.t_s[1300]))]
