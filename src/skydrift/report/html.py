@@ -2,7 +2,8 @@
 
 In the manner of PX4 Flight Review: a headline that says whether, when and why the
 detector warned; then stacked plots on ONE linked time axis (pan or zoom one, all
-follow): SD_t against T, the groups (each SD_g against its T_g, or the 0.1 shares),
+follow): SD_t against T, the groups (the default rule's per-group z-score against its level kappa,
+or the 0.1 shares),
 the decision state, position, attitude and the flight modes; warnings as red lines
 on every plot, not-scored stretches shaded with their reason; then tables of the
 warnings, the not-scored stretches, the notes and the run's details.  bokeh is used
@@ -123,12 +124,14 @@ def _figures(tl: Timeline, seg: np.ndarray | None, track_seg: np.ndarray | None)
 
     if tl.groups and tl.group_sd.ndim == 2 and tl.group_sd.shape[1]:
         if tl.group_threshold is not None:
+            sym, unit, lvl = tl.group_symbol, tl.group_unit, tl.group_level_symbol
             for k, g in enumerate(tl.groups):
-                f = _fig(f"{g}: SD_g against T_g", x, f"SD_{g}", height=170)
+                what = "z-score" if sym == "z" else "stability drift"
+                f = _fig(f"{g}: its {what} {sym}_{g} against its level {lvl} ({unit})", x, f"{sym}_{g} ({unit})", height=170)
                 tt, y = nan_breaks(tl.t_s, seg, tl.group_sd[:, k])
-                _line(f, tt, y, color=to_hex(group_color(g, k)), line_width=2, legend_label=f"SD {g}")
+                _line(f, tt, y, color=to_hex(group_color(g, k)), line_width=2, legend_label=f"{sym}_{g}")
                 _line(f, tl.t_range_s, [tl.group_threshold[k]] * 2, color="#c0392b", line_dash="dashed",
-                      legend_label=f"T_{g} = {tl.group_threshold[k]:.3g}")
+                      legend_label=f"{lvl} = {tl.group_threshold[k]:.3g} {unit}")
                 figs.append(f)
         else:
             f = _fig("What diverged: each group's share of SD", x, "share of SD", height=200, y_range=(0, 1))

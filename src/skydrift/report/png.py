@@ -1,8 +1,8 @@
 """The report figure (PNG) of one analysed flight log, every time panel on one shared axis.
 
-Top to bottom, all on the log's time (s since its first message): SD_t against T (or,
-for a grouped result, each group's SD_g / T_g), each group's share of the windowed
-divergence (0.1 result), the decision state (time above T against the persistence,
+Top to bottom, all on the log's time (s since its first message): SD_t against T; the
+groups (default rule: each group's z-score over its level kappa; paper rule: each group's
+share of the windowed divergence); the decision state (time above T against the persistence,
 or the decision statistic against its limit), position, attitude and, when the log
 has them, the flight modes.  Warnings are red vertical lines on every panel; the
 stretches that were not scored are shaded, their reason written in the top panel.
@@ -152,10 +152,11 @@ def _draw_groups(ax: Any, tl: Timeline, seg: np.ndarray) -> None:
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = tl.group_sd / np.where(tl.group_threshold > 0, tl.group_threshold, np.nan)
         t, *cols = nan_breaks(tl.t_s, seg, *[ratio[:, k] for k in range(ratio.shape[1])])
+        sym, unit, lvl = tl.group_symbol, tl.group_unit, tl.group_level_symbol
         for k, (g, y) in enumerate(zip(tl.groups, cols)):
-            ax.plot(t, y, color=group_color(g, k), lw=1.0, label=f"{g} (T_g = {tl.group_threshold[k]:.3g})")
-        ax.axhline(1.0, color="tab:red", ls="--", lw=1.0, label="each group's threshold")
-        ax.set_ylabel("$SD_g / T_g$")
+            ax.plot(t, y, color=group_color(g, k), lw=1.0, label=f"{g} ({lvl} = {tl.group_threshold[k]:.3g} {unit})")
+        ax.axhline(1.0, color="tab:red", ls="--", lw=1.0, label=f"each group's level {lvl}")
+        ax.set_ylabel(f"${sym}_g$ / {lvl} (ratio)")
         if np.nanmax(ratio, initial=0.0) > 30 * max(np.nanmin(ratio[ratio > 0], initial=1.0), 1e-9):
             ax.set_yscale("log")
     else:

@@ -69,6 +69,12 @@ class Timeline:
     start_text: str = ""
     rule: str = ""
     paper_warnings: int = 0
+    group_symbol: str = "SD"
+    """What ``group_sd`` holds, per group: ``z`` (the default rule's z-score) or ``SD`` (SD_g)."""
+    group_unit: str = "divergence units"
+    """Its unit: ``σ`` (sigma-equivalents) for the z-score."""
+    group_level_symbol: str = "T"
+    """The name of its level ``group_threshold``: ``κ`` (the CUSUM allowance) for the z-score, else ``T``."""
     peaks: tuple[float, float, float, float] = (math.nan, math.nan, math.nan, math.nan)
     """Default rule: (largest CUSUM S, h, largest excess, its limit) over the log (``_peak_ratios``)."""
 
@@ -269,6 +275,8 @@ def build_timeline(data: Any, result: Any, *, title: str | None = None, persiste
         decision = time_above(clock, np.asarray(result.above, dtype=bool), segment)
         limit = float(persistence_s) if persistence_s is not None else float("nan")
         label = "time SD has been above T (s)"
+    # the default rule's groups are z-scores (sigma-equivalents) against kappa, not SD_g against T_g
+    zs = excess is not None and group_threshold is not None
     eul = np.degrees(euler_from_quat(a.q_nb)) if len(a) else np.zeros((0, 3))
     reason = never_scored_reason(data, result)
     return Timeline(
@@ -280,6 +288,8 @@ def build_timeline(data: Any, result: Any, *, title: str | None = None, persiste
         warnings=_warning_records(result, decision_kind), not_scored=_not_scored(data, t_s, sd, segment),
         modes=_modes(data, t_range[1]), start_text=start_text(data), rule=str(getattr(result, "rule", "") or ""),
         paper_warnings=len(getattr(result, "paper_warnings", None) or []), peaks=_peak_ratios(result),
+        group_symbol="z" if zs else "SD", group_unit="σ" if zs else "divergence units",
+        group_level_symbol="κ" if zs else "T",
     )
 
 

@@ -236,3 +236,38 @@ def test_not_scored_stretches_are_the_logs_own_then_the_window_and_the_gaps(two_
     gaps = [s for s in build_timeline(holed, result).not_scored if s.label == "telemetry gap"]
     assert [(g.t_start_s, g.t_end_s) for g in gaps] == [(pytest.approx(data.all_samples.t_s[1199]),
                                                          pytest.approx(data.all_samples.t_s[1300]))]
+
+
+def test_default_rule_groups_are_labelled_as_z_scores_against_kappa(profile, tmp_path, monkeypatch):
+    """The default rule's group panels draw each group's z-score (σ) against kappa: they say so, not
+    'SD_g against T_g' or 'T_velocity = 2.5'."""
+    import matplotlib.figure
+
+    from skydrift.report import html as page
+
+    data, result = _default_rule_run(profile, h=1.0)
+    kappa = float(result.group_threshold[0])
+    tl = build_timeline(data, result)
+    assert (tl.group_symbol, tl.group_unit, tl.group_level_symbol) == ("z", "σ", "κ")
+    page._load_bokeh()
+    figs = [f for f in page._figures(tl, result.segment, data.all_samples.segment) if f.title.text.startswith(tuple(result.groups))]
+    assert len(figs) == len(result.groups)
+    for f, g in zip(figs, result.groups):
+        assert f.title.text == f"{g}: its z-score z_{g} against its level κ (σ)"
+        assert f.yaxis.axis_label == f"z_{g} (σ)"
+        labels = [item.label.value for item in f.legend[0].items]
+        assert labels == [f"z_{g}", f"κ = {kappa:.3g} σ"]
+    saved = {}
+    orig = matplotlib.figure.Figure.savefig
+
+    def spy(self, *a, **k):
+        saved["fig"] = self
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    plot_report(data, result, tmp_path / "r.png")
+    ax = [a for a in saved["fig"].axes if "κ" in a.get_ylabel()]
+    assert len(ax) == 1 and ax[0].get_ylabel() == "$z_g$ / κ (ratio)"
+    labels = ax[0].get_legend_handles_labels()[1]
+    assert labels == [f"{g} (κ = {kappa:.3g} σ)" for g in result.groups] + ["each group's level κ"]
+    assert not [a for a in saved["fig"].axes if "T_g" in a.get_ylabel()]
