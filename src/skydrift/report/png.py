@@ -28,6 +28,8 @@ from .timeline import Timeline, build_timeline, headline, nan_breaks  # noqa: E4
 GROUP_COLORS = {"position": "tab:blue", "velocity": "tab:orange", "attitude": "tab:green", "rate": "tab:red",
                 "specific_force": "tab:purple", "angular_rate": "tab:brown", "kinematics": "tab:cyan", "timing": "tab:olive"}
 TIME_LABEL = "time since the log's first message (s)"
+SUMMARY_WARNINGS = 6
+"""Warnings written out in the figure's text box; the rest are counted."""
 
 
 def group_color(name: str, k: int) -> str:
@@ -105,9 +107,11 @@ def _draw_summary(ax: Any, tl: Timeline) -> None:
     """The page's words: what happened, the warnings in a pilot's terms, what was not scored."""
     ax.axis("off")
     lines = [headline(tl), "", tl.start_text]
-    for w in tl.warnings[:6]:
+    for w in tl.warnings[:SUMMARY_WARNINGS]:
         lines += ["", f"warning at t = {w['t_s']:.1f} s: {w['decision']}, group {w['group']}",
                   f"  alert: {w['text']}"]
+    if len(tl.warnings) > SUMMARY_WARNINGS:
+        lines += ["", f"… {len(tl.warnings) - SUMMARY_WARNINGS} more warnings (warnings.jsonl)"]
     reasons = sorted({s.label for s in tl.not_scored})
     if reasons:
         lines += ["", "grey = not scored: " + "; ".join(reasons)]
@@ -209,8 +213,11 @@ def _draw_modes(ax: Any, tl: Timeline) -> None:
 
 def _draw_xy(ax: Any, data: Any, tl: Timeline) -> None:
     a, s = data.all_samples, data.samples
-    ax.plot(a.pos_ned_m[:, 1], a.pos_ned_m[:, 0], color="0.7", lw=0.6, label="all")
-    ax.plot(s.pos_ned_m[:, 1], s.pos_ned_m[:, 0], color="tab:blue", lw=0.8, label="scored")
+    # broken at every segment change: two flights (or the stretches of one) are not joined by a line nobody flew
+    _, east, north = nan_breaks(a.t_s, a.segment, a.pos_ned_m[:, 1], a.pos_ned_m[:, 0])
+    ax.plot(east, north, color="0.7", lw=0.6, label="all")
+    _, east, north = nan_breaks(s.t_s, s.segment, s.pos_ned_m[:, 1], s.pos_ned_m[:, 0])
+    ax.plot(east, north, color="tab:blue", lw=0.8, label="scored")
     for k, w in enumerate(tl.warnings):
         i = int(np.searchsorted(s.t_s, w["t_s"]))
         if i < len(s):

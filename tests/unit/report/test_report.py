@@ -271,3 +271,48 @@ def test_default_rule_groups_are_labelled_as_z_scores_against_kappa(profile, tmp
     labels = ax[0].get_legend_handles_labels()[1]
     assert labels == [f"{g} (κ = {kappa:.3g} σ)" for g in result.groups] + ["each group's level κ"]
     assert not [a for a in saved["fig"].axes if "T_g" in a.get_ylabel()]
+
+
+def _saved_figure(monkeypatch):
+    import matplotlib.figure
+
+    saved = {}
+    orig = matplotlib.figure.Figure.savefig
+
+    def spy(self, *a, **k):
+        saved["fig"] = self
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    return saved
+
+
+def test_png_track_from_above_is_not_joined_across_flights(two_flights, tmp_path, monkeypatch):
+    """The second flight is 40 m further north: no line of the track from above bridges the two."""
+    from browser.flights import SECOND_FLIGHT_NORTH_M
+
+    data, result = two_flights
+    saved = _saved_figure(monkeypatch)
+    plot_report(data, result, tmp_path / "r.png")
+    ax = [a for a in saved["fig"].axes if a.get_xlabel() == "east (m)"][0]
+    tracks = {ln.get_label(): ln for ln in ax.get_lines() if ln.get_label() in ("all", "scored")}
+    assert set(tracks) == {"all", "scored"}
+    for ln in tracks.values():
+        east, north = np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float)
+        step = np.hypot(np.diff(east), np.diff(north))
+        assert np.nanmax(step) < SECOND_FLIGHT_NORTH_M / 4  # NaN where a step crosses a segment break
+        assert np.isnan(north).sum() == 1
+
+
+def test_png_text_box_counts_the_warnings_it_does_not_list(analysed, tmp_path, monkeypatch):
+    """The text box lists the first 6 warnings and says how many it left out."""
+    from dataclasses import replace
+
+    data, result = analysed
+    w = result.warnings[0]
+    many = replace(result, warnings=[replace(w, t_s=w.t_s + 0.5 * k) for k in range(9)])
+    saved = _saved_figure(monkeypatch)
+    plot_report(data, many, tmp_path / "r.png")
+    text = " ".join(t.get_text() for a in saved["fig"].axes for t in a.texts)
+    assert text.count("warning at t = ") == 6
+    assert "… 3 more warnings (warnings.jsonl)" in " ".join(text.split())
