@@ -41,6 +41,7 @@ from ..errors import ProfileMismatchError, SkydriftError
 from ..jsonsafe import json_ready
 from ..profile import VehicleProfile
 from ..report import plot_report, write_html
+from ..report.timeline import rule_text
 
 from . import EXIT_OK, EXIT_UNUSABLE, EXIT_WARNED  # noqa: F401 - re-exported
 from .choices import Rule
@@ -352,9 +353,7 @@ def _print(console: Console, summary: dict[str, Any], result: Any, data: Any, ou
     t.add_column("value", overflow="fold")  # file names are folded, never cut
     s = data.samples
     t.add_row("log", f"{data.kind} ({data.autopilot}), {len(s)} airborne samples, {s.covered_s:.1f} s, {summary['sample_rate_hz']:.1f} Hz")
-    limits = f" (CUSUM level h = {result.statistic_limit:.3g} σ·s" + (
-        f", limit on the excess {result.excess_limit:.3g} σ)" if math.isfinite(result.excess_limit) else ")")
-    t.add_row("rule", result.rule + (limits if result.rule == "default" else ""))
+    t.add_row("rule", rule_text(result) if result.rule == "default" else result.rule)
     if result.absent_groups:
         t.add_row("absent groups", ", ".join(result.absent_groups) + " (no streams in this log)")
     t.add_row("paper rule", f"T {result.threshold:.4g}, max SD " + ("–" if summary["max_sd"] is None else f"{summary['max_sd']:.4g}")

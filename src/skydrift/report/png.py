@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
 
 from ..drift import group_shares  # noqa: E402
-from .timeline import Timeline, build_timeline, headline, nan_breaks  # noqa: E402
+from .timeline import RuleTrace, Timeline, build_timeline, headline, nan_breaks  # noqa: E402
 
 GROUP_COLORS = {"position": "tab:blue", "velocity": "tab:orange", "attitude": "tab:green", "rate": "tab:red",
                 "specific_force": "tab:purple", "angular_rate": "tab:brown", "kinematics": "tab:cyan", "timing": "tab:olive"}
@@ -181,6 +181,23 @@ def _draw_decision(ax: Any, tl: Timeline, seg: np.ndarray) -> None:
         ax.axhline(tl.decision_limit, color="tab:red", ls="--", lw=1.0, label=f"{name} = {tl.decision_limit:.3g}")
     ax.set_ylabel("s above T" if tl.decision_kind == "time_above" else "statistic")
     ax.legend(loc="upper left", fontsize=7, ncol=2)
+
+
+def draw_rule_trace(ax: Any, t_s: np.ndarray, trace: RuleTrace, segment: np.ndarray | None = None,
+                    color: str = "tab:purple") -> None:
+    """One test of the warning rule (``timeline.rule_traces``) on ``ax``: the series against time (s),
+    broken at segment changes, its level dashed, both labelled with their unit."""
+    unit = f" {trace.unit}" if trace.unit else ""
+    t, y = nan_breaks(t_s, segment, trace.values)
+    ax.plot(t, y, color=color, lw=1.0, label=f"{trace.name} ${trace.symbol}$")
+    if np.isfinite(trace.level):
+        ax.axhline(trace.level, color="tab:red", ls="--", lw=1.0, label=f"{trace.level_name} = {trace.level:.3g}{unit}")
+        top = np.nanmax(trace.values, initial=0.0)
+        if trace.level > 0 and top > 30 * trace.level:
+            # an attack drives the series thousands of times past its level: linear up to it, log beyond
+            ax.set_yscale("symlog", linthresh=trace.level)
+            ax.set_ylim(min(0.0, float(np.nanmin(trace.values))), top * 1.5)
+    ax.set_ylabel(f"${trace.symbol}$ ({trace.unit or 'divergence units'})")
 
 
 def _draw_tracks(ax_p: Any, ax_a: Any, tl: Timeline, data: Any) -> None:

@@ -213,6 +213,51 @@ def _warning_records(result: Any, decision_kind: str) -> list[dict[str, Any]]:
     return out
 
 
+@dataclass(frozen=True)
+class RuleTrace:
+    """One test of a warning rule over the log: a series (on the result's ``t_s``) against its level."""
+
+    name: str
+    """What the series is, e.g. ``CUSUM of the drift excess``."""
+    symbol: str
+    """Its symbol: ``S_t``, ``Z_t`` or ``SD_t``."""
+    values: NDArray[np.float64]
+    level: float
+    level_name: str
+    """The level's symbol as ``WarningEvent.decision_text`` writes it: ``h``, ``limit`` or ``T``."""
+    unit: str
+    """The unit of both (``σ·s``, ``σ``; '' for SD, in divergence units)."""
+
+
+def _default_rule(result: Any) -> bool:
+    """Whether the result was decided by the default rule (a CUSUM statistic, not the paper's SD > T)."""
+    return getattr(result, "rule", "default") != "paper" and getattr(result, "statistic", None) is not None
+
+
+def rule_traces(result: Any) -> list[RuleTrace]:
+    """The tests the result's rule warns on, each against its level: the default rule's CUSUM S_t against
+    h (σ·s) and, when the profile has one, its uncapped drift excess against the limit (σ); the paper
+    rule's SD_t against T.  The same names and units as the warnings' ``decision_text``."""
+    if not _default_rule(result):
+        return [RuleTrace("stability drift", "SD_t", np.asarray(result.sd, dtype=float), float(result.threshold), "T", "")]
+    out = [RuleTrace("CUSUM of the drift excess", "S_t", np.asarray(result.statistic, dtype=float),
+                     float(result.statistic_limit), "h", "σ·s")]
+    raw, limit = getattr(result, "raw_excess", None), float(getattr(result, "excess_limit", math.inf))
+    if raw is not None and math.isfinite(limit):
+        out.append(RuleTrace("drift excess", "Z_t", np.asarray(raw, dtype=float), limit, "limit", "σ"))
+    return out
+
+
+def rule_text(result: Any) -> str:
+    """The result's rule with its levels, e.g. ``default (CUSUM level h = 16.3 σ·s, limit on the excess
+    23.8 σ)`` or ``paper (SD against T = 1.27)``."""
+    if not _default_rule(result):
+        return f"paper (SD against T = {float(result.threshold):.3g})"
+    limit = float(getattr(result, "excess_limit", math.inf))
+    return (f"default (CUSUM level h = {float(result.statistic_limit):.3g} σ·s"
+            + (f", limit on the excess {limit:.3g} σ)" if math.isfinite(limit) else ")"))
+
+
 def _peak_ratios(result: Any) -> tuple[float, float, float, float]:
     """The default rule's largest CUSUM and excess over the log with their levels (S max, h, Z max,
     its limit); NaN where the result has none."""
@@ -265,9 +310,8 @@ def build_timeline(data: Any, result: Any, *, title: str | None = None, persiste
     stat = getattr(result, "statistic", None)
     if stat is not None and getattr(result, "statistic_limit", None) is not None and getattr(result, "rule", "default") != "paper":
         decision_kind = "statistic"
-        decision = np.asarray(stat, dtype=float)
-        limit = float(result.statistic_limit)
-        label = "CUSUM of the drift excess (sigma*s)"
+        cusum = rule_traces(result)[0]
+        decision, limit, label = cusum.values, cusum.level, f"{cusum.name} {cusum.symbol} ({cusum.unit})"
     else:
         decision_kind = "time_above"
         tb = np.asarray(getattr(result, "t_boot_s", np.full(len(t_s), np.nan)), dtype=float)

@@ -316,3 +316,28 @@ def test_png_text_box_counts_the_warnings_it_does_not_list(analysed, tmp_path, m
     text = " ".join(t.get_text() for a in saved["fig"].axes for t in a.texts)
     assert text.count("warning at t = ") == 6
     assert "… 3 more warnings (warnings.jsonl)" in " ".join(text.split())
+
+
+def test_rule_traces_are_the_tests_the_warnings_name(profile, analysed):
+    """The default rule's tests are its CUSUM against h and its excess against the limit, in the units and
+    level names of ``decision_text``; the paper rule's is SD against T."""
+    from skydrift.report.timeline import rule_text, rule_traces
+
+    data, result = _default_rule_run(profile, h=1.0)
+    cusum, *excess = rule_traces(result)
+    assert (cusum.symbol, cusum.level_name, cusum.unit, cusum.level) == ("S_t", "h", "σ·s", result.statistic_limit)
+    np.testing.assert_array_equal(cusum.values, result.statistic)
+    assert excess == [] and rule_text(result) == "default (CUSUM level h = 1 σ·s)"  # this profile has no limit
+    _, limited = _default_rule_run(profile)
+    assert np.isfinite(limited.excess_limit)
+    assert [(x.symbol, x.level_name, x.unit, x.level) for x in rule_traces(limited)[1:]] == [("Z_t", "limit", "σ", limited.excess_limit)]
+    np.testing.assert_array_equal(rule_traces(limited)[1].values, limited.raw_excess)
+    assert rule_text(limited) == (f"default (CUSUM level h = {limited.statistic_limit:.3g} σ·s, "
+                                  f"limit on the excess {limited.excess_limit:.3g} σ)")
+    w = result.warnings[0]
+    assert f" {cusum.level_name} " in w.decision_text() and w.decision_text().endswith(cusum.unit)
+    assert build_timeline(data, result).decision_label == "CUSUM of the drift excess S_t (σ·s)"
+    _, paper = analysed
+    [sd] = rule_traces(paper)
+    assert (sd.symbol, sd.level_name, sd.level) == ("SD_t", "T", paper.threshold)
+    assert rule_text(paper) == f"paper (SD against T = {paper.threshold:.3g})"
