@@ -52,6 +52,8 @@ class DemoResult:
     profile: VehicleProfile
     result: DriftResult
     files: dict[str, str] = field(default_factory=dict)
+    warning_decision: str | None = None
+    """What fired the warning, in the rule's numbers (``WarningEvent.decision_text``); None without one."""
 
     def to_dict(self) -> dict:
         """JSON-ready summary (NaN -> None)."""
@@ -61,6 +63,7 @@ class DemoResult:
         return {
             "scenario": self.scenario, "attack": self.attack, "seed": self.seed, "onset_s": c(self.onset_s),
             "warning_t_s": c(self.warning_t_s), "warning_dominant": self.warning_dominant,
+            "warning_decision": self.warning_decision,
             "instability_t_s": c(self.instability_t_s), "instability_definition": self.instability_definition,
             "lead_time_s": c(self.lead_time_s), "detection_delay_s": c(self.detection_delay_s),
             "tracking_error_at_warning_m": c(self.tracking_error_at_warning_m),
@@ -181,6 +184,7 @@ def run_demo(
         lead_time_s=t_inst - t_warn if first and math.isfinite(t_inst) else float("nan"),
         detection_delay_s=t_warn - onset if first and math.isfinite(onset) else float("nan"),
         tracking_error_at_warning_m=err_at, profile=profile, result=result, files=files,
+        warning_decision=first.decision_text() if first else None,
     )
     if plot:
         files["plot"] = str(plot_demo(demo, flight, out / "demo.png"))
@@ -201,32 +205,41 @@ def _fly(scenario: str, attack, seed: int, duration_s: float | None, write_to: P
 
 
 def plot_demo(demo: DemoResult, flight, path: Path) -> Path:
-    """Two panels: SD_t against T with onset / warning / instability marks; true tracking error."""
+    """The rule that warns, test by test against its level (``report.timeline.rule_traces``: the default
+    rule's CUSUM against h and its excess against the limit, or the paper rule's SD_t against T), with
+    onset / warning / instability marks; then the true tracking error.  The warning's line says what
+    fired it (``WarningEvent.decision_text``)."""
     os.environ.setdefault("MPLBACKEND", "Agg")
     import matplotlib  # matplotlib loads only when a plot is written
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # after use("Agg"): no display needed
 
+    from .report.png import draw_rule_trace  # the report's drawing, with matplotlib (as above)
+    from .report.timeline import rule_text, rule_traces
+
     r = demo.result
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True, constrained_layout=True)
-    ax1.plot(r.t_s, r.sd, color="C0", lw=1.2, label="stability drift SD$_t$")
-    ax1.axhline(r.threshold, color="C3", ls="--", lw=1, label=f"threshold T = {r.threshold:.3f}")
-    ax2.plot(flight.truth.t_s, flight.truth.tracking_error_m, color="C2", lw=1.2, label="true tracking error (m)")
-    for ax in (ax1, ax2):
+    traces = rule_traces(r)
+    fig, axes = plt.subplots(len(traces) + 1, 1, figsize=(10, 3.2 * (len(traces) + 1)), sharex=True, constrained_layout=True)
+    segment = r.segment if r.segment is not None else flight.telemetry.segment
+    for ax, trace, color in zip(axes, traces, ("C0", "C4")):
+        draw_rule_trace(ax, r.t_s, trace, segment, color=color)
+    ax_err = axes[-1]
+    ax_err.plot(flight.truth.t_s, flight.truth.tracking_error_m, color="C2", lw=1.2, label="true tracking error (m)")
+    warned = "early warning" + (f": {demo.warning_decision}" if demo.warning_decision else "")
+    for ax in axes:
         if math.isfinite(demo.onset_s):
             ax.axvline(demo.onset_s, color="k", ls=":", lw=1, label="attack onset")
         if math.isfinite(demo.warning_t_s):
-            ax.axvline(demo.warning_t_s, color="C3", lw=1.5, label="early warning")
+            ax.axvline(demo.warning_t_s, color="C3", lw=1.5, label=warned)
         if math.isfinite(demo.instability_t_s):
             ax.axvline(demo.instability_t_s, color="C1", lw=1.5, label="visible instability")
-    ax1.set_ylabel("SD (normalized divergence)")
-    ax2.set_ylabel("error (m)")
-    ax2.set_xlabel("time since telemetry start (s)")
+        ax.legend(loc="upper left", fontsize=8)
+    ax_err.set_ylabel("error (m)")
+    ax_err.set_xlabel("time since telemetry start (s)")
     lead = f"lead time {demo.lead_time_s:.1f} s" if math.isfinite(demo.lead_time_s) else "no lead time"
-    ax1.set_title(f"skydrift demo: {demo.scenario} mission, {demo.attack} attack (seed {demo.seed}) — {lead}")
-    ax1.legend(loc="upper left", fontsize=8)
-    ax2.legend(loc="upper left", fontsize=8)
+    axes[0].set_title(f"skydrift demo: {demo.scenario} mission, {demo.attack} attack (seed {demo.seed}) — {lead}\n"
+                      f"warning rule: {rule_text(r)}", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

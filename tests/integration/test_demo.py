@@ -50,3 +50,35 @@ def test_demo_default_calibration_gives_no_warning_on_a_nominal_flight(tmp_path)
     assert summary["attack"] == "none" and summary["onset_s"] is None
     assert summary["warning_t_s"] is None
     assert (tmp_path / "warnings.jsonl").read_text() == ""
+
+
+def test_demo_plot_and_console_describe_the_rule_that_fired(tmp_path, monkeypatch):
+    """The default rule warns (CUSUM against h, or the excess against its limit): demo.png draws those tests
+    against their levels, its warning line says what fired it, and the console gives h and the limit."""
+    import matplotlib.figure
+
+    saved = {}
+    orig = matplotlib.figure.Figure.savefig
+
+    def spy(self, *a, **k):
+        saved["fig"] = self
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--calibration-flights", "2", "--seed", "3"],
+                             env={"COLUMNS": "200"})  # one table row a line
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    first = [json.loads(line) for line in (tmp_path / "warnings.jsonl").read_text().splitlines()
+             if json.loads(line)["t_s"] == summary["warning_t_s"]][0]
+    assert first["rule"] == "default"
+    h, limit = first["limit"], first["excess_limit"]
+    labels = {ax.get_ylabel(): ax.get_legend_handles_labels()[1] for ax in saved["fig"].axes}
+    assert f"h = {h:.3g} σ·s" in labels["$S_t$ (σ·s)"]
+    assert f"limit = {limit:.3g} σ" in labels["$Z_t$ (σ)"]
+    assert not any("threshold T" in x for v in labels.values() for x in v)
+    assert all(f"early warning: {first['decision']}" in v for v in labels.values())
+    out = " ".join(res.output.split())
+    assert f"CUSUM level h = {h:.3g} σ·s, limit on the excess {limit:.3g} σ" in out
+    assert f"({first['decision']}, dominant: {first['group']})" in out
+    assert summary["warning_decision"] == first["decision"]

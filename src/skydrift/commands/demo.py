@@ -17,6 +17,7 @@ from rich.table import Table
 
 from ..demo import CALIBRATION_S, run_demo
 from ..evaluation.metrics import InstabilityDefinition
+from ..report.timeline import rule_text
 from . import EXIT_UNUSABLE
 from .choices import Attack, Scenario
 from .output import output_dir_problem
@@ -65,9 +66,15 @@ def register(app: typer.Typer) -> None:
 
         p = res.profile
         t = Table(title=f"skydrift demo — {scenario} mission, {attack} attack, seed {seed}", show_header=False)
-        t.add_row("calibrated on", f"{n_calibration} nominal flights of {CALIBRATION_S:g} s: SD mean {p.mu_sd:.3f}, std {p.sigma_sd:.3f}, T = {p.threshold:.3f} (alpha {p.alpha:g}), persistence {p.min_duration_s:.1f} s")
+        paper = f"SD mean {p.mu_sd:.3f}, std {p.sigma_sd:.3f}, T = {p.threshold:.3f} (alpha {p.alpha:g}), persistence {p.min_duration_s:.1f} s"
+        t.add_row("calibrated on", f"{n_calibration} nominal flights of {CALIBRATION_S:g} s")
+        t.add_row("warning rule", rule_text(res.result))
+        if res.result.rule != "paper":
+            paper += f"; scored beside it: {len(res.result.paper_warnings)} warning(s)"
+        t.add_row("paper rule", paper)
         t.add_row("attack onset", fmt(res.onset_s))
-        t.add_row("early warning", fmt(res.warning_t_s) + (f"  (dominant: {res.warning_dominant})" if res.warning_dominant else "  (none)"))
+        t.add_row("early warning", fmt(res.warning_t_s) + (f"  ({res.warning_decision}, dominant: {res.warning_dominant})"
+                                                            if res.warning_dominant else "  (none)"))
         t.add_row("visible instability", fmt(res.instability_t_s) + f"  ({res.instability_definition})")
         t.add_row("detection delay", fmt(res.detection_delay_s))
         t.add_row("lead time", fmt(res.lead_time_s))
