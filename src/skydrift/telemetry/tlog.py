@@ -179,9 +179,20 @@ def iter_tlog_messages(path: Path, types: Iterable[str] | TypeSelector | None = 
         stats["skipped_bytes"], stats["packets_of_unknown_types"] = _unindexed_bytes(conn)
     finally:
         stats["packets_indexed"] = int(getattr(conn, "_count", 0))
-        conn.close()
+        _close(conn)
         if cut_copy is not None:
             cut_copy.unlink(missing_ok=True)
+
+
+def _close(conn: Any) -> None:
+    """Close pymavlink's reader.  Its file mapping refuses to close while a view of it is alive
+    (``BufferError``: seen under a Dask worker with threads, whose profiler holds the frames it
+    samples); every packet is read by then, so the mapping is left to be unmapped with its last
+    view instead of failing the log."""
+    try:
+        conn.close()
+    except BufferError:
+        log.debug("%s: the tlog mapping is still viewed at close; unmapped with its last view", conn)
 
 
 def _cut_short_record(path: Path) -> int | None:
@@ -230,6 +241,10 @@ def _unindexed_bytes(conn: Any) -> tuple[int, int]:
     ends = np.full(len(o), size, dtype=np.int64)
     ends[inside] = (oi + 8 + raw[oi + 9].astype(np.int64) + np.where(magic == 0xFE, 8, 12)
                     + 13 * ((magic == 0xFD) & ((raw[oi + 10] & 0x01) == 1)))  # as ``_packet_len``
+    # the view of the file mapping goes now, not with this frame: a frame object can outlive the
+    # call (a sampling profiler holds the frames it sees, as a Dask worker's does), and while it
+    # keeps the view alive the reader's mapping cannot be closed
+    del raw
     starts = np.r_[0, ends[:-1]]  # from the start of the file, then after each packet
     holes = np.flatnonzero(o > starts)
     stamp = struct.Struct(">Q").unpack_from

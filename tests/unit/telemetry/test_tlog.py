@@ -322,3 +322,26 @@ def test_a_zeroed_stretch_is_counted_and_said_and_packets_of_unknown_types_are_n
     assert any(f"{d.stats['skipped_bytes']} bytes between packets skipped" in n for n in d.notes)
     assert any("gap(s) in the vehicle's state stream" in n for n in d.notes)
     assert d.all_samples.t_boot_s[-1] == pytest.approx(clean.all_samples.t_boot_s[-1], abs=0.1)  # read on after it
+
+
+def test_a_frame_kept_alive_after_the_byte_walk_does_not_fail_the_log(tlog):
+    """A sampling profiler (a Dask worker's, with threads) holds the frames it sees; one that held the
+    frame of the walk over the bytes between packets kept its view of the file mapping alive, and
+    closing the reader failed the whole log (``BufferError: cannot close exported pointers exist``,
+    an intermittent sweep failure).  Here a profile hook keeps every such frame."""
+    import sys
+
+    from skydrift.telemetry import tlog as tlog_module
+
+    kept = []
+
+    def hold(frame, event, arg):
+        if event == "return" and frame.f_code is tlog_module._unindexed_bytes.__code__:
+            kept.append(frame)
+
+    sys.setprofile(hold)
+    try:
+        d = read_log(tlog)
+    finally:
+        sys.setprofile(None)
+    assert kept and len(d.samples) > 0
