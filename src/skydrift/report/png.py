@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
 
 from ..drift import group_shares  # noqa: E402
-from .timeline import RuleTrace, Timeline, build_timeline, headline, nan_breaks  # noqa: E402
+from .timeline import RuleTrace, Timeline, build_timeline, headline, nan_breaks, rule_traces  # noqa: E402
 
 GROUP_COLORS = {"position": "tab:blue", "velocity": "tab:orange", "attitude": "tab:green", "rate": "tab:red",
                 "specific_force": "tab:purple", "angular_rate": "tab:brown", "kinematics": "tab:cyan", "timing": "tab:olive"}
@@ -63,8 +63,13 @@ def plot_report(data: Any, result: Any, path: str | Path, *, title: str | None =
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     seg = _segment(data, result)
-    rows = ["sd", "groups", "decision", "position", "attitude"] + (["modes"] if tl.modes else [])
-    heights = {"sd": 3.0, "groups": 2.0, "decision": 1.6, "position": 2.2, "attitude": 2.2, "modes": 0.7}
+    # the default rule's tests each against its level (the CUSUM, the excess: what its warnings
+    # quote); the paper rule's SD against T is the first panel, its time above T the decision panel
+    traces = rule_traces(result) if getattr(result, "rule", "") == "default" else []
+    decision_rows = [f"rule{k}" for k in range(len(traces))] or ["decision"]
+    rows = ["sd", "groups", *decision_rows, "position", "attitude"] + (["modes"] if tl.modes else [])
+    heights = {"sd": 3.0, "groups": 2.0, "decision": 1.6, "position": 2.2, "attitude": 2.2, "modes": 0.7,
+               **{r: 1.6 for r in decision_rows}}
     fig = plt.figure(figsize=(14, 2.2 * len(rows) + 1.0))
     # fixed margins, not constrained_layout: it costs more than the drawing itself on a long log
     gs = fig.add_gridspec(len(rows), 3, height_ratios=[heights[r] for r in rows], left=0.06, right=0.985,
@@ -80,7 +85,12 @@ def plot_report(data: Any, result: Any, path: str | Path, *, title: str | None =
 
     _draw_sd(axes["sd"], tl, seg)
     _draw_groups(axes["groups"], tl, seg)
-    _draw_decision(axes["decision"], tl, seg)
+    if traces:
+        for k, trace in enumerate(traces):
+            draw_rule_trace(axes[f"rule{k}"], tl.t_s, trace, seg, color=("tab:blue", "tab:purple")[k % 2])
+            axes[f"rule{k}"].legend(loc="upper left", fontsize=7, ncol=2)
+    else:
+        _draw_decision(axes["decision"], tl, seg)
     _draw_tracks(axes["position"], axes["attitude"], tl, data)
     if "modes" in axes:
         _draw_modes(axes["modes"], tl)
@@ -161,8 +171,7 @@ def _draw_groups(ax: Any, tl: Timeline, seg: np.ndarray) -> None:
             ax.plot(t, y, color=group_color(g, k), lw=1.0, label=f"{g} ({lvl} = {tl.group_threshold[k]:.3g} {unit})")
         ax.axhline(1.0, color="tab:red", ls="--", lw=1.0, label=f"each group's level {lvl}")
         ax.set_ylabel(f"${sym}_g$ / {lvl} (ratio)")
-        if np.nanmax(ratio, initial=0.0) > 30 * max(np.nanmin(ratio[ratio > 0], initial=1.0), 1e-9):
-            ax.set_yscale("log")
+        linear_up_to_level_log_above(ax, 1.0, float(np.nanmax(ratio, initial=0.0)))
     else:
         shares = group_shares(tl.group_sd)
         t, *sh = nan_breaks(tl.t_s, seg, *[shares[:, k] for k in range(shares.shape[1])])
@@ -192,12 +201,22 @@ def draw_rule_trace(ax: Any, t_s: np.ndarray, trace: RuleTrace, segment: np.ndar
     ax.plot(t, y, color=color, lw=1.0, label=f"{trace.name} ${trace.symbol}$")
     if np.isfinite(trace.level):
         ax.axhline(trace.level, color="tab:red", ls="--", lw=1.0, label=f"{trace.level_name} = {trace.level:.3g}{unit}")
-        top = np.nanmax(trace.values, initial=0.0)
-        if trace.level > 0 and top > 30 * trace.level:
-            # an attack drives the series thousands of times past its level: linear up to it, log beyond
-            ax.set_yscale("symlog", linthresh=trace.level)
-            ax.set_ylim(min(0.0, float(np.nanmin(trace.values))), top * 1.5)
+        low = float(np.nanmin(trace.values, initial=0.0))
+        linear_up_to_level_log_above(ax, trace.level, float(np.nanmax(trace.values, initial=0.0)), low=min(0.0, low))
     ax.set_ylabel(f"${trace.symbol}$ ({trace.unit or 'divergence units'})")
+
+
+def linear_up_to_level_log_above(ax: Any, level: float, top: float, low: float = 0.0) -> None:
+    """When a series runs more than 30 times past its ``level`` (an attack drives it thousands of
+    times past), the axis is linear from ``low`` up to the level and logarithmic beyond, ticked at
+    0, the level and the decades above it (a log axis would spread the values near 0 over ten
+    decades; symlog's own ticks put 10^0 on top of 0); otherwise it is left linear."""
+    if not (level > 0 and np.isfinite(top) and top > 30 * level):
+        return
+    ax.set_yscale("symlog", linthresh=level)
+    ax.set_ylim(low, top * 1.5)
+    decades = [10.0 ** k for k in range(int(np.ceil(np.log10(level))), int(np.log10(top * 1.5)) + 1) if 10.0 ** k > 2 * level]
+    ax.set_yticks([0.0, level] + decades, ["0", f"{level:.3g}"] + [f"$10^{{{int(round(np.log10(d)))}}}$" for d in decades])
 
 
 def _draw_tracks(ax_p: Any, ax_a: Any, tl: Timeline, data: Any) -> None:

@@ -341,3 +341,28 @@ def test_rule_traces_are_the_tests_the_warnings_name(profile, analysed):
     [sd] = rule_traces(paper)
     assert (sd.symbol, sd.level_name, sd.level) == ("SD_t", "T", paper.threshold)
     assert rule_text(paper) == f"paper (SD against T = {paper.threshold:.3g})"
+
+
+def test_png_draws_each_test_of_the_default_rule_against_its_level_and_no_log_axis_under_it(profile, tmp_path, monkeypatch):
+    """The default rule's warnings quote the CUSUM against h or the excess against its limit: the
+    page draws both, each with its unit (it drew the CUSUM alone as 'decision limit = 114', no unit,
+    beside a warning fired by the excess).  An axis that runs far past its level is linear up to it
+    and logarithmic above (the group panel's log axis spread values near 0 down to 1e-14)."""
+    import matplotlib.figure
+
+    data, result = _default_rule_run(profile)  # the profile's own levels: h and the limit on the excess
+    assert np.isfinite(result.excess_limit)
+    saved = {}
+    orig = matplotlib.figure.Figure.savefig
+
+    def spy(self, *a, **k):
+        saved["fig"] = self
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    plot_report(data, result, tmp_path / "r.png")
+    by_label = {a.get_ylabel(): a for a in saved["fig"].axes}
+    assert "$S_t$ (σ·s)" in by_label and "$Z_t$ (σ)" in by_label
+    legends = {lab for a in by_label.values() for lab in a.get_legend_handles_labels()[1]}
+    assert f"h = {result.statistic_limit:.3g} σ·s" in legends and f"limit = {result.excess_limit:.3g} σ" in legends
+    assert all(a.get_yscale() != "log" for a in saved["fig"].axes)
