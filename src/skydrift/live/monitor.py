@@ -95,7 +95,7 @@ class _Vehicle:
 
     __slots__ = (
         "sysid", "aligner", "detector", "stats", "first_arrival_s", "last_arrival_s",
-        "lost", "mav_type", "autopilot", "compid", "source", "streams_checked", "missing",
+        "lost", "mav_type", "autopilot", "compid", "source", "streams_checked", "waiting_said", "missing",
         "error_kinds", "notes", "not_scored", "not_scored_reported_s", "gate", "feed", "rate", "last_warning",
         "followed", "rate_judged", "absent_groups", "segment_key", "segment_ordinal", "last_t_s", "last_t_boot_s",
     )
@@ -113,6 +113,7 @@ class _Vehicle:
         self.compid: int | None = None
         self.source: Hashable | None = None
         self.streams_checked = False
+        self.waiting_said = False  # a candidate's wait for its state stream was reported
         self.missing: list[str] = []
         self.error_kinds: set[str] = set()
         self.notes = ""
@@ -725,6 +726,7 @@ class Monitor:
         now = self._clock() if now_s is None else float(now_s)
         for v in self._vehicles.values():
             if not v.followed:
+                self._check_candidate(v, now)
                 continue
             rows = getattr(v.aligner, "rows", None)
             if isinstance(rows, list) and len(rows) > _MAX_ALIGNER_ROWS:
@@ -748,6 +750,18 @@ class Monitor:
                 v.streams_checked = True
                 self._check_streams(v)
             self._check_groups(v)
+
+    def _check_candidate(self, v: _Vehicle, now: float) -> None:
+        """Say once that an autopilot heard for ``startup_grace_s`` is still not followed because its
+        state stream has not come: nothing is asked of a system before it sends it (a heartbeat
+        alone may be anyone's), so an autopilot that streams no position until asked waits here."""
+        if (self.follow_one and self._followed is None and not v.waiting_said
+                and now - v.first_arrival_s >= self.startup_grace_s):
+            v.waiting_said = True
+            self._event("waiting", v.sysid, f"autopilot heartbeats for {now - v.first_arrival_s:.0f} s but no {STATE_STREAM}: "
+                        "the vehicle followed is the one that sends its state stream, and no stream is requested "
+                        "before it does; configure the stream on the autopilot, or name the vehicle (monitor --sysid "
+                        f"{v.sysid}) to follow it at once and request its streams")
 
     def close(self) -> None:
         """Close every sink."""

@@ -295,3 +295,19 @@ def test_an_attitude_of_another_component_before_the_heartbeat_does_not_capture_
     alone, _ = live_warnings(real, profile, 1.0)
     assert alone and [w.event.t_boot_s for w in got] == pytest.approx([w.event.t_boot_s for w in alone])
     assert mon.aligner(1).stats.other_source == 1
+
+
+def test_an_autopilot_that_sends_no_state_stream_is_said_to_wait_with_the_way_out(profile, drift_flight):
+    """Without --sysid nothing is requested of an autopilot before it sends its state stream; one
+    that streams no position until asked waited in silence.  It is now said once, with the way out."""
+    hb = next(m for m, _ in decode(encode_flight(drift_flight)) if m.get_type() == "HEARTBEAT")
+    rec = Recorder()
+    mon = Monitor(profile, sinks=[rec], clock=lambda: T0_UNIX_S, follow_one=True)
+    for k in range(12):
+        mon.update(hb, T0_UNIX_S + 0.5 * k)
+        mon.check(T0_UNIX_S + 0.5 * k)
+    waiting = [text for kind, _, text in rec.events if kind == "waiting"]
+    assert len(waiting) == 1 and "--sysid 1" in waiting[0] and "LOCAL_POSITION_NED" in waiting[0], rec.events
+    assert mon.vehicle_ids == []
+    # once followed, its streams are still checked after the grace time (a flag of their own)
+    assert not mon._vehicles[1].streams_checked
