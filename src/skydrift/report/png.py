@@ -2,12 +2,13 @@
 
 Top to bottom, all on the log's time (s since its first message): SD_t against T; the
 groups (default rule: each group's z-score over its level kappa; paper rule: each group's
-share of the windowed divergence); the decision state (time above T against the persistence,
-or the decision statistic against its limit), position, attitude and, when the log
-has them, the flight modes.  Warnings are red vertical lines on every panel; the
-stretches that were not scored are shaded, their reason written in the top panel.
-On the right: the horizontal track seen from above.  A log that was never scored says
-so in the top panel instead of leaving it empty.
+share of the windowed divergence); the rule's tests against their levels (default rule: the
+CUSUM against h and the excess against its limit, one panel each; paper rule: the time above T
+against the persistence), position, attitude and, when the log has them, the flight modes.
+Warnings are red vertical lines on every panel; the stretches that were not scored are shaded,
+their reason written in the top panel.  On the right: the horizontal track seen from above.
+A result with no scored sample says so in the top panel instead of leaving it empty
+(``skydrift analyze`` draws no figure for a log it cannot score: its summary gives the reason).
 """
 
 from __future__ import annotations
