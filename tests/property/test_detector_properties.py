@@ -135,7 +135,11 @@ def test_threshold_grows_with_alpha(mu, sigma, a1, a2):
        norm=st.sampled_from(["plain", "normalized"]))
 @settings(max_examples=50)
 def test_profile_roundtrips_through_json(tmp_path_factory, alpha, k, mu, rate, norm):
-    p = replace(PROFILE, alpha=alpha, window_samples=k, window_s=k / rate, mu_sd=mu, sample_rate_hz=rate, norm=norm)
+    # the gap limit stays the same multiple of the sample interval (a profile's gap limit below its
+    # interval is refused: every interval would be a gap)
+    gap = PROFILE.max_gap_s * PROFILE.sample_rate_hz / rate
+    p = replace(PROFILE, alpha=alpha, window_samples=k, window_s=k / rate, mu_sd=mu, sample_rate_hz=rate, norm=norm,
+                max_gap_s=gap)
     path = tmp_path_factory.mktemp("prof") / "p.json"
     p.save(path)
     assert VehicleProfile.load(path) == p

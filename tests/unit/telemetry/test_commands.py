@@ -262,7 +262,7 @@ def test_the_info_table_says_how_many_stretches_it_leaves_out(tmp_path, monkeypa
     assert res.output.count("│ scored ") == 11 and f"... {n - 10} more in --json" in res.output
     # the stretches not scored alike (a flight landing and lifting off again and again)
     info["not_scored"] = [{"from": float(k), "to": k + 0.5, "reason": "on the ground"} for k in range(13)]
-    monkeypatch.setattr("skydrift.commands.info.log_info", lambda path, profile: info)
+    monkeypatch.setattr("skydrift.commands.info.log_info", lambda path, profile, sysid=None: info)
     res = runner.invoke(app, ["info", str(log)], env={"COLUMNS": "200"})
     assert res.output.count("│ not scored ") == 11 and "... 3 more in --json" in res.output
 
