@@ -79,17 +79,8 @@ def test_never_scored_log_says_so(profile, tmp_path):
 
 @pytest.mark.parametrize("which", ["analysed", "grouped"])
 def test_png_has_one_shared_time_axis(which, request, tmp_path, monkeypatch):
-    import matplotlib.figure
-
     data, result = request.getfixturevalue(which)
-    saved = {}
-    orig = matplotlib.figure.Figure.savefig
-
-    def spy(self, *a, **k):
-        saved["fig"] = self
-        return orig(self, *a, **k)
-
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    saved = _saved_figure(monkeypatch)
     p = plot_report(data, result, tmp_path / "report.png", persistence_s=6.0)
     assert p.stat().st_size > 10_000
     axes = [ax for ax in saved["fig"].axes if ax.get_xlabel().startswith("time since")]
@@ -241,8 +232,6 @@ def test_not_scored_stretches_are_the_logs_own_then_the_window_and_the_gaps(two_
 def test_default_rule_groups_are_labelled_as_z_scores_against_kappa(profile, tmp_path, monkeypatch):
     """The default rule's group panels draw each group's z-score (σ) against kappa: they say so, not
     'SD_g against T_g' or 'T_velocity = 2.5'."""
-    import matplotlib.figure
-
     from skydrift.report import html as page
 
     data, result = _default_rule_run(profile, h=1.0)
@@ -257,14 +246,7 @@ def test_default_rule_groups_are_labelled_as_z_scores_against_kappa(profile, tmp
         assert f.yaxis.axis_label == f"z_{g} (σ)"
         labels = [item.label.value for item in f.legend[0].items]
         assert labels == [f"z_{g}", f"κ = {kappa:.3g} σ"]
-    saved = {}
-    orig = matplotlib.figure.Figure.savefig
-
-    def spy(self, *a, **k):
-        saved["fig"] = self
-        return orig(self, *a, **k)
-
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    saved = _saved_figure(monkeypatch)
     plot_report(data, result, tmp_path / "r.png")
     ax = [a for a in saved["fig"].axes if "κ" in a.get_ylabel()]
     assert len(ax) == 1 and ax[0].get_ylabel() == "$z_g$ / κ (ratio)"
@@ -348,18 +330,9 @@ def test_png_draws_each_test_of_the_default_rule_against_its_level_and_no_log_ax
     page draws both, each with its unit (it drew the CUSUM alone as 'decision limit = 114', no unit,
     beside a warning fired by the excess).  An axis that runs far past its level is linear up to it
     and logarithmic above (the group panel's log axis spread values near 0 down to 1e-14)."""
-    import matplotlib.figure
-
     data, result = _default_rule_run(profile)  # the profile's own levels: h and the limit on the excess
     assert np.isfinite(result.excess_limit)
-    saved = {}
-    orig = matplotlib.figure.Figure.savefig
-
-    def spy(self, *a, **k):
-        saved["fig"] = self
-        return orig(self, *a, **k)
-
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    saved = _saved_figure(monkeypatch)
     plot_report(data, result, tmp_path / "r.png")
     by_label = {a.get_ylabel(): a for a in saved["fig"].axes}
     assert "$S_t$ (σ·s)" in by_label and "$Z_t$ (σ)" in by_label
