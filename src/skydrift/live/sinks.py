@@ -292,12 +292,15 @@ class StatustextSink(BaseSink):
                 log.warning("alert consumer failed: %s", exc)
 
 
-def _kill_group(proc: subprocess.Popen) -> None:
-    """End a command's whole process group (SIGKILL) and reap it."""
+def _kill_group(proc: subprocess.Popen, reap: bool = True) -> None:
+    """End a command's whole process group (SIGKILL) and, with ``reap``, wait for it (without: the
+    thread that runs it is waiting on it already)."""
     try:
         os.killpg(proc.pid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         pass  # already gone
+    if not reap:
+        return
     try:
         proc.communicate(timeout=5.0)
     except subprocess.TimeoutExpired:  # a grandchild that left the group still holds the pipe
@@ -330,6 +333,7 @@ class CommandSink(BaseSink):
         self.n_failed = 0
         self.n_dropped = 0
         self._logged_failure = False
+        self._running: subprocess.Popen | None = None  # the command running now
         self._thread = threading.Thread(target=self._work, name="skydrift-command-sink", daemon=True)
         self._thread.start()
 
@@ -361,6 +365,7 @@ class CommandSink(BaseSink):
                 # (subprocess.run's timeout kills the shell only: its commands ran on, orphaned)
                 proc = subprocess.Popen(self.command, shell=True, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                                         stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+                self._running = proc
                 try:
                     _, err = proc.communicate(payload + "\n", timeout=self.timeout_s)
                 except subprocess.TimeoutExpired:
@@ -374,6 +379,7 @@ class CommandSink(BaseSink):
             except OSError as exc:
                 self._failed(str(exc))
             finally:
+                self._running = None
                 self._q.task_done()
 
     def _failed(self, why: str) -> None:
@@ -383,10 +389,16 @@ class CommandSink(BaseSink):
             self._logged_failure = True
 
     def close(self, wait_s: float = 10.0) -> None:
-        """Let queued commands finish (up to ``wait_s`` s), then stop the worker."""
+        """Let queued commands finish (up to ``wait_s`` s), then stop the worker; a command still
+        running then is ended with its process group (in a session of its own, a terminal's Ctrl-C
+        does not reach it: it would run on after the monitor)."""
         deadline = time.monotonic() + wait_s
         while self._q.unfinished_tasks and time.monotonic() < deadline:
             time.sleep(0.02)
+        running = self._running
+        if running is not None and running.poll() is None:
+            log.warning("warning command still running at exit: ended")
+            _kill_group(running, reap=False)  # its worker thread reaps it
         try:
             self._q.put_nowait(None)
         except queue.Full:

@@ -332,3 +332,27 @@ def test_a_command_hook_past_its_timeout_is_ended_with_everything_it_started(tmp
     else:
         os.kill(pid, 9)
         pytest.fail(f"the hook's child {pid} still runs after the timeout")
+
+
+def test_a_command_hook_still_running_when_the_monitor_stops_is_ended_with_it(tmp_path):
+    """In a session of its own (so that a timeout ends its whole group) a terminal's Ctrl-C no
+    longer reaches the hook: closing the sink ends what still runs instead of leaving it behind."""
+    import os
+
+    mark = tmp_path / "pid"
+    sink = CommandSink(f"echo $$ > {mark}; sleep 300", timeout_s=600.0)
+    sink.on_warning(make_warning())
+    deadline = time.monotonic() + 10.0
+    while not (mark.exists() and mark.read_text().strip()) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    pid = int(mark.read_text())
+    sink.close(wait_s=0.2)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.05)
+    os.killpg(pid, 9)
+    pytest.fail("the hook runs on after the sink was closed")
