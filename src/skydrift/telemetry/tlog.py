@@ -179,20 +179,9 @@ def iter_tlog_messages(path: Path, types: Iterable[str] | TypeSelector | None = 
         stats["skipped_bytes"], stats["packets_of_unknown_types"] = _unindexed_bytes(conn)
     finally:
         stats["packets_indexed"] = int(getattr(conn, "_count", 0))
-        _close(conn)
+        conn.close()
         if cut_copy is not None:
             cut_copy.unlink(missing_ok=True)
-
-
-def _close(conn: Any) -> None:
-    """Close pymavlink's reader.  Its file mapping refuses to close while a view of it is alive
-    (``BufferError``: seen under a Dask worker with threads, whose profiler holds the frames it
-    samples); every packet is read by then, so the mapping is left to be unmapped with its last
-    view instead of failing the log."""
-    try:
-        conn.close()
-    except BufferError:
-        log.debug("%s: the tlog mapping is still viewed at close; unmapped with its last view", conn)
 
 
 def _cut_short_record(path: Path) -> int | None:
