@@ -24,6 +24,7 @@ from .alignment.logdata import autopilot_name
 from .calibration import calibrate
 from .detector import DriftResult, StabilityDriftDetector
 from .evaluation.metrics import InstabilityDefinition, instability_time
+from .jsonsafe import json_ready
 from .profile import VehicleProfile
 
 ProgressFn = Callable[[str, float], None]
@@ -174,7 +175,7 @@ def run_demo(
 
     with (out / "warnings.jsonl").open("w") as fh:
         for w in result.warnings:
-            fh.write(json.dumps(w.to_dict()) + "\n")
+            fh.write(json.dumps(json_ready(w.to_dict()), allow_nan=False) + "\n")
     result.to_csv(out / "drift.csv", segment=flight.telemetry.segment)  # the numbering its warnings use, as analyze writes it
     files = {"profile": str(out / "profile.json"), "warnings": str(out / "warnings.jsonl"), "drift": str(out / "drift.csv"), "flight": str(out / "flight")}
     demo = DemoResult(
@@ -188,7 +189,7 @@ def run_demo(
     )
     if plot:
         files["plot"] = str(plot_demo(demo, flight, out / "demo.png"))
-    (out / "summary.json").write_text(json.dumps(demo.to_dict(), indent=2) + "\n")
+    (out / "summary.json").write_text(json.dumps(json_ready(demo.to_dict()), indent=2, allow_nan=False) + "\n")
     files["summary"] = str(out / "summary.json")
     return demo
 

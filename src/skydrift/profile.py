@@ -178,7 +178,7 @@ class VehicleProfile:
         d["model"] = self.model.to_dict()
         d["residual_scale"] = list(self.residual_scale)
         d["evidence"] = None if self.evidence is None else self.evidence.to_dict()
-        d["threshold"] = self.threshold  # informative; recomputed on load
+        d["threshold"] = self.threshold  # for the reader; on load it must agree with mu + alpha sigma
         return d
 
     @classmethod

@@ -27,7 +27,7 @@ from ..telemetry.tlog import iter_tlog_messages, open_tlog
 from .airborne import in_air_flags
 from .ardupilot import read_dataflash
 from .logdata import LogData, autopilot_name, build_logdata
-from .mavlink import ESTIMATOR_RATIO_FIELDS, MavlinkAligner, rows_to_arrays
+from .mavlink import ESTIMATOR_RATIO_FIELDS, MAV_AUTOPILOT_INVALID, MavlinkAligner, rows_to_arrays
 from .modes import ModeLog
 from .px4 import read_ulog
 from .streams import STATE_STREAM, feed_types
@@ -36,7 +36,6 @@ __all__ = ["LogData", "read_log", "read_tlog", "read_ulog", "read_dataflash"]
 
 log = logging.getLogger(__name__)
 
-MAV_AUTOPILOT_INVALID = 8
 
 
 LOSS_NOTE_FRACTION = 0.05
@@ -144,6 +143,9 @@ def read_tlog(path: str | Path, *, sysid: int | None = None, progress: ProgressF
         notes.append("no EXTENDED_SYS_STATE: airborne decided by armed + thrust")
     if len(arrays["t_s"]) and not np.isfinite(arrays["imu_t_boot_s"]).any():
         notes.append("no SCALED_IMU / HIGHRES_IMU: IMU fields unknown")
+    if sysid is not None and sysid not in autopilot_sysids and not len(arrays["t_s"]):
+        heard = ", ".join(map(str, sorted(autopilot_sysids))) or "none"
+        raise TelemetryError(f"{path}: no autopilot of system {sysid} on this log (autopilots heard: {heard})")
     if len(autopilot_sysids) > 1:
         others = sorted(autopilot_sysids - {al.locked_sysid})
         picked = "the first heard" if sysid is None else "as asked"

@@ -59,7 +59,7 @@ def read_ulog(path: str | Path, *, progress: ProgressFn | None = None) -> LogDat
     notes: list[str] = xz_notes(stats)
     if rec.file_corruption:
         notes.append("pyulog reported file corruption: damaged data were skipped")
-    if stats.get("truncated_tail_bytes"):
+    if stats.get("truncated_tail_bytes") and not stats.get("xz_truncated"):  # a cut .xz stream is said as such
         notes.append(f"truncated tail: the log ends inside its last message ({stats['truncated_tail_bytes']} bytes of it): "
                      "written until power-off, or cut short")
     topics = {name: Stream(d["timestamp"], d, name, stats) for name, d in rec.topics.items()}

@@ -246,7 +246,7 @@ class Monitor:
         #: up a vehicle it took over): the pipelines advance, but their samples are counted as
         #: ``replayed`` only (no latency), and neither their warnings nor their events (a new vehicle,
         #: a stream absent, ...: the previous owner reported them when it scored those messages) go
-        #: to a sink; the events are logged
+        #: to a sink, but for errors (this monitor's own); the events are logged
         self.replaying = False
         self.reset()
 
@@ -761,7 +761,7 @@ class Monitor:
             self._event("waiting", v.sysid, f"autopilot heartbeats for {now - v.first_arrival_s:.0f} s but no {STATE_STREAM}: "
                         "the vehicle followed is the one that sends its state stream, and no stream is requested "
                         "before it does; configure the stream on the autopilot, or name the vehicle (monitor --sysid "
-                        f"{v.sysid}) to follow it at once and request its streams")
+                        f"{v.sysid}) to follow it at once and request its streams (unless the link is read-only)")
 
     def close(self) -> None:
         """Close every sink."""
@@ -936,8 +936,9 @@ class Monitor:
             log.warning("sysid %d: %s error (%s: %s); skipped and counted from now on", v.sysid, where, type(exc).__name__, exc)
 
     def _event(self, kind: str, sysid: int | None, text: str) -> None:
-        log.info("%s sysid %s: %s%s", kind, sysid, text, " (replay: not reported)" if self.replaying else "")
-        if self.replaying:
+        replayed = self.replaying and kind != "error"  # an error is this monitor's own, not the previous owner's
+        log.info("%s sysid %s: %s%s", kind, sysid, text, " (replay: not reported)" if replayed else "")
+        if replayed:
             return
         for sink in self.sinks:
             try:

@@ -76,17 +76,9 @@ class BaseSink:
         """Release resources."""
 
 
-def _json_default(x: Any):
-    if hasattr(x, "item"):  # numpy scalars
-        return x.item()
-    if hasattr(x, "tolist"):
-        return x.tolist()
-    return str(x)
-
-
 def warning_json(warning: MonitorWarning) -> str:
     """One warning as a single line of strict JSON."""
-    return json.dumps(json_ready(warning.to_dict()), default=_json_default, separators=(",", ":"))
+    return json.dumps(json_ready(warning.to_dict()), default=str, separators=(",", ":"))
 
 
 class JsonlSink(BaseSink):
@@ -114,7 +106,7 @@ class JsonlSink(BaseSink):
 
     def write_dict(self, d: dict) -> None:
         """Write one JSON-ready dict as a line of strict JSON (e.g. an alert)."""
-        self._f.write(json.dumps(json_ready(d), default=_json_default, separators=(",", ":")) + "\n")
+        self._f.write(json.dumps(json_ready(d), default=str, separators=(",", ":")) + "\n")
         self._f.flush()
         self.n_written += 1
 
@@ -453,7 +445,7 @@ class ConsoleSink(BaseSink):
 
     def on_event(self, kind: str, sysid: int | None, text: str) -> None:
         who = f"sysid {sysid}: " if sysid is not None else ""
-        loud = ("link_lost", "missing_streams", "reboot", "profile_mismatch", "not_scored", "conflict", "error")
+        loud = ("link_lost", "missing_streams", "reboot", "profile_mismatch", "not_scored", "conflict", "error", "waiting")
         style = "bold red" if kind == "not_scored" else ("yellow" if kind in loud else "cyan")
         self.console.print(f"[{style}]{kind}[/] {who}{text}")
 

@@ -178,7 +178,7 @@ def _handler(state: FleetState, min_interval_s: float) -> type[BaseHTTPRequestHa
                 name, ctype = files[path]
                 self._send((STATIC_DIR / name).read_bytes(), ctype)
             elif path == "/state.json":
-                self._send(json.dumps(state.to_dict(), allow_nan=False).encode(), "application/json")
+                self._send(json.dumps(state.to_dict(), allow_nan=False, default=str).encode(), "application/json")
             elif path == "/events":
                 self._stream()
             else:
@@ -195,7 +195,7 @@ def _handler(state: FleetState, min_interval_s: float) -> type[BaseHTTPRequestHa
                 while not state.closed:
                     if state.version != seen:
                         seen = state.version
-                        data = json.dumps(state.to_dict(), allow_nan=False)
+                        data = json.dumps(state.to_dict(), allow_nan=False, default=str)
                         self.wfile.write(f"retry: 1000\ndata: {data}\n\n".encode())
                         self.wfile.flush()
                         time.sleep(min_interval_s)  # throttle: a fast monitor must not flood the browser

@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
 
 from ..drift import group_shares  # noqa: E402
-from .timeline import RuleTrace, Timeline, build_timeline, headline, nan_breaks, rule_traces  # noqa: E402
+from .timeline import RuleTrace, Timeline, build_timeline, headline, is_default_rule, nan_breaks, rule_traces  # noqa: E402
 
 GROUP_COLORS = {"position": "tab:blue", "velocity": "tab:orange", "attitude": "tab:green", "rate": "tab:red",
                 "specific_force": "tab:purple", "angular_rate": "tab:brown", "kinematics": "tab:cyan", "timing": "tab:olive"}
@@ -66,7 +66,7 @@ def plot_report(data: Any, result: Any, path: str | Path, *, title: str | None =
     seg = _segment(data, result)
     # the default rule's tests each against its level (the CUSUM, the excess: what its warnings
     # quote); the paper rule's SD against T is the first panel, its time above T the decision panel
-    traces = rule_traces(result) if getattr(result, "rule", "") == "default" else []
+    traces = rule_traces(result) if is_default_rule(result) else []
     decision_rows = [f"rule{k}" for k in range(len(traces))] or ["decision"]
     rows = ["sd", "groups", *decision_rows, "position", "attitude"] + (["modes"] if tl.modes else [])
     heights = {"sd": 3.0, "groups": 2.0, "decision": 1.6, "position": 2.2, "attitude": 2.2, "modes": 0.7,

@@ -229,7 +229,7 @@ class RuleTrace:
     """The unit of both (``σ·s``, ``σ``; '' for SD, in divergence units)."""
 
 
-def _default_rule(result: Any) -> bool:
+def is_default_rule(result: Any) -> bool:
     """Whether the result was decided by the default rule (a CUSUM statistic, not the paper's SD > T)."""
     return getattr(result, "rule", "default") != "paper" and getattr(result, "statistic", None) is not None
 
@@ -238,7 +238,7 @@ def rule_traces(result: Any) -> list[RuleTrace]:
     """The tests the result's rule warns on, each against its level: the default rule's CUSUM S_t against
     h (σ·s) and, when the profile has one, its uncapped drift excess against the limit (σ); the paper
     rule's SD_t against T.  The same names and units as the warnings' ``decision_text``."""
-    if not _default_rule(result):
+    if not is_default_rule(result):
         return [RuleTrace("stability drift", "SD_t", np.asarray(result.sd, dtype=float), float(result.threshold), "T", "")]
     out = [RuleTrace("CUSUM of the drift excess", "S_t", np.asarray(result.statistic, dtype=float),
                      float(result.statistic_limit), "h", "σ·s")]
@@ -251,7 +251,7 @@ def rule_traces(result: Any) -> list[RuleTrace]:
 def rule_text(result: Any) -> str:
     """The result's rule with its levels, e.g. ``default (CUSUM level h = 16.3 σ·s, limit on the excess
     23.8 σ)`` or ``paper (SD against T = 1.27)``."""
-    if not _default_rule(result):
+    if not is_default_rule(result):
         return f"paper (SD against T = {float(result.threshold):.3g})"
     limit = float(getattr(result, "excess_limit", math.inf))
     return (f"default (CUSUM level h = {float(result.statistic_limit):.3g} σ·s"

@@ -309,5 +309,13 @@ def test_an_autopilot_that_sends_no_state_stream_is_said_to_wait_with_the_way_ou
     waiting = [text for kind, _, text in rec.events if kind == "waiting"]
     assert len(waiting) == 1 and "--sysid 1" in waiting[0] and "LOCAL_POSITION_NED" in waiting[0], rec.events
     assert mon.vehicle_ids == []
-    # once followed, its streams are still checked after the grace time (a flag of their own)
-    assert not mon._vehicles[1].streams_checked
+    # its state stream comes, without the control stream: once followed, its streams are checked
+    # after the grace time as any vehicle's (the wait is said with a flag of its own)
+    t1 = T0_UNIX_S + 10.0
+    stream = [(m, t1 + t - T0_UNIX_S) for m, t in decode(encode_flight(drift_flight)) if m.get_type() != "ATTITUDE_TARGET"]
+    for m, t in stream[:400]:
+        mon.update(m, t)
+        mon.check(t)
+    assert mon.vehicle_ids == [1]
+    missing = [text for kind, _, text in rec.events if kind == "missing_streams"]
+    assert len(missing) == 1 and "ATTITUDE_TARGET" in missing[0], rec.events

@@ -365,5 +365,7 @@ def test_a_tlog_of_two_vehicles_says_so_and_sysid_reads_either(flights, profile_
     assert ref and second == ref
     info = runner.invoke(app, ["info", str(both), "--sysid", "2", "--json"])
     assert info.exit_code == 0 and "system 2 read (as asked)" in info.output, info.output
+    absent = runner.invoke(app, ["info", str(both), "--sysid", "7"])
+    assert absent.exit_code == 2 and "no autopilot of system 7 on this log (autopilots heard: 1, 2)" in absent.output
     cal = runner.invoke(app, ["calibrate", str(both), str(flights["nominal2"]), "-o", str(tmp_path / "p.json"), "--no-progress"])
     assert cal.exit_code == 0 and "--sysid N reads one of them" in cal.output, cal.output

@@ -91,7 +91,9 @@ def test_a_truncated_ulg_xz_is_said_in_the_notes(tmp_path):
     p.write_bytes(xz[: len(xz) * 2 // 3])
     d = read_log(p)
     assert d.stats["xz_truncated"] == 1
-    assert any("compressed (.xz) stream is truncated" in n for n in log_info(p)["notes"])
+    notes = log_info(p)["notes"]
+    assert any("compressed (.xz) stream is truncated" in n for n in notes)
+    assert not any("ends inside its last message" in n for n in notes)  # one cut, said once
     assert not any("compressed" in n for n in read_log(SAMPLE).notes)
 
 
