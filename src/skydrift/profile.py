@@ -11,7 +11,10 @@ A profile read from disk is validated field by field before use (``ProfileSchema
 pydantic): types, finiteness, ranges and sizes.  A hostile or damaged profile (a
 threshold of 1e308, a NaN persistence, a window of ten million samples, a rate of
 0 Hz that would make the monitor request interval -1 and switch the vehicle's streams
-off) is refused with a ``ValueError`` naming the field, never applied.
+off) is refused with a ``ValueError`` naming the field, never applied.  So is a profile that
+contradicts itself (rotor lists of two lengths, a gap limit below the sample interval, a
+``threshold`` that is not mu_SD + alpha sigma_SD: that field is written for the reader, and
+moving the level means editing ``alpha`` and removing it, or recalibrating).
 """
 
 from __future__ import annotations
@@ -208,7 +211,8 @@ class VehicleProfile:
             implied = threshold_value(v.mu_sd, v.sigma_sd, v.alpha)
             if not (isinstance(written, (int, float)) and math.isclose(float(written), implied, rel_tol=1e-9, abs_tol=1e-12)):
                 raise ValueError(f"field 'threshold': {written!r} disagrees with mu_sd + alpha sigma_sd = {implied:.6g} "
-                                 "(it is written for reading only: change alpha, or recalibrate)")
+                                 "(it is written for the reader: to move the level, edit alpha and remove this line, or "
+                                 "recalibrate with --alpha)")
         kw = v.model_dump()
         kw["model"] = ModelParams.from_dict(kw["model"])
         kw["residual_scale"] = tuple(kw["residual_scale"])
