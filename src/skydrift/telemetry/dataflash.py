@@ -314,12 +314,18 @@ def _format_records(data: bytearray) -> Iterator[tuple[int, int, int, str, str, 
         yield o, rec[3], rec[4], text[0], text[1], text[2]
 
 
+def _body_struct(fmt: str) -> struct.Struct | None:
+    """A record body of DataFlash format ``fmt`` as DFReader unpacks it; None for an unknown character."""
+    try:
+        return struct.Struct("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in fmt))
+    except (KeyError, struct.error):
+        return None
+
+
 def _record_size(fmt: str) -> int:
     """Bytes of a record body of format ``fmt`` as DFReader unpacks it; -1 for an unknown character."""
-    try:
-        return struct.calcsize("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in fmt))
-    except (KeyError, struct.error):
-        return -1
+    body = _body_struct(fmt)
+    return -1 if body is None else body.size
 
 
 def _damaged_formats(data: bytearray) -> list[str]:
@@ -337,10 +343,10 @@ def _damaged_formats(data: bytearray) -> list[str]:
         if _record_size(fmt) != length - 3 and name not in bad:
             bad.append(name)
     fmtu = next(((t, f, c.split(",")) for t, (n, f, c) in fmts.items() if n == "FMTU"), None)
-    if fmtu is None or not {"FmtType", "UnitIds"} <= set(fmtu[2]) or _record_size(fmtu[1]) < 0:
+    body = None if fmtu is None else _body_struct(fmtu[1])
+    if body is None or not {"FmtType", "UnitIds"} <= set(fmtu[2]):
         return bad
-    typ, fmt, cols = fmtu
-    body = struct.Struct("<" + "".join(FORMAT_TO_STRUCT[c][0] for c in fmt))
+    typ, _, cols = fmtu
     head = _FMT_HEAD[:2] + bytes([typ])
     for o in (m.start() for m in re.finditer(re.escape(head), data)):
         if o + 3 + body.size > len(data):

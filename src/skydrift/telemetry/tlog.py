@@ -68,10 +68,7 @@ def first_timestamp_s(path: Path, stats: dict[str, Any] | None = None) -> float:
     start = _chain_start(head, len(head) < want)
     if start and stats is not None:
         stats["leading_damaged_bytes"] = start
-    stamps, o = [], start
-    while len(stamps) < START_PROBE_PACKETS and o + 11 <= len(head) and head[o + 8] in (0xFE, 0xFD):
-        stamps.append(struct.unpack_from(">Q", head, o)[0] * 1e-6)
-        o += _packet_len(head, o)
+    stamps = [t * 1e-6 for t in _chained_stamps(head, start, START_PROBE_PACKETS)[0]]
     first = struct.unpack_from(">Q", head, start)[0] * 1e-6
     if len(stamps) < 3:
         return first
@@ -84,18 +81,24 @@ def _chain_start(head: bytes, whole_file: bool) -> int:
     when they end the file), whose stamps after the first are set and within
     ``START_AGREEMENT_S`` of each other (the first may be a damaged stamp, which
     ``first_timestamp_s`` steps over); 0 when there is none."""
-    stamp = struct.Struct(">Q").unpack_from
     for m in re.finditer(b"[\xfd\xfe]", head[8:START_SEARCH_BYTES + 8]):
-        o = p = m.start()
-        stamps: list[int] = []
-        while len(stamps) < START_CHAIN_PACKETS and p + 11 <= len(head) and head[p + 8] in (0xFE, 0xFD):
-            stamps.append(stamp(head, p)[0])
-            p += _packet_len(head, p)
+        o = m.start()
+        stamps, p = _chained_stamps(head, o, START_CHAIN_PACKETS)
         later = stamps[1:]
         if ((len(stamps) == START_CHAIN_PACKETS or (stamps and whole_file and p == len(head)))
                 and all(later) and (not later or (max(later) - min(later)) * 1e-6 <= START_AGREEMENT_S)):
             return o
     return 0
+
+
+def _chained_stamps(head: bytes, o: int, most: int) -> tuple[list[int], int]:
+    """The stamps (µs) of up to ``most`` records that follow one another from offset ``o`` (each a
+    stamp, a magic byte and the length it gives), and the offset after the last."""
+    stamps: list[int] = []
+    while len(stamps) < most and o + 11 <= len(head) and head[o + 8] in (0xFE, 0xFD):
+        stamps.append(struct.unpack_from(">Q", head, o)[0])
+        o += _packet_len(head, o)
+    return stamps, o
 
 
 @contextmanager
