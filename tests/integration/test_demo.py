@@ -9,6 +9,8 @@ from skydrift.alignment.logs import read_log
 from skydrift.cli import app
 from skydrift.profile import VehicleProfile
 
+from figure_spy import saved_figure  # tests/ is on sys.path (tests/conftest.py)
+
 
 def test_demo_warns_before_visible_instability(tmp_path):
     res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--calibration-flights", "2", "--seed", "3"])
@@ -55,16 +57,7 @@ def test_demo_default_calibration_gives_no_warning_on_a_nominal_flight(tmp_path)
 def test_demo_plot_and_console_describe_the_rule_that_fired(tmp_path, monkeypatch):
     """The default rule warns (CUSUM against h, or the excess against its limit): demo.png draws those tests
     against their levels, its warning line says what fired it, and the console gives h and the limit."""
-    import matplotlib.figure
-
-    saved = {}
-    orig = matplotlib.figure.Figure.savefig
-
-    def spy(self, *a, **k):
-        saved["fig"] = self
-        return orig(self, *a, **k)
-
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
+    saved = saved_figure(monkeypatch)
     res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path), "--calibration-flights", "2", "--seed", "3"],
                              env={"COLUMNS": "200"})  # one table row a line
     assert res.exit_code == 0, res.output

@@ -8,6 +8,7 @@ from skydrift.report import build_timeline, plot_report, write_html
 from skydrift.report.timeline import headline, runs, start_text, time_above
 
 from browser.flights import PERSISTENCE_S, make_log
+from figure_spy import saved_figure  # tests/ is on sys.path (tests/conftest.py)
 
 
 
@@ -80,7 +81,7 @@ def test_never_scored_log_says_so(profile, tmp_path):
 @pytest.mark.parametrize("which", ["analysed", "grouped"])
 def test_png_has_one_shared_time_axis(which, request, tmp_path, monkeypatch):
     data, result = request.getfixturevalue(which)
-    saved = _saved_figure(monkeypatch)
+    saved = saved_figure(monkeypatch)
     p = plot_report(data, result, tmp_path / "report.png", persistence_s=6.0)
     assert p.stat().st_size > 10_000
     axes = [ax for ax in saved["fig"].axes if ax.get_xlabel().startswith("time since")]
@@ -246,7 +247,7 @@ def test_default_rule_groups_are_labelled_as_z_scores_against_kappa(profile, tmp
         assert f.yaxis.axis_label == f"z_{g} (σ)"
         labels = [item.label.value for item in f.legend[0].items]
         assert labels == [f"z_{g}", f"κ = {kappa:.3g} σ"]
-    saved = _saved_figure(monkeypatch)
+    saved = saved_figure(monkeypatch)
     plot_report(data, result, tmp_path / "r.png")
     ax = [a for a in saved["fig"].axes if "κ" in a.get_ylabel()]
     assert len(ax) == 1 and ax[0].get_ylabel() == "$z_g$ / κ (ratio)"
@@ -255,26 +256,12 @@ def test_default_rule_groups_are_labelled_as_z_scores_against_kappa(profile, tmp
     assert not [a for a in saved["fig"].axes if "T_g" in a.get_ylabel()]
 
 
-def _saved_figure(monkeypatch):
-    import matplotlib.figure
-
-    saved = {}
-    orig = matplotlib.figure.Figure.savefig
-
-    def spy(self, *a, **k):
-        saved["fig"] = self
-        return orig(self, *a, **k)
-
-    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", spy)
-    return saved
-
-
 def test_png_track_from_above_is_not_joined_across_flights(two_flights, tmp_path, monkeypatch):
     """The second flight is 40 m further north: no line of the track from above bridges the two."""
     from browser.flights import SECOND_FLIGHT_NORTH_M
 
     data, result = two_flights
-    saved = _saved_figure(monkeypatch)
+    saved = saved_figure(monkeypatch)
     plot_report(data, result, tmp_path / "r.png")
     ax = [a for a in saved["fig"].axes if a.get_xlabel() == "east (m)"][0]
     tracks = {ln.get_label(): ln for ln in ax.get_lines() if ln.get_label() in ("all", "scored")}
@@ -293,7 +280,7 @@ def test_png_text_box_counts_the_warnings_it_does_not_list(analysed, tmp_path, m
     data, result = analysed
     w = result.warnings[0]
     many = replace(result, warnings=[replace(w, t_s=w.t_s + 0.5 * k) for k in range(9)])
-    saved = _saved_figure(monkeypatch)
+    saved = saved_figure(monkeypatch)
     plot_report(data, many, tmp_path / "r.png")
     text = " ".join(t.get_text() for a in saved["fig"].axes for t in a.texts)
     assert text.count("warning at t = ") == 6
@@ -332,7 +319,7 @@ def test_png_draws_each_test_of_the_default_rule_against_its_level_and_no_log_ax
     and logarithmic above (the group panel's log axis spread values near 0 down to 1e-14)."""
     data, result = _default_rule_run(profile)  # the profile's own levels: h and the limit on the excess
     assert np.isfinite(result.excess_limit)
-    saved = _saved_figure(monkeypatch)
+    saved = saved_figure(monkeypatch)
     plot_report(data, result, tmp_path / "r.png")
     by_label = {a.get_ylabel(): a for a in saved["fig"].axes}
     assert "$S_t$ (σ·s)" in by_label and "$Z_t$ (σ)" in by_label
